@@ -1,0 +1,157 @@
+"""PandaSet read straight from the distributed files, without the devkit.
+
+ROOT/SSS/lidar/NN.pkl.gz            pickled DataFrame x, y, z, i, t, d (world frame)
+ROOT/SSS/annotations/semseg/NN.pkl.gz  DataFrame with column `class` (raw ids 1-42), same rows
+ROOT/SSS/lidar/poses.json           one {position, heading} per frame
+
+Only the spinning Pandar64 (d == 0) is kept and moved into the ego frame of its frame's
+pose. The per-point laser row is not in these files; the official 3PNet pipeline reads
+it from PandaSet converted to KITTI-style files, LASER_ROOT/SSS/velodyne/NN.bin with
+float32 x, y, z, intensity, laser_id for the Pandar64 points in the original order.
+Pass that folder as `laser_root` to use it.
+"""
+
+from __future__ import annotations
+
+import json
+import pickle
+from functools import lru_cache
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from harness import labels as label_maps
+from harness.data.scan import Scan
+from harness.errors import DataError
+from harness.geometry import quaternion_to_matrix, world_to_local
+
+LIDAR_COLUMNS = ("x", "y", "z", "i", "d")
+PANDAR64 = 0
+
+
+def lidar_path(root: str | Path, sequence: str, frame: str | int) -> Path:
+    return _sequence(root, sequence) / "lidar" / f"{_frame_name(frame)}.pkl.gz"
+
+
+def semseg_path(root: str | Path, sequence: str, frame: str | int) -> Path:
+    return _sequence(root, sequence) / "annotations" / "semseg" / f"{_frame_name(frame)}.pkl.gz"
+
+
+def list_frames(root: str | Path, sequence: str) -> list[str]:
+    folder = _sequence(root, sequence) / "lidar"
+    if not folder.is_dir():
+        raise DataError(folder, "missing lidar folder")
+    return sorted(p.name[: -len(".pkl.gz")] for p in folder.glob("*.pkl.gz"))
+
+
+def list_label_frames(root: str | Path, sequence: str) -> list[str]:
+    folder = _sequence(root, sequence) / "annotations" / "semseg"
+    return sorted(p.name[: -len(".pkl.gz")] for p in folder.glob("*.pkl.gz")) if folder.is_dir() else []
+
+
+def read_scan(
+    root: str | Path,
+    sequence: str,
+    frame: str | int,
+    with_labels: bool = True,
+    laser_root: str | Path | None = None,
+) -> Scan:
+    path = lidar_path(root, sequence, frame)
+    lidar = _read_frame(path, LIDAR_COLUMNS)
+    keep = lidar["d"].to_numpy() == PANDAR64
+    world = lidar[["x", "y", "z"]].to_numpy(dtype=np.float64)[keep]
+    if not np.isfinite(world).all():
+        raise DataError(path, "non-finite coordinates among the Pandar64 points")
+    rotation, translation = _pose(root, sequence, int(frame))
+    points = world_to_local(world, rotation, translation).astype(np.float32)
+    intensity = lidar["i"].to_numpy(dtype=np.float32)[keep]
+
+    labels = None
+    spath = semseg_path(root, sequence, frame)
+    if with_labels and spath.parent.is_dir():
+        semseg = _read_frame(spath, ("class",))
+        if len(semseg) != len(lidar):
+            raise DataError(spath, f"has {len(semseg)} rows but {path.name} has {len(lidar)}")
+        raw = semseg["class"].to_numpy(dtype=np.int64)[keep]
+        labels = label_maps.pandaset().to_train(raw, str(spath))
+
+    ring = None
+    if laser_root is not None:
+        ring = _read_laser_ids(Path(laser_root), sequence, frame, len(points))
+    return Scan(points, intensity, labels, None, str(path), ring)
+
+
+def read_labels(root: str | Path, sequence: str, frame: str | int) -> np.ndarray:
+    """Training ids of the Pandar64 points of one frame."""
+    path = lidar_path(root, sequence, frame)
+    keep = _read_frame(path, ("d",))["d"].to_numpy() == PANDAR64
+    spath = semseg_path(root, sequence, frame)
+    semseg = _read_frame(spath, ("class",))
+    if len(semseg) != len(keep):
+        raise DataError(spath, f"has {len(semseg)} rows but {path.name} has {len(keep)}")
+    return label_maps.pandaset().to_train(semseg["class"].to_numpy(dtype=np.int64)[keep], str(spath))
+
+
+def _read_frame(path: Path, columns: tuple[str, ...]) -> pd.DataFrame:
+    if not path.is_file():
+        raise DataError(path, "missing file")
+    try:
+        frame = pd.read_pickle(path, compression="gzip")
+    except (OSError, EOFError, pickle.UnpicklingError, ValueError, AttributeError, ImportError) as exc:
+        raise DataError(path, f"cannot be read as a gzipped pandas pickle ({exc})") from exc
+    if not isinstance(frame, pd.DataFrame):
+        raise DataError(path, f"holds a {type(frame).__name__}, expected a pandas DataFrame")
+    missing = [c for c in columns if c not in frame.columns]
+    if missing:
+        raise DataError(path, f"missing columns {missing}; has {list(frame.columns)}")
+    return frame
+
+
+@lru_cache(maxsize=64)
+def _poses(poses_file: Path) -> tuple:
+    if not poses_file.is_file():
+        raise DataError(poses_file, "missing poses file")
+    try:
+        return tuple(json.loads(poses_file.read_text()))
+    except json.JSONDecodeError as exc:
+        raise DataError(poses_file, f"not valid JSON ({exc})") from exc
+
+
+def _pose(root: str | Path, sequence: str, frame: int) -> tuple[np.ndarray, np.ndarray]:
+    poses_file = _sequence(root, sequence) / "lidar" / "poses.json"
+    poses = _poses(poses_file)
+    if frame >= len(poses):
+        raise DataError(poses_file, f"no pose entry for frame {frame} (the file has {len(poses)})")
+    try:
+        entry = poses[frame]
+        heading, position = entry["heading"], entry["position"]
+        rotation = quaternion_to_matrix(heading["w"], heading["x"], heading["y"], heading["z"])
+        translation = np.array([position["x"], position["y"], position["z"]], dtype=np.float64)
+    except (KeyError, TypeError, ValueError) as exc:
+        raise DataError(poses_file, f"pose entry {frame} is malformed ({exc!r})") from exc
+    return rotation, translation
+
+
+def _read_laser_ids(laser_root: Path, sequence: str, frame: str | int, num_points: int) -> np.ndarray:
+    path = laser_root / sequence / "velodyne" / f"{_frame_name(frame)}.bin"
+    if not path.is_file():
+        raise DataError(path, "missing laser-id file (float32 x, y, z, intensity, laser_id)")
+    data = np.fromfile(path, dtype="<f4")
+    if data.size % 5 or data.size // 5 != num_points:
+        raise DataError(path, f"expected {num_points} rows of 5 float32, file holds {data.size} values")
+    return data.reshape(-1, 5)[:, 4].astype(np.int64)
+
+
+def _sequence(root: str | Path, sequence: str) -> Path:
+    root = Path(root)
+    if not root.is_dir():
+        raise DataError(root, "PandaSet root does not exist or is not a folder")
+    folder = root / sequence
+    if not folder.is_dir():
+        raise DataError(folder, f"missing sequence {sequence}")
+    return folder
+
+
+def _frame_name(frame: str | int) -> str:
+    return f"{int(frame):02d}"

@@ -1,0 +1,122 @@
+"""SemanticKITTI as distributed: sequences/SS/velodyne/FFFFFF.bin and labels/FFFFFF.label."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from harness import atomic
+from harness import labels as label_maps
+from harness.data.scan import Scan
+from harness.errors import DataError
+
+POINT_BYTES = 16  # float32 x, y, z, remission
+
+
+def sequences_dir(root: str | Path) -> Path:
+    """The `sequences` folder under root, in the official or in WaffleIron's `dataset/` layout."""
+    root = Path(root)
+    if not root.is_dir():
+        raise DataError(root, "SemanticKITTI root does not exist or is not a folder")
+    for candidate in (root / "sequences", root / "dataset" / "sequences"):
+        if candidate.is_dir():
+            return candidate
+    raise DataError(root, "no 'sequences' or 'dataset/sequences' folder under the SemanticKITTI root")
+
+
+def scan_path(root: str | Path, sequence: str, frame: str | int) -> Path:
+    return _sequence(root, sequence) / "velodyne" / f"{_frame_name(frame)}.bin"
+
+
+def label_path(root: str | Path, sequence: str, frame: str | int) -> Path:
+    return _sequence(root, sequence) / "labels" / f"{_frame_name(frame)}.label"
+
+
+def list_frames(root: str | Path, sequence: str) -> list[str]:
+    """Frame names (six digits) of a sequence, sorted."""
+    velodyne = _sequence(root, sequence) / "velodyne"
+    if not velodyne.is_dir():
+        raise DataError(velodyne, "missing velodyne folder")
+    return sorted(p.stem for p in velodyne.glob("*.bin"))
+
+
+def list_label_frames(root: str | Path, sequence: str) -> list[str]:
+    folder = _sequence(root, sequence) / "labels"
+    return sorted(p.stem for p in folder.glob("*.label")) if folder.is_dir() else []
+
+
+def read_points(path: Path) -> tuple[np.ndarray, np.ndarray]:
+    """xyz (N, 3) and remission (N,) from a .bin file, validated."""
+    if not path.is_file():
+        raise DataError(path, "missing scan file")
+    size = path.stat().st_size
+    if size % POINT_BYTES:
+        raise DataError(path, f"size {size} bytes is not a multiple of {POINT_BYTES} (x, y, z, remission as float32)")
+    data = np.fromfile(path, dtype="<f4").reshape(-1, 4)
+    if not np.isfinite(data).all():
+        bad = int((~np.isfinite(data)).any(axis=1).sum())
+        raise DataError(path, f"{bad} points have non-finite values")
+    return np.ascontiguousarray(data[:, :3]), np.ascontiguousarray(data[:, 3])
+
+
+def read_label_file(path: Path, num_points: int) -> tuple[np.ndarray, np.ndarray]:
+    """Raw semantic ids (low 16 bits) and instance ids (high 16 bits) from a .label file."""
+    size = path.stat().st_size
+    if size % 4:
+        raise DataError(path, f"size {size} bytes is not a multiple of 4 (uint32 per point)")
+    raw = np.fromfile(path, dtype="<u4")
+    if len(raw) != num_points:
+        raise DataError(path, f"has {len(raw)} labels but the scan has {num_points} points")
+    return (raw & 0xFFFF).astype(np.int64), (raw >> 16).astype(np.int64)
+
+
+def read_scan(root: str | Path, sequence: str, frame: str | int, with_labels: bool = True) -> Scan:
+    """One scan; labels are None when the sequence has no labels folder (test sequences)."""
+    path = scan_path(root, sequence, frame)
+    points, remission = read_points(path)
+    labels = instances = None
+    lpath = label_path(root, sequence, frame)
+    if with_labels and lpath.parent.is_dir():
+        if not lpath.is_file():
+            raise DataError(lpath, "missing label file for an existing scan")
+        raw, instances = read_label_file(lpath, len(points))
+        labels = label_maps.semantickitti().to_train(raw, str(lpath))
+    return Scan(points, remission, labels, instances, str(path))
+
+
+def read_labels(root: str | Path, sequence: str, frame: str | int) -> np.ndarray:
+    """Training ids of one frame from its .label file alone (no point cloud read)."""
+    path = label_path(root, sequence, frame)
+    if not path.is_file():
+        raise DataError(path, "missing label file")
+    raw = np.fromfile(path, dtype="<u4")
+    return label_maps.semantickitti().to_train((raw & 0xFFFF).astype(np.int64), str(path))
+
+
+def write_points(path: Path, points: np.ndarray, remission: np.ndarray) -> None:
+    data = np.concatenate([points, remission[:, None]], axis=1).astype("<f4")
+    atomic.write_bytes(path, data.tobytes())
+
+
+def write_raw_labels(path: Path, raw_semantic: np.ndarray, instances: np.ndarray | None = None) -> None:
+    raw = np.asarray(raw_semantic, dtype=np.uint32)
+    if instances is not None:
+        raw = raw | (np.asarray(instances, dtype=np.uint32) << 16)
+    atomic.write_bytes(path, raw.astype("<u4").tobytes())
+
+
+def write_predictions(path: str | Path, train_ids: np.ndarray) -> None:
+    """Predictions as a raw-id .label file, the format the official evaluator reads."""
+    write_raw_labels(Path(path), label_maps.semantickitti().to_raw(train_ids))
+
+
+def _sequence(root: str | Path, sequence: str) -> Path:
+    folder = sequences_dir(root) / sequence
+    if not folder.is_dir():
+        raise DataError(folder, f"missing sequence {sequence}")
+    return folder
+
+
+def _frame_name(frame: str | int) -> str:
+    return f"{int(frame):06d}"

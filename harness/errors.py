@@ -1,0 +1,22 @@
+"""Errors the harness reports to a user as one clear line (the CLI prints them without a traceback)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+
+class HarnessError(Exception):
+    """A problem with the user's input or environment, explained in the message."""
+
+
+class DataError(HarnessError):
+    """A data file or folder that is missing or not in the expected format."""
+
+    def __init__(self, path: str | Path, problem: str):
+        self.path = str(path)
+        self.problem = problem
+        super().__init__(f"{self.path}: {problem}")
+
+
+class ConfigError(HarnessError):
+    """A configuration file or value that is invalid; the message names the file and key."""

@@ -1,0 +1,219 @@
+"""Splits as data: which dataset, which sequences in each part, which classes, which box.
+
+A split is a YAML file in splits/ (shipped in the wheel as harness_splits); a path to
+any YAML file of the same schema works too. Loading validates every key and names
+the file and key that is wrong.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from harness import labels as label_maps
+from harness.errors import ConfigError
+
+DATASETS = ("semantickitti", "pandaset")
+
+
+@dataclass(frozen=True)
+class Part:
+    name: str
+    sequences: tuple[str, ...]
+    scans: int | None  # expected number of scans, where known
+    labelled: bool = True
+
+
+@dataclass(frozen=True)
+class Split:
+    name: str
+    dataset: str
+    description: str
+    classes: tuple[str, ...]
+    parts: dict[str, Part]
+    crop_min: tuple[float, float, float]
+    crop_max: tuple[float, float, float]
+    voxel_size: float
+    range_fov_up: float  # degrees
+    range_fov_down: float
+    notes: tuple[str, ...] = ()
+    toy: dict[str, Any] | None = None  # generator settings of a simulated split
+    source: str = ""
+
+    def part(self, name: str) -> Part:
+        if name not in self.parts:
+            raise ConfigError(f"split {self.name} has no part {name!r}; it has {', '.join(self.parts)}")
+        return self.parts[name]
+
+    @property
+    def label_map(self) -> label_maps.LabelMap:
+        return label_maps.for_dataset(self.dataset)
+
+
+def split_files() -> dict[str, Path]:
+    """Bundled split name -> file."""
+    folder = resources.files("harness_splits")
+    return {
+        Path(str(entry)).stem: Path(str(entry))
+        for entry in folder.iterdir()
+        if str(entry).endswith(".yaml")
+    }
+
+
+def known_splits() -> list[str]:
+    return sorted(split_files())
+
+
+def load_split(name_or_path: str | Path) -> Split:
+    """A bundled split by name, or a split YAML file by path."""
+    path = Path(name_or_path)
+    if path.suffix in (".yaml", ".yml") and path.is_file():
+        return parse_split(path.read_text(), str(path))
+    files = split_files()
+    if str(name_or_path) not in files:
+        raise ConfigError(f"unknown split {str(name_or_path)!r}; known splits: {', '.join(sorted(files))}")
+    file = files[str(name_or_path)]
+    return parse_split(file.read_text(), f"splits/{file.name}")
+
+
+def parse_split(text: str, source: str) -> Split:
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"{source}: not valid YAML ({exc})") from exc
+    if not isinstance(data, dict):
+        raise ConfigError(f"{source}: expected a mapping at the top level")
+    get = _Getter(data, source)
+    dataset = get.choice("dataset", DATASETS)
+    classes = tuple(get.str_list("classes"))
+    expected = label_maps.for_dataset(dataset).class_names
+    if classes != expected:
+        raise ConfigError(
+            f"{source}: key 'classes' must list the {dataset} training classes in order: {list(expected)}"
+        )
+    parts_raw = get.mapping("parts")
+    if "train" not in parts_raw:
+        raise ConfigError(f"{source}: key 'parts' needs a 'train' part")
+    parts = {}
+    for part_name, part_raw in parts_raw.items():
+        pget = _Getter(part_raw, source, f"parts.{part_name}.")
+        parts[part_name] = Part(
+            name=str(part_name),
+            sequences=tuple(pget.str_list("sequences")),
+            scans=pget.optional_int("scans"),
+            labelled=pget.optional_bool("labelled", True),
+        )
+    crop = get.mapping("crop")
+    cget = _Getter(crop, source, "crop.")
+    crop_min, crop_max = cget.vector3("min"), cget.vector3("max")
+    if any(lo >= hi for lo, hi in zip(crop_min, crop_max)):
+        raise ConfigError(f"{source}: key 'crop': every min must be below its max")
+    voxel = get.positive_float("voxel_size")
+    rget = _Getter(get.mapping("range_image"), source, "range_image.")
+    fov_up, fov_down = rget.float("fov_up"), rget.float("fov_down")
+    if fov_up <= fov_down:
+        raise ConfigError(f"{source}: key 'range_image': fov_up must be above fov_down")
+    known = {"name", "dataset", "description", "classes", "parts", "crop", "voxel_size",
+             "range_image", "notes", "toy"}  # fmt: skip
+    unknown = sorted(set(data) - known)
+    if unknown:
+        raise ConfigError(f"{source}: unknown keys {unknown}; known keys: {sorted(known)}")
+    toy = data.get("toy")
+    if toy is not None and not isinstance(toy, dict):
+        raise ConfigError(f"{source}: key 'toy': expected a mapping")
+    return Split(
+        name=get.str("name"),
+        dataset=dataset,
+        description=get.str("description"),
+        classes=classes,
+        parts=parts,
+        crop_min=crop_min,
+        crop_max=crop_max,
+        voxel_size=voxel,
+        range_fov_up=fov_up,
+        range_fov_down=fov_down,
+        notes=tuple(get.str_list("notes")) if "notes" in data else (),
+        toy=toy,
+        source=source,
+    )
+
+
+class _Getter:
+    """Typed access to one mapping of a YAML file, with errors naming file and key."""
+
+    def __init__(self, data: Any, source: str, prefix: str = ""):
+        if not isinstance(data, dict):
+            raise ConfigError(f"{source}: key '{prefix.rstrip('.')}': expected a mapping")
+        self.data, self.source, self.prefix = data, source, prefix
+
+    def _fail(self, key: str, problem: str) -> ConfigError:
+        return ConfigError(f"{self.source}: key '{self.prefix}{key}': {problem}")
+
+    def _value(self, key: str) -> Any:
+        if key not in self.data:
+            raise self._fail(key, "missing")
+        return self.data[key]
+
+    def str(self, key: str) -> str:
+        value = self._value(key)
+        if not isinstance(value, str) or not value:
+            raise self._fail(key, f"expected a non-empty string, got {value!r}")
+        return value
+
+    def choice(self, key: str, options: tuple[str, ...]) -> str:
+        value = self.str(key)
+        if value not in options:
+            raise self._fail(key, f"{value!r} is not one of {list(options)}")
+        return value
+
+    def str_list(self, key: str) -> list[str]:
+        value = self._value(key)
+        if not isinstance(value, list) or not value or not all(isinstance(v, str) for v in value):
+            raise self._fail(key, f"expected a non-empty list of strings (quote sequence names), got {value!r}")
+        return value
+
+    def mapping(self, key: str) -> dict:
+        value = self._value(key)
+        if not isinstance(value, dict) or not value:
+            raise self._fail(key, f"expected a non-empty mapping, got {value!r}")
+        return value
+
+    def float(self, key: str) -> float:
+        value = self._value(key)
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise self._fail(key, f"expected a number, got {value!r}")
+        return float(value)
+
+    def positive_float(self, key: str) -> float:
+        value = self.float(key)
+        if value <= 0:
+            raise self._fail(key, f"expected a positive number, got {value}")
+        return value
+
+    def vector3(self, key: str) -> tuple[float, float, float]:
+        value = self._value(key)
+        if (
+            not isinstance(value, list)
+            or len(value) != 3
+            or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value)
+        ):
+            raise self._fail(key, f"expected a list of three numbers, got {value!r}")
+        return (float(value[0]), float(value[1]), float(value[2]))
+
+    def optional_int(self, key: str) -> int | None:
+        if key not in self.data:
+            return None
+        value = self.data[key]
+        if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+            raise self._fail(key, f"expected a non-negative whole number, got {value!r}")
+        return value
+
+    def optional_bool(self, key: str, default: bool) -> bool:
+        value = self.data.get(key, default)
+        if not isinstance(value, bool):
+            raise self._fail(key, f"expected true or false, got {value!r}")
+        return value
