@@ -1,0 +1,199 @@
+"""The `harness` command: parses arguments, calls one library function, prints the result."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from harness import __version__
+from harness.errors import HarnessError
+
+
+def _splits_list(args) -> int:
+    from harness.splits import known_splits, load_split
+
+    for name in known_splits():
+        split = load_split(name)
+        print(f"{name:<20} {split.dataset:<14} {split.description}")
+    return 0
+
+
+def _splits_show(args) -> int:
+    from harness.splits import load_split
+
+    split = load_split(args.name)
+    if args.json:
+        print(json.dumps(_split_dict(split), indent=2))
+        return 0
+    print(f"{split.name} ({split.dataset}) — {split.source}")
+    print(f"  {split.description}")
+    for part in split.parts.values():
+        scans = f"{part.scans} scans" if part.scans is not None else "scan count not given"
+        labelled = "" if part.labelled else ", unlabelled"
+        print(f"  {part.name:<6} {scans}{labelled}: {' '.join(part.sequences)}")
+    print(f"  classes ({len(split.classes)}): {', '.join(split.classes)}")
+    print(f"  crop box: {split.crop_min} .. {split.crop_max} m (strictly inside); voxel {split.voxel_size} m")
+    print(f"  range image field of view: {split.range_fov_up}° .. {split.range_fov_down}°")
+    for note in split.notes:
+        print(f"  note: {note}")
+    return 0
+
+
+def _split_dict(split) -> dict:
+    from dataclasses import asdict
+
+    data = asdict(split)
+    data["parts"] = {k: asdict(v) for k, v in split.parts.items()}
+    return data
+
+
+def _splits_check(args) -> int:
+    from harness.inventory import check_split
+    from harness.splits import load_split
+
+    split = load_split(args.name)
+    report = check_split(split, args.root, progress=not args.quiet)
+    if args.json:
+        print(json.dumps(report.to_dict(), indent=2))
+        return 0 if report.ok else 1
+    print(f"split {split.name} at {args.root}")
+    for part in report.parts:
+        expected = f" (expected {part.expected_scans})" if part.expected_scans is not None else ""
+        print(f"  {part.part:<6} {part.scans} scans{expected} — {'ok' if part.ok else 'PROBLEMS'}")
+        for seq in part.sequences:
+            if seq.problem:
+                print(f"    {seq.sequence}: {seq.problem}")
+                continue
+            print(f"    {seq.sequence}: {seq.scans} scans, {seq.labels} label files")
+            if seq.missing_labels:
+                print(f"      scans without labels: {_shorten(seq.missing_labels)}")
+            if seq.unexpected_labels:
+                print(f"      label files without a scan: {_shorten(seq.unexpected_labels)}")
+    absent = ", ".join(report.absent_from_train) or "none"
+    print(f"  classes absent from the training part: {absent}")
+    for note in split.notes:
+        print(f"  note: {note}")
+    return 0 if report.ok else 1
+
+
+def _shorten(items: list[str], limit: int = 8) -> str:
+    return " ".join(items[:limit]) + (f" ... ({len(items)} in all)" if len(items) > limit else "")
+
+
+def _make_toy(args) -> int:
+    from harness.data.toy import make_toy, toy_config
+    from harness.splits import load_split
+
+    split = load_split(args.split)
+    if split.toy is None:
+        raise HarnessError(f"split {split.name} has no 'toy' section: it is not a simulated split")
+    config = toy_config(
+        split.toy, seed=args.seed, beams=args.beams, azimuth_steps=args.azimuth_steps,
+        fov_up=args.fov_up, fov_down=args.fov_down,
+    )  # fmt: skip
+    make_toy(args.out, config, progress=not args.quiet)
+    scans = sum(s.scans for s in config.sequences)
+    print(f"wrote {scans} toy scans (seed {config.seed}) in SemanticKITTI format to {args.out}")
+    return 0
+
+
+def _inspect(args) -> int:
+    from harness import labels
+    from harness.data.readers import reader_for
+    from harness.inventory import describe_scan
+
+    reader = reader_for(args.dataset)
+    extra = {"laser_root": args.laser_root} if args.dataset == "pandaset" and args.laser_root else {}
+    scan = reader.read_scan(args.root, args.sequence, args.frame, **extra)
+    info = describe_scan(scan, labels.for_dataset(args.dataset).class_names)
+    if args.json:
+        print(json.dumps(info, indent=2))
+        return 0
+    print(f"{info['source']}: {info['points']} points")
+    for axis, bounds in info["bounds"].items():
+        if bounds:
+            print(f"  {axis}: {bounds[0]:.2f} .. {bounds[1]:.2f} m")
+    if "class_points" in info:
+        print(f"  ignored points: {info['ignored_points']}")
+        for name, n in info["class_points"].items():
+            print(f"  {name:<16} {n}")
+    else:
+        print("  no labels")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="harness",
+        description="Reproducibility benchmark harness for LiDAR semantic segmentation with little "
+        "training data: 3PNet, WaffleIron and WaffleAndRange under one protocol.",
+    )
+    parser.add_argument("--version", action="version", version=f"harness {__version__}")
+    commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    splits = commands.add_parser("splits", help="list, show and check the named splits")
+    splits_cmd = splits.add_subparsers(dest="splits_command", required=True, metavar="ACTION")
+    splits_cmd.add_parser("list", help="the bundled splits, one per line").set_defaults(func=_splits_list)
+    show = splits_cmd.add_parser("show", help="sequences, classes, crop box and notes of one split")
+    show.add_argument("name", help="split name (see `harness splits list`) or path to a split YAML file")
+    show.add_argument("--json", action="store_true", help="print JSON")
+    show.set_defaults(func=_splits_show)
+    check = splits_cmd.add_parser(
+        "check", help="count scans and labels on disk, report missing files and classes absent from training",
+    )
+    check.add_argument("name", help="split name or path to a split YAML file")
+    check.add_argument("--root", required=True, type=Path, help="dataset root folder")
+    check.add_argument("--json", action="store_true", help="print JSON")
+    check.add_argument("--quiet", action="store_true", help="no progress bar")
+    check.set_defaults(func=_splits_check)
+
+    data = commands.add_parser("data", help="make the toy dataset, inspect a scan")
+    data_cmd = data.add_subparsers(dest="data_command", required=True, metavar="ACTION")
+    toy = data_cmd.add_parser(
+        "make-toy",
+        help="simulate a spinning LiDAR in procedural streets and write SemanticKITTI-format files",
+        description="Ray-cast a simulated spinning LiDAR into generated street scenes and write the "
+        "scans with raw semantic and instance ids in SemanticKITTI format. The same seed "
+        "gives byte-identical files. Sequences and scan counts come from the split's 'toy' section.",
+    )
+    toy.add_argument("--out", required=True, type=Path, help="output root (sequences/ is created in it)")
+    toy.add_argument("--seed", type=int, default=None, help="generator seed (default: the split's, 0)")
+    toy.add_argument("--split", default="toy", help="simulated split whose sequences to write (default: toy)")
+    toy.add_argument("--beams", type=int, default=None, help="laser beams (default 32)")
+    toy.add_argument("--azimuth-steps", type=int, default=None, help="firings per revolution (default 512)")
+    toy.add_argument("--fov-up", type=float, default=None, help="upper field-of-view limit, degrees (default 2.0)")
+    toy.add_argument("--fov-down", type=float, default=None, help="lower field-of-view limit, degrees (default -24.8)")
+    toy.add_argument("--quiet", action="store_true", help="no progress bar")
+    toy.set_defaults(func=_make_toy)
+    inspect = data_cmd.add_parser(
+        "inspect", help="points, per-class counts, ignored points and bounds of one scan",
+        description="Read one scan exactly as training does (for PandaSet: Pandar64 points only, in "
+        "the ego frame) and summarise it.",
+    )
+    inspect.add_argument("--dataset", required=True, choices=["semantickitti", "pandaset"])
+    inspect.add_argument("--root", required=True, type=Path, help="dataset root folder")
+    inspect.add_argument("--sequence", required=True, help="sequence folder name, e.g. 08 or 002")
+    inspect.add_argument("--frame", required=True, help="frame number, e.g. 0 or 000123")
+    inspect.add_argument("--laser-root", type=Path, default=None, help="PandaSet only: folder with laser ids")
+    inspect.add_argument("--json", action="store_true", help="print JSON")
+    inspect.set_defaults(func=_inspect)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return args.func(args)
+    except HarnessError as exc:
+        print(f"harness: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("harness: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,125 @@
+"""What is on disk for a split, and what one scan holds: the facts behind `splits check`
+and `data inspect`."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from harness.data.readers import reader_for
+from harness.data.scan import Scan
+from harness.errors import DataError
+from harness.labels import IGNORE
+from harness.splits import Split
+
+
+@dataclass
+class SequenceReport:
+    sequence: str
+    scans: int = 0
+    labels: int = 0
+    missing_labels: list[str] = field(default_factory=list)  # scans without a label file
+    unexpected_labels: list[str] = field(default_factory=list)  # label files without a scan
+    problem: str | None = None  # the sequence itself is missing or unreadable
+
+
+@dataclass
+class PartReport:
+    part: str
+    expected_scans: int | None
+    sequences: list[SequenceReport]
+
+    @property
+    def scans(self) -> int:
+        return sum(s.scans for s in self.sequences)
+
+    @property
+    def ok(self) -> bool:
+        complete = all(s.problem is None and not s.missing_labels and not s.unexpected_labels for s in self.sequences)
+        return complete and (self.expected_scans is None or self.expected_scans == self.scans)
+
+
+@dataclass
+class SplitReport:
+    split: str
+    root: str
+    parts: list[PartReport]
+    train_class_points: dict[str, int]  # every class of the split, 0 where absent
+    absent_from_train: list[str]
+
+    @property
+    def ok(self) -> bool:
+        return all(p.ok for p in self.parts)
+
+    def to_dict(self) -> dict:
+        out = asdict(self)
+        out["ok"] = self.ok
+        for part, report in zip(out["parts"], self.parts):
+            part["scans"], part["ok"] = report.scans, report.ok
+        return out
+
+
+def check_split(split: Split, root: str | Path, progress: bool = True) -> SplitReport:
+    """Count scans and labels per part and the training points of every class."""
+    reader = reader_for(split.dataset)
+    parts = []
+    for part in split.parts.values():
+        sequences = []
+        for sequence in part.sequences:
+            report = SequenceReport(sequence)
+            try:
+                scans = reader.list_frames(root, sequence)
+                labels = reader.list_label_frames(root, sequence)
+            except DataError as exc:
+                report.problem = str(exc)
+                sequences.append(report)
+                continue
+            report.scans, report.labels = len(scans), len(labels)
+            if part.labelled:
+                report.missing_labels = sorted(set(scans) - set(labels))
+            report.unexpected_labels = sorted(set(labels) - set(scans))
+            sequences.append(report)
+        parts.append(PartReport(part.name, part.scans, sequences))
+    counts = class_counts_of_part(split, root, "train", progress)
+    absent = [name for name, n in counts.items() if n == 0]
+    return SplitReport(split.name, str(root), parts, counts, absent)
+
+
+def class_counts_of_part(split: Split, root: str | Path, part: str, progress: bool = True) -> dict[str, int]:
+    """Labelled points per class over every labelled scan of a part."""
+    reader = reader_for(split.dataset)
+    frames = []
+    for sequence in split.part(part).sequences:
+        try:
+            frames += [(sequence, f) for f in reader.list_label_frames(root, sequence)]
+        except DataError:
+            continue  # reported as a missing sequence by the caller
+    total = np.zeros(len(split.classes), dtype=np.int64)
+    for sequence, frame in tqdm(frames, desc=f"reading {part} labels", unit="scan", disable=not progress):
+        labels = reader.read_labels(root, sequence, frame)
+        total += np.bincount(labels[labels != IGNORE], minlength=len(split.classes))
+    return {name: int(n) for name, n in zip(split.classes, total)}
+
+
+def describe_scan(scan: Scan, class_names: tuple[str, ...]) -> dict:
+    """Point count, per-class counts, ignored points and coordinate bounds of one scan."""
+    info = {
+        "source": scan.source,
+        "points": len(scan),
+        "bounds": {
+            axis: [float(scan.points[:, i].min()), float(scan.points[:, i].max())] if len(scan) else None
+            for i, axis in enumerate("xyz")
+        },
+        "intensity": [float(scan.intensity.min()), float(scan.intensity.max())] if len(scan) else None,
+    }
+    if scan.labels is not None:
+        labels = scan.labels
+        counts = np.bincount(labels[labels != IGNORE], minlength=len(class_names))
+        info["ignored_points"] = int((labels == IGNORE).sum())
+        info["class_points"] = {name: int(n) for name, n in zip(class_names, counts) if n}
+    if scan.instances is not None:
+        info["instances"] = int(len(np.unique(scan.instances[scan.instances > 0])))
+    return info

@@ -1,0 +1,33 @@
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from harness.data import toy
+
+SHARED = Path(__file__).resolve().parents[1].parent / "shared"
+SHARED_DATA = SHARED / "data"
+
+
+@pytest.fixture(scope="session")
+def shared_data() -> Path:
+    if not SHARED_DATA.is_dir():
+        pytest.skip("../shared/data is not present beside the checkout")
+    return SHARED_DATA
+
+
+def small_toy_config(seed: int = 3) -> toy.ToyConfig:
+    """A few coarse scans: enough to exercise every code path in a second."""
+    return toy.ToyConfig(
+        seed=seed,
+        sensor=toy.Sensor(beams=16, azimuth_steps=256),
+        sequences=(toy.ToySequence("00", 3, ("truck", "bicycle")), toy.ToySequence("01", 2)),
+    )
+
+
+@pytest.fixture(scope="session")
+def toy_root(tmp_path_factory) -> Path:
+    root = tmp_path_factory.mktemp("toy")
+    toy.make_toy(root, small_toy_config(), progress=False)
+    return root
