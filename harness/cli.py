@@ -34,7 +34,9 @@ def _splits_show(args) -> int:
         labelled = "" if part.labelled else ", unlabelled"
         print(f"  {part.name:<6} {scans}{labelled}: {' '.join(part.sequences)}")
     print(f"  classes ({len(split.classes)}): {', '.join(split.classes)}")
-    print(f"  crop box: {split.crop_min} .. {split.crop_max} m (strictly inside); voxel {split.voxel_size} m")
+    print(
+        f"  crop box: {split.crop_min} .. {split.crop_max} m (strictly inside); voxel {split.voxel_size} m"
+    )
     print(f"  range image field of view: {split.range_fov_up}° .. {split.range_fov_down}°")
     for note in split.notes:
         print(f"  note: {note}")
@@ -105,7 +107,9 @@ def _inspect(args) -> int:
     from harness.inventory import describe_scan
 
     reader = reader_for(args.dataset)
-    extra = {"laser_root": args.laser_root} if args.dataset == "pandaset" and args.laser_root else {}
+    extra = (
+        {"laser_root": args.laser_root} if args.dataset == "pandaset" and args.laser_root else {}
+    )
     scan = reader.read_scan(args.root, args.sequence, args.frame, **extra)
     info = describe_scan(scan, labels.for_dataset(args.dataset).class_names)
     if args.json:
@@ -135,13 +139,18 @@ def build_parser() -> argparse.ArgumentParser:
 
     splits = commands.add_parser("splits", help="list, show and check the named splits")
     splits_cmd = splits.add_subparsers(dest="splits_command", required=True, metavar="ACTION")
-    splits_cmd.add_parser("list", help="the bundled splits, one per line").set_defaults(func=_splits_list)
+    splits_cmd.add_parser("list", help="the bundled splits, one per line").set_defaults(
+        func=_splits_list
+    )
     show = splits_cmd.add_parser("show", help="sequences, classes, crop box and notes of one split")
-    show.add_argument("name", help="split name (see `harness splits list`) or path to a split YAML file")
+    show.add_argument(
+        "name", help="split name (see `harness splits list`) or path to a split YAML file"
+    )
     show.add_argument("--json", action="store_true", help="print JSON")
     show.set_defaults(func=_splits_show)
     check = splits_cmd.add_parser(
-        "check", help="count scans and labels on disk, report missing files and classes absent from training",
+        "check",
+        help="count scans and labels on disk, report missing files and classes absent from training",
     )
     check.add_argument("name", help="split name or path to a split YAML file")
     check.add_argument("--root", required=True, type=Path, help="dataset root folder")
@@ -158,17 +167,36 @@ def build_parser() -> argparse.ArgumentParser:
         "scans with raw semantic and instance ids in SemanticKITTI format. The same seed "
         "gives byte-identical files. Sequences and scan counts come from the split's 'toy' section.",
     )
-    toy.add_argument("--out", required=True, type=Path, help="output root (sequences/ is created in it)")
-    toy.add_argument("--seed", type=int, default=None, help="generator seed (default: the split's, 0)")
-    toy.add_argument("--split", default="toy", help="simulated split whose sequences to write (default: toy)")
+    toy.add_argument(
+        "--out", required=True, type=Path, help="output root (sequences/ is created in it)"
+    )
+    toy.add_argument(
+        "--seed", type=int, default=None, help="generator seed (default: the split's, 0)"
+    )
+    toy.add_argument(
+        "--split", default="toy", help="simulated split whose sequences to write (default: toy)"
+    )
     toy.add_argument("--beams", type=int, default=None, help="laser beams (default 32)")
-    toy.add_argument("--azimuth-steps", type=int, default=None, help="firings per revolution (default 512)")
-    toy.add_argument("--fov-up", type=float, default=None, help="upper field-of-view limit, degrees (default 2.0)")
-    toy.add_argument("--fov-down", type=float, default=None, help="lower field-of-view limit, degrees (default -24.8)")
+    toy.add_argument(
+        "--azimuth-steps", type=int, default=None, help="firings per revolution (default 512)"
+    )
+    toy.add_argument(
+        "--fov-up",
+        type=float,
+        default=None,
+        help="upper field-of-view limit, degrees (default 2.0)",
+    )
+    toy.add_argument(
+        "--fov-down",
+        type=float,
+        default=None,
+        help="lower field-of-view limit, degrees (default -24.8)",
+    )
     toy.add_argument("--quiet", action="store_true", help="no progress bar")
     toy.set_defaults(func=_make_toy)
     inspect = data_cmd.add_parser(
-        "inspect", help="points, per-class counts, ignored points and bounds of one scan",
+        "inspect",
+        help="points, per-class counts, ignored points and bounds of one scan",
         description="Read one scan exactly as training does (for PandaSet: Pandar64 points only, in "
         "the ego frame) and summarise it.",
     )
@@ -176,7 +204,9 @@ def build_parser() -> argparse.ArgumentParser:
     inspect.add_argument("--root", required=True, type=Path, help="dataset root folder")
     inspect.add_argument("--sequence", required=True, help="sequence folder name, e.g. 08 or 002")
     inspect.add_argument("--frame", required=True, help="frame number, e.g. 0 or 000123")
-    inspect.add_argument("--laser-root", type=Path, default=None, help="PandaSet only: folder with laser ids")
+    inspect.add_argument(
+        "--laser-root", type=Path, default=None, help="PandaSet only: folder with laser ids"
+    )
     inspect.add_argument("--json", action="store_true", help="print JSON")
     inspect.set_defaults(func=_inspect)
     return parser

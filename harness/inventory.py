@@ -38,7 +38,10 @@ class PartReport:
 
     @property
     def ok(self) -> bool:
-        complete = all(s.problem is None and not s.missing_labels and not s.unexpected_labels for s in self.sequences)
+        complete = all(
+            s.problem is None and not s.missing_labels and not s.unexpected_labels
+            for s in self.sequences
+        )
         return complete and (self.expected_scans is None or self.expected_scans == self.scans)
 
 
@@ -88,7 +91,9 @@ def check_split(split: Split, root: str | Path, progress: bool = True) -> SplitR
     return SplitReport(split.name, str(root), parts, counts, absent)
 
 
-def class_counts_of_part(split: Split, root: str | Path, part: str, progress: bool = True) -> dict[str, int]:
+def class_counts_of_part(
+    split: Split, root: str | Path, part: str, progress: bool = True
+) -> dict[str, int]:
     """Labelled points per class over every labelled scan of a part."""
     reader = reader_for(split.dataset)
     frames = []
@@ -98,7 +103,9 @@ def class_counts_of_part(split: Split, root: str | Path, part: str, progress: bo
         except DataError:
             continue  # reported as a missing sequence by the caller
     total = np.zeros(len(split.classes), dtype=np.int64)
-    for sequence, frame in tqdm(frames, desc=f"reading {part} labels", unit="scan", disable=not progress):
+    for sequence, frame in tqdm(
+        frames, desc=f"reading {part} labels", unit="scan", disable=not progress
+    ):
         labels = reader.read_labels(root, sequence, frame)
         total += np.bincount(labels[labels != IGNORE], minlength=len(split.classes))
     return {name: int(n) for name, n in zip(split.classes, total)}
@@ -110,10 +117,14 @@ def describe_scan(scan: Scan, class_names: tuple[str, ...]) -> dict:
         "source": scan.source,
         "points": len(scan),
         "bounds": {
-            axis: [float(scan.points[:, i].min()), float(scan.points[:, i].max())] if len(scan) else None
+            axis: [float(scan.points[:, i].min()), float(scan.points[:, i].max())]
+            if len(scan)
+            else None
             for i, axis in enumerate("xyz")
         },
-        "intensity": [float(scan.intensity.min()), float(scan.intensity.max())] if len(scan) else None,
+        "intensity": [float(scan.intensity.min()), float(scan.intensity.max())]
+        if len(scan)
+        else None,
     }
     if scan.labels is not None:
         labels = scan.labels

@@ -53,7 +53,9 @@ def voxel_keys(points: np.ndarray, voxel_size: float) -> np.ndarray:
     return coords - coords.min(axis=0) if len(coords) else coords
 
 
-def voxel_downsample(points: np.ndarray, voxel_size: float, rng: np.random.Generator | None = None) -> np.ndarray:
+def voxel_downsample(
+    points: np.ndarray, voxel_size: float, rng: np.random.Generator | None = None
+) -> np.ndarray:
     """Indices of one point per occupied voxel, ascending.
 
     Without `rng` the kept point is the first of its voxel in file order (evaluation);
@@ -84,7 +86,9 @@ def morton_order(coords: np.ndarray) -> np.ndarray:
     bits = max(int(values.max()).bit_length(), 1)
     for bit in range(bits):
         for axis in range(3):
-            code |= ((values[:, axis] >> np.uint64(bit)) & np.uint64(1)) << np.uint64(3 * bit + axis)
+            code |= ((values[:, axis] >> np.uint64(bit)) & np.uint64(1)) << np.uint64(
+                3 * bit + axis
+            )
     return np.argsort(code, kind="stable")
 
 

@@ -36,7 +36,9 @@ class PlaneSpec:
         if self.kind not in KINDS:
             raise ValueError(f"unknown plane kind {self.kind!r}; known: {', '.join(KINDS)}")
         if len(self.shape) != 2 or min(self.shape) < 1:
-            raise ValueError(f"plane {self.kind}: grid shape must be two positive sizes, got {self.shape}")
+            raise ValueError(
+                f"plane {self.kind}: grid shape must be two positive sizes, got {self.shape}"
+            )
 
     @property
     def cells(self) -> int:

@@ -46,7 +46,9 @@ class Split:
 
     def part(self, name: str) -> Part:
         if name not in self.parts:
-            raise ConfigError(f"split {self.name} has no part {name!r}; it has {', '.join(self.parts)}")
+            raise ConfigError(
+                f"split {self.name} has no part {name!r}; it has {', '.join(self.parts)}"
+            )
         return self.parts[name]
 
     @property
@@ -75,7 +77,9 @@ def load_split(name_or_path: str | Path) -> Split:
         return parse_split(path.read_text(), str(path))
     files = split_files()
     if str(name_or_path) not in files:
-        raise ConfigError(f"unknown split {str(name_or_path)!r}; known splits: {', '.join(sorted(files))}")
+        raise ConfigError(
+            f"unknown split {str(name_or_path)!r}; known splits: {', '.join(sorted(files))}"
+        )
     file = files[str(name_or_path)]
     return parse_split(file.read_text(), f"splits/{file.name}")
 
@@ -173,7 +177,9 @@ class _Getter:
     def str_list(self, key: str) -> list[str]:
         value = self._value(key)
         if not isinstance(value, list) or not value or not all(isinstance(v, str) for v in value):
-            raise self._fail(key, f"expected a non-empty list of strings (quote sequence names), got {value!r}")
+            raise self._fail(
+                key, f"expected a non-empty list of strings (quote sequence names), got {value!r}"
+            )
         return value
 
     def mapping(self, key: str) -> dict:

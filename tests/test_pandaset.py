@@ -30,7 +30,10 @@ def _write_sequence(root, seq="030", frames=1, n=20, seed=0, classes=None):
         )
         q = Rotation.random(random_state=seed + frame).as_quat()  # x, y, z, w
         poses.append(
-            {"position": dict(zip("xyz", rng.uniform(-100, 100, 3))), "heading": dict(zip("xyzw", q))}
+            {
+                "position": dict(zip("xyz", rng.uniform(-100, 100, 3))),
+                "heading": dict(zip("xyzw", q)),
+            }
         )
     (folder / "lidar" / "poses.json").write_text(json.dumps(poses))
     return folder
@@ -76,33 +79,43 @@ def test_missing_pose_entry(tmp_path):
     folder = _write_sequence(tmp_path)
     (folder / "lidar/00.pkl.gz").rename(folder / "lidar/03.pkl.gz")
     (folder / "annotations/semseg/00.pkl.gz").rename(folder / "annotations/semseg/03.pkl.gz")
-    with pytest.raises(DataError, match=r"poses\.json: no pose entry for frame 3 \(the file has 1\)"):
+    with pytest.raises(
+        DataError, match=r"poses\.json: no pose entry for frame 3 \(the file has 1\)"
+    ):
         pandaset.read_scan(tmp_path, "030", 3)
 
 
 def test_lengths_differ(tmp_path):
     folder = _write_sequence(tmp_path)
-    pd.DataFrame({"class": np.full(19, 5)}).to_pickle(folder / "annotations/semseg/00.pkl.gz", compression="gzip")
+    pd.DataFrame({"class": np.full(19, 5)}).to_pickle(
+        folder / "annotations/semseg/00.pkl.gz", compression="gzip"
+    )
     with pytest.raises(DataError, match=r"semseg/00\.pkl\.gz: has 19 rows but 00\.pkl\.gz has 20"):
         pandaset.read_scan(tmp_path, "030", 0)
 
 
 def test_unknown_class_id(tmp_path):
     _write_sequence(tmp_path, classes=[5] * 18 + [77, 5])
-    with pytest.raises(DataError, match=r"semseg/00\.pkl\.gz: 1 points have raw class ids unknown.*77"):
+    with pytest.raises(
+        DataError, match=r"semseg/00\.pkl\.gz: 1 points have raw class ids unknown.*77"
+    ):
         pandaset.read_scan(tmp_path, "030", 0)
 
 
 def test_unreadable_pickle(tmp_path):
     folder = _write_sequence(tmp_path)
     (folder / "lidar/00.pkl.gz").write_bytes(b"not a gzip file")
-    with pytest.raises(DataError, match=r"lidar/00\.pkl\.gz: cannot be read as a gzipped pandas pickle"):
+    with pytest.raises(
+        DataError, match=r"lidar/00\.pkl\.gz: cannot be read as a gzipped pandas pickle"
+    ):
         pandaset.read_scan(tmp_path, "030", 0)
 
 
 def test_missing_columns(tmp_path):
     folder = _write_sequence(tmp_path)
-    pd.DataFrame({"x": [1.0], "y": [2.0], "z": [3.0]}).to_pickle(folder / "lidar/00.pkl.gz", compression="gzip")
+    pd.DataFrame({"x": [1.0], "y": [2.0], "z": [3.0]}).to_pickle(
+        folder / "lidar/00.pkl.gz", compression="gzip"
+    )
     with pytest.raises(DataError, match=r"lidar/00\.pkl\.gz: missing columns \['i', 'd'\]"):
         pandaset.read_scan(tmp_path, "030", 0)
 
@@ -126,5 +139,7 @@ def test_real_sample(shared_data):
     assert (scan.labels == -1).sum() == np.isin(classes[keep], [0, 1, 2, 3, 4, 24, 32, 33]).sum()
     # Frame 0's pose has position 0, so the ego frame is a pure rotation: ranges are preserved.
     np.testing.assert_allclose(
-        np.linalg.norm(scan.points, axis=1), np.linalg.norm(raw[["x", "y", "z"]].to_numpy()[keep], axis=1), rtol=1e-5
+        np.linalg.norm(scan.points, axis=1),
+        np.linalg.norm(raw[["x", "y", "z"]].to_numpy()[keep], axis=1),
+        rtol=1e-5,
     )

@@ -104,7 +104,9 @@ def test_non_finite_coordinates(tmp_path):
     points = np.zeros((4, 3), np.float32)
     points[2, 1] = np.nan
     points[3, 0] = np.inf
-    kitti.write_points(tmp_path / "sequences/00/velodyne/000000.bin", points, np.zeros(4, np.float32))
+    kitti.write_points(
+        tmp_path / "sequences/00/velodyne/000000.bin", points, np.zeros(4, np.float32)
+    )
     with pytest.raises(DataError, match="2 points have non-finite values"):
         kitti.read_scan(tmp_path, "00", 0)
 

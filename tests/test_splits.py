@@ -5,7 +5,13 @@ from harness.splits import known_splits, load_split, parse_split
 
 
 def test_bundled_splits():
-    assert known_splits() == ["kitti_small", "kitti_standard", "pandaset_small", "pandaset_standard", "toy"]
+    assert known_splits() == [
+        "kitti_small",
+        "kitti_standard",
+        "pandaset_small",
+        "pandaset_standard",
+        "toy",
+    ]
 
 
 def test_kitti_small_matches_the_paper():
@@ -54,12 +60,24 @@ def test_base_is_valid():
 @pytest.mark.parametrize(
     "old, new, match",
     [
-        ("dataset: semantickitti", "dataset: nuscenes", r"x\.yaml: key 'dataset': 'nuscenes' is not one of"),
-        ('sequences: ["04"]', "sequences: [4]", r"key 'parts\.train\.sequences': expected a non-empty list of strings"),
+        (
+            "dataset: semantickitti",
+            "dataset: nuscenes",
+            r"x\.yaml: key 'dataset': 'nuscenes' is not one of",
+        ),
+        (
+            'sequences: ["04"]',
+            "sequences: [4]",
+            r"key 'parts\.train\.sequences': expected a non-empty list of strings",
+        ),
         ("voxel_size: 0.1", "voxel_size: -1", r"key 'voxel_size': expected a positive number"),
         ("max: [1, 1, 1]", "max: [1, 1]", r"key 'crop\.max': expected a list of three numbers"),
         ("max: [1, 1, 1]", "max: [1, -2, 1]", r"key 'crop': every min must be below its max"),
-        ("classes: [car, bicycle,", "classes: [bicycle, car,", r"key 'classes' must list the semantickitti"),
+        (
+            "classes: [car, bicycle,",
+            "classes: [bicycle, car,",
+            r"key 'classes' must list the semantickitti",
+        ),
         ("parts: {train:", "parts: {training:", r"key 'parts' needs a 'train' part"),
         ("voxel_size: 0.1", "voxel_size: 0.1\nvoxel: 2", r"unknown keys \['voxel'\]"),
         ("fov_up: 3", "fov_up: -30", r"key 'range_image': fov_up must be above fov_down"),

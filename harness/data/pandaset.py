@@ -47,7 +47,11 @@ def list_frames(root: str | Path, sequence: str) -> list[str]:
 
 def list_label_frames(root: str | Path, sequence: str) -> list[str]:
     folder = _sequence(root, sequence) / "annotations" / "semseg"
-    return sorted(p.name[: -len(".pkl.gz")] for p in folder.glob("*.pkl.gz")) if folder.is_dir() else []
+    return (
+        sorted(p.name[: -len(".pkl.gz")] for p in folder.glob("*.pkl.gz"))
+        if folder.is_dir()
+        else []
+    )
 
 
 def read_scan(
@@ -90,7 +94,9 @@ def read_labels(root: str | Path, sequence: str, frame: str | int) -> np.ndarray
     semseg = _read_frame(spath, ("class",))
     if len(semseg) != len(keep):
         raise DataError(spath, f"has {len(semseg)} rows but {path.name} has {len(keep)}")
-    return label_maps.pandaset().to_train(semseg["class"].to_numpy(dtype=np.int64)[keep], str(spath))
+    return label_maps.pandaset().to_train(
+        semseg["class"].to_numpy(dtype=np.int64)[keep], str(spath)
+    )
 
 
 def _read_frame(path: Path, columns: tuple[str, ...]) -> pd.DataFrame:
@@ -98,7 +104,14 @@ def _read_frame(path: Path, columns: tuple[str, ...]) -> pd.DataFrame:
         raise DataError(path, "missing file")
     try:
         frame = pd.read_pickle(path, compression="gzip")
-    except (OSError, EOFError, pickle.UnpicklingError, ValueError, AttributeError, ImportError) as exc:
+    except (
+        OSError,
+        EOFError,
+        pickle.UnpicklingError,
+        ValueError,
+        AttributeError,
+        ImportError,
+    ) as exc:
         raise DataError(path, f"cannot be read as a gzipped pandas pickle ({exc})") from exc
     if not isinstance(frame, pd.DataFrame):
         raise DataError(path, f"holds a {type(frame).__name__}, expected a pandas DataFrame")
@@ -133,13 +146,17 @@ def _pose(root: str | Path, sequence: str, frame: int) -> tuple[np.ndarray, np.n
     return rotation, translation
 
 
-def _read_laser_ids(laser_root: Path, sequence: str, frame: str | int, num_points: int) -> np.ndarray:
+def _read_laser_ids(
+    laser_root: Path, sequence: str, frame: str | int, num_points: int
+) -> np.ndarray:
     path = laser_root / sequence / "velodyne" / f"{_frame_name(frame)}.bin"
     if not path.is_file():
         raise DataError(path, "missing laser-id file (float32 x, y, z, intensity, laser_id)")
     data = np.fromfile(path, dtype="<f4")
     if data.size % 5 or data.size // 5 != num_points:
-        raise DataError(path, f"expected {num_points} rows of 5 float32, file holds {data.size} values")
+        raise DataError(
+            path, f"expected {num_points} rows of 5 float32, file holds {data.size} values"
+        )
     return data.reshape(-1, 5)[:, 4].astype(np.int64)
 
 

@@ -22,7 +22,9 @@ def sequences_dir(root: str | Path) -> Path:
     for candidate in (root / "sequences", root / "dataset" / "sequences"):
         if candidate.is_dir():
             return candidate
-    raise DataError(root, "no 'sequences' or 'dataset/sequences' folder under the SemanticKITTI root")
+    raise DataError(
+        root, "no 'sequences' or 'dataset/sequences' folder under the SemanticKITTI root"
+    )
 
 
 def scan_path(root: str | Path, sequence: str, frame: str | int) -> Path:
@@ -52,7 +54,10 @@ def read_points(path: Path) -> tuple[np.ndarray, np.ndarray]:
         raise DataError(path, "missing scan file")
     size = path.stat().st_size
     if size % POINT_BYTES:
-        raise DataError(path, f"size {size} bytes is not a multiple of {POINT_BYTES} (x, y, z, remission as float32)")
+        raise DataError(
+            path,
+            f"size {size} bytes is not a multiple of {POINT_BYTES} (x, y, z, remission as float32)",
+        )
     data = np.fromfile(path, dtype="<f4").reshape(-1, 4)
     if not np.isfinite(data).all():
         bad = int((~np.isfinite(data)).any(axis=1).sum())
@@ -99,7 +104,9 @@ def write_points(path: Path, points: np.ndarray, remission: np.ndarray) -> None:
     atomic.write_bytes(path, data.tobytes())
 
 
-def write_raw_labels(path: Path, raw_semantic: np.ndarray, instances: np.ndarray | None = None) -> None:
+def write_raw_labels(
+    path: Path, raw_semantic: np.ndarray, instances: np.ndarray | None = None
+) -> None:
     raw = np.asarray(raw_semantic, dtype=np.uint32)
     if instances is not None:
         raw = raw | (np.asarray(instances, dtype=np.uint32) << 16)

@@ -166,7 +166,9 @@ def _street_side(out: _SceneBuilder, rng, side: float, x_min: float, x_max: floa
     width = SIDEWALK_OUTER - PARKING_OUTER
     out.box(
         ((x_min + x_max) / 2, side * (PARKING_OUTER + width / 2), CURB_HEIGHT / 2),
-        ((x_max - x_min) / 2, width / 2, CURB_HEIGHT / 2), 0.0, RAW["sidewalk"],
+        ((x_max - x_min) / 2, width / 2, CURB_HEIGHT / 2),
+        0.0,
+        RAW["sidewalk"],
     )
     # Parking strips with parked cars and trucks; the rest of the strip is road.
     x = x_min
@@ -192,7 +194,12 @@ def _street_side(out: _SceneBuilder, rng, side: float, x_min: float, x_max: floa
         if kind < 0.35:
             _pole(out, rng, x, y, allowed, sign=rng.random() < 0.4)
         elif kind < 0.6 and "person" in allowed:
-            _person(out, rng, x + rng.uniform(-1, 1), side * rng.uniform(PARKING_OUTER + 0.5, SIDEWALK_OUTER - 0.3))
+            _person(
+                out,
+                rng,
+                x + rng.uniform(-1, 1),
+                side * rng.uniform(PARKING_OUTER + 0.5, SIDEWALK_OUTER - 0.3),
+            )
         elif kind < 0.75 and "bicycle" in allowed:
             _bicycle(out, rng, x, side * (PARKING_OUTER + 0.6))
         elif kind < 0.95:
@@ -201,17 +208,31 @@ def _street_side(out: _SceneBuilder, rng, side: float, x_min: float, x_max: floa
     # Bushes on the terrain band.
     for _ in range(int((x_max - x_min) / 8)):
         r = rng.uniform(0.4, 1.0)
-        out.sphere((rng.uniform(x_min, x_max), side * rng.uniform(SIDEWALK_OUTER + 1, 12), r * 0.4), r, RAW["vegetation"])
+        out.sphere(
+            (rng.uniform(x_min, x_max), side * rng.uniform(SIDEWALK_OUTER + 1, 12), r * 0.4),
+            r,
+            RAW["vegetation"],
+        )
     # Building facades with fences in the gaps.
     x = x_min
     while x < x_max:
         length = rng.uniform(8, 25)
         depth, height = rng.uniform(8, 15), rng.uniform(4, 14)
         front = rng.uniform(12.5, 16)
-        out.box((x + length / 2, side * (front + depth / 2), height / 2), (length / 2, depth / 2, height / 2), 0.0, RAW["building"])
+        out.box(
+            (x + length / 2, side * (front + depth / 2), height / 2),
+            (length / 2, depth / 2, height / 2),
+            0.0,
+            RAW["building"],
+        )
         gap = rng.uniform(3, 12)
         fence_height = rng.uniform(1.0, 2.0)
-        out.box((x + length + gap / 2, side * (front + 0.5), fence_height / 2), (gap / 2, 0.04, fence_height / 2), 0.0, RAW["fence"])
+        out.box(
+            (x + length + gap / 2, side * (front + 0.5), fence_height / 2),
+            (gap / 2, 0.04, fence_height / 2),
+            0.0,
+            RAW["fence"],
+        )
         x += length + gap
 
 
@@ -222,8 +243,13 @@ def _car(out: _SceneBuilder, rng, x, y, yaw) -> None:
     out.box((x, y, 0.3 + body / 2), (length / 2, width / 2, body / 2), yaw, RAW["car"], inst)
     cabin = rng.uniform(0.45, 0.6)
     shift = rng.uniform(-0.4, 0.0) * length / 4
-    out.box((x + shift * np.cos(yaw), y + shift * np.sin(yaw), 0.3 + body + cabin / 2),
-            (length * 0.27, width * 0.45, cabin / 2), yaw, RAW["car"], inst)
+    out.box(
+        (x + shift * np.cos(yaw), y + shift * np.sin(yaw), 0.3 + body + cabin / 2),
+        (length * 0.27, width * 0.45, cabin / 2),
+        yaw,
+        RAW["car"],
+        inst,
+    )
 
 
 def _truck(out: _SceneBuilder, rng, x, y, yaw) -> None:
@@ -232,11 +258,19 @@ def _truck(out: _SceneBuilder, rng, x, y, yaw) -> None:
     out.box((x, y, 0.5 + height / 2), (length / 2, 1.25, height / 2), yaw, RAW["truck"], inst)
     cab = 2.2
     offset = length / 2 + cab / 2 + 0.1
-    out.box((x + offset * np.cos(yaw), y + offset * np.sin(yaw), 0.5 + 1.2), (cab / 2, 1.2, 1.2), yaw, RAW["truck"], inst)
+    out.box(
+        (x + offset * np.cos(yaw), y + offset * np.sin(yaw), 0.5 + 1.2),
+        (cab / 2, 1.2, 1.2),
+        yaw,
+        RAW["truck"],
+        inst,
+    )
 
 
 def _person(out: _SceneBuilder, rng, x, y) -> None:
-    out.cylinder(x, y, 0.0, rng.uniform(1.55, 1.9), rng.uniform(0.2, 0.3), RAW["person"], out.instance())
+    out.cylinder(
+        x, y, 0.0, rng.uniform(1.55, 1.9), rng.uniform(0.2, 0.3), RAW["person"], out.instance()
+    )
 
 
 def _bicycle(out: _SceneBuilder, rng, x, y) -> None:
@@ -266,7 +300,9 @@ def ground_class(x: np.ndarray, y: np.ndarray, scene: Scene) -> np.ndarray:
     dashes = (ay < 0.1) & (np.mod(x, 6.0) < 3.0)
     raw = np.where(dashes, RAW["lane-marking"], raw)
     for side, x0, x1 in scene.parking:
-        inside = (np.sign(y) == side) & (ay >= ROAD_HALF) & (ay < PARKING_OUTER) & (x >= x0) & (x < x1)
+        inside = (
+            (np.sign(y) == side) & (ay >= ROAD_HALF) & (ay < PARKING_OUTER) & (x >= x0) & (x < x1)
+        )
         raw = np.where(inside, RAW["parking"], raw)
     return raw
 
@@ -292,17 +328,36 @@ def cast_rays(scene: Scene, origin: np.ndarray, directions: np.ndarray, max_rang
         raw[finite] = ground_class(hit[finite, 0], hit[finite, 1], scene)
         take(t, raw, np.zeros(n, dtype=np.int64))
 
-        near = _near(scene.box_center[:, :2], np.linalg.norm(scene.box_half[:, :2], axis=1), origin, max_range)
+        near = _near(
+            scene.box_center[:, :2],
+            np.linalg.norm(scene.box_half[:, :2], axis=1),
+            origin,
+            max_range,
+        )
         if near.any():
-            t, idx = _hit_boxes(origin, directions, scene.box_center[near], scene.box_half[near], scene.box_yaw[near])
+            t, idx = _hit_boxes(
+                origin,
+                directions,
+                scene.box_center[near],
+                scene.box_half[near],
+                scene.box_yaw[near],
+            )
             take(t, scene.box_raw[near][idx], scene.box_instance[near][idx])
         near = _near(scene.cyl_center, scene.cyl_radius, origin, max_range)
         if near.any():
-            t, idx = _hit_cylinders(origin, directions, scene.cyl_center[near], scene.cyl_z[near], scene.cyl_radius[near])
+            t, idx = _hit_cylinders(
+                origin,
+                directions,
+                scene.cyl_center[near],
+                scene.cyl_z[near],
+                scene.cyl_radius[near],
+            )
             take(t, scene.cyl_raw[near][idx], scene.cyl_instance[near][idx])
         near = _near(scene.sph_center[:, :2], scene.sph_radius, origin, max_range)
         if near.any():
-            t, idx = _hit_spheres(origin, directions, scene.sph_center[near], scene.sph_radius[near])
+            t, idx = _hit_spheres(
+                origin, directions, scene.sph_center[near], scene.sph_radius[near]
+            )
             take(t, scene.sph_raw[near][idx], np.zeros(len(idx), dtype=np.int64))
     best_t[best_t > max_range] = np.inf
     return best_t, best_raw, best_inst
@@ -365,7 +420,9 @@ def beam_directions(sensor: Sensor, azimuth_offset: float) -> np.ndarray:
     yaw = azimuth_offset + np.linspace(np.pi, -np.pi, sensor.azimuth_steps, endpoint=False)
     pitch, yaw = np.meshgrid(pitch, yaw, indexing="ij")
     cos_p = np.cos(pitch)
-    return np.stack([cos_p * np.cos(yaw), cos_p * np.sin(yaw), np.sin(pitch)], axis=-1).reshape(-1, 3)
+    return np.stack([cos_p * np.cos(yaw), cos_p * np.sin(yaw), np.sin(pitch)], axis=-1).reshape(
+        -1, 3
+    )
 
 
 def simulate_scan(scene: Scene, sensor: Sensor, position: np.ndarray, rng: np.random.Generator):
@@ -398,7 +455,9 @@ def toy_config(settings: dict, seed: int | None = None, **sensor_overrides) -> T
         ToySequence(str(name), int(spec["scans"]), tuple(spec.get("without", ())))
         for name, spec in settings["sequences"].items()
     )
-    return ToyConfig(int(settings.get("seed", 0) if seed is None else seed), Sensor(**sensor_fields), sequences)
+    return ToyConfig(
+        int(settings.get("seed", 0) if seed is None else seed), Sensor(**sensor_fields), sequences
+    )
 
 
 def make_toy(out: str | Path, config: ToyConfig, progress: bool = True) -> dict:
@@ -406,14 +465,18 @@ def make_toy(out: str | Path, config: ToyConfig, progress: bool = True) -> dict:
     out = Path(out)
     unknown = {c for s in config.sequences for c in s.without} - set(RAW)
     if unknown:
-        raise ConfigError(f"toy sequences exclude unknown classes {sorted(unknown)}; known: {sorted(RAW)}")
+        raise ConfigError(
+            f"toy sequences exclude unknown classes {sorted(unknown)}; known: {sorted(RAW)}"
+        )
     total = sum(s.scans for s in config.sequences)
     bar = tqdm(total=total, desc="toy scans", unit="scan", disable=not progress)
     for index, sequence in enumerate(config.sequences):
         length = sequence.scans * config.step
         scene = generate_scene(
             np.random.default_rng([config.seed, index]),
-            -config.sensor.max_range - 10, length + config.sensor.max_range + 10, sequence.without,
+            -config.sensor.max_range - 10,
+            length + config.sensor.max_range + 10,
+            sequence.without,
         )
         for frame in range(sequence.scans):
             rng = np.random.default_rng([config.seed, index, frame + 1])

@@ -1,0 +1,160 @@
+import numpy as np
+import pytest
+from scipy.spatial import cKDTree
+
+from harness.batch import collate
+from harness.data.scan import Scan
+from harness.preprocess import (
+    PreprocessConfig,
+    crop_mask,
+    morton_order,
+    neighbor_indices,
+    point_features,
+    preprocess,
+    training_crop,
+    upsample_index,
+    voxel_downsample,
+)
+from harness.projections import cartesian_plane, cell_index
+
+VOXEL_POINTS = np.array(
+    [[0.01, 0.0, 0.0], [0.05, 0.05, 0.0], [0.15, 0.0, 0.0], [0.02, 0.02, 0.02], [0.16, 0.01, 0.0]]
+)
+
+
+def test_voxel_keeps_first_in_file_order():
+    assert voxel_downsample(VOXEL_POINTS, 0.1).tolist() == [0, 2]
+
+
+def test_voxel_random_keeps_one_per_voxel():
+    seen = set()
+    for seed in range(30):
+        kept = voxel_downsample(VOXEL_POINTS, 0.1, np.random.default_rng(seed)).tolist()
+        assert len(kept) == 2 and len({0, 1, 3} & set(kept)) == 1 and len({2, 4} & set(kept)) == 1
+        seen.add(tuple(kept))
+    assert len(seen) > 2  # the representative really is random
+
+
+def test_crop_is_strict():
+    points = np.array([[0.0, 0.0, 0.0], [50.0, 0.0, 0.0], [-49.99, 49.99, 1.99], [0.0, 0.0, -3.0]])
+    assert crop_mask(points, (-50, -50, -3), (50, 50, 2)).tolist() == [True, False, True, False]
+
+
+def test_features_by_hand():
+    f = point_features(np.array([[3.0, 4.0, 12.0]]), np.array([0.5]))
+    assert f.tolist() == [[0.5, 3.0, 4.0, 12.0, 13.0]]
+
+
+def test_morton_order_matches_bit_interleaving():
+    rng = np.random.default_rng(0)
+    coords = rng.integers(0, 16, (200, 3))
+
+    def code(c):  # interleave bits as a string: z3 y3 x3 z2 y2 x2 ...
+        return "".join(f"{c[2] >> b & 1}{c[1] >> b & 1}{c[0] >> b & 1}" for b in range(3, -1, -1))
+
+    codes = [code(c) for c in coords]
+    ordered = [codes[i] for i in morton_order(coords)]
+    assert ordered == sorted(codes)
+
+
+def test_neighbours_match_brute_force():
+    rng = np.random.default_rng(1)
+    points = rng.uniform(-5, 5, (300, 3))
+    idx = neighbor_indices(cKDTree(points), points, 16)
+    dist = np.linalg.norm(points[:, None] - points[None], axis=2)
+    brute = np.argsort(dist, axis=1)[:, :17]
+    assert idx.shape == (300, 17)
+    assert (idx[:, 0] == np.arange(300)).all()
+    assert all(set(a) == set(b) for a, b in zip(idx, brute))
+
+
+def test_self_first_even_with_duplicates():
+    points = np.array([[0.0, 0, 0], [0.0, 0, 0], [1.0, 0, 0], [2.0, 0, 0]])
+    idx = neighbor_indices(cKDTree(points), points, 2)
+    assert (idx[:, 0] == np.arange(4)).all()
+    assert set(idx[0]) == {0, 1, 2} and set(idx[1]) == {0, 1, 2}
+
+
+def test_tiny_cloud_repeats_neighbours():
+    points = np.array([[0.0, 0, 0], [1.0, 0, 0]])
+    idx = neighbor_indices(cKDTree(points), points, 16)
+    assert idx.shape == (2, 17) and idx[0, 0] == 0 and set(idx[0]) == {0, 1}
+
+
+def test_upsample_matches_brute_force():
+    rng = np.random.default_rng(2)
+    all_points = rng.uniform(-5, 5, (400, 3))
+    kept = np.sort(rng.choice(400, 120, replace=False))
+    up = upsample_index(cKDTree(all_points[kept]), all_points, kept)
+    dist = np.linalg.norm(all_points[:, None] - all_points[kept][None], axis=2)
+    np.testing.assert_allclose(dist[np.arange(400), up], dist.min(axis=1))
+    assert (up[kept] == np.arange(120)).all()
+
+
+def test_training_crop_keeps_a_ball_around_one_of_its_points():
+    rng = np.random.default_rng(3)
+    points = rng.uniform(-10, 10, (500, 3))
+    kept = training_crop(points, 100, np.random.default_rng(7))
+    assert len(kept) == 100 == len(set(kept.tolist()))
+    others = np.setdiff1d(np.arange(500), kept)
+
+    def is_ball_centre(c):
+        d = np.linalg.norm(points - points[c], axis=1)
+        return d[kept].max() <= d[others].min()
+
+    assert any(is_ball_centre(c) for c in kept)
+    assert len(training_crop(points, 600, rng)) == 500
+
+
+def _scan(n=2000, seed=0):
+    rng = np.random.default_rng(seed)
+    points = rng.uniform(-60, 60, (n, 3)).astype(np.float32)
+    points[:, 2] = rng.uniform(-4, 3, n)
+    labels = rng.integers(-1, 19, n)
+    return Scan(
+        points, rng.uniform(0, 1, n).astype(np.float32), labels, np.zeros(n, np.int64), "mem"
+    )
+
+
+LOW, HIGH = (-50.0, -50.0, -3.0), (50.0, 50.0, 2.0)
+PLANES = (cartesian_plane("xy", (250, 250), LOW, HIGH), cartesian_plane("xz", (250, 12), LOW, HIGH))
+
+
+def test_preprocess_evaluation_path():
+    scan = _scan()
+    sample = preprocess(scan, PreprocessConfig(0.1, LOW, HIGH, PLANES), with_upsample=True)
+    xyz = scan.points[sample.kept]
+    assert crop_mask(xyz, LOW, HIGH).all()
+    expected_inside = crop_mask(scan.points, LOW, HIGH).sum()  # random points: voxels are distinct
+    assert len(sample) == expected_inside
+    np.testing.assert_array_equal(sample.cells[1], cell_index(xyz, PLANES[1]))
+    np.testing.assert_array_equal(sample.labels, scan.labels[sample.kept])
+    np.testing.assert_array_equal(sample.features[:, 1:4], xyz)
+    assert (sample.neighbors[:, 0] == np.arange(len(sample))).all()
+    # Every original point, inside the box or not, maps to its nearest kept point.
+    dist = np.linalg.norm(scan.points[:, None] - xyz[None], axis=2)
+    np.testing.assert_allclose(
+        dist[np.arange(len(scan)), sample.upsample], dist.min(axis=1), rtol=1e-6
+    )
+
+
+def test_preprocess_training_path_drops_unlabelled_and_crops():
+    scan = _scan()
+    config = PreprocessConfig(0.1, LOW, HIGH, PLANES, max_points=300, drop_unlabeled=True)
+    sample = preprocess(scan, config, rng=np.random.default_rng(0))
+    assert len(sample) == 300 and (sample.labels != -1).all()
+    assert sample.upsample is None
+
+
+def test_collate_pads():
+    config = PreprocessConfig(0.1, LOW, HIGH, PLANES)
+    a, b = preprocess(_scan(200, 1), config), preprocess(_scan(300, 2), config)
+    batch = collate([a, b])
+    n = max(len(a), len(b))
+    assert batch.features.shape == (2, 5, n) and batch.cells.shape == (2, 2, n)
+    assert batch.neighbors.shape == (2, 17, n) and batch.sizes == (len(a), len(b))
+    assert batch.occupied[0].sum() == len(a) and batch.occupied[0, len(a) :].sum() == 0
+    assert (batch.labels[0, len(a) :] == -1).all() and (batch.cells[0, :, len(a) :] == 0).all()
+    np.testing.assert_array_equal(batch.features[1, :, : len(b)].numpy(), b.features.T)
+    with pytest.raises(ValueError):
+        collate([])

@@ -1,0 +1,74 @@
+import numpy as np
+import pytest
+
+from harness.projections import PlaneSpec, cartesian_plane, cell_index
+
+LOW, HIGH = (-50.0, -50.0, -3.0), (50.0, 50.0, 2.0)
+
+
+def test_xy_cells_by_hand():
+    plane = cartesian_plane("xy", (250, 250), LOW, HIGH)  # 0.4 m cells
+    points = np.array([[0.1, -49.9, 0.0], [49.99, 49.99, 0.0], [-50.0, -50.0, 0.0]])
+    # rows: floor(50.1 / 0.4) = 125, floor(99.99 / 0.4) = 249, 0
+    assert cell_index(points, plane).tolist() == [125 * 250 + 0, 249 * 250 + 249, 0]
+
+
+def test_xz_and_yz_cells_by_hand():
+    xz = cartesian_plane("xz", (250, 12), LOW, HIGH)  # z cells of 5/12 m
+    yz = cartesian_plane("yz", (250, 12), LOW, HIGH)
+    p = np.array([[0.1, -49.9, -1.0], [0.1, -49.9, 1.9]])
+    # xz: row 125; col floor(2.0 / 0.41667) = 4 and floor(4.9 / 0.41667) = 11
+    assert cell_index(p, xz).tolist() == [125 * 12 + 4, 125 * 12 + 11]
+    # yz: row floor(0.1 / 0.4) = 0
+    assert cell_index(p, yz).tolist() == [4, 11]
+
+
+def test_cells_outside_the_grid_are_clamped():
+    plane = cartesian_plane("xy", (250, 250), LOW, HIGH)
+    assert cell_index(np.array([[80.0, -70.0, 0.0]]), plane).tolist() == [249 * 250 + 0]
+
+
+def _polar_points():
+    # rho = 1, e, e^2 -> log rho = 0, 1, 2; phi = 0, pi/2, just above -pi
+    rho = np.array([1.0, np.e, np.e**2])
+    phi = np.array([0.0, np.pi / 2, -np.pi + 1e-9])
+    return np.column_stack([rho * np.cos(phi), rho * np.sin(phi), np.zeros(3)])
+
+
+def test_polar_cells_by_hand():
+    plane = PlaneSpec("polar", (64, 1024))
+    # ring = floor(log_rho / 2 * 63) = 0, 31, 63; sector = floor((phi + pi) / 2pi * 1024) = 512, 768, 0
+    assert cell_index(_polar_points(), plane).tolist() == [
+        0 * 1024 + 512,
+        31 * 1024 + 768,
+        63 * 1024 + 0,
+    ]
+
+
+def test_polar_official_sector_rounding():
+    plane = PlaneSpec("polar", (64, 1024), official_sector=True)
+    # trunc(512 - 1) = 511, trunc(768 - 1) = 767, trunc(~0 - 1) = 0 (toward zero)
+    assert cell_index(_polar_points(), plane).tolist() == [511, 31 * 1024 + 767, 63 * 1024 + 0]
+
+
+def test_range_image_by_hand():
+    plane = PlaneSpec("range", (64, 1024), fov_up=3.0, fov_down=-25.0)
+    pitch = np.radians(-10.0)
+    points = np.array([[10.0, 0.0, 0.0], [0.0, 10 * np.cos(pitch), 10 * np.sin(pitch)]])
+    # col = floor(0.5 * (1 - yaw / pi) * 1024): 512, 256
+    # row = floor((1 - (pitch + 25) / 28) * 64): floor(6.857) = 6, floor(29.714) = 29
+    assert cell_index(points, plane).tolist() == [6 * 1024 + 512, 29 * 1024 + 256]
+
+
+def test_range_image_rows_from_laser_ids():
+    plane = PlaneSpec("range", (64, 1024), fov_up=15.0, fov_down=-25.0)
+    points = np.array([[10.0, 0.0, 0.0], [10.0, 0.0, 0.0]])
+    assert cell_index(points, plane, ring=np.array([3, 70])).tolist() == [
+        3 * 1024 + 512,
+        63 * 1024 + 512,
+    ]
+
+
+def test_unknown_plane_kind():
+    with pytest.raises(ValueError, match="unknown plane kind 'xw'"):
+        PlaneSpec("xw", (4, 4))
