@@ -11,6 +11,12 @@ from harness import __version__
 from harness.errors import HarnessError
 
 
+SET_HELP = (
+    "override one configuration value, e.g. optim.lr=0.001 or model.planes=xy,xz,yz; repeatable. "
+    "Sections: model, data, optim, train, augment, eval (see `harness methods show`)"
+)
+
+
 def _splits_list(args) -> int:
     from harness.splits import known_splits, load_split
 
@@ -128,6 +134,43 @@ def _inspect(args) -> int:
     return 0
 
 
+def _methods_list(args) -> int:
+    from harness.method import get_method, known_methods
+
+    for name in known_methods():
+        print(f"{name:<18} {get_method(name).summary}")
+    return 0
+
+
+def _methods_show(args) -> int:
+    from harness.method import get_method, resolve_config
+    from harness.splits import load_split
+    from methods.segmenter import count_parameters
+
+    method, split = get_method(args.name), load_split(args.split)
+    config = resolve_config(method, split, args.set)
+    parameters = count_parameters(method.build_model(config, split))
+    if args.json:
+        print(
+            json.dumps(
+                {
+                    "config": config.to_dict(),
+                    "config_hash": config.digest(),
+                    "parameters": parameters,
+                },
+                indent=2,
+            )
+        )
+        return 0
+    print(f"{method.name} on {split.name}: {parameters:,} parameters, config {config.digest()}")
+    for section, values in config.to_dict().items():
+        if isinstance(values, dict):
+            print(f"  {section}:")
+            for key, value in values.items():
+                print(f"    {key}: {value}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="harness",
@@ -157,6 +200,20 @@ def build_parser() -> argparse.ArgumentParser:
     check.add_argument("--json", action="store_true", help="print JSON")
     check.add_argument("--quiet", action="store_true", help="no progress bar")
     check.set_defaults(func=_splits_check)
+
+    methods = commands.add_parser("methods", help="list the methods, show a resolved configuration")
+    methods_cmd = methods.add_subparsers(dest="methods_command", required=True, metavar="ACTION")
+    methods_cmd.add_parser("list", help="the registered methods").set_defaults(func=_methods_list)
+    mshow = methods_cmd.add_parser(
+        "show", help="the resolved configuration of a method on a split, and its parameter count"
+    )
+    mshow.add_argument("name", help="method name (see `harness methods list`)")
+    mshow.add_argument("--split", required=True, help="split name or split YAML file")
+    mshow.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help=SET_HELP)
+    mshow.add_argument(
+        "--json", action="store_true", help="print JSON (parameter count under 'parameters')"
+    )
+    mshow.set_defaults(func=_methods_show)
 
     data = commands.add_parser("data", help="make the toy dataset, inspect a scan")
     data_cmd = data.add_subparsers(dest="data_command", required=True, metavar="ACTION")

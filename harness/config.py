@@ -1,0 +1,211 @@
+"""The resolved configuration of one run: typed sections, `--set` overrides, a stable hash.
+
+A RunConfig is built from the method's defaults for the split, then each `--set
+section.key=value` replaces one field after checking the key exists and the value has
+the field's type. The dumped JSON is exactly what ran; its hash names the run.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import types
+import typing
+from dataclasses import dataclass, field
+from typing import Any
+
+import yaml
+
+from harness.errors import ConfigError
+
+CHECKPOINT_POLICIES = ("last", "best")
+
+
+@dataclass
+class ModelConfig:
+    depth: int
+    channels: int
+    planes: list[str]  # the plane cycle; layer l uses planes[l % len(planes)]
+    grids: dict[str, list[int]]  # plane kind -> [H, W]
+    gate: bool  # 3PNet's swish gate (False: WaffleIron's per-channel scale)
+    layer_skip: bool  # 3PNet's skip from layer l - P on the same plane
+    head_skip: bool  # head on backbone output + max-pooled neighbour features
+    drop_path: float = 0.2
+    polar_official_sector: bool = False  # official rounding of the polar sector index
+
+
+@dataclass
+class DataConfig:
+    max_points: int | None  # training crop around a random centre
+    drop_unlabeled: bool  # drop unlabelled points in training (3PNet)
+    neighbors: int = 16
+    laser_root: str | None = None  # PandaSet: converted files holding the laser row per point
+
+
+@dataclass
+class OptimConfig:
+    lr: float
+    weight_decay: float = 0.003
+    warmup_epochs: float = 4.0
+    final_lr: float = 1e-5
+    lovasz_weight: float = 1.0
+
+
+@dataclass
+class TrainConfig:
+    epochs: int = 45
+    batch_size: int = 4  # total over all GPUs
+    num_workers: int = 0
+    amp: bool = True  # mixed precision, on CUDA only
+    checkpoint_policy: str = "last"  # which checkpoint the reported numbers come from
+    trainval: bool = False  # train on train + val (then no honest validation exists)
+
+
+@dataclass
+class AugmentConfig:
+    rotation: bool = True
+    flip: bool = True
+    scale: bool = True
+    official_variant: bool = False  # the official code's inconsistent geometry/feature transforms
+    instance_cutmix: bool = False
+    geometry_aware: bool = False
+    cutmix_max_per_class: int = 20  # paste 0 .. max - 1 instances per class
+    polarmix: bool = False
+
+
+@dataclass
+class EvalConfig:
+    tta_votes: int = 1  # 1 = no test-time augmentation
+
+
+@dataclass
+class RunConfig:
+    method: str
+    split: str
+    model: ModelConfig
+    data: DataConfig
+    optim: OptimConfig
+    train: TrainConfig = field(default_factory=TrainConfig)
+    augment: AugmentConfig = field(default_factory=AugmentConfig)
+    eval: EvalConfig = field(default_factory=EvalConfig)
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    def digest(self) -> str:
+        """A short stable hash of everything that ran."""
+        text = json.dumps(self.to_dict(), sort_keys=True, separators=(",", ":"))
+        return hashlib.sha256(text.encode()).hexdigest()[:12]
+
+    def validate(self) -> None:
+        if self.train.checkpoint_policy not in CHECKPOINT_POLICIES:
+            raise ConfigError(
+                f"train.checkpoint_policy: {self.train.checkpoint_policy!r} is not one of {list(CHECKPOINT_POLICIES)}"
+            )
+        missing = [p for p in self.model.planes if p not in self.model.grids]
+        if missing:
+            raise ConfigError(f"model.planes: no grid in model.grids for {missing}")
+        for name, value in (
+            ("model.depth", self.model.depth),
+            ("model.channels", self.model.channels),
+            ("train.batch_size", self.train.batch_size),
+            ("eval.tta_votes", self.eval.tta_votes),
+        ):
+            if value < 1:
+                raise ConfigError(f"{name}: must be at least 1, got {value}")
+        if not self.model.planes:
+            raise ConfigError("model.planes: at least one plane is needed")
+        if self.train.epochs < 1:
+            raise ConfigError(f"train.epochs: must be at least 1, got {self.train.epochs}")
+
+
+def run_config_from_dict(data: dict[str, Any]) -> RunConfig:
+    """Rebuild a RunConfig from its dumped dict (a stored record or checkpoint)."""
+    sections = {f.name: f.type for f in dataclasses.fields(RunConfig)}
+    kwargs: dict[str, Any] = {}
+    hints = typing.get_type_hints(RunConfig)
+    for name in sections:
+        value = data[name]
+        cls = hints[name]
+        kwargs[name] = cls(**value) if dataclasses.is_dataclass(cls) else value
+    return RunConfig(**kwargs)
+
+
+def apply_overrides(config: RunConfig, assignments: list[str]) -> RunConfig:
+    """Return a copy of `config` with each `section.key=value` applied, type-checked."""
+    config = run_config_from_dict(config.to_dict())
+    for assignment in assignments:
+        key, sep, raw = assignment.partition("=")
+        if not sep:
+            raise ConfigError(f"--set {assignment!r}: expected section.key=value")
+        section_name, dot, field_name = key.strip().partition(".")
+        sections = {
+            f.name: getattr(config, f.name)
+            for f in dataclasses.fields(config)
+            if dataclasses.is_dataclass(getattr(config, f.name))
+        }
+        if not dot or section_name not in sections:
+            raise ConfigError(f"--set {key}: unknown key; sections are {', '.join(sections)}")
+        section = sections[section_name]
+        hints = typing.get_type_hints(type(section))
+        if field_name not in hints:
+            raise ConfigError(f"--set {key}: unknown key; {section_name} has {', '.join(hints)}")
+        value = _parse_value(raw, hints[field_name], key)
+        setattr(section, field_name, value)
+    config.validate()
+    return config
+
+
+def _parse_value(raw: str, annotation: Any, key: str) -> Any:
+    try:
+        value = yaml.safe_load(raw) if raw.strip() else None
+    except yaml.YAMLError:
+        value = raw
+    origin = typing.get_origin(annotation)
+    if origin is list and isinstance(value, str) and "," in value:
+        value = [v.strip() for v in value.split(",")]
+    elif origin is list and isinstance(value, str):
+        value = [value]
+    if not _matches(value, annotation):
+        raise ConfigError(f"--set {key}={raw}: expected {_type_name(annotation)}")
+    if annotation is float and isinstance(value, int):
+        value = float(value)
+    return value
+
+
+def _matches(value: Any, annotation: Any) -> bool:
+    origin = typing.get_origin(annotation)
+    args = typing.get_args(annotation)
+    if origin in (typing.Union, types.UnionType):
+        return any(_matches(value, a) for a in args)
+    if annotation is type(None):
+        return value is None
+    if annotation is bool:
+        return isinstance(value, bool)
+    if annotation is int:
+        return isinstance(value, int) and not isinstance(value, bool)
+    if annotation is float:
+        return isinstance(value, (int, float)) and not isinstance(value, bool)
+    if annotation is str:
+        return isinstance(value, str)
+    if origin is list:
+        return isinstance(value, list) and all(_matches(v, args[0]) for v in value)
+    if origin is dict:
+        return isinstance(value, dict) and all(
+            _matches(k, args[0]) and _matches(v, args[1]) for k, v in value.items()
+        )
+    return False
+
+
+def _type_name(annotation: Any) -> str:
+    origin = typing.get_origin(annotation)
+    if origin in (typing.Union, types.UnionType):
+        return " or ".join(_type_name(a) for a in typing.get_args(annotation))
+    if annotation is type(None):
+        return "null"
+    if origin is not None:
+        return str(annotation).replace("typing.", "")
+    return {bool: "true or false", int: "a whole number", float: "a number", str: "a string"}.get(
+        annotation, str(annotation)
+    )

@@ -1,0 +1,72 @@
+"""The network all three methods share; their differences are configuration switches.
+
+3PNet:          gate on, layer skip on, head on tokens + neighbour features, five planes.
+WaffleIron:     gate off (scale), no skip, head on tokens, planes xy, xz, yz.
+WaffleAndRange: gate off (scale), no skip, head on tokens + neighbour features, xy, xz, yz, range.
+
+Module names follow the official code (embed, waffleiron.channel_mix.i,
+waffleiron.spatial_mix.i, classif) so official checkpoints load without renaming.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from methods.layers import ChannelMix, Embedding, SpatialMix, plane_index
+
+
+class Backbone(nn.Module):
+    def __init__(self, channels, depth, grids, drop_path, gate, layer_skip):
+        super().__init__()
+        self.grids = [tuple(g) for g in grids]
+        self.layer_skip = layer_skip
+        self.channel_mix = nn.ModuleList(ChannelMix(channels, drop_path) for _ in range(depth))
+        self.spatial_mix = nn.ModuleList(
+            SpatialMix(channels, drop_path, gate) for _ in range(depth)
+        )
+
+    def forward(
+        self, tokens: torch.Tensor, cells: torch.Tensor, occupied: torch.Tensor
+    ) -> torch.Tensor:
+        planes = [plane_index(cells[:, p], occupied, shape) for p, shape in enumerate(self.grids)]
+        skips: list[torch.Tensor | None] = [None] * len(planes)
+        for layer, (spatial, channel) in enumerate(zip(self.spatial_mix, self.channel_mix)):
+            p = layer % len(planes)
+            tokens, mixed = spatial(tokens, planes[p], skips[p])
+            if self.layer_skip:
+                skips[p] = mixed
+            tokens = channel(tokens)
+        return tokens
+
+
+class Segmenter(nn.Module):
+    """forward(features B x 5 x N, cells B x P x N, occupied B x N, neighbors B x (K+1) x N)
+    -> logits B x classes x N, the official models' signature."""
+
+    def __init__(
+        self,
+        input_channels: int,
+        channels: int,
+        num_classes: int,
+        depth: int,
+        grids: list[tuple[int, int]],
+        drop_path: float = 0.2,
+        gate: bool = True,
+        layer_skip: bool = True,
+        head_skip: bool = True,
+    ):
+        super().__init__()
+        self.head_skip = head_skip
+        self.embed = Embedding(input_channels, channels)
+        self.waffleiron = Backbone(channels, depth, grids, drop_path, gate, layer_skip)
+        self.classif = nn.Conv1d(channels, num_classes, 1)
+
+    def forward(self, features, cells, occupied, neighbors) -> torch.Tensor:
+        tokens, local = self.embed(features, neighbors)
+        tokens = self.waffleiron(tokens, cells, occupied)
+        return self.classif(tokens + local if self.head_skip else tokens)
+
+
+def count_parameters(model: nn.Module) -> int:
+    return sum(p.numel() for p in model.parameters())

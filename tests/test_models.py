@@ -1,0 +1,150 @@
+import numpy as np
+import pytest
+import torch
+
+from harness.batch import collate
+from harness.method import get_method, known_methods, resolve_config
+from harness.preprocess import preprocess
+from harness.splits import load_split
+from methods.layers import DropPath, back_project, plane_index, project
+from methods.segmenter import count_parameters
+
+from .conftest import small_toy_config  # noqa: F401
+
+
+# Official parameter counts (SPEC section 4).
+@pytest.mark.parametrize(
+    "method, split, overrides, expected",
+    [
+        ("3pnet", "kitti_small", [], 7_142_695),
+        ("3pnet", "pandaset_small", [], 7_141_410),
+        ("3pnet", "kitti_small", ["model.depth=5"], 898_855),
+        ("waffleiron", "kitti_small", [], 6_840_615),
+        ("waffleandrange", "kitti_small", [], 6_840_615),
+        ("waffleandrange", "kitti_small", ["model.depth=4"], 758_055),
+    ],
+)
+def test_parameter_counts_equal_the_official_ones(method, split, overrides, expected):
+    m, s = get_method(method), load_split(split)
+    model = m.build_model(resolve_config(m, s, overrides), s)
+    assert count_parameters(model) == expected
+
+
+def test_registry():
+    assert known_methods() == ["3pnet", "waffleandrange", "waffleiron"]
+
+
+def test_projection_is_the_mean_per_cell():
+    torch.manual_seed(0)
+    tokens = torch.randn(2, 3, 7)
+    cells = torch.tensor([[0, 0, 5, 3, 5, 5, 1], [2, 2, 2, 0, 0, 1, 1]])
+    occupied = torch.tensor([[1, 1, 1, 1, 1, 1, 0], [1, 1, 1, 1, 1, 0, 0]], dtype=torch.float32)
+    plane = plane_index(cells, occupied, (2, 3))
+    grid = project(tokens, plane).flatten(2)
+    for b in range(2):
+        for cell in range(6):
+            members = [i for i in range(7) if cells[b, i] == cell and occupied[b, i] == 1]
+            expected = tokens[b][:, members].mean(dim=1) if members else torch.zeros(3)
+            torch.testing.assert_close(grid[b, :, cell], expected)
+    back = back_project(grid, plane)
+    torch.testing.assert_close(back[0, :, 2], grid[0, :, 5])
+    assert (back[0, :, 6] == 0).all()  # padding gets nothing
+
+
+def _toy_batch(method_name, toy_root, frames=(0, 1), overrides=()):
+    from harness.data import semantickitti
+
+    split = load_split("toy")
+    method = get_method(method_name)
+    config = resolve_config(method, split, list(overrides))
+    pp = method.preprocess_config(config, split)
+    samples = [preprocess(semantickitti.read_scan(toy_root, "00", f), pp) for f in frames]
+    return method, split, config, samples
+
+
+@pytest.mark.parametrize("name", ["3pnet", "waffleiron", "waffleandrange"])
+def test_forward_backward_on_cpu(name, toy_root):
+    method, split, config, samples = _toy_batch(name, toy_root)
+    model = method.build_model(config, split)
+    batch = collate(samples)
+    logits = model(batch.features, batch.cells, batch.occupied, batch.neighbors)
+    assert logits.shape == (2, 19, batch.features.shape[2])
+    logits.sum().backward()
+    grads = [p.grad for p in model.parameters()]
+    assert all(g is not None and torch.isfinite(g).all() for g in grads)
+
+
+def test_padding_does_not_change_real_points_in_eval(toy_root):
+    method, split, config, samples = _toy_batch("3pnet", toy_root)
+    small, large = sorted(samples, key=len)
+    torch.manual_seed(0)
+    model = method.build_model(config, split).eval()
+    alone = collate([small])
+    padded = collate([small, large])
+    with torch.no_grad():
+        a = model(alone.features, alone.cells, alone.occupied, alone.neighbors)
+        b = model(padded.features, padded.cells, padded.occupied, padded.neighbors)
+    torch.testing.assert_close(a[0], b[0, :, : len(small)], rtol=1e-4, atol=1e-4)
+
+
+def _outputs(model, batch):
+    with torch.no_grad():
+        return model(batch.features, batch.cells, batch.occupied, batch.neighbors)
+
+
+def test_layer_skip_only_acts_from_the_second_plane_cycle(toy_root):
+    for depth, differs in ((5, False), (7, True)):
+        _, split, _, samples = _toy_batch("3pnet", toy_root, (0,))
+        batch = collate(samples)
+        method = get_method("3pnet")
+        models = []
+        for skip in ("true", "false"):
+            config = resolve_config(
+                method, split, [f"model.depth={depth}", f"model.layer_skip={skip}"]
+            )
+            torch.manual_seed(0)
+            models.append(method.build_model(config, split).eval())
+        same = torch.allclose(_outputs(models[0], batch), _outputs(models[1], batch))
+        assert same != differs, depth
+
+
+def test_3pnet_without_gate_and_skip_has_waffleiron_names_and_shapes():
+    split = load_split("kitti_small")
+    ablated = get_method("3pnet")
+    config = resolve_config(
+        ablated, split,
+        ["model.gate=false", "model.layer_skip=false", "model.head_skip=false", "model.planes=xy,xz,yz", "model.depth=48"],
+    )  # fmt: skip
+    ours = {k: v.shape for k, v in ablated.build_model(config, split).state_dict().items()}
+    wi = get_method("waffleiron")
+    theirs = {
+        k: v.shape for k, v in wi.build_model(resolve_config(wi, split), split).state_dict().items()
+    }
+    assert ours == theirs
+    assert theirs["waffleiron.spatial_mix.0.scale.weight"] == (256, 1, 1)
+    assert theirs["waffleiron.spatial_mix.47.ffn.2.weight"] == (256, 1, 3, 3)
+    assert theirs["embed.conv2.4.weight"] == (256, 256, 1, 1)
+    assert theirs["classif.weight"] == (19, 256, 1)
+    tp = get_method("3pnet")
+    names = tp.build_model(resolve_config(tp, split, ["model.depth=5"]), split).state_dict()
+    assert names["waffleiron.spatial_mix.4.att.0.weight"].shape == (256, 1, 1)
+    assert "waffleiron.spatial_mix.4.att.1.running_var" in names
+
+
+def test_drop_path_per_sample():
+    layer = DropPath(0.5)
+    x = torch.ones(400, 3, 5)
+    assert layer.eval()(x) is x
+    torch.manual_seed(0)
+    out = layer.train()(x)
+    per_sample = out.reshape(400, -1)
+    assert ((per_sample == 0).all(1) | (per_sample == 2).all(1)).all()
+    assert 0.35 < (per_sample[:, 0] == 0).float().mean() < 0.65
+
+
+def test_model_follows_the_input_device_and_dtype(toy_root):
+    method, split, config, samples = _toy_batch("waffleiron", toy_root, (0,))
+    model = method.build_model(config, split).double().eval()
+    batch = collate(samples)
+    out = model(batch.features.double(), batch.cells, batch.occupied.double(), batch.neighbors)
+    assert out.dtype == torch.float64 and np.isfinite(out.numpy()).all()
