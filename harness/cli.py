@@ -10,7 +10,6 @@ from pathlib import Path
 from harness import __version__
 from harness.errors import HarnessError
 
-
 SET_HELP = (
     "override one configuration value, e.g. optim.lr=0.001 or model.planes=xy,xz,yz; repeatable. "
     "Sections: model, data, optim, train, augment, eval (see `harness methods show`)"

@@ -146,5 +146,6 @@ def test_model_follows_the_input_device_and_dtype(toy_root):
     method, split, config, samples = _toy_batch("waffleiron", toy_root, (0,))
     model = method.build_model(config, split).double().eval()
     batch = collate(samples)
-    out = model(batch.features.double(), batch.cells, batch.occupied.double(), batch.neighbors)
+    with torch.no_grad():
+        out = model(batch.features.double(), batch.cells, batch.occupied.double(), batch.neighbors)
     assert out.dtype == torch.float64 and np.isfinite(out.numpy()).all()
