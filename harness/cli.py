@@ -170,6 +170,34 @@ def _methods_show(args) -> int:
     return 0
 
 
+def _run(args) -> int:
+    from harness.runner import RunRequest, init_distributed_from_env, run_repeats
+
+    init_distributed_from_env(args.device)
+    request = RunRequest(
+        method=args.method, split=args.split, root=args.root, results=args.results,
+        repeats=args.repeats, base_seed=args.seed, overrides=args.set, device=args.device,
+        progress=not args.quiet,
+    )  # fmt: skip
+    outcomes = run_repeats(request)
+    for o in outcomes:
+        if o.status == "finished" and o.record is not None:
+            r = o.record
+            print(
+                f"repeat {o.repeat} (seed {o.seed}): mIoU {r['miou_all']:.1f} (all classes), "
+                f"{r['miou_present']:.1f} (present) -> {o.folder}"
+            )
+        elif o.status == "skipped":
+            print(
+                f"repeat {o.repeat} (seed {o.seed}): already finished, kept as it is -> {o.folder}"
+            )
+        elif o.status == "busy":
+            print(
+                f"repeat {o.repeat} (seed {o.seed}): another process is running it, left alone -> {o.folder}"
+            )
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="harness",
@@ -199,6 +227,33 @@ def build_parser() -> argparse.ArgumentParser:
     check.add_argument("--json", action="store_true", help="print JSON")
     check.add_argument("--quiet", action="store_true", help="no progress bar")
     check.set_defaults(func=_splits_check)
+
+    run = commands.add_parser(
+        "run",
+        help="train and evaluate a method on a split, several seeds, storing a record per run",
+        description="Train and evaluate METHOD on SPLIT REPEATS times. Repeat r uses the seed derived "
+        "from (--seed, method, split, r). Each finished run is stored as "
+        "RESULTS/runs/METHOD/SPLIT/CONFIG_HASH/seed-SEED/record.json; finished runs are skipped, "
+        "an interrupted run resumes from its last checkpoint. Under torchrun, each process "
+        "trains its share of every batch.",
+    )
+    run.add_argument("--method", required=True, help="method name (see `harness methods list`)")
+    run.add_argument("--split", required=True, help="split name (see `harness splits list`)")
+    run.add_argument("--repeats", type=int, default=1, help="number of seeds to run (default 1)")
+    run.add_argument(
+        "--root", type=Path, default=None,
+        help="dataset root; a toy split without it is generated into the user cache on first use",
+    )  # fmt: skip
+    run.add_argument(
+        "--results", type=Path, default=Path("results"), help="results folder (default: results)"
+    )
+    run.add_argument(
+        "--seed", type=int, default=0, help="base seed the repeat seeds derive from (default 0)"
+    )
+    run.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help=SET_HELP)
+    run.add_argument("--device", default="cpu", help="cpu, cuda or cuda:N (default cpu)")
+    run.add_argument("--quiet", action="store_true", help="no progress bars or per-epoch lines")
+    run.set_defaults(func=_run)
 
     methods = commands.add_parser("methods", help="list the methods, show a resolved configuration")
     methods_cmd = methods.add_subparsers(dest="methods_command", required=True, metavar="ACTION")

@@ -59,6 +59,7 @@ class TrainConfig:
     num_workers: int = 0
     amp: bool = True  # mixed precision, on CUDA only
     checkpoint_policy: str = "last"  # which checkpoint the reported numbers come from
+    eval_every: int = 5  # validate every N epochs (and always after the last)
     trainval: bool = False  # train on train + val (then no honest validation exists)
 
 
@@ -110,6 +111,7 @@ class RunConfig:
             ("model.depth", self.model.depth),
             ("model.channels", self.model.channels),
             ("train.batch_size", self.train.batch_size),
+            ("train.eval_every", self.train.eval_every),
             ("eval.tta_votes", self.eval.tta_votes),
         ):
             if value < 1:

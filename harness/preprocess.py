@@ -143,9 +143,11 @@ def preprocess(
     config: PreprocessConfig,
     rng: np.random.Generator | None = None,
     with_upsample: bool = False,
+    feature_points: np.ndarray | None = None,
 ) -> Sample:
     """One scan to one Sample. `rng` switches on the training behaviour (random voxel
-    representative, training crop, dropping unlabelled points)."""
+    representative, training crop, dropping unlabelled points). `feature_points`
+    replaces the xyz the input features are computed from (the official augmentation)."""
     training = rng is not None
     kept = voxel_downsample(scan.points, config.voxel_size, rng)
     kept = kept[crop_mask(scan.points[kept], config.crop_min, config.crop_max)]
@@ -161,7 +163,9 @@ def preprocess(
     for row, plane in enumerate(config.planes):
         cells[row] = cell_index(xyz, plane, ring)
     return Sample(
-        features=point_features(xyz, scan.intensity[kept]),
+        features=point_features(
+            xyz if feature_points is None else feature_points[kept], scan.intensity[kept]
+        ),
         neighbors=neighbor_indices(tree, xyz, config.neighbors),
         cells=cells,
         labels=scan.labels[kept] if scan.labels is not None else None,

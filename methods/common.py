@@ -50,7 +50,7 @@ class SegmenterMethod(Method):
             layer_skip=self.layer_skip,
             head_skip=self.head_skip,
         )
-        train = TrainConfig(epochs=12, batch_size=4, amp=True) if toy else TrainConfig()
+        train = TrainConfig(epochs=12, batch_size=4, eval_every=4) if toy else TrainConfig()
         optim = OptimConfig(lr=self.lr, warmup_epochs=1.0 if toy else 4.0)
         data = DataConfig(max_points=self.max_points, drop_unlabeled=self.drop_unlabeled)
         return RunConfig(self.name, split.name, model, data, optim, train)

@@ -1,0 +1,256 @@
+"""`harness run`: N repeats of one method on one split, each stored as a run record.
+
+The seed of repeat r is derived from (base seed, method, split, r), so adding a method
+or a repeat never changes another run's seed. Finished runs are skipped on rerun; a
+run whose folder another process holds is left to it.
+"""
+
+from __future__ import annotations
+
+import os
+import platform
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.distributed as dist
+
+from harness import __version__
+from harness.config import RunConfig
+from harness.dataset import part_frames
+from harness.engine import Distributed, resolve_device, train_and_evaluate, training_class_points
+from harness.errors import HarnessError
+from harness.method import Method, get_method, resolve_config
+from harness.metrics import summarise
+from harness.records import LOCK, RECORD, RunLock, ensure_writable, run_dir, write_record
+from harness.seeding import derive_seed
+from harness.splits import Split, load_split
+
+
+@dataclass
+class RunRequest:
+    method: str
+    split: str
+    root: Path | None
+    results: Path
+    repeats: int = 1
+    base_seed: int = 0
+    overrides: list[str] = field(default_factory=list)
+    device: str = "cpu"
+    progress: bool = True
+    cache_dir: Path | None = None
+    eval_part: str = "val"
+
+
+@dataclass
+class RepeatOutcome:
+    repeat: int
+    seed: int
+    status: str  # finished | skipped (already finished) | busy (another process holds it)
+    folder: Path
+    record: dict | None = None
+
+
+def repeat_seed(base_seed: int, method: str, split: str, repeat: int) -> int:
+    return derive_seed(base_seed, method, split, repeat)
+
+
+def default_cache_dir() -> Path:
+    if os.environ.get("HARNESS_CACHE"):
+        return Path(os.environ["HARNESS_CACHE"])
+    base = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
+    return Path(base) / "harness"
+
+
+def toy_root(split: Split, cache_dir: Path, progress: bool = True) -> Path:
+    """The simulated dataset of a toy split, generated on first use into the cache."""
+    import hashlib
+    import json
+    import shutil
+
+    from harness.data.toy import make_toy, toy_config
+
+    config = toy_config(split.toy)
+    key = hashlib.sha256(json.dumps(split.toy, sort_keys=True).encode()).hexdigest()[:10]
+    root = cache_dir / "toy" / f"{split.name}-{key}"
+    if (root / "toy.json").is_file():
+        return root
+    staging = root.with_name(root.name + f".partial-{os.getpid()}")
+    shutil.rmtree(staging, ignore_errors=True)
+    print(f"generating the {split.name} dataset into {root}", file=sys.stderr)
+    make_toy(staging, config, progress=progress)
+    try:
+        staging.rename(root)
+    except OSError:  # another process finished first: use its copy
+        shutil.rmtree(staging, ignore_errors=True)
+    return root
+
+
+def prepare(request: RunRequest) -> tuple[Method, Split, RunConfig, Path, torch.device]:
+    """Resolve everything and check the inputs before any work starts."""
+    method = get_method(request.method)
+    split = load_split(request.split)
+    config = resolve_config(method, split, request.overrides)
+    device = resolve_device(request.device)
+    if device.type == "cuda" and Distributed.current().world > 1:
+        device = torch.device("cuda", int(os.environ.get("LOCAL_RANK", "0")))
+    cache = request.cache_dir or default_cache_dir()
+    if request.root is None:
+        if split.toy is None:
+            raise HarnessError(
+                f"split {split.name} needs --root (the {split.dataset} dataset folder)"
+            )
+        root = toy_root(split, cache, request.progress)
+    else:
+        root = Path(request.root)
+    for part in ("train", request.eval_part) + (("val",) if config.train.trainval else ()):
+        part_frames(split, root, (part,))
+    ensure_writable(request.results)
+    return method, split, config, root, device
+
+
+def run_repeats(request: RunRequest) -> list[RepeatOutcome]:
+    method, split, config, root, device = prepare(request)
+    cache = request.cache_dir or default_cache_dir()
+    outcomes = []
+    for repeat in range(request.repeats):
+        seed = repeat_seed(request.base_seed, method.name, split.name, repeat)
+        folder = run_dir(request.results, method.name, split.name, config.digest(), seed)
+        if (folder / RECORD).is_file():
+            outcomes.append(RepeatOutcome(repeat, seed, "skipped", folder))
+            continue
+        with RunLock(folder / LOCK) as lock:
+            if Distributed.current().main and not lock.acquire():
+                outcomes.append(RepeatOutcome(repeat, seed, "busy", folder))
+                continue
+            record = run_one(
+                method, split, config, root, seed, repeat, folder, device, cache, request
+            )
+        outcomes.append(RepeatOutcome(repeat, seed, "finished", folder, record))
+    return outcomes
+
+
+def run_one(
+    method: Method,
+    split: Split,
+    config: RunConfig,
+    root: Path,
+    seed: int,
+    repeat: int,
+    folder: Path,
+    device: torch.device,
+    cache: Path,
+    request: RunRequest,
+) -> dict | None:
+    ddp = Distributed.current()
+    started = time.time()
+    outcome = train_and_evaluate(
+        method, split, root, config, seed, folder, device, cache,
+        progress=request.progress, eval_part=request.eval_part,
+    )  # fmt: skip
+    train_parts = ("train", "val") if config.train.trainval else ("train",)
+    train_points = training_class_points(split, root, part_frames(split, root, train_parts))
+    if not ddp.main:
+        return None
+    summary = summarise(outcome.evaluation.confusion, split.classes, train_points)
+    record = {
+        "method": method.name,
+        "split": split.name,
+        "dataset": split.dataset,
+        "dataset_root": str(root),
+        "eval_part": request.eval_part,
+        "repeat": repeat,
+        "seed": seed,
+        "base_seed": request.base_seed,
+        "config": config.to_dict(),
+        "config_hash": config.digest(),
+        "overrides": list(request.overrides),
+        "classes": list(split.classes),
+        **summary,
+        "train_class_points": {n: int(v) for n, v in zip(split.classes, train_points)},
+        "confusion": outcome.evaluation.confusion.tolist(),
+        "confusion_per_sequence": {
+            s: cm.tolist() for s, cm in outcome.evaluation.per_sequence.items()
+        },
+        "protocol": {
+            "checkpoint_policy": outcome.checkpoint_policy,
+            "best_epoch": outcome.best_epoch,
+            "tta_votes": config.eval.tta_votes,
+            "trainval": config.train.trainval,
+            "total_batch_size": config.train.batch_size,
+            "processes": ddp.world,
+            "mixed_precision": bool(config.train.amp and device.type == "cuda"),
+            "range_image_rows": "laser_id" if config.data.laser_root else "elevation",
+            "evaluated_points": "every original point (nearest kept point)",
+        },
+        "checkpoint": outcome.checkpoint,
+        "epochs": outcome.epochs,
+        "resumed_from_epoch": outcome.resumed_from_epoch,
+        "history": outcome.history,
+        "timings": {
+            "train_seconds": round(outcome.train_seconds, 3),
+            "eval_seconds": round(outcome.evaluation.seconds, 3),
+            "wall_seconds": round(time.time() - started, 3),
+        },
+        "environment": environment(device),
+        "finished_at": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+        "split_notes": list(split.notes),
+    }
+    write_record(folder, record)
+    return record
+
+
+def environment(device: torch.device) -> dict:
+    import scipy
+
+    env = {
+        "harness_version": __version__,
+        "git_commit": _git_commit(),
+        "python": platform.python_version(),
+        "torch": torch.__version__,
+        "numpy": np.__version__,
+        "scipy": scipy.__version__,
+        "platform": platform.platform(),
+        "device": str(device),
+    }
+    if device.type == "cuda":
+        env["cuda_device"] = torch.cuda.get_device_name(device)
+        env["cuda"] = torch.version.cuda
+    return env
+
+
+def _git_commit() -> str | None:
+    here = Path(__file__).resolve().parent
+    try:
+        commit = subprocess.run(
+            ["git", "rev-parse", "HEAD"],
+            cwd=here,
+            capture_output=True,
+            text=True,
+            timeout=5,
+            check=True,
+        ).stdout.strip()
+        dirty = subprocess.run(
+            ["git", "status", "--porcelain", "--untracked-files=no"],
+            cwd=here,
+            capture_output=True,
+            text=True,
+            timeout=5,
+        ).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return commit + ("-dirty" if dirty else "")
+
+
+def init_distributed_from_env(device_name: str) -> None:
+    """Join the process group torchrun describes in the environment (no-op otherwise)."""
+    if int(os.environ.get("WORLD_SIZE", "1")) <= 1 or dist.is_initialized():
+        return
+    backend = "nccl" if device_name.startswith("cuda") else "gloo"
+    if backend == "nccl":
+        torch.cuda.set_device(int(os.environ.get("LOCAL_RANK", "0")))
+    dist.init_process_group(backend=backend)
