@@ -173,12 +173,24 @@ def _methods_show(args) -> int:
 def _run(args) -> int:
     from harness.runner import RunRequest, init_distributed_from_env, run_repeats
 
-    init_distributed_from_env(args.device)
     request = RunRequest(
         method=args.method, split=args.split, root=args.root, results=args.results,
         repeats=args.repeats, base_seed=args.seed, overrides=args.set, device=args.device,
         progress=not args.quiet,
     )  # fmt: skip
+    if args.processes > 1:
+        from harness.launch import spawn_local
+        from harness.records import load_records
+
+        spawn_local(request, args.processes)
+        done = [
+            r
+            for r in load_records(args.results)
+            if r["method"] == args.method and r["split"] == args.split
+        ]
+        print(f"{len(done)} finished runs of {args.method} on {args.split} in {args.results}")
+        return 0
+    init_distributed_from_env(args.device)
     outcomes = run_repeats(request)
     for o in outcomes:
         if o.status == "finished" and o.record is not None:
@@ -252,6 +264,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     run.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help=SET_HELP)
     run.add_argument("--device", default="cpu", help="cpu, cuda or cuda:N (default cpu)")
+    run.add_argument(
+        "--processes", type=int, default=1,
+        help="data-parallel processes on this machine (one per GPU with --device cuda; gloo on the CPU)",
+    )  # fmt: skip
     run.add_argument("--quiet", action="store_true", help="no progress bars or per-epoch lines")
     run.set_defaults(func=_run)
 

@@ -28,7 +28,7 @@ from harness.data.readers import reader_for
 from harness.data.scan import Scan
 from harness.errors import DataError
 from harness.preprocess import PreprocessConfig, Sample, preprocess
-from harness.seeding import item_rng
+from harness.seeding import item_rng, vote_rng
 from harness.splits import Split
 
 
@@ -152,7 +152,7 @@ class EvaluationSet(Dataset):
         config = self.preprocessing
         votes = [preprocess(scan, config, with_upsample=True)]
         for vote in range(1, self.votes):
-            moved = rotate_flip_scale(scan, AugmentConfig(), item_rng(self.seed, -vote, index))
+            moved = rotate_flip_scale(scan, AugmentConfig(), vote_rng(self.seed, vote, index))
             votes.append(
                 preprocess(
                     moved.scan, config, with_upsample=True, feature_points=moved.feature_points

@@ -174,7 +174,8 @@ def train_and_evaluate(
     model = method.build_model(config, split).to(device)
     torch.manual_seed(derive_seed(seed, "rank", ddp.rank))  # DropPath draws differ per rank
     if ddp.world > 1:
-        model = torch.nn.SyncBatchNorm.convert_sync_batchnorm(model)
+        if device.type == "cuda":  # torch's SyncBatchNorm exists for GPUs only
+            model = torch.nn.SyncBatchNorm.convert_sync_batchnorm(model)
         model = torch.nn.parallel.DistributedDataParallel(
             model, device_ids=[device.index] if device.type == "cuda" else None
         )

@@ -183,6 +183,7 @@ def run_one(
             "trainval": config.train.trainval,
             "total_batch_size": config.train.batch_size,
             "processes": ddp.world,
+            "sync_batchnorm": ddp.world > 1 and device.type == "cuda",
             "mixed_precision": bool(config.train.amp and device.type == "cuda"),
             "range_image_rows": "laser_id" if config.data.laser_root else "elevation",
             "evaluated_points": "every original point (nearest kept point)",

@@ -35,3 +35,8 @@ def worker_init(worker_id: int) -> None:
 def item_rng(seed: int, epoch: int, index: int) -> np.random.Generator:
     """The Generator of one training item: independent of worker count and order."""
     return np.random.default_rng([seed, epoch, index])
+
+
+def vote_rng(seed: int, vote: int, index: int) -> np.random.Generator:
+    """The Generator of one test-time augmentation vote (a stream apart from training's)."""
+    return np.random.default_rng([seed, index, vote, 0x77A])

@@ -1,0 +1,199 @@
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from harness.dataset import EvaluationSet, part_frames
+from harness.engine import (
+    TrainingInterrupted,
+    epoch_order,
+    evaluate,
+    lr_factor,
+    resolve_device,
+    train_and_evaluate,
+)
+from harness.errors import ConfigError, HarnessError
+from harness.method import get_method, resolve_config
+from harness.records import load_records
+from harness.runner import RunRequest, run_repeats
+from harness.splits import load_split
+
+TINY = [
+    "model.depth=2",
+    "model.channels=8",
+    "train.epochs=2",
+    "train.batch_size=2",
+    "train.eval_every=1",
+]
+
+
+def test_lr_schedule_by_hand():
+    base, final = 0.002, 1e-5
+    assert lr_factor(0, 4, 20, base, final) == 0.0
+    assert lr_factor(2, 4, 20, base, final) == 0.5
+    assert lr_factor(4, 4, 20, base, final) == pytest.approx(1.0)
+    # halfway through the cosine: (1 + floor) / 2
+    assert lr_factor(12, 4, 20, base, final) == pytest.approx((1 + final / base) / 2)
+    assert lr_factor(20, 4, 20, base, final) * base == pytest.approx(final)
+    assert lr_factor(8, 4, 20, base, final) == pytest.approx(
+        final / base + (1 - final / base) * 0.5 * (1 + math.cos(math.pi * 4 / 16))
+    )
+
+
+def test_epoch_order_shards_are_disjoint_and_equal():
+    shards = [epoch_order(11, 5, 3, rank, 2) for rank in range(2)]
+    assert len(shards[0]) == len(shards[1]) == 5
+    assert not set(shards[0]) & set(shards[1])
+    assert epoch_order(11, 5, 3) != epoch_order(11, 5, 4)
+    assert sorted(epoch_order(11, 5, 3)) == list(range(11))
+
+
+def _setup(extra=()):
+    split = load_split("toy")
+    method = get_method("3pnet")
+    return method, split, resolve_config(method, split, TINY + list(extra))
+
+
+def _train(toy_root, folder, cache, seed=7, **kw):
+    method, split, config = _setup(kw.pop("extra", ()))
+    return train_and_evaluate(
+        method,
+        split,
+        toy_root,
+        config,
+        seed,
+        folder,
+        torch.device("cpu"),
+        cache,
+        progress=False,
+        **kw,
+    )
+
+
+def test_same_seed_same_confusion_matrix(toy_root, tmp_path):
+    a = _train(toy_root, tmp_path / "a", tmp_path / "cache")
+    b = _train(toy_root, tmp_path / "b", tmp_path / "cache")
+    np.testing.assert_array_equal(a.evaluation.confusion, b.evaluation.confusion)
+    assert a.evaluation.confusion.dtype == np.int64
+
+
+def test_confusion_counts_every_labelled_point(toy_root, tmp_path):
+    from harness.data import semantickitti
+
+    outcome = _train(toy_root, tmp_path / "a", tmp_path / "cache")
+    labelled = sum(
+        int((semantickitti.read_labels(toy_root, "01", f) != -1).sum())
+        for f in semantickitti.list_frames(toy_root, "01")
+    )
+    assert outcome.evaluation.confusion.sum() == labelled
+    assert set(outcome.evaluation.per_sequence) == {"01"}
+
+
+def test_resume_after_interruption_gives_the_same_result(toy_root, tmp_path):
+    cache = tmp_path / "cache"
+    whole = _train(toy_root, tmp_path / "whole", cache)
+    with pytest.raises(TrainingInterrupted):
+        _train(toy_root, tmp_path / "cut", cache, stop_after_epoch=1)
+    assert (tmp_path / "cut" / "last.pt").is_file()
+    resumed = _train(toy_root, tmp_path / "cut", cache)
+    assert resumed.resumed_from_epoch == 1
+    np.testing.assert_array_equal(whole.evaluation.confusion, resumed.evaluation.confusion)
+    assert [h["loss"] for h in whole.history] == [h["loss"] for h in resumed.history]
+
+
+def test_best_checkpoint_policy_is_recorded(toy_root, tmp_path):
+    outcome = _train(
+        toy_root, tmp_path / "b", tmp_path / "cache", extra=["train.checkpoint_policy=best"]
+    )
+    assert outcome.checkpoint.endswith("best.pt") and outcome.best_epoch in (1, 2)
+    best_miou = max(h["val_miou_all"] for h in outcome.history)
+    assert outcome.evaluation.miou_all == pytest.approx(best_miou, abs=1e-3)
+
+
+def test_instance_cutmix_bank_is_cached_per_split_and_root(toy_root, tmp_path):
+    cache = tmp_path / "cache"
+    _train(
+        toy_root,
+        tmp_path / "c",
+        cache,
+        extra=["augment.instance_cutmix=true", "augment.geometry_aware=true"],
+    )
+    banks = list((cache / "instance-banks").glob("toy-*.npz"))
+    assert len(banks) == 1
+
+
+def test_tta_votes_evaluate(toy_root, tmp_path):
+    method, split, config = _setup(["eval.tta_votes=3"])
+    model = method.build_model(config, split)
+    frames = part_frames(split, toy_root, ("val",))
+    data = EvaluationSet(
+        split, toy_root, frames, method.preprocess_config(config, split), votes=3, seed=1
+    )
+    assert len(data[0].votes) == 3
+    result = evaluate(model, data, config, torch.device("cpu"), progress=False)
+    assert result.confusion.sum() > 0
+
+
+@pytest.mark.parametrize(
+    "assignment, match",
+    [
+        ("optim.lrate=1", r"--set optim\.lrate: unknown key; optim has lr, weight_decay"),
+        ("optimizer.lr=1", r"--set optimizer\.lr: unknown key; sections are model, data"),
+        ("optim.lr=fast", r"--set optim\.lr=fast: expected a number"),
+        ("train.epochs=2.5", r"--set train\.epochs=2\.5: expected a whole number"),
+        ("model.gate=maybe", r"--set model\.gate=maybe: expected true or false"),
+        ("train.checkpoint_policy=worst", r"train\.checkpoint_policy: 'worst' is not one of"),
+        ("lr", r"--set 'lr': expected section\.key=value"),
+    ],
+)
+def test_bad_overrides(assignment, match):
+    with pytest.raises(ConfigError, match=match):
+        _setup([assignment])
+
+
+def test_device_that_is_not_there():
+    if torch.cuda.is_available():
+        pytest.skip("a CUDA device is present")
+    with pytest.raises(HarnessError, match="--device cuda: no CUDA device"):
+        resolve_device("cuda")
+    with pytest.raises(HarnessError, match="expected cpu, cuda or cuda:N"):
+        resolve_device("tpu")
+
+
+def test_missing_root_fails_before_work(tmp_path):
+    request = RunRequest("3pnet", "kitti_small", tmp_path / "nowhere", tmp_path / "results")
+    with pytest.raises(HarnessError, match="nowhere: SemanticKITTI root does not exist"):
+        run_repeats(request)
+    assert not (tmp_path / "results").exists()
+
+
+def test_two_processes_on_gloo(toy_root, tmp_path):
+    from harness.launch import spawn_local
+
+    request = RunRequest(
+        "3pnet",
+        "toy",
+        toy_root,
+        tmp_path / "results",
+        overrides=TINY,
+        progress=False,
+        cache_dir=tmp_path / "c",
+    )
+    spawn_local(request, 2)
+    [record] = load_records(tmp_path / "results")
+    assert record["protocol"]["processes"] == 2
+    # The summed confusion matrix equals one process evaluating the same final weights.
+    method, split, config = _setup()
+    model = method.build_model(config, split)
+    state = torch.load(record["checkpoint"], map_location="cpu", weights_only=False)
+    model.load_state_dict(state["model"])
+    frames = part_frames(split, toy_root, ("val",))
+    single = evaluate(
+        model,
+        EvaluationSet(split, toy_root, frames, method.preprocess_config(config, split)),
+        config,
+        torch.device("cpu"),
+        progress=False,
+    )
+    np.testing.assert_array_equal(np.array(record["confusion"]), single.confusion)
