@@ -210,6 +210,45 @@ def _run(args) -> int:
     return 0
 
 
+def _results(args) -> int:
+    import warnings
+
+    from harness.records import load_records
+    from harness.stats import group_summary, pairwise, runs_table
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        records = load_records(args.results)
+    for warning in caught:
+        print(f"harness: {warning.message}", file=sys.stderr)
+    if not records:
+        raise HarnessError(f"{args.results}: no finished run records under runs/")
+    table = runs_table(records)
+    if args.csv:
+        table.to_csv(sys.stdout, index=False)
+        return 0
+    if args.json:
+        print(table.to_json(orient="records", indent=1))
+        return 0
+    if args.parquet:
+        try:
+            table.to_parquet(args.parquet, index=False)
+        except ImportError as exc:
+            raise HarnessError("--parquet needs pyarrow: pip install pyarrow") from exc
+        print(f"wrote {len(table)} runs to {args.parquet}")
+        return 0
+    import pandas as pd
+
+    with pd.option_context("display.width", 160, "display.max_columns", 20, "display.precision", 2):
+        print("per method and split (mIoU over all classes, %):")
+        print(group_summary(table).drop(columns=["runs"]).to_string(index=False))
+        pairs = pairwise(table)
+        if len(pairs):
+            print("\nbetween methods (Welch's t-test, exact Mann-Whitney U, P(improvement)):")
+            print(pairs.to_string(index=False))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="harness",
@@ -270,6 +309,29 @@ def build_parser() -> argparse.ArgumentParser:
     )  # fmt: skip
     run.add_argument("--quiet", action="store_true", help="no progress bars or per-epoch lines")
     run.set_defaults(func=_run)
+
+    results = commands.add_parser(
+        "results",
+        help="every stored run as one long table, summaries over seeds, tests between methods",
+        description="Read every run record under RESULTS/runs. Without an option: per method and "
+        "split the best of N (the paper's convention), mean ± std, median, min, max and a 95%% "
+        "confidence interval of the mean; between methods Welch's t-test, the exact Mann-Whitney "
+        "U test, the probability of improvement and a verdict ('inconclusive' when the difference "
+        "is within seed noise). The options print the long table of runs instead.",
+    )
+    results.add_argument(
+        "--results", type=Path, default=Path("results"), help="results folder (default: results)"
+    )
+    fmt = results.add_mutually_exclusive_group()
+    fmt.add_argument("--json", action="store_true", help="the long table as JSON records")
+    fmt.add_argument("--csv", action="store_true", help="the long table as CSV")
+    fmt.add_argument(
+        "--parquet",
+        type=Path,
+        metavar="FILE",
+        help="write the long table as Parquet (needs pyarrow)",
+    )
+    results.set_defaults(func=_results)
 
     methods = commands.add_parser("methods", help="list the methods, show a resolved configuration")
     methods_cmd = methods.add_subparsers(dest="methods_command", required=True, metavar="ACTION")
