@@ -211,16 +211,9 @@ def _run(args) -> int:
 
 
 def _results(args) -> int:
-    import warnings
-
-    from harness.records import load_records
     from harness.stats import group_summary, pairwise, runs_table
 
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
-        records = load_records(args.results)
-    for warning in caught:
-        print(f"harness: {warning.message}", file=sys.stderr)
+    records = _load_records_reporting(args.results)
     if not records:
         raise HarnessError(f"{args.results}: no finished run records under runs/")
     table = runs_table(records)
@@ -246,6 +239,35 @@ def _results(args) -> int:
         if len(pairs):
             print("\nbetween methods (Welch's t-test, exact Mann-Whitney U, P(improvement)):")
             print(pairs.to_string(index=False))
+    return 0
+
+
+def _load_records_reporting(results: Path) -> list[dict]:
+    """Every readable record; corrupt ones are named on stderr and skipped."""
+    import warnings
+
+    from harness.records import load_records
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        records = load_records(results)
+    for warning in caught:
+        print(f"harness: {warning.message}", file=sys.stderr)
+    return records
+
+
+def _tables(args) -> int:
+    from harness.tables import load_reported, write_tables
+
+    records = [] if args.reported else _load_records_reporting(args.results)
+    if not args.reported and not records:
+        raise HarnessError(
+            f"{args.results}: no finished run records under runs/ (use --reported for the paper's numbers)"
+        )
+    written = write_tables(args.out, records, load_reported(), reported_only=args.reported)
+    print(
+        f"wrote {len(written)} files to {args.out} (compile all with: cd {args.out} && pdflatex tables.tex)"
+    )
     return 0
 
 
@@ -332,6 +354,24 @@ def build_parser() -> argparse.ArgumentParser:
         help="write the long table as Parquet (needs pyarrow)",
     )
     results.set_defaults(func=_results)
+
+    tables = commands.add_parser(
+        "tables",
+        help="regenerate the paper's LaTeX (and Markdown) tables from stored runs",
+        description="Render Tab. 1 (val-semantickitti-sdata), Tab. 2 (pandaset-smalldata), Tab. 3-4 "
+        "(test-semantickitti, test-pandaset), Tab. 5-7 and one table per split with runs, each as "
+        ".tex and .md, plus tables.tex that compiles them all. Rows of rerun methods come from "
+        "stored runs (best of N; the -mean-std files give mean ± std); the other rows are the "
+        "paper's numbers, marked (rep.). With --reported, Tab. 1-4 from the paper's numbers alone.",
+    )
+    tables.add_argument(
+        "--results", type=Path, default=Path("results"), help="results folder (default: results)"
+    )
+    tables.add_argument(
+        "--out", type=Path, required=True, help="output folder, e.g. reports/tables"
+    )
+    tables.add_argument("--reported", action="store_true", help="only the paper's reported numbers")
+    tables.set_defaults(func=_tables)
 
     methods = commands.add_parser("methods", help="list the methods, show a resolved configuration")
     methods_cmd = methods.add_subparsers(dest="methods_command", required=True, metavar="ACTION")

@@ -1,0 +1,129 @@
+import re
+import shutil
+import subprocess
+
+import pytest
+
+from harness.tables import (
+    column_marks,
+    load_reported,
+    render_latex,
+    render_markdown,
+    reported_table,
+    table_from_runs,
+    write_tables,
+)
+
+from .conftest import SHARED
+
+PAPER = SHARED / "reference" / "3pnet-paper.tex"
+
+
+def _tabular(tex: str, label: str) -> list:
+    """Rows of a table as lists of stripped cells, and the rules between them."""
+    start = tex.index(f"\\label{{tab:{label}}}")
+    body = tex[tex.index("\\begin{tabular}", start) : tex.index("\\end{tabular}", start)]
+    out = []
+    for line in body.splitlines()[1:]:
+        line = re.sub(r"\\rowcolor\{[^}]*\}", "", line).strip()
+        if line.startswith("\\hline"):
+            out.append("RULE")
+        elif "&" in line:
+            out.append([c.strip() for c in line.rstrip().removesuffix("\\\\").split("&")])
+    spec = re.search(r"\\begin\{tabular\}\{([^}]*)\}", tex[start:]).group(1).replace(" ", "")
+    return [spec] + out
+
+
+@pytest.fixture(scope="module")
+def paper() -> str:
+    if not PAPER.is_file():
+        pytest.skip("../shared/reference is not present")
+    return PAPER.read_text()
+
+
+@pytest.mark.parametrize(
+    "label",
+    ["val-semantickitti-sdata", "pandaset-smalldata", "test-semantickitti", "test-pandaset"],
+)
+def test_reported_tables_equal_the_paper_cell_for_cell(paper, label):
+    ours = render_latex(reported_table(label, load_reported()))
+    assert _tabular(ours, label) == _tabular(paper, label)
+    assert f"\\label{{tab:{label}}}" in ours and "\\resizebox{1.0\\textwidth}" in ours
+
+
+def test_marks_by_hand():
+    assert column_marks([1.3, None, 1.9, 0.0, 1.3, 0.5]) == ["second", "", "best", "", "second", ""]
+    assert column_marks([0.0, 0.0]) == ["", ""]
+    assert column_marks([0.1, 0.0, 0.0]) == ["best", "", ""]
+
+
+def _record(method, miou, car, cutmix=False, seed=0):
+    classes = load_reported()["per_class"]["val-semantickitti-sdata"]["classes"]
+    iou = dict.fromkeys(classes, 10.0)
+    iou.update({"car": car, "bicycle": None})
+    flags = {
+        c: {"in_train": c != "bicycle", "in_eval_truth": True, "predicted": True} for c in classes
+    }
+    from harness.method import get_method, resolve_config
+    from harness.splits import load_split
+
+    overrides = ["augment.instance_cutmix=true", "augment.geometry_aware=true"] if cutmix else []
+    config = resolve_config(get_method(method), load_split("kitti_small"), overrides)
+    return {
+        "method": method, "split": "kitti_small", "dataset": "semantickitti", "eval_part": "val",
+        "config_hash": config.digest(), "seed": seed, "miou_all": miou, "miou_present": miou,
+        "iou": iou, "class_flags": flags, "config": config.to_dict(), "classes": classes,
+    }  # fmt: skip
+
+
+def test_rows_from_runs_replace_reported_ones():
+    records = [_record("waffleiron", 30.0, 90.0, seed=s) for s in range(2)]
+    records[1]["miou_all"] = 31.0
+    records[1]["iou"]["car"] = 91.0
+    table = table_from_runs("val-semantickitti-sdata", load_reported(), records, "best")
+    names = [r.name for r in table.rows]
+    assert "WaffleIron (harness, best of 2)" in names
+    assert "RangeFormer \\citep{kong2023rethinking}~(rep.)" in names
+    row = table.rows[names.index("WaffleIron (harness, best of 2)")]
+    assert (
+        row.miou == 31.0 and row.values[0] == 91.0 and row.values[1] is None
+    )  # bicycle absent: \xmark
+    mean = table_from_runs("val-semantickitti-sdata", load_reported(), records, "mean")
+    row = next(r for r in mean.rows if r.name.startswith("WaffleIron"))
+    assert row.miou == 30.5 and row.values[0] == 90.5
+    assert row.miou_spread == pytest.approx(2**0.5 / 2)
+    tex = render_latex(mean)
+    assert "\\textbf{31.0}" not in tex and "30.5$\\pm$0.7" in tex
+    assert "| WaffleIron (harness, best of 2) |" in render_markdown(table)
+
+
+def test_cutmix_runs_fill_the_cutmix_row():
+    table = table_from_runs(
+        "val-semantickitti-sdata", load_reported(), [_record("3pnet", 40.0, 95.0, cutmix=True)]
+    )
+    assert table.rows[-1].name == "\\textbf{3PNet + CutMix (harness, best of 1)}"
+    assert table.rows[-2].name.endswith("~(rep.)")
+
+
+def test_write_tables_and_compile(tmp_path):
+    written = write_tables(tmp_path, [_record("3pnet", 40.0, 95.0)], load_reported())
+    names = {p.name for p in written}
+    assert {
+        "val-semantickitti-sdata.tex",
+        "pandaset-smalldata-mean-std.tex",
+        "val-semantickitti-sdata.md",
+    } <= names
+    assert "27.8 (28.5$\\pm$" not in (tmp_path / "ablation-study.tex").read_text()
+    ablation = (tmp_path / "ablation-study.md").read_text()
+    # The default 3PNet (gate, skip, polar, no CutMix) fills the fifth row of Tab. 5.
+    assert "| ✓ | ✓ | ✓ |  |  | 40.0 (n=1) | 26.8 |" in ablation
+    if shutil.which("pdflatex") is None:
+        pytest.skip("pdflatex is not installed (Debian: texlive-latex-base texlive-latex-extra)")
+    main = tmp_path / "tables.tex"
+    assert main.is_file()
+    result = subprocess.run(
+        ["pdflatex", "-interaction=nonstopmode", "-halt-on-error", main.name],
+        cwd=tmp_path, capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert result.returncode == 0, result.stdout[-2000:]
+    assert (tmp_path / "tables.pdf").stat().st_size > 1000
