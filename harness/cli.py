@@ -271,6 +271,17 @@ def _tables(args) -> int:
     return 0
 
 
+def _report(args) -> int:
+    from harness.report import write_report
+
+    records = _load_records_reporting(args.results)
+    if not records:
+        raise HarnessError(f"{args.results}: no finished run records under runs/")
+    summary = write_report(args.out, records)
+    print(f"wrote the report to {summary} (tables in {args.out / 'tables'}, figures in {args.out / 'figures'})")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="harness",
@@ -372,6 +383,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     tables.add_argument("--reported", action="store_true", help="only the paper's reported numbers")
     tables.set_defaults(func=_tables)
+
+    report = commands.add_parser(
+        "report", help="tables, figures and a Markdown summary of every stored run, in one folder"
+    )
+    report.add_argument("--results", type=Path, default=Path("results"), help="results folder (default: results)")
+    report.add_argument("--out", type=Path, required=True, help="output folder, e.g. reports/latest")
+    report.set_defaults(func=_report)
 
     methods = commands.add_parser("methods", help="list the methods, show a resolved configuration")
     methods_cmd = methods.add_subparsers(dest="methods_command", required=True, metavar="ACTION")

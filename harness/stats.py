@@ -46,7 +46,9 @@ def runs_table(records: list[dict]) -> pd.DataFrame:
             "train_seconds": r.get("timings", {}).get("train_seconds"),
             "record": r.get("record_path"),
         }
-        for name, value in r.get("iou", {}).items():
+        iou = r.get("iou", {})
+        for name in r.get("classes", iou):  # the split's class order, not the JSON's
+            value = iou.get(name)
             row[f"iou.{name}"] = np.nan if value is None else value
         rows.append(row)
     return pd.DataFrame(rows)

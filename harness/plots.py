@@ -1,0 +1,62 @@
+"""Figures: per-class IoU with the spread over seeds, and mIoU per seed per method."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")  # files only, no display needed
+
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+import pandas as pd  # noqa: E402
+
+
+def _groups(table: pd.DataFrame, split: str):
+    subset = table[table.split == split]
+    for (method, config), group in subset.groupby(["method", "config_hash"], sort=True):
+        several = subset.loc[subset.method == method, "config_hash"].nunique() > 1
+        yield (f"{method} [{config}]" if several else method), group
+
+
+def per_class_bars(table: pd.DataFrame, split: str, path: Path) -> Path:
+    """Mean per-class IoU per method, error bars = std over seeds, dots = single runs."""
+    columns = [c for c in table.columns if c.startswith("iou.")]
+    groups = list(_groups(table, split))
+    fig, ax = plt.subplots(figsize=(min(20, max(8, 0.35 * len(columns) * max(len(groups), 1))), 4.5))
+    width = 0.8 / max(len(groups), 1)
+    x = np.arange(len(columns))
+    for i, (name, group) in enumerate(groups):
+        values = group[columns].astype(float).fillna(0.0).to_numpy()
+        offset = x - 0.4 + width * (i + 0.5)
+        std = values.std(axis=0, ddof=1) if len(values) > 1 else np.zeros(len(columns))
+        ax.bar(offset, values.mean(axis=0), width, yerr=std, capsize=2, label=f"{name} (n={len(values)})")
+        for run in values:
+            ax.plot(offset, run, "k.", markersize=2)
+    ax.set_xticks(x, [c[4:] for c in columns], rotation=60, ha="right")
+    ax.set_ylabel("IoU (%)")
+    ax.set_title(f"Per-class IoU on {split} (bars: mean over seeds, whiskers: std, dots: runs)")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def miou_strip(table: pd.DataFrame, split: str, path: Path) -> Path:
+    """mIoU of every run, one column per method: the seed noise at a glance."""
+    groups = list(_groups(table, split))
+    fig, ax = plt.subplots(figsize=(1.8 * max(len(groups), 2) + 2, 4))
+    rng = np.random.default_rng(0)  # horizontal jitter only, for legibility
+    for i, (name, group) in enumerate(groups):
+        values = group["miou_all"].to_numpy(dtype=float)
+        ax.plot(i + rng.uniform(-0.08, 0.08, len(values)), values, "o", alpha=0.8)
+        ax.hlines(values.mean(), i - 0.25, i + 0.25, colors="k")
+    ax.set_xticks(range(len(groups)), [name for name, _ in groups], rotation=20, ha="right")
+    ax.set_ylabel("mIoU over all classes (%)")
+    ax.set_title(f"mIoU per seed on {split} (line: mean)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
