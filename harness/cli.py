@@ -278,7 +278,9 @@ def _report(args) -> int:
     if not records:
         raise HarnessError(f"{args.results}: no finished run records under runs/")
     summary = write_report(args.out, records)
-    print(f"wrote the report to {summary} (tables in {args.out / 'tables'}, figures in {args.out / 'figures'})")
+    print(
+        f"wrote the report to {summary} (tables in {args.out / 'tables'}, figures in {args.out / 'figures'})"
+    )
     return 0
 
 
@@ -387,8 +389,12 @@ def build_parser() -> argparse.ArgumentParser:
     report = commands.add_parser(
         "report", help="tables, figures and a Markdown summary of every stored run, in one folder"
     )
-    report.add_argument("--results", type=Path, default=Path("results"), help="results folder (default: results)")
-    report.add_argument("--out", type=Path, required=True, help="output folder, e.g. reports/latest")
+    report.add_argument(
+        "--results", type=Path, default=Path("results"), help="results folder (default: results)"
+    )
+    report.add_argument(
+        "--out", type=Path, required=True, help="output folder, e.g. reports/latest"
+    )
     report.set_defaults(func=_report)
 
     methods = commands.add_parser("methods", help="list the methods, show a resolved configuration")

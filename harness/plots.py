@@ -24,14 +24,23 @@ def per_class_bars(table: pd.DataFrame, split: str, path: Path) -> Path:
     """Mean per-class IoU per method, error bars = std over seeds, dots = single runs."""
     columns = [c for c in table.columns if c.startswith("iou.")]
     groups = list(_groups(table, split))
-    fig, ax = plt.subplots(figsize=(min(20, max(8, 0.35 * len(columns) * max(len(groups), 1))), 4.5))
+    fig, ax = plt.subplots(
+        figsize=(min(20, max(8, 0.35 * len(columns) * max(len(groups), 1))), 4.5)
+    )
     width = 0.8 / max(len(groups), 1)
     x = np.arange(len(columns))
     for i, (name, group) in enumerate(groups):
         values = group[columns].astype(float).fillna(0.0).to_numpy()
         offset = x - 0.4 + width * (i + 0.5)
         std = values.std(axis=0, ddof=1) if len(values) > 1 else np.zeros(len(columns))
-        ax.bar(offset, values.mean(axis=0), width, yerr=std, capsize=2, label=f"{name} (n={len(values)})")
+        ax.bar(
+            offset,
+            values.mean(axis=0),
+            width,
+            yerr=std,
+            capsize=2,
+            label=f"{name} (n={len(values)})",
+        )
         for run in values:
             ax.plot(offset, run, "k.", markersize=2)
     ax.set_xticks(x, [c[4:] for c in columns], rotation=60, ha="right")

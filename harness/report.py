@@ -15,14 +15,21 @@ def write_report(out: Path, records: list[dict]) -> Path:
     (out / "figures").mkdir(parents=True, exist_ok=True)
     write_tables(out / "tables", records, load_reported())
     table = runs_table(records)
-    lines = ["# Results", "", f"{len(table)} runs. mIoU is the mean IoU over all classes (%), the paper's convention.", ""]
+    lines = [
+        "# Results",
+        "",
+        f"{len(table)} runs. mIoU is the mean IoU over all classes (%), the paper's convention.",
+        "",
+    ]
     groups = group_summary(table)
     lines += ["## Per method and split", "", "| method | split | part | config | n | best | mean ± std | median | 95 % CI |",
               "|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
     for g in groups.itertuples():
         spread = f"{g.mean:.1f} ± {g.std:.1f}" if g.n > 1 else f"{g.mean:.1f}"
         ci = f"[{g.ci95_low:.1f}, {g.ci95_high:.1f}]" if g.n > 1 else "–"
-        lines.append(f"| {g.method} | {g.split} | {g.eval_part} | {g.config_hash} | {g.n} | {g.best:.1f} | {spread} | {g.median:.1f} | {ci} |")
+        lines.append(
+            f"| {g.method} | {g.split} | {g.eval_part} | {g.config_hash} | {g.n} | {g.best:.1f} | {spread} | {g.median:.1f} | {ci} |"
+        )
     pairs = pairwise(table)
     if len(pairs):
         lines += ["", "## Between methods", "", "| split | A | B | mean A − B | Welch p | Mann–Whitney p | P(A > B) | verdict |",
@@ -36,8 +43,16 @@ def write_report(out: Path, records: list[dict]) -> Path:
     for split in sorted(table.split.unique()):
         bars = per_class_bars(table, split, out / "figures" / f"per-class-{split}.png")
         strip = miou_strip(table, split, out / "figures" / f"miou-{split}.png")
-        lines += [f"![per-class IoU on {split}](figures/{bars.name})", "", f"![mIoU per seed on {split}](figures/{strip.name})", ""]
-    lines += ["Tables: `tables/` (LaTeX and Markdown; `pdflatex tables.tex` compiles them all).", ""]
+        lines += [
+            f"![per-class IoU on {split}](figures/{bars.name})",
+            "",
+            f"![mIoU per seed on {split}](figures/{strip.name})",
+            "",
+        ]
+    lines += [
+        "Tables: `tables/` (LaTeX and Markdown; `pdflatex tables.tex` compiles them all).",
+        "",
+    ]
     summary = out / "summary.md"
     atomic.write_text(summary, "\n".join(lines))
     return summary
