@@ -58,7 +58,7 @@ def miou_strip(table: pd.DataFrame, split: str, path: Path) -> Path:
     groups = list(_groups(table, split))
     fig, ax = plt.subplots(figsize=(1.8 * max(len(groups), 2) + 2, 4))
     rng = np.random.default_rng(0)  # horizontal jitter only, for legibility
-    for i, (name, group) in enumerate(groups):
+    for i, (_, group) in enumerate(groups):
         values = group["miou_all"].to_numpy(dtype=float)
         ax.plot(i + rng.uniform(-0.08, 0.08, len(values)), values, "o", alpha=0.8)
         ax.hlines(values.mean(), i - 0.25, i + 0.25, colors="k")
