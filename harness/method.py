@@ -32,6 +32,10 @@ class Method(ABC):
     def build_model(self, config: RunConfig, split: Split) -> nn.Module:
         """A fresh model with forward(features, cells, occupied, neighbors) -> logits."""
 
+    def provenance(self) -> dict:
+        """Facts about where the model comes from, stored in each run record."""
+        return {}
+
     def planes(self, config: RunConfig, split: Split) -> tuple[PlaneSpec, ...]:
         """The projections the model needs, in the order of config.model.planes."""
         return plane_specs(config, split)

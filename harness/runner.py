@@ -159,6 +159,7 @@ def run_one(
     summary = summarise(outcome.evaluation.confusion, split.classes, train_points)
     record = {
         "method": method.name,
+        "method_provenance": method.provenance(),
         "split": split.name,
         "dataset": split.dataset,
         "dataset_root": str(root),

@@ -30,19 +30,25 @@ def _pairwise(p):
 def test_consistent_transform_scales_all_distances_alike():
     scan = _scan(50)
     moved = rotate_flip_scale(scan, AugmentConfig(), np.random.default_rng(3))
-    ratio = _pairwise(moved.scan.points) / np.where(_pairwise(scan.points) > 0, _pairwise(scan.points), 1)
+    ratio = _pairwise(moved.scan.points) / np.where(
+        _pairwise(scan.points) > 0, _pairwise(scan.points), 1
+    )
     off_diagonal = ratio[~np.eye(50, dtype=bool)]
     assert off_diagonal.std() < 1e-5 and 0.9 <= off_diagonal.mean() <= 1.1
     np.testing.assert_array_equal(moved.feature_points, moved.scan.points)
     # z is only scaled, never rotated or flipped
-    np.testing.assert_allclose(moved.scan.points[:, 2] / scan.points[:, 2], off_diagonal.mean(), rtol=1e-4)
+    np.testing.assert_allclose(
+        moved.scan.points[:, 2] / scan.points[:, 2], off_diagonal.mean(), rtol=1e-4
+    )
 
 
 def test_official_variant_moves_geometry_and_features_apart():
     scan = _scan(50)
     moved = rotate_flip_scale(scan, AugmentConfig(official_variant=True), np.random.default_rng(5))
     # geometry: rotation and flip only (distances kept); features: rotation and scale
-    np.testing.assert_allclose(_pairwise(moved.scan.points), _pairwise(scan.points), rtol=1e-4, atol=1e-4)
+    np.testing.assert_allclose(
+        _pairwise(moved.scan.points), _pairwise(scan.points), rtol=1e-4, atol=1e-4
+    )
     factor = np.linalg.norm(moved.feature_points, axis=1) / np.linalg.norm(scan.points, axis=1)
     assert factor.std() < 1e-5
     assert not np.allclose(moved.feature_points, moved.scan.points)
@@ -51,7 +57,10 @@ def test_official_variant_moves_geometry_and_features_apart():
 def test_flip_happens_two_times_in_three():
     scan = Scan(np.array([[1.0, 2.0, 0.0]], np.float32), np.zeros(1, np.float32), None, None, "mem")
     config = AugmentConfig(rotation=False, scale=False)
-    outcomes = [tuple(rotate_flip_scale(scan, config, np.random.default_rng(s)).scan.points[0, :2]) for s in range(3000)]
+    outcomes = [
+        tuple(rotate_flip_scale(scan, config, np.random.default_rng(s)).scan.points[0, :2])
+        for s in range(3000)
+    ]
     share = {o: outcomes.count(o) / 3000 for o in set(outcomes)}
     assert set(share) == {(1.0, 2.0), (-1.0, 2.0), (1.0, -2.0)}
     assert all(abs(v - 1 / 3) < 0.04 for v in share.values())
@@ -85,7 +94,9 @@ def test_cutmix_pastes_on_surfaces_only():
     labels = np.where(rng.random(n) < 0.5, 8, 12)  # road or building
     scan = _scan(n, labels=labels)
     scan.points[:, 2] = 0.0
-    item = np.column_stack([rng.normal(0, 0.3, (20, 2)), rng.uniform(0, 1.7, 20), np.ones(20)]).astype(np.float32)
+    item = np.column_stack(
+        [rng.normal(0, 0.3, (20, 2)), rng.uniform(0, 1.7, 20), np.ones(20)]
+    ).astype(np.float32)
     bank = InstanceBank((1, 5), {1: [], 5: [item]})
     config = AugmentConfig(instance_cutmix=True, cutmix_max_per_class=5)
     out = instance_cutmix(scan, bank, (8, 9, 10), config, np.random.default_rng(2))
@@ -132,5 +143,7 @@ def test_polarmix_pastes_the_other_scans_things_three_times():
         tail = out.points[-30:]
         assert (out.labels[-30:] == 5).all()
         # z-rotations keep each point's planar range: three copies of the same ranges
-        np.testing.assert_allclose(np.sort(np.linalg.norm(tail[:, :2], axis=1)), expected, rtol=1e-5)
+        np.testing.assert_allclose(
+            np.sort(np.linalg.norm(tail[:, :2], axis=1)), expected, rtol=1e-5
+        )
         np.testing.assert_allclose(np.sort(tail[:, 2]), np.sort(np.tile(other.points[:10, 2], 3)))

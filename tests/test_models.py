@@ -31,7 +31,9 @@ def test_parameter_counts_equal_the_official_ones(method, split, overrides, expe
 
 
 def test_registry():
-    assert known_methods() == ["3pnet", "waffleandrange", "waffleiron"]
+    assert known_methods() == [
+        "3pnet", "3pnet-official", "waffleandrange", "waffleandrange-official", "waffleiron", "waffleiron-official",
+    ]  # fmt: skip
 
 
 def test_projection_is_the_mean_per_cell():

@@ -1,0 +1,207 @@
+"""The authors' code, driven by the harness: checkpoint loading and official-model adapters.
+
+Nothing of the official repositories is included here. A user points the harness at a
+checkout (HARNESS_OFFICIAL_3PNET, HARNESS_OFFICIAL_WAFFLEIRON,
+HARNESS_OFFICIAL_WAFFLEANDRANGE); its model class is imported in isolation — all three
+install as `waffleiron` and put generic top-level packages (`datasets`, `utils`,
+`network`) on the path, so each import starts from a clean module table and puts it back
+afterwards. The adapters then train and evaluate that model with the harness's own data,
+seeds, loss and metric, never through the authors' launchers.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import importlib
+import os
+import subprocess
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+from torch import nn
+
+from harness.config import RunConfig
+from harness.errors import HarnessError
+from harness.method import input_channels, register
+from harness.splits import Split
+from methods.threepnet import ThreePNet
+from methods.waffleandrange import WaffleAndRange
+from methods.waffleiron import WaffleIron
+
+SHADOWING_PACKAGES = ("waffleiron", "network", "utils", "datasets")
+
+
+@dataclass(frozen=True)
+class OfficialRepository:
+    name: str
+    env: str
+    module: str  # where Segmenter lives
+    marker: str  # a file of the checkout...
+    marker_text: str  # ...and a text it must hold
+    absent_text: str | None = None  # a text it must not hold (tells WaffleIron from WaffleAndRange)
+
+
+REPOSITORIES = {
+    "3pnet": OfficialRepository("3PNet (SiMoM0/3PNet)", "HARNESS_OFFICIAL_3PNET", "network.segmenter",
+                                "network/backbone.py", "self.att"),
+    "waffleiron": OfficialRepository("WaffleIron (valeoai/WaffleIron)", "HARNESS_OFFICIAL_WAFFLEIRON",
+                                     "waffleiron.segmenter", "waffleiron/segmenter.py", "class Segmenter",
+                                     absent_text="local_features"),
+    "waffleandrange": OfficialRepository("WaffleAndRange (Bender97/WaffleAndRange)", "HARNESS_OFFICIAL_WAFFLEANDRANGE",
+                                         "waffleiron.segmenter", "waffleiron/segmenter.py", "local_features"),
+}  # fmt: skip
+
+
+def checkout_for(kind: str, path: str | Path | None = None) -> Path:
+    """The checkout of `kind`, from `path` or its environment variable, validated."""
+    repo = REPOSITORIES[kind]
+    raw = path or os.environ.get(repo.env)
+    if not raw:
+        raise HarnessError(
+            f"{kind}-official needs a checkout of {repo.name}: set {repo.env}=/path/to/checkout"
+        )
+    root = Path(raw).expanduser()
+    marker = root / repo.marker
+    if not marker.is_file():
+        raise HarnessError(f"{root}: not a checkout of {repo.name} (no {repo.marker})")
+    text = marker.read_text()
+    if repo.marker_text not in text or (repo.absent_text and repo.absent_text in text):
+        raise HarnessError(
+            f"{root}: {repo.marker} is not the one of {repo.name}; is it another of the three repositories?"
+        )
+    return root
+
+
+def _purge_shadowing_modules() -> dict[str, object]:
+    removed = {}
+    for name in list(sys.modules):
+        if name.split(".")[0] in SHADOWING_PACKAGES:
+            removed[name] = sys.modules.pop(name)
+    return removed
+
+
+def import_segmenter(kind: str, checkout: Path) -> type:
+    """The official Segmenter class of a checkout, imported without leaking its packages."""
+    saved_modules = _purge_shadowing_modules()
+    saved_path = list(sys.path)
+    sys.path.insert(0, str(checkout))
+    try:
+        with contextlib.redirect_stdout(sys.stderr):  # the official packages print on import
+            module = importlib.import_module(REPOSITORIES[kind].module)
+        return module.Segmenter
+    finally:
+        sys.path[:] = saved_path
+        _purge_shadowing_modules()
+        sys.modules.update(saved_modules)
+
+
+class CudaCallsOnInputDevice(nn.Module):
+    """Runs a model whose forward calls `.cuda()` (official 3PNet) on the input's device:
+    while it runs, `.cuda()` of a tensor stays on the device of the features."""
+
+    def __init__(self, model: nn.Module):
+        super().__init__()
+        self.model = model
+
+    def forward(self, features, cells, occupied, neighbors):
+        device = features.device
+        original = torch.Tensor.cuda
+
+        def to_input_device(tensor, *args, **kwargs):
+            return tensor.to(device)
+
+        torch.Tensor.cuda = to_input_device
+        try:
+            return self.model(features, cells, occupied, neighbors)
+        finally:
+            torch.Tensor.cuda = original
+
+
+def build_official_model(kind: str, checkout: Path, config: RunConfig, split: Split) -> nn.Module:
+    segmenter = import_segmenter(kind, checkout)
+    m = config.model
+    model = segmenter(
+        input_channels=input_channels(), feat_channels=m.channels, nb_class=len(split.classes),
+        depth=m.depth, grid_shape=[list(m.grids[p]) for p in m.planes], drop_path_prob=m.drop_path,
+    )  # fmt: skip
+    return CudaCallsOnInputDevice(model) if kind == "3pnet" else model
+
+
+def load_official_checkpoint(model: nn.Module, path: str | Path) -> None:
+    """Load a .pth of the official repositories (weights under `net`, optional `module.`)."""
+    path = Path(path)
+    try:
+        checkpoint = torch.load(path, map_location="cpu", weights_only=False)
+    except Exception as exc:
+        raise HarnessError(f"{path}: cannot be read as a PyTorch checkpoint ({exc})") from exc
+    state = checkpoint.get("net", checkpoint.get("model")) if isinstance(checkpoint, dict) else None
+    if not isinstance(state, dict):
+        raise HarnessError(f"{path}: no weights under 'net' (keys: {sorted(checkpoint)[:8]})")
+    state = {k.removeprefix("module."): v for k, v in state.items()}
+    expected = model.state_dict()
+    missing = sorted(set(expected) - set(state))
+    unexpected = sorted(set(state) - set(expected))
+    if missing or unexpected:
+        raise HarnessError(
+            f"{path}: does not fit the model: missing {_few(missing)}; unexpected {_few(unexpected)}"
+        )
+    wrong = [k for k in expected if tuple(expected[k].shape) != tuple(state[k].shape)]
+    if wrong:
+        details = ", ".join(
+            f"{k} {tuple(state[k].shape)} vs {tuple(expected[k].shape)}" for k in wrong[:5]
+        )
+        raise HarnessError(f"{path}: shapes differ: {details}")
+    model.load_state_dict(state)
+
+
+def _few(keys: list[str], limit: int = 6) -> str:
+    if not keys:
+        return "none"
+    return ", ".join(keys[:limit]) + (f" and {len(keys) - limit} more" if len(keys) > limit else "")
+
+
+def _commit(checkout: Path) -> str | None:
+    try:
+        return subprocess.run(["git", "rev-parse", "HEAD"], cwd=checkout, capture_output=True, text=True,
+                              timeout=5, check=True).stdout.strip()  # fmt: skip
+    except (OSError, subprocess.SubprocessError):
+        return None
+
+
+class OfficialAdapter:
+    """Mixin: the defaults of the harness's method, the model of the authors' checkout."""
+
+    kind: str
+
+    def build_model(self, config: RunConfig, split: Split) -> nn.Module:
+        return build_official_model(self.kind, checkout_for(self.kind), config, split)
+
+    def provenance(self) -> dict:
+        checkout = checkout_for(self.kind)
+        return {"official_checkout": str(checkout), "official_commit": _commit(checkout)}
+
+
+class WaffleIronOfficial(OfficialAdapter, WaffleIron):
+    name = "waffleiron-official"
+    summary = (
+        "WaffleIron from the authors' code (HARNESS_OFFICIAL_WAFFLEIRON), harness data/loss/metric"
+    )
+    kind = "waffleiron"
+
+
+class WaffleAndRangeOfficial(OfficialAdapter, WaffleAndRange):
+    name = "waffleandrange-official"
+    summary = "WaffleAndRange from the authors' code (HARNESS_OFFICIAL_WAFFLEANDRANGE), harness data/loss/metric"
+    kind = "waffleandrange"
+
+
+class ThreePNetOfficial(OfficialAdapter, ThreePNet):
+    name = "3pnet-official"
+    summary = "3PNet from the authors' code (HARNESS_OFFICIAL_3PNET), harness data/loss/metric"
+    kind = "3pnet"
+
+
+for _adapter in (WaffleIronOfficial(), WaffleAndRangeOfficial(), ThreePNetOfficial()):
+    register(_adapter)

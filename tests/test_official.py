@@ -1,0 +1,95 @@
+"""Our models against the authors' code, and loading their checkpoints.
+
+The equivalence tests need checkouts of the official repositories (nothing of them is
+vendored): set HARNESS_OFFICIAL_3PNET, HARNESS_OFFICIAL_WAFFLEIRON and
+HARNESS_OFFICIAL_WAFFLEANDRANGE; each test skips without its variable.
+"""
+
+import os
+
+import pytest
+import torch
+
+from harness.batch import collate
+from harness.data import semantickitti
+from harness.errors import HarnessError
+from harness.method import get_method, resolve_config
+from harness.preprocess import preprocess
+from harness.splits import load_split
+from methods.official import (
+    REPOSITORIES,
+    build_official_model,
+    checkout_for,
+    load_official_checkpoint,
+)
+
+SMALL = ["model.depth=7", "model.channels=16"]
+
+
+def _batch(method, split, config, toy_root):
+    pp = method.preprocess_config(config, split)
+    return collate([preprocess(semantickitti.read_scan(toy_root, "00", f), pp) for f in (0, 1)])
+
+
+@pytest.mark.parametrize("kind", ["3pnet", "waffleiron", "waffleandrange"])
+def test_same_weights_same_logits_as_the_official_model(kind, toy_root, tmp_path):
+    env = REPOSITORIES[kind].env
+    if not os.environ.get(env):
+        pytest.skip(f"{env} is not set")
+    split = load_split("toy")
+    ours_method = get_method(kind)
+    config = resolve_config(ours_method, split, SMALL)
+    torch.manual_seed(0)
+    official = build_official_model(kind, checkout_for(kind), config, split)
+    inner = getattr(official, "model", official)
+    # Give BatchNorm non-trivial running statistics, then compare in eval mode.
+    batch = _batch(ours_method, split, config, toy_root)
+    inner.train()
+    with torch.no_grad():
+        official(batch.features, batch.cells, batch.occupied, batch.neighbors)
+    path = tmp_path / "ckpt.pth"
+    torch.save({"net": {"module." + k: v for k, v in inner.state_dict().items()}}, path)
+    ours = ours_method.build_model(config, split)
+    load_official_checkpoint(ours, path)
+    official.eval()
+    ours.eval()
+    with torch.no_grad():
+        theirs = official(batch.features, batch.cells, batch.occupied, batch.neighbors)
+        mine = ours(batch.features, batch.cells, batch.occupied, batch.neighbors)
+    n0, n1 = batch.sizes
+    difference = max(
+        (theirs[0, :, :n0] - mine[0, :, :n0]).abs().max(),
+        (theirs[1, :, :n1] - mine[1, :, :n1]).abs().max(),
+    )
+    print(f"{kind}: largest logit difference {float(difference):.3g}")
+    assert float(difference) < 1e-4
+
+
+def test_checkpoint_with_wrong_keys_is_named(tmp_path):
+    split = load_split("toy")
+    method = get_method("waffleiron")
+    model = method.build_model(resolve_config(method, split, SMALL), split)
+    state = model.state_dict()
+    state["extra.weight"] = state.pop("classif.weight")
+    torch.save({"net": state}, tmp_path / "bad.pth")
+    with pytest.raises(
+        HarnessError,
+        match=r"bad\.pth: does not fit the model: missing classif\.weight; unexpected extra\.weight",
+    ):
+        load_official_checkpoint(model, tmp_path / "bad.pth")
+    torch.save({"weights": {}}, tmp_path / "none.pth")
+    with pytest.raises(HarnessError, match="no weights under 'net'"):
+        load_official_checkpoint(model, tmp_path / "none.pth")
+
+
+def test_missing_or_wrong_checkout(tmp_path, monkeypatch):
+    monkeypatch.delenv("HARNESS_OFFICIAL_3PNET", raising=False)
+    with pytest.raises(HarnessError, match="set HARNESS_OFFICIAL_3PNET"):
+        checkout_for("3pnet")
+    (tmp_path / "waffleiron").mkdir()
+    (tmp_path / "waffleiron" / "segmenter.py").write_text("class Segmenter: pass\n")
+    with pytest.raises(HarnessError, match="no network/backbone.py"):
+        checkout_for("3pnet", tmp_path)
+    with pytest.raises(HarnessError, match="is not the one of WaffleAndRange"):
+        checkout_for("waffleandrange", tmp_path)
+    assert checkout_for("waffleiron", tmp_path) == tmp_path
