@@ -12,7 +12,7 @@ from harness.errors import HarnessError
 
 SET_HELP = (
     "override one configuration value, e.g. optim.lr=0.001 or model.planes=xy,xz,yz; repeatable. "
-    "Sections: model, data, optim, train, augment, eval (see `harness methods show`)"
+    "Sections: model, data, optim, train, augment, eval, external (see `harness methods show`)"
 )
 
 
@@ -148,7 +148,7 @@ def _methods_show(args) -> int:
 
     method, split = get_method(args.name), load_split(args.split)
     config = resolve_config(method, split, args.set)
-    parameters = count_parameters(method.build_model(config, split))
+    parameters = None if method.runs_itself else count_parameters(method.build_model(config, split))
     if args.json:
         print(
             json.dumps(
@@ -161,7 +161,8 @@ def _methods_show(args) -> int:
             )
         )
         return 0
-    print(f"{method.name} on {split.name}: {parameters:,} parameters, config {config.digest()}")
+    counted = "no model in the harness" if parameters is None else f"{parameters:,} parameters"
+    print(f"{method.name} on {split.name}: {counted}, config {config.digest()}")
     for section, values in config.to_dict().items():
         if isinstance(values, dict):
             print(f"  {section}:")

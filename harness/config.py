@@ -81,6 +81,15 @@ class EvalConfig:
 
 
 @dataclass
+class ExternalConfig:
+    """Command templates of an external method (harness/external.py lists the placeholders)."""
+
+    name: str = ""
+    train_command: str = ""
+    predict_command: str = ""
+
+
+@dataclass
 class RunConfig:
     method: str
     split: str
@@ -90,6 +99,7 @@ class RunConfig:
     train: TrainConfig = field(default_factory=TrainConfig)
     augment: AugmentConfig = field(default_factory=AugmentConfig)
     eval: EvalConfig = field(default_factory=EvalConfig)
+    external: ExternalConfig = field(default_factory=ExternalConfig)
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -160,6 +170,8 @@ def apply_overrides(config: RunConfig, assignments: list[str]) -> RunConfig:
 
 
 def _parse_value(raw: str, annotation: Any, key: str) -> Any:
+    if annotation is str:  # commands and names are taken as written, never as YAML
+        return raw
     try:
         value = yaml.safe_load(raw) if raw.strip() else None
     except yaml.YAMLError:

@@ -32,6 +32,9 @@ class Method(ABC):
     def build_model(self, config: RunConfig, split: Split) -> nn.Module:
         """A fresh model with forward(features, cells, occupied, neighbors) -> logits."""
 
+    # A method that trains and predicts by itself (external commands) instead of the engine.
+    runs_itself = False
+
     def provenance(self) -> dict:
         """Facts about where the model comes from, stored in each run record."""
         return {}

@@ -148,10 +148,15 @@ def run_one(
 ) -> dict | None:
     ddp = Distributed.current()
     started = time.time()
-    outcome = train_and_evaluate(
-        method, split, root, config, seed, folder, device, cache,
-        progress=request.progress, eval_part=request.eval_part,
-    )  # fmt: skip
+    if method.runs_itself:
+        from harness.external import run_external
+
+        outcome = run_external(config, split, root, seed, folder, request.eval_part)
+    else:
+        outcome = train_and_evaluate(
+            method, split, root, config, seed, folder, device, cache,
+            progress=request.progress, eval_part=request.eval_part,
+        )  # fmt: skip
     train_parts = ("train", "val") if config.train.trainval else ("train",)
     train_points = training_class_points(split, root, part_frames(split, root, train_parts))
     if not ddp.main:

@@ -1,3 +1,3 @@
 """The built-in methods; importing this package registers them."""
 
-from methods import official, threepnet, waffleandrange, waffleiron  # noqa: F401
+from methods import external, official, threepnet, waffleandrange, waffleiron  # noqa: F401

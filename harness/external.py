@@ -1,0 +1,145 @@
+"""External methods: the harness runs a user's commands and scores what they write.
+
+For methods the harness cannot import (RangeFormer, 2DPASS, FRNet, Cylinder3D, ...), the
+user gives two command templates. The harness writes the split's file lists, runs
+`train_command` then `predict_command` with the seed and folders it chose, reads the
+raw-id `.label` predictions (SemanticKITTI layout, `PREDICTIONS/sequences/SS/predictions/
+FFFFFF.label`, one uint32 per point of the scan) and evaluates them like any other method.
+
+Placeholders: {root} {split} {seed} {workdir} {train_list} {val_list} {eval_list}
+{predictions}. Lists hold one line per scan: sequence, frame and the scan file's path.
+"""
+
+from __future__ import annotations
+
+import shlex
+import subprocess
+import time
+from pathlib import Path
+
+import numpy as np
+
+from harness import atomic
+from harness.config import RunConfig
+from harness.dataset import FrameRef, part_frames
+from harness.engine import Evaluation, TrainingOutcome
+from harness.errors import ConfigError, DataError, HarnessError
+from harness.labels import IGNORE
+from harness.metrics import confusion_matrix
+from harness.splits import Split
+
+PLACEHOLDERS = (
+    "root",
+    "split",
+    "seed",
+    "workdir",
+    "train_list",
+    "val_list",
+    "eval_list",
+    "predictions",
+)
+
+
+def prediction_path(predictions: Path, ref: FrameRef) -> Path:
+    return (
+        Path(predictions)
+        / "sequences"
+        / ref.sequence
+        / "predictions"
+        / f"{int(ref.frame):06d}.label"
+    )
+
+
+def write_list(path: Path, split: Split, root: Path, frames: list[FrameRef]) -> None:
+    from harness.data.readers import reader_for
+
+    reader = reader_for(split.dataset)
+    path_of = getattr(reader, "scan_path", None) or reader.lidar_path
+    lines = [
+        f"{ref.sequence} {ref.frame} {path_of(root, ref.sequence, ref.frame)}" for ref in frames
+    ]
+    atomic.write_text(path, "\n".join(lines) + "\n")
+
+
+def run_command(template: str, values: dict, log: Path, what: str) -> float:
+    try:
+        command = template.format(**values)
+    except (KeyError, IndexError) as exc:
+        raise ConfigError(
+            f"external.{what}_command: unknown placeholder {exc}; known: {', '.join(PLACEHOLDERS)}"
+        ) from exc
+    start = time.perf_counter()
+    with open(log, "ab") as handle:
+        handle.write(f"$ {command}\n".encode())
+        handle.flush()
+        done = subprocess.run(shlex.split(command), stdout=handle, stderr=subprocess.STDOUT)
+    if done.returncode != 0:
+        tail = log.read_text(errors="replace").splitlines()[-5:]
+        raise HarnessError(
+            f"external {what} command failed with exit code {done.returncode}: {command}\n  "
+            + "\n  ".join(tail)
+            + f"\n  (full log: {log})"
+        )
+    return time.perf_counter() - start
+
+
+def read_prediction(path: Path, num_points: int, split: Split) -> np.ndarray:
+    """Training ids of a raw-id prediction file; IGNORE where the method predicted an ignored id."""
+    if not path.is_file():
+        raise DataError(path, "missing prediction file")
+    size = path.stat().st_size
+    if size % 4:
+        raise DataError(path, f"size {size} bytes is not a multiple of 4 (uint32 per point)")
+    raw = np.fromfile(path, dtype="<u4")
+    if len(raw) != num_points:
+        raise DataError(path, f"has {len(raw)} predictions but the scan has {num_points} points")
+    return split.label_map.to_train((raw & 0xFFFF).astype(np.int64), str(path))
+
+
+def evaluate_predictions(
+    split: Split, root: Path, frames: list[FrameRef], predictions: Path
+) -> Evaluation:
+    from harness.data.readers import reader_for
+
+    reader = reader_for(split.dataset)
+    k = len(split.classes)
+    start = time.perf_counter()
+    per_sequence: dict[str, np.ndarray] = {}
+    for ref in frames:
+        truth = reader.read_labels(root, ref.sequence, ref.frame)
+        predicted = read_prediction(prediction_path(predictions, ref), len(truth), split)
+        # A prediction of an ignored id scores as a miss of the true class: an extra column, dropped.
+        cm = confusion_matrix(truth, np.where(predicted == IGNORE, k, predicted), k + 1)[:k, :k]
+        per_sequence[ref.sequence] = per_sequence.get(ref.sequence, 0) + cm
+    total = sum(per_sequence.values())
+    return Evaluation(np.asarray(total, dtype=np.int64), per_sequence, time.perf_counter() - start)
+
+
+def run_external(
+    config: RunConfig, split: Split, root: Path, seed: int, folder: Path, eval_part: str
+) -> TrainingOutcome:
+    ext = config.external
+    if not ext.train_command or not ext.predict_command:
+        raise ConfigError(
+            "method external needs --set external.train_command=... and --set external.predict_command=..."
+        )
+    folder.mkdir(parents=True, exist_ok=True)
+    lists = {}
+    for part in ("train", "val", eval_part):
+        lists[part] = folder / f"{part}.txt"
+        write_list(lists[part], split, root, part_frames(split, root, (part,)))
+    values = {
+        "root": str(root), "split": split.name, "seed": str(seed), "workdir": str(folder),
+        "train_list": str(lists["train"]), "val_list": str(lists["val"]), "eval_list": str(lists[eval_part]),
+        "predictions": str(folder / "predictions"),
+    }  # fmt: skip
+    log = folder / "external.log"
+    train_seconds = run_command(ext.train_command, values, log, "train")
+    run_command(ext.predict_command, values, log, "predict")
+    evaluation = evaluate_predictions(
+        split, root, part_frames(split, root, (eval_part,)), folder / "predictions"
+    )
+    return TrainingOutcome(
+        evaluation=evaluation, checkpoint=str(folder / "predictions"), checkpoint_policy="external",
+        epochs=0, resumed_from_epoch=None, best_epoch=None, history=[], train_seconds=train_seconds,
+    )  # fmt: skip
