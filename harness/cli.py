@@ -265,7 +265,12 @@ def _tables(args) -> int:
         raise HarnessError(
             f"{args.results}: no finished run records under runs/ (use --reported for the paper's numbers)"
         )
-    written = write_tables(args.out, records, load_reported(), reported_only=args.reported)
+    from harness.bench import load_bench_records
+
+    bench = [] if args.reported else load_bench_records(args.results)
+    written = write_tables(
+        args.out, records, load_reported(), reported_only=args.reported, bench_records=bench
+    )
     print(
         f"wrote {len(written)} files to {args.out} (compile all with: cd {args.out} && pdflatex tables.tex)"
     )
@@ -278,9 +283,28 @@ def _report(args) -> int:
     records = _load_records_reporting(args.results)
     if not records:
         raise HarnessError(f"{args.results}: no finished run records under runs/")
-    summary = write_report(args.out, records)
+    from harness.bench import load_bench_records
+
+    summary = write_report(args.out, records, load_bench_records(args.results))
     print(
         f"wrote the report to {summary} (tables in {args.out / 'tables'}, figures in {args.out / 'figures'})"
+    )
+    return 0
+
+
+def _bench(args) -> int:
+    from harness.bench import run_bench
+    from harness.runner import RunRequest
+
+    request = RunRequest(
+        method=args.method, split=args.split, root=args.root, results=args.results,
+        overrides=args.set, device=args.device, progress=not args.quiet,
+    )  # fmt: skip
+    record = run_bench(request, scans=args.scans, warmup=args.warmup)
+    print(
+        f"{record['method']} on {record['split']} ({record['environment']['device']}): model "
+        f"{record['model_ms_median']:.1f} ms, preprocessing {record['preprocess_ms_median']:.1f} ms per scan "
+        f"(median of {record['scans']} scans, {record['points_median']:.0f} points) -> {record['record_path']}"
     )
     return 0
 
@@ -368,6 +392,28 @@ def build_parser() -> argparse.ArgumentParser:
         help="write the long table as Parquet (needs pyarrow)",
     )
     results.set_defaults(func=_results)
+
+    bench = commands.add_parser(
+        "bench",
+        help="inference milliseconds per scan (Tab. 7), preprocessing and model timed apart",
+        description="Time the model (batch of one, eval mode) and the preprocessing on the scans of "
+        "the validation part, after warm-up; the medians are stored under RESULTS/bench and "
+        "rendered into Tab. 7 by harness tables.",
+    )
+    bench.add_argument("--method", required=True)
+    bench.add_argument("--split", required=True)
+    bench.add_argument(
+        "--root", type=Path, default=None, help="dataset root (a toy split is generated if omitted)"
+    )
+    bench.add_argument(
+        "--results", type=Path, default=Path("results"), help="results folder (default: results)"
+    )
+    bench.add_argument("--device", default="cpu", help="cpu, cuda or cuda:N (default cpu)")
+    bench.add_argument("--scans", type=int, default=50, help="timed scans (default 50)")
+    bench.add_argument("--warmup", type=int, default=5, help="untimed warm-up scans (default 5)")
+    bench.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help=SET_HELP)
+    bench.add_argument("--quiet", action="store_true", help="no progress bar")
+    bench.set_defaults(func=_bench)
 
     tables = commands.add_parser(
         "tables",

@@ -10,10 +10,10 @@ from harness.stats import group_summary, pairwise, runs_table
 from harness.tables import load_reported, write_tables
 
 
-def write_report(out: Path, records: list[dict]) -> Path:
+def write_report(out: Path, records: list[dict], bench_records: list[dict] | None = None) -> Path:
     out = Path(out)
     (out / "figures").mkdir(parents=True, exist_ok=True)
-    write_tables(out / "tables", records, load_reported())
+    write_tables(out / "tables", records, load_reported(), bench_records=bench_records)
     table = runs_table(records)
     lines = [
         "# Results",

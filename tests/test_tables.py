@@ -127,3 +127,27 @@ def test_write_tables_and_compile(tmp_path):
     )  # fmt: skip
     assert result.returncode == 0, result.stdout[-2000:]
     assert (tmp_path / "tables.pdf").stat().st_size > 1000
+
+
+def test_bench_is_stored_and_rendered_in_tab7(toy_root, tmp_path, capsys):
+    from harness.cli import main
+
+    argv = ["bench", "--method", "waffleiron", "--split", "toy", "--root", str(toy_root), "--results", str(tmp_path),
+            "--scans", "1", "--warmup", "1", "--quiet", "--set", "model.depth=2", "--set", "model.channels=8"]  # fmt: skip
+    assert main(argv) == 0
+    [path] = tmp_path.glob("bench/waffleiron/toy/*/cpu-*.json")
+    import json
+
+    record = json.loads(path.read_text())
+    assert (
+        record["scans"] == 1
+        and record["model_ms_median"] > 0
+        and record["preprocess_ms_median"] > 0
+    )
+    from harness.small_tables import inference_rows
+
+    _, rows = inference_rows(load_reported(), [record])
+    assert rows[2][0] == "WaffleIron" and float(rows[2][1]) == pytest.approx(
+        record["model_ms_median"], abs=0.05
+    )
+    assert rows[1][1] == "--"  # the merged-layer WaffleIron has no harness twin
