@@ -134,7 +134,8 @@ def render(label: str, caption: str, header: list[str], rows: list[list[str]]) -
 def render_markdown(header: list[str], rows: list[list[str]]) -> str:
     def plain(text: str) -> str:
         return (
-            text.replace("\\cmark", "✓")
+            text.replace("$^{\\dag}$", "†")
+            .replace("\\cmark", "✓")
             .replace("\\xmark", "✗")
             .replace("$\\pm$", " ± ")
             .replace("--", "–")
