@@ -309,6 +309,19 @@ def _bench(args) -> int:
     return 0
 
 
+def _export(args) -> int:
+    from harness.export import export_predictions
+
+    done = export_predictions(
+        args.results, args.method, args.split, args.part, args.out, seed=args.seed,
+        device_name=args.device, root=args.root, progress=not args.quiet,
+    )  # fmt: skip
+    print(
+        f"exported {done['scans']} scans of run seed {done['seed']} ({done['run']}) to {args.out}; zip: {done['zip']}"
+    )
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="harness",
@@ -414,6 +427,26 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help=SET_HELP)
     bench.add_argument("--quiet", action="store_true", help="no progress bar")
     bench.set_defaults(func=_bench)
+
+    export = commands.add_parser(
+        "export",
+        help="write a run's predictions in the official server layout (sequences/SS/predictions) and zip them",
+        description="Predict every scan of PART with a stored run (by --seed, else the best on "
+        "validation) and write raw-id .label files as OUT/sequences/SS/predictions/FFFFFF.label, "
+        "checked against the split's scans, plus OUT-predictions.zip for the evaluation server.",
+    )
+    export.add_argument("--method", required=True)
+    export.add_argument("--split", required=True)
+    export.add_argument("--part", default="test", help="split part to predict (default: test)")
+    export.add_argument("--out", type=Path, required=True, help="output folder")
+    export.add_argument(
+        "--results", type=Path, default=Path("results"), help="results folder (default: results)"
+    )
+    export.add_argument("--seed", type=int, default=None, help="the run's seed (default: best run)")
+    export.add_argument("--root", type=Path, default=None, help="dataset root (default: the run's)")
+    export.add_argument("--device", default="cpu", help="cpu, cuda or cuda:N (default cpu)")
+    export.add_argument("--quiet", action="store_true", help="no progress bar")
+    export.set_defaults(func=_export)
 
     tables = commands.add_parser(
         "tables",

@@ -345,6 +345,37 @@ def _train_epoch(
 
 
 @torch.no_grad()
+def iter_predictions(
+    model: torch.nn.Module,
+    dataset: EvaluationSet,
+    config: RunConfig,
+    device: torch.device,
+    indices: list[int] | None = None,
+    progress: bool = True,
+):
+    """(item, training-id prediction of every original point) for each scan of `dataset`."""
+    model.eval()  # DropPath off, BatchNorm on running statistics, for every vote
+    loader = DataLoader(
+        dataset,
+        batch_size=max(config.train.batch_size, 1),
+        sampler=_ListSampler(list(range(len(dataset))) if indices is None else indices),
+        num_workers=config.train.num_workers,
+        collate_fn=keep_items,
+    )
+    use_amp = config.train.amp and device.type == "cuda"
+    for items in tqdm(loader, desc="predicting", unit="batch", disable=not progress, leave=False):
+        samples = [v for item in items for v in item.votes]
+        batch = collate(samples).to(device)
+        with torch.autocast(device_type=device.type, dtype=torch.float16, enabled=use_amp):
+            logits = model(batch.features, batch.cells, batch.occupied, batch.neighbors)
+        probabilities = torch.softmax(logits.float(), dim=1).cpu().numpy()
+        position = 0
+        for item in items:
+            votes = vote(probabilities[position : position + len(item.votes)], item.votes)
+            position += len(item.votes)
+            yield item, votes.argmax(axis=1)
+
+
 def evaluate(
     model: torch.nn.Module,
     dataset: EvaluationSet,
@@ -356,32 +387,14 @@ def evaluate(
     """Score every original point of every scan (nearest kept point's prediction)."""
     ddp = ddp or Distributed()
     start = time.perf_counter()
-    model.eval()  # DropPath off, BatchNorm on running statistics, for every vote
     num_classes = len(dataset.split.classes)
     per_sequence: dict[str, np.ndarray] = {}
     indices = list(range(ddp.rank, len(dataset), ddp.world))
-    loader = DataLoader(
-        dataset,
-        batch_size=max(config.train.batch_size // ddp.world, 1),
-        sampler=_ListSampler(indices),
-        num_workers=config.train.num_workers,
-        collate_fn=keep_items,
-    )
-    use_amp = config.train.amp and device.type == "cuda"
-    for items in tqdm(loader, desc="evaluating", unit="batch", disable=not progress, leave=False):
-        samples = [vote for item in items for vote in item.votes]
-        batch = collate(samples).to(device)
-        with torch.autocast(device_type=device.type, dtype=torch.float16, enabled=use_amp):
-            logits = model(batch.features, batch.cells, batch.occupied, batch.neighbors)
-        probabilities = torch.softmax(logits.float(), dim=1).cpu().numpy()
-        position = 0
-        for item in items:
-            votes = vote(probabilities[position : position + len(item.votes)], item.votes)
-            position += len(item.votes)
-            if item.labels is None:
-                continue
-            cm = confusion_matrix(item.labels, votes.argmax(axis=1), num_classes)
-            per_sequence[item.ref.sequence] = per_sequence.get(item.ref.sequence, 0) + cm
+    for item, predicted in iter_predictions(model, dataset, config, device, indices, progress):
+        if item.labels is None:
+            continue
+        cm = confusion_matrix(item.labels, predicted, num_classes)
+        per_sequence[item.ref.sequence] = per_sequence.get(item.ref.sequence, 0) + cm
     sequences = sorted({ref.sequence for ref in dataset.frames})
     stacked = np.stack(
         [per_sequence.get(s, np.zeros((num_classes, num_classes), np.int64)) for s in sequences]

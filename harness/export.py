@@ -1,0 +1,81 @@
+"""`harness export`: predictions of a finished run in the official evaluation server's layout.
+
+SemanticKITTI's server takes a zip of `sequences/SS/predictions/FFFFFF.label`, one raw-id
+uint32 per point of every test scan. The run is chosen among the stored records of a
+method on a split: by seed, or else the best on validation (the paper's convention).
+"""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import torch
+
+from harness import atomic
+from harness.config import run_config_from_dict
+from harness.dataset import EvaluationSet, part_frames
+from harness.engine import iter_predictions, resolve_device
+from harness.errors import HarnessError
+from harness.method import get_method
+from harness.records import load_records
+from harness.splits import load_split
+
+
+def choose_run(results: Path, method: str, split: str, seed: int | None) -> dict:
+    runs = [r for r in load_records(results) if r["method"] == method and r["split"] == split]
+    if seed is not None:
+        runs = [r for r in runs if r["seed"] == seed]
+    if not runs:
+        which = f" with seed {seed}" if seed is not None else ""
+        raise HarnessError(f"{results}: no finished run of {method} on {split}{which}")
+    return max(runs, key=lambda r: r["miou_all"])
+
+
+def export_predictions(
+    results: Path, method_name: str, split_name: str, part: str, out: Path,
+    seed: int | None = None, device_name: str = "cpu", root: Path | None = None, progress: bool = True,
+) -> dict:  # fmt: skip
+    split, method = load_split(split_name), get_method(method_name)
+    run = choose_run(results, method.name, split.name, seed)
+    config = run_config_from_dict(run["config"])
+    root = Path(root or run["dataset_root"])
+    device = resolve_device(device_name)
+    model = method.build_model(config, split).to(device)
+    state = torch.load(run["checkpoint"], map_location=device, weights_only=False)
+    model.load_state_dict(state["model"])
+    frames = part_frames(split, root, (part,))
+    dataset = EvaluationSet(
+        split,
+        root,
+        frames,
+        method.preprocess_config(config, split),
+        config.eval.tta_votes,
+        run["seed"],
+    )
+    folder = Path(out) / "sequences"
+    written: dict[str, int] = {}
+    for item, predicted in iter_predictions(model, dataset, config, device, progress=progress):
+        path = folder / item.ref.sequence / "predictions" / f"{int(item.ref.frame):06d}.label"
+        atomic.write_bytes(path, split.label_map.to_raw(predicted).astype("<u4").tobytes())
+        written[item.ref.sequence] = written.get(item.ref.sequence, 0) + 1
+    expected = {s: sum(f.sequence == s for f in frames) for s in split.part(part).sequences}
+    on_disk = {s: len(list((folder / s / "predictions").glob("*.label"))) for s in expected}
+    if on_disk != expected:
+        raise HarnessError(
+            f"{out}: prediction files per sequence {on_disk} differ from the scans {expected}"
+        )
+    if split.part(part).scans is not None and sum(expected.values()) != split.part(part).scans:
+        raise HarnessError(
+            f"{out}: {sum(expected.values())} scans exported, the split expects {split.part(part).scans}"
+        )
+    archive = shutil.make_archive(
+        str(Path(out).with_suffix("")) + "-predictions", "zip", root_dir=out, base_dir="sequences"
+    )
+    return {
+        "run": run["record_path"],
+        "seed": run["seed"],
+        "scans": sum(written.values()),
+        "per_sequence": written,
+        "zip": archive,
+    }
