@@ -177,8 +177,21 @@ def _run(args) -> int:
     request = RunRequest(
         method=args.method, split=args.split, root=args.root, results=args.results,
         repeats=args.repeats, base_seed=args.seed, overrides=args.set, device=args.device,
-        progress=not args.quiet,
+        progress=not args.quiet, track=args.track, track_uri=args.track_uri,
     )  # fmt: skip
+    if args.launcher == "submitit":
+        from harness.launch import submit_repeats
+
+        jobs = submit_repeats(request, partition=args.slurm_partition, timeout_min=args.slurm_minutes,
+                              gpus=1 if args.device.startswith("cuda") else 0)  # fmt: skip
+        print(
+            f"submitted {len(jobs)} repeats as a job array: {', '.join(str(j.job_id) for j in jobs)}"
+        )
+        if args.wait:
+            for job in jobs:
+                job.result()
+            print("all repeats finished")
+        return 0
     if args.processes > 1:
         from harness.launch import spawn_local
         from harness.records import load_records
@@ -376,6 +389,30 @@ def build_parser() -> argparse.ArgumentParser:
     )
     run.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help=SET_HELP)
     run.add_argument("--device", default="cpu", help="cpu, cuda or cuda:N (default cpu)")
+    run.add_argument(
+        "--track", choices=["mlflow", "tensorboard"], default=None,
+        help="also log each finished run to MLflow (nested runs; SQLite store in the results folder) "
+        "or TensorBoard (event files in the run folder); needs the 'tracking' extra",
+    )  # fmt: skip
+    run.add_argument(
+        "--launcher", choices=["local", "submitit"], default="local",
+        help="local: repeats one after the other here; submitit: one SLURM job-array task per repeat "
+        "(submitit's local executor where SLURM is absent); needs the 'slurm' extra",
+    )  # fmt: skip
+    run.add_argument(
+        "--slurm-partition", default=None, help="SLURM partition for --launcher submitit"
+    )
+    run.add_argument(
+        "--slurm-minutes", type=int, default=24 * 60, help="time limit per task (default 1440)"
+    )
+    run.add_argument(
+        "--wait", action="store_true", help="with --launcher submitit: wait for every task"
+    )
+    run.add_argument(
+        "--track-uri",
+        default=None,
+        help="MLflow tracking URI (default: sqlite in the results folder)",
+    )
     run.add_argument(
         "--processes", type=int, default=1,
         help="data-parallel processes on this machine (one per GPU with --device cuda; gloo on the CPU)",

@@ -44,6 +44,9 @@ class RunRequest:
     progress: bool = True
     cache_dir: Path | None = None
     eval_part: str = "val"
+    track: str | None = None  # optional tracking sink: mlflow or tensorboard
+    track_uri: str | None = None
+    only_repeat: int | None = None  # one repeat of the N (a task of a job array)
 
 
 @dataclass
@@ -114,10 +117,18 @@ def prepare(request: RunRequest) -> tuple[Method, Split, RunConfig, Path, torch.
 
 
 def run_repeats(request: RunRequest) -> list[RepeatOutcome]:
+    from harness.tracking import make_sink
+
     method, split, config, root, device = prepare(request)
+    sink = (
+        make_sink(request.track, request.results, request.track_uri)
+        if Distributed.current().main
+        else None
+    )
     cache = request.cache_dir or default_cache_dir()
     outcomes = []
-    for repeat in range(request.repeats):
+    repeats = range(request.repeats) if request.only_repeat is None else [request.only_repeat]
+    for repeat in repeats:
         seed = repeat_seed(request.base_seed, method.name, split.name, repeat)
         folder = run_dir(request.results, method.name, split.name, config.digest(), seed)
         if (folder / RECORD).is_file():
@@ -130,6 +141,8 @@ def run_repeats(request: RunRequest) -> list[RepeatOutcome]:
             record = run_one(
                 method, split, config, root, seed, repeat, folder, device, cache, request
             )
+        if sink is not None and record is not None:
+            sink.log_run(record, folder)
         outcomes.append(RepeatOutcome(repeat, seed, "finished", folder, record))
     return outcomes
 
