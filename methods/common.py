@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from torch import nn
 
-from harness.config import DataConfig, ModelConfig, OptimConfig, RunConfig, TrainConfig
+from harness.config import AugmentConfig, DataConfig, ModelConfig, OptimConfig, RunConfig, TrainConfig
 from harness.method import Method, input_channels
 from harness.splits import Split
 from methods.segmenter import Segmenter
@@ -55,7 +55,11 @@ class SegmenterMethod(Method):
         train = TrainConfig(epochs=10, batch_size=2, eval_every=5) if toy else TrainConfig()
         optim = OptimConfig(lr=0.01 if toy else self.lr, warmup_epochs=1.0 if toy else 4.0)
         data = DataConfig(max_points=self.max_points, drop_unlabeled=self.drop_unlabeled)
-        return RunConfig(self.name, split.name, model, data, optim, train)
+        augment = AugmentConfig()
+        if split.name == "kitti_standard":
+            # SPEC section 5: PolarMix and Instance CutMix (0-39 per class) in the standard setup.
+            augment = AugmentConfig(instance_cutmix=True, geometry_aware=True, cutmix_max_per_class=40, polarmix=True)
+        return RunConfig(self.name, split.name, model, data, optim, train, augment)
 
     def build_model(self, config: RunConfig, split: Split) -> nn.Module:
         m = config.model

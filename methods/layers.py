@@ -114,9 +114,10 @@ def project(tokens: torch.Tensor, plane: PlaneIndex) -> torch.Tensor:
 
 
 def back_project(grid: torch.Tensor, plane: PlaneIndex) -> torch.Tensor:
-    """Copy each cell's value to its points (padding gets 0): B x C x HW -> B x C x N."""
+    """Copy each cell's value to its points: B x C x HW -> B x C x N. Padding reads cell 0;
+    it never reaches a real point (its projection weight is 0), so no mask pass is spent."""
     index = plane.cells.unsqueeze(1).expand(-1, grid.shape[1], -1)
-    return torch.gather(grid, 2, index) * plane.occupied.unsqueeze(1).to(grid.dtype)
+    return torch.gather(grid, 2, index)
 
 
 class SpatialMix(nn.Module):
@@ -154,8 +155,7 @@ class SpatialMix(nn.Module):
             grid = grid + skip
         mixed = self.ffn(grid)
         flat = mixed.flatten(2)
-        if self.gate:
-            residual = back_project(flat * torch.sigmoid(self.att(flat)), plane)
-        else:
-            residual = self.scale(back_project(flat, plane))
+        # Gate or scale on the map, before copying back: a plane has fewer cells than points.
+        gated = flat * torch.sigmoid(self.att(flat)) if self.gate else self.scale(flat)
+        residual = back_project(gated, plane)
         return tokens + self.drop_path(residual), mixed

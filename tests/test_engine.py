@@ -197,3 +197,23 @@ def test_two_processes_on_gloo(toy_root, tmp_path):
         progress=False,
     )
     np.testing.assert_array_equal(np.array(record["confusion"]), single.confusion)
+
+
+def test_standard_setup_defaults_follow_the_recipe():
+    method, split = get_method("3pnet"), load_split("kitti_standard")
+    config = resolve_config(method, split)
+    assert config.augment.polarmix and config.augment.instance_cutmix and config.augment.cutmix_max_per_class == 40
+    small = resolve_config(method, load_split("kitti_small"))
+    assert not small.augment.polarmix and not small.augment.instance_cutmix
+
+
+def test_trainval_and_polarmix_run_end_to_end_and_are_recorded(toy_root, tmp_path):
+    request = RunRequest(
+        "3pnet", "toy", toy_root, tmp_path / "results", progress=False, cache_dir=tmp_path / "c",
+        overrides=TINY + ["train.trainval=true", "augment.polarmix=true", "augment.instance_cutmix=true"],
+    )  # fmt: skip
+    [outcome] = run_repeats(request)
+    record = outcome.record
+    assert record["protocol"]["trainval"] is True and record["config"]["augment"]["polarmix"] is True
+    # train + val: classes of the validation sequence now count as seen in training
+    assert record["class_flags"]["truck"]["in_train"]

@@ -51,7 +51,7 @@ def test_projection_is_the_mean_per_cell():
             torch.testing.assert_close(grid[b, :, cell], expected)
     back = back_project(grid, plane)
     torch.testing.assert_close(back[0, :, 2], grid[0, :, 5])
-    assert (back[0, :, 6] == 0).all()  # padding gets nothing
+    torch.testing.assert_close(back[1, :, 3], grid[1, :, 0])
 
 
 def _toy_batch(method_name, toy_root, frames=(0, 1), overrides=()):
