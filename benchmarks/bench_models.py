@@ -28,7 +28,9 @@ def _rss_mb() -> float:
         return int(handle.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
 
 
-def measure(method_name: str, impl: str, depth: int, channels: int, device_name: str, repeats: int) -> dict:
+def measure(
+    method_name: str, impl: str, depth: int, channels: int, device_name: str, repeats: int
+) -> dict:
     import torch
 
     from harness.batch import collate
@@ -40,7 +42,9 @@ def measure(method_name: str, impl: str, depth: int, channels: int, device_name:
     split = load_split("pandaset_small")
     method = get_method(method_name)
     config = resolve_config(method, split, [f"model.depth={depth}", f"model.channels={channels}"])
-    sample = preprocess(pandaset.read_scan(SAMPLE, "002", 0), method.preprocess_config(config, split))
+    sample = preprocess(
+        pandaset.read_scan(SAMPLE, "002", 0), method.preprocess_config(config, split)
+    )
     device = torch.device(device_name)
     batch = collate([sample]).to(device)
     torch.manual_seed(0)
@@ -85,12 +89,16 @@ def measure(method_name: str, impl: str, depth: int, channels: int, device_name:
         if device.type == "cuda":
             results[f"{name}_peak_mb"] = (torch.cuda.max_memory_allocated() - base_cuda) / 2**20
         else:
-            results[f"{name}_peak_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024 - base
+            results[f"{name}_peak_mb"] = (
+                resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024 - base
+            )
     return results
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("--depth", type=int, default=10)
     parser.add_argument("--channels", type=int, default=64)
     parser.add_argument("--device", default="cpu")
@@ -109,8 +117,12 @@ def main() -> None:
                        "--channels", str(args.channels), "--device", args.device, "--repeats", str(args.repeats)]  # fmt: skip
             done = subprocess.run(command, capture_output=True, text=True, check=True)
             rows.append(json.loads(done.stdout.strip().splitlines()[-1]))
-    print(f"L = {args.depth}, C = {args.channels}, device {args.device}, PandaSet sample frame, batch 1")
-    print(f"{'method':<16}{'impl':<10}{'points':>8}{'fwd ms':>10}{'fwd MB':>9}{'fwd+bwd ms':>12}{'fwd+bwd MB':>12}")
+    print(
+        f"L = {args.depth}, C = {args.channels}, device {args.device}, PandaSet sample frame, batch 1"
+    )
+    print(
+        f"{'method':<16}{'impl':<10}{'points':>8}{'fwd ms':>10}{'fwd MB':>9}{'fwd+bwd ms':>12}{'fwd+bwd MB':>12}"
+    )
     for r in rows:
         print(f"{r['method']:<16}{r['impl']:<10}{r['points']:>8}{r['forward_ms']:>10.1f}{r['forward_peak_mb']:>9.0f}"
               f"{r['forward_backward_ms']:>12.1f}{r['forward_backward_peak_mb']:>12.0f}")  # fmt: skip

@@ -227,9 +227,7 @@ def _run(args) -> int:
 def _results(args) -> int:
     from harness.stats import group_summary, pairwise, runs_table
 
-    records = _load_records_reporting(args.results)
-    if not records:
-        raise HarnessError(f"{args.results}: no finished run records under runs/")
+    records = _require_records(args.results)
     table = runs_table(records)
     if args.csv:
         table.to_csv(sys.stdout, index=False)
@@ -270,6 +268,15 @@ def _load_records_reporting(results: Path) -> list[dict]:
     return records
 
 
+def _require_records(results: Path) -> list[dict]:
+    records = _load_records_reporting(results)
+    if not records:
+        raise HarnessError(
+            f"{results}: no finished run records under runs/ (run `harness run` first)"
+        )
+    return records
+
+
 def _tables(args) -> int:
     from harness.tables import load_reported, write_tables
 
@@ -293,9 +300,7 @@ def _tables(args) -> int:
 def _report(args) -> int:
     from harness.report import write_report
 
-    records = _load_records_reporting(args.results)
-    if not records:
-        raise HarnessError(f"{args.results}: no finished run records under runs/")
+    records = _require_records(args.results)
     from harness.bench import load_bench_records
 
     summary = write_report(args.out, records, load_bench_records(args.results))

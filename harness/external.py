@@ -21,9 +21,10 @@ import numpy as np
 
 from harness import atomic
 from harness.config import RunConfig
+from harness.data.semantickitti import read_uint32_per_point
 from harness.dataset import FrameRef, part_frames
 from harness.engine import Evaluation, TrainingOutcome
-from harness.errors import ConfigError, DataError, HarnessError
+from harness.errors import ConfigError, HarnessError
 from harness.labels import IGNORE
 from harness.metrics import confusion_matrix
 from harness.splits import Split
@@ -85,14 +86,7 @@ def run_command(template: str, values: dict, log: Path, what: str) -> float:
 
 def read_prediction(path: Path, num_points: int, split: Split) -> np.ndarray:
     """Training ids of a raw-id prediction file; IGNORE where the method predicted an ignored id."""
-    if not path.is_file():
-        raise DataError(path, "missing prediction file")
-    size = path.stat().st_size
-    if size % 4:
-        raise DataError(path, f"size {size} bytes is not a multiple of 4 (uint32 per point)")
-    raw = np.fromfile(path, dtype="<u4")
-    if len(raw) != num_points:
-        raise DataError(path, f"has {len(raw)} predictions but the scan has {num_points} points")
+    raw = read_uint32_per_point(path, num_points, "predictions")
     return split.label_map.to_train((raw & 0xFFFF).astype(np.int64), str(path))
 
 

@@ -81,6 +81,7 @@ def toy_root(split: Split, cache_dir: Path, progress: bool = True) -> Path:
     key = hashlib.sha256(json.dumps(split.toy, sort_keys=True).encode()).hexdigest()[:10]
     root = cache_dir / "toy" / f"{split.name}-{key}"
     if (root / "toy.json").is_file():
+        print(f"using the {split.name} dataset in {root}", file=sys.stderr)
         return root
     staging = root.with_name(root.name + f".partial-{os.getpid()}")
     shutil.rmtree(staging, ignore_errors=True)

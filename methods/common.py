@@ -4,7 +4,14 @@ from __future__ import annotations
 
 from torch import nn
 
-from harness.config import AugmentConfig, DataConfig, ModelConfig, OptimConfig, RunConfig, TrainConfig
+from harness.config import (
+    AugmentConfig,
+    DataConfig,
+    ModelConfig,
+    OptimConfig,
+    RunConfig,
+    TrainConfig,
+)
 from harness.method import Method, input_channels
 from harness.splits import Split
 from methods.segmenter import Segmenter
@@ -58,7 +65,9 @@ class SegmenterMethod(Method):
         augment = AugmentConfig()
         if split.name == "kitti_standard":
             # SPEC section 5: PolarMix and Instance CutMix (0-39 per class) in the standard setup.
-            augment = AugmentConfig(instance_cutmix=True, geometry_aware=True, cutmix_max_per_class=40, polarmix=True)
+            augment = AugmentConfig(
+                instance_cutmix=True, geometry_aware=True, cutmix_max_per_class=40, polarmix=True
+            )
         return RunConfig(self.name, split.name, model, data, optim, train, augment)
 
     def build_model(self, config: RunConfig, split: Split) -> nn.Module:

@@ -202,7 +202,11 @@ def test_two_processes_on_gloo(toy_root, tmp_path):
 def test_standard_setup_defaults_follow_the_recipe():
     method, split = get_method("3pnet"), load_split("kitti_standard")
     config = resolve_config(method, split)
-    assert config.augment.polarmix and config.augment.instance_cutmix and config.augment.cutmix_max_per_class == 40
+    assert (
+        config.augment.polarmix
+        and config.augment.instance_cutmix
+        and config.augment.cutmix_max_per_class == 40
+    )
     small = resolve_config(method, load_split("kitti_small"))
     assert not small.augment.polarmix and not small.augment.instance_cutmix
 
@@ -214,6 +218,8 @@ def test_trainval_and_polarmix_run_end_to_end_and_are_recorded(toy_root, tmp_pat
     )  # fmt: skip
     [outcome] = run_repeats(request)
     record = outcome.record
-    assert record["protocol"]["trainval"] is True and record["config"]["augment"]["polarmix"] is True
+    assert (
+        record["protocol"]["trainval"] is True and record["config"]["augment"]["polarmix"] is True
+    )
     # train + val: classes of the validation sequence now count as seen in training
     assert record["class_flags"]["truck"]["in_train"]

@@ -59,7 +59,7 @@ def test_failing_command_is_reported(toy_root, tmp_path, capsys):
 
 def test_missing_and_malformed_predictions(toy_root, tmp_path, capsys):
     train = f"{PY} {SCRIPT} train {{train_list}} {{workdir}}"
-    assert "000000.label: missing prediction file" in _error(
+    assert "000000.label: missing predictions file" in _error(
         capsys, toy_root, tmp_path / "a", train, "true"
     )
     short = f"{PY} {SCRIPT} predict {{eval_list}} {{workdir}} {{predictions}} --short"

@@ -93,3 +93,19 @@ def test_missing_or_wrong_checkout(tmp_path, monkeypatch):
     with pytest.raises(HarnessError, match="is not the one of WaffleAndRange"):
         checkout_for("waffleandrange", tmp_path)
     assert checkout_for("waffleiron", tmp_path) == tmp_path
+
+
+@pytest.mark.parametrize("kind", ["3pnet", "waffleiron", "waffleandrange"])
+def test_official_adapter_trains_through_the_harness(kind, toy_root, tmp_path):
+    env = REPOSITORIES[kind].env
+    if not os.environ.get(env):
+        pytest.skip(f"{env} is not set")
+    from harness.runner import RunRequest, run_repeats
+
+    request = RunRequest(f"{kind}-official", "toy", toy_root, tmp_path, overrides=["model.depth=2", "model.channels=8", "train.epochs=1"],
+                         progress=False, cache_dir=tmp_path / "c")  # fmt: skip
+    [outcome] = run_repeats(request)
+    record = outcome.record
+    assert record["method"] == f"{kind}-official"
+    assert record["method_provenance"]["official_checkout"] == os.environ[env]
+    assert sum(map(sum, record["confusion"])) > 0

@@ -65,14 +65,22 @@ def read_points(path: Path) -> tuple[np.ndarray, np.ndarray]:
     return np.ascontiguousarray(data[:, :3]), np.ascontiguousarray(data[:, 3])
 
 
-def read_label_file(path: Path, num_points: int) -> tuple[np.ndarray, np.ndarray]:
-    """Raw semantic ids (low 16 bits) and instance ids (high 16 bits) from a .label file."""
+def read_uint32_per_point(path: Path, num_points: int, what: str = "labels") -> np.ndarray:
+    """A .label-style file (one little-endian uint32 per point), its length checked."""
+    if not path.is_file():
+        raise DataError(path, f"missing {what} file")
     size = path.stat().st_size
     if size % 4:
         raise DataError(path, f"size {size} bytes is not a multiple of 4 (uint32 per point)")
     raw = np.fromfile(path, dtype="<u4")
     if len(raw) != num_points:
-        raise DataError(path, f"has {len(raw)} labels but the scan has {num_points} points")
+        raise DataError(path, f"has {len(raw)} {what} but the scan has {num_points} points")
+    return raw
+
+
+def read_label_file(path: Path, num_points: int) -> tuple[np.ndarray, np.ndarray]:
+    """Raw semantic ids (low 16 bits) and instance ids (high 16 bits) from a .label file."""
+    raw = read_uint32_per_point(path, num_points)
     return (raw & 0xFFFF).astype(np.int64), (raw >> 16).astype(np.int64)
 
 
