@@ -95,6 +95,53 @@ def measure(
     return results
 
 
+def interleaved(
+    method_name: str, depth: int, channels: int, device_name: str, rounds: int = 4
+) -> dict:
+    """Ours and the official model in one process, measured in alternation with DropPath
+    off (no random branch drops): the fairest time ratio on a noisy machine."""
+    import torch
+
+    from harness.batch import collate
+    from harness.data import pandaset
+    from harness.method import get_method, resolve_config
+    from harness.preprocess import preprocess
+    from harness.splits import load_split
+    from methods.official import build_official_model, checkout_for
+
+    split, method = load_split("pandaset_small"), get_method(method_name)
+    overrides = [f"model.depth={depth}", f"model.channels={channels}", "model.drop_path=0.0"]
+    config = resolve_config(method, split, overrides)
+    sample = preprocess(
+        pandaset.read_scan(SAMPLE, "002", 0), method.preprocess_config(config, split)
+    )
+    device = torch.device(device_name)
+    batch = collate([sample]).to(device)
+    args = (batch.features, batch.cells, batch.occupied, batch.neighbors)
+    torch.manual_seed(0)
+    models = {
+        "ours": method.build_model(config, split).to(device).train(),
+        "official": build_official_model(method_name, checkout_for(method_name), config, split)
+        .to(device)
+        .train(),
+    }
+    best = {name: float("inf") for name in models}
+    for round_ in range(rounds + 1):
+        for name, model in models.items():
+            start = time.perf_counter()
+            model.zero_grad(set_to_none=True)
+            model(*args).float().mean().backward()
+            if device.type == "cuda":
+                torch.cuda.synchronize()
+            if round_:  # the first round warms up
+                best[name] = min(best[name], time.perf_counter() - start)
+    return {
+        "method": method_name,
+        "ours_ms": 1000 * best["ours"],
+        "official_ms": 1000 * best["official"],
+    }
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -104,9 +151,13 @@ def main() -> None:
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--one", nargs=2, metavar=("METHOD", "IMPL"), help=argparse.SUPPRESS)
+    parser.add_argument("--interleaved", metavar="METHOD", help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.one:
         print(json.dumps(measure(*args.one, args.depth, args.channels, args.device, args.repeats)))
+        return
+    if args.interleaved:
+        print(json.dumps(interleaved(args.interleaved, args.depth, args.channels, args.device)))
         return
     envs = {"3pnet": "HARNESS_OFFICIAL_3PNET", "waffleiron": "HARNESS_OFFICIAL_WAFFLEIRON",
             "waffleandrange": "HARNESS_OFFICIAL_WAFFLEANDRANGE"}  # fmt: skip
@@ -129,6 +180,17 @@ def main() -> None:
     by = {(r["method"], r["impl"]): r for r in rows}
     for method in envs:
         if (method, "official") in by:
+            command = [sys.executable, __file__, "--interleaved", method, "--depth", str(args.depth),
+                       "--channels", str(args.channels), "--device", args.device]  # fmt: skip
+            done = json.loads(
+                subprocess.run(command, capture_output=True, text=True, check=True)
+                .stdout.strip()
+                .splitlines()[-1]
+            )
+            print(
+                f"{method}: interleaved forward+backward, DropPath off: ours {done['ours_ms']:.0f} ms, "
+                f"official {done['official_ms']:.0f} ms, ratio {done['ours_ms'] / done['official_ms']:.2f}"
+            )
             ours, theirs = by[(method, "ours")], by[(method, "official")]
             print(f"{method}: time ratio ours/official forward {ours['forward_ms'] / theirs['forward_ms']:.2f}, "
                   f"forward+backward {ours['forward_backward_ms'] / theirs['forward_backward_ms']:.2f}; "
