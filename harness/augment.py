@@ -186,17 +186,18 @@ def instance_cutmix(
             next_instance += 1
     if len(pieces_xyz) == 1:
         return scan
-    instances = None
-    if scan.instances is not None:
-        instances = np.concatenate([scan.instances] + pieces_inst)
+    instances = None if scan.instances is None else np.concatenate([scan.instances] + pieces_inst)
+    return _joined(scan, pieces_xyz, pieces_int, pieces_lab, instances)
+
+
+def _joined(
+    scan: Scan, xyz: list, intensity: list, labels: list, instances: np.ndarray | None
+) -> Scan:
+    """The scan made of the given pieces; pasted points have no laser row."""
     return replace(
-        scan,
-        points=np.concatenate(pieces_xyz),
-        intensity=np.concatenate(pieces_int),
-        labels=np.concatenate(pieces_lab),
-        instances=instances,
-        ring=None,  # pasted points have no laser row
-    )
+        scan, points=np.concatenate(xyz), intensity=np.concatenate(intensity),
+        labels=np.concatenate(labels), instances=instances, ring=None,
+    )  # fmt: skip
 
 
 def _jitter_instance(item: np.ndarray, rng: np.random.Generator) -> np.ndarray:
@@ -258,11 +259,4 @@ def polarmix(
             parts_xyz.append((xyz @ rotation_z(angle).T).astype(np.float32))
             parts_int.append(other.intensity[things])
             parts_lab.append(other.labels[things])
-    return replace(
-        scan,
-        points=np.concatenate(parts_xyz),
-        intensity=np.concatenate(parts_int),
-        labels=np.concatenate(parts_lab),
-        instances=None,
-        ring=None,
-    )
+    return _joined(scan, parts_xyz, parts_int, parts_lab, None)

@@ -340,6 +340,22 @@ def _export(args) -> int:
     return 0
 
 
+COMMON_ARGUMENTS = {
+    "method": (("--method",), {"required": True, "help": "method name (see `harness methods list`)"}),
+    "split": (("--split",), {"required": True, "help": "split name (see `harness splits list`) or split YAML file"}),
+    "results": (("--results",), {"type": Path, "default": Path("results"), "help": "results folder (default: results)"}),
+    "device": (("--device",), {"default": "cpu", "help": "cpu, cuda or cuda:N (default cpu)"}),
+    "set": (("--set",), {"action": "append", "default": [], "metavar": "KEY=VALUE", "help": SET_HELP}),
+    "quiet": (("--quiet",), {"action": "store_true", "help": "no progress bars"}),
+}  # fmt: skip
+
+
+def _add(parser: argparse.ArgumentParser, *names: str) -> None:
+    for name in names:
+        flags, options = COMMON_ARGUMENTS[name]
+        parser.add_argument(*flags, **options)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="harness",
@@ -367,7 +383,7 @@ def build_parser() -> argparse.ArgumentParser:
     check.add_argument("name", help="split name or path to a split YAML file")
     check.add_argument("--root", required=True, type=Path, help="dataset root folder")
     check.add_argument("--json", action="store_true", help="print JSON")
-    check.add_argument("--quiet", action="store_true", help="no progress bar")
+    _add(check, "quiet")
     check.set_defaults(func=_splits_check)
 
     run = commands.add_parser(
@@ -379,21 +395,19 @@ def build_parser() -> argparse.ArgumentParser:
         "an interrupted run resumes from its last checkpoint. Under torchrun, each process "
         "trains its share of every batch.",
     )
-    run.add_argument("--method", required=True, help="method name (see `harness methods list`)")
-    run.add_argument("--split", required=True, help="split name (see `harness splits list`)")
+    _add(run, "method")
+    _add(run, "split")
     run.add_argument("--repeats", type=int, default=1, help="number of seeds to run (default 1)")
     run.add_argument(
         "--root", type=Path, default=None,
         help="dataset root; a toy split without it is generated into the user cache on first use",
     )  # fmt: skip
-    run.add_argument(
-        "--results", type=Path, default=Path("results"), help="results folder (default: results)"
-    )
+    _add(run, "results")
     run.add_argument(
         "--seed", type=int, default=0, help="base seed the repeat seeds derive from (default 0)"
     )
-    run.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help=SET_HELP)
-    run.add_argument("--device", default="cpu", help="cpu, cuda or cuda:N (default cpu)")
+    _add(run, "set")
+    _add(run, "device")
     run.add_argument(
         "--track", choices=["mlflow", "tensorboard"], default=None,
         help="also log each finished run to MLflow (nested runs; SQLite store in the results folder) "
@@ -434,9 +448,7 @@ def build_parser() -> argparse.ArgumentParser:
         "U test, the probability of improvement and a verdict ('inconclusive' when the difference "
         "is within seed noise). The options print the long table of runs instead.",
     )
-    results.add_argument(
-        "--results", type=Path, default=Path("results"), help="results folder (default: results)"
-    )
+    _add(results, "results")
     fmt = results.add_mutually_exclusive_group()
     fmt.add_argument("--json", action="store_true", help="the long table as JSON records")
     fmt.add_argument("--csv", action="store_true", help="the long table as CSV")
@@ -455,19 +467,17 @@ def build_parser() -> argparse.ArgumentParser:
         "the validation part, after warm-up; the medians are stored under RESULTS/bench and "
         "rendered into Tab. 7 by harness tables.",
     )
-    bench.add_argument("--method", required=True)
-    bench.add_argument("--split", required=True)
+    _add(bench, "method")
+    _add(bench, "split")
     bench.add_argument(
         "--root", type=Path, default=None, help="dataset root (a toy split is generated if omitted)"
     )
-    bench.add_argument(
-        "--results", type=Path, default=Path("results"), help="results folder (default: results)"
-    )
-    bench.add_argument("--device", default="cpu", help="cpu, cuda or cuda:N (default cpu)")
+    _add(bench, "results")
+    _add(bench, "device")
     bench.add_argument("--scans", type=int, default=50, help="timed scans (default 50)")
     bench.add_argument("--warmup", type=int, default=5, help="untimed warm-up scans (default 5)")
-    bench.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help=SET_HELP)
-    bench.add_argument("--quiet", action="store_true", help="no progress bar")
+    _add(bench, "set")
+    _add(bench, "quiet")
     bench.set_defaults(func=_bench)
 
     export = commands.add_parser(
@@ -477,17 +487,15 @@ def build_parser() -> argparse.ArgumentParser:
         "validation) and write raw-id .label files as OUT/sequences/SS/predictions/FFFFFF.label, "
         "checked against the split's scans, plus OUT-predictions.zip for the evaluation server.",
     )
-    export.add_argument("--method", required=True)
-    export.add_argument("--split", required=True)
+    _add(export, "method")
+    _add(export, "split")
     export.add_argument("--part", default="test", help="split part to predict (default: test)")
     export.add_argument("--out", type=Path, required=True, help="output folder")
-    export.add_argument(
-        "--results", type=Path, default=Path("results"), help="results folder (default: results)"
-    )
+    _add(export, "results")
     export.add_argument("--seed", type=int, default=None, help="the run's seed (default: best run)")
     export.add_argument("--root", type=Path, default=None, help="dataset root (default: the run's)")
-    export.add_argument("--device", default="cpu", help="cpu, cuda or cuda:N (default cpu)")
-    export.add_argument("--quiet", action="store_true", help="no progress bar")
+    _add(export, "device")
+    _add(export, "quiet")
     export.set_defaults(func=_export)
 
     tables = commands.add_parser(
@@ -499,9 +507,7 @@ def build_parser() -> argparse.ArgumentParser:
         "stored runs (best of N; the -mean-std files give mean ± std); the other rows are the "
         "paper's numbers, marked (rep.). With --reported, Tab. 1-4 from the paper's numbers alone.",
     )
-    tables.add_argument(
-        "--results", type=Path, default=Path("results"), help="results folder (default: results)"
-    )
+    _add(tables, "results")
     tables.add_argument(
         "--out", type=Path, required=True, help="output folder, e.g. reports/tables"
     )
@@ -511,9 +517,7 @@ def build_parser() -> argparse.ArgumentParser:
     report = commands.add_parser(
         "report", help="tables, figures and a Markdown summary of every stored run, in one folder"
     )
-    report.add_argument(
-        "--results", type=Path, default=Path("results"), help="results folder (default: results)"
-    )
+    _add(report, "results")
     report.add_argument(
         "--out", type=Path, required=True, help="output folder, e.g. reports/latest"
     )
@@ -526,8 +530,8 @@ def build_parser() -> argparse.ArgumentParser:
         "show", help="the resolved configuration of a method on a split, and its parameter count"
     )
     mshow.add_argument("name", help="method name (see `harness methods list`)")
-    mshow.add_argument("--split", required=True, help="split name or split YAML file")
-    mshow.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help=SET_HELP)
+    _add(mshow, "split")
+    _add(mshow, "set")
     mshow.add_argument(
         "--json", action="store_true", help="print JSON (parameter count under 'parameters')"
     )
@@ -567,7 +571,7 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="lower field-of-view limit, degrees (default -24.8)",
     )
-    toy.add_argument("--quiet", action="store_true", help="no progress bar")
+    _add(toy, "quiet")
     toy.set_defaults(func=_make_toy)
     inspect = data_cmd.add_parser(
         "inspect",
