@@ -177,7 +177,7 @@ def _run(args) -> int:
     request = RunRequest(
         method=args.method, split=args.split, root=args.root, results=args.results,
         repeats=args.repeats, base_seed=args.seed, overrides=args.set, device=args.device,
-        progress=not args.quiet, track=args.track, track_uri=args.track_uri,
+        progress=not args.quiet, track=args.track, track_uri=args.track_uri, eval_part=args.eval_part,
     )  # fmt: skip
     if args.launcher == "submitit":
         from harness.launch import submit_repeats
@@ -408,6 +408,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     _add(run, "set")
     _add(run, "device")
+    run.add_argument(
+        "--eval-part", default="val",
+        help="labelled part the run is scored on (default val; test for PandaSet's test half of Tab. 2)",
+    )  # fmt: skip
     run.add_argument(
         "--track", choices=["mlflow", "tensorboard"], default=None,
         help="also log each finished run to MLflow (nested runs; SQLite store in the results folder) "

@@ -27,8 +27,12 @@ LOCK = "lock"
 SCHEMA = 1
 
 
-def run_dir(results: Path, method: str, split: str, config_hash: str, seed: int) -> Path:
-    return Path(results) / "runs" / method / split / config_hash / f"seed-{seed}"
+def run_dir(
+    results: Path, method: str, split: str, config_hash: str, seed: int, eval_part: str = "val"
+) -> Path:
+    """A run's folder; runs scored on another part than val are kept apart (seed-S-test)."""
+    suffix = "" if eval_part == "val" else f"-{eval_part}"
+    return Path(results) / "runs" / method / split / config_hash / f"seed-{seed}{suffix}"
 
 
 def ensure_writable(results: Path) -> None:

@@ -131,7 +131,9 @@ def run_repeats(request: RunRequest) -> list[RepeatOutcome]:
     repeats = range(request.repeats) if request.only_repeat is None else [request.only_repeat]
     for repeat in repeats:
         seed = repeat_seed(request.base_seed, method.name, split.name, repeat)
-        folder = run_dir(request.results, method.name, split.name, config.digest(), seed)
+        folder = run_dir(
+            request.results, method.name, split.name, config.digest(), seed, request.eval_part
+        )
         if (folder / RECORD).is_file():
             outcomes.append(RepeatOutcome(repeat, seed, "skipped", folder))
             continue

@@ -103,3 +103,14 @@ def test_unknown_method_and_split_list_the_known_ones(capsys):
     assert "unknown method 'pointnet'; known methods: 3pnet," in capsys.readouterr().err
     assert main(["run", "--method", "3pnet", "--split", "nuscenes"]) == 2
     assert "unknown split 'nuscenes'; known splits: kitti_small" in capsys.readouterr().err
+
+
+def test_runs_scored_on_another_part_are_kept_apart(toy_root, tmp_path):
+    for part in ("val", "train"):
+        request = RunRequest("waffleiron", "toy", toy_root, tmp_path, overrides=TINY, progress=False,
+                             cache_dir=tmp_path / "c", eval_part=part)  # fmt: skip
+        [outcome] = run_repeats(request)
+        assert outcome.status == "finished"
+    records = load_records(tmp_path)
+    assert sorted(r["eval_part"] for r in records) == ["train", "val"]
+    assert len({r["seed"] for r in records}) == 1
