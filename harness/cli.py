@@ -171,6 +171,26 @@ def _methods_show(args) -> int:
     return 0
 
 
+def _print_outcome(o) -> None:
+    if o.status == "finished" and o.record is not None:
+        r = o.record
+        print(
+            f"repeat {o.repeat} (seed {o.seed}): mIoU {r['miou_all']:.1f} (all classes), "
+            f"{r['miou_present']:.1f} (present) -> {o.folder}",
+            flush=True,
+        )
+    elif o.status == "skipped":
+        print(
+            f"repeat {o.repeat} (seed {o.seed}): already finished, kept as it is -> {o.folder}",
+            flush=True,
+        )
+    elif o.status == "busy":
+        print(
+            f"repeat {o.repeat} (seed {o.seed}): another process is running it, left alone -> {o.folder}",
+            flush=True,
+        )
+
+
 def _run(args) -> int:
     from harness.runner import RunRequest, init_distributed_from_env, run_repeats
 
@@ -205,22 +225,7 @@ def _run(args) -> int:
         print(f"{len(done)} finished runs of {args.method} on {args.split} in {args.results}")
         return 0
     init_distributed_from_env(args.device)
-    outcomes = run_repeats(request)
-    for o in outcomes:
-        if o.status == "finished" and o.record is not None:
-            r = o.record
-            print(
-                f"repeat {o.repeat} (seed {o.seed}): mIoU {r['miou_all']:.1f} (all classes), "
-                f"{r['miou_present']:.1f} (present) -> {o.folder}"
-            )
-        elif o.status == "skipped":
-            print(
-                f"repeat {o.repeat} (seed {o.seed}): already finished, kept as it is -> {o.folder}"
-            )
-        elif o.status == "busy":
-            print(
-                f"repeat {o.repeat} (seed {o.seed}): another process is running it, left alone -> {o.folder}"
-            )
+    run_repeats(request, on_outcome=_print_outcome)
     return 0
 
 

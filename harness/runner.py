@@ -117,7 +117,8 @@ def prepare(request: RunRequest) -> tuple[Method, Split, RunConfig, Path, torch.
     return method, split, config, root, device
 
 
-def run_repeats(request: RunRequest) -> list[RepeatOutcome]:
+def run_repeats(request: RunRequest, on_outcome=None) -> list[RepeatOutcome]:
+    """Run every repeat not finished yet; `on_outcome` hears of each repeat as it ends."""
     from harness.tracking import make_sink
 
     method, split, config, root, device = prepare(request)
@@ -136,10 +137,14 @@ def run_repeats(request: RunRequest) -> list[RepeatOutcome]:
         )
         if (folder / RECORD).is_file():
             outcomes.append(RepeatOutcome(repeat, seed, "skipped", folder))
+            if on_outcome:
+                on_outcome(outcomes[-1])
             continue
         with RunLock(folder / LOCK) as lock:
             if Distributed.current().main and not lock.acquire():
                 outcomes.append(RepeatOutcome(repeat, seed, "busy", folder))
+                if on_outcome:
+                    on_outcome(outcomes[-1])
                 continue
             record = run_one(
                 method, split, config, root, seed, repeat, folder, device, cache, request
@@ -147,6 +152,8 @@ def run_repeats(request: RunRequest) -> list[RepeatOutcome]:
         if sink is not None and record is not None:
             sink.log_run(record, folder)
         outcomes.append(RepeatOutcome(repeat, seed, "finished", folder, record))
+        if on_outcome:
+            on_outcome(outcomes[-1])
     return outcomes
 
 
