@@ -25,14 +25,12 @@ from harness.batch import collate
 from harness.config import RunConfig
 from harness.dataset import (
     EvaluationSet,
-    FrameRef,
     TrainingSet,
     keep_items,
     part_frames,
     training_bank,
 )
 from harness.errors import ConfigError, HarnessError
-from harness.labels import IGNORE
 from harness.losses import segmentation_loss
 from harness.method import Method
 from harness.metrics import confusion_matrix, iou_per_class, miou_all_from_ious
@@ -199,7 +197,7 @@ def train_and_evaluate(
     resumed_from = None
     last_path, best_path = run_dir / LAST, run_dir / BEST
     if last_path.is_file():
-        checkpoint = _load(last_path, device)
+        checkpoint = load_checkpoint(last_path, device)
         if checkpoint["config_hash"] != config.digest():
             raise HarnessError(
                 f"{last_path}: checkpoint of another configuration; move it away to start afresh"
@@ -283,7 +281,7 @@ def train_and_evaluate(
 
     policy = config.train.checkpoint_policy
     if policy == "best" and best_path.is_file():
-        best = _load(best_path, device)
+        best = load_checkpoint(best_path, device)
         _unwrap(model).load_state_dict(best["model"])
         chosen = best_path
     else:
@@ -418,17 +416,6 @@ def vote(probabilities: np.ndarray, votes: list) -> np.ndarray:
     return total
 
 
-def training_class_points(split: Split, root: str | Path, frames: list[FrameRef]) -> np.ndarray:
-    from harness.data.readers import reader_for
-
-    reader = reader_for(split.dataset)
-    total = np.zeros(len(split.classes), dtype=np.int64)
-    for ref in frames:
-        labels = reader.read_labels(root, ref.sequence, ref.frame)
-        total += np.bincount(labels[labels != IGNORE], minlength=len(split.classes))
-    return total
-
-
 def _unwrap(model: torch.nn.Module) -> torch.nn.Module:
     return model.module if hasattr(model, "module") else model
 
@@ -454,7 +441,7 @@ def _save(
     atomic.write_bytes(path, buffer.getvalue())
 
 
-def _load(path: Path, device: torch.device) -> dict:
+def load_checkpoint(path: Path, device: torch.device) -> dict:
     try:
         return torch.load(path, map_location=device, weights_only=False)
     except Exception as exc:  # a truncated or foreign file: say which

@@ -10,12 +10,10 @@ from __future__ import annotations
 import shutil
 from pathlib import Path
 
-import torch
-
 from harness import atomic
 from harness.config import run_config_from_dict
 from harness.dataset import EvaluationSet, part_frames
-from harness.engine import iter_predictions, resolve_device
+from harness.engine import iter_predictions, load_checkpoint, resolve_device
 from harness.errors import HarnessError
 from harness.method import get_method
 from harness.records import load_records
@@ -42,8 +40,7 @@ def export_predictions(
     root = Path(root or run["dataset_root"])
     device = resolve_device(device_name)
     model = method.build_model(config, split).to(device)
-    state = torch.load(run["checkpoint"], map_location=device, weights_only=False)
-    model.load_state_dict(state["model"])
+    model.load_state_dict(load_checkpoint(Path(run["checkpoint"]), device)["model"])
     frames = part_frames(split, root, (part,))
     dataset = EvaluationSet(
         split,

@@ -102,13 +102,24 @@ def class_counts_of_part(
             frames += [(sequence, f) for f in reader.list_label_frames(root, sequence)]
         except DataError:
             continue  # reported as a missing sequence by the caller
+    total = labelled_points(split, root, frames, progress, f"reading {part} labels")
+    return {name: int(n) for name, n in zip(split.classes, total)}
+
+
+def labelled_points(
+    split: Split,
+    root: str | Path,
+    frames: list[tuple[str, str]],
+    progress: bool = False,
+    desc: str = "",
+) -> np.ndarray:
+    """(K,) labelled points per class over the given (sequence, frame) scans."""
+    reader = reader_for(split.dataset)
     total = np.zeros(len(split.classes), dtype=np.int64)
-    for sequence, frame in tqdm(
-        frames, desc=f"reading {part} labels", unit="scan", disable=not progress
-    ):
+    for sequence, frame in tqdm(frames, desc=desc, unit="scan", disable=not progress):
         labels = reader.read_labels(root, sequence, frame)
         total += np.bincount(labels[labels != IGNORE], minlength=len(split.classes))
-    return {name: int(n) for name, n in zip(split.classes, total)}
+    return total
 
 
 def describe_scan(scan: Scan, class_names: tuple[str, ...]) -> dict:

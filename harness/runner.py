@@ -22,8 +22,9 @@ import torch.distributed as dist
 from harness import __version__
 from harness.config import RunConfig
 from harness.dataset import part_frames
-from harness.engine import Distributed, resolve_device, train_and_evaluate, training_class_points
+from harness.engine import Distributed, resolve_device, train_and_evaluate
 from harness.errors import HarnessError
+from harness.inventory import labelled_points
 from harness.method import Method, get_method, resolve_config
 from harness.metrics import summarise
 from harness.records import LOCK, RECORD, RunLock, ensure_writable, run_dir, write_record
@@ -128,6 +129,10 @@ def run_repeats(request: RunRequest, on_outcome=None) -> list[RepeatOutcome]:
         else None
     )
     cache = request.cache_dir or default_cache_dir()
+    train_parts = ("train", "val") if config.train.trainval else ("train",)
+    frames = part_frames(split, root, train_parts)
+    # Read once for every repeat: which classes the training part has (the \xmark columns).
+    train_points = labelled_points(split, root, [(f.sequence, f.frame) for f in frames])
     outcomes = []
     repeats = range(request.repeats) if request.only_repeat is None else [request.only_repeat]
     for repeat in repeats:
@@ -147,7 +152,17 @@ def run_repeats(request: RunRequest, on_outcome=None) -> list[RepeatOutcome]:
                     on_outcome(outcomes[-1])
                 continue
             record = run_one(
-                method, split, config, root, seed, repeat, folder, device, cache, request
+                method,
+                split,
+                config,
+                root,
+                seed,
+                repeat,
+                folder,
+                device,
+                cache,
+                request,
+                train_points,
             )
         if sink is not None and record is not None:
             sink.log_run(record, folder)
@@ -168,6 +183,7 @@ def run_one(
     device: torch.device,
     cache: Path,
     request: RunRequest,
+    train_points: np.ndarray,
 ) -> dict | None:
     ddp = Distributed.current()
     started = time.time()
@@ -180,8 +196,6 @@ def run_one(
             method, split, root, config, seed, folder, device, cache,
             progress=request.progress, eval_part=request.eval_part,
         )  # fmt: skip
-    train_parts = ("train", "val") if config.train.trainval else ("train",)
-    train_points = training_class_points(split, root, part_frames(split, root, train_parts))
     if not ddp.main:
         return None
     summary = summarise(outcome.evaluation.confusion, split.classes, train_points)

@@ -8,6 +8,7 @@ mean ± std over seeds and N; "–" where no stored run matches the row.
 from __future__ import annotations
 
 from harness.stats import summarise_values
+from harness.tables import RERUN, template_environment
 
 ABLATION_CAPTION = (
     "Ablation study on the proposed segmentation pipeline, SemanticKITTI validation set, small data "
@@ -80,11 +81,8 @@ def full_point_cloud(config: dict) -> bool:
     return limit is None or limit >= 200_000
 
 
-HARNESS_NAMES = {
-    "WaffleIron": "waffleiron",
-    "WaffleAndRange": "waffleandrange",
-    "3PNet (Our)": "3pnet",
-}
+# Reported row name -> harness method, from the per-class tables' map (CutMix rows left out).
+HARNESS_NAMES = {name: method for name, (method, cutmix) in RERUN.items() if not cutmix}
 
 
 def augmentation_rows(reported: dict, records: list[dict]) -> tuple[list[str], list[list[str]]]:
@@ -125,9 +123,7 @@ def inference_rows(reported: dict, bench_records: list[dict]) -> tuple[list[str]
 
 
 def render(label: str, caption: str, header: list[str], rows: list[list[str]]) -> str:
-    from harness.tables import _environment
-
-    template = _environment().get_template("summary.tex.j2")
+    template = template_environment().get_template("summary.tex.j2")
     return template.render(label=label, caption=caption, header=header, rows=rows)
 
 

@@ -142,7 +142,7 @@ def render_cells(table: PerClassTable) -> list[list[str]]:
     return cells
 
 
-def _environment() -> jinja2.Environment:
+def template_environment() -> jinja2.Environment:
     loader = jinja2.FunctionLoader(
         lambda name: resources.files("harness").joinpath("templates", name).read_text()
     )
@@ -157,7 +157,7 @@ def _environment() -> jinja2.Environment:
 
 def render_latex(table: PerClassTable) -> str:
     headers = [HEADER_NAMES.get(f"{c}@{table.dataset}", c) for c in table.classes]
-    template = _environment().get_template("per_class.tex.j2")
+    template = template_environment().get_template("per_class.tex.j2")
     return template.render(
         table=table, cells=render_cells(table), headers=headers,
         caption=" ".join(part for part in (CAPTIONS.get(table.label, ""), table.note) if part),
@@ -345,6 +345,6 @@ def write_tables(
         for ext, text in ((".tex", tex), (".md", markdown)):
             atomic.write_text(out / f"{name}{ext}", text)
             written.append(out / f"{name}{ext}")
-    wrapper = _environment().get_template("tables.tex.j2").render(files=sorted(rendered))
+    wrapper = template_environment().get_template("tables.tex.j2").render(files=sorted(rendered))
     atomic.write_text(out / "tables.tex", wrapper)
     return written + [out / "tables.tex"]
