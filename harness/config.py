@@ -18,6 +18,8 @@ from typing import Any
 import yaml
 
 from harness.errors import ConfigError
+from harness.preprocess import VOXEL_ANCHORS
+from harness.projections import POLAR_LOGS, PROJECTION_DTYPES
 
 CHECKPOINT_POLICIES = ("last", "best")
 
@@ -33,6 +35,13 @@ class ModelConfig:
     head_skip: bool  # head on backbone output + max-pooled neighbour features
     drop_path: float = 0.2
     polar_official_sector: bool = False  # official rounding of the polar sector index
+    # Preprocessing details of the planes; the defaults are the authors' code (README,
+    # "Where the harness follows the authors' code"). A method sets its own in its recipe.
+    polar_log: str = "shift"  # log(rho + 1e-6) ("shift", official) or log(max(rho, 1e-6)) ("clamp")
+    projection_dtype: str = "float32"  # arithmetic of the polar and range cells
+    range_rows: int | None = None  # rows the range image's field of view spans (None: all)
+    range_fov_up: float | None = None  # degrees; None: the split's range_image.fov_up
+    range_fov_down: float | None = None  # degrees; None: the split's range_image.fov_down
 
 
 @dataclass
@@ -41,6 +50,8 @@ class DataConfig:
     drop_unlabeled: bool  # drop unlabelled points in training (3PNet)
     neighbors: int = 16
     laser_root: str | None = None  # PandaSet: converted files holding the laser row per point
+    voxel_anchor: str = "scan-min"  # voxel grid at each scan's minimum corner (official) or "origin"
+    crop_margin: float = 1e-4  # metres kept clear inside the crop box (official 1e-4)
 
 
 @dataclass
@@ -110,9 +121,20 @@ class RunConfig:
         return hashlib.sha256(text.encode()).hexdigest()[:12]
 
     def validate(self) -> None:
-        if self.train.checkpoint_policy not in CHECKPOINT_POLICIES:
+        for name, value, known in (
+            ("train.checkpoint_policy", self.train.checkpoint_policy, CHECKPOINT_POLICIES),
+            ("data.voxel_anchor", self.data.voxel_anchor, VOXEL_ANCHORS),
+            ("model.polar_log", self.model.polar_log, POLAR_LOGS),
+            ("model.projection_dtype", self.model.projection_dtype, PROJECTION_DTYPES),
+        ):
+            if value not in known:
+                raise ConfigError(f"{name}: {value!r} is not one of {list(known)}")
+        if self.data.crop_margin < 0:
+            raise ConfigError(f"data.crop_margin: must be at least 0, got {self.data.crop_margin}")
+        up, down = self.model.range_fov_up, self.model.range_fov_down
+        if up is not None and down is not None and up <= down:
             raise ConfigError(
-                f"train.checkpoint_policy: {self.train.checkpoint_policy!r} is not one of {list(CHECKPOINT_POLICIES)}"
+                f"model.range_fov_up ({up}) must be above model.range_fov_down ({down})"
             )
         missing = [p for p in self.model.planes if p not in self.model.grids]
         if missing:

@@ -44,6 +44,13 @@ class Method(ABC):
         return plane_specs(config, split)
 
     def preprocess_config(self, config: RunConfig, split: Split) -> PreprocessConfig:
+        margin = config.data.crop_margin
+        narrowest = min(hi - lo for lo, hi in zip(split.crop_min, split.crop_max))
+        if 2 * margin >= narrowest:
+            raise ConfigError(
+                f"data.crop_margin: {margin} m leaves nothing of the {split.name} crop box "
+                f"(narrowest side {narrowest} m)"
+            )
         return PreprocessConfig(
             voxel_size=split.voxel_size,
             crop_min=split.crop_min,
@@ -52,23 +59,34 @@ class Method(ABC):
             neighbors=config.data.neighbors,
             max_points=config.data.max_points,
             drop_unlabeled=config.data.drop_unlabeled,
+            voxel_anchor=config.data.voxel_anchor,
+            crop_margin=margin,
         )
 
 
 def plane_specs(config: RunConfig, split: Split) -> tuple[PlaneSpec, ...]:
+    m = config.model
     specs = []
-    for kind in config.model.planes:
-        shape = tuple(config.model.grids[kind])
+    for kind in m.planes:
+        shape = tuple(m.grids[kind])
         if kind in CARTESIAN_AXES:
             specs.append(cartesian_plane(kind, shape, split.crop_min, split.crop_max))
         elif kind == "polar":
             specs.append(
-                PlaneSpec("polar", shape, official_sector=config.model.polar_official_sector)
-            )
+                PlaneSpec("polar", shape, official_sector=m.polar_official_sector,
+                          polar_log=m.polar_log, dtype=m.projection_dtype)
+            )  # fmt: skip
         elif kind == "range":
+            if m.range_rows is not None and not 1 <= m.range_rows <= shape[0]:
+                raise ConfigError(
+                    f"model.range_rows: must be between 1 and the range grid height {shape[0]}, got {m.range_rows}"
+                )
+            up = split.range_fov_up if m.range_fov_up is None else m.range_fov_up
+            down = split.range_fov_down if m.range_fov_down is None else m.range_fov_down
             specs.append(
-                PlaneSpec("range", shape, fov_up=split.range_fov_up, fov_down=split.range_fov_down)
-            )
+                PlaneSpec("range", shape, fov_up=up, fov_down=down, fov_rows=m.range_rows,
+                          dtype=m.projection_dtype)
+            )  # fmt: skip
         else:
             raise ConfigError(
                 f"model.planes: unknown plane {kind!r}; known: xy, xz, yz, polar, range"
@@ -107,5 +125,5 @@ def resolve_config(method: Method, split: Split, overrides: list[str] | None = N
     from harness.config import apply_overrides
 
     config = apply_overrides(method.default_config(split), overrides or [])
-    method.planes(config, split)  # fail early on a bad plane list
+    method.preprocess_config(config, split)  # fail early on a bad plane list or crop margin
     return config

@@ -18,6 +18,9 @@ from harness.labels import IGNORE
 from harness.projections import PlaneSpec, cell_index
 
 NUM_FEATURES = 5  # intensity, x, y, z, range
+# Where the voxel grid starts: at each scan's minimum corner (the authors' code) or at 0.
+VOXEL_ANCHORS = ("scan-min", "origin")
+OFFICIAL_CROP_MARGIN = 1e-4  # the authors' crop keeps points this far inside the box
 
 
 @dataclass(frozen=True)
@@ -29,6 +32,8 @@ class PreprocessConfig:
     neighbors: int = 16
     max_points: int | None = None  # training crop around a random centre
     drop_unlabeled: bool = False  # 3PNet drops unlabelled points in training
+    voxel_anchor: str = "scan-min"
+    crop_margin: float = OFFICIAL_CROP_MARGIN
 
 
 @dataclass
@@ -47,14 +52,30 @@ class Sample:
         return len(self.features)
 
 
-def voxel_keys(points: np.ndarray, voxel_size: float) -> np.ndarray:
-    """Integer voxel coordinates (N, 3), shifted to start at 0."""
+def voxel_keys(points: np.ndarray, voxel_size: float, anchor: str = "scan-min") -> np.ndarray:
+    """Integer voxel coordinates (N, 3), shifted to start at 0.
+
+    `scan-min` anchors the grid at the scan's minimum corner and rounds as the authors'
+    code does: float32 offsets divided by the float32 voxel size, truncated. `origin`
+    anchors it at (0, 0, 0): floor(p / size) in float64. The two keep different points.
+    """
+    if len(points) == 0:
+        return np.zeros((0, 3), dtype=np.int64)
+    if anchor == "scan-min":
+        offsets = np.asarray(points, dtype=np.float32)
+        offsets = offsets - offsets.min(axis=0)
+        return (offsets / np.float32(voxel_size)).astype(np.int64)
+    if anchor != "origin":
+        raise ValueError(f"unknown voxel anchor {anchor!r}; known: {', '.join(VOXEL_ANCHORS)}")
     coords = np.floor(np.asarray(points, dtype=np.float64) / voxel_size).astype(np.int64)
-    return coords - coords.min(axis=0) if len(coords) else coords
+    return coords - coords.min(axis=0)
 
 
 def voxel_downsample(
-    points: np.ndarray, voxel_size: float, rng: np.random.Generator | None = None
+    points: np.ndarray,
+    voxel_size: float,
+    rng: np.random.Generator | None = None,
+    anchor: str = "scan-min",
 ) -> np.ndarray:
     """Indices of one point per occupied voxel, ascending.
 
@@ -63,7 +84,7 @@ def voxel_downsample(
     """
     if len(points) == 0:
         return np.zeros(0, dtype=np.int64)
-    coords = voxel_keys(points, voxel_size)
+    coords = voxel_keys(points, voxel_size, anchor)
     extent = coords.max(axis=0) + 1
     flat = (coords[:, 0] * extent[1] + coords[:, 1]) * extent[2] + coords[:, 2]
     order = rng.permutation(len(points)) if rng is not None else np.arange(len(points))
@@ -71,9 +92,16 @@ def voxel_downsample(
     return np.sort(order[first])
 
 
-def crop_mask(points: np.ndarray, low, high) -> np.ndarray:
-    """True for points strictly inside the box."""
-    low, high = np.asarray(low), np.asarray(high)
+def crop_mask(points: np.ndarray, low, high, margin: float = OFFICIAL_CROP_MARGIN) -> np.ndarray:
+    """True for points strictly inside the box shrunk by `margin` on every side.
+
+    The bounds are rounded to the points' precision before comparing, as the authors'
+    float32 comparison does; margin 0 is the box itself.
+    """
+    points = np.asarray(points)
+    dtype = points.dtype if points.dtype.kind == "f" else np.float64
+    low = (np.asarray(low, dtype=np.float64) + margin).astype(dtype)
+    high = (np.asarray(high, dtype=np.float64) - margin).astype(dtype)
     return np.all((points > low) & (points < high), axis=1)
 
 
@@ -149,8 +177,8 @@ def preprocess(
     representative, training crop, dropping unlabelled points). `feature_points`
     replaces the xyz the input features are computed from (the official augmentation)."""
     training = rng is not None
-    kept = voxel_downsample(scan.points, config.voxel_size, rng)
-    kept = kept[crop_mask(scan.points[kept], config.crop_min, config.crop_max)]
+    kept = voxel_downsample(scan.points, config.voxel_size, rng, config.voxel_anchor)
+    kept = kept[crop_mask(scan.points[kept], config.crop_min, config.crop_max, config.crop_margin)]
     if training and config.drop_unlabeled and scan.labels is not None:
         kept = kept[scan.labels[kept] != IGNORE]
     if training and config.max_points is not None:

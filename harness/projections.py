@@ -13,6 +13,11 @@ import numpy as np
 
 CARTESIAN_AXES = {"xy": (0, 1), "xz": (0, 2), "yz": (1, 2)}
 KINDS = ("xy", "xz", "yz", "polar", "range")
+# log(rho + eps) as the authors' code, or log(max(rho, eps)); they differ next to rho_min.
+POLAR_LOGS = ("shift", "clamp")
+POLAR_EPS = 1e-6
+# Arithmetic of the polar and range projections: the authors' code runs it in float32.
+PROJECTION_DTYPES = ("float32", "float64")
 
 
 @dataclass(frozen=True)
@@ -20,8 +25,11 @@ class PlaneSpec:
     """One plane: its kind, grid shape (H, W) and the parameters its projection needs.
 
     Cartesian planes use `low`/`high` (the field of view along their two axes); the
-    range image uses `fov_up`/`fov_down` in degrees; the polar grid takes its radial
-    limits from each scan and `official_sector` reproduces the official rounding.
+    range image uses `fov_up`/`fov_down` in degrees, spread over its first `fov_rows`
+    rows (None: all H); the polar grid takes its radial limits from each scan,
+    `official_sector` reproduces the official sector rounding and `polar_log` its log.
+    `dtype` is the arithmetic of the polar and range projections (Cartesian cells are
+    computed in float64, as the authors' code does).
     """
 
     kind: str
@@ -31,6 +39,9 @@ class PlaneSpec:
     fov_up: float = 0.0
     fov_down: float = 0.0
     official_sector: bool = False
+    fov_rows: int | None = None
+    polar_log: str = "shift"
+    dtype: str = "float32"
 
     def __post_init__(self) -> None:
         if self.kind not in KINDS:
@@ -39,6 +50,14 @@ class PlaneSpec:
             raise ValueError(
                 f"plane {self.kind}: grid shape must be two positive sizes, got {self.shape}"
             )
+        if self.fov_rows is not None and not 1 <= self.fov_rows <= self.shape[0]:
+            raise ValueError(
+                f"plane {self.kind}: fov_rows must be between 1 and the grid height {self.shape[0]}, got {self.fov_rows}"
+            )
+        if self.polar_log not in POLAR_LOGS:
+            raise ValueError(f"polar_log: {self.polar_log!r} is not one of {list(POLAR_LOGS)}")
+        if self.dtype not in PROJECTION_DTYPES:
+            raise ValueError(f"projection dtype: {self.dtype!r} is not one of {list(PROJECTION_DTYPES)}")
 
     @property
     def cells(self) -> int:
@@ -57,13 +76,12 @@ def cell_index(points: np.ndarray, plane: PlaneSpec, ring: np.ndarray | None = N
     `ring` (the sensor's laser row per point) replaces the elevation-derived row of the
     range image when the data provides it.
     """
-    points = np.asarray(points, dtype=np.float64)
     if plane.kind in CARTESIAN_AXES:
-        rows, cols = _cartesian(points, plane)
+        rows, cols = _cartesian(np.asarray(points, dtype=np.float64), plane)
     elif plane.kind == "polar":
-        rows, cols = _polar(points, plane)
+        rows, cols = _polar(np.asarray(points, dtype=plane.dtype), plane)
     else:
-        rows, cols = _range_image(points, plane, ring)
+        rows, cols = _range_image(np.asarray(points, dtype=plane.dtype), plane, ring)
     height, width = plane.shape
     rows = np.clip(rows, 0, height - 1)
     cols = np.clip(cols, 0, width - 1)
@@ -79,14 +97,23 @@ def _cartesian(points, plane):
     return rows, cols
 
 
+# The polar and range formulas below keep the array dtype: every constant is a Python
+# scalar (NumPy computes it in the array's precision), so float32 input gives the
+# authors' float32 rounding at cell borders.
+
+
 def _polar(points, plane):
     rings, sectors = plane.shape
-    rho = np.hypot(points[:, 0], points[:, 1])
+    rho = np.sqrt(points[:, 0] * points[:, 0] + points[:, 1] * points[:, 1])
     phi = np.arctan2(points[:, 1], points[:, 0])
     if len(rho) == 0:
         return np.zeros(0, np.int64), np.zeros(0, np.int64)
-    log_rho = np.log(np.maximum(rho, 1e-6))
-    lo, hi = log_rho.min(), log_rho.max()
+
+    def log(r):
+        return np.log(r + POLAR_EPS) if plane.polar_log == "shift" else np.log(np.maximum(r, POLAR_EPS))
+
+    log_rho = log(rho)
+    lo, hi = log(rho.min()), log(rho.max())
     span = hi - lo if hi > lo else 1.0
     ring = np.floor((log_rho - lo) / span * (rings - 1)).astype(np.int64)
     fraction = (phi + np.pi) / (2 * np.pi) * sectors
@@ -106,7 +133,8 @@ def _range_image(points, plane, ring):
         return np.asarray(ring, dtype=np.int64), cols
     depth = np.maximum(np.linalg.norm(points, axis=1), 1e-6)
     pitch = np.arcsin(np.clip(points[:, 2] / depth, -1.0, 1.0))
-    up, down = np.deg2rad(plane.fov_up), np.deg2rad(plane.fov_down)
-    # Eq. 7 with f_down taken as the magnitude of the lower field-of-view limit.
-    rows = np.floor((1.0 - (pitch + abs(down)) / (up - down)) * height).astype(np.int64)
-    return rows, cols
+    up, down = plane.fov_up / 180.0 * np.pi, plane.fov_down / 180.0 * np.pi
+    rows_used = plane.fov_rows or height
+    # Eq. 7: f = |f_up| + |f_down|; the field of view spans the first `rows_used` rows.
+    rows = np.floor((1.0 - (pitch + abs(down)) / (abs(up) + abs(down))) * rows_used)
+    return np.minimum(rows.astype(np.int64), rows_used - 1), cols

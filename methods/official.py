@@ -82,19 +82,24 @@ def _purge_shadowing_modules() -> dict[str, object]:
     return removed
 
 
-def import_segmenter(kind: str, checkout: Path) -> type:
-    """The official Segmenter class of a checkout, imported without leaking its packages."""
+def import_official_module(checkout: Path, name: str):
+    """Module `name` of a checkout (e.g. its `datasets.pc_dataset`), imported without
+    leaking its packages: the module keeps working, nothing stays in sys.modules."""
     saved_modules = _purge_shadowing_modules()
     saved_path = list(sys.path)
     sys.path.insert(0, str(checkout))
     try:
         with contextlib.redirect_stdout(sys.stderr):  # the official packages print on import
-            module = importlib.import_module(REPOSITORIES[kind].module)
-        return module.Segmenter
+            return importlib.import_module(name)
     finally:
         sys.path[:] = saved_path
         _purge_shadowing_modules()
         sys.modules.update(saved_modules)
+
+
+def import_segmenter(kind: str, checkout: Path) -> type:
+    """The official Segmenter class of a checkout."""
+    return import_official_module(checkout, REPOSITORIES[kind].module).Segmenter
 
 
 class CudaCallsOnInputDevice(nn.Module):

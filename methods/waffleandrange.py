@@ -1,7 +1,14 @@
 """WaffleAndRange (Fusaro et al.): WaffleIron plus a range-image plane."""
 
+from harness.config import RunConfig
 from harness.method import register
+from harness.splits import Split
 from methods.common import SegmenterMethod
+
+# The authors' pipeline fills only the top 32 rows of its 64 x 1024 range grid, with a
+# +10 / -30 degree field of view, on every dataset (its datasets/pc_dataset.py).
+OFFICIAL_RANGE_ROWS = 32
+OFFICIAL_RANGE_FOV = (10.0, -30.0)
 
 
 class WaffleAndRange(SegmenterMethod):
@@ -15,6 +22,12 @@ class WaffleAndRange(SegmenterMethod):
     lr = 0.002
     max_points = 20_000
     drop_unlabeled = False
+
+    def default_config(self, split: Split) -> RunConfig:
+        config = super().default_config(split)
+        config.model.range_rows = OFFICIAL_RANGE_ROWS
+        config.model.range_fov_up, config.model.range_fov_down = OFFICIAL_RANGE_FOV
+        return config
 
 
 register(WaffleAndRange())
