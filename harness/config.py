@@ -205,8 +205,9 @@ def _parse_value(raw: str, annotation: Any, key: str) -> Any:
         value = [value]
     if not _matches(value, annotation):
         raise ConfigError(f"--set {key}={raw}: expected {_type_name(annotation)}")
-    if annotation is float and isinstance(value, int):
-        value = float(value)
+    numeric = (annotation,) + typing.get_args(annotation)
+    if float in numeric and int not in numeric and type(value) is int:
+        value = float(value)  # `float` and `float | None` fields store floats
     return value
 
 

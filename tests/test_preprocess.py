@@ -4,6 +4,8 @@ from scipy.spatial import cKDTree
 
 from harness.batch import collate
 from harness.data.scan import Scan
+from harness.errors import ConfigError
+from harness.method import get_method, resolve_config
 from harness.preprocess import (
     PreprocessConfig,
     crop_mask,
@@ -16,6 +18,7 @@ from harness.preprocess import (
     voxel_downsample,
 )
 from harness.projections import cartesian_plane, cell_index
+from harness.splits import load_split
 
 VOXEL_POINTS = np.array(
     [[0.01, 0.0, 0.0], [0.05, 0.05, 0.0], [0.15, 0.0, 0.0], [0.02, 0.02, 0.02], [0.16, 0.01, 0.0]]
@@ -35,9 +38,64 @@ def test_voxel_random_keeps_one_per_voxel():
     assert len(seen) > 2  # the representative really is random
 
 
+def test_voxel_grid_anchor():
+    points = np.array([[0.05, 0.0, 0.0], [0.12, 0.0, 0.0], [0.26, 0.0, 0.0]], dtype=np.float32)
+    # From the scan's minimum corner the x offsets are 0, 0.07, 0.21: voxels 0, 0, 2.
+    assert voxel_downsample(points, 0.1).tolist() == [0, 2]
+    # From the origin x / 0.1 = 0.5, 1.2, 2.6: voxels 0, 1, 2.
+    assert voxel_downsample(points, 0.1, anchor="origin").tolist() == [0, 1, 2]
+    with pytest.raises(ValueError, match="unknown voxel anchor 'corner'"):
+        voxel_downsample(points, 0.1, anchor="corner")
+
+
 def test_crop_is_strict():
     points = np.array([[0.0, 0.0, 0.0], [50.0, 0.0, 0.0], [-49.99, 49.99, 1.99], [0.0, 0.0, -3.0]])
-    assert crop_mask(points, (-50, -50, -3), (50, 50, 2)).tolist() == [True, False, True, False]
+    assert crop_mask(points, (-50, -50, -3), (50, 50, 2), margin=0).tolist() == [
+        True,
+        False,
+        True,
+        False,
+    ]
+
+
+def test_crop_keeps_the_authors_margin_inside_the_box():
+    # 49.99995 and -2.99995 are inside the box but within 1e-4 of a side; 49.9998 is not.
+    points = np.array([[49.99995, 0, 0], [49.9998, 0, 0], [0, 0, -2.99995]], dtype=np.float32)
+    assert crop_mask(points, (-50, -50, -3), (50, 50, 2)).tolist() == [False, True, False]
+    assert crop_mask(points, (-50, -50, -3), (50, 50, 2), margin=0).all()
+
+
+@pytest.mark.parametrize(
+    "assignment, match",
+    [
+        ("data.voxel_anchor=corner", r"data\.voxel_anchor: 'corner' is not one of \['scan-min', 'origin'\]"),
+        ("data.crop_margin=-0.1", r"data\.crop_margin: must be at least 0"),
+        ("data.crop_margin=2.5", r"data\.crop_margin: 2\.5 m leaves nothing of the kitti_small crop box"),
+        ("model.polar_log=exact", r"model\.polar_log: 'exact' is not one of \['shift', 'clamp'\]"),
+        ("model.projection_dtype=float16", r"model\.projection_dtype: 'float16' is not one of"),
+        ("model.range_rows=65", r"model\.range_rows: must be between 1 and the range grid height 64, got 65"),
+        ("model.range_fov_up=-40", r"model\.range_fov_up \(-40\.0\) must be above model\.range_fov_down \(-30\.0\)"),
+    ],
+)  # fmt: skip
+def test_bad_preprocessing_switches_are_named(assignment, match):
+    split = load_split("kitti_small")
+    with pytest.raises(ConfigError, match=match):
+        resolve_config(get_method("waffleandrange"), split, [assignment])
+
+
+def test_defaults_follow_the_authors_code():
+    split = load_split("kitti_small")
+    for name in ("3pnet", "waffleiron", "waffleandrange"):
+        config = resolve_config(get_method(name), split)
+        assert (config.data.voxel_anchor, config.data.crop_margin) == ("scan-min", 1e-4)
+        assert (config.model.polar_log, config.model.projection_dtype) == ("shift", "float32")
+    war = get_method("waffleandrange")
+    [range_plane] = [p for p in war.planes(resolve_config(war, split), split) if p.kind == "range"]
+    assert (range_plane.shape, range_plane.fov_rows) == ((64, 1024), 32)
+    assert (range_plane.fov_up, range_plane.fov_down) == (10.0, -30.0)
+    tp = get_method("3pnet")
+    [range_plane] = [p for p in tp.planes(resolve_config(tp, split), split) if p.kind == "range"]
+    assert (range_plane.fov_rows, range_plane.fov_up, range_plane.fov_down) == (None, 3.0, -25.0)
 
 
 def test_features_by_hand():

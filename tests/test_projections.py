@@ -60,6 +60,34 @@ def test_range_image_by_hand():
     assert cell_index(points, plane).tolist() == [6 * 1024 + 512, 29 * 1024 + 256]
 
 
+def test_waffleandrange_range_image_fills_its_top_32_rows():
+    plane = PlaneSpec("range", (64, 1024), fov_up=10.0, fov_down=-30.0, fov_rows=32)
+    pitch = np.radians([-12.0, 20.0, -35.0])
+    points = np.column_stack([10 * np.cos(pitch), np.zeros(3), 10 * np.sin(pitch)])
+    # row = floor((1 - (pitch + 30) / 40) * 32): -12 deg -> 17.6 -> 17; +20 deg -> -8 -> 0;
+    # -35 deg -> 36 -> 31, the last row of the field of view, never the lower half.
+    assert cell_index(points, plane).tolist() == [17 * 1024 + 512, 512, 31 * 1024 + 512]
+
+
+def test_polar_log_shift_and_clamp_by_hand():
+    points = np.array([[1e-6, 0.0, 0.0], [3e-6, 0.0, 0.0], [1.0, 0.0, 0.0]])  # phi = 0: sector 512
+    shift = PlaneSpec("polar", (64, 1024), polar_log="shift", dtype="float64")
+    clamp = PlaneSpec("polar", (64, 1024), polar_log="clamp", dtype="float64")
+    # shift: (log 4e-6 - log 2e-6) / (log 1.000001 - log 2e-6) * 63 = 0.6931 / 13.1224 * 63 = 3.33
+    assert cell_index(points, shift).tolist() == [512, 3 * 1024 + 512, 63 * 1024 + 512]
+    # clamp: (log 3e-6 - log 1e-6) / (log 1 - log 1e-6) * 63 = 1.0986 / 13.8155 * 63 = 5.01
+    assert cell_index(points, clamp).tolist() == [512, 5 * 1024 + 512, 63 * 1024 + 512]
+
+
+def test_float32_projection_rounds_as_the_authors_code():
+    # A real PandaSet point whose azimuth column is 907.9999983 exactly: float64 gives 907,
+    # the authors' float32 arithmetic 908 (their code assigns it to column 908).
+    point = np.array([[-12.703269958496094, -10.957916259765625, 0.2845926284790039]], np.float32)
+    for dtype, col in (("float32", 908), ("float64", 907)):
+        plane = PlaneSpec("range", (64, 1024), fov_up=3.0, fov_down=-25.0, dtype=dtype)
+        assert cell_index(point, plane).tolist() == [4 * 1024 + col]
+
+
 def test_range_image_rows_from_laser_ids():
     plane = PlaneSpec("range", (64, 1024), fov_up=15.0, fov_down=-25.0)
     points = np.array([[10.0, 0.0, 0.0], [10.0, 0.0, 0.0]])
