@@ -50,7 +50,7 @@ class DataConfig:
     drop_unlabeled: bool  # drop unlabelled points in training (3PNet)
     neighbors: int = 16
     laser_root: str | None = None  # PandaSet: converted files holding the laser row per point
-    voxel_anchor: str = "scan-min"  # voxel grid at each scan's minimum corner (official) or "origin"
+    voxel_anchor: str = "scan-min"  # grid from each scan's minimum corner (official), or "origin"
     crop_margin: float = 1e-4  # metres kept clear inside the crop box (official 1e-4)
 
 

@@ -57,7 +57,9 @@ class PlaneSpec:
         if self.polar_log not in POLAR_LOGS:
             raise ValueError(f"polar_log: {self.polar_log!r} is not one of {list(POLAR_LOGS)}")
         if self.dtype not in PROJECTION_DTYPES:
-            raise ValueError(f"projection dtype: {self.dtype!r} is not one of {list(PROJECTION_DTYPES)}")
+            raise ValueError(
+                f"projection dtype: {self.dtype!r} is not one of {list(PROJECTION_DTYPES)}"
+            )
 
     @property
     def cells(self) -> int:
@@ -110,7 +112,11 @@ def _polar(points, plane):
         return np.zeros(0, np.int64), np.zeros(0, np.int64)
 
     def log(r):
-        return np.log(r + POLAR_EPS) if plane.polar_log == "shift" else np.log(np.maximum(r, POLAR_EPS))
+        return (
+            np.log(r + POLAR_EPS)
+            if plane.polar_log == "shift"
+            else np.log(np.maximum(r, POLAR_EPS))
+        )
 
     log_rho = log(rho)
     lo, hi = log(rho.min()), log(rho.max())

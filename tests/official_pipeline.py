@@ -65,7 +65,9 @@ def official_preprocess(
     head, tail = FIXED_PLANES[kind]
     middle = planes[len(head) : len(planes) - len(tail)]
     if tuple(planes[: len(head)]) != head or tuple(planes[len(planes) - len(tail) :]) != tail:
-        raise ValueError(f"{kind}: the official code needs the planes {head} ... {tail}, got {planes}")
+        raise ValueError(
+            f"{kind}: the official code needs the planes {head} ... {tail}, got {planes}"
+        )
     codes = [0] * len(head) + [PLANE_CODES[kind][p] for p in middle] + [0] * len(tail)
     cloud = official_cloud(scan, with_ring=kind == "3pnet" and scan.ring is not None)
 

@@ -1,20 +1,25 @@
-"""Our models against the authors' code, and loading their checkpoints.
+"""Our models and preprocessing against the authors' code, and loading their checkpoints.
 
 The equivalence tests need checkouts of the official repositories (nothing of them is
 vendored): set HARNESS_OFFICIAL_3PNET, HARNESS_OFFICIAL_WAFFLEIRON and
-HARNESS_OFFICIAL_WAFFLEANDRANGE; each test skips without its variable.
+HARNESS_OFFICIAL_WAFFLEANDRANGE; each test skips without its variable. The preprocessing
+comparison also needs the real scans of ../shared/data; HARNESS_OFFICIAL_FULL=1 adds one
+comparison of the full-size models (L = 48-50, C = 256) on a real scan.
 """
 
+import dataclasses
 import os
 
+import numpy as np
 import pytest
 import torch
 
 from harness.batch import collate
-from harness.data import semantickitti
+from harness.data import pandaset, semantickitti
 from harness.errors import HarnessError
 from harness.method import get_method, resolve_config
 from harness.preprocess import preprocess
+from harness.projections import PlaneSpec, cell_index
 from harness.splits import load_split
 from methods.official import (
     REPOSITORIES,
@@ -22,8 +27,22 @@ from methods.official import (
     checkout_for,
     load_official_checkpoint,
 )
+from tests.official_pipeline import compare_sample, compare_steps, official_preprocess
 
+KINDS = ["3pnet", "waffleiron", "waffleandrange"]
 SMALL = ["model.depth=7", "model.channels=16"]
+# The harness's polar sector is the paper's floor (SPEC section 3); the comparison switches
+# on the authors' rounding, every other default already is the authors' behaviour.
+AS_OFFICIAL = {"3pnet": ["model.polar_official_sector=true"]}
+MAX_ROUNDING_POINTS = 10  # per scan, over all planes: float-rounding differences allowed
+REAL_SCANS = ["semantickitti-sample", "pandaset-as-kitti", "pandaset"]
+
+
+def _checkout(kind):
+    env = REPOSITORIES[kind].env
+    if not os.environ.get(env):
+        pytest.skip(f"{env} is not set")
+    return checkout_for(kind)
 
 
 def _batch(method, split, config, toy_root):
@@ -31,31 +50,33 @@ def _batch(method, split, config, toy_root):
     return collate([preprocess(semantickitti.read_scan(toy_root, "00", f), pp) for f in (0, 1)])
 
 
-@pytest.mark.parametrize("kind", ["3pnet", "waffleiron", "waffleandrange"])
-def test_same_weights_same_logits_as_the_official_model(kind, toy_root, tmp_path):
-    env = REPOSITORIES[kind].env
-    if not os.environ.get(env):
-        pytest.skip(f"{env} is not set")
-    split = load_split("toy")
-    ours_method = get_method(kind)
-    config = resolve_config(ours_method, split, SMALL)
+def _twin_models(kind, config, split, inputs, tmp_path):
+    """The official model with random weights and BatchNorm statistics from one pass over
+    `inputs`, and ours with those weights loaded from a checkpoint; both in eval mode."""
     torch.manual_seed(0)
     official = build_official_model(kind, checkout_for(kind), config, split)
     inner = getattr(official, "model", official)
-    # Give BatchNorm non-trivial running statistics, then compare in eval mode.
-    batch = _batch(ours_method, split, config, toy_root)
     inner.train()
     with torch.no_grad():
-        official(batch.features, batch.cells, batch.occupied, batch.neighbors)
+        official(*inputs)
     path = tmp_path / "ckpt.pth"
     torch.save({"net": {"module." + k: v for k, v in inner.state_dict().items()}}, path)
-    ours = ours_method.build_model(config, split)
+    ours = get_method(kind).build_model(config, split)
     load_official_checkpoint(ours, path)
-    official.eval()
-    ours.eval()
+    return official.eval(), ours.eval()
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_same_weights_same_logits_as_the_official_model(kind, toy_root, tmp_path):
+    _checkout(kind)
+    split = load_split("toy")
+    method = get_method(kind)
+    config = resolve_config(method, split, SMALL)
+    batch = _batch(method, split, config, toy_root)
+    inputs = (batch.features, batch.cells, batch.occupied, batch.neighbors)
+    official, ours = _twin_models(kind, config, split, inputs, tmp_path)
     with torch.no_grad():
-        theirs = official(batch.features, batch.cells, batch.occupied, batch.neighbors)
-        mine = ours(batch.features, batch.cells, batch.occupied, batch.neighbors)
+        theirs, mine = official(*inputs), ours(*inputs)
     n0, n1 = batch.sizes
     difference = max(
         (theirs[0, :, :n0] - mine[0, :, :n0]).abs().max(),
@@ -63,6 +84,113 @@ def test_same_weights_same_logits_as_the_official_model(kind, toy_root, tmp_path
     )
     print(f"{kind}: largest logit difference {float(difference):.3g}")
     assert float(difference) < 1e-4
+
+
+def _pandar64_rows(scan):
+    """A laser row per point, as PandaSet converted for 3PNet carries (the distributed
+    files have none): the elevation row over the Pandar64 field of view."""
+    plane = PlaneSpec("range", (64, 1024), fov_up=15.0, fov_down=-25.0)
+    return dataclasses.replace(scan, ring=cell_index(scan.points, plane) // 1024)
+
+
+@pytest.fixture(scope="module")
+def real_scans(shared_data, tmp_path_factory):
+    """name -> (split, scan). A PandaSet frame written as a SemanticKITTI .bin stands for a
+    full-size SemanticKITTI scan (the SemanticKITTI sample has 50 points)."""
+    frame = pandaset.read_scan(shared_data / "pandaset-002", "002", "03")
+    root = tmp_path_factory.mktemp("kitti")
+    (root / "sequences" / "00" / "velodyne").mkdir(parents=True)
+    path = semantickitti.scan_path(root, "00", 0)
+    semantickitti.write_points(path, frame.points, frame.intensity / 255.0)  # KITTI: 0..1
+    return {
+        "semantickitti-sample": (
+            "kitti_small",
+            semantickitti.read_scan(shared_data / "semantickitti-sample", "00", 0),
+        ),
+        "pandaset-as-kitti": ("kitti_small", semantickitti.read_scan(root, "00", 0)),
+        "pandaset": (
+            "pandaset_small",
+            pandaset.read_scan(shared_data / "pandaset-sample", "002", 0),
+        ),
+    }
+
+
+def _official_case(kind, scan_name, real_scans, overrides=()):
+    checkout = _checkout(kind)
+    split_name, scan = real_scans[scan_name]
+    split = load_split(split_name)
+    if kind == "3pnet" and split.dataset == "pandaset":
+        scan = _pandar64_rows(scan)  # the authors' 3PNet always takes PandaSet's laser rows
+    method = get_method(kind)
+    config = resolve_config(method, split, AS_OFFICIAL.get(kind, []) + list(overrides))
+    official = official_preprocess(kind, checkout, scan, config, split)
+    sample = preprocess(scan, method.preprocess_config(config, split), with_upsample=True)
+    return split, scan, method, config, official, sample
+
+
+@pytest.mark.parametrize("scan_name", REAL_SCANS)
+@pytest.mark.parametrize("kind", KINDS)
+def test_preprocessing_equals_the_official_pipeline(kind, scan_name, real_scans):
+    split, scan, method, config, official, sample = _official_case(kind, scan_name, real_scans)
+    planes = method.planes(config, split)
+    whole = compare_sample(official, planes, scan, sample)
+    steps = compare_steps(official, planes, scan, config.data.neighbors)
+    print(
+        f"{kind} {scan_name}: {whole.line()}\n  each step on the official kept points: {steps.line()}"
+    )
+    for differences in (whole, steps):
+        assert differences.official_kept == differences.harness_kept == differences.common_kept
+        assert differences.features == 0
+        assert sum(differences.cells.values()) <= MAX_ROUNDING_POINTS, differences.cells
+        assert differences.neighbors == 0 and differences.upsample == 0  # ties only
+
+
+def _positions(kept, official_kept):
+    """Where each official point sits in the harness's order."""
+    order = np.argsort(kept)
+    return order[np.searchsorted(kept, official_kept, sorter=order)]
+
+
+def _logit_differences(kind, scan_name, real_scans, overrides, tmp_path):
+    """Largest (absolute, relative) logit difference of the official model on the official
+    input against ours on the official input and ours on the harness's own input."""
+    split, scan, method, config, official, sample = _official_case(
+        kind, scan_name, real_scans, overrides
+    )
+    twins = _twin_models(kind, config, split, official.inputs, tmp_path)
+    batch = collate([sample])
+    with torch.no_grad():
+        theirs = twins[0](*official.inputs)[0]
+        on_theirs = twins[1](*official.inputs)[0]
+        on_ours = twins[1](batch.features, batch.cells, batch.occupied, batch.neighbors)[0]
+    on_ours = on_ours[:, torch.from_numpy(_positions(sample.kept, official.kept))]
+    scale = float(theirs.abs().max())
+    result = {}
+    for name, mine in (("official input", on_theirs), ("harness input", on_ours)):
+        largest = float((theirs - mine).abs().max())
+        flipped = int((theirs.argmax(0) != mine.argmax(0)).sum())
+        result[name] = (largest, largest / scale, flipped)
+        print(f"{kind} {scan_name}, ours on the {name}: largest logit difference {largest:.3g} "
+              f"(relative {largest / scale:.3g}), argmax differs on {flipped} of {theirs.shape[1]} points")  # fmt: skip
+    return result
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_same_logits_on_the_official_pipelines_input(kind, real_scans, tmp_path):
+    result = _logit_differences(kind, "pandaset-as-kitti", real_scans, SMALL, tmp_path)
+    for name, (largest, relative, flipped) in result.items():
+        assert relative < 1e-5 and flipped == 0, (name, largest)
+
+
+@pytest.mark.skipif(
+    os.environ.get("HARNESS_OFFICIAL_FULL") != "1", reason="HARNESS_OFFICIAL_FULL=1 is not set"
+)
+@pytest.mark.parametrize("kind", KINDS)
+def test_full_size_models_on_a_real_scan(kind, real_scans, tmp_path):
+    """Opt-in: the recipe's own depth and width (L = 48 or 50, C = 256), one PandaSet scan."""
+    result = _logit_differences(kind, "pandaset", real_scans, [], tmp_path)
+    for name, (largest, relative, _) in result.items():
+        assert relative < 1e-4, (name, largest)
 
 
 def test_checkpoint_with_wrong_keys_is_named(tmp_path):
