@@ -97,6 +97,8 @@ def _pandar64_rows(scan):
 def real_scans(shared_data, tmp_path_factory):
     """name -> (split, scan). A PandaSet frame written as a SemanticKITTI .bin stands for a
     full-size SemanticKITTI scan (the SemanticKITTI sample has 50 points)."""
+    if not any(os.environ.get(r.env) for r in REPOSITORIES.values()):
+        pytest.skip("no HARNESS_OFFICIAL_* checkout is set")
     frame = pandaset.read_scan(shared_data / "pandaset-002", "002", "03")
     root = tmp_path_factory.mktemp("kitti")
     (root / "sequences" / "00" / "velodyne").mkdir(parents=True)
