@@ -3,6 +3,15 @@
 Tensors are channel-first, as in the official models: tokens B x C x N. Parameter
 names and shapes follow the official modules so their checkpoints load unchanged.
 Nothing here moves a tensor to a device: everything follows its input.
+
+Speed (measured with benchmarks/bench_models.py): the modules keep the official
+parameters but do not all run them as convolutions. 1x1 convolutions are matrix
+products and depthwise 1x1 convolutions are per-channel products (on CPU both are
+several times faster than the convolution kernels, backward most of all); a per-channel
+scale that follows a 1x1 convolution is folded into its weights. The neighbourhood
+branch of the embedding, K times larger than everything else, runs point-major
+(rows of C channels) with its second BatchNorm written out, so that its largest
+tensors are stored once instead of three times.
 """
 
 from __future__ import annotations
@@ -10,6 +19,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 
@@ -55,12 +65,71 @@ class Embedding(nn.Module):
         """features B x C_in x N, neighbors B x (K+1) x N -> (tokens, neighbour features), B x C x N."""
         x = self.norm(features)
         batch, channels, points = x.shape
-        others = neighbors[:, 1:]  # column 0 is the point itself
-        k = others.shape[1]
-        index = others.reshape(batch, 1, k * points).expand(-1, channels, -1)
-        around = torch.gather(x, 2, index).reshape(batch, channels, k, points) - x.unsqueeze(2)
-        local = self.conv2(around).amax(dim=2)
-        return self.final(torch.cat([self.conv1(x), local], dim=1)), local
+        # Point-major rows (B*N, C_in); neighbour j of point i of sample b is row b*N + j.
+        rows = x.transpose(1, 2).reshape(batch * points, channels)
+        offset = torch.arange(batch, device=x.device).view(batch, 1, 1) * points
+        others = (neighbors[:, 1:] + offset).transpose(1, 2).reshape(-1)  # column 0: the point
+        local = neighbourhood_max(rows, others, neighbors.shape[1] - 1, self.conv2)
+        local = local.view(batch, points, -1).transpose(1, 2).contiguous()
+        return pointwise(self.final, torch.cat([pointwise(self.conv1, x), local], dim=1)), local
+
+
+def pointwise(conv: nn.Conv1d, x: torch.Tensor) -> torch.Tensor:
+    """A 1x1 Conv1d on B x C x N as one batched matrix product."""
+    weight = conv.weight.squeeze(-1).expand(x.shape[0], -1, -1)
+    if conv.bias is None:
+        return torch.bmm(weight, x)
+    return torch.baddbmm(conv.bias.view(1, -1, 1), weight, x)
+
+
+def channel_scale(conv: nn.Conv1d, x: torch.Tensor) -> torch.Tensor:
+    """A depthwise 1x1 Conv1d without bias (a per-channel scale) on B x C x N."""
+    return x * conv.weight.view(1, -1, 1)
+
+
+def norm_statistics(
+    norm: nn.modules.batchnorm._BatchNorm, rows: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """The per-channel mean and variance `norm` normalises rows (M, C) with; in training
+    it updates the running estimates exactly as BatchNorm does (unbiased variance,
+    momentum or cumulative average)."""
+    if not norm.training and norm.track_running_stats:
+        return norm.running_mean, norm.running_var
+    var, mean = torch.var_mean(rows, dim=0, correction=0)
+    count = rows.shape[0]
+    if norm.training and norm.track_running_stats:
+        norm.num_batches_tracked.add_(1)
+        momentum = norm.momentum
+        if momentum is None:
+            momentum = 1.0 / float(norm.num_batches_tracked)
+        with torch.no_grad():
+            norm.running_mean.lerp_(mean.detach(), momentum)
+            norm.running_var.lerp_(var.detach() * (count / max(count - 1, 1)), momentum)
+    return mean, var
+
+
+def neighbourhood_max(
+    rows: torch.Tensor, others: torch.Tensor, k: int, mlp: nn.Sequential
+) -> torch.Tensor:
+    """max over the K neighbours j of mlp(f_j - f_i), point-major: rows (M, C_in),
+    others (M*K,) neighbour rows -> (M, C). `mlp` is the official BN2d, Conv2d 1x1,
+    BN2d, ReLU, Conv2d 1x1 stack, applied to (M*K, C) rows. The second BatchNorm
+    is a variance-mean pass and one affine product fused with the ReLU, so the
+    autograd graph holds the pre-norm and the post-ReLU rows only; `max` with
+    indices sends each gradient to the single arg-max (ties have equal inputs,
+    so the weight gradient is the same as the official even split)."""
+    norm_in, conv_in, norm_mid, _, conv_out = mlp
+    points, channels = rows.shape
+    around = (rows.index_select(0, others).view(points, k, channels) - rows.unsqueeze(1)).view(
+        -1, channels, 1, 1
+    )
+    around = norm_in(around).view(points * k, channels)
+    hidden = F.linear(around, conv_in.weight.flatten(1))
+    mean, var = norm_statistics(norm_mid, hidden)
+    scale = norm_mid.weight * torch.rsqrt(var + norm_mid.eps)
+    hidden = torch.addcmul(norm_mid.bias - mean * scale, hidden, scale).relu_()
+    out = F.linear(hidden, conv_out.weight.flatten(1))
+    return out.view(points, k, -1).max(dim=1).values
 
 
 class ChannelMix(nn.Module):
@@ -78,7 +147,13 @@ class ChannelMix(nn.Module):
         self.drop_path = DropPath(drop_path)
 
     def forward(self, tokens: torch.Tensor) -> torch.Tensor:
-        return tokens + self.drop_path(self.scale(self.mlp(self.norm(tokens))))
+        first, _, second = self.mlp
+        hidden = pointwise(first, self.norm(tokens)).relu_()
+        # scale(conv(h)) = (s * W) h + s * b: one product instead of a product and a pass.
+        scale = self.scale.weight.view(-1, 1)
+        weight = (second.weight.squeeze(-1) * scale).expand(hidden.shape[0], -1, -1)
+        mixed = torch.baddbmm((second.bias.view(-1, 1) * scale).unsqueeze(0), weight, hidden)
+        return tokens + self.drop_path(mixed)
 
 
 @dataclass
@@ -156,6 +231,9 @@ class SpatialMix(nn.Module):
         mixed = self.ffn(grid)
         flat = mixed.flatten(2)
         # Gate or scale on the map, before copying back: a plane has fewer cells than points.
-        gated = flat * torch.sigmoid(self.att(flat)) if self.gate else self.scale(flat)
+        if self.gate:
+            gated = flat * torch.sigmoid(self.att[1](channel_scale(self.att[0], flat)))
+        else:
+            gated = channel_scale(self.scale, flat)
         residual = back_project(gated, plane)
         return tokens + self.drop_path(residual), mixed
