@@ -33,6 +33,7 @@ class ModelConfig:
     head_skip: bool  # head on backbone output + max-pooled neighbour features
     drop_path: float = 0.2
     polar_official_sector: bool = False  # official rounding of the polar sector index
+    checkpointing: bool = False  # activation checkpointing: recompute layers in backward
 
 
 @dataclass

@@ -75,4 +75,5 @@ class SegmenterMethod(Method):
         return Segmenter(
             input_channels(), m.channels, len(split.classes), m.depth,
             [tuple(m.grids[p]) for p in m.planes], m.drop_path, m.gate, m.layer_skip, m.head_skip,
+            m.checkpointing,
         )  # fmt: skip

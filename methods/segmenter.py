@@ -12,15 +12,44 @@ from __future__ import annotations
 
 import torch
 from torch import nn
+from torch.utils.checkpoint import checkpoint
 
 from methods.layers import ChannelMix, Embedding, SpatialMix, plane_index
 
 
+def checkpointed(module: nn.Module, function, *args):
+    """function(*args) with activation checkpointing: its activations are recomputed in
+    backward instead of stored. The recomputation must not count a batch twice in the
+    BatchNorm running estimates of `module`, so they are put back after it."""
+    calls = 0
+
+    def run(*inputs):
+        nonlocal calls
+        calls += 1
+        if calls == 1:
+            return function(*inputs)
+        buffers = [
+            b
+            for m in module.modules()
+            if isinstance(m, nn.modules.batchnorm._BatchNorm) and m.track_running_stats
+            for b in (m.running_mean, m.running_var, m.num_batches_tracked)
+        ]
+        saved = [b.clone() for b in buffers]
+        try:  # the recomputation may be stopped early, once it has what backward needs
+            return function(*inputs)
+        finally:
+            for buffer, value in zip(buffers, saved):
+                buffer.copy_(value)
+
+    return checkpoint(run, *args, use_reentrant=False, preserve_rng_state=True)
+
+
 class Backbone(nn.Module):
-    def __init__(self, channels, depth, grids, drop_path, gate, layer_skip):
+    def __init__(self, channels, depth, grids, drop_path, gate, layer_skip, checkpointing=False):
         super().__init__()
         self.grids = [tuple(g) for g in grids]
         self.layer_skip = layer_skip
+        self.checkpointing = checkpointing
         self.channel_mix = nn.ModuleList(ChannelMix(channels, drop_path) for _ in range(depth))
         self.spatial_mix = nn.ModuleList(
             SpatialMix(channels, drop_path, gate) for _ in range(depth)
@@ -33,16 +62,26 @@ class Backbone(nn.Module):
         skips: list[torch.Tensor | None] = [None] * len(planes)
         for layer, (spatial, channel) in enumerate(zip(self.spatial_mix, self.channel_mix)):
             p = layer % len(planes)
-            tokens, mixed = spatial(tokens, planes[p], skips[p])
+
+            def block(tokens, skip, spatial=spatial, channel=channel, plane=planes[p]):
+                tokens, mixed = spatial(tokens, plane, skip)
+                return channel(tokens), mixed
+
+            if self.checkpointing and self.training and torch.is_grad_enabled():
+                pair = nn.ModuleList([spatial, channel])
+                tokens, mixed = checkpointed(pair, block, tokens, skips[p])
+            else:
+                tokens, mixed = block(tokens, skips[p])
             if self.layer_skip:
                 skips[p] = mixed
-            tokens = channel(tokens)
         return tokens
 
 
 class Segmenter(nn.Module):
     """forward(features B x 5 x N, cells B x P x N, occupied B x N, neighbors B x (K+1) x N)
-    -> logits B x classes x N, the official models' signature."""
+    -> logits B x classes x N, the official models' signature. `checkpointing` recomputes
+    the embedding and each layer in backward instead of storing their activations
+    (training only): less memory for about one more forward pass of time."""
 
     def __init__(
         self,
@@ -55,15 +94,22 @@ class Segmenter(nn.Module):
         gate: bool = True,
         layer_skip: bool = True,
         head_skip: bool = True,
+        checkpointing: bool = False,
     ):
         super().__init__()
         self.head_skip = head_skip
+        self.checkpointing = checkpointing
         self.embed = Embedding(input_channels, channels)
-        self.waffleiron = Backbone(channels, depth, grids, drop_path, gate, layer_skip)
+        self.waffleiron = Backbone(
+            channels, depth, grids, drop_path, gate, layer_skip, checkpointing
+        )
         self.classif = nn.Conv1d(channels, num_classes, 1)
 
     def forward(self, features, cells, occupied, neighbors) -> torch.Tensor:
-        tokens, local = self.embed(features, neighbors)
+        if self.checkpointing and self.training and torch.is_grad_enabled():
+            tokens, local = checkpointed(self.embed, self.embed, features, neighbors)
+        else:
+            tokens, local = self.embed(features, neighbors)
         tokens = self.waffleiron(tokens, cells, occupied)
         return self.classif(tokens + local if self.head_skip else tokens)
 

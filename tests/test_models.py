@@ -152,3 +152,64 @@ def test_model_follows_the_input_device_and_dtype(toy_root):
     with torch.no_grad():
         out = model(batch.features.double(), batch.cells, batch.occupied.double(), batch.neighbors)
     assert out.dtype == torch.float64 and np.isfinite(out.numpy()).all()
+
+
+def test_neighbourhood_branch_equals_the_module_stack_applied_channel_first():
+    """The point-major branch against the official order of operations: the nn.Sequential
+    run as convolutions on B x C x K x N, then the max over K. Logits, gradients and the
+    BatchNorm running estimates must agree (training mode, two samples, own neighbours)."""
+    from methods.layers import Embedding
+
+    torch.manual_seed(0)
+    batch, points, k = 2, 40, 4
+    features = torch.randn(batch, 5, points, dtype=torch.float64)
+    neighbors = torch.cat(
+        [torch.arange(points).expand(batch, 1, points), torch.randint(0, points, (batch, k, points))],
+        dim=1,
+    )
+    ours = Embedding(5, 8).double()
+    reference = Embedding(5, 8).double()
+    reference.load_state_dict(ours.state_dict())
+
+    def plain(module, features, neighbors):
+        x = module.norm(features)
+        index = neighbors[:, 1:].reshape(batch, 1, k * points).expand(-1, 5, -1)
+        around = torch.gather(x, 2, index).reshape(batch, 5, k, points) - x.unsqueeze(2)
+        local = module.conv2(around).amax(dim=2)
+        return module.final(torch.cat([module.conv1(x), local], dim=1)), local
+
+    weights = torch.randn(batch, 8, points, dtype=torch.float64)
+    outputs = []
+    for module, fn in ((ours, lambda f, n: ours(f, n)), (reference, lambda f, n: plain(reference, f, n))):
+        tokens, local = fn(features, neighbors)
+        ((tokens + local) * weights).sum().backward()
+        outputs.append((tokens, local, {n: p.grad for n, p in module.named_parameters()}))
+    (t0, l0, g0), (t1, l1, g1) = outputs
+    torch.testing.assert_close(t0, t1)
+    torch.testing.assert_close(l0, l1)
+    for name in g1:
+        torch.testing.assert_close(g0[name], g1[name], msg=name)
+    for name, buffer in reference.state_dict().items():
+        torch.testing.assert_close(ours.state_dict()[name], buffer, msg=name)
+
+
+@pytest.mark.parametrize("name", ["3pnet", "waffleiron"])
+def test_checkpointing_gives_the_same_gradients_and_running_statistics(name, toy_root):
+    method, split, config, samples = _toy_batch(name, toy_root, overrides=["model.depth=6"])
+    batch = collate(samples)
+    results = []
+    for switch in (False, True):
+        config.model.checkpointing = switch
+        torch.manual_seed(0)
+        model = method.build_model(config, split).train()
+        torch.manual_seed(1)  # DropPath draws its masks from here: the recomputation must too
+        logits = model(batch.features, batch.cells, batch.occupied, batch.neighbors)
+        (logits * torch.linspace(-1, 1, logits.shape[1]).view(1, -1, 1)).sum().backward()
+        results.append((model, logits.detach()))
+    (plain, l0), (checked, l1) = results
+    torch.testing.assert_close(l0, l1)
+    for (n, p), q in zip(plain.named_parameters(), checked.parameters()):
+        torch.testing.assert_close(p.grad, q.grad, msg=n)
+    # Recomputation in backward must not count the batch a second time.
+    for (n, b), c in zip(plain.named_buffers(), checked.buffers()):
+        torch.testing.assert_close(b, c, msg=n)
