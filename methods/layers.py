@@ -87,16 +87,16 @@ def channel_scale(conv: nn.Conv1d, x: torch.Tensor) -> torch.Tensor:
     return x * conv.weight.view(1, -1, 1)
 
 
-def norm_statistics(
-    norm: nn.modules.batchnorm._BatchNorm, rows: torch.Tensor
+def normalising_statistics(
+    norm: nn.modules.batchnorm._BatchNorm, mean, var, count: int
 ) -> tuple[torch.Tensor, torch.Tensor]:
-    """The per-channel mean and variance `norm` normalises rows (M, C) with; in training
-    it updates the running estimates exactly as BatchNorm does (unbiased variance,
+    """The mean and variance `norm` normalises with, given callables for the batch mean and
+    biased variance over `count` values: the running estimates in eval, else the batch's;
+    in training the running estimates are updated as BatchNorm does (unbiased variance,
     momentum or cumulative average)."""
     if not norm.training and norm.track_running_stats:
         return norm.running_mean, norm.running_var
-    var, mean = torch.var_mean(rows, dim=0, correction=0)
-    count = rows.shape[0]
+    mean, var = mean(), var()
     if norm.training and norm.track_running_stats:
         norm.num_batches_tracked.add_(1)
         momentum = norm.momentum
@@ -113,21 +113,46 @@ def neighbourhood_max(
 ) -> torch.Tensor:
     """max over the K neighbours j of mlp(f_j - f_i), point-major: rows (M, C_in),
     others (M*K,) neighbour rows -> (M, C). `mlp` is the official BN2d, Conv2d 1x1,
-    BN2d, ReLU, Conv2d 1x1 stack, applied to (M*K, C) rows. The second BatchNorm
-    is a variance-mean pass and one affine product fused with the ReLU, so the
-    autograd graph holds the pre-norm and the post-ReLU rows only; `max` with
-    indices sends each gradient to the single arg-max (ties have equal inputs,
-    so the weight gradient is the same as the official even split)."""
+    BN2d, ReLU, Conv2d 1x1 stack.
+
+    BN, 1x1 conv, BN is one affine map of the differences d, so it runs as one product
+    fused with the ReLU; the batch statistics of both BatchNorms follow in closed form
+    from the C_in x C_in moments of d (the hidden layer's variance is diag(A cov(d) A^T)),
+    so no pass over the M*K x C hidden rows is spent on them and autograd stores only
+    the post-ReLU rows. `max` with indices sends each gradient to one arg-max (ties have
+    equal inputs, so the weight gradients equal those of the official even split)."""
     norm_in, conv_in, norm_mid, _, conv_out = mlp
     points, channels = rows.shape
-    around = (rows.index_select(0, others).view(points, k, channels) - rows.unsqueeze(1)).view(
-        -1, channels, 1, 1
+    count = points * k
+    d = (rows.index_select(0, others).view(points, k, channels) - rows.unsqueeze(1)).view(
+        count, channels
     )
-    around = norm_in(around).view(points * k, channels)
-    hidden = F.linear(around, conv_in.weight.flatten(1))
-    mean, var = norm_statistics(norm_mid, hidden)
-    scale = norm_mid.weight * torch.rsqrt(var + norm_mid.eps)
-    hidden = torch.addcmul(norm_mid.bias - mean * scale, hidden, scale).relu_()
+    moments = {}
+
+    def mean_d():
+        if not moments:
+            moments["mean"] = d.sum(dim=0) / count
+            moments["cov"] = d.T @ d / count - torch.outer(moments["mean"], moments["mean"])
+        return moments["mean"]
+
+    def cov_d():
+        mean_d()
+        return moments["cov"]
+
+    mean_in, var_in = normalising_statistics(norm_in, mean_d, lambda: cov_d().diagonal(), count)
+    scale_in = norm_in.weight * torch.rsqrt(var_in + norm_in.eps)
+    weight = conv_in.weight.flatten(1)  # C x C_in
+    mapped = weight * scale_in  # the pre-norm hidden rows are d @ mapped.T + offset
+    offset = weight @ (norm_in.bias - mean_in * scale_in)
+    mean_mid, var_mid = normalising_statistics(
+        norm_mid,
+        lambda: mapped @ mean_d() + offset,
+        lambda: ((mapped @ cov_d()) * mapped).sum(dim=1),
+        count,
+    )
+    scale_mid = norm_mid.weight * torch.rsqrt(var_mid + norm_mid.eps)
+    bias = (offset - mean_mid) * scale_mid + norm_mid.bias
+    hidden = torch.addmm(bias, d, (mapped * scale_mid.unsqueeze(1)).T).relu_()
     out = F.linear(hidden, conv_out.weight.flatten(1))
     return out.view(points, k, -1).max(dim=1).values
 
