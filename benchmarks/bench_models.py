@@ -1,12 +1,15 @@
 """Forward and forward+backward time and peak memory per method, ours and the official.
 
 Run: python benchmarks/bench_models.py [--depth 10] [--channels 64] [--device cpu|cuda]
+     [--methods 3pnet waffleiron waffleandrange] [--repeats 3] [--rounds 5]
 Input: the real PandaSet sample frame from ../shared/data, preprocessed as at evaluation
 (about 71 k points after voxelisation), batch of one, the paper's five planes. The
 official models are measured when HARNESS_OFFICIAL_3PNET / _WAFFLEIRON / _WAFFLEANDRANGE
 point at checkouts. Each measurement runs in its own process; memory is the peak
 resident set size above the one before the first forward (CPU) or torch's peak
-allocation (CUDA). Times are the fastest of --repeats runs after one warm-up.
+allocation (CUDA); `ours-checkpointing` is our model with model.checkpointing=true.
+Time ratios come from ours and the official interleaved in one process: medians of
+--rounds rounds, and the spread of the per-round (paired) ratio.
 """
 
 from __future__ import annotations
@@ -21,6 +24,8 @@ import time
 from pathlib import Path
 
 SAMPLE = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "pandaset-sample"
+OFFICIAL_ENV = {"3pnet": "HARNESS_OFFICIAL_3PNET", "waffleiron": "HARNESS_OFFICIAL_WAFFLEIRON",
+                "waffleandrange": "HARNESS_OFFICIAL_WAFFLEANDRANGE"}  # fmt: skip
 
 
 def _rss_mb() -> float:
@@ -31,22 +36,15 @@ def _rss_mb() -> float:
 def measure(
     method_name: str, impl: str, depth: int, channels: int, device_name: str, repeats: int
 ) -> dict:
+    """One model in a fresh process: median times and peak memory of each step. impl is
+    `ours`, `ours-checkpointing` (model.checkpointing=true) or `official`."""
     import torch
 
-    from harness.batch import collate
-    from harness.data import pandaset
-    from harness.method import get_method, resolve_config
-    from harness.preprocess import preprocess
-    from harness.splits import load_split
-
-    split = load_split("pandaset_small")
-    method = get_method(method_name)
-    config = resolve_config(method, split, [f"model.depth={depth}", f"model.channels={channels}"])
-    sample = preprocess(
-        pandaset.read_scan(SAMPLE, "002", 0), method.preprocess_config(config, split)
-    )
-    device = torch.device(device_name)
-    batch = collate([sample]).to(device)
+    overrides = [f"model.depth={depth}", f"model.channels={channels}"]
+    if impl == "ours-checkpointing":
+        overrides.append("model.checkpointing=true")
+    method, split, config, args = _setup(method_name, overrides, device_name)
+    device = args[0].device
     torch.manual_seed(0)
     if impl == "official":
         from methods.official import build_official_model, checkout_for
@@ -55,11 +53,71 @@ def measure(
     else:
         model = method.build_model(config, split)
     model = model.to(device)
-    args = (batch.features, batch.cells, batch.occupied, batch.neighbors)
-
-    def sync():
+    results = {"method": method_name, "impl": impl, "points": int(args[0].shape[2])}
+    for name, fn in _steps(model, args).items():
+        base = _rss_mb()
         if device.type == "cuda":
-            torch.cuda.synchronize()
+            torch.cuda.reset_peak_memory_stats()
+            base_cuda = torch.cuda.memory_allocated()
+        times = [_timed(fn, device) for _ in range(repeats + 1)][1:]  # the first warms up
+        results[f"{name}_ms"] = 1000 * _median(times)
+        if device.type == "cuda":
+            results[f"{name}_peak_mb"] = (torch.cuda.max_memory_allocated() - base_cuda) / 2**20
+        else:
+            results[f"{name}_peak_mb"] = (
+                resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024 - base
+            )
+    return results
+
+
+def interleaved(
+    method_name: str, depth: int, channels: int, device_name: str, rounds: int
+) -> dict:
+    """Ours and the official model in one process, measured in alternation (forward in
+    eval mode, forward + backward in training mode) with DropPath off (no random branch
+    drops): the fairest time ratio on a noisy machine. Returns per-round times."""
+    import torch
+
+    from methods.official import build_official_model, checkout_for
+
+    overrides = [f"model.depth={depth}", f"model.channels={channels}", "model.drop_path=0.0"]
+    method, split, config, args = _setup(method_name, overrides, device_name)
+    torch.manual_seed(0)
+    models = {
+        "ours": method.build_model(config, split).to(args[0].device),
+        "official": build_official_model(method_name, checkout_for(method_name), config, split)
+        .to(args[0].device),
+    }
+    times = {f"{name}_{step}": [] for name in models for step in ("forward", "forward_backward")}
+    for round_ in range(rounds + 1):
+        for name, model in models.items():
+            for step, fn in _steps(model, args).items():
+                elapsed = _timed(fn, args[0].device)
+                if round_:  # the first round warms up
+                    times[f"{name}_{step}"].append(elapsed)
+    return {"method": method_name, **times}
+
+
+def _setup(method_name: str, overrides: list[str], device_name: str):
+    import torch
+
+    from harness.batch import collate
+    from harness.data import pandaset
+    from harness.method import get_method, resolve_config
+    from harness.preprocess import preprocess
+    from harness.splits import load_split
+
+    split, method = load_split("pandaset_small"), get_method(method_name)
+    config = resolve_config(method, split, overrides)
+    sample = preprocess(
+        pandaset.read_scan(SAMPLE, "002", 0), method.preprocess_config(config, split)
+    )
+    batch = collate([sample]).to(torch.device(device_name))
+    return method, split, config, (batch.features, batch.cells, batch.occupied, batch.neighbors)
+
+
+def _steps(model, args) -> dict:
+    import torch
 
     def forward():
         model.eval()
@@ -71,75 +129,28 @@ def measure(
         model.zero_grad(set_to_none=True)
         model(*args).float().mean().backward()
 
-    results = {"method": method_name, "impl": impl, "points": len(sample)}
-    for name, fn in (("forward", forward), ("forward_backward", forward_backward)):
-        base = _rss_mb()
-        if device.type == "cuda":
-            torch.cuda.reset_peak_memory_stats()
-            base_cuda = torch.cuda.memory_allocated()
-        fn()
-        sync()
-        times = []
-        for _ in range(repeats):
-            start = time.perf_counter()
-            fn()
-            sync()
-            times.append(time.perf_counter() - start)
-        results[f"{name}_ms"] = 1000 * min(times)  # the least disturbed run
-        if device.type == "cuda":
-            results[f"{name}_peak_mb"] = (torch.cuda.max_memory_allocated() - base_cuda) / 2**20
-        else:
-            results[f"{name}_peak_mb"] = (
-                resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024 - base
-            )
-    return results
+    return {"forward": forward, "forward_backward": forward_backward}
 
 
-def interleaved(
-    method_name: str, depth: int, channels: int, device_name: str, rounds: int = 4
-) -> dict:
-    """Ours and the official model in one process, measured in alternation with DropPath
-    off (no random branch drops): the fairest time ratio on a noisy machine."""
+def _timed(fn, device) -> float:
     import torch
 
-    from harness.batch import collate
-    from harness.data import pandaset
-    from harness.method import get_method, resolve_config
-    from harness.preprocess import preprocess
-    from harness.splits import load_split
-    from methods.official import build_official_model, checkout_for
+    start = time.perf_counter()
+    fn()
+    if device.type == "cuda":
+        torch.cuda.synchronize()
+    return time.perf_counter() - start
 
-    split, method = load_split("pandaset_small"), get_method(method_name)
-    overrides = [f"model.depth={depth}", f"model.channels={channels}", "model.drop_path=0.0"]
-    config = resolve_config(method, split, overrides)
-    sample = preprocess(
-        pandaset.read_scan(SAMPLE, "002", 0), method.preprocess_config(config, split)
-    )
-    device = torch.device(device_name)
-    batch = collate([sample]).to(device)
-    args = (batch.features, batch.cells, batch.occupied, batch.neighbors)
-    torch.manual_seed(0)
-    models = {
-        "ours": method.build_model(config, split).to(device).train(),
-        "official": build_official_model(method_name, checkout_for(method_name), config, split)
-        .to(device)
-        .train(),
-    }
-    best = {name: float("inf") for name in models}
-    for round_ in range(rounds + 1):
-        for name, model in models.items():
-            start = time.perf_counter()
-            model.zero_grad(set_to_none=True)
-            model(*args).float().mean().backward()
-            if device.type == "cuda":
-                torch.cuda.synchronize()
-            if round_:  # the first round warms up
-                best[name] = min(best[name], time.perf_counter() - start)
-    return {
-        "method": method_name,
-        "ours_ms": 1000 * best["ours"],
-        "official_ms": 1000 * best["official"],
-    }
+
+def _median(values: list[float]) -> float:
+    ordered = sorted(values)
+    middle = len(ordered) // 2
+    return ordered[middle] if len(ordered) % 2 else (ordered[middle - 1] + ordered[middle]) / 2
+
+
+def _run_json(command: list[str]) -> dict:
+    done = subprocess.run(command, capture_output=True, text=True, check=True)
+    return json.loads(done.stdout.strip().splitlines()[-1])
 
 
 def main() -> None:
@@ -149,7 +160,9 @@ def main() -> None:
     parser.add_argument("--depth", type=int, default=10)
     parser.add_argument("--channels", type=int, default=64)
     parser.add_argument("--device", default="cpu")
-    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--repeats", type=int, default=3, help="timed runs per step and process")
+    parser.add_argument("--rounds", type=int, default=5, help="interleaved rounds (ratios)")
+    parser.add_argument("--methods", nargs="+", default=list(OFFICIAL_ENV))
     parser.add_argument("--one", nargs=2, metavar=("METHOD", "IMPL"), help=argparse.SUPPRESS)
     parser.add_argument("--interleaved", metavar="METHOD", help=argparse.SUPPRESS)
     args = parser.parse_args()
@@ -157,44 +170,53 @@ def main() -> None:
         print(json.dumps(measure(*args.one, args.depth, args.channels, args.device, args.repeats)))
         return
     if args.interleaved:
-        print(json.dumps(interleaved(args.interleaved, args.depth, args.channels, args.device)))
+        result = interleaved(args.interleaved, args.depth, args.channels, args.device, args.rounds)
+        print(json.dumps(result))
         return
-    envs = {"3pnet": "HARNESS_OFFICIAL_3PNET", "waffleiron": "HARNESS_OFFICIAL_WAFFLEIRON",
-            "waffleandrange": "HARNESS_OFFICIAL_WAFFLEANDRANGE"}  # fmt: skip
-    rows = []
-    for method, env in envs.items():
-        for impl in ("ours", "official") if os.environ.get(env) else ("ours",):
-            command = [sys.executable, __file__, "--one", method, impl, "--depth", str(args.depth),
-                       "--channels", str(args.channels), "--device", args.device, "--repeats", str(args.repeats)]  # fmt: skip
-            done = subprocess.run(command, capture_output=True, text=True, check=True)
-            rows.append(json.loads(done.stdout.strip().splitlines()[-1]))
-    print(
-        f"L = {args.depth}, C = {args.channels}, device {args.device}, PandaSet sample frame, batch 1"
-    )
-    print(
-        f"{'method':<16}{'impl':<10}{'points':>8}{'fwd ms':>10}{'fwd MB':>9}{'fwd+bwd ms':>12}{'fwd+bwd MB':>12}"
-    )
-    for r in rows:
-        print(f"{r['method']:<16}{r['impl']:<10}{r['points']:>8}{r['forward_ms']:>10.1f}{r['forward_peak_mb']:>9.0f}"
-              f"{r['forward_backward_ms']:>12.1f}{r['forward_backward_peak_mb']:>12.0f}")  # fmt: skip
-    by = {(r["method"], r["impl"]): r for r in rows}
-    for method in envs:
-        if (method, "official") in by:
-            command = [sys.executable, __file__, "--interleaved", method, "--depth", str(args.depth),
-                       "--channels", str(args.channels), "--device", args.device]  # fmt: skip
-            done = json.loads(
-                subprocess.run(command, capture_output=True, text=True, check=True)
-                .stdout.strip()
-                .splitlines()[-1]
+    size = ["--depth", str(args.depth), "--channels", str(args.channels), "--device", args.device]
+    print(f"L = {args.depth}, C = {args.channels}, device {args.device}, PandaSet sample frame, "
+          f"batch 1, {torch_threads()} threads")  # fmt: skip
+    print("Separate processes (peak memory; median of --repeats):")
+    print(f"{'method':<16}{'impl':<20}{'points':>8}{'fwd ms':>10}{'fwd MB':>9}"
+          f"{'fwd+bwd ms':>12}{'fwd+bwd MB':>12}")  # fmt: skip
+    rows = {}
+    for method in args.methods:
+        impls = ["ours", "ours-checkpointing"]
+        if os.environ.get(OFFICIAL_ENV[method]):
+            impls.append("official")
+        for impl in impls:
+            r = _run_json([sys.executable, __file__, "--one", method, impl, *size,
+                           "--repeats", str(args.repeats)])  # fmt: skip
+            rows[(method, impl)] = r
+            print(f"{method:<16}{impl:<20}{r['points']:>8}{r['forward_ms']:>10.1f}"
+                  f"{r['forward_peak_mb']:>9.0f}{r['forward_backward_ms']:>12.1f}"
+                  f"{r['forward_backward_peak_mb']:>12.0f}")  # fmt: skip
+    print(f"Interleaved in one process, DropPath off, {args.rounds} rounds: medians, ratio "
+          "ours/official, paired per-round ratio min-max; peak ratio from the table above")
+    for method in args.methods:
+        if (method, "official") not in rows:
+            continue
+        r = _run_json([sys.executable, __file__, "--interleaved", method, *size,
+                       "--rounds", str(args.rounds)])  # fmt: skip
+        parts = []
+        for step, label in (("forward", "fwd"), ("forward_backward", "fwd+bwd")):
+            ours, theirs = r[f"ours_{step}"], r[f"official_{step}"]
+            paired = [a / b for a, b in zip(ours, theirs)]
+            parts.append(
+                f"{label} {1000 * _median(ours):.0f} vs {1000 * _median(theirs):.0f} ms, "
+                f"ratio {_median(ours) / _median(theirs):.2f} ({min(paired):.2f}-{max(paired):.2f})"
             )
-            print(
-                f"{method}: interleaved forward+backward, DropPath off: ours {done['ours_ms']:.0f} ms, "
-                f"official {done['official_ms']:.0f} ms, ratio {done['ours_ms'] / done['official_ms']:.2f}"
-            )
-            ours, theirs = by[(method, "ours")], by[(method, "official")]
-            print(f"{method}: time ratio ours/official forward {ours['forward_ms'] / theirs['forward_ms']:.2f}, "
-                  f"forward+backward {ours['forward_backward_ms'] / theirs['forward_backward_ms']:.2f}; "
-                  f"peak memory ratio {ours['forward_backward_peak_mb'] / max(theirs['forward_backward_peak_mb'], 1):.2f}")  # fmt: skip
+        peak = rows[(method, "ours")]["forward_backward_peak_mb"]
+        peak_ckpt = rows[(method, "ours-checkpointing")]["forward_backward_peak_mb"]
+        theirs_peak = max(rows[(method, "official")]["forward_backward_peak_mb"], 1)
+        print(f"{method}: " + "; ".join(parts) + f"; fwd+bwd peak {peak / theirs_peak:.2f}, "
+              f"with checkpointing {peak_ckpt / theirs_peak:.2f}")  # fmt: skip
+
+
+def torch_threads() -> int:
+    import torch
+
+    return torch.get_num_threads()
 
 
 if __name__ == "__main__":

@@ -77,8 +77,9 @@ def main() -> None:
     ordered, t_order = timed(lambda: inside[morton_order(voxel_keys(scan.points[inside], 0.1))], r)
     xyz = scan.points[ordered]
     _, t_feat = timed(lambda: point_features(xyz, scan.intensity[ordered]), r)
+    _, t_knn = timed(lambda: neighbor_indices(xyz, 16), r)
     tree, t_tree = timed(lambda: cKDTree(xyz, balanced_tree=False, compact_nodes=False), r)
-    _, t_knn = timed(lambda: neighbor_indices(tree, xyz, 16), r)
+    _, t_knn_scipy = timed(lambda: tree.query(xyz, k=17), r)
     plane_times = {p.kind: timed(lambda p=p: cell_index(xyz, p), r)[1] for p in planes}
     _, t_up = timed(lambda: upsample_index(tree, scan.points, ordered), r)
     _, t_knn_file_order = timed(
@@ -86,16 +87,17 @@ def main() -> None:
     )
 
     rows = [("voxelise (0.1 m)", t_vox), ("crop", t_crop), ("Morton order", t_order), ("features", t_feat),
-            ("KD-tree build", t_tree), ("16-NN + self query", t_knn)]  # fmt: skip
+            ("16-NN + self (pykdtree)", t_knn)]  # fmt: skip
     rows += [(f"cells: {kind}", t) for kind, t in plane_times.items()]
-    rows += [("upsampling index (all points)", t_up)]
+    rows += [("KD-tree build (upsampling)", t_tree), ("upsampling index (all points)", t_up)]
     for name, t in rows:
         print(f"  {name:<32} {t:8.1f} ms")
     print(f"  {'sum of steps':<32} {sum(t for _, t in rows):8.1f} ms  ({len(ordered)} points kept)")
     config = PreprocessConfig(split.voxel_size, split.crop_min, split.crop_max, planes)
     _, t_total = timed(lambda: preprocess(scan, config, with_upsample=True), r)
     print(f"  {'preprocess() end to end':<32} {t_total:8.1f} ms   (target: 300 ms)")
-    print(f"  for comparison, default cKDTree + 17-NN in file order: {t_knn_file_order:.1f} ms")
+    print(f"  for comparison, cKDTree 17-NN on the same order: {t_tree + t_knn_scipy:.1f} ms "
+          f"(build + query), in file order: {t_knn_file_order:.1f} ms")  # fmt: skip
 
     sensor = toy.Sensor()
     scene = toy.generate_scene(np.random.default_rng(0), -60, 100)

@@ -11,6 +11,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+from pykdtree.kdtree import KDTree
 from scipy.spatial import cKDTree
 
 from harness.data.scan import Scan
@@ -108,10 +109,17 @@ def point_features(points: np.ndarray, intensity: np.ndarray) -> np.ndarray:
     return np.concatenate([np.asarray(intensity, np.float32)[:, None], points, depth], axis=1)
 
 
-def neighbor_indices(tree: cKDTree, points: np.ndarray, k: int) -> np.ndarray:
-    """(N, k + 1) indices of each point's k nearest neighbours, the point itself in column 0."""
+def neighbor_indices(points: np.ndarray, k: int) -> np.ndarray:
+    """(N, k + 1) indices of each point's k nearest neighbours, the point itself in column 0.
+
+    Exact k-NN with pykdtree (float64 distances; measured about 1.8x faster than scipy's
+    cKDTree on the real frame, benchmarks/bench_preprocess.py). Ties: the point itself is
+    always first, even among exact duplicates; otherwise neighbours at equal distance come
+    in the tree's order, and at the k-th distance the tree picks which of them is kept.
+    """
+    points = np.ascontiguousarray(points, dtype=np.float64)
     count = min(k + 1, len(points))
-    _, idx = tree.query(points, k=count)
+    _, idx = KDTree(points, leafsize=16).query(points, k=count)
     idx = idx.reshape(len(points), count).astype(np.int64)
     if count < k + 1:  # tiny clouds: repeat the farthest neighbour
         idx = np.concatenate([idx, np.repeat(idx[:, -1:], k + 1 - count, axis=1)], axis=1)
@@ -157,7 +165,6 @@ def preprocess(
         kept = kept[training_crop(scan.points[kept], config.max_points, rng)]
     kept = kept[morton_order(voxel_keys(scan.points[kept], config.voxel_size))]
     xyz = scan.points[kept]
-    tree = cKDTree(xyz, balanced_tree=False, compact_nodes=False)
     ring = scan.ring[kept] if scan.ring is not None else None
     cells = np.zeros((len(config.planes), len(kept)), dtype=np.int64)
     for row, plane in enumerate(config.planes):
@@ -166,10 +173,14 @@ def preprocess(
         features=point_features(
             xyz if feature_points is None else feature_points[kept], scan.intensity[kept]
         ),
-        neighbors=neighbor_indices(tree, xyz, config.neighbors),
+        neighbors=neighbor_indices(xyz, config.neighbors),
         cells=cells,
         labels=scan.labels[kept] if scan.labels is not None else None,
         kept=kept,
-        upsample=upsample_index(tree, scan.points, kept) if with_upsample else None,
+        upsample=(
+            upsample_index(cKDTree(xyz, balanced_tree=False, compact_nodes=False), scan.points, kept)
+            if with_upsample
+            else None
+        ),
         meta={"source": scan.source, "range_rows": "laser_id" if ring is not None else "elevation"},
     )

@@ -60,7 +60,7 @@ def test_morton_order_matches_bit_interleaving():
 def test_neighbours_match_brute_force():
     rng = np.random.default_rng(1)
     points = rng.uniform(-5, 5, (300, 3))
-    idx = neighbor_indices(cKDTree(points), points, 16)
+    idx = neighbor_indices(points, 16)
     dist = np.linalg.norm(points[:, None] - points[None], axis=2)
     brute = np.argsort(dist, axis=1)[:, :17]
     assert idx.shape == (300, 17)
@@ -68,16 +68,32 @@ def test_neighbours_match_brute_force():
     assert all(set(a) == set(b) for a, b in zip(idx, brute))
 
 
+def test_neighbours_of_the_real_frame_equal_an_exact_search(shared_data):
+    """On the real frame (float32 coordinates, 1 cm-scale gaps), the fast search returns
+    the neighbour sets scipy's exact cKDTree returns, up to ties at the k-th distance."""
+    from harness.data import pandaset
+
+    points = pandaset.read_scan(shared_data / "pandaset-sample", "002", 0).points[::3]
+    idx = neighbor_indices(points, 16)
+    dist, ref = cKDTree(points).query(points, k=17)
+    same = np.sort(idx, axis=1) == np.sort(ref, axis=1)
+    rows = ~same.all(axis=1)
+    # A differing row is only allowed where the 17th and 18th distances tie.
+    d18 = cKDTree(points).query(points[rows], k=18)[0]
+    assert np.allclose(d18[:, 16], d18[:, 17])
+    assert rows.mean() < 1e-3
+
+
 def test_self_first_even_with_duplicates():
     points = np.array([[0.0, 0, 0], [0.0, 0, 0], [1.0, 0, 0], [2.0, 0, 0]])
-    idx = neighbor_indices(cKDTree(points), points, 2)
+    idx = neighbor_indices(points, 2)
     assert (idx[:, 0] == np.arange(4)).all()
     assert set(idx[0]) == {0, 1, 2} and set(idx[1]) == {0, 1, 2}
 
 
 def test_tiny_cloud_repeats_neighbours():
     points = np.array([[0.0, 0, 0], [1.0, 0, 0]])
-    idx = neighbor_indices(cKDTree(points), points, 16)
+    idx = neighbor_indices(points, 16)
     assert idx.shape == (2, 17) and idx[0, 0] == 0 and set(idx[0]) == {0, 1}
 
 
