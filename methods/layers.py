@@ -82,11 +82,6 @@ def pointwise(conv: nn.Conv1d, x: torch.Tensor) -> torch.Tensor:
     return torch.baddbmm(conv.bias.view(1, -1, 1), weight, x)
 
 
-def channel_scale(conv: nn.Conv1d, x: torch.Tensor) -> torch.Tensor:
-    """A depthwise 1x1 Conv1d without bias (a per-channel scale) on B x C x N."""
-    return x * conv.weight.view(1, -1, 1)
-
-
 def normalising_statistics(
     norm: nn.modules.batchnorm._BatchNorm, mean, var, count: int
 ) -> tuple[torch.Tensor, torch.Tensor]:
@@ -189,6 +184,7 @@ class PlaneIndex:
     weight: torch.Tensor  # (B, N) float32: 1 / points in the cell, 0 for padding
     occupied: torch.Tensor  # (B, N) float32
     shape: tuple[int, int]
+    rows: torch.Tensor  # (B * N,) int64: the cell's row b * H * W + cell in point-major maps
 
 
 def plane_index(cells: torch.Tensor, occupied: torch.Tensor, shape: tuple[int, int]) -> PlaneIndex:
@@ -197,27 +193,33 @@ def plane_index(cells: torch.Tensor, occupied: torch.Tensor, shape: tuple[int, i
     )
     count.scatter_add_(1, cells, occupied.float())
     weight = occupied.float() / count.gather(1, cells).clamp(min=1.0)
-    return PlaneIndex(cells, weight, occupied.float(), shape)
+    offset = torch.arange(cells.shape[0], device=cells.device).unsqueeze(1) * count.shape[1]
+    return PlaneIndex(cells, weight, occupied.float(), shape, (cells + offset).reshape(-1))
 
 
 def project(tokens: torch.Tensor, plane: PlaneIndex) -> torch.Tensor:
-    """Mean of the tokens of each cell: B x C x N -> B x C x H x W, summed in fp32 at least."""
-    batch, channels, _ = tokens.shape
+    """Mean of the tokens of each cell: B x C x N -> B x C x H x W, summed in fp32 at least.
+
+    Point-major: the weighted tokens are rows added into the rows of their cells, so the
+    map comes out in channels-last memory (what the depthwise convolutions run fastest on)
+    and the backward is one row gather."""
+    batch, channels, points = tokens.shape
     height, width = plane.shape
     dtype = torch.promote_types(tokens.dtype, torch.float32)
     with torch.autocast(device_type=tokens.device.type, enabled=False):
-        values = tokens.to(dtype) * plane.weight.unsqueeze(1).to(dtype)
-        index = plane.cells.unsqueeze(1).expand(-1, channels, -1)
-        grid = torch.zeros(batch, channels, height * width, device=tokens.device, dtype=dtype)
-        grid.scatter_add_(2, index, values)
-    return grid.reshape(batch, channels, height, width)
+        values = tokens.to(dtype).transpose(1, 2) * plane.weight.unsqueeze(2).to(dtype)
+        grid = torch.zeros(batch * height * width, channels, device=tokens.device, dtype=dtype)
+        grid = grid.index_add(0, plane.rows, values.reshape(batch * points, channels))
+    return grid.view(batch, height, width, channels).permute(0, 3, 1, 2)
 
 
 def back_project(grid: torch.Tensor, plane: PlaneIndex) -> torch.Tensor:
-    """Copy each cell's value to its points: B x C x HW -> B x C x N. Padding reads cell 0;
+    """Copy each cell's value to its points: B x C x HW -> B x C x N, as one row gather
+    (free of copies when the map is channels-last). Padding reads its sample's cell 0;
     it never reaches a real point (its projection weight is 0), so no mask pass is spent."""
-    index = plane.cells.unsqueeze(1).expand(-1, grid.shape[1], -1)
-    return torch.gather(grid, 2, index)
+    batch, channels, cells = grid.shape
+    rows = grid.transpose(1, 2).reshape(batch * cells, channels).index_select(0, plane.rows)
+    return rows.view(batch, -1, channels).transpose(1, 2)
 
 
 class SpatialMix(nn.Module):
@@ -254,11 +256,15 @@ class SpatialMix(nn.Module):
         if skip is not None:
             grid = grid + skip
         mixed = self.ffn(grid)
-        flat = mixed.flatten(2)
+        batch, channels = mixed.shape[:2]
         # Gate or scale on the map, before copying back: a plane has fewer cells than points.
+        flat = mixed.flatten(2)  # B x C x HW, a view of the channels-last map
         if self.gate:
-            gated = flat * torch.sigmoid(self.att[1](channel_scale(self.att[0], flat)))
+            # BatchNorm forward and backward on channel-first memory: torch's channels-last
+            # kernels sum squares, which loses digits on maps of mostly empty cells.
+            flat = flat.contiguous()
+            gated = flat * torch.sigmoid(self.att[1](flat * self.att[0].weight.view(1, -1, 1)))
         else:
-            gated = channel_scale(self.scale, flat)
+            gated = flat * self.scale.weight.view(1, -1, 1)
         residual = back_project(gated, plane)
         return tokens + self.drop_path(residual), mixed

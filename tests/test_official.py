@@ -65,6 +65,51 @@ def test_same_weights_same_logits_as_the_official_model(kind, toy_root, tmp_path
     assert float(difference) < 1e-4
 
 
+@pytest.mark.parametrize("kind", ["3pnet", "waffleiron", "waffleandrange"])
+def test_same_weights_same_training_step_as_the_official_model(kind, toy_root):
+    """Training mode (batch statistics, DropPath off): the same logits, the same gradient
+    of every parameter and the same BatchNorm running estimates after one step. The
+    official projections run in float32 whatever the input, so the comparison is in
+    float32, as relative distances of whole tensors (rounding differs point by point).
+    Some gradients are ill-conditioned: the gate's depthwise weight feeds a BatchNorm that
+    almost cancels it (the official float32 gradient is 2.6 % from a float64 evaluation,
+    ours 0.004 %), and the first BatchNorm's bias has a zero gradient up to rounding; so
+    gradients get 5 % plus an absolute floor, far below what a wrong formula gives."""
+    env = REPOSITORIES[kind].env
+    if not os.environ.get(env):
+        pytest.skip(f"{env} is not set")
+    split = load_split("toy")
+    ours_method = get_method(kind)
+    config = resolve_config(ours_method, split, SMALL + ["model.drop_path=0.0"])
+    torch.manual_seed(0)
+    official = build_official_model(kind, checkout_for(kind), config, split)
+    inner = getattr(official, "model", official)
+    ours = ours_method.build_model(config, split)
+    ours.load_state_dict(inner.state_dict())
+    batch = _batch(ours_method, split, config, toy_root)
+    n0, n1 = batch.sizes
+    weights = torch.randn(2, len(split.classes), batch.features.shape[2])
+    weights[1, :, n1:] = 0  # padding logits are never scored
+    results = []
+    for model in (official, ours):
+        model.train()
+        logits = model(batch.features, batch.cells, batch.occupied, batch.neighbors)
+        (logits * weights).sum().backward()
+        results.append(logits.detach())
+
+    def distance(a, b, floor=1e-12):
+        return float((a - b).norm() / b.norm().clamp(min=floor))
+
+    assert distance(results[1][0, :, :n0], results[0][0, :, :n0]) < 1e-5
+    assert distance(results[1][1, :, :n1], results[0][1, :, :n1]) < 1e-5
+    theirs = dict(inner.named_parameters())
+    for name, parameter in ours.named_parameters():
+        assert distance(parameter.grad, theirs[name].grad, floor=1e-2) < 5e-2, name
+    theirs = inner.state_dict()
+    for name, buffer in ours.state_dict().items():
+        assert distance(buffer.double(), theirs[name].double(), floor=1e-3) < 1e-5, name
+
+
 def test_checkpoint_with_wrong_keys_is_named(tmp_path):
     split = load_split("toy")
     method = get_method("waffleiron")
