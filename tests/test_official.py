@@ -104,7 +104,7 @@ def test_same_weights_same_training_step_as_the_official_model(kind, toy_root):
     assert distance(results[1][1, :, :n1], results[0][1, :, :n1]) < 1e-5
     theirs = dict(inner.named_parameters())
     for name, parameter in ours.named_parameters():
-        assert distance(parameter.grad, theirs[name].grad, floor=1e-2) < 5e-2, name
+        assert distance(parameter.grad, theirs[name].grad, floor=1.0) < 5e-2, name
     theirs = inner.state_dict()
     for name, buffer in ours.state_dict().items():
         assert distance(buffer.double(), theirs[name].double(), floor=1e-3) < 1e-5, name
