@@ -37,7 +37,8 @@ def measure(
     method_name: str, impl: str, depth: int, channels: int, device_name: str, repeats: int
 ) -> dict:
     """One model in a fresh process: median times and peak memory of each step. impl is
-    `ours`, `ours-checkpointing` (model.checkpointing=true) or `official`."""
+    `ours`, `ours-checkpointing` (model.checkpointing=true), `ours-compiled`
+    (torch.compile of our model; the first, untimed run compiles) or `official`."""
     import torch
 
     overrides = [f"model.depth={depth}", f"model.channels={channels}"]
@@ -53,6 +54,8 @@ def measure(
     else:
         model = method.build_model(config, split)
     model = model.to(device)
+    if impl == "ours-compiled":
+        model = torch.compile(model)
     results = {"method": method_name, "impl": impl, "points": int(args[0].shape[2])}
     for name, fn in _steps(model, args).items():
         base = _rss_mb()
@@ -70,9 +73,7 @@ def measure(
     return results
 
 
-def interleaved(
-    method_name: str, depth: int, channels: int, device_name: str, rounds: int
-) -> dict:
+def interleaved(method_name: str, depth: int, channels: int, device_name: str, rounds: int) -> dict:
     """Ours and the official model in one process, measured in alternation (forward in
     eval mode, forward + backward in training mode) with DropPath off (no random branch
     drops): the fairest time ratio on a noisy machine. Returns per-round times."""
@@ -85,8 +86,9 @@ def interleaved(
     torch.manual_seed(0)
     models = {
         "ours": method.build_model(config, split).to(args[0].device),
-        "official": build_official_model(method_name, checkout_for(method_name), config, split)
-        .to(args[0].device),
+        "official": build_official_model(method_name, checkout_for(method_name), config, split).to(
+            args[0].device
+        ),
     }
     times = {f"{name}_{step}": [] for name in models for step in ("forward", "forward_backward")}
     for round_ in range(rounds + 1):
@@ -163,6 +165,9 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=3, help="timed runs per step and process")
     parser.add_argument("--rounds", type=int, default=5, help="interleaved rounds (ratios)")
     parser.add_argument("--methods", nargs="+", default=list(OFFICIAL_ENV))
+    parser.add_argument(
+        "--compile", action="store_true", help="also measure torch.compile of our model"
+    )
     parser.add_argument("--one", nargs=2, metavar=("METHOD", "IMPL"), help=argparse.SUPPRESS)
     parser.add_argument("--interleaved", metavar="METHOD", help=argparse.SUPPRESS)
     args = parser.parse_args()
@@ -181,7 +186,7 @@ def main() -> None:
           f"{'fwd+bwd ms':>12}{'fwd+bwd MB':>12}")  # fmt: skip
     rows = {}
     for method in args.methods:
-        impls = ["ours", "ours-checkpointing"]
+        impls = ["ours", "ours-checkpointing"] + (["ours-compiled"] if args.compile else [])
         if os.environ.get(OFFICIAL_ENV[method]):
             impls.append("official")
         for impl in impls:
@@ -191,8 +196,10 @@ def main() -> None:
             print(f"{method:<16}{impl:<20}{r['points']:>8}{r['forward_ms']:>10.1f}"
                   f"{r['forward_peak_mb']:>9.0f}{r['forward_backward_ms']:>12.1f}"
                   f"{r['forward_backward_peak_mb']:>12.0f}")  # fmt: skip
-    print(f"Interleaved in one process, DropPath off, {args.rounds} rounds: medians, ratio "
-          "ours/official, paired per-round ratio min-max; peak ratio from the table above")
+    print(
+        f"Interleaved in one process, DropPath off, {args.rounds} rounds: medians, ratio "
+        "ours/official, paired per-round ratio min-max; peak ratio from the table above"
+    )
     for method in args.methods:
         if (method, "official") not in rows:
             continue
@@ -211,6 +218,12 @@ def main() -> None:
         theirs_peak = max(rows[(method, "official")]["forward_backward_peak_mb"], 1)
         print(f"{method}: " + "; ".join(parts) + f"; fwd+bwd peak {peak / theirs_peak:.2f}, "
               f"with checkpointing {peak_ckpt / theirs_peak:.2f}")  # fmt: skip
+    for method in args.methods:
+        if (method, "ours-compiled") in rows:
+            plain, compiled = rows[(method, "ours")], rows[(method, "ours-compiled")]
+            print(f"{method}: torch.compile / eager, separate processes: forward "
+                  f"{compiled['forward_ms'] / plain['forward_ms']:.2f}, forward+backward "
+                  f"{compiled['forward_backward_ms'] / plain['forward_backward_ms']:.2f}")  # fmt: skip
 
 
 def torch_threads() -> int:

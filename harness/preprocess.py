@@ -169,6 +169,10 @@ def preprocess(
     cells = np.zeros((len(config.planes), len(kept)), dtype=np.int64)
     for row, plane in enumerate(config.planes):
         cells[row] = cell_index(xyz, plane, ring)
+    upsample = None
+    if with_upsample:  # evaluation only; this 1-NN keeps scipy's tree (its ties unchanged)
+        tree = cKDTree(xyz, balanced_tree=False, compact_nodes=False)
+        upsample = upsample_index(tree, scan.points, kept)
     return Sample(
         features=point_features(
             xyz if feature_points is None else feature_points[kept], scan.intensity[kept]
@@ -177,10 +181,6 @@ def preprocess(
         cells=cells,
         labels=scan.labels[kept] if scan.labels is not None else None,
         kept=kept,
-        upsample=(
-            upsample_index(cKDTree(xyz, balanced_tree=False, compact_nodes=False), scan.points, kept)
-            if with_upsample
-            else None
-        ),
+        upsample=upsample,
         meta={"source": scan.source, "range_rows": "laser_id" if ring is not None else "elevation"},
     )

@@ -164,7 +164,10 @@ def test_neighbourhood_branch_equals_the_module_stack_applied_channel_first():
     batch, points, k = 2, 40, 4
     features = torch.randn(batch, 5, points, dtype=torch.float64)
     neighbors = torch.cat(
-        [torch.arange(points).expand(batch, 1, points), torch.randint(0, points, (batch, k, points))],
+        [
+            torch.arange(points).expand(batch, 1, points),
+            torch.randint(0, points, (batch, k, points)),
+        ],
         dim=1,
     )
     ours = Embedding(5, 8).double()
@@ -180,7 +183,10 @@ def test_neighbourhood_branch_equals_the_module_stack_applied_channel_first():
 
     weights = torch.randn(batch, 8, points, dtype=torch.float64)
     outputs = []
-    for module, fn in ((ours, lambda f, n: ours(f, n)), (reference, lambda f, n: plain(reference, f, n))):
+    for module, fn in (
+        (ours, lambda f, n: ours(f, n)),
+        (reference, lambda f, n: plain(reference, f, n)),
+    ):
         tokens, local = fn(features, neighbors)
         ((tokens + local) * weights).sum().backward()
         outputs.append((tokens, local, {n: p.grad for n, p in module.named_parameters()}))
