@@ -42,6 +42,7 @@ class ModelConfig:
     range_rows: int | None = None  # rows the range image's field of view spans (None: all)
     range_fov_up: float | None = None  # degrees; None: the split's range_image.fov_up
     range_fov_down: float | None = None  # degrees; None: the split's range_image.fov_down
+    checkpointing: bool = False  # activation checkpointing: recompute layers in backward
 
 
 @dataclass
