@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import hashlib
 import io
+import json
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -117,8 +118,19 @@ def extract_instances(scan: Scan, class_ids: tuple[int, ...]) -> dict[int, list[
     return found
 
 
-def bank_cache_path(cache_dir: Path, split_name: str, root: Path) -> Path:
-    key = hashlib.sha256(str(Path(root).resolve()).encode()).hexdigest()[:12]
+def bank_cache_path(
+    cache_dir: Path, split_name: str, root: Path, frames: list, class_ids: tuple[int, ...]
+) -> Path:
+    """The bank's cache file, keyed by everything the bank is built from: the dataset, the
+    training frame list (a train+val bank is never reused by a train-only run), the
+    class ids and the extraction parameters."""
+    content = {
+        "root": str(Path(root).resolve()),
+        "frames": [list(f) for f in frames],
+        "class_ids": list(class_ids),
+        "min_instance_points": MIN_INSTANCE_POINTS,
+    }
+    key = hashlib.sha256(json.dumps(content, sort_keys=True).encode()).hexdigest()[:12]
     return Path(cache_dir) / "instance-banks" / f"{split_name}-{key}.npz"
 
 

@@ -18,8 +18,9 @@ from tqdm import tqdm
 from harness import atomic
 from harness.batch import collate
 from harness.dataset import part_frames, read_frame
+from harness.identity import sanitise
 from harness.preprocess import preprocess
-from harness.runner import RunRequest, environment, prepare
+from harness.runner import RunRequest, environment, prepare, run_identity
 
 
 def _sync(device: torch.device) -> None:
@@ -29,6 +30,7 @@ def _sync(device: torch.device) -> None:
 
 def run_bench(request: RunRequest, scans: int = 50, warmup: int = 5) -> dict:
     method, split, config, root, device = prepare(request)
+    identity = run_identity(request, method, split, config, root)
     model = method.build_model(config, split).to(device).eval()
     frames = part_frames(split, root, (request.eval_part,))[: scans + warmup]
     pp = method.preprocess_config(config, split)
@@ -58,6 +60,7 @@ def run_bench(request: RunRequest, scans: int = 50, warmup: int = 5) -> dict:
         raise ValueError(f"no scans left after {warmup} warm-up scans; the part has {len(frames)}")
     record = {
         "method": method.name, "split": split.name, "eval_part": request.eval_part,
+        "variant": identity.variant, "run_set": identity.to_dict(),
         "config": config.to_dict(), "config_hash": config.digest(), "scans": len(model_ms), "warmup": warmup,
         "model_ms_median": statistics.median(model_ms), "preprocess_ms_median": statistics.median(pre_ms),
         "model_ms_all": [round(v, 3) for v in model_ms], "points_median": statistics.median(points),
@@ -66,13 +69,9 @@ def run_bench(request: RunRequest, scans: int = 50, warmup: int = 5) -> dict:
     }  # fmt: skip
     stamp = time.strftime("%Y%m%d-%H%M%S")
     path = (
-        Path(request.results)
-        / "bench"
-        / method.name
-        / split.name
-        / config.digest()
-        / f"{device.type}-{stamp}.json"
-    )
+        Path(request.results) / "bench" / sanitise(method.name) / sanitise(split.name)
+        / identity.folder / f"{device.type}-{stamp}.json"
+    )  # fmt: skip
     import json
 
     atomic.write_text(path, json.dumps(record, indent=1, sort_keys=True) + "\n")

@@ -173,10 +173,13 @@ def _methods_show(args) -> int:
 
 def _print_outcome(o) -> None:
     if o.status == "finished" and o.record is not None:
-        r = o.record
+        scores = ", ".join(
+            f"{part} {p['miou_all']:.1f} ({p['miou_present']:.1f} present)"
+            for part, p in o.record["parts"].items()
+        )
         print(
-            f"repeat {o.repeat} (seed {o.seed}): mIoU {r['miou_all']:.1f} (all classes), "
-            f"{r['miou_present']:.1f} (present) -> {o.folder}",
+            f"repeat {o.repeat} (seed {o.seed}), variant {o.record['variant']}: "
+            f"mIoU over all classes {scores} -> {o.folder}",
             flush=True,
         )
     elif o.status == "skipped":
@@ -198,6 +201,7 @@ def _run(args) -> int:
         method=args.method, split=args.split, root=args.root, results=args.results,
         repeats=args.repeats, base_seed=args.seed, overrides=args.set, device=args.device,
         progress=not args.quiet, track=args.track, track_uri=args.track_uri, eval_part=args.eval_part,
+        variant=args.variant,
     )  # fmt: skip
     if args.launcher == "submitit":
         from harness.launch import submit_repeats
@@ -294,8 +298,9 @@ def _tables(args) -> int:
 
     bench = [] if args.reported else load_bench_records(args.results)
     written = write_tables(
-        args.out, records, load_reported(), reported_only=args.reported, bench_records=bench
-    )
+        args.out, records, load_reported(), reported_only=args.reported, bench_records=bench,
+        choose=args.choose,
+    )  # fmt: skip
     print(
         f"wrote {len(written)} files to {args.out} (compile all with: cd {args.out} && pdflatex tables.tex)"
     )
@@ -308,7 +313,7 @@ def _report(args) -> int:
     records = _require_records(args.results)
     from harness.bench import load_bench_records
 
-    summary = write_report(args.out, records, load_bench_records(args.results))
+    summary = write_report(args.out, records, load_bench_records(args.results), args.choose)
     print(
         f"wrote the report to {summary} (tables in {args.out / 'tables'}, figures in {args.out / 'figures'})"
     )
@@ -321,7 +326,7 @@ def _bench(args) -> int:
 
     request = RunRequest(
         method=args.method, split=args.split, root=args.root, results=args.results,
-        overrides=args.set, device=args.device, progress=not args.quiet,
+        overrides=args.set, device=args.device, progress=not args.quiet, variant=args.variant,
     )  # fmt: skip
     record = run_bench(request, scans=args.scans, warmup=args.warmup)
     print(
@@ -338,10 +343,34 @@ def _export(args) -> int:
     done = export_predictions(
         args.results, args.method, args.split, args.part, args.out, seed=args.seed,
         device_name=args.device, root=args.root, progress=not args.quiet,
+        variant=args.variant or "default", choose=args.choose,
     )  # fmt: skip
     print(
         f"exported {done['scans']} scans of run seed {done['seed']} ({done['run']}) to {args.out}; zip: {done['zip']}"
     )
+    return 0
+
+
+def _reproduce(args) -> int:
+    from harness.reproduce import reproduce, status_lines
+
+    if args.list or args.table is None:
+        from harness.identity import known_variants
+
+        print("\n".join(status_lines(args.results, args.choose)))
+        print("\nvariants (harness/variants.yaml):")
+        for variant in known_variants().values():
+            print(f"  {variant.name:<20} {' '.join(variant.overrides)}: {variant.description}")
+        return 0
+    out = args.out or Path("reports") / f"reproduce-{args.table}"
+    slurm = {"partition": args.slurm_partition, "timeout_min": args.slurm_minutes,
+             "gpus": 1 if args.device.startswith("cuda") else 0}  # fmt: skip
+    written = reproduce(
+        args.table, args.root, args.results, out, repeats=args.repeats, device=args.device,
+        progress=not args.quiet, on_outcome=_print_outcome, launcher=args.launcher, slurm=slurm,
+        choose=args.choose,
+    )  # fmt: skip
+    print(f"wrote {len(written)} files to {out} (the {args.table} table and reproduction.md among them)")
     return 0
 
 
@@ -352,6 +381,8 @@ COMMON_ARGUMENTS = {
     "device": (("--device",), {"default": "cpu", "help": "cpu, cuda or cuda:N (default cpu)"}),
     "set": (("--set",), {"action": "append", "default": [], "metavar": "KEY=VALUE", "help": SET_HELP}),
     "quiet": (("--quiet",), {"action": "store_true", "help": "no progress bars"}),
+    "variant": (("--variant",), {"default": None, "metavar": "NAME", "help": "a named variant (harness/variants.yaml; `harness reproduce --list` shows them): its overrides first, then --set; the name is recorded"}),
+    "choose": (("--choose",), {"action": "append", "default": [], "metavar": "DIGEST", "help": "where several run sets fit one row, the one whose digest starts with DIGEST (repeatable; the error lists the candidates)"}),
 }  # fmt: skip
 
 
@@ -396,9 +427,11 @@ def build_parser() -> argparse.ArgumentParser:
         help="train and evaluate a method on a split, several seeds, storing a record per run",
         description="Train and evaluate METHOD on SPLIT REPEATS times. Repeat r uses the seed derived "
         "from (--seed, method, split, r). Each finished run is stored as "
-        "RESULTS/runs/METHOD/SPLIT/CONFIG_HASH/seed-SEED/record.json; finished runs are skipped, "
-        "an interrupted run resumes from its last checkpoint. Under torchrun, each process "
-        "trains its share of every batch.",
+        "RESULTS/runs/METHOD/SPLIT/VARIANT-DIGEST/seed-SEED/record.json, DIGEST covering the "
+        "configuration, the split's content and a fingerprint of the data; finished runs are "
+        "skipped, an interrupted run resumes from its last checkpoint. Every labelled part but "
+        "train is scored with the same weights; checkpoints are selected on val only. Under "
+        "torchrun, each process trains its share of every batch.",
     )
     _add(run, "method")
     _add(run, "split")
@@ -411,11 +444,13 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument(
         "--seed", type=int, default=0, help="base seed the repeat seeds derive from (default 0)"
     )
+    _add(run, "variant")
     _add(run, "set")
     _add(run, "device")
     run.add_argument(
         "--eval-part", default="val",
-        help="labelled part the run is scored on (default val; test for PandaSet's test half of Tab. 2)",
+        help="a part the run must score (default val); every labelled part is scored and stored "
+        "anyway, and an unlabelled one is refused (predict it with `harness export`)",
     )  # fmt: skip
     run.add_argument(
         "--track", choices=["mlflow", "tensorboard"], default=None,
@@ -485,6 +520,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add(bench, "device")
     bench.add_argument("--scans", type=int, default=50, help="timed scans (default 50)")
     bench.add_argument("--warmup", type=int, default=5, help="untimed warm-up scans (default 5)")
+    _add(bench, "variant")
     _add(bench, "set")
     _add(bench, "quiet")
     bench.set_defaults(func=_bench)
@@ -502,6 +538,7 @@ def build_parser() -> argparse.ArgumentParser:
     export.add_argument("--out", type=Path, required=True, help="output folder")
     _add(export, "results")
     export.add_argument("--seed", type=int, default=None, help="the run's seed (default: best run)")
+    _add(export, "variant", "choose")
     export.add_argument("--root", type=Path, default=None, help="dataset root (default: the run's)")
     _add(export, "device")
     _add(export, "quiet")
@@ -521,6 +558,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--out", type=Path, required=True, help="output folder, e.g. reports/tables"
     )
     tables.add_argument("--reported", action="store_true", help="only the paper's reported numbers")
+    _add(tables, "choose")
     tables.set_defaults(func=_tables)
 
     report = commands.add_parser(
@@ -530,7 +568,37 @@ def build_parser() -> argparse.ArgumentParser:
     report.add_argument(
         "--out", type=Path, required=True, help="output folder, e.g. reports/latest"
     )
+    _add(report, "choose")
     report.set_defaults(func=_report)
+
+    reproduce = commands.add_parser(
+        "reproduce",
+        help="run whatever a table of the experiment plan is missing, then render the tables",
+        description="The plans (harness/experiments/paper.yaml, toy.yaml) give, for every table row "
+        "the harness can rerun, the method, split and variant. `harness reproduce TABLE` runs the "
+        "missing seeds of each row (finished runs are skipped), or benches them for Tab. 7, and "
+        "renders every table into OUT, the reproduction table among them (paper vs harness, "
+        "verdict). `harness reproduce --list` prints the plans, what is done and the variants.",
+    )
+    reproduce.add_argument("table", nargs="?", help="a plan table, e.g. val-semantickitti-sdata or toy")
+    reproduce.add_argument("--list", action="store_true", help="print the plans and what is done")
+    reproduce.add_argument(
+        "--root", type=Path, default=None, help="dataset root (a toy split is generated if omitted)"
+    )
+    _add(reproduce, "results", "device", "quiet", "choose")
+    reproduce.add_argument(
+        "--repeats", type=int, default=None, help="seeds per row (default: the plan's, 5 for the paper)"
+    )
+    reproduce.add_argument(
+        "--out", type=Path, default=None, help="output folder (default reports/reproduce-TABLE)"
+    )
+    reproduce.add_argument(
+        "--launcher", choices=["local", "submitit"], default="local",
+        help="local: one run after the other here; submitit: one SLURM job-array task per seed, waited for",
+    )  # fmt: skip
+    reproduce.add_argument("--slurm-partition", default=None, help="SLURM partition for submitit")
+    reproduce.add_argument("--slurm-minutes", type=int, default=24 * 60, help="time limit per task")
+    reproduce.set_defaults(func=_reproduce)
 
     methods = commands.add_parser("methods", help="list the methods, show a resolved configuration")
     methods_cmd = methods.add_subparsers(dest="methods_command", required=True, metavar="ACTION")

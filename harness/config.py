@@ -59,7 +59,7 @@ class TrainConfig:
     num_workers: int = 0
     amp: bool = True  # mixed precision, on CUDA only
     checkpoint_policy: str = "last"  # which checkpoint the reported numbers come from
-    eval_every: int = 5  # validate every N epochs (and always after the last)
+    eval_every: int | None = None  # also validate every N epochs (None: once, after the last)
     trainval: bool = False  # train on train + val (then no honest validation exists)
 
 
@@ -124,7 +124,7 @@ class RunConfig:
             ("train.eval_every", self.train.eval_every),
             ("eval.tta_votes", self.eval.tta_votes),
         ):
-            if value < 1:
+            if value is not None and value < 1:
                 raise ConfigError(f"{name}: must be at least 1, got {value}")
         if not self.model.planes:
             raise ConfigError("model.planes: at least one plane is needed")

@@ -66,11 +66,11 @@ def class_ids(split: Split, names: tuple[str, ...]) -> tuple[int, ...]:
 def training_bank(
     split: Split, root: str | Path, frames: list[FrameRef], cache_dir: Path
 ) -> InstanceBank:
-    """The Instance CutMix bank of the training frames, cached per split and dataset root."""
+    """The Instance CutMix bank of exactly these training frames (cached by their list)."""
     scans = (read_frame(split, root, ref) for ref in frames)
-    return load_or_build_bank(
-        scans, class_ids(split, CUTMIX_CLASSES), bank_cache_path(cache_dir, split.name, root)
-    )
+    ids = class_ids(split, CUTMIX_CLASSES)
+    refs = [(f.sequence, f.frame) for f in frames]
+    return load_or_build_bank(scans, ids, bank_cache_path(cache_dir, split.name, root, refs, ids))
 
 
 class TrainingSet(Dataset):

@@ -30,11 +30,12 @@ from harness.dataset import (
     part_frames,
     training_bank,
 )
-from harness.errors import ConfigError, HarnessError
+from harness.errors import ConfigError, DataError, HarnessError
 from harness.losses import segmentation_loss
 from harness.method import Method
 from harness.metrics import confusion_matrix, iou_per_class, miou_all_from_ious
 from harness.seeding import derive_seed, seed_everything, worker_init
+from harness.selection import SELECTION_PART  # checkpoints are chosen here, never on test
 from harness.splits import Split
 
 LAST = "last.pt"
@@ -100,6 +101,14 @@ class Distributed:
         if self.world > 1:
             dist.barrier()
 
+    def decide(self, decision):
+        """Rank 0's `decision` on every rank (the other ranks pass anything, e.g. None)."""
+        if self.world == 1:
+            return decision
+        box = [decision]
+        dist.broadcast_object_list(box, src=0)
+        return box[0]
+
 
 @dataclass
 class Evaluation:
@@ -114,7 +123,7 @@ class Evaluation:
 
 @dataclass
 class TrainingOutcome:
-    evaluation: Evaluation  # of the checkpoint named by checkpoint_policy
+    evaluations: dict[str, Evaluation]  # every labelled part, the checkpoint the policy names
     checkpoint: str
     checkpoint_policy: str
     epochs: int
@@ -123,6 +132,11 @@ class TrainingOutcome:
     history: list[dict] = field(default_factory=list)
     train_seconds: float = 0.0
     train_points: np.ndarray | None = None  # labelled training points per class
+
+    @property
+    def evaluation(self) -> Evaluation:
+        """The selection part's (validation) evaluation."""
+        return self.evaluations.get(SELECTION_PART) or next(iter(self.evaluations.values()))
 
 
 def resolve_device(name: str) -> torch.device:
@@ -140,6 +154,11 @@ def resolve_device(name: str) -> torch.device:
     raise HarnessError(f"--device {name}: expected cpu, cuda or cuda:N")
 
 
+def scored_parts(split: Split) -> tuple[str, ...]:
+    """Every labelled part but train, in the split's order: each is scored with the same weights."""
+    return tuple(name for name, part in split.parts.items() if name != "train" and part.labelled)
+
+
 def train_and_evaluate(
     method: Method,
     split: Split,
@@ -150,12 +169,17 @@ def train_and_evaluate(
     device: torch.device,
     cache_dir: Path,
     progress: bool = True,
-    eval_part: str = "val",
     stop_after_epoch: int | None = None,
 ) -> TrainingOutcome:
-    """Train (resuming from run_dir/last.pt when present), then score `eval_part`.
+    """Train (resuming from run_dir/last.pt when present), then score every labelled part.
 
+    Policy `best` validates every `eval_every` epochs (every epoch by default) and keeps the
+    best weights on validation; policy `last` validates only every `eval_every` epochs when
+    it is set. Either way the final weights are scored once per part, and a validation
+    score already computed for those weights is reused, never recomputed.
     `stop_after_epoch` ends training early without evaluating (tests of resume)."""
+    from harness.identity import config_digest
+
     ddp = Distributed.current()
     if config.train.batch_size % ddp.world:
         raise ConfigError(
@@ -196,9 +220,10 @@ def train_and_evaluate(
     state = {"epoch": 0, "history": [], "best_miou": -1.0, "best_epoch": None, "train_seconds": 0.0}
     resumed_from = None
     last_path, best_path = run_dir / LAST, run_dir / BEST
+    digest = config_digest(config)  # bookkeeping fields (num_workers) may change on resume
     if last_path.is_file():
         checkpoint = load_checkpoint(last_path, device)
-        if checkpoint["config_hash"] != config.digest():
+        if checkpoint["config_hash"] != digest:
             raise HarnessError(
                 f"{last_path}: checkpoint of another configuration; move it away to start afresh"
             )
@@ -212,10 +237,26 @@ def train_and_evaluate(
         state = checkpoint["state"]
         resumed_from = state["epoch"]
 
-    eval_set = EvaluationSet(
-        split, root, part_frames(split, root, (eval_part,)), preprocessing,
-        config.eval.tta_votes, seed, config.data.laser_root,
-    )  # fmt: skip
+    parts = scored_parts(split)
+    policy = config.train.checkpoint_policy
+    if policy == "best" and SELECTION_PART not in parts:
+        raise ConfigError(
+            f"train.checkpoint_policy=best: split {split.name} has no labelled {SELECTION_PART} part to select on"
+        )
+    eval_sets = {
+        part: EvaluationSet(
+            split,
+            root,
+            part_frames(split, root, (part,)),
+            preprocessing,
+            config.eval.tta_votes,
+            seed,
+            config.data.laser_root,
+        )  # fmt: skip
+        for part in parts
+    }
+    every = config.train.eval_every or (1 if policy == "best" else None)
+    last_scores = None  # the validation of the weights the loop ended with, if computed
     for epoch in range(state["epoch"] + 1, config.train.epochs + 1):
         start = time.perf_counter()
         train_set.set_epoch(epoch)
@@ -248,14 +289,16 @@ def train_and_evaluate(
             "seconds": round(seconds, 3),
         }
         is_last = epoch == config.train.epochs
-        if (
-            config.train.checkpoint_policy == "best"
-            or is_last
-            or epoch % config.train.eval_every == 0
-        ):
-            evaluation = evaluate(model, eval_set, config, device, progress=False, ddp=ddp)
+        # Policy last scores its final weights after the loop: validating them here too
+        # would score the last epoch twice.
+        due = every is not None and (epoch % every == 0 or (is_last and policy == "best"))
+        if due and not (is_last and policy == "last"):
+            evaluation = evaluate(
+                model, eval_sets[SELECTION_PART], config, device, progress=False, ddp=ddp
+            )
             entry["val_miou_all"] = round(evaluation.miou_all, 4)
-            if evaluation.miou_all > state["best_miou"]:
+            last_scores = evaluation if is_last else None
+            if policy == "best" and evaluation.miou_all > state["best_miou"]:
                 state["best_miou"], state["best_epoch"] = evaluation.miou_all, epoch
                 if ddp.main:
                     _save(
@@ -279,16 +322,30 @@ def train_and_evaluate(
         if stop_after_epoch is not None and epoch >= stop_after_epoch and not is_last:
             raise TrainingInterrupted(epoch)
 
-    policy = config.train.checkpoint_policy
+    known: dict[str, Evaluation] = {}
     if policy == "best" and best_path.is_file():
         best = load_checkpoint(best_path, device)
         _unwrap(model).load_state_dict(best["model"])
         chosen = best_path
+        if best.get("per_sequence") is not None:
+            known[SELECTION_PART] = Evaluation(
+                np.asarray(best["confusion"], dtype=np.int64),
+                {k: np.asarray(v, dtype=np.int64) for k, v in best["per_sequence"].items()},
+                best.get("eval_seconds", 0.0),
+            )
     else:
         chosen = last_path
-    evaluation = evaluate(model, eval_set, config, device, progress=progress and ddp.main, ddp=ddp)
+        if last_scores is not None:
+            known[SELECTION_PART] = last_scores
+    evaluations = {
+        part: known.get(part)
+        or evaluate(model, eval_sets[part], config, device, progress=progress and ddp.main, ddp=ddp)
+        for part in parts
+    }
+    if policy == "last" and SELECTION_PART in evaluations and state["history"]:
+        state["history"][-1]["val_miou_all"] = round(evaluations[SELECTION_PART].miou_all, 4)
     return TrainingOutcome(
-        evaluation=evaluation,
+        evaluations=evaluations,
         checkpoint=str(chosen),
         checkpoint_policy=policy,
         epochs=state["epoch"],
@@ -359,6 +416,9 @@ def iter_predictions(
         sampler=_ListSampler(list(range(len(dataset))) if indices is None else indices),
         num_workers=config.train.num_workers,
         collate_fn=keep_items,
+        # Its own generator: scoring never draws from the training's random state, so
+        # how often a run is validated cannot change its weights.
+        generator=torch.Generator().manual_seed(0),
     )
     use_amp = config.train.amp and device.type == "cuda"
     for items in tqdm(loader, desc="predicting", unit="batch", disable=not progress, leave=False):
@@ -390,7 +450,10 @@ def evaluate(
     indices = list(range(ddp.rank, len(dataset), ddp.world))
     for item, predicted in iter_predictions(model, dataset, config, device, indices, progress):
         if item.labels is None:
-            continue
+            raise DataError(
+                f"{dataset.root}/{item.ref.sequence}",
+                f"scan {item.ref.frame} of a labelled part has no label file",
+            )
         cm = confusion_matrix(item.labels, predicted, num_classes)
         per_sequence[item.ref.sequence] = per_sequence.get(item.ref.sequence, 0) + cm
     sequences = sorted({ref.sequence for ref in dataset.frames})
@@ -423,6 +486,8 @@ def _unwrap(model: torch.nn.Module) -> torch.nn.Module:
 def _save(
     path, model, optimizer, scheduler, scaler, state, config, device, evaluation=None
 ) -> None:
+    from harness.identity import config_digest
+
     payload = {
         "model": _unwrap(model).state_dict(),
         "optimizer": optimizer.state_dict(),
@@ -430,12 +495,16 @@ def _save(
         "scaler": scaler.state_dict(),
         "state": state,
         "config": config.to_dict(),
-        "config_hash": config.digest(),
+        "config_hash": config_digest(config),
         "torch_rng": torch.get_rng_state(),
         "cuda_rng": torch.cuda.get_rng_state(device) if device.type == "cuda" else None,
     }
     if evaluation is not None:
-        payload["confusion"] = evaluation.confusion
+        payload["confusion"] = torch.from_numpy(evaluation.confusion)
+        payload["per_sequence"] = {
+            k: torch.from_numpy(v) for k, v in evaluation.per_sequence.items()
+        }
+        payload["eval_seconds"] = evaluation.seconds
     buffer = io.BytesIO()
     torch.save(payload, buffer)
     atomic.write_bytes(path, buffer.getvalue())

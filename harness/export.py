@@ -1,8 +1,9 @@
 """`harness export`: predictions of a finished run in the official evaluation server's layout.
 
 SemanticKITTI's server takes a zip of `sequences/SS/predictions/FFFFFF.label`, one raw-id
-uint32 per point of every test scan. The run is chosen among the stored records of a
-method on a split: by seed, or else the best on validation (the paper's convention).
+uint32 per point of every test scan. The run comes from exactly one run set (method,
+split, variant; harness/selection.py): by seed, or else the best on validation (the
+paper's convention).
 """
 
 from __future__ import annotations
@@ -17,25 +18,30 @@ from harness.engine import iter_predictions, load_checkpoint, resolve_device
 from harness.errors import HarnessError
 from harness.method import get_method
 from harness.records import load_records
+from harness.selection import RowSpec, select
 from harness.splits import load_split
 
 
-def choose_run(results: Path, method: str, split: str, seed: int | None) -> dict:
-    runs = [r for r in load_records(results) if r["method"] == method and r["split"] == split]
-    if seed is not None:
-        runs = [r for r in runs if r["seed"] == seed]
+def choose_run(
+    results: Path, method: str, split: str, seed: int | None, variant: str = "default", choose=()
+) -> dict:
+    run_set = select(load_records(results), RowSpec(method, split, variant), choose)
+    if seed is None:
+        return run_set.best_run()
+    runs = [r for r in run_set.runs if r["seed"] == seed]
     if not runs:
-        which = f" with seed {seed}" if seed is not None else ""
-        raise HarnessError(f"{results}: no finished run of {method} on {split}{which}")
-    return max(runs, key=lambda r: r["miou_all"])
+        seeds = ", ".join(str(r["seed"]) for r in run_set.runs)
+        raise HarnessError(f"{results}: run set {run_set.describe()} has no seed {seed}; it has {seeds}")
+    return runs[0]
 
 
 def export_predictions(
     results: Path, method_name: str, split_name: str, part: str, out: Path,
     seed: int | None = None, device_name: str = "cpu", root: Path | None = None, progress: bool = True,
+    variant: str = "default", choose=(),
 ) -> dict:  # fmt: skip
     split, method = load_split(split_name), get_method(method_name)
-    run = choose_run(results, method.name, split.name, seed)
+    run = choose_run(results, method.name, split.name, seed, variant, choose)
     config = run_config_from_dict(run["config"])
     root = Path(root or run["dataset_root"])
     device = resolve_device(device_name)
@@ -49,6 +55,7 @@ def export_predictions(
         method.preprocess_config(config, split),
         config.eval.tta_votes,
         run["seed"],
+        config.data.laser_root,
     )
     folder = Path(out) / "sequences"
     written: dict[str, int] = {}

@@ -8,6 +8,7 @@ FFFFFF.label`, one uint32 per point of the scan) and evaluates them like any oth
 
 Placeholders: {root} {split} {seed} {workdir} {train_list} {val_list} {eval_list}
 {predictions}. Lists hold one line per scan: sequence, frame and the scan file's path.
+The eval list holds every labelled part but train (each is scored, with the same model).
 """
 
 from __future__ import annotations
@@ -110,7 +111,7 @@ def evaluate_predictions(
 
 
 def run_external(
-    config: RunConfig, split: Split, root: Path, seed: int, folder: Path, eval_part: str
+    config: RunConfig, split: Split, root: Path, seed: int, folder: Path, parts: tuple[str, ...]
 ) -> TrainingOutcome:
     ext = config.external
     if not ext.train_command or not ext.predict_command:
@@ -119,21 +120,26 @@ def run_external(
         )
     folder.mkdir(parents=True, exist_ok=True)
     lists = {}
-    for part in ("train", "val", eval_part):
+    for part in ("train", "val"):
         lists[part] = folder / f"{part}.txt"
         write_list(lists[part], split, root, part_frames(split, root, (part,)))
+    lists["eval"] = folder / "eval.txt"
+    write_list(lists["eval"], split, root, part_frames(split, root, parts))
     values = {
         "root": str(root), "split": split.name, "seed": str(seed), "workdir": str(folder),
-        "train_list": str(lists["train"]), "val_list": str(lists["val"]), "eval_list": str(lists[eval_part]),
+        "train_list": str(lists["train"]), "val_list": str(lists["val"]), "eval_list": str(lists["eval"]),
         "predictions": str(folder / "predictions"),
     }  # fmt: skip
     log = folder / "external.log"
     train_seconds = run_command(ext.train_command, values, log, "train")
     run_command(ext.predict_command, values, log, "predict")
-    evaluation = evaluate_predictions(
-        split, root, part_frames(split, root, (eval_part,)), folder / "predictions"
-    )
+    evaluations = {
+        part: evaluate_predictions(
+            split, root, part_frames(split, root, (part,)), folder / "predictions"
+        )
+        for part in parts
+    }
     return TrainingOutcome(
-        evaluation=evaluation, checkpoint=str(folder / "predictions"), checkpoint_policy="external",
+        evaluations=evaluations, checkpoint=str(folder / "predictions"), checkpoint_policy="external",
         epochs=0, resumed_from_epoch=None, best_epoch=None, history=[], train_seconds=train_seconds,
     )  # fmt: skip

@@ -15,9 +15,11 @@ import pandas as pd  # noqa: E402
 
 def _groups(table: pd.DataFrame, split: str):
     subset = table[table.split == split]
-    for (method, config), group in subset.groupby(["method", "config_hash"], sort=True):
-        several = subset.loc[subset.method == method, "config_hash"].nunique() > 1
-        yield (f"{method} [{config}]" if several else method), group
+    for (method, variant, digest), group in subset.groupby(
+        ["method", "variant", "run_set"], sort=True
+    ):
+        several = subset.loc[subset.method == method, "run_set"].nunique() > 1
+        yield (f"{method} {variant} [{digest[:8]}]" if several else method), group
 
 
 def per_class_bars(table: pd.DataFrame, split: str, path: Path) -> Path:

@@ -2,12 +2,12 @@
 
 Layout under the results folder:
 
-    runs/<method>/<split>/<config hash>/seed-<seed>/record.json   the finished run
-                                                   /last.pt, best.pt   checkpoints
-                                                   /lock          held while training
+    runs/<method>/<split>/<variant>-<run set digest>/seed-<seed>/record.json   the finished run
+                                                              /last.pt, best.pt   checkpoints
+                                                              /lock    held while training
 
-A changed configuration has another hash, hence another folder: nothing finished is
-ever replaced. A corrupt record is reported by name and skipped, never deleted.
+A changed configuration, split content or dataset has another run set digest
+(harness/identity.py), hence another folder: nothing finished is ever replaced. A corrupt record is reported by name and skipped, never deleted.
 """
 
 from __future__ import annotations
@@ -24,15 +24,15 @@ from harness.errors import HarnessError
 
 RECORD = "record.json"
 LOCK = "lock"
-SCHEMA = 1
+SCHEMA = 2  # 2: run sets (variant, run_set), scores of every labelled part
 
 
-def run_dir(
-    results: Path, method: str, split: str, config_hash: str, seed: int, eval_part: str = "val"
-) -> Path:
-    """A run's folder; runs scored on another part than val are kept apart (seed-S-test)."""
-    suffix = "" if eval_part == "val" else f"-{eval_part}"
-    return Path(results) / "runs" / method / split / config_hash / f"seed-{seed}{suffix}"
+def run_dir(results: Path, method: str, split: str, run_set: str, seed: int) -> Path:
+    """A run's folder, every component sanitised: it always lies inside `results`."""
+    from harness.identity import sanitise
+
+    names = (sanitise(method), sanitise(split), sanitise(run_set), f"seed-{int(seed)}")
+    return Path(results).joinpath("runs", *names)
 
 
 def ensure_writable(results: Path) -> None:

@@ -10,10 +10,14 @@ from harness.stats import group_summary, pairwise, runs_table
 from harness.tables import load_reported, write_tables
 
 
-def write_report(out: Path, records: list[dict], bench_records: list[dict] | None = None) -> Path:
+def write_report(
+    out: Path, records: list[dict], bench_records: list[dict] | None = None, choose=()
+) -> Path:
     out = Path(out)
     (out / "figures").mkdir(parents=True, exist_ok=True)
-    write_tables(out / "tables", records, load_reported(), bench_records=bench_records)
+    write_tables(
+        out / "tables", records, load_reported(), bench_records=bench_records, choose=choose
+    )
     table = runs_table(records)
     lines = [
         "# Results",
@@ -22,13 +26,14 @@ def write_report(out: Path, records: list[dict], bench_records: list[dict] | Non
         "",
     ]
     groups = group_summary(table)
-    lines += ["## Per method and split", "", "| method | split | part | config | n | best | mean ± std | median | 95 % CI |",
+    lines += ["## Per run set (method, split, variant, digest; validation)", "",
+              "| method | split | variant | run set | n | best | mean ± std | median | 95 % CI |",
               "|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
     for g in groups.itertuples():
         spread = f"{g.mean:.1f} ± {g.std:.1f}" if g.n > 1 else f"{g.mean:.1f}"
         ci = f"[{g.ci95_low:.1f}, {g.ci95_high:.1f}]" if g.n > 1 else "–"
         lines.append(
-            f"| {g.method} | {g.split} | {g.eval_part} | {g.config_hash} | {g.n} | {g.best:.1f} | {spread} | {g.median:.1f} | {ci} |"
+            f"| {g.method} | {g.split} | {g.variant} | {g.run_set[:8]} | {g.n} | {g.best:.1f} | {spread} | {g.median:.1f} | {ci} |"
         )
     pairs = pairwise(table)
     if len(pairs):

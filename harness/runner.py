@@ -1,8 +1,10 @@
 """`harness run`: N repeats of one method on one split, each stored as a run record.
 
 The seed of repeat r is derived from (base seed, method, split, r), so adding a method
-or a repeat never changes another run's seed. Finished runs are skipped on rerun; a
-run whose folder another process holds is left to it.
+or a repeat never changes another run's seed. Runs belong to a run set (method, split,
+variant, digest of config + split content + data fingerprint; harness/identity.py), one
+folder per run set. Finished runs are skipped on rerun; a run whose folder another
+process holds is left to it. Under several processes rank 0 decides and tells the others.
 """
 
 from __future__ import annotations
@@ -21,9 +23,23 @@ import torch.distributed as dist
 
 from harness import __version__
 from harness.config import RunConfig
+from harness.data.readers import reader_for
 from harness.dataset import part_frames
-from harness.engine import Distributed, resolve_device, train_and_evaluate
-from harness.errors import HarnessError
+from harness.engine import (
+    SELECTION_PART,
+    Distributed,
+    resolve_device,
+    scored_parts,
+    train_and_evaluate,
+)
+from harness.errors import ConfigError, DataError, HarnessError
+from harness.identity import (
+    RunIdentity,
+    data_fingerprint,
+    derive_variant,
+    identify,
+    variant_overrides,
+)
 from harness.inventory import labelled_points
 from harness.method import Method, get_method, resolve_config
 from harness.metrics import summarise
@@ -44,10 +60,11 @@ class RunRequest:
     device: str = "cpu"
     progress: bool = True
     cache_dir: Path | None = None
-    eval_part: str = "val"
+    eval_part: str = "val"  # the part whose score is printed (every labelled part is scored)
     track: str | None = None  # optional tracking sink: mlflow or tensorboard
     track_uri: str | None = None
     only_repeat: int | None = None  # one repeat of the N (a task of a job array)
+    variant: str | None = None  # a named variant of harness/variants.yaml (--variant)
 
 
 @dataclass
@@ -99,7 +116,9 @@ def prepare(request: RunRequest) -> tuple[Method, Split, RunConfig, Path, torch.
     """Resolve everything and check the inputs before any work starts."""
     method = get_method(request.method)
     split = load_split(request.split)
-    config = resolve_config(method, split, request.overrides)
+    config = resolve_config(
+        method, split, variant_overrides(request.variant) + list(request.overrides)
+    )
     device = resolve_device(request.device)
     if device.type == "cuda" and Distributed.current().world > 1:
         device = torch.device("cuda", int(os.environ.get("LOCAL_RANK", "0")))
@@ -112,10 +131,53 @@ def prepare(request: RunRequest) -> tuple[Method, Split, RunConfig, Path, torch.
         root = toy_root(split, cache, request.progress)
     else:
         root = Path(request.root)
-    for part in ("train", request.eval_part) + (("val",) if config.train.trainval else ()):
-        part_frames(split, root, (part,))
+    check_parts(split, root, config, request.eval_part)
     ensure_writable(request.results)
     return method, split, config, root, device
+
+
+def check_parts(split: Split, root: Path, config: RunConfig, eval_part: str) -> None:
+    """Refuse, before any training, what would give a silent zero or select on test."""
+    requested = split.part(eval_part)
+    if eval_part == "train" or not requested.labelled:
+        what = "is the training part" if eval_part == "train" else "has no labels"
+        raise HarnessError(
+            f"--eval-part {eval_part}: part {eval_part} of split {split.name} {what}, so a run "
+            f"cannot score it; predict it with `harness export --part {eval_part}` (and the "
+            "official evaluation server)"
+        )
+    if config.train.trainval and config.train.checkpoint_policy == "best":
+        raise ConfigError(
+            "train.checkpoint_policy=best selects on val, which train.trainval=true trains on"
+        )
+    part_frames(split, root, ("train", "val") if config.train.trainval else ("train",))
+    if not scored_parts(split):
+        raise ConfigError(f"split {split.name}: no labelled part besides train to score")
+    reader = reader_for(split.dataset)
+    for part in scored_parts(split):
+        frames = part_frames(split, root, (part,))
+        for sequence in sorted({f.sequence for f in frames}):
+            labelled = set(reader.list_label_frames(root, sequence))
+            missing = [
+                f.frame for f in frames if f.sequence == sequence and f.frame not in labelled
+            ]
+            if missing:
+                raise DataError(
+                    Path(root) / sequence,
+                    f"{len(missing)} scans of the labelled {part} part of split {split.name} have "
+                    f"no label file (first: {missing[0]}); restore them, or mark the part "
+                    "`labelled: false` in the split file",
+                )
+
+
+def run_identity(
+    request: RunRequest, method: Method, split: Split, config: RunConfig, root: Path
+) -> RunIdentity:
+    """The run set of the request: its variant and the digest of config, split and data."""
+    variant = derive_variant(method.default_config(split), config, request.variant)
+    parts = ("train", "val") if config.train.trainval else ("train",)
+    parts += tuple(p for p in scored_parts(split) if p not in parts)
+    return identify(method.name, split, config, variant, data_fingerprint(split, root, parts))
 
 
 def run_repeats(request: RunRequest, on_outcome=None) -> list[RepeatOutcome]:
@@ -133,40 +195,37 @@ def run_repeats(request: RunRequest, on_outcome=None) -> list[RepeatOutcome]:
     frames = part_frames(split, root, train_parts)
     # Read once for every repeat: which classes the training part has (the \xmark columns).
     train_points = labelled_points(split, root, [(f.sequence, f.frame) for f in frames])
+    ddp = Distributed.current()
+    # Computed once per run set (not per repeat), on rank 0, and shared.
+    identity = ddp.decide(run_identity(request, method, split, config, root) if ddp.main else None)
     outcomes = []
     repeats = range(request.repeats) if request.only_repeat is None else [request.only_repeat]
     for repeat in repeats:
         seed = repeat_seed(request.base_seed, method.name, split.name, repeat)
-        folder = run_dir(
-            request.results, method.name, split.name, config.digest(), seed, request.eval_part
-        )
-        if (folder / RECORD).is_file():
-            outcomes.append(RepeatOutcome(repeat, seed, "skipped", folder))
-            if on_outcome:
-                on_outcome(outcomes[-1])
-            continue
+        folder = run_dir(request.results, method.name, split.name, identity.folder, seed)
         with RunLock(folder / LOCK) as lock:
-            if Distributed.current().main and not lock.acquire():
-                outcomes.append(RepeatOutcome(repeat, seed, "busy", folder))
-                if on_outcome:
-                    on_outcome(outcomes[-1])
-                continue
-            record = run_one(
-                method,
-                split,
-                config,
-                root,
-                seed,
-                repeat,
-                folder,
-                device,
-                cache,
-                request,
-                train_points,
-            )
+            # Rank 0 alone looks at the folder and takes the lock; every rank follows its
+            # decision, so no rank trains a run the others skip.
+            decision = None
+            if ddp.main:
+                decision = (
+                    "skipped"
+                    if (folder / RECORD).is_file()
+                    else "run"
+                    if lock.acquire()
+                    else "busy"
+                )
+            decision = ddp.decide(decision)
+            record = None
+            if decision == "run":
+                record = run_one(
+                    method, split, config, root, seed, repeat, folder, device, cache,
+                    request, train_points, identity,
+                )  # fmt: skip
         if sink is not None and record is not None:
             sink.log_run(record, folder)
-        outcomes.append(RepeatOutcome(repeat, seed, "finished", folder, record))
+        status = "finished" if decision == "run" else decision
+        outcomes.append(RepeatOutcome(repeat, seed, status, folder, record))
         if on_outcome:
             on_outcome(outcomes[-1])
     return outcomes
@@ -184,41 +243,52 @@ def run_one(
     cache: Path,
     request: RunRequest,
     train_points: np.ndarray,
+    identity: RunIdentity,
 ) -> dict | None:
     ddp = Distributed.current()
     started = time.time()
     if method.runs_itself:
         from harness.external import run_external
 
-        outcome = run_external(config, split, root, seed, folder, request.eval_part)
+        outcome = run_external(config, split, root, seed, folder, scored_parts(split))
     else:
         outcome = train_and_evaluate(
-            method, split, root, config, seed, folder, device, cache,
-            progress=request.progress, eval_part=request.eval_part,
-        )  # fmt: skip
+            method, split, root, config, seed, folder, device, cache, progress=request.progress
+        )
     if not ddp.main:
         return None
-    summary = summarise(outcome.evaluation.confusion, split.classes, train_points)
+    parts = {
+        part: {
+            **summarise(evaluation.confusion, split.classes, train_points),
+            "confusion": evaluation.confusion.tolist(),
+            "confusion_per_sequence": {s: cm.tolist() for s, cm in evaluation.per_sequence.items()},
+            "eval_seconds": round(evaluation.seconds, 3),
+        }
+        for part, evaluation in outcome.evaluations.items()
+    }
+    selection = SELECTION_PART if SELECTION_PART in parts else next(iter(parts))
+    headline = {k: v for k, v in parts[selection].items() if k != "eval_seconds"}
     record = {
         "method": method.name,
         "method_provenance": method.provenance(),
         "split": split.name,
         "dataset": split.dataset,
         "dataset_root": str(root),
-        "eval_part": request.eval_part,
+        "variant": identity.variant,
+        "run_set": identity.to_dict(),
+        # The headline numbers (iou, miou_all, confusion, ...) are those of the part runs are
+        # selected on; `parts` holds every labelled part, scored with the same weights.
+        "eval_part": selection,
+        "parts": parts,
         "repeat": repeat,
         "seed": seed,
         "base_seed": request.base_seed,
         "config": config.to_dict(),
         "config_hash": config.digest(),
-        "overrides": list(request.overrides),
+        "overrides": variant_overrides(request.variant) + list(request.overrides),
         "classes": list(split.classes),
-        **summary,
+        **headline,
         "train_class_points": {n: int(v) for n, v in zip(split.classes, train_points)},
-        "confusion": outcome.evaluation.confusion.tolist(),
-        "confusion_per_sequence": {
-            s: cm.tolist() for s, cm in outcome.evaluation.per_sequence.items()
-        },
         "protocol": {
             "checkpoint_policy": outcome.checkpoint_policy,
             "best_epoch": outcome.best_epoch,
@@ -237,7 +307,7 @@ def run_one(
         "history": outcome.history,
         "timings": {
             "train_seconds": round(outcome.train_seconds, 3),
-            "eval_seconds": round(outcome.evaluation.seconds, 3),
+            "eval_seconds": round(sum(e.seconds for e in outcome.evaluations.values()), 3),
             "wall_seconds": round(time.time() - started, 3),
         },
         "environment": environment(device),

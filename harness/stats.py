@@ -26,12 +26,18 @@ ALPHA = 0.05
 
 
 def runs_table(records: list[dict]) -> pd.DataFrame:
-    """One row per run: identity, headline numbers, per-class IoU (columns iou.<class>)."""
+    """One row per run: run set (harness/selection.py), validation numbers, per-class IoU
+    (columns iou.<class>) and the mIoU of every other scored part (columns <part>.miou_all)."""
+    from harness.selection import run_set_key
+
     rows = []
     for r in records:
+        _, _, variant, digest = run_set_key(r)
         row = {
             "method": r["method"],
             "split": r["split"],
+            "variant": variant,
+            "run_set": digest,
             "eval_part": r.get("eval_part", "val"),
             "config_hash": r["config_hash"],
             "repeat": r.get("repeat"),
@@ -46,6 +52,9 @@ def runs_table(records: list[dict]) -> pd.DataFrame:
             "train_seconds": r.get("timings", {}).get("train_seconds"),
             "record": r.get("record_path"),
         }
+        for part, scores in r.get("parts", {}).items():
+            if part != row["eval_part"]:
+                row[f"{part}.miou_all"] = scores["miou_all"]
         iou = r.get("iou", {})
         for name in r.get("classes", iou):  # the split's class order, not the JSON's
             value = iou.get(name)
@@ -90,9 +99,10 @@ def summarise_values(values) -> Summary:
 
 
 def group_summary(table: pd.DataFrame, value: str = "miou_all") -> pd.DataFrame:
-    """Per method x split x configuration: n, best, mean, std, median, min, max, ci95."""
+    """Per run set (method, split, variant, digest): n, best, mean, std, median, min, max, ci95.
+    Runs of two run sets are never pooled."""
     rows = []
-    keys = ["method", "split", "eval_part", "config_hash"]
+    keys = ["method", "split", "variant", "run_set"]
     for key, group in table.groupby(keys, sort=True):
         s = summarise_values(group[value])
         rows.append(
@@ -144,13 +154,14 @@ def compare(a_name: str, a_values, b_name: str, b_values) -> Comparison:
 
 
 def pairwise(table: pd.DataFrame, value: str = "miou_all") -> pd.DataFrame:
-    """Every pair of methods on the same split and evaluation part."""
+    """Every pair of run sets on the same split and evaluation part."""
     rows = []
     for (split, part), group in table.groupby(["split", "eval_part"], sort=True):
         by_method = {}
-        for (method, config), g in group.groupby(["method", "config_hash"], sort=True):
-            several = group.loc[group.method == method, "config_hash"].nunique() > 1
-            by_method[f"{method} [{config}]" if several else method] = g[value].to_numpy()
+        for (method, variant, digest), g in group.groupby(["method", "variant", "run_set"], sort=True):
+            several = group.loc[group.method == method, "run_set"].nunique() > 1
+            name = f"{method} {variant} [{digest[:8]}]" if several else method
+            by_method[name] = g[value].to_numpy()
         names = sorted(by_method)
         for i, a in enumerate(names):
             for b in names[i + 1 :]:

@@ -4,8 +4,8 @@ Conventions (SPEC section 6): a class absent from the training set is shown as
 \\xmark; in each column (within each block of rows) the best value is bold and the
 second best underlined, ties all marked, zeros and crosses never; the paper's own
 method rows are shaded; class headers are rotated; the table is resized to the text
-width. Rows of methods this harness has rerun replace the reported ones; the others
-keep the paper's numbers and are labelled "(rep.)".
+width. Every reported row stays; after each row this harness reruns (harness/experiments/
+paper.yaml) comes the harness's row, unmarked, from exactly one run set (harness/selection.py).
 """
 
 from __future__ import annotations
@@ -17,17 +17,10 @@ from pathlib import Path
 import jinja2
 import yaml
 
+from harness.plan import paper_row
+from harness.selection import SELECTION_PART, RunSet, find, part_scores, run_sets
 from harness.stats import summarise_values
 
-REPORTED_FILE = Path(__file__).resolve().parents[1] / "results" / "reported" / "paper_tables.yaml"
-
-# Reported row -> (harness method, Instance CutMix on): the rows a rerun replaces.
-RERUN = {
-    "WaffleIron": ("waffleiron", False),
-    "WaffleAndRange": ("waffleandrange", False),
-    "3PNet (Our)": ("3pnet", False),
-    "3PNet + CutMix (Our)": ("3pnet", True),
-}
 DISPLAY_NAMES = {"3pnet": "3PNet", "waffleiron": "WaffleIron", "waffleandrange": "WaffleAndRange"}
 
 CAPTIONS = {
@@ -64,7 +57,10 @@ class PerClassTable:
     note: str = ""
 
 
-def load_reported(path: Path = REPORTED_FILE) -> dict:
+def load_reported(path: Path | None = None) -> dict:
+    """The paper's numbers: results/reported/paper_tables.yaml, shipped as harness_reported."""
+    if path is None:
+        return yaml.safe_load(resources.files("harness_reported").joinpath("paper_tables.yaml").read_text())
     return yaml.safe_load(Path(path).read_text())
 
 
@@ -132,13 +128,17 @@ def render_cells(table: PerClassTable) -> list[list[str]]:
     cells = [[""] * (len(table.classes) + 1) for _ in table.rows]
     for block in dict.fromkeys(r.block for r in table.rows):
         members = [i for i, r in enumerate(table.rows) if r.block == block]
-        columns = [[table.rows[i].miou for i in members]]
-        columns += [[table.rows[i].values[c] for i in members] for c in range(len(table.classes))]
-        for c, column in enumerate(columns):
-            for i, mark in zip(members, column_marks(column)):
+        # The paper's marks among the paper's rows; harness rows beside them stay unmarked
+        # (a table of runs alone marks its own rows).
+        ranked = [i for i in members if table.rows[i].reported] or members
+        for c in range(len(table.classes) + 1):
+            column = [table.rows[i].miou if c == 0 else table.rows[i].values[c - 1] for i in ranked]
+            marks = dict(zip(ranked, column_marks(column)))
+            for i in members:
                 row = table.rows[i]
+                value = row.miou if c == 0 else row.values[c - 1]
                 spread = row.miou_spread if c == 0 else (row.spread[c - 1] if row.spread else None)
-                cells[i][c] = _format(column[members.index(i)], mark, spread)
+                cells[i][c] = _format(value, marks.get(i, ""), spread)
     return cells
 
 
@@ -194,70 +194,84 @@ def _plain_cell(cell: str) -> str:
 
 
 def table_from_runs(
-    label: str, reported: dict, records: list[dict], statistic: str = "best"
+    label: str, reported: dict, records: list[dict], statistic: str = "best", choose=()
 ) -> PerClassTable:
-    """The reported table with every rerun method's row replaced by its stored runs.
+    """The reported table with, after each row the harness reruns, the harness's row.
 
-    statistic: "best" (the best of N, the paper's convention) or "mean" (mean ± std)."""
+    statistic: "best" (the best of N on validation, the paper's convention) or "mean"
+    (mean ± std). Which runs fill a row is the paper plan's run set spec (harness/plan.py)
+    resolved by harness/selection.py; the note under the table names each run set."""
     base = reported_table(label, reported)
     spec = reported["per_class"][label]
     default_part = spec.get("part", "val")
-    rows = []
+    rows, used = [], []
     for row, raw in zip(base.rows, spec["rows"]):
+        rows.append(row)
+        planned = paper_row(label, raw["method"])
+        run_set = find(records, planned.spec, choose) if planned else None
+        if run_set is None:
+            continue
         part = {"validation": "val", "test": "test"}.get(row.block, default_part)
-        runs = matching_runs(raw["method"], spec["split"], part, records)
-        if runs:
-            rows.append(_row_from_runs(row, runs, spec["classes"], statistic))
-        else:
-            rows.append(replace(row, name=row.name + "~(rep.)"))
+        if part != SELECTION_PART and not all(part_scores(r, part) for r in run_set.runs):
+            continue  # e.g. Tab. 3: the harness cannot score SemanticKITTI's test set
+        harness_row = row_from_run_set(row, run_set, spec["classes"], statistic, part)
+        rows.append(harness_row)
+        if (planned.spec, part) not in [(u[0], u[1]) for u in used]:
+            used.append((planned.spec, part, run_set))
+    convention = "best of N seeds on validation" if statistic == "best" else "mean $\\pm$ standard deviation over seeds"
     note = (
-        "Rows marked (rep.) are the numbers reported in the paper; the others are runs of this harness, "
-        + (
-            "best of N seeds."
-            if statistic == "best"
-            else "mean $\\pm$ standard deviation over seeds."
-        )
+        "Rows marked (harness) are runs of this harness, each after the paper's row it reruns ("
+        + convention
+        + "; test scores are those of the runs chosen on validation; mIoU is the mean of the printed cells, \\xmark{} counting 0)."
+        + run_set_note([(u[2], u[1]) for u in used])
     )
     return PerClassTable(label, base.classes, base.dataset, rows, base.block_titles, note)
 
 
-def matching_runs(reported_method: str, split: str, part: str, records: list[dict]) -> list[dict]:
-    """The stored runs that replace a reported row: same method, split, evaluation part and
-    CutMix setting; where several configurations qualify, the one with the most runs."""
-    if reported_method not in RERUN:
-        return []
-    method, cutmix = RERUN[reported_method]
-    runs = [
-        r for r in records
-        if r["method"] == method and r["split"] == split and r.get("eval_part", "val") == part
-        and bool(r["config"]["augment"]["instance_cutmix"]) == cutmix
-    ]  # fmt: skip
-    by_config: dict[str, list[dict]] = {}
-    for r in runs:
-        by_config.setdefault(r["config_hash"], []).append(r)
-    return max(by_config.values(), key=len) if by_config else []
+def run_set_note(used: list[tuple[RunSet, str]]) -> str:
+    """One sentence per row source: which run set (variant, digest, seeds, data) filled it."""
+    if not used:
+        return ""
+    listed = "; ".join(f"{_latex_escape(s.describe())} ({part})" for s, part in used)
+    return f" Run sets: {listed}."
 
 
-def _row_from_runs(template: Row, runs: list[dict], classes: list[str], statistic: str) -> Row:
-    absent = {c for c in classes if not any(r["class_flags"][c]["in_train"] for r in runs)}
-    method = runs[0]["method"]
-    cutmix = " + CutMix" if runs[0]["config"]["augment"]["instance_cutmix"] else ""
-    name = f"{DISPLAY_NAMES.get(method, method)}{cutmix} (harness, {statistic} of {len(runs)})"
+def _latex_escape(text: str) -> str:
+    return text.replace("_", "\\_").replace("%", "\\%").replace("#", "\\#")
+
+
+def table_values(scores: dict, classes: list[str]) -> list[float | None]:
+    """Per-class IoU (%) as a table prints it: None (\\xmark) where absent from training."""
+    return [
+        None if not scores["class_flags"][c]["in_train"] else float(scores["iou"][c] or 0.0)
+        for c in classes
+    ]
+
+
+def table_miou(values: list[float | None]) -> float:
+    """The mean of the printed cells (one decimal), \\xmark counting 0 as in the paper."""
+    return sum(0.0 if v is None else round(v, 1) for v in values) / len(values)
+
+
+def row_from_run_set(
+    template: Row, run_set: RunSet, classes: list[str], statistic: str, part: str = SELECTION_PART
+) -> Row:
+    method = run_set.method
+    variant = "" if run_set.variant == "default" else f" {run_set.variant}"
+    name = f"{DISPLAY_NAMES.get(method, method)}{variant} (harness, {statistic} of {run_set.n})"
     if template.own:
         name = f"\\textbf{{{name}}}"
     if statistic == "best":
-        run = max(runs, key=lambda r: r["miou_all"])
-        values = [None if c in absent else float(run["iou"][c] or 0.0) for c in classes]
-        return replace(
-            template, name=name, values=values, miou=float(run["miou_all"]), reported=False
-        )
-    per_class = [[float(r["iou"][c] or 0.0) for r in runs] for c in classes]
-    summaries = [summarise_values(v) for v in per_class]
-    headline = summarise_values([r["miou_all"] for r in runs])
+        values = table_values(part_scores(run_set.best_run(), part), classes)
+        return replace(template, name=name, values=values, miou=table_miou(values), reported=False)
+    per_run = [table_values(s, classes) for s in run_set.scores(part)]
+    columns = list(zip(*per_run))
+    summaries = [None if None in col else summarise_values(col) for col in columns]
+    headline = summarise_values([table_miou(v) for v in per_run])
     return replace(
         template, name=name, reported=False,
-        values=[None if c in absent else s.mean for c, s in zip(classes, summaries)],
-        spread=[None if c in absent else _zero_if_nan(s.std) for c, s in zip(classes, summaries)],
+        values=[None if s is None else s.mean for s in summaries],
+        spread=[None if s is None else _zero_if_nan(s.std) for s in summaries],
         miou=headline.mean, miou_spread=_zero_if_nan(headline.std),
     )  # fmt: skip
 
@@ -275,23 +289,32 @@ PAPER_LABELS = (
 
 
 def runs_only_table(split: str, part: str, records: list[dict], statistic: str) -> PerClassTable:
-    """Every method x configuration with runs on a split (toy splits included), no reported rows."""
-    runs = [r for r in records if r["split"] == split and r.get("eval_part", "val") == part]
-    classes = list(runs[0]["classes"])
-    groups: dict[tuple[str, str], list[dict]] = {}
-    for r in runs:
-        groups.setdefault((r["method"], r["config_hash"]), []).append(r)
+    """Every run set with scores of `part` on a split (toy splits included), no reported rows."""
+    sets = [
+        s for s in run_sets(records)
+        if s.split == split and all(part_scores(r, part) for r in s.runs)
+    ]  # fmt: skip
+    classes = list(sets[0].runs[0]["classes"])
     template = Row("", [], 0.0)
-    rows = []
-    for (method, config), group in sorted(groups.items()):
-        row = _row_from_runs(replace(template, own=method == "3pnet"), group, classes, statistic)
-        several = sum(m == method for m, _ in groups) > 1
-        rows.append(replace(row, name=row.name + (f" [{config}]" if several else "")))
-    dataset = runs[0].get("dataset", "semantickitti")
+    rows = [
+        row_from_run_set(replace(template, own=s.method == "3pnet"), s, classes, statistic, part)
+        for s in sets
+    ]
+    for i, s in enumerate(sets):
+        rows[i] = replace(rows[i], name=rows[i].name + f" [{s.digest[:8]}]")
+    dataset = sets[0].runs[0].get("dataset", "semantickitti")
     note = f"Runs of this harness on split {split.replace('_', chr(92) + '_')} ({part}), " + (
-        "best of N seeds." if statistic == "best" else "mean $\\pm$ standard deviation over seeds."
+        "best of N seeds on validation." if statistic == "best" else "mean $\\pm$ standard deviation over seeds."
+    )
+    note += " mIoU is the mean of the printed cells, \\xmark{} counting 0." + run_set_note(
+        [(s, part) for s in sets]
     )
     return PerClassTable(f"runs-{split}-{part}", classes, dataset, rows, {}, note)
+
+
+def scored_split_parts(records: list[dict]) -> list[tuple[str, str]]:
+    """(split, part) of every part any stored run scored."""
+    return sorted({(r["split"], p) for r in records for p in r.get("parts", {r.get("eval_part", "val"): 0})})
 
 
 def write_tables(
@@ -300,6 +323,7 @@ def write_tables(
     reported: dict,
     reported_only: bool = False,
     bench_records: list[dict] | None = None,
+    choose=(),
 ) -> list[Path]:
     """Render every table into `out` (.tex and .md) plus tables.tex that compiles them all."""
     from harness import atomic, small_tables
@@ -312,33 +336,26 @@ def write_tables(
             rendered[label] = (render_latex(table), render_markdown(table))
             continue
         for suffix, statistic in (("", "best"), ("-mean-std", "mean")):
-            table = table_from_runs(label, reported, records, statistic)
+            table = table_from_runs(label, reported, records, statistic, choose)
             rendered[label + suffix] = (render_latex(table), render_markdown(table))
     if not reported_only:
-        for split, part in sorted({(r["split"], r.get("eval_part", "val")) for r in records}):
+        for split, part in scored_split_parts(records):
             for suffix, statistic in (("", "best"), ("-mean-std", "mean")):
                 table = runs_only_table(split, part, records, statistic)
                 rendered[table.label + suffix] = (render_latex(table), render_markdown(table))
-        for label, caption, (header, rows) in (
-            (
-                "ablation-study",
-                small_tables.ABLATION_CAPTION,
-                small_tables.ablation_rows(reported, records),
-            ),
-            (
-                "augmentation_comparison",
-                small_tables.AUGMENTATION_CAPTION,
-                small_tables.augmentation_rows(reported, records),
-            ),
-            (
-                "inference-time",
-                small_tables.INFERENCE_CAPTION,
-                small_tables.inference_rows(reported, bench_records or []),
-            ),
-        ):
+        for label, caption, table in (
+            ("ablation-study", small_tables.ABLATION_CAPTION,
+             small_tables.ablation_rows(reported, records, choose)),
+            ("augmentation_comparison", small_tables.AUGMENTATION_CAPTION,
+             small_tables.augmentation_rows(reported, records, choose)),
+            ("inference-time", small_tables.INFERENCE_CAPTION,
+             small_tables.inference_rows(reported, bench_records or [], choose)),
+            ("reproduction", small_tables.REPRODUCTION_CAPTION,
+             small_tables.reproduction_rows(reported, records, choose)),
+        ):  # fmt: skip
             rendered[label] = (
-                small_tables.render(label, caption, header, rows),
-                small_tables.render_markdown(header, rows),
+                small_tables.render(label, caption, table),
+                small_tables.render_markdown(table),
             )
     written = []
     for name, (tex, markdown) in rendered.items():

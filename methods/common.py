@@ -59,7 +59,7 @@ class SegmenterMethod(Method):
         )
         # Toy: few optimiser steps on 16 scans, so smaller batches and a higher rate (measured
         # on 2 CPU cores: 3PNet about 35 and WaffleIron about 32 mIoU in 10 epochs).
-        train = TrainConfig(epochs=10, batch_size=2, eval_every=5) if toy else TrainConfig()
+        train = TrainConfig(epochs=10, batch_size=2) if toy else TrainConfig()
         optim = OptimConfig(lr=0.01 if toy else self.lr, warmup_epochs=1.0 if toy else 4.0)
         data = DataConfig(max_points=self.max_points, drop_unlabeled=self.drop_unlabeled)
         augment = AugmentConfig()

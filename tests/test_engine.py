@@ -1,4 +1,6 @@
 import math
+import shutil
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -111,7 +113,7 @@ def test_best_checkpoint_policy_is_recorded(toy_root, tmp_path):
     assert outcome.evaluation.miou_all == pytest.approx(best_miou, abs=1e-3)
 
 
-def test_instance_cutmix_bank_is_cached_per_split_and_root(toy_root, tmp_path):
+def test_instance_cutmix_bank_is_cached_per_training_frames(toy_root, tmp_path):
     cache = tmp_path / "cache"
     _train(
         toy_root,
@@ -223,3 +225,84 @@ def test_trainval_and_polarmix_run_end_to_end_and_are_recorded(toy_root, tmp_pat
     )
     # train + val: classes of the validation sequence now count as seen in training
     assert record["class_flags"]["truck"]["in_train"]
+
+
+def test_policy_last_scores_once_and_never_twice(toy_root, tmp_path, monkeypatch):
+    # Finding 8: without eval_every, policy last evaluates once, after the last epoch; with
+    # eval_every=1 the last epoch is not scored a second time; the weights are the same.
+    import harness.engine as engine
+
+    calls = []
+    real = engine.evaluate
+    monkeypatch.setattr(engine, "evaluate", lambda *a, **k: calls.append(1) or real(*a, **k))
+    method, split, config = _setup()
+    config.train.eval_every = None
+    once = train_and_evaluate(method, split, toy_root, config, 7, tmp_path / "a",
+                              torch.device("cpu"), tmp_path / "c", progress=False)  # fmt: skip
+    assert len(calls) == 1 and [("val_miou_all" in h) for h in once.history] == [False, True]
+    calls.clear()
+    every = _train(toy_root, tmp_path / "b", tmp_path / "c")  # TINY has eval_every=1
+    assert len(calls) == 2  # epoch 1, then the final weights once
+    np.testing.assert_array_equal(once.evaluation.confusion, every.evaluation.confusion)
+
+
+def test_best_policy_reuses_the_validation_of_the_chosen_weights(toy_root, tmp_path, monkeypatch):
+    import harness.engine as engine
+
+    calls = []
+    real = engine.evaluate
+    monkeypatch.setattr(engine, "evaluate", lambda *a, **k: calls.append(1) or real(*a, **k))
+    _train(toy_root, tmp_path / "b", tmp_path / "c", extra=["train.checkpoint_policy=best"])
+    assert len(calls) == 2  # one validation per epoch, none repeated at the end (toy has no test)
+
+
+def test_every_labelled_part_is_scored_with_the_same_weights(toy_root, tmp_path):
+    # Finding 3: a split with a test part scores val and test from one training; here the test
+    # part holds the validation sequence, so both confusion matrices must be equal.
+    text = (Path(__file__).resolve().parents[1] / "splits" / "toy.yaml").read_text()
+    path = tmp_path / "toy_test.yaml"
+    path.write_text(text.replace('  val: {sequences: ["01"], scans: 8}',
+                                 '  val: {sequences: ["01"]}\n  test: {sequences: ["01"]}'))  # fmt: skip
+    request = RunRequest("3pnet", str(path), toy_root, tmp_path / "results", overrides=TINY,
+                         progress=False, cache_dir=tmp_path / "c", eval_part="test")  # fmt: skip
+    [outcome] = run_repeats(request)
+    parts = outcome.record["parts"]
+    assert sorted(parts) == ["test", "val"] and outcome.record["eval_part"] == "val"
+    assert parts["test"]["confusion"] == parts["val"]["confusion"] == outcome.record["confusion"]
+
+
+def test_unlabelled_or_unlabelled_looking_parts_are_refused_before_training(
+    toy_root, tmp_path, capsys
+):
+    # Finding 4: an unlabelled part is refused (pointing to export), missing label files too.
+    from harness.cli import main
+
+    argv = ["run", "--method", "3pnet", "--split", "kitti_standard", "--eval-part", "test",
+            "--root", str(toy_root), "--results", str(tmp_path / "r")]  # fmt: skip
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert "part test of split kitti_standard has no labels" in err and "harness export" in err
+    broken = tmp_path / "broken"
+    shutil.copytree(toy_root, broken)
+    shutil.rmtree(broken / "sequences" / "01" / "labels")
+    argv = ["run", "--method", "3pnet", "--split", "toy", "--root", str(broken),
+            "--results", str(tmp_path / "r"), "--quiet"] + [a for o in TINY for a in ("--set", o)]  # fmt: skip
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert "2 scans of the labelled val part of split toy have no label file" in err
+    assert not list((tmp_path / "r").glob("runs/*/*/*/*/last.pt"))  # nothing trained
+
+
+def test_trainval_bank_is_never_reused_by_train_only_runs(toy_root, tmp_path):
+    # Finding 5: the bank is keyed by its frame list; bicycles appear in validation only.
+    from harness.dataset import class_ids, training_bank
+
+    split = load_split("toy")
+    bicycle = split.classes.index("bicycle")
+    cache = tmp_path / "cache"
+    both = training_bank(split, toy_root, part_frames(split, toy_root, ("train", "val")), cache)
+    train = training_bank(split, toy_root, part_frames(split, toy_root, ("train",)), cache)
+    assert len(list((cache / "instance-banks").glob("*.npz"))) == 2
+    assert bicycle in class_ids(split, ("bicycle",))
+    assert len(train.instances[bicycle]) == 0
+    assert len(both.instances[bicycle]) > 0

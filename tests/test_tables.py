@@ -57,7 +57,7 @@ def test_marks_by_hand():
     assert column_marks([0.1, 0.0, 0.0]) == ["best", "", ""]
 
 
-def _record(method, miou, car, cutmix=False, seed=0):
+def _record(method, miou, car, cutmix=False, seed=0, variant=None, digest="d1"):
     classes = load_reported()["per_class"]["val-semantickitti-sdata"]["classes"]
     iou = dict.fromkeys(classes, 10.0)
     iou.update({"car": car, "bicycle": None})
@@ -69,40 +69,46 @@ def _record(method, miou, car, cutmix=False, seed=0):
 
     overrides = ["augment.instance_cutmix=true", "augment.geometry_aware=true"] if cutmix else []
     config = resolve_config(get_method(method), load_split("kitti_small"), overrides)
+    variant = variant or ("ga-cutmix" if cutmix else "default")
+    scores = {"miou_all": miou, "miou_present": miou, "iou": iou, "class_flags": flags}
     return {
         "method": method, "split": "kitti_small", "dataset": "semantickitti", "eval_part": "val",
-        "config_hash": config.digest(), "seed": seed, "miou_all": miou, "miou_present": miou,
-        "iou": iou, "class_flags": flags, "config": config.to_dict(), "classes": classes,
+        "config_hash": config.digest(), "seed": seed, **scores, "parts": {"val": scores},
+        "config": config.to_dict(), "classes": classes, "variant": variant,
+        "run_set": {"digest": f"{digest}{variant}", "data_digest": "data0000"},
     }  # fmt: skip
 
 
-def test_rows_from_runs_replace_reported_ones():
+def test_harness_rows_follow_the_reported_ones():
     records = [_record("waffleiron", 30.0, 90.0, seed=s) for s in range(2)]
-    records[1]["miou_all"] = 31.0
+    records[1]["miou_all"] = records[1]["parts"]["val"]["miou_all"] = 31.0
     records[1]["iou"]["car"] = 91.0
     table = table_from_runs("val-semantickitti-sdata", load_reported(), records, "best")
     names = [r.name for r in table.rows]
-    assert "WaffleIron (harness, best of 2)" in names
-    assert "RangeFormer \\citep{kong2023rethinking}~(rep.)" in names
-    row = table.rows[names.index("WaffleIron (harness, best of 2)")]
-    assert (
-        row.miou == 31.0 and row.values[0] == 91.0 and row.values[1] is None
-    )  # bicycle absent: \xmark
+    harness = names.index("WaffleIron (harness, best of 2)")
+    assert names[harness - 1] == "WaffleIron \\citep{puy2023using}"  # the paper's row stays
+    assert "RangeFormer \\citep{kong2023rethinking}" in names
+    row = table.rows[harness]
+    # bicycle absent from training: \xmark, counted 0 in the table mIoU (18 classes of
+    # 10.0, car 91.0, bicycle 0) / 19
+    assert row.values[0] == 91.0 and row.values[1] is None
+    assert row.miou == pytest.approx((91.0 + 17 * 10.0) / 19)
     mean = table_from_runs("val-semantickitti-sdata", load_reported(), records, "mean")
-    row = next(r for r in mean.rows if r.name.startswith("WaffleIron"))
-    assert row.miou == 30.5 and row.values[0] == 90.5
-    assert row.miou_spread == pytest.approx(2**0.5 / 2)
+    row = next(r for r in mean.rows if r.name.startswith("WaffleIron ("))
+    assert row.values[0] == 90.5 and row.miou == pytest.approx((90.5 + 170) / 19)
+    assert row.miou_spread == pytest.approx(0.5 / 19 * 2**0.5)
     tex = render_latex(mean)
-    assert "\\textbf{31.0}" not in tex and "30.5$\\pm$0.7" in tex
+    assert "90.5$\\pm$0.7" in tex
     assert "| WaffleIron (harness, best of 2) |" in render_markdown(table)
+    assert "Run sets: waffleiron/default [d1defaul], 2 seeds, data data0000 (val)" in table.note
 
 
 def test_cutmix_runs_fill_the_cutmix_row():
     table = table_from_runs(
         "val-semantickitti-sdata", load_reported(), [_record("3pnet", 40.0, 95.0, cutmix=True)]
     )
-    assert table.rows[-1].name == "\\textbf{3PNet + CutMix (harness, best of 1)}"
-    assert table.rows[-2].name.endswith("~(rep.)")
+    assert table.rows[-1].name == "\\textbf{3PNet ga-cutmix (harness, best of 1)}"
+    assert table.rows[-2].name == "\\textbf{3PNet + CutMix (Our)}"
 
 
 def test_write_tables_and_compile(tmp_path):
@@ -116,7 +122,8 @@ def test_write_tables_and_compile(tmp_path):
     assert "27.8 (28.5$\\pm$" not in (tmp_path / "ablation-study.tex").read_text()
     ablation = (tmp_path / "ablation-study.md").read_text()
     # The default 3PNet (gate, skip, polar, no CutMix) fills the fifth row of Tab. 5.
-    assert "| ✓ | ✓ | ✓ |  |  | 40.0 (n=1) | 26.8 |" in ablation
+    # Table mIoU: (95 + 17 x 10 + bicycle's cross at 0) / 19 = 13.9.
+    assert "| ✓ | ✓ | ✓ |  |  | 13.9 (n=1) | 26.8 |" in ablation
     if shutil.which("pdflatex") is None:
         pytest.skip("pdflatex is not installed (Debian: texlive-latex-base texlive-latex-extra)")
     main = tmp_path / "tables.tex"
@@ -146,8 +153,15 @@ def test_bench_is_stored_and_rendered_in_tab7(toy_root, tmp_path, capsys):
     )
     from harness.small_tables import inference_rows
 
-    _, rows = inference_rows(load_reported(), [record])
-    assert rows[2][0] == "WaffleIron" and float(rows[2][1]) == pytest.approx(
-        record["model_ms_median"], abs=0.05
-    )
+    # A toy bench with a depth-2 model is not the plan's Tab. 7 row (kitti_small, default).
+    rows = inference_rows(load_reported(), [record]).rows
+    assert [r[1] for r in rows] == ["--"] * 4
+    # The same record as if measured on kitti_small with the defaults, on two devices: one
+    # line each, labelled with its own device, the latest record of each device.
+    mine = dict(record, split="kitti_small", variant="default", model_ms_median=7.0, finished_at="1")
+    later = dict(mine, model_ms_median=5.0, finished_at="2")
+    gpu = dict(mine, model_ms_median=3.0, environment={"device": "cuda:0", "cuda_device": "NVIDIA H100"})
+    rows = inference_rows(load_reported(), [mine, later, gpu]).rows
+    waffle = [r for r in rows if r[0] == "WaffleIron"]
+    assert waffle == [["WaffleIron", "3.0", "NVIDIA H100", "250"], ["WaffleIron", "5.0", "cpu", "250"]]
     assert rows[1][1] == "--"  # the merged-layer WaffleIron has no harness twin

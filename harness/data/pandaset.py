@@ -172,3 +172,8 @@ def _sequence(root: str | Path, sequence: str) -> Path:
 
 def _frame_name(frame: str | int) -> str:
     return f"{int(frame):02d}"
+
+
+def frame_files(root: str | Path, sequence: str, frame: str | int) -> list[Path]:
+    """The files one frame is read from (points, then labels): what the data fingerprint stats."""
+    return [lidar_path(root, sequence, frame), semseg_path(root, sequence, frame)]

@@ -135,3 +135,8 @@ def _sequence(root: str | Path, sequence: str) -> Path:
 
 def _frame_name(frame: str | int) -> str:
     return f"{int(frame):06d}"
+
+
+def frame_files(root: str | Path, sequence: str, frame: str | int) -> list[Path]:
+    """The files one frame is read from (scan, then labels): what the data fingerprint stats."""
+    return [scan_path(root, sequence, frame), label_path(root, sequence, frame)]

@@ -1,0 +1,138 @@
+"""Which stored runs fill which row: the one selection rule of tables, export, results and report.
+
+A row spec names (method, split, variant). The runs that fit it are grouped by run set
+(the digest of configuration, split content and data; harness/identity.py); exactly one
+run set must fit, else the caller gets an error listing the candidates and how to choose
+(--choose DIGEST). No cell ever pools two run sets. Within a run set, best-of-N and
+checkpoints are chosen on validation; the scores of other parts (test) are those of the
+runs chosen there, from the same weights.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+
+from harness.errors import HarnessError
+
+SELECTION_PART = "val"
+
+
+class SelectionError(HarnessError):
+    """No run set, or more than one, fits a row."""
+
+
+@dataclass(frozen=True)
+class RowSpec:
+    method: str
+    split: str
+    variant: str = "default"
+
+    def __str__(self) -> str:
+        return f"{self.method} on {self.split}, variant {self.variant}"
+
+
+@dataclass
+class RunSet:
+    method: str
+    split: str
+    variant: str
+    digest: str
+    runs: list[dict] = field(default_factory=list)
+
+    @property
+    def n(self) -> int:
+        return len(self.runs)
+
+    @property
+    def data_digest(self) -> str:
+        return self.runs[0].get("run_set", {}).get("data_digest", "?") if self.runs else "?"
+
+    def describe(self) -> str:
+        """variant, digest prefix, seeds and data fingerprint: what a table note prints."""
+        return (
+            f"{self.method}/{self.variant} [{self.digest[:8]}], {self.n} seed"
+            f"{'s' if self.n != 1 else ''}, data {self.data_digest[:8]}"
+        )
+
+    def best_run(self) -> dict:
+        """The best of N on validation (the paper's convention), never on test."""
+        return max(self.runs, key=lambda r: part_scores(r, SELECTION_PART)["miou_all"])
+
+    def scores(self, part: str) -> list[dict]:
+        """Every run's scores on `part` (the same weights as its validation scores)."""
+        found = [part_scores(r, part) for r in self.runs]
+        if any(f is None for f in found):
+            raise SelectionError(
+                f"run set {self.describe()}: some runs have no {part} scores (rerun them)"
+            )
+        return found
+
+
+def run_set_key(record: dict) -> tuple[str, str, str, str]:
+    """(method, split, variant, digest); records before run sets fall back to the config hash."""
+    run_set = record.get("run_set") or {}
+    return (
+        record["method"],
+        record["split"],
+        record.get("variant", "unnamed"),
+        run_set.get("digest", record.get("config_hash", "?")),
+    )
+
+
+def part_scores(record: dict, part: str) -> dict | None:
+    """The summary (iou, miou_all, class_flags, confusion) of one part of a run, if scored."""
+    if "parts" in record:
+        return record["parts"].get(part)
+    return record if record.get("eval_part", SELECTION_PART) == part else None
+
+
+def run_sets(records: Iterable[dict]) -> list[RunSet]:
+    """Every run set among `records`, sorted by (method, split, variant, digest)."""
+    groups: dict[tuple[str, str, str, str], RunSet] = {}
+    for r in records:
+        key = run_set_key(r)
+        groups.setdefault(key, RunSet(*key)).runs.append(r)
+    for group in groups.values():
+        group.runs.sort(key=lambda r: (r.get("repeat", -1), r.get("seed", 0), r.get("finished_at", "")))
+    return [groups[k] for k in sorted(groups)]
+
+
+def find(records: Iterable[dict], spec: RowSpec, choose: Iterable[str] = ()) -> RunSet | None:
+    """The one run set that fits `spec`, None when none does; SelectionError when several do.
+
+    `choose`: digest prefixes; where one of them matches candidates, only those are kept."""
+    candidates = [
+        s
+        for s in run_sets(records)
+        if (s.method, s.split, s.variant) == (spec.method, spec.split, spec.variant)
+    ]
+    for prefix in choose:
+        chosen = [s for s in candidates if s.digest.startswith(prefix)]
+        if chosen:
+            candidates = chosen
+    if len(candidates) > 1:
+        listed = "; ".join(_candidate(s) for s in candidates)
+        raise SelectionError(
+            f"{spec}: {len(candidates)} run sets fit ({listed}); pick one with --choose DIGEST "
+            "(a digest prefix), or move the others' folders out of the results folder"
+        )
+    return candidates[0] if candidates else None
+
+
+def select(records: Iterable[dict], spec: RowSpec, choose: Iterable[str] = ()) -> RunSet:
+    """Like `find`, but no fitting run set is an error too (naming what exists)."""
+    records = list(records)
+    found = find(records, spec, choose)
+    if found is None:
+        others = [s for s in run_sets(records) if (s.method, s.split) == (spec.method, spec.split)]
+        listed = "; ".join(_candidate(s) for s in others) or "none"
+        raise SelectionError(
+            f"{spec}: no finished run set; run sets of {spec.method} on {spec.split}: {listed}"
+        )
+    return found
+
+
+def _candidate(s: RunSet) -> str:
+    finished = max((r.get("finished_at", "") for r in s.runs), default="")
+    return f"{s.variant} {s.digest} ({s.n} seeds, data {s.data_digest[:8]}, last {finished or '?'})"

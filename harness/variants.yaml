@@ -1,0 +1,40 @@
+# Named variants: `harness run --variant NAME` applies NAME's overrides first, then any --set
+# on top, and records NAME. Each override is exactly what --set accepts. A run without
+# --variant whose configuration differs from the method's defaults exactly as one entry's
+# does is given that entry's name (otherwise a name spelt from the changed keys).
+no-gate:
+  description: 3PNet without the swish gate (WaffleIron's per-channel scale instead)
+  overrides: [model.gate=false]
+no-layer-skip:
+  description: 3PNet without the skip from layer l - P on the same plane
+  overrides: [model.layer_skip=false]
+no-polar:
+  description: 3PNet without the polar plane (Tab. 5, fourth row)
+  overrides: ["model.planes=xy,xz,yz,range"]
+no-gate-polar:
+  description: 3PNet with the layer skip only (Tab. 5, third row)
+  overrides: [model.gate=false, "model.planes=xy,xz,yz,range"]
+no-skip-polar:
+  description: 3PNet with the swish gate only (Tab. 5, second row)
+  overrides: [model.layer_skip=false, "model.planes=xy,xz,yz,range"]
+no-gate-skip-polar:
+  description: 3PNet with none of its three changes (Tab. 5, first row)
+  overrides: [model.gate=false, model.layer_skip=false, "model.planes=xy,xz,yz,range"]
+cutmix:
+  description: plain Instance CutMix (instances pasted anywhere on the ground)
+  overrides: [augment.instance_cutmix=true, augment.geometry_aware=false]
+ga-cutmix:
+  description: geometry-aware Instance CutMix, the paper's "+ CutMix" rows
+  overrides: [augment.instance_cutmix=true, augment.geometry_aware=true]
+full-pc:
+  description: every point of a training scan (no crop to max_points), Tab. 6 "Full PC"
+  overrides: [data.max_points=null]
+full-pc-cutmix:
+  description: full point clouds with plain Instance CutMix (Tab. 6)
+  overrides: [data.max_points=null, augment.instance_cutmix=true, augment.geometry_aware=false]
+full-pc-ga-cutmix:
+  description: full point clouds with geometry-aware Instance CutMix (Tab. 6)
+  overrides: [data.max_points=null, augment.instance_cutmix=true, augment.geometry_aware=true]
+ci:
+  description: the CI regression's small model on the toy split (results/ci_floors.yaml)
+  overrides: [model.depth=4, model.channels=16, train.epochs=6]

@@ -1,0 +1,108 @@
+"""Run identity (issue 10, finding 2): the run set digest follows the split's content and the
+data, not bookkeeping fields; variants are named; folder names stay inside the results."""
+
+import shutil
+from pathlib import Path
+
+import pytest
+
+from harness.identity import derive_variant, known_variants, sanitise
+from harness.method import get_method, resolve_config
+from harness.records import run_dir
+from harness.runner import RunRequest, prepare, run_identity
+from harness.splits import load_split
+
+TOY_YAML = Path(__file__).resolve().parents[1] / "splits" / "toy.yaml"
+
+
+def _identity(toy_root, tmp_path, split="toy", overrides=(), variant=None, root=None):
+    request = RunRequest("3pnet", str(split), root or toy_root, tmp_path / "results",
+                         overrides=list(overrides), progress=False, variant=variant)  # fmt: skip
+    method, split_, config, root_, _ = prepare(request)
+    return run_identity(request, method, split_, config, root_)
+
+
+def _split_file(tmp_path, old: str, new: str) -> Path:
+    path = tmp_path / f"split-{abs(hash(new))}.yaml"
+    text = TOY_YAML.read_text()
+    assert old in text
+    path.write_text(text.replace(old, new))
+    return path
+
+
+def test_split_content_changes_the_run_set(toy_root, tmp_path):
+    base = _identity(toy_root, tmp_path)
+    coarse = _identity(
+        toy_root, tmp_path, _split_file(tmp_path, "voxel_size: 0.1", "voxel_size: 5.0")
+    )
+    val_is_train = _identity(
+        toy_root,
+        tmp_path,
+        _split_file(tmp_path, 'val: {sequences: ["01"]', 'val: {sequences: ["00"]'),
+    )
+    assert len({base.digest, coarse.digest, val_is_train.digest}) == 3
+    assert base.config_digest == coarse.config_digest  # the configuration itself is the same
+
+
+def test_another_dataset_root_changes_the_run_set(toy_root, tmp_path):
+    other = tmp_path / "other"
+    shutil.copytree(toy_root, other)
+    assert _identity(toy_root, tmp_path).digest == _identity(toy_root, tmp_path, root=other).digest
+    # One validation scan less: another dataset, another run set.
+    [first] = sorted((other / "sequences" / "01" / "velodyne").glob("*.bin"))[:1]
+    first.unlink()
+    (other / "sequences" / "01" / "labels" / (first.stem + ".label")).unlink()
+    changed = _identity(toy_root, tmp_path, root=other)
+    assert changed.digest != _identity(toy_root, tmp_path).digest
+    assert changed.data["val"]["scans"] == 1
+
+
+def test_bookkeeping_fields_keep_the_run_set(toy_root, tmp_path):
+    base = _identity(toy_root, tmp_path)
+    same = _identity(toy_root, tmp_path, overrides=["train.num_workers=2", "train.eval_every=3"])
+    assert same.digest == base.digest
+    # Under policy best, eval_every says which epochs compete: it is part of the run set.
+    best = ["train.checkpoint_policy=best"]
+    assert (
+        _identity(toy_root, tmp_path, overrides=best).digest
+        != _identity(toy_root, tmp_path, overrides=best + ["train.eval_every=3"]).digest
+    )
+
+
+def test_variants_named_or_derived(toy_root, tmp_path):
+    assert _identity(toy_root, tmp_path).variant == "default"
+    assert _identity(toy_root, tmp_path, overrides=["model.gate=false"]).variant == "no-gate"
+    ga = ["augment.instance_cutmix=true", "augment.geometry_aware=true"]
+    assert _identity(toy_root, tmp_path, overrides=ga).variant == "ga-cutmix"
+    plain = _identity(toy_root, tmp_path, overrides=["augment.instance_cutmix=true"])
+    assert plain.variant == "cutmix"
+    named = _identity(toy_root, tmp_path, variant="ga-cutmix")
+    assert (
+        named.variant == "ga-cutmix"
+        and named.digest == _identity(toy_root, tmp_path, overrides=ga).digest
+    )
+    assert (
+        _identity(toy_root, tmp_path, variant="ci", overrides=["optim.lr=0.1"]).variant
+        == "ci+lr-0.1"
+    )
+    method, split = get_method("3pnet"), load_split("toy")
+    config = resolve_config(method, split, ["train.epochs=3", "model.depth=2"])
+    assert derive_variant(method.default_config(split), config) == "depth-2+epochs-3"
+    assert "cpu-real" not in known_variants() or known_variants()["cpu-real"].overrides
+
+
+def test_unknown_variant_is_refused(toy_root, tmp_path):
+    from harness.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="unknown variant; known: default, ci"):
+        _identity(toy_root, tmp_path, variant="no-such")
+
+
+def test_folder_names_never_leave_the_results(toy_root, tmp_path):
+    evil = _split_file(tmp_path, "name: toy", "name: ../../../../escaped")
+    identity = _identity(toy_root, tmp_path, evil)
+    results = tmp_path / "results"
+    folder = run_dir(results, "3pnet", "../../../../escaped", identity.folder, 1)
+    assert folder.resolve().is_relative_to(results.resolve())
+    assert sanitise("/etc/passwd") == "etc_passwd" and sanitise("..") == "unnamed"
+    assert sanitise("ci+lr-0.1") == "ci+lr-0.1"

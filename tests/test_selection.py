@@ -1,0 +1,96 @@
+"""One selection rule: which run set fills which row (issue 10, findings 1, 3 and 6)."""
+
+import pytest
+
+from harness.selection import RowSpec, SelectionError, find, run_sets, select
+from harness.tables import load_reported, table_from_runs
+
+CLASSES = load_reported()["per_class"]["pandaset-smalldata"]["classes"]
+
+
+def _scores(miou: float, classes=CLASSES) -> dict:
+    """Every class at `miou` except the first, absent from training (a \\xmark)."""
+    iou = dict.fromkeys(classes, miou)
+    flags = {
+        c: {"in_train": c != classes[0], "in_eval_truth": True, "predicted": True} for c in classes
+    }
+    return {"miou_all": miou, "miou_present": miou, "iou": iou, "class_flags": flags}
+
+
+def _run(method, variant, digest, seed, val, test=None, split="pandaset_small", classes=CLASSES):
+    parts = {"val": _scores(val, classes)} | (
+        {"test": _scores(test, classes)} if test is not None else {}
+    )
+    return {
+        "method": method, "split": split, "variant": variant, "seed": seed, "repeat": seed,
+        "run_set": {"digest": digest, "data_digest": "feedbeef0000"}, "config_hash": "c",
+        "classes": classes, "eval_part": "val", **parts["val"], "parts": parts,
+    }  # fmt: skip
+
+
+def test_other_variants_never_fill_the_default_row():
+    # Finding 1: five no-gate runs outnumber two default runs; the default row keeps its own.
+    records = [_run("3pnet", "no-gate", "aaaa1111", s, 50.0, 50.0) for s in range(5)]
+    records += [_run("3pnet", "default", "bbbb2222", s, 20.0 + s, 10.0) for s in range(2)]
+    chosen = select(records, RowSpec("3pnet", "pandaset_small"))
+    assert chosen.digest == "bbbb2222" and chosen.n == 2
+    table = table_from_runs("pandaset-smalldata", load_reported(), records)
+    harness = [r for r in table.rows if not r.reported]
+    assert [r.name for r in harness] == ["\\textbf{3PNet (harness, best of 2)}"] * 2
+    assert "3pnet/default [bbbb2222], 2 seeds" in table.note
+
+
+def test_two_run_sets_of_one_row_are_an_error_listing_both_and_choose_picks_one():
+    records = [
+        _run("waffleiron", "default", "aaaa1111", 0, 30.0),
+        _run("waffleiron", "default", "cccc3333", 1, 31.0),
+    ]
+    spec = RowSpec("waffleiron", "pandaset_small")
+    with pytest.raises(SelectionError) as error:
+        find(records, spec)
+    message = str(error.value)
+    assert "aaaa1111" in message and "cccc3333" in message and "--choose" in message
+    assert find(records, spec, choose=["ccc"]).digest == "cccc3333"
+    assert find(records, RowSpec("waffleandrange", "pandaset_small")) is None
+    with pytest.raises(SelectionError, match="no finished run set"):
+        select(records, RowSpec("waffleiron", "pandaset_small", "ga-cutmix"))
+
+
+def test_best_of_n_is_chosen_on_validation_and_test_comes_from_the_same_run():
+    # Finding 3: seed 0 is best on test, seed 1 on validation: the test half shows seed 1's test.
+    records = [
+        _run("3pnet", "default", "d", 0, val=30.0, test=60.0),
+        _run("3pnet", "default", "d", 1, val=40.0, test=20.0),
+    ]
+    [run_set] = run_sets(records)
+    assert run_set.best_run()["seed"] == 1
+    table = table_from_runs("pandaset-smalldata", load_reported(), records)
+    val_row, test_row = [r for r in table.rows if not r.reported]
+    assert (val_row.block, test_row.block) == ("validation", "test")
+    assert val_row.values[1:] == [40.0] * (len(CLASSES) - 1)
+    assert test_row.values[1:] == [20.0] * (len(CLASSES) - 1)
+    # Finding 6: the first class is a cross and counts 0 in the printed mIoU.
+    assert test_row.values[0] is None
+    assert test_row.miou == pytest.approx(20.0 * (len(CLASSES) - 1) / len(CLASSES))
+
+
+def test_small_tables_take_one_run_set_per_cell():
+    from harness.small_tables import ablation_rows, reproduction_rows
+
+    kitti = load_reported()["per_class"]["val-semantickitti-sdata"]["classes"]
+    records = [
+        _run("3pnet", "no-polar", "e1", s, 26.0 + s, split="kitti_small", classes=kitti)
+        for s in range(3)
+    ]
+    # Another run set of the same variant (other epochs): Tab. 5 refuses to pool them.
+    other = [_run("3pnet", "no-polar", "e2", 9, 90.0, split="kitti_small", classes=kitti)]
+    rows = ablation_rows(load_reported(), records).rows
+    per_class = (len(kitti) - 1) / len(kitti)  # one cross among the classes
+    assert (
+        rows[3][5] == f"{28.0 * per_class:.1f} ({27.0 * per_class:.1f}$\\pm${per_class:.1f}, n=3)"
+    )
+    with pytest.raises(SelectionError, match="2 run sets fit"):
+        ablation_rows(load_reported(), records + other)
+    [row] = reproduction_rows(load_reported(), records).rows
+    assert row[:4] == ["ablation-study", "row 4 (no-polar)", "26.2", f"{28.0 * per_class:.1f}"]
+    assert row[6] == "within seed noise"  # 26.2 lies within the three runs' spread
