@@ -528,8 +528,8 @@ def build_parser() -> argparse.ArgumentParser:
     export = commands.add_parser(
         "export",
         help="write a run's predictions in the official server layout (sequences/SS/predictions) and zip them",
-        description="Predict every scan of PART with a stored run (by --seed, else the best on "
-        "validation) and write raw-id .label files as OUT/sequences/SS/predictions/FFFFFF.label, "
+        description="Predict every scan of PART with a stored run of one run set (--variant, "
+        "default 'default'; by --seed, else the best on validation) and write raw-id .label files as OUT/sequences/SS/predictions/FFFFFF.label, "
         "checked against the split's scans, plus OUT-predictions.zip for the evaluation server.",
     )
     _add(export, "method")
@@ -549,9 +549,11 @@ def build_parser() -> argparse.ArgumentParser:
         help="regenerate the paper's LaTeX (and Markdown) tables from stored runs",
         description="Render Tab. 1 (val-semantickitti-sdata), Tab. 2 (pandaset-smalldata), Tab. 3-4 "
         "(test-semantickitti, test-pandaset), Tab. 5-7 and one table per split with runs, each as "
-        ".tex and .md, plus tables.tex that compiles them all. Rows of rerun methods come from "
-        "stored runs (best of N; the -mean-std files give mean ± std); the other rows are the "
-        "paper's numbers, marked (rep.). With --reported, Tab. 1-4 from the paper's numbers alone.",
+        ".tex and .md, plus the reproduction table and tables.tex that compiles them all. After each "
+        "reported row the harness reruns (harness/experiments/paper.yaml) comes the harness's row "
+        "from exactly one run set (best of N on validation; the -mean-std files give mean ± std); "
+        "the note under each table names the run sets. With --reported, Tab. 1-4 from the "
+        "paper's numbers alone.",
     )
     _add(tables, "results")
     tables.add_argument(

@@ -180,7 +180,7 @@ def _plain(latex: str) -> str:
 
     text = re.sub(r"\s*\\citep\{[^}]*\}", "", latex)
     text = re.sub(r"\\textbf\{(.*)\}", r"\1", text)
-    return text.replace("$^{\\dag}$", "†").replace("$^2$", "²").replace("~", " ")
+    return text.replace("$^{\\dag}$", "†").replace("$^2$", "²").replace("~", " ").replace("\\_", "_")
 
 
 def _plain_cell(cell: str) -> str:
@@ -257,8 +257,8 @@ def row_from_run_set(
     template: Row, run_set: RunSet, classes: list[str], statistic: str, part: str = SELECTION_PART
 ) -> Row:
     method = run_set.method
-    variant = "" if run_set.variant == "default" else f" {run_set.variant}"
-    name = f"{DISPLAY_NAMES.get(method, method)}{variant} (harness, {statistic} of {run_set.n})"
+    variant = "" if run_set.variant == "default" else f" [{_latex_escape(run_set.variant)}]"
+    name = f"{DISPLAY_NAMES.get(method, method)} (harness, {statistic} of {run_set.n}){variant}"
     if template.own:
         name = f"\\textbf{{{name}}}"
     if statistic == "best":
@@ -301,7 +301,9 @@ def runs_only_table(split: str, part: str, records: list[dict], statistic: str) 
         for s in sets
     ]
     for i, s in enumerate(sets):
-        rows[i] = replace(rows[i], name=rows[i].name + f" [{s.digest[:8]}]")
+        display = DISPLAY_NAMES.get(s.method, s.method)
+        name = f"{display} (harness, {statistic} of {s.n}) [{_latex_escape(s.variant)}, {s.digest[:8]}]"
+        rows[i] = replace(rows[i], name=f"\\textbf{{{name}}}" if s.method == "3pnet" else name)
     dataset = sets[0].runs[0].get("dataset", "semantickitti")
     note = f"Runs of this harness on split {split.replace('_', chr(92) + '_')} ({part}), " + (
         "best of N seeds on validation." if statistic == "best" else "mean $\\pm$ standard deviation over seeds."

@@ -31,3 +31,14 @@ def toy_root(tmp_path_factory) -> Path:
     root = tmp_path_factory.mktemp("toy")
     toy.make_toy(root, small_toy_config(), progress=False)
     return root
+
+
+def run_folder(request, repeat: int = 0) -> Path:
+    """The folder `harness run` uses for one repeat of `request` (its run set and seed)."""
+    from harness.records import run_dir
+    from harness.runner import prepare, repeat_seed, run_identity
+
+    method, split, config, root, _ = prepare(request)
+    identity = run_identity(request, method, split, config, root)
+    seed = repeat_seed(request.base_seed, method.name, split.name, repeat)
+    return run_dir(request.results, method.name, split.name, identity.folder, seed)

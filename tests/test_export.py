@@ -92,4 +92,4 @@ def test_export_of_an_unlabelled_test_part(data_and_split, tmp_path, capsys):
         )
         == 2
     )
-    assert "no finished run of 3pnet on toy" in capsys.readouterr().err
+    assert "3pnet on toy, variant default: no finished run set" in capsys.readouterr().err

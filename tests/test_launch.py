@@ -23,3 +23,28 @@ def test_submitit_job_array_with_the_local_executor(toy_root, tmp_path):
     ]
     assert sorted(r["repeat"] for r in records) == [0, 1]
     assert len({r["seed"] for r in records}) == 2
+
+
+def test_a_busy_run_is_left_alone_by_every_rank(toy_root, tmp_path):
+    # Finding 9: rank 0 holds no lock when another process does; before, the other rank
+    # trained alone and hung in its first collective. Rank 0 now decides for all.
+    import os
+    import socket
+    import subprocess
+    import sys
+
+    from tests.conftest import run_folder
+
+    results = tmp_path / "results"
+    request = RunRequest("waffleiron", "toy", toy_root, results, overrides=TINY, progress=False)
+    folder = run_folder(request)
+    folder.mkdir(parents=True)
+    (folder / "lock").write_text(f"{socket.gethostname()} {os.getpid()}\n")  # alive: busy
+    command = "run --method waffleiron --split toy --processes 2 --quiet".split()
+    argv = [sys.executable, "-m", "harness.cli", *command, "--root", str(toy_root)]
+    argv += ["--results", str(results)] + [a for o in TINY for a in ("--set", o)]
+    env = dict(os.environ, HARNESS_CACHE=str(tmp_path / "cache"))
+    done = subprocess.run(argv, capture_output=True, text=True, timeout=180, env=env)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert "0 finished runs" in done.stdout
+    assert sorted(p.name for p in folder.iterdir()) == ["lock"]  # nobody trained it

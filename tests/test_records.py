@@ -5,7 +5,7 @@ import pytest
 
 from harness.cli import main
 from harness.errors import HarnessError
-from harness.records import RunLock, load_records, run_dir, write_record
+from harness.records import RunLock, load_records, write_record
 from harness.runner import RunRequest, repeat_seed, run_repeats
 
 TINY = ["model.depth=2", "model.channels=8", "train.epochs=1"]
@@ -37,13 +37,9 @@ def test_a_run_held_by_another_process_is_left_alone(toy_root, tmp_path):
         progress=False,
         cache_dir=tmp_path / "c",
     )
-    from harness.method import get_method, resolve_config
-    from harness.splits import load_split
+    from tests.conftest import run_folder
 
-    config = resolve_config(get_method("waffleiron"), load_split("toy"), TINY)
-    folder = run_dir(
-        tmp_path, "waffleiron", "toy", config.digest(), repeat_seed(0, "waffleiron", "toy", 0)
-    )
+    folder = run_folder(request)
     other = RunLock(folder / "lock")
     assert other.acquire()  # another live process (this one) holds it
     [outcome] = run_repeats(request)
@@ -105,12 +101,27 @@ def test_unknown_method_and_split_list_the_known_ones(capsys):
     assert "unknown split 'nuscenes'; known splits: kitti_small" in capsys.readouterr().err
 
 
-def test_runs_scored_on_another_part_are_kept_apart(toy_root, tmp_path):
-    for part in ("val", "train"):
-        request = RunRequest("waffleiron", "toy", toy_root, tmp_path, overrides=TINY, progress=False,
-                             cache_dir=tmp_path / "c", eval_part=part)  # fmt: skip
-        [outcome] = run_repeats(request)
-        assert outcome.status == "finished"
-    records = load_records(tmp_path)
-    assert sorted(r["eval_part"] for r in records) == ["train", "val"]
-    assert len({r["seed"] for r in records}) == 1
+def test_changed_split_file_or_data_is_not_already_finished(toy_root, tmp_path):
+    # Finding 2: the same split name with another content, or another dataset, is another
+    # run set: a rerun trains instead of saying "already finished".
+    import shutil
+    from pathlib import Path
+
+    text = (Path(__file__).resolve().parents[1] / "splits" / "toy.yaml").read_text()
+    changed = tmp_path / "toy.yaml"
+    changed.write_text(text.replace("voxel_size: 0.1", "voxel_size: 0.5"))
+    other_root = tmp_path / "copy"
+    shutil.copytree(toy_root, other_root)
+    next(iter(sorted((other_root / "sequences" / "00" / "velodyne").glob("*.bin")))).unlink()
+    statuses = []
+    for split, root in (
+        ("toy", toy_root),
+        (str(changed), toy_root),
+        ("toy", other_root),
+        ("toy", toy_root),
+    ):
+        request = RunRequest("waffleiron", split, root, tmp_path / "r", overrides=TINY, progress=False,
+                             cache_dir=tmp_path / "c")  # fmt: skip
+        statuses += [o.status for o in run_repeats(request)]
+    assert statuses == ["finished", "finished", "finished", "skipped"]
+    assert len({r["run_set"]["digest"] for r in load_records(tmp_path / "r")}) == 3

@@ -107,7 +107,7 @@ def test_cutmix_runs_fill_the_cutmix_row():
     table = table_from_runs(
         "val-semantickitti-sdata", load_reported(), [_record("3pnet", 40.0, 95.0, cutmix=True)]
     )
-    assert table.rows[-1].name == "\\textbf{3PNet ga-cutmix (harness, best of 1)}"
+    assert table.rows[-1].name == "\\textbf{3PNet (harness, best of 1) [ga-cutmix]}"
     assert table.rows[-2].name == "\\textbf{3PNet + CutMix (Our)}"
 
 

@@ -1,0 +1,76 @@
+"""The experiment plans (harness/experiments/*.yaml) and `harness reproduce`."""
+
+import pytest
+
+from harness.cli import main
+from harness.identity import variant_overrides
+from harness.method import get_method, resolve_config
+from harness.plan import all_tables, load_plan
+from harness.splits import load_split
+from harness.tables import load_reported
+
+
+def _config(spec):
+    return resolve_config(
+        get_method(spec.method), load_split(spec.split), variant_overrides(spec.variant)
+    )
+
+
+def test_every_planned_row_resolves():
+    for table in all_tables().values():
+        for spec in table.specs():
+            _config(spec)  # unknown keys or values of a variant fail here
+
+
+def test_ablation_rows_have_the_papers_switches():
+    reported = load_reported()["ablation-study"]["rows"]
+    plan = load_plan("paper")["ablation-study"]
+    assert len(plan.rows) == len(reported)
+    for row, planned in zip(reported, plan.rows):
+        c = _config(planned.spec)
+        switches = [c.model.gate, c.model.layer_skip, "polar" in c.model.planes,
+                    c.augment.instance_cutmix, c.augment.instance_cutmix and c.augment.geometry_aware]  # fmt: skip
+        assert switches == row["switches"], planned.spec
+
+
+def test_augmentation_cells_match_their_column_and_point_cloud():
+    plan = load_plan("paper")["augmentation_comparison"]
+    reported = load_reported()["augmentation_comparison"]["rows"]
+    for r in reported:
+        if r["method"] not in ("WaffleIron", "WaffleAndRange", "3PNet (Our)"):
+            continue
+        for column in ("baseline", "cutmix", "geometry_aware"):
+            planned = plan.row_for(r["method"], column=column, full_pc=r["full_pc"])
+            c = _config(planned.spec)
+            full = c.data.max_points is None or c.data.max_points >= 200_000
+            assert full == r["full_pc"]
+            assert c.augment.instance_cutmix == (column != "baseline")
+            assert c.augment.geometry_aware == (column == "geometry_aware")
+    # The paper's "+ CutMix" row of Tab. 1 is geometry-aware Instance CutMix.
+    tab1 = load_plan("paper")["val-semantickitti-sdata"]
+    assert tab1.row_for("3PNet + CutMix (Our)").spec.variant == "ga-cutmix"
+
+
+def test_reproduce_list(capsys, tmp_path):
+    assert main(["reproduce", "--list", "--results", str(tmp_path)]) == 0
+    out = capsys.readouterr().out
+    assert "toy (toy plan, split toy)" in out and "ablation-study (paper plan" in out
+    assert "  3pnet            ga-cutmix            not run" in out
+    assert "no-gate" in out and "model.gate=false" in out
+
+
+def test_reproduce_runs_the_missing_rows_and_renders(monkeypatch, tmp_path, capsys):
+    import harness.reproduce as reproduce
+
+    asked = []
+    monkeypatch.setattr(
+        reproduce, "run_repeats", lambda request, on_outcome=None: asked.append(request)
+    )
+    with pytest.raises(Exception, match="no finished runs after reproducing toy"):
+        reproduce.reproduce("toy", None, tmp_path / "results", tmp_path / "out")
+    assert [(r.method, r.variant, r.repeats) for r in asked] == [
+        ("3pnet", "ci", 2),
+        ("waffleiron", "ci", 2),
+    ]
+    assert main(["reproduce", "tab-99", "--results", str(tmp_path)]) == 2
+    assert "no such table in the plans; known: val-semantickitti-sdata" in capsys.readouterr().err
