@@ -252,11 +252,12 @@ def train_and_evaluate(
             config.eval.tta_votes,
             seed,
             config.data.laser_root,
-        )  # fmt: skip
+        )
         for part in parts
     }
     every = config.train.eval_every or (1 if policy == "best" else None)
-    last_scores = None  # the validation of the weights the loop ended with, if computed
+    if SELECTION_PART not in eval_sets:
+        every = None  # nothing to validate on during training
     for epoch in range(state["epoch"] + 1, config.train.epochs + 1):
         start = time.perf_counter()
         train_set.set_epoch(epoch)
@@ -297,7 +298,6 @@ def train_and_evaluate(
                 model, eval_sets[SELECTION_PART], config, device, progress=False, ddp=ddp
             )
             entry["val_miou_all"] = round(evaluation.miou_all, 4)
-            last_scores = evaluation if is_last else None
             if policy == "best" and evaluation.miou_all > state["best_miou"]:
                 state["best_miou"], state["best_epoch"] = evaluation.miou_all, epoch
                 if ddp.main:
@@ -335,8 +335,6 @@ def train_and_evaluate(
             )
     else:
         chosen = last_path
-        if last_scores is not None:
-            known[SELECTION_PART] = last_scores
     evaluations = {
         part: known.get(part)
         or evaluate(model, eval_sets[part], config, device, progress=progress and ddp.main, ddp=ddp)

@@ -172,6 +172,8 @@ def render_markdown(table: PerClassTable) -> str:
     for row, row_cells in zip(table.rows, cells):
         name = _plain(row.name) + (f" [{row.block}]" if row.block else "")
         lines.append("| " + " | ".join([name] + [_plain_cell(c) for c in row_cells]) + " |")
+    if table.note:
+        lines += ["", _plain(table.note).replace("$\\pm$", "±").replace("\\xmark{}", "✗")]
     return "\n".join(lines) + "\n"
 
 

@@ -93,3 +93,28 @@ def test_export_of_an_unlabelled_test_part(data_and_split, tmp_path, capsys):
         == 2
     )
     assert "3pnet on toy, variant default: no finished run set" in capsys.readouterr().err
+
+
+def test_export_takes_the_best_on_validation_of_one_run_set(tmp_path, capsys):
+    # Finding 1: before, the best run over every configuration and part was exported.
+    from harness.export import choose_run
+    from harness.records import write_record
+
+    def stored(variant, digest, seed, val, test):
+        folder = tmp_path / "runs" / "3pnet" / "toy" / f"{variant}-{digest}" / f"seed-{seed}"
+        parts = {"val": {"miou_all": val}, "test": {"miou_all": test}}
+        write_record(folder, {"method": "3pnet", "split": "toy", "variant": variant, "seed": seed,
+                              "run_set": {"digest": digest}, "miou_all": val, "parts": parts})  # fmt: skip
+
+    stored("default", "aaa", 1, val=10.0, test=80.0)
+    stored("default", "aaa", 2, val=20.0, test=5.0)
+    stored("no-gate", "bbb", 3, val=90.0, test=90.0)
+    assert choose_run(tmp_path, "3pnet", "toy", None)["seed"] == 2
+    assert choose_run(tmp_path, "3pnet", "toy", None, variant="no-gate")["seed"] == 3
+    assert choose_run(tmp_path, "3pnet", "toy", 1)["seed"] == 1
+    stored("default", "ccc", 4, val=30.0, test=30.0)  # a second run set of the same row
+    assert main(["export", "--method", "3pnet", "--split", "toy", "--out", str(tmp_path / "x"),
+                 "--results", str(tmp_path)]) == 2  # fmt: skip
+    err = capsys.readouterr().err
+    assert "2 run sets fit" in err and "aaa" in err and "ccc" in err
+    assert choose_run(tmp_path, "3pnet", "toy", None, choose=["cc"])["seed"] == 4
