@@ -343,7 +343,7 @@ def _export(args) -> int:
     done = export_predictions(
         args.results, args.method, args.split, args.part, args.out, seed=args.seed,
         device_name=args.device, root=args.root, progress=not args.quiet,
-        variant=args.variant or "default", choose=args.choose,
+        variant=args.variant, choose=args.choose,
     )  # fmt: skip
     print(
         f"exported {done['scans']} scans of run seed {done['seed']} ({done['run']}) to {args.out}; zip: {done['zip']}"
@@ -528,8 +528,8 @@ def build_parser() -> argparse.ArgumentParser:
     export = commands.add_parser(
         "export",
         help="write a run's predictions in the official server layout (sequences/SS/predictions) and zip them",
-        description="Predict every scan of PART with a stored run of one run set (--variant, "
-        "default 'default'; by --seed, else the best on validation) and write raw-id .label files as OUT/sequences/SS/predictions/FFFFFF.label, "
+        description="Predict every scan of PART with a stored run of one run set (--variant; "
+        "without it, the method's only run set on SPLIT), by --seed, else the best on validation, and write raw-id .label files as OUT/sequences/SS/predictions/FFFFFF.label, "
         "checked against the split's scans, plus OUT-predictions.zip for the evaluation server.",
     )
     _add(export, "method")

@@ -23,8 +23,10 @@ from harness.splits import load_split
 
 
 def choose_run(
-    results: Path, method: str, split: str, seed: int | None, variant: str = "default", choose=()
+    results: Path, method: str, split: str, seed: int | None, variant: str | None = None, choose=()
 ) -> dict:
+    """By seed, else the best on validation, of the one run set of (method, split, variant);
+    without a variant, the one run set of method and split, whatever its variant."""
     run_set = select(load_records(results), RowSpec(method, split, variant), choose)
     if seed is None:
         return run_set.best_run()
@@ -38,7 +40,7 @@ def choose_run(
 def export_predictions(
     results: Path, method_name: str, split_name: str, part: str, out: Path,
     seed: int | None = None, device_name: str = "cpu", root: Path | None = None, progress: bool = True,
-    variant: str = "default", choose=(),
+    variant: str | None = None, choose=(),
 ) -> dict:  # fmt: skip
     split, method = load_split(split_name), get_method(method_name)
     run = choose_run(results, method.name, split.name, seed, variant, choose)

@@ -202,7 +202,11 @@ def derive_variant(base: RunConfig, config: RunConfig, named: str | None = None)
     if not changes:
         return DEFAULT_VARIANT
     for name, variant in sorted(known_variants().items()):
-        if _changes(apply_overrides(base, list(variant.overrides)), base) == changes:
+        try:
+            named_config = apply_overrides(base, list(variant.overrides))
+        except ConfigError:
+            continue  # a variant that does not apply to this method (e.g. planes it lacks)
+        if _changes(named_config, base) == changes:
             return name
     return _spell(changes)
 

@@ -26,10 +26,17 @@ class SelectionError(HarnessError):
 class RowSpec:
     method: str
     split: str
-    variant: str = "default"
+    variant: str | None = "default"  # None: any variant (export without --variant)
 
     def __str__(self) -> str:
-        return f"{self.method} on {self.split}, variant {self.variant}"
+        return f"{self.method} on {self.split}, " + (
+            f"variant {self.variant}" if self.variant is not None else "any variant"
+        )
+
+    def fits(self, run_set: RunSet) -> bool:
+        return (run_set.method, run_set.split) == (self.method, self.split) and (
+            self.variant is None or run_set.variant == self.variant
+        )
 
 
 @dataclass
@@ -102,11 +109,7 @@ def find(records: Iterable[dict], spec: RowSpec, choose: Iterable[str] = ()) -> 
     """The one run set that fits `spec`, None when none does; SelectionError when several do.
 
     `choose`: digest prefixes; where one of them matches candidates, only those are kept."""
-    candidates = [
-        s
-        for s in run_sets(records)
-        if (s.method, s.split, s.variant) == (spec.method, spec.split, spec.variant)
-    ]
+    candidates = [s for s in run_sets(records) if spec.fits(s)]
     for prefix in choose:
         chosen = [s for s in candidates if s.digest.startswith(prefix)]
         if chosen:
@@ -115,7 +118,7 @@ def find(records: Iterable[dict], spec: RowSpec, choose: Iterable[str] = ()) -> 
         listed = "; ".join(_candidate(s) for s in candidates)
         raise SelectionError(
             f"{spec}: {len(candidates)} run sets fit ({listed}); pick one with --choose DIGEST "
-            "(a digest prefix), or move the others' folders out of the results folder"
+            "(a digest prefix) or --variant, or move the others' folders out of the results folder"
         )
     return candidates[0] if candidates else None
 

@@ -290,12 +290,17 @@ PAPER_LABELS = (
 )
 
 
-def runs_only_table(split: str, part: str, records: list[dict], statistic: str) -> PerClassTable:
-    """Every run set with scores of `part` on a split (toy splits included), no reported rows."""
+def runs_only_table(
+    split: str, part: str, records: list[dict], statistic: str
+) -> PerClassTable | None:
+    """Every run set with scores of `part` on a split (toy splits included), no reported rows;
+    None when no run set has scores of `part` for every run."""
     sets = [
         s for s in run_sets(records)
         if s.split == split and all(part_scores(r, part) for r in s.runs)
     ]  # fmt: skip
+    if not sets:
+        return None
     classes = list(sets[0].runs[0]["classes"])
     template = Row("", [], 0.0)
     rows = [
@@ -346,6 +351,8 @@ def write_tables(
         for split, part in scored_split_parts(records):
             for suffix, statistic in (("", "best"), ("-mean-std", "mean")):
                 table = runs_only_table(split, part, records, statistic)
+                if table is None:
+                    continue
                 rendered[table.label + suffix] = (render_latex(table), render_markdown(table))
         for label, caption, table in (
             ("ablation-study", small_tables.ABLATION_CAPTION,

@@ -92,7 +92,7 @@ def test_export_of_an_unlabelled_test_part(data_and_split, tmp_path, capsys):
         )
         == 2
     )
-    assert "3pnet on toy, variant default: no finished run set" in capsys.readouterr().err
+    assert "3pnet on toy, any variant: no finished run set" in capsys.readouterr().err
 
 
 def test_export_takes_the_best_on_validation_of_one_run_set(tmp_path, capsys):
@@ -109,12 +109,15 @@ def test_export_takes_the_best_on_validation_of_one_run_set(tmp_path, capsys):
     stored("default", "aaa", 1, val=10.0, test=80.0)
     stored("default", "aaa", 2, val=20.0, test=5.0)
     stored("no-gate", "bbb", 3, val=90.0, test=90.0)
-    assert choose_run(tmp_path, "3pnet", "toy", None)["seed"] == 2
+    assert choose_run(tmp_path, "3pnet", "toy", None, variant="default")["seed"] == 2
     assert choose_run(tmp_path, "3pnet", "toy", None, variant="no-gate")["seed"] == 3
-    assert choose_run(tmp_path, "3pnet", "toy", 1)["seed"] == 1
+    assert choose_run(tmp_path, "3pnet", "toy", 1, variant="default")["seed"] == 1
     stored("default", "ccc", 4, val=30.0, test=30.0)  # a second run set of the same row
-    assert main(["export", "--method", "3pnet", "--split", "toy", "--out", str(tmp_path / "x"),
-                 "--results", str(tmp_path)]) == 2  # fmt: skip
+    argv = ["export", "--method", "3pnet", "--split", "toy", "--out", str(tmp_path / "x"),
+            "--results", str(tmp_path), "--variant", "default"]  # fmt: skip
+    assert main(argv) == 2
     err = capsys.readouterr().err
     assert "2 run sets fit" in err and "aaa" in err and "ccc" in err
-    assert choose_run(tmp_path, "3pnet", "toy", None, choose=["cc"])["seed"] == 4
+    assert choose_run(tmp_path, "3pnet", "toy", None, "default", choose=["cc"])["seed"] == 4
+    assert main(argv[:-2]) == 2  # no variant: all three run sets fit
+    assert "3 run sets fit" in capsys.readouterr().err
