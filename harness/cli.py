@@ -370,7 +370,9 @@ def _reproduce(args) -> int:
         progress=not args.quiet, on_outcome=_print_outcome, launcher=args.launcher, slurm=slurm,
         choose=args.choose,
     )  # fmt: skip
-    print(f"wrote {len(written)} files to {out} (the {args.table} table and reproduction.md among them)")
+    print(
+        f"wrote {len(written)} files to {out} (the {args.table} table and reproduction.md among them)"
+    )
     return 0
 
 
@@ -582,14 +584,19 @@ def build_parser() -> argparse.ArgumentParser:
         "renders every table into OUT, the reproduction table among them (paper vs harness, "
         "verdict). `harness reproduce --list` prints the plans, what is done and the variants.",
     )
-    reproduce.add_argument("table", nargs="?", help="a plan table, e.g. val-semantickitti-sdata or toy")
+    reproduce.add_argument(
+        "table", nargs="?", help="a plan table, e.g. val-semantickitti-sdata or toy"
+    )
     reproduce.add_argument("--list", action="store_true", help="print the plans and what is done")
     reproduce.add_argument(
         "--root", type=Path, default=None, help="dataset root (a toy split is generated if omitted)"
     )
     _add(reproduce, "results", "device", "quiet", "choose")
     reproduce.add_argument(
-        "--repeats", type=int, default=None, help="seeds per row (default: the plan's, 5 for the paper)"
+        "--repeats",
+        type=int,
+        default=None,
+        help="seeds per row (default: the plan's, 5 for the paper)",
     )
     reproduce.add_argument(
         "--out", type=Path, default=None, help="output folder (default reports/reproduce-TABLE)"

@@ -33,7 +33,9 @@ def choose_run(
     runs = [r for r in run_set.runs if r["seed"] == seed]
     if not runs:
         seeds = ", ".join(str(r["seed"]) for r in run_set.runs)
-        raise HarnessError(f"{results}: run set {run_set.describe()} has no seed {seed}; it has {seeds}")
+        raise HarnessError(
+            f"{results}: run set {run_set.describe()} has no seed {seed}; it has {seeds}"
+        )
     return runs[0]
 
 

@@ -67,7 +67,9 @@ def load_plan(name: str) -> dict[str, PlanTable]:
             rows.append(
                 PlanRow(
                     RowSpec(raw["method"], spec["split"], variant),
-                    raw.get("reported"), raw.get("column"), raw.get("full_pc"),
+                    raw.get("reported"),
+                    raw.get("column"),
+                    raw.get("full_pc"),
                 )  # fmt: skip
             )
         tables[label] = PlanTable(

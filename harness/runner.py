@@ -206,16 +206,7 @@ def run_repeats(request: RunRequest, on_outcome=None) -> list[RepeatOutcome]:
         with RunLock(folder / LOCK) as lock:
             # Rank 0 alone looks at the folder and takes the lock; every rank follows its
             # decision, so no rank trains a run the others skip.
-            decision = None
-            if ddp.main:
-                decision = (
-                    "skipped"
-                    if (folder / RECORD).is_file()
-                    else "run"
-                    if lock.acquire()
-                    else "busy"
-                )
-            decision = ddp.decide(decision)
+            decision = ddp.decide(_decide(folder, lock) if ddp.main else None)
             record = None
             if decision == "run":
                 record = run_one(
@@ -229,6 +220,16 @@ def run_repeats(request: RunRequest, on_outcome=None) -> list[RepeatOutcome]:
         if on_outcome:
             on_outcome(outcomes[-1])
     return outcomes
+
+
+def _decide(folder: Path, lock: RunLock) -> str:
+    """skipped (finished), busy (another process holds it) or run (this process holds it)."""
+    if (folder / RECORD).is_file():
+        return "skipped"
+    if not lock.acquire():
+        return "busy"
+    # Another process may have finished it between the look and the lock.
+    return "skipped" if (folder / RECORD).is_file() else "run"
 
 
 def run_one(

@@ -101,7 +101,9 @@ def run_sets(records: Iterable[dict]) -> list[RunSet]:
         key = run_set_key(r)
         groups.setdefault(key, RunSet(*key)).runs.append(r)
     for group in groups.values():
-        group.runs.sort(key=lambda r: (r.get("repeat", -1), r.get("seed", 0), r.get("finished_at", "")))
+        group.runs.sort(
+            key=lambda r: (r.get("repeat", -1), r.get("seed", 0), r.get("finished_at", ""))
+        )
     return [groups[k] for k in sorted(groups)]
 
 

@@ -137,22 +137,38 @@ def reproduction_rows(reported: dict, records: list[dict], choose=()) -> SmallTa
     """Per rerun row: the paper's mIoU, the harness's best of N and mean ± std, the
     difference (best − paper) and whether the paper's value lies within the seed noise
     (the runs' range and the 95 % confidence interval of their mean)."""
-    header = ["Table", "Row", "paper", "harness best", "mean $\\pm$ std (n)", "best $-$ paper", "verdict"]
+    header = [
+        "Table",
+        "Row",
+        "paper",
+        "harness best",
+        "mean $\\pm$ std (n)",
+        "best $-$ paper",
+        "verdict",
+    ]
     rows, used = [], []
     for label in ("val-semantickitti-sdata", "pandaset-smalldata"):
         spec = reported["per_class"][label]
         for raw in spec["rows"]:
-            part = {"validation": "val", "test": "test"}.get(raw.get("part"), spec.get("part", "val"))
+            part = {"validation": "val", "test": "test"}.get(
+                raw.get("part"), spec.get("part", "val")
+            )
             stats = _stats(records, paper_row(label, raw["method"]), choose, part)
             if stats:
                 used.append((stats.run_set, part))
-                rows.append(_reproduction_row(label, f"{raw['method']} [{part}]", raw["miou"], stats))
+                rows.append(
+                    _reproduction_row(label, f"{raw['method']} [{part}]", raw["miou"], stats)
+                )
     ablation = load_plan("paper")["ablation-study"]
     for i, (row, planned) in enumerate(zip(reported["ablation-study"]["rows"], ablation.rows)):
         stats = _stats(records, planned, choose)
         if stats:
             used.append((stats.run_set, SELECTION_PART))
-            rows.append(_reproduction_row("ablation-study", f"row {i + 1} ({planned.spec.variant})", row["miou"], stats))
+            rows.append(
+                _reproduction_row(
+                    "ablation-study", f"row {i + 1} ({planned.spec.variant})", row["miou"], stats
+                )
+            )
     augmentation = load_plan("paper")["augmentation_comparison"]
     for planned in augmentation.rows:
         stats = _stats(records, planned, choose)
@@ -163,7 +179,9 @@ def reproduction_rows(reported: dict, records: list[dict], choose=()) -> SmallTa
             )  # fmt: skip
             used.append((stats.run_set, SELECTION_PART))
             name = f"{planned.reported} ({'full' if planned.full_pc else 'crop'}, {planned.column})"
-            rows.append(_reproduction_row("augmentation_comparison", name, paper[planned.column], stats))
+            rows.append(
+                _reproduction_row("augmentation_comparison", name, paper[planned.column], stats)
+            )
     return SmallTable(header, rows, run_set_note(used))
 
 
@@ -210,7 +228,10 @@ def render_markdown(table: SmallTable) -> str:
             .replace("$-$", "−")
         )
 
-    lines = ["| " + " | ".join(plain(c) for c in table.header) + " |", "|" + "---|" * len(table.header)]
+    lines = [
+        "| " + " | ".join(plain(c) for c in table.header) + " |",
+        "|" + "---|" * len(table.header),
+    ]
     lines += ["| " + " | ".join(plain(c) for c in row) + " |" for row in table.rows]
     if table.note:
         lines += ["", plain(table.note.strip()).replace("\\_", "_")]

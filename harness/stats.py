@@ -158,7 +158,9 @@ def pairwise(table: pd.DataFrame, value: str = "miou_all") -> pd.DataFrame:
     rows = []
     for (split, part), group in table.groupby(["split", "eval_part"], sort=True):
         by_method = {}
-        for (method, variant, digest), g in group.groupby(["method", "variant", "run_set"], sort=True):
+        for (method, variant, digest), g in group.groupby(
+            ["method", "variant", "run_set"], sort=True
+        ):
             several = group.loc[group.method == method, "run_set"].nunique() > 1
             name = f"{method} {variant} [{digest[:8]}]" if several else method
             by_method[name] = g[value].to_numpy()

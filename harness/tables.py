@@ -60,7 +60,9 @@ class PerClassTable:
 def load_reported(path: Path | None = None) -> dict:
     """The paper's numbers: results/reported/paper_tables.yaml, shipped as harness_reported."""
     if path is None:
-        return yaml.safe_load(resources.files("harness_reported").joinpath("paper_tables.yaml").read_text())
+        return yaml.safe_load(
+            resources.files("harness_reported").joinpath("paper_tables.yaml").read_text()
+        )
     return yaml.safe_load(Path(path).read_text())
 
 
@@ -182,7 +184,9 @@ def _plain(latex: str) -> str:
 
     text = re.sub(r"\s*\\citep\{[^}]*\}", "", latex)
     text = re.sub(r"\\textbf\{(.*)\}", r"\1", text)
-    return text.replace("$^{\\dag}$", "†").replace("$^2$", "²").replace("~", " ").replace("\\_", "_")
+    return (
+        text.replace("$^{\\dag}$", "†").replace("$^2$", "²").replace("~", " ").replace("\\_", "_")
+    )
 
 
 def _plain_cell(cell: str) -> str:
@@ -220,7 +224,11 @@ def table_from_runs(
         rows.append(harness_row)
         if (planned.spec, part) not in [(u[0], u[1]) for u in used]:
             used.append((planned.spec, part, run_set))
-    convention = "best of N seeds on validation" if statistic == "best" else "mean $\\pm$ standard deviation over seeds"
+    convention = (
+        "best of N seeds on validation"
+        if statistic == "best"
+        else "mean $\\pm$ standard deviation over seeds"
+    )
     note = (
         "Rows marked (harness) are runs of this harness, each after the paper's row it reruns ("
         + convention
@@ -313,7 +321,9 @@ def runs_only_table(
         rows[i] = replace(rows[i], name=f"\\textbf{{{name}}}" if s.method == "3pnet" else name)
     dataset = sets[0].runs[0].get("dataset", "semantickitti")
     note = f"Runs of this harness on split {split.replace('_', chr(92) + '_')} ({part}), " + (
-        "best of N seeds on validation." if statistic == "best" else "mean $\\pm$ standard deviation over seeds."
+        "best of N seeds on validation."
+        if statistic == "best"
+        else "mean $\\pm$ standard deviation over seeds."
     )
     note += " mIoU is the mean of the printed cells, \\xmark{} counting 0." + run_set_note(
         [(s, part) for s in sets]
@@ -323,7 +333,9 @@ def runs_only_table(
 
 def scored_split_parts(records: list[dict]) -> list[tuple[str, str]]:
     """(split, part) of every part any stored run scored."""
-    return sorted({(r["split"], p) for r in records for p in r.get("parts", {r.get("eval_part", "val"): 0})})
+    return sorted(
+        {(r["split"], p) for r in records for p in r.get("parts", {r.get("eval_part", "val"): 0})}
+    )
 
 
 def write_tables(

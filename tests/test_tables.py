@@ -158,10 +158,17 @@ def test_bench_is_stored_and_rendered_in_tab7(toy_root, tmp_path, capsys):
     assert [r[1] for r in rows] == ["--"] * 4
     # The same record as if measured on kitti_small with the defaults, on two devices: one
     # line each, labelled with its own device, the latest record of each device.
-    mine = dict(record, split="kitti_small", variant="default", model_ms_median=7.0, finished_at="1")
+    mine = dict(
+        record, split="kitti_small", variant="default", model_ms_median=7.0, finished_at="1"
+    )
     later = dict(mine, model_ms_median=5.0, finished_at="2")
-    gpu = dict(mine, model_ms_median=3.0, environment={"device": "cuda:0", "cuda_device": "NVIDIA H100"})
+    gpu = dict(
+        mine, model_ms_median=3.0, environment={"device": "cuda:0", "cuda_device": "NVIDIA H100"}
+    )
     rows = inference_rows(load_reported(), [mine, later, gpu]).rows
     waffle = [r for r in rows if r[0] == "WaffleIron"]
-    assert waffle == [["WaffleIron", "3.0", "NVIDIA H100", "250"], ["WaffleIron", "5.0", "cpu", "250"]]
+    assert waffle == [
+        ["WaffleIron", "3.0", "NVIDIA H100", "250"],
+        ["WaffleIron", "5.0", "cpu", "250"],
+    ]
     assert rows[1][1] == "--"  # the merged-layer WaffleIron has no harness twin
