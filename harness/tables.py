@@ -210,20 +210,16 @@ def table_from_runs(
     base = reported_table(label, reported)
     spec = reported["per_class"][label]
     default_part = spec.get("part", "val")
-    rows, used = [], []
+    rows, used = [], {}
     for row, raw in zip(base.rows, spec["rows"]):
         rows.append(row)
         planned = paper_row(label, raw["method"])
         run_set = find(records, planned.spec, choose) if planned else None
-        if run_set is None:
-            continue
         part = {"validation": "val", "test": "test"}.get(row.block, default_part)
-        if part != SELECTION_PART and not all(part_scores(r, part) for r in run_set.runs):
-            continue  # e.g. Tab. 3: the harness cannot score SemanticKITTI's test set
-        harness_row = row_from_run_set(row, run_set, spec["classes"], statistic, part)
-        rows.append(harness_row)
-        if (planned.spec, part) not in [(u[0], u[1]) for u in used]:
-            used.append((planned.spec, part, run_set))
+        if run_set is None or not all(part_scores(r, part) for r in run_set.runs):
+            continue  # not rerun, or runs that did not score this part
+        rows.append(row_from_run_set(row, run_set, spec["classes"], statistic, part))
+        used[(run_set.digest, part)] = (run_set, part)
     convention = (
         "best of N seeds on validation"
         if statistic == "best"
@@ -233,7 +229,7 @@ def table_from_runs(
         "Rows marked (harness) are runs of this harness, each after the paper's row it reruns ("
         + convention
         + "; test scores are those of the runs chosen on validation; mIoU is the mean of the printed cells, \\xmark{} counting 0)."
-        + run_set_note([(u[2], u[1]) for u in used])
+        + run_set_note(list(used.values()))
     )
     return PerClassTable(label, base.classes, base.dataset, rows, base.block_titles, note)
 
