@@ -15,9 +15,10 @@ from pathlib import Path
 import torch
 from tqdm import tqdm
 
-from harness import atomic
+from harness import atomic, jsontext
 from harness.batch import collate
 from harness.dataset import part_frames, read_frame
+from harness.errors import HarnessError
 from harness.preprocess import preprocess
 from harness.runner import RunRequest, environment, prepare
 
@@ -55,7 +56,9 @@ def run_bench(request: RunRequest, scans: int = 50, warmup: int = 5) -> dict:
             model_ms.append(1000 * (end - begin))
             points.append(len(sample))
     if not model_ms:
-        raise ValueError(f"no scans left after {warmup} warm-up scans; the part has {len(frames)}")
+        raise HarnessError(
+            f"--warmup {warmup}: no scans left to time; part {request.eval_part} has {len(frames)}"
+        )
     record = {
         "method": method.name, "split": split.name, "eval_part": request.eval_part,
         "config": config.to_dict(), "config_hash": config.digest(), "scans": len(model_ms), "warmup": warmup,
@@ -73,9 +76,7 @@ def run_bench(request: RunRequest, scans: int = 50, warmup: int = 5) -> dict:
         / config.digest()
         / f"{device.type}-{stamp}.json"
     )
-    import json
-
-    atomic.write_text(path, json.dumps(record, indent=1, sort_keys=True) + "\n")
+    atomic.write_text(path, jsontext.dumps(record, indent=1, sort_keys=True) + "\n")
     record["record_path"] = str(path)
     return record
 
@@ -87,7 +88,7 @@ def load_bench_records(results: Path) -> list[dict]:
     records = []
     for path in sorted(Path(results).glob("bench/*/*/*/*.json")):
         try:
-            records.append(json.loads(path.read_text()))
-        except (OSError, json.JSONDecodeError) as exc:
+            records.append(json.loads(path.read_bytes().decode("utf-8")))
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
             warnings.warn(f"skipped: {path}: corrupt bench record ({exc})", stacklevel=2)
     return records

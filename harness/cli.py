@@ -16,6 +16,28 @@ SET_HELP = (
 )
 
 
+def _count(low: int):
+    """An argparse type: a whole number of at least `low` (argparse names the flag)."""
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+        if value < low:
+            raise argparse.ArgumentTypeError(f"must be at least {low}, got {value}")
+        return value
+
+    return parse
+
+
+def _writable_out(folder: Path) -> Path:
+    from harness.records import ensure_writable
+
+    ensure_writable(folder, "--out folder")
+    return folder
+
+
 def _splits_list(args) -> int:
     from harness.splits import known_splits, load_split
 
@@ -78,6 +100,10 @@ def _splits_check(args) -> int:
                 print(f"      scans without labels: {_shorten(seq.missing_labels)}")
             if seq.unexpected_labels:
                 print(f"      label files without a scan: {_shorten(seq.unexpected_labels)}")
+            for problem in seq.bad_scans[:8]:
+                print(f"      refused: {problem}")
+            if len(seq.bad_scans) > 8:
+                print(f"      ... {len(seq.bad_scans)} refused scans in all")
     absent = ", ".join(report.absent_from_train) or "none"
     print(f"  classes absent from the training part: {absent}")
     for note in split.notes:
@@ -111,6 +137,8 @@ def _inspect(args) -> int:
     from harness.data.readers import reader_for
     from harness.inventory import describe_scan
 
+    if not str(args.frame).isdigit():
+        raise HarnessError(f"--frame {args.frame}: expected a frame number, e.g. 0 or 000123")
     reader = reader_for(args.dataset)
     extra = (
         {"laser_root": args.laser_root} if args.dataset == "pandaset" and args.laser_root else {}
@@ -118,7 +146,9 @@ def _inspect(args) -> int:
     scan = reader.read_scan(args.root, args.sequence, args.frame, **extra)
     info = describe_scan(scan, labels.for_dataset(args.dataset).class_names)
     if args.json:
-        print(json.dumps(info, indent=2))
+        from harness import jsontext
+
+        print(jsontext.dumps(info, indent=2))
         return 0
     print(f"{info['source']}: {info['points']} points")
     for axis, bounds in info["bounds"].items():
@@ -180,13 +210,12 @@ def _print_outcome(o) -> None:
             flush=True,
         )
     elif o.status == "skipped":
-        print(
-            f"repeat {o.repeat} (seed {o.seed}): already finished, kept as it is -> {o.folder}",
-            flush=True,
-        )
+        how = o.note or "already finished"
+        print(f"repeat {o.repeat} (seed {o.seed}): {how}, kept as it is -> {o.folder}", flush=True)
     elif o.status == "busy":
         print(
-            f"repeat {o.repeat} (seed {o.seed}): another process is running it, left alone -> {o.folder}",
+            f"repeat {o.repeat} (seed {o.seed}): another process is running it, left alone -> {o.folder}"
+            + (f" ({o.note})" if o.note else ""),
             flush=True,
         )
 
@@ -245,6 +274,8 @@ def _results(args) -> int:
             table.to_parquet(args.parquet, index=False)
         except ImportError as exc:
             raise HarnessError("--parquet needs pyarrow: pip install pyarrow") from exc
+        except OSError as exc:
+            raise HarnessError(f"--parquet {args.parquet}: cannot be written ({exc})") from exc
         print(f"wrote {len(table)} runs to {args.parquet}")
         return 0
     import pandas as pd
@@ -293,6 +324,7 @@ def _tables(args) -> int:
     from harness.bench import load_bench_records
 
     bench = [] if args.reported else load_bench_records(args.results)
+    _writable_out(args.out)
     written = write_tables(
         args.out, records, load_reported(), reported_only=args.reported, bench_records=bench
     )
@@ -308,6 +340,7 @@ def _report(args) -> int:
     records = _require_records(args.results)
     from harness.bench import load_bench_records
 
+    _writable_out(args.out)
     summary = write_report(args.out, records, load_bench_records(args.results))
     print(
         f"wrote the report to {summary} (tables in {args.out / 'tables'}, figures in {args.out / 'figures'})"
@@ -402,7 +435,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     _add(run, "method")
     _add(run, "split")
-    run.add_argument("--repeats", type=int, default=1, help="number of seeds to run (default 1)")
+    run.add_argument("--repeats", type=_count(1), default=1, help="number of seeds to run (default 1)")
     run.add_argument(
         "--root", type=Path, default=None,
         help="dataset root; a toy split without it is generated into the user cache on first use",
@@ -431,7 +464,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--slurm-partition", default=None, help="SLURM partition for --launcher submitit"
     )
     run.add_argument(
-        "--slurm-minutes", type=int, default=24 * 60, help="time limit per task (default 1440)"
+        "--slurm-minutes", type=_count(1), default=24 * 60, help="time limit per task (default 1440)"
     )
     run.add_argument(
         "--wait", action="store_true", help="with --launcher submitit: wait for every task"
@@ -442,7 +475,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="MLflow tracking URI (default: sqlite in the results folder)",
     )
     run.add_argument(
-        "--processes", type=int, default=1,
+        "--processes", type=_count(1), default=1,
         help="data-parallel processes on this machine (one per GPU with --device cuda; gloo on the CPU)",
     )  # fmt: skip
     run.add_argument("--quiet", action="store_true", help="no progress bars or per-epoch lines")
@@ -483,8 +516,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     _add(bench, "results")
     _add(bench, "device")
-    bench.add_argument("--scans", type=int, default=50, help="timed scans (default 50)")
-    bench.add_argument("--warmup", type=int, default=5, help="untimed warm-up scans (default 5)")
+    bench.add_argument("--scans", type=_count(1), default=50, help="timed scans (default 50)")
+    bench.add_argument(
+        "--warmup", type=_count(0), default=5, help="untimed warm-up scans (default 5)"
+    )
     _add(bench, "set")
     _add(bench, "quiet")
     bench.set_defaults(func=_bench)

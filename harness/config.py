@@ -10,6 +10,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+import math
 import types
 import typing
 from dataclasses import dataclass, field
@@ -20,6 +21,54 @@ import yaml
 from harness.errors import ConfigError
 
 CHECKPOINT_POLICIES = ("last", "best")
+
+
+@dataclass(frozen=True)
+class Range:
+    """The values a numeric field accepts: finite, low <= v (or <) and v <= high (or <)."""
+
+    low: float
+    high: float = math.inf
+    low_open: bool = False  # the low end itself is excluded
+    high_open: bool = False
+
+    def accepts(self, value: float) -> bool:
+        if not math.isfinite(value):
+            return False
+        above = value > self.low if self.low_open else value >= self.low
+        below = value < self.high if self.high_open else value <= self.high
+        return above and below
+
+    def describe(self) -> str:
+        low = f"{'>' if self.low_open else '>='} {self.low:g}"
+        if math.isinf(self.high):
+            return f"a finite number {low}"
+        return f"a finite number {low} and {'<' if self.high_open else '<='} {self.high:g}"
+
+
+AT_LEAST_ONE = Range(1)
+NON_NEGATIVE = Range(0)
+# Every numeric field of every section (a test checks none is missing); for lists and
+# dicts of numbers, the range of each entry.
+RANGES: dict[str, Range] = {
+    "model.depth": AT_LEAST_ONE,
+    "model.channels": AT_LEAST_ONE,
+    "model.grids": AT_LEAST_ONE,
+    "model.drop_path": Range(0, 1, high_open=True),
+    "data.max_points": AT_LEAST_ONE,
+    "data.neighbors": AT_LEAST_ONE,
+    "optim.lr": NON_NEGATIVE,  # above 0 for a method the harness trains: check_trainable
+    "optim.weight_decay": NON_NEGATIVE,
+    "optim.warmup_epochs": NON_NEGATIVE,
+    "optim.final_lr": NON_NEGATIVE,
+    "optim.lovasz_weight": NON_NEGATIVE,
+    "train.epochs": AT_LEAST_ONE,
+    "train.batch_size": AT_LEAST_ONE,
+    "train.num_workers": NON_NEGATIVE,
+    "train.eval_every": AT_LEAST_ONE,
+    "augment.cutmix_max_per_class": AT_LEAST_ONE,
+    "eval.tta_votes": AT_LEAST_ONE,
+}
 
 
 @dataclass
@@ -117,19 +166,36 @@ class RunConfig:
         missing = [p for p in self.model.planes if p not in self.model.grids]
         if missing:
             raise ConfigError(f"model.planes: no grid in model.grids for {missing}")
-        for name, value in (
-            ("model.depth", self.model.depth),
-            ("model.channels", self.model.channels),
-            ("train.batch_size", self.train.batch_size),
-            ("train.eval_every", self.train.eval_every),
-            ("eval.tta_votes", self.eval.tta_votes),
-        ):
-            if value < 1:
-                raise ConfigError(f"{name}: must be at least 1, got {value}")
+        for name, value in numeric_values(self):
+            if name in RANGES and not RANGES[name].accepts(value):
+                raise ConfigError(f"{name}: must be {RANGES[name].describe()}, got {value}")
         if not self.model.planes:
             raise ConfigError("model.planes: at least one plane is needed")
-        if self.train.epochs < 1:
-            raise ConfigError(f"train.epochs: must be at least 1, got {self.train.epochs}")
+
+    def check_trainable(self) -> None:
+        """What the harness's own optimiser needs beyond validate() (an external method's
+        optimiser section is a placeholder)."""
+        if not self.optim.lr > 0:
+            raise ConfigError(f"optim.lr: must be above 0 to train, got {self.optim.lr}")
+        if self.optim.final_lr > self.optim.lr:
+            raise ConfigError(
+                f"optim.final_lr: {self.optim.final_lr} is above optim.lr={self.optim.lr}"
+            )
+
+
+def numeric_values(config: RunConfig):
+    """(section.key, number) for every number of every section; list and dict entries each."""
+    for section in dataclasses.fields(config):
+        values = getattr(config, section.name)
+        if not dataclasses.is_dataclass(values):
+            continue
+        for item in dataclasses.fields(values):
+            value = getattr(values, item.name)
+            flat = value.values() if isinstance(value, dict) else [value]
+            for entry in flat:
+                for number in entry if isinstance(entry, list) else [entry]:
+                    if isinstance(number, (int, float)) and not isinstance(number, bool):
+                        yield f"{section.name}.{item.name}", number
 
 
 def run_config_from_dict(data: dict[str, Any]) -> RunConfig:

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import io
 import math
+import pickle
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -435,14 +436,28 @@ def _save(
         "cuda_rng": torch.cuda.get_rng_state(device) if device.type == "cuda" else None,
     }
     if evaluation is not None:
-        payload["confusion"] = evaluation.confusion
+        payload["confusion"] = evaluation.confusion.tolist()  # plain lists: weights_only loads them
     buffer = io.BytesIO()
     torch.save(payload, buffer)
     atomic.write_bytes(path, buffer.getvalue())
 
 
 def load_checkpoint(path: Path, device: torch.device) -> dict:
+    """A checkpoint of tensors, dicts, lists and numbers; unpickling anything else (which
+    could run code planted in the file) is refused."""
+    return safe_torch_load(path, device, "a harness checkpoint")
+
+
+def safe_torch_load(path: Path, device: torch.device | str, what: str, allowed: tuple = ()):
+    """torch.load with weights_only=True; `allowed` adds plain classes (numpy scalars) a
+    foreign checkpoint may hold."""
     try:
-        return torch.load(path, map_location=device, weights_only=False)
+        with torch.serialization.safe_globals(list(allowed)):
+            return torch.load(path, map_location=device, weights_only=True)
+    except pickle.UnpicklingError as exc:
+        raise HarnessError(
+            f"{path}: refused: loading it would unpickle arbitrary objects, which can run code; "
+            f"{what} holds only tensors, dicts, lists and numbers"
+        ) from exc
     except Exception as exc:  # a truncated or foreign file: say which
-        raise HarnessError(f"{path}: cannot be read as a harness checkpoint ({exc})") from exc
+        raise HarnessError(f"{path}: cannot be read as {what} ({exc})") from exc

@@ -16,7 +16,8 @@ from harness.dataset import EvaluationSet, part_frames
 from harness.engine import iter_predictions, load_checkpoint, resolve_device
 from harness.errors import HarnessError
 from harness.method import get_method
-from harness.records import load_records
+from harness.inventory import labelled_points
+from harness.records import checkpoint_file, load_records
 from harness.splits import load_split
 
 
@@ -30,17 +31,36 @@ def choose_run(results: Path, method: str, split: str, seed: int | None) -> dict
     return max(runs, key=lambda r: r["miou_all"])
 
 
+def check_same_training_data(run: dict, split, root: Path) -> None:
+    """The labelled training points per class under `root` must be those the run trained on."""
+    recorded = run.get("train_class_points")
+    if not isinstance(recorded, dict):
+        return  # an older record: nothing to compare with
+    train_parts = ("train", "val") if run["config"].get("train", {}).get("trainval") else ("train",)
+    frames = part_frames(split, root, train_parts)
+    counts = labelled_points(split, root, [(f.sequence, f.frame) for f in frames])
+    now = {name: int(n) for name, n in zip(split.classes, counts)}
+    if now != {name: recorded.get(name) for name in split.classes}:
+        differ = [n for n in split.classes if now[n] != recorded.get(n)]
+        raise HarnessError(
+            f"--root {root}: its training data differ from the run's ({run['record_path']}) "
+            f"in the labelled points of {', '.join(differ[:5])}"
+        )
+
+
 def export_predictions(
     results: Path, method_name: str, split_name: str, part: str, out: Path,
     seed: int | None = None, device_name: str = "cpu", root: Path | None = None, progress: bool = True,
 ) -> dict:  # fmt: skip
     split, method = load_split(split_name), get_method(method_name)
     run = choose_run(results, method.name, split.name, seed)
+    checkpoint = checkpoint_file(run)
     config = run_config_from_dict(run["config"])
     root = Path(root or run["dataset_root"])
+    check_same_training_data(run, split, root)
     device = resolve_device(device_name)
     model = method.build_model(config, split).to(device)
-    model.load_state_dict(load_checkpoint(Path(run["checkpoint"]), device)["model"])
+    model.load_state_dict(load_checkpoint(checkpoint, device)["model"])
     frames = part_frames(split, root, (part,))
     dataset = EvaluationSet(
         split,

@@ -8,11 +8,14 @@ FFFFFF.label`, one uint32 per point of the scan) and evaluates them like any oth
 
 Placeholders: {root} {split} {seed} {workdir} {train_list} {val_list} {eval_list}
 {predictions}. Lists hold one line per scan: sequence, frame and the scan file's path.
+A template is split into words as a shell would, then the placeholders are filled in
+word by word: a value is always one argument, never shell syntax.
 """
 
 from __future__ import annotations
 
 import shlex
+import shutil
 import subprocess
 import time
 from pathlib import Path
@@ -62,18 +65,36 @@ def write_list(path: Path, split: Split, root: Path, frames: list[FrameRef]) -> 
     atomic.write_text(path, "\n".join(lines) + "\n")
 
 
-def run_command(template: str, values: dict, log: Path, what: str) -> float:
+def command_argv(template: str, values: dict, what: str) -> list[str]:
+    """The template split like a shell would, then each word filled in: a value with a
+    space or a quote stays one argument and is never parsed as shell syntax."""
+    key = f"external.{what}_command"
     try:
-        command = template.format(**values)
+        words = shlex.split(template)
+    except ValueError as exc:
+        raise ConfigError(f"{key}: cannot be split into words ({exc})") from None
+    if not words:
+        raise ConfigError(f"{key}: empty command")
+    try:
+        argv = [word.format(**values) for word in words]
     except (KeyError, IndexError) as exc:
         raise ConfigError(
-            f"external.{what}_command: unknown placeholder {exc}; known: {', '.join(PLACEHOLDERS)}"
-        ) from exc
+            f"{key}: unknown placeholder {exc}; known: {', '.join(PLACEHOLDERS)}"
+        ) from None
+    except ValueError as exc:  # a lone brace
+        raise ConfigError(f"{key}: {exc} (write a literal brace as {{{{ or }}}})") from None
+    if shutil.which(argv[0]) is None:
+        raise ConfigError(f"{key}: program {argv[0]!r} not found")
+    return argv
+
+
+def run_command(argv: list[str], log: Path, what: str) -> float:
+    command = shlex.join(argv)
     start = time.perf_counter()
     with open(log, "ab") as handle:
         handle.write(f"$ {command}\n".encode())
         handle.flush()
-        done = subprocess.run(shlex.split(command), stdout=handle, stderr=subprocess.STDOUT)
+        done = subprocess.run(argv, stdout=handle, stderr=subprocess.STDOUT)
     if done.returncode != 0:
         tail = log.read_text(errors="replace").splitlines()[-5:]
         raise HarnessError(
@@ -127,9 +148,12 @@ def run_external(
         "train_list": str(lists["train"]), "val_list": str(lists["val"]), "eval_list": str(lists[eval_part]),
         "predictions": str(folder / "predictions"),
     }  # fmt: skip
+    # Both templates are checked before the (long) training command starts.
+    train = command_argv(ext.train_command, values, "train")
+    predict = command_argv(ext.predict_command, values, "predict")
     log = folder / "external.log"
-    train_seconds = run_command(ext.train_command, values, log, "train")
-    run_command(ext.predict_command, values, log, "predict")
+    train_seconds = run_command(train, log, "train")
+    run_command(predict, log, "predict")
     evaluation = evaluate_predictions(
         split, root, part_frames(split, root, (eval_part,)), folder / "predictions"
     )

@@ -13,6 +13,7 @@ from harness.data.readers import reader_for
 from harness.data.scan import Scan
 from harness.errors import DataError
 from harness.labels import IGNORE
+from harness.preprocess import crop_mask
 from harness.splits import Split
 
 
@@ -24,6 +25,7 @@ class SequenceReport:
     missing_labels: list[str] = field(default_factory=list)  # scans without a label file
     unexpected_labels: list[str] = field(default_factory=list)  # label files without a scan
     problem: str | None = None  # the sequence itself is missing or unreadable
+    bad_scans: list[str] = field(default_factory=list)  # what reading a scan refused, one per scan
 
 
 @dataclass
@@ -40,8 +42,9 @@ class PartReport:
     def ok(self) -> bool:
         complete = all(
             s.problem is None and not s.missing_labels and not s.unexpected_labels
+            and not s.bad_scans
             for s in self.sequences
-        )
+        )  # fmt: skip
         return complete and (self.expected_scans is None or self.expected_scans == self.scans)
 
 
@@ -65,8 +68,11 @@ class SplitReport:
         return out
 
 
-def check_split(split: Split, root: str | Path, progress: bool = True) -> SplitReport:
-    """Count scans and labels per part and the training points of every class."""
+def check_split(
+    split: Split, root: str | Path, progress: bool = True, laser_root: str | None = None
+) -> SplitReport:
+    """Count scans and labels per part, read every scan as a run would (what it refuses
+    is listed per sequence), and count the training points of every class."""
     reader = reader_for(split.dataset)
     parts = []
     for part in split.parts.values():
@@ -84,11 +90,47 @@ def check_split(split: Split, root: str | Path, progress: bool = True) -> SplitR
             if part.labelled:
                 report.missing_labels = sorted(set(scans) - set(labels))
             report.unexpected_labels = sorted(set(labels) - set(scans))
+            report.bad_scans = _read_problems(
+                split, root, [(sequence, f) for f in scans], laser_root, progress, part.name
+            )
             sequences.append(report)
         parts.append(PartReport(part.name, part.scans, sequences))
     counts = class_counts_of_part(split, root, "train", progress)
     absent = [name for name, n in counts.items() if n == 0]
     return SplitReport(split.name, str(root), parts, counts, absent)
+
+
+def scan_problems(
+    split: Split, root: str | Path, part: str, laser_root: str | None = None, progress: bool = False
+) -> list[str]:
+    """What reading each scan of a part refuses (missing sequences included), one line each."""
+    reader = reader_for(split.dataset)
+    frames, problems = [], []
+    for sequence in split.part(part).sequences:
+        try:
+            frames += [(sequence, f) for f in reader.list_frames(root, sequence)]
+        except DataError as exc:
+            problems.append(str(exc))
+    return problems + _read_problems(split, root, frames, laser_root, progress, part)
+
+
+def _read_problems(
+    split: Split, root, frames: list[tuple[str, str]], laser_root, progress: bool, part: str
+) -> list[str]:
+    reader = reader_for(split.dataset)
+    extra = {"laser_root": laser_root} if split.dataset == "pandaset" and laser_root else {}
+    problems = []
+    for sequence, frame in tqdm(
+        frames, desc=f"reading {part} scans", unit="scan", disable=not progress, leave=False
+    ):
+        try:
+            scan = reader.read_scan(root, sequence, frame, **extra)
+        except DataError as exc:
+            problems.append(str(exc))
+            continue
+        if not crop_mask(scan.points, split.crop_min, split.crop_max).any():
+            problems.append(f"{scan.source}: no point strictly inside the split's crop box")
+    return problems
 
 
 def class_counts_of_part(
@@ -102,7 +144,8 @@ def class_counts_of_part(
             frames += [(sequence, f) for f in reader.list_label_frames(root, sequence)]
         except DataError:
             continue  # reported as a missing sequence by the caller
-    total = labelled_points(split, root, frames, progress, f"reading {part} labels")
+    # An unreadable label file is left out here: the caller lists it among the bad scans.
+    total = labelled_points(split, root, frames, progress, f"reading {part} labels", skip_bad=True)
     return {name: int(n) for name, n in zip(split.classes, total)}
 
 
@@ -112,12 +155,19 @@ def labelled_points(
     frames: list[tuple[str, str]],
     progress: bool = False,
     desc: str = "",
+    skip_bad: bool = False,
 ) -> np.ndarray:
-    """(K,) labelled points per class over the given (sequence, frame) scans."""
+    """(K,) labelled points per class over the given (sequence, frame) scans; with
+    `skip_bad`, label files the reader refuses are left out instead of raising."""
     reader = reader_for(split.dataset)
     total = np.zeros(len(split.classes), dtype=np.int64)
     for sequence, frame in tqdm(frames, desc=desc, unit="scan", disable=not progress):
-        labels = reader.read_labels(root, sequence, frame)
+        try:
+            labels = reader.read_labels(root, sequence, frame)
+        except DataError:
+            if skip_bad:
+                continue
+            raise
         total += np.bincount(labels[labels != IGNORE], minlength=len(split.classes))
     return total
 

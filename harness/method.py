@@ -107,5 +107,7 @@ def resolve_config(method: Method, split: Split, overrides: list[str] | None = N
     from harness.config import apply_overrides
 
     config = apply_overrides(method.default_config(split), overrides or [])
+    if not method.runs_itself:
+        config.check_trainable()
     method.planes(config, split)  # fail early on a bad plane list
     return config

@@ -14,6 +14,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from harness.data.scan import Scan
+from harness.errors import DataError
 from harness.labels import IGNORE
 from harness.projections import PlaneSpec, cell_index
 
@@ -153,6 +154,12 @@ def preprocess(
     kept = kept[crop_mask(scan.points[kept], config.crop_min, config.crop_max)]
     if training and config.drop_unlabeled and scan.labels is not None:
         kept = kept[scan.labels[kept] != IGNORE]
+    if not len(kept):
+        raise DataError(
+            scan.source,
+            f"no {'labelled ' if training and config.drop_unlabeled else ''}point strictly inside "
+            f"the crop box {tuple(config.crop_min)} .. {tuple(config.crop_max)} m",
+        )
     if training and config.max_points is not None:
         kept = kept[training_crop(scan.points[kept], config.max_points, rng)]
     kept = kept[morton_order(voxel_keys(scan.points[kept], config.voxel_size))]

@@ -12,14 +12,16 @@ ever replaced. A corrupt record is reported by name and skipped, never deleted.
 
 from __future__ import annotations
 
+import getpass
 import json
 import os
 import socket
+import time
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
-from harness import atomic
+from harness import atomic, jsontext
 from harness.errors import HarnessError
 
 RECORD = "record.json"
@@ -35,16 +37,26 @@ def run_dir(
     return Path(results) / "runs" / method / split / config_hash / f"seed-{seed}{suffix}"
 
 
-def ensure_writable(results: Path) -> None:
+def ensure_writable(folder: Path, what: str = "results folder") -> None:
+    """Create `folder` and write a probe file in it, or say why that is impossible."""
+    folder = Path(folder)
     try:
-        results.mkdir(parents=True, exist_ok=True)
-        probe = results / f".write-test-{os.getpid()}"
+        folder.mkdir(parents=True, exist_ok=True)
+        probe = folder / f".write-test-{os.getpid()}"
         probe.write_text("")
         probe.unlink()
     except OSError as exc:
-        raise HarnessError(
-            f"{results}: results folder is not writable ({exc.strerror or exc})"
-        ) from exc
+        raise HarnessError(f"{folder}: {what} is not writable ({exc.strerror or exc})") from exc
+
+
+def remove_orphaned_temporaries(folder: Path) -> list[Path]:
+    """Delete the temporary files of atomic writes a killed process left in a run folder.
+
+    Called with the folder's lock held, so no live writer owns them."""
+    orphans = sorted(Path(folder).glob(".*.tmp"))
+    for path in orphans:
+        path.unlink(missing_ok=True)
+    return orphans
 
 
 def write_record(folder: Path, record: dict) -> Path:
@@ -53,19 +65,52 @@ def write_record(folder: Path, record: dict) -> Path:
     if path.exists():
         raise HarnessError(f"{path}: a finished record exists and is never overwritten")
     atomic.write_text(
-        path, json.dumps({"schema": SCHEMA, **record}, indent=1, sort_keys=True) + "\n"
+        path, jsontext.dumps({"schema": SCHEMA, **record}, indent=1, sort_keys=True) + "\n"
     )
     return path
 
 
+# The keys every reader of records relies on, with the JSON types they must have.
+REQUIRED_KEYS: dict[str, tuple[type, ...]] = {
+    "method": (str,),
+    "split": (str,),
+    "seed": (int,),
+    "config_hash": (str,),
+    "config": (dict,),
+    "miou_all": (int, float),
+    "miou_present": (int, float, type(None)),
+}
+
+
 def read_record(path: Path) -> dict:
     try:
-        data = json.loads(Path(path).read_text())
-    except (OSError, json.JSONDecodeError) as exc:
+        data = json.loads(Path(path).read_bytes().decode("utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise HarnessError(f"{path}: corrupt run record ({exc})") from exc
-    if not isinstance(data, dict) or "method" not in data or "miou_all" not in data:
-        raise HarnessError(f"{path}: corrupt run record (missing method or miou_all)")
+    if not isinstance(data, dict):
+        raise HarnessError(f"{path}: corrupt run record (not a JSON object)")
+    for key, types in REQUIRED_KEYS.items():
+        value = data.get(key)
+        if key not in data or not isinstance(value, types) or isinstance(value, bool):
+            raise HarnessError(f"{path}: corrupt run record (key {key!r} missing or of the wrong type)")
     return data
+
+
+def checkpoint_file(record: dict) -> Path:
+    """The checkpoint a loaded record names, which must lie inside its run folder.
+
+    Records store it relative to the run folder (older ones: an absolute path); a path
+    leading elsewhere is refused, so a planted record cannot point at any file."""
+    folder = Path(record["record_path"]).parent.resolve()
+    named = record.get("checkpoint")
+    if not isinstance(named, str) or not named:
+        raise HarnessError(f"{record['record_path']}: names no checkpoint")
+    path = (folder / named).resolve()
+    if not path.is_relative_to(folder):
+        raise HarnessError(
+            f"{record['record_path']}: checkpoint {named} lies outside the run folder; refused"
+        )
+    return path
 
 
 def load_records(results: Path) -> list[dict]:
@@ -84,27 +129,43 @@ def load_records(results: Path) -> list[dict]:
 
 @dataclass
 class RunLock:
-    """An exclusive lock file per run folder, so two processes never train the same run."""
+    """An exclusive lock file per run folder, so two processes never train the same run.
+
+    The file is created complete (written beside it, then hard-linked into place), so it
+    is never seen empty or half-written. It names its owner: user, host, pid, the
+    process's start time (a reused pid has another) and when it was taken. A lock that
+    is unreadable, of a dead process or of a reused pid on this host is stale and taken
+    over; one of another host is left alone, and `holder` says how to remove it.
+    """
 
     path: Path
     held: bool = False
+    holder: str = ""  # who holds it, when acquire() failed
 
     def acquire(self) -> bool:
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        owner = f"{socket.gethostname()} {os.getpid()}\n"
-        for _ in range(2):
-            try:
-                fd = os.open(self.path, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
-            except FileExistsError:
-                if not self._stale():
-                    return False
-                self.path.unlink(missing_ok=True)
-                continue
-            with os.fdopen(fd, "w") as handle:
-                handle.write(owner)
-            self.held = True
-            return True
-        return False
+        owner = {
+            "user": _user(), "host": socket.gethostname(), "pid": os.getpid(),
+            "process_start": process_start(os.getpid()), "since": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+        }  # fmt: skip
+        draft = self.path.with_name(f".{self.path.name}.{os.getpid()}.tmp")
+        try:
+            atomic.write_text(draft, json.dumps(owner) + "\n")
+            for _ in range(2):
+                try:
+                    os.link(draft, self.path)
+                except FileExistsError:
+                    if not self._stale():
+                        return False
+                    self.path.unlink(missing_ok=True)
+                    continue
+                self.held = True
+                return True
+            return False
+        except (OSError, HarnessError) as exc:
+            raise HarnessError(f"{self.path}: cannot take the lock ({exc})") from exc
+        finally:
+            draft.unlink(missing_ok=True)
 
     def release(self) -> None:
         if self.held:
@@ -112,19 +173,27 @@ class RunLock:
             self.held = False
 
     def _stale(self) -> bool:
-        """A lock left by a dead process on this host."""
         try:
-            host, pid = self.path.read_text().split()
-        except (OSError, ValueError):
-            return False
+            owner = json.loads(self.path.read_bytes().decode("utf-8"))
+            host, pid = str(owner["host"]), int(owner["pid"])
+            started = owner.get("process_start")
+        except FileNotFoundError:
+            return True  # released meanwhile
+        except (OSError, ValueError, KeyError, TypeError, AttributeError):
+            return True  # empty, truncated or foreign: no process can be holding it
+        described = f"{owner.get('user', '?')}@{host} pid {pid} since {owner.get('since', '?')}"
         if host != socket.gethostname():
+            self.holder = (
+                f"held by {described} on another host; if no run is going on there, "
+                f"remove {self.path}"
+            )
             return False
-        try:
-            os.kill(int(pid), 0)
-        except ProcessLookupError:
+        if not _alive(pid):
             return True
-        except PermissionError:
-            return False
+        now = process_start(pid)
+        if started is not None and now is not None and now != started:
+            return True  # the pid now belongs to another process
+        self.holder = f"held by {described}"
         return False
 
     def __enter__(self) -> RunLock:
@@ -132,3 +201,30 @@ class RunLock:
 
     def __exit__(self, *exc) -> None:
         self.release()
+
+
+def process_start(pid: int) -> int | None:
+    """The start time of process `pid` in clock ticks since boot (Linux), else None."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return None
+    # The command name (field 2) may hold spaces; the fields after it are plain numbers.
+    return int(stat.rsplit(")", 1)[1].split()[19])
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True  # exists, owned by someone else
+    return True
+
+
+def _user() -> str:
+    try:
+        return getpass.getuser()
+    except (KeyError, OSError):
+        return str(os.getuid())

@@ -24,10 +24,18 @@ from harness.config import RunConfig
 from harness.dataset import part_frames
 from harness.engine import Distributed, resolve_device, train_and_evaluate
 from harness.errors import HarnessError
-from harness.inventory import labelled_points
+from harness.inventory import labelled_points, scan_problems
 from harness.method import Method, get_method, resolve_config
 from harness.metrics import summarise
-from harness.records import LOCK, RECORD, RunLock, ensure_writable, run_dir, write_record
+from harness.records import (
+    LOCK,
+    RECORD,
+    RunLock,
+    ensure_writable,
+    remove_orphaned_temporaries,
+    run_dir,
+    write_record,
+)
 from harness.seeding import derive_seed
 from harness.splits import Split, load_split
 
@@ -57,6 +65,7 @@ class RepeatOutcome:
     status: str  # finished | skipped (already finished) | busy (another process holds it)
     folder: Path
     record: dict | None = None
+    note: str = ""  # who holds a busy run, or that another process finished it
 
 
 def repeat_seed(base_seed: int, method: str, split: str, repeat: int) -> int:
@@ -87,7 +96,11 @@ def toy_root(split: Split, cache_dir: Path, progress: bool = True) -> Path:
     staging = root.with_name(root.name + f".partial-{os.getpid()}")
     shutil.rmtree(staging, ignore_errors=True)
     print(f"generating the {split.name} dataset into {root}", file=sys.stderr)
-    make_toy(staging, config, progress=progress)
+    try:
+        make_toy(staging, config, progress=progress)
+    except BaseException:  # never leave a half-generated dataset behind
+        shutil.rmtree(staging, ignore_errors=True)
+        raise
     try:
         staging.rename(root)
     except OSError:  # another process finished first: use its copy
@@ -112,10 +125,39 @@ def prepare(request: RunRequest) -> tuple[Method, Split, RunConfig, Path, torch.
         root = toy_root(split, cache, request.progress)
     else:
         root = Path(request.root)
+    check_laser_root(config, split)
     for part in ("train", request.eval_part) + (("val",) if config.train.trainval else ()):
-        part_frames(split, root, (part,))
-    ensure_writable(request.results)
+        check_scan_count(split, part, part_frames(split, root, (part,)))
+    ensure_writable(request.results / "runs", "runs folder of the results")
+    # The evaluation part is first read after training: check its files now.
+    problems = scan_problems(split, root, request.eval_part, config.data.laser_root, request.progress)
+    if problems:
+        more = f" (and {len(problems) - 1} more, see `harness splits check`)" if len(problems) > 1 else ""
+        raise HarnessError(f"part {request.eval_part}: {problems[0]}{more}")
     return method, split, config, root, device
+
+
+def check_laser_root(config: RunConfig, split: Split) -> None:
+    """A laser root is used by PandaSet alone, and must exist."""
+    laser_root = config.data.laser_root
+    if laser_root is None:
+        return
+    if split.dataset != "pandaset":
+        raise HarnessError(
+            f"data.laser_root={laser_root}: laser rows are read for PandaSet only, "
+            f"split {split.name} is {split.dataset}"
+        )
+    if not Path(laser_root).is_dir():
+        raise HarnessError(f"data.laser_root={laser_root}: no such folder")
+
+
+def check_scan_count(split: Split, part: str, frames: list) -> None:
+    expected = split.part(part).scans
+    if expected is not None and len(frames) != expected:
+        raise HarnessError(
+            f"split {split.name}, part {part}: {len(frames)} scans on disk, the split expects "
+            f"{expected} (see `harness splits check`)"
+        )
 
 
 def run_repeats(request: RunRequest, on_outcome=None) -> list[RepeatOutcome]:
@@ -134,6 +176,12 @@ def run_repeats(request: RunRequest, on_outcome=None) -> list[RepeatOutcome]:
     # Read once for every repeat: which classes the training part has (the \xmark columns).
     train_points = labelled_points(split, root, [(f.sequence, f.frame) for f in frames])
     outcomes = []
+
+    def report(outcome: RepeatOutcome) -> None:
+        outcomes.append(outcome)
+        if on_outcome:
+            on_outcome(outcome)
+
     repeats = range(request.repeats) if request.only_repeat is None else [request.only_repeat]
     for repeat in repeats:
         seed = repeat_seed(request.base_seed, method.name, split.name, repeat)
@@ -141,16 +189,17 @@ def run_repeats(request: RunRequest, on_outcome=None) -> list[RepeatOutcome]:
             request.results, method.name, split.name, config.digest(), seed, request.eval_part
         )
         if (folder / RECORD).is_file():
-            outcomes.append(RepeatOutcome(repeat, seed, "skipped", folder))
-            if on_outcome:
-                on_outcome(outcomes[-1])
+            report(RepeatOutcome(repeat, seed, "skipped", folder))
             continue
         with RunLock(folder / LOCK) as lock:
             if Distributed.current().main and not lock.acquire():
-                outcomes.append(RepeatOutcome(repeat, seed, "busy", folder))
-                if on_outcome:
-                    on_outcome(outcomes[-1])
+                report(RepeatOutcome(repeat, seed, "busy", folder, note=lock.holder))
                 continue
+            if (folder / RECORD).is_file():  # finished between the first look and the lock
+                report(RepeatOutcome(repeat, seed, "skipped", folder, note="finished by another process"))
+                continue
+            if Distributed.current().main:
+                remove_orphaned_temporaries(folder)
             record = run_one(
                 method,
                 split,
@@ -166,9 +215,7 @@ def run_repeats(request: RunRequest, on_outcome=None) -> list[RepeatOutcome]:
             )
         if sink is not None and record is not None:
             sink.log_run(record, folder)
-        outcomes.append(RepeatOutcome(repeat, seed, "finished", folder, record))
-        if on_outcome:
-            on_outcome(outcomes[-1])
+        report(RepeatOutcome(repeat, seed, "finished", folder, record))
     return outcomes
 
 
@@ -228,10 +275,11 @@ def run_one(
             "processes": ddp.world,
             "sync_batchnorm": ddp.world > 1 and device.type == "cuda",
             "mixed_precision": bool(config.train.amp and device.type == "cuda"),
-            "range_image_rows": "laser_id" if config.data.laser_root else "elevation",
+            "range_image_rows": "laser_id" if config.data.laser_root else "elevation",  # checked in prepare
             "evaluated_points": "every original point (nearest kept point)",
         },
-        "checkpoint": outcome.checkpoint,
+        # Relative to the run folder, so the results folder can move.
+        "checkpoint": os.path.relpath(outcome.checkpoint, folder),
         "epochs": outcome.epochs,
         "resumed_from_epoch": outcome.resumed_from_epoch,
         "history": outcome.history,

@@ -18,6 +18,28 @@ from harness import labels as label_maps
 from harness.errors import ConfigError
 
 DATASETS = ("semantickitti", "pandaset")
+# `frames` (a selection of scans within the sequences) is read by the part's frame
+# selection; it is a known key here so a part using it is not refused as a typo.
+PART_KEYS = ("sequences", "scans", "labelled", "frames")
+TOY_KEYS = ("seed", "sensor", "sequences")
+TOY_SEQUENCE_KEYS = ("scans", "without")
+
+
+class _StrictLoader(yaml.SafeLoader):
+    """A YAML loader that refuses a key given twice in one mapping (PyYAML keeps the last)."""
+
+
+def _no_duplicates(loader: _StrictLoader, node: yaml.MappingNode, deep: bool = False) -> dict:
+    seen = set()
+    for key_node, _ in node.value:
+        key = loader.construct_object(key_node, deep=True)
+        if key in seen:
+            raise yaml.MarkedYAMLError(problem=f"key {key!r} is given twice", problem_mark=key_node.start_mark)
+        seen.add(key)
+    return loader.construct_mapping(node, deep)
+
+
+_StrictLoader.add_constructor(yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG, _no_duplicates)
 
 
 @dataclass(frozen=True)
@@ -86,9 +108,12 @@ def load_split(name_or_path: str | Path) -> Split:
 
 def parse_split(text: str, source: str) -> Split:
     try:
-        data = yaml.safe_load(text)
+        data = yaml.load(text, Loader=_StrictLoader)  # noqa: S506 (a SafeLoader subclass)
     except yaml.YAMLError as exc:
-        raise ConfigError(f"{source}: not valid YAML ({exc})") from exc
+        mark = getattr(exc, "problem_mark", None)
+        where = f"line {mark.line + 1}: " if mark is not None else ""
+        problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
+        raise ConfigError(f"{source}: not valid YAML ({where}{problem})") from exc
     if not isinstance(data, dict):
         raise ConfigError(f"{source}: expected a mapping at the top level")
     get = _Getter(data, source)
@@ -105,19 +130,27 @@ def parse_split(text: str, source: str) -> Split:
     parts = {}
     for part_name, part_raw in parts_raw.items():
         pget = _Getter(part_raw, source, f"parts.{part_name}.")
+        pget.known(PART_KEYS)
+        sequences = pget.str_list("sequences")
+        twice = sorted({s for s in sequences if sequences.count(s) > 1})
+        if twice:
+            raise pget._fail("sequences", f"lists {twice} more than once")
         parts[part_name] = Part(
             name=str(part_name),
-            sequences=tuple(pget.str_list("sequences")),
+            sequences=tuple(sequences),
             scans=pget.optional_int("scans"),
             labelled=pget.optional_bool("labelled", True),
         )
+    _refuse_shared_sequences(parts_raw, parts, source)
     crop = get.mapping("crop")
     cget = _Getter(crop, source, "crop.")
+    cget.known(("min", "max"))
     crop_min, crop_max = cget.vector3("min"), cget.vector3("max")
     if any(lo >= hi for lo, hi in zip(crop_min, crop_max)):
         raise ConfigError(f"{source}: key 'crop': every min must be below its max")
     voxel = get.positive_float("voxel_size")
     rget = _Getter(get.mapping("range_image"), source, "range_image.")
+    rget.known(("fov_up", "fov_down"))
     fov_up, fov_down = rget.float("fov_up"), rget.float("fov_down")
     if fov_up <= fov_down:
         raise ConfigError(f"{source}: key 'range_image': fov_up must be above fov_down")
@@ -127,8 +160,8 @@ def parse_split(text: str, source: str) -> Split:
     if unknown:
         raise ConfigError(f"{source}: unknown keys {unknown}; known keys: {sorted(known)}")
     toy = data.get("toy")
-    if toy is not None and not isinstance(toy, dict):
-        raise ConfigError(f"{source}: key 'toy': expected a mapping")
+    if toy is not None:
+        _check_toy(toy, source)
     return Split(
         name=get.str("name"),
         dataset=dataset,
@@ -146,6 +179,52 @@ def parse_split(text: str, source: str) -> Split:
     )
 
 
+def _refuse_shared_sequences(raw: dict, parts: dict[str, Part], source: str) -> None:
+    """A sequence in two parts scores a model on its own training scans. Parts that pick
+    frames (`frames:`) may share a sequence; their frames are checked where they are read."""
+    whole = [p for p in parts.values() if "frames" not in raw[p.name]]
+    for i, first in enumerate(whole):
+        for second in whole[i + 1 :]:
+            shared = sorted(set(first.sequences) & set(second.sequences))
+            if shared:
+                raise ConfigError(
+                    f"{source}: key 'parts.{second.name}.sequences': {shared} are also in part "
+                    f"{first.name}; a part never repeats another part's scans"
+                )
+
+
+def _check_toy(toy: Any, source: str) -> None:
+    """The simulated dataset's settings, checked before anything is generated."""
+    from dataclasses import fields
+
+    from harness.data.toy import Sensor
+
+    tget = _Getter(toy, source, "toy.")
+    tget.known(TOY_KEYS)
+    if "seed" in toy:
+        tget.optional_int("seed")
+    if "sensor" in toy:
+        sensor = _Getter(toy["sensor"], source, "toy.sensor.")
+        sensor.known(tuple(f.name for f in fields(Sensor)))
+        for f in fields(Sensor):
+            if f.name in toy["sensor"]:
+                value = sensor.float(f.name)
+                if f.type in (int, "int") and value != int(value):
+                    raise sensor._fail(f.name, f"expected a whole number, got {value}")
+        try:
+            Sensor(**toy["sensor"])
+        except ConfigError as exc:
+            raise ConfigError(f"{source}: key 'toy.sensor': {exc}") from None
+    sequences = tget.mapping("sequences")
+    for name, spec in sequences.items():
+        sget = _Getter(spec, source, f"toy.sequences.{name}.")
+        sget.known(TOY_SEQUENCE_KEYS)
+        if sget.optional_int("scans") in (None, 0):
+            raise sget._fail("scans", f"expected a whole number of at least 1, got {spec.get('scans')!r}")
+        if "without" in spec and spec["without"] != []:
+            sget.str_list("without")
+
+
 class _Getter:
     """Typed access to one mapping of a YAML file, with errors naming file and key."""
 
@@ -156,6 +235,11 @@ class _Getter:
 
     def _fail(self, key: str, problem: str) -> ConfigError:
         return ConfigError(f"{self.source}: key '{self.prefix}{key}': {problem}")
+
+    def known(self, keys: tuple[str, ...]) -> None:
+        unknown = sorted(str(k) for k in set(self.data) - set(keys))
+        if unknown:
+            raise self._fail(unknown[0], f"unknown key; known keys: {', '.join(keys)}")
 
     def _value(self, key: str) -> Any:
         if key not in self.data:

@@ -19,6 +19,7 @@ import sys
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
 import torch
 from torch import nn
 
@@ -129,13 +130,17 @@ def build_official_model(kind: str, checkout: Path, config: RunConfig, split: Sp
     return CudaCallsOnInputDevice(model) if kind == "3pnet" else model
 
 
+NUMPY_DTYPES = tuple(type(np.dtype(t)) for t in (np.float64, np.float32, np.int64, np.int32, np.bool_))
+
+
 def load_official_checkpoint(model: nn.Module, path: str | Path) -> None:
     """Load a .pth of the official repositories (weights under `net`, optional `module.`)."""
+    from harness.engine import safe_torch_load
+
     path = Path(path)
-    try:
-        checkpoint = torch.load(path, map_location="cpu", weights_only=False)
-    except Exception as exc:
-        raise HarnessError(f"{path}: cannot be read as a PyTorch checkpoint ({exc})") from exc
+    # The official trainers may store numpy scalars (best mIoU); these classes are data only.
+    numpy_scalars = (np._core.multiarray.scalar, np.dtype, *NUMPY_DTYPES)
+    checkpoint = safe_torch_load(path, "cpu", "an official checkpoint", numpy_scalars)
     state = checkpoint.get("net", checkpoint.get("model")) if isinstance(checkpoint, dict) else None
     if not isinstance(state, dict):
         raise HarnessError(f"{path}: no weights under 'net' (keys: {sorted(checkpoint)[:8]})")

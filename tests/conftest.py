@@ -26,8 +26,16 @@ def small_toy_config(seed: int = 3) -> toy.ToyConfig:
     )
 
 
+def toy_split_config() -> toy.ToyConfig:
+    """The toy split's own sequences and scan counts (what `harness run` checks), seen by
+    a coarse sensor so that training on them takes a second."""
+    from harness.splits import load_split
+
+    return toy.toy_config(load_split("toy").toy, beams=8, azimuth_steps=128)
+
+
 @pytest.fixture(scope="session")
 def toy_root(tmp_path_factory) -> Path:
     root = tmp_path_factory.mktemp("toy")
-    toy.make_toy(root, small_toy_config(), progress=False)
+    toy.make_toy(root, toy_split_config(), progress=False)
     return root

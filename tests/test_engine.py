@@ -1,4 +1,5 @@
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -186,7 +187,9 @@ def test_two_processes_on_gloo(toy_root, tmp_path):
     # The summed confusion matrix equals one process evaluating the same final weights.
     method, split, config = _setup()
     model = method.build_model(config, split)
-    state = torch.load(record["checkpoint"], map_location="cpu", weights_only=False)
+    state = torch.load(
+        Path(record["record_path"]).parent / record["checkpoint"], map_location="cpu", weights_only=True
+    )
     model.load_state_dict(state["model"])
     frames = part_frames(split, toy_root, ("val",))
     single = evaluate(

@@ -14,7 +14,6 @@ Pass that folder as `laser_root` to use it.
 from __future__ import annotations
 
 import json
-import pickle
 from functools import lru_cache
 from pathlib import Path
 
@@ -22,7 +21,7 @@ import numpy as np
 import pandas as pd
 
 from harness import labels as label_maps
-from harness.data.scan import Scan
+from harness.data.scan import Scan, check_frame_names, check_point_values
 from harness.errors import DataError
 from harness.geometry import quaternion_to_matrix, world_to_local
 
@@ -42,7 +41,9 @@ def list_frames(root: str | Path, sequence: str) -> list[str]:
     folder = _sequence(root, sequence) / "lidar"
     if not folder.is_dir():
         raise DataError(folder, "missing lidar folder")
-    return sorted(p.name[: -len(".pkl.gz")] for p in folder.glob("*.pkl.gz"))
+    return check_frame_names(
+        folder, sorted(p.name[: -len(".pkl.gz")] for p in folder.glob("*.pkl.gz")), ".pkl.gz", "00.pkl.gz"
+    )
 
 
 def list_label_frames(root: str | Path, sequence: str) -> list[str]:
@@ -64,12 +65,16 @@ def read_scan(
     path = lidar_path(root, sequence, frame)
     lidar = _read_frame(path, LIDAR_COLUMNS)
     keep = lidar["d"].to_numpy() == PANDAR64
+    if not keep.any():
+        raise DataError(path, "no Pandar64 points (d == 0) in the frame")
     world = lidar[["x", "y", "z"]].to_numpy(dtype=np.float64)[keep]
-    if not np.isfinite(world).all():
+    intensity = lidar["i"].to_numpy(dtype=np.float64)[keep]
+    if not np.isfinite(world).all():  # before the pose moves them: NaN would spread
         raise DataError(path, "non-finite coordinates among the Pandar64 points")
     rotation, translation = _pose(root, sequence, int(frame))
-    points = world_to_local(world, rotation, translation).astype(np.float32)
-    intensity = lidar["i"].to_numpy(dtype=np.float32)[keep]
+    local = world_to_local(world, rotation, translation)
+    check_point_values(path, local, intensity=intensity)
+    points, intensity = local.astype(np.float32), intensity.astype(np.float32)
 
     labels = None
     spath = semseg_path(root, sequence, frame)
@@ -103,15 +108,9 @@ def _read_frame(path: Path, columns: tuple[str, ...]) -> pd.DataFrame:
     if not path.is_file():
         raise DataError(path, "missing file")
     try:
+        # PandaSet is distributed as pickles, which run code when read: only trusted copies.
         frame = pd.read_pickle(path, compression="gzip")
-    except (
-        OSError,
-        EOFError,
-        pickle.UnpicklingError,
-        ValueError,
-        AttributeError,
-        ImportError,
-    ) as exc:
+    except Exception as exc:  # a damaged file fails anywhere in gzip, pickle or pandas
         raise DataError(path, f"cannot be read as a gzipped pandas pickle ({exc})") from exc
     if not isinstance(frame, pd.DataFrame):
         raise DataError(path, f"holds a {type(frame).__name__}, expected a pandas DataFrame")

@@ -3,8 +3,42 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
+
+from harness.errors import DataError
+
+# No sensor of these datasets measures beyond a few hundred metres; a coordinate past
+# this bound is a corrupt file (and would overflow the integer voxel keys downstream).
+MAX_ABS_COORDINATE = 1000.0
+
+
+def check_point_values(path: str | Path, points: np.ndarray, **columns: np.ndarray) -> None:
+    """Refuse non-finite values in any column and coordinates beyond MAX_ABS_COORDINATE."""
+    for name, values in {"coordinate": points, **columns}.items():
+        finite = np.isfinite(values)
+        if not finite.all():
+            bad = int((~finite.reshape(len(values), -1)).any(axis=1).sum())
+            raise DataError(path, f"{bad} points have non-finite values (in the {name})")
+    far = np.abs(points) > MAX_ABS_COORDINATE
+    if far.any():
+        raise DataError(
+            path,
+            f"{int(far.any(axis=1).sum())} points lie beyond {MAX_ABS_COORDINATE:g} m "
+            f"(largest |coordinate| {float(np.abs(points).max()):.3g}): a corrupt scan",
+        )
+
+
+def check_frame_names(folder: Path, names: list[str], suffix: str, example: str) -> list[str]:
+    """Frame names are numbers; a stray file is named rather than silently skipped or crashed on."""
+    stray = [n for n in names if not n.isdigit()]
+    if stray:
+        raise DataError(
+            folder / f"{stray[0]}{suffix}",
+            f"not a scan of the sequence: scan files are numbered, e.g. {example}",
+        )
+    return names
 
 
 @dataclass

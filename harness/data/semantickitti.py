@@ -8,7 +8,7 @@ import numpy as np
 
 from harness import atomic
 from harness import labels as label_maps
-from harness.data.scan import Scan
+from harness.data.scan import Scan, check_frame_names, check_point_values
 from harness.errors import DataError
 
 POINT_BYTES = 16  # float32 x, y, z, remission
@@ -40,7 +40,7 @@ def list_frames(root: str | Path, sequence: str) -> list[str]:
     velodyne = _sequence(root, sequence) / "velodyne"
     if not velodyne.is_dir():
         raise DataError(velodyne, "missing velodyne folder")
-    return sorted(p.stem for p in velodyne.glob("*.bin"))
+    return check_frame_names(velodyne, sorted(p.stem for p in velodyne.glob("*.bin")), ".bin", "000123.bin")
 
 
 def list_label_frames(root: str | Path, sequence: str) -> list[str]:
@@ -53,15 +53,15 @@ def read_points(path: Path) -> tuple[np.ndarray, np.ndarray]:
     if not path.is_file():
         raise DataError(path, "missing scan file")
     size = path.stat().st_size
+    if size == 0:
+        raise DataError(path, "empty scan file (0 bytes)")
     if size % POINT_BYTES:
         raise DataError(
             path,
             f"size {size} bytes is not a multiple of {POINT_BYTES} (x, y, z, remission as float32)",
         )
     data = np.fromfile(path, dtype="<f4").reshape(-1, 4)
-    if not np.isfinite(data).all():
-        bad = int((~np.isfinite(data)).any(axis=1).sum())
-        raise DataError(path, f"{bad} points have non-finite values")
+    check_point_values(path, data[:, :3], remission=data[:, 3])
     return np.ascontiguousarray(data[:, :3]), np.ascontiguousarray(data[:, 3])
 
 

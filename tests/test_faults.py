@@ -1,0 +1,623 @@
+"""Fault injection: damaged copies of the toy and PandaSet-like data, hostile files and
+settings, a full disk, kills and locks left behind. Each case gives a correct result or a
+one-line error naming the file, key or flag (exit code 2), and never a wrong record."""
+
+from __future__ import annotations
+
+import errno
+import gzip
+import json
+import os
+import pickle
+import random
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from harness import atomic, jsontext
+from harness.cli import main
+from harness.config import RANGES, RunConfig
+from harness.data import pandaset
+from harness.data import semantickitti as kitti
+from harness.errors import ConfigError, DataError, HarnessError
+from harness.records import RunLock, checkpoint_file, load_records, process_start, write_record
+from tests.test_pandaset import _write_sequence
+
+TOY_SPLIT = Path(__file__).resolve().parents[1] / "splits" / "toy.yaml"
+TINY = ["model.depth=2", "model.channels=8", "train.epochs=1"]
+
+
+def _copy(toy_root: Path, tmp_path: Path) -> Path:
+    root = tmp_path / "data"
+    shutil.copytree(toy_root, root)
+    return root
+
+
+def _run(root, results, *extra, method="waffleiron", split="toy", sets=TINY) -> int:
+    argv = ["run", "--method", method, "--split", str(split), "--root", str(root),
+            "--results", str(results), "--quiet"]  # fmt: skip
+    for assignment in sets:
+        argv += ["--set", assignment]
+    return main(argv + list(extra))
+
+
+def _error(capsys) -> str:
+    err = capsys.readouterr().err
+    assert err.startswith("harness: error: ") and err.count("\n") == 1, err
+    return err
+
+
+def _no_records(results: Path) -> None:
+    assert not list(Path(results).glob("runs/**/record.json"))
+
+
+def _split_file(tmp_path: Path, old: str, new: str) -> Path:
+    text = TOY_SPLIT.read_text()
+    assert old in text
+    path = tmp_path / "split.yaml"
+    path.write_text(text.replace(old, new))
+    return path
+
+
+# ---------------------------------------------------------------- wrong or lost results
+
+
+def test_absurd_coordinates_are_refused_not_voxelised(tmp_path):
+    points = np.array([[1.0, 2.0, 0.5], [3e38, 0.0, 0.0], [0.0, -1e17, 0.0]], np.float32)
+    kitti.write_points(tmp_path / "sequences/00/velodyne/000000.bin", points, np.zeros(3, np.float32))
+    with pytest.raises(DataError, match=r"000000\.bin: 2 points lie beyond 1000 m"):
+        kitti.read_scan(tmp_path, "00", 0)
+
+
+@pytest.mark.parametrize("bad", [np.nan, np.inf])
+def test_pandaset_non_finite_intensity_is_refused(tmp_path, bad):
+    import pandas as pd
+
+    folder = _write_sequence(tmp_path)
+    path = folder / "lidar/00.pkl.gz"
+    frame = pd.read_pickle(path)
+    frame.loc[0, "i"] = bad  # row 0 is a Pandar64 point (d == 0)
+    frame.to_pickle(path, compression="gzip")
+    with pytest.raises(DataError, match=r"00\.pkl\.gz: 1 points have non-finite values \(in the intensity\)"):
+        pandaset.read_scan(tmp_path, "030", 0)
+
+
+def test_fewer_scans_than_the_split_says_is_refused(toy_root, tmp_path, capsys):
+    root = _copy(toy_root, tmp_path)
+    (root / "sequences/01/velodyne/000007.bin").unlink()
+    (root / "sequences/01/labels/000007.label").unlink()
+    assert _run(root, tmp_path / "results") == 2
+    assert "part val: 7 scans on disk, the split expects 8" in _error(capsys)
+    _no_records(tmp_path / "results")
+
+
+def test_laser_root_must_exist_and_is_pandaset_only(toy_root, tmp_path, capsys):
+    assert _run(toy_root, tmp_path, sets=TINY + ["data.laser_root=/nonexistent"]) == 2
+    assert "data.laser_root=/nonexistent: laser rows are read for PandaSet only" in _error(capsys)
+    from harness.config import DataConfig
+    from harness.runner import check_laser_root
+    from harness.splits import load_split
+
+    config = RunConfig("m", "s", None, DataConfig(None, False, laser_root=str(tmp_path / "no")), None)
+    with pytest.raises(HarnessError, match=r"data\.laser_root=.*/no: no such folder"):
+        check_laser_root(config, load_split("pandaset_small"))
+    _no_records(tmp_path)
+
+
+def _lock_text(**fields) -> str:
+    owner = {"user": "u", "host": socket.gethostname(), "pid": os.getpid(),
+             "process_start": process_start(os.getpid()), "since": "then"}  # fmt: skip
+    return json.dumps({**owner, **fields})
+
+
+def _dead_pid() -> int:
+    child = subprocess.Popen(["true"])
+    child.wait()
+    return child.pid
+
+
+@pytest.mark.parametrize(
+    "content",
+    ["", "{trunc", "\xff\xfe", "pid", "LEGACY_DEAD", "DEAD", "REUSED"],
+    ids=["empty", "truncated", "binary", "garbage", "legacy-dead", "dead", "reused-pid"],
+)
+def test_stale_locks_are_taken_over(tmp_path, content):
+    if content == "DEAD":
+        content = _lock_text(pid=_dead_pid())
+    elif content == "LEGACY_DEAD":
+        content = f"{socket.gethostname()} {_dead_pid()}\n"
+    elif content == "REUSED":  # pid 1 is alive, but it started at another time than the owner
+        if process_start(1) is None:
+            pytest.skip("no /proc: start times unknown")
+        content = _lock_text(pid=1, process_start=process_start(1) + 12345)
+    lock = tmp_path / "lock"
+    lock.write_text(content, errors="surrogateescape")
+    taker = RunLock(lock)
+    assert taker.acquire()
+    assert json.loads(lock.read_text())["pid"] == os.getpid()
+    taker.release()
+    assert not lock.exists()
+
+
+def test_a_live_lock_is_respected_and_another_hosts_lock_says_how_to_remove_it(tmp_path):
+    lock = tmp_path / "lock"
+    lock.write_text(_lock_text())
+    mine = RunLock(lock)
+    assert not mine.acquire() and f"pid {os.getpid()}" in mine.holder
+    lock.write_text(_lock_text(host="elsewhere.example", pid=1))
+    other = RunLock(lock)
+    assert not other.acquire()
+    assert "elsewhere.example" in other.holder and f"remove {lock}" in other.holder
+    assert lock.exists()
+
+
+def test_a_failed_lock_write_leaves_no_file(tmp_path, monkeypatch):
+    def full(*args):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(atomic.os, "fsync", full)
+    with pytest.raises(HarnessError, match=r"lock: cannot take the lock .*No space left"):
+        RunLock(tmp_path / "lock").acquire()
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_busy_stale_lock_is_healed_by_the_next_run(toy_root, tmp_path, capsys):
+    from harness.method import get_method, resolve_config
+    from harness.records import run_dir
+    from harness.runner import repeat_seed
+    from harness.splits import load_split
+
+    config = resolve_config(get_method("waffleiron"), load_split("toy"), TINY)
+    folder = run_dir(tmp_path, "waffleiron", "toy", config.digest(), repeat_seed(0, "waffleiron", "toy", 0))
+    folder.mkdir(parents=True)
+    (folder / "lock").write_text("")  # a kill between creating and writing the old lock
+    (folder / ".record.json.x1y2.tmp").write_text("half a record")  # killed mid-write
+    (folder / ".last.pt.a1b2.tmp").write_bytes(b"\0" * 10)
+    assert _run(toy_root, tmp_path) == 0
+    record = json.loads((folder / "record.json").read_text())
+    assert record["checkpoint"] == "last.pt"  # relative to the run folder
+    assert sorted(p.name for p in folder.iterdir() if p.name.startswith(".")) == []
+    assert not (folder / "lock").exists()
+
+
+def test_finished_meanwhile_is_skipped_after_taking_the_lock(toy_root, tmp_path, monkeypatch):
+    from harness.runner import RunRequest, run_repeats
+
+    real_acquire = RunLock.acquire
+
+    def other_process_finishes_first(self):
+        write_record(self.path.parent, {"method": "waffleiron", "miou_all": 12.5})
+        return real_acquire(self)
+
+    monkeypatch.setattr(RunLock, "acquire", other_process_finishes_first)
+    request = RunRequest("waffleiron", "toy", toy_root, tmp_path, overrides=TINY, progress=False,
+                         cache_dir=tmp_path / "c")  # fmt: skip
+    [outcome] = run_repeats(request)
+    assert outcome.status == "skipped" and outcome.note == "finished by another process"
+    assert json.loads((outcome.folder / "record.json").read_text())["miou_all"] == 12.5
+    assert not (outcome.folder / "last.pt").exists() and not (outcome.folder / "lock").exists()
+
+
+def _fake_record(folder: Path, **fields) -> Path:
+    record = {"method": "waffleiron", "split": "toy", "seed": 1, "config_hash": "h", "config": {},
+              "miou_all": 10.0, "miou_present": 10.0, "checkpoint": "last.pt", **fields}  # fmt: skip
+    write_record(folder, record)
+    return folder / "record.json"
+
+
+def test_moved_results_folder_still_exports(toy_root, tmp_path, capsys):
+    assert _run(toy_root, tmp_path / "results") == 0
+    moved = tmp_path / "elsewhere" / "results"
+    moved.parent.mkdir()
+    (tmp_path / "results").rename(moved)
+    out = tmp_path / "export"
+    argv = ["export", "--method", "waffleiron", "--split", "toy", "--part", "val", "--out", str(out),
+            "--results", str(moved), "--root", str(toy_root), "--quiet"]  # fmt: skip
+    assert main(argv) == 0
+    assert len(list((out / "sequences/01/predictions").glob("*.label"))) == 8
+    # Other data than the run trained on are refused.
+    other = _copy(toy_root, tmp_path)
+    label = other / "sequences/00/labels/000000.label"
+    raw = np.fromfile(label, "<u4")
+    raw[:50] = 40  # road
+    raw.tofile(label)
+    capsys.readouterr()
+    assert main(argv[:-3] + ["--root", str(other), "--quiet"]) == 2
+    assert f"--root {other}: its training data differ" in _error(capsys)
+
+
+@pytest.mark.parametrize("named", ["../../../../../../evil.pt", "/etc/passwd"])
+def test_export_follows_only_checkpoints_inside_the_run_folder(tmp_path, named):
+    path = _fake_record(tmp_path / "runs/waffleiron/toy/h/seed-1", checkpoint=named)
+    [record] = load_records(tmp_path)
+    with pytest.raises(HarnessError, match="lies outside the run folder; refused"):
+        checkpoint_file(record)
+    assert checkpoint_file({**record, "checkpoint": "best.pt"}) == path.parent.resolve() / "best.pt"
+
+
+@pytest.mark.parametrize("flag", ["--repeats", "--processes"])
+@pytest.mark.parametrize("value", ["0", "-2"])
+def test_zero_or_negative_repeats_and_processes_are_refused(flag, value, tmp_path, capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(["run", "--method", "waffleiron", "--split", "toy", "--results", str(tmp_path), flag, value])
+    assert exc.value.code == 2 and f"argument {flag}: must be at least 1" in capsys.readouterr().err
+
+
+def test_bench_scans_zero_is_refused(tmp_path, capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(["bench", "--method", "waffleiron", "--split", "toy", "--scans", "0"])
+    assert exc.value.code == 2 and "argument --scans: must be at least 1" in capsys.readouterr().err
+
+
+# ---------------------------------------------------------------- security
+
+
+class _Planted:
+    """Unpickling this runs a command: what a hostile checkpoint does."""
+
+    def __init__(self, marker: Path):
+        self.marker = marker
+
+    def __reduce__(self):
+        return (os.system, (f"touch {self.marker}",))
+
+
+def test_a_planted_last_pt_is_refused_not_run(toy_root, tmp_path, capsys):
+    import torch
+
+    from harness.method import get_method, resolve_config
+    from harness.records import run_dir
+    from harness.runner import repeat_seed
+    from harness.splits import load_split
+
+    config = resolve_config(get_method("waffleiron"), load_split("toy"), TINY)
+    folder = run_dir(tmp_path, "waffleiron", "toy", config.digest(), repeat_seed(0, "waffleiron", "toy", 0))
+    folder.mkdir(parents=True)
+    marker = tmp_path / "pwned"
+    torch.save({"model": _Planted(marker)}, folder / "last.pt")
+    assert _run(toy_root, tmp_path) == 2
+    err = _error(capsys)
+    assert "last.pt: refused: loading it would unpickle arbitrary objects" in err
+    assert not marker.exists()
+    _no_records(tmp_path)
+
+
+def test_official_checkpoints_load_weights_only(tmp_path):
+    import torch
+
+    from methods.official import load_official_checkpoint
+
+    model = torch.nn.Linear(2, 3)
+    good = tmp_path / "ckpt.pth"  # as the authors' trainer saves it: a numpy best mIoU
+    torch.save({"net": {f"module.{k}": v * 0 + 1 for k, v in model.state_dict().items()},
+                "best_miou": np.float64(55.5), "epoch": 3}, good)  # fmt: skip
+    load_official_checkpoint(model, good)
+    assert float(model.weight.detach().sum()) == 6.0
+    bad = tmp_path / "planted.pth"
+    marker = tmp_path / "pwned"
+    torch.save({"net": model.state_dict(), "x": _Planted(marker)}, bad)
+    with pytest.raises(HarnessError, match=r"planted\.pth: refused"):
+        load_official_checkpoint(model, bad)
+    assert not marker.exists()
+
+
+def test_external_placeholders_are_filled_after_splitting(tmp_path):
+    from harness.external import command_argv
+
+    values = {"root": "/data/with space; rm -rf x", "seed": "3"}
+    argv = command_argv(f"{sys.executable} -c 'print(1)' --root {{root}} --seed={{seed}}", values, "train")
+    assert argv == [sys.executable, "-c", "print(1)", "--root", "/data/with space; rm -rf x", "--seed=3"]
+
+
+@pytest.mark.parametrize(
+    "template, message",
+    [
+        ("echo {", "external.train_command: Single '{' encountered"),
+        ("echo 'unbalanced", "external.train_command: cannot be split into words (No closing quotation)"),
+        ("no-such-program-xyz {root}", "external.train_command: program 'no-such-program-xyz' not found"),
+        ("", "external.train_command: empty command"),
+    ],
+)
+def test_bad_external_templates(template, message):
+    from harness.external import command_argv
+
+    with pytest.raises(ConfigError) as exc:
+        command_argv(template, {"root": "r"}, "train")
+    assert str(exc.value).startswith(message)
+
+
+def test_a_bad_predict_template_is_refused_before_training(toy_root, tmp_path, capsys):
+    marker = tmp_path / "trained"
+    train = f"{sys.executable} -c \"open('{marker}', 'w')\""
+    sets = [f"external.train_command={train}", "external.predict_command=echo {"]
+    assert _run(toy_root, tmp_path / "r", method="external", sets=sets) == 2
+    assert "external.predict_command: Single '{'" in _error(capsys)
+    assert not marker.exists()
+
+
+def test_records_are_strict_json(tmp_path):
+    path = _fake_record(tmp_path, miou_present=float("nan"), history=[{"loss": float("inf")}])
+    text = path.read_text()
+    assert "NaN" not in text and "Infinity" not in text
+
+    def refuse(constant):
+        raise ValueError(constant)
+
+    data = json.loads(text, parse_constant=refuse)
+    assert data["miou_present"] is None and data["history"] == [{"loss": None}]
+    assert jsontext.dumps({"a": [1.5, float("-inf")]}) == '{"a": [1.5, null]}'
+
+
+# ---------------------------------------------------------------- tracebacks -> errors
+
+
+def test_zero_byte_scan(tmp_path):
+    path = tmp_path / "sequences/00/velodyne/000000.bin"
+    path.parent.mkdir(parents=True)
+    path.write_bytes(b"")
+    with pytest.raises(DataError, match=r"000000\.bin: empty scan file \(0 bytes\)"):
+        kitti.read_scan(tmp_path, "00", 0)
+
+
+def test_all_points_outside_the_crop(toy_root, tmp_path, capsys):
+    from harness.method import get_method, resolve_config
+    from harness.preprocess import preprocess
+    from harness.splits import load_split
+
+    root = _copy(toy_root, tmp_path)
+    path = root / "sequences/01/velodyne/000003.bin"
+    points, remission = kitti.read_points(path)
+    kitti.write_points(path, points + np.float32(200.0), remission)  # all beyond the 50 m box
+    split = load_split("toy")
+    method = get_method("waffleiron")
+    pp = method.preprocess_config(resolve_config(method, split, TINY), split)
+    for rng in (None, np.random.default_rng(0)):
+        with pytest.raises(DataError, match=r"000003\.bin: no point strictly inside the crop box"):
+            preprocess(kitti.read_scan(root, "01", 3), pp, rng=rng)
+    assert _run(root, tmp_path / "results") == 2  # found before training
+    assert "000003.bin: no point strictly inside the split's crop box" in _error(capsys)
+    _no_records(tmp_path / "results")
+
+
+def test_stray_file_in_velodyne_and_non_numeric_frame(toy_root, tmp_path, capsys):
+    root = _copy(toy_root, tmp_path)
+    (root / "sequences/01/velodyne/abc.bin").write_bytes(b"\0" * 16)
+    with pytest.raises(DataError, match=r"velodyne/abc\.bin: not a scan of the sequence"):
+        kitti.list_frames(root, "01")
+    assert main(["data", "inspect", "--dataset", "semantickitti", "--root", str(root),
+                 "--sequence", "01", "--frame", "abc"]) == 2  # fmt: skip
+    assert "--frame abc: expected a frame number" in _error(capsys)
+
+
+def test_corrupt_gzip_stream_in_pandaset(tmp_path):
+    folder = _write_sequence(tmp_path)
+    path = folder / "lidar/00.pkl.gz"
+    packed = bytearray(path.read_bytes())
+    packed[len(packed) // 2 :: 7] = bytes(len(packed[len(packed) // 2 :: 7]))  # damage the stream
+    path.write_bytes(bytes(packed))
+    with pytest.raises(DataError, match=r"00\.pkl\.gz: cannot be read as a gzipped pandas pickle"):
+        pandaset.read_scan(tmp_path, "030", 0)
+    path.write_bytes(gzip.compress(pickle.dumps([1, 2]))[:-12])  # truncated
+    with pytest.raises(DataError, match="cannot be read"):
+        pandaset.read_scan(tmp_path, "030", 0)
+
+
+BAD_SETTINGS = [
+    ("optim.lr=.nan", "optim.lr: must be a finite number >= 0"),
+    ("optim.lr=0", "optim.lr: must be above 0 to train"),
+    ("optim.lr=-0.1", "optim.lr: must be a finite number >= 0"),
+    ("optim.final_lr=1.0", "optim.final_lr: 1.0 is above optim.lr"),
+    ("data.neighbors=0", "data.neighbors: must be a finite number >= 1"),
+    ("data.max_points=0", "data.max_points: must be a finite number >= 1"),
+    ("train.num_workers=-1", "train.num_workers: must be a finite number >= 0"),
+    ("model.grids={xy: [-4, 8], xz: [8, 8], yz: [8, 8]}", "model.grids: must be a finite number >= 1"),
+    ("augment.cutmix_max_per_class=-1", "augment.cutmix_max_per_class: must be"),
+    ("augment.cutmix_max_per_class=0", "augment.cutmix_max_per_class: must be"),
+    ("model.drop_path=5", "model.drop_path: must be a finite number >= 0 and < 1"),
+    ("optim.warmup_epochs=-1", "optim.warmup_epochs: must be a finite number >= 0"),
+    ("optim.weight_decay=.inf", "optim.weight_decay: must be a finite number >= 0"),
+    ("optim.lovasz_weight=-1", "optim.lovasz_weight: must be"),
+    ("train.epochs=0", "train.epochs: must be a finite number >= 1"),
+]
+
+
+@pytest.mark.parametrize("setting, message", BAD_SETTINGS, ids=[s for s, _ in BAD_SETTINGS])
+def test_out_of_range_settings_are_refused(setting, message, tmp_path, capsys):
+    assert main(["methods", "show", "waffleiron", "--split", "toy", "--set", setting]) == 2
+    assert message in _error(capsys)
+
+
+def test_every_numeric_config_field_has_a_range():
+    import dataclasses
+    import typing
+
+    from harness.config import _matches
+
+    missing = []
+    for section in dataclasses.fields(RunConfig):
+        cls = typing.get_type_hints(RunConfig)[section.name]
+        if not dataclasses.is_dataclass(cls):
+            continue
+        for name, hint in typing.get_type_hints(cls).items():
+            numeric = any(_matches(v, hint) for v in (1, 1.5, [1], {"k": [1]}))
+            if numeric and f"{section.name}.{name}" not in RANGES:
+                missing.append(f"{section.name}.{name}")
+    assert missing == []
+
+
+def test_runs_folder_not_writable_under_a_writable_results_folder(toy_root, tmp_path, capsys):
+    (tmp_path / "runs").write_text("")  # a file where the runs folder goes
+    assert _run(toy_root, tmp_path) == 2
+    assert f"{tmp_path / 'runs'}: runs folder of the results is not writable" in _error(capsys)
+
+
+def test_impossible_out_paths(tmp_path, capsys):
+    results = tmp_path / "results"
+    _fake_record(results / "runs/waffleiron/toy/h/seed-1")
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    for command in ("tables", "report"):
+        assert main([command, "--results", str(results), "--out", str(blocker / "out")]) == 2
+        assert f"{blocker / 'out'}: --out folder is not writable" in _error(capsys)
+
+
+def test_disk_full_while_writing_the_record(tmp_path, monkeypatch):
+    def full(*args):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(atomic.os, "fsync", full)
+    with pytest.raises(HarnessError, match=r"record\.json: cannot be written \(No space left"):
+        _fake_record(tmp_path)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_non_utf8_and_wrong_shape_records_are_skipped_one_by_one(tmp_path):
+    good = _fake_record(tmp_path / "runs/waffleiron/toy/h/seed-1")
+    bad = {
+        "seed-2": b"\xff\xfe{not utf-8",
+        "seed-3": json.dumps({"method": "w", "miou_all": 1.0}).encode(),  # keys missing
+        "seed-4": json.dumps({**json.loads(good.read_text()), "miou_all": "high"}).encode(),
+        "seed-5": b"[1, 2]",
+    }
+    for name, payload in bad.items():
+        path = tmp_path / f"runs/waffleiron/toy/h/{name}/record.json"
+        path.parent.mkdir(parents=True)
+        path.write_bytes(payload)
+    with pytest.warns(UserWarning) as caught:
+        records = load_records(tmp_path)
+    assert [r["seed"] for r in records] == [1]
+    messages = sorted(str(w.message) for w in caught)
+    assert len(messages) == 4 and all("corrupt run record" in m for m in messages)
+    assert [m.split("/")[-2] for m in messages] == ["seed-2", "seed-3", "seed-4", "seed-5"]
+
+
+# ---------------------------------------------------------------- silent acceptances
+
+
+@pytest.mark.parametrize(
+    "old, new, key",
+    [
+        ('val: {sequences: ["01"], scans: 8}', 'val: {sequences: ["01"], scan: 8}', "parts.val.scan"),
+        ('val: {sequences: ["01"], scans: 8}', 'val: {sequences: ["01"], labeled: false}', "parts.val.labeled"),
+        ("crop: {min: [-50.0, -50.0, -3.0], max: [50.0, 50.0, 2.0]}",
+         "crop: {min: [-50.0, -50.0, -3.0], max: [50.0, 50.0, 2.0], mx: [1, 1, 1]}", "crop.mx"),
+        ("  sensor:", "  sensr:", "toy.sensr"),
+        ("max_range: 50.0}", "max_range: 50.0, beam: 3}", "toy.sensor.beam"),
+        ('"01": {scans: 8, without: []}', '"01": {scans: 8, withou: []}', "toy.sequences.01.withou"),
+        ("range_image: {fov_up: 2.0, fov_down: -24.8}", "range_image: {fov_up: 2.0, fov_dn: -24.8}",
+         "range_image.fov_dn"),
+    ],
+)  # fmt: skip
+def test_unknown_keys_in_split_sections(tmp_path, capsys, old, new, key):
+    split = _split_file(tmp_path, old, new)
+    assert main(["splits", "show", str(split)]) == 2
+    assert f"key '{key}': unknown key" in _error(capsys)
+
+
+def test_frames_is_a_known_part_key(tmp_path):
+    from harness.splits import load_split
+
+    split = _split_file(tmp_path, 'val: {sequences: ["01"], scans: 8}',
+                        'val: {sequences: ["00"], frames: "0-3", scans: 4}')  # fmt: skip
+    assert load_split(split).part("val").sequences == ("00",)  # shares 00 with train: frames pick
+
+
+@pytest.mark.parametrize(
+    "old, new, message",
+    [
+        ("voxel_size: 0.1", "voxel_size: 0.1\nvoxel_size: 0.2", "(line 10: key 'voxel_size' is given twice)"),
+        ('val: {sequences: ["01"], scans: 8}', 'val: {sequences: ["01"], scans: 8, scans: 9}',
+         "key 'scans' is given twice"),
+        ('val: {sequences: ["01"]', 'val: {sequences: ["01", "01"]', "key 'parts.val.sequences': lists ['01'] more than once"),
+        ('val: {sequences: ["01"]', 'val: {sequences: ["00"]', "key 'parts.val.sequences': ['00'] are also in part train"),
+        ('"01": {scans: 8', '"01": {scans: -1', "key 'toy.sequences.01.scans': expected a non-negative"),
+        ('"01": {scans: 8', '"01": {scans: 0', "key 'toy.sequences.01.scans': expected a whole number of at least 1"),
+        ("beams: 32", "beams: 0", "key 'toy.sensor': toy sensor: beams and azimuth_steps must be at least 1"),
+        ("beams: 32", "beams: 3.5", "key 'toy.sensor.beams': expected a whole number"),
+    ],
+)  # fmt: skip
+def test_split_files_refuse_repeats_and_bad_toy_settings(tmp_path, capsys, old, new, message):
+    split = _split_file(tmp_path, old, new)
+    assert main(["splits", "show", str(split)]) == 2
+    assert message in _error(capsys)
+
+
+def test_a_failed_toy_generation_is_never_cached(tmp_path, monkeypatch):
+    from harness.data import toy
+    from harness.runner import toy_root
+    from harness.splits import load_split
+
+    def crash(out, config, progress=True):
+        kitti.write_points(Path(out) / "sequences/00/velodyne/000000.bin", np.zeros((1, 3)), np.zeros(1))
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(toy, "make_toy", crash)
+    with pytest.raises(OSError):
+        toy_root(load_split("toy"), tmp_path, progress=False)
+    assert list((tmp_path / "toy").iterdir()) == []
+
+
+def test_splits_check_reports_what_run_refuses(toy_root, tmp_path, capsys):
+    root = _copy(toy_root, tmp_path)
+    nan_scan = root / "sequences/01/velodyne/000002.bin"
+    points, remission = kitti.read_points(nan_scan)
+    remission[5] = np.nan
+    kitti.write_points(nan_scan, points, remission)
+    short = root / "sequences/00/labels/000004.label"
+    short.write_bytes(short.read_bytes()[:-8])
+    assert main(["splits", "check", "toy", "--root", str(root), "--json", "--quiet"]) == 1
+    report = json.loads(capsys.readouterr().out)
+    bad = {p["part"]: [b for s in p["sequences"] for b in s["bad_scans"]] for p in report["parts"]}
+    assert len(bad["train"]) == 1 and "000004.label: has" in bad["train"][0]
+    assert len(bad["val"]) == 1 and "000002.bin: 1 points have non-finite values (in the remission)" in bad["val"][0]
+    # run refuses the evaluation part's scan before training
+    assert _run(root, tmp_path / "results") == 2
+    assert "part val: " in (err := _error(capsys)) and "000002.bin: 1 points have non-finite" in err
+    assert not list((tmp_path / "results").glob("runs/**/last.pt"))
+
+
+def test_splits_check_reports_short_pandaset_poses(tmp_path):
+    from harness.inventory import check_split
+    from harness.splits import parse_split
+
+    _write_sequence(tmp_path / "data", seq="030", frames=2)
+    poses = tmp_path / "data/030/lidar/poses.json"
+    poses.write_text(json.dumps(json.loads(poses.read_text())[:1]))
+    text = (Path(__file__).resolve().parents[1] / "splits/pandaset_small.yaml").read_text()
+    split = parse_split(text.replace('["030", "072", "115"], scans: 240', '["030"], scans: 2'), "p.yaml")
+    report = check_split(split, tmp_path / "data", progress=False)
+    [train] = [p for p in report.parts if p.part == "train"]
+    assert not train.ok
+    assert f"{poses}: no pose entry for frame 1 (the file has 1)" in train.sequences[0].bad_scans
+
+
+# ---------------------------------------------------------------- kept: kill -9 resumes
+
+
+def test_kill_9_at_a_random_moment_resumes_to_the_uninterrupted_result(toy_root, tmp_path):
+    sets = ["model.depth=2", "model.channels=8", "train.epochs=3", "train.eval_every=3"]
+    assert _run(toy_root, tmp_path / "whole", sets=sets) == 0
+    [whole] = load_records(tmp_path / "whole")
+    cut = tmp_path / "cut"
+    argv = [sys.executable, "-m", "harness.cli", "run", "--method", "waffleiron", "--split", "toy",
+            "--root", str(toy_root), "--results", str(cut), "--quiet"]  # fmt: skip
+    for assignment in sets:
+        argv += ["--set", assignment]
+    child = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.time() + 60
+    while not list(cut.glob("runs/*/*/*/*/lock")) and time.time() < deadline:
+        time.sleep(0.05)
+    time.sleep(random.Random(os.getpid()).uniform(0.0, 1.5))  # somewhere in training
+    child.send_signal(signal.SIGKILL)
+    child.wait()
+    assert _run(toy_root, cut, sets=sets) == 0  # takes over the dead process's lock
+    [resumed] = load_records(cut)
+    assert resumed["confusion"] == whole["confusion"] and resumed["miou_all"] == whole["miou_all"]
+    assert not list(cut.glob("runs/*/*/*/*/.*.tmp")) and not list(cut.glob("runs/*/*/*/*/lock"))
