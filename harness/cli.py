@@ -435,7 +435,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     _add(run, "method")
     _add(run, "split")
-    run.add_argument("--repeats", type=_count(1), default=1, help="number of seeds to run (default 1)")
+    run.add_argument(
+        "--repeats", type=_count(1), default=1, help="number of seeds to run (default 1)"
+    )
     run.add_argument(
         "--root", type=Path, default=None,
         help="dataset root; a toy split without it is generated into the user cache on first use",
@@ -464,7 +466,10 @@ def build_parser() -> argparse.ArgumentParser:
         "--slurm-partition", default=None, help="SLURM partition for --launcher submitit"
     )
     run.add_argument(
-        "--slurm-minutes", type=_count(1), default=24 * 60, help="time limit per task (default 1440)"
+        "--slurm-minutes",
+        type=_count(1),
+        default=24 * 60,
+        help="time limit per task (default 1440)",
     )
     run.add_argument(
         "--wait", action="store_true", help="with --launcher submitit: wait for every task"

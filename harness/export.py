@@ -15,8 +15,8 @@ from harness.config import run_config_from_dict
 from harness.dataset import EvaluationSet, part_frames
 from harness.engine import iter_predictions, load_checkpoint, resolve_device
 from harness.errors import HarnessError
-from harness.method import get_method
 from harness.inventory import labelled_points
+from harness.method import get_method
 from harness.records import checkpoint_file, load_records
 from harness.splits import load_split
 

@@ -92,7 +92,9 @@ def read_record(path: Path) -> dict:
     for key, types in REQUIRED_KEYS.items():
         value = data.get(key)
         if key not in data or not isinstance(value, types) or isinstance(value, bool):
-            raise HarnessError(f"{path}: corrupt run record (key {key!r} missing or of the wrong type)")
+            raise HarnessError(
+                f"{path}: corrupt run record (key {key!r} missing or of the wrong type)"
+            )
     return data
 
 

@@ -130,9 +130,15 @@ def prepare(request: RunRequest) -> tuple[Method, Split, RunConfig, Path, torch.
         check_scan_count(split, part, part_frames(split, root, (part,)))
     ensure_writable(request.results / "runs", "runs folder of the results")
     # The evaluation part is first read after training: check its files now.
-    problems = scan_problems(split, root, request.eval_part, config.data.laser_root, request.progress)
+    problems = scan_problems(
+        split, root, request.eval_part, config.data.laser_root, request.progress
+    )
     if problems:
-        more = f" (and {len(problems) - 1} more, see `harness splits check`)" if len(problems) > 1 else ""
+        more = (
+            f" (and {len(problems) - 1} more, see `harness splits check`)"
+            if len(problems) > 1
+            else ""
+        )
         raise HarnessError(f"part {request.eval_part}: {problems[0]}{more}")
     return method, split, config, root, device
 
@@ -196,7 +202,11 @@ def run_repeats(request: RunRequest, on_outcome=None) -> list[RepeatOutcome]:
                 report(RepeatOutcome(repeat, seed, "busy", folder, note=lock.holder))
                 continue
             if (folder / RECORD).is_file():  # finished between the first look and the lock
-                report(RepeatOutcome(repeat, seed, "skipped", folder, note="finished by another process"))
+                report(
+                    RepeatOutcome(
+                        repeat, seed, "skipped", folder, note="finished by another process"
+                    )
+                )
                 continue
             if Distributed.current().main:
                 remove_orphaned_temporaries(folder)
@@ -275,7 +285,9 @@ def run_one(
             "processes": ddp.world,
             "sync_batchnorm": ddp.world > 1 and device.type == "cuda",
             "mixed_precision": bool(config.train.amp and device.type == "cuda"),
-            "range_image_rows": "laser_id" if config.data.laser_root else "elevation",  # checked in prepare
+            "range_image_rows": "laser_id"
+            if config.data.laser_root
+            else "elevation",  # checked in prepare
             "evaluated_points": "every original point (nearest kept point)",
         },
         # Relative to the run folder, so the results folder can move.

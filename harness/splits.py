@@ -34,7 +34,9 @@ def _no_duplicates(loader: _StrictLoader, node: yaml.MappingNode, deep: bool = F
     for key_node, _ in node.value:
         key = loader.construct_object(key_node, deep=True)
         if key in seen:
-            raise yaml.MarkedYAMLError(problem=f"key {key!r} is given twice", problem_mark=key_node.start_mark)
+            raise yaml.MarkedYAMLError(
+                problem=f"key {key!r} is given twice", problem_mark=key_node.start_mark
+            )
         seen.add(key)
     return loader.construct_mapping(node, deep)
 
@@ -220,7 +222,9 @@ def _check_toy(toy: Any, source: str) -> None:
         sget = _Getter(spec, source, f"toy.sequences.{name}.")
         sget.known(TOY_SEQUENCE_KEYS)
         if sget.optional_int("scans") in (None, 0):
-            raise sget._fail("scans", f"expected a whole number of at least 1, got {spec.get('scans')!r}")
+            raise sget._fail(
+                "scans", f"expected a whole number of at least 1, got {spec.get('scans')!r}"
+            )
         if "without" in spec and spec["without"] != []:
             sget.str_list("without")
 

@@ -130,7 +130,9 @@ def build_official_model(kind: str, checkout: Path, config: RunConfig, split: Sp
     return CudaCallsOnInputDevice(model) if kind == "3pnet" else model
 
 
-NUMPY_DTYPES = tuple(type(np.dtype(t)) for t in (np.float64, np.float32, np.int64, np.int32, np.bool_))
+NUMPY_DTYPES = tuple(
+    type(np.dtype(t)) for t in (np.float64, np.float32, np.int64, np.int32, np.bool_)
+)
 
 
 def load_official_checkpoint(model: nn.Module, path: str | Path) -> None:

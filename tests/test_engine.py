@@ -188,7 +188,9 @@ def test_two_processes_on_gloo(toy_root, tmp_path):
     method, split, config = _setup()
     model = method.build_model(config, split)
     state = torch.load(
-        Path(record["record_path"]).parent / record["checkpoint"], map_location="cpu", weights_only=True
+        Path(record["record_path"]).parent / record["checkpoint"],
+        map_location="cpu",
+        weights_only=True,
     )
     model.load_state_dict(state["model"])
     frames = part_frames(split, toy_root, ("val",))

@@ -71,7 +71,9 @@ def _split_file(tmp_path: Path, old: str, new: str) -> Path:
 
 def test_absurd_coordinates_are_refused_not_voxelised(tmp_path):
     points = np.array([[1.0, 2.0, 0.5], [3e38, 0.0, 0.0], [0.0, -1e17, 0.0]], np.float32)
-    kitti.write_points(tmp_path / "sequences/00/velodyne/000000.bin", points, np.zeros(3, np.float32))
+    kitti.write_points(
+        tmp_path / "sequences/00/velodyne/000000.bin", points, np.zeros(3, np.float32)
+    )
     with pytest.raises(DataError, match=r"000000\.bin: 2 points lie beyond 1000 m"):
         kitti.read_scan(tmp_path, "00", 0)
 
@@ -85,7 +87,9 @@ def test_pandaset_non_finite_intensity_is_refused(tmp_path, bad):
     frame = pd.read_pickle(path)
     frame.loc[0, "i"] = bad  # row 0 is a Pandar64 point (d == 0)
     frame.to_pickle(path, compression="gzip")
-    with pytest.raises(DataError, match=r"00\.pkl\.gz: 1 points have non-finite values \(in the intensity\)"):
+    with pytest.raises(
+        DataError, match=r"00\.pkl\.gz: 1 points have non-finite values \(in the intensity\)"
+    ):
         pandaset.read_scan(tmp_path, "030", 0)
 
 
@@ -105,7 +109,9 @@ def test_laser_root_must_exist_and_is_pandaset_only(toy_root, tmp_path, capsys):
     from harness.runner import check_laser_root
     from harness.splits import load_split
 
-    config = RunConfig("m", "s", None, DataConfig(None, False, laser_root=str(tmp_path / "no")), None)
+    config = RunConfig(
+        "m", "s", None, DataConfig(None, False, laser_root=str(tmp_path / "no")), None
+    )
     with pytest.raises(HarnessError, match=r"data\.laser_root=.*/no: no such folder"):
         check_laser_root(config, load_split("pandaset_small"))
     _no_records(tmp_path)
@@ -175,7 +181,9 @@ def test_busy_stale_lock_is_healed_by_the_next_run(toy_root, tmp_path, capsys):
     from harness.splits import load_split
 
     config = resolve_config(get_method("waffleiron"), load_split("toy"), TINY)
-    folder = run_dir(tmp_path, "waffleiron", "toy", config.digest(), repeat_seed(0, "waffleiron", "toy", 0))
+    folder = run_dir(
+        tmp_path, "waffleiron", "toy", config.digest(), repeat_seed(0, "waffleiron", "toy", 0)
+    )
     folder.mkdir(parents=True)
     (folder / "lock").write_text("")  # a kill between creating and writing the old lock
     (folder / ".record.json.x1y2.tmp").write_text("half a record")  # killed mid-write
@@ -246,7 +254,19 @@ def test_export_follows_only_checkpoints_inside_the_run_folder(tmp_path, named):
 @pytest.mark.parametrize("value", ["0", "-2"])
 def test_zero_or_negative_repeats_and_processes_are_refused(flag, value, tmp_path, capsys):
     with pytest.raises(SystemExit) as exc:
-        main(["run", "--method", "waffleiron", "--split", "toy", "--results", str(tmp_path), flag, value])
+        main(
+            [
+                "run",
+                "--method",
+                "waffleiron",
+                "--split",
+                "toy",
+                "--results",
+                str(tmp_path),
+                flag,
+                value,
+            ]
+        )
     assert exc.value.code == 2 and f"argument {flag}: must be at least 1" in capsys.readouterr().err
 
 
@@ -278,7 +298,9 @@ def test_a_planted_last_pt_is_refused_not_run(toy_root, tmp_path, capsys):
     from harness.splits import load_split
 
     config = resolve_config(get_method("waffleiron"), load_split("toy"), TINY)
-    folder = run_dir(tmp_path, "waffleiron", "toy", config.digest(), repeat_seed(0, "waffleiron", "toy", 0))
+    folder = run_dir(
+        tmp_path, "waffleiron", "toy", config.digest(), repeat_seed(0, "waffleiron", "toy", 0)
+    )
     folder.mkdir(parents=True)
     marker = tmp_path / "pwned"
     torch.save({"model": _Planted(marker)}, folder / "last.pt")
@@ -312,16 +334,31 @@ def test_external_placeholders_are_filled_after_splitting(tmp_path):
     from harness.external import command_argv
 
     values = {"root": "/data/with space; rm -rf x", "seed": "3"}
-    argv = command_argv(f"{sys.executable} -c 'print(1)' --root {{root}} --seed={{seed}}", values, "train")
-    assert argv == [sys.executable, "-c", "print(1)", "--root", "/data/with space; rm -rf x", "--seed=3"]
+    argv = command_argv(
+        f"{sys.executable} -c 'print(1)' --root {{root}} --seed={{seed}}", values, "train"
+    )
+    assert argv == [
+        sys.executable,
+        "-c",
+        "print(1)",
+        "--root",
+        "/data/with space; rm -rf x",
+        "--seed=3",
+    ]
 
 
 @pytest.mark.parametrize(
     "template, message",
     [
         ("echo {", "external.train_command: Single '{' encountered"),
-        ("echo 'unbalanced", "external.train_command: cannot be split into words (No closing quotation)"),
-        ("no-such-program-xyz {root}", "external.train_command: program 'no-such-program-xyz' not found"),
+        (
+            "echo 'unbalanced",
+            "external.train_command: cannot be split into words (No closing quotation)",
+        ),
+        (
+            "no-such-program-xyz {root}",
+            "external.train_command: program 'no-such-program-xyz' not found",
+        ),
         ("", "external.train_command: empty command"),
     ],
 )
@@ -417,7 +454,10 @@ BAD_SETTINGS = [
     ("data.neighbors=0", "data.neighbors: must be a finite number >= 1"),
     ("data.max_points=0", "data.max_points: must be a finite number >= 1"),
     ("train.num_workers=-1", "train.num_workers: must be a finite number >= 0"),
-    ("model.grids={xy: [-4, 8], xz: [8, 8], yz: [8, 8]}", "model.grids: must be a finite number >= 1"),
+    (
+        "model.grids={xy: [-4, 8], xz: [8, 8], yz: [8, 8]}",
+        "model.grids: must be a finite number >= 1",
+    ),
     ("augment.cutmix_max_per_class=-1", "augment.cutmix_max_per_class: must be"),
     ("augment.cutmix_max_per_class=0", "augment.cutmix_max_per_class: must be"),
     ("model.drop_path=5", "model.drop_path: must be a finite number >= 0 and < 1"),
@@ -555,7 +595,9 @@ def test_a_failed_toy_generation_is_never_cached(tmp_path, monkeypatch):
     from harness.splits import load_split
 
     def crash(out, config, progress=True):
-        kitti.write_points(Path(out) / "sequences/00/velodyne/000000.bin", np.zeros((1, 3)), np.zeros(1))
+        kitti.write_points(
+            Path(out) / "sequences/00/velodyne/000000.bin", np.zeros((1, 3)), np.zeros(1)
+        )
         raise OSError(errno.ENOSPC, "No space left on device")
 
     monkeypatch.setattr(toy, "make_toy", crash)
@@ -576,7 +618,10 @@ def test_splits_check_reports_what_run_refuses(toy_root, tmp_path, capsys):
     report = json.loads(capsys.readouterr().out)
     bad = {p["part"]: [b for s in p["sequences"] for b in s["bad_scans"]] for p in report["parts"]}
     assert len(bad["train"]) == 1 and "000004.label: has" in bad["train"][0]
-    assert len(bad["val"]) == 1 and "000002.bin: 1 points have non-finite values (in the remission)" in bad["val"][0]
+    assert (
+        len(bad["val"]) == 1
+        and "000002.bin: 1 points have non-finite values (in the remission)" in bad["val"][0]
+    )
     # run refuses the evaluation part's scan before training
     assert _run(root, tmp_path / "results") == 2
     assert "part val: " in (err := _error(capsys)) and "000002.bin: 1 points have non-finite" in err
@@ -591,7 +636,9 @@ def test_splits_check_reports_short_pandaset_poses(tmp_path):
     poses = tmp_path / "data/030/lidar/poses.json"
     poses.write_text(json.dumps(json.loads(poses.read_text())[:1]))
     text = (Path(__file__).resolve().parents[1] / "splits/pandaset_small.yaml").read_text()
-    split = parse_split(text.replace('["030", "072", "115"], scans: 240', '["030"], scans: 2'), "p.yaml")
+    split = parse_split(
+        text.replace('["030", "072", "115"], scans: 240', '["030"], scans: 2'), "p.yaml"
+    )
     report = check_split(split, tmp_path / "data", progress=False)
     [train] = [p for p in report.parts if p.part == "train"]
     assert not train.ok

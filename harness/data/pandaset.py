@@ -42,7 +42,10 @@ def list_frames(root: str | Path, sequence: str) -> list[str]:
     if not folder.is_dir():
         raise DataError(folder, "missing lidar folder")
     return check_frame_names(
-        folder, sorted(p.name[: -len(".pkl.gz")] for p in folder.glob("*.pkl.gz")), ".pkl.gz", "00.pkl.gz"
+        folder,
+        sorted(p.name[: -len(".pkl.gz")] for p in folder.glob("*.pkl.gz")),
+        ".pkl.gz",
+        "00.pkl.gz",
     )
 
 

@@ -40,7 +40,9 @@ def list_frames(root: str | Path, sequence: str) -> list[str]:
     velodyne = _sequence(root, sequence) / "velodyne"
     if not velodyne.is_dir():
         raise DataError(velodyne, "missing velodyne folder")
-    return check_frame_names(velodyne, sorted(p.stem for p in velodyne.glob("*.bin")), ".bin", "000123.bin")
+    return check_frame_names(
+        velodyne, sorted(p.stem for p in velodyne.glob("*.bin")), ".bin", "000123.bin"
+    )
 
 
 def list_label_frames(root: str | Path, sequence: str) -> list[str]:
