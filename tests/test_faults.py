@@ -21,13 +21,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from harness import atomic, jsontext
+import harness.config as harness_config
+import harness.records as harness_records
+from harness import atomic
 from harness.cli import main
-from harness.config import RANGES, RunConfig
+from harness.config import RunConfig
 from harness.data import pandaset
 from harness.data import semantickitti as kitti
 from harness.errors import ConfigError, DataError, HarnessError
-from harness.records import RunLock, checkpoint_file, load_records, process_start, write_record
+from harness.records import RunLock, load_records, write_record
 from tests.test_pandaset import _write_sequence
 
 TOY_SPLIT = Path(__file__).resolve().parents[1] / "splits" / "toy.yaml"
@@ -119,7 +121,7 @@ def test_laser_root_must_exist_and_is_pandaset_only(toy_root, tmp_path, capsys):
 
 def _lock_text(**fields) -> str:
     owner = {"user": "u", "host": socket.gethostname(), "pid": os.getpid(),
-             "process_start": process_start(os.getpid()), "since": "then"}  # fmt: skip
+             "process_start": harness_records.process_start(os.getpid()), "since": "then"}  # fmt: skip
     return json.dumps({**owner, **fields})
 
 
@@ -140,9 +142,9 @@ def test_stale_locks_are_taken_over(tmp_path, content):
     elif content == "LEGACY_DEAD":
         content = f"{socket.gethostname()} {_dead_pid()}\n"
     elif content == "REUSED":  # pid 1 is alive, but it started at another time than the owner
-        if process_start(1) is None:
+        if harness_records.process_start(1) is None:
             pytest.skip("no /proc: start times unknown")
-        content = _lock_text(pid=1, process_start=process_start(1) + 12345)
+        content = _lock_text(pid=1, process_start=harness_records.process_start(1) + 12345)
     lock = tmp_path / "lock"
     lock.write_text(content, errors="surrogateescape")
     taker = RunLock(lock)
@@ -246,8 +248,11 @@ def test_export_follows_only_checkpoints_inside_the_run_folder(tmp_path, named):
     path = _fake_record(tmp_path / "runs/waffleiron/toy/h/seed-1", checkpoint=named)
     [record] = load_records(tmp_path)
     with pytest.raises(HarnessError, match="lies outside the run folder; refused"):
-        checkpoint_file(record)
-    assert checkpoint_file({**record, "checkpoint": "best.pt"}) == path.parent.resolve() / "best.pt"
+        harness_records.checkpoint_file(record)
+    assert (
+        harness_records.checkpoint_file({**record, "checkpoint": "best.pt"})
+        == path.parent.resolve() / "best.pt"
+    )
 
 
 @pytest.mark.parametrize("flag", ["--repeats", "--processes"])
@@ -389,7 +394,9 @@ def test_records_are_strict_json(tmp_path):
 
     data = json.loads(text, parse_constant=refuse)
     assert data["miou_present"] is None and data["history"] == [{"loss": None}]
-    assert jsontext.dumps({"a": [1.5, float("-inf")]}) == '{"a": [1.5, null]}'
+    from harness.jsontext import dumps as json_dumps
+
+    assert json_dumps({"a": [1.5, float("-inf")]}) == '{"a": [1.5, null]}'
 
 
 # ---------------------------------------------------------------- tracebacks -> errors
@@ -487,7 +494,7 @@ def test_every_numeric_config_field_has_a_range():
             continue
         for name, hint in typing.get_type_hints(cls).items():
             numeric = any(_matches(v, hint) for v in (1, 1.5, [1], {"k": [1]}))
-            if numeric and f"{section.name}.{name}" not in RANGES:
+            if numeric and f"{section.name}.{name}" not in harness_config.RANGES:
                 missing.append(f"{section.name}.{name}")
     assert missing == []
 
