@@ -52,10 +52,15 @@ def ensure_writable(folder: Path, what: str = "results folder") -> None:
 def remove_orphaned_temporaries(folder: Path) -> list[Path]:
     """Delete the temporary files of atomic writes a killed process left in a run folder.
 
-    Called with the folder's lock held, so no live writer owns them."""
-    orphans = sorted(Path(folder).glob(".*.tmp"))
-    for path in orphans:
+    Called with the folder's lock held, so no live writer owns them, except the lock
+    drafts of processes trying to take the lock now (named by their pid)."""
+    orphans = []
+    for path in sorted(Path(folder).glob(".*.tmp")):
+        draft_pid = path.name.removeprefix(f".{LOCK}.").removesuffix(".tmp")
+        if path.name.startswith(f".{LOCK}.") and draft_pid.isdigit() and _alive(int(draft_pid)):
+            continue
         path.unlink(missing_ok=True)
+        orphans.append(path)
     return orphans
 
 

@@ -26,8 +26,8 @@ def test_splits_check_reports_counts_and_absent_classes(capsys, toy_root):
         capsys, "splits", "check", "toy", "--root", str(toy_root), "--json", "--quiet"
     )
     data = json.loads(out)
-    assert code == 1  # the small fixture has fewer scans than the split expects
-    assert [p["scans"] for p in data["parts"]] == [3, 2]
+    assert code == 0  # the fixture has the scans the split expects
+    assert [p["scans"] for p in data["parts"]] == [16, 8]
     assert {"truck", "bicycle"} <= set(data["absent_from_train"])
 
 

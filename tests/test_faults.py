@@ -190,10 +190,13 @@ def test_busy_stale_lock_is_healed_by_the_next_run(toy_root, tmp_path, capsys):
     (folder / "lock").write_text("")  # a kill between creating and writing the old lock
     (folder / ".record.json.x1y2.tmp").write_text("half a record")  # killed mid-write
     (folder / ".last.pt.a1b2.tmp").write_bytes(b"\0" * 10)
+    (folder / f".lock.{_dead_pid()}.tmp").write_text("{}")  # a lock draft of a killed process
+    live_draft = folder / f".lock.{os.getppid()}.tmp"  # another process taking the lock now
+    live_draft.write_text("{}")
     assert _run(toy_root, tmp_path) == 0
     record = json.loads((folder / "record.json").read_text())
     assert record["checkpoint"] == "last.pt"  # relative to the run folder
-    assert sorted(p.name for p in folder.iterdir() if p.name.startswith(".")) == []
+    assert sorted(p.name for p in folder.iterdir() if p.name.startswith(".")) == [live_draft.name]
     assert not (folder / "lock").exists()
 
 

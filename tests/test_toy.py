@@ -1,3 +1,5 @@
+import dataclasses
+
 import numpy as np
 
 from harness.data import semantickitti as kitti
@@ -5,7 +7,7 @@ from harness.data import toy
 from harness.inventory import check_split, class_counts_of_part
 from harness.splits import load_split
 
-from .conftest import small_toy_config
+from .conftest import toy_split_config
 
 
 def _files(root):
@@ -13,19 +15,22 @@ def _files(root):
 
 
 def test_same_seed_gives_identical_files(tmp_path, toy_root):
-    toy.make_toy(tmp_path, small_toy_config(), progress=False)
+    toy.make_toy(tmp_path, toy_split_config(), progress=False)
     assert _files(tmp_path) == _files(toy_root)
 
 
 def test_another_seed_gives_other_scans(tmp_path, toy_root):
-    toy.make_toy(tmp_path, small_toy_config(seed=4), progress=False)
+    other = dataclasses.replace(toy_split_config(), seed=toy_split_config().seed + 1)
+    toy.make_toy(tmp_path, other, progress=False)
     name = "sequences/00/velodyne/000000.bin"
     assert (tmp_path / name).read_bytes() != (toy_root / name).read_bytes()
 
 
 def test_files_read_back_with_the_real_reader(toy_root):
     scan = kitti.read_scan(toy_root, "00", 0)
-    assert 1000 < len(scan) <= 16 * 256 * 1.01
+    sensor = toy_split_config().sensor
+    rays = sensor.beams * sensor.azimuth_steps
+    assert rays / 2 < len(scan) <= rays * 1.01
     assert np.isfinite(scan.points).all()
     assert (scan.intensity >= 0).all() and (scan.intensity <= 1).all()
     # Every car point belongs to an instance; stuff classes carry none.
@@ -36,7 +41,7 @@ def test_files_read_back_with_the_real_reader(toy_root):
 
 def test_sensor_geometry(toy_root):
     scan = kitti.read_scan(toy_root, "01", 1)
-    sensor = toy.Sensor(beams=16, azimuth_steps=256)
+    sensor = toy_split_config().sensor
     real = scan.labels != -1  # outliers are placed in mid-air on purpose
     depth = np.linalg.norm(scan.points[real], axis=1)
     pitch = np.degrees(np.arcsin(scan.points[real, 2] / depth))
@@ -58,8 +63,7 @@ def test_training_lacks_classes_that_validation_has(toy_root):
 
 def test_check_split_on_toy(toy_root):
     report = check_split(load_split("toy"), toy_root, progress=False)
-    assert [p.scans for p in report.parts] == [3, 2]
-    assert not report.ok  # the toy split expects 16 and 8 scans
+    assert [p.scans for p in report.parts] == [16, 8] and report.ok  # what the split expects
     assert "truck" in report.absent_from_train and "car" not in report.absent_from_train
 
 
