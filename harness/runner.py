@@ -128,7 +128,8 @@ def prepare(request: RunRequest) -> tuple[Method, Split, RunConfig, Path, torch.
     check_laser_root(config, split)
     for part in ("train", request.eval_part) + (("val",) if config.train.trainval else ()):
         check_scan_count(split, part, part_frames(split, root, (part,)))
-    ensure_writable(request.results / "runs", "runs folder of the results")
+    ensure_writable(request.results)
+    ensure_writable(request.results / "runs", "runs folder of the results")  # where records go
     # The evaluation part is first read after training: check its files now.
     problems = scan_problems(
         split, root, request.eval_part, config.data.laser_root, request.progress

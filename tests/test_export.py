@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from harness.cli import main
+from harness.data.semantickitti import list_frames
 from harness.labels import semantickitti
 from harness.splits import split_files
 
@@ -57,7 +58,8 @@ def test_exported_predictions_score_like_the_record(data_and_split, tmp_path, ca
     record = json.loads(record_path.read_text())
     lm = semantickitti()
     cm = np.zeros((19, 19), np.int64)
-    for frame in (0, 1):
+    frames = list(map(int, list_frames(toy_root, "01")))  # every validation scan
+    for frame in frames:
         raw = np.fromfile(out / f"sequences/01/predictions/{frame:06d}.label", dtype="<u4")
         truth = lm.to_train(
             np.fromfile(toy_root / f"sequences/01/labels/{frame:06d}.label", "<u4") & 0xFFFF, "t"
@@ -67,7 +69,7 @@ def test_exported_predictions_score_like_the_record(data_and_split, tmp_path, ca
         np.add.at(cm, (truth[keep], lm.to_train(raw, "p")[keep]), 1)
     assert cm.tolist() == record["confusion"]
     with zipfile.ZipFile(tmp_path / "export-predictions.zip") as archive:
-        assert sorted(archive.namelist())[-1] == "sequences/01/predictions/000001.label"
+        assert sorted(archive.namelist())[-1] == f"sequences/01/predictions/{frames[-1]:06d}.label"
 
 
 def test_export_of_an_unlabelled_test_part(data_and_split, tmp_path, capsys):
@@ -75,7 +77,8 @@ def test_export_of_an_unlabelled_test_part(data_and_split, tmp_path, capsys):
     _train(root, tmp_path / "results", str(split_file))
     assert main(["export", "--method", "waffleiron", "--split", str(split_file), "--part", "test",
                  "--out", str(tmp_path / "export"), "--results", str(tmp_path / "results"), "--quiet"]) == 0  # fmt: skip
-    assert len(list((tmp_path / "export/sequences/11/predictions").glob("*.label"))) == 2
+    predictions = (tmp_path / "export/sequences/11/predictions").glob("*.label")
+    assert len(list(predictions)) == len(list_frames(root, "11"))
     assert (
         main(
             [

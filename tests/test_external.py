@@ -6,6 +6,7 @@ from pathlib import Path
 import numpy as np
 
 from harness.cli import main
+from harness.data.semantickitti import list_frames
 
 SCRIPT = Path(__file__).with_name("external_method.py")
 PY = sys.executable
@@ -29,7 +30,7 @@ def test_external_method_is_scored_like_any_other(toy_root, tmp_path):
 
     lm = semantickitti()
     cm = np.zeros((19, 19), np.int64)
-    for frame in (0, 1):
+    for frame in map(int, list_frames(toy_root, "01")):  # every validation scan
         truth = lm.to_train(
             np.fromfile(toy_root / f"sequences/01/labels/{frame:06d}.label", "<u4") & 0xFFFF, "t"
         )
