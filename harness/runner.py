@@ -286,9 +286,8 @@ def run_one(
             "processes": ddp.world,
             "sync_batchnorm": ddp.world > 1 and device.type == "cuda",
             "mixed_precision": bool(config.train.amp and device.type == "cuda"),
-            "range_image_rows": "laser_id"
-            if config.data.laser_root
-            else "elevation",  # checked in prepare
+            # True to what ran: prepare refuses a laser root that is missing or not PandaSet's.
+            "range_image_rows": "laser_id" if config.data.laser_root else "elevation",
             "evaluated_points": "every original point (nearest kept point)",
         },
         # Relative to the run folder, so the results folder can move.

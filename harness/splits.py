@@ -110,7 +110,7 @@ def load_split(name_or_path: str | Path) -> Split:
 
 def parse_split(text: str, source: str) -> Split:
     try:
-        data = yaml.load(text, Loader=_StrictLoader)  # noqa: S506 (a SafeLoader subclass)
+        data = yaml.load(text, Loader=_StrictLoader)  # a SafeLoader: no objects built
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f"line {mark.line + 1}: " if mark is not None else ""
