@@ -84,6 +84,9 @@ REQUIRED_KEYS: dict[str, tuple[type, ...]] = {
     "config": (dict,),
     "miou_all": (int, float),
     "miou_present": (int, float, type(None)),
+    "classes": (list,),
+    "iou": (dict,),
+    "class_flags": (dict,),
 }
 
 

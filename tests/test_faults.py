@@ -220,7 +220,8 @@ def test_finished_meanwhile_is_skipped_after_taking_the_lock(toy_root, tmp_path,
 
 def _fake_record(folder: Path, **fields) -> Path:
     record = {"method": "waffleiron", "split": "toy", "seed": 1, "config_hash": "h", "config": {},
-              "miou_all": 10.0, "miou_present": 10.0, "checkpoint": "last.pt", **fields}  # fmt: skip
+              "miou_all": 10.0, "miou_present": 10.0, "checkpoint": "last.pt", "classes": ["car"],
+              "iou": {"car": 10.0}, "class_flags": {"car": {"in_train": True}}, **fields}  # fmt: skip
     write_record(folder, record)
     return folder / "record.json"
 

@@ -66,7 +66,7 @@ def test_stale_lock_of_a_dead_process_is_taken_over(tmp_path):
 def test_corrupt_record_is_named_skipped_and_kept(tmp_path, capsys):
     good = tmp_path / "runs/m/toy/h/seed-1"
     write_record(good, {"method": "m", "split": "toy", "seed": 1, "config_hash": "h", "config": {},
-                        "miou_all": 1.0, "miou_present": 1.0})  # fmt: skip
+                        "miou_all": 1.0, "miou_present": 1.0, "classes": [], "iou": {}, "class_flags": {}})  # fmt: skip
     bad = tmp_path / "runs/m/toy/h/seed-2/record.json"
     bad.parent.mkdir(parents=True)
     bad.write_text("{not json")
