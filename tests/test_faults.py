@@ -10,6 +10,7 @@ import json
 import os
 import pickle
 import random
+import re
 import shutil
 import signal
 import socket
@@ -54,6 +55,10 @@ def _error(capsys) -> str:
     err = capsys.readouterr().err
     assert err.startswith("harness: error: ") and err.count("\n") == 1, err
     return err
+
+
+def _disk_full(*args):
+    raise OSError(errno.ENOSPC, "No space left on device")
 
 
 def _no_records(results: Path) -> None:
@@ -167,10 +172,7 @@ def test_a_live_lock_is_respected_and_another_hosts_lock_says_how_to_remove_it(t
 
 
 def test_a_failed_lock_write_leaves_no_file(tmp_path, monkeypatch):
-    def full(*args):
-        raise OSError(errno.ENOSPC, "No space left on device")
-
-    monkeypatch.setattr(atomic.os, "fsync", full)
+    monkeypatch.setattr(atomic.os, "fsync", _disk_full)
     with pytest.raises(HarnessError, match=r"lock: cannot take the lock .*No space left"):
         RunLock(tmp_path / "lock").acquire()
     assert list(tmp_path.iterdir()) == []
@@ -520,13 +522,42 @@ def test_impossible_out_paths(tmp_path, capsys):
 
 
 def test_disk_full_while_writing_the_record(tmp_path, monkeypatch):
-    def full(*args):
-        raise OSError(errno.ENOSPC, "No space left on device")
-
-    monkeypatch.setattr(atomic.os, "fsync", full)
+    monkeypatch.setattr(atomic.os, "fsync", _disk_full)
     with pytest.raises(HarnessError, match=r"record\.json: cannot be written \(No space left"):
         _fake_record(tmp_path)
     assert list(tmp_path.iterdir()) == []
+
+
+def test_disk_full_while_saving_a_checkpoint_stores_nothing(
+    toy_root, tmp_path, monkeypatch, capsys
+):
+    write_bytes = atomic.write_bytes
+
+    def full_for_checkpoints(path, payload):
+        if not str(path).endswith(".pt"):
+            return write_bytes(path, payload)
+        with monkeypatch.context() as patch:
+            patch.setattr(atomic.os, "fsync", _disk_full)
+            return write_bytes(path, payload)
+
+    monkeypatch.setattr(atomic, "write_bytes", full_for_checkpoints)
+    assert _run(toy_root, tmp_path) == 2
+    assert re.search(r"(best|last)\.pt: cannot be written \(No space left on device\)", _error(capsys))
+    _no_records(tmp_path)
+    assert not list(tmp_path.glob("runs/**/.*.tmp")) and not list(tmp_path.glob("runs/**/lock"))
+
+
+def test_parquet_into_an_impossible_path(tmp_path, capsys, monkeypatch):
+    import pandas as pd
+
+    def unwritable(self, path, **options):
+        raise FileNotFoundError(errno.ENOENT, "No such file or directory", str(path))
+
+    monkeypatch.setattr(pd.DataFrame, "to_parquet", unwritable)
+    _fake_record(tmp_path / "runs/waffleiron/toy/h/seed-1")
+    target = tmp_path / "missing/dir/runs.parquet"
+    assert main(["results", "--results", str(tmp_path), "--parquet", str(target)]) == 2
+    assert f"--parquet {target}: cannot be written" in _error(capsys)
 
 
 def test_non_utf8_and_wrong_shape_records_are_skipped_one_by_one(tmp_path):
