@@ -83,7 +83,8 @@ def _splits_check(args) -> int:
     from harness.splits import load_split
 
     split = load_split(args.name)
-    report = check_split(split, args.root, progress=not args.quiet)
+    laser_root = str(args.laser_root) if args.laser_root else None
+    report = check_split(split, args.root, progress=not args.quiet, laser_root=laser_root)
     if args.json:
         print(json.dumps(report.to_dict(), indent=2))
         return 0 if report.ok else 1
@@ -420,6 +421,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     check.add_argument("name", help="split name or path to a split YAML file")
     check.add_argument("--root", required=True, type=Path, help="dataset root folder")
+    check.add_argument(
+        "--laser-root", type=Path, default=None,
+        help="PandaSet only: the laser-id folder a run would get as data.laser_root, checked too",
+    )  # fmt: skip
     check.add_argument("--json", action="store_true", help="print JSON")
     _add(check, "quiet")
     check.set_defaults(func=_splits_check)
