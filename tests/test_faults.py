@@ -542,7 +542,9 @@ def test_disk_full_while_saving_a_checkpoint_stores_nothing(
 
     monkeypatch.setattr(atomic, "write_bytes", full_for_checkpoints)
     assert _run(toy_root, tmp_path) == 2
-    assert re.search(r"(best|last)\.pt: cannot be written \(No space left on device\)", _error(capsys))
+    assert re.search(
+        r"(best|last)\.pt: cannot be written \(No space left on device\)", _error(capsys)
+    )
     _no_records(tmp_path)
     assert not list(tmp_path.glob("runs/**/.*.tmp")) and not list(tmp_path.glob("runs/**/lock"))
 
