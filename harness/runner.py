@@ -40,10 +40,18 @@ from harness.identity import (
     identify,
     variant_overrides,
 )
-from harness.inventory import labelled_points
+from harness.inventory import labelled_points, scan_problems
 from harness.method import Method, get_method, resolve_config
 from harness.metrics import summarise
-from harness.records import LOCK, RECORD, RunLock, ensure_writable, run_dir, write_record
+from harness.records import (
+    LOCK,
+    RECORD,
+    RunLock,
+    ensure_writable,
+    remove_orphaned_temporaries,
+    run_dir,
+    write_record,
+)
 from harness.seeding import derive_seed
 from harness.splits import Split, load_split
 
@@ -74,6 +82,7 @@ class RepeatOutcome:
     status: str  # finished | skipped (already finished) | busy (another process holds it)
     folder: Path
     record: dict | None = None
+    note: str = ""  # who holds a busy run, or that another process finished it
 
 
 def repeat_seed(base_seed: int, method: str, split: str, repeat: int) -> int:
@@ -104,7 +113,11 @@ def toy_root(split: Split, cache_dir: Path, progress: bool = True) -> Path:
     staging = root.with_name(root.name + f".partial-{os.getpid()}")
     shutil.rmtree(staging, ignore_errors=True)
     print(f"generating the {split.name} dataset into {root}", file=sys.stderr)
-    make_toy(staging, config, progress=progress)
+    try:
+        make_toy(staging, config, progress=progress)
+    except BaseException:  # never leave a half-generated dataset behind
+        shutil.rmtree(staging, ignore_errors=True)
+        raise
     try:
         staging.rename(root)
     except OSError:  # another process finished first: use its copy
@@ -131,8 +144,20 @@ def prepare(request: RunRequest) -> tuple[Method, Split, RunConfig, Path, torch.
         root = toy_root(split, cache, request.progress)
     else:
         root = Path(request.root)
+    check_laser_root(config, split)
     check_parts(split, root, config, request.eval_part)
     ensure_writable(request.results)
+    ensure_writable(request.results / "runs", "runs folder of the results")  # where records go
+    # The evaluation parts are first read after training: check their files now.
+    for part in scored_parts(split):
+        problems = scan_problems(split, root, part, config.data.laser_root, request.progress)
+        if problems:
+            more = (
+                f" (and {len(problems) - 1} more, see `harness splits check`)"
+                if len(problems) > 1
+                else ""
+            )
+            raise HarnessError(f"part {part}: {problems[0]}{more}")
     return method, split, config, root, device
 
 
@@ -150,12 +175,14 @@ def check_parts(split: Split, root: Path, config: RunConfig, eval_part: str) -> 
         raise ConfigError(
             "train.checkpoint_policy=best selects on val, which train.trainval=true trains on"
         )
-    part_frames(split, root, ("train", "val") if config.train.trainval else ("train",))
+    for part in ("train", "val") if config.train.trainval else ("train",):
+        check_scan_count(split, part, part_frames(split, root, (part,)))
     if not scored_parts(split):
         raise ConfigError(f"split {split.name}: no labelled part besides train to score")
     reader = reader_for(split.dataset)
     for part in scored_parts(split):
         frames = part_frames(split, root, (part,))
+        check_scan_count(split, part, frames)
         for sequence in sorted({f.sequence for f in frames}):
             labelled = set(reader.list_label_frames(root, sequence))
             missing = [
@@ -178,6 +205,27 @@ def run_identity(
     parts = ("train", "val") if config.train.trainval else ("train",)
     parts += tuple(p for p in scored_parts(split) if p not in parts)
     return identify(method.name, split, config, variant, data_fingerprint(split, root, parts))
+def check_laser_root(config: RunConfig, split: Split) -> None:
+    """A laser root is used by PandaSet alone, and must exist."""
+    laser_root = config.data.laser_root
+    if laser_root is None:
+        return
+    if split.dataset != "pandaset":
+        raise HarnessError(
+            f"data.laser_root={laser_root}: laser rows are read for PandaSet only, "
+            f"split {split.name} is {split.dataset}"
+        )
+    if not Path(laser_root).is_dir():
+        raise HarnessError(f"data.laser_root={laser_root}: no such folder")
+
+
+def check_scan_count(split: Split, part: str, frames: list) -> None:
+    expected = split.part(part).scans
+    if expected is not None and len(frames) != expected:
+        raise HarnessError(
+            f"split {split.name}, part {part}: {len(frames)} scans on disk, the split expects "
+            f"{expected} (see `harness splits check`)"
+        )
 
 
 def run_repeats(request: RunRequest, on_outcome=None) -> list[RepeatOutcome]:
@@ -199,6 +247,12 @@ def run_repeats(request: RunRequest, on_outcome=None) -> list[RepeatOutcome]:
     # Computed once per run set (not per repeat), on rank 0, and shared.
     identity = ddp.decide(run_identity(request, method, split, config, root) if ddp.main else None)
     outcomes = []
+
+    def report(outcome: RepeatOutcome) -> None:
+        outcomes.append(outcome)
+        if on_outcome:
+            on_outcome(outcome)
+
     repeats = range(request.repeats) if request.only_repeat is None else [request.only_repeat]
     for repeat in repeats:
         seed = repeat_seed(request.base_seed, method.name, split.name, repeat)
@@ -206,9 +260,11 @@ def run_repeats(request: RunRequest, on_outcome=None) -> list[RepeatOutcome]:
         with RunLock(folder / LOCK) as lock:
             # Rank 0 alone looks at the folder and takes the lock; every rank follows its
             # decision, so no rank trains a run the others skip.
-            decision = ddp.decide(_decide(folder, lock) if ddp.main else None)
+            decision, note = ddp.decide(_decide(folder, lock) if ddp.main else None)
             record = None
             if decision == "run":
+                if ddp.main:
+                    remove_orphaned_temporaries(folder)
                 record = run_one(
                     method, split, config, root, seed, repeat, folder, device, cache,
                     request, train_points, identity,
@@ -216,20 +272,21 @@ def run_repeats(request: RunRequest, on_outcome=None) -> list[RepeatOutcome]:
         if sink is not None and record is not None:
             sink.log_run(record, folder)
         status = "finished" if decision == "run" else decision
-        outcomes.append(RepeatOutcome(repeat, seed, status, folder, record))
-        if on_outcome:
-            on_outcome(outcomes[-1])
+        report(RepeatOutcome(repeat, seed, status, folder, record, note=note))
     return outcomes
 
 
-def _decide(folder: Path, lock: RunLock) -> str:
-    """skipped (finished), busy (another process holds it) or run (this process holds it)."""
+def _decide(folder: Path, lock: RunLock) -> tuple[str, str]:
+    """(status, note): skipped (finished), busy (another process holds it) or run (this
+    process holds it)."""
     if (folder / RECORD).is_file():
-        return "skipped"
+        return "skipped", ""
     if not lock.acquire():
-        return "busy"
+        return "busy", lock.holder
     # Another process may have finished it between the look and the lock.
-    return "skipped" if (folder / RECORD).is_file() else "run"
+    if (folder / RECORD).is_file():
+        return "skipped", "finished by another process"
+    return "run", ""
 
 
 def run_one(
@@ -299,10 +356,12 @@ def run_one(
             "processes": ddp.world,
             "sync_batchnorm": ddp.world > 1 and device.type == "cuda",
             "mixed_precision": bool(config.train.amp and device.type == "cuda"),
+            # True to what ran: prepare refuses a laser root that is missing or not PandaSet's.
             "range_image_rows": "laser_id" if config.data.laser_root else "elevation",
             "evaluated_points": "every original point (nearest kept point)",
         },
-        "checkpoint": outcome.checkpoint,
+        # Relative to the run folder, so the results folder can move.
+        "checkpoint": os.path.relpath(outcome.checkpoint, folder),
         "epochs": outcome.epochs,
         "resumed_from_epoch": outcome.resumed_from_epoch,
         "history": outcome.history,
