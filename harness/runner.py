@@ -205,6 +205,8 @@ def run_identity(
     parts = ("train", "val") if config.train.trainval else ("train",)
     parts += tuple(p for p in scored_parts(split) if p not in parts)
     return identify(method.name, split, config, variant, data_fingerprint(split, root, parts))
+
+
 def check_laser_root(config: RunConfig, split: Split) -> None:
     """A laser root is used by PandaSet alone, and must exist."""
     laser_root = config.data.laser_root
