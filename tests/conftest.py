@@ -17,6 +17,16 @@ def shared_data() -> Path:
     return SHARED_DATA
 
 
+def grow_first_scan(root: Path, sequence: str) -> None:
+    """One more (unlabelled) point in the first scan of a SemanticKITTI-layout sequence: the
+    same scan count, other data."""
+    scan = min((root / "sequences" / sequence / "velodyne").glob("*.bin"))
+    with scan.open("ab") as f:
+        f.write(bytes(16))
+    with (root / "sequences" / sequence / "labels" / (scan.stem + ".label")).open("ab") as f:
+        f.write(bytes(4))
+
+
 def small_toy_config(seed: int = 3) -> toy.ToyConfig:
     """A few coarse scans: enough to exercise every code path in a second."""
     return toy.ToyConfig(

@@ -11,6 +11,7 @@ from harness.method import get_method, resolve_config
 from harness.records import run_dir
 from harness.runner import RunRequest, prepare, run_identity
 from harness.splits import load_split
+from tests.conftest import grow_first_scan
 
 TOY_YAML = Path(__file__).resolve().parents[1] / "splits" / "toy.yaml"
 
@@ -35,12 +36,12 @@ def test_split_content_changes_the_run_set(toy_root, tmp_path):
     coarse = _identity(
         toy_root, tmp_path, _split_file(tmp_path, "voxel_size: 0.1", "voxel_size: 5.0")
     )
-    val_is_train = _identity(
+    lower_crop = _identity(
         toy_root,
         tmp_path,
-        _split_file(tmp_path, 'val: {sequences: ["01"]', 'val: {sequences: ["00"]'),
+        _split_file(tmp_path, "max: [50.0, 50.0, 2.0]", "max: [50.0, 50.0, 1.0]"),
     )
-    assert len({base.digest, coarse.digest, val_is_train.digest}) == 3
+    assert len({base.digest, coarse.digest, lower_crop.digest}) == 3
     assert base.config_digest == coarse.config_digest  # the configuration itself is the same
 
 
@@ -48,13 +49,11 @@ def test_another_dataset_root_changes_the_run_set(toy_root, tmp_path):
     other = tmp_path / "other"
     shutil.copytree(toy_root, other)
     assert _identity(toy_root, tmp_path).digest == _identity(toy_root, tmp_path, root=other).digest
-    # One validation scan less: another dataset, another run set.
-    [first] = sorted((other / "sequences" / "01" / "velodyne").glob("*.bin"))[:1]
-    first.unlink()
-    (other / "sequences" / "01" / "labels" / (first.stem + ".label")).unlink()
+    # One validation point more: another dataset, another run set.
+    grow_first_scan(other, "01")
     changed = _identity(toy_root, tmp_path, root=other)
     assert changed.digest != _identity(toy_root, tmp_path).digest
-    assert changed.data["val"]["scans"] == 1
+    assert changed.data["val"]["scans"] == 8
 
 
 def test_bookkeeping_fields_keep_the_run_set(toy_root, tmp_path):

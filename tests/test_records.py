@@ -108,12 +108,14 @@ def test_changed_split_file_or_data_is_not_already_finished(toy_root, tmp_path):
     import shutil
     from pathlib import Path
 
+    from tests.conftest import grow_first_scan
+
     text = (Path(__file__).resolve().parents[1] / "splits" / "toy.yaml").read_text()
     changed = tmp_path / "toy.yaml"
     changed.write_text(text.replace("voxel_size: 0.1", "voxel_size: 0.5"))
     other_root = tmp_path / "copy"
     shutil.copytree(toy_root, other_root)
-    next(iter(sorted((other_root / "sequences" / "00" / "velodyne").glob("*.bin")))).unlink()
+    grow_first_scan(other_root, "00")
     statuses = []
     for split, root in (
         ("toy", toy_root),
