@@ -57,8 +57,12 @@ RANGES: dict[str, Range] = {
     "model.channels": AT_LEAST_ONE,
     "model.grids": AT_LEAST_ONE,
     "model.drop_path": Range(0, 1, high_open=True),
+    "model.range_rows": AT_LEAST_ONE,
+    "model.range_fov_up": Range(-90, 90),
+    "model.range_fov_down": Range(-90, 90),
     "data.max_points": AT_LEAST_ONE,
     "data.neighbors": AT_LEAST_ONE,
+    "data.crop_margin": NON_NEGATIVE,
     "optim.lr": NON_NEGATIVE,  # above 0 for a method the harness trains: check_trainable
     "optim.weight_decay": NON_NEGATIVE,
     "optim.warmup_epochs": NON_NEGATIVE,
@@ -179,8 +183,6 @@ class RunConfig:
         ):
             if value not in known:
                 raise ConfigError(f"{name}: {value!r} is not one of {list(known)}")
-        if self.data.crop_margin < 0:
-            raise ConfigError(f"data.crop_margin: must be at least 0, got {self.data.crop_margin}")
         up, down = self.model.range_fov_up, self.model.range_fov_down
         if up is not None and down is not None and up <= down:
             raise ConfigError(

@@ -51,6 +51,17 @@ def _run(root, results, *extra, method="waffleiron", split="toy", sets=TINY) -> 
     return main(argv + list(extra))
 
 
+def _run_folder(root, results, method="waffleiron", split="toy", sets=TINY):
+    """The folder `_run` writes its first repeat into (its run set's, seed of repeat 0)."""
+    from harness.records import run_dir
+    from harness.runner import RunRequest, prepare, repeat_seed, run_identity
+
+    request = RunRequest(method, split, root, results, overrides=list(sets), progress=False)
+    method_, split_, config, root_, _ = prepare(request)
+    identity = run_identity(request, method_, split_, config, root_)
+    return run_dir(results, method, split, identity.folder, repeat_seed(0, method, split, 0))
+
+
 def _error(capsys) -> str:
     err = capsys.readouterr().err
     assert err.startswith("harness: error: ") and err.count("\n") == 1, err
@@ -179,15 +190,7 @@ def test_a_failed_lock_write_leaves_no_file(tmp_path, monkeypatch):
 
 
 def test_busy_stale_lock_is_healed_by_the_next_run(toy_root, tmp_path, capsys):
-    from harness.method import get_method, resolve_config
-    from harness.records import run_dir
-    from harness.runner import repeat_seed
-    from harness.splits import load_split
-
-    config = resolve_config(get_method("waffleiron"), load_split("toy"), TINY)
-    folder = run_dir(
-        tmp_path, "waffleiron", "toy", config.digest(), repeat_seed(0, "waffleiron", "toy", 0)
-    )
+    folder = _run_folder(toy_root, tmp_path)
     folder.mkdir(parents=True)
     (folder / "lock").write_text("")  # a kill between creating and writing the old lock
     (folder / ".record.json.x1y2.tmp").write_text("half a record")  # killed mid-write
@@ -303,15 +306,7 @@ class _Planted:
 def test_a_planted_last_pt_is_refused_not_run(toy_root, tmp_path, capsys):
     import torch
 
-    from harness.method import get_method, resolve_config
-    from harness.records import run_dir
-    from harness.runner import repeat_seed
-    from harness.splits import load_split
-
-    config = resolve_config(get_method("waffleiron"), load_split("toy"), TINY)
-    folder = run_dir(
-        tmp_path, "waffleiron", "toy", config.digest(), repeat_seed(0, "waffleiron", "toy", 0)
-    )
+    folder = _run_folder(toy_root, tmp_path)
     folder.mkdir(parents=True)
     marker = tmp_path / "pwned"
     torch.save({"model": _Planted(marker)}, folder / "last.pt")
