@@ -37,7 +37,8 @@ def _splits_show(args) -> int:
     for part in split.parts.values():
         scans = f"{part.scans} scans" if part.scans is not None else "scan count not given"
         labelled = "" if part.labelled else ", unlabelled"
-        print(f"  {part.name:<6} {scans}{labelled}: {' '.join(part.sequences)}")
+        frames = f" (frames {_shorten(list(part.frames))})" if part.frames is not None else ""
+        print(f"  {part.name:<6} {scans}{labelled}: {' '.join(part.sequences)}{frames}")
     print(f"  classes ({len(split.classes)}): {', '.join(split.classes)}")
     print(
         f"  crop box: {split.crop_min} .. {split.crop_max} m (strictly inside); voxel {split.voxel_size} m"

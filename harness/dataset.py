@@ -42,8 +42,10 @@ def part_frames(split: Split, root: str | Path, parts: tuple[str, ...]) -> list[
     reader = reader_for(split.dataset)
     frames = []
     for part in parts:
-        for sequence in split.part(part).sequences:
-            frames += [FrameRef(sequence, f) for f in reader.list_frames(root, sequence)]
+        selection = split.part(part)
+        for sequence in selection.sequences:
+            names = selection.select(reader.list_frames(root, sequence))
+            frames += [FrameRef(sequence, f) for f in names]
     if not frames:
         raise DataError(
             root, f"no scans found for the {'+'.join(parts)} part of split {split.name}"

@@ -74,8 +74,8 @@ def check_split(split: Split, root: str | Path, progress: bool = True) -> SplitR
         for sequence in part.sequences:
             report = SequenceReport(sequence)
             try:
-                scans = reader.list_frames(root, sequence)
-                labels = reader.list_label_frames(root, sequence)
+                scans = part.select(reader.list_frames(root, sequence))
+                labels = part.select(reader.list_label_frames(root, sequence))
             except DataError as exc:
                 report.problem = str(exc)
                 sequences.append(report)
@@ -97,9 +97,11 @@ def class_counts_of_part(
     """Labelled points per class over every labelled scan of a part."""
     reader = reader_for(split.dataset)
     frames = []
-    for sequence in split.part(part).sequences:
+    selection = split.part(part)
+    for sequence in selection.sequences:
         try:
-            frames += [(sequence, f) for f in reader.list_label_frames(root, sequence)]
+            names = selection.select(reader.list_label_frames(root, sequence))
+            frames += [(sequence, f) for f in names]
         except DataError:
             continue  # reported as a missing sequence by the caller
     total = labelled_points(split, root, frames, progress, f"reading {part} labels")

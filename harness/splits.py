@@ -26,6 +26,16 @@ class Part:
     sequences: tuple[str, ...]
     scans: int | None  # expected number of scans, where known
     labelled: bool = True
+    # Frame names kept from each sequence (None: all); listed frames absent on disk are
+    # simply not found, so `scans` states the count the part must have.
+    frames: tuple[str, ...] | None = None
+
+    def select(self, names: list[str]) -> list[str]:
+        """The frames of a sequence listing that this part uses, in listing order."""
+        if self.frames is None:
+            return names
+        wanted = set(self.frames)
+        return [n for n in names if n in wanted]
 
 
 @dataclass(frozen=True)
@@ -105,11 +115,16 @@ def parse_split(text: str, source: str) -> Split:
     parts = {}
     for part_name, part_raw in parts_raw.items():
         pget = _Getter(part_raw, source, f"parts.{part_name}.")
+        frames = pget.optional_frames("frames")
+        scans = pget.optional_int("scans")
+        if frames is not None and scans is None:
+            raise pget._fail("scans", "missing: a part that selects frames must state how many it has")
         parts[part_name] = Part(
             name=str(part_name),
             sequences=tuple(pget.str_list("sequences")),
-            scans=pget.optional_int("scans"),
+            scans=scans,
             labelled=pget.optional_bool("labelled", True),
+            frames=frames,
         )
     crop = get.mapping("crop")
     cget = _Getter(crop, source, "crop.")
@@ -217,6 +232,33 @@ class _Getter:
         if isinstance(value, bool) or not isinstance(value, int) or value < 0:
             raise self._fail(key, f"expected a non-negative whole number, got {value!r}")
         return value
+
+    def optional_frames(self, key: str) -> tuple[str, ...] | None:
+        """Frame names from "A-B" (inclusive, names as wide as A and B) or a list of
+        names and such ranges; None where the key is absent."""
+        if key not in self.data:
+            return None
+        value = self.data[key]
+        entries = [value] if isinstance(value, str) else value
+        if not isinstance(entries, list) or not entries or not all(isinstance(e, str) for e in entries):
+            raise self._fail(
+                key, f'expected "first-last" or a non-empty list of quoted frame names, got {value!r}'
+            )
+        names: list[str] = []
+        for entry in entries:
+            first, dash, last = entry.partition("-")
+            if not dash:
+                names.append(entry)
+                continue
+            if not (first.isdigit() and last.isdigit() and len(first) == len(last)):
+                raise self._fail(key, f"range {entry!r}: expected digits of equal width, e.g. \"00-49\"")
+            if int(first) > int(last):
+                raise self._fail(key, f"range {entry!r}: the first frame is after the last")
+            names += [f"{i:0{len(first)}d}" for i in range(int(first), int(last) + 1)]
+        repeated = sorted({n for n in names if names.count(n) > 1})
+        if repeated:
+            raise self._fail(key, f"frames listed more than once: {repeated}")
+        return tuple(names)
 
     def optional_bool(self, key: str, default: bool) -> bool:
         value = self.data.get(key, default)
