@@ -8,6 +8,7 @@ def test_bundled_splits():
     assert known_splits() == [
         "kitti_small",
         "kitti_standard",
+        "pandaset_002",
         "pandaset_small",
         "pandaset_standard",
         "toy",
@@ -82,6 +83,31 @@ def test_base_is_valid():
         ("voxel_size: 0.1", "voxel_size: 0.1\nvoxel: 2", r"unknown keys \['voxel'\]"),
         ("fov_up: 3", "fov_up: -30", r"key 'range_image': fov_up must be above fov_down"),
         ("description: d\n", "", r"key 'description': missing"),
+        (
+            'sequences: ["04"]',
+            'sequences: ["04"], frames: "0-9"',
+            r"key 'parts\.train\.scans': missing: a part that selects frames must state",
+        ),
+        (
+            'sequences: ["04"]',
+            'sequences: ["04"], frames: "8-10", scans: 3',
+            r"key 'parts\.train\.frames': range '8-10': expected digits of equal width",
+        ),
+        (
+            'sequences: ["04"]',
+            'sequences: ["04"], frames: "05-03", scans: 3',
+            r"range '05-03': the first frame is after the last",
+        ),
+        (
+            'sequences: ["04"]',
+            'sequences: ["04"], frames: ["01-03", "02"], scans: 3',
+            r"frames listed more than once: \['02'\]",
+        ),
+        (
+            'sequences: ["04"]',
+            'sequences: ["04"], frames: [1, 2], scans: 2',
+            r"key 'parts\.train\.frames': expected \"first-last\" or a non-empty list of quoted",
+        ),
     ],
 )
 def test_errors_name_file_and_key(old, new, match):
@@ -104,3 +130,25 @@ def test_split_from_path(tmp_path):
     path = tmp_path / "mine.yaml"
     path.write_text(BASE)
     assert load_split(path).name == "x"
+
+
+def test_frames_ranges_and_names():
+    text = BASE.replace('sequences: ["04"]', 'sequences: ["04"], frames: ["7", "08-11"], scans: 4')
+    part = parse_split(text, "x.yaml").part("train")
+    assert part.frames == ("7", "08", "09", "10", "11") and part.scans == 4
+    # Listing order is kept; names not on disk are simply not found.
+    assert part.select(["11", "07", "7", "09", "12"]) == ["11", "7", "09"]
+    assert parse_split(BASE, "x.yaml").part("train").select(["b", "a"]) == ["b", "a"]
+
+
+def test_pandaset_002_frames():
+    split, small = load_split("pandaset_002"), load_split("pandaset_small")
+    train, val = split.part("train"), split.part("val")
+    assert train.frames == tuple(f"{i:02d}" for i in range(50)) and train.scans == 48
+    assert val.frames == tuple(f"{i:02d}" for i in range(60, 80)) and val.scans == 19
+    assert train.sequences == val.sequences == ("002",)
+    assert set(split.parts) == {"train", "val"}
+    for key in ("dataset", "classes", "crop_min", "crop_max", "voxel_size", "range_fov_up",
+                "range_fov_down"):  # fmt: skip
+        assert getattr(split, key) == getattr(small, key), key
+    assert "8-second" in split.description and "not" in split.description

@@ -2,8 +2,9 @@ import numpy as np
 
 from harness.data import semantickitti as kitti
 from harness.data import toy
+from harness.dataset import part_frames
 from harness.inventory import check_split, class_counts_of_part
-from harness.splits import load_split
+from harness.splits import load_split, split_files
 
 from .conftest import small_toy_config
 
@@ -84,3 +85,25 @@ def test_ray_hits_a_box_at_the_closed_form_distance():
     # Straight down at (0, 0) lands on a centre-line dash (lane marking, raw 60).
     assert raw[:4].tolist() == [10, 80, 70, 60] and inst[0] == 1
     assert np.isinf(t[4])
+
+
+def test_frame_selection_on_toy(toy_root, tmp_path):
+    """Only the listed frames are used; a listed frame absent on disk is simply not found."""
+    text = split_files()["toy"].read_text().replace(
+        'train: {sequences: ["00"], scans: 16}',
+        'train: {sequences: ["00"], frames: ["000000", "000002", "000009"], scans: 2}',
+    )
+    assert "000009" in text
+    path = tmp_path / "picked.yaml"
+    path.write_text(text)
+    split = load_split(path)
+    assert [(f.sequence, f.frame) for f in part_frames(split, toy_root, ("train",))] == [
+        ("00", "000000"), ("00", "000002"),
+    ]  # fmt: skip
+    report = check_split(split, toy_root, progress=False)
+    assert report.parts[0].scans == 2 and report.parts[0].ok
+    labels = np.concatenate([kitti.read_labels(toy_root, "00", f) for f in ("000000", "000002")])
+    counts = class_counts_of_part(split, toy_root, "train", progress=False)
+    assert list(counts.values()) == [int((labels == k).sum()) for k in range(len(split.classes))]
+    path.write_text(text.replace("scans: 2}", "scans: 3}"))
+    assert not check_split(load_split(path), toy_root, progress=False).parts[0].ok
