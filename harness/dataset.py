@@ -43,9 +43,18 @@ def part_frames(split: Split, root: str | Path, parts: tuple[str, ...]) -> list[
     frames = []
     for part in parts:
         selection = split.part(part)
-        for sequence in selection.sequences:
-            names = selection.select(reader.list_frames(root, sequence))
-            frames += [FrameRef(sequence, f) for f in names]
+        found = [
+            FrameRef(sequence, f)
+            for sequence in selection.sequences
+            for f in selection.select(reader.list_frames(root, sequence))
+        ]
+        # A part that picks frames states how many exist: another count is another dataset.
+        if selection.frames is not None and len(found) != selection.scans:
+            raise DataError(
+                root, f"part {part} of split {split.name} finds {len(found)} of its frames, "
+                f"the split expects {selection.scans} (see `harness splits check`)",
+            )  # fmt: skip
+        frames += found
     if not frames:
         raise DataError(
             root, f"no scans found for the {'+'.join(parts)} part of split {split.name}"

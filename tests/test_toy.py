@@ -1,8 +1,10 @@
 import numpy as np
+import pytest
 
 from harness.data import semantickitti as kitti
 from harness.data import toy
 from harness.dataset import part_frames
+from harness.errors import DataError
 from harness.inventory import check_split, class_counts_of_part
 from harness.splits import load_split, split_files
 
@@ -107,3 +109,5 @@ def test_frame_selection_on_toy(toy_root, tmp_path):
     assert list(counts.values()) == [int((labels == k).sum()) for k in range(len(split.classes))]
     path.write_text(text.replace("scans: 2}", "scans: 3}"))
     assert not check_split(load_split(path), toy_root, progress=False).parts[0].ok
+    with pytest.raises(DataError, match="part train of split toy finds 2 of its frames, the split expects 3"):
+        part_frames(load_split(path), toy_root, ("train",))
