@@ -81,6 +81,12 @@ def test_run_on_a_few_real_frames_writes_a_record(root, tmp_path):
     assert record["class_flags"]["road"]["in_train"] and record["class_flags"]["car"]["in_train"]
 
 
+# Measured (seed 0, 2 CPU cores): 81.8 mIoU after 25 steps, 99.2 after 50, 100 after 100;
+# about 0.1 s a step.
+STEPS = 60
+OVERFIT_MIOU = 90.0
+
+
 def test_a_small_model_overfits_one_real_frame(root):
     """Reader, ego transform, preprocessing, model, loss and metric fit together: a tiny
     3PNet memorises a 3000-point crop of a real frame."""
@@ -112,10 +118,6 @@ def test_a_small_model_overfits_one_real_frame(root):
         predicted = model(*args).argmax(dim=1).numpy().ravel()
     ious = iou_per_class(confusion_matrix(truth, predicted, len(split.classes)))
     assert 100 * np.nanmean(ious) > OVERFIT_MIOU
-
-
-STEPS = 100
-OVERFIT_MIOU = 80.0
 
 
 def _row_shares(root, frame: str) -> np.ndarray:
