@@ -118,7 +118,9 @@ def parse_split(text: str, source: str) -> Split:
         frames = pget.optional_frames("frames")
         scans = pget.optional_int("scans")
         if frames is not None and scans is None:
-            raise pget._fail("scans", "missing: a part that selects frames must state how many it has")
+            raise pget._fail(
+                "scans", "missing: a part that selects frames must state how many it has"
+            )
         parts[part_name] = Part(
             name=str(part_name),
             sequences=tuple(pget.str_list("sequences")),
@@ -240,9 +242,14 @@ class _Getter:
             return None
         value = self.data[key]
         entries = [value] if isinstance(value, str) else value
-        if not isinstance(entries, list) or not entries or not all(isinstance(e, str) for e in entries):
+        if (
+            not isinstance(entries, list)
+            or not entries
+            or not all(isinstance(e, str) for e in entries)
+        ):
             raise self._fail(
-                key, f'expected "first-last" or a non-empty list of quoted frame names, got {value!r}'
+                key,
+                f'expected "first-last" or a non-empty list of quoted frame names, got {value!r}',
             )
         names: list[str] = []
         for entry in entries:
@@ -251,7 +258,9 @@ class _Getter:
                 names.append(entry)
                 continue
             if not (first.isdigit() and last.isdigit() and len(first) == len(last)):
-                raise self._fail(key, f"range {entry!r}: expected digits of equal width, e.g. \"00-49\"")
+                raise self._fail(
+                    key, f'range {entry!r}: expected digits of equal width, e.g. "00-49"'
+                )
             if int(first) > int(last):
                 raise self._fail(key, f"range {entry!r}: the first frame is after the last")
             names += [f"{i:0{len(first)}d}" for i in range(int(first), int(last) + 1)]

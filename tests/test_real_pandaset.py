@@ -25,7 +25,9 @@ from harness.records import load_records
 from harness.runner import RunRequest, run_repeats
 from harness.splits import load_split, split_files
 
-SMALL_GRIDS = "model.grids={polar: [32, 256], xy: [100, 100], xz: [100, 8], yz: [100, 8], range: [32, 512]}"
+SMALL_GRIDS = (
+    "model.grids={polar: [32, 256], xy: [100, 100], xz: [100, 8], yz: [100, 8], range: [32, 512]}"
+)
 
 
 @pytest.fixture(scope="module")

@@ -91,9 +91,13 @@ def test_ray_hits_a_box_at_the_closed_form_distance():
 
 def test_frame_selection_on_toy(toy_root, tmp_path):
     """Only the listed frames are used; a listed frame absent on disk is simply not found."""
-    text = split_files()["toy"].read_text().replace(
-        'train: {sequences: ["00"], scans: 16}',
-        'train: {sequences: ["00"], frames: ["000000", "000002", "000009"], scans: 2}',
+    text = (
+        split_files()["toy"]
+        .read_text()
+        .replace(
+            'train: {sequences: ["00"], scans: 16}',
+            'train: {sequences: ["00"], frames: ["000000", "000002", "000009"], scans: 2}',
+        )
     )
     assert "000009" in text
     path = tmp_path / "picked.yaml"
@@ -109,5 +113,7 @@ def test_frame_selection_on_toy(toy_root, tmp_path):
     assert list(counts.values()) == [int((labels == k).sum()) for k in range(len(split.classes))]
     path.write_text(text.replace("scans: 2}", "scans: 3}"))
     assert not check_split(load_split(path), toy_root, progress=False).parts[0].ok
-    with pytest.raises(DataError, match="part train of split toy finds 2 of its frames, the split expects 3"):
+    with pytest.raises(
+        DataError, match="part train of split toy finds 2 of its frames, the split expects 3"
+    ):
         part_frames(load_split(path), toy_root, ("train",))
