@@ -118,8 +118,9 @@ def parse_split(text: str, source: str) -> Split:
         frames = pget.optional_frames("frames")
         scans = pget.optional_int("scans")
         if frames is not None and scans is None:
-            raise pget._fail(
-                "scans", "missing: a part that selects frames must state how many it has"
+            raise ConfigError(
+                f"{source}: key 'parts.{part_name}.scans': missing: a part that selects "
+                "frames must state how many it has"
             )
         parts[part_name] = Part(
             name=str(part_name),
