@@ -1,6 +1,3 @@
-# Named recipes: `harness run --variant NAME` applies NAME's overrides (each exactly what
-# `--set` takes) before any --set on the command line; the variant's runs form a run set of
-# their own.
 cpu-real:
   description: >-
     CPU recipe for the real pandaset_002 split (2 cores, about 2 minutes a run): depth 6,
