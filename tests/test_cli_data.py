@@ -14,7 +14,8 @@ def run(capsys, *argv):
 def test_splits_list_and_show(capsys):
     code, out, _ = run(capsys, "splits", "list")
     assert code == 0 and [line.split()[0] for line in out.splitlines()] == [
-        "kitti_small", "kitti_standard", "pandaset_small", "pandaset_standard", "toy",
+        "kitti_small", "kitti_standard", "pandaset_002", "pandaset_small", "pandaset_standard",
+        "toy",
     ]  # fmt: skip
     code, out, _ = run(capsys, "splits", "show", "kitti_small", "--json")
     data = json.loads(out)

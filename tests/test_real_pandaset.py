@@ -14,6 +14,7 @@ import torch
 
 from harness import labels as label_maps
 from harness.batch import collate
+from harness.cli import main
 from harness.data import pandaset
 from harness.inventory import check_split
 from harness.losses import segmentation_loss
@@ -48,10 +49,17 @@ def _raw_train_ids(root, frame: str) -> np.ndarray:
     return label_maps.pandaset().to_train(raw.astype(np.int64), frame)
 
 
-def test_pandaset_002_split_matches_the_frames_on_disk(root):
+def test_pandaset_002_split_matches_the_frames_on_disk(root, capsys):
     report = check_split(load_split("pandaset_002"), root, progress=False)
     assert report.ok
     assert [(p.part, p.scans) for p in report.parts] == [("train", 48), ("val", 19)]
+    assert main(["splits", "check", "pandaset_002", "--root", str(root), "--quiet"]) == 0
+    out = capsys.readouterr().out
+    assert (
+        "train  48 scans (expected 48) — ok" in out and "val    19 scans (expected 19) — ok" in out
+    )
+    # Bicycle is in none of the 74 frames (README of the data set: raw ids 25, 26 absent).
+    assert "classes absent from the training part: bicycle\n" in out
 
 
 def test_run_on_a_few_real_frames_writes_a_record(root, tmp_path):
