@@ -7,6 +7,7 @@ the file and key that is wrong.
 
 from __future__ import annotations
 
+from collections import Counter
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
@@ -265,7 +266,7 @@ class _Getter:
             if int(first) > int(last):
                 raise self._fail(key, f"range {entry!r}: the first frame is after the last")
             names += [f"{i:0{len(first)}d}" for i in range(int(first), int(last) + 1)]
-        repeated = sorted({n for n in names if names.count(n) > 1})
+        repeated = sorted(n for n, count in Counter(names).items() if count > 1)
         if repeated:
             raise self._fail(key, f"frames listed more than once: {repeated}")
         return tuple(names)
