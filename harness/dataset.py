@@ -42,8 +42,19 @@ def part_frames(split: Split, root: str | Path, parts: tuple[str, ...]) -> list[
     reader = reader_for(split.dataset)
     frames = []
     for part in parts:
-        for sequence in split.part(part).sequences:
-            frames += [FrameRef(sequence, f) for f in reader.list_frames(root, sequence)]
+        selection = split.part(part)
+        found = [
+            FrameRef(sequence, f)
+            for sequence in selection.sequences
+            for f in selection.select(reader.list_frames(root, sequence))
+        ]
+        # A part that picks frames states how many exist: another count is another dataset.
+        if selection.frames is not None and len(found) != selection.scans:
+            raise DataError(
+                root, f"part {part} of split {split.name} finds {len(found)} of its frames, "
+                f"the split expects {selection.scans} (see `harness splits check`)",
+            )  # fmt: skip
+        frames += found
     if not frames:
         raise DataError(
             root, f"no scans found for the {'+'.join(parts)} part of split {split.name}"

@@ -7,6 +7,7 @@ the file and key that is wrong.
 
 from __future__ import annotations
 
+from collections import Counter
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
@@ -50,6 +51,16 @@ class Part:
     sequences: tuple[str, ...]
     scans: int | None  # expected number of scans, where known
     labelled: bool = True
+    # Frame names kept from each sequence (None: all); listed frames absent on disk are
+    # simply not found, so `scans` states the count the part must have.
+    frames: tuple[str, ...] | None = None
+
+    def select(self, names: list[str]) -> list[str]:
+        """The frames of a sequence listing that this part uses, in listing order."""
+        if self.frames is None:
+            return names
+        wanted = set(self.frames)
+        return [n for n in names if n in wanted]
 
 
 @dataclass(frozen=True)
@@ -137,13 +148,21 @@ def parse_split(text: str, source: str) -> Split:
         twice = sorted({s for s in sequences if sequences.count(s) > 1})
         if twice:
             raise pget._fail("sequences", f"lists {twice} more than once")
+        frames = pget.optional_frames("frames")
+        scans = pget.optional_int("scans")
+        if frames is not None and scans is None:
+            raise ConfigError(
+                f"{source}: key 'parts.{part_name}.scans': missing: a part that selects "
+                "frames must state how many it has"
+            )
         parts[part_name] = Part(
             name=str(part_name),
             sequences=tuple(sequences),
-            scans=pget.optional_int("scans"),
+            scans=scans,
             labelled=pget.optional_bool("labelled", True),
+            frames=frames,
         )
-    _refuse_shared_sequences(parts_raw, parts, source)
+    _refuse_shared_sequences(parts, source)
     crop = get.mapping("crop")
     cget = _Getter(crop, source, "crop.")
     cget.known(("min", "max"))
@@ -181,16 +200,22 @@ def parse_split(text: str, source: str) -> Split:
     )
 
 
-def _refuse_shared_sequences(raw: dict, parts: dict[str, Part], source: str) -> None:
-    """A sequence in two parts scores a model on its own training scans. Parts that pick
-    frames (`frames:`) may share a sequence; their frames are checked where they are read."""
-    whole = [p for p in parts.values() if "frames" not in raw[p.name]]
-    for i, first in enumerate(whole):
-        for second in whole[i + 1 :]:
-            shared = sorted(set(first.sequences) & set(second.sequences))
-            if shared:
+def _refuse_shared_sequences(parts: dict[str, Part], source: str) -> None:
+    """A scan in two parts scores a model on its own training scans: parts may share a
+    sequence only where both pick frames (`frames:`) and no frame is picked twice."""
+    listed = list(parts.values())
+    for i, first in enumerate(listed):
+        for second in listed[i + 1 :]:
+            for sequence in sorted(set(first.sequences) & set(second.sequences)):
+                if first.frames is None or second.frames is None:
+                    shared = f"sequence {sequence!r} (all of its frames)"
+                else:
+                    both = sorted(set(first.frames) & set(second.frames))
+                    if not both:
+                        continue
+                    shared = f"frames {both[:5]}{' ...' if len(both) > 5 else ''} of {sequence!r}"
                 raise ConfigError(
-                    f"{source}: key 'parts.{second.name}.sequences': {shared} are also in part "
+                    f"{source}: key 'parts.{second.name}': {shared} also in part "
                     f"{first.name}; a part never repeats another part's scans"
                 )
 
@@ -305,6 +330,40 @@ class _Getter:
         if isinstance(value, bool) or not isinstance(value, int) or value < 0:
             raise self._fail(key, f"expected a non-negative whole number, got {value!r}")
         return value
+
+    def optional_frames(self, key: str) -> tuple[str, ...] | None:
+        """Frame names from "A-B" (inclusive, names as wide as A and B) or a list of
+        names and such ranges; None where the key is absent."""
+        if key not in self.data:
+            return None
+        value = self.data[key]
+        entries = [value] if isinstance(value, str) else value
+        if (
+            not isinstance(entries, list)
+            or not entries
+            or not all(isinstance(e, str) for e in entries)
+        ):
+            raise self._fail(
+                key,
+                f'expected "first-last" or a non-empty list of quoted frame names, got {value!r}',
+            )
+        names: list[str] = []
+        for entry in entries:
+            first, dash, last = entry.partition("-")
+            if not dash:
+                names.append(entry)
+                continue
+            if not (first.isdigit() and last.isdigit() and len(first) == len(last)):
+                raise self._fail(
+                    key, f'range {entry!r}: expected digits of equal width, e.g. "00-49"'
+                )
+            if int(first) > int(last):
+                raise self._fail(key, f"range {entry!r}: the first frame is after the last")
+            names += [f"{i:0{len(first)}d}" for i in range(int(first), int(last) + 1)]
+        repeated = sorted(n for n, count in Counter(names).items() if count > 1)
+        if repeated:
+            raise self._fail(key, f"frames listed more than once: {repeated}")
+        return tuple(names)
 
     def optional_bool(self, key: str, default: bool) -> bool:
         value = self.data.get(key, default)

@@ -604,8 +604,8 @@ def test_frames_is_a_known_part_key(tmp_path):
     from harness.splits import load_split
 
     split = _split_file(tmp_path, 'val: {sequences: ["01"], scans: 8}',
-                        'val: {sequences: ["00"], frames: "0-3", scans: 4}')  # fmt: skip
-    assert load_split(split).part("val").sequences == ("00",)  # shares 00 with train: frames pick
+                        'val: {sequences: ["01"], frames: "0-3", scans: 4}')  # fmt: skip
+    assert load_split(split).part("val").frames == ("0", "1", "2", "3")
 
 
 @pytest.mark.parametrize(
@@ -615,7 +615,12 @@ def test_frames_is_a_known_part_key(tmp_path):
         ('val: {sequences: ["01"], scans: 8}', 'val: {sequences: ["01"], scans: 8, scans: 9}',
          "key 'scans' is given twice"),
         ('val: {sequences: ["01"]', 'val: {sequences: ["01", "01"]', "key 'parts.val.sequences': lists ['01'] more than once"),
-        ('val: {sequences: ["01"]', 'val: {sequences: ["00"]', "key 'parts.val.sequences': ['00'] are also in part train"),
+        ('val: {sequences: ["01"]', 'val: {sequences: ["00"]', "key 'parts.val': sequence '00' (all of its frames) also in part train"),
+        ('val: {sequences: ["01"], scans: 8}', 'val: {sequences: ["00"], frames: "0-3", scans: 4}',
+         "key 'parts.val': sequence '00' (all of its frames) also in part train"),
+        ('train: {sequences: ["00"], scans: 16}\n  val: {sequences: ["01"], scans: 8}',
+         'train: {sequences: ["00"], frames: "0-9", scans: 10}\n  val: {sequences: ["00"], frames: "8-9", scans: 2}',
+         "key 'parts.val': frames ['8', '9'] of '00' also in part train"),
         ('"01": {scans: 8', '"01": {scans: -1', "key 'toy.sequences.01.scans': expected a non-negative"),
         ('"01": {scans: 8', '"01": {scans: 0', "key 'toy.sequences.01.scans': expected a whole number of at least 1"),
         ("beams: 32", "beams: 0", "key 'toy.sensor': toy sensor: beams and azimuth_steps must be at least 1"),
