@@ -30,9 +30,10 @@ from harness.errors import ConfigError
 from harness.splits import Split
 
 DEFAULT_VARIANT = "default"
-# Fields that cannot change the numbers: data loader processes; the validation rhythm
-# under policy `last` (evaluation never touches the training's random state).
-BOOKKEEPING = ("train.num_workers",)
+# Fields that cannot change the numbers: data loader processes; activation checkpointing
+# (recomputed in backward, the same gradients: tested); the validation rhythm under policy
+# `last` (evaluation never touches the training's random state).
+BOOKKEEPING = ("train.num_workers", "model.checkpointing")
 LAST_POLICY_BOOKKEEPING = ("train.eval_every",)
 # Split fields that describe rather than define it (the name is part of the run set itself).
 SPLIT_DESCRIPTION = ("name", "description", "notes", "source")

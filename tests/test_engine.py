@@ -262,12 +262,15 @@ def test_best_policy_reuses_the_validation_of_the_chosen_weights(toy_root, tmp_p
 
 def test_every_labelled_part_is_scored_with_the_same_weights(toy_root, tmp_path):
     # Finding 3: a split with a test part scores val and test from one training; here the test
-    # part holds the validation sequence, so both confusion matrices must be equal.
+    # part is a copy of the validation sequence, so both confusion matrices must be equal.
     text = (Path(__file__).resolve().parents[1] / "splits" / "toy.yaml").read_text()
     path = tmp_path / "toy_test.yaml"
     path.write_text(text.replace('  val: {sequences: ["01"], scans: 8}',
-                                 '  val: {sequences: ["01"]}\n  test: {sequences: ["01"]}'))  # fmt: skip
-    request = RunRequest("3pnet", str(path), toy_root, tmp_path / "results", overrides=TINY,
+                                 '  val: {sequences: ["01"]}\n  test: {sequences: ["02"]}'))  # fmt: skip
+    root = tmp_path / "data"
+    shutil.copytree(toy_root, root)
+    shutil.copytree(root / "sequences" / "01", root / "sequences" / "02")
+    request = RunRequest("3pnet", str(path), root, tmp_path / "results", overrides=TINY,
                          progress=False, cache_dir=tmp_path / "c", eval_part="test")  # fmt: skip
     [outcome] = run_repeats(request)
     parts = outcome.record["parts"]
