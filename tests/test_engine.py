@@ -296,7 +296,7 @@ def test_unlabelled_or_unlabelled_looking_parts_are_refused_before_training(
             "--results", str(tmp_path / "r"), "--quiet"] + [a for o in TINY for a in ("--set", o)]  # fmt: skip
     assert main(argv) == 2
     err = capsys.readouterr().err
-    assert "2 scans of the labelled val part of split toy have no label file" in err
+    assert "8 scans of the labelled val part of split toy have no label file" in err
     assert not list((tmp_path / "r").glob("runs/*/*/*/*/last.pt"))  # nothing trained
 
 

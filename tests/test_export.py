@@ -107,7 +107,9 @@ def test_export_takes_the_best_on_validation_of_one_run_set(tmp_path, capsys):
         folder = tmp_path / "runs" / "3pnet" / "toy" / f"{variant}-{digest}" / f"seed-{seed}"
         parts = {"val": {"miou_all": val}, "test": {"miou_all": test}}
         write_record(folder, {"method": "3pnet", "split": "toy", "variant": variant, "seed": seed,
-                              "run_set": {"digest": digest}, "miou_all": val, "parts": parts})  # fmt: skip
+                              "run_set": {"digest": digest}, "miou_all": val, "parts": parts,
+                              "config_hash": digest, "config": {}, "miou_present": val,
+                              "classes": ["car"], "iou": {"car": val}, "class_flags": {"car": {}}})  # fmt: skip
 
     stored("default", "aaa", 1, val=10.0, test=80.0)
     stored("default", "aaa", 2, val=20.0, test=5.0)

@@ -31,6 +31,8 @@ from harness.data import pandaset
 from harness.data import semantickitti as kitti
 from harness.errors import ConfigError, DataError, HarnessError
 from harness.records import RunLock, load_records, write_record
+from harness.runner import RunRequest
+from tests.conftest import run_folder
 from tests.test_pandaset import _write_sequence
 
 TOY_SPLIT = Path(__file__).resolve().parents[1] / "splits" / "toy.yaml"
@@ -49,17 +51,6 @@ def _run(root, results, *extra, method="waffleiron", split="toy", sets=TINY) -> 
     for assignment in sets:
         argv += ["--set", assignment]
     return main(argv + list(extra))
-
-
-def _run_folder(root, results, method="waffleiron", split="toy", sets=TINY):
-    """The folder `_run` writes its first repeat into (its run set's, seed of repeat 0)."""
-    from harness.records import run_dir
-    from harness.runner import RunRequest, prepare, repeat_seed, run_identity
-
-    request = RunRequest(method, split, root, results, overrides=list(sets), progress=False)
-    method_, split_, config, root_, _ = prepare(request)
-    identity = run_identity(request, method_, split_, config, root_)
-    return run_dir(results, method, split, identity.folder, repeat_seed(0, method, split, 0))
 
 
 def _error(capsys) -> str:
@@ -190,7 +181,9 @@ def test_a_failed_lock_write_leaves_no_file(tmp_path, monkeypatch):
 
 
 def test_busy_stale_lock_is_healed_by_the_next_run(toy_root, tmp_path, capsys):
-    folder = _run_folder(toy_root, tmp_path)
+    folder = run_folder(
+        RunRequest("waffleiron", "toy", toy_root, tmp_path, overrides=TINY, progress=False)
+    )
     folder.mkdir(parents=True)
     (folder / "lock").write_text("")  # a kill between creating and writing the old lock
     (folder / ".record.json.x1y2.tmp").write_text("half a record")  # killed mid-write
@@ -206,7 +199,7 @@ def test_busy_stale_lock_is_healed_by_the_next_run(toy_root, tmp_path, capsys):
 
 
 def test_finished_meanwhile_is_skipped_after_taking_the_lock(toy_root, tmp_path, monkeypatch):
-    from harness.runner import RunRequest, run_repeats
+    from harness.runner import run_repeats
 
     real_acquire = RunLock.acquire
 
@@ -306,7 +299,9 @@ class _Planted:
 def test_a_planted_last_pt_is_refused_not_run(toy_root, tmp_path, capsys):
     import torch
 
-    folder = _run_folder(toy_root, tmp_path)
+    folder = run_folder(
+        RunRequest("waffleiron", "toy", toy_root, tmp_path, overrides=TINY, progress=False)
+    )
     folder.mkdir(parents=True)
     marker = tmp_path / "pwned"
     torch.save({"model": _Planted(marker)}, folder / "last.pt")

@@ -29,17 +29,18 @@ def test_a_busy_run_is_left_alone_by_every_rank(toy_root, tmp_path):
     # Finding 9: rank 0 holds no lock when another process does; before, the other rank
     # trained alone and hung in its first collective. Rank 0 now decides for all.
     import os
-    import socket
     import subprocess
     import sys
 
+    from harness.records import RunLock
     from tests.conftest import run_folder
 
     results = tmp_path / "results"
     request = RunRequest("waffleiron", "toy", toy_root, results, overrides=TINY, progress=False)
     folder = run_folder(request)
     folder.mkdir(parents=True)
-    (folder / "lock").write_text(f"{socket.gethostname()} {os.getpid()}\n")  # alive: busy
+    held = RunLock(folder / "lock")
+    assert held.acquire()  # this (live) process holds it: busy
     command = "run --method waffleiron --split toy --processes 2 --quiet".split()
     argv = [sys.executable, "-m", "harness.cli", *command, "--root", str(toy_root)]
     argv += ["--results", str(results)] + [a for o in TINY for a in ("--set", o)]
@@ -48,3 +49,4 @@ def test_a_busy_run_is_left_alone_by_every_rank(toy_root, tmp_path):
     assert done.returncode == 0, done.stderr[-2000:]
     assert "0 finished runs" in done.stdout
     assert sorted(p.name for p in folder.iterdir()) == ["lock"]  # nobody trained it
+    held.release()

@@ -69,7 +69,7 @@ def test_crop_keeps_the_authors_margin_inside_the_box():
     "assignment, match",
     [
         ("data.voxel_anchor=corner", r"data\.voxel_anchor: 'corner' is not one of \['scan-min', 'origin'\]"),
-        ("data.crop_margin=-0.1", r"data\.crop_margin: must be at least 0"),
+        ("data.crop_margin=-0.1", r"data\.crop_margin: must be a finite number >= 0"),
         ("data.crop_margin=2.5", r"data\.crop_margin: 2\.5 m leaves nothing of the kitti_small crop box"),
         ("model.polar_log=exact", r"model\.polar_log: 'exact' is not one of \['shift', 'clamp'\]"),
         ("model.projection_dtype=float16", r"model\.projection_dtype: 'float16' is not one of"),

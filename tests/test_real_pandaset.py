@@ -174,5 +174,5 @@ def test_cpu_real_variant_resolves_for_every_method():
     for name in ("3pnet", "waffleiron", "waffleandrange"):
         config = resolve_config(get_method(name), split, overrides)
         assert config.model.grids["range"] == [32, 512] and config.data.max_points == 5000
-        # One evaluation, after the last epoch.
-        assert config.train.eval_every > config.train.epochs
+        # One evaluation, after the last epoch (policy last, no eval_every).
+        assert config.train.checkpoint_policy == "last" and config.train.eval_every is None

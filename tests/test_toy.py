@@ -100,10 +100,10 @@ def test_frame_selection_on_toy(toy_root, tmp_path):
         .read_text()
         .replace(
             'train: {sequences: ["00"], scans: 16}',
-            'train: {sequences: ["00"], frames: ["000000", "000002", "000009"], scans: 2}',
+            'train: {sequences: ["00"], frames: ["000000", "000002", "000099"], scans: 2}',
         )
     )
-    assert "000009" in text
+    assert "000099" in text
     path = tmp_path / "picked.yaml"
     path.write_text(text)
     split = load_split(path)
