@@ -182,7 +182,7 @@ def compare_steps(official: OfficialSample, planes, scan: Scan, k: int) -> Diffe
     tree = cKDTree(xyz)
     cells = np.stack([cell_index(xyz, plane, ring) for plane in planes])
     return compare(official, planes, scan, kept, point_features(xyz, scan.intensity[kept]), cells,
-                   neighbor_indices(tree, xyz, k), upsample_index(tree, scan.points, kept))  # fmt: skip
+                   neighbor_indices(xyz, k), upsample_index(tree, scan.points, kept))  # fmt: skip
 
 
 def _same_distances(points, centres, ours, theirs) -> np.ndarray:
