@@ -21,6 +21,7 @@ from harness import atomic
 from harness.config import AugmentConfig
 from harness.data.scan import Scan
 from harness.geometry import rotation_z
+from harness.identity import sanitise
 from harness.labels import IGNORE
 
 # SPEC section 5: the classes whose instances are pasted, and where they may stand.
@@ -131,7 +132,7 @@ def bank_cache_path(
         "min_instance_points": MIN_INSTANCE_POINTS,
     }
     key = hashlib.sha256(json.dumps(content, sort_keys=True).encode()).hexdigest()[:12]
-    return Path(cache_dir) / "instance-banks" / f"{split_name}-{key}.npz"
+    return Path(cache_dir) / "instance-banks" / f"{sanitise(split_name)}-{key}.npz"
 
 
 def load_or_build_bank(scans, class_ids: tuple[int, ...], cache_file: Path) -> InstanceBank:

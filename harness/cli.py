@@ -397,7 +397,7 @@ def _reproduce(args) -> int:
         for variant in known_variants().values():
             print(f"  {variant.name:<20} {' '.join(variant.overrides)}: {variant.description}")
         return 0
-    out = args.out or Path("reports") / f"reproduce-{args.table}"
+    out = _writable_out(args.out or Path("reports") / f"reproduce-{args.table}")  # before training
     slurm = {"partition": args.slurm_partition, "timeout_min": args.slurm_minutes,
              "gpus": 1 if args.device.startswith("cuda") else 0}  # fmt: skip
     written = reproduce(
@@ -640,7 +640,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add(reproduce, "results", "device", "quiet", "choose")
     reproduce.add_argument(
         "--repeats",
-        type=int,
+        type=_count(1),
         default=None,
         help="seeds per row (default: the plan's, 5 for the paper)",
     )
@@ -652,7 +652,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="local: one run after the other here; submitit: one SLURM job-array task per seed, waited for",
     )  # fmt: skip
     reproduce.add_argument("--slurm-partition", default=None, help="SLURM partition for submitit")
-    reproduce.add_argument("--slurm-minutes", type=int, default=24 * 60, help="time limit per task")
+    reproduce.add_argument(
+        "--slurm-minutes",
+        type=_count(1),
+        default=24 * 60,
+        help="time limit per task (default 1440)",
+    )
     reproduce.set_defaults(func=_reproduce)
 
     methods = commands.add_parser("methods", help="list the methods, show a resolved configuration")

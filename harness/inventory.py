@@ -106,9 +106,10 @@ def scan_problems(
     """What reading each scan of a part refuses (missing sequences included), one line each."""
     reader = reader_for(split.dataset)
     frames, problems = [], []
-    for sequence in split.part(part).sequences:
+    selected = split.part(part)
+    for sequence in selected.sequences:
         try:
-            frames += [(sequence, f) for f in reader.list_frames(root, sequence)]
+            frames += [(sequence, f) for f in selected.select(reader.list_frames(root, sequence))]
         except DataError as exc:
             problems.append(str(exc))
     return problems + _read_problems(split, root, frames, laser_root, progress, part)

@@ -47,7 +47,7 @@ def run_missing(
     for spec in table.specs():
         request = RunRequest(
             method=spec.method, split=spec.split, root=root, results=results,
-            repeats=repeats or table.repeats, device=device, progress=progress, variant=spec.variant,
+            repeats=table.repeats if repeats is None else repeats, device=device, progress=progress, variant=spec.variant,
         )  # fmt: skip
         if table.kind == "bench":
             if find(load_bench_records(results), spec) is None:

@@ -38,6 +38,7 @@ from harness.identity import (
     data_fingerprint,
     derive_variant,
     identify,
+    sanitise,
     variant_overrides,
 )
 from harness.inventory import labelled_points, scan_problems
@@ -106,7 +107,7 @@ def toy_root(split: Split, cache_dir: Path, progress: bool = True) -> Path:
 
     config = toy_config(split.toy)
     key = hashlib.sha256(json.dumps(split.toy, sort_keys=True).encode()).hexdigest()[:10]
-    root = cache_dir / "toy" / f"{split.name}-{key}"
+    root = cache_dir / "toy" / f"{sanitise(split.name)}-{key}"
     if (root / "toy.json").is_file():
         print(f"using the {split.name} dataset in {root}", file=sys.stderr)
         return root

@@ -62,12 +62,23 @@ class RunSet:
             f"{'s' if self.n != 1 else ''}, data {self.data_digest[:8]}"
         )
 
+    @property
+    def trained_on_validation(self) -> bool:
+        return any(r.get("config", {}).get("train", {}).get("trainval") for r in self.runs)
+
     def best_run(self) -> dict:
         """The best of N on validation (the paper's convention), never on test."""
-        return max(self.runs, key=lambda r: part_scores(r, SELECTION_PART)["miou_all"])
+        scores = self.scores(SELECTION_PART)
+        return max(zip(self.runs, scores), key=lambda pair: pair[1]["miou_all"])[0]
 
     def scores(self, part: str) -> list[dict]:
         """Every run's scores on `part` (the same weights as its validation scores)."""
+        if part == SELECTION_PART and self.trained_on_validation:
+            raise SelectionError(
+                f"run set {self.describe()} trained on train + val (train.trainval=true): its "
+                f"{part} scores are training scores, so nothing is chosen or reported on them; "
+                "export one of its runs with --seed, and keep such runs in their own --results folder"
+            )
         found = [part_scores(r, part) for r in self.runs]
         if any(f is None for f in found):
             raise SelectionError(

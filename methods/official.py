@@ -146,7 +146,8 @@ def load_official_checkpoint(model: nn.Module, path: str | Path) -> None:
 
     path = Path(path)
     # The official trainers may store numpy scalars (best mIoU); these classes are data only.
-    numpy_scalars = (np._core.multiarray.scalar, np.dtype, *NUMPY_DTYPES)
+    multiarray = getattr(np, "_core", None) or np.core  # numpy 2 renamed np.core
+    numpy_scalars = (multiarray.multiarray.scalar, np.dtype, *NUMPY_DTYPES)
     checkpoint = safe_torch_load(path, "cpu", "an official checkpoint", numpy_scalars)
     state = checkpoint.get("net", checkpoint.get("model")) if isinstance(checkpoint, dict) else None
     if not isinstance(state, dict):

@@ -707,3 +707,25 @@ def test_kill_9_at_a_random_moment_resumes_to_the_uninterrupted_result(toy_root,
     [resumed] = load_records(cut)
     assert resumed["confusion"] == whole["confusion"] and resumed["miou_all"] == whole["miou_all"]
     assert not list(cut.glob("runs/*/*/*/*/.*.tmp")) and not list(cut.glob("runs/*/*/*/*/lock"))
+
+
+def test_reproduce_refuses_a_count_below_one(capsys):
+    for flag in ("--repeats", "--slurm-minutes"):
+        with pytest.raises(SystemExit) as stop:
+            main(["reproduce", "toy", flag, "0"])
+        assert stop.value.code == 2 and flag in capsys.readouterr().err
+
+
+def test_scan_check_reads_only_the_selected_frames(toy_root, tmp_path):
+    from harness.inventory import scan_problems
+    from harness.splits import load_split
+
+    root = tmp_path / "data"
+    shutil.copytree(toy_root, root)
+    (root / "sequences" / "00" / "velodyne" / "000015.bin").write_bytes(b"")  # not selected
+    split = _split_file(tmp_path, 'train: {sequences: ["00"], scans: 16}',
+                        'train: {sequences: ["00"], frames: "000000-000003", scans: 4}')  # fmt: skip
+    assert scan_problems(load_split(split), root, "train") == []
+    (root / "sequences" / "00" / "velodyne" / "000002.bin").write_bytes(b"")  # selected
+    [problem] = scan_problems(load_split(split), root, "train")
+    assert "000002.bin" in problem

@@ -94,3 +94,26 @@ def test_small_tables_take_one_run_set_per_cell():
     [row] = reproduction_rows(load_reported(), records).rows
     assert row[:4] == ["ablation-study", "row 4 (no-polar)", "26.2", f"{28.0 * per_class:.1f}"]
     assert row[6] == "within seed noise"  # 26.2 lies within the three runs' spread
+
+
+def test_a_run_set_trained_on_validation_is_never_chosen_or_scored_on_it():
+    # Its validation scores are training scores: best-of-N, tables and export refuse them.
+    records = [_run("3pnet", "trainval", "cccc3333", s, 90.0 + s, None) for s in range(2)]
+    for r in records:
+        r["config"] = {"train": {"trainval": True}}
+    [run_set] = run_sets(records)
+    with pytest.raises(SelectionError, match="trained on train \\+ val"):
+        run_set.best_run()
+    with pytest.raises(SelectionError, match="training scores"):
+        run_set.scores("val")
+
+
+def test_a_run_without_validation_scores_is_an_error_not_a_crash():
+    records = [
+        _run("3pnet", "default", "dddd4444", 0, 10.0),
+        _run("3pnet", "default", "dddd4444", 1, 20.0),
+    ]
+    del records[1]["parts"]["val"]
+    [run_set] = run_sets(records)
+    with pytest.raises(SelectionError, match="some runs have no val scores"):
+        run_set.best_run()
