@@ -90,6 +90,15 @@ REQUIRED_KEYS: dict[str, tuple[type, ...]] = {
 }
 
 
+# Written by every run since run sets; older records may lack them.
+RUN_SET_KEYS: dict[str, tuple[type, ...]] = {
+    "variant": (str,),
+    "run_set": (dict,),
+    "parts": (dict,),
+}
+PART_KEYS = ("miou_all", "iou", "class_flags")
+
+
 def read_record(path: Path) -> dict:
     try:
         data = json.loads(Path(path).read_bytes().decode("utf-8"))
@@ -103,6 +112,14 @@ def read_record(path: Path) -> dict:
             raise HarnessError(
                 f"{path}: corrupt run record (key {key!r} missing or of the wrong type)"
             )
+    for key, types in RUN_SET_KEYS.items():  # what selection and tables read
+        if key in data and not isinstance(data[key], types):
+            raise HarnessError(f"{path}: corrupt run record (key {key!r} of the wrong type)")
+    for part, scores in data.get("parts", {}).items():
+        if not isinstance(scores, dict) or any(
+            not isinstance(scores.get(k), REQUIRED_KEYS[k]) for k in PART_KEYS
+        ):
+            raise HarnessError(f"{path}: corrupt run record (scores of part {part!r})")
     return data
 
 
@@ -165,9 +182,9 @@ class RunLock:
                 try:
                     os.link(draft, self.path)
                 except FileExistsError:
-                    if not self._stale():
+                    stale, content = self._stale()
+                    if not stale or not self._remove_if_unchanged(content):
                         return False
-                    self.path.unlink(missing_ok=True)
                     continue
                 self.held = True
                 return True
@@ -182,29 +199,57 @@ class RunLock:
             self.path.unlink(missing_ok=True)
             self.held = False
 
-    def _stale(self) -> bool:
+    def _stale(self) -> tuple[bool, bytes | None]:
+        """(stale?, the bytes judged; None where the lock is gone)."""
         try:
-            owner = json.loads(self.path.read_bytes().decode("utf-8"))
+            content = self.path.read_bytes()
+        except FileNotFoundError:
+            return True, None  # released meanwhile
+        except OSError:
+            return True, b""
+        try:
+            owner = json.loads(content.decode("utf-8"))
             host, pid = str(owner["host"]), int(owner["pid"])
             started = owner.get("process_start")
-        except FileNotFoundError:
-            return True  # released meanwhile
-        except (OSError, ValueError, KeyError, TypeError, AttributeError):
-            return True  # empty, truncated or foreign: no process can be holding it
+        except (ValueError, KeyError, TypeError, AttributeError):
+            return True, content  # empty, truncated or foreign: no process can be holding it
         described = f"{owner.get('user', '?')}@{host} pid {pid} since {owner.get('since', '?')}"
         if host != socket.gethostname():
             self.holder = (
                 f"held by {described} on another host; if no run is going on there, "
                 f"remove {self.path}"
             )
-            return False
+            return False, content
         if not _alive(pid):
-            return True
+            return True, content
         now = process_start(pid)
         if started is not None and now is not None and now != started:
-            return True  # the pid now belongs to another process
+            return True, content  # the pid now belongs to another process
         self.holder = f"held by {described}"
-        return False
+        return False, content
+
+    def _remove_if_unchanged(self, content: bytes | None) -> bool:
+        """Remove the stale lock, unless another process took it over since it was judged
+        (then its fresh lock is put back and the run is busy). The lock is moved aside
+        atomically first, so what is removed is exactly what was looked at."""
+        if content is None:
+            return True
+        aside = self.path.with_name(f".{self.path.name}.stale.{os.getpid()}.tmp")
+        try:
+            os.rename(self.path, aside)
+        except FileNotFoundError:
+            return True  # removed meanwhile
+        try:
+            if aside.read_bytes() == content:
+                return True
+            try:
+                os.link(aside, self.path)  # another process's lock: give it back
+            except FileExistsError:
+                pass
+            self.holder = "taken over by another process meanwhile"
+            return False
+        finally:
+            aside.unlink(missing_ok=True)
 
     def __enter__(self) -> RunLock:
         return self

@@ -559,6 +559,8 @@ def test_non_utf8_and_wrong_shape_records_are_skipped_one_by_one(tmp_path):
         "seed-3": json.dumps({"method": "w", "miou_all": 1.0}).encode(),  # keys missing
         "seed-4": json.dumps({**json.loads(good.read_text()), "miou_all": "high"}).encode(),
         "seed-5": b"[1, 2]",
+        "seed-6": json.dumps({**json.loads(good.read_text()), "run_set": "d1"}).encode(),
+        "seed-7": json.dumps({**json.loads(good.read_text()), "parts": {"val": {}}}).encode(),
     }
     for name, payload in bad.items():
         path = tmp_path / f"runs/waffleiron/toy/h/{name}/record.json"
@@ -568,8 +570,8 @@ def test_non_utf8_and_wrong_shape_records_are_skipped_one_by_one(tmp_path):
         records = load_records(tmp_path)
     assert [r["seed"] for r in records] == [1]
     messages = sorted(str(w.message) for w in caught)
-    assert len(messages) == 4 and all("corrupt run record" in m for m in messages)
-    assert [m.split("/")[-2] for m in messages] == ["seed-2", "seed-3", "seed-4", "seed-5"]
+    assert len(messages) == 6 and all("corrupt run record" in m for m in messages)
+    assert [m.split("/")[-2] for m in messages] == [f"seed-{i}" for i in range(2, 8)]
 
 
 # ---------------------------------------------------------------- silent acceptances
@@ -729,3 +731,25 @@ def test_scan_check_reads_only_the_selected_frames(toy_root, tmp_path):
     (root / "sequences" / "00" / "velodyne" / "000002.bin").write_bytes(b"")  # selected
     [problem] = scan_problems(load_split(split), root, "train")
     assert "000002.bin" in problem
+
+
+def test_a_stale_lock_taken_over_meanwhile_is_left_to_its_new_owner(tmp_path, monkeypatch):
+    # Two processes judge the same dead lock stale; the first takes it over. The second must
+    # then neither remove the first's fresh lock nor take the run.
+    path = tmp_path / "lock"
+    path.write_text(json.dumps({"host": socket.gethostname(), "pid": _dead_pid()}) + "\n")
+    fresh = json.dumps({"host": socket.gethostname(), "pid": os.getppid(), "since": "now"}) + "\n"
+    judge = RunLock._stale
+
+    def judged_then_taken_over(self):
+        verdict = judge(self)
+        taken = tmp_path / "first"
+        taken.write_text(fresh)
+        os.replace(taken, path)  # the first process's takeover lands here
+        return verdict
+
+    monkeypatch.setattr(RunLock, "_stale", judged_then_taken_over)
+    second = RunLock(path)
+    assert not second.acquire()
+    assert path.read_text() == fresh and not second.held
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["lock"]
