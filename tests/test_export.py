@@ -105,7 +105,8 @@ def test_export_takes_the_best_on_validation_of_one_run_set(tmp_path, capsys):
 
     def stored(variant, digest, seed, val, test):
         folder = tmp_path / "runs" / "3pnet" / "toy" / f"{variant}-{digest}" / f"seed-{seed}"
-        parts = {"val": {"miou_all": val}, "test": {"miou_all": test}}
+        parts = {p: {"miou_all": v, "iou": {"car": v}, "class_flags": {"car": {}}}
+                 for p, v in (("val", val), ("test", test))}  # fmt: skip
         write_record(folder, {"method": "3pnet", "split": "toy", "variant": variant, "seed": seed,
                               "run_set": {"digest": digest}, "miou_all": val, "parts": parts,
                               "config_hash": digest, "config": {}, "miou_present": val,
