@@ -38,7 +38,10 @@ def runs_table(records: list[dict]) -> pd.DataFrame:
             "split": r["split"],
             "variant": variant,
             "run_set": digest,
-            "eval_part": r.get("eval_part", "val"),
+            # A run trained on train + val scores val on its own training scans: its own
+            # part name, so it is never compared with runs that did not train on it.
+            "eval_part": r.get("eval_part", "val")
+            + (" (trained on)" if r.get("config", {}).get("train", {}).get("trainval") else ""),
             "config_hash": r["config_hash"],
             "repeat": r.get("repeat"),
             "seed": r["seed"],

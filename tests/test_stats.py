@@ -57,3 +57,12 @@ def test_long_table_and_groups():
     pairs = pairwise(table)
     assert len(pairs) == 1 and pairs.iloc[0]["mean_difference"] == 10.0
     assert isinstance(pairs, pd.DataFrame)
+
+
+def test_runs_trained_on_validation_are_never_compared_with_runs_that_were_not():
+    records = _records()
+    for r in records[3:]:  # method b trained on train + val
+        r["config"] = {"train": {"trainval": True}}
+    table = runs_table(records)
+    assert sorted(set(table["eval_part"])) == ["val", "val (trained on)"]
+    assert len(pairwise(table)) == 0
