@@ -127,6 +127,11 @@ class TrainConfig:
     eval_every: int | None = None  # also validate every N epochs (None: once, after the last)
     trainval: bool = False  # train on train + val (then no honest validation exists)
 
+    @property
+    def parts(self) -> tuple[str, ...]:
+        """The split parts the model is trained on."""
+        return ("train", "val") if self.trainval else ("train",)
+
 
 @dataclass
 class AugmentConfig:

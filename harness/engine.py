@@ -187,8 +187,7 @@ def train_and_evaluate(
             f"train.batch_size={config.train.batch_size} does not split over {ddp.world} processes"
         )
     seed_everything(seed)  # identical initial weights on every rank
-    train_parts = ("train", "val") if config.train.trainval else ("train",)
-    frames = part_frames(split, root, train_parts)
+    frames = part_frames(split, root, config.train.parts)
     preprocessing = method.preprocess_config(config, split)
     bank = training_bank(split, root, frames, cache_dir) if config.augment.instance_cutmix else None
     train_set = TrainingSet(

@@ -45,8 +45,7 @@ def check_same_training_data(run: dict, split, root: Path) -> None:
     recorded = run.get("train_class_points")
     if not isinstance(recorded, dict):
         return  # an older record: nothing to compare with
-    train_parts = ("train", "val") if run["config"].get("train", {}).get("trainval") else ("train",)
-    frames = part_frames(split, root, train_parts)
+    frames = part_frames(split, root, run_config_from_dict(run["config"]).train.parts)
     counts = labelled_points(split, root, [(f.sequence, f.frame) for f in frames])
     now = {name: int(n) for name, n in zip(split.classes, counts)}
     if now != {name: recorded.get(name) for name in split.classes}:

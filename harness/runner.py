@@ -176,7 +176,7 @@ def check_parts(split: Split, root: Path, config: RunConfig, eval_part: str) -> 
         raise ConfigError(
             "train.checkpoint_policy=best selects on val, which train.trainval=true trains on"
         )
-    for part in ("train", "val") if config.train.trainval else ("train",):
+    for part in config.train.parts:
         check_scan_count(split, part, part_frames(split, root, (part,)))
     if not scored_parts(split):
         raise ConfigError(f"split {split.name}: no labelled part besides train to score")
@@ -203,7 +203,7 @@ def run_identity(
 ) -> RunIdentity:
     """The run set of the request: its variant and the digest of config, split and data."""
     variant = derive_variant(method.default_config(split), config, request.variant)
-    parts = ("train", "val") if config.train.trainval else ("train",)
+    parts = config.train.parts
     parts += tuple(p for p in scored_parts(split) if p not in parts)
     return identify(method.name, split, config, variant, data_fingerprint(split, root, parts))
 
@@ -242,8 +242,7 @@ def run_repeats(request: RunRequest, on_outcome=None) -> list[RepeatOutcome]:
         else None
     )
     cache = request.cache_dir or default_cache_dir()
-    train_parts = ("train", "val") if config.train.trainval else ("train",)
-    frames = part_frames(split, root, train_parts)
+    frames = part_frames(split, root, config.train.parts)
     # Read once for every repeat: which classes the training part has (the \xmark columns).
     train_points = labelled_points(split, root, [(f.sequence, f.frame) for f in frames])
     ddp = Distributed.current()

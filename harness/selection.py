@@ -64,7 +64,7 @@ class RunSet:
 
     @property
     def trained_on_validation(self) -> bool:
-        return any(r.get("config", {}).get("train", {}).get("trainval") for r in self.runs)
+        return any(trained_on_validation(r) for r in self.runs)
 
     def best_run(self) -> dict:
         """The best of N on validation (the paper's convention), never on test."""
@@ -85,6 +85,11 @@ class RunSet:
                 f"run set {self.describe()}: some runs have no {part} scores (rerun them)"
             )
         return found
+
+
+def trained_on_validation(record: dict) -> bool:
+    """Whether the run trained on train + val (its val scores are then training scores)."""
+    return bool(record.get("config", {}).get("train", {}).get("trainval"))
 
 
 def run_set_key(record: dict) -> tuple[str, str, str, str]:

@@ -22,14 +22,14 @@ import numpy as np
 import pandas as pd
 from scipy import stats
 
+from harness.selection import run_set_key, trained_on_validation
+
 ALPHA = 0.05
 
 
 def runs_table(records: list[dict]) -> pd.DataFrame:
     """One row per run: run set (harness/selection.py), validation numbers, per-class IoU
     (columns iou.<class>) and the mIoU of every other scored part (columns <part>.miou_all)."""
-    from harness.selection import run_set_key
-
     rows = []
     for r in records:
         _, _, variant, digest = run_set_key(r)
@@ -41,7 +41,7 @@ def runs_table(records: list[dict]) -> pd.DataFrame:
             # A run trained on train + val scores val on its own training scans: its own
             # part name, so it is never compared with runs that did not train on it.
             "eval_part": r.get("eval_part", "val")
-            + (" (trained on)" if r.get("config", {}).get("train", {}).get("trainval") else ""),
+            + (" (trained on)" if trained_on_validation(r) else ""),
             "config_hash": r["config_hash"],
             "repeat": r.get("repeat"),
             "seed": r["seed"],
