@@ -103,11 +103,11 @@ def interleaved(method_name: str, depth: int, channels: int, device_name: str, r
 def _setup(method_name: str, overrides: list[str], device_name: str):
     import torch
 
-    from harness.batch import collate
     from harness.data import pandaset
-    from harness.method import get_method, resolve_config
-    from harness.preprocess import preprocess
-    from harness.splits import load_split
+    from harness.data.batch import collate
+    from harness.data.preprocess import preprocess
+    from harness.data.splits import load_split
+    from harness.train.method import get_method, resolve_config
 
     split, method = load_split("pandaset_small"), get_method(method_name)
     config = resolve_config(method, split, overrides)

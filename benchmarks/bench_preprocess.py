@@ -21,7 +21,7 @@ import numpy as np  # noqa: E402
 from scipy.spatial import cKDTree  # noqa: E402
 
 from harness.data import pandaset, toy  # noqa: E402
-from harness.preprocess import (  # noqa: E402
+from harness.data.preprocess import (  # noqa: E402
     PreprocessConfig,
     crop_mask,
     morton_order,
@@ -32,8 +32,8 @@ from harness.preprocess import (  # noqa: E402
     voxel_downsample,
     voxel_keys,
 )
-from harness.projections import PlaneSpec, cartesian_plane, cell_index  # noqa: E402
-from harness.splits import load_split  # noqa: E402
+from harness.data.projections import PlaneSpec, cartesian_plane, cell_index  # noqa: E402
+from harness.data.splits import load_split  # noqa: E402
 
 SAMPLE = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "pandaset-sample"
 

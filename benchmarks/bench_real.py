@@ -48,11 +48,11 @@ def _median_seconds(fn, repeats: int) -> float:
 def measure(method_name: str, overrides: list[str], steps: int, scans: int) -> dict:
     import torch
 
-    from harness.batch import collate
-    from harness.dataset import EvaluationSet, TrainingSet, part_frames
-    from harness.losses import segmentation_loss
-    from harness.method import get_method, resolve_config
-    from harness.splits import load_split
+    from harness.data.batch import collate
+    from harness.data.dataset import EvaluationSet, TrainingSet, part_frames
+    from harness.data.splits import load_split
+    from harness.train.losses import segmentation_loss
+    from harness.train.method import get_method, resolve_config
 
     split = load_split("pandaset_002")
     method = get_method(method_name)

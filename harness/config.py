@@ -19,10 +19,22 @@ from typing import Any
 import yaml
 
 from harness.errors import ConfigError
-from harness.preprocess import VOXEL_ANCHORS
-from harness.projections import POLAR_LOGS, PROJECTION_DTYPES
+from harness.names import stable_hash
 
 CHECKPOINT_POLICIES = ("last", "best")
+VOXEL_ANCHORS = ("scan-min", "origin")  # scan-min: the authors' code; origin: a fixed grid
+# log(rho + eps) as the authors' code, or log(max(rho, eps)); they differ next to rho_min.
+POLAR_LOGS = ("shift", "clamp")
+# Arithmetic of the polar and range projections: the authors' code runs it in float32.
+PROJECTION_DTYPES = ("float32", "float64")
+# The part every choice is made on: the checkpoint under policy `best`, the best run of a
+# run set. Never the test part.
+SELECTION_PART = "val"
+# Fields that cannot change the numbers: data loader processes; activation checkpointing
+# (recomputed in backward, the same gradients: tested); the validation rhythm under policy
+# `last` (evaluation never touches the training's random state).
+BOOKKEEPING = ("train.num_workers", "model.checkpointing")
+LAST_POLICY_BOOKKEEPING = ("train.eval_every",)
 
 
 @dataclass(frozen=True)
@@ -152,7 +164,7 @@ class EvalConfig:
 
 @dataclass
 class ExternalConfig:
-    """Command templates of an external method (harness/external.py lists the placeholders)."""
+    """Command templates of an external method (harness/run/external.py lists the placeholders)."""
 
     name: str = ""
     train_command: str = ""
@@ -320,3 +332,19 @@ def _type_name(annotation: Any) -> str:
     return {bool: "true or false", int: "a whole number", float: "a number", str: "a string"}.get(
         annotation, str(annotation)
     )
+
+
+def science_config(config: RunConfig) -> dict[str, Any]:
+    """The resolved configuration without the fields that cannot change the numbers."""
+    data = config.to_dict()
+    dropped = BOOKKEEPING + (
+        LAST_POLICY_BOOKKEEPING if config.train.checkpoint_policy == "last" else ()
+    )
+    for key in dropped:
+        section, name = key.split(".")
+        data[section].pop(name, None)
+    return data
+
+
+def config_digest(config: RunConfig) -> str:
+    return stable_hash(science_config(config))[:12]

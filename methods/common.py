@@ -12,8 +12,8 @@ from harness.config import (
     RunConfig,
     TrainConfig,
 )
-from harness.method import Method, input_channels
-from harness.splits import Split
+from harness.data.splits import Split
+from harness.train.method import Method, input_channels
 from methods.segmenter import Segmenter
 
 PAPER_GRIDS = {

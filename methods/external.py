@@ -1,11 +1,11 @@
-"""`external`: a method the harness drives through the user's commands (harness/external.py)."""
+"""`external`: a method the harness drives through the user's commands (harness/run/external.py)."""
 
 from torch import nn
 
 from harness.config import DataConfig, ModelConfig, OptimConfig, RunConfig
+from harness.data.splits import Split
 from harness.errors import HarnessError
-from harness.method import Method, register
-from harness.splits import Split
+from harness.train.method import Method, register
 
 
 class ExternalMethod(Method):

@@ -24,9 +24,9 @@ import torch
 from torch import nn
 
 from harness.config import RunConfig
+from harness.data.splits import Split
 from harness.errors import HarnessError
-from harness.method import input_channels, register
-from harness.splits import Split
+from harness.train.method import input_channels, register
 from methods.threepnet import ThreePNet
 from methods.waffleandrange import WaffleAndRange
 from methods.waffleiron import WaffleIron
@@ -142,7 +142,7 @@ NUMPY_DTYPES = tuple(
 
 def load_official_checkpoint(model: nn.Module, path: str | Path) -> None:
     """Load a .pth of the official repositories (weights under `net`, optional `module.`)."""
-    from harness.engine import safe_torch_load
+    from harness.train.engine import safe_torch_load
 
     path = Path(path)
     # The official trainers may store numpy scalars (best mIoU); these classes are data only.

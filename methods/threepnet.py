@@ -1,6 +1,6 @@
 """3PNet (Mosco et al.): five point-plane projections, swish gate, layer skip."""
 
-from harness.method import register
+from harness.train.method import register
 from methods.common import SegmenterMethod
 
 

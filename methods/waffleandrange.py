@@ -1,8 +1,8 @@
 """WaffleAndRange (Fusaro et al.): WaffleIron plus a range-image plane."""
 
 from harness.config import RunConfig
-from harness.method import register
-from harness.splits import Split
+from harness.data.splits import Split
+from harness.train.method import register
 from methods.common import SegmenterMethod
 
 # The authors' pipeline fills only the top 32 rows of its 64 x 1024 range grid, with a

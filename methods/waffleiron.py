@@ -1,6 +1,6 @@
 """WaffleIron (Puy et al.): xy, xz, yz planes, per-channel scale, head on tokens."""
 
-from harness.method import register
+from harness.train.method import register
 from methods.common import SegmenterMethod
 
 

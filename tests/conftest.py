@@ -39,7 +39,7 @@ def small_toy_config(seed: int = 3) -> toy.ToyConfig:
 def toy_split_config() -> toy.ToyConfig:
     """The toy split's own sequences and scan counts (what `harness run` checks), seen by
     a coarse sensor so that training on them takes a second."""
-    from harness.splits import load_split
+    from harness.data.splits import load_split
 
     return toy.toy_config(load_split("toy").toy, beams=8, azimuth_steps=128)
 
@@ -53,8 +53,8 @@ def toy_root(tmp_path_factory) -> Path:
 
 def run_folder(request, repeat: int = 0) -> Path:
     """The folder `harness run` uses for one repeat of `request` (its run set and seed)."""
-    from harness.records import run_dir
-    from harness.runner import prepare, repeat_seed, run_identity
+    from harness.run.records import run_dir
+    from harness.run.runner import prepare, repeat_seed, run_identity
 
     method, split, config, root, _ = prepare(request)
     identity = run_identity(request, method, split, config, root)

@@ -19,10 +19,10 @@ import torch
 from scipy.spatial import cKDTree
 
 from harness.config import RunConfig
+from harness.data.preprocess import Sample, neighbor_indices, point_features, upsample_index
+from harness.data.projections import PlaneSpec, cell_index
 from harness.data.scan import Scan
-from harness.preprocess import Sample, neighbor_indices, point_features, upsample_index
-from harness.projections import PlaneSpec, cell_index
-from harness.splits import Split
+from harness.data.splits import Split
 from methods.official import import_official_module
 
 # The official configs pick each Cartesian plane by the axis it projects along; the codes

@@ -1,7 +1,8 @@
 import numpy as np
 import pytest
 
-from harness.augment import (
+from harness.config import AugmentConfig
+from harness.data.augment import (
     BEAM_HEIGHT,
     InstanceBank,
     extract_instances,
@@ -11,7 +12,6 @@ from harness.augment import (
     polarmix,
     rotate_flip_scale,
 )
-from harness.config import AugmentConfig
 from harness.data.scan import Scan
 
 

@@ -2,7 +2,7 @@ import json
 
 import pytest
 
-from harness.cli import main
+from harness.cli.main import main
 
 
 def run(capsys, *argv):

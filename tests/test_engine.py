@@ -6,8 +6,12 @@ import numpy as np
 import pytest
 import torch
 
-from harness.dataset import EvaluationSet, part_frames
-from harness.engine import (
+from harness.data.dataset import EvaluationSet, part_frames
+from harness.data.splits import load_split
+from harness.errors import ConfigError, HarnessError
+from harness.run.records import load_records
+from harness.run.runner import RunRequest, run_repeats
+from harness.train.engine import (
     TrainingInterrupted,
     epoch_order,
     evaluate,
@@ -15,11 +19,7 @@ from harness.engine import (
     resolve_device,
     train_and_evaluate,
 )
-from harness.errors import ConfigError, HarnessError
-from harness.method import get_method, resolve_config
-from harness.records import load_records
-from harness.runner import RunRequest, run_repeats
-from harness.splits import load_split
+from harness.train.method import get_method, resolve_config
 
 TINY = [
     "model.depth=2",
@@ -171,7 +171,7 @@ def test_missing_root_fails_before_work(tmp_path):
 
 
 def test_two_processes_on_gloo(toy_root, tmp_path):
-    from harness.launch import spawn_local
+    from harness.run.launch import spawn_local
 
     request = RunRequest(
         "3pnet",
@@ -234,7 +234,7 @@ def test_trainval_and_polarmix_run_end_to_end_and_are_recorded(toy_root, tmp_pat
 def test_policy_last_scores_once_and_never_twice(toy_root, tmp_path, monkeypatch):
     # Finding 8: without eval_every, policy last evaluates once, after the last epoch; with
     # eval_every=1 the last epoch is not scored a second time; the weights are the same.
-    import harness.engine as engine
+    import harness.train.engine as engine
 
     calls = []
     real = engine.evaluate
@@ -251,7 +251,7 @@ def test_policy_last_scores_once_and_never_twice(toy_root, tmp_path, monkeypatch
 
 
 def test_best_policy_reuses_the_validation_of_the_chosen_weights(toy_root, tmp_path, monkeypatch):
-    import harness.engine as engine
+    import harness.train.engine as engine
 
     calls = []
     real = engine.evaluate
@@ -282,7 +282,7 @@ def test_unlabelled_or_unlabelled_looking_parts_are_refused_before_training(
     toy_root, tmp_path, capsys
 ):
     # Finding 4: an unlabelled part is refused (pointing to export), missing label files too.
-    from harness.cli import main
+    from harness.cli.main import main
 
     argv = ["run", "--method", "3pnet", "--split", "kitti_standard", "--eval-part", "test",
             "--root", str(toy_root), "--results", str(tmp_path / "r")]  # fmt: skip
@@ -302,7 +302,7 @@ def test_unlabelled_or_unlabelled_looking_parts_are_refused_before_training(
 
 def test_trainval_bank_is_never_reused_by_train_only_runs(toy_root, tmp_path):
     # Finding 5: the bank is keyed by its frame list; bicycles appear in validation only.
-    from harness.dataset import class_ids, training_bank
+    from harness.data.dataset import class_ids, training_bank
 
     split = load_split("toy")
     bicycle = split.classes.index("bicycle")

@@ -5,10 +5,10 @@ import zipfile
 import numpy as np
 import pytest
 
-from harness.cli import main
+from harness.cli.main import main
+from harness.data.labels import semantickitti
 from harness.data.semantickitti import list_frames
-from harness.labels import semantickitti
-from harness.splits import split_files
+from harness.data.splits import split_files
 
 TINY = ["model.depth=2", "model.channels=8", "train.epochs=1"]
 
@@ -100,8 +100,8 @@ def test_export_of_an_unlabelled_test_part(data_and_split, tmp_path, capsys):
 
 def test_export_takes_the_best_on_validation_of_one_run_set(tmp_path, capsys):
     # Finding 1: before, the best run over every configuration and part was exported.
-    from harness.export import choose_run
-    from harness.records import write_record
+    from harness.run.export import choose_run
+    from harness.run.records import write_record
 
     def stored(variant, digest, seed, val, test):
         folder = tmp_path / "runs" / "3pnet" / "toy" / f"{variant}-{digest}" / f"seed-{seed}"

@@ -23,15 +23,15 @@ import numpy as np
 import pytest
 
 import harness.config as harness_config
-import harness.records as harness_records
+import harness.run.records as harness_records
 from harness import atomic
-from harness.cli import main
+from harness.cli.main import main
 from harness.config import RunConfig
 from harness.data import pandaset
 from harness.data import semantickitti as kitti
 from harness.errors import ConfigError, DataError, HarnessError
-from harness.records import RunLock, load_records, write_record
-from harness.runner import RunRequest
+from harness.run.records import RunLock, load_records, write_record
+from harness.run.runner import RunRequest
 from tests.conftest import run_folder
 from tests.test_pandaset import _write_sequence
 
@@ -115,8 +115,8 @@ def test_laser_root_must_exist_and_is_pandaset_only(toy_root, tmp_path, capsys):
     assert _run(toy_root, tmp_path, sets=TINY + ["data.laser_root=/nonexistent"]) == 2
     assert "data.laser_root=/nonexistent: laser rows are read for PandaSet only" in _error(capsys)
     from harness.config import DataConfig
-    from harness.runner import check_laser_root
-    from harness.splits import load_split
+    from harness.data.splits import load_split
+    from harness.run.runner import check_laser_root
 
     config = RunConfig(
         "m", "s", None, DataConfig(None, False, laser_root=str(tmp_path / "no")), None
@@ -199,7 +199,7 @@ def test_busy_stale_lock_is_healed_by_the_next_run(toy_root, tmp_path, capsys):
 
 
 def test_finished_meanwhile_is_skipped_after_taking_the_lock(toy_root, tmp_path, monkeypatch):
-    from harness.runner import run_repeats
+    from harness.run.runner import run_repeats
 
     real_acquire = RunLock.acquire
 
@@ -332,7 +332,7 @@ def test_official_checkpoints_load_weights_only(tmp_path):
 
 
 def test_external_placeholders_are_filled_after_splitting(tmp_path):
-    from harness.external import command_argv
+    from harness.run.external import command_argv
 
     values = {"root": "/data/with space; rm -rf x", "seed": "3"}
     argv = command_argv(
@@ -364,7 +364,7 @@ def test_external_placeholders_are_filled_after_splitting(tmp_path):
     ],
 )
 def test_bad_external_templates(template, message):
-    from harness.external import command_argv
+    from harness.run.external import command_argv
 
     with pytest.raises(ConfigError) as exc:
         command_argv(template, {"root": "r"}, "train")
@@ -407,9 +407,9 @@ def test_zero_byte_scan(tmp_path):
 
 
 def test_all_points_outside_the_crop(toy_root, tmp_path, capsys):
-    from harness.method import get_method, resolve_config
-    from harness.preprocess import preprocess
-    from harness.splits import load_split
+    from harness.data.preprocess import preprocess
+    from harness.data.splits import load_split
+    from harness.train.method import get_method, resolve_config
 
     root = _copy(toy_root, tmp_path)
     path = root / "sequences/01/velodyne/000003.bin"
@@ -598,7 +598,7 @@ def test_unknown_keys_in_split_sections(tmp_path, capsys, old, new, key):
 
 
 def test_frames_is_a_known_part_key(tmp_path):
-    from harness.splits import load_split
+    from harness.data.splits import load_split
 
     split = _split_file(tmp_path, 'val: {sequences: ["01"], scans: 8}',
                         'val: {sequences: ["01"], frames: "0-3", scans: 4}')  # fmt: skip
@@ -632,8 +632,8 @@ def test_split_files_refuse_repeats_and_bad_toy_settings(tmp_path, capsys, old, 
 
 def test_a_failed_toy_generation_is_never_cached(tmp_path, monkeypatch):
     from harness.data import toy
-    from harness.runner import toy_root
-    from harness.splits import load_split
+    from harness.data.splits import load_split
+    from harness.run.runner import toy_root
 
     def crash(out, config, progress=True):
         kitti.write_points(
@@ -670,8 +670,8 @@ def test_splits_check_reports_what_run_refuses(toy_root, tmp_path, capsys):
 
 
 def test_splits_check_reports_short_pandaset_poses(tmp_path):
-    from harness.inventory import check_split
-    from harness.splits import parse_split
+    from harness.data.inventory import check_split
+    from harness.data.splits import parse_split
 
     _write_sequence(tmp_path / "data", seq="030", frames=2)
     poses = tmp_path / "data/030/lidar/poses.json"
@@ -719,8 +719,8 @@ def test_reproduce_refuses_a_count_below_one(capsys):
 
 
 def test_scan_check_reads_only_the_selected_frames(toy_root, tmp_path):
-    from harness.inventory import scan_problems
-    from harness.splits import load_split
+    from harness.data.inventory import scan_problems
+    from harness.data.splits import load_split
 
     root = tmp_path / "data"
     shutil.copytree(toy_root, root)

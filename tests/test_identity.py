@@ -6,11 +6,13 @@ from pathlib import Path
 
 import pytest
 
-from harness.identity import derive_variant, known_variants, sanitise
-from harness.method import get_method, resolve_config
-from harness.records import run_dir
-from harness.runner import RunRequest, prepare, run_identity
-from harness.splits import load_split
+from harness.data.splits import load_split
+from harness.names import sanitise
+from harness.run.identity import derive_variant
+from harness.run.records import run_dir
+from harness.run.runner import RunRequest, prepare, run_identity
+from harness.train.method import get_method, resolve_config
+from harness.variants import known_variants
 from tests.conftest import grow_first_scan
 
 TOY_YAML = Path(__file__).resolve().parents[1] / "splits" / "toy.yaml"

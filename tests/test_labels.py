@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from harness import labels
+from harness.data import labels
 from harness.errors import DataError
 
 

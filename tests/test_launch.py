@@ -2,14 +2,14 @@ import json
 
 import pytest
 
-from harness.runner import RunRequest
+from harness.run.runner import RunRequest
 
 TINY = ["model.depth=2", "model.channels=8", "train.epochs=1"]
 
 
 def test_submitit_job_array_with_the_local_executor(toy_root, tmp_path):
     submitit = pytest.importorskip("submitit")
-    from harness.launch import submit_repeats
+    from harness.run.launch import submit_repeats
 
     request = RunRequest("waffleiron", "toy", toy_root, tmp_path / "results", repeats=2, overrides=TINY,
                          progress=False, cache_dir=tmp_path / "cache")  # fmt: skip
@@ -32,7 +32,7 @@ def test_a_busy_run_is_left_alone_by_every_rank(toy_root, tmp_path):
     import subprocess
     import sys
 
-    from harness.records import RunLock
+    from harness.run.records import RunLock
     from tests.conftest import run_folder
 
     results = tmp_path / "results"

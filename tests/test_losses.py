@@ -5,7 +5,7 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from harness.losses import lovasz_softmax, segmentation_loss
+from harness.train.losses import lovasz_softmax, segmentation_loss
 
 
 def _jaccard_loss_of_set(mispredicted: set[int], foreground: np.ndarray) -> float:

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import yaml
 
-from harness.metrics import (
+from harness.train.metrics import (
     class_flags,
     confusion_matrix,
     iou_per_class,

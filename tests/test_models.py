@@ -2,10 +2,10 @@ import numpy as np
 import pytest
 import torch
 
-from harness.batch import collate
-from harness.method import get_method, known_methods, resolve_config
-from harness.preprocess import preprocess
-from harness.splits import load_split
+from harness.data.batch import collate
+from harness.data.preprocess import preprocess
+from harness.data.splits import load_split
+from harness.train.method import get_method, known_methods, resolve_config
 from methods.layers import DropPath, back_project, plane_index, project
 from methods.segmenter import count_parameters
 

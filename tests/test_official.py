@@ -14,13 +14,13 @@ import numpy as np
 import pytest
 import torch
 
-from harness.batch import collate
 from harness.data import pandaset, semantickitti
+from harness.data.batch import collate
+from harness.data.preprocess import preprocess
+from harness.data.projections import PlaneSpec, cell_index
+from harness.data.splits import load_split
 from harness.errors import HarnessError
-from harness.method import get_method, resolve_config
-from harness.preprocess import preprocess
-from harness.projections import PlaneSpec, cell_index
-from harness.splits import load_split
+from harness.train.method import get_method, resolve_config
 from methods.official import (
     REPOSITORIES,
     build_official_model,
@@ -275,7 +275,7 @@ def test_official_adapter_trains_through_the_harness(kind, toy_root, tmp_path):
     env = REPOSITORIES[kind].env
     if not os.environ.get(env):
         pytest.skip(f"{env} is not set")
-    from harness.runner import RunRequest, run_repeats
+    from harness.run.runner import RunRequest, run_repeats
 
     request = RunRequest(f"{kind}-official", "toy", toy_root, tmp_path, overrides=["model.depth=2", "model.channels=8", "train.epochs=1"],
                          progress=False, cache_dir=tmp_path / "c")  # fmt: skip

@@ -1,13 +1,13 @@
-"""The experiment plans (harness/experiments/*.yaml) and `harness reproduce`."""
+"""The experiment plans (harness/report/experiments/*.yaml) and `harness reproduce`."""
 
 import pytest
 
-from harness.cli import main
-from harness.identity import variant_overrides
-from harness.method import get_method, resolve_config
-from harness.plan import all_tables, load_plan
-from harness.splits import load_split
-from harness.tables import load_reported
+from harness.cli.main import main
+from harness.data.splits import load_split
+from harness.report.plan import all_tables, load_plan
+from harness.report.tables import load_reported
+from harness.train.method import get_method, resolve_config
+from harness.variants import variant_overrides
 
 
 def _config(spec):
@@ -60,7 +60,7 @@ def test_reproduce_list(capsys, tmp_path):
 
 
 def test_reproduce_runs_the_missing_rows_and_renders(monkeypatch, tmp_path, capsys):
-    import harness.reproduce as reproduce
+    import harness.run.reproduce as reproduce
 
     asked = []
     monkeypatch.setattr(

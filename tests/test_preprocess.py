@@ -2,11 +2,8 @@ import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
-from harness.batch import collate
-from harness.data.scan import Scan
-from harness.errors import ConfigError
-from harness.method import get_method, resolve_config
-from harness.preprocess import (
+from harness.data.batch import collate
+from harness.data.preprocess import (
     PreprocessConfig,
     crop_mask,
     morton_order,
@@ -17,8 +14,11 @@ from harness.preprocess import (
     upsample_index,
     voxel_downsample,
 )
-from harness.projections import cartesian_plane, cell_index
-from harness.splits import load_split
+from harness.data.projections import cartesian_plane, cell_index
+from harness.data.scan import Scan
+from harness.data.splits import load_split
+from harness.errors import ConfigError
+from harness.train.method import get_method, resolve_config
 
 VOXEL_POINTS = np.array(
     [[0.01, 0.0, 0.0], [0.05, 0.05, 0.0], [0.15, 0.0, 0.0], [0.02, 0.02, 0.02], [0.16, 0.01, 0.0]]

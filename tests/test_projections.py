@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from harness.projections import PlaneSpec, cartesian_plane, cell_index
+from harness.data.projections import PlaneSpec, cartesian_plane, cell_index
 
 LOW, HIGH = (-50.0, -50.0, -3.0), (50.0, 50.0, 2.0)
 

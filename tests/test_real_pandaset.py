@@ -12,19 +12,19 @@ import pandas as pd
 import pytest
 import torch
 
-from harness import labels as label_maps
-from harness.batch import collate
-from harness.cli import main
+from harness.cli.main import main
+from harness.data import labels as label_maps
 from harness.data import pandaset
-from harness.inventory import check_split
-from harness.losses import segmentation_loss
-from harness.method import get_method, resolve_config
-from harness.metrics import confusion_matrix, iou_per_class
-from harness.preprocess import preprocess
-from harness.projections import PlaneSpec, cell_index
-from harness.records import load_records
-from harness.runner import RunRequest, run_repeats
-from harness.splits import load_split, split_files
+from harness.data.batch import collate
+from harness.data.inventory import check_split
+from harness.data.preprocess import preprocess
+from harness.data.projections import PlaneSpec, cell_index
+from harness.data.splits import load_split, split_files
+from harness.run.records import load_records
+from harness.run.runner import RunRequest, run_repeats
+from harness.train.losses import segmentation_loss
+from harness.train.method import get_method, resolve_config
+from harness.train.metrics import confusion_matrix, iou_per_class
 
 SMALL_GRIDS = (
     "model.grids={polar: [32, 256], xy: [100, 100], xz: [100, 8], yz: [100, 8], range: [32, 512]}"

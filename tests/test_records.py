@@ -3,10 +3,10 @@ import os
 
 import pytest
 
-from harness.cli import main
+from harness.cli.main import main
 from harness.errors import HarnessError
-from harness.records import RunLock, load_records, write_record
-from harness.runner import RunRequest, repeat_seed, run_repeats
+from harness.run.records import RunLock, load_records, write_record
+from harness.run.runner import RunRequest, repeat_seed, run_repeats
 
 TINY = ["model.depth=2", "model.channels=8", "train.epochs=1"]
 

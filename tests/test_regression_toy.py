@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from harness.cli import main
+from harness.cli.main import main
 
 FLOORS = yaml.safe_load(
     (Path(__file__).resolve().parents[1] / "results" / "ci_floors.yaml").read_text()

@@ -2,8 +2,8 @@
 
 import pytest
 
-from harness.selection import RowSpec, SelectionError, find, run_sets, select
-from harness.tables import load_reported, table_from_runs
+from harness.report.selection import RowSpec, SelectionError, find, run_sets, select
+from harness.report.tables import load_reported, table_from_runs
 
 CLASSES = load_reported()["per_class"]["pandaset-smalldata"]["classes"]
 
@@ -75,7 +75,7 @@ def test_best_of_n_is_chosen_on_validation_and_test_comes_from_the_same_run():
 
 
 def test_small_tables_take_one_run_set_per_cell():
-    from harness.small_tables import ablation_rows, reproduction_rows
+    from harness.report.small_tables import ablation_rows, reproduction_rows
 
     kitti = load_reported()["per_class"]["val-semantickitti-sdata"]["classes"]
     records = [

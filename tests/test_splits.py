@@ -1,7 +1,7 @@
 import pytest
 
+from harness.data.splits import known_splits, load_split, parse_split
 from harness.errors import ConfigError
-from harness.splits import known_splits, load_split, parse_split
 
 
 def test_bundled_splits():

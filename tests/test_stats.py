@@ -3,7 +3,7 @@ import pandas as pd
 import pytest
 from scipy import stats
 
-from harness.stats import compare, group_summary, pairwise, runs_table, summarise_values
+from harness.report.stats import compare, group_summary, pairwise, runs_table, summarise_values
 
 
 def test_summary_by_hand():

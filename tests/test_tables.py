@@ -4,14 +4,14 @@ import subprocess
 
 import pytest
 
-from harness.tables import (
+from harness.report.table_files import write_tables
+from harness.report.tables import (
     column_marks,
     load_reported,
     render_latex,
     render_markdown,
     reported_table,
     table_from_runs,
-    write_tables,
 )
 
 from .conftest import SHARED
@@ -64,8 +64,8 @@ def _record(method, miou, car, cutmix=False, seed=0, variant=None, digest="d1"):
     flags = {
         c: {"in_train": c != "bicycle", "in_eval_truth": True, "predicted": True} for c in classes
     }
-    from harness.method import get_method, resolve_config
-    from harness.splits import load_split
+    from harness.data.splits import load_split
+    from harness.train.method import get_method, resolve_config
 
     overrides = ["augment.instance_cutmix=true", "augment.geometry_aware=true"] if cutmix else []
     config = resolve_config(get_method(method), load_split("kitti_small"), overrides)
@@ -137,7 +137,7 @@ def test_write_tables_and_compile(tmp_path):
 
 
 def test_bench_is_stored_and_rendered_in_tab7(toy_root, tmp_path, capsys):
-    from harness.cli import main
+    from harness.cli.main import main
 
     argv = ["bench", "--method", "waffleiron", "--split", "toy", "--root", str(toy_root), "--results", str(tmp_path),
             "--scans", "1", "--warmup", "1", "--quiet", "--set", "model.depth=2", "--set", "model.channels=8"]  # fmt: skip
@@ -151,7 +151,7 @@ def test_bench_is_stored_and_rendered_in_tab7(toy_root, tmp_path, capsys):
         and record["model_ms_median"] > 0
         and record["preprocess_ms_median"] > 0
     )
-    from harness.small_tables import inference_rows
+    from harness.report.small_tables import inference_rows
 
     # A toy bench with a depth-2 model is not the plan's Tab. 7 row (kitti_small, default).
     rows = inference_rows(load_reported(), [record]).rows

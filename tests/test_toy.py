@@ -5,10 +5,10 @@ import pytest
 
 from harness.data import semantickitti as kitti
 from harness.data import toy
-from harness.dataset import part_frames
+from harness.data.dataset import part_frames
+from harness.data.inventory import check_split, class_counts_of_part
+from harness.data.splits import load_split, split_files
 from harness.errors import DataError
-from harness.inventory import check_split, class_counts_of_part
-from harness.splits import load_split, split_files
 
 from .conftest import toy_split_config
 

@@ -2,8 +2,8 @@ import json
 
 import pytest
 
-from harness.cli import main
-from harness.tracking import flatten
+from harness.cli.main import main
+from harness.run.tracking import flatten
 
 TINY = ["model.depth=2", "model.channels=8", "train.epochs=2", "train.eval_every=1"]
 

@@ -1,1 +1,8 @@
-"""Dataset readers (real on-disk formats) and the simulated-LiDAR toy dataset."""
+"""Data: everything between the files on disk and the tensors a model eats.
+
+Owns the dataset readers (real on-disk formats) and the simulated-LiDAR toy dataset, the label
+maps, the split files, the torch Dataset, preprocessing (crop, voxelisation, features,
+neighbours), the plane projections, augmentation, batching and the dataset inventory. May import
+only the primitives (harness.config, errors, atomic, names, geometry, seeding, jsontext); never
+train, report, run or cli.
+"""

@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from harness import labels as label_maps
+from harness.data import labels as label_maps
 from harness.data.scan import Scan, check_frame_names, check_point_values
 from harness.errors import DataError
 from harness.geometry import quaternion_to_matrix, world_to_local

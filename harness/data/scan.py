@@ -45,7 +45,7 @@ def check_frame_names(folder: Path, names: list[str], suffix: str, example: str)
 class Scan:
     """One LiDAR sweep in the sensor (ego) frame.
 
-    labels are training ids (harness.labels.IGNORE for unscored points) or None for
+    labels are training ids (harness.data.labels.IGNORE for unscored points) or None for
     unlabelled parts such as a test set; instances are the dataset's instance ids
     (0 = none). `ring` is the laser row of each point where the sensor data gives it.
     """

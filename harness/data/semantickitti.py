@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 
 from harness import atomic
-from harness import labels as label_maps
+from harness.data import labels as label_maps
 from harness.data.scan import Scan, check_frame_names, check_point_values
 from harness.errors import DataError
 

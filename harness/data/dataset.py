@@ -1,0 +1,177 @@
+"""torch Datasets over a split's parts: read, augment (training), preprocess.
+
+Every random draw of a training item comes from a Generator seeded by (run seed,
+epoch, item index), so a run is reproducible whatever the number of workers, and a
+resumed run sees the same data as an uninterrupted one.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from torch.utils.data import Dataset
+
+from harness.config import AugmentConfig
+from harness.data.augment import (
+    CUTMIX_CLASSES,
+    CUTMIX_SURFACES,
+    InstanceBank,
+    bank_cache_path,
+    instance_cutmix,
+    load_or_build_bank,
+    polarmix,
+    rotate_flip_scale,
+)
+from harness.data.preprocess import PreprocessConfig, Sample, preprocess
+from harness.data.readers import reader_for
+from harness.data.scan import Scan
+from harness.data.splits import Split
+from harness.errors import DataError
+from harness.seeding import item_rng, vote_rng
+
+
+@dataclass(frozen=True)
+class FrameRef:
+    sequence: str
+    frame: str
+
+
+def part_frames(split: Split, root: str | Path, parts: tuple[str, ...]) -> list[FrameRef]:
+    reader = reader_for(split.dataset)
+    frames = []
+    for part in parts:
+        selection = split.part(part)
+        found = [
+            FrameRef(sequence, f)
+            for sequence in selection.sequences
+            for f in selection.select(reader.list_frames(root, sequence))
+        ]
+        # A part that picks frames states how many exist: another count is another dataset.
+        if selection.frames is not None and len(found) != selection.scans:
+            raise DataError(
+                root, f"part {part} of split {split.name} finds {len(found)} of its frames, "
+                f"the split expects {selection.scans} (see `harness splits check`)",
+            )  # fmt: skip
+        frames += found
+    if not frames:
+        raise DataError(
+            root, f"no scans found for the {'+'.join(parts)} part of split {split.name}"
+        )
+    return frames
+
+
+def read_frame(
+    split: Split, root: str | Path, ref: FrameRef, laser_root: str | None = None
+) -> Scan:
+    reader = reader_for(split.dataset)
+    extra = {"laser_root": laser_root} if split.dataset == "pandaset" and laser_root else {}
+    return reader.read_scan(root, ref.sequence, ref.frame, **extra)
+
+
+def class_ids(split: Split, names: tuple[str, ...]) -> tuple[int, ...]:
+    return tuple(split.classes.index(n) for n in names if n in split.classes)
+
+
+def training_bank(
+    split: Split, root: str | Path, frames: list[FrameRef], cache_dir: Path
+) -> InstanceBank:
+    """The Instance CutMix bank of exactly these training frames (cached by their list)."""
+    scans = (read_frame(split, root, ref) for ref in frames)
+    ids = class_ids(split, CUTMIX_CLASSES)
+    refs = [(f.sequence, f.frame) for f in frames]
+    return load_or_build_bank(scans, ids, bank_cache_path(cache_dir, split.name, root, refs, ids))
+
+
+class TrainingSet(Dataset):
+    def __init__(
+        self,
+        split: Split,
+        root: str | Path,
+        frames: list[FrameRef],
+        preprocessing: PreprocessConfig,
+        augment: AugmentConfig,
+        seed: int,
+        bank: InstanceBank | None = None,
+        laser_root: str | None = None,
+    ):
+        self.split, self.root, self.frames = split, root, frames
+        self.preprocessing, self.augment, self.seed = preprocessing, augment, seed
+        self.bank, self.laser_root = bank, laser_root
+        self.epoch = 0
+
+    def set_epoch(self, epoch: int) -> None:
+        self.epoch = epoch
+
+    def __len__(self) -> int:
+        return len(self.frames)
+
+    def __getitem__(self, index: int) -> Sample:
+        rng = item_rng(self.seed, self.epoch, index)
+        scan = read_frame(self.split, self.root, self.frames[index], self.laser_root)
+        if self.augment.polarmix:
+            other = read_frame(
+                self.split, self.root, self.frames[int(rng.integers(len(self)))], self.laser_root
+            )
+            scan = polarmix(scan, other, class_ids(self.split, CUTMIX_CLASSES), rng)
+        if self.augment.instance_cutmix and self.bank is not None:
+            scan = instance_cutmix(
+                scan, self.bank, class_ids(self.split, CUTMIX_SURFACES), self.augment, rng
+            )
+        moved = rotate_flip_scale(scan, self.augment, rng)
+        return preprocess(
+            moved.scan, self.preprocessing, rng=rng, feature_points=moved.feature_points
+        )
+
+
+@dataclass
+class EvaluationItem:
+    votes: list[Sample]  # one Sample per test-time vote, each with its upsampling index
+    labels: np.ndarray | None  # training ids of every original point
+    ref: FrameRef
+
+
+class EvaluationSet(Dataset):
+    """Scans for scoring: the first vote is the scan as it is; later votes (test-time
+    augmentation) are rotated, flipped and scaled copies."""
+
+    def __init__(
+        self,
+        split: Split,
+        root: str | Path,
+        frames: list[FrameRef],
+        preprocessing: PreprocessConfig,
+        votes: int = 1,
+        seed: int = 0,
+        laser_root: str | None = None,
+    ):
+        self.split, self.root, self.frames = split, root, frames
+        self.preprocessing, self.votes, self.seed, self.laser_root = (
+            preprocessing,
+            votes,
+            seed,
+            laser_root,
+        )
+
+    def __len__(self) -> int:
+        return len(self.frames)
+
+    def __getitem__(self, index: int) -> EvaluationItem:
+        scan = read_frame(self.split, self.root, self.frames[index], self.laser_root)
+        # Without an rng, preprocess keeps every point: no training crop, no dropping.
+        config = self.preprocessing
+        votes = [preprocess(scan, config, with_upsample=True)]
+        for vote in range(1, self.votes):
+            moved = rotate_flip_scale(scan, AugmentConfig(), vote_rng(self.seed, vote, index))
+            votes.append(
+                preprocess(
+                    moved.scan, config, with_upsample=True, feature_points=moved.feature_points
+                )
+            )
+        return EvaluationItem(votes, scan.labels, self.frames[index])
+
+
+def keep_items(items: list) -> list:
+    """collate_fn that leaves a list of items as it is."""
+    return items

@@ -1,0 +1,200 @@
+"""What is on disk for a split, and what one scan holds: the facts behind `splits check`
+and `data inspect`."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from harness.data.labels import IGNORE
+from harness.data.preprocess import crop_mask
+from harness.data.readers import reader_for
+from harness.data.scan import Scan
+from harness.data.splits import Split
+from harness.errors import DataError
+
+
+@dataclass
+class SequenceReport:
+    sequence: str
+    scans: int = 0
+    labels: int = 0
+    missing_labels: list[str] = field(default_factory=list)  # scans without a label file
+    unexpected_labels: list[str] = field(default_factory=list)  # label files without a scan
+    problem: str | None = None  # the sequence itself is missing or unreadable
+    bad_scans: list[str] = field(default_factory=list)  # what reading a scan refused, one per scan
+
+
+@dataclass
+class PartReport:
+    part: str
+    expected_scans: int | None
+    sequences: list[SequenceReport]
+
+    @property
+    def scans(self) -> int:
+        return sum(s.scans for s in self.sequences)
+
+    @property
+    def ok(self) -> bool:
+        complete = all(
+            s.problem is None and not s.missing_labels and not s.unexpected_labels
+            and not s.bad_scans
+            for s in self.sequences
+        )  # fmt: skip
+        return complete and (self.expected_scans is None or self.expected_scans == self.scans)
+
+
+@dataclass
+class SplitReport:
+    split: str
+    root: str
+    parts: list[PartReport]
+    train_class_points: dict[str, int]  # every class of the split, 0 where absent
+    absent_from_train: list[str]
+
+    @property
+    def ok(self) -> bool:
+        return all(p.ok for p in self.parts)
+
+    def to_dict(self) -> dict:
+        out = asdict(self)
+        out["ok"] = self.ok
+        for part, report in zip(out["parts"], self.parts):
+            part["scans"], part["ok"] = report.scans, report.ok
+        return out
+
+
+def check_split(
+    split: Split, root: str | Path, progress: bool = True, laser_root: str | None = None
+) -> SplitReport:
+    """Count scans and labels per part, read every scan as a run would (what it refuses
+    is listed per sequence), and count the training points of every class."""
+    reader = reader_for(split.dataset)
+    parts = []
+    for part in split.parts.values():
+        sequences = []
+        for sequence in part.sequences:
+            report = SequenceReport(sequence)
+            try:
+                scans = part.select(reader.list_frames(root, sequence))
+                labels = part.select(reader.list_label_frames(root, sequence))
+            except DataError as exc:
+                report.problem = str(exc)
+                sequences.append(report)
+                continue
+            report.scans, report.labels = len(scans), len(labels)
+            if part.labelled:
+                report.missing_labels = sorted(set(scans) - set(labels))
+            report.unexpected_labels = sorted(set(labels) - set(scans))
+            report.bad_scans = _read_problems(
+                split, root, [(sequence, f) for f in scans], laser_root, progress, part.name
+            )
+            sequences.append(report)
+        parts.append(PartReport(part.name, part.scans, sequences))
+    counts = class_counts_of_part(split, root, "train", progress)
+    absent = [name for name, n in counts.items() if n == 0]
+    return SplitReport(split.name, str(root), parts, counts, absent)
+
+
+def scan_problems(
+    split: Split, root: str | Path, part: str, laser_root: str | None = None, progress: bool = False
+) -> list[str]:
+    """What reading each scan of a part refuses (missing sequences included), one line each."""
+    reader = reader_for(split.dataset)
+    frames, problems = [], []
+    selected = split.part(part)
+    for sequence in selected.sequences:
+        try:
+            frames += [(sequence, f) for f in selected.select(reader.list_frames(root, sequence))]
+        except DataError as exc:
+            problems.append(str(exc))
+    return problems + _read_problems(split, root, frames, laser_root, progress, part)
+
+
+def _read_problems(
+    split: Split, root, frames: list[tuple[str, str]], laser_root, progress: bool, part: str
+) -> list[str]:
+    reader = reader_for(split.dataset)
+    extra = {"laser_root": laser_root} if split.dataset == "pandaset" and laser_root else {}
+    problems = []
+    for sequence, frame in tqdm(
+        frames, desc=f"reading {part} scans", unit="scan", disable=not progress, leave=False
+    ):
+        try:
+            scan = reader.read_scan(root, sequence, frame, **extra)
+        except DataError as exc:
+            problems.append(str(exc))
+            continue
+        if not crop_mask(scan.points, split.crop_min, split.crop_max).any():
+            problems.append(f"{scan.source}: no point strictly inside the split's crop box")
+    return problems
+
+
+def class_counts_of_part(
+    split: Split, root: str | Path, part: str, progress: bool = True
+) -> dict[str, int]:
+    """Labelled points per class over every labelled scan of a part."""
+    reader = reader_for(split.dataset)
+    frames = []
+    selection = split.part(part)
+    for sequence in selection.sequences:
+        try:
+            names = selection.select(reader.list_label_frames(root, sequence))
+            frames += [(sequence, f) for f in names]
+        except DataError:
+            continue  # reported as a missing sequence by the caller
+    # An unreadable label file is left out here: the caller lists it among the bad scans.
+    total = labelled_points(split, root, frames, progress, f"reading {part} labels", skip_bad=True)
+    return {name: int(n) for name, n in zip(split.classes, total)}
+
+
+def labelled_points(
+    split: Split,
+    root: str | Path,
+    frames: list[tuple[str, str]],
+    progress: bool = False,
+    desc: str = "",
+    skip_bad: bool = False,
+) -> np.ndarray:
+    """(K,) labelled points per class over the given (sequence, frame) scans; with
+    `skip_bad`, label files the reader refuses are left out instead of raising."""
+    reader = reader_for(split.dataset)
+    total = np.zeros(len(split.classes), dtype=np.int64)
+    for sequence, frame in tqdm(frames, desc=desc, unit="scan", disable=not progress):
+        try:
+            labels = reader.read_labels(root, sequence, frame)
+        except DataError:
+            if skip_bad:
+                continue
+            raise
+        total += np.bincount(labels[labels != IGNORE], minlength=len(split.classes))
+    return total
+
+
+def describe_scan(scan: Scan, class_names: tuple[str, ...]) -> dict:
+    """Point count, per-class counts, ignored points and coordinate bounds of one scan."""
+    info = {
+        "source": scan.source,
+        "points": len(scan),
+        "bounds": {
+            axis: [float(scan.points[:, i].min()), float(scan.points[:, i].max())]
+            if len(scan)
+            else None
+            for i, axis in enumerate("xyz")
+        },
+        "intensity": [float(scan.intensity.min()), float(scan.intensity.max())]
+        if len(scan)
+        else None,
+    }
+    if scan.labels is not None:
+        labels = scan.labels
+        counts = np.bincount(labels[labels != IGNORE], minlength=len(class_names))
+        info["ignored_points"] = int((labels == IGNORE).sum())
+        info["class_points"] = {name: int(n) for name, n in zip(class_names, counts) if n}
+    if scan.instances is not None:
+        info["instances"] = int(len(np.unique(scan.instances[scan.instances > 0])))
+    return info

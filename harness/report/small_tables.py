@@ -1,0 +1,238 @@
+"""Tab. 5 (ablation), Tab. 6 (augmentation comparison) and Tab. 7 (inference time):
+the harness's numbers next to the ones the paper reports.
+
+A harness cell shows the best of N runs on validation (the paper's convention) and,
+after it, the mean ± std over seeds and N; "–" where no run set fits the plan's row
+(harness/report/experiments/paper.yaml). Each cell comes from one run set (harness/report/selection.py),
+named in the note under the table. mIoU is the mean of the per-class cells, \\xmark = 0.
+Also the `reproduction` table: per rerun row, the paper's mIoU next to the harness's.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from harness.report.plan import PlanRow, load_plan, paper_row
+from harness.report.selection import SELECTION_PART, RunSet, find, part_scores
+from harness.report.stats import Summary, summarise_values
+from harness.report.tables import run_set_note, table_miou, table_values, template_environment
+
+ABLATION_CAPTION = (
+    "Ablation study on the proposed segmentation pipeline, SemanticKITTI validation set, small data "
+    "setup: runs of this harness (best of N; mean $\\pm$ std) next to the mIoU the paper reports."
+)
+AUGMENTATION_CAPTION = (
+    "Geometry-aware Instance CutMix, SemanticKITTI validation set, small data setup: runs of this "
+    "harness (best of N) next to the values the paper reports (in parentheses)."
+)
+REPRODUCTION_CAPTION = (
+    "The paper's mIoU next to this harness's runs of the same row (best of N on validation; "
+    "mean $\\pm$ std over seeds): the difference and whether the paper's value is within seed noise."
+)
+INFERENCE_CAPTION = (
+    "Inference time per scan (ms, median over scans after warm-up; preprocessing timed apart) "
+    "measured by harness bench, next to the paper's figures on one NVIDIA A40."
+)
+
+
+@dataclass(frozen=True)
+class CellStats:
+    """A run set's numbers for one part: table mIoU (mean of printed cells, \\xmark = 0)."""
+
+    run_set: RunSet
+    best: float  # of the run best on validation
+    summary: Summary  # over the runs
+
+
+def cell_stats(run_set: RunSet, part: str = SELECTION_PART) -> CellStats:
+    classes = list(run_set.runs[0]["classes"])
+    best = table_miou(table_values(part_scores(run_set.best_run(), part), classes))
+    values = [table_miou(table_values(s, classes)) for s in run_set.scores(part)]
+    return CellStats(run_set, best, summarise_values(values))
+
+
+def cell(stats: CellStats | None) -> str:
+    if stats is None:
+        return "--"
+    s = stats.summary
+    spread = f" ({s.mean:.1f}$\\pm${s.std:.1f}, n={s.n})" if s.n > 1 else " (n=1)"
+    return f"{stats.best:.1f}{spread}"
+
+
+def _stats(records: list[dict], row: PlanRow | None, choose, part: str = SELECTION_PART):
+    run_set = find(records, row.spec, choose) if row else None
+    if run_set is None or not all(part_scores(r, part) for r in run_set.runs):
+        return None
+    return cell_stats(run_set, part)
+
+
+def ablation_rows(reported: dict, records: list[dict], choose=()) -> SmallTable:
+    spec = reported["ablation-study"]
+    header = [
+        "Swish-Gated",
+        "Layer Skip",
+        "Polar Grid",
+        "Instance CutMix",
+        "Geom. Aware",
+        "mIoU (harness)",
+        "mIoU (paper)",
+    ]
+    plan = load_plan("paper")["ablation-study"]
+    rows, used = [], []
+    for row, planned in zip(spec["rows"], plan.rows):
+        stats = _stats(records, planned, choose)
+        used += [(stats.run_set, SELECTION_PART)] if stats else []
+        rows.append(
+            ["\\cmark" if on else "" for on in row["switches"]]
+            + [cell(stats), f"{row['miou']:.1f}"]
+        )
+    return SmallTable(header, rows, run_set_note(used))
+
+
+def augmentation_rows(reported: dict, records: list[dict], choose=()) -> SmallTable:
+    spec = reported["augmentation_comparison"]
+    plan = load_plan("paper")["augmentation_comparison"]
+    header = ["Method", "Full PC", "Baseline", "CutMix", "Geom. Aware"]
+    rows, used = [], []
+    for row in spec["rows"]:
+        cells = []
+        for column in ("baseline", "cutmix", "geometry_aware"):
+            planned = plan.row_for(row["method"], column=column, full_pc=row["full_pc"])
+            stats = _stats(records, planned, choose)
+            used += [(stats.run_set, SELECTION_PART)] if stats else []
+            cells.append(f"{stats.best:.1f}" if stats else "--")
+            cells[-1] += f" ({row[column]:.1f})"
+        rows.append([row["method"], "\\cmark" if row["full_pc"] else "\\xmark"] + cells)
+    return SmallTable(header, rows, run_set_note(used))
+
+
+def inference_rows(reported: dict, bench_records: list[dict], choose=()) -> SmallTable:
+    """Tab. 7: per planned row, the bench records of exactly one run set, one line per device
+    (its latest record), each labelled with its own device."""
+    spec = reported["inference-time"]
+    plan = load_plan("paper")["inference-time"]
+    header = ["Method", "ms per scan (harness)", "device", f"ms per scan (paper, {spec['device']})"]
+    rows, used = [], []
+    for row in spec["rows"]:
+        planned = plan.row_for(row["method"])
+        run_set = find(bench_records, planned.spec, choose) if planned else None
+        if run_set is None:
+            rows.append([row["method"], "--", "--", str(row["ms"])])
+            continue
+        used.append((run_set, "bench"))
+        latest: dict[str, dict] = {}
+        for b in sorted(run_set.runs, key=lambda b: b.get("finished_at", "")):
+            latest[bench_device(b)] = b
+        for device, b in sorted(latest.items()):
+            rows.append([row["method"], f"{b['model_ms_median']:.1f}", device, str(row["ms"])])
+    return SmallTable(header, rows, run_set_note(used))
+
+
+def bench_device(record: dict) -> str:
+    env = record["environment"]
+    return env.get("cuda_device", env["device"])
+
+
+def reproduction_rows(reported: dict, records: list[dict], choose=()) -> SmallTable:
+    """Per rerun row: the paper's mIoU, the harness's best of N and mean ± std, the
+    difference (best − paper) and whether the paper's value lies within the seed noise
+    (the runs' range and the 95 % confidence interval of their mean)."""
+    header = [
+        "Table",
+        "Row",
+        "paper",
+        "harness best",
+        "mean $\\pm$ std (n)",
+        "best $-$ paper",
+        "verdict",
+    ]
+    rows, used = [], []
+    for label in ("val-semantickitti-sdata", "pandaset-smalldata"):
+        spec = reported["per_class"][label]
+        for raw in spec["rows"]:
+            part = {"validation": "val", "test": "test"}.get(
+                raw.get("part"), spec.get("part", "val")
+            )
+            stats = _stats(records, paper_row(label, raw["method"]), choose, part)
+            if stats:
+                used.append((stats.run_set, part))
+                rows.append(
+                    _reproduction_row(label, f"{raw['method']} [{part}]", raw["miou"], stats)
+                )
+    ablation = load_plan("paper")["ablation-study"]
+    for i, (row, planned) in enumerate(zip(reported["ablation-study"]["rows"], ablation.rows)):
+        stats = _stats(records, planned, choose)
+        if stats:
+            used.append((stats.run_set, SELECTION_PART))
+            rows.append(
+                _reproduction_row(
+                    "ablation-study", f"row {i + 1} ({planned.spec.variant})", row["miou"], stats
+                )
+            )
+    augmentation = load_plan("paper")["augmentation_comparison"]
+    for planned in augmentation.rows:
+        stats = _stats(records, planned, choose)
+        if stats:
+            paper = next(
+                r for r in reported["augmentation_comparison"]["rows"]
+                if r["method"] == planned.reported and r["full_pc"] == planned.full_pc
+            )  # fmt: skip
+            used.append((stats.run_set, SELECTION_PART))
+            name = f"{planned.reported} ({'full' if planned.full_pc else 'crop'}, {planned.column})"
+            rows.append(
+                _reproduction_row("augmentation_comparison", name, paper[planned.column], stats)
+            )
+    return SmallTable(header, rows, run_set_note(used))
+
+
+def _reproduction_row(label: str, name: str, paper: float, stats: CellStats) -> list[str]:
+    s = stats.summary
+    spread = f"{s.mean:.1f}$\\pm${s.std:.1f} ({s.n})" if s.n > 1 else f"{s.mean:.1f} (1)"
+    return [label, name, f"{paper:.1f}", f"{stats.best:.1f}", spread,
+            f"{stats.best - paper:+.1f}", verdict(paper, s)]  # fmt: skip
+
+
+def verdict(paper: float, s: Summary) -> str:
+    """Within seed noise when the paper's value lies within the runs' range or the 95 %
+    confidence interval of their mean; else the harness is below or above it."""
+    if s.n < 2:
+        return "one seed: no noise estimate"
+    low, high = min(s.minimum, s.ci95[0]), max(s.maximum, s.ci95[1])
+    if low <= paper <= high:
+        return "within seed noise"
+    return "harness below" if high < paper else "harness above"
+
+
+@dataclass
+class SmallTable:
+    header: list[str]
+    rows: list[list[str]]
+    note: str = ""  # which run set filled which row
+
+
+def render(label: str, caption: str, table: SmallTable) -> str:
+    template = template_environment().get_template("summary.tex.j2")
+    return template.render(
+        label=label, caption=caption + table.note, header=table.header, rows=table.rows
+    )
+
+
+def render_markdown(table: SmallTable) -> str:
+    def plain(text: str) -> str:
+        return (
+            text.replace("$^{\\dag}$", "†")
+            .replace("\\cmark", "✓")
+            .replace("\\xmark", "✗")
+            .replace("$\\pm$", " ± ")
+            .replace("--", "–")
+            .replace("$-$", "−")
+        )
+
+    lines = [
+        "| " + " | ".join(plain(c) for c in table.header) + " |",
+        "|" + "---|" * len(table.header),
+    ]
+    lines += ["| " + " | ".join(plain(c) for c in row) + " |" for row in table.rows]
+    if table.note:
+        lines += ["", plain(table.note.strip()).replace("\\_", "_")]
+    return "\n".join(lines) + "\n"

@@ -1,0 +1,64 @@
+"""`harness report`: tables, figures and a short Markdown summary in one folder."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from harness import atomic
+from harness.report.plots import miou_strip, per_class_bars
+from harness.report.stats import group_summary, pairwise, runs_table
+from harness.report.table_files import write_tables
+from harness.report.tables import load_reported
+
+
+def write_report(
+    out: Path, records: list[dict], bench_records: list[dict] | None = None, choose=()
+) -> Path:
+    out = Path(out)
+    (out / "figures").mkdir(parents=True, exist_ok=True)
+    write_tables(
+        out / "tables", records, load_reported(), bench_records=bench_records, choose=choose
+    )
+    table = runs_table(records)
+    lines = [
+        "# Results",
+        "",
+        f"{len(table)} runs. mIoU is the mean IoU over all classes (%), the paper's convention.",
+        "",
+    ]
+    groups = group_summary(table)
+    lines += ["## Per run set (method, split, variant, digest; validation)", "",
+              "| method | split | variant | run set | n | best | mean ± std | median | 95 % CI |",
+              "|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
+    for g in groups.itertuples():
+        spread = f"{g.mean:.1f} ± {g.std:.1f}" if g.n > 1 else f"{g.mean:.1f}"
+        ci = f"[{g.ci95_low:.1f}, {g.ci95_high:.1f}]" if g.n > 1 else "–"
+        lines.append(
+            f"| {g.method} | {g.split} | {g.variant} | {g.run_set[:8]} | {g.n} | {g.best:.1f} | {spread} | {g.median:.1f} | {ci} |"
+        )
+    pairs = pairwise(table)
+    if len(pairs):
+        lines += ["", "## Between methods", "", "| split | A | B | mean A − B | Welch p | Mann–Whitney p | P(A > B) | verdict |",
+                  "|---|---|---|---|---|---|---|---|"]  # fmt: skip
+        for p in pairs.itertuples():
+            lines.append(
+                f"| {p.split} | {p.a} | {p.b} | {p.mean_difference:+.2f} | {p.welch_p:.3g} | "
+                f"{p.mann_whitney_p:.3g} | {p.p_improvement:.2f} | {p.verdict} |"
+            )
+    lines += ["", "## Figures", ""]
+    for split in sorted(table.split.unique()):
+        bars = per_class_bars(table, split, out / "figures" / f"per-class-{split}.png")
+        strip = miou_strip(table, split, out / "figures" / f"miou-{split}.png")
+        lines += [
+            f"![per-class IoU on {split}](figures/{bars.name})",
+            "",
+            f"![mIoU per seed on {split}](figures/{strip.name})",
+            "",
+        ]
+    lines += [
+        "Tables: `tables/` (LaTeX and Markdown; `pdflatex tables.tex` compiles them all).",
+        "",
+    ]
+    summary = out / "summary.md"
+    atomic.write_text(summary, "\n".join(lines))
+    return summary

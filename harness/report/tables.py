@@ -1,0 +1,327 @@
+"""The paper's comparison tables, regenerated from stored runs and the reported numbers.
+
+Conventions (SPEC section 6): a class absent from the training set is shown as
+\\xmark; in each column (within each block of rows) the best value is bold and the
+second best underlined, ties all marked, zeros and crosses never; the paper's own
+method rows are shaded; class headers are rotated; the table is resized to the text
+width. Every reported row stays; after each row this harness reruns (harness/report/experiments/
+paper.yaml) comes the harness's row, unmarked, from exactly one run set (harness/report/selection.py).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+from importlib import resources
+from pathlib import Path
+
+import jinja2
+import yaml
+
+from harness.report.plan import paper_row
+from harness.report.selection import SELECTION_PART, RunSet, find, part_scores, run_sets
+from harness.report.stats import summarise_values
+
+DISPLAY_NAMES = {"3pnet": "3PNet", "waffleiron": "WaffleIron", "waffleandrange": "WaffleAndRange"}
+
+CAPTIONS = {
+    "val-semantickitti-sdata": "Semantic segmentation performance on SemanticKITTI small data setup. Methods were trained only on Sequence 04 and tested on the validation set (Sequence 08). The \\xmark~symbol indicates classes not present in the training set. CutMix refers to our Geometry-Aware Instance CutMix augmentation. Regarding 2DPASS*, we report the results of the baseline of \\citep{yan20222dpass} trained with LiDAR data but no images. The best results are shown in bold, the second best are underlined.",
+    "pandaset-smalldata": "Semantic segmentation performance on PandaSet small data setup. Methods trained only on sequences 30, 72 and 115. The \\xmark~symbol indicates classes not present in the training set. Regarding 2DPASS*, we report the results of the baseline of \\citep{yan20222dpass} trained with LiDAR data but no images. The best results are shown in bold, the second best are underlined.",
+    "test-semantickitti": "Semantic segmentation performance on SemanticKITTI test set. This table contains methods that do not use external data or images for training. Regarding 2DPASS*, we report the results of the baseline of \\citep{yan20222dpass} trained with LiDAR data but no images. The best results are shown in bold, the second best are underlined.",
+    "test-pandaset": 'Semantic segmentation performance on PandaSet test set. The "Modalities" column indicates the input type: L for point cloud, C for RGB images, and M for memory, where previous scans are used to improve the current predictions. $^{\\dag}$ indicates results reproduced with the publicly released code. The best results are shown in bold, the second best are underlined.',
+}
+# Column headers as the paper prints them (PandaSet says "traffic sign").
+HEADER_NAMES = {"traffic-sign@pandaset": "traffic sign"}
+
+
+@dataclass
+class Row:
+    name: str  # LaTeX of the method cell
+    values: list[float | None]  # per-class IoU (%), None = absent from training (\xmark)
+    miou: float
+    own: bool = False
+    rule_before: bool = False
+    block: str = ""  # rows of one block are marked together (Tab. 2 parts, Tab. 4 modalities)
+    modalities: str | None = None
+    spread: list[float | None] | None = None  # std over seeds per class, for the mean ± std variant
+    miou_spread: float | None = None
+    reported: bool = True
+
+
+@dataclass
+class PerClassTable:
+    label: str
+    classes: list[str]
+    dataset: str
+    rows: list[Row]
+    block_titles: dict[str, str] = field(default_factory=dict)  # Tab. 2's rotated part names
+    note: str = ""
+
+
+def load_reported(path: Path | None = None) -> dict:
+    """The paper's numbers: results/reported/paper_tables.yaml, shipped as harness_reported."""
+    if path is None:
+        return yaml.safe_load(
+            resources.files("harness_reported").joinpath("paper_tables.yaml").read_text()
+        )
+    return yaml.safe_load(Path(path).read_text())
+
+
+def reported_table(label: str, reported: dict) -> PerClassTable:
+    spec = reported["per_class"][label]
+    rows = []
+    for r in spec["rows"]:
+        name = r["method"]
+        if r.get("reproduced_with_public_code"):
+            name += "$^{\\dag}$"
+        if r.get("citation"):
+            name += f" \\citep{{{r['citation']}}}"
+        if r.get("own"):
+            name = f"\\textbf{{{name}}}"
+        rows.append(
+            Row(
+                name,
+                list(r["iou"]),
+                float(r["miou"]),
+                own=bool(r.get("own")),
+                rule_before=bool(r.get("rule_before")),
+                block=_block_of(label, r),
+                modalities=r.get("modalities"),
+            )  # fmt: skip
+        )
+    dataset = "pandaset" if "pandaset" in label else "semantickitti"
+    titles = {"validation": "Validation", "test": "Test"} if label == "pandaset-smalldata" else {}
+    return PerClassTable(label, list(spec["classes"]), dataset, rows, titles)
+
+
+def _block_of(label: str, row: dict) -> str:
+    if label == "pandaset-smalldata":
+        return row.get("part", "")
+    if label == "test-pandaset":
+        return "L" if row.get("modalities") == "L" else "multimodal"
+    return ""
+
+
+def column_marks(values: list[float | None]) -> list[str]:
+    """'best', 'second' or '' per value: ties all marked, zeros and crosses never."""
+    numbers = sorted({v for v in values if v is not None and v > 0}, reverse=True)
+    best = numbers[0] if numbers else None
+    second = numbers[1] if len(numbers) > 1 else None
+    return [
+        "best" if v is not None and v == best else "second" if v is not None and v == second else ""
+        for v in values
+    ]
+
+
+def _format(value: float | None, mark: str, spread: float | None = None) -> str:
+    if value is None:
+        return "\\xmark"
+    text = f"{value:.1f}"
+    if spread is not None:
+        text = f"{text}$\\pm${spread:.1f}"
+    if mark == "best":
+        return f"\\textbf{{{text}}}"
+    if mark == "second":
+        return f"\\underline{{{text}}}"
+    return text
+
+
+def render_cells(table: PerClassTable) -> list[list[str]]:
+    """The formatted cells of each row: mIoU then one per class, marks applied per block."""
+    cells = [[""] * (len(table.classes) + 1) for _ in table.rows]
+    for block in dict.fromkeys(r.block for r in table.rows):
+        members = [i for i, r in enumerate(table.rows) if r.block == block]
+        # The paper's marks among the paper's rows; harness rows beside them stay unmarked
+        # (a table of runs alone marks its own rows).
+        ranked = [i for i in members if table.rows[i].reported] or members
+        for c in range(len(table.classes) + 1):
+            column = [table.rows[i].miou if c == 0 else table.rows[i].values[c - 1] for i in ranked]
+            marks = dict(zip(ranked, column_marks(column)))
+            for i in members:
+                row = table.rows[i]
+                value = row.miou if c == 0 else row.values[c - 1]
+                spread = row.miou_spread if c == 0 else (row.spread[c - 1] if row.spread else None)
+                cells[i][c] = _format(value, marks.get(i, ""), spread)
+    return cells
+
+
+def template_environment() -> jinja2.Environment:
+    loader = jinja2.FunctionLoader(
+        lambda name: resources.files("harness.report").joinpath("templates", name).read_text()
+    )
+    # LaTeX is full of { and %: the templates use << >>, <% %> and <# #> instead.
+    return jinja2.Environment(
+        loader=loader, keep_trailing_newline=True, trim_blocks=True, lstrip_blocks=True,
+        block_start_string="<%", block_end_string="%>", variable_start_string="<<",
+        variable_end_string=">>", comment_start_string="<#", comment_end_string="#>",
+        undefined=jinja2.StrictUndefined,
+    )  # fmt: skip
+
+
+def render_latex(table: PerClassTable) -> str:
+    headers = [HEADER_NAMES.get(f"{c}@{table.dataset}", c) for c in table.classes]
+    template = template_environment().get_template("per_class.tex.j2")
+    return template.render(
+        table=table, cells=render_cells(table), headers=headers,
+        caption=" ".join(part for part in (CAPTIONS.get(table.label, ""), table.note) if part),
+        block_sizes={b: sum(r.block == b for r in table.rows) for b in table.block_titles},
+    )  # fmt: skip
+
+
+def render_markdown(table: PerClassTable) -> str:
+    cells = render_cells(table)
+    header = ["Method", "mIoU %"] + table.classes
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    for row, row_cells in zip(table.rows, cells):
+        name = _plain(row.name) + (f" [{row.block}]" if row.block else "")
+        lines.append("| " + " | ".join([name] + [_plain_cell(c) for c in row_cells]) + " |")
+    if table.note:
+        lines += ["", _plain(table.note).replace("$\\pm$", "±").replace("\\xmark{}", "✗")]
+    return "\n".join(lines) + "\n"
+
+
+def _plain(latex: str) -> str:
+    import re
+
+    text = re.sub(r"\s*\\citep\{[^}]*\}", "", latex)
+    text = re.sub(r"\\textbf\{(.*)\}", r"\1", text)
+    return (
+        text.replace("$^{\\dag}$", "†").replace("$^2$", "²").replace("~", " ").replace("\\_", "_")
+    )
+
+
+def _plain_cell(cell: str) -> str:
+    import re
+
+    if cell == "\\xmark":
+        return "✗"
+    cell = cell.replace("$\\pm$", " ± ")
+    cell = re.sub(r"\\textbf\{(.*)\}", r"**\1**", cell)
+    return re.sub(r"\\underline\{(.*)\}", r"_\1_", cell)
+
+
+def table_from_runs(
+    label: str, reported: dict, records: list[dict], statistic: str = "best", choose=()
+) -> PerClassTable:
+    """The reported table with, after each row the harness reruns, the harness's row.
+
+    statistic: "best" (the best of N on validation, the paper's convention) or "mean"
+    (mean ± std). Which runs fill a row is the paper plan's run set spec (harness/report/plan.py)
+    resolved by harness/report/selection.py; the note under the table names each run set."""
+    base = reported_table(label, reported)
+    spec = reported["per_class"][label]
+    default_part = spec.get("part", "val")
+    rows, used = [], {}
+    for row, raw in zip(base.rows, spec["rows"]):
+        rows.append(row)
+        planned = paper_row(label, raw["method"])
+        run_set = find(records, planned.spec, choose) if planned else None
+        part = {"validation": "val", "test": "test"}.get(row.block, default_part)
+        if run_set is None or not all(part_scores(r, part) for r in run_set.runs):
+            continue  # not rerun, or runs that did not score this part
+        rows.append(row_from_run_set(row, run_set, spec["classes"], statistic, part))
+        used[(run_set.digest, part)] = (run_set, part)
+    convention = (
+        "best of N seeds on validation"
+        if statistic == "best"
+        else "mean $\\pm$ standard deviation over seeds"
+    )
+    note = (
+        "Rows marked (harness) are runs of this harness, each after the paper's row it reruns ("
+        + convention
+        + "; test scores are those of the runs chosen on validation; mIoU is the mean of the printed cells, \\xmark{} counting 0)."
+        + run_set_note(list(used.values()))
+    )
+    return PerClassTable(label, base.classes, base.dataset, rows, base.block_titles, note)
+
+
+def run_set_note(used: list[tuple[RunSet, str]]) -> str:
+    """One sentence per row source: which run set (variant, digest, seeds, data) filled it."""
+    if not used:
+        return ""
+    listed = "; ".join(f"{_latex_escape(s.describe())} ({part})" for s, part in used)
+    return f" Run sets: {listed}."
+
+
+def _latex_escape(text: str) -> str:
+    return text.replace("_", "\\_").replace("%", "\\%").replace("#", "\\#")
+
+
+def table_values(scores: dict, classes: list[str]) -> list[float | None]:
+    """Per-class IoU (%) as a table prints it: None (\\xmark) where absent from training."""
+    return [
+        None if not scores["class_flags"][c]["in_train"] else float(scores["iou"][c] or 0.0)
+        for c in classes
+    ]
+
+
+def table_miou(values: list[float | None]) -> float:
+    """The mean of the printed cells (one decimal), \\xmark counting 0 as in the paper."""
+    return sum(0.0 if v is None else round(v, 1) for v in values) / len(values)
+
+
+def row_from_run_set(
+    template: Row, run_set: RunSet, classes: list[str], statistic: str, part: str = SELECTION_PART
+) -> Row:
+    method = run_set.method
+    variant = "" if run_set.variant == "default" else f" [{_latex_escape(run_set.variant)}]"
+    name = f"{DISPLAY_NAMES.get(method, method)} (harness, {statistic} of {run_set.n}){variant}"
+    if template.own:
+        name = f"\\textbf{{{name}}}"
+    if statistic == "best":
+        values = table_values(part_scores(run_set.best_run(), part), classes)
+        return replace(template, name=name, values=values, miou=table_miou(values), reported=False)
+    per_run = [table_values(s, classes) for s in run_set.scores(part)]
+    columns = list(zip(*per_run))
+    summaries = [None if None in col else summarise_values(col) for col in columns]
+    headline = summarise_values([table_miou(v) for v in per_run])
+    return replace(
+        template, name=name, reported=False,
+        values=[None if s is None else s.mean for s in summaries],
+        spread=[None if s is None else _zero_if_nan(s.std) for s in summaries],
+        miou=headline.mean, miou_spread=_zero_if_nan(headline.std),
+    )  # fmt: skip
+
+
+def _zero_if_nan(value: float) -> float:
+    return 0.0 if value != value else value
+
+
+PAPER_LABELS = (
+    "val-semantickitti-sdata",
+    "pandaset-smalldata",
+    "test-semantickitti",
+    "test-pandaset",
+)
+
+
+def runs_only_table(
+    split: str, part: str, records: list[dict], statistic: str
+) -> PerClassTable | None:
+    """Every run set with scores of `part` on a split (toy splits included), no reported rows;
+    None when no run set has scores of `part` for every run."""
+    sets = [
+        s for s in run_sets(records)
+        if s.split == split and all(part_scores(r, part) for r in s.runs)
+    ]  # fmt: skip
+    if not sets:
+        return None
+    classes = list(sets[0].runs[0]["classes"])
+    template = Row("", [], 0.0)
+    rows = [
+        row_from_run_set(replace(template, own=s.method == "3pnet"), s, classes, statistic, part)
+        for s in sets
+    ]
+    for i, s in enumerate(sets):
+        display = DISPLAY_NAMES.get(s.method, s.method)
+        name = f"{display} (harness, {statistic} of {s.n}) [{_latex_escape(s.variant)}, {s.digest[:8]}]"
+        rows[i] = replace(rows[i], name=f"\\textbf{{{name}}}" if s.method == "3pnet" else name)
+    dataset = sets[0].runs[0].get("dataset", "semantickitti")
+    note = f"Runs of this harness on split {split.replace('_', chr(92) + '_')} ({part}), " + (
+        "best of N seeds on validation."
+        if statistic == "best"
+        else "mean $\\pm$ standard deviation over seeds."
+    )
+    note += " mIoU is the mean of the printed cells, \\xmark{} counting 0." + run_set_note(
+        [(s, part) for s in sets]
+    )
+    return PerClassTable(f"runs-{split}-{part}", classes, dataset, rows, {}, note)

@@ -1,0 +1,93 @@
+"""`harness bench`: inference time per scan (Tab. 7), preprocessing and model timed apart.
+
+Each scan of the evaluation part is preprocessed as at evaluation (every point kept,
+upsampling index built) and run through the model alone (batch of one, eval mode, no
+gradient); the first `warmup` scans are not counted. Reported: the median per scan of
+each stage. On CUDA the clock waits for the device before each reading.
+"""
+
+from __future__ import annotations
+
+import statistics
+import time
+from pathlib import Path
+
+import torch
+from tqdm import tqdm
+
+from harness import atomic, jsontext
+from harness.data.batch import collate
+from harness.data.dataset import part_frames, read_frame
+from harness.data.preprocess import preprocess
+from harness.errors import HarnessError
+from harness.names import sanitise
+from harness.run.runner import RunRequest, environment, prepare, run_identity
+
+
+def _sync(device: torch.device) -> None:
+    if device.type == "cuda":
+        torch.cuda.synchronize(device)
+
+
+def run_bench(request: RunRequest, scans: int = 50, warmup: int = 5) -> dict:
+    method, split, config, root, device = prepare(request)
+    identity = run_identity(request, method, split, config, root)
+    model = method.build_model(config, split).to(device).eval()
+    frames = part_frames(split, root, (request.eval_part,))[: scans + warmup]
+    pp = method.preprocess_config(config, split)
+    pre_ms, model_ms, points = [], [], []
+    use_amp = config.train.amp and device.type == "cuda"
+    for i, ref in enumerate(tqdm(frames, desc="bench", unit="scan", disable=not request.progress)):
+        scan = read_frame(split, root, ref, config.data.laser_root)
+        start = time.perf_counter()
+        sample = preprocess(scan, pp, with_upsample=True)
+        batch = collate([sample])
+        middle = time.perf_counter()
+        batch = batch.to(device)
+        _sync(device)
+        begin = time.perf_counter()
+        with (
+            torch.no_grad(),
+            torch.autocast(device_type=device.type, dtype=torch.float16, enabled=use_amp),
+        ):
+            model(batch.features, batch.cells, batch.occupied, batch.neighbors)
+        _sync(device)
+        end = time.perf_counter()
+        if i >= warmup:
+            pre_ms.append(1000 * (middle - start))
+            model_ms.append(1000 * (end - begin))
+            points.append(len(sample))
+    if not model_ms:
+        raise HarnessError(
+            f"--warmup {warmup}: no scans left to time; part {request.eval_part} has {len(frames)}"
+        )
+    record = {
+        "method": method.name, "split": split.name, "eval_part": request.eval_part,
+        "variant": identity.variant, "run_set": identity.to_dict(),
+        "config": config.to_dict(), "config_hash": config.digest(), "scans": len(model_ms), "warmup": warmup,
+        "model_ms_median": statistics.median(model_ms), "preprocess_ms_median": statistics.median(pre_ms),
+        "model_ms_all": [round(v, 3) for v in model_ms], "points_median": statistics.median(points),
+        "mixed_precision": use_amp, "environment": environment(device),
+        "finished_at": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+    }  # fmt: skip
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    path = (
+        Path(request.results) / "bench" / sanitise(method.name) / sanitise(split.name)
+        / identity.folder / f"{device.type}-{stamp}.json"
+    )  # fmt: skip
+    atomic.write_text(path, jsontext.dumps(record, indent=1, sort_keys=True) + "\n")
+    record["record_path"] = str(path)
+    return record
+
+
+def load_bench_records(results: Path) -> list[dict]:
+    import json
+    import warnings
+
+    records = []
+    for path in sorted(Path(results).glob("bench/*/*/*/*.json")):
+        try:
+            records.append(json.loads(path.read_bytes().decode("utf-8")))
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+            warnings.warn(f"skipped: {path}: corrupt bench record ({exc})", stacklevel=2)
+    return records

@@ -1,0 +1,108 @@
+"""`harness export`: predictions of a finished run in the official evaluation server's layout.
+
+SemanticKITTI's server takes a zip of `sequences/SS/predictions/FFFFFF.label`, one raw-id
+uint32 per point of every test scan. The run comes from exactly one run set (method,
+split, variant; harness/report/selection.py): by seed, or else the best on validation (the
+paper's convention).
+"""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+from harness import atomic
+from harness.config import run_config_from_dict
+from harness.data.dataset import EvaluationSet, part_frames
+from harness.data.inventory import labelled_points
+from harness.data.splits import load_split
+from harness.errors import HarnessError
+from harness.report.selection import RowSpec, select
+from harness.run.records import checkpoint_file, load_records
+from harness.train.engine import iter_predictions, load_checkpoint, resolve_device
+from harness.train.method import get_method
+
+
+def choose_run(
+    results: Path, method: str, split: str, seed: int | None, variant: str | None = None, choose=()
+) -> dict:
+    """By seed, else the best on validation, of the one run set of (method, split, variant);
+    without a variant, the one run set of method and split, whatever its variant."""
+    run_set = select(load_records(results), RowSpec(method, split, variant), choose)
+    if seed is None:
+        return run_set.best_run()
+    runs = [r for r in run_set.runs if r["seed"] == seed]
+    if not runs:
+        seeds = ", ".join(str(r["seed"]) for r in run_set.runs)
+        raise HarnessError(
+            f"{results}: run set {run_set.describe()} has no seed {seed}; it has {seeds}"
+        )
+    return runs[0]
+
+
+def check_same_training_data(run: dict, split, root: Path) -> None:
+    """The labelled training points per class under `root` must be those the run trained on."""
+    recorded = run.get("train_class_points")
+    if not isinstance(recorded, dict):
+        return  # an older record: nothing to compare with
+    frames = part_frames(split, root, run_config_from_dict(run["config"]).train.parts)
+    counts = labelled_points(split, root, [(f.sequence, f.frame) for f in frames])
+    now = {name: int(n) for name, n in zip(split.classes, counts)}
+    if now != {name: recorded.get(name) for name in split.classes}:
+        differ = [n for n in split.classes if now[n] != recorded.get(n)]
+        raise HarnessError(
+            f"--root {root}: its training data differ from the run's ({run['record_path']}) "
+            f"in the labelled points of {', '.join(differ[:5])}"
+        )
+
+
+def export_predictions(
+    results: Path, method_name: str, split_name: str, part: str, out: Path,
+    seed: int | None = None, device_name: str = "cpu", root: Path | None = None, progress: bool = True,
+    variant: str | None = None, choose=(),
+) -> dict:  # fmt: skip
+    split, method = load_split(split_name), get_method(method_name)
+    run = choose_run(results, method.name, split.name, seed, variant, choose)
+    checkpoint = checkpoint_file(run)
+    config = run_config_from_dict(run["config"])
+    root = Path(root or run["dataset_root"])
+    check_same_training_data(run, split, root)
+    device = resolve_device(device_name)
+    model = method.build_model(config, split).to(device)
+    model.load_state_dict(load_checkpoint(checkpoint, device)["model"])
+    frames = part_frames(split, root, (part,))
+    dataset = EvaluationSet(
+        split,
+        root,
+        frames,
+        method.preprocess_config(config, split),
+        config.eval.tta_votes,
+        run["seed"],
+        config.data.laser_root,
+    )
+    folder = Path(out) / "sequences"
+    written: dict[str, int] = {}
+    for item, predicted in iter_predictions(model, dataset, config, device, progress=progress):
+        path = folder / item.ref.sequence / "predictions" / f"{int(item.ref.frame):06d}.label"
+        atomic.write_bytes(path, split.label_map.to_raw(predicted).astype("<u4").tobytes())
+        written[item.ref.sequence] = written.get(item.ref.sequence, 0) + 1
+    expected = {s: sum(f.sequence == s for f in frames) for s in split.part(part).sequences}
+    on_disk = {s: len(list((folder / s / "predictions").glob("*.label"))) for s in expected}
+    if on_disk != expected:
+        raise HarnessError(
+            f"{out}: prediction files per sequence {on_disk} differ from the scans {expected}"
+        )
+    if split.part(part).scans is not None and sum(expected.values()) != split.part(part).scans:
+        raise HarnessError(
+            f"{out}: {sum(expected.values())} scans exported, the split expects {split.part(part).scans}"
+        )
+    archive = shutil.make_archive(
+        str(Path(out).with_suffix("")) + "-predictions", "zip", root_dir=out, base_dir="sequences"
+    )
+    return {
+        "run": run["record_path"],
+        "seed": run["seed"],
+        "scans": sum(written.values()),
+        "per_sequence": written,
+        "zip": archive,
+    }

@@ -1,0 +1,144 @@
+"""Run identity: the run set a run belongs to.
+
+A run set is (method, split, variant, digest). The digest covers everything that can
+change the numbers: the resolved configuration without bookkeeping fields, the split's
+resolved content (parts, sequences, classes, crop, voxel, range image, toy generator)
+and a fingerprint of the data actually read (per part: scans, bytes, a hash of the file
+names and sizes). The dataset's location is not part of it (moving a dataset keeps its
+runs), its content is. A variant is a short name: given with --variant (a named entry of
+harness/variants.yaml), else derived from the overrides against the method's defaults.
+Folder names are built from sanitised identifiers, never from raw strings of a YAML file.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from harness.config import RunConfig, apply_overrides, config_digest, science_config
+from harness.data.dataset import part_frames
+from harness.data.readers import reader_for
+from harness.data.splits import Split
+from harness.errors import ConfigError
+from harness.names import sanitise, stable_hash
+from harness.variants import DEFAULT_VARIANT, known_variants, variant_overrides
+
+# Split fields that describe rather than define it (the name is part of the run set itself).
+SPLIT_DESCRIPTION = ("name", "description", "notes", "source")
+
+
+def split_content(split: Split) -> dict[str, Any]:
+    data = dataclasses.asdict(split)
+    for key in SPLIT_DESCRIPTION:
+        data.pop(key, None)
+    return data
+
+
+def data_fingerprint(split: Split, root: str | Path, parts: tuple[str, ...]) -> dict[str, dict]:
+    """Per part: scans, bytes and a hash of the (sequence, file name, size) list. One stat
+    per file, no file is opened, so it is computed once per run set in seconds."""
+    reader = reader_for(split.dataset)
+    out = {}
+    for part in parts:
+        entries = []
+        frames = part_frames(split, root, (part,))
+        for ref in frames:
+            for path in reader.frame_files(root, ref.sequence, ref.frame):
+                size = path.stat().st_size if path.is_file() else -1
+                entries.append((ref.sequence, path.name, size))
+        out[part] = {
+            "scans": len(frames),
+            "bytes": sum(max(size, 0) for _, _, size in entries),
+            "files": stable_hash(entries)[:12],
+        }
+    return out
+
+
+@dataclass(frozen=True)
+class RunIdentity:
+    method: str
+    split: str
+    variant: str
+    digest: str  # of config, split content and data fingerprint
+    config_digest: str
+    split_digest: str
+    data: dict[str, dict]
+
+    @property
+    def folder(self) -> str:
+        return f"{sanitise(self.variant)}-{self.digest}"
+
+    @property
+    def data_digest(self) -> str:
+        return stable_hash(self.data)[:12]
+
+    def to_dict(self) -> dict[str, Any]:
+        return {**dataclasses.asdict(self), "data_digest": self.data_digest}
+
+
+def identify(
+    method_name: str, split: Split, config: RunConfig, variant: str, data: dict[str, dict]
+) -> RunIdentity:
+    parts = {
+        "config": science_config(config),
+        "split": split_content(split),
+        "data": data,
+    }
+    return RunIdentity(
+        method=method_name,
+        split=split.name,
+        variant=variant,
+        digest=stable_hash(parts)[:12],
+        config_digest=config_digest(config),
+        split_digest=stable_hash(parts["split"])[:12],
+        data=data,
+    )
+
+
+def _flat(data: dict[str, Any]) -> dict[str, Any]:
+    return {
+        f"{section}.{key}": value
+        for section, values in data.items()
+        if isinstance(values, dict)
+        for key, value in values.items()
+    }
+
+
+def _changes(config: RunConfig, base: RunConfig) -> dict[str, Any]:
+    mine, theirs = _flat(science_config(config)), _flat(science_config(base))
+    return {k: v for k, v in sorted(mine.items()) if theirs.get(k) != v}
+
+
+def derive_variant(base: RunConfig, config: RunConfig, named: str | None = None) -> str:
+    """The variant name of `config` against the method's defaults `base`.
+
+    With `named` (from --variant), the name itself, plus the keys --set changed on top;
+    without, the named variant whose changes are exactly these, else "default" when
+    nothing changed, else a name spelt from the changed keys (e.g. depth-4+epochs-6)."""
+    if named is not None and named != DEFAULT_VARIANT:
+        start = apply_overrides(base, variant_overrides(named))
+        extra = _changes(config, start)
+        return named + ("+" + _spell(extra) if extra else "")
+    changes = _changes(config, base)
+    if not changes:
+        return DEFAULT_VARIANT
+    for name, variant in sorted(known_variants().items()):
+        try:
+            named_config = apply_overrides(base, list(variant.overrides))
+        except ConfigError:
+            continue  # a variant that does not apply to this method (e.g. planes it lacks)
+        if _changes(named_config, base) == changes:
+            return name
+    return _spell(changes)
+
+
+def _spell(changes: dict[str, Any]) -> str:
+    def value(v: Any) -> str:
+        if isinstance(v, list):
+            return ",".join(map(str, v))
+        return json.dumps(v) if not isinstance(v, str) else v
+
+    return sanitise("+".join(f"{key.split('.')[-1]}-{value(v)}" for key, v in changes.items()))

@@ -1,0 +1,151 @@
+"""Optional tracking sinks. The run record stays the source of truth: a sink receives a
+copy of a finished record and never changes what is stored.
+
+mlflow:      one parent run per method x split x configuration, one nested run per repeat;
+             parameters = the resolved config, metrics = per-epoch loss / lr and the final
+             per-class IoU, miou_all, miou_present; artifacts = record.json and a figure.
+             Local SQLite store under the results folder unless a URI is given.
+tensorboard: event files per run in its run folder.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from harness.errors import HarnessError
+
+SINKS = ("mlflow", "tensorboard")
+
+
+def flatten(data: dict, prefix: str = "") -> dict[str, str]:
+    """Nested config -> {'model.depth': '50', ...} as strings (grids stay one JSON value)."""
+    out: dict[str, str] = {}
+    for key, value in data.items():
+        name = f"{prefix}{key}"
+        if isinstance(value, dict) and key != "grids":
+            out.update(flatten(value, name + "."))
+        else:
+            out[name] = value if isinstance(value, str) else json.dumps(value)
+    return out
+
+
+def final_metrics(record: dict) -> dict[str, float]:
+    metrics = {"miou_all": float(record["miou_all"]), "miou_present": float(record["miou_present"])}
+    for name, value in record["iou"].items():
+        if value is not None:
+            metrics[f"iou.{name}"] = float(value)
+    return metrics
+
+
+class MlflowSink:
+    def __init__(self, results: Path, uri: str | None = None):
+        try:
+            from mlflow.tracking import MlflowClient
+        except ImportError as exc:
+            raise HarnessError(
+                "--track mlflow needs MLflow: pip install 'lidar-harness[tracking]' (or pip install mlflow)"
+            ) from exc
+        results = Path(results).resolve()
+        self.uri = uri or f"sqlite:///{results / 'mlflow.db'}"
+        self.client = MlflowClient(tracking_uri=self.uri)
+        experiment = self.client.get_experiment_by_name("harness")
+        if experiment is None:
+            artifacts = (results / "mlflow-artifacts").as_uri()
+            self.experiment_id = self.client.create_experiment(
+                "harness", artifact_location=artifacts
+            )
+        else:
+            self.experiment_id = experiment.experiment_id
+
+    def _parent(self, record: dict) -> str:
+        group = f"{record['method']}/{record['split']}/{record['config_hash']}"
+        found = self.client.search_runs(
+            [self.experiment_id], filter_string=f"tags.`harness.group` = '{group}'", max_results=1
+        )
+        if found:
+            return found[0].info.run_id
+        run = self.client.create_run(
+            self.experiment_id, tags={"harness.group": group, "mlflow.runName": group}
+        )
+        self.client.log_batch(run.info.run_id, params=_params(record))
+        self.client.set_terminated(run.info.run_id)
+        return run.info.run_id
+
+    def log_run(self, record: dict, folder: Path) -> str:
+        from mlflow.entities import Metric
+
+        parent = self._parent(record)
+        run = self.client.create_run(
+            self.experiment_id,
+            tags={
+                "mlflow.parentRunId": parent,
+                "mlflow.runName": f"seed-{record['seed']}",
+                "harness.seed": str(record["seed"]),
+            },
+        )
+        run_id = run.info.run_id
+        metrics = []
+        for entry in record.get("history", []):
+            for key in ("loss", "lr", "val_miou_all"):
+                if key in entry:
+                    metrics.append(Metric(key, float(entry[key]), 0, int(entry["epoch"])))
+        metrics += [
+            Metric(k, v, 0, int(record.get("epochs", 0))) for k, v in final_metrics(record).items()
+        ]
+        self.client.log_batch(run_id, metrics=metrics, params=_params(record))
+        self.client.log_artifact(run_id, str(Path(folder) / "record.json"))
+        figure = _run_figure(record, Path(folder))
+        if figure is not None:
+            self.client.log_artifact(run_id, str(figure))
+        self.client.set_terminated(run_id)
+        return run_id
+
+
+def _params(record: dict):
+    from mlflow.entities import Param
+
+    values = flatten(record["config"])
+    values.update({"seed": str(record["seed"]), "config_hash": record["config_hash"]})
+    return [Param(k, v[:6000]) for k, v in sorted(values.items())]
+
+
+def _run_figure(record: dict, folder: Path) -> Path | None:
+    from harness.report.plots import per_class_bars
+    from harness.report.stats import runs_table
+
+    return per_class_bars(runs_table([record]), record["split"], folder / "per-class-iou.png")
+
+
+class TensorboardSink:
+    def __init__(self, results: Path, uri: str | None = None):
+        try:
+            from torch.utils.tensorboard import SummaryWriter
+        except ImportError as exc:
+            raise HarnessError(
+                "--track tensorboard needs TensorBoard: pip install 'lidar-harness[tracking]' (or pip install tensorboard)"
+            ) from exc
+        self.writer_class = SummaryWriter
+
+    def log_run(self, record: dict, folder: Path) -> str:
+        log_dir = Path(folder) / "tensorboard"
+        writer = self.writer_class(log_dir=str(log_dir))
+        for entry in record.get("history", []):
+            for key in ("loss", "lr", "val_miou_all"):
+                if key in entry:
+                    writer.add_scalar(f"train/{key}", entry[key], entry["epoch"])
+        for key, value in final_metrics(record).items():
+            writer.add_scalar(f"final/{key}", value, record.get("epochs", 0))
+        writer.add_text("config", json.dumps(record["config"], indent=1))
+        writer.close()
+        return str(log_dir)
+
+
+def make_sink(name: str | None, results: Path, uri: str | None = None):
+    if name is None:
+        return None
+    if name == "mlflow":
+        return MlflowSink(results, uri)
+    if name == "tensorboard":
+        return TensorboardSink(results, uri)
+    raise HarnessError(f"--track {name}: unknown sink; known: {', '.join(SINKS)}")

@@ -1,0 +1,131 @@
+"""The method interface and the registry that finds a method by name.
+
+A method is a model builder plus its per-split defaults; it never reads files, seeds
+anything or writes results. The harness owns data, loss, training, metric and tables.
+"""
+
+from __future__ import annotations
+
+import importlib
+from abc import ABC, abstractmethod
+
+from torch import nn
+
+from harness.config import RunConfig
+from harness.data.preprocess import NUM_FEATURES, PreprocessConfig
+from harness.data.projections import CARTESIAN_AXES, PlaneSpec, cartesian_plane
+from harness.data.splits import Split
+from harness.errors import ConfigError
+
+_REGISTRY: dict[str, Method] = {}
+
+
+class Method(ABC):
+    name: str
+    summary: str
+
+    @abstractmethod
+    def default_config(self, split: Split) -> RunConfig:
+        """The method's recipe for `split`, before any --set override."""
+
+    @abstractmethod
+    def build_model(self, config: RunConfig, split: Split) -> nn.Module:
+        """A fresh model with forward(features, cells, occupied, neighbors) -> logits."""
+
+    # A method that trains and predicts by itself (external commands) instead of the engine.
+    runs_itself = False
+
+    def provenance(self) -> dict:
+        """Facts about where the model comes from, stored in each run record."""
+        return {}
+
+    def planes(self, config: RunConfig, split: Split) -> tuple[PlaneSpec, ...]:
+        """The projections the model needs, in the order of config.model.planes."""
+        return plane_specs(config, split)
+
+    def preprocess_config(self, config: RunConfig, split: Split) -> PreprocessConfig:
+        margin = config.data.crop_margin
+        narrowest = min(hi - lo for lo, hi in zip(split.crop_min, split.crop_max))
+        if 2 * margin >= narrowest:
+            raise ConfigError(
+                f"data.crop_margin: {margin} m leaves nothing of the {split.name} crop box "
+                f"(narrowest side {narrowest} m)"
+            )
+        return PreprocessConfig(
+            voxel_size=split.voxel_size,
+            crop_min=split.crop_min,
+            crop_max=split.crop_max,
+            planes=self.planes(config, split),
+            neighbors=config.data.neighbors,
+            max_points=config.data.max_points,
+            drop_unlabeled=config.data.drop_unlabeled,
+            voxel_anchor=config.data.voxel_anchor,
+            crop_margin=margin,
+        )
+
+
+def plane_specs(config: RunConfig, split: Split) -> tuple[PlaneSpec, ...]:
+    m = config.model
+    specs = []
+    for kind in m.planes:
+        shape = tuple(m.grids[kind])
+        if kind in CARTESIAN_AXES:
+            specs.append(cartesian_plane(kind, shape, split.crop_min, split.crop_max))
+        elif kind == "polar":
+            specs.append(
+                PlaneSpec("polar", shape, official_sector=m.polar_official_sector,
+                          polar_log=m.polar_log, dtype=m.projection_dtype)
+            )  # fmt: skip
+        elif kind == "range":
+            if m.range_rows is not None and not 1 <= m.range_rows <= shape[0]:
+                raise ConfigError(
+                    f"model.range_rows: must be between 1 and the range grid height {shape[0]}, got {m.range_rows}"
+                )
+            up = split.range_fov_up if m.range_fov_up is None else m.range_fov_up
+            down = split.range_fov_down if m.range_fov_down is None else m.range_fov_down
+            specs.append(
+                PlaneSpec("range", shape, fov_up=up, fov_down=down, fov_rows=m.range_rows,
+                          dtype=m.projection_dtype)
+            )  # fmt: skip
+        else:
+            raise ConfigError(
+                f"model.planes: unknown plane {kind!r}; known: xy, xz, yz, polar, range"
+            )
+    return tuple(specs)
+
+
+def input_channels() -> int:
+    return NUM_FEATURES
+
+
+def register(method: Method) -> Method:
+    if method.name in _REGISTRY:
+        raise ValueError(f"method {method.name!r} is registered twice")
+    _REGISTRY[method.name] = method
+    return method
+
+
+def _load_builtin() -> None:
+    importlib.import_module("methods")
+
+
+def known_methods() -> list[str]:
+    _load_builtin()
+    return sorted(_REGISTRY)
+
+
+def get_method(name: str) -> Method:
+    _load_builtin()
+    if name not in _REGISTRY:
+        raise ConfigError(f"unknown method {name!r}; known methods: {', '.join(sorted(_REGISTRY))}")
+    return _REGISTRY[name]
+
+
+def resolve_config(method: Method, split: Split, overrides: list[str] | None = None) -> RunConfig:
+    from harness.config import apply_overrides
+
+    config = apply_overrides(method.default_config(split), overrides or [])
+    if not method.runs_itself:
+        config.check_trainable()
+    method.preprocess_config(config, split)  # fail early on a bad plane list or crop margin
+    return config

@@ -1,0 +1,136 @@
+"""The package layout's one rule: imports point down (cli → run → report, train → data →
+primitives), methods are plug-ins the harness never imports by name, and no module comes back
+to itself through others. Read from the source with `ast`, so a function-level import counts."""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+LAYERS = ("primitives", "data", "train", "report", "run", "cli", "methods")
+# What each layer may import besides itself.
+ALLOWED = {
+    "primitives": set(),
+    "data": {"primitives"},
+    "train": {"primitives", "data"},
+    "report": {"primitives", "data"},
+    "run": {"primitives", "data", "train", "report"},
+    "cli": {"primitives", "data", "train", "report", "run"},
+    "methods": {"primitives", "data", "train"},
+}
+
+
+def layer_of(module: str) -> str | None:
+    parts = module.split(".")
+    if parts[0] == "methods":
+        return "methods"
+    if parts[0] != "harness":
+        return None
+    return parts[1] if len(parts) > 1 and parts[1] in LAYERS else "primitives"
+
+
+def module_name(path: Path, root: Path = ROOT) -> str:
+    parts = list(path.relative_to(root).with_suffix("").parts)
+    if parts[-1] == "__init__":
+        parts.pop()
+    return ".".join(parts)
+
+
+def imports(source: str, module: str, is_package: bool, known: set[str]) -> set[str]:
+    """The harness/methods modules `module` imports anywhere in its text; `from a import b`
+    counts as a.b when that is a module, else as a."""
+    package = module if is_package else module.rpartition(".")[0]
+    found = set()
+    for node in ast.walk(ast.parse(source)):
+        if isinstance(node, ast.Import):
+            found.update(alias.name for alias in node.names)
+        elif isinstance(node, ast.ImportFrom):
+            base = node.module or ""
+            if node.level:
+                anchor = package.split(".")[: len(package.split(".")) - node.level + 1]
+                base = ".".join(anchor + ([base] if base else []))
+            for alias in node.names:
+                candidate = f"{base}.{alias.name}"
+                found.add(candidate if candidate in known else base)
+    return {name for name in found if layer_of(name) is not None}
+
+
+def upward(graph: dict[str, set[str]]) -> list[str]:
+    return [
+        f"{module} ({layer_of(module)}) imports {target} ({layer_of(target)})"
+        for module, targets in sorted(graph.items())
+        for target in sorted(targets)
+        if layer_of(target) != layer_of(module)
+        and layer_of(target) not in ALLOWED[layer_of(module)]
+    ]
+
+
+def cycles(graph: dict[str, set[str]]) -> list[list[str]]:
+    """Strongly connected components of more than one module (Tarjan). A module's import of
+    its own package (__init__) is no edge: Python runs that first anyway."""
+    index, low, stack, on_stack, found = {}, {}, [], set(), []
+
+    def visit(node: str) -> None:
+        index[node] = low[node] = len(index)
+        stack.append(node)
+        on_stack.add(node)
+        for target in sorted(graph.get(node, ())):
+            if target not in graph or node.startswith(target + "."):
+                continue
+            if target not in index:
+                visit(target)
+                low[node] = min(low[node], low[target])
+            elif target in on_stack:
+                low[node] = min(low[node], index[target])
+        if low[node] == index[node]:
+            component = []
+            while not component or component[-1] != node:
+                component.append(stack.pop())
+                on_stack.discard(component[-1])
+            if len(component) > 1:
+                found.append(sorted(component))
+
+    for module in sorted(graph):
+        if module not in index:
+            visit(module)
+    return found
+
+
+def source_graph() -> dict[str, set[str]]:
+    sources = sorted(p for top in ("harness", "methods") for p in (ROOT / top).rglob("*.py"))
+    known = {module_name(p) for p in sources}
+    return {
+        module_name(p): imports(p.read_text(), module_name(p), p.name == "__init__.py", known)
+        for p in sources
+    }
+
+
+def test_every_layer_has_modules():
+    assert {layer_of(m) for m in source_graph()} == set(LAYERS)
+
+
+def test_imports_point_down():
+    problems = upward(source_graph())
+    assert not problems, "\n".join(problems)
+
+
+def test_no_import_cycles():
+    assert cycles(source_graph()) == []
+
+
+def test_the_checker_reads_function_level_and_relative_imports():
+    source = "def f():\n    from harness.run import runner\nfrom . import scan\nimport methods.x\n"
+    known = {"harness.run.runner", "harness.data.scan"}
+    found = imports(source, "harness.data.probe", is_package=False, known=known)
+    assert found == {"harness.run.runner", "harness.data.scan", "methods.x"}
+    assert upward({"harness.data.probe": found}) == [
+        "harness.data.probe (data) imports harness.run.runner (run)",
+        "harness.data.probe (data) imports methods.x (methods)",
+    ]
+
+
+def test_the_checker_finds_a_cycle_through_three_modules():
+    graph = {"a.x": {"a.y"}, "a.y": {"a.z"}, "a.z": {"a.x"}, "a.w": {"a.x"}, "a": set()}
+    assert cycles(graph) == [["a.x", "a.y", "a.z"]]
+    assert cycles({"a": set(), "a.x": {"a"}}) == []  # a module importing its own package
