@@ -30,7 +30,8 @@ from harness.config import RunConfig
 from harness.data import pandaset
 from harness.data import semantickitti as kitti
 from harness.errors import ConfigError, DataError, HarnessError
-from harness.run.records import RunLock, load_records, write_record
+from harness.run.locks import RunLock, process_start
+from harness.run.records import load_records, write_record
 from harness.run.runner import RunRequest
 from tests.conftest import run_folder
 from tests.test_pandaset import _write_sequence
@@ -107,7 +108,7 @@ def test_fewer_scans_than_the_split_says_is_refused(toy_root, tmp_path, capsys):
     (root / "sequences/01/velodyne/000007.bin").unlink()
     (root / "sequences/01/labels/000007.label").unlink()
     assert _run(root, tmp_path / "results") == 2
-    assert "part val: 7 scans on disk, the split expects 8" in _error(capsys)
+    assert "part val of split toy: 7 scans on disk, the split expects 8" in _error(capsys)
     _no_records(tmp_path / "results")
 
 
@@ -116,7 +117,7 @@ def test_laser_root_must_exist_and_is_pandaset_only(toy_root, tmp_path, capsys):
     assert "data.laser_root=/nonexistent: laser rows are read for PandaSet only" in _error(capsys)
     from harness.config import DataConfig
     from harness.data.splits import load_split
-    from harness.run.runner import check_laser_root
+    from harness.run.preflight import check_laser_root
 
     config = RunConfig(
         "m", "s", None, DataConfig(None, False, laser_root=str(tmp_path / "no")), None
@@ -128,7 +129,7 @@ def test_laser_root_must_exist_and_is_pandaset_only(toy_root, tmp_path, capsys):
 
 def _lock_text(**fields) -> str:
     owner = {"user": "u", "host": socket.gethostname(), "pid": os.getpid(),
-             "process_start": harness_records.process_start(os.getpid()), "since": "then"}  # fmt: skip
+             "process_start": process_start(os.getpid()), "since": "then"}  # fmt: skip
     return json.dumps({**owner, **fields})
 
 
@@ -149,9 +150,9 @@ def test_stale_locks_are_taken_over(tmp_path, content):
     elif content == "LEGACY_DEAD":
         content = f"{socket.gethostname()} {_dead_pid()}\n"
     elif content == "REUSED":  # pid 1 is alive, but it started at another time than the owner
-        if harness_records.process_start(1) is None:
+        if process_start(1) is None:
             pytest.skip("no /proc: start times unknown")
-        content = _lock_text(pid=1, process_start=harness_records.process_start(1) + 12345)
+        content = _lock_text(pid=1, process_start=process_start(1) + 12345)
     lock = tmp_path / "lock"
     lock.write_text(content, errors="surrogateescape")
     taker = RunLock(lock)
@@ -632,8 +633,8 @@ def test_split_files_refuse_repeats_and_bad_toy_settings(tmp_path, capsys, old, 
 
 def test_a_failed_toy_generation_is_never_cached(tmp_path, monkeypatch):
     from harness.data import toy
+    from harness.data.cache import toy_root
     from harness.data.splits import load_split
-    from harness.run.runner import toy_root
 
     def crash(out, config, progress=True):
         kitti.write_points(

@@ -32,7 +32,7 @@ def test_a_busy_run_is_left_alone_by_every_rank(toy_root, tmp_path):
     import subprocess
     import sys
 
-    from harness.run.records import RunLock
+    from harness.run.locks import RunLock
     from tests.conftest import run_folder
 
     results = tmp_path / "results"

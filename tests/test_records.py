@@ -5,7 +5,8 @@ import pytest
 
 from harness.cli.main import main
 from harness.errors import HarnessError
-from harness.run.records import RunLock, load_records, write_record
+from harness.run.locks import RunLock
+from harness.run.records import load_records, write_record
 from harness.run.runner import RunRequest, repeat_seed, run_repeats
 
 TINY = ["model.depth=2", "model.channels=8", "train.epochs=1"]

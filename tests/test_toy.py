@@ -118,6 +118,6 @@ def test_frame_selection_on_toy(toy_root, tmp_path):
     path.write_text(text.replace("scans: 2}", "scans: 3}"))
     assert not check_split(load_split(path), toy_root, progress=False).parts[0].ok
     with pytest.raises(
-        DataError, match="part train of split toy finds 2 of its frames, the split expects 3"
+        DataError, match="part train of split toy: 2 scans on disk, the split expects 3"
     ):
         part_frames(load_split(path), toy_root, ("train",))

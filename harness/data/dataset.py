@@ -39,6 +39,8 @@ class FrameRef:
 
 
 def part_frames(split: Split, root: str | Path, parts: tuple[str, ...]) -> list[FrameRef]:
+    """The scans of `parts` on disk, in order; a part that states its scan count must have it
+    (another count is another dataset: every user of a part's frames is refused alike)."""
     reader = reader_for(split.dataset)
     frames = []
     for part in parts:
@@ -48,10 +50,9 @@ def part_frames(split: Split, root: str | Path, parts: tuple[str, ...]) -> list[
             for sequence in selection.sequences
             for f in selection.select(reader.list_frames(root, sequence))
         ]
-        # A part that picks frames states how many exist: another count is another dataset.
-        if selection.frames is not None and len(found) != selection.scans:
+        if selection.scans is not None and len(found) != selection.scans:
             raise DataError(
-                root, f"part {part} of split {split.name} finds {len(found)} of its frames, "
+                root, f"part {part} of split {split.name}: {len(found)} scans on disk, "
                 f"the split expects {selection.scans} (see `harness splits check`)",
             )  # fmt: skip
         frames += found

@@ -13,7 +13,7 @@ from harness.data.labels import IGNORE
 from harness.data.preprocess import crop_mask
 from harness.data.readers import reader_for
 from harness.data.scan import Scan
-from harness.data.splits import Split
+from harness.data.splits import Part, Split
 from harness.errors import DataError
 
 
@@ -73,28 +73,10 @@ def check_split(
 ) -> SplitReport:
     """Count scans and labels per part, read every scan as a run would (what it refuses
     is listed per sequence), and count the training points of every class."""
-    reader = reader_for(split.dataset)
-    parts = []
-    for part in split.parts.values():
-        sequences = []
-        for sequence in part.sequences:
-            report = SequenceReport(sequence)
-            try:
-                scans = part.select(reader.list_frames(root, sequence))
-                labels = part.select(reader.list_label_frames(root, sequence))
-            except DataError as exc:
-                report.problem = str(exc)
-                sequences.append(report)
-                continue
-            report.scans, report.labels = len(scans), len(labels)
-            if part.labelled:
-                report.missing_labels = sorted(set(scans) - set(labels))
-            report.unexpected_labels = sorted(set(labels) - set(scans))
-            report.bad_scans = _read_problems(
-                split, root, [(sequence, f) for f in scans], laser_root, progress, part.name
-            )
-            sequences.append(report)
-        parts.append(PartReport(part.name, part.scans, sequences))
+    parts = [
+        PartReport(part.name, part.scans, sequence_reports(split, root, part, laser_root, progress))
+        for part in split.parts.values()
+    ]
     counts = class_counts_of_part(split, root, "train", progress)
     absent = [name for name, n in counts.items() if n == 0]
     return SplitReport(split.name, str(root), parts, counts, absent)
@@ -103,29 +85,77 @@ def check_split(
 def scan_problems(
     split: Split, root: str | Path, part: str, laser_root: str | None = None, progress: bool = False
 ) -> list[str]:
-    """What reading each scan of a part refuses (missing sequences included), one line each."""
+    """What a run would trip over in a part, one line each: a missing sequence, the scans of
+    a labelled part without a label file (one line per sequence), what reading a scan refuses."""
+    problems = []
+    for report in sequence_reports(split, root, split.part(part), laser_root, progress):
+        if report.problem:
+            problems.append(report.problem)
+            continue
+        if report.missing_labels:
+            missing = report.missing_labels
+            problems.append(
+                str(
+                    DataError(
+                        Path(root) / report.sequence,
+                        f"{len(missing)} scans of the labelled {part} part of split {split.name} "
+                        f"have no label file (first: {missing[0]}); restore them, or mark the "
+                        "part `labelled: false` in the split file",
+                    )
+                )
+            )
+        problems += report.bad_scans
+    return problems
+
+
+def sequence_reports(
+    split: Split, root: str | Path, part: Part, laser_root: str | None, progress: bool
+) -> list[SequenceReport]:
+    """Per sequence of `part`: its scans and label files listed and every scan read once. A
+    scan without its label file is listed among the missing labels alone (its points are
+    still read), never again among the refused scans."""
     reader = reader_for(split.dataset)
-    frames, problems = [], []
-    selected = split.part(part)
-    for sequence in selected.sequences:
+    reports = []
+    for sequence in part.sequences:
+        report = SequenceReport(sequence)
+        reports.append(report)
         try:
-            frames += [(sequence, f) for f in selected.select(reader.list_frames(root, sequence))]
+            scans = part.select(reader.list_frames(root, sequence))
+            labels = part.select(reader.list_label_frames(root, sequence))
         except DataError as exc:
-            problems.append(str(exc))
-    return problems + _read_problems(split, root, frames, laser_root, progress, part)
+            report.problem = str(exc)
+            continue
+        report.scans, report.labels = len(scans), len(labels)
+        if part.labelled:
+            report.missing_labels = sorted(set(scans) - set(labels))
+        report.unexpected_labels = sorted(set(labels) - set(scans))
+        report.bad_scans = _read_problems(
+            split,
+            root,
+            sequence,
+            scans,
+            set(report.missing_labels),
+            laser_root,
+            progress,
+            part.name,
+        )
+    return reports
 
 
 def _read_problems(
-    split: Split, root, frames: list[tuple[str, str]], laser_root, progress: bool, part: str
-) -> list[str]:
+    split: Split, root, sequence: str, frames: list[str], unlabelled: set[str], laser_root,
+    progress: bool, part: str,
+) -> list[str]:  # fmt: skip
     reader = reader_for(split.dataset)
     extra = {"laser_root": laser_root} if split.dataset == "pandaset" and laser_root else {}
     problems = []
-    for sequence, frame in tqdm(
+    for frame in tqdm(
         frames, desc=f"reading {part} scans", unit="scan", disable=not progress, leave=False
     ):
         try:
-            scan = reader.read_scan(root, sequence, frame, **extra)
+            scan = reader.read_scan(
+                root, sequence, frame, with_labels=frame not in unlabelled, **extra
+            )
         except DataError as exc:
             problems.append(str(exc))
             continue

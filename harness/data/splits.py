@@ -8,7 +8,7 @@ the file and key that is wrong.
 from __future__ import annotations
 
 from collections import Counter
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -16,6 +16,7 @@ from typing import Any
 import yaml
 
 from harness.data import labels as label_maps
+from harness.data.toy import Sensor
 from harness.errors import ConfigError
 
 DATASETS = ("semantickitti", "pandaset")
@@ -222,10 +223,6 @@ def _refuse_shared_sequences(parts: dict[str, Part], source: str) -> None:
 
 def _check_toy(toy: Any, source: str) -> None:
     """The simulated dataset's settings, checked before anything is generated."""
-    from dataclasses import fields
-
-    from harness.data.toy import Sensor
-
     tget = _Getter(toy, source, "toy.")
     tget.known(TOY_KEYS)
     if "seed" in toy:

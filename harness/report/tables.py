@@ -10,6 +10,7 @@ paper.yaml) comes the harness's row, unmarked, from exactly one run set (harness
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass, field, replace
 from importlib import resources
 from pathlib import Path
@@ -180,8 +181,6 @@ def render_markdown(table: PerClassTable) -> str:
 
 
 def _plain(latex: str) -> str:
-    import re
-
     text = re.sub(r"\s*\\citep\{[^}]*\}", "", latex)
     text = re.sub(r"\\textbf\{(.*)\}", r"\1", text)
     return (
@@ -190,8 +189,6 @@ def _plain(latex: str) -> str:
 
 
 def _plain_cell(cell: str) -> str:
-    import re
-
     if cell == "\\xmark":
         return "✗"
     cell = cell.replace("$\\pm$", " ± ")

@@ -8,8 +8,10 @@ each stage. On CUDA the clock waits for the device before each reading.
 
 from __future__ import annotations
 
+import json
 import statistics
 import time
+import warnings
 from pathlib import Path
 
 import torch
@@ -21,7 +23,8 @@ from harness.data.dataset import part_frames, read_frame
 from harness.data.preprocess import preprocess
 from harness.errors import HarnessError
 from harness.names import sanitise
-from harness.run.runner import RunRequest, environment, prepare, run_identity
+from harness.run.provenance import environment
+from harness.run.runner import RunRequest, prepare, run_identity
 
 
 def _sync(device: torch.device) -> None:
@@ -81,9 +84,6 @@ def run_bench(request: RunRequest, scans: int = 50, warmup: int = 5) -> dict:
 
 
 def load_bench_records(results: Path) -> list[dict]:
-    import json
-    import warnings
-
     records = []
     for path in sorted(Path(results).glob("bench/*/*/*/*.json")):
         try:

@@ -70,7 +70,7 @@ def export_predictions(
     device = resolve_device(device_name)
     model = method.build_model(config, split).to(device)
     model.load_state_dict(load_checkpoint(checkpoint, device)["model"])
-    frames = part_frames(split, root, (part,))
+    frames = part_frames(split, root, (part,))  # as many as the split expects, or refused
     dataset = EvaluationSet(
         split,
         root,
@@ -91,10 +91,6 @@ def export_predictions(
     if on_disk != expected:
         raise HarnessError(
             f"{out}: prediction files per sequence {on_disk} differ from the scans {expected}"
-        )
-    if split.part(part).scans is not None and sum(expected.values()) != split.part(part).scans:
-        raise HarnessError(
-            f"{out}: {sum(expected.values())} scans exported, the split expects {split.part(part).scans}"
         )
     archive = shutil.make_archive(
         str(Path(out).with_suffix("")) + "-predictions", "zip", root_dir=out, base_dir="sequences"

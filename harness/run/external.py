@@ -27,6 +27,7 @@ from harness import atomic
 from harness.config import RunConfig
 from harness.data.dataset import FrameRef, part_frames
 from harness.data.labels import IGNORE
+from harness.data.readers import reader_for
 from harness.data.semantickitti import read_uint32_per_point
 from harness.data.splits import Split
 from harness.errors import ConfigError, HarnessError
@@ -56,8 +57,6 @@ def prediction_path(predictions: Path, ref: FrameRef) -> Path:
 
 
 def write_list(path: Path, split: Split, root: Path, frames: list[FrameRef]) -> None:
-    from harness.data.readers import reader_for
-
     reader = reader_for(split.dataset)
     path_of = getattr(reader, "scan_path", None) or reader.lidar_path
     lines = [
@@ -115,8 +114,6 @@ def read_prediction(path: Path, num_points: int, split: Split) -> np.ndarray:
 def evaluate_predictions(
     split: Split, root: Path, frames: list[FrameRef], predictions: Path
 ) -> Evaluation:
-    from harness.data.readers import reader_for
-
     reader = reader_for(split.dataset)
     k = len(split.classes)
     start = time.perf_counter()

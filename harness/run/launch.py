@@ -18,7 +18,8 @@ from pathlib import Path
 import torch.distributed as dist
 import torch.multiprocessing as mp
 
-from harness.run.runner import RunRequest, init_distributed_from_env, run_repeats
+from harness.errors import HarnessError
+from harness.run.runner import RunRequest, run_repeats
 
 
 def free_port() -> int:
@@ -42,9 +43,8 @@ def _worker(rank: int, request: RunRequest, processes: int, port: int) -> None:
             "MASTER_PORT": str(port),
         }
     )
-    init_distributed_from_env(request.device)
     try:
-        run_repeats(request)
+        run_repeats(request)  # joins the process group the environment now describes
     finally:
         dist.destroy_process_group()
 
@@ -58,10 +58,8 @@ def submit_repeats(request: RunRequest, executor=None, timeout_min: int = 24 * 6
                    gpus: int = 0) -> list:  # fmt: skip
     """Submit every repeat as one task of a job array; returns the submitit jobs."""
     try:
-        import submitit
+        import submitit  # optional (the slurm extra): imported only when asked for
     except ImportError as exc:
-        from harness.errors import HarnessError
-
         raise HarnessError(
             "--launcher submitit needs submitit: pip install 'lidar-harness[slurm]'"
         ) from exc

@@ -11,7 +11,10 @@ from pathlib import Path
 from harness.errors import HarnessError
 from harness.report.plan import PlanTable, all_tables, plan_table
 from harness.report.selection import SelectionError, find
+from harness.report.table_files import write_tables
+from harness.report.tables import load_reported
 from harness.run.bench import load_bench_records, run_bench
+from harness.run.launch import submit_repeats
 from harness.run.records import load_records
 from harness.run.runner import RunRequest, run_repeats
 
@@ -53,8 +56,6 @@ def run_missing(
             if find(load_bench_records(results), spec) is None:
                 run_bench(request)
         elif launcher == "submitit":
-            from harness.run.launch import submit_repeats
-
             for job in submit_repeats(request, **(slurm or {})):
                 job.result()
         else:
@@ -66,9 +67,6 @@ def reproduce(
     device: str = "cpu", progress: bool = True, on_outcome=None, launcher: str = "local",
     slurm: dict | None = None, choose=(),
 ) -> list[Path]:  # fmt: skip
-    from harness.report.table_files import write_tables
-    from harness.report.tables import load_reported
-
     table = plan_table(label)
     run_missing(table, root, results, repeats, device, progress, on_outcome, launcher, slurm)
     records = load_records(results)

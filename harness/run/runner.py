@@ -1,54 +1,53 @@
 """`harness run`: N repeats of one method on one split, each stored as a run record.
 
-The seed of repeat r is derived from (base seed, method, split, r), so adding a method
-or a repeat never changes another run's seed. Runs belong to a run set (method, split,
-variant, digest of config + split content + data fingerprint; harness/run/identity.py), one
-folder per run set. Finished runs are skipped on rerun; a run whose folder another
-process holds is left to it. Under several processes rank 0 decides and tells the others.
+Owns the repeat loop: resolve and check the request once (prepare, harness/run/preflight.py),
+then per repeat derive its seed and folder, take the folder's lock, skip what is finished or
+held, train, and store the record (built by harness/run/schema.py). The seed of repeat r is
+derived from (base seed, method, split, r), so adding a method or a repeat never changes
+another run's seed. Runs belong to a run set (method, split, variant, digest of config + split
+content + data fingerprint; harness/run/identity.py), one folder per run set. Finished runs
+are skipped on rerun; a run whose folder another process holds is left to it. Under several
+processes (harness/train/distributed.py) rank 0 decides and tells the others.
 """
 
 from __future__ import annotations
 
-import os
-import platform
-import subprocess
-import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import numpy as np
 import torch
-import torch.distributed as dist
 
-from harness import __version__
 from harness.config import RunConfig
+from harness.data.cache import default_cache_dir, toy_root
 from harness.data.dataset import part_frames
-from harness.data.inventory import labelled_points, scan_problems
-from harness.data.readers import reader_for
+from harness.data.inventory import labelled_points
 from harness.data.splits import Split, load_split
-from harness.errors import ConfigError, DataError, HarnessError
-from harness.names import sanitise
+from harness.errors import HarnessError
+from harness.run.external import run_external
 from harness.run.identity import RunIdentity, data_fingerprint, derive_variant, identify
+from harness.run.locks import RunLock
+from harness.run.preflight import check_data, check_laser_root, check_request
+from harness.run.provenance import environment
 from harness.run.records import (
     LOCK,
     RECORD,
-    RunLock,
     ensure_writable,
     remove_orphaned_temporaries,
     run_dir,
     write_record,
 )
+from harness.run.schema import RunSetFacts, build_record
+from harness.run.tracking import make_sink
 from harness.seeding import derive_seed
+from harness.train.distributed import Distributed, init_distributed_from_env, local_device
 from harness.train.engine import (
-    SELECTION_PART,
-    Distributed,
+    TrainingOutcome,
     resolve_device,
     scored_parts,
     train_and_evaluate,
 )
 from harness.train.method import Method, get_method, resolve_config
-from harness.train.metrics import summarise
 from harness.variants import variant_overrides
 
 
@@ -70,6 +69,13 @@ class RunRequest:
     only_repeat: int | None = None  # one repeat of the N (a task of a job array)
     variant: str | None = None  # a named variant of harness/variants.yaml (--variant)
 
+    def applied_overrides(self) -> list[str]:
+        """The variant's overrides, then the user's (--set): later ones win."""
+        return variant_overrides(self.variant) + list(self.overrides)
+
+    def cache(self) -> Path:
+        return self.cache_dir or default_cache_dir()
+
 
 @dataclass
 class RepeatOutcome:
@@ -85,112 +91,28 @@ def repeat_seed(base_seed: int, method: str, split: str, repeat: int) -> int:
     return derive_seed(base_seed, method, split, repeat)
 
 
-def default_cache_dir() -> Path:
-    if os.environ.get("HARNESS_CACHE"):
-        return Path(os.environ["HARNESS_CACHE"])
-    base = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
-    return Path(base) / "harness"
-
-
-def toy_root(split: Split, cache_dir: Path, progress: bool = True) -> Path:
-    """The simulated dataset of a toy split, generated on first use into the cache."""
-    import hashlib
-    import json
-    import shutil
-
-    from harness.data.toy import make_toy, toy_config
-
-    config = toy_config(split.toy)
-    key = hashlib.sha256(json.dumps(split.toy, sort_keys=True).encode()).hexdigest()[:10]
-    root = cache_dir / "toy" / f"{sanitise(split.name)}-{key}"
-    if (root / "toy.json").is_file():
-        print(f"using the {split.name} dataset in {root}", file=sys.stderr)
-        return root
-    staging = root.with_name(root.name + f".partial-{os.getpid()}")
-    shutil.rmtree(staging, ignore_errors=True)
-    print(f"generating the {split.name} dataset into {root}", file=sys.stderr)
-    try:
-        make_toy(staging, config, progress=progress)
-    except BaseException:  # never leave a half-generated dataset behind
-        shutil.rmtree(staging, ignore_errors=True)
-        raise
-    try:
-        staging.rename(root)
-    except OSError:  # another process finished first: use its copy
-        shutil.rmtree(staging, ignore_errors=True)
-    return root
-
-
 def prepare(request: RunRequest) -> tuple[Method, Split, RunConfig, Path, torch.device]:
     """Resolve everything and check the inputs before any work starts."""
     method = get_method(request.method)
     split = load_split(request.split)
-    config = resolve_config(
-        method, split, variant_overrides(request.variant) + list(request.overrides)
-    )
-    device = resolve_device(request.device)
-    if device.type == "cuda" and Distributed.current().world > 1:
-        device = torch.device("cuda", int(os.environ.get("LOCAL_RANK", "0")))
-    cache = request.cache_dir or default_cache_dir()
-    if request.root is None:
-        if split.toy is None:
-            raise HarnessError(
-                f"split {split.name} needs --root (the {split.dataset} dataset folder)"
-            )
-        root = toy_root(split, cache, request.progress)
-    else:
-        root = Path(request.root)
+    config = resolve_config(method, split, request.applied_overrides())
+    device = local_device(resolve_device(request.device))
+    root = data_root(request, split)
     check_laser_root(config, split)
-    check_parts(split, root, config, request.eval_part)
+    check_request(split, config, request.eval_part)
     ensure_writable(request.results)
     ensure_writable(request.results / "runs", "runs folder of the results")  # where records go
-    # The evaluation parts are first read after training: check their files now.
-    for part in scored_parts(split):
-        problems = scan_problems(split, root, part, config.data.laser_root, request.progress)
-        if problems:
-            more = (
-                f" (and {len(problems) - 1} more, see `harness splits check`)"
-                if len(problems) > 1
-                else ""
-            )
-            raise HarnessError(f"part {part}: {problems[0]}{more}")
+    check_data(split, root, config, request.progress)
     return method, split, config, root, device
 
 
-def check_parts(split: Split, root: Path, config: RunConfig, eval_part: str) -> None:
-    """Refuse, before any training, what would give a silent zero or select on test."""
-    requested = split.part(eval_part)
-    if eval_part == "train" or not requested.labelled:
-        what = "is the training part" if eval_part == "train" else "has no labels"
-        raise HarnessError(
-            f"--eval-part {eval_part}: part {eval_part} of split {split.name} {what}, so a run "
-            f"cannot score it; predict it with `harness export --part {eval_part}` (and the "
-            "official evaluation server)"
-        )
-    if config.train.trainval and config.train.checkpoint_policy == "best":
-        raise ConfigError(
-            "train.checkpoint_policy=best selects on val, which train.trainval=true trains on"
-        )
-    for part in config.train.parts:
-        check_scan_count(split, part, part_frames(split, root, (part,)))
-    if not scored_parts(split):
-        raise ConfigError(f"split {split.name}: no labelled part besides train to score")
-    reader = reader_for(split.dataset)
-    for part in scored_parts(split):
-        frames = part_frames(split, root, (part,))
-        check_scan_count(split, part, frames)
-        for sequence in sorted({f.sequence for f in frames}):
-            labelled = set(reader.list_label_frames(root, sequence))
-            missing = [
-                f.frame for f in frames if f.sequence == sequence and f.frame not in labelled
-            ]
-            if missing:
-                raise DataError(
-                    Path(root) / sequence,
-                    f"{len(missing)} scans of the labelled {part} part of split {split.name} have "
-                    f"no label file (first: {missing[0]}); restore them, or mark the part "
-                    "`labelled: false` in the split file",
-                )
+def data_root(request: RunRequest, split: Split) -> Path:
+    """--root, or for a simulated split its dataset in the cache (generated on first use)."""
+    if request.root is not None:
+        return Path(request.root)
+    if split.toy is None:
+        raise HarnessError(f"split {split.name} needs --root (the {split.dataset} dataset folder)")
+    return toy_root(split, request.cache(), request.progress)
 
 
 def run_identity(
@@ -203,74 +125,64 @@ def run_identity(
     return identify(method.name, split, config, variant, data_fingerprint(split, root, parts))
 
 
-def check_laser_root(config: RunConfig, split: Split) -> None:
-    """A laser root is used by PandaSet alone, and must exist."""
-    laser_root = config.data.laser_root
-    if laser_root is None:
-        return
-    if split.dataset != "pandaset":
-        raise HarnessError(
-            f"data.laser_root={laser_root}: laser rows are read for PandaSet only, "
-            f"split {split.name} is {split.dataset}"
-        )
-    if not Path(laser_root).is_dir():
-        raise HarnessError(f"data.laser_root={laser_root}: no such folder")
-
-
-def check_scan_count(split: Split, part: str, frames: list) -> None:
-    expected = split.part(part).scans
-    if expected is not None and len(frames) != expected:
-        raise HarnessError(
-            f"split {split.name}, part {part}: {len(frames)} scans on disk, the split expects "
-            f"{expected} (see `harness splits check`)"
-        )
-
-
 def run_repeats(request: RunRequest, on_outcome=None) -> list[RepeatOutcome]:
-    """Run every repeat not finished yet; `on_outcome` hears of each repeat as it ends."""
-    from harness.run.tracking import make_sink
+    """Run every repeat not finished yet; `on_outcome` hears of each repeat as it ends.
 
+    Joins the process group the environment describes (torchrun), if any, first."""
+    init_distributed_from_env(request.device)
     method, split, config, root, device = prepare(request)
-    sink = (
-        make_sink(request.track, request.results, request.track_uri)
-        if Distributed.current().main
-        else None
-    )
-    cache = request.cache_dir or default_cache_dir()
-    frames = part_frames(split, root, config.train.parts)
-    # Read once for every repeat: which classes the training part has (the \xmark columns).
-    train_points = labelled_points(split, root, [(f.sequence, f.frame) for f in frames])
-    ddp = Distributed.current()
-    # Computed once per run set (not per repeat), on rank 0, and shared.
-    identity = ddp.decide(run_identity(request, method, split, config, root) if ddp.main else None)
+    main = Distributed.current().main
+    sink = make_sink(request.track, request.results, request.track_uri) if main else None
+    facts = run_set_facts(request, method, split, config, root, device)
+    repeats = range(request.repeats) if request.only_repeat is None else [request.only_repeat]
     outcomes = []
-
-    def report(outcome: RepeatOutcome) -> None:
+    for repeat in repeats:
+        outcome = run_repeat(facts, request, repeat)
+        if sink is not None and outcome.record is not None:
+            sink.log_run(outcome.record, outcome.folder)
         outcomes.append(outcome)
         if on_outcome:
             on_outcome(outcome)
-
-    repeats = range(request.repeats) if request.only_repeat is None else [request.only_repeat]
-    for repeat in repeats:
-        seed = repeat_seed(request.base_seed, method.name, split.name, repeat)
-        folder = run_dir(request.results, method.name, split.name, identity.folder, seed)
-        with RunLock(folder / LOCK) as lock:
-            # Rank 0 alone looks at the folder and takes the lock; every rank follows its
-            # decision, so no rank trains a run the others skip.
-            decision, note = ddp.decide(_decide(folder, lock) if ddp.main else None)
-            record = None
-            if decision == "run":
-                if ddp.main:
-                    remove_orphaned_temporaries(folder)
-                record = run_one(
-                    method, split, config, root, seed, repeat, folder, device, cache,
-                    request, train_points, identity,
-                )  # fmt: skip
-        if sink is not None and record is not None:
-            sink.log_run(record, folder)
-        status = "finished" if decision == "run" else decision
-        report(RepeatOutcome(repeat, seed, status, folder, record, note=note))
     return outcomes
+
+
+def run_set_facts(
+    request: RunRequest,
+    method: Method,
+    split: Split,
+    config: RunConfig,
+    root: Path,
+    device: torch.device,
+) -> RunSetFacts:
+    """What every repeat shares, computed once: the training points per class (the \\xmark
+    columns) and the run set, decided on rank 0 and shared."""
+    frames = part_frames(split, root, config.train.parts)
+    train_points = labelled_points(split, root, [(f.sequence, f.frame) for f in frames])
+    ddp = Distributed.current()
+    identity = ddp.decide(run_identity(request, method, split, config, root) if ddp.main else None)
+    return RunSetFacts(
+        method, split, root, config, identity, request.applied_overrides(), request.base_seed,
+        train_points, device,
+    )  # fmt: skip
+
+
+def run_repeat(facts: RunSetFacts, request: RunRequest, repeat: int) -> RepeatOutcome:
+    """One repeat: skipped when finished, left alone when another process holds it, else run."""
+    ddp = Distributed.current()
+    method, split = facts.method.name, facts.split.name
+    seed = repeat_seed(request.base_seed, method, split, repeat)
+    folder = run_dir(request.results, method, split, facts.identity.folder, seed)
+    record = None
+    with RunLock(folder / LOCK) as lock:
+        # Rank 0 alone looks at the folder and takes the lock; every rank follows its
+        # decision, so no rank trains a run the others skip.
+        decision, note = ddp.decide(_decide(folder, lock) if ddp.main else None)
+        if decision == "run":
+            if ddp.main:
+                remove_orphaned_temporaries(folder)
+            record = run_one(facts, request, repeat, seed, folder)
+    status = "finished" if decision == "run" else decision
+    return RepeatOutcome(repeat, seed, status, folder, record, note=note)
 
 
 def _decide(folder: Path, lock: RunLock) -> tuple[str, str]:
@@ -287,141 +199,29 @@ def _decide(folder: Path, lock: RunLock) -> tuple[str, str]:
 
 
 def run_one(
-    method: Method,
-    split: Split,
-    config: RunConfig,
-    root: Path,
-    seed: int,
-    repeat: int,
-    folder: Path,
-    device: torch.device,
-    cache: Path,
-    request: RunRequest,
-    train_points: np.ndarray,
-    identity: RunIdentity,
+    facts: RunSetFacts, request: RunRequest, repeat: int, seed: int, folder: Path
 ) -> dict | None:
+    """Train and score one repeat; rank 0 writes its record (the other ranks return None)."""
     ddp = Distributed.current()
     started = time.time()
-    if method.runs_itself:
-        from harness.run.external import run_external
-
-        outcome = run_external(config, split, root, seed, folder, scored_parts(split))
-    else:
-        outcome = train_and_evaluate(
-            method, split, root, config, seed, folder, device, cache, progress=request.progress
-        )
+    outcome = train(facts, request, seed, folder)
     if not ddp.main:
         return None
-    parts = {
-        part: {
-            **summarise(evaluation.confusion, split.classes, train_points),
-            "confusion": evaluation.confusion.tolist(),
-            "confusion_per_sequence": {s: cm.tolist() for s, cm in evaluation.per_sequence.items()},
-            "eval_seconds": round(evaluation.seconds, 3),
-        }
-        for part, evaluation in outcome.evaluations.items()
-    }
-    selection = SELECTION_PART if SELECTION_PART in parts else next(iter(parts))
-    headline = {k: v for k, v in parts[selection].items() if k != "eval_seconds"}
-    record = {
-        "method": method.name,
-        "method_provenance": method.provenance(),
-        "split": split.name,
-        "dataset": split.dataset,
-        "dataset_root": str(root),
-        "variant": identity.variant,
-        "run_set": identity.to_dict(),
-        # The headline numbers (iou, miou_all, confusion, ...) are those of the part runs are
-        # selected on; `parts` holds every labelled part, scored with the same weights.
-        "eval_part": selection,
-        "parts": parts,
-        "repeat": repeat,
-        "seed": seed,
-        "base_seed": request.base_seed,
-        "config": config.to_dict(),
-        "config_hash": config.digest(),
-        "overrides": variant_overrides(request.variant) + list(request.overrides),
-        "classes": list(split.classes),
-        **headline,
-        "train_class_points": {n: int(v) for n, v in zip(split.classes, train_points)},
-        "protocol": {
-            "checkpoint_policy": outcome.checkpoint_policy,
-            "best_epoch": outcome.best_epoch,
-            "tta_votes": config.eval.tta_votes,
-            "trainval": config.train.trainval,
-            "total_batch_size": config.train.batch_size,
-            "processes": ddp.world,
-            "sync_batchnorm": ddp.world > 1 and device.type == "cuda",
-            "mixed_precision": bool(config.train.amp and device.type == "cuda"),
-            # True to what ran: prepare refuses a laser root that is missing or not PandaSet's.
-            "range_image_rows": "laser_id" if config.data.laser_root else "elevation",
-            "evaluated_points": "every original point (nearest kept point)",
-        },
-        # Relative to the run folder, so the results folder can move.
-        "checkpoint": os.path.relpath(outcome.checkpoint, folder),
-        "epochs": outcome.epochs,
-        "resumed_from_epoch": outcome.resumed_from_epoch,
-        "history": outcome.history,
-        "timings": {
-            "train_seconds": round(outcome.train_seconds, 3),
-            "eval_seconds": round(sum(e.seconds for e in outcome.evaluations.values()), 3),
-            "wall_seconds": round(time.time() - started, 3),
-        },
-        "environment": environment(device),
-        "finished_at": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
-        "split_notes": list(split.notes),
-    }
+    record = build_record(
+        facts, repeat, seed, folder, outcome, ddp.world, time.time() - started,
+        environment(facts.device),
+    )  # fmt: skip
     write_record(folder, record)
     return record
 
 
-def environment(device: torch.device) -> dict:
-    import scipy
-
-    env = {
-        "harness_version": __version__,
-        "git_commit": _git_commit(),
-        "python": platform.python_version(),
-        "torch": torch.__version__,
-        "numpy": np.__version__,
-        "scipy": scipy.__version__,
-        "platform": platform.platform(),
-        "device": str(device),
-    }
-    if device.type == "cuda":
-        env["cuda_device"] = torch.cuda.get_device_name(device)
-        env["cuda"] = torch.version.cuda
-    return env
-
-
-def _git_commit() -> str | None:
-    here = Path(__file__).resolve().parent
-    try:
-        commit = subprocess.run(
-            ["git", "rev-parse", "HEAD"],
-            cwd=here,
-            capture_output=True,
-            text=True,
-            timeout=5,
-            check=True,
-        ).stdout.strip()
-        dirty = subprocess.run(
-            ["git", "status", "--porcelain", "--untracked-files=no"],
-            cwd=here,
-            capture_output=True,
-            text=True,
-            timeout=5,
-        ).stdout.strip()
-    except (OSError, subprocess.SubprocessError):
-        return None
-    return commit + ("-dirty" if dirty else "")
-
-
-def init_distributed_from_env(device_name: str) -> None:
-    """Join the process group torchrun describes in the environment (no-op otherwise)."""
-    if int(os.environ.get("WORLD_SIZE", "1")) <= 1 or dist.is_initialized():
-        return
-    backend = "nccl" if device_name.startswith("cuda") else "gloo"
-    if backend == "nccl":
-        torch.cuda.set_device(int(os.environ.get("LOCAL_RANK", "0")))
-    dist.init_process_group(backend=backend)
+def train(facts: RunSetFacts, request: RunRequest, seed: int, folder: Path) -> TrainingOutcome:
+    """The harness's engine, or for an external method the user's own commands."""
+    if facts.method.runs_itself:
+        return run_external(
+            facts.config, facts.split, facts.root, seed, folder, scored_parts(facts.split)
+        )
+    return train_and_evaluate(
+        facts.method, facts.split, facts.root, facts.config, seed, folder, facts.device,
+        request.cache(), progress=request.progress,
+    )  # fmt: skip

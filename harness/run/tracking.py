@@ -1,11 +1,13 @@
 """Optional tracking sinks. The run record stays the source of truth: a sink receives a
 copy of a finished record and never changes what is stored.
 
-mlflow:      one parent run per method x split x configuration, one nested run per repeat;
+mlflow:      one parent run per run set (harness/report/selection.py), one nested run per repeat;
              parameters = the resolved config, metrics = per-epoch loss / lr and the final
              per-class IoU, miou_all, miou_present; artifacts = record.json and a figure.
              Local SQLite store under the results folder unless a URI is given.
 tensorboard: event files per run in its run folder.
+
+Both are optional dependencies (the tracking extra), imported only when their sink is made.
 """
 
 from __future__ import annotations
@@ -14,6 +16,8 @@ import json
 from pathlib import Path
 
 from harness.errors import HarnessError
+from harness.report.selection import run_set_key
+from harness.report.stats import runs_table
 
 SINKS = ("mlflow", "tensorboard")
 
@@ -59,7 +63,7 @@ class MlflowSink:
             self.experiment_id = experiment.experiment_id
 
     def _parent(self, record: dict) -> str:
-        group = f"{record['method']}/{record['split']}/{record['config_hash']}"
+        group = "/".join(run_set_key(record))
         found = self.client.search_runs(
             [self.experiment_id], filter_string=f"tags.`harness.group` = '{group}'", max_results=1
         )
@@ -111,8 +115,8 @@ def _params(record: dict):
 
 
 def _run_figure(record: dict, folder: Path) -> Path | None:
+    # matplotlib takes seconds to import; only this sink draws, so only it pays.
     from harness.report.plots import per_class_bars
-    from harness.report.stats import runs_table
 
     return per_class_bars(runs_table([record]), record["split"], folder / "per-class-iou.png")
 

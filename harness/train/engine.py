@@ -17,7 +17,6 @@ from pathlib import Path
 
 import numpy as np
 import torch
-import torch.distributed as dist
 from torch.utils.data import DataLoader, Sampler
 from tqdm import tqdm
 
@@ -38,6 +37,7 @@ from harness.data.dataset import (
 from harness.data.splits import Split
 from harness.errors import ConfigError, DataError, HarnessError
 from harness.seeding import derive_seed, seed_everything, worker_init
+from harness.train.distributed import Distributed
 from harness.train.losses import segmentation_loss
 from harness.train.method import Method
 from harness.train.metrics import confusion_matrix, iou_per_class, miou_all_from_ious
@@ -75,43 +75,6 @@ class _ListSampler(Sampler):
 
     def __len__(self) -> int:
         return len(self.indices)
-
-
-@dataclass
-class Distributed:
-    rank: int = 0
-    world: int = 1
-
-    @classmethod
-    def current(cls) -> Distributed:
-        if dist.is_available() and dist.is_initialized():
-            return cls(dist.get_rank(), dist.get_world_size())
-        return cls()
-
-    @property
-    def main(self) -> bool:
-        return self.rank == 0
-
-    def sum(self, array: np.ndarray) -> np.ndarray:
-        if self.world == 1:
-            return array
-        tensor = torch.from_numpy(np.ascontiguousarray(array, dtype=np.int64))
-        if dist.get_backend() == "nccl":
-            tensor = tensor.cuda()
-        dist.all_reduce(tensor)
-        return tensor.cpu().numpy()
-
-    def barrier(self) -> None:
-        if self.world > 1:
-            dist.barrier()
-
-    def decide(self, decision):
-        """Rank 0's `decision` on every rank (the other ranks pass anything, e.g. None)."""
-        if self.world == 1:
-            return decision
-        box = [decision]
-        dist.broadcast_object_list(box, src=0)
-        return box[0]
 
 
 @dataclass

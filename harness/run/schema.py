@@ -1,0 +1,177 @@
+"""What a run record holds: built from a training outcome, checked when read back.
+
+A record is one JSON object (stored by harness/run/records.py). It says who ran (method and
+its provenance, variant, run set, repeat, seed), on what (split, dataset, data root, classes,
+the resolved config, its hash and the overrides applied), the scores of every labelled part
+(`parts`, each scored with the same weights), the headline numbers of the part runs are
+selected on copied to the top level, the training points per class, the protocol that
+produced the scores, the training history, the timings and the environment. SCHEMA numbers
+this layout; REQUIRED_KEYS is what every reader relies on.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from harness.config import SELECTION_PART, RunConfig
+from harness.data.splits import Split
+from harness.errors import HarnessError
+from harness.train.metrics import summarise
+
+if TYPE_CHECKING:  # for the annotations only: reading records (tables, results) needs no torch
+    import torch
+
+    from harness.run.identity import RunIdentity
+    from harness.train.engine import TrainingOutcome
+    from harness.train.method import Method
+
+SCHEMA = 2  # 2: run sets (variant, run_set), scores of every labelled part
+
+# The keys every reader of records relies on, with the JSON types they must have.
+REQUIRED_KEYS: dict[str, tuple[type, ...]] = {
+    "method": (str,),
+    "split": (str,),
+    "seed": (int,),
+    "config_hash": (str,),
+    "config": (dict,),
+    "miou_all": (int, float),
+    "miou_present": (int, float, type(None)),
+    "classes": (list,),
+    "iou": (dict,),
+    "class_flags": (dict,),
+}
+
+# Written by every run since run sets; older records may lack them.
+RUN_SET_KEYS: dict[str, tuple[type, ...]] = {
+    "variant": (str,),
+    "run_set": (dict,),
+    "parts": (dict,),
+}
+PART_KEYS = ("miou_all", "iou", "class_flags")
+
+
+@dataclass(frozen=True)
+class RunSetFacts:
+    """What every repeat of one run set records alike, resolved once per `harness run`."""
+
+    method: Method
+    split: Split
+    root: Path
+    config: RunConfig
+    identity: RunIdentity
+    overrides: list[str]  # as applied: the variant's, then the user's
+    base_seed: int
+    train_points: np.ndarray  # (K,) labelled points per class of the training parts
+    device: torch.device
+
+
+def build_record(
+    facts: RunSetFacts,
+    repeat: int,
+    seed: int,
+    folder: Path,
+    outcome: TrainingOutcome,
+    processes: int,
+    wall_seconds: float,
+    environment: dict,
+) -> dict:
+    """The record of one finished repeat (without the schema number, which storage adds);
+    `environment`: harness/run/provenance.py's, taken when the repeat finished."""
+    split, config = facts.split, facts.config
+    parts = part_summaries(outcome, split.classes, facts.train_points)
+    selection = SELECTION_PART if SELECTION_PART in parts else next(iter(parts))
+    headline = {k: v for k, v in parts[selection].items() if k != "eval_seconds"}
+    return {
+        "method": facts.method.name,
+        "method_provenance": facts.method.provenance(),
+        "split": split.name,
+        "dataset": split.dataset,
+        "dataset_root": str(facts.root),
+        "variant": facts.identity.variant,
+        "run_set": facts.identity.to_dict(),
+        # The headline numbers (iou, miou_all, confusion, ...) are those of the part runs are
+        # selected on; `parts` holds every labelled part, scored with the same weights.
+        "eval_part": selection,
+        "parts": parts,
+        "repeat": repeat,
+        "seed": seed,
+        "base_seed": facts.base_seed,
+        "config": config.to_dict(),
+        "config_hash": config.digest(),
+        "overrides": list(facts.overrides),
+        "classes": list(split.classes),
+        **headline,
+        "train_class_points": {n: int(v) for n, v in zip(split.classes, facts.train_points)},
+        "protocol": protocol(outcome, config, processes, facts.device),
+        # Relative to the run folder, so the results folder can move.
+        "checkpoint": os.path.relpath(outcome.checkpoint, folder),
+        "epochs": outcome.epochs,
+        "resumed_from_epoch": outcome.resumed_from_epoch,
+        "history": outcome.history,
+        "timings": {
+            "train_seconds": round(outcome.train_seconds, 3),
+            "eval_seconds": round(sum(e.seconds for e in outcome.evaluations.values()), 3),
+            "wall_seconds": round(wall_seconds, 3),
+        },
+        "environment": environment,
+        "finished_at": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+        "split_notes": list(split.notes),
+    }
+
+
+def part_summaries(
+    outcome: TrainingOutcome, classes: tuple[str, ...], train_points: np.ndarray
+) -> dict[str, dict]:
+    """Per scored part: the metric summary, its confusion matrices and evaluation time."""
+    return {
+        part: {
+            **summarise(evaluation.confusion, classes, train_points),
+            "confusion": evaluation.confusion.tolist(),
+            "confusion_per_sequence": {s: cm.tolist() for s, cm in evaluation.per_sequence.items()},
+            "eval_seconds": round(evaluation.seconds, 3),
+        }
+        for part, evaluation in outcome.evaluations.items()
+    }
+
+
+def protocol(
+    outcome: TrainingOutcome, config: RunConfig, processes: int, device: torch.device
+) -> dict:
+    """How the scores were produced: what a reader needs to compare two runs fairly."""
+    return {
+        "checkpoint_policy": outcome.checkpoint_policy,
+        "best_epoch": outcome.best_epoch,
+        "tta_votes": config.eval.tta_votes,
+        "trainval": config.train.trainval,
+        "total_batch_size": config.train.batch_size,
+        "processes": processes,
+        "sync_batchnorm": processes > 1 and device.type == "cuda",
+        "mixed_precision": bool(config.train.amp and device.type == "cuda"),
+        # True to what ran: the run refuses a laser root that is missing or not PandaSet's.
+        "range_image_rows": "laser_id" if config.data.laser_root else "elevation",
+        "evaluated_points": "every original point (nearest kept point)",
+    }
+
+
+def check_record(path: Path, data: dict) -> None:
+    """Refuse a record read back from `path` that lacks what readers rely on."""
+    for key, types in REQUIRED_KEYS.items():
+        value = data.get(key)
+        if key not in data or not isinstance(value, types) or isinstance(value, bool):
+            raise HarnessError(
+                f"{path}: corrupt run record (key {key!r} missing or of the wrong type)"
+            )
+    for key, types in RUN_SET_KEYS.items():  # what selection and tables read
+        if key in data and not isinstance(data[key], types):
+            raise HarnessError(f"{path}: corrupt run record (key {key!r} of the wrong type)")
+    for part, scores in data.get("parts", {}).items():
+        if not isinstance(scores, dict) or any(
+            not isinstance(scores.get(k), REQUIRED_KEYS[k]) for k in PART_KEYS
+        ):
+            raise HarnessError(f"{path}: corrupt run record (scores of part {part!r})")
