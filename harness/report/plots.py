@@ -12,20 +12,13 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
-
-def _groups(table: pd.DataFrame, split: str):
-    subset = table[table.split == split]
-    for (method, variant, digest), group in subset.groupby(
-        ["method", "variant", "run_set"], sort=True
-    ):
-        several = subset.loc[subset.method == method, "run_set"].nunique() > 1
-        yield (f"{method} {variant} [{digest[:8]}]" if several else method), group
+from harness.report.stats import run_set_groups  # noqa: E402
 
 
 def per_class_bars(table: pd.DataFrame, split: str, path: Path) -> Path:
     """Mean per-class IoU per method, error bars = std over seeds, dots = single runs."""
     columns = [c for c in table.columns if c.startswith("iou.")]
-    groups = list(_groups(table, split))
+    groups = run_set_groups(table[table.split == split])
     fig, ax = plt.subplots(
         figsize=(min(20, max(8, 0.35 * len(columns) * max(len(groups), 1))), 4.5)
     )
@@ -57,7 +50,7 @@ def per_class_bars(table: pd.DataFrame, split: str, path: Path) -> Path:
 
 def miou_strip(table: pd.DataFrame, split: str, path: Path) -> Path:
     """mIoU of every run, one column per method: the seed noise at a glance."""
-    groups = list(_groups(table, split))
+    groups = run_set_groups(table[table.split == split])
     fig, ax = plt.subplots(figsize=(1.8 * max(len(groups), 2) + 2, 4))
     rng = np.random.default_rng(0)  # horizontal jitter only, for legibility
     for i, (_, group) in enumerate(groups):

@@ -70,6 +70,10 @@ class RunSet:
         scores = self.scores(SELECTION_PART)
         return max(zip(self.runs, scores), key=lambda pair: pair[1]["miou_all"])[0]
 
+    def scored_on(self, part: str) -> bool:
+        """Whether every run of the set has scores of `part` (a row shows them all or none)."""
+        return all(part_scores(r, part) for r in self.runs)
+
     def scores(self, part: str) -> list[dict]:
         """Every run's scores on `part` (the same weights as its validation scores)."""
         if part == SELECTION_PART and self.trained_on_validation:

@@ -61,7 +61,7 @@ def cell(stats: CellStats | None) -> str:
 
 def _stats(records: list[dict], row: PlanRow | None, choose, part: str = SELECTION_PART):
     run_set = find(records, row.spec, choose) if row else None
-    if run_set is None or not all(part_scores(r, part) for r in run_set.runs):
+    if run_set is None or not run_set.scored_on(part):
         return None
     return cell_stats(run_set, part)
 

@@ -156,17 +156,23 @@ def compare(a_name: str, a_values, b_name: str, b_values) -> Comparison:
     return Comparison(a_name, b_name, difference, welch, float(u.pvalue), p_improvement, verdict)
 
 
+def run_set_groups(table: pd.DataFrame) -> list[tuple[str, pd.DataFrame]]:
+    """The runs of `table` per run set, each with its label: the method's name, or
+    `method variant [digest]` where the method has several run sets in `table`."""
+    groups = []
+    for (method, variant, digest), group in table.groupby(
+        ["method", "variant", "run_set"], sort=True
+    ):
+        several = table.loc[table.method == method, "run_set"].nunique() > 1
+        groups.append((f"{method} {variant} [{digest[:8]}]" if several else method, group))
+    return groups
+
+
 def pairwise(table: pd.DataFrame, value: str = "miou_all") -> pd.DataFrame:
     """Every pair of run sets on the same split and evaluation part."""
     rows = []
     for (split, part), group in table.groupby(["split", "eval_part"], sort=True):
-        by_method = {}
-        for (method, variant, digest), g in group.groupby(
-            ["method", "variant", "run_set"], sort=True
-        ):
-            several = group.loc[group.method == method, "run_set"].nunique() > 1
-            name = f"{method} {variant} [{digest[:8]}]" if several else method
-            by_method[name] = g[value].to_numpy()
+        by_method = {name: g[value].to_numpy() for name, g in run_set_groups(group)}
         names = sorted(by_method)
         for i, a in enumerate(names):
             for b in names[i + 1 :]:

@@ -213,7 +213,7 @@ def table_from_runs(
         planned = paper_row(label, raw["method"])
         run_set = find(records, planned.spec, choose) if planned else None
         part = {"validation": "val", "test": "test"}.get(row.block, default_part)
-        if run_set is None or not all(part_scores(r, part) for r in run_set.runs):
+        if run_set is None or not run_set.scored_on(part):
             continue  # not rerun, or runs that did not score this part
         rows.append(row_from_run_set(row, run_set, spec["classes"], statistic, part))
         used[(run_set.digest, part)] = (run_set, part)
@@ -296,10 +296,7 @@ def runs_only_table(
 ) -> PerClassTable | None:
     """Every run set with scores of `part` on a split (toy splits included), no reported rows;
     None when no run set has scores of `part` for every run."""
-    sets = [
-        s for s in run_sets(records)
-        if s.split == split and all(part_scores(r, part) for r in s.runs)
-    ]  # fmt: skip
+    sets = [s for s in run_sets(records) if s.split == split and s.scored_on(part)]
     if not sets:
         return None
     classes = list(sets[0].runs[0]["classes"])
