@@ -4,6 +4,10 @@ Each step is a pure vectorised function; `preprocess` chains them in the order o
 SPEC section 2. Kept points are stored in Morton (Z-curve) order of their voxel: the
 nearest-neighbour queries then walk the KD-tree in a cache-friendly order, which is
 most of what makes the 17-NN search fit the time budget (see benchmarks/).
+
+Nearest neighbours are exact under one stated order: by squared float64 distance, then
+by index (a point's own index first among points at its own position), so equal
+distances never leave the choice to the tree (`nearest`).
 """
 
 from __future__ import annotations
@@ -12,7 +16,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from pykdtree.kdtree import KDTree
-from scipy.spatial import cKDTree
 
 from harness.data.scan import Scan
 from harness.errors import DataError
@@ -23,6 +26,8 @@ NUM_FEATURES = 5  # intensity, x, y, z, range
 # Where the voxel grid starts: at each scan's minimum corner (the authors' code) or at 0.
 VOXEL_ANCHORS = ("scan-min", "origin")
 OFFICIAL_CROP_MARGIN = 1e-4  # the authors' crop keeps points this far inside the box
+# Points per KD-tree leaf: measured fastest for the 17-NN of a real frame (benchmarks/).
+KD_LEAFSIZE = 16
 
 
 @dataclass(frozen=True)
@@ -89,9 +94,33 @@ def voxel_downsample(
     coords = voxel_keys(points, voxel_size, anchor)
     extent = coords.max(axis=0) + 1
     flat = (coords[:, 0] * extent[1] + coords[:, 1]) * extent[2] + coords[:, 2]
-    order = rng.permutation(len(points)) if rng is not None else np.arange(len(points))
-    _, first = np.unique(flat[order], return_index=True)
-    return np.sort(order[first])
+    order = rng.permutation(len(points)) if rng is not None else None
+    if order is not None:
+        flat = flat[order]
+    by_voxel = stable_argsort(flat)
+    voxels = flat[by_voxel]
+    first = np.empty(len(flat), dtype=bool)  # first of each voxel in (permuted) file order
+    first[0] = True
+    np.not_equal(voxels[1:], voxels[:-1], out=first[1:])
+    chosen = by_voxel[first]
+    keep = np.zeros(len(points), dtype=bool)  # ascending without a second sort
+    keep[chosen if order is None else order[chosen]] = True
+    return np.flatnonzero(keep)
+
+
+def stable_argsort(keys: np.ndarray) -> np.ndarray:
+    """The permutation np.argsort(keys, kind="stable") returns, for non-negative int keys.
+
+    When key and position fit in 63 bits together, the position is packed into the low
+    bits and one plain sort of the packed values does it (all values distinct, so the
+    order is unique): several times faster than NumPy's stable sort of int64.
+    """
+    keys = np.asarray(keys, dtype=np.int64)
+    shift = max(len(keys) - 1, 1).bit_length()
+    if len(keys) == 0 or int(keys.max()) >= 1 << (63 - shift):
+        return np.argsort(keys, kind="stable")
+    packed = np.sort((keys << shift) | np.arange(len(keys), dtype=np.int64))
+    return packed & ((1 << shift) - 1)
 
 
 def crop_mask(points: np.ndarray, low, high, margin: float = OFFICIAL_CROP_MARGIN) -> np.ndarray:
@@ -107,19 +136,26 @@ def crop_mask(points: np.ndarray, low, high, margin: float = OFFICIAL_CROP_MARGI
     return np.all((points > low) & (points < high), axis=1)
 
 
+# Spreading the 21 low bits of a coordinate to every third bit (bit b goes to bit 3b).
+_MORTON_SPREAD = ((32, 0x1F00000000FFFF), (16, 0x1F0000FF0000FF), (8, 0x100F00F00F00F00F),
+                  (4, 0x10C30C30C30C30C3), (2, 0x1249249249249249))  # fmt: skip
+
+
 def morton_order(coords: np.ndarray) -> np.ndarray:
-    """Permutation sorting non-negative integer coordinates (N, 3) along the Z-order curve."""
-    code = np.zeros(len(coords), dtype=np.uint64)
+    """Permutation sorting non-negative integer coordinates (N, 3) along the Z-order curve.
+
+    The code interleaves the low 21 bits of x, y, z (x lowest); equal codes keep their
+    input order (a stable sort).
+    """
     if len(coords) == 0:
         return np.zeros(0, dtype=np.int64)
-    values = np.asarray(coords, dtype=np.uint64) & np.uint64(0x1FFFFF)
-    bits = max(int(values.max()).bit_length(), 1)
-    for bit in range(bits):
-        for axis in range(3):
-            code |= ((values[:, axis] >> np.uint64(bit)) & np.uint64(1)) << np.uint64(
-                3 * bit + axis
-            )
-    return np.argsort(code, kind="stable")
+    code = np.zeros(len(coords), dtype=np.uint64)
+    for axis in range(3):
+        bits = np.asarray(coords[:, axis]).astype(np.uint64) & np.uint64(0x1FFFFF)
+        for shift, mask in _MORTON_SPREAD:
+            bits = (bits | (bits << np.uint64(shift))) & np.uint64(mask)
+        code |= bits << np.uint64(axis)
+    return stable_argsort(code.view(np.int64))  # 63 bits at most: non-negative as int64
 
 
 def training_crop(points: np.ndarray, max_points: int, rng: np.random.Generator) -> np.ndarray:
@@ -138,40 +174,72 @@ def point_features(points: np.ndarray, intensity: np.ndarray) -> np.ndarray:
     return np.concatenate([np.asarray(intensity, np.float32)[:, None], points, depth], axis=1)
 
 
-def neighbor_indices(points: np.ndarray, k: int) -> np.ndarray:
+def neighbour_tree(points: np.ndarray) -> KDTree:
+    """The KD-tree `nearest` searches: pykdtree over float64 copies of the points
+    (exact for float32 input; measured about 1.8x faster than scipy's cKDTree on the
+    real frame, benchmarks/bench_preprocess.py)."""
+    return KDTree(np.ascontiguousarray(points, dtype=np.float64), leafsize=KD_LEAFSIZE)
+
+
+def nearest(
+    tree: KDTree, queries: np.ndarray, count: int, own: np.ndarray | None = None
+) -> np.ndarray:
+    """(M, min(count, tree.n)) indices of each query's nearest tree points, exact.
+
+    Order: squared distance (float64, as the tree computes it), then the query's `own`
+    index first, then ascending index. The tree returns equal distances in an order of
+    its own, so rows with a tie among the count + 1 nearest are re-sorted, widening the
+    search until no point ties with the last one kept.
+    """
+    queries = np.ascontiguousarray(queries, dtype=np.float64)
+    count = min(count, tree.n)
+    width = min(count + 1, tree.n)
+    dist, idx = _query(tree, queries, width)
+    result = np.ascontiguousarray(idx[:, :count])
+    tied = np.flatnonzero(np.any(dist[:, 1:] == dist[:, :-1], axis=1))
+    if width == count:  # the whole cloud is returned: only the order is to fix
+        tied = np.arange(len(queries))
+    dist, idx = dist[tied], idx[tied]
+    while len(tied):
+        mine = (own[tied] if own is not None else np.full(len(tied), -1))[:, None]
+        order = np.lexsort((idx, idx != mine, dist), axis=-1)[:, :count]
+        settled = (width == tree.n) | (dist[:, count - 1] < dist[:, -1])
+        result[tied[settled]] = np.take_along_axis(idx, order, axis=1)[settled]
+        tied, width = tied[~settled], min(2 * width, tree.n)
+        if len(tied):
+            dist, idx = _query(tree, queries[tied], width)
+    return result
+
+
+def _query(tree: KDTree, queries: np.ndarray, width: int) -> tuple[np.ndarray, np.ndarray]:
+    dist, idx = tree.query(queries, k=width, sqr_dists=True)
+    return dist.reshape(len(queries), width), idx.reshape(len(queries), width).astype(np.int64)
+
+
+def neighbor_indices(points: np.ndarray, k: int, tree: KDTree | None = None) -> np.ndarray:
     """(N, k + 1) indices of each point's k nearest neighbours, the point itself in column 0.
 
-    Exact k-NN with pykdtree (float64 distances; measured about 1.8x faster than scipy's
-    cKDTree on the real frame, benchmarks/bench_preprocess.py). Ties: the point itself is
-    always first, even among exact duplicates; otherwise neighbours at equal distance come
-    in the tree's order, and at the k-th distance the tree picks which of them is kept.
+    Exact, in `nearest`'s order: by distance, the point itself first even among exact
+    duplicates, equal distances by ascending index (also at the k-th distance: of the
+    points tied there, the lowest indices are kept). `tree` is neighbour_tree(points)
+    where the caller has it already.
     """
-    points = np.ascontiguousarray(points, dtype=np.float64)
-    count = min(k + 1, len(points))
-    _, idx = KDTree(points, leafsize=16).query(points, k=count)
-    idx = idx.reshape(len(points), count).astype(np.int64)
-    if count < k + 1:  # tiny clouds: repeat the farthest neighbour
-        idx = np.concatenate([idx, np.repeat(idx[:, -1:], k + 1 - count, axis=1)], axis=1)
-    own = np.arange(len(points))
-    # Exact duplicates tie at distance 0; put the point itself first whatever the tie order.
-    misplaced = idx[:, 0] != own
-    if misplaced.any():
-        rows = np.where(misplaced)[0]
-        where_self = np.argmax(idx[rows] == own[rows, None], axis=1)
-        idx[rows, where_self] = idx[rows, 0]
-        idx[rows, 0] = own[rows]
+    tree = neighbour_tree(points) if tree is None else tree
+    idx = nearest(tree, points, k + 1, own=np.arange(len(points)))
+    if idx.shape[1] < k + 1:  # tiny clouds: repeat the farthest neighbour
+        idx = np.concatenate([idx, np.repeat(idx[:, -1:], k + 1 - idx.shape[1], axis=1)], axis=1)
     return idx
 
 
-def upsample_index(tree: cKDTree, all_points: np.ndarray, kept: np.ndarray) -> np.ndarray:
-    """For every scan point, the index (into `kept`) of its nearest kept point."""
+def upsample_index(tree: KDTree, all_points: np.ndarray, kept: np.ndarray) -> np.ndarray:
+    """For every scan point, the index (into `kept`) of its nearest kept point; `tree` is
+    neighbour_tree(all_points[kept]). Equal distances go to the lowest index."""
     result = np.empty(len(all_points), dtype=np.int64)
     result[kept] = np.arange(len(kept))
     others = np.ones(len(all_points), dtype=bool)
     others[kept] = False
     if others.any():
-        _, nearest = tree.query(all_points[others], k=1)
-        result[others] = nearest
+        result[others] = nearest(tree, all_points[others], 1)[:, 0]
     return result
 
 
@@ -204,15 +272,13 @@ def preprocess(
     cells = np.zeros((len(config.planes), len(kept)), dtype=np.int64)
     for row, plane in enumerate(config.planes):
         cells[row] = cell_index(xyz, plane, ring)
-    upsample = None
-    if with_upsample:  # evaluation only; this 1-NN keeps scipy's tree (its ties unchanged)
-        tree = cKDTree(xyz, balanced_tree=False, compact_nodes=False)
-        upsample = upsample_index(tree, scan.points, kept)
+    tree = neighbour_tree(xyz)  # one tree for the k-NN and the upsampling index
+    upsample = upsample_index(tree, scan.points, kept) if with_upsample else None
     return Sample(
         features=point_features(
             xyz if feature_points is None else feature_points[kept], scan.intensity[kept]
         ),
-        neighbors=neighbor_indices(xyz, config.neighbors),
+        neighbors=neighbor_indices(xyz, config.neighbors, tree),
         cells=cells,
         labels=scan.labels[kept] if scan.labels is not None else None,
         kept=kept,
