@@ -1,8 +1,11 @@
 """Preprocessing time per scan at real scale, split by step, and toy generation time.
 
-Run: python benchmarks/bench_preprocess.py [--repeats 7]
-Uses the real PandaSet sample frame from ../shared/data (106,169 Pandar64 points) and
-one core (thread pools pinned to 1). Prints the median over repeats of each step.
+Run on one core:  taskset -c 0 python benchmarks/bench_preprocess.py [--repeats 7]
+Uses the real PandaSet sample frame from ../shared/data (106,169 Pandar64 points); the
+thread pools are pinned to 1. Prints the median over repeats of each step, in the order
+preprocess() runs them, and of preprocess() end to end (evaluation: with the upsampling
+index). `--verify` also checks, on every real frame in ../shared/data, that the k-NN and
+upsampling indices equal an independent exact search (scipy's cKDTree, ties by index).
 """
 
 from __future__ import annotations
@@ -20,12 +23,13 @@ from pathlib import Path  # noqa: E402
 import numpy as np  # noqa: E402
 from scipy.spatial import cKDTree  # noqa: E402
 
-from harness.data import pandaset, toy  # noqa: E402
+from harness.data import pandaset, semantickitti, toy  # noqa: E402
 from harness.preprocess import (  # noqa: E402
     PreprocessConfig,
     crop_mask,
     morton_order,
     neighbor_indices,
+    neighbour_tree,
     point_features,
     preprocess,
     upsample_index,
@@ -35,7 +39,9 @@ from harness.preprocess import (  # noqa: E402
 from harness.projections import PlaneSpec, cartesian_plane, cell_index  # noqa: E402
 from harness.splits import load_split  # noqa: E402
 
-SAMPLE = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "pandaset-sample"
+DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
+SAMPLE = DATA / "pandaset-sample"
+TARGET_MS = 100  # issue 14: the real frame fully preprocessed on one core
 
 
 def planes_for(split) -> tuple[PlaneSpec, ...]:
@@ -58,46 +64,95 @@ def timed(fn, repeats: int):
     return result, 1000 * statistics.median(times)
 
 
+def steps(scan, split, planes, r: int) -> list[tuple[str, float]]:
+    """Each step of preprocess() on its own, on the previous step's output."""
+    kept, t_vox = timed(lambda: voxel_downsample(scan.points, split.voxel_size), r)
+    inside, t_crop = timed(
+        lambda: kept[crop_mask(scan.points[kept], split.crop_min, split.crop_max)], r
+    )
+    ordered, t_order = timed(
+        lambda: inside[morton_order(voxel_keys(scan.points[inside], split.voxel_size))], r
+    )
+    xyz = scan.points[ordered]
+    _, t_feat = timed(lambda: point_features(xyz, scan.intensity[ordered]), r)
+    plane_times = [
+        (f"cells: {p.kind}", timed(lambda p=p: cell_index(xyz, p), r)[1]) for p in planes
+    ]
+    tree, t_tree = timed(lambda: neighbour_tree(xyz), r)
+    _, t_knn = timed(lambda: neighbor_indices(xyz, 16, tree), r)
+    _, t_up = timed(lambda: upsample_index(tree, scan.points, ordered), r)
+    return [("voxelise (0.1 m)", t_vox), ("crop", t_crop), ("Morton order", t_order),
+            ("features", t_feat), *plane_times, ("KD-tree build (pykdtree)", t_tree),
+            ("16-NN + self", t_knn), ("upsampling index (all points)", t_up)]  # fmt: skip
+
+
+def verify(config_for) -> None:
+    """The k-NN and upsampling indices of every real frame against cKDTree + index ties."""
+    frames = [("pandaset_small", lambda: pandaset.read_scan(SAMPLE, "002", 0))]
+    root = DATA / "pandaset-002"
+    frames += [("pandaset_small", lambda f=f: pandaset.read_scan(root, "002", f))
+               for f in pandaset.list_frames(root, "002")]  # fmt: skip
+    frames.append(
+        ("kitti_small", lambda: semantickitti.read_scan(DATA / "semantickitti-sample", "00", 0))
+    )
+    rows = wrong = up_wrong = 0
+    for split_name, read in frames:
+        scan = read()
+        sample = preprocess(scan, config_for(split_name), with_upsample=True)
+        xyz = np.asarray(scan.points[sample.kept], dtype=np.float64)
+        k = sample.neighbors.shape[1]
+        wrong += int((sample.neighbors != exact_by_index(xyz, xyz, k, own=True)).any(axis=1).sum())
+        up = exact_by_index(xyz, np.asarray(scan.points, dtype=np.float64), 1, own=False)[:, 0]
+        up[sample.kept] = np.arange(len(sample.kept))
+        up_wrong += int((sample.upsample != up).sum())
+        rows += len(xyz)
+    print(f"verify: {len(frames)} real frames, {rows} points: {wrong} neighbour rows and "
+          f"{up_wrong} upsampling indices differ from cKDTree with ties by index")  # fmt: skip
+
+
+def exact_by_index(points, queries, count, own: bool) -> np.ndarray:
+    """`count` nearest by (squared distance, self first, index) from a generous cKDTree
+    query, re-ranked on distances recomputed here; asserts the margin held."""
+    extra = min(count + 8, len(points))
+    _, cand = cKDTree(points).query(queries, k=extra)
+    cand = cand.reshape(len(queries), extra)
+    d = np.sum((points[cand] - queries[:, None]) ** 2, axis=2)
+    mine = np.arange(len(queries))[:, None] if own else np.full((len(queries), 1), -1)
+    order = np.lexsort((cand, cand != mine, d), axis=-1)
+    ranked_d = np.take_along_axis(d, order, axis=1)
+    whole = extra == len(points)
+    assert whole or (ranked_d[:, count - 1] < ranked_d[:, -1]).all(), "widen the reference"
+    return np.take_along_axis(cand, order, axis=1)[:, :count]
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     parser.add_argument("--repeats", type=int, default=7)
+    parser.add_argument("--verify", action="store_true", help="check every real frame too")
     args = parser.parse_args()
     split = load_split("pandaset_small")
-    scan = pandaset.read_scan(SAMPLE, "002", 0)
+    scan, t_read = timed(lambda: pandaset.read_scan(SAMPLE, "002", 0), args.repeats)
     planes = planes_for(split)
     r = args.repeats
     print(f"PandaSet sample frame 002/00: {len(scan)} Pandar64 points, one core, median of {r}")
-
-    kept, t_vox = timed(lambda: voxel_downsample(scan.points, split.voxel_size), r)
-    inside, t_crop = timed(
-        lambda: kept[crop_mask(scan.points[kept], split.crop_min, split.crop_max)], r
-    )
-    ordered, t_order = timed(lambda: inside[morton_order(voxel_keys(scan.points[inside], 0.1))], r)
-    xyz = scan.points[ordered]
-    _, t_feat = timed(lambda: point_features(xyz, scan.intensity[ordered]), r)
-    _, t_knn = timed(lambda: neighbor_indices(xyz, 16), r)
-    tree, t_tree = timed(lambda: cKDTree(xyz, balanced_tree=False, compact_nodes=False), r)
-    _, t_knn_scipy = timed(lambda: tree.query(xyz, k=17), r)
-    plane_times = {p.kind: timed(lambda p=p: cell_index(xyz, p), r)[1] for p in planes}
-    _, t_up = timed(lambda: upsample_index(tree, scan.points, ordered), r)
-    _, t_knn_file_order = timed(
-        lambda: cKDTree(scan.points[inside]).query(scan.points[inside], k=17), max(1, r // 2)
-    )
-
-    rows = [("voxelise (0.1 m)", t_vox), ("crop", t_crop), ("Morton order", t_order), ("features", t_feat),
-            ("16-NN + self (pykdtree)", t_knn)]  # fmt: skip
-    rows += [(f"cells: {kind}", t) for kind, t in plane_times.items()]
-    rows += [("KD-tree build (upsampling)", t_tree), ("upsampling index (all points)", t_up)]
+    print(f"  {'read (pandas pickle, to ego frame)':<34} {t_read:8.1f} ms   (not in the total)")
+    rows = steps(scan, split, planes, r)
     for name, t in rows:
-        print(f"  {name:<32} {t:8.1f} ms")
-    print(f"  {'sum of steps':<32} {sum(t for _, t in rows):8.1f} ms  ({len(ordered)} points kept)")
+        print(f"  {name:<34} {t:8.1f} ms")
     config = PreprocessConfig(split.voxel_size, split.crop_min, split.crop_max, planes)
-    _, t_total = timed(lambda: preprocess(scan, config, with_upsample=True), r)
-    print(f"  {'preprocess() end to end':<32} {t_total:8.1f} ms   (target: 300 ms)")
-    print(f"  for comparison, cKDTree 17-NN on the same order: {t_tree + t_knn_scipy:.1f} ms "
-          f"(build + query), in file order: {t_knn_file_order:.1f} ms")  # fmt: skip
+    sample, t_total = timed(lambda: preprocess(scan, config, with_upsample=True), r)
+    print(f"  {'sum of steps':<34} {sum(t for _, t in rows):8.1f} ms  ({len(sample)} points kept)")
+    print(f"  {'preprocess() end to end':<34} {t_total:8.1f} ms   (target: {TARGET_MS} ms)")
+    _, t_train = timed(lambda: preprocess(scan, config, rng=np.random.default_rng(0)), r)
+    print(f"  {'  training path (no upsampling)':<34} {t_train:8.1f} ms")
+    xyz = scan.points[sample.kept]
+    _, t_ckd = timed(lambda: cKDTree(xyz).query(xyz, k=17), max(1, r // 2))
+    print(f"  for comparison, scipy cKDTree 17-NN (build + query): {t_ckd:.1f} ms")
+
+    if args.verify:
+        verify(lambda name: _config(load_split(name)))
 
     sensor = toy.Sensor()
     scene = toy.generate_scene(np.random.default_rng(0), -60, 100)
@@ -108,6 +163,10 @@ def main() -> None:
     _, t_scene = timed(lambda: toy.generate_scene(np.random.default_rng(0), -60, 100), r)
     print(f"toy LiDAR ({sensor.beams} beams x {sensor.azimuth_steps} steps): {t_toy:.1f} ms per scan, "
           f"{t_scene:.1f} ms per street")  # fmt: skip
+
+
+def _config(split) -> PreprocessConfig:
+    return PreprocessConfig(split.voxel_size, split.crop_min, split.crop_max, planes_for(split))
 
 
 if __name__ == "__main__":

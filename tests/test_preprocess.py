@@ -11,11 +11,14 @@ from harness.preprocess import (
     crop_mask,
     morton_order,
     neighbor_indices,
+    neighbour_tree,
     point_features,
     preprocess,
+    stable_argsort,
     training_crop,
     upsample_index,
     voxel_downsample,
+    voxel_keys,
 )
 from harness.projections import cartesian_plane, cell_index
 from harness.splits import load_split
@@ -36,6 +39,26 @@ def test_voxel_random_keeps_one_per_voxel():
         assert len(kept) == 2 and len({0, 1, 3} & set(kept)) == 1 and len({2, 4} & set(kept)) == 1
         seen.add(tuple(kept))
     assert len(seen) > 2  # the representative really is random
+
+
+def test_voxel_representative_is_the_first_in_the_drawn_order():
+    # Reference: np.unique's first occurrence of each voxel in the permuted order.
+    rng = np.random.default_rng(4)
+    points = rng.uniform(-3, 3, (3000, 3)).astype(np.float32)
+    coords = voxel_keys(points, 0.5)
+    flat = (coords[:, 0] * 100 + coords[:, 1]) * 100 + coords[:, 2]
+    for seed in (None, 0, 1):
+        order = np.arange(3000) if seed is None else np.random.default_rng(seed).permutation(3000)
+        _, first = np.unique(flat[order], return_index=True)
+        draw = None if seed is None else np.random.default_rng(seed)
+        assert voxel_downsample(points, 0.5, draw).tolist() == np.sort(order[first]).tolist()
+
+
+@pytest.mark.parametrize("high", [50, 2**40])  # packed sort, and NumPy's stable sort
+def test_stable_argsort_equals_numpys(high):
+    keys = np.random.default_rng(5).integers(0, high, 5000)
+    keys[::7] = keys[0]  # many equal keys: their input order must be kept
+    np.testing.assert_array_equal(stable_argsort(keys), np.argsort(keys, kind="stable"))
 
 
 def test_voxel_grid_anchor():
@@ -115,31 +138,62 @@ def test_morton_order_matches_bit_interleaving():
     assert ordered == sorted(codes)
 
 
+def test_morton_order_of_wide_coordinates_is_stable():
+    rng = np.random.default_rng(6)
+    coords = rng.integers(0, 2**21, (300, 3))
+    coords[150:] = coords[:150]  # equal codes keep their input order
+
+    def code(c):  # 21 bits per axis, most significant first
+        return "".join(f"{c[2] >> b & 1}{c[1] >> b & 1}{c[0] >> b & 1}" for b in range(20, -1, -1))
+
+    expected = sorted(range(300), key=lambda i: (code(coords[i]), i))
+    assert morton_order(coords).tolist() == expected
+
+
+def ranked(squared, candidates, own, count):
+    """`count` candidates per row by (squared distance, own index first, index)."""
+    order = np.lexsort((candidates, candidates != own[:, None], squared), axis=-1)
+    return np.take_along_axis(candidates, order, axis=1)[:, :count]
+
+
+def brute_force(points, queries, count, own):
+    squared = np.sum((queries[:, None] - points[None]) ** 2, axis=2)
+    candidates = np.broadcast_to(np.arange(len(points)), squared.shape)
+    return ranked(squared, candidates, own, count)
+
+
 def test_neighbours_match_brute_force():
     rng = np.random.default_rng(1)
     points = rng.uniform(-5, 5, (300, 3))
     idx = neighbor_indices(points, 16)
-    dist = np.linalg.norm(points[:, None] - points[None], axis=2)
-    brute = np.argsort(dist, axis=1)[:, :17]
     assert idx.shape == (300, 17)
-    assert (idx[:, 0] == np.arange(300)).all()
-    assert all(set(a) == set(b) for a, b in zip(idx, brute))
+    np.testing.assert_array_equal(idx, brute_force(points, points, 17, np.arange(300)))
+
+
+def test_neighbour_ties_go_to_the_lowest_index():
+    # A shuffled integer grid: every point has many neighbours at exactly equal distances
+    # (squares of small integers are exact), including at the 17th place.
+    grid = np.stack(np.meshgrid(*[np.arange(6)] * 3, indexing="ij"), axis=-1).reshape(-1, 3)
+    points = grid[np.random.default_rng(8).permutation(len(grid))].astype(np.float32)
+    points = np.concatenate([points, points[:20]])  # exact duplicates too: self comes first
+    own = np.arange(len(points))
+    expected = brute_force(points.astype(np.float64), points.astype(np.float64), 17, own)
+    np.testing.assert_array_equal(neighbor_indices(points, 16), expected)
 
 
 def test_neighbours_of_the_real_frame_equal_an_exact_search(shared_data):
-    """On the real frame (float32 coordinates, 1 cm-scale gaps), the fast search returns
-    the neighbour sets scipy's exact cKDTree returns, up to ties at the k-th distance."""
+    """On the real frame (float32 coordinates, 1 cm-scale gaps) the neighbours, order
+    included, are scipy's exact cKDTree's, re-ranked with ties by index."""
     from harness.data import pandaset
 
     points = pandaset.read_scan(shared_data / "pandaset-sample", "002", 0).points[::3]
-    idx = neighbor_indices(points, 16)
-    dist, ref = cKDTree(points).query(points, k=17)
-    same = np.sort(idx, axis=1) == np.sort(ref, axis=1)
-    rows = ~same.all(axis=1)
-    # A differing row is only allowed where the 17th and 18th distances tie.
-    d18 = cKDTree(points).query(points[rows], k=18)[0]
-    assert np.allclose(d18[:, 16], d18[:, 17])
-    assert rows.mean() < 1e-3
+    points = points.astype(np.float64)
+    _, candidates = cKDTree(points).query(points, k=24)
+    squared = np.sum((points[candidates] - points[:, None]) ** 2, axis=2)
+    order = np.sort(squared, axis=1)
+    assert (order[:, 16] < order[:, 23]).all()  # 24 candidates hold every tie at the 17th
+    expected = ranked(squared, candidates, np.arange(len(points)), 17)
+    np.testing.assert_array_equal(neighbor_indices(points, 16), expected)
 
 
 def test_self_first_even_with_duplicates():
@@ -159,10 +213,21 @@ def test_upsample_matches_brute_force():
     rng = np.random.default_rng(2)
     all_points = rng.uniform(-5, 5, (400, 3))
     kept = np.sort(rng.choice(400, 120, replace=False))
-    up = upsample_index(cKDTree(all_points[kept]), all_points, kept)
+    up = upsample_index(neighbour_tree(all_points[kept]), all_points, kept)
     dist = np.linalg.norm(all_points[:, None] - all_points[kept][None], axis=2)
     np.testing.assert_allclose(dist[np.arange(400), up], dist.min(axis=1))
     assert (up[kept] == np.arange(120)).all()
+
+
+def test_upsample_ties_go_to_the_lowest_kept_index():
+    # Each dropped point lies exactly between kept points: 2, then 4 at equal distance.
+    all_points = np.array(
+        [[0, 0, 0], [2, 0, 0], [1, 0, 0], [4, 4, 0], [4, 6, 0], [6, 4, 0], [6, 6, 0], [5, 5, 0]],
+        dtype=np.float64,
+    )
+    kept = np.array([1, 0, 6, 5, 4, 3])  # kept positions in an order of their own
+    up = upsample_index(neighbour_tree(all_points[kept]), all_points, kept)
+    assert up.tolist() == [1, 0, 0, 5, 4, 3, 2, 2]
 
 
 def test_training_crop_keeps_a_ball_around_one_of_its_points():
