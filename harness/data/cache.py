@@ -1,5 +1,6 @@
 """Where the harness keeps what it derives from data and can make again: the generated toy
-datasets (one folder per split and generator settings) and the Instance CutMix banks.
+datasets (one folder per split and generator settings, made here) and the Instance CutMix banks
+(keyed by harness/data/augment.py).
 
 The folder is $HARNESS_CACHE, else $XDG_CACHE_HOME/harness, else ~/.cache/harness. A toy
 dataset is generated into a staging folder and renamed into place when complete, so a crash
