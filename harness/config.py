@@ -289,12 +289,47 @@ def _parse_value(raw: str, annotation: Any, key: str) -> Any:
         value = [v.strip() for v in value.split(",")]
     elif origin is list and isinstance(value, str):
         value = [value]
+    return _checked(value, annotation, f"--set {key}={raw}")
+
+
+def _checked(value: Any, annotation: Any, where: str) -> Any:
+    """`value` if it has the field's type, else a ConfigError starting with `where`."""
     if not _matches(value, annotation):
-        raise ConfigError(f"--set {key}={raw}: expected {_type_name(annotation)}")
+        raise ConfigError(f"{where}: expected {_type_name(annotation)}")
     numeric = (annotation,) + typing.get_args(annotation)
     if float in numeric and int not in numeric and type(value) is int:
         value = float(value)  # `float` and `float | None` fields store floats
     return value
+
+
+def config_from_sections(
+    method: str, split: str, sections: dict[str, dict[str, Any]], source: str
+) -> RunConfig:
+    """A RunConfig from section -> {key: value} (a method's recipe), every key and value
+    checked as `--set` checks them; a field left out keeps its dataclass default."""
+    hints = typing.get_type_hints(RunConfig)
+    known = [name for name, cls in hints.items() if dataclasses.is_dataclass(cls)]
+    unknown = sorted(set(sections) - set(known))
+    if unknown:
+        raise ConfigError(f"{source}: unknown section {unknown[0]!r}; sections are {', '.join(known)}")
+    built = {}
+    for name in known:
+        cls, values = hints[name], sections.get(name) or {}
+        fields = typing.get_type_hints(cls)
+        checked = {}
+        for key, value in values.items():
+            if key not in fields:
+                raise ConfigError(f"{source}: key '{name}.{key}': unknown; {name} has {', '.join(fields)}")
+            checked[key] = _checked(value, fields[key], f"{source}: key '{name}.{key}'")
+        missing = [
+            f.name for f in dataclasses.fields(cls)
+            if f.name not in checked
+            and f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING
+        ]  # fmt: skip
+        if missing:
+            raise ConfigError(f"{source}: key '{name}.{missing[0]}': missing (no default)")
+        built[name] = cls(**checked)
+    return RunConfig(method, split, **built)
 
 
 def _matches(value: Any, annotation: Any) -> bool:

@@ -1,3 +1,2 @@
-"""The built-in methods; importing this package registers them."""
-
-from methods import external, official, threepnet, waffleandrange, waffleiron  # noqa: F401
+"""The built-in methods, plug-ins like any other: each is an entry point of the group
+"harness.methods" in pyproject.toml, and its defaults are a YAML file in recipes/."""

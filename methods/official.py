@@ -26,7 +26,7 @@ from torch import nn
 from harness.config import RunConfig
 from harness.data.splits import Split
 from harness.errors import HarnessError
-from harness.train.method import input_channels, register
+from harness.train.method import input_channels
 from methods.threepnet import ThreePNet
 from methods.waffleandrange import WaffleAndRange
 from methods.waffleiron import WaffleIron
@@ -215,6 +215,3 @@ class ThreePNetOfficial(OfficialAdapter, ThreePNet):
     summary = "3PNet from the authors' code (HARNESS_OFFICIAL_3PNET), harness data/loss/metric"
     kind = "3pnet"
 
-
-for _adapter in (WaffleIronOfficial(), WaffleAndRangeOfficial(), ThreePNetOfficial()):
-    register(_adapter)

@@ -1,5 +1,6 @@
 name: kitti_standard
 dataset: semantickitti
+setup: kitti-standard  # the methods' recipe for this split (methods/recipes/*.yaml)
 description: SemanticKITTI standard setup (Tab. 3) — train on 00-07, 09, 10, validate on 08; sequences 11-21 are the unlabelled test set of the official server.
 classes: [car, bicycle, motorcycle, truck, other-vehicle, person, bicyclist, motorcyclist, road, parking, sidewalk, other-ground, building, fence, vegetation, trunk, terrain, pole, traffic-sign]
 parts:

@@ -1,5 +1,6 @@
 name: toy
 dataset: semantickitti
+setup: toy  # the methods' recipe for this split (methods/recipes/*.yaml)
 description: Simulated spinning LiDAR (a scaled-down HDL-64E) ray-cast into procedural streets, written in SemanticKITTI format; small enough to train on a CPU in minutes. Truck and bicycle appear only in validation, so their columns are marked absent from training.
 classes: [car, bicycle, motorcycle, truck, other-vehicle, person, bicyclist, motorcyclist, road, parking, sidewalk, other-ground, building, fence, vegetation, trunk, terrain, pole, traffic-sign]
 parts:

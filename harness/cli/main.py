@@ -168,9 +168,15 @@ def _inspect(args) -> int:
 def _methods_list(args) -> int:
     from harness.train.method import get_method, known_methods
 
+    broken = []
     for name in known_methods():
-        print(f"{name:<18} {get_method(name).summary}")
-    return 0
+        try:
+            print(f"{name:<18} {get_method(name).summary}")
+        except HarnessError as exc:  # a broken plug-in: list the others, then name it
+            broken.append(exc)
+    for exc in broken:
+        print(f"harness: error: {exc}", file=sys.stderr)
+    return 2 if broken else 0
 
 
 def _methods_show(args) -> int:

@@ -24,6 +24,8 @@ DATASETS = ("semantickitti", "pandaset")
 PART_KEYS = ("sequences", "scans", "labelled", "frames")
 TOY_KEYS = ("seed", "sensor", "sequences")
 TOY_SEQUENCE_KEYS = ("scans", "without")
+# The paper's small-data protocol; a split of another protocol says so with `setup:`.
+DEFAULT_SETUP = "small-data"
 
 
 class _StrictLoader(yaml.SafeLoader):
@@ -77,6 +79,8 @@ class Split:
     range_fov_down: float
     notes: tuple[str, ...] = ()
     toy: dict[str, Any] | None = None  # generator settings of a simulated split
+    # Which recipe of each method applies (methods/recipes/*.yaml, `setups:`).
+    setup: str = DEFAULT_SETUP
     source: str = ""
 
     def part(self, name: str) -> Part:
@@ -176,7 +180,7 @@ def parse_split(text: str, source: str) -> Split:
     if fov_up <= fov_down:
         raise ConfigError(f"{source}: key 'range_image': fov_up must be above fov_down")
     known = {"name", "dataset", "description", "classes", "parts", "crop", "voxel_size",
-             "range_image", "notes", "toy"}  # fmt: skip
+             "range_image", "notes", "toy", "setup"}  # fmt: skip
     unknown = sorted(set(data) - known)
     if unknown:
         raise ConfigError(f"{source}: unknown keys {unknown}; known keys: {sorted(known)}")
@@ -196,6 +200,7 @@ def parse_split(text: str, source: str) -> Split:
         range_fov_down=fov_down,
         notes=tuple(get.str_list("notes")) if "notes" in data else (),
         toy=toy,
+        setup=get.str("setup") if "setup" in data else DEFAULT_SETUP,
         source=source,
     )
 

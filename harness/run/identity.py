@@ -26,8 +26,9 @@ from harness.errors import ConfigError
 from harness.names import sanitise, stable_hash
 from harness.variants import DEFAULT_VARIANT, known_variants, variant_overrides
 
-# Split fields that describe rather than define it (the name is part of the run set itself).
-SPLIT_DESCRIPTION = ("name", "description", "notes", "source")
+# Split fields that describe rather than define it (the name is part of the run set itself;
+# the setup only picks the recipe, whose every value is in the config digest).
+SPLIT_DESCRIPTION = ("name", "description", "notes", "source", "setup")
 
 
 def split_content(split: Split) -> dict[str, Any]:

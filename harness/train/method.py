@@ -2,31 +2,39 @@
 
 A method is a model builder plus its per-split defaults; it never reads files, seeds
 anything or writes results. The harness owns data, loss, training, metric and tables.
+Methods are plug-ins: each is an entry point of the group "harness.methods" naming a
+Method subclass (the built-ins are declared in the harness's pyproject.toml the same way).
 """
 
 from __future__ import annotations
 
-import importlib
 from abc import ABC, abstractmethod
 
 from torch import nn
 
-from harness.config import RunConfig
+from harness import plugins
+from harness.config import RunConfig, apply_overrides
 from harness.data.preprocess import NUM_FEATURES, PreprocessConfig
 from harness.data.projections import CARTESIAN_AXES, PlaneSpec, cartesian_plane
 from harness.data.splits import Split
 from harness.errors import ConfigError
+from harness.train.recipe import recipe_config
 
-_REGISTRY: dict[str, Method] = {}
+_LOADED: dict[tuple[str, str], Method] = {}  # (name, entry point target) -> instance
 
 
 class Method(ABC):
     name: str
     summary: str
+    # "package:path/file.yaml": the method's recipe file (harness/train/recipe.py).
+    recipe: str | None = None
 
-    @abstractmethod
     def default_config(self, split: Split) -> RunConfig:
-        """The method's recipe for `split`, before any --set override."""
+        """The method's recipe for `split`, before any --set override: its recipe file's
+        values for the split's setup (a method without a file overrides this)."""
+        if self.recipe is None:
+            raise ConfigError(f"method {self.name}: no recipe file and no default_config")
+        return recipe_config(self.recipe, self.name, split)
 
     @abstractmethod
     def build_model(self, config: RunConfig, split: Split) -> nn.Module:
@@ -98,32 +106,29 @@ def input_channels() -> int:
     return NUM_FEATURES
 
 
-def register(method: Method) -> Method:
-    if method.name in _REGISTRY:
-        raise ValueError(f"method {method.name!r} is registered twice")
-    _REGISTRY[method.name] = method
-    return method
-
-
-def _load_builtin() -> None:
-    importlib.import_module("methods")
-
-
 def known_methods() -> list[str]:
-    _load_builtin()
-    return sorted(_REGISTRY)
+    """Every declared method, loaded or not (a broken plug-in fails only when used)."""
+    return sorted(plugins.declared(plugins.METHODS))
 
 
 def get_method(name: str) -> Method:
-    _load_builtin()
-    if name not in _REGISTRY:
-        raise ConfigError(f"unknown method {name!r}; known methods: {', '.join(sorted(_REGISTRY))}")
-    return _REGISTRY[name]
+    declared = plugins.declared(plugins.METHODS)
+    if name not in declared:
+        raise ConfigError(f"unknown method {name!r}; known methods: {', '.join(sorted(declared))}")
+    key = (name, declared[name].value)
+    if key not in _LOADED:
+        target = plugins.load(plugins.METHODS, name)
+        method = target() if isinstance(target, type) and issubclass(target, Method) else target
+        where = f"{plugins.METHODS} plug-in {name!r} ({declared[name].value})"
+        if not isinstance(method, Method):
+            raise ConfigError(f"{where}: names {target!r}, not a Method subclass")
+        if method.name != name:
+            raise ConfigError(f"{where}: the method calls itself {method.name!r}")
+        _LOADED[key] = method
+    return _LOADED[key]
 
 
 def resolve_config(method: Method, split: Split, overrides: list[str] | None = None) -> RunConfig:
-    from harness.config import apply_overrides
-
     config = apply_overrides(method.default_config(split), overrides or [])
     if not method.runs_itself:
         config.check_trainable()

@@ -1,0 +1,51 @@
+"""Plug-ins through Python entry points: methods ("harness.methods") and datasets
+("harness.datasets").
+
+The built-ins are declared in the harness's own pyproject.toml exactly as a third-party
+package declares its own, so installing a package is all it takes to add one. Entry
+points are read from the installed metadata (after editing pyproject.toml, reinstall);
+each is loaded only when used, so one broken plug-in spoils only its own name.
+"""
+
+from __future__ import annotations
+
+from importlib.metadata import EntryPoint, entry_points
+
+from harness.errors import ConfigError
+
+METHODS = "harness.methods"
+DATASETS = "harness.datasets"
+
+
+def _origin(entry: EntryPoint) -> str:
+    dist = entry.dist
+    return f"distribution {dist.name} {dist.version}" if dist is not None else "no distribution"
+
+
+def declared(group: str) -> dict[str, EntryPoint]:
+    """Plug-in name -> entry point; two distributions claiming one name is an error."""
+    found: dict[str, EntryPoint] = {}
+    for entry in entry_points(group=group):
+        # The same distribution seen twice on sys.path (an editable install and its
+        # checkout) declares the same object: one plug-in, not a clash.
+        if entry.name in found and found[entry.name].value != entry.value:
+            raise ConfigError(
+                f"{group} plug-in {entry.name!r} is declared twice: {found[entry.name].value} "
+                f"({_origin(found[entry.name])}) and {entry.value} ({_origin(entry)})"
+            )
+        found.setdefault(entry.name, entry)
+    return found
+
+
+def load(group: str, name: str):
+    """The object the entry point `name` of `group` names; a failure is one line naming
+    the plug-in, its target and its distribution."""
+    entry = declared(group)[name]
+    try:
+        return entry.load()
+    except Exception as exc:  # any import-time failure of someone else's package
+        first = (str(exc).splitlines() or [""])[0]
+        raise ConfigError(
+            f"{group} plug-in {name!r} ({entry.value}, {_origin(entry)}) cannot be loaded: "
+            f"{type(exc).__name__}: {first}"
+        ) from exc

@@ -1,0 +1,91 @@
+"""Recipes as data: a method's defaults per setup, read from a YAML file beside it.
+
+A recipe file holds `recipe:` (section -> key -> value, the values every setup shares)
+and `setups:` (setup name -> the sections that setup changes); `extends: NAME` starts
+from NAME.yaml in the same folder. A split names its setup (`setup:` in its YAML,
+default small-data), so no split name appears in code. The values resolve, lowest
+first: the config's dataclass defaults, each file's `recipe` from the base up, then each
+file's entry for the setup from the base up; `--variant` and `--set` apply afterwards.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import lru_cache
+from importlib import resources
+from typing import Any
+
+import yaml
+
+from harness.config import RunConfig, config_from_sections
+from harness.data.splits import Split
+from harness.errors import ConfigError
+
+RECIPE_KEYS = ("extends", "recipe", "setups")
+
+
+@dataclass(frozen=True)
+class RecipeFile:
+    source: str  # e.g. methods/recipes/3pnet.yaml, for error messages
+    recipe: dict[str, dict[str, Any]]
+    setups: dict[str, dict[str, dict[str, Any]]] | None  # None: the same for every setup
+
+
+@lru_cache(maxsize=None)
+def load_recipe(address: str) -> tuple[RecipeFile, ...]:
+    """The chain of files of `package:path/file.yaml`, base first."""
+    package, sep, path = address.partition(":")
+    if not sep or not path.endswith(".yaml"):
+        raise ConfigError(f"recipe {address!r}: expected package:path/file.yaml")
+    source = f"{package.replace('.', '/')}/{path}"
+    try:
+        text = resources.files(package).joinpath(path).read_text()
+    except (ModuleNotFoundError, FileNotFoundError) as exc:
+        raise ConfigError(f"recipe {source}: not found ({exc})") from None
+    data = yaml.safe_load(text) or {}
+    if not isinstance(data, dict) or set(data) - set(RECIPE_KEYS):
+        raise ConfigError(f"{source}: expected a mapping with keys among {list(RECIPE_KEYS)}")
+    chain: tuple[RecipeFile, ...] = ()
+    if "extends" in data:
+        folder = path.rpartition("/")[0]
+        chain = load_recipe(f"{package}:{folder + '/' if folder else ''}{data['extends']}.yaml")
+    setups = data.get("setups")
+    for where, sections in [("recipe", data.get("recipe"))] + [
+        (f"setups.{name}", s) for name, s in (setups or {}).items()
+    ]:
+        _check_sections(sections, f"{source}: key '{where}'")
+    return chain + (RecipeFile(source, data.get("recipe") or {}, setups),)
+
+
+def _check_sections(sections: Any, where: str) -> None:
+    if sections is None:
+        return
+    if not isinstance(sections, dict) or not all(
+        isinstance(v, dict) or v is None for v in sections.values()
+    ):
+        raise ConfigError(f"{where}: expected section -> {{key: value}} mappings")
+
+
+def recipe_sections(chain: tuple[RecipeFile, ...], setup: str) -> dict[str, dict[str, Any]]:
+    """The merged sections of the chain for `setup` (a later file's key replaces an earlier's)."""
+    with_setups = [f for f in chain if f.setups is not None]
+    known = sorted({name for f in with_setups for name in f.setups})
+    if with_setups and setup not in known:
+        raise ConfigError(
+            f"setup {setup!r}: the recipe ({', '.join(f.source for f in with_setups)}) has "
+            f"none; its setups are {', '.join(known)}"
+        )
+    merged: dict[str, dict[str, Any]] = {}
+    layers = [f.recipe for f in chain] + [(f.setups or {}).get(setup) or {} for f in chain]
+    for layer in layers:
+        for section, values in layer.items():
+            merged.setdefault(section, {}).update(values or {})
+    return merged
+
+
+def recipe_config(address: str, method: str, split: Split) -> RunConfig:
+    """The method's defaults on `split`: its recipe for the split's setup."""
+    chain = load_recipe(address)
+    return config_from_sections(
+        method, split.name, recipe_sections(chain, split.setup), chain[-1].source
+    )

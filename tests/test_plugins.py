@@ -1,0 +1,109 @@
+"""Methods and datasets are plug-ins: a package installed beside the harness (here a
+module and its *.dist-info on sys.path, which is all an install leaves) appears in
+`harness methods list` and runs through the normal path, without editing the harness."""
+
+from __future__ import annotations
+
+import json
+import textwrap
+from pathlib import Path
+
+import pytest
+
+from harness.cli.main import main
+from harness.run.records import load_records
+
+TINY_RECIPE = """\
+recipe:
+  model: {depth: 1, channels: 8, planes: [xy], grids: {xy: [20, 20]}, gate: false,
+          layer_skip: false, head_skip: false, drop_path: 0.0}
+  data: {max_points: null, drop_unlabeled: false}
+  optim: {lr: 0.01, warmup_epochs: 0.0}
+  train: {epochs: 1, batch_size: 2}
+"""
+
+
+def install(site: Path, dist: str, entry_points: str, package: dict[str, str]) -> None:
+    """What `pip install` of a package `dist` would leave in `site`."""
+    info = site / f"{dist.replace('-', '_')}-0.1.dist-info"
+    info.mkdir(parents=True)
+    (info / "METADATA").write_text(f"Metadata-Version: 2.1\nName: {dist}\nVersion: 0.1\n")
+    (info / "entry_points.txt").write_text(textwrap.dedent(entry_points))
+    for path, text in package.items():
+        (site / path).parent.mkdir(parents=True, exist_ok=True)
+        (site / path).write_text(textwrap.dedent(text))
+
+
+@pytest.fixture
+def site(tmp_path, monkeypatch) -> Path:
+    site = tmp_path / "site"
+    install(
+        site, "tiny-plugin",
+        """\
+        [harness.methods]
+        tiny = tiny_plugin:Tiny
+        """,
+        {
+            "tiny_plugin/__init__.py": """\
+                from methods.common import SegmenterMethod
+
+
+                class Tiny(SegmenterMethod):
+                    name = "tiny"
+                    summary = "a one-layer Segmenter from a package of its own"
+                    recipe = "tiny_plugin:tiny.yaml"
+                """,
+            "tiny_plugin/tiny.yaml": TINY_RECIPE,
+        },
+    )  # fmt: skip
+    monkeypatch.syspath_prepend(str(site))
+    return site
+
+
+def test_an_installed_method_is_listed_and_resolved(site, capsys):
+    assert main(["methods", "list"]) == 0
+    listed = {line.split()[0]: line for line in capsys.readouterr().out.splitlines()}
+    assert "a one-layer Segmenter from a package of its own" in listed["tiny"]
+    assert {"3pnet", "waffleiron", "waffleandrange", "external"} <= set(listed)
+    assert main(["methods", "show", "tiny", "--split", "toy", "--json"]) == 0
+    shown = json.loads(capsys.readouterr().out)
+    assert shown["config"]["model"]["planes"] == ["xy"] and shown["config"]["method"] == "tiny"
+    # One layer of 8 channels over 20 x 20 cells: far below the smallest built-in model.
+    assert 0 < shown["parameters"] < 10_000
+
+
+def test_an_installed_method_trains_through_harness_run(site, toy_root, tmp_path, capsys):
+    results = tmp_path / "results"
+    argv = ["run", "--method", "tiny", "--split", "toy", "--root", str(toy_root),
+            "--results", str(results), "--quiet"]  # fmt: skip
+    assert main(argv) == 0
+    (record,) = load_records(results)
+    assert record["method"] == "tiny" and record["config"]["model"]["depth"] == 1
+    assert 0.0 <= record["miou_all"] <= 100.0
+
+
+def test_a_broken_plugin_is_one_line_naming_it_and_its_distribution(site, capsys):
+    install(
+        site, "broken-plugin",
+        """\
+        [harness.methods]
+        broken = no_such_module_for_harness_tests:Thing
+        """,
+        {},
+    )  # fmt: skip
+    assert main(["methods", "show", "broken", "--split", "toy"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1
+    assert "'broken'" in err and "broken-plugin 0.1" in err and "ModuleNotFoundError" in err
+    # The other methods stay usable; the listing names the broken one and fails.
+    assert main(["methods", "show", "tiny", "--split", "toy"]) == 0
+    capsys.readouterr()
+    assert main(["methods", "list"]) == 2
+    out, err = capsys.readouterr()
+    assert "tiny" in out and "'broken'" in err and "broken-plugin 0.1" in err
+
+
+def test_a_plugin_whose_method_has_another_name_is_refused(site, capsys):
+    install(site, "mislabelled", "[harness.methods]\nother = tiny_plugin:Tiny\n", {})
+    assert main(["methods", "show", "other", "--split", "toy"]) == 2
+    assert "calls itself 'tiny'" in capsys.readouterr().err
