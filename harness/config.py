@@ -311,7 +311,9 @@ def config_from_sections(
     known = [name for name, cls in hints.items() if dataclasses.is_dataclass(cls)]
     unknown = sorted(set(sections) - set(known))
     if unknown:
-        raise ConfigError(f"{source}: unknown section {unknown[0]!r}; sections are {', '.join(known)}")
+        raise ConfigError(
+            f"{source}: unknown section {unknown[0]!r}; sections are {', '.join(known)}"
+        )
     built = {}
     for name in known:
         cls, values = hints[name], sections.get(name) or {}
@@ -319,7 +321,9 @@ def config_from_sections(
         checked = {}
         for key, value in values.items():
             if key not in fields:
-                raise ConfigError(f"{source}: key '{name}.{key}': unknown; {name} has {', '.join(fields)}")
+                raise ConfigError(
+                    f"{source}: key '{name}.{key}': unknown; {name} has {', '.join(fields)}"
+                )
             checked[key] = _checked(value, fields[key], f"{source}: key '{name}.{key}'")
         missing = [
             f.name for f in dataclasses.fields(cls)

@@ -21,4 +21,3 @@ class ExternalMethod(Method):
 
     def provenance(self) -> dict:
         return {"kind": "external commands"}
-

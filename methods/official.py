@@ -214,4 +214,3 @@ class ThreePNetOfficial(OfficialAdapter, ThreePNet):
     name = "3pnet-official"
     summary = "3PNet from the authors' code (HARNESS_OFFICIAL_3PNET), harness data/loss/metric"
     kind = "3pnet"
-

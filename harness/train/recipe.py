@@ -10,8 +10,9 @@ file's entry for the setup from the base up; `--variant` and `--set` apply after
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass
-from functools import lru_cache
+from functools import cache
 from importlib import resources
 from typing import Any
 
@@ -31,7 +32,7 @@ class RecipeFile:
     setups: dict[str, dict[str, dict[str, Any]]] | None  # None: the same for every setup
 
 
-@lru_cache(maxsize=None)
+@cache
 def load_recipe(address: str) -> tuple[RecipeFile, ...]:
     """The chain of files of `package:path/file.yaml`, base first."""
     package, sep, path = address.partition(":")
@@ -80,7 +81,7 @@ def recipe_sections(chain: tuple[RecipeFile, ...], setup: str) -> dict[str, dict
     for layer in layers:
         for section, values in layer.items():
             merged.setdefault(section, {}).update(values or {})
-    return merged
+    return copy.deepcopy(merged)  # the files are cached: a config never shares their lists
 
 
 def recipe_config(address: str, method: str, split: Split) -> RunConfig:
