@@ -6,8 +6,7 @@ import numpy as np
 import pytest
 
 from harness.cli.main import main
-from harness.data.labels import semantickitti
-from harness.data.semantickitti import list_frames
+from harness.data.semantickitti import label_map, list_frames
 from harness.data.splits import split_files
 
 TINY = ["model.depth=2", "model.channels=8", "train.epochs=1"]
@@ -56,7 +55,7 @@ def test_exported_predictions_score_like_the_record(data_and_split, tmp_path, ca
                  "--results", str(tmp_path / "results"), "--quiet"]) == 0  # fmt: skip
     [record_path] = (tmp_path / "results").glob("runs/*/*/*/*/record.json")
     record = json.loads(record_path.read_text())
-    lm = semantickitti()
+    lm = label_map()
     cm = np.zeros((19, 19), np.int64)
     frames = list(map(int, list_frames(toy_root, "01")))  # every validation scan
     for frame in frames:

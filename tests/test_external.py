@@ -6,7 +6,7 @@ from pathlib import Path
 import numpy as np
 
 from harness.cli.main import main
-from harness.data.semantickitti import list_frames
+from harness.data.semantickitti import label_map, list_frames
 
 SCRIPT = Path(__file__).with_name("external_method.py")
 PY = sys.executable
@@ -26,9 +26,7 @@ def test_external_method_is_scored_like_any_other(toy_root, tmp_path):
     [path] = tmp_path.glob("runs/external/toy/*/*/record.json")
     record = json.loads(path.read_text())
     # Recount the confusion matrix from the written predictions, independently.
-    from harness.data.labels import semantickitti
-
-    lm = semantickitti()
+    lm = label_map()
     cm = np.zeros((19, 19), np.int64)
     for frame in map(int, list_frames(toy_root, "01")):  # every validation scan
         truth = lm.to_train(

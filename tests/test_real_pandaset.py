@@ -13,7 +13,6 @@ import pytest
 import torch
 
 from harness.cli.main import main
-from harness.data import labels as label_maps
 from harness.data import pandaset
 from harness.data.batch import collate
 from harness.data.inventory import check_split
@@ -46,7 +45,7 @@ def _raw_train_ids(root, frame: str) -> np.ndarray:
         root / "002" / "annotations" / "semseg" / f"{frame}.pkl.gz", compression="gzip"
     )
     raw = semseg["class"].to_numpy()[lidar["d"].to_numpy() == 0]
-    return label_maps.pandaset().to_train(raw.astype(np.int64), frame)
+    return pandaset.label_map().to_train(raw.astype(np.int64), frame)
 
 
 def test_pandaset_002_split_matches_the_frames_on_disk(root, capsys):

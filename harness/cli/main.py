@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 
 from harness import __version__
+from harness.data.readers import known_datasets
 from harness.errors import HarnessError
 
 SET_HELP = (
@@ -135,18 +136,14 @@ def _make_toy(args) -> int:
 
 
 def _inspect(args) -> int:
-    from harness.data import labels
     from harness.data.inventory import describe_scan
     from harness.data.readers import reader_for
 
     if not str(args.frame).isdigit():
         raise HarnessError(f"--frame {args.frame}: expected a frame number, e.g. 0 or 000123")
     reader = reader_for(args.dataset)
-    extra = (
-        {"laser_root": args.laser_root} if args.dataset == "pandaset" and args.laser_root else {}
-    )
-    scan = reader.read_scan(args.root, args.sequence, args.frame, **extra)
-    info = describe_scan(scan, labels.for_dataset(args.dataset).class_names)
+    scan = reader.read(args.root, args.sequence, args.frame, args.laser_root)
+    info = describe_scan(scan, reader.label_map().class_names)
     if args.json:
         from harness import jsontext
 
@@ -724,7 +721,7 @@ def build_parser() -> argparse.ArgumentParser:
         description="Read one scan exactly as training does (for PandaSet: Pandar64 points only, in "
         "the ego frame) and summarise it.",
     )
-    inspect.add_argument("--dataset", required=True, choices=["semantickitti", "pandaset"])
+    inspect.add_argument("--dataset", required=True, choices=known_datasets())
     inspect.add_argument("--root", required=True, type=Path, help="dataset root folder")
     inspect.add_argument("--sequence", required=True, help="sequence folder name, e.g. 08 or 002")
     inspect.add_argument("--frame", required=True, help="frame number, e.g. 0 or 000123")

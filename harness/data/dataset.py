@@ -65,9 +65,7 @@ def part_frames(split: Split, root: str | Path, parts: tuple[str, ...]) -> list[
 def read_frame(
     split: Split, root: str | Path, ref: FrameRef, laser_root: str | None = None
 ) -> Scan:
-    reader = reader_for(split.dataset)
-    extra = {"laser_root": laser_root} if split.dataset == "pandaset" and laser_root else {}
-    return reader.read_scan(root, ref.sequence, ref.frame, **extra)
+    return reader_for(split.dataset).read(root, ref.sequence, ref.frame, laser_root)
 
 
 def class_ids(split: Split, names: tuple[str, ...]) -> tuple[int, ...]:

@@ -119,13 +119,12 @@ def _read_problems(
     split: Split, root, frames: list[tuple[str, str]], laser_root, progress: bool, part: str
 ) -> list[str]:
     reader = reader_for(split.dataset)
-    extra = {"laser_root": laser_root} if split.dataset == "pandaset" and laser_root else {}
     problems = []
     for sequence, frame in tqdm(
         frames, desc=f"reading {part} scans", unit="scan", disable=not progress, leave=False
     ):
         try:
-            scan = reader.read_scan(root, sequence, frame, **extra)
+            scan = reader.read(root, sequence, frame, laser_root)
         except DataError as exc:
             problems.append(str(exc))
             continue

@@ -21,12 +21,67 @@ import numpy as np
 import pandas as pd
 
 from harness.data import labels as label_maps
+from harness.data.readers import Dataset, SplitDefaults
 from harness.data.scan import Scan, check_frame_names, check_point_values
 from harness.errors import DataError
 from harness.geometry import quaternion_to_matrix, world_to_local
 
 LIDAR_COLUMNS = ("x", "y", "z", "i", "d")
 PANDAR64 = 0
+
+PANDASET_CLASSES = (
+    "car", "bicycle", "motorcycle", "truck", "other-vehicle", "person", "road",
+    "road barriers", "sidewalk", "building", "vegetation", "terrain", "background",
+    "traffic-sign",
+)  # fmt: skip
+
+# Raw PandaSet semseg id -> training class name (SPEC section 1); None = ignored.
+_PANDASET_RAW_TO_CLASS: dict[int, str | None] = {
+    0: None, 1: None, 2: None, 3: None, 4: None, 24: None, 32: None, 33: None,
+    5: "vegetation", 6: "terrain",
+    7: "road", 8: "road", 9: "road", 10: "road", 12: "road",
+    11: "sidewalk", 13: "car", 14: "car", 15: "truck", 16: "truck",
+    17: "other-vehicle", 19: "other-vehicle", 20: "other-vehicle", 21: "other-vehicle",
+    22: "other-vehicle", 23: "other-vehicle", 27: "other-vehicle", 28: "other-vehicle",
+    29: "other-vehicle",
+    18: "motorcycle", 25: "bicycle", 26: "bicycle", 30: "person", 31: "person",
+    34: "road barriers", 35: "road barriers", 37: "road barriers", 39: "road barriers",
+    36: "traffic-sign", 38: "traffic-sign", 40: "background", 42: "background",
+    41: "building",
+}  # fmt: skip
+
+_PANDASET_RAW_NAMES = {
+    0: "Unlabeled", 1: "Smoke", 2: "Exhaust", 3: "Spray or rain", 4: "Reflection",
+    5: "Vegetation", 6: "Ground", 7: "Road", 8: "Lane Line Marking", 9: "Stop Line Marking",
+    10: "Other Road Marking", 11: "Sidewalk", 12: "Driveway", 13: "Car", 14: "Pickup Truck",
+    15: "Medium-sized Truck", 16: "Semi-truck", 17: "Towed Object", 18: "Motorcycle",
+    19: "Other Vehicle - Construction Vehicle", 20: "Other Vehicle - Uncommon",
+    21: "Other Vehicle - Pedicab", 22: "Emergency Vehicle", 23: "Bus",
+    24: "Personal Mobility Device", 25: "Motorized Scooter", 26: "Bicycle", 27: "Train",
+    28: "Trolley", 29: "Tram / Subway", 30: "Pedestrian", 31: "Pedestrian with Object",
+    32: "Animals - Bird", 33: "Animals - Other", 34: "Pylons", 35: "Road Barriers",
+    36: "Signs", 37: "Cones", 38: "Construction Signs", 39: "Temporary Construction Barriers",
+    40: "Rolling Containers", 41: "Building", 42: "Other Static Object",
+}  # fmt: skip
+
+
+@lru_cache(maxsize=1)
+def label_map() -> label_maps.LabelMap:
+    """The 42 raw classes onto the paper's 14 (SPEC section 1)."""
+    to_train = np.full(max(_PANDASET_RAW_TO_CLASS) + 1, -2, dtype=np.int64)
+    to_raw = np.full(len(PANDASET_CLASSES), -1, dtype=np.int64)
+    for raw in sorted(_PANDASET_RAW_TO_CLASS):
+        name = _PANDASET_RAW_TO_CLASS[raw]
+        if name is None:
+            to_train[raw] = label_maps.IGNORE
+            continue
+        train_id = PANDASET_CLASSES.index(name)
+        to_train[raw] = train_id
+        if to_raw[train_id] < 0:  # the lowest raw id represents the class when writing back
+            to_raw[train_id] = raw
+    return label_maps.LabelMap(
+        "pandaset", PANDASET_CLASSES, dict(_PANDASET_RAW_NAMES), to_train, to_raw
+    )
 
 
 def lidar_path(root: str | Path, sequence: str, frame: str | int) -> Path:
@@ -86,7 +141,7 @@ def read_scan(
         if len(semseg) != len(lidar):
             raise DataError(spath, f"has {len(semseg)} rows but {path.name} has {len(lidar)}")
         raw = semseg["class"].to_numpy(dtype=np.int64)[keep]
-        labels = label_maps.pandaset().to_train(raw, str(spath))
+        labels = label_map().to_train(raw, str(spath))
 
     ring = None
     if laser_root is not None:
@@ -102,9 +157,7 @@ def read_labels(root: str | Path, sequence: str, frame: str | int) -> np.ndarray
     semseg = _read_frame(spath, ("class",))
     if len(semseg) != len(keep):
         raise DataError(spath, f"has {len(semseg)} rows but {path.name} has {len(keep)}")
-    return label_maps.pandaset().to_train(
-        semseg["class"].to_numpy(dtype=np.int64)[keep], str(spath)
-    )
+    return label_map().to_train(semseg["class"].to_numpy(dtype=np.int64)[keep], str(spath))
 
 
 def _read_frame(path: Path, columns: tuple[str, ...]) -> pd.DataFrame:
@@ -179,3 +232,19 @@ def _frame_name(frame: str | int) -> str:
 def frame_files(root: str | Path, sequence: str, frame: str | int) -> list[Path]:
     """The files one frame is read from (points, then labels): what the data fingerprint stats."""
     return [lidar_path(root, sequence, frame), semseg_path(root, sequence, frame)]
+
+
+DATASET = Dataset(
+    name="pandaset",
+    title="PandaSet",
+    list_frames=list_frames,
+    list_label_frames=list_label_frames,
+    read_scan=read_scan,
+    read_labels=read_labels,
+    frame_files=frame_files,
+    scan_path=lidar_path,
+    label_map=label_map,
+    # The box and voxel of the paper's PandaSet runs; the Pandar64's field of view.
+    defaults=SplitDefaults((-100.0, -100.0, -2.0), (100.0, 100.0, 10.0), 0.1, 15.0, -25.0),
+    laser_rows=True,
+)

@@ -1,17 +1,82 @@
-"""Dataset name -> reader module; every reader module offers the same functions."""
+"""Datasets as plug-ins: what the harness needs of one dataset, and the registry by name.
+
+A dataset is one module that ends with `DATASET = Dataset(...)`: its reader functions,
+its label map and the crop box, voxel size and range-image field of view a split of it
+gets when its YAML leaves them out. The module is declared as an entry point of the group
+"harness.datasets" (pyproject.toml; a package of your own declares its own the same way).
+"""
 
 from __future__ import annotations
 
-from types import ModuleType
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
 
-from harness.data import pandaset, semantickitti
+from harness import plugins
+from harness.data.labels import LabelMap
+from harness.data.scan import Scan
+from harness.errors import ConfigError
 
-READERS: dict[str, ModuleType] = {"semantickitti": semantickitti, "pandaset": pandaset}
+Vector3 = tuple[float, float, float]
 
 
-def reader_for(dataset: str) -> ModuleType:
-    """The module with list_frames, list_label_frames, read_scan and read_labels for `dataset`."""
-    try:
-        return READERS[dataset]
-    except KeyError:
-        raise ValueError(f"unknown dataset {dataset!r}; known: {', '.join(READERS)}") from None
+@dataclass(frozen=True)
+class SplitDefaults:
+    """The box, voxel and range image of a split that does not give its own."""
+
+    crop_min: Vector3
+    crop_max: Vector3
+    voxel_size: float  # metres
+    range_fov_up: float  # degrees
+    range_fov_down: float
+
+
+@dataclass(frozen=True)
+class Dataset:
+    name: str  # the `dataset:` of a split YAML
+    title: str  # as people write it, for messages
+    list_frames: Callable[[str | Path, str], list[str]]  # (root, sequence) -> sorted frames
+    list_label_frames: Callable[[str | Path, str], list[str]]  # frames with a label file
+    read_scan: Callable[..., Scan]  # (root, sequence, frame) -> Scan with training labels
+    read_labels: Callable[[str | Path, str, str], object]  # -> (N,) training ids
+    frame_files: Callable[[str | Path, str, str], list[Path]]  # what the data fingerprint stats
+    scan_path: Callable[[str | Path, str, str], Path]  # the points file given to external methods
+    label_map: Callable[[], LabelMap]
+    defaults: SplitDefaults
+    laser_rows: bool = False  # read_scan takes laser_root= (data.laser_root), PandaSet's
+
+    def read(
+        self, root: str | Path, sequence: str, frame: str, laser_root: str | None = None
+    ) -> Scan:
+        """One scan as training reads it; `laser_root` is used by a dataset with laser rows."""
+        extra = {"laser_root": laser_root} if self.laser_rows and laser_root else {}
+        return self.read_scan(root, sequence, frame, **extra)
+
+
+_LOADED: dict[tuple[str, str], Dataset] = {}
+
+
+def known_datasets() -> list[str]:
+    return sorted(plugins.declared(plugins.DATASETS))
+
+
+def reader_for(dataset: str) -> Dataset:
+    """The declared dataset `dataset`, loaded on first use."""
+    declared = plugins.declared(plugins.DATASETS)
+    if dataset not in declared:
+        raise ConfigError(f"unknown dataset {dataset!r}; known: {', '.join(sorted(declared))}")
+    key = (dataset, declared[dataset].value)
+    if key not in _LOADED:
+        found = plugins.load(plugins.DATASETS, dataset)
+        where = f"{plugins.DATASETS} plug-in {dataset!r} ({declared[dataset].value})"
+        if not isinstance(found, Dataset):
+            raise ConfigError(f"{where}: names {type(found).__name__}, not a Dataset")
+        if found.name != dataset:
+            raise ConfigError(f"{where}: the dataset calls itself {found.name!r}")
+        _LOADED[key] = found
+    return _LOADED[key]
+
+
+def laser_row_datasets() -> list[str]:
+    """Titles of the declared datasets that read laser rows (loads each)."""
+    return [reader_for(n).title for n in known_datasets() if reader_for(n).laser_rows]

@@ -2,16 +2,38 @@
 
 from __future__ import annotations
 
+from functools import lru_cache
+from importlib import resources
 from pathlib import Path
 
 import numpy as np
+import yaml
 
 from harness import atomic
 from harness.data import labels as label_maps
+from harness.data.readers import Dataset, SplitDefaults
 from harness.data.scan import Scan, check_frame_names, check_point_values
 from harness.errors import DataError
 
 POINT_BYTES = 16  # float32 x, y, z, remission
+
+
+@lru_cache(maxsize=1)
+def label_map() -> label_maps.LabelMap:
+    """The official learning map (harness/data/labels/semantic-kitti.yaml)."""
+    text = resources.files("harness.data.labels").joinpath("semantic-kitti.yaml").read_text()
+    config = yaml.safe_load(text)
+    learning_map: dict[int, int] = config["learning_map"]
+    learning_map_inv: dict[int, int] = config["learning_map_inv"]
+    raw_names: dict[int, str] = config["labels"]
+    # learning_map's 0 is "unlabeled"; training id = learning id - 1.
+    num_classes = max(learning_map.values())
+    to_train = np.full(max(learning_map) + 1, -2, dtype=np.int64)
+    for raw, learn in learning_map.items():
+        to_train[raw] = learn - 1 if learn > 0 else label_maps.IGNORE
+    to_raw = np.array([learning_map_inv[i + 1] for i in range(num_classes)], dtype=np.int64)
+    names = tuple(raw_names[int(r)] for r in to_raw)
+    return label_maps.LabelMap("semantickitti", names, dict(raw_names), to_train, to_raw)
 
 
 def sequences_dir(root: str | Path) -> Path:
@@ -96,7 +118,7 @@ def read_scan(root: str | Path, sequence: str, frame: str | int, with_labels: bo
         if not lpath.is_file():
             raise DataError(lpath, "missing label file for an existing scan")
         raw, instances = read_label_file(lpath, len(points))
-        labels = label_maps.semantickitti().to_train(raw, str(lpath))
+        labels = label_map().to_train(raw, str(lpath))
     return Scan(points, remission, labels, instances, str(path))
 
 
@@ -106,7 +128,7 @@ def read_labels(root: str | Path, sequence: str, frame: str | int) -> np.ndarray
     if not path.is_file():
         raise DataError(path, "missing label file")
     raw = np.fromfile(path, dtype="<u4")
-    return label_maps.semantickitti().to_train((raw & 0xFFFF).astype(np.int64), str(path))
+    return label_map().to_train((raw & 0xFFFF).astype(np.int64), str(path))
 
 
 def write_points(path: Path, points: np.ndarray, remission: np.ndarray) -> None:
@@ -125,7 +147,7 @@ def write_raw_labels(
 
 def write_predictions(path: str | Path, train_ids: np.ndarray) -> None:
     """Predictions as a raw-id .label file, the format the official evaluator reads."""
-    write_raw_labels(Path(path), label_maps.semantickitti().to_raw(train_ids))
+    write_raw_labels(Path(path), label_map().to_raw(train_ids))
 
 
 def _sequence(root: str | Path, sequence: str) -> Path:
@@ -142,3 +164,18 @@ def _frame_name(frame: str | int) -> str:
 def frame_files(root: str | Path, sequence: str, frame: str | int) -> list[Path]:
     """The files one frame is read from (scan, then labels): what the data fingerprint stats."""
     return [scan_path(root, sequence, frame), label_path(root, sequence, frame)]
+
+
+DATASET = Dataset(
+    name="semantickitti",
+    title="SemanticKITTI",
+    list_frames=list_frames,
+    list_label_frames=list_label_frames,
+    read_scan=read_scan,
+    read_labels=read_labels,
+    frame_files=frame_files,
+    scan_path=scan_path,
+    label_map=label_map,
+    # The paper's box and voxel (SPEC), the HDL-64E's field of view (SPEC, range image).
+    defaults=SplitDefaults((-50.0, -50.0, -3.0), (50.0, 50.0, 2.0), 0.1, 3.0, -25.0),
+)

@@ -16,9 +16,9 @@ from typing import Any
 import yaml
 
 from harness.data import labels as label_maps
+from harness.data.readers import known_datasets, reader_for
 from harness.errors import ConfigError
 
-DATASETS = ("semantickitti", "pandaset")
 # `frames` (a selection of scans within the sequences) is read by the part's frame
 # selection; it is a known key here so a part using it is not refused as a typo.
 PART_KEYS = ("sequences", "scans", "labelled", "frames")
@@ -92,7 +92,7 @@ class Split:
 
     @property
     def label_map(self) -> label_maps.LabelMap:
-        return label_maps.for_dataset(self.dataset)
+        return reader_for(self.dataset).label_map()
 
 
 def split_files() -> dict[str, Path]:
@@ -134,9 +134,10 @@ def parse_split(text: str, source: str) -> Split:
     if not isinstance(data, dict):
         raise ConfigError(f"{source}: expected a mapping at the top level")
     get = _Getter(data, source)
-    dataset = get.choice("dataset", DATASETS)
-    classes = tuple(get.str_list("classes"))
-    expected = label_maps.for_dataset(dataset).class_names
+    dataset = get.choice("dataset", tuple(known_datasets()))
+    reader = reader_for(dataset)
+    expected = reader.label_map().class_names
+    classes = tuple(get.str_list("classes")) if "classes" in data else expected
     if classes != expected:
         raise ConfigError(
             f"{source}: key 'classes' must list the {dataset} training classes in order: {list(expected)}"
@@ -167,16 +168,21 @@ def parse_split(text: str, source: str) -> Split:
             frames=frames,
         )
     _refuse_shared_sequences(parts, source)
-    crop = get.mapping("crop")
-    cget = _Getter(crop, source, "crop.")
-    cget.known(("min", "max"))
-    crop_min, crop_max = cget.vector3("min"), cget.vector3("max")
+    # The box, voxel and range image default to the dataset's own (its DATASET.defaults).
+    defaults = reader.defaults
+    crop_min, crop_max = defaults.crop_min, defaults.crop_max
+    if "crop" in data:
+        cget = _Getter(get.mapping("crop"), source, "crop.")
+        cget.known(("min", "max"))
+        crop_min, crop_max = cget.vector3("min"), cget.vector3("max")
     if any(lo >= hi for lo, hi in zip(crop_min, crop_max)):
         raise ConfigError(f"{source}: key 'crop': every min must be below its max")
-    voxel = get.positive_float("voxel_size")
-    rget = _Getter(get.mapping("range_image"), source, "range_image.")
-    rget.known(("fov_up", "fov_down"))
-    fov_up, fov_down = rget.float("fov_up"), rget.float("fov_down")
+    voxel = get.positive_float("voxel_size") if "voxel_size" in data else defaults.voxel_size
+    fov_up, fov_down = defaults.range_fov_up, defaults.range_fov_down
+    if "range_image" in data:
+        rget = _Getter(get.mapping("range_image"), source, "range_image.")
+        rget.known(("fov_up", "fov_down"))
+        fov_up, fov_down = rget.float("fov_up"), rget.float("fov_down")
     if fov_up <= fov_down:
         raise ConfigError(f"{source}: key 'range_image': fov_up must be above fov_down")
     known = {"name", "dataset", "description", "classes", "parts", "crop", "voxel_size",

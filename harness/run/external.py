@@ -59,9 +59,9 @@ def write_list(path: Path, split: Split, root: Path, frames: list[FrameRef]) -> 
     from harness.data.readers import reader_for
 
     reader = reader_for(split.dataset)
-    path_of = getattr(reader, "scan_path", None) or reader.lidar_path
     lines = [
-        f"{ref.sequence} {ref.frame} {path_of(root, ref.sequence, ref.frame)}" for ref in frames
+        f"{ref.sequence} {ref.frame} {reader.scan_path(root, ref.sequence, ref.frame)}"
+        for ref in frames
     ]
     atomic.write_text(path, "\n".join(lines) + "\n")
 

@@ -25,7 +25,7 @@ from harness import __version__
 from harness.config import RunConfig
 from harness.data.dataset import part_frames
 from harness.data.inventory import labelled_points, scan_problems
-from harness.data.readers import reader_for
+from harness.data.readers import laser_row_datasets, reader_for
 from harness.data.splits import Split, load_split
 from harness.errors import ConfigError, DataError, HarnessError
 from harness.names import sanitise
@@ -204,14 +204,14 @@ def run_identity(
 
 
 def check_laser_root(config: RunConfig, split: Split) -> None:
-    """A laser root is used by PandaSet alone, and must exist."""
+    """A laser root is used by a dataset with laser rows (PandaSet) alone, and must exist."""
     laser_root = config.data.laser_root
     if laser_root is None:
         return
-    if split.dataset != "pandaset":
+    if not reader_for(split.dataset).laser_rows:
         raise HarnessError(
-            f"data.laser_root={laser_root}: laser rows are read for PandaSet only, "
-            f"split {split.name} is {split.dataset}"
+            f"data.laser_root={laser_root}: laser rows are read for "
+            f"{' and '.join(laser_row_datasets())} only, split {split.name} is {split.dataset}"
         )
     if not Path(laser_root).is_dir():
         raise HarnessError(f"data.laser_root={laser_root}: no such folder")
