@@ -49,3 +49,8 @@ def load(group: str, name: str):
             f"{group} plug-in {name!r} ({entry.value}, {_origin(entry)}) cannot be loaded: "
             f"{type(exc).__name__}: {first}"
         ) from exc
+
+
+def names(group: str) -> list[str]:
+    """The declared plug-ins of `group`, sorted, none of them loaded."""
+    return sorted(declared(group))

@@ -1,6 +1,5 @@
 name: kitti_standard
 dataset: semantickitti
-setup: kitti-standard  # the methods' recipe for this split (methods/recipes/*.yaml)
 description: SemanticKITTI standard setup (Tab. 3) — train on 00-07, 09, 10, validate on 08; sequences 11-21 are the unlabelled test set of the official server.
 classes: [car, bicycle, motorcycle, truck, other-vehicle, person, bicyclist, motorcyclist, road, parking, sidewalk, other-ground, building, fence, vegetation, trunk, terrain, pole, traffic-sign]
 parts:
@@ -10,3 +9,4 @@ parts:
 crop: {min: [-50.0, -50.0, -3.0], max: [50.0, 50.0, 2.0]}
 voxel_size: 0.1
 range_image: {fov_up: 3.0, fov_down: -25.0}
+setup: kitti-standard  # the methods' recipe for this split (methods/recipes/*.yaml)

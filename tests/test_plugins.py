@@ -107,3 +107,55 @@ def test_a_plugin_whose_method_has_another_name_is_refused(site, capsys):
     install(site, "mislabelled", "[harness.methods]\nother = tiny_plugin:Tiny\n", {})
     assert main(["methods", "show", "other", "--split", "toy"]) == 2
     assert "calls itself 'tiny'" in capsys.readouterr().err
+
+
+def test_an_installed_dataset_reads_a_split_that_gives_only_its_parts(site, toy_root, capsys):
+    install(
+        site, "kittilike-plugin",
+        """\
+        [harness.datasets]
+        kittilike = kittilike:DATASET
+        """,
+        {
+            "kittilike.py": """\
+                from dataclasses import replace
+
+                from harness.data import semantickitti
+                from harness.data.readers import SplitDefaults
+
+                # SemanticKITTI files seen by another sensor: a box and field of view of its own.
+                DATASET = replace(
+                    semantickitti.DATASET, name="kittilike", title="KITTI-like",
+                    defaults=SplitDefaults((-40.0, -40.0, -4.0), (40.0, 40.0, 3.0), 0.2, 2.0, -24.8),
+                )
+                """,
+        },
+    )  # fmt: skip
+    split_file = site / "kittilike_toy.yaml"
+    split_file.write_text(
+        "name: kittilike_toy\ndataset: kittilike\ndescription: the toy scans as a KITTI-like set\n"
+        'parts:\n  train: {sequences: ["00"], scans: 16}\n  val: {sequences: ["01"], scans: 8}\n'
+    )
+    from harness.data.splits import load_split
+
+    split = load_split(split_file)
+    assert (split.crop_min, split.crop_max, split.voxel_size) == (
+        (-40.0, -40.0, -4.0), (40.0, 40.0, 3.0), 0.2,
+    )  # fmt: skip
+    assert (split.range_fov_up, split.range_fov_down) == (2.0, -24.8)
+    assert split.classes[:3] == ("car", "bicycle", "motorcycle") and len(split.classes) == 19
+    assert main(["splits", "check", str(split_file), "--root", str(toy_root), "--quiet"]) == 0
+    assert "train  16 scans (expected 16) — ok" in capsys.readouterr().out
+    assert main(["methods", "show", "tiny", "--split", str(split_file), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["config"]["split"] == "kittilike_toy"
+
+
+def test_a_broken_dataset_plugin_is_one_line_naming_it(site, tmp_path, capsys):
+    install(site, "bad-set", "[harness.datasets]\nbadset = bad_set_module_absent:DATASET\n", {})
+    split_file = tmp_path / "bad.yaml"
+    split_file.write_text(
+        "name: bad\ndataset: badset\ndescription: d\nparts:\n  train: {sequences: ['00']}\n"
+    )
+    assert main(["splits", "show", str(split_file)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "'badset'" in err and "bad-set 0.1" in err

@@ -57,7 +57,7 @@ _LOADED: dict[tuple[str, str], Dataset] = {}
 
 
 def known_datasets() -> list[str]:
-    return sorted(plugins.declared(plugins.DATASETS))
+    return plugins.names(plugins.DATASETS)
 
 
 def reader_for(dataset: str) -> Dataset:

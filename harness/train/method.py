@@ -108,7 +108,7 @@ def input_channels() -> int:
 
 def known_methods() -> list[str]:
     """Every declared method, loaded or not (a broken plug-in fails only when used)."""
-    return sorted(plugins.declared(plugins.METHODS))
+    return plugins.names(plugins.METHODS)
 
 
 def get_method(name: str) -> Method:

@@ -1,0 +1,51 @@
+"""What several command groups share: the common flags and argparse types."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+SET_HELP = (
+    "override one configuration value, e.g. optim.lr=0.001 or model.planes=xy,xz,yz; repeatable. "
+    "Sections: model, data, optim, train, augment, eval, external (see `harness methods show`)"
+)
+
+
+def count(low: int):
+    """An argparse type: a whole number of at least `low` (argparse names the flag)."""
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+        if value < low:
+            raise argparse.ArgumentTypeError(f"must be at least {low}, got {value}")
+        return value
+
+    return parse
+
+
+def writable_out(folder: Path) -> Path:
+    from harness.run.records import ensure_writable
+
+    ensure_writable(folder, "--out folder")
+    return folder
+
+
+COMMON_ARGUMENTS = {
+    "method": (("--method",), {"required": True, "help": "method name (see `harness methods list`)"}),
+    "split": (("--split",), {"required": True, "help": "split name (see `harness splits list`) or split YAML file"}),
+    "results": (("--results",), {"type": Path, "default": Path("results"), "help": "results folder (default: results)"}),
+    "device": (("--device",), {"default": "cpu", "help": "cpu, cuda or cuda:N (default cpu)"}),
+    "set": (("--set",), {"action": "append", "default": [], "metavar": "KEY=VALUE", "help": SET_HELP}),
+    "quiet": (("--quiet",), {"action": "store_true", "help": "no progress bars"}),
+    "variant": (("--variant",), {"default": None, "metavar": "NAME", "help": "a named variant (harness/variants.yaml; `harness reproduce --list` shows them): its overrides first, then --set; the name is recorded"}),
+    "choose": (("--choose",), {"action": "append", "default": [], "metavar": "DIGEST", "help": "where several run sets fit one row, the one whose digest starts with DIGEST (repeatable; the error lists the candidates)"}),
+}  # fmt: skip
+
+
+def add(parser: argparse.ArgumentParser, *names: str) -> None:
+    for name in names:
+        flags, options = COMMON_ARGUMENTS[name]
+        parser.add_argument(*flags, **options)

@@ -1,0 +1,76 @@
+"""`harness methods list | show`: the installed methods and a resolved configuration."""
+
+from __future__ import annotations
+
+import json
+import sys
+
+from harness.cli.common import add
+from harness.errors import HarnessError
+
+
+def _methods_list(args) -> int:
+    from harness.train.method import get_method, known_methods
+
+    broken = []
+    for name in known_methods():
+        try:
+            print(f"{name:<18} {get_method(name).summary}")
+        except HarnessError as exc:  # a broken plug-in: list the others, then name it
+            broken.append(exc)
+    for exc in broken:
+        print(f"harness: error: {exc}", file=sys.stderr)
+    return 2 if broken else 0
+
+
+def _methods_show(args) -> int:
+    from harness.data.splits import load_split
+    from harness.train.method import get_method, resolve_config
+    from harness.train.recipe import load_recipe
+
+    method, split = get_method(args.name), load_split(args.split)
+    config = resolve_config(method, split, args.set)
+    # The files the defaults came from, base first (none: the method's own default_config).
+    recipe = [f.source for f in load_recipe(method.recipe)] if method.recipe else []
+    parameters = None
+    if not method.runs_itself:
+        parameters = sum(p.numel() for p in method.build_model(config, split).parameters())
+    if args.json:
+        print(
+            json.dumps(
+                {
+                    "config": config.to_dict(),
+                    "config_hash": config.digest(),
+                    "parameters": parameters,
+                    "setup": split.setup,
+                    "recipe": recipe,
+                },
+                indent=2,
+            )
+        )
+        return 0
+    counted = "no model in the harness" if parameters is None else f"{parameters:,} parameters"
+    print(f"{method.name} on {split.name}: {counted}, config {config.digest()}")
+    print(f"  setup {split.setup}, recipe {' + '.join(recipe) or 'in code'}")
+    for section, values in config.to_dict().items():
+        if isinstance(values, dict):
+            print(f"  {section}:")
+            for key, value in values.items():
+                print(f"    {key}: {value}")
+    return 0
+
+
+def add_methods(commands) -> None:
+    methods = commands.add_parser("methods", help="list the methods, show a resolved configuration")
+    methods_cmd = methods.add_subparsers(dest="methods_command", required=True, metavar="ACTION")
+    methods_cmd.add_parser("list", help="the registered methods").set_defaults(func=_methods_list)
+    mshow = methods_cmd.add_parser(
+        "show", help="the resolved configuration of a method on a split, and its parameter count"
+    )
+    mshow.add_argument("name", help="method name (see `harness methods list`)")
+    add(mshow, "split")
+    add(mshow, "set")
+    mshow.add_argument(
+        "--json", action="store_true", help="print JSON (parameter count under 'parameters')"
+    )
+    mshow.set_defaults(func=_methods_show)

@@ -1,0 +1,157 @@
+"""`harness results`, `tables` and `report`: what the stored run records say."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+from harness.cli.common import add, writable_out
+from harness.errors import HarnessError
+
+
+def _results(args) -> int:
+    from harness.report.stats import group_summary, pairwise, runs_table
+
+    records = require_records(args.results)
+    table = runs_table(records)
+    if args.csv:
+        table.to_csv(sys.stdout, index=False)
+        return 0
+    if args.json:
+        print(table.to_json(orient="records", indent=1))
+        return 0
+    if args.parquet:
+        try:
+            table.to_parquet(args.parquet, index=False)
+        except ImportError as exc:
+            raise HarnessError("--parquet needs pyarrow: pip install pyarrow") from exc
+        except OSError as exc:
+            raise HarnessError(f"--parquet {args.parquet}: cannot be written ({exc})") from exc
+        print(f"wrote {len(table)} runs to {args.parquet}")
+        return 0
+    import pandas as pd
+
+    with pd.option_context("display.width", 160, "display.max_columns", 20, "display.precision", 2):
+        print("per method and split (mIoU over all classes, %):")
+        print(group_summary(table).drop(columns=["runs"]).to_string(index=False))
+        pairs = pairwise(table)
+        if len(pairs):
+            print("\nbetween methods (Welch's t-test, exact Mann-Whitney U, P(improvement)):")
+            print(pairs.to_string(index=False))
+    return 0
+
+
+def _load_records_reporting(results: Path) -> list[dict]:
+    """Every readable record; corrupt ones are named on stderr and skipped."""
+    import warnings
+
+    from harness.run.records import load_records
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        records = load_records(results)
+    for warning in caught:
+        print(f"harness: {warning.message}", file=sys.stderr)
+    return records
+
+
+def require_records(results: Path) -> list[dict]:
+    records = _load_records_reporting(results)
+    if not records:
+        raise HarnessError(
+            f"{results}: no finished run records under runs/ (run `harness run` first)"
+        )
+    return records
+
+
+def _tables(args) -> int:
+    from harness.report.table_files import write_tables
+    from harness.report.tables import load_reported
+
+    records = [] if args.reported else _load_records_reporting(args.results)
+    if not args.reported and not records:
+        raise HarnessError(
+            f"{args.results}: no finished run records under runs/ (use --reported for the paper's numbers)"
+        )
+    from harness.run.bench import load_bench_records
+
+    bench = [] if args.reported else load_bench_records(args.results)
+    writable_out(args.out)
+    written = write_tables(
+        args.out, records, load_reported(), reported_only=args.reported, bench_records=bench,
+        choose=args.choose,
+    )  # fmt: skip
+    print(
+        f"wrote {len(written)} files to {args.out} (compile all with: cd {args.out} && pdflatex tables.tex)"
+    )
+    return 0
+
+
+def _report(args) -> int:
+    from harness.report.summary import write_report
+
+    records = require_records(args.results)
+    from harness.run.bench import load_bench_records
+
+    writable_out(args.out)
+    summary = write_report(args.out, records, load_bench_records(args.results), args.choose)
+    print(
+        f"wrote the report to {summary} (tables in {args.out / 'tables'}, figures in {args.out / 'figures'})"
+    )
+    return 0
+
+
+def add_results(commands) -> None:
+    results = commands.add_parser(
+        "results",
+        help="every stored run as one long table, summaries over seeds, tests between methods",
+        description="Read every run record under RESULTS/runs. Without an option: per method and "
+        "split the best of N (the paper's convention), mean ± std, median, min, max and a 95%% "
+        "confidence interval of the mean; between methods Welch's t-test, the exact Mann-Whitney "
+        "U test, the probability of improvement and a verdict ('inconclusive' when the difference "
+        "is within seed noise). The options print the long table of runs instead.",
+    )
+    add(results, "results")
+    fmt = results.add_mutually_exclusive_group()
+    fmt.add_argument("--json", action="store_true", help="the long table as JSON records")
+    fmt.add_argument("--csv", action="store_true", help="the long table as CSV")
+    fmt.add_argument(
+        "--parquet",
+        type=Path,
+        metavar="FILE",
+        help="write the long table as Parquet (needs pyarrow)",
+    )
+    results.set_defaults(func=_results)
+
+
+def add_tables(commands) -> None:
+    tables = commands.add_parser(
+        "tables",
+        help="regenerate the paper's LaTeX (and Markdown) tables from stored runs",
+        description="Render Tab. 1 (val-semantickitti-sdata), Tab. 2 (pandaset-smalldata), Tab. 3-4 "
+        "(test-semantickitti, test-pandaset), Tab. 5-7 and one table per split with runs, each as "
+        ".tex and .md, plus the reproduction table and tables.tex that compiles them all. After each "
+        "reported row the harness reruns (harness/report/experiments/paper.yaml) comes the harness's row "
+        "from exactly one run set (best of N on validation; the -mean-std files give mean ± std); "
+        "the note under each table names the run sets. With --reported, Tab. 1-4 from the "
+        "paper's numbers alone.",
+    )
+    add(tables, "results")
+    tables.add_argument(
+        "--out", type=Path, required=True, help="output folder, e.g. reports/tables"
+    )
+    tables.add_argument("--reported", action="store_true", help="only the paper's reported numbers")
+    add(tables, "choose")
+    tables.set_defaults(func=_tables)
+
+
+def add_report(commands) -> None:
+    report = commands.add_parser(
+        "report", help="tables, figures and a Markdown summary of every stored run, in one folder"
+    )
+    add(report, "results")
+    report.add_argument(
+        "--out", type=Path, required=True, help="output folder, e.g. reports/latest"
+    )
+    add(report, "choose")
+    report.set_defaults(func=_report)

@@ -1,0 +1,136 @@
+"""`harness run`: train and evaluate a method on a split, one record per seed."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from harness.cli.common import add, count
+
+
+def print_outcome(o) -> None:
+    if o.status == "finished" and o.record is not None:
+        scores = ", ".join(
+            f"{part} {p['miou_all']:.1f} ({p['miou_present']:.1f} present)"
+            for part, p in o.record["parts"].items()
+        )
+        print(
+            f"repeat {o.repeat} (seed {o.seed}), variant {o.record['variant']}: "
+            f"mIoU over all classes {scores} -> {o.folder}",
+            flush=True,
+        )
+    elif o.status == "skipped":
+        how = o.note or "already finished"
+        print(f"repeat {o.repeat} (seed {o.seed}): {how}, kept as it is -> {o.folder}", flush=True)
+    elif o.status == "busy":
+        print(
+            f"repeat {o.repeat} (seed {o.seed}): another process is running it, left alone -> {o.folder}"
+            + (f" ({o.note})" if o.note else ""),
+            flush=True,
+        )
+
+
+def _run(args) -> int:
+    from harness.run.runner import RunRequest, init_distributed_from_env, run_repeats
+
+    request = RunRequest(
+        method=args.method, split=args.split, root=args.root, results=args.results,
+        repeats=args.repeats, base_seed=args.seed, overrides=args.set, device=args.device,
+        progress=not args.quiet, track=args.track, track_uri=args.track_uri, eval_part=args.eval_part,
+        variant=args.variant,
+    )  # fmt: skip
+    if args.launcher == "submitit":
+        from harness.run.launch import submit_repeats
+
+        jobs = submit_repeats(request, partition=args.slurm_partition, timeout_min=args.slurm_minutes,
+                              gpus=1 if args.device.startswith("cuda") else 0)  # fmt: skip
+        print(
+            f"submitted {len(jobs)} repeats as a job array: {', '.join(str(j.job_id) for j in jobs)}"
+        )
+        if args.wait:
+            for job in jobs:
+                job.result()
+            print("all repeats finished")
+        return 0
+    if args.processes > 1:
+        from harness.run.launch import spawn_local
+        from harness.run.records import load_records
+
+        spawn_local(request, args.processes)
+        done = [
+            r
+            for r in load_records(args.results)
+            if r["method"] == args.method and r["split"] == args.split
+        ]
+        print(f"{len(done)} finished runs of {args.method} on {args.split} in {args.results}")
+        return 0
+    init_distributed_from_env(args.device)
+    run_repeats(request, on_outcome=print_outcome)
+    return 0
+
+
+def add_run(commands) -> None:
+    run = commands.add_parser(
+        "run",
+        help="train and evaluate a method on a split, several seeds, storing a record per run",
+        description="Train and evaluate METHOD on SPLIT REPEATS times. Repeat r uses the seed derived "
+        "from (--seed, method, split, r). Each finished run is stored as "
+        "RESULTS/runs/METHOD/SPLIT/VARIANT-DIGEST/seed-SEED/record.json, DIGEST covering the "
+        "configuration, the split's content and a fingerprint of the data; finished runs are "
+        "skipped, an interrupted run resumes from its last checkpoint. Every labelled part but "
+        "train is scored with the same weights; checkpoints are selected on val only. Under "
+        "torchrun, each process trains its share of every batch.",
+    )
+    add(run, "method")
+    add(run, "split")
+    run.add_argument(
+        "--repeats", type=count(1), default=1, help="number of seeds to run (default 1)"
+    )
+    run.add_argument(
+        "--root", type=Path, default=None,
+        help="dataset root; a toy split without it is generated into the user cache on first use",
+    )  # fmt: skip
+    add(run, "results")
+    run.add_argument(
+        "--seed", type=int, default=0, help="base seed the repeat seeds derive from (default 0)"
+    )
+    add(run, "variant")
+    add(run, "set")
+    add(run, "device")
+    run.add_argument(
+        "--eval-part", default="val",
+        help="a part the run must score (default val); every labelled part is scored and stored "
+        "anyway, and an unlabelled one is refused (predict it with `harness export`)",
+    )  # fmt: skip
+    run.add_argument(
+        "--track", choices=["mlflow", "tensorboard"], default=None,
+        help="also log each finished run to MLflow (nested runs; SQLite store in the results folder) "
+        "or TensorBoard (event files in the run folder); needs the 'tracking' extra",
+    )  # fmt: skip
+    run.add_argument(
+        "--launcher", choices=["local", "submitit"], default="local",
+        help="local: repeats one after the other here; submitit: one SLURM job-array task per repeat "
+        "(submitit's local executor where SLURM is absent); needs the 'slurm' extra",
+    )  # fmt: skip
+    run.add_argument(
+        "--slurm-partition", default=None, help="SLURM partition for --launcher submitit"
+    )
+    run.add_argument(
+        "--slurm-minutes",
+        type=count(1),
+        default=24 * 60,
+        help="time limit per task (default 1440)",
+    )
+    run.add_argument(
+        "--wait", action="store_true", help="with --launcher submitit: wait for every task"
+    )
+    run.add_argument(
+        "--track-uri",
+        default=None,
+        help="MLflow tracking URI (default: sqlite in the results folder)",
+    )
+    run.add_argument(
+        "--processes", type=count(1), default=1,
+        help="data-parallel processes on this machine (one per GPU with --device cuda; gloo on the CPU)",
+    )  # fmt: skip
+    run.add_argument("--quiet", action="store_true", help="no progress bars or per-epoch lines")
+    run.set_defaults(func=_run)

@@ -1,0 +1,115 @@
+"""`harness splits list | show | check`: the bundled splits and what a dataset folder holds of one."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from harness.cli.common import add
+
+
+def _splits_list(args) -> int:
+    from harness.data.splits import known_splits, load_split
+
+    for name in known_splits():
+        split = load_split(name)
+        print(f"{name:<20} {split.dataset:<14} {split.description}")
+    return 0
+
+
+def _splits_show(args) -> int:
+    from harness.data.splits import load_split
+
+    split = load_split(args.name)
+    if args.json:
+        print(json.dumps(_split_dict(split), indent=2))
+        return 0
+    print(f"{split.name} ({split.dataset}) — {split.source}")
+    print(f"  {split.description}")
+    for part in split.parts.values():
+        scans = f"{part.scans} scans" if part.scans is not None else "scan count not given"
+        labelled = "" if part.labelled else ", unlabelled"
+        frames = f" (frames {_shorten(list(part.frames))})" if part.frames is not None else ""
+        print(f"  {part.name:<6} {scans}{labelled}: {' '.join(part.sequences)}{frames}")
+    print(f"  classes ({len(split.classes)}): {', '.join(split.classes)}")
+    print(
+        f"  crop box: {split.crop_min} .. {split.crop_max} m (strictly inside); voxel {split.voxel_size} m"
+    )
+    print(f"  range image field of view: {split.range_fov_up}° .. {split.range_fov_down}°")
+    print(f"  setup: {split.setup} (the methods' recipe for it, see `harness methods show`)")
+    for note in split.notes:
+        print(f"  note: {note}")
+    return 0
+
+
+def _split_dict(split) -> dict:
+    from dataclasses import asdict
+
+    data = asdict(split)
+    data["parts"] = {k: asdict(v) for k, v in split.parts.items()}
+    return data
+
+
+def _splits_check(args) -> int:
+    from harness.data.inventory import check_split
+    from harness.data.splits import load_split
+
+    split = load_split(args.name)
+    laser_root = str(args.laser_root) if args.laser_root else None
+    report = check_split(split, args.root, progress=not args.quiet, laser_root=laser_root)
+    if args.json:
+        print(json.dumps(report.to_dict(), indent=2))
+        return 0 if report.ok else 1
+    print(f"split {split.name} at {args.root}")
+    for part in report.parts:
+        expected = f" (expected {part.expected_scans})" if part.expected_scans is not None else ""
+        print(f"  {part.part:<6} {part.scans} scans{expected} — {'ok' if part.ok else 'PROBLEMS'}")
+        for seq in part.sequences:
+            if seq.problem:
+                print(f"    {seq.sequence}: {seq.problem}")
+                continue
+            print(f"    {seq.sequence}: {seq.scans} scans, {seq.labels} label files")
+            if seq.missing_labels:
+                print(f"      scans without labels: {_shorten(seq.missing_labels)}")
+            if seq.unexpected_labels:
+                print(f"      label files without a scan: {_shorten(seq.unexpected_labels)}")
+            for problem in seq.bad_scans[:8]:
+                print(f"      refused: {problem}")
+            if len(seq.bad_scans) > 8:
+                print(f"      ... {len(seq.bad_scans)} refused scans in all")
+    absent = ", ".join(report.absent_from_train) or "none"
+    print(f"  classes absent from the training part: {absent}")
+    for note in split.notes:
+        print(f"  note: {note}")
+    return 0 if report.ok else 1
+
+
+def _shorten(items: list[str], limit: int = 8) -> str:
+    return " ".join(items[:limit]) + (f" ... ({len(items)} in all)" if len(items) > limit else "")
+
+
+def add_splits(commands) -> None:
+    splits = commands.add_parser("splits", help="list, show and check the named splits")
+    splits_cmd = splits.add_subparsers(dest="splits_command", required=True, metavar="ACTION")
+    splits_cmd.add_parser("list", help="the bundled splits, one per line").set_defaults(
+        func=_splits_list
+    )
+    show = splits_cmd.add_parser("show", help="sequences, classes, crop box and notes of one split")
+    show.add_argument(
+        "name", help="split name (see `harness splits list`) or path to a split YAML file"
+    )
+    show.add_argument("--json", action="store_true", help="print JSON")
+    show.set_defaults(func=_splits_show)
+    check = splits_cmd.add_parser(
+        "check",
+        help="count scans and labels on disk, report missing files and classes absent from training",
+    )
+    check.add_argument("name", help="split name or path to a split YAML file")
+    check.add_argument("--root", required=True, type=Path, help="dataset root folder")
+    check.add_argument(
+        "--laser-root", type=Path, default=None,
+        help="PandaSet only: the laser-id folder a run would get as data.laser_root, checked too",
+    )  # fmt: skip
+    check.add_argument("--json", action="store_true", help="print JSON")
+    add(check, "quiet")
+    check.set_defaults(func=_splits_check)
