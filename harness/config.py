@@ -302,11 +302,9 @@ def _checked(value: Any, annotation: Any, where: str) -> Any:
     return value
 
 
-def config_from_sections(
-    method: str, split: str, sections: dict[str, dict[str, Any]], source: str
-) -> RunConfig:
-    """A RunConfig from section -> {key: value} (a method's recipe), every key and value
-    checked as `--set` checks them; a field left out keeps its dataclass default."""
+def checked_sections(sections: dict[str, Any], source: str) -> dict[str, dict[str, Any]]:
+    """Section -> {key: value} (part of a method's recipe) with every section, key and value
+    checked as `--set` checks them; errors start with `source`."""
     hints = typing.get_type_hints(RunConfig)
     known = [name for name, cls in hints.items() if dataclasses.is_dataclass(cls)]
     unknown = sorted(set(sections) - set(known))
@@ -314,25 +312,37 @@ def config_from_sections(
         raise ConfigError(
             f"{source}: unknown section {unknown[0]!r}; sections are {', '.join(known)}"
         )
-    built = {}
-    for name in known:
-        cls, values = hints[name], sections.get(name) or {}
-        fields = typing.get_type_hints(cls)
-        checked = {}
-        for key, value in values.items():
+    out = {}
+    for name, values in sections.items():
+        fields = typing.get_type_hints(hints[name])
+        out[name] = {}
+        for key, value in (values or {}).items():
             if key not in fields:
                 raise ConfigError(
                     f"{source}: key '{name}.{key}': unknown; {name} has {', '.join(fields)}"
                 )
-            checked[key] = _checked(value, fields[key], f"{source}: key '{name}.{key}'")
+            out[name][key] = _checked(value, fields[key], f"{source}: key '{name}.{key}'")
+    return out
+
+
+def config_from_sections(
+    method: str, split: str, sections: dict[str, dict[str, Any]], source: str
+) -> RunConfig:
+    """A RunConfig from sections as checked_sections returns them; a field left out keeps
+    its dataclass default."""
+    built = {}
+    for name, cls in typing.get_type_hints(RunConfig).items():
+        if not dataclasses.is_dataclass(cls):
+            continue
+        values = sections.get(name, {})
         missing = [
             f.name for f in dataclasses.fields(cls)
-            if f.name not in checked
+            if f.name not in values
             and f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING
         ]  # fmt: skip
         if missing:
             raise ConfigError(f"{source}: key '{name}.{missing[0]}': missing (no default)")
-        built[name] = cls(**checked)
+        built[name] = cls(**values)
     return RunConfig(method, split, **built)
 
 

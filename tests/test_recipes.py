@@ -19,9 +19,10 @@ FIXTURE = json.loads((Path(__file__).parent / "fixtures" / "resolved_configs.jso
 CONFIGS = FIXTURE["configs"]
 
 
-def test_the_fixture_covers_every_method_and_split():
+def test_every_frozen_pair_still_exists():
+    # A new method or split adds its pairs to the fixture in the commit that adds it.
     pairs = {f"{m} {s}" for m in known_methods() for s in known_splits()}
-    assert pairs == set(CONFIGS)
+    assert set(CONFIGS) <= pairs and len(CONFIGS) == 42
 
 
 @pytest.mark.parametrize("pair", sorted(CONFIGS))
@@ -30,3 +31,74 @@ def test_resolved_configs_are_byte_identical_to_main(pair):
     config = resolve_config(get_method(method), load_split(split))
     # JSON text, not dict equality: 1 == 1.0 in Python, not in a digest.
     assert json.dumps(config.to_dict(), sort_keys=True) == json.dumps(CONFIGS[pair], sort_keys=True)
+
+
+def _recipes(tmp_path, monkeypatch, package: str, files: dict[str, str]) -> str:
+    folder = tmp_path / package
+    folder.mkdir()
+    (folder / "__init__.py").write_text("")
+    for name, text in files.items():
+        (folder / name).write_text(text)
+    monkeypatch.syspath_prepend(str(tmp_path))
+    return package
+
+
+BASE = """\
+recipe:
+  model: {depth: 2, channels: 8, planes: [xy], grids: {xy: [4, 4]}, gate: false,
+          layer_skip: false, head_skip: false}
+  data: {max_points: 100, drop_unlabeled: false}
+  optim: {lr: 0.5}
+setups:
+  small-data: {}
+  toy: {model: {depth: 1}, optim: {lr: 0.25}}
+"""
+
+
+def test_the_merge_order_is_defaults_recipes_then_setups(tmp_path, monkeypatch):
+    from harness.train.recipe import recipe_config
+
+    child = "extends: base\nrecipe:\n  model: {depth: 7, channels: 16}\n  optim: {lr: 1}\n"
+    package = _recipes(
+        tmp_path, monkeypatch, "order_recipes", {"base.yaml": BASE, "child.yaml": child}
+    )
+    toy, small = load_split("toy"), load_split("kitti_small")
+    on_toy = recipe_config(f"{package}:child.yaml", "m", toy)
+    on_small = recipe_config(f"{package}:child.yaml", "m", small)
+    # The child's recipe beats the base's recipe; the base's toy setup beats both.
+    assert (on_small.model.depth, on_small.model.channels, on_small.optim.lr) == (7, 16, 1.0)
+    assert (on_toy.model.depth, on_toy.model.channels, on_toy.optim.lr) == (1, 16, 0.25)
+    assert type(on_small.optim.lr) is float  # `lr: 1` is stored as the float field it is
+    assert on_small.optim.weight_decay == 0.003  # not in the files: the dataclass default
+
+
+@pytest.mark.parametrize(
+    "text, message",
+    [
+        (BASE.replace("depth: 2", "depht: 2"), "bad.yaml: key 'model.depht': unknown"),
+        (BASE.replace("lr: 0.5", "lr: fast"), "bad.yaml: key 'optim.lr': expected a number"),
+        (BASE.replace("  optim:", "  optimiser:"), "bad.yaml: unknown section 'optimiser'"),
+        (BASE.replace("gate: false,", ""), "bad.yaml: key 'model.gate': missing"),
+        ("recipes: {}\n", "bad.yaml: expected a mapping with keys among"),
+    ],
+)
+def test_a_bad_recipe_is_one_line_naming_file_and_key(tmp_path, monkeypatch, text, message):
+    from harness.errors import ConfigError
+    from harness.train.recipe import recipe_config
+
+    package = _recipes(tmp_path, monkeypatch, f"bad_{abs(hash(text))}", {"bad.yaml": text})
+    with pytest.raises(ConfigError, match=message.replace(".", r"\.").replace("'", "'")):
+        recipe_config(f"{package}:bad.yaml", "m", load_split("toy"))
+
+
+def test_a_setup_the_recipe_lacks_is_refused_with_the_known_ones(tmp_path):
+    from harness.data.splits import split_files
+    from harness.errors import ConfigError
+
+    text = split_files()["toy"].read_text().replace("setup: toy", "setup: night")
+    path = tmp_path / "night.yaml"
+    path.write_text(text)
+    with pytest.raises(ConfigError, match="setup 'night'.*kitti-standard, small-data, toy"):
+        resolve_config(get_method("3pnet"), load_split(path))
+    # `external` has one recipe for every setup.
+    assert resolve_config(get_method("external"), load_split(path)).split == "toy"

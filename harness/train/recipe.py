@@ -18,7 +18,7 @@ from typing import Any
 
 import yaml
 
-from harness.config import RunConfig, config_from_sections
+from harness.config import RunConfig, checked_sections, config_from_sections
 from harness.data.splits import Split
 from harness.errors import ConfigError
 
@@ -50,21 +50,27 @@ def load_recipe(address: str) -> tuple[RecipeFile, ...]:
     if "extends" in data:
         folder = path.rpartition("/")[0]
         chain = load_recipe(f"{package}:{folder + '/' if folder else ''}{data['extends']}.yaml")
+    # Every layer is checked on its own: a bad value must not hide behind a setup's.
+    recipe = checked_sections(_mapping(data.get("recipe"), f"{source}: key 'recipe'"), source)
     setups = data.get("setups")
-    for where, sections in [("recipe", data.get("recipe"))] + [
-        (f"setups.{name}", s) for name, s in (setups or {}).items()
-    ]:
-        _check_sections(sections, f"{source}: key '{where}'")
-    return chain + (RecipeFile(source, data.get("recipe") or {}, setups),)
+    if setups is not None:
+        setups = {
+            name: checked_sections(
+                _mapping(s, f"{source}: key 'setups.{name}'"), f"{source} (setups.{name})"
+            )
+            for name, s in _mapping(setups, f"{source}: key 'setups'").items()
+        }
+    return chain + (RecipeFile(source, recipe, setups),)
 
 
-def _check_sections(sections: Any, where: str) -> None:
-    if sections is None:
-        return
-    if not isinstance(sections, dict) or not all(
-        isinstance(v, dict) or v is None for v in sections.values()
+def _mapping(value: Any, where: str) -> dict:
+    if value is None:
+        return {}
+    if not isinstance(value, dict) or not all(
+        isinstance(v, dict) or v is None for v in value.values()
     ):
-        raise ConfigError(f"{where}: expected section -> {{key: value}} mappings")
+        raise ConfigError(f"{where}: expected a mapping of mappings")
+    return value
 
 
 def recipe_sections(chain: tuple[RecipeFile, ...], setup: str) -> dict[str, dict[str, Any]]:
