@@ -10,11 +10,15 @@ each is loaded only when used, so one broken plug-in spoils only its own name.
 from __future__ import annotations
 
 from importlib.metadata import EntryPoint, entry_points
+from typing import TypeVar
 
 from harness.errors import ConfigError
 
 METHODS = "harness.methods"
 DATASETS = "harness.datasets"
+
+T = TypeVar("T")
+_LOADED: dict[tuple[str, str, str], object] = {}  # (group, name, target) -> plug-in
 
 
 def _origin(entry: EntryPoint) -> str:
@@ -54,3 +58,22 @@ def load(group: str, name: str):
 def names(group: str) -> list[str]:
     """The declared plug-ins of `group`, sorted, none of them loaded."""
     return sorted(declared(group))
+
+
+def get(group: str, name: str, kind: type[T], what: str) -> T:
+    """The plug-in `name` of `group`, loaded once: an instance of `kind` (a subclass named by
+    the entry point is instantiated without arguments) whose `name` is the entry point's."""
+    found = declared(group)
+    if name not in found:
+        raise ConfigError(f"unknown {what} {name!r}; known {what}s: {', '.join(sorted(found))}")
+    key = (group, name, found[name].value)
+    if key not in _LOADED:
+        target = load(group, name)
+        plugin = target() if isinstance(target, type) and issubclass(target, kind) else target
+        where = f"{group} plug-in {name!r} ({found[name].value})"
+        if not isinstance(plugin, kind):
+            raise ConfigError(f"{where}: names {target!r}, not a {kind.__name__}")
+        if plugin.name != name:
+            raise ConfigError(f"{where}: the {what} calls itself {plugin.name!r}")
+        _LOADED[key] = plugin
+    return _LOADED[key]

@@ -1,8 +1,9 @@
 """Data: everything between the files on disk and the tensors a model eats.
 
-Owns the dataset readers (real on-disk formats) and the simulated-LiDAR toy dataset, the label
-maps, the split files, the torch Dataset, preprocessing (crop, voxelisation, features,
+Owns the dataset registry (harness.data.readers: one module per dataset, with its reader, label
+map and split defaults, found through the "harness.datasets" entry points), the simulated-LiDAR
+toy dataset, the split files, the torch Dataset, preprocessing (crop, voxelisation, features,
 neighbours), the plane projections, augmentation, batching and the dataset inventory. May import
-only the primitives (harness.config, errors, atomic, names, geometry, seeding, jsontext); never
+only the primitives (harness.config, errors, atomic, names, geometry, seeding, jsontext, plugins); never
 train, report, run or cli.
 """

@@ -15,7 +15,6 @@ from pathlib import Path
 from harness import plugins
 from harness.data.labels import LabelMap
 from harness.data.scan import Scan
-from harness.errors import ConfigError
 
 Vector3 = tuple[float, float, float]
 
@@ -53,28 +52,13 @@ class Dataset:
         return self.read_scan(root, sequence, frame, **extra)
 
 
-_LOADED: dict[tuple[str, str], Dataset] = {}
-
-
 def known_datasets() -> list[str]:
     return plugins.names(plugins.DATASETS)
 
 
 def reader_for(dataset: str) -> Dataset:
     """The declared dataset `dataset`, loaded on first use."""
-    declared = plugins.declared(plugins.DATASETS)
-    if dataset not in declared:
-        raise ConfigError(f"unknown dataset {dataset!r}; known: {', '.join(sorted(declared))}")
-    key = (dataset, declared[dataset].value)
-    if key not in _LOADED:
-        found = plugins.load(plugins.DATASETS, dataset)
-        where = f"{plugins.DATASETS} plug-in {dataset!r} ({declared[dataset].value})"
-        if not isinstance(found, Dataset):
-            raise ConfigError(f"{where}: names {type(found).__name__}, not a Dataset")
-        if found.name != dataset:
-            raise ConfigError(f"{where}: the dataset calls itself {found.name!r}")
-        _LOADED[key] = found
-    return _LOADED[key]
+    return plugins.get(plugins.DATASETS, dataset, Dataset, "dataset")
 
 
 def laser_row_datasets() -> list[str]:

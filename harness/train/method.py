@@ -20,8 +20,6 @@ from harness.data.splits import Split
 from harness.errors import ConfigError
 from harness.train.recipe import recipe_config
 
-_LOADED: dict[tuple[str, str], Method] = {}  # (name, entry point target) -> instance
-
 
 class Method(ABC):
     name: str
@@ -112,20 +110,7 @@ def known_methods() -> list[str]:
 
 
 def get_method(name: str) -> Method:
-    declared = plugins.declared(plugins.METHODS)
-    if name not in declared:
-        raise ConfigError(f"unknown method {name!r}; known methods: {', '.join(sorted(declared))}")
-    key = (name, declared[name].value)
-    if key not in _LOADED:
-        target = plugins.load(plugins.METHODS, name)
-        method = target() if isinstance(target, type) and issubclass(target, Method) else target
-        where = f"{plugins.METHODS} plug-in {name!r} ({declared[name].value})"
-        if not isinstance(method, Method):
-            raise ConfigError(f"{where}: names {target!r}, not a Method subclass")
-        if method.name != name:
-            raise ConfigError(f"{where}: the method calls itself {method.name!r}")
-        _LOADED[key] = method
-    return _LOADED[key]
+    return plugins.get(plugins.METHODS, name, Method, "method")
 
 
 def resolve_config(method: Method, split: Split, overrides: list[str] | None = None) -> RunConfig:
