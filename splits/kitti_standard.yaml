@@ -9,3 +9,4 @@ parts:
 crop: {min: [-50.0, -50.0, -3.0], max: [50.0, 50.0, 2.0]}
 voxel_size: 0.1
 range_image: {fov_up: 3.0, fov_down: -25.0}
+setup: kitti-standard  # the methods' recipe for this split (methods/recipes/*.yaml)

@@ -8,6 +8,7 @@ parts:
 crop: {min: [-50.0, -50.0, -3.0], max: [50.0, 50.0, 2.0]}
 voxel_size: 0.1
 range_image: {fov_up: 2.0, fov_down: -24.8}
+setup: toy  # the methods' recipe for this split (methods/recipes/*.yaml)
 toy:
   seed: 0
   sensor: {beams: 32, azimuth_steps: 512, fov_up: 2.0, fov_down: -24.8, max_range: 50.0}

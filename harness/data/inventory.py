@@ -147,14 +147,13 @@ def _read_problems(
     progress: bool, part: str,
 ) -> list[str]:  # fmt: skip
     reader = reader_for(split.dataset)
-    extra = {"laser_root": laser_root} if split.dataset == "pandaset" and laser_root else {}
     problems = []
     for frame in tqdm(
         frames, desc=f"reading {part} scans", unit="scan", disable=not progress, leave=False
     ):
         try:
-            scan = reader.read_scan(
-                root, sequence, frame, with_labels=frame not in unlabelled, **extra
+            scan = reader.read(
+                root, sequence, frame, laser_root, with_labels=frame not in unlabelled
             )
         except DataError as exc:
             problems.append(str(exc))

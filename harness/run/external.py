@@ -58,9 +58,9 @@ def prediction_path(predictions: Path, ref: FrameRef) -> Path:
 
 def write_list(path: Path, split: Split, root: Path, frames: list[FrameRef]) -> None:
     reader = reader_for(split.dataset)
-    path_of = getattr(reader, "scan_path", None) or reader.lidar_path
     lines = [
-        f"{ref.sequence} {ref.frame} {path_of(root, ref.sequence, ref.frame)}" for ref in frames
+        f"{ref.sequence} {ref.frame} {reader.scan_path(root, ref.sequence, ref.frame)}"
+        for ref in frames
     ]
     atomic.write_text(path, "\n".join(lines) + "\n")
 
