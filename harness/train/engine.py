@@ -182,176 +182,247 @@ def train_and_evaluate(
     it is set. Either way the final weights are scored once per part, and a validation
     score already computed for those weights is reused, never recomputed.
     `stop_after_epoch` ends training early without evaluating (tests of resume)."""
-    ddp = Distributed.current()
-    if config.train.batch_size % ddp.world:
-        raise ConfigError(
-            f"train.batch_size={config.train.batch_size} does not split over {ddp.world} processes"
-        )
-    seed_everything(seed)  # identical initial weights on every rank
-    frames = part_frames(split, root, config.train.parts)
-    preprocessing = method.preprocess_config(config, split)
-    bank = training_bank(split, root, frames, cache_dir) if config.augment.instance_cutmix else None
-    train_set = TrainingSet(
-        split, root, frames, preprocessing, config.augment, seed, bank, config.data.laser_root
-    )
-    model = method.build_model(config, split).to(device)
-    torch.manual_seed(derive_seed(seed, "rank", ddp.rank))  # DropPath draws differ per rank
-    if ddp.world > 1:
-        if device.type == "cuda":  # torch's SyncBatchNorm exists for GPUs only
-            model = torch.nn.SyncBatchNorm.convert_sync_batchnorm(model)
-        model = torch.nn.parallel.DistributedDataParallel(
-            model, device_ids=[device.index] if device.type == "cuda" else None
-        )
-    optimizer = torch.optim.AdamW(
-        model.parameters(), lr=config.optim.lr, weight_decay=config.optim.weight_decay
-    )
-    per_rank_batch = config.train.batch_size // ddp.world
-    steps_per_epoch = max(len(frames) // ddp.world // per_rank_batch, 1)
-    total_steps = steps_per_epoch * config.train.epochs
-    warmup_steps = int(round(config.optim.warmup_epochs * steps_per_epoch))
-    scheduler = torch.optim.lr_scheduler.LambdaLR(
-        optimizer,
-        lambda step: lr_factor(
-            step, warmup_steps, total_steps, config.optim.lr, config.optim.final_lr
-        ),
-    )
-    use_amp = config.train.amp and device.type == "cuda"
-    scaler = torch.amp.GradScaler("cuda", enabled=use_amp)
+    training = Training.build(method, split, root, config, seed, device, cache_dir)
+    training.resume(run_dir / LAST)
+    training.fit(run_dir, progress, stop_after_epoch)
+    return training.score(run_dir, progress)
 
-    state = {"epoch": 0, "history": [], "best_miou": -1.0, "best_epoch": None, "train_seconds": 0.0}
-    resumed_from = None
-    last_path, best_path = run_dir / LAST, run_dir / BEST
-    digest = config_digest(config)  # bookkeeping fields (num_workers) may change on resume
-    if last_path.is_file():
-        checkpoint = load_checkpoint(last_path, device)
-        if checkpoint["config_hash"] != digest:
+
+@dataclass
+class Optimisation:
+    """AdamW, its warm-up + cosine schedule and the mixed-precision loss scaler."""
+
+    optimizer: torch.optim.Optimizer
+    scheduler: torch.optim.lr_scheduler.LambdaLR
+    scaler: torch.amp.GradScaler
+
+    @classmethod
+    def create(cls, model, config: RunConfig, steps_per_epoch: int, device) -> Optimisation:
+        optimizer = torch.optim.AdamW(
+            model.parameters(), lr=config.optim.lr, weight_decay=config.optim.weight_decay
+        )
+        total_steps = steps_per_epoch * config.train.epochs
+        warmup_steps = int(round(config.optim.warmup_epochs * steps_per_epoch))
+        scheduler = torch.optim.lr_scheduler.LambdaLR(
+            optimizer,
+            lambda step: lr_factor(
+                step, warmup_steps, total_steps, config.optim.lr, config.optim.final_lr
+            ),
+        )
+        scaler = torch.amp.GradScaler("cuda", enabled=config.train.amp and device.type == "cuda")
+        return cls(optimizer, scheduler, scaler)
+
+    def state_dict(self) -> dict:
+        return {
+            "optimizer": self.optimizer.state_dict(),
+            "scheduler": self.scheduler.state_dict(),
+            "scaler": self.scaler.state_dict(),
+        }
+
+    def load_state_dict(self, checkpoint: dict) -> None:
+        self.optimizer.load_state_dict(checkpoint["optimizer"])
+        self.scheduler.load_state_dict(checkpoint["scheduler"])
+        self.scaler.load_state_dict(checkpoint["scaler"])
+
+
+def _fresh_state() -> dict:
+    """What a checkpoint carries besides weights and optimiser: where training stands."""
+    return {"epoch": 0, "history": [], "best_miou": -1.0, "best_epoch": None, "train_seconds": 0.0}
+
+
+@dataclass
+class Training:
+    """One run's training, in the steps train_and_evaluate takes: build, resume, fit, score."""
+
+    config: RunConfig
+    seed: int
+    device: torch.device
+    ddp: Distributed
+    model: torch.nn.Module
+    optimisation: Optimisation
+    train_set: TrainingSet
+    eval_sets: dict[str, EvaluationSet]  # every scored part, in the split's order
+    validate_every: int | None  # validation cadence during training (None: never)
+    state: dict = field(default_factory=_fresh_state)
+    resumed_from: int | None = None
+
+    @classmethod
+    def build(cls, method, split, root, config, seed, device, cache_dir) -> Training:
+        """Data, model and optimiser, every input checked before any training."""
+        ddp = Distributed.current()
+        if config.train.batch_size % ddp.world:
+            raise ConfigError(
+                f"train.batch_size={config.train.batch_size} does not split over {ddp.world} processes"
+            )
+        parts = scored_parts(split)
+        policy = config.train.checkpoint_policy
+        if policy == "best" and SELECTION_PART not in parts:
+            raise ConfigError(
+                f"train.checkpoint_policy=best: split {split.name} has no labelled {SELECTION_PART} part to select on"
+            )
+        seed_everything(seed)  # identical initial weights on every rank
+        preprocessing = method.preprocess_config(config, split)
+        train_set = _training_set(split, root, config, seed, preprocessing, cache_dir)
+        model = _model(method, split, config, seed, device, ddp)
+        per_rank_batch = config.train.batch_size // ddp.world
+        steps_per_epoch = max(len(train_set) // ddp.world // per_rank_batch, 1)
+        eval_sets = {
+            part: EvaluationSet(split, root, part_frames(split, root, (part,)), preprocessing,
+                                config.eval.tta_votes, seed, config.data.laser_root)
+            for part in parts
+        }  # fmt: skip
+        every = config.train.eval_every or (1 if policy == "best" else None)
+        return cls(
+            config, seed, device, ddp, model,
+            Optimisation.create(model, config, steps_per_epoch, device), train_set, eval_sets,
+            every if SELECTION_PART in eval_sets else None,  # nothing to validate on otherwise
+        )  # fmt: skip
+
+    @property
+    def policy(self) -> str:
+        return self.config.train.checkpoint_policy
+
+    def resume(self, last_path: Path) -> None:
+        """Continue from `last_path` when it exists (weights, optimiser, random state)."""
+        if not last_path.is_file():
+            return
+        checkpoint = load_checkpoint(last_path, self.device)
+        # The digest leaves out bookkeeping fields (num_workers), which may change on resume.
+        if checkpoint["config_hash"] != config_digest(self.config):
             raise HarnessError(
                 f"{last_path}: checkpoint of another configuration; move it away to start afresh"
             )
-        _unwrap(model).load_state_dict(checkpoint["model"])
-        optimizer.load_state_dict(checkpoint["optimizer"])
-        scheduler.load_state_dict(checkpoint["scheduler"])
-        scaler.load_state_dict(checkpoint["scaler"])
+        _unwrap(self.model).load_state_dict(checkpoint["model"])
+        self.optimisation.load_state_dict(checkpoint)
         torch.set_rng_state(checkpoint["torch_rng"])
-        if device.type == "cuda" and checkpoint.get("cuda_rng") is not None:
-            torch.cuda.set_rng_state(checkpoint["cuda_rng"], device)
-        state = checkpoint["state"]
-        resumed_from = state["epoch"]
+        if self.device.type == "cuda" and checkpoint.get("cuda_rng") is not None:
+            torch.cuda.set_rng_state(checkpoint["cuda_rng"], self.device)
+        self.state = checkpoint["state"]
+        self.resumed_from = self.state["epoch"]
 
-    parts = scored_parts(split)
-    policy = config.train.checkpoint_policy
-    if policy == "best" and SELECTION_PART not in parts:
-        raise ConfigError(
-            f"train.checkpoint_policy=best: split {split.name} has no labelled {SELECTION_PART} part to select on"
-        )
-    eval_sets = {
-        part: EvaluationSet(
-            split,
-            root,
-            part_frames(split, root, (part,)),
-            preprocessing,
-            config.eval.tta_votes,
-            seed,
-            config.data.laser_root,
-        )
-        for part in parts
-    }
-    every = config.train.eval_every or (1 if policy == "best" else None)
-    if SELECTION_PART not in eval_sets:
-        every = None  # nothing to validate on during training
-    for epoch in range(state["epoch"] + 1, config.train.epochs + 1):
-        start = time.perf_counter()
-        train_set.set_epoch(epoch)
-        loader = DataLoader(
-            train_set,
-            batch_size=per_rank_batch,
-            sampler=_ListSampler(epoch_order(len(train_set), seed, epoch, ddp.rank, ddp.world)),
-            num_workers=config.train.num_workers,
-            collate_fn=collate,
-            worker_init_fn=worker_init,
-            drop_last=len(train_set) // ddp.world >= per_rank_batch,
-        )
-        loss = _train_epoch(
-            model,
-            loader,
-            optimizer,
-            scheduler,
-            scaler,
-            config,
-            device,
-            epoch,
-            progress and ddp.main,
-        )
-        seconds = time.perf_counter() - start
-        state["train_seconds"] += seconds
-        entry = {
-            "epoch": epoch,
-            "loss": loss,
-            "lr": scheduler.get_last_lr()[0],
-            "seconds": round(seconds, 3),
+    def fit(self, run_dir: Path, progress: bool, stop_after_epoch: int | None = None) -> None:
+        """Every epoch not trained yet: train, validate when due, checkpoint."""
+        epochs = self.config.train.epochs
+        for epoch, batches in self._epochs():
+            start = time.perf_counter()
+            loss = _train_epoch(self.model, batches, self.optimisation, self.config,
+                                self.device, epoch, progress and self.ddp.main)  # fmt: skip
+            seconds = time.perf_counter() - start
+            self.state["train_seconds"] += seconds
+            entry = {
+                "epoch": epoch,
+                "loss": loss,
+                "lr": self.optimisation.scheduler.get_last_lr()[0],
+                "seconds": round(seconds, 3),
+            }
+            if self._validation_due(epoch):
+                self._validate(epoch, entry, run_dir / BEST)
+            self.state["epoch"] = epoch
+            self.state["history"].append(entry)
+            if self.ddp.main:
+                _save(run_dir / LAST, self.model, self.optimisation, self.state, self.config,
+                      self.device)  # fmt: skip
+                if progress:
+                    tqdm.write(_epoch_line(entry, epochs))
+            self.ddp.barrier()
+            if stop_after_epoch is not None and stop_after_epoch <= epoch < epochs:
+                raise TrainingInterrupted(epoch)
+
+    def _epochs(self):
+        """(epoch, its batches) for every epoch after the one training stands at."""
+        per_rank_batch = self.config.train.batch_size // self.ddp.world
+        size = len(self.train_set)
+        for epoch in range(self.state["epoch"] + 1, self.config.train.epochs + 1):
+            self.train_set.set_epoch(epoch)
+            yield (
+                epoch,
+                DataLoader(
+                    self.train_set,
+                    batch_size=per_rank_batch,
+                    sampler=_ListSampler(
+                        epoch_order(size, self.seed, epoch, self.ddp.rank, self.ddp.world)
+                    ),
+                    num_workers=self.config.train.num_workers,
+                    collate_fn=collate,
+                    worker_init_fn=worker_init,
+                    drop_last=size // self.ddp.world >= per_rank_batch,
+                ),
+            )
+
+    def _validation_due(self, epoch: int) -> bool:
+        # Policy last scores its final weights in `score`: validating them here too would
+        # score the last epoch twice. Policy best always validates its final weights here.
+        if self.validate_every is None:
+            return False
+        if epoch == self.config.train.epochs:
+            return self.policy == "best"
+        return epoch % self.validate_every == 0
+
+    def _validate(self, epoch: int, entry: dict, best_path: Path) -> None:
+        """Score the current weights on validation; policy best keeps them when they lead."""
+        evaluation = self._evaluate(self.eval_sets[SELECTION_PART], progress=False)
+        entry["val_miou_all"] = round(evaluation.miou_all, 4)
+        if self.policy == "best" and evaluation.miou_all > self.state["best_miou"]:
+            self.state["best_miou"], self.state["best_epoch"] = evaluation.miou_all, epoch
+            if self.ddp.main:
+                _save(best_path, self.model, self.optimisation, self.state, self.config,
+                      self.device, evaluation)  # fmt: skip
+
+    def _evaluate(self, data: EvaluationSet, progress: bool) -> Evaluation:
+        return evaluate(self.model, data, self.config, self.device,
+                        progress=progress and self.ddp.main, ddp=self.ddp)  # fmt: skip
+
+    def score(self, run_dir: Path, progress: bool) -> TrainingOutcome:
+        """Score every labelled part once with the weights the policy names."""
+        known: dict[str, Evaluation] = {}
+        chosen = run_dir / LAST
+        if self.policy == "best" and (run_dir / BEST).is_file():
+            chosen = run_dir / BEST
+            best = load_checkpoint(chosen, self.device)
+            _unwrap(self.model).load_state_dict(best["model"])
+            if best.get("per_sequence") is not None:  # that validation is reused, not redone
+                known[SELECTION_PART] = Evaluation(
+                    np.asarray(best["confusion"], dtype=np.int64),
+                    {k: np.asarray(v, dtype=np.int64) for k, v in best["per_sequence"].items()},
+                    best.get("eval_seconds", 0.0),
+                )
+        evaluations = {
+            part: known.get(part) or self._evaluate(data, progress)
+            for part, data in self.eval_sets.items()
         }
-        is_last = epoch == config.train.epochs
-        # Policy last scores its final weights after the loop: validating them here too
-        # would score the last epoch twice.
-        due = every is not None and (epoch % every == 0 or (is_last and policy == "best"))
-        if due and not (is_last and policy == "last"):
-            evaluation = evaluate(
-                model, eval_sets[SELECTION_PART], config, device, progress=False, ddp=ddp
-            )
-            entry["val_miou_all"] = round(evaluation.miou_all, 4)
-            if policy == "best" and evaluation.miou_all > state["best_miou"]:
-                state["best_miou"], state["best_epoch"] = evaluation.miou_all, epoch
-                if ddp.main:
-                    _save(
-                        best_path,
-                        model,
-                        optimizer,
-                        scheduler,
-                        scaler,
-                        state,
-                        config,
-                        device,
-                        evaluation,
-                    )
-        state["epoch"] = epoch
-        state["history"].append(entry)
-        if ddp.main:
-            _save(last_path, model, optimizer, scheduler, scaler, state, config, device)
-            if progress:
-                tqdm.write(_epoch_line(entry, config.train.epochs))
-        ddp.barrier()
-        if stop_after_epoch is not None and epoch >= stop_after_epoch and not is_last:
-            raise TrainingInterrupted(epoch)
+        history = self.state["history"]
+        if self.policy == "last" and SELECTION_PART in evaluations and history:
+            history[-1]["val_miou_all"] = round(evaluations[SELECTION_PART].miou_all, 4)
+        return TrainingOutcome(
+            evaluations=evaluations,
+            checkpoint=str(chosen),
+            checkpoint_policy=self.policy,
+            epochs=self.state["epoch"],
+            resumed_from_epoch=self.resumed_from,
+            best_epoch=self.state["best_epoch"],
+            history=history,
+            train_seconds=self.state["train_seconds"],
+        )
 
-    known: dict[str, Evaluation] = {}
-    if policy == "best" and best_path.is_file():
-        best = load_checkpoint(best_path, device)
-        _unwrap(model).load_state_dict(best["model"])
-        chosen = best_path
-        if best.get("per_sequence") is not None:
-            known[SELECTION_PART] = Evaluation(
-                np.asarray(best["confusion"], dtype=np.int64),
-                {k: np.asarray(v, dtype=np.int64) for k, v in best["per_sequence"].items()},
-                best.get("eval_seconds", 0.0),
-            )
-    else:
-        chosen = last_path
-    evaluations = {
-        part: known.get(part)
-        or evaluate(model, eval_sets[part], config, device, progress=progress and ddp.main, ddp=ddp)
-        for part in parts
-    }
-    if policy == "last" and SELECTION_PART in evaluations and state["history"]:
-        state["history"][-1]["val_miou_all"] = round(evaluations[SELECTION_PART].miou_all, 4)
-    return TrainingOutcome(
-        evaluations=evaluations,
-        checkpoint=str(chosen),
-        checkpoint_policy=policy,
-        epochs=state["epoch"],
-        resumed_from_epoch=resumed_from,
-        best_epoch=state["best_epoch"],
-        history=state["history"],
-        train_seconds=state["train_seconds"],
+
+def _training_set(split, root, config, seed, preprocessing, cache_dir) -> TrainingSet:
+    frames = part_frames(split, root, config.train.parts)
+    bank = training_bank(split, root, frames, cache_dir) if config.augment.instance_cutmix else None
+    return TrainingSet(
+        split, root, frames, preprocessing, config.augment, seed, bank, config.data.laser_root
+    )
+
+
+def _model(method, split, config, seed, device, ddp: Distributed) -> torch.nn.Module:
+    """The method's model on `device`, wrapped for DistributedDataParallel under torchrun."""
+    model = method.build_model(config, split).to(device)
+    torch.manual_seed(derive_seed(seed, "rank", ddp.rank))  # DropPath draws differ per rank
+    if ddp.world == 1:
+        return model
+    if device.type == "cuda":  # torch's SyncBatchNorm exists for GPUs only
+        model = torch.nn.SyncBatchNorm.convert_sync_batchnorm(model)
+    return torch.nn.parallel.DistributedDataParallel(
+        model, device_ids=[device.index] if device.type == "cuda" else None
     )
 
 
@@ -369,12 +440,16 @@ def _epoch_line(entry: dict, epochs: int) -> str:
 
 
 def _train_epoch(
-    model, loader, optimizer, scheduler, scaler, config, device, epoch, progress
+    model, batches, optimisation: Optimisation, config: RunConfig, device, epoch, progress
 ) -> float:
+    """One pass over `batches`; the mean training loss."""
     model.train()
+    optimizer, scheduler, scaler = (
+        optimisation.optimizer, optimisation.scheduler, optimisation.scaler
+    )  # fmt: skip
     total, count = 0.0, 0
     bar = tqdm(
-        loader,
+        batches,
         desc=f"epoch {epoch}/{config.train.epochs}",
         unit="batch",
         disable=not progress,
@@ -482,14 +557,10 @@ def _unwrap(model: torch.nn.Module) -> torch.nn.Module:
     return model.module if hasattr(model, "module") else model
 
 
-def _save(
-    path, model, optimizer, scheduler, scaler, state, config, device, evaluation=None
-) -> None:
+def _save(path, model, optimisation: Optimisation, state, config, device, evaluation=None) -> None:
     payload = {
         "model": _unwrap(model).state_dict(),
-        "optimizer": optimizer.state_dict(),
-        "scheduler": scheduler.state_dict(),
-        "scaler": scaler.state_dict(),
+        **optimisation.state_dict(),
         "state": state,
         "config": config.to_dict(),
         "config_hash": config_digest(config),
