@@ -65,8 +65,8 @@ def measure(method_name: str, overrides: list[str], steps: int, scans: int) -> d
     eval_set = EvaluationSet(split, ROOT, val_frames[: scans * batch_size], preprocessing)
 
     counter = iter(range(10**9))
-    data = _median_seconds(lambda: train_set[next(counter) % len(train_set)], steps)
-    batch = collate([train_set[i] for i in range(batch_size)])
+    data = _median_seconds(lambda: train_set[0, next(counter) % len(train_set)], steps)
+    batch = collate([train_set[0, i] for i in range(batch_size)])
     torch.manual_seed(0)
     model = method.build_model(config, split)
     optimizer = torch.optim.AdamW(model.parameters(), lr=config.optim.lr)
@@ -100,7 +100,7 @@ def measure(method_name: str, overrides: list[str], steps: int, scans: int) -> d
     evaluation = len(val_frames) * (prep + forward_batch / batch_size)
     return {
         "method": method_name,
-        "train_points": [len(train_set[i]) for i in range(batch_size)],
+        "train_points": [len(train_set[0, i]) for i in range(batch_size)],
         "eval_points": [len(item.votes[0]) for item in items[:3]],
         "parameters": sum(p.numel() for p in model.parameters()),
         "data_s": data,

@@ -133,7 +133,7 @@ class OptimConfig:
 class TrainConfig:
     epochs: int = 45
     batch_size: int = 4  # total over all GPUs
-    num_workers: int = 0
+    num_workers: int | None = None  # loader processes (None: engine.loader_workers decides)
     amp: bool = True  # mixed precision, on CUDA only
     checkpoint_policy: str = "last"  # which checkpoint the reported numbers come from
     eval_every: int | None = None  # also validate every N epochs (None: once, after the last)

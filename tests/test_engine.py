@@ -13,8 +13,10 @@ from harness.run.records import load_records
 from harness.run.runner import RunRequest, run_repeats
 from harness.train.engine import (
     TrainingInterrupted,
+    epoch_batches,
     epoch_order,
     evaluate,
+    iter_predictions,
     lr_factor,
     resolve_device,
     train_and_evaluate,
@@ -135,6 +137,42 @@ def test_tta_votes_evaluate(toy_root, tmp_path):
     assert len(data[0].votes) == 3
     result = evaluate(model, data, config, torch.device("cpu"), progress=False)
     assert result.confusion.sum() > 0
+
+
+def test_epoch_batches_drop_the_tail_or_keep_one_short_batch():
+    assert [len(b) for b in epoch_batches(11, 5, 3, batch=4)] == [4, 4]  # 3 left out
+    assert sum(epoch_batches(11, 5, 3, batch=4), []) == epoch_order(11, 5, 3)[:8]
+    assert epoch_batches(3, 5, 3, batch=4) == [epoch_order(3, 5, 3)]
+    assert epoch_batches(1, 5, 3, batch=2, rank=1, world=2) == []
+
+
+def test_batched_scoring_predicts_what_scan_by_scan_scoring_predicts(toy_root):
+    # Padding a scan into a batch with larger ones must not change its predictions: 8 scans
+    # with 2 votes each, scored one by one and 3 at a time (the last batch short).
+    method, split, config = _setup(["eval.tta_votes=2"])
+    torch.manual_seed(3)
+    model = method.build_model(config, split)
+    frames = part_frames(split, toy_root, ("val",))
+    data = EvaluationSet(split, toy_root, frames, method.preprocess_config(config, split), 2)
+    by_batch = {}
+    for batch_size in (1, 3):
+        config.train.batch_size = batch_size
+        by_batch[batch_size] = [
+            p for _, p in iter_predictions(model, data, config, torch.device("cpu"), progress=False)
+        ]
+        by_batch[batch_size, "cm"] = evaluate(model, data, config, torch.device("cpu"), False)
+    assert len(by_batch[1]) == len(by_batch[3]) == len(frames) == 8
+    assert len({int(p.max()) for p in by_batch[1]}) > 1  # not one class for every scan
+    for one, three in zip(by_batch[1], by_batch[3]):
+        np.testing.assert_array_equal(one, three)
+    np.testing.assert_array_equal(by_batch[1, "cm"].confusion, by_batch[3, "cm"].confusion)
+
+
+def test_loader_workers_do_not_change_the_run(toy_root, tmp_path):
+    inline = _train(toy_root, tmp_path / "a", tmp_path / "c", extra=["train.num_workers=0"])
+    workers = _train(toy_root, tmp_path / "b", tmp_path / "c", extra=["train.num_workers=2"])
+    np.testing.assert_array_equal(inline.evaluation.confusion, workers.evaluation.confusion)
+    assert [h["loss"] for h in inline.history] == [h["loss"] for h in workers.history]
 
 
 @pytest.mark.parametrize(

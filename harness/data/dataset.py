@@ -99,16 +99,15 @@ class TrainingSet(Dataset):
         self.split, self.root, self.frames = split, root, frames
         self.preprocessing, self.augment, self.seed = preprocessing, augment, seed
         self.bank, self.laser_root = bank, laser_root
-        self.epoch = 0
-
-    def set_epoch(self, epoch: int) -> None:
-        self.epoch = epoch
 
     def __len__(self) -> int:
         return len(self.frames)
 
-    def __getitem__(self, index: int) -> Sample:
-        rng = item_rng(self.seed, self.epoch, index)
+    def __getitem__(self, key: tuple[int, int]) -> Sample:
+        """Frame `index` as drawn in `epoch`: the key carries the epoch so that workers
+        kept across epochs need no word from the main process."""
+        epoch, index = key
+        rng = item_rng(self.seed, epoch, index)
         scan = read_frame(self.split, self.root, self.frames[index], self.laser_root)
         if self.augment.polarmix:
             other = read_frame(

@@ -8,8 +8,11 @@ are summed over ranks and only rank 0 writes.
 
 from __future__ import annotations
 
+import functools
 import io
+import itertools
 import math
+import os
 import pickle
 import time
 from dataclasses import dataclass, field
@@ -64,6 +67,17 @@ def epoch_order(size: int, seed: int, epoch: int, rank: int = 0, world: int = 1)
     order = np.random.default_rng([seed, epoch, 2**31 - 1]).permutation(size)
     share = size // world
     return order[rank * share : (rank + 1) * share].tolist()
+
+
+def epoch_batches(
+    size: int, seed: int, epoch: int, batch: int, rank: int = 0, world: int = 1
+) -> list[list[int]]:
+    """This rank's batches of one epoch: full batches of its share, the tail dropped, or
+    one short batch when the share is smaller than a batch."""
+    order = epoch_order(size, seed, epoch, rank, world)
+    if len(order) < batch:
+        return [order] if order else []
+    return [order[i : i + batch] for i in range(0, len(order) - batch + 1, batch)]
 
 
 class _ListSampler(Sampler):
@@ -156,6 +170,33 @@ def resolve_device(name: str) -> torch.device:
             )
         return device
     raise HarnessError(f"--device {name}: expected cpu, cuda or cuda:N")
+
+
+def loader_workers(config: RunConfig, device: torch.device) -> int:
+    """Loader processes: train.num_workers, or when it is unset one beside a CPU model and
+    up to four beside a GPU. On a CPU the model's threads take every core; its worker runs
+    at the lowest priority on the cycles they leave idle (2 cores, toy 3PNet run: 1 worker
+    at normal priority cost 7-13 s a run, at the lowest priority it saved 2-10 s)."""
+    if config.train.num_workers is not None:
+        return config.train.num_workers
+    cores = os.cpu_count() or 1
+    if device.type == "cpu":
+        return 1 if cores > 1 else 0
+    return max(1, min(4, cores - 1))
+
+
+def _worker_init(worker_id: int, lowest_priority: bool) -> None:
+    worker_init(worker_id)
+    if lowest_priority:
+        os.nice(19)
+
+
+def _loader_options(config: RunConfig, device: torch.device) -> dict:
+    """DataLoader settings shared by training and scoring."""
+    return {
+        "num_workers": loader_workers(config, device),
+        "worker_init_fn": functools.partial(_worker_init, lowest_priority=device.type == "cpu"),
+    }
 
 
 def scored_parts(split: Split) -> tuple[str, ...]:
@@ -303,9 +344,9 @@ class Training:
     def fit(self, run_dir: Path, progress: bool, stop_after_epoch: int | None = None) -> None:
         """Every epoch not trained yet: train, validate when due, checkpoint."""
         epochs = self.config.train.epochs
-        for epoch, batches in self._epochs():
+        for epoch, steps, batches in self._epochs():
             start = time.perf_counter()
-            loss = _train_epoch(self.model, batches, self.optimisation, self.config,
+            loss = _train_epoch(self.model, batches, steps, self.optimisation, self.config,
                                 self.device, epoch, progress and self.ddp.main)  # fmt: skip
             seconds = time.perf_counter() - start
             self.state["train_seconds"] += seconds
@@ -329,25 +370,29 @@ class Training:
                 raise TrainingInterrupted(epoch)
 
     def _epochs(self):
-        """(epoch, its batches) for every epoch after the one training stands at."""
+        """(epoch, number of batches, its batches) for every epoch after the one training
+        stands at. One loader serves them all: its workers stay up and prepare the next
+        epoch's first batches while this one is validated and checkpointed. Its own
+        generator seeds the workers, so loading never draws from the model's random state."""
+        epochs = range(self.state["epoch"] + 1, self.config.train.epochs + 1)
         per_rank_batch = self.config.train.batch_size // self.ddp.world
-        size = len(self.train_set)
-        for epoch in range(self.state["epoch"] + 1, self.config.train.epochs + 1):
-            self.train_set.set_epoch(epoch)
-            yield (
-                epoch,
-                DataLoader(
-                    self.train_set,
-                    batch_size=per_rank_batch,
-                    sampler=_ListSampler(
-                        epoch_order(size, self.seed, epoch, self.ddp.rank, self.ddp.world)
-                    ),
-                    num_workers=self.config.train.num_workers,
-                    collate_fn=collate,
-                    worker_init_fn=worker_init,
-                    drop_last=size // self.ddp.world >= per_rank_batch,
-                ),
-            )
+        plan = {
+            epoch: epoch_batches(len(self.train_set), self.seed, epoch, per_rank_batch,
+                                 self.ddp.rank, self.ddp.world)
+            for epoch in epochs
+        }  # fmt: skip
+        loader = DataLoader(
+            self.train_set,
+            batch_sampler=[
+                [(epoch, i) for i in batch] for epoch in epochs for batch in plan[epoch]
+            ],
+            collate_fn=collate,
+            generator=torch.Generator().manual_seed(self.seed),
+            **_loader_options(self.config, self.device),
+        )
+        stream = iter(loader)
+        for epoch in epochs:
+            yield epoch, len(plan[epoch]), itertools.islice(stream, len(plan[epoch]))
 
     def _validation_due(self, epoch: int) -> bool:
         # Policy last scores its final weights in `score`: validating them here too would
@@ -440,9 +485,16 @@ def _epoch_line(entry: dict, epochs: int) -> str:
 
 
 def _train_epoch(
-    model, batches, optimisation: Optimisation, config: RunConfig, device, epoch, progress
+    model,
+    batches,
+    steps: int,
+    optimisation: Optimisation,
+    config: RunConfig,
+    device,
+    epoch,
+    progress,
 ) -> float:
-    """One pass over `batches`; the mean training loss."""
+    """One pass over the `steps` batches of `batches`; the mean training loss."""
     model.train()
     optimizer, scheduler, scaler = (
         optimisation.optimizer, optimisation.scheduler, optimisation.scaler
@@ -450,6 +502,7 @@ def _train_epoch(
     total, count = 0.0, 0
     bar = tqdm(
         batches,
+        total=steps,
         desc=f"epoch {epoch}/{config.train.epochs}",
         unit="batch",
         disable=not progress,
@@ -488,8 +541,8 @@ def iter_predictions(
         dataset,
         batch_size=max(config.train.batch_size, 1),
         sampler=_ListSampler(list(range(len(dataset))) if indices is None else indices),
-        num_workers=config.train.num_workers,
         collate_fn=keep_items,
+        **_loader_options(config, device),
         # Its own generator: scoring never draws from the training's random state, so
         # how often a run is validated cannot change its weights.
         generator=torch.Generator().manual_seed(0),

@@ -12,25 +12,26 @@ def lovasz_softmax(probabilities: torch.Tensor, labels: torch.Tensor) -> torch.T
     """Lovász extension of the Jaccard loss, averaged over the classes present in `labels`.
 
     probabilities: (P, C) softmax outputs of the labelled points; labels: (P,).
+    The present classes are sorted and summed as one (classes, P) tensor: one sort call
+    instead of one per class.
     """
     if probabilities.numel() == 0:
         return probabilities.sum()
-    losses = []
-    for c in torch.unique(labels):
-        foreground = (labels == c).to(probabilities.dtype)
-        errors = (foreground - probabilities[:, c]).abs()
-        errors, order = torch.sort(errors, descending=True)
-        losses.append(torch.dot(errors, _jaccard_steps(foreground[order])))
-    return torch.stack(losses).mean()
+    present = torch.unique(labels)
+    foreground = (labels[None, :] == present[:, None]).to(probabilities.dtype)
+    errors = (foreground - probabilities[:, present].T).abs()
+    errors, order = torch.sort(errors, dim=1, descending=True)
+    steps = _jaccard_steps(torch.gather(foreground, 1, order))
+    return (errors * steps).sum(dim=1).mean()
 
 
 def _jaccard_steps(sorted_foreground: torch.Tensor) -> torch.Tensor:
-    """Δ_J(first i) - Δ_J(first i-1) for the points sorted by decreasing error."""
-    total = sorted_foreground.sum()
-    intersection = total - sorted_foreground.cumsum(0)
-    union = total + (1.0 - sorted_foreground).cumsum(0)
+    """Δ_J(first i) - Δ_J(first i-1) along each row, the points sorted by decreasing error."""
+    total = sorted_foreground.sum(dim=1, keepdim=True)
+    intersection = total - sorted_foreground.cumsum(1)
+    union = total + (1.0 - sorted_foreground).cumsum(1)
     jaccard = 1.0 - intersection / union
-    return torch.cat([jaccard[:1], jaccard[1:] - jaccard[:-1]])
+    return torch.cat([jaccard[:, :1], jaccard[:, 1:] - jaccard[:, :-1]], dim=1)
 
 
 def segmentation_loss(
