@@ -44,6 +44,7 @@ def test_splits_check_missing_label_and_extra_label(capsys, toy_root, tmp_path):
     code, out, _ = run(capsys, "splits", "check", "toy", "--root", str(root), "--quiet")
     assert code == 1
     assert "scans without labels: 000001" in out and "label files without a scan: 000009" in out
+    assert "000001.label" not in out  # listed once, not again among the refused scans
 
 
 def test_splits_check_missing_sequence(capsys, tmp_path):

@@ -96,6 +96,20 @@ def test_export_of_an_unlabelled_test_part(data_and_split, tmp_path, capsys):
         == 2
     )
     assert "3pnet on toy, any variant: no finished run set" in capsys.readouterr().err
+    # A part whose scan count is not the split's is refused before any prediction is written.
+    counted = tmp_path / "counted.yaml"
+    counted.write_text(
+        split_file.read_text().replace("labelled: false}", "labelled: false, scans: 99}")
+    )
+    out = tmp_path / "refused"
+    assert main(["export", "--method", "waffleiron", "--split", str(counted), "--part", "test",
+                 "--out", str(out), "--results", str(tmp_path / "results"), "--quiet"]) == 2  # fmt: skip
+    scans = len(list_frames(root, "11"))
+    assert (
+        f"part test of split toy_with_test: {scans} scans on disk, the split expects 99"
+        in capsys.readouterr().err
+    )
+    assert not list(out.glob("**/*.label"))
 
 
 def test_export_takes_the_best_on_validation_of_one_run_set(tmp_path, capsys):

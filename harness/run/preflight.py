@@ -51,11 +51,16 @@ def check_laser_root(config: RunConfig, split: Split) -> None:
         raise HarnessError(f"data.laser_root={laser_root}: no such folder")
 
 
-def check_data(split: Split, root: Path, config: RunConfig, progress: bool) -> None:
-    """Every part the run trains on or scores has the scans the split expects; the scored
-    parts, first read after training, have their label files and readable scans."""
+def check_parts(split: Split, root: Path, config: RunConfig) -> None:
+    """Every part the run trains on or scores is on disk with the scans the split expects
+    (listing them is cheap: a wrong --root fails here, before anything is written)."""
     for part in dict.fromkeys(config.train.parts + scored_parts(split)):
         part_frames(split, root, (part,))
+
+
+def check_scans(split: Split, root: Path, config: RunConfig, progress: bool) -> None:
+    """The scored parts, first read after training, have their label files and readable
+    scans (every scan is read: the slow check, so it comes last)."""
     for part in scored_parts(split):
         problems = scan_problems(split, root, part, config.data.laser_root, progress)
         if problems:

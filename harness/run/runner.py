@@ -27,7 +27,7 @@ from harness.errors import HarnessError
 from harness.run.external import run_external
 from harness.run.identity import RunIdentity, data_fingerprint, derive_variant, identify
 from harness.run.locks import RunLock
-from harness.run.preflight import check_data, check_laser_root, check_request
+from harness.run.preflight import check_laser_root, check_parts, check_request, check_scans
 from harness.run.provenance import environment
 from harness.run.records import (
     LOCK,
@@ -100,9 +100,10 @@ def prepare(request: RunRequest) -> tuple[Method, Split, RunConfig, Path, torch.
     root = data_root(request, split)
     check_laser_root(config, split)
     check_request(split, config, request.eval_part)
+    check_parts(split, root, config)
     ensure_writable(request.results)
     ensure_writable(request.results / "runs", "runs folder of the results")  # where records go
-    check_data(split, root, config, request.progress)
+    check_scans(split, root, config, request.progress)
     return method, split, config, root, device
 
 
