@@ -172,16 +172,18 @@ def resolve_device(name: str) -> torch.device:
     raise HarnessError(f"--device {name}: expected cpu, cuda or cuda:N")
 
 
-def loader_workers(config: RunConfig, device: torch.device) -> int:
-    """Loader processes: train.num_workers, or when it is unset one beside a CPU model and
-    up to four beside a GPU. On a CPU the model's threads take every core; its worker runs
-    at the lowest priority on the cycles they leave idle (2 cores, toy 3PNet run: 1 worker
-    at normal priority cost 7-13 s a run, at the lowest priority it saved 2-10 s)."""
+def loader_workers(config: RunConfig, device: torch.device, training: bool = True) -> int:
+    """Loader processes: train.num_workers, or when it is unset one beside a CPU model in
+    training and up to four beside a GPU. On a CPU the model's threads take every core, so
+    its worker runs at the lowest priority on the cycles they leave idle (2 cores, toy 3PNet
+    run: 1 worker at normal priority cost 7-13 s a run, at the lowest priority it saved
+    2-10 s); scoring, with no augmentation to hide, stays in-process there (starting and
+    stopping a worker took 0.5-0.8 s, more than the 8 toy validation scans it overlapped)."""
     if config.train.num_workers is not None:
         return config.train.num_workers
     cores = os.cpu_count() or 1
     if device.type == "cpu":
-        return 1 if cores > 1 else 0
+        return 1 if training and cores > 1 else 0
     return max(1, min(4, cores - 1))
 
 
@@ -191,10 +193,10 @@ def _worker_init(worker_id: int, lowest_priority: bool) -> None:
         os.nice(19)
 
 
-def _loader_options(config: RunConfig, device: torch.device) -> dict:
+def _loader_options(config: RunConfig, device: torch.device, training: bool) -> dict:
     """DataLoader settings shared by training and scoring."""
     return {
-        "num_workers": loader_workers(config, device),
+        "num_workers": loader_workers(config, device, training),
         "worker_init_fn": functools.partial(_worker_init, lowest_priority=device.type == "cpu"),
     }
 
@@ -388,7 +390,7 @@ class Training:
             ],
             collate_fn=collate,
             generator=torch.Generator().manual_seed(self.seed),
-            **_loader_options(self.config, self.device),
+            **_loader_options(self.config, self.device, training=True),
         )
         stream = iter(loader)
         for epoch in epochs:
@@ -542,7 +544,7 @@ def iter_predictions(
         batch_size=max(config.train.batch_size, 1),
         sampler=_ListSampler(list(range(len(dataset))) if indices is None else indices),
         collate_fn=keep_items,
-        **_loader_options(config, device),
+        **_loader_options(config, device, training=False),
         # Its own generator: scoring never draws from the training's random state, so
         # how often a run is validated cannot change its weights.
         generator=torch.Generator().manual_seed(0),
