@@ -18,6 +18,7 @@ for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
 import argparse  # noqa: E402
 import statistics  # noqa: E402
 import time  # noqa: E402
+from dataclasses import dataclass  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
@@ -55,16 +56,29 @@ def planes_for(split) -> tuple[PlaneSpec, ...]:
     )
 
 
+@dataclass(frozen=True)
+class Timing:
+    """Median wall and CPU time in ms; on a shared machine the CPU time leaves out the
+    time another process held the core."""
+
+    wall: float
+    cpu: float
+
+    def __str__(self) -> str:
+        return f"{self.wall:8.1f} ms wall {self.cpu:8.1f} ms CPU"
+
+
 def timed(fn, repeats: int):
-    times = []
+    wall, cpu = [], []
     for _ in range(repeats):
-        start = time.perf_counter()
+        start, start_cpu = time.perf_counter(), time.process_time()
         result = fn()
-        times.append(time.perf_counter() - start)
-    return result, 1000 * statistics.median(times)
+        wall.append(time.perf_counter() - start)
+        cpu.append(time.process_time() - start_cpu)
+    return result, Timing(1000 * statistics.median(wall), 1000 * statistics.median(cpu))
 
 
-def steps(scan, split, planes, r: int) -> list[tuple[str, float]]:
+def steps(scan, split, planes, r: int) -> list[tuple[str, Timing]]:
     """Each step of preprocess() on its own, on the previous step's output."""
     kept, t_vox = timed(lambda: voxel_downsample(scan.points, split.voxel_size), r)
     inside, t_crop = timed(
@@ -137,19 +151,20 @@ def main() -> None:
     planes = planes_for(split)
     r = args.repeats
     print(f"PandaSet sample frame 002/00: {len(scan)} Pandar64 points, one core, median of {r}")
-    print(f"  {'read (pandas pickle, to ego frame)':<34} {t_read:8.1f} ms   (not in the total)")
+    print(f"  {'read (pandas pickle, to ego frame)':<34} {t_read}   (not in the total)")
     rows = steps(scan, split, planes, r)
     for name, t in rows:
-        print(f"  {name:<34} {t:8.1f} ms")
+        print(f"  {name:<34} {t}")
+    total = Timing(sum(t.wall for _, t in rows), sum(t.cpu for _, t in rows))
     config = PreprocessConfig(split.voxel_size, split.crop_min, split.crop_max, planes)
     sample, t_total = timed(lambda: preprocess(scan, config, with_upsample=True), r)
-    print(f"  {'sum of steps':<34} {sum(t for _, t in rows):8.1f} ms  ({len(sample)} points kept)")
-    print(f"  {'preprocess() end to end':<34} {t_total:8.1f} ms   (target: {TARGET_MS} ms)")
+    print(f"  {'sum of steps':<34} {total}  ({len(sample)} points kept)")
+    print(f"  {'preprocess() end to end':<34} {t_total}   (target: {TARGET_MS} ms)")
     _, t_train = timed(lambda: preprocess(scan, config, rng=np.random.default_rng(0)), r)
-    print(f"  {'  training path (no upsampling)':<34} {t_train:8.1f} ms")
+    print(f"  {'  training path (no upsampling)':<34} {t_train}")
     xyz = scan.points[sample.kept]
     _, t_ckd = timed(lambda: cKDTree(xyz).query(xyz, k=17), max(1, r // 2))
-    print(f"  for comparison, scipy cKDTree 17-NN (build + query): {t_ckd:.1f} ms")
+    print(f"  for comparison, scipy cKDTree 17-NN (build + query): {t_ckd}")
 
     if args.verify:
         verify(lambda name: _config(load_split(name)))
@@ -161,8 +176,8 @@ def main() -> None:
         r,
     )
     _, t_scene = timed(lambda: toy.generate_scene(np.random.default_rng(0), -60, 100), r)
-    print(f"toy LiDAR ({sensor.beams} beams x {sensor.azimuth_steps} steps): {t_toy:.1f} ms per scan, "
-          f"{t_scene:.1f} ms per street")  # fmt: skip
+    print(f"toy LiDAR ({sensor.beams} beams x {sensor.azimuth_steps} steps): {t_toy.wall:.1f} ms "
+          f"per scan, {t_scene.wall:.1f} ms per street")  # fmt: skip
 
 
 def _config(split) -> PreprocessConfig:

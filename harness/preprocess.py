@@ -26,7 +26,8 @@ NUM_FEATURES = 5  # intensity, x, y, z, range
 # Where the voxel grid starts: at each scan's minimum corner (the authors' code) or at 0.
 VOXEL_ANCHORS = ("scan-min", "origin")
 OFFICIAL_CROP_MARGIN = 1e-4  # the authors' crop keeps points this far inside the box
-# Points per KD-tree leaf: measured fastest for the 17-NN of a real frame (benchmarks/).
+# Points per KD-tree leaf: 8 to 32 measured alike for the 17-NN of a real frame; 16 is
+# pykdtree's default.
 KD_LEAFSIZE = 16
 
 
@@ -70,12 +71,23 @@ def voxel_keys(points: np.ndarray, voxel_size: float, anchor: str = "scan-min") 
         return np.zeros((0, 3), dtype=np.int64)
     if anchor == "scan-min":
         offsets = np.asarray(points, dtype=np.float32)
-        offsets = offsets - offsets.min(axis=0)
+        offsets = offsets - column_min(offsets)
         return (offsets / np.float32(voxel_size)).astype(np.int64)
     if anchor != "origin":
         raise ValueError(f"unknown voxel anchor {anchor!r}; known: {', '.join(VOXEL_ANCHORS)}")
     coords = np.floor(np.asarray(points, dtype=np.float64) / voxel_size).astype(np.int64)
-    return coords - coords.min(axis=0)
+    return coords - column_min(coords)
+
+
+def column_min(values: np.ndarray) -> np.ndarray:
+    """values.min(axis=0) of an (N, 3) array, column by column: NumPy's reduction across
+    the short axis is about ten times slower than one reduction per column."""
+    return np.array([values[:, axis].min() for axis in range(values.shape[1])], values.dtype)
+
+
+def column_max(values: np.ndarray) -> np.ndarray:
+    """values.max(axis=0), column by column (see column_min)."""
+    return np.array([values[:, axis].max() for axis in range(values.shape[1])], values.dtype)
 
 
 def voxel_downsample(
@@ -92,7 +104,7 @@ def voxel_downsample(
     if len(points) == 0:
         return np.zeros(0, dtype=np.int64)
     coords = voxel_keys(points, voxel_size, anchor)
-    extent = coords.max(axis=0) + 1
+    extent = column_max(coords) + 1
     flat = (coords[:, 0] * extent[1] + coords[:, 1]) * extent[2] + coords[:, 2]
     order = rng.permutation(len(points)) if rng is not None else None
     if order is not None:
@@ -133,7 +145,8 @@ def crop_mask(points: np.ndarray, low, high, margin: float = OFFICIAL_CROP_MARGI
     dtype = points.dtype if points.dtype.kind == "f" else np.float64
     low = (np.asarray(low, dtype=np.float64) + margin).astype(dtype)
     high = (np.asarray(high, dtype=np.float64) - margin).astype(dtype)
-    return np.all((points > low) & (points < high), axis=1)
+    inside = (points > low) & (points < high)
+    return inside[:, 0] & inside[:, 1] & inside[:, 2]  # np.all(axis=1), ten times faster
 
 
 # Spreading the 21 low bits of a coordinate to every third bit (bit b goes to bit 3b).
@@ -170,8 +183,13 @@ def training_crop(points: np.ndarray, max_points: int, rng: np.random.Generator)
 def point_features(points: np.ndarray, intensity: np.ndarray) -> np.ndarray:
     """The 5 input features per point: intensity, x, y, z, range."""
     points = np.asarray(points, dtype=np.float32)
-    depth = np.linalg.norm(points, axis=1, keepdims=True)
-    return np.concatenate([np.asarray(intensity, np.float32)[:, None], points, depth], axis=1)
+    features = np.empty((len(points), NUM_FEATURES), dtype=np.float32)
+    features[:, 0] = intensity
+    features[:, 1:4] = points
+    x, y, z = points[:, 0], points[:, 1], points[:, 2]
+    # float32 (x² + y²) + z², summed in this order: np.linalg.norm(axis=1) bit for bit.
+    np.sqrt(x * x + y * y + z * z, out=features[:, 4])
+    return features
 
 
 def neighbour_tree(points: np.ndarray) -> KDTree:

@@ -126,6 +126,12 @@ def test_features_by_hand():
     assert f.tolist() == [[0.5, 3.0, 4.0, 12.0, 13.0]]
 
 
+def test_range_feature_is_numpys_float32_norm_bit_for_bit():
+    points = np.random.default_rng(9).uniform(-80, 80, (20000, 3)).astype(np.float32)
+    expected = np.linalg.norm(points, axis=1)
+    np.testing.assert_array_equal(point_features(points, np.zeros(20000))[:, 4], expected)
+
+
 def test_morton_order_matches_bit_interleaving():
     rng = np.random.default_rng(0)
     coords = rng.integers(0, 16, (200, 3))
