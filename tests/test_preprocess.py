@@ -226,14 +226,17 @@ def test_upsample_matches_brute_force():
 
 
 def test_upsample_ties_go_to_the_lowest_kept_index():
-    # Each dropped point lies exactly between kept points: 2, then 4 at equal distance.
-    all_points = np.array(
-        [[0, 0, 0], [2, 0, 0], [1, 0, 0], [4, 4, 0], [4, 6, 0], [6, 4, 0], [6, 6, 0], [5, 5, 0]],
-        dtype=np.float64,
-    )
-    kept = np.array([1, 0, 6, 5, 4, 3])  # kept positions in an order of their own
+    # Kept: a shuffled integer grid; dropped: cell centres and edge midpoints, each exactly
+    # as far from 8 or 2 kept points (halves and their squares are exact in binary).
+    grid = np.stack(np.meshgrid(*[np.arange(5)] * 3, indexing="ij"), axis=-1).reshape(-1, 3)
+    grid = grid[np.random.default_rng(10).permutation(len(grid))].astype(np.float64)
+    dropped = np.concatenate([grid[:40] + 0.5, grid[40:80] + [0.5, 0.0, 0.0]])
+    all_points = np.concatenate([dropped, grid])
+    kept = np.arange(len(dropped), len(all_points))
     up = upsample_index(neighbour_tree(all_points[kept]), all_points, kept)
-    assert up.tolist() == [1, 0, 0, 5, 4, 3, 2, 2]
+    expected = brute_force(grid, dropped, 1, np.full(len(dropped), -1))[:, 0]
+    np.testing.assert_array_equal(up[: len(dropped)], expected)
+    assert (up[kept] == np.arange(len(kept))).all()
 
 
 def test_training_crop_keeps_a_ball_around_one_of_its_points():
