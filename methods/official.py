@@ -26,6 +26,7 @@ from torch import nn
 from harness.config import RunConfig
 from harness.data.splits import Split
 from harness.errors import HarnessError
+from harness.train.engine import safe_torch_load
 from harness.train.method import input_channels
 from methods.threepnet import ThreePNet
 from methods.waffleandrange import WaffleAndRange
@@ -142,8 +143,6 @@ NUMPY_DTYPES = tuple(
 
 def load_official_checkpoint(model: nn.Module, path: str | Path) -> None:
     """Load a .pth of the official repositories (weights under `net`, optional `module.`)."""
-    from harness.train.engine import safe_torch_load
-
     path = Path(path)
     # The official trainers may store numpy scalars (best mIoU); these classes are data only.
     multiarray = getattr(np, "_core", None) or np.core  # numpy 2 renamed np.core
