@@ -255,6 +255,18 @@ class Optimisation:
         scaler = torch.amp.GradScaler("cuda", enabled=config.train.amp and device.type == "cuda")
         return cls(optimizer, scheduler, scaler)
 
+    def step(self, loss: torch.Tensor) -> None:
+        """One optimiser step on `loss` (scaled under mixed precision), then the schedule's."""
+        self.optimizer.zero_grad(set_to_none=True)
+        self.scaler.scale(loss).backward()
+        self.scaler.step(self.optimizer)
+        self.scaler.update()
+        self.scheduler.step()
+
+    @property
+    def lr(self) -> float:
+        return self.scheduler.get_last_lr()[0]
+
     def state_dict(self) -> dict:
         return {
             "optimizer": self.optimizer.state_dict(),
@@ -348,14 +360,13 @@ class Training:
         epochs = self.config.train.epochs
         for epoch, steps, batches in self._epochs():
             start = time.perf_counter()
-            loss = _train_epoch(self.model, batches, steps, self.optimisation, self.config,
-                                self.device, epoch, progress and self.ddp.main)  # fmt: skip
+            loss = self._train_epoch(epoch, steps, batches, progress and self.ddp.main)
             seconds = time.perf_counter() - start
             self.state["train_seconds"] += seconds
             entry = {
                 "epoch": epoch,
                 "loss": loss,
-                "lr": self.optimisation.scheduler.get_last_lr()[0],
+                "lr": self.optimisation.lr,
                 "seconds": round(seconds, 3),
             }
             if self._validation_due(epoch):
@@ -370,6 +381,24 @@ class Training:
             self.ddp.barrier()
             if stop_after_epoch is not None and stop_after_epoch <= epoch < epochs:
                 raise TrainingInterrupted(epoch)
+
+    def _train_epoch(self, epoch: int, steps: int, batches, progress: bool) -> float:
+        """One pass over the `steps` batches of `batches`; the mean training loss."""
+        self.model.train()
+        amp = self.optimisation.scaler.is_enabled()
+        total, count = 0.0, 0
+        bar = tqdm(batches, total=steps, desc=f"epoch {epoch}/{self.config.train.epochs}",
+                   unit="batch", disable=not progress, leave=False)  # fmt: skip
+        for batch in bar:
+            batch = batch.to(self.device, non_blocking=True)
+            with torch.autocast(device_type=self.device.type, dtype=torch.float16, enabled=amp):
+                logits = self.model(batch.features, batch.cells, batch.occupied, batch.neighbors)
+            loss = segmentation_loss(logits, batch.labels, self.config.optim.lovasz_weight)
+            self.optimisation.step(loss)
+            total += float(loss.detach())
+            count += 1
+            bar.set_postfix(loss=f"{total / count:.4f}", lr=f"{self.optimisation.lr:.2e}")
+        return round(total / max(count, 1), 6)
 
     def _epochs(self):
         """(epoch, number of batches, its batches) for every epoch after the one training
@@ -484,48 +513,6 @@ class TrainingInterrupted(Exception):
 def _epoch_line(entry: dict, epochs: int) -> str:
     val = f", val mIoU {entry['val_miou_all']:.1f}" if "val_miou_all" in entry else ""
     return f"epoch {entry['epoch']}/{epochs}: loss {entry['loss']:.4f}, lr {entry['lr']:.2e}, {entry['seconds']:.1f} s{val}"
-
-
-def _train_epoch(
-    model,
-    batches,
-    steps: int,
-    optimisation: Optimisation,
-    config: RunConfig,
-    device,
-    epoch,
-    progress,
-) -> float:
-    """One pass over the `steps` batches of `batches`; the mean training loss."""
-    model.train()
-    optimizer, scheduler, scaler = (
-        optimisation.optimizer, optimisation.scheduler, optimisation.scaler
-    )  # fmt: skip
-    total, count = 0.0, 0
-    bar = tqdm(
-        batches,
-        total=steps,
-        desc=f"epoch {epoch}/{config.train.epochs}",
-        unit="batch",
-        disable=not progress,
-        leave=False,
-    )
-    for batch in bar:
-        batch = batch.to(device, non_blocking=True)
-        with torch.autocast(
-            device_type=device.type, dtype=torch.float16, enabled=scaler.is_enabled()
-        ):
-            logits = model(batch.features, batch.cells, batch.occupied, batch.neighbors)
-        loss = segmentation_loss(logits, batch.labels, config.optim.lovasz_weight)
-        optimizer.zero_grad(set_to_none=True)
-        scaler.scale(loss).backward()
-        scaler.step(optimizer)
-        scaler.update()
-        scheduler.step()
-        total += float(loss.detach())
-        count += 1
-        bar.set_postfix(loss=f"{total / count:.4f}", lr=f"{scheduler.get_last_lr()[0]:.2e}")
-    return round(total / max(count, 1), 6)
 
 
 @torch.no_grad()
