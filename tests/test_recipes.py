@@ -12,6 +12,7 @@ from pathlib import Path
 
 import pytest
 
+from harness.config import config_digest, run_config_from_dict, science_config
 from harness.data.splits import known_splits, load_split
 from harness.train.method import get_method, known_methods, resolve_config
 
@@ -29,8 +30,13 @@ def test_every_frozen_pair_still_exists():
 def test_resolved_configs_are_byte_identical_to_main(pair):
     method, split = pair.split()
     config = resolve_config(get_method(method), load_split(split))
-    # JSON text, not dict equality: 1 == 1.0 in Python, not in a digest.
-    assert json.dumps(config.to_dict(), sort_keys=True) == json.dumps(CONFIGS[pair], sort_keys=True)
+    frozen = run_config_from_dict(CONFIGS[pair])
+    # What the run-set digest reads (bookkeeping fields such as train.num_workers, whose
+    # default became automatic after the fixture was frozen, are not in it). JSON text, not
+    # dict equality: 1 == 1.0 in Python, not in a digest.
+    ours, theirs = (json.dumps(science_config(c), sort_keys=True) for c in (config, frozen))
+    assert ours == theirs
+    assert config_digest(config) == config_digest(frozen)
 
 
 def _recipes(tmp_path, monkeypatch, package: str, files: dict[str, str]) -> str:
