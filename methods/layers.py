@@ -62,7 +62,8 @@ class Embedding(nn.Module):
     def forward(
         self, features: torch.Tensor, neighbors: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        """features B x C_in x N, neighbors B x (K+1) x N -> (tokens, neighbour features), B x C x N."""
+        """features B x C_in x N, neighbors B x (K+1) x N -> (tokens, neighbour features),
+        both point-major B x N x C."""
         x = self.norm(features)
         batch, channels, points = x.shape
         # Point-major rows (B*N, C_in); neighbour j of point i of sample b is row b*N + j.
@@ -70,16 +71,12 @@ class Embedding(nn.Module):
         offset = torch.arange(batch, device=x.device).view(batch, 1, 1) * points
         others = (neighbors[:, 1:] + offset).transpose(1, 2).reshape(-1)  # column 0: the point
         local = neighbourhood_max(rows, others, neighbors.shape[1] - 1, self.conv2)
-        local = local.view(batch, points, -1).transpose(1, 2).contiguous()
-        return pointwise(self.final, torch.cat([pointwise(self.conv1, x), local], dim=1)), local
-
-
-def pointwise(conv: nn.Conv1d, x: torch.Tensor) -> torch.Tensor:
-    """A 1x1 Conv1d on B x C x N as one batched matrix product."""
-    weight = conv.weight.squeeze(-1).expand(x.shape[0], -1, -1)
-    if conv.bias is None:
-        return torch.bmm(weight, x)
-    return torch.baddbmm(conv.bias.view(1, -1, 1), weight, x)
+        # final(cat(conv1(x), local)) with conv1 folded into the first half of final.
+        first, second = self.final.weight.flatten(1).split(local.shape[1], dim=1)
+        conv1 = self.conv1.weight.flatten(1)
+        point = torch.addmm(first @ self.conv1.bias + self.final.bias, rows, (first @ conv1).T)
+        tokens = torch.addmm(point, local, second.T)
+        return tokens.view(batch, points, -1), local.view(batch, points, -1)
 
 
 def normalising_statistics(
@@ -89,7 +86,7 @@ def normalising_statistics(
     biased variance over `count` values: the running estimates in eval, else the batch's;
     in training the running estimates are updated as BatchNorm does (unbiased variance,
     momentum or cumulative average)."""
-    if not norm.training and norm.track_running_stats:
+    if uses_running_estimates(norm):
         return norm.running_mean, norm.running_var
     mean, var = mean(), var()
     if norm.training and norm.track_running_stats:
@@ -103,6 +100,25 @@ def normalising_statistics(
     return mean, var
 
 
+def uses_running_estimates(norm: nn.modules.batchnorm._BatchNorm) -> bool:
+    return not norm.training and norm.track_running_stats
+
+
+def batch_moments(rows: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Per-channel mean and biased variance of rows (M, C), in fp32 at least: sums as
+    matrix-vector products (torch's Welford var_mean is many times slower on rows), two
+    passes, and the centred rows' own mean removed so the rounding of the first mean
+    does not reach the variance."""
+    dtype = torch.promote_types(rows.dtype, torch.float32)
+    rows = rows.to(dtype)
+    ones = rows.new_ones(1, rows.shape[0])
+    mean = (ones @ rows)[0] / rows.shape[0]
+    centred = rows - mean
+    residue = (ones @ centred)[0] / rows.shape[0]
+    var = (ones @ (centred * centred))[0] / rows.shape[0] - residue * residue
+    return mean + residue, var
+
+
 def neighbourhood_max(
     rows: torch.Tensor, others: torch.Tensor, k: int, mlp: nn.Sequential
 ) -> torch.Tensor:
@@ -113,13 +129,12 @@ def neighbourhood_max(
     BN, 1x1 conv, BN is one affine map of the differences d, so it runs as one product
     fused with the ReLU; the batch statistics of both BatchNorms follow in closed form
     from the C_in x C_in moments of d (the hidden layer's variance is diag(A cov(d) A^T)),
-    so no pass over the M*K x C hidden rows is spent on them and autograd stores only
-    the post-ReLU rows. `max` with indices sends each gradient to one arg-max (ties have
-    equal inputs, so the weight gradients equal those of the official even split)."""
+    so no pass over the M*K x C hidden rows is spent on them. The rest runs in chunks of
+    points (see `_ChunkedNeighbourhoodMax`)."""
     norm_in, conv_in, norm_mid, _, conv_out = mlp
     points, channels = rows.shape
     count = points * k
-    d = (rows.index_select(0, others).view(points, k, channels) - rows.unsqueeze(1)).view(
+    d = (F.embedding(others, rows).view(points, k, channels) - rows.unsqueeze(1)).view(
         count, channels
     )
     moments = {}
@@ -147,13 +162,87 @@ def neighbourhood_max(
     )
     scale_mid = norm_mid.weight * torch.rsqrt(var_mid + norm_mid.eps)
     bias = (offset - mean_mid) * scale_mid + norm_mid.bias
-    hidden = torch.addmm(bias, d, (mapped * scale_mid.unsqueeze(1)).T).relu_()
-    out = F.linear(hidden, conv_out.weight.flatten(1))
-    return out.view(points, k, -1).max(dim=1).values
+    weight_in = mapped * scale_mid.unsqueeze(1)
+    weight_out = conv_out.weight.flatten(1)
+    if torch.is_grad_enabled() and any(t.requires_grad for t in (d, weight_in, bias, weight_out)):
+        return _ChunkedNeighbourhoodMax.apply(d, weight_in, bias, weight_out, k)
+    return _neighbourhood_forward(d, weight_in, bias, weight_out, k, with_indices=False)[0]
+
+
+NEIGHBOURHOOD_CHUNK = 2048  # points per chunk: its M*K x C hidden rows stay in cache
+
+
+def _chunks(points: int):
+    return [
+        (s, min(s + NEIGHBOURHOOD_CHUNK, points)) for s in range(0, points, NEIGHBOURHOOD_CHUNK)
+    ]
+
+
+def _hidden(d, weight_in, bias):
+    return torch.addmm(bias, d, weight_in.T).relu_()
+
+
+def _neighbourhood_forward(d, weight_in, bias, weight_out, k, with_indices):
+    points = d.shape[0] // k
+    values, indices = [], []
+    for start, end in _chunks(points):
+        hidden = _hidden(d[start * k : end * k], weight_in, bias)
+        out = (hidden @ weight_out.T).view(end - start, k, -1)
+        if with_indices:
+            best = out.max(dim=1)
+            values.append(best.values)
+            indices.append(best.indices.to(torch.uint8 if k <= 256 else torch.int64))
+        else:
+            values.append(out.amax(dim=1))
+    return torch.cat(values), (torch.cat(indices) if with_indices else None)
+
+
+class _ChunkedNeighbourhoodMax(torch.autograd.Function):
+    """max over K of relu(d @ weight_in.T + bias) @ weight_out.T, in chunks of points.
+
+    Autograd would store the M*K x C hidden rows (K times the size of a feature map) and
+    run every pass over them in memory; here a chunk's rows are made, used and dropped
+    while in cache, and backward recomputes them (the cheap C_in -> C product) from d.
+    Only d and the arg-max of each output are kept. The gradient of the max goes to the
+    arg-max (ties have equal inputs, so the weight gradients equal an even split's)."""
+
+    @staticmethod
+    @torch.amp.custom_fwd(device_type="cuda")
+    def forward(ctx, d, weight_in, bias, weight_out, k):
+        values, indices = _neighbourhood_forward(d, weight_in, bias, weight_out, k, True)
+        ctx.save_for_backward(d, weight_in, bias, weight_out, indices)
+        ctx.k = k
+        return values
+
+    @staticmethod
+    @torch.amp.custom_bwd(device_type="cuda")
+    def backward(ctx, grad):
+        d, weight_in, bias, weight_out, indices = ctx.saved_tensors
+        k = ctx.k
+        grad = grad.contiguous()
+        grad_d = torch.empty_like(d)
+        grad_in = torch.zeros_like(
+            weight_in, dtype=torch.promote_types(weight_in.dtype, torch.float32)
+        )
+        grad_bias = torch.zeros_like(grad_in[:, 0])
+        grad_out = torch.zeros_like(weight_out, dtype=grad_in.dtype)
+        for start, end in _chunks(d.shape[0] // k):
+            chunk = d[start * k : end * k]
+            hidden = _hidden(chunk, weight_in, bias)
+            g = grad[start:end]
+            spread = g.new_zeros(end - start, k, g.shape[1])
+            spread.scatter_(1, indices[start:end].long().unsqueeze(1), g.unsqueeze(1))
+            spread = spread.view(-1, g.shape[1])
+            grad_out += spread.T @ hidden
+            grad_hidden = (spread @ weight_out).mul_(hidden > 0)
+            grad_in += grad_hidden.T @ chunk
+            grad_bias += grad_hidden.sum(dim=0)
+            grad_d[start * k : end * k] = grad_hidden @ weight_in
+        return grad_d, grad_in, grad_bias, grad_out, None
 
 
 class ChannelMix(nn.Module):
-    """tokens + DropPath(scale(MLP(BN(tokens))))."""
+    """tokens + DropPath(scale(MLP(BN(tokens)))), on point-major tokens B x N x C."""
 
     def __init__(self, channels: int, drop_path: float):
         super().__init__()
@@ -168,62 +257,172 @@ class ChannelMix(nn.Module):
 
     def forward(self, tokens: torch.Tensor) -> torch.Tensor:
         first, _, second = self.mlp
-        hidden = pointwise(first, self.norm(tokens)).relu_()
+        rows = tokens.view(-1, tokens.shape[-1])
+        hidden = normalised_linear(self.norm, rows, first.weight.flatten(1), first.bias).relu_()
         # scale(conv(h)) = (s * W) h + s * b: one product instead of a product and a pass.
         scale = self.scale.weight.view(-1, 1)
-        weight = (second.weight.squeeze(-1) * scale).expand(hidden.shape[0], -1, -1)
-        mixed = torch.baddbmm((second.bias.view(-1, 1) * scale).unsqueeze(0), weight, hidden)
-        return tokens + self.drop_path(mixed)
+        weight, bias = second.weight.flatten(1) * scale, second.bias * scale.view(-1)
+        if (self.drop_path.training and self.drop_path.p > 0.0) or torch.is_autocast_enabled(
+            tokens.device.type
+        ):  # the fused residual would round the tokens to the autocast dtype
+            mixed = F.linear(hidden, weight, bias).view_as(tokens)
+            return tokens + self.drop_path(mixed)
+        return torch.addmm(rows, hidden, weight.T).add_(bias).view_as(tokens)
+
+
+def normalised_linear(
+    norm: nn.modules.batchnorm._BatchNorm, rows: torch.Tensor, weight, bias
+) -> torch.Tensor:
+    """F.linear(norm(rows), weight, bias) for rows (M, C), without the normalised rows:
+    the BatchNorm is folded into the product (its batch statistics, and their gradient,
+    in `_NormalisedLinear`; in eval its running estimates into the weights)."""
+    if uses_running_estimates(norm):
+        scale = norm.weight * torch.rsqrt(norm.running_var + norm.eps)
+        shift = norm.bias - norm.running_mean * scale
+        return torch.addmm(bias + weight @ shift, rows, (weight * scale).T)
+    with torch.no_grad():
+        moments = batch_moments(rows)
+    mean, var = normalising_statistics(norm, lambda: moments[0], lambda: moments[1], rows.shape[0])
+    return _NormalisedLinear.apply(rows, norm.weight, norm.bias, weight, bias, mean, var, norm.eps)
+
+
+class _NormalisedLinear(torch.autograd.Function):
+    """y = linear(BN(x)) with BN in training mode (batch mean and biased variance of the
+    rows x, given). Forward is one product with the folded weights; backward is the
+    BatchNorm gradient written out: every per-channel sum it needs follows from the
+    weight gradient (sum_i dz_i x_i = diag(W^T dy^T x)), so backward is two products and
+    one pass over x, and neither the normalised rows nor their gradient are stored."""
+
+    @staticmethod
+    @torch.amp.custom_fwd(device_type="cuda", cast_inputs=torch.float32)
+    def forward(ctx, x, gamma, beta, weight, bias, mean, var, eps):
+        rstd = torch.rsqrt(var + eps)
+        scale = gamma * rstd
+        ctx.save_for_backward(x, gamma, beta, weight, mean, rstd)
+        return torch.addmm(bias + weight @ (beta - mean * scale), x, (weight * scale).T)
+
+    @staticmethod
+    @torch.amp.custom_bwd(device_type="cuda")
+    def backward(ctx, grad):
+        x, gamma, beta, weight, mean, rstd = ctx.saved_tensors
+        count = x.shape[0]
+        scale = gamma * rstd
+        grad_bias = grad.sum(dim=0)
+        grad_folded = grad.T @ x  # gradient of the folded weight W * scale
+        grad_z_sum = grad_bias @ weight  # sum over rows of dL/dBN(x)
+        grad_z_x = (weight * grad_folded).sum(dim=0)  # ... times x
+        grad_gamma = (grad_z_x - grad_z_sum * mean) * rstd  # ... times (x - mean) / std
+        slope = -scale * rstd * grad_gamma / count
+        grad_x = torch.addmm(-scale * grad_z_sum / count - slope * mean, grad, weight * scale)
+        grad_x.addcmul_(x, slope)
+        grad_weight = (grad_folded - torch.outer(grad_bias, mean)) * scale + torch.outer(
+            grad_bias, beta
+        )
+        return grad_x, grad_gamma, grad_z_sum, grad_weight, grad_bias, None, None, None
 
 
 @dataclass
 class PlaneIndex:
     """Where each point falls on one plane, and its weight in its cell's mean."""
 
-    cells: torch.Tensor  # (B, N) int64 flat cell index
-    weight: torch.Tensor  # (B, N) float32: 1 / points in the cell, 0 for padding
-    occupied: torch.Tensor  # (B, N) float32
+    weight: torch.Tensor  # (B * N, 1) float32: 1 / points in the cell, 0 for padding
     shape: tuple[int, int]
     rows: torch.Tensor  # (B * N,) int64: the cell's row b * H * W + cell in point-major maps
+    filled: torch.Tensor  # (B * H * W, 1) float32: 1 where the cell holds a real point
+    batch: int
 
 
 def plane_index(cells: torch.Tensor, occupied: torch.Tensor, shape: tuple[int, int]) -> PlaneIndex:
-    count = torch.zeros(
-        cells.shape[0], shape[0] * shape[1], device=cells.device, dtype=torch.float32
-    )
-    count.scatter_add_(1, cells, occupied.float())
-    weight = occupied.float() / count.gather(1, cells).clamp(min=1.0)
-    offset = torch.arange(cells.shape[0], device=cells.device).unsqueeze(1) * count.shape[1]
-    return PlaneIndex(cells, weight, occupied.float(), shape, (cells + offset).reshape(-1))
+    batch = cells.shape[0]
+    offset = torch.arange(batch, device=cells.device).unsqueeze(1) * (shape[0] * shape[1])
+    rows = (cells + offset).reshape(-1)
+    count = torch.zeros(batch * shape[0] * shape[1], device=cells.device, dtype=torch.float32)
+    count.index_add_(0, rows, occupied.reshape(-1).float())
+    weight = occupied.reshape(-1).float() / count[rows].clamp(min=1.0)
+    return PlaneIndex(weight.unsqueeze(1), shape, rows, (count > 0).float().unsqueeze(1), batch)
 
 
-def project(tokens: torch.Tensor, plane: PlaneIndex) -> torch.Tensor:
-    """Mean of the tokens of each cell: B x C x N -> B x C x H x W, summed in fp32 at least.
+def project(rows: torch.Tensor, plane: PlaneIndex) -> torch.Tensor:
+    """Mean of the point-major rows (B*N, C) of each cell: -> (B*H*W, C), summed in
+    fp32 at least. The map is channels-last memory, what the depthwise convolutions run
+    fastest on, and the backward is one row gather."""
+    dtype = torch.promote_types(rows.dtype, torch.float32)
+    with torch.autocast(device_type=rows.device.type, enabled=False):
+        values = rows.to(dtype) * plane.weight.to(dtype)
+        return values.new_zeros(plane.filled.shape[0], rows.shape[1]).index_add_(
+            0, plane.rows, values
+        )
 
-    Point-major: the weighted tokens are rows added into the rows of their cells, so the
-    map comes out in channels-last memory (what the depthwise convolutions run fastest on)
-    and the backward is one row gather."""
-    batch, channels, points = tokens.shape
-    height, width = plane.shape
-    dtype = torch.promote_types(tokens.dtype, torch.float32)
-    with torch.autocast(device_type=tokens.device.type, enabled=False):
-        values = tokens.to(dtype).transpose(1, 2) * plane.weight.unsqueeze(2).to(dtype)
-        grid = torch.zeros(batch * height * width, channels, device=tokens.device, dtype=dtype)
-        grid = grid.index_add(0, plane.rows, values.reshape(batch * points, channels))
-    return grid.view(batch, height, width, channels).permute(0, 3, 1, 2)
+
+def normalised_projection(
+    norm: nn.modules.batchnorm._BatchNorm, rows: torch.Tensor, plane: PlaneIndex
+) -> torch.Tensor:
+    """project(norm(rows), plane) without the normalised rows: BN(x) = x * scale + shift
+    is applied while the rows are weighted (in training by `_NormalisedProjection`)."""
+    if uses_running_estimates(norm):
+        scale = norm.weight * torch.rsqrt(norm.running_var + norm.eps)
+        shift = norm.bias - norm.running_mean * scale
+        return project(torch.addcmul(shift, rows, scale), plane)
+    with torch.no_grad():
+        moments = batch_moments(rows)
+    mean, var = normalising_statistics(norm, lambda: moments[0], lambda: moments[1], rows.shape[0])
+    with torch.autocast(device_type=rows.device.type, enabled=False):
+        dtype = torch.promote_types(rows.dtype, torch.float32)
+        return _NormalisedProjection.apply(
+            rows.to(dtype), norm.weight, norm.bias, mean, var, norm.eps, plane
+        )
+
+
+class _NormalisedProjection(torch.autograd.Function):
+    """Cell means of BN(x) for rows x with BN in training mode (batch moments given).
+    Backward is one row gather of the map's gradient and the BatchNorm gradient written
+    out (two passes over x), instead of autograd's pass per elementwise op."""
+
+    @staticmethod
+    def forward(ctx, x, gamma, beta, mean, var, eps, plane):
+        rstd = torch.rsqrt(var + eps)
+        scale = gamma * rstd
+        values = torch.addcmul(beta - mean * scale, x, scale).mul_(plane.weight)
+        ctx.save_for_backward(x, gamma, mean, rstd)
+        ctx.plane = plane
+        return values.new_zeros(plane.filled.shape[0], x.shape[1]).index_add_(0, plane.rows, values)
+
+    @staticmethod
+    def backward(ctx, grad):
+        x, gamma, mean, rstd = ctx.saved_tensors
+        plane = ctx.plane
+        count = x.shape[0]
+        scale = gamma * rstd
+        grad_z = grad.index_select(0, plane.rows).mul_(plane.weight)  # dL/dBN(x)
+        grad_beta = grad_z.sum(dim=0)
+        grad_gamma = ((grad_z * x).sum(dim=0) - grad_beta * mean) * rstd
+        slope = -scale * rstd * grad_gamma / count
+        grad_x = torch.addcmul(-scale * grad_beta / count - slope * mean, x, slope)
+        grad_x.addcmul_(grad_z, scale)
+        return grad_x, grad_gamma, grad_beta, None, None, None, None
 
 
 def back_project(grid: torch.Tensor, plane: PlaneIndex) -> torch.Tensor:
-    """Copy each cell's value to its points: B x C x HW -> B x C x N, as one row gather
-    (free of copies when the map is channels-last). Padding reads its sample's cell 0;
-    it never reaches a real point (its projection weight is 0), so no mask pass is spent."""
-    batch, channels, cells = grid.shape
-    rows = grid.transpose(1, 2).reshape(batch * cells, channels).index_select(0, plane.rows)
-    return rows.view(batch, -1, channels).transpose(1, 2)
+    """Copy each cell's row to its points: (B*H*W, C) -> (B*N, C), one row gather.
+    Padding reads a cell of its sample; it never reaches a real point (its projection
+    weight is 0), so no mask pass is spent."""
+    return grid.index_select(0, plane.rows)
+
+
+def as_image(grid: torch.Tensor, plane: PlaneIndex) -> torch.Tensor:
+    """(B*H*W, C) rows as a B x C x H x W channels-last view."""
+    height, width = plane.shape
+    return grid.view(plane.batch, height, width, -1).permute(0, 3, 1, 2)
+
+
+def as_rows(image: torch.Tensor) -> torch.Tensor:
+    """B x C x H x W (channels-last) -> (B*H*W, C) rows, a view when channels-last."""
+    return image.permute(0, 2, 3, 1).reshape(-1, image.shape[1])
 
 
 class SpatialMix(nn.Module):
-    """Project to a plane, two depthwise 3x3 convolutions, gate or scale, copy back.
+    """Project to a plane, two depthwise 3x3 convolutions, gate or scale, copy back; on
+    point-major tokens B x N x C.
 
     gate=True is 3PNet's swish gate g = r * sigmoid(BN(dwconv1x1(r))) on the 2D map
     (parameters `att.0`, `att.1`); gate=False is WaffleIron's per-channel scale
@@ -251,20 +450,41 @@ class SpatialMix(nn.Module):
     def forward(
         self, tokens: torch.Tensor, plane: PlaneIndex, skip: torch.Tensor | None = None
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        """Returns the new tokens and the convolved map (before the gate) for the layer skip."""
-        grid = project(self.norm(tokens), plane)
+        """Returns the new tokens and the convolved map rows (before the gate) for the
+        layer skip."""
+        grid = normalised_projection(self.norm, tokens.view(-1, tokens.shape[-1]), plane)
         if skip is not None:
             grid = grid + skip
-        mixed = self.ffn(grid)
-        batch, channels = mixed.shape[:2]
+        mixed = as_rows(self.ffn(as_image(grid, plane)))
         # Gate or scale on the map, before copying back: a plane has fewer cells than points.
-        flat = mixed.flatten(2)  # B x C x HW, a view of the channels-last map
         if self.gate:
-            # BatchNorm forward and backward on channel-first memory: torch's channels-last
-            # kernels sum squares, which loses digits on maps of mostly empty cells.
-            flat = flat.contiguous()
-            gated = flat * torch.sigmoid(self.att[1](flat * self.att[0].weight.view(1, -1, 1)))
+            gated = mixed * torch.sigmoid(self._gate_logits(mixed))
         else:
-            gated = flat * self.scale.weight.view(1, -1, 1)
-        residual = back_project(gated, plane)
+            gated = mixed * self.scale.weight.view(1, -1)
+        residual = back_project(gated, plane).view_as(tokens)
         return tokens + self.drop_path(residual), mixed
+
+    def _gate_logits(self, mixed: torch.Tensor) -> torch.Tensor:
+        """BN(a * mixed) for the depthwise weight a, as mixed * (a * scale) + shift: the
+        statistics of a * x are a * mean and a^2 * var of x's."""
+        depthwise, norm = self.att
+        a = depthwise.weight.view(-1)
+        mean_x, var_x = _lazy_moments(mixed)
+        mean, var = normalising_statistics(
+            norm, lambda: a * mean_x(), lambda: a * a * var_x(), mixed.shape[0]
+        )
+        scale = norm.weight * torch.rsqrt(var + norm.eps)
+        return torch.addcmul(norm.bias - mean * scale, mixed, a * scale)
+
+
+def _lazy_moments(rows: torch.Tensor):
+    """Callables for the batch mean and biased variance of rows, computed once on demand
+    (with their gradient)."""
+    cache = []
+
+    def get(i):
+        if not cache:
+            cache.extend(batch_moments(rows))
+        return cache[i]
+
+    return (lambda: get(0)), (lambda: get(1))

@@ -58,6 +58,7 @@ class Backbone(nn.Module):
     def forward(
         self, tokens: torch.Tensor, cells: torch.Tensor, occupied: torch.Tensor
     ) -> torch.Tensor:
+        """Point-major tokens B x N x C in and out."""
         planes = [plane_index(cells[:, p], occupied, shape) for p, shape in enumerate(self.grids)]
         skips: list[torch.Tensor | None] = [None] * len(planes)
         for layer, (spatial, channel) in enumerate(zip(self.spatial_mix, self.channel_mix)):
@@ -111,7 +112,9 @@ class Segmenter(nn.Module):
         else:
             tokens, local = self.embed(features, neighbors)
         tokens = self.waffleiron(tokens, cells, occupied)
-        return self.classif(tokens + local if self.head_skip else tokens)
+        head = tokens + local if self.head_skip else tokens
+        weight = self.classif.weight.flatten(1).expand(head.shape[0], -1, -1)
+        return torch.baddbmm(self.classif.bias.view(1, -1, 1), weight, head.transpose(1, 2))
 
 
 def count_parameters(model: nn.Module) -> int:

@@ -43,15 +43,16 @@ def test_projection_is_the_mean_per_cell():
     cells = torch.tensor([[0, 0, 5, 3, 5, 5, 1], [2, 2, 2, 0, 0, 1, 1]])
     occupied = torch.tensor([[1, 1, 1, 1, 1, 1, 0], [1, 1, 1, 1, 1, 0, 0]], dtype=torch.float32)
     plane = plane_index(cells, occupied, (2, 3))
-    grid = project(tokens, plane).flatten(2)
+    grid = project(tokens.transpose(1, 2).reshape(14, 3), plane).view(2, 6, 3)
     for b in range(2):
         for cell in range(6):
             members = [i for i in range(7) if cells[b, i] == cell and occupied[b, i] == 1]
             expected = tokens[b][:, members].mean(dim=1) if members else torch.zeros(3)
-            torch.testing.assert_close(grid[b, :, cell], expected)
-    back = back_project(grid, plane)
-    torch.testing.assert_close(back[0, :, 2], grid[0, :, 5])
-    torch.testing.assert_close(back[1, :, 3], grid[1, :, 0])
+            torch.testing.assert_close(grid[b, cell], expected)
+            assert plane.filled[b * 6 + cell, 0] == (1.0 if members else 0.0)
+    back = back_project(grid.view(12, 3), plane).view(2, 7, 3)
+    torch.testing.assert_close(back[0, 2], grid[0, 5])
+    torch.testing.assert_close(back[1, 3], grid[1, 0])
 
 
 def _toy_batch(method_name, toy_root, frames=(0, 1), overrides=()):
@@ -179,9 +180,10 @@ def test_neighbourhood_branch_equals_the_module_stack_applied_channel_first():
         index = neighbors[:, 1:].reshape(batch, 1, k * points).expand(-1, 5, -1)
         around = torch.gather(x, 2, index).reshape(batch, 5, k, points) - x.unsqueeze(2)
         local = module.conv2(around).amax(dim=2)
-        return module.final(torch.cat([module.conv1(x), local], dim=1)), local
+        tokens = module.final(torch.cat([module.conv1(x), local], dim=1))
+        return tokens.transpose(1, 2), local.transpose(1, 2)  # point-major, as ours
 
-    weights = torch.randn(batch, 8, points, dtype=torch.float64)
+    weights = torch.randn(batch, points, 8, dtype=torch.float64)
     outputs = []
     for module, fn in (
         (ours, lambda f, n: ours(f, n)),
@@ -219,3 +221,80 @@ def test_checkpointing_gives_the_same_gradients_and_running_statistics(name, toy
     # Recomputation in backward must not count the batch a second time.
     for (n, b), c in zip(plain.named_buffers(), checked.buffers()):
         torch.testing.assert_close(b, c, msg=n)
+
+
+def _official_order(module, tokens, plane_cells=None, occupied=None, shape=None, skip=None):
+    """The mixing layers as the official modules compute them, channel-first B x C x N:
+    the nn modules called in order, the projection a dense average per cell."""
+    from methods.layers import ChannelMix
+
+    if isinstance(module, ChannelMix):
+        mixed = module.scale(module.mlp(module.norm(tokens)))
+        return tokens + mixed, None
+    x = module.norm(tokens)
+    batch, channels, points = x.shape
+    cells = shape[0] * shape[1]
+    member = torch.nn.functional.one_hot(plane_cells, cells).to(x.dtype) * occupied.unsqueeze(2)
+    # B x N x cells; the weights 1 / count are float32, as in the official code and ours
+    mean = (member / member.sum(dim=1, keepdim=True).clamp(min=1)).float().to(x.dtype)
+    grid = torch.bmm(x, mean).view(batch, channels, *shape)
+    if skip is not None:
+        grid = grid + skip
+    mixed = module.ffn(grid)
+    flat = mixed.flatten(2)
+    if module.gate:
+        gated = flat * torch.sigmoid(module.att(flat))
+    else:
+        gated = module.scale(flat)
+    back = torch.gather(gated, 2, plane_cells.unsqueeze(1).expand(-1, channels, -1))
+    return tokens + back, mixed
+
+
+@pytest.mark.parametrize("kind", ["channel", "gate", "scale"])
+def test_mixing_layers_equal_the_official_order_of_operations(kind):
+    """Point-major layers with folded BatchNorms and written-out gradients against the
+    official modules run channel-first (float64, training mode, two samples with padding,
+    a layer skip): outputs, every parameter and input gradient, and running estimates."""
+    from methods.layers import ChannelMix, SpatialMix, as_image, as_rows
+
+    torch.manual_seed(0)
+    batch, points, channels, shape = 2, 50, 6, (3, 4)
+    tokens = (torch.randn(batch, channels, points, dtype=torch.float64) * 2 + 1).requires_grad_()
+    cells = torch.randint(0, 12, (batch, points))
+    occupied = torch.ones(batch, points, dtype=torch.float64)
+    occupied[1, 40:] = 0
+    skip = torch.randn(batch, channels, *shape, dtype=torch.float64)
+    make = (
+        (lambda: ChannelMix(channels, 0.0))
+        if kind == "channel"
+        else (lambda: SpatialMix(channels, 0.0, gate=kind == "gate"))
+    )
+    ours, reference = make().double(), make().double()
+    with torch.no_grad():  # parameters away from their initial values
+        for p in ours.parameters():
+            p.add_(torch.randn_like(p) * 0.3)
+    reference.load_state_dict(ours.state_dict())
+    plane = plane_index(cells, occupied, shape)
+    weights = torch.randn(batch, points, channels, dtype=torch.float64)
+    results = []
+    for module in (ours, reference):
+        x = tokens.detach().clone().requires_grad_()
+        if module is reference:
+            out, mixed = _official_order(module, x, cells, occupied, shape, skip)
+            out = out.transpose(1, 2)
+        elif kind == "channel":
+            out, mixed = module(x.transpose(1, 2).contiguous()), None
+        else:
+            rows_skip = as_rows(skip.contiguous(memory_format=torch.channels_last))
+            out, mixed = module(x.transpose(1, 2).contiguous(), plane, rows_skip)
+            mixed = as_image(mixed, plane)
+        loss = (out * weights).sum() + (0.0 if mixed is None else (mixed * mixed).sum())
+        loss.backward()
+        results.append((out, x.grad, {n: p.grad for n, p in module.named_parameters()}))
+    (o0, x0, g0), (o1, x1, g1) = results
+    torch.testing.assert_close(o0, o1)
+    torch.testing.assert_close(x0, x1)
+    for name in g1:
+        torch.testing.assert_close(g0[name], g1[name], msg=name)
+    for name, buffer in reference.state_dict().items():
+        torch.testing.assert_close(ours.state_dict()[name], buffer, msg=name)
