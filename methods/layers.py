@@ -142,7 +142,11 @@ def neighbourhood_max(
     def mean_d():
         if not moments:
             moments["mean"] = d.sum(dim=0) / count
-            moments["cov"] = d.T @ d / count - torch.outer(moments["mean"], moments["mean"])
+            # d^T d with one operand detached, symmetrised: the same value, and its backward
+            # is one product d (G + G^T) instead of two over the M*K rows.
+            half = d.T @ d.detach()
+            second = half + half.T - half.detach()
+            moments["cov"] = second / count - torch.outer(moments["mean"], moments["mean"])
         return moments["mean"]
 
     def cov_d():
@@ -178,16 +182,26 @@ def _chunks(points: int):
     ]
 
 
-def _hidden(d, weight_in, bias):
-    return torch.addmm(bias, d, weight_in.T).relu_()
+class _Hidden:
+    """relu(d @ weight_in.T + bias) for chunks of d, with the bias as a column of ones
+    next to d: one product and no bias broadcast pass over the M*K x C rows."""
+
+    def __init__(self, d, weight_in, bias, k):
+        self.weight = torch.cat([weight_in, bias.unsqueeze(1)], dim=1).T
+        self.buffer = d.new_ones(min(NEIGHBOURHOOD_CHUNK * k, d.shape[0]), d.shape[1] + 1)
+
+    def __call__(self, chunk):
+        padded = self.buffer[: chunk.shape[0]]
+        padded[:, :-1] = chunk
+        return (padded @ self.weight).relu_()
 
 
 def _neighbourhood_forward(d, weight_in, bias, weight_out, k, with_indices):
     points = d.shape[0] // k
+    hidden_of = _Hidden(d, weight_in, bias, k)
     values, indices = [], []
     for start, end in _chunks(points):
-        hidden = _hidden(d[start * k : end * k], weight_in, bias)
-        out = (hidden @ weight_out.T).view(end - start, k, -1)
+        out = (hidden_of(d[start * k : end * k]) @ weight_out.T).view(end - start, k, -1)
         if with_indices:
             best = out.max(dim=1)
             values.append(best.values)
@@ -226,9 +240,10 @@ class _ChunkedNeighbourhoodMax(torch.autograd.Function):
         )
         grad_bias = torch.zeros_like(grad_in[:, 0])
         grad_out = torch.zeros_like(weight_out, dtype=grad_in.dtype)
+        hidden_of = _Hidden(d, weight_in, bias, k)
         for start, end in _chunks(d.shape[0] // k):
             chunk = d[start * k : end * k]
-            hidden = _hidden(chunk, weight_in, bias)
+            hidden = hidden_of(chunk)
             g = grad[start:end]
             spread = g.new_zeros(end - start, k, g.shape[1])
             spread.scatter_(1, indices[start:end].long().unsqueeze(1), g.unsqueeze(1))

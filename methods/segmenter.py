@@ -11,6 +11,7 @@ waffleiron.spatial_mix.i, classif) so official checkpoints load without renaming
 from __future__ import annotations
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 from torch.utils.checkpoint import checkpoint
 
@@ -113,8 +114,10 @@ class Segmenter(nn.Module):
             tokens, local = self.embed(features, neighbors)
         tokens = self.waffleiron(tokens, cells, occupied)
         head = tokens + local if self.head_skip else tokens
-        weight = self.classif.weight.flatten(1).expand(head.shape[0], -1, -1)
-        return torch.baddbmm(self.classif.bias.view(1, -1, 1), weight, head.transpose(1, 2))
+        # Point-major logits, transposed once (C_out is small); a channel-first product would
+        # hand the backbone a transposed (strided) gradient.
+        logits = F.linear(head, self.classif.weight.flatten(1), self.classif.bias)
+        return logits.transpose(1, 2).contiguous()
 
 
 def count_parameters(model: nn.Module) -> int:
