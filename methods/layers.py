@@ -1,17 +1,20 @@
 """Building blocks shared by 3PNet, WaffleIron and WaffleAndRange (SPEC section 4).
 
-Tensors are channel-first, as in the official models: tokens B x C x N. Parameter
-names and shapes follow the official modules so their checkpoints load unchanged.
+Parameter names and shapes follow the official modules so their checkpoints load
+unchanged; the computation does not follow their layout. Tokens are point-major
+(B x N x C rows), so projection, back-projection and residuals are contiguous row
+operations and the maps come out channels-last for the depthwise convolutions.
 Nothing here moves a tensor to a device: everything follows its input.
 
-Speed (measured with benchmarks/bench_models.py): the modules keep the official
-parameters but do not all run them as convolutions. 1x1 convolutions are matrix
-products and depthwise 1x1 convolutions are per-channel products (on CPU both are
-several times faster than the convolution kernels, backward most of all); a per-channel
-scale that follows a 1x1 convolution is folded into its weights. The neighbourhood
-branch of the embedding, K times larger than everything else, runs point-major
-(rows of C channels) with its second BatchNorm written out, so that its largest
-tensors are stored once instead of three times.
+Speed (measured with benchmarks/bench_models.py): 1x1 convolutions are matrix products;
+a BatchNorm is never applied as its own pass: it is folded into the product or the
+projection that follows it, with its gradient written out (`_NormalisedLinear`,
+`_NormalisedProjection`); a per-channel scale after a 1x1 convolution is folded into
+its weights. The neighbourhood branch of the embedding, K times larger than
+everything else, runs in chunks of points that stay in cache and is recomputed in
+backward (`_ChunkedNeighbourhoodMax`). `tests/test_models.py` checks each of these
+against the official modules' order of operations (outputs, gradients, running
+estimates).
 """
 
 from __future__ import annotations

@@ -192,11 +192,16 @@ def test_neighbourhood_branch_equals_the_module_stack_applied_channel_first():
         tokens, local = fn(features, neighbors)
         ((tokens + local) * weights).sum().backward()
         outputs.append((tokens, local, {n: p.grad for n, p in module.named_parameters()}))
-    (t0, l0, g0), (t1, l1, g1) = outputs
-    torch.testing.assert_close(t0, t1)
-    torch.testing.assert_close(l0, l1)
-    for name in g1:
-        torch.testing.assert_close(g0[name], g1[name], msg=name)
+    _assert_same_results(outputs, ours, reference)
+
+
+def _assert_same_results(results, ours, reference):
+    """results: (tensors..., parameter gradients) of ours and of the reference."""
+    for a, b in zip(*(r[:-1] for r in results)):
+        torch.testing.assert_close(a, b)
+    grads = [r[-1] for r in results]
+    for name in grads[1]:
+        torch.testing.assert_close(grads[0][name], grads[1][name], msg=name)
     for name, buffer in reference.state_dict().items():
         torch.testing.assert_close(ours.state_dict()[name], buffer, msg=name)
 
@@ -291,10 +296,4 @@ def test_mixing_layers_equal_the_official_order_of_operations(kind):
         loss = (out * weights).sum() + (0.0 if mixed is None else (mixed * mixed).sum())
         loss.backward()
         results.append((out, x.grad, {n: p.grad for n, p in module.named_parameters()}))
-    (o0, x0, g0), (o1, x1, g1) = results
-    torch.testing.assert_close(o0, o1)
-    torch.testing.assert_close(x0, x1)
-    for name in g1:
-        torch.testing.assert_close(g0[name], g1[name], msg=name)
-    for name, buffer in reference.state_dict().items():
-        torch.testing.assert_close(ours.state_dict()[name], buffer, msg=name)
+    _assert_same_results(results, ours, reference)
