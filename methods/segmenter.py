@@ -11,6 +11,7 @@ waffleiron.spatial_mix.i, classif) so official checkpoints load without renaming
 from __future__ import annotations
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 from torch.utils.checkpoint import checkpoint
 
@@ -58,6 +59,7 @@ class Backbone(nn.Module):
     def forward(
         self, tokens: torch.Tensor, cells: torch.Tensor, occupied: torch.Tensor
     ) -> torch.Tensor:
+        """Point-major tokens B x N x C in and out."""
         planes = [plane_index(cells[:, p], occupied, shape) for p, shape in enumerate(self.grids)]
         skips: list[torch.Tensor | None] = [None] * len(planes)
         for layer, (spatial, channel) in enumerate(zip(self.spatial_mix, self.channel_mix)):
@@ -111,7 +113,11 @@ class Segmenter(nn.Module):
         else:
             tokens, local = self.embed(features, neighbors)
         tokens = self.waffleiron(tokens, cells, occupied)
-        return self.classif(tokens + local if self.head_skip else tokens)
+        head = tokens + local if self.head_skip else tokens
+        # Point-major logits, transposed once (C_out is small); a channel-first product would
+        # hand the backbone a transposed (strided) gradient.
+        logits = F.linear(head, self.classif.weight.flatten(1), self.classif.bias)
+        return logits.transpose(1, 2).contiguous()
 
 
 def count_parameters(model: nn.Module) -> int:
