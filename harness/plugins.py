@@ -26,25 +26,35 @@ def _origin(entry: EntryPoint) -> str:
     return f"distribution {dist.name} {dist.version}" if dist is not None else "no distribution"
 
 
-def declared(group: str) -> dict[str, EntryPoint]:
-    """Plug-in name -> entry point; two distributions claiming one name is an error."""
+def _declarations(group: str) -> tuple[dict[str, EntryPoint], dict[str, str]]:
+    """Plug-in name -> entry point, and name -> why it cannot be used when two
+    distributions claim it (that name alone is spoilt, not the others)."""
     found: dict[str, EntryPoint] = {}
+    clashes: dict[str, str] = {}
     for entry in entry_points(group=group):
         # The same distribution seen twice on sys.path (an editable install and its
         # checkout) declares the same object: one plug-in, not a clash.
         if entry.name in found and found[entry.name].value != entry.value:
-            raise ConfigError(
+            clashes[entry.name] = (
                 f"{group} plug-in {entry.name!r} is declared twice: {found[entry.name].value} "
                 f"({_origin(found[entry.name])}) and {entry.value} ({_origin(entry)})"
             )
         found.setdefault(entry.name, entry)
-    return found
+    return found, clashes
+
+
+def declared(group: str) -> dict[str, EntryPoint]:
+    """Plug-in name -> entry point (a name two distributions claim included: using it fails)."""
+    return _declarations(group)[0]
 
 
 def load(group: str, name: str):
     """The object the entry point `name` of `group` names; a failure is one line naming
     the plug-in, its target and its distribution."""
-    entry = declared(group)[name]
+    found, clashes = _declarations(group)
+    if name in clashes:
+        raise ConfigError(clashes[name])
+    entry = found[name]
     try:
         return entry.load()
     except Exception as exc:  # any import-time failure of someone else's package
@@ -69,8 +79,11 @@ def get(group: str, name: str, kind: type[T], what: str) -> T:
     key = (group, name, found[name].value)
     if key not in _LOADED:
         target = load(group, name)
-        plugin = target() if isinstance(target, type) and issubclass(target, kind) else target
-        where = f"{group} plug-in {name!r} ({found[name].value})"
+        where = f"{group} plug-in {name!r} ({found[name].value}, {_origin(found[name])})"
+        try:
+            plugin = target() if isinstance(target, type) and issubclass(target, kind) else target
+        except Exception as exc:  # someone else's constructor
+            raise ConfigError(f"{where}: {type(exc).__name__}: {exc}") from exc
         if not isinstance(plugin, kind):
             raise ConfigError(f"{where}: names {target!r}, not a {kind.__name__}")
         if plugin.name != name:

@@ -6,10 +6,9 @@ from dataclasses import dataclass
 from functools import lru_cache
 from importlib import resources
 
-import yaml
-
 from harness.errors import ConfigError
 from harness.names import sanitise
+from harness.yamltext import load_strict
 
 DEFAULT_VARIANT = "default"
 
@@ -25,7 +24,7 @@ class Variant:
 def known_variants() -> dict[str, Variant]:
     """The named variants shipped as harness/variants.yaml."""
     text = resources.files("harness").joinpath("variants.yaml").read_text()
-    data = yaml.safe_load(text) or {}
+    data = load_strict(text, "harness/variants.yaml") or {}
     variants = {}
     for name, entry in data.items():
         if not isinstance(entry, dict) or not isinstance(entry.get("overrides"), list):

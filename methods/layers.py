@@ -107,6 +107,19 @@ def uses_running_estimates(norm: nn.modules.batchnorm._BatchNorm) -> bool:
     return not norm.training and norm.track_running_stats
 
 
+def synchronised(norm: nn.modules.batchnorm._BatchNorm) -> bool:
+    """A SyncBatchNorm training beside other ranks: only its own forward all-reduces the
+    batch statistics (and their gradient), so the folded paths, which read its parameters
+    and compute local statistics, must call it instead."""
+    return (
+        isinstance(norm, nn.SyncBatchNorm)
+        and norm.training
+        and torch.distributed.is_available()
+        and torch.distributed.is_initialized()
+        and torch.distributed.get_world_size() > 1
+    )
+
+
 def batch_moments(rows: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """Per-channel mean and biased variance of rows (M, C), in fp32 at least: sums as
     matrix-vector products (torch's Welford var_mean is many times slower on rows), two
@@ -140,6 +153,9 @@ def neighbourhood_max(
     d = (F.embedding(others, rows).view(points, k, channels) - rows.unsqueeze(1)).view(
         count, channels
     )
+    if synchronised(norm_in):
+        hidden = mlp[:4](d[:, :, None, None]).flatten(1)  # (M*K, C, 1, 1): 2-d norms
+        return F.linear(hidden, conv_out.weight.flatten(1)).view(points, k, -1).amax(dim=1)
     moments = {}
 
     def mean_d():
@@ -294,6 +310,8 @@ def normalised_linear(
     """F.linear(norm(rows), weight, bias) for rows (M, C), without the normalised rows:
     the BatchNorm is folded into the product (its batch statistics, and their gradient,
     in `_NormalisedLinear`; in eval its running estimates into the weights)."""
+    if synchronised(norm):
+        return F.linear(norm(rows), weight, bias)
     if uses_running_estimates(norm):
         scale = norm.weight * torch.rsqrt(norm.running_var + norm.eps)
         shift = norm.bias - norm.running_mean * scale
@@ -377,6 +395,8 @@ def normalised_projection(
 ) -> torch.Tensor:
     """project(norm(rows), plane) without the normalised rows: BN(x) = x * scale + shift
     is applied while the rows are weighted (in training by `_NormalisedProjection`)."""
+    if synchronised(norm):
+        return project(norm(rows), plane)
     if uses_running_estimates(norm):
         scale = norm.weight * torch.rsqrt(norm.running_var + norm.eps)
         shift = norm.bias - norm.running_mean * scale
@@ -487,6 +507,8 @@ class SpatialMix(nn.Module):
         statistics of a * x are a * mean and a^2 * var of x's."""
         depthwise, norm = self.att
         a = depthwise.weight.view(-1)
+        if synchronised(norm):
+            return norm(mixed * a)
         mean_x, var_x = _lazy_moments(mixed)
         mean, var = normalising_statistics(
             norm, lambda: a * mean_x(), lambda: a * a * var_x(), mixed.shape[0]

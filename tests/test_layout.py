@@ -53,7 +53,20 @@ def imports(source: str, module: str, is_package: bool, known: set[str]) -> set[
             for alias in node.names:
                 candidate = f"{base}.{alias.name}"
                 found.add(candidate if candidate in known else base)
+        elif isinstance(node, ast.Call) and _dynamic_import(node):
+            found.add(node.args[0].value)
     return {name for name in found if layer_of(name) is not None}
+
+
+def _dynamic_import(call: ast.Call) -> bool:
+    """importlib.import_module("...") or __import__("...") with a literal name."""
+    name = getattr(call.func, "attr", None) or getattr(call.func, "id", None)
+    return (
+        name in ("import_module", "__import__")
+        and bool(call.args)
+        and isinstance(call.args[0], ast.Constant)
+        and isinstance(call.args[0].value, str)
+    )
 
 
 def upward(graph: dict[str, set[str]]) -> list[str]:
@@ -120,11 +133,15 @@ def test_no_import_cycles():
 
 
 def test_the_checker_reads_function_level_and_relative_imports():
-    source = "def f():\n    from harness.run import runner\nfrom . import scan\nimport methods.x\n"
+    source = (
+        "def f():\n    from harness.run import runner\nfrom . import scan\nimport methods.x\n"
+        "importlib.import_module('harness.cli.main')\n"
+    )
     known = {"harness.run.runner", "harness.data.scan"}
     found = imports(source, "harness.data.probe", is_package=False, known=known)
-    assert found == {"harness.run.runner", "harness.data.scan", "methods.x"}
+    assert found == {"harness.run.runner", "harness.data.scan", "methods.x", "harness.cli.main"}
     assert upward({"harness.data.probe": found}) == [
+        "harness.data.probe (data) imports harness.cli.main (cli)",
         "harness.data.probe (data) imports harness.run.runner (run)",
         "harness.data.probe (data) imports methods.x (methods)",
     ]

@@ -297,3 +297,49 @@ def test_mixing_layers_equal_the_official_order_of_operations(kind):
         loss.backward()
         results.append((out, x.grad, {n: p.grad for n, p in module.named_parameters()}))
     _assert_same_results(results, ours, reference)
+
+
+def test_synchronised_batchnorm_runs_its_own_forward_with_the_same_numbers(toy_root, monkeypatch):
+    """Beside other ranks a SyncBatchNorm must run its forward (only that all-reduces the
+    statistics); the unfused path it takes must compute what the folded paths compute."""
+    import methods.layers as layers
+
+    method, split, config, samples = _toy_batch("3pnet", toy_root, overrides=["model.depth=4"])
+    batch = collate(samples)
+    called, norms = set(), set()
+    results = []
+    for synced in (False, True):
+        monkeypatch.setattr(layers, "synchronised", lambda norm, synced=synced: synced)
+        torch.manual_seed(0)
+        model = method.build_model(config, split).double().train()  # float64: no rounding noise
+        for name, module in model.named_modules():
+            if isinstance(module, torch.nn.modules.batchnorm._BatchNorm):
+                norms.add(name)
+                hook = (lambda n: lambda *_: called.add(n))(name) if synced else None
+                if hook:
+                    module.register_forward_hook(hook)
+        torch.manual_seed(1)
+        logits = model(
+            batch.features.double(), batch.cells, batch.occupied.double(), batch.neighbors
+        )
+        (logits * torch.linspace(-1, 1, logits.shape[1]).view(1, -1, 1)).sum().backward()
+        results.append((model, logits.detach()))
+    assert called == norms  # every BatchNorm ran its own forward
+    (folded, l0), (called, l1) = results
+    torch.testing.assert_close(l0, l1)
+    for (n, p), q in zip(folded.named_parameters(), called.parameters()):
+        torch.testing.assert_close(p.grad, q.grad, msg=n)
+    for (n, b), c in zip(folded.named_buffers(), called.buffers()):
+        torch.testing.assert_close(b, c, msg=n)
+
+
+def test_synchronised_asks_for_a_sync_norm_in_training_beside_other_ranks(monkeypatch):
+    from methods.layers import synchronised
+
+    sync = torch.nn.SyncBatchNorm(4)
+    assert not synchronised(sync)  # no process group
+    monkeypatch.setattr(torch.distributed, "is_initialized", lambda: True)
+    monkeypatch.setattr(torch.distributed, "get_world_size", lambda *a, **k: 2)
+    assert synchronised(sync)
+    assert not synchronised(sync.eval())
+    assert not synchronised(torch.nn.BatchNorm1d(4))

@@ -159,3 +159,13 @@ def test_a_broken_dataset_plugin_is_one_line_naming_it(site, tmp_path, capsys):
     assert main(["splits", "show", str(split_file)]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "'badset'" in err and "bad-set 0.1" in err
+
+
+def test_a_name_two_distributions_claim_spoils_that_name_alone(site, capsys):
+    install(site, "clash-plugin", "[harness.methods]\ntiny = clash_plugin:Other\n", {})
+    assert main(["methods", "list"]) == 2  # tiny cannot be used ...
+    captured = capsys.readouterr()
+    assert "waffleiron" in captured.out  # ... the others still are
+    assert "'tiny' is declared twice" in captured.err
+    assert "clash-plugin 0.1" in captured.err and "tiny-plugin 0.1" in captured.err
+    assert main(["methods", "show", "waffleiron", "--split", "toy"]) == 0

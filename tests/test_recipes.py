@@ -8,6 +8,7 @@ changed recipe, which would change every run-set digest and orphan stored record
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 import pytest
@@ -86,6 +87,10 @@ def test_the_merge_order_is_defaults_recipes_then_setups(tmp_path, monkeypatch):
         (BASE.replace("  optim:", "  optimiser:"), "bad.yaml: unknown section 'optimiser'"),
         (BASE.replace("gate: false,", ""), "bad.yaml: key 'model.gate': missing"),
         ("recipes: {}\n", "bad.yaml: expected a mapping with keys among"),
+        (BASE + "recipe: {}\n", "bad.yaml: not valid YAML (line 9: key 'recipe' is given twice)"),
+        ("recipe: {model: [}\n", "bad.yaml: not valid YAML (line 1:"),
+        ("extends: bad\n" + BASE, "bad.yaml: extends: a loop (bad -> bad)"),
+        ("extends: [base]\n" + BASE, "bad.yaml: extends: expected the name of a recipe file"),
     ],
 )
 def test_a_bad_recipe_is_one_line_naming_file_and_key(tmp_path, monkeypatch, text, message):
@@ -93,7 +98,7 @@ def test_a_bad_recipe_is_one_line_naming_file_and_key(tmp_path, monkeypatch, tex
     from harness.train.recipe import recipe_config
 
     package = _recipes(tmp_path, monkeypatch, f"bad_{abs(hash(text))}", {"bad.yaml": text})
-    with pytest.raises(ConfigError, match=message.replace(".", r"\.").replace("'", "'")):
+    with pytest.raises(ConfigError, match=re.escape(message)):
         recipe_config(f"{package}:bad.yaml", "m", load_split("toy"))
 
 

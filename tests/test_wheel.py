@@ -60,7 +60,9 @@ def test_tables_from_the_reported_numbers(installed):
 def test_methods_splits_plans_and_variants(installed):
     done = _harness(installed, "methods", "list")
     assert done.returncode == 0 and "3pnet" in done.stdout, done.stderr
-    done = _harness(installed, "splits", "list")
+    # The recipe YAML is package data: resolving a config reads it from the wheel.
+    done = _harness(installed, "methods", "show", "3pnet", "--split", "toy", "--json")
+    assert done.returncode == 0 and '"epochs": 10' in done.stdout, done.stderr
     assert done.returncode == 0 and "kitti_small" in done.stdout, done.stderr
     done = _harness(installed, "reproduce", "--list", "--results", "nowhere")
     assert (

@@ -13,12 +13,11 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
-import yaml
-
 from harness.data import labels as label_maps
 from harness.data.readers import known_datasets, reader_for
 from harness.data.toy import Sensor
 from harness.errors import ConfigError
+from harness.yamltext import load_strict
 
 # `frames` (a selection of scans within the sequences) is read by the part's frame
 # selection; it is a known key here so a part using it is not refused as a typo.
@@ -27,25 +26,6 @@ TOY_KEYS = ("seed", "sensor", "sequences")
 TOY_SEQUENCE_KEYS = ("scans", "without")
 # The paper's small-data protocol; a split of another protocol says so with `setup:`.
 DEFAULT_SETUP = "small-data"
-
-
-class _StrictLoader(yaml.SafeLoader):
-    """A YAML loader that refuses a key given twice in one mapping (PyYAML keeps the last)."""
-
-
-def _no_duplicates(loader: _StrictLoader, node: yaml.MappingNode, deep: bool = False) -> dict:
-    seen = set()
-    for key_node, _ in node.value:
-        key = loader.construct_object(key_node, deep=True)
-        if key in seen:
-            raise yaml.MarkedYAMLError(
-                problem=f"key {key!r} is given twice", problem_mark=key_node.start_mark
-            )
-        seen.add(key)
-    return loader.construct_mapping(node, deep)
-
-
-_StrictLoader.add_constructor(yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG, _no_duplicates)
 
 
 @dataclass(frozen=True)
@@ -125,13 +105,7 @@ def load_split(name_or_path: str | Path) -> Split:
 
 
 def parse_split(text: str, source: str) -> Split:
-    try:
-        data = yaml.load(text, Loader=_StrictLoader)  # a SafeLoader: no objects built
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f"line {mark.line + 1}: " if mark is not None else ""
-        problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
-        raise ConfigError(f"{source}: not valid YAML ({where}{problem})") from exc
+    data = load_strict(text, source)
     if not isinstance(data, dict):
         raise ConfigError(f"{source}: expected a mapping at the top level")
     get = _Getter(data, source)

@@ -16,11 +16,10 @@ from functools import cache
 from importlib import resources
 from typing import Any
 
-import yaml
-
 from harness.config import RunConfig, checked_sections, config_from_sections
 from harness.data.splits import Split
 from harness.errors import ConfigError
+from harness.yamltext import load_strict
 
 RECIPE_KEYS = ("extends", "recipe", "setups")
 
@@ -33,8 +32,9 @@ class RecipeFile:
 
 
 @cache
-def load_recipe(address: str) -> tuple[RecipeFile, ...]:
-    """The chain of files of `package:path/file.yaml`, base first."""
+def load_recipe(address: str, extending: tuple[str, ...] = ()) -> tuple[RecipeFile, ...]:
+    """The chain of files of `package:path/file.yaml`, base first (`extending`: the
+    names of the files on the way here, to refuse a loop)."""
     package, sep, path = address.partition(":")
     if not sep or not path.endswith(".yaml"):
         raise ConfigError(f"recipe {address!r}: expected package:path/file.yaml")
@@ -43,13 +43,20 @@ def load_recipe(address: str) -> tuple[RecipeFile, ...]:
         text = resources.files(package).joinpath(path).read_text()
     except (ModuleNotFoundError, FileNotFoundError) as exc:
         raise ConfigError(f"recipe {source}: not found ({exc})") from None
-    data = yaml.safe_load(text) or {}
+    data = load_strict(text, source) or {}
     if not isinstance(data, dict) or set(data) - set(RECIPE_KEYS):
         raise ConfigError(f"{source}: expected a mapping with keys among {list(RECIPE_KEYS)}")
     chain: tuple[RecipeFile, ...] = ()
     if "extends" in data:
+        base, here = data["extends"], extending + (path[:-5].rpartition("/")[2],)
+        if not isinstance(base, str) or not base or "/" in base:
+            raise ConfigError(
+                f"{source}: extends: expected the name of a recipe file beside it, got {base!r}"
+            )
+        if base in here:
+            raise ConfigError(f"{source}: extends: a loop ({' -> '.join(here + (base,))})")
         folder = path.rpartition("/")[0]
-        chain = load_recipe(f"{package}:{folder + '/' if folder else ''}{data['extends']}.yaml")
+        chain = load_recipe(f"{package}:{folder + '/' if folder else ''}{base}.yaml", here)
     # Every layer is checked on its own: a bad value must not hide behind a setup's.
     recipe = checked_sections(_mapping(data.get("recipe"), f"{source}: key 'recipe'"), source)
     setups = data.get("setups")
