@@ -219,13 +219,18 @@ def test_checkpointing_gives_the_same_gradients_and_running_statistics(name, toy
         logits = model(batch.features, batch.cells, batch.occupied, batch.neighbors)
         (logits * torch.linspace(-1, 1, logits.shape[1]).view(1, -1, 1)).sum().backward()
         results.append((model, logits.detach()))
-    (plain, l0), (checked, l1) = results
-    torch.testing.assert_close(l0, l1)
-    for (n, p), q in zip(plain.named_parameters(), checked.parameters()):
+    # Recomputation in backward must not count the batch a second time (the buffers).
+    _assert_same_step(*results)
+
+
+def _assert_same_step(first, second):
+    """Two (model, logits) after one training step: equal logits, gradients and buffers."""
+    (a, logits_a), (b, logits_b) = first, second
+    torch.testing.assert_close(logits_a, logits_b)
+    for (n, p), q in zip(a.named_parameters(), b.parameters()):
         torch.testing.assert_close(p.grad, q.grad, msg=n)
-    # Recomputation in backward must not count the batch a second time.
-    for (n, b), c in zip(plain.named_buffers(), checked.buffers()):
-        torch.testing.assert_close(b, c, msg=n)
+    for (n, x), y in zip(a.named_buffers(), b.buffers()):
+        torch.testing.assert_close(x, y, msg=n)
 
 
 def _official_order(module, tokens, plane_cells=None, occupied=None, shape=None, skip=None):
@@ -325,12 +330,7 @@ def test_synchronised_batchnorm_runs_its_own_forward_with_the_same_numbers(toy_r
         (logits * torch.linspace(-1, 1, logits.shape[1]).view(1, -1, 1)).sum().backward()
         results.append((model, logits.detach()))
     assert called == norms  # every BatchNorm ran its own forward
-    (folded, l0), (called, l1) = results
-    torch.testing.assert_close(l0, l1)
-    for (n, p), q in zip(folded.named_parameters(), called.parameters()):
-        torch.testing.assert_close(p.grad, q.grad, msg=n)
-    for (n, b), c in zip(folded.named_buffers(), called.buffers()):
-        torch.testing.assert_close(b, c, msg=n)
+    _assert_same_step(*results)
 
 
 def test_synchronised_asks_for_a_sync_norm_in_training_beside_other_ranks(monkeypatch):
