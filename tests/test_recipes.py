@@ -102,6 +102,20 @@ def test_a_bad_recipe_is_one_line_naming_file_and_key(tmp_path, monkeypatch, tex
         recipe_config(f"{package}:bad.yaml", "m", load_split("toy"))
 
 
+def test_a_setup_the_base_recipe_lacks_is_refused_in_the_file_that_extends_it(
+    tmp_path, monkeypatch
+):
+    from harness.errors import ConfigError
+    from harness.train.recipe import recipe_config
+
+    child = "extends: base\nsetups:\n  toyy: {train: {epochs: 99}}\n"
+    package = _recipes(
+        tmp_path, monkeypatch, "typo_recipes", {"base.yaml": BASE, "child.yaml": child}
+    )
+    with pytest.raises(ConfigError, match=r"child\.yaml: setups: toyy not among .*small-data, toy"):
+        recipe_config(f"{package}:child.yaml", "m", load_split("toy"))
+
+
 def test_a_setup_the_recipe_lacks_is_refused_with_the_known_ones(tmp_path):
     from harness.data.splits import split_files
     from harness.errors import ConfigError

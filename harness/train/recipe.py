@@ -67,6 +67,13 @@ def load_recipe(address: str, extending: tuple[str, ...] = ()) -> tuple[RecipeFi
             )
             for name, s in _mapping(setups, f"{source}: key 'setups'").items()
         }
+    inherited = {name for f in chain for name in (f.setups or {})}
+    unknown = sorted(set(setups or {}) - inherited) if inherited else []
+    if unknown:  # a misspelt setup would never apply, without a word
+        raise ConfigError(
+            f"{source}: setups: {', '.join(unknown)} not among the setups of the recipe it "
+            f"extends ({', '.join(sorted(inherited))})"
+        )
     return chain + (RecipeFile(source, recipe, setups),)
 
 
