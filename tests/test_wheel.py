@@ -63,6 +63,7 @@ def test_methods_splits_plans_and_variants(installed):
     # The recipe YAML is package data: resolving a config reads it from the wheel.
     done = _harness(installed, "methods", "show", "3pnet", "--split", "toy", "--json")
     assert done.returncode == 0 and '"epochs": 10' in done.stdout, done.stderr
+    done = _harness(installed, "splits", "list")
     assert done.returncode == 0 and "kitti_small" in done.stdout, done.stderr
     done = _harness(installed, "reproduce", "--list", "--results", "nowhere")
     assert (
