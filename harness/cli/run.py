@@ -30,7 +30,7 @@ def print_outcome(o) -> None:
 
 
 def _run(args) -> int:
-    from harness.run.runner import RunRequest, init_distributed_from_env, run_repeats
+    from harness.run.runner import RunRequest, run_repeats
 
     request = RunRequest(
         method=args.method, split=args.split, root=args.root, results=args.results,
@@ -63,8 +63,7 @@ def _run(args) -> int:
         ]
         print(f"{len(done)} finished runs of {args.method} on {args.split} in {args.results}")
         return 0
-    init_distributed_from_env(args.device)
-    run_repeats(request, on_outcome=print_outcome)
+    run_repeats(request, on_outcome=print_outcome)  # joins torchrun's process group first
     return 0
 
 
