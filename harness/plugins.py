@@ -9,6 +9,7 @@ each is loaded only when used, so one broken plug-in spoils only its own name.
 
 from __future__ import annotations
 
+import sys
 from importlib.metadata import EntryPoint, entry_points
 from typing import TypeVar
 
@@ -19,6 +20,7 @@ DATASETS = "harness.datasets"
 
 T = TypeVar("T")
 _LOADED: dict[tuple[str, str, str], object] = {}  # (group, name, target) -> plug-in
+_DECLARED: dict[tuple[str, tuple[str, ...]], tuple[dict, dict]] = {}
 
 
 def _origin(entry: EntryPoint) -> str:
@@ -28,7 +30,16 @@ def _origin(entry: EntryPoint) -> str:
 
 def _declarations(group: str) -> tuple[dict[str, EntryPoint], dict[str, str]]:
     """Plug-in name -> entry point, and name -> why it cannot be used when two
-    distributions claim it (that name alone is spoilt, not the others)."""
+    distributions claim it (that name alone is spoilt, not the others). Read once per
+    sys.path: reading the installed metadata takes milliseconds, and a dataset is looked
+    up for every scan read."""
+    key = (group, tuple(sys.path))
+    if key not in _DECLARED:
+        _DECLARED[key] = _read_declarations(group)
+    return _DECLARED[key]
+
+
+def _read_declarations(group: str) -> tuple[dict[str, EntryPoint], dict[str, str]]:
     found: dict[str, EntryPoint] = {}
     clashes: dict[str, str] = {}
     for entry in entry_points(group=group):
