@@ -8,8 +8,11 @@ official models are measured when HARNESS_OFFICIAL_3PNET / _WAFFLEIRON / _WAFFLE
 point at checkouts. Each measurement runs in its own process; memory is the peak
 resident set size above the one before the first forward (CPU) or torch's peak
 allocation (CUDA); `ours-checkpointing` is our model with model.checkpointing=true.
-Time ratios come from ours and the official interleaved in one process: medians of
---rounds rounds, and the spread of the per-round (paired) ratio.
+Time ratios come from models interleaved in one process: ours against the official
+(forward and forward + backward), and ours with checkpointing against ours (forward +
+backward); medians of --rounds rounds, and the spread of the per-round (paired) ratio.
+The first call of a fresh checkpointed model is much slower than the next ones, which
+is why its time is taken from the interleaved rounds and not from its own process.
 """
 
 from __future__ import annotations
@@ -74,27 +77,34 @@ def measure(
 
 
 def interleaved(method_name: str, depth: int, channels: int, device_name: str, rounds: int) -> dict:
-    """Ours and the official model in one process, measured in alternation (forward in
-    eval mode, forward + backward in training mode) with DropPath off (no random branch
-    drops): the fairest time ratio on a noisy machine. Returns per-round times."""
+    """Ours, ours with checkpointing and (where its checkout is set) the official model in
+    one process, measured in alternation (forward in eval mode, forward + backward in
+    training mode; the checkpointed model only the latter, checkpointing being off in
+    eval) with DropPath off (no random branch drops): the fairest time ratios on a noisy
+    machine. Returns per-round times."""
     import torch
 
+    from harness.train.method import resolve_config
     from methods.official import build_official_model, checkout_for
 
     overrides = [f"model.depth={depth}", f"model.channels={channels}", "model.drop_path=0.0"]
     method, split, config, args = _setup(method_name, overrides, device_name)
+    device = args[0].device
+    checkpointed = resolve_config(method, split, [*overrides, "model.checkpointing=true"])
     torch.manual_seed(0)
     models = {
-        "ours": method.build_model(config, split).to(args[0].device),
-        "official": build_official_model(method_name, checkout_for(method_name), config, split).to(
-            args[0].device
-        ),
+        "ours": (method.build_model(config, split), ("forward", "forward_backward")),
+        "ours-checkpointing": (method.build_model(checkpointed, split), ("forward_backward",)),
     }
-    times = {f"{name}_{step}": [] for name in models for step in ("forward", "forward_backward")}
+    if os.environ.get(OFFICIAL_ENV[method_name]):
+        official = build_official_model(method_name, checkout_for(method_name), config, split)
+        models["official"] = (official, ("forward", "forward_backward"))
+    times = {f"{name}_{step}": [] for name, (_, steps) in models.items() for step in steps}
     for round_ in range(rounds + 1):
-        for name, model in models.items():
-            for step, fn in _steps(model, args).items():
-                elapsed = _timed(fn, args[0].device)
+        for name, (model, steps) in models.items():
+            fns = _steps(model.to(device), args)
+            for step in steps:
+                elapsed = _timed(fns[step], device)
                 if round_:  # the first round warms up
                     times[f"{name}_{step}"].append(elapsed)
     return {"method": method_name, **times}
@@ -150,6 +160,14 @@ def _median(values: list[float]) -> float:
     return ordered[middle] if len(ordered) % 2 else (ordered[middle - 1] + ordered[middle]) / 2
 
 
+def _ratio(numerators: list[float], denominators: list[float]) -> str:
+    paired = [a / b for a, b in zip(numerators, denominators)]
+    return (
+        f"{1000 * _median(numerators):.0f} vs {1000 * _median(denominators):.0f} ms, ratio "
+        f"{_median(numerators) / _median(denominators):.2f} ({min(paired):.2f}-{max(paired):.2f})"
+    )
+
+
 def _run_json(command: list[str]) -> dict:
     done = subprocess.run(command, capture_output=True, text=True, check=True)
     return json.loads(done.stdout.strip().splitlines()[-1])
@@ -197,27 +215,27 @@ def main() -> None:
                   f"{r['forward_peak_mb']:>9.0f}{r['forward_backward_ms']:>12.1f}"
                   f"{r['forward_backward_peak_mb']:>12.0f}")  # fmt: skip
     print(
-        f"Interleaved in one process, DropPath off, {args.rounds} rounds: medians, ratio "
-        "ours/official, paired per-round ratio min-max; peak ratio from the table above"
+        f"Interleaved in one process, DropPath off, {args.rounds} rounds: medians, ratio, "
+        "paired per-round ratio min-max; peak ratios from the table above"
     )
     for method in args.methods:
-        if (method, "official") not in rows:
-            continue
         r = _run_json([sys.executable, __file__, "--interleaved", method, *size,
                        "--rounds", str(args.rounds)])  # fmt: skip
         parts = []
-        for step, label in (("forward", "fwd"), ("forward_backward", "fwd+bwd")):
-            ours, theirs = r[f"ours_{step}"], r[f"official_{step}"]
-            paired = [a / b for a, b in zip(ours, theirs)]
-            parts.append(
-                f"{label} {1000 * _median(ours):.0f} vs {1000 * _median(theirs):.0f} ms, "
-                f"ratio {_median(ours) / _median(theirs):.2f} ({min(paired):.2f}-{max(paired):.2f})"
-            )
-        peak = rows[(method, "ours")]["forward_backward_peak_mb"]
-        peak_ckpt = rows[(method, "ours-checkpointing")]["forward_backward_peak_mb"]
-        theirs_peak = max(rows[(method, "official")]["forward_backward_peak_mb"], 1)
-        print(f"{method}: " + "; ".join(parts) + f"; fwd+bwd peak {peak / theirs_peak:.2f}, "
-              f"with checkpointing {peak_ckpt / theirs_peak:.2f}")  # fmt: skip
+        if "official_forward" in r:
+            for step, label in (("forward", "fwd"), ("forward_backward", "fwd+bwd")):
+                parts.append(
+                    f"{label} ours/official " + _ratio(r[f"ours_{step}"], r[f"official_{step}"])
+                )
+            theirs_peak = max(rows[(method, "official")]["forward_backward_peak_mb"], 1)
+            for impl in ("ours", "ours-checkpointing"):
+                peak = rows[(method, impl)]["forward_backward_peak_mb"]
+                parts.append(f"{impl} fwd+bwd peak/official {peak / theirs_peak:.2f}")
+        parts.append(
+            "fwd+bwd checkpointing/ours "
+            + _ratio(r["ours-checkpointing_forward_backward"], r["ours_forward_backward"])
+        )
+        print(f"{method}: " + "; ".join(parts))
     for method in args.methods:
         if (method, "ours-compiled") in rows:
             plain, compiled = rows[(method, "ours")], rows[(method, "ours-compiled")]
