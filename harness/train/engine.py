@@ -62,6 +62,13 @@ def lr_factor(
     return floor + (1.0 - floor) * 0.5 * (1.0 + math.cos(math.pi * progress))
 
 
+def epoch_seed(seed: int, rank: int, epoch: int) -> int:
+    """The torch seed of one rank's epoch (its DropPath masks). Derived, not carried in
+    the checkpoint: a resumed run draws what the uninterrupted one drew on every rank,
+    whereas a saved state is one rank's (the rank that writes)."""
+    return derive_seed(seed, "rank", rank, "epoch", epoch)
+
+
 def epoch_order(size: int, seed: int, epoch: int, rank: int = 0, world: int = 1) -> list[int]:
     """This rank's shuffled item indices for one epoch (equal shares, the tail dropped)."""
     order = np.random.default_rng([seed, epoch, 2**31 - 1]).permutation(size)
@@ -301,7 +308,8 @@ class Training:
         return self.config.train.checkpoint_policy
 
     def resume(self, last_path: Path) -> None:
-        """Continue from `last_path` when it exists (weights, optimiser, random state)."""
+        """Continue from `last_path` when it exists (weights, optimiser, epoch). No random
+        state is restored: each epoch seeds its own (`epoch_seed`)."""
         if not last_path.is_file():
             return
         checkpoint = load_checkpoint(last_path, self.device)
@@ -312,9 +320,6 @@ class Training:
             )
         _unwrap(self.model).load_state_dict(checkpoint["model"])
         self.optimisation.load_state_dict(checkpoint)
-        torch.set_rng_state(checkpoint["torch_rng"])
-        if self.device.type == "cuda" and checkpoint.get("cuda_rng") is not None:
-            torch.cuda.set_rng_state(checkpoint["cuda_rng"], self.device)
         self.state = checkpoint["state"]
         self.resumed_from = self.state["epoch"]
 
@@ -337,8 +342,7 @@ class Training:
             self.state["epoch"] = epoch
             self.state["history"].append(entry)
             if self.ddp.main:
-                _save(run_dir / LAST, self.model, self.optimisation, self.state, self.config,
-                      self.device)  # fmt: skip
+                _save(run_dir / LAST, self.model, self.optimisation, self.state, self.config)
                 if progress:
                     tqdm.write(_epoch_line(entry, epochs))
             self.ddp.barrier()
@@ -348,6 +352,7 @@ class Training:
     def _train_epoch(self, epoch: int, steps: int, batches, progress: bool) -> float:
         """One pass over the `steps` batches of `batches`; the mean training loss."""
         self.model.train()
+        torch.manual_seed(epoch_seed(self.seed, self.ddp.rank, epoch))
         amp = self.optimisation.scaler.is_enabled()
         total, count = 0.0, 0
         bar = tqdm(batches, total=steps, desc=f"epoch {epoch}/{self.config.train.epochs}",
@@ -405,7 +410,7 @@ class Training:
             self.state["best_miou"], self.state["best_epoch"] = evaluation.miou_all, epoch
             if self.ddp.main:
                 _save(best_path, self.model, self.optimisation, self.state, self.config,
-                      self.device, evaluation)  # fmt: skip
+                      evaluation)  # fmt: skip
 
     def _evaluate(self, data: EvaluationSet, progress: bool) -> Evaluation:
         return evaluate(self.model, data, self.config, self.device,
@@ -455,7 +460,6 @@ def _training_set(split, root, config, seed, preprocessing, cache_dir) -> Traini
 def _model(method, split, config, seed, device, ddp: Distributed) -> torch.nn.Module:
     """The method's model on `device`, wrapped for DistributedDataParallel under torchrun."""
     model = method.build_model(config, split).to(device)
-    torch.manual_seed(derive_seed(seed, "rank", ddp.rank))  # DropPath draws differ per rank
     if ddp.world == 1:
         return model
     if device.type == "cuda":  # torch's SyncBatchNorm exists for GPUs only
@@ -562,15 +566,13 @@ def _unwrap(model: torch.nn.Module) -> torch.nn.Module:
     return model.module if hasattr(model, "module") else model
 
 
-def _save(path, model, optimisation: Optimisation, state, config, device, evaluation=None) -> None:
+def _save(path, model, optimisation: Optimisation, state, config, evaluation=None) -> None:
     payload = {
         "model": _unwrap(model).state_dict(),
         **optimisation.state_dict(),
         "state": state,
         "config": config.to_dict(),
         "config_hash": config_digest(config),
-        "torch_rng": torch.get_rng_state(),
-        "cuda_rng": torch.cuda.get_rng_state(device) if device.type == "cuda" else None,
     }
     if evaluation is not None:
         payload["confusion"] = torch.from_numpy(evaluation.confusion)
