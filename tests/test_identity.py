@@ -107,3 +107,17 @@ def test_folder_names_never_leave_the_results(toy_root, tmp_path):
     assert folder.resolve().is_relative_to(results.resolve())
     assert sanitise("/etc/passwd") == "etc_passwd" and sanitise("..") == "unnamed"
     assert sanitise("ci+lr-0.1") == "ci+lr-0.1"
+
+
+def test_another_training_protocol_is_another_run_set(toy_root, tmp_path, monkeypatch):
+    import harness.run.identity as identity
+
+    base = _identity(toy_root, tmp_path)
+    assert base.protocol_version == identity.PROTOCOL_VERSION
+    monkeypatch.setattr(identity, "PROTOCOL_VERSION", identity.PROTOCOL_VERSION + 1)
+    newer = _identity(toy_root, tmp_path)
+    # Same configuration, split and data, run by code that draws other numbers from them:
+    # its runs go to their own folder, and a finished run of the old code is not reused.
+    assert newer.config_digest == base.config_digest and newer.data == base.data
+    assert newer.digest != base.digest and newer.folder != base.folder
+    assert newer.to_dict()["protocol_version"] == base.protocol_version + 1

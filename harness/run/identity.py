@@ -2,10 +2,10 @@
 
 A run set is (method, split, variant, digest). The digest covers everything that can
 change the numbers: the resolved configuration without bookkeeping fields, the split's
-resolved content (parts, sequences, classes, crop, voxel, range image, toy generator)
-and a fingerprint of the data actually read (per part: scans, bytes, a hash of the file
-names and sizes). The dataset's location is not part of it (moving a dataset keeps its
-runs), its content is. A variant is a short name: given with --variant (a named entry of
+resolved content (parts, sequences, classes, crop, voxel, range image, toy generator),
+a fingerprint of the data actually read (per part: scans, bytes, a hash of the file
+names and sizes) and the version of the harness's training protocol. The dataset's
+location is not part of it (moving a dataset keeps its runs), its content is. A variant is a short name: given with --variant (a named entry of
 harness/variants.yaml), else derived from the overrides against the method's defaults.
 Folder names are built from sanitised identifiers, never from raw strings of a YAML file.
 """
@@ -29,6 +29,13 @@ from harness.variants import DEFAULT_VARIANT, known_variants, variant_overrides
 # Split fields that describe rather than define it (the name is part of the run set itself;
 # the setup only picks the recipe, whose every value is in the config digest).
 SPLIT_DESCRIPTION = ("name", "description", "notes", "source", "setup")
+
+# What the harness does with a configuration beyond its values: random streams, orders of
+# ties, the training loop. Raised with every change that alters the numbers one
+# configuration gives on the same data, so that runs of the old code and of the new never
+# pool into one run set, and a finished run of the old code does not stand for the new.
+# 2: DropPath seeded per rank and epoch; neighbour ties by distance, self, index.
+PROTOCOL_VERSION = 2
 
 
 def split_content(split: Split) -> dict[str, Any]:
@@ -67,6 +74,7 @@ class RunIdentity:
     config_digest: str
     split_digest: str
     data: dict[str, dict]
+    protocol_version: int
 
     @property
     def folder(self) -> str:
@@ -87,6 +95,7 @@ def identify(
         "config": science_config(config),
         "split": split_content(split),
         "data": data,
+        "protocol": PROTOCOL_VERSION,
     }
     return RunIdentity(
         method=method_name,
@@ -96,6 +105,7 @@ def identify(
         config_digest=config_digest(config),
         split_digest=stable_hash(parts["split"])[:12],
         data=data,
+        protocol_version=PROTOCOL_VERSION,
     )
 
 
