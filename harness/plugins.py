@@ -86,7 +86,11 @@ def get(group: str, name: str, kind: type[T], what: str) -> T:
     the entry point is instantiated without arguments) whose `name` is the entry point's."""
     found = declared(group)
     if name not in found:
-        raise ConfigError(f"unknown {what} {name!r}; known {what}s: {', '.join(sorted(found))}")
+        raise ConfigError(
+            f"unknown {what} {name!r}; known {what}s: {', '.join(sorted(found))} (plug-ins are "
+            "read from the installed packages' metadata: reinstall a package whose entry "
+            "points changed, e.g. pip install -e .)"
+        )
     key = (group, name, found[name].value)
     if key not in _LOADED:
         target = load(group, name)

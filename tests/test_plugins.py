@@ -103,6 +103,36 @@ def test_a_broken_plugin_is_one_line_naming_it_and_its_distribution(site, capsys
     assert "tiny" in out and "'broken'" in err and "broken-plugin 0.1" in err
 
 
+def test_the_listing_names_a_method_whose_recipe_does_not_load(site, capsys):
+    install(
+        site, "badrecipe-plugin",
+        "[harness.methods]\nbadrecipe = badrecipe_plugin:BadRecipe\n",
+        {
+            "badrecipe_plugin/__init__.py": """\
+                from methods.common import SegmenterMethod
+
+
+                class BadRecipe(SegmenterMethod):
+                    name = "badrecipe"
+                    summary = "a method whose recipe gives one key twice"
+                    recipe = "badrecipe_plugin:bad.yaml"
+                """,
+            "badrecipe_plugin/bad.yaml": "recipe:\n  model: {depth: 1}\n  model: {}\n",
+        },
+    )  # fmt: skip
+    assert main(["methods", "list"]) == 2
+    out, err = capsys.readouterr()
+    assert "tiny" in out.split() and "badrecipe" not in out.split()
+    assert "method 'badrecipe'" in err and "badrecipe_plugin/bad.yaml" in err
+    assert "line 3: key 'model' is given twice" in err
+
+
+def test_an_unknown_method_hints_at_reinstalling(site, capsys):
+    assert main(["methods", "show", "tinny", "--split", "toy"]) == 2
+    err = capsys.readouterr().err
+    assert "unknown method 'tinny'" in err and "tiny" in err and "pip install -e ." in err
+
+
 def test_a_plugin_whose_method_has_another_name_is_refused(site, capsys):
     install(site, "mislabelled", "[harness.methods]\nother = tiny_plugin:Tiny\n", {})
     assert main(["methods", "show", "other", "--split", "toy"]) == 2

@@ -11,13 +11,22 @@ from harness.errors import HarnessError
 
 def _methods_list(args) -> int:
     from harness.train.method import get_method, known_methods
+    from harness.train.recipe import load_recipe
 
     broken = []
     for name in known_methods():
-        try:
-            print(f"{name:<18} {get_method(name).summary}")
-        except HarnessError as exc:  # a broken plug-in: list the others, then name it
-            broken.append(exc)
+        try:  # a broken plug-in or recipe: list the others, then name it
+            method = get_method(name)
+        except HarnessError as exc:
+            broken.append(str(exc))
+            continue
+        try:  # a recipe that does not load would fail the method's first run
+            if method.recipe:
+                load_recipe(method.recipe)
+        except HarnessError as exc:
+            broken.append(f"method {name!r}: {exc}")
+            continue
+        print(f"{name:<18} {method.summary}")
     for exc in broken:
         print(f"harness: error: {exc}", file=sys.stderr)
     return 2 if broken else 0
