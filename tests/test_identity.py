@@ -121,3 +121,26 @@ def test_another_training_protocol_is_another_run_set(toy_root, tmp_path, monkey
     assert newer.config_digest == base.config_digest and newer.data == base.data
     assert newer.digest != base.digest and newer.folder != base.folder
     assert newer.to_dict()["protocol_version"] == base.protocol_version + 1
+
+
+def test_a_pandaset_sequence_poses_are_part_of_its_data(tmp_path):
+    # The poses bring every PandaSet scan to the ego frame: other poses, other numbers.
+    from harness.data.splits import load_split
+    from harness.run.identity import data_fingerprint
+    from tests.test_pandaset import _write_sequence
+
+    root = tmp_path / "pandaset"
+    _write_sequence(root, "030", frames=3)
+    split_file = tmp_path / "p.yaml"
+    split_file.write_text(
+        "name: p\ndataset: pandaset\ndescription: three frames\n"
+        "parts:\n  train: {sequences: ['030']}\n"
+    )
+    split = load_split(str(split_file))
+    before = data_fingerprint(split, root, ("train",))
+    poses = root / "030" / "lidar" / "poses.json"
+    poses.write_text(poses.read_text() + " ")
+    after = data_fingerprint(split, root, ("train",))
+    assert after["train"]["scans"] == 3 and after["train"]["files"] != before["train"]["files"]
+    # Every file of the sequence, the poses counted once and not once per frame.
+    assert after["train"]["bytes"] == sum(f.stat().st_size for f in root.rglob("*") if f.is_file())

@@ -186,8 +186,12 @@ def _poses(poses_file: Path) -> tuple:
         raise DataError(poses_file, f"not valid JSON ({exc})") from exc
 
 
+def poses_path(root: str | Path, sequence: str) -> Path:
+    return _sequence(root, sequence) / "lidar" / "poses.json"
+
+
 def _pose(root: str | Path, sequence: str, frame: int) -> tuple[np.ndarray, np.ndarray]:
-    poses_file = _sequence(root, sequence) / "lidar" / "poses.json"
+    poses_file = poses_path(root, sequence)
     poses = _poses(poses_file)
     if frame >= len(poses):
         raise DataError(poses_file, f"no pose entry for frame {frame} (the file has {len(poses)})")
@@ -230,8 +234,13 @@ def _frame_name(frame: str | int) -> str:
 
 
 def frame_files(root: str | Path, sequence: str, frame: str | int) -> list[Path]:
-    """The files one frame is read from (points, then labels): what the data fingerprint stats."""
-    return [lidar_path(root, sequence, frame), semseg_path(root, sequence, frame)]
+    """The files one frame is read from (points, the sequence's poses that bring them to the
+    ego frame, labels): what the data fingerprint stats."""
+    return [
+        lidar_path(root, sequence, frame),
+        poses_path(root, sequence),
+        semseg_path(root, sequence, frame),
+    ]
 
 
 DATASET = Dataset(

@@ -46,17 +46,21 @@ def split_content(split: Split) -> dict[str, Any]:
 
 
 def data_fingerprint(split: Split, root: str | Path, parts: tuple[str, ...]) -> dict[str, dict]:
-    """Per part: scans, bytes and a hash of the (sequence, file name, size) list. One stat
-    per file, no file is opened, so it is computed once per run set in seconds."""
+    """Per part: scans, bytes and a hash of the (sequence, file name, size) list, each file
+    once (frames may share one, such as a sequence's poses). One stat per file, no file is
+    opened, so it is computed once per run set in seconds."""
     reader = reader_for(split.dataset)
     out = {}
     for part in parts:
-        entries = []
+        files: dict[Path, str] = {}
         frames = part_frames(split, root, (part,))
         for ref in frames:
             for path in reader.frame_files(root, ref.sequence, ref.frame):
-                size = path.stat().st_size if path.is_file() else -1
-                entries.append((ref.sequence, path.name, size))
+                files.setdefault(path, ref.sequence)
+        entries = [
+            (sequence, path.name, path.stat().st_size if path.is_file() else -1)
+            for path, sequence in files.items()
+        ]
         out[part] = {
             "scans": len(frames),
             "bytes": sum(max(size, 0) for _, _, size in entries),
