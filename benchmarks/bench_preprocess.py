@@ -26,11 +26,11 @@ from scipy.spatial import cKDTree  # noqa: E402
 
 from harness.data import pandaset, semantickitti, toy  # noqa: E402
 from harness.data.preprocess import (  # noqa: E402
+    NeighbourSearch,
     PreprocessConfig,
     crop_mask,
     morton_order,
     neighbor_indices,
-    neighbour_tree,
     point_features,
     preprocess,
     upsample_index,
@@ -92,7 +92,7 @@ def steps(scan, split, planes, r: int) -> list[tuple[str, Timing]]:
     plane_times = [
         (f"cells: {p.kind}", timed(lambda p=p: cell_index(xyz, p), r)[1]) for p in planes
     ]
-    tree, t_tree = timed(lambda: neighbour_tree(xyz), r)
+    tree, t_tree = timed(lambda: NeighbourSearch(xyz), r)
     _, t_knn = timed(lambda: neighbor_indices(xyz, 16, tree), r)
     _, t_up = timed(lambda: upsample_index(tree, scan.points, ordered), r)
     return [("voxelise (0.1 m)", t_vox), ("crop", t_crop), ("Morton order", t_order),

@@ -20,9 +20,9 @@ from scipy.spatial import cKDTree
 
 from harness.config import RunConfig
 from harness.data.preprocess import (
+    NeighbourSearch,
     Sample,
     neighbor_indices,
-    neighbour_tree,
     point_features,
     upsample_index,
 )
@@ -185,10 +185,10 @@ def compare_steps(official: OfficialSample, planes, scan: Scan, k: int) -> Diffe
     kept = official.kept
     xyz = scan.points[kept]
     ring = scan.ring[kept] if scan.ring is not None else None
-    tree = neighbour_tree(xyz)
+    search = NeighbourSearch(xyz)
     cells = np.stack([cell_index(xyz, plane, ring) for plane in planes])
     return compare(official, planes, scan, kept, point_features(xyz, scan.intensity[kept]), cells,
-                   neighbor_indices(xyz, k, tree), upsample_index(tree, scan.points, kept))  # fmt: skip
+                   neighbor_indices(xyz, k, search), upsample_index(search, scan.points, kept))  # fmt: skip
 
 
 def _same_distances(points, centres, ours, theirs) -> np.ndarray:

@@ -4,11 +4,11 @@ from scipy.spatial import cKDTree
 
 from harness.data.batch import collate
 from harness.data.preprocess import (
+    NeighbourSearch,
     PreprocessConfig,
     crop_mask,
     morton_order,
     neighbor_indices,
-    neighbour_tree,
     point_features,
     preprocess,
     stable_argsort,
@@ -219,7 +219,7 @@ def test_upsample_matches_brute_force():
     rng = np.random.default_rng(2)
     all_points = rng.uniform(-5, 5, (400, 3))
     kept = np.sort(rng.choice(400, 120, replace=False))
-    up = upsample_index(neighbour_tree(all_points[kept]), all_points, kept)
+    up = upsample_index(NeighbourSearch(all_points[kept]), all_points, kept)
     dist = np.linalg.norm(all_points[:, None] - all_points[kept][None], axis=2)
     np.testing.assert_allclose(dist[np.arange(400), up], dist.min(axis=1))
     assert (up[kept] == np.arange(120)).all()
@@ -233,7 +233,7 @@ def test_upsample_ties_go_to_the_lowest_kept_index():
     dropped = np.concatenate([grid[:40] + 0.5, grid[40:80] + [0.5, 0.0, 0.0]])
     all_points = np.concatenate([dropped, grid])
     kept = np.arange(len(dropped), len(all_points))
-    up = upsample_index(neighbour_tree(all_points[kept]), all_points, kept)
+    up = upsample_index(NeighbourSearch(all_points[kept]), all_points, kept)
     expected = brute_force(grid, dropped, 1, np.full(len(dropped), -1))[:, 0]
     np.testing.assert_array_equal(up[: len(dropped)], expected)
     assert (up[kept] == np.arange(len(kept))).all()

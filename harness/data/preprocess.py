@@ -1,9 +1,9 @@
 """Scan -> Sample: voxelise, crop, features, neighbours, plane cells, upsampling index.
 
 Each step is a pure vectorised function; `preprocess` chains them in the order of
-SPEC section 2. Kept points are stored in Morton (Z-curve) order of their voxel: the
-nearest-neighbour queries then walk the KD-tree in a cache-friendly order, which is
-most of what makes the 17-NN search fit the time budget (see benchmarks/).
+SPEC section 2. Kept points are stored in Morton (Z-curve) order of their voxel: consecutive
+nearest-neighbour queries are then neighbours in space, which the grid search uses to
+bound each query's list by the previous one's (harness/data/grid_search.py).
 
 Nearest neighbours are exact under one stated order: by squared float64 distance, then
 by index (a point's own index first among points at its own position), so equal
@@ -13,11 +13,13 @@ distances never leave the choice to the tree (`nearest`).
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 from pykdtree.kdtree import KDTree
 
 from harness.config import VOXEL_ANCHORS
+from harness.data.grid_search import column_grid, grid_nearest
 from harness.data.labels import IGNORE
 from harness.data.projections import PlaneSpec, cell_index
 from harness.data.scan import Scan
@@ -191,32 +193,55 @@ def point_features(points: np.ndarray, intensity: np.ndarray) -> np.ndarray:
     return features
 
 
-def neighbour_tree(points: np.ndarray) -> KDTree:
-    """The KD-tree `nearest` searches: pykdtree over float64 copies of the points
-    (exact for float32 input; measured about 1.8x faster than scipy's cKDTree on the
-    real frame, benchmarks/bench_preprocess.py)."""
-    return KDTree(np.ascontiguousarray(points, dtype=np.float64), leafsize=KD_LEAFSIZE)
+class NeighbourSearch:
+    """The searches `nearest` runs over one cloud: the column grid (harness/data/
+    grid_search.py, about 1.6x faster than the KD-tree alone on the real frame), and for
+    the few queries the grid cannot prove within its rings, a pykdtree KD-tree over
+    float64 copies of the points (exact for float32 input; measured about 1.8x faster
+    than scipy's cKDTree), built on first need."""
+
+    def __init__(self, points: np.ndarray) -> None:
+        self.points = np.ascontiguousarray(points, dtype=np.float64)
+        self.grid = column_grid(self.points)
+        self.n = len(self.points)
+
+    @cached_property
+    def tree(self) -> KDTree:
+        return KDTree(self.points, leafsize=KD_LEAFSIZE)
 
 
 def nearest(
+    search: NeighbourSearch, queries: np.ndarray, count: int, own: np.ndarray | None = None
+) -> np.ndarray:
+    """(M, min(count, search.n)) indices of each query's nearest cloud points, exact.
+
+    Order: squared distance (float64, ((dx² + dy²) + dz²)), then the query's `own` index
+    first, then ascending index. The grid answers what it proves; the KD-tree the rest.
+    """
+    count = min(count, search.n)
+    result, proven = grid_nearest(search.grid, queries, count, own)
+    rest = np.flatnonzero(~proven)
+    if len(rest):
+        result[rest] = tree_nearest(
+            search.tree, np.asarray(queries)[rest], count, None if own is None else own[rest]
+        )
+    return result
+
+
+def tree_nearest(
     tree: KDTree, queries: np.ndarray, count: int, own: np.ndarray | None = None
 ) -> np.ndarray:
-    """(M, min(count, tree.n)) indices of each query's nearest tree points, exact.
-
-    Order: squared distance (float64, as the tree computes it), then the query's `own`
-    index first, then ascending index. The tree returns equal distances in an order of
-    its own, so rows with a tie among the count + 1 nearest are re-sorted, widening the
-    search until no point ties with the last one kept.
-    """
+    """`nearest` by the KD-tree alone (count <= tree.n). The tree returns equal
+    distances in an order of its own, so rows with a tie among the count + 1 nearest are
+    re-sorted, widening the search until no point ties with the last one kept."""
     queries = np.ascontiguousarray(queries, dtype=np.float64)
-    count = min(count, tree.n)
     width = min(count + 1, tree.n)
     dist, idx = _query(tree, queries, width)
-    result = np.ascontiguousarray(idx[:, :count])
+    result = idx[:, :count].astype(np.int64)
     tied = np.flatnonzero(np.any(dist[:, 1:] == dist[:, :-1], axis=1))
     if width == count:  # the whole cloud is returned: only the order is to fix
         tied = np.arange(len(queries))
-    dist, idx = dist[tied], idx[tied]
+    dist, idx = dist[tied], idx[tied].astype(np.int64)
     while len(tied):
         mine = (own[tied] if own is not None else np.full(len(tied), -1))[:, None]
         order = np.lexsort((idx, idx != mine, dist), axis=-1)[:, :count]
@@ -225,38 +250,43 @@ def nearest(
         tied, width = tied[~settled], min(2 * width, tree.n)
         if len(tied):
             dist, idx = _query(tree, queries[tied], width)
+            idx = idx.astype(np.int64)
     return result
 
 
 def _query(tree: KDTree, queries: np.ndarray, width: int) -> tuple[np.ndarray, np.ndarray]:
     dist, idx = tree.query(queries, k=width, sqr_dists=True)
-    return dist.reshape(len(queries), width), idx.reshape(len(queries), width).astype(np.int64)
+    return dist.reshape(len(queries), width), idx.reshape(len(queries), width)
 
 
-def neighbor_indices(points: np.ndarray, k: int, tree: KDTree | None = None) -> np.ndarray:
+def neighbor_indices(
+    points: np.ndarray, k: int, search: NeighbourSearch | None = None
+) -> np.ndarray:
     """(N, k + 1) indices of each point's k nearest neighbours, the point itself in column 0.
 
     Exact, in `nearest`'s order: by distance, the point itself first even among exact
     duplicates, equal distances by ascending index (also at the k-th distance: of the
-    points tied there, the lowest indices are kept). `tree` is neighbour_tree(points)
+    points tied there, the lowest indices are kept). `search` is NeighbourSearch(points)
     where the caller has it already.
     """
-    tree = neighbour_tree(points) if tree is None else tree
-    idx = nearest(tree, points, k + 1, own=np.arange(len(points)))
+    search = NeighbourSearch(points) if search is None else search
+    idx = nearest(search, points, k + 1, own=np.arange(len(points)))
     if idx.shape[1] < k + 1:  # tiny clouds: repeat the farthest neighbour
         idx = np.concatenate([idx, np.repeat(idx[:, -1:], k + 1 - idx.shape[1], axis=1)], axis=1)
     return idx
 
 
-def upsample_index(tree: KDTree, all_points: np.ndarray, kept: np.ndarray) -> np.ndarray:
-    """For every scan point, the index (into `kept`) of its nearest kept point; `tree` is
-    neighbour_tree(all_points[kept]). Equal distances go to the lowest index."""
+def upsample_index(
+    search: NeighbourSearch, all_points: np.ndarray, kept: np.ndarray
+) -> np.ndarray:
+    """For every scan point, the index (into `kept`) of its nearest kept point; `search`
+    is NeighbourSearch(all_points[kept]). Equal distances go to the lowest index."""
     result = np.empty(len(all_points), dtype=np.int64)
     result[kept] = np.arange(len(kept))
     others = np.ones(len(all_points), dtype=bool)
     others[kept] = False
     if others.any():
-        result[others] = nearest(tree, all_points[others], 1)[:, 0]
+        result[others] = nearest(search, all_points[others], 1)[:, 0]
     return result
 
 
@@ -289,13 +319,13 @@ def preprocess(
     cells = np.zeros((len(config.planes), len(kept)), dtype=np.int64)
     for row, plane in enumerate(config.planes):
         cells[row] = cell_index(xyz, plane, ring)
-    tree = neighbour_tree(xyz)  # one tree for the k-NN and the upsampling index
-    upsample = upsample_index(tree, scan.points, kept) if with_upsample else None
+    search = NeighbourSearch(xyz)  # one grid (and tree) for the k-NN and the upsampling
+    upsample = upsample_index(search, scan.points, kept) if with_upsample else None
     return Sample(
         features=point_features(
             xyz if feature_points is None else feature_points[kept], scan.intensity[kept]
         ),
-        neighbors=neighbor_indices(xyz, config.neighbors, tree),
+        neighbors=neighbor_indices(xyz, config.neighbors, search),
         cells=cells,
         labels=scan.labels[kept] if scan.labels is not None else None,
         kept=kept,

@@ -1,0 +1,248 @@
+"""Exact k-nearest-neighbour search on a grid of vertical columns, compiled with numba.
+
+Why a grid: the 17-NN of a voxelised LiDAR frame is a local question (median radius about
+0.3 m), and a dense table of x-y columns answers "which points lie near here" with one
+lookup instead of a KD-tree descent. Each query walks square rings of columns outward
+from its own column, skipping columns (and the height bands within a column) that lie
+farther than its current k-th distance, and stops once the next ring is farther than
+that: no point left unvisited can then enter the list. The list starts bounded by the
+distances to the previous query's neighbours (queries arrive in Morton order, so that
+bound is close), which keeps the insertion list short.
+
+A query that needs more than `rings` rings (isolated points, queries far outside the
+cloud) is returned as not proven; the caller answers it with the KD-tree instead.
+
+The order is the one `preprocess.nearest` states: squared float64 distance computed
+((dx² + dy²) + dz², as the KD-tree computes it), then the query's own index, then
+ascending index.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numba
+import numpy as np
+
+# Column width in metres: 0.4 and 0.5 measured alike on the real frame (0.2 and 0.3
+# visit more empty columns, 0.7 more points per column); benchmarks/bench_preprocess.py.
+CELL = 0.4
+# Rings of columns searched before a query is handed to the KD-tree (3.2 m at 0.4 m):
+# about 1 % of the real frame's points are farther from their 17th neighbour.
+RINGS = 8
+# The column table stays within this many columns per point (a cloud spread over a huge
+# area gets wider columns instead of a table larger than the cloud).
+COLUMNS_PER_POINT = 4
+# Height bands sort each column bottom to top (nearer points first into the list) and
+# let a query skip the parts of a column out of its reach.
+BAND = 0.1
+# Columns with more points than this are entered by binary search on their bands.
+TALL = 16
+
+
+def _jit(fn, **options):
+    """numba.njit with the on-disk cache where a cache directory is writable (compiling
+    costs about 2 s once; a read-only install compiles once per process instead)."""
+    try:
+        return numba.njit(cache=True, **options)(fn)
+    except RuntimeError:  # numba found no writable cache location
+        return numba.njit(**options)(fn)
+
+
+def _inline(fn):
+    return _jit(fn, inline="always")  # helpers of the inner loop, inlined by numba
+
+
+@dataclass(frozen=True)
+class ColumnGrid:
+    """Points sorted by (column, height band); column c holds rows start[c]:start[c + 1]."""
+
+    points: np.ndarray  # (N, 3) float64, the input order (the seeds are read from it)
+    xyz: np.ndarray  # (N, 3) float64, sorted
+    band: np.ndarray  # (N,) int64 height band of each sorted point, ascending per column
+    index: np.ndarray  # (N,) int64 input index of each sorted point
+    start: np.ndarray  # (nx * ny + 1,) int64
+    shape: tuple[int, int]  # nx, ny
+    low: np.ndarray  # (3,) float64, the grid's minimum corner
+    high: np.ndarray  # (3,) float64, its maximum corner
+    cell: float  # column width
+    band_height: float
+    slack: float  # absolute distance margin covering float64 rounding in the bounds
+
+    def __len__(self) -> int:
+        return len(self.points)
+
+
+def column_grid(points: np.ndarray, cell: float = CELL) -> ColumnGrid:
+    """The grid over `points` (N >= 1)."""
+    points = np.ascontiguousarray(points, dtype=np.float64)
+    low = np.array([points[:, axis].min() for axis in range(3)])
+    high = np.array([points[:, axis].max() for axis in range(3)])
+    span = high - low
+    cell = max(cell, float(np.sqrt(span[0] * span[1] / (COLUMNS_PER_POINT * len(points)))))
+    scale = np.array([cell, cell, BAND])
+    cells = np.floor((points - low) / scale).astype(np.int64)  # monotone in each coordinate
+    nx, ny, nz = (int(cells[:, axis].max()) + 1 for axis in range(3))
+    column = cells[:, 0] * ny + cells[:, 1]
+    order = np.argsort(column * nz + cells[:, 2])  # the order among equal keys is immaterial
+    start = np.zeros(nx * ny + 1, dtype=np.int64)
+    np.cumsum(np.bincount(column, minlength=nx * ny), out=start[1:])
+    # Rounding in (p - low) / cell is below 1e-15 of the coordinates' magnitude.
+    slack = 1e-9 * (float(np.abs(points).max()) + cell)
+    return ColumnGrid(points, points[order], cells[order, 2], order, start, (nx, ny), low,
+                      high, cell, BAND, slack)  # fmt: skip
+
+
+def grid_nearest(
+    grid: ColumnGrid, queries: np.ndarray, count: int, own: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """(M, count) indices of each query's nearest grid points and (M,) whether the row is
+    proven exact; rows not proven hold garbage. count <= len(grid)."""
+    queries = np.ascontiguousarray(queries, dtype=np.float64)
+    own = np.full(len(queries), -1, dtype=np.int64) if own is None else own.astype(np.int64)
+    slack = grid.slack + 1e-9 * (float(np.abs(queries).max()) if len(queries) else 0.0)
+    result = np.zeros((len(queries), count), dtype=np.int64)
+    proven = np.zeros(len(queries), dtype=bool)
+    _search(grid.points, grid.xyz, grid.band, grid.index, grid.start, grid.shape[0],
+            grid.shape[1], grid.low, grid.high, grid.cell, grid.band_height, slack, queries, own, RINGS,
+            result, proven)  # fmt: skip
+    return result, proven
+
+
+@_inline
+def _sq(ax, ay, az, bx, by, bz):
+    dx, dy, dz = ax - bx, ay - by, az - bz
+    return dx * dx + dy * dy + dz * dz  # left to right, as the KD-tree sums
+
+
+@_inline
+def _before(d1, i1, d2, i2, own):
+    """Whether (d1, i1) comes before (d2, i2): distance, then `own`, then index."""
+    if d1 != d2:
+        return d1 < d2
+    if i1 == own or i2 == own:
+        return i1 == own
+    return i1 < i2
+
+
+@_inline
+def _first_band(band, lo, hi, wanted):
+    """First row in lo:hi whose band is >= wanted (bands ascend within a column)."""
+    while lo < hi:
+        mid = (lo + hi) >> 1
+        if band[mid] < wanted:
+            lo = mid + 1
+        else:
+            hi = mid
+    return lo
+
+
+@_inline
+def _reach(bound, pz, bottom_z, height, slack):
+    """How far a point may be and still enter the list (`bound` is its squared distance),
+    and the height bands that distance spans: the build's formula, so that a point within
+    reach never lies in a band outside them."""
+    if bound == np.inf:
+        return np.inf, -(1 << 62), 1 << 62
+    reach = np.sqrt(bound) + slack
+    return (
+        reach,
+        int(np.floor((pz - reach - bottom_z) / height)),
+        int(np.floor((pz + reach - bottom_z) / height)),
+    )
+
+
+@_jit
+def _search(points, xyz, band, index, start, nx, ny, low, high, cell, height, slack, queries,
+            own, rings, result, proven):  # fmt: skip
+    count = result.shape[1]
+    dist = np.empty(count)
+    best = np.empty(count, np.int64)
+    last = -1  # the latest proven query: its neighbours bound the next query's list
+    for q in range(len(queries)):
+        px, py, pz = queries[q, 0], queries[q, 1], queries[q, 2]
+        mine = own[q]
+        cx = int(np.floor((px - low[0]) / cell))
+        cy = int(np.floor((py - low[1]) / cell))
+        # A query farther from the cloud's box than the rings reach (points cropped away)
+        # is proven only by rings that cover the whole grid: hand it over at once.
+        ox = max(low[0] - px, px - high[0], 0.0)
+        oy = max(low[1] - py, py - high[1], 0.0)
+        oz = max(low[2] - pz, pz - high[2], 0.0)
+        if (
+            ox * ox + oy * oy + oz * oz > (rings * cell) ** 2
+            and max(cx + 1, nx - cx, cy + 1, ny - cy) > rings
+        ):
+            continue
+        limit = np.inf  # only points at most this far can enter (the seeds are that close)
+        if last >= 0:
+            limit = 0.0
+            for m in range(count):
+                s = result[last, m]
+                limit = max(limit, _sq(points[s, 0], points[s, 1], points[s, 2], px, py, pz))
+        reach, bottom, top = _reach(limit, pz, low[2], height, slack)
+        filled = 0
+        stale = False  # the list's last entry moved since `reach` was computed
+        done = False
+        for r in range(rings + 1):
+            if stale:
+                reach, bottom, top = _reach(dist[count - 1], pz, low[2], height, slack)
+                stale = False
+            if r > 0:
+                if cx - r < 0 and cy - r < 0 and cx + r >= nx and cy + r >= ny:
+                    done = True  # rings 0 .. r-1 covered the whole grid
+                    break
+                # No column of ring r or beyond is nearer than `gap` in x-y.
+                gap = min(
+                    px - (low[0] + (cx - r + 1) * cell),
+                    low[0] + (cx + r) * cell - px,
+                    py - (low[1] + (cy - r + 1) * cell),
+                    low[1] + (cy + r) * cell - py,
+                )
+                if gap > reach:
+                    done = True
+                    break
+            for x in range(max(cx - r, 0), min(cx + r, nx - 1) + 1):
+                side = x == cx - r or x == cx + r  # a full row of the ring, else its ends
+                bx = max(low[0] + x * cell - px, px - (low[0] + (x + 1) * cell), 0.0)
+                y = cy - r
+                while y <= cy + r:
+                    c = x * ny + y
+                    if 0 <= y < ny and start[c] < start[c + 1]:
+                        if stale:
+                            reach, bottom, top = _reach(dist[count - 1], pz, low[2], height,
+                                                        slack)  # fmt: skip
+                            stale = False
+                        by = max(low[1] + y * cell - py, py - (low[1] + (y + 1) * cell), 0.0)
+                        j, stop = start[c], start[c + 1]
+                        if bx * bx + by * by > reach * reach:
+                            stop = j  # the whole column is out of reach
+                        elif stop - j > TALL:
+                            j = _first_band(band, j, stop, bottom)
+                        while j < stop and band[j] <= top:
+                            d = _sq(xyz[j, 0], xyz[j, 1], xyz[j, 2], px, py, pz)
+                            i = index[j]
+                            j += 1
+                            if d > limit or (
+                                filled == count
+                                and (
+                                    d > dist[count - 1]
+                                    or not _before(d, i, dist[count - 1], best[count - 1], mine)
+                                )
+                            ):
+                                continue
+                            m = min(filled, count - 1)  # insert, shifting the farther ones
+                            while m > 0 and (
+                                d < dist[m - 1]
+                                or (d == dist[m - 1] and _before(d, i, d, best[m - 1], mine))
+                            ):
+                                dist[m], best[m] = dist[m - 1], best[m - 1]
+                                m -= 1
+                            dist[m], best[m] = d, i
+                            filled = min(filled + 1, count)
+                            stale = filled == count
+                    y += 1 if side or r == 0 else 2 * r
+        proven[q] = done and filled == count
+        if proven[q]:
+            result[q] = best
+            last = q

@@ -1,0 +1,90 @@
+"""The column-grid k-NN (harness/data/grid_search.py) against brute force: its order with
+exact ties and duplicates, the rows it proves itself, and the hand-over to the KD-tree."""
+
+import numpy as np
+import pytest
+
+from harness.data.grid_search import CELL, RINGS, column_grid, grid_nearest
+from harness.data.preprocess import NeighbourSearch, nearest
+from tests.test_preprocess import brute_force
+
+
+def lattice_with_duplicates(seed: int) -> np.ndarray:
+    """A shuffled 9 x 9 x 4 lattice at 0.25 m, 40 points of it twice, as float32.
+
+    Quarter metres and their squares are exact in binary, so every point has many
+    neighbours at exactly equal distances, at the 17th place too, and across the
+    0.4 m columns; the duplicates put two points at distance 0."""
+    axes = [np.arange(9), np.arange(9), np.arange(4)]
+    lattice = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3) * 0.25
+    rng = np.random.default_rng(seed)
+    points = lattice[rng.permutation(len(lattice))]
+    return np.concatenate([points, points[rng.choice(len(points), 40, replace=False)]]).astype(
+        np.float32
+    )
+
+
+def random_cloud(seed: int) -> np.ndarray:
+    """2,000 uniform points over 6 x 6 x 2 m, 30 of them duplicated."""
+    rng = np.random.default_rng(seed)
+    points = rng.uniform([-3, -3, -1], [3, 3, 1], (2000, 3))
+    return np.concatenate([points, points[:30]])
+
+
+@pytest.mark.parametrize("count", [1, 5, 17])
+@pytest.mark.parametrize("cloud", [lattice_with_duplicates, random_cloud])
+def test_grid_rows_equal_brute_force_with_ties_and_duplicates(cloud, count):
+    points = cloud(3)
+    own = np.arange(len(points))
+    expected = brute_force(points.astype(np.float64), points.astype(np.float64), count, own)
+    result, proven = grid_nearest(column_grid(points), points, count, own)
+    assert proven.mean() > 0.9  # the grid itself answers, not the KD-tree behind it
+    np.testing.assert_array_equal(result[proven], expected[proven])
+    np.testing.assert_array_equal(nearest(NeighbourSearch(points), points, count, own), expected)
+
+
+def test_isolated_points_fall_back_to_the_tree():
+    # A dense 0.1 m patch and points farther from everything than the rings reach: the
+    # grid cannot prove those rows, the KD-tree answers them.
+    patch = np.stack(np.meshgrid(np.arange(30), np.arange(30), indexing="ij"), -1).reshape(-1, 2)
+    patch = np.column_stack([patch * 0.1, np.zeros(len(patch))])  # 2.9 m square
+    far = RINGS * CELL + 1.0
+    isolated = np.array([[2.9 + far, 0.0, 0.0], [0.0, -far, 0.5], [2.9 + 2 * far] * 2 + [0.0]])
+    points = np.concatenate([patch, isolated])
+    own = np.arange(len(points))
+    result, proven = grid_nearest(column_grid(points), points, 17, own)
+    assert not proven[len(patch) :].any() and proven[: len(patch)].all()
+    expected = brute_force(points, points, 17, own)
+    np.testing.assert_array_equal(result[proven], expected[proven])
+    np.testing.assert_array_equal(nearest(NeighbourSearch(points), points, 17, own), expected)
+
+
+def test_queries_outside_the_cloud():
+    # Foreign queries (the upsampling index's dropped points): inside the cloud, beside
+    # it, far below it (rings that cover the whole small grid prove that one) and far
+    # beyond the rings in x-y (handed over at once); ties go to the lowest index.
+    points = lattice_with_duplicates(5).astype(np.float64)
+    rng = np.random.default_rng(6)
+    queries = np.concatenate([
+        rng.uniform(-0.2, 2.2, (300, 3)),
+        points[:50] + 0.125,  # halfway between lattice points: exact ties
+        [[1.0, 1.0, -25.0], [30.0, 1.0, 0.5], [-40.0, -40.0, 40.0]],
+    ])  # fmt: skip
+    expected = brute_force(points, queries, 3, np.full(len(queries), -1))
+    result, proven = grid_nearest(column_grid(points), queries, 3)
+    assert proven[:-2].all() and not proven[-2:].any()
+    np.testing.assert_array_equal(result[proven], expected[proven])
+    np.testing.assert_array_equal(nearest(NeighbourSearch(points), queries, 3), expected)
+
+
+def test_a_cloud_over_a_wide_area_gets_wider_columns():
+    # Clusters kilometres apart: a 0.4 m column table would dwarf the cloud, so the
+    # columns widen; the answers stay exact.
+    rng = np.random.default_rng(7)
+    centres = rng.uniform(-5000, 5000, (8, 3))
+    points = (centres[:, None] + rng.normal(0, 0.3, (8, 60, 3))).reshape(-1, 3)
+    grid = column_grid(points)
+    assert grid.cell > CELL and grid.shape[0] * grid.shape[1] < 10 * len(points)
+    own = np.arange(len(points))
+    expected = brute_force(points, points, 17, own)
+    np.testing.assert_array_equal(nearest(NeighbourSearch(points), points, 17, own), expected)
