@@ -2,9 +2,12 @@
 
 Run on one core:  taskset -c 0 python benchmarks/bench_preprocess.py [--repeats 7]
 Uses the real PandaSet sample frame from ../shared/data (106,169 Pandar64 points); the
-thread pools are pinned to 1. Prints the median over repeats of each step, in the order
-preprocess() runs them, and of preprocess() end to end (evaluation: with the upsampling
-index). `--verify` also checks, on every real frame in ../shared/data, that the k-NN and
+thread pools are pinned to 1. Prints the time numba's first call took (compiling the grid
+search, or loading it from its disk cache), then the median over repeats of each step, in
+the order preprocess() runs them, and of preprocess() end to end (evaluation: with the
+upsampling index). The neighbour steps are the column grid (harness/data/grid_search.py)
+with pykdtree for the rows the grid cannot prove, the KD-tree's build included.
+`--verify` also checks, on every real frame in ../shared/data, that the k-NN and
 upsampling indices equal an independent exact search (scipy's cKDTree, ties by index).
 """
 
@@ -24,7 +27,7 @@ from pathlib import Path  # noqa: E402
 import numpy as np  # noqa: E402
 from scipy.spatial import cKDTree  # noqa: E402
 
-from harness.data import pandaset, semantickitti, toy  # noqa: E402
+from harness.data import grid_search, pandaset, semantickitti, toy  # noqa: E402
 from harness.data.preprocess import (  # noqa: E402
     NeighbourSearch,
     PreprocessConfig,
@@ -92,12 +95,26 @@ def steps(scan, split, planes, r: int) -> list[tuple[str, Timing]]:
     plane_times = [
         (f"cells: {p.kind}", timed(lambda p=p: cell_index(xyz, p), r)[1]) for p in planes
     ]
-    tree, t_tree = timed(lambda: NeighbourSearch(xyz), r)
-    _, t_knn = timed(lambda: neighbor_indices(xyz, 16, tree), r)
-    _, t_up = timed(lambda: upsample_index(tree, scan.points, ordered), r)
+    _, t_grid = timed(lambda: NeighbourSearch(xyz), r)
+    # One search per repeat, as preprocess() builds one per scan: the k-NN builds its
+    # KD-tree for the rows the grid cannot prove, the upsampling index reuses it.
+    searches = [NeighbourSearch(xyz) for _ in range(r)]
+    knn, t_knn = timed(lambda: neighbor_indices(xyz, 16, searches.pop()), r)
+    searches = [NeighbourSearch(xyz) for _ in range(r)]
+    for search in searches:
+        search.tree  # noqa: B018 -- built here, outside the timing
+    _, t_up = timed(lambda: upsample_index(searches.pop(), scan.points, ordered), r)
+    left = _tree_rows(xyz, knn.shape[1])
     return [("voxelise (0.1 m)", t_vox), ("crop", t_crop), ("Morton order", t_order),
-            ("features", t_feat), *plane_times, ("KD-tree build (pykdtree)", t_tree),
-            ("16-NN + self", t_knn), ("upsampling index (all points)", t_up)]  # fmt: skip
+            ("features", t_feat), *plane_times, ("neighbour grid build (numba)", t_grid),
+            (f"16-NN + self ({left} rows to pykdtree)", t_knn),
+            ("upsampling index (all points)", t_up)]  # fmt: skip
+
+
+def _tree_rows(xyz, count: int) -> int:
+    """How many k-NN rows the grid leaves to the KD-tree."""
+    own = np.arange(len(xyz))
+    return int((~grid_search.grid_nearest(grid_search.column_grid(xyz), xyz, count, own)[1]).sum())
 
 
 def verify(config_for) -> None:
@@ -146,6 +163,11 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=7)
     parser.add_argument("--verify", action="store_true", help="check every real frame too")
     args = parser.parse_args()
+    start = time.perf_counter()
+    neighbor_indices(np.eye(3), 2)  # numba compiles the grid search, or loads its disk cache
+    hits = sum(grid_search._search.stats.cache_hits.values())
+    print(f"numba grid search, first call in this process: {time.perf_counter() - start:.2f} s "
+          f"({'loaded from the disk cache' if hits else 'compiled'}; once per process)")  # fmt: skip
     split = load_split("pandaset_small")
     scan, t_read = timed(lambda: pandaset.read_scan(SAMPLE, "002", 0), args.repeats)
     planes = planes_for(split)

@@ -66,7 +66,8 @@ class ColumnGrid:
     low: np.ndarray  # (3,) float64, the grid's minimum corner
     high: np.ndarray  # (3,) float64, its maximum corner
     cell: float  # column width
-    band_height: float
+    inverse: np.ndarray  # (3,) 1 / (cell, cell, BAND): the cell coordinates' factors
+    bands: int  # number of height bands
     slack: float  # absolute distance margin covering float64 rounding in the bounds
 
     def __len__(self) -> int:
@@ -80,17 +81,29 @@ def column_grid(points: np.ndarray, cell: float = CELL) -> ColumnGrid:
     high = np.array([points[:, axis].max() for axis in range(3)])
     span = high - low
     cell = max(cell, float(np.sqrt(span[0] * span[1] / (COLUMNS_PER_POINT * len(points)))))
-    scale = np.array([cell, cell, BAND])
-    cells = np.floor((points - low) / scale).astype(np.int64)  # monotone in each coordinate
+    # Cell coordinates by multiplying with the inverse sizes and truncating (p - low >= 0),
+    # the kernel bounds its bands by the same formula: monotone, so never off by one.
+    inverse = 1.0 / np.array([cell, cell, BAND])
+    cells = ((points - low) * inverse).astype(np.int64)
     nx, ny, nz = (int(cells[:, axis].max()) + 1 for axis in range(3))
     column = cells[:, 0] * ny + cells[:, 1]
     order = np.argsort(column * nz + cells[:, 2])  # the order among equal keys is immaterial
     start = np.zeros(nx * ny + 1, dtype=np.int64)
     np.cumsum(np.bincount(column, minlength=nx * ny), out=start[1:])
-    # Rounding in (p - low) / cell is below 1e-15 of the coordinates' magnitude.
-    slack = 1e-9 * (float(np.abs(points).max()) + cell)
-    return ColumnGrid(points, points[order], cells[order, 2], order, start, (nx, ny), low,
-                      high, cell, BAND, slack)  # fmt: skip
+    # Rounding in (p - low) * inverse is below 1e-15 of the coordinates' magnitude.
+    slack = 1e-9 * (float(max(np.abs(low).max(), np.abs(high).max())) + cell)
+    return ColumnGrid(points, np.take(points, order, axis=0), cells[:, 2][order], order, start,
+                      (nx, ny), low, high, cell, inverse, nz, slack)  # fmt: skip
+
+
+def grid_order(grid: ColumnGrid, points: np.ndarray) -> np.ndarray:
+    """The permutation visiting `points` column by column, bottom to top (points beyond
+    the grid with its border columns). Queries in this order start each search bounded by
+    a near predecessor's answer."""
+    cells = np.floor((np.asarray(points, dtype=np.float64) - grid.low) * grid.inverse)
+    nx, ny = grid.shape
+    cells = np.clip(cells, 0, [nx - 1, ny - 1, grid.bands - 1]).astype(np.int64)
+    return np.argsort((cells[:, 0] * ny + cells[:, 1]) * grid.bands + cells[:, 2])
 
 
 def grid_nearest(
@@ -104,7 +117,7 @@ def grid_nearest(
     result = np.zeros((len(queries), count), dtype=np.int64)
     proven = np.zeros(len(queries), dtype=bool)
     _search(grid.points, grid.xyz, grid.band, grid.index, grid.start, grid.shape[0],
-            grid.shape[1], grid.low, grid.high, grid.cell, grid.band_height, slack, queries, own, RINGS,
+            grid.shape[1], grid.low, grid.high, grid.cell, grid.inverse, slack, queries, own, RINGS,
             result, proven)  # fmt: skip
     return result, proven
 
@@ -138,7 +151,7 @@ def _first_band(band, lo, hi, wanted):
 
 
 @_inline
-def _reach(bound, pz, bottom_z, height, slack):
+def _reach(bound, pz, bottom_z, per_band, slack):
     """How far a point may be and still enter the list (`bound` is its squared distance),
     and the height bands that distance spans: the build's formula, so that a point within
     reach never lies in a band outside them."""
@@ -147,13 +160,13 @@ def _reach(bound, pz, bottom_z, height, slack):
     reach = np.sqrt(bound) + slack
     return (
         reach,
-        int(np.floor((pz - reach - bottom_z) / height)),
-        int(np.floor((pz + reach - bottom_z) / height)),
+        int(np.floor((pz - reach - bottom_z) * per_band)),
+        int(np.floor((pz + reach - bottom_z) * per_band)),
     )
 
 
 @_jit
-def _search(points, xyz, band, index, start, nx, ny, low, high, cell, height, slack, queries,
+def _search(points, xyz, band, index, start, nx, ny, low, high, cell, inverse, slack, queries,
             own, rings, result, proven):  # fmt: skip
     count = result.shape[1]
     dist = np.empty(count)
@@ -162,8 +175,8 @@ def _search(points, xyz, band, index, start, nx, ny, low, high, cell, height, sl
     for q in range(len(queries)):
         px, py, pz = queries[q, 0], queries[q, 1], queries[q, 2]
         mine = own[q]
-        cx = int(np.floor((px - low[0]) / cell))
-        cy = int(np.floor((py - low[1]) / cell))
+        cx = int(np.floor((px - low[0]) * inverse[0]))
+        cy = int(np.floor((py - low[1]) * inverse[1]))
         # A query farther from the cloud's box than the rings reach (points cropped away)
         # is proven only by rings that cover the whole grid: hand it over at once.
         ox = max(low[0] - px, px - high[0], 0.0)
@@ -180,13 +193,13 @@ def _search(points, xyz, band, index, start, nx, ny, low, high, cell, height, sl
             for m in range(count):
                 s = result[last, m]
                 limit = max(limit, _sq(points[s, 0], points[s, 1], points[s, 2], px, py, pz))
-        reach, bottom, top = _reach(limit, pz, low[2], height, slack)
+        reach, bottom, top = _reach(limit, pz, low[2], inverse[2], slack)
         filled = 0
         stale = False  # the list's last entry moved since `reach` was computed
         done = False
         for r in range(rings + 1):
             if stale:
-                reach, bottom, top = _reach(dist[count - 1], pz, low[2], height, slack)
+                reach, bottom, top = _reach(dist[count - 1], pz, low[2], inverse[2], slack)
                 stale = False
             if r > 0:
                 if cx - r < 0 and cy - r < 0 and cx + r >= nx and cy + r >= ny:
@@ -210,7 +223,7 @@ def _search(points, xyz, band, index, start, nx, ny, low, high, cell, height, sl
                     c = x * ny + y
                     if 0 <= y < ny and start[c] < start[c + 1]:
                         if stale:
-                            reach, bottom, top = _reach(dist[count - 1], pz, low[2], height,
+                            reach, bottom, top = _reach(dist[count - 1], pz, low[2], inverse[2],
                                                         slack)  # fmt: skip
                             stale = False
                         by = max(low[1] + y * cell - py, py - (low[1] + (y + 1) * cell), 0.0)

@@ -19,7 +19,7 @@ import numpy as np
 from pykdtree.kdtree import KDTree
 
 from harness.config import VOXEL_ANCHORS
-from harness.data.grid_search import column_grid, grid_nearest
+from harness.data.grid_search import column_grid, grid_nearest, grid_order
 from harness.data.labels import IGNORE
 from harness.data.projections import PlaneSpec, cell_index
 from harness.data.scan import Scan
@@ -285,8 +285,12 @@ def upsample_index(
     result[kept] = np.arange(len(kept))
     others = np.ones(len(all_points), dtype=bool)
     others[kept] = False
-    if others.any():
-        result[others] = nearest(search, all_points[others], 1)[:, 0]
+    dropped = np.flatnonzero(others)
+    if len(dropped):
+        # In grid order each search starts bounded by a near predecessor's answer (in the
+        # scan's own order the index takes about a third longer).
+        dropped = dropped[grid_order(search.grid, all_points[dropped])]
+        result[dropped] = nearest(search, all_points[dropped], 1)[:, 0]
     return result
 
 
