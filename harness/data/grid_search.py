@@ -24,8 +24,8 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
-# Column width in metres: 0.4 and 0.5 measured alike on the real frame (0.2 and 0.3
-# visit more empty columns, 0.7 more points per column); benchmarks/bench_preprocess.py.
+# Column width in metres: 0.3 to 0.5 measured alike on the real frame (77-79 ms for the
+# 17-NN; narrower columns visit more empty ones, wider ones more points each).
 CELL = 0.4
 # Rings of columns searched before a query is handed to the KD-tree (3.2 m at 0.4 m):
 # about 1 % of the real frame's points are farther from their 17th neighbour.
@@ -34,15 +34,17 @@ RINGS = 8
 # area gets wider columns instead of a table larger than the cloud).
 COLUMNS_PER_POINT = 4
 # Height bands sort each column bottom to top (nearer points first into the list) and
-# let a query skip the parts of a column out of its reach.
+# let a query skip the parts of a column out of its reach; 0.05 to 0.2 m measured alike.
 BAND = 0.1
-# Columns with more points than this are entered by binary search on their bands.
+# Columns with more points than this are entered by binary search on their bands (0 to
+# 16 measured alike).
 TALL = 16
 
 
 def _jit(fn, **options):
-    """numba.njit with the on-disk cache where a cache directory is writable (compiling
-    costs about 2 s once; a read-only install compiles once per process instead)."""
+    """numba.njit with the on-disk cache where a cache directory is writable: compiling
+    the search costs 6-9 s on one core, once; a later process loads it in about 0.5 s.
+    Where nothing is writable, each process compiles it on its first call."""
     try:
         return numba.njit(cache=True, **options)(fn)
     except RuntimeError:  # numba found no writable cache location
@@ -110,15 +112,16 @@ def grid_nearest(
     grid: ColumnGrid, queries: np.ndarray, count: int, own: np.ndarray | None = None
 ) -> tuple[np.ndarray, np.ndarray]:
     """(M, count) indices of each query's nearest grid points and (M,) whether the row is
-    proven exact; rows not proven hold garbage. count <= len(grid)."""
+    proven exact; rows not proven hold garbage. count <= len(grid). `own` is each query's
+    own index among the grid points (first among equal distances), or none."""
     queries = np.ascontiguousarray(queries, dtype=np.float64)
     own = np.full(len(queries), -1, dtype=np.int64) if own is None else own.astype(np.int64)
     slack = grid.slack + 1e-9 * (float(np.abs(queries).max()) if len(queries) else 0.0)
     result = np.zeros((len(queries), count), dtype=np.int64)
     proven = np.zeros(len(queries), dtype=bool)
     _search(grid.points, grid.xyz, grid.band, grid.index, grid.start, grid.shape[0],
-            grid.shape[1], grid.low, grid.high, grid.cell, grid.inverse, slack, queries, own, RINGS,
-            result, proven)  # fmt: skip
+            grid.shape[1], grid.low, grid.high, grid.cell, grid.inverse, slack, queries, own,
+            RINGS, result, proven)  # fmt: skip
     return result, proven
 
 

@@ -195,10 +195,10 @@ def point_features(points: np.ndarray, intensity: np.ndarray) -> np.ndarray:
 
 class NeighbourSearch:
     """The searches `nearest` runs over one cloud: the column grid (harness/data/
-    grid_search.py, about 1.6x faster than the KD-tree alone on the real frame), and for
-    the few queries the grid cannot prove within its rings, a pykdtree KD-tree over
-    float64 copies of the points (exact for float32 input; measured about 1.8x faster
-    than scipy's cKDTree), built on first need."""
+    grid_search.py; the real frame's 17-NN about 1.2x faster than with the KD-tree
+    alone), and for the few queries the grid cannot prove within its rings, a pykdtree
+    KD-tree over float64 copies of the points (exact for float32 input; about 1.8x
+    faster than scipy's cKDTree), built on first need."""
 
     def __init__(self, points: np.ndarray) -> None:
         self.points = np.ascontiguousarray(points, dtype=np.float64)
@@ -276,9 +276,7 @@ def neighbor_indices(
     return idx
 
 
-def upsample_index(
-    search: NeighbourSearch, all_points: np.ndarray, kept: np.ndarray
-) -> np.ndarray:
+def upsample_index(search: NeighbourSearch, all_points: np.ndarray, kept: np.ndarray) -> np.ndarray:
     """For every scan point, the index (into `kept`) of its nearest kept point; `search`
     is NeighbourSearch(all_points[kept]). Equal distances go to the lowest index."""
     result = np.empty(len(all_points), dtype=np.int64)
