@@ -125,6 +125,9 @@ def test_the_listing_names_a_method_whose_recipe_does_not_load(site, capsys):
     assert "tiny" in out.split() and "badrecipe" not in out.split()
     assert "method 'badrecipe'" in err and "badrecipe_plugin/bad.yaml" in err
     assert "line 3: key 'model' is given twice" in err
+    (site / "badrecipe_plugin" / "bad.yaml").write_bytes(b"recipe: \xff\xfe\n")  # not UTF-8
+    assert main(["methods", "list"]) == 2
+    assert "badrecipe_plugin/bad.yaml: cannot be read" in capsys.readouterr().err
 
 
 def test_an_unknown_method_hints_at_reinstalling(site, capsys):

@@ -61,8 +61,8 @@ def test_isolated_points_fall_back_to_the_tree():
 
 def test_queries_outside_the_cloud():
     # Foreign queries (the upsampling index's dropped points): inside the cloud, beside
-    # it, far below it (rings that cover the whole small grid prove that one) and far
-    # beyond the rings in x-y (handed over at once); ties go to the lowest index.
+    # it, and farther from its box than the rings reach, below it or beyond it in x-y
+    # (handed over at once); ties go to the lowest index.
     points = lattice_with_duplicates(5).astype(np.float64)
     rng = np.random.default_rng(6)
     queries = np.concatenate([
@@ -72,7 +72,7 @@ def test_queries_outside_the_cloud():
     ])  # fmt: skip
     expected = brute_force(points, queries, 3, np.full(len(queries), -1))
     result, proven = grid_nearest(column_grid(points), queries, 3)
-    assert proven[:-2].all() and not proven[-2:].any()
+    assert proven[:-3].all() and not proven[-3:].any()
     np.testing.assert_array_equal(result[proven], expected[proven])
     np.testing.assert_array_equal(nearest(NeighbourSearch(points), queries, 3), expected)
 
@@ -88,3 +88,32 @@ def test_a_cloud_over_a_wide_area_gets_wider_columns():
     own = np.arange(len(points))
     expected = brute_force(points, points, 17, own)
     np.testing.assert_array_equal(nearest(NeighbourSearch(points), points, 17, own), expected)
+
+
+def test_a_thin_cloud_keeps_the_column_table_small():
+    # A line of points along x over a thousand kilometres: wide columns, not millions.
+    points = np.column_stack([np.linspace(0.0, 1e6, 1000), np.zeros(1000), np.zeros(1000)])
+    grid = column_grid(points)
+    assert grid.shape[0] * grid.shape[1] <= 4 * len(points)
+    own = np.arange(len(points))
+    expected = brute_force(points, points, 3, own)
+    np.testing.assert_array_equal(nearest(NeighbourSearch(points), points, 3, own), expected)
+
+
+def test_absurd_queries_are_handed_over_or_refused():
+    points = random_cloud(8)
+    grid = column_grid(points)
+    # Far enough for the cell coordinates to overflow a 64-bit integer: never searched.
+    huge = np.array([[1e19, 0.0, 0.0], [0.0, -1e300, 0.0], [5.0, 5.0, 1e30]])
+    result, proven = grid_nearest(grid, huge, 4)
+    assert not proven.any() and result.shape == (3, 4)
+    far = np.array([[1e6, 2e6, 0.0]])
+    np.testing.assert_array_equal(
+        nearest(NeighbourSearch(points), far, 4), brute_force(points, far, 4, np.array([-1]))
+    )
+    with pytest.raises(ValueError, match="query holds non-finite"):
+        grid_nearest(grid, np.array([[0.0, np.nan, 0.0]]), 4)
+    with pytest.raises(ValueError, match="cloud holds non-finite"):
+        column_grid(np.concatenate([points, [[np.inf, 0.0, 0.0]]]))
+    empty, proven = grid_nearest(grid, points[:5], 0)
+    assert empty.shape == (5, 0) and proven.all()

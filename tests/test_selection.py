@@ -117,3 +117,18 @@ def test_a_run_without_validation_scores_is_an_error_not_a_crash():
     [run_set] = run_sets(records)
     with pytest.raises(SelectionError, match="some runs have no val scores"):
         run_set.best_run()
+
+
+def test_run_sets_of_two_protocols_are_listed_with_their_protocol():
+    # After an upgrade, the old code's runs (written before run sets carried a protocol
+    # version: protocol 1) and the new code's fit one row; the error tells them apart.
+    old = [_run("3pnet", "default", "aaaa1111", s, 30.0) for s in range(2)]
+    new = [_run("3pnet", "default", "bbbb2222", s, 31.0) for s in range(3)]
+    for record in new:
+        record["run_set"]["protocol_version"] = 2
+    with pytest.raises(SelectionError) as error:
+        find(old + new, RowSpec("3pnet", "pandaset_small"))
+    message = str(error.value)
+    assert "aaaa1111 (2 seeds, data feedbeef, protocol 1," in message
+    assert "bbbb2222 (3 seeds, data feedbeef, protocol 2," in message
+    assert find(old + new, RowSpec("3pnet", "pandaset_small"), ["bbbb"]).n == 3

@@ -43,8 +43,9 @@ TALL = 16
 
 def _jit(fn, **options):
     """numba.njit with the on-disk cache where a cache directory is writable: compiling
-    the search costs 6-9 s on one core, once; a later process loads it in about 0.5 s.
-    Where nothing is writable, each process compiles it on its first call."""
+    the search costs 6-9 s on one core, once; a later process loads it in about 0.3 s.
+    Where nothing is writable (NUMBA_CACHE_DIR names another place), each process compiles
+    it on its first call."""
     try:
         return numba.njit(cache=True, **options)(fn)
     except RuntimeError:  # numba found no writable cache location
@@ -77,12 +78,13 @@ class ColumnGrid:
 
 
 def column_grid(points: np.ndarray, cell: float = CELL) -> ColumnGrid:
-    """The grid over `points` (N >= 1)."""
+    """The grid over `points` (N >= 1, finite)."""
     points = np.ascontiguousarray(points, dtype=np.float64)
+    if not np.isfinite(points).all():
+        raise ValueError("neighbour search: the cloud holds non-finite coordinates")
     low = np.array([points[:, axis].min() for axis in range(3)])
     high = np.array([points[:, axis].max() for axis in range(3)])
-    span = high - low
-    cell = max(cell, float(np.sqrt(span[0] * span[1] / (COLUMNS_PER_POINT * len(points)))))
+    cell = column_width(high - low, len(points), cell)
     # Cell coordinates by multiplying with the inverse sizes and truncating (p - low >= 0),
     # the kernel bounds its bands by the same formula: monotone, so never off by one.
     inverse = 1.0 / np.array([cell, cell, BAND])
@@ -96,6 +98,22 @@ def column_grid(points: np.ndarray, cell: float = CELL) -> ColumnGrid:
     slack = 1e-9 * (float(max(np.abs(low).max(), np.abs(high).max())) + cell)
     return ColumnGrid(points, np.take(points, order, axis=0), cells[:, 2][order], order, start,
                       (nx, ny), low, high, cell, inverse, nz, slack)  # fmt: skip
+
+
+def column_width(span: np.ndarray, points: int, cell: float = CELL) -> float:
+    """`cell`, or wider where the cloud's x-y span would need more than
+    COLUMNS_PER_POINT columns a point (a thin cloud as well as a wide one)."""
+    cell = max(cell, float(np.sqrt(span[0] * span[1] / (COLUMNS_PER_POINT * points))))
+    while (span[0] // cell + 1) * (span[1] // cell + 1) > COLUMNS_PER_POINT * points:
+        cell *= 1.25
+    return cell
+
+
+def warm_up() -> None:
+    """Compile (or load from the disk cache) the search in this process: data-loader
+    workers forked afterwards inherit it instead of each loading or compiling it."""
+    grid = column_grid(np.eye(3))
+    grid_nearest(grid, grid.points, 2, np.arange(3))
 
 
 def grid_order(grid: ColumnGrid, points: np.ndarray) -> np.ndarray:
@@ -113,15 +131,28 @@ def grid_nearest(
 ) -> tuple[np.ndarray, np.ndarray]:
     """(M, count) indices of each query's nearest grid points and (M,) whether the row is
     proven exact; rows not proven hold garbage. count <= len(grid). `own` is each query's
-    own index among the grid points (first among equal distances), or none."""
+    own index among the grid points (first among equal distances), or none. Queries
+    farther from the cloud's box than the rings reach are left unproven without a search
+    (their cell coordinates could overflow the kernel's integers)."""
     queries = np.ascontiguousarray(queries, dtype=np.float64)
+    if not np.isfinite(queries).all():
+        raise ValueError("neighbour search: a query holds non-finite coordinates")
     own = np.full(len(queries), -1, dtype=np.int64) if own is None else own.astype(np.int64)
-    slack = grid.slack + 1e-9 * (float(np.abs(queries).max()) if len(queries) else 0.0)
     result = np.zeros((len(queries), count), dtype=np.int64)
     proven = np.zeros(len(queries), dtype=bool)
+    outside = np.maximum(np.maximum(grid.low - queries, queries - grid.high), 0.0)
+    near = np.flatnonzero(np.einsum("ij,ij->i", outside, outside) <= (RINGS * grid.cell) ** 2)
+    if count == 0:
+        return result, np.ones(len(queries), dtype=bool)
+    if not len(near):
+        return result, proven
+    queries, own = queries[near], own[near]
+    slack = grid.slack + 1e-9 * float(np.abs(queries).max())
+    found, ok = np.zeros((len(near), count), dtype=np.int64), np.zeros(len(near), dtype=bool)
     _search(grid.points, grid.xyz, grid.band, grid.index, grid.start, grid.shape[0],
-            grid.shape[1], grid.low, grid.high, grid.cell, grid.inverse, slack, queries, own,
-            RINGS, result, proven)  # fmt: skip
+            grid.shape[1], grid.low, grid.cell, grid.inverse, slack, queries, own, RINGS, found,
+            ok)  # fmt: skip
+    result[near], proven[near] = found, ok
     return result, proven
 
 
@@ -169,8 +200,8 @@ def _reach(bound, pz, bottom_z, per_band, slack):
 
 
 @_jit
-def _search(points, xyz, band, index, start, nx, ny, low, high, cell, inverse, slack, queries,
-            own, rings, result, proven):  # fmt: skip
+def _search(points, xyz, band, index, start, nx, ny, low, cell, inverse, slack, queries, own,
+            rings, result, proven):  # fmt: skip
     count = result.shape[1]
     dist = np.empty(count)
     best = np.empty(count, np.int64)
@@ -180,16 +211,6 @@ def _search(points, xyz, band, index, start, nx, ny, low, high, cell, inverse, s
         mine = own[q]
         cx = int(np.floor((px - low[0]) * inverse[0]))
         cy = int(np.floor((py - low[1]) * inverse[1]))
-        # A query farther from the cloud's box than the rings reach (points cropped away)
-        # is proven only by rings that cover the whole grid: hand it over at once.
-        ox = max(low[0] - px, px - high[0], 0.0)
-        oy = max(low[1] - py, py - high[1], 0.0)
-        oz = max(low[2] - pz, pz - high[2], 0.0)
-        if (
-            ox * ox + oy * oy + oz * oz > (rings * cell) ** 2
-            and max(cx + 1, nx - cx, cy + 1, ny - cy) > rings
-        ):
-            continue
         limit = np.inf  # only points at most this far can enter (the seeds are that close)
         if last >= 0:
             limit = 0.0

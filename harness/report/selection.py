@@ -159,4 +159,9 @@ def select(records: Iterable[dict], spec: RowSpec, choose: Iterable[str] = ()) -
 
 def _candidate(s: RunSet) -> str:
     finished = max((r.get("finished_at", "") for r in s.runs), default="")
-    return f"{s.variant} {s.digest} ({s.n} seeds, data {s.data_digest[:8]}, last {finished or '?'})"
+    # Records written before run sets carried a protocol version are of protocol 1.
+    protocol = s.runs[0].get("run_set", {}).get("protocol_version", 1) if s.runs else "?"
+    return (
+        f"{s.variant} {s.digest} ({s.n} seeds, data {s.data_digest[:8]}, protocol {protocol}, "
+        f"last {finished or '?'})"
+    )

@@ -5,9 +5,10 @@ change the numbers: the resolved configuration without bookkeeping fields, the s
 resolved content (parts, sequences, classes, crop, voxel, range image, toy generator),
 a fingerprint of the data actually read (per part: scans, bytes, a hash of the file
 names and sizes) and the version of the harness's training protocol. The dataset's
-location is not part of it (moving a dataset keeps its runs), its content is. A variant is a short name: given with --variant (a named entry of
-harness/variants.yaml), else derived from the overrides against the method's defaults.
-Folder names are built from sanitised identifiers, never from raw strings of a YAML file.
+location is not part of it (moving a dataset keeps its runs), its content is. A variant
+is a short name: given with --variant (a named entry of harness/variants.yaml), else
+derived from the overrides against the method's defaults. Folder names are built from
+sanitised identifiers, never from raw strings of a YAML file.
 """
 
 from __future__ import annotations

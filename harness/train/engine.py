@@ -37,6 +37,7 @@ from harness.data.dataset import (
     part_frames,
     training_bank,
 )
+from harness.data.grid_search import warm_up
 from harness.data.splits import Split
 from harness.errors import ConfigError, DataError, HarnessError
 from harness.seeding import derive_seed, seed_everything, worker_init
@@ -165,8 +166,11 @@ def _worker_init(worker_id: int, lowest_priority: bool) -> None:
 
 def _loader_options(config: RunConfig, device: torch.device, training: bool) -> dict:
     """DataLoader settings shared by training and scoring."""
+    workers = loader_workers(config, device, training)
+    if workers:
+        warm_up()  # the workers fork with the compiled neighbour search in them
     return {
-        "num_workers": loader_workers(config, device, training),
+        "num_workers": workers,
         "worker_init_fn": functools.partial(_worker_init, lowest_priority=device.type == "cpu"),
     }
 

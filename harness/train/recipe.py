@@ -43,6 +43,8 @@ def load_recipe(address: str, extending: tuple[str, ...] = ()) -> tuple[RecipeFi
         text = resources.files(package).joinpath(path).read_text()
     except (ModuleNotFoundError, FileNotFoundError) as exc:
         raise ConfigError(f"recipe {source}: not found ({exc})") from None
+    except (OSError, UnicodeDecodeError) as exc:  # a folder, unreadable, not UTF-8 text
+        raise ConfigError(f"recipe {source}: cannot be read ({exc})") from None
     data = load_strict(text, source) or {}
     if not isinstance(data, dict) or set(data) - set(RECIPE_KEYS):
         raise ConfigError(f"{source}: expected a mapping with keys among {list(RECIPE_KEYS)}")
