@@ -100,9 +100,11 @@ def interleaved(method_name: str, depth: int, channels: int, device_name: str, r
         official = build_official_model(method_name, checkout_for(method_name), config, split)
         models["official"] = (official, ("forward", "forward_backward"))
     times = {f"{name}_{step}": [] for name, (_, steps) in models.items() for step in steps}
+    calls = {
+        name: (_steps(model.to(device), args), steps) for name, (model, steps) in models.items()
+    }
     for round_ in range(rounds + 1):
-        for name, (model, steps) in models.items():
-            fns = _steps(model.to(device), args)
+        for name, (fns, steps) in calls.items():
             for step in steps:
                 elapsed = _timed(fns[step], device)
                 if round_:  # the first round warms up

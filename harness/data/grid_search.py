@@ -139,20 +139,17 @@ def grid_nearest(
         raise ValueError("neighbour search: a query holds non-finite coordinates")
     own = np.full(len(queries), -1, dtype=np.int64) if own is None else own.astype(np.int64)
     result = np.zeros((len(queries), count), dtype=np.int64)
-    proven = np.zeros(len(queries), dtype=bool)
-    outside = np.maximum(np.maximum(grid.low - queries, queries - grid.high), 0.0)
-    near = np.flatnonzero(np.einsum("ij,ij->i", outside, outside) <= (RINGS * grid.cell) ** 2)
     if count == 0:
         return result, np.ones(len(queries), dtype=bool)
-    if not len(near):
+    outside = np.maximum(np.maximum(grid.low - queries, queries - grid.high), 0.0)
+    near = np.einsum("ij,ij->i", outside, outside) <= (RINGS * grid.cell) ** 2
+    proven = np.zeros(len(queries), dtype=bool)
+    if not near.any():
         return result, proven
-    queries, own = queries[near], own[near]
-    slack = grid.slack + 1e-9 * float(np.abs(queries).max())
-    found, ok = np.zeros((len(near), count), dtype=np.int64), np.zeros(len(near), dtype=bool)
+    slack = grid.slack + 1e-9 * float(np.abs(queries).max(axis=1)[near].max())
     _search(grid.points, grid.xyz, grid.band, grid.index, grid.start, grid.shape[0],
-            grid.shape[1], grid.low, grid.cell, grid.inverse, slack, queries, own, RINGS, found,
-            ok)  # fmt: skip
-    result[near], proven[near] = found, ok
+            grid.shape[1], grid.low, grid.cell, grid.inverse, slack, queries, own, near, RINGS,
+            result, proven)  # fmt: skip
     return result, proven
 
 
@@ -201,12 +198,14 @@ def _reach(bound, pz, bottom_z, per_band, slack):
 
 @_jit
 def _search(points, xyz, band, index, start, nx, ny, low, cell, inverse, slack, queries, own,
-            rings, result, proven):  # fmt: skip
+            near, rings, result, proven):  # fmt: skip
     count = result.shape[1]
     dist = np.empty(count)
     best = np.empty(count, np.int64)
     last = -1  # the latest proven query: its neighbours bound the next query's list
     for q in range(len(queries)):
+        if not near[q]:
+            continue  # beyond the rings: left unproven, its cell never computed
         px, py, pz = queries[q, 0], queries[q, 1], queries[q, 2]
         mine = own[q]
         cx = int(np.floor((px - low[0]) * inverse[0]))

@@ -292,7 +292,7 @@ class Training:
         seed_everything(seed)  # identical initial weights on every rank
         preprocessing = method.preprocess_config(config, split)
         train_set = _training_set(split, root, config, seed, preprocessing, cache_dir)
-        model = _model(method, split, config, seed, device, ddp)
+        model = _model(method, split, config, device, ddp)
         per_rank_batch = config.train.batch_size // ddp.world
         steps_per_epoch = max(len(train_set) // ddp.world // per_rank_batch, 1)
         eval_sets = {
@@ -461,7 +461,7 @@ def _training_set(split, root, config, seed, preprocessing, cache_dir) -> Traini
     )
 
 
-def _model(method, split, config, seed, device, ddp: Distributed) -> torch.nn.Module:
+def _model(method, split, config, device, ddp: Distributed) -> torch.nn.Module:
     """The method's model on `device`, wrapped for DistributedDataParallel under torchrun."""
     model = method.build_model(config, split).to(device)
     if ddp.world == 1:
