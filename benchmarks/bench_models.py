@@ -26,6 +26,8 @@ import sys
 import time
 from pathlib import Path
 
+from harness.allocator import retain_freed_memory
+
 SAMPLE = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "pandaset-sample"
 OFFICIAL_ENV = {"3pnet": "HARNESS_OFFICIAL_3PNET", "waffleiron": "HARNESS_OFFICIAL_WAFFLEIRON",
                 "waffleandrange": "HARNESS_OFFICIAL_WAFFLEANDRANGE"}  # fmt: skip
@@ -191,6 +193,7 @@ def main() -> None:
     parser.add_argument("--one", nargs=2, metavar=("METHOD", "IMPL"), help=argparse.SUPPRESS)
     parser.add_argument("--interleaved", metavar="METHOD", help=argparse.SUPPRESS)
     args = parser.parse_args()
+    retain_freed_memory()  # as the `harness` command does (harness/allocator.py)
     if args.one:
         print(json.dumps(measure(*args.one, args.depth, args.channels, args.device, args.repeats)))
         return

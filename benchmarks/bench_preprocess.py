@@ -27,6 +27,7 @@ from pathlib import Path  # noqa: E402
 import numpy as np  # noqa: E402
 from scipy.spatial import cKDTree  # noqa: E402
 
+from harness.allocator import retain_freed_memory  # noqa: E402
 from harness.data import grid_search, pandaset, semantickitti, toy  # noqa: E402
 from harness.data.preprocess import (  # noqa: E402
     NeighbourSearch,
@@ -163,6 +164,7 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=7)
     parser.add_argument("--verify", action="store_true", help="check every real frame too")
     args = parser.parse_args()
+    retain_freed_memory()  # as the `harness` command does (harness/allocator.py)
     start = time.perf_counter()
     neighbor_indices(np.eye(3), 2)  # numba compiles the grid search, or loads its disk cache
     hits = sum(grid_search._search.stats.cache_hits.values())

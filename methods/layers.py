@@ -21,9 +21,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import nn
+
+from methods.cpu_kernels import max_over_neighbours, max_over_neighbours_backward
 
 
 class DropPath(nn.Module):
@@ -73,13 +76,46 @@ class Embedding(nn.Module):
         rows = x.transpose(1, 2).reshape(batch * points, channels)
         offset = torch.arange(batch, device=x.device).view(batch, 1, 1) * points
         others = (neighbors[:, 1:] + offset).transpose(1, 2).reshape(-1)  # column 0: the point
-        local = neighbourhood_max(rows, others, neighbors.shape[1] - 1, self.conv2)
+        k = neighbors.shape[1] - 1
+        if synchronised(self.norm) or self.norm.weight is None:
+            local = neighbourhood_max(differences(rows, others, k), None, k, self.conv2)
+        else:
+            # x_j - x_i = gamma * (z_j - z_i) for the standardised features z: the norm's
+            # bias cancels and the differences of z need no gradient, so backward never
+            # spends a pass over the M*K differences; gamma joins the first weight.
+            with torch.no_grad():
+                standard = standardised(self.norm, features)
+                diffs = differences(standard.transpose(1, 2).reshape(batch * points, channels),
+                                    others, k)  # fmt: skip
+            local = neighbourhood_max(diffs, self.norm.weight, k, self.conv2)
         # final(cat(conv1(x), local)) with conv1 folded into the first half of final.
         first, second = self.final.weight.flatten(1).split(local.shape[1], dim=1)
         conv1 = self.conv1.weight.flatten(1)
         point = torch.addmm(first @ self.conv1.bias + self.final.bias, rows, (first @ conv1).T)
         tokens = torch.addmm(point, local, second.T)
         return tokens.view(batch, points, -1), local.view(batch, points, -1)
+
+
+def standardised(norm: nn.modules.batchnorm._BatchNorm, features: torch.Tensor) -> torch.Tensor:
+    """(features - mean) / sqrt(var + eps) with the statistics `norm` normalised them with
+    in its last call (the running estimates in eval, else the batch's), updating nothing."""
+    running = uses_running_estimates(norm)
+    return F.batch_norm(
+        features,
+        norm.running_mean if running else None,
+        norm.running_var if running else None,
+        training=not running,
+        momentum=0.0,
+        eps=norm.eps,
+    )
+
+
+def differences(rows: torch.Tensor, others: torch.Tensor, k: int) -> torch.Tensor:
+    """f_j - f_i for the K neighbour rows j of each row i: rows (M, C), others (M*K,)
+    -> (M*K, C)."""
+    points, channels = rows.shape
+    around = F.embedding(others, rows).view(points, k, channels) - rows.unsqueeze(1)
+    return around.view(points * k, channels)
 
 
 def normalising_statistics(
@@ -121,61 +157,58 @@ def synchronised(norm: nn.modules.batchnorm._BatchNorm) -> bool:
 
 
 def batch_moments(rows: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """Per-channel mean and biased variance of rows (M, C), in fp32 at least: sums as
-    matrix-vector products (torch's Welford var_mean is many times slower on rows), two
-    passes, and the centred rows' own mean removed so the rounding of the first mean
-    does not reach the variance."""
+    """Per-channel mean and biased variance of rows (M, C), summed in fp64 as
+    matrix-vector products (torch's Welford var_mean is many times slower on rows) and
+    returned in fp32 at least. fp32 sums over 10^5 rows put errors of about 1e-4 into
+    the normalised values, where torch's own BatchNorm (fp64 sums on a CPU) has 1e-7."""
     dtype = torch.promote_types(rows.dtype, torch.float32)
-    rows = rows.to(dtype)
-    ones = rows.new_ones(1, rows.shape[0])
-    mean = (ones @ rows)[0] / rows.shape[0]
-    centred = rows - mean
-    residue = (ones @ centred)[0] / rows.shape[0]
-    var = (ones @ (centred * centred))[0] / rows.shape[0] - residue * residue
-    return mean + residue, var
+    wide = rows.to(torch.float64)
+    ones = wide.new_ones(1, wide.shape[0])
+    mean = (ones @ wide)[0] / wide.shape[0]
+    centred = wide - mean
+    var = (ones @ (centred * centred))[0] / wide.shape[0]
+    return mean.to(dtype), var.to(dtype)
 
 
 def neighbourhood_max(
-    rows: torch.Tensor, others: torch.Tensor, k: int, mlp: nn.Sequential
+    d: torch.Tensor, scale: torch.Tensor | None, k: int, mlp: nn.Sequential
 ) -> torch.Tensor:
-    """max over the K neighbours j of mlp(f_j - f_i), point-major: rows (M, C_in),
-    others (M*K,) neighbour rows -> (M, C). `mlp` is the official BN2d, Conv2d 1x1,
-    BN2d, ReLU, Conv2d 1x1 stack.
+    """max over the K neighbours j of mlp(scale * (f_j - f_i)), point-major: d (M*K, C_in)
+    the differences, scale (C_in,) or None (1) -> (M, C). `mlp` is the official BN2d,
+    Conv2d 1x1, BN2d, ReLU, Conv2d 1x1 stack.
 
-    BN, 1x1 conv, BN is one affine map of the differences d, so it runs as one product
+    BN, 1x1 conv, BN is one affine map of the differences, so it runs as one product
     fused with the ReLU; the batch statistics of both BatchNorms follow in closed form
     from the C_in x C_in moments of d (the hidden layer's variance is diag(A cov(d) A^T)),
     so no pass over the M*K x C hidden rows is spent on them. The rest runs in chunks of
     points (see `_ChunkedNeighbourhoodMax`)."""
     norm_in, conv_in, norm_mid, _, conv_out = mlp
-    points, channels = rows.shape
-    count = points * k
-    d = (F.embedding(others, rows).view(points, k, channels) - rows.unsqueeze(1)).view(
-        count, channels
-    )
+    count = d.shape[0]
     if synchronised(norm_in):
-        hidden = mlp[:4](d[:, :, None, None]).flatten(1)  # (M*K, C, 1, 1): 2-d norms
-        return F.linear(hidden, conv_out.weight.flatten(1)).view(points, k, -1).amax(dim=1)
-    moments = {}
+        scaled = d if scale is None else d * scale
+        hidden = mlp[:4](scaled[:, :, None, None]).flatten(1)  # (M*K, C, 1, 1): 2-d norms
+        return F.linear(hidden, conv_out.weight.flatten(1)).view(-1, k, hidden.shape[1]).amax(1)
+    if scale is None:
+        scale = d.new_ones(d.shape[1])
+    moments = []
 
     def mean_d():
         if not moments:
-            moments["mean"] = d.sum(dim=0) / count
-            # d^T d with one operand detached, symmetrised: the same value, and its backward
-            # is one product d (G + G^T) instead of two over the M*K rows.
-            half = d.T @ d.detach()
-            second = half + half.T - half.detach()
-            moments["cov"] = second / count - torch.outer(moments["mean"], moments["mean"])
-        return moments["mean"]
+            wide = d.to(torch.float64)  # as in `batch_moments`
+            mean = wide.sum(dim=0) / count
+            centred = wide - mean
+            cov = (centred.T @ centred / count).to(scale.dtype)
+            moments.extend((mean.to(scale.dtype) * scale, cov * torch.outer(scale, scale)))
+        return moments[0]
 
     def cov_d():
         mean_d()
-        return moments["cov"]
+        return moments[1]
 
     mean_in, var_in = normalising_statistics(norm_in, mean_d, lambda: cov_d().diagonal(), count)
     scale_in = norm_in.weight * torch.rsqrt(var_in + norm_in.eps)
     weight = conv_in.weight.flatten(1)  # C x C_in
-    mapped = weight * scale_in  # the pre-norm hidden rows are d @ mapped.T + offset
+    mapped = weight * scale_in  # the pre-norm hidden rows are (scale * d) @ mapped.T + offset
     offset = weight @ (norm_in.bias - mean_in * scale_in)
     mean_mid, var_mid = normalising_statistics(
         norm_mid,
@@ -185,7 +218,7 @@ def neighbourhood_max(
     )
     scale_mid = norm_mid.weight * torch.rsqrt(var_mid + norm_mid.eps)
     bias = (offset - mean_mid) * scale_mid + norm_mid.bias
-    weight_in = mapped * scale_mid.unsqueeze(1)
+    weight_in = mapped * scale_mid.unsqueeze(1) * scale
     weight_out = conv_out.weight.flatten(1)
     if torch.is_grad_enabled() and any(t.requires_grad for t in (d, weight_in, bias, weight_out)):
         return _ChunkedNeighbourhoodMax.apply(d, weight_in, bias, weight_out, k)
@@ -201,27 +234,22 @@ def _chunks(points: int):
     ]
 
 
-class _Hidden:
-    """relu(d @ weight_in.T + bias) for chunks of d, with the bias as a column of ones
-    next to d: one product and no bias broadcast pass over the M*K x C rows."""
-
-    def __init__(self, d, weight_in, bias, k):
-        self.weight = torch.cat([weight_in, bias.unsqueeze(1)], dim=1).T
-        self.buffer = d.new_ones(min(NEIGHBOURHOOD_CHUNK * k, d.shape[0]), d.shape[1] + 1)
-
-    def __call__(self, chunk):
-        padded = self.buffer[: chunk.shape[0]]
-        padded[:, :-1] = chunk
-        return (padded @ self.weight).relu_()
+def _hidden(d, weight_in, bias):
+    """relu(d @ weight_in.T + bias) for a chunk of differences."""
+    return torch.addmm(bias, d, weight_in.T).relu_()
 
 
 def _neighbourhood_forward(d, weight_in, bias, weight_out, k, with_indices):
     points = d.shape[0] // k
-    hidden_of = _Hidden(d, weight_in, bias, k)
     values, indices = [], []
     for start, end in _chunks(points):
-        out = (hidden_of(d[start * k : end * k]) @ weight_out.T).view(end - start, k, -1)
-        if with_indices:
+        hidden = _hidden(d[start * k : end * k], weight_in, bias)
+        out = (hidden @ weight_out.T).view(end - start, k, -1)
+        if with_indices and _compiled_max(d, k):
+            best, index = max_over_neighbours(out)
+            values.append(best)
+            indices.append(index)
+        elif with_indices:
             best = out.max(dim=1)
             values.append(best.values)
             indices.append(best.indices.to(torch.uint8 if k <= 256 else torch.int64))
@@ -237,7 +265,9 @@ class _ChunkedNeighbourhoodMax(torch.autograd.Function):
     run every pass over them in memory; here a chunk's rows are made, used and dropped
     while in cache, and backward recomputes them (the cheap C_in -> C product) from d.
     Only d and the arg-max of each output are kept. The gradient of the max goes to the
-    arg-max (ties have equal inputs, so the weight gradients equal an even split's)."""
+    arg-max (ties have equal inputs, so the weight gradients equal an even split's).
+    The products of backward put the M*K rows on the inner side (d^T g, not g^T d): on a
+    CPU that is several times faster for these thin matrices."""
 
     @staticmethod
     @torch.amp.custom_fwd(device_type="cuda")
@@ -253,26 +283,43 @@ class _ChunkedNeighbourhoodMax(torch.autograd.Function):
         d, weight_in, bias, weight_out, indices = ctx.saved_tensors
         k = ctx.k
         grad = grad.contiguous()
-        grad_d = torch.empty_like(d)
-        grad_in = torch.zeros_like(
-            weight_in, dtype=torch.promote_types(weight_in.dtype, torch.float32)
-        )
-        grad_bias = torch.zeros_like(grad_in[:, 0])
-        grad_out = torch.zeros_like(weight_out, dtype=grad_in.dtype)
-        hidden_of = _Hidden(d, weight_in, bias, k)
+        grad_d = torch.empty_like(d) if ctx.needs_input_grad[0] else None
+        dtype = torch.promote_types(weight_in.dtype, torch.float32)
+        grad_in = weight_in.new_zeros(weight_in.shape[::-1], dtype=dtype)  # transposed
+        grad_bias = weight_in.new_zeros(weight_in.shape[0], dtype=dtype)
+        compiled = _compiled_max(d, k)
+        if compiled:
+            sums = np.zeros(weight_out.shape)  # fp64: one sum over every point
+        else:
+            grad_out = weight_out.new_zeros(weight_out.shape, dtype=dtype)
         for start, end in _chunks(d.shape[0] // k):
             chunk = d[start * k : end * k]
-            hidden = hidden_of(chunk)
+            hidden = _hidden(chunk, weight_in, bias)
             g = grad[start:end]
-            spread = g.new_zeros(end - start, k, g.shape[1])
-            spread.scatter_(1, indices[start:end].long().unsqueeze(1), g.unsqueeze(1))
-            spread = spread.view(-1, g.shape[1])
-            grad_out += spread.T @ hidden
-            grad_hidden = (spread @ weight_out).mul_(hidden > 0)
-            grad_in += grad_hidden.T @ chunk
+            if compiled:
+                grad_hidden = max_over_neighbours_backward(
+                    g, indices[start:end], hidden, weight_out, sums
+                )
+            else:
+                spread = g.new_zeros(end - start, k, g.shape[1])
+                spread.scatter_(1, indices[start:end].long().unsqueeze(1), g.unsqueeze(1))
+                spread = spread.view(-1, g.shape[1])
+                grad_out += spread.T @ hidden
+                # The ReLU's gradient: relu(x) > 0 exactly where x > 0 (a bool multiply
+                # is several times slower on a CPU).
+                grad_hidden = torch.ops.aten.threshold_backward(spread @ weight_out, hidden, 0)
+            grad_in += chunk.T @ grad_hidden
             grad_bias += grad_hidden.sum(dim=0)
-            grad_d[start * k : end * k] = grad_hidden @ weight_in
-        return grad_d, grad_in, grad_bias, grad_out, None
+            if grad_d is not None:
+                grad_d[start * k : end * k] = grad_hidden @ weight_in
+        if compiled:
+            grad_out = torch.from_numpy(sums).to(dtype)
+        return grad_d, grad_in.T, grad_bias, grad_out, None
+
+
+def _compiled_max(d: torch.Tensor, k: int) -> bool:
+    """Whether the max over neighbours runs the compiled CPU loops (`cpu_kernels`)."""
+    return d.device.type == "cpu" and k <= 256
 
 
 class ChannelMix(nn.Module):

@@ -4,7 +4,10 @@ from pathlib import Path
 
 import pytest
 
+from harness.allocator import retain_freed_memory
 from harness.data import toy
+
+retain_freed_memory()  # as the `harness` command does: the tests train as users do
 
 SHARED = Path(__file__).resolve().parents[1].parent / "shared"
 SHARED_DATA = SHARED / "data"

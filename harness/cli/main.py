@@ -11,6 +11,7 @@ import argparse
 import sys
 
 from harness import __version__
+from harness.allocator import retain_freed_memory
 from harness.cli import bench, data, export, methods, report, reproduce, run, splits
 from harness.errors import HarnessError
 
@@ -38,6 +39,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    retain_freed_memory()
     try:
         return args.func(args)
     except HarnessError as exc:

@@ -21,8 +21,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import numba
 import numpy as np
+
+from harness.compiled import inline, jit
 
 # Column width in metres: 0.3 to 0.5 measured alike on the real frame (77-79 ms for the
 # 17-NN; narrower columns visit more empty ones, wider ones more points each).
@@ -39,21 +40,6 @@ BAND = 0.1
 # Columns with more points than this are entered by binary search on their bands (0 to
 # 16 measured alike).
 TALL = 16
-
-
-def _jit(fn, **options):
-    """numba.njit with the on-disk cache where a cache directory is writable: compiling
-    the search costs 6-9 s on one core, once; a later process loads it in about 0.3 s.
-    Where nothing is writable (NUMBA_CACHE_DIR names another place), each process compiles
-    it on its first call."""
-    try:
-        return numba.njit(cache=True, **options)(fn)
-    except RuntimeError:  # numba found no writable cache location
-        return numba.njit(**options)(fn)
-
-
-def _inline(fn):
-    return _jit(fn, inline="always")  # helpers of the inner loop, inlined by numba
 
 
 @dataclass(frozen=True)
@@ -153,13 +139,13 @@ def grid_nearest(
     return result, proven
 
 
-@_inline
+@inline
 def _sq(ax, ay, az, bx, by, bz):
     dx, dy, dz = ax - bx, ay - by, az - bz
     return dx * dx + dy * dy + dz * dz  # left to right, as the KD-tree sums
 
 
-@_inline
+@inline
 def _before(d1, i1, d2, i2, own):
     """Whether (d1, i1) comes before (d2, i2): distance, then `own`, then index."""
     if d1 != d2:
@@ -169,7 +155,7 @@ def _before(d1, i1, d2, i2, own):
     return i1 < i2
 
 
-@_inline
+@inline
 def _first_band(band, lo, hi, wanted):
     """First row in lo:hi whose band is >= wanted (bands ascend within a column)."""
     while lo < hi:
@@ -181,7 +167,7 @@ def _first_band(band, lo, hi, wanted):
     return lo
 
 
-@_inline
+@inline
 def _reach(bound, pz, bottom_z, per_band, slack):
     """How far a point may be and still enter the list (`bound` is its squared distance),
     and the height bands that distance spans: the build's formula, so that a point within
@@ -196,7 +182,7 @@ def _reach(bound, pz, bottom_z, per_band, slack):
     )
 
 
-@_jit
+@jit
 def _search(points, xyz, band, index, start, nx, ny, low, cell, inverse, slack, queries, own,
             near, rings, result, proven):  # fmt: skip
     count = result.shape[1]

@@ -1,0 +1,71 @@
+"""Compiled CPU loops for the model where torch has no fast operation.
+
+torch's max over a dimension with its indices runs one scalar loop per output on a CPU:
+for the embedding's (points, K, C) neighbourhood outputs it took 2.4 ms a chunk of 2,048
+points at C = 32, where `amax` takes 0.13 ms. `first_maximum` finds the indices given the
+maxima, vectorised over the channels (0.38 ms).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from harness.compiled import jit
+
+
+def max_over_neighbours(out: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """out (n, K, C) contiguous, float, no gradient -> the maxima over K (n, C) and the
+    first K index holding each (n, C) uint8 (K <= 256): torch.max(out, dim=1)'s answer."""
+    values = out.amax(dim=1)
+    indices = np.empty(values.shape, dtype=np.int32)
+    _first_maximum(out.numpy(), values.numpy(), indices)
+    return values, torch.from_numpy(indices.astype(np.uint8))
+
+
+@jit
+def _first_maximum(out, values, indices):
+    points, k, channels = out.shape
+    for i in range(points):
+        for c in range(channels):
+            indices[i, c] = 0
+        for m in range(k - 1, 0, -1):  # downwards, so that the first equal index stays
+            for c in range(channels):
+                indices[i, c] = m if out[i, m, c] == values[i, c] else indices[i, c]
+
+
+def max_over_neighbours_backward(
+    grad: torch.Tensor,
+    indices: torch.Tensor,
+    hidden: torch.Tensor,
+    weight_out: torch.Tensor,
+    grad_out: np.ndarray,
+) -> torch.Tensor:
+    """Backward of max over K of hidden @ weight_out.T for a chunk, given the arg-max:
+    grad (n, C), indices (n, C) uint8, hidden (n*K, H) the ReLU's outputs, weight_out (C, H).
+    Adds the gradient of weight_out into grad_out ((C, H) float64) and returns that of the
+    ReLU's input (n*K, H). Each output channel's gradient reaches one of the K rows, so
+    this costs n*C*H multiply-adds, not the dense products' n*K*C*H."""
+    grad_hidden = torch.empty_like(hidden)
+    _max_backward(grad.numpy(), indices.numpy(), hidden.numpy(), weight_out.detach().numpy(),
+                  grad_hidden.numpy(), grad_out)  # fmt: skip
+    return grad_hidden
+
+
+@jit
+def _max_backward(grad, indices, hidden, weight_out, grad_hidden, grad_out):
+    points, channels = grad.shape
+    width = hidden.shape[1]
+    k = hidden.shape[0] // points
+    for i in range(points):
+        rows = i * k
+        grad_hidden[rows : rows + k] = 0.0
+        for c in range(channels):
+            row = rows + indices[i, c]
+            g = grad[i, c]
+            for h in range(width):
+                grad_hidden[row, h] += g * weight_out[c, h]
+                grad_out[c, h] += g * hidden[row, h]
+        for row in range(rows, rows + k):
+            for h in range(width):
+                grad_hidden[row, h] = grad_hidden[row, h] if hidden[row, h] > 0 else 0.0
