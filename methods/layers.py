@@ -26,7 +26,11 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from methods.cpu_kernels import max_over_neighbours, max_over_neighbours_backward
+from methods.cpu_kernels import (
+    column_moments,
+    max_over_neighbours,
+    max_over_neighbours_backward,
+)
 
 
 class DropPath(nn.Module):
@@ -157,10 +161,13 @@ def synchronised(norm: nn.modules.batchnorm._BatchNorm) -> bool:
 
 
 def batch_moments(rows: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """Per-channel mean and biased variance of rows (M, C), summed in fp64 as
-    matrix-vector products (torch's Welford var_mean is many times slower on rows) and
-    returned in fp32 at least. fp32 sums over 10^5 rows put errors of about 1e-4 into
-    the normalised values, where torch's own BatchNorm (fp64 sums on a CPU) has 1e-7."""
+    """Per-channel mean and biased variance of rows (M, C), summed in fp64 and returned
+    in fp32 at least, with their gradient. fp32 sums over 10^5 rows put errors of about
+    1e-4 into the normalised values, where torch's own BatchNorm (fp64 sums on a CPU)
+    has 1e-7. On a CPU the sums are one compiled pass (`cpu_kernels.column_moments`);
+    elsewhere matrix-vector products (torch's Welford var_mean is slower on rows)."""
+    if rows.device.type == "cpu":
+        return _CompiledMoments.apply(rows)
     dtype = torch.promote_types(rows.dtype, torch.float32)
     wide = rows.to(torch.float64)
     ones = wide.new_ones(1, wide.shape[0])
@@ -168,6 +175,25 @@ def batch_moments(rows: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     centred = wide - mean
     var = (ones @ (centred * centred))[0] / wide.shape[0]
     return mean.to(dtype), var.to(dtype)
+
+
+class _CompiledMoments(torch.autograd.Function):
+    """`column_moments` with the closed-form gradient d mean / dx = 1/M and
+    d var / dx = 2 (x - mean) / M."""
+
+    @staticmethod
+    def forward(ctx, rows):
+        mean, var = column_moments(rows)
+        dtype = torch.promote_types(rows.dtype, torch.float32)
+        mean, var = mean.to(dtype), var.to(dtype)
+        ctx.save_for_backward(rows, mean)
+        return mean, var
+
+    @staticmethod
+    def backward(ctx, grad_mean, grad_var):
+        rows, mean = ctx.saved_tensors
+        count = rows.shape[0]
+        return torch.addcmul(grad_mean / count, rows - mean, grad_var * (2.0 / count))
 
 
 def neighbourhood_max(
