@@ -14,6 +14,11 @@ import torch
 from harness.compiled import jit
 
 
+def runs_compiled(tensor: torch.Tensor) -> bool:
+    """Whether these loops take `tensor`: on a CPU, in float32 or float64."""
+    return tensor.device.type == "cpu" and tensor.dtype in (torch.float32, torch.float64)
+
+
 def max_over_neighbours(out: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """out (n, K, C) contiguous, float, no gradient -> the maxima over K (n, C) and the
     first K index holding each (n, C) uint8 (K <= 256): torch.max(out, dim=1)'s answer."""

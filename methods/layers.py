@@ -10,11 +10,12 @@ Speed (measured with benchmarks/bench_models.py): 1x1 convolutions are matrix pr
 a BatchNorm is never applied as its own pass: it is folded into the product or the
 projection that follows it, with its gradient written out (`_NormalisedLinear`,
 `_NormalisedProjection`); a per-channel scale after a 1x1 convolution is folded into
-its weights. The neighbourhood branch of the embedding, K times larger than
-everything else, runs in chunks of points that stay in cache and is recomputed in
-backward (`_ChunkedNeighbourhoodMax`). `tests/test_models.py` checks each of these
-against the official modules' order of operations (outputs, gradients, running
-estimates).
+its weights; batch statistics are summed in fp64 (on a CPU in one compiled pass). The
+neighbourhood branch of the embedding, K times larger than everything else, takes the
+neighbour differences without a gradient, runs in chunks of points that stay in cache
+and is recomputed in backward (`_ChunkedNeighbourhoodMax`). `tests/test_models.py`
+checks each of these against the official modules' order of operations (outputs,
+gradients, running estimates); `tests/test_cpu_kernels.py` the compiled loops.
 """
 
 from __future__ import annotations
@@ -30,6 +31,7 @@ from methods.cpu_kernels import (
     column_moments,
     max_over_neighbours,
     max_over_neighbours_backward,
+    runs_compiled,
 )
 
 
@@ -166,7 +168,7 @@ def batch_moments(rows: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     1e-4 into the normalised values, where torch's own BatchNorm (fp64 sums on a CPU)
     has 1e-7. On a CPU the sums are one compiled pass (`cpu_kernels.column_moments`);
     elsewhere matrix-vector products (torch's Welford var_mean is slower on rows)."""
-    if rows.device.type == "cpu":
+    if runs_compiled(rows):
         return _CompiledMoments.apply(rows)
     dtype = torch.promote_types(rows.dtype, torch.float32)
     wide = rows.to(torch.float64)
@@ -292,8 +294,10 @@ class _ChunkedNeighbourhoodMax(torch.autograd.Function):
     while in cache, and backward recomputes them (the cheap C_in -> C product) from d.
     Only d and the arg-max of each output are kept. The gradient of the max goes to the
     arg-max (ties have equal inputs, so the weight gradients equal an even split's).
-    The products of backward put the M*K rows on the inner side (d^T g, not g^T d): on a
-    CPU that is several times faster for these thin matrices."""
+    The thin product of backward is taken as d^T g (C_in x C), not g^T d: on a CPU that
+    is several times faster. On a CPU the arg-max and the max's backward run compiled
+    (`cpu_kernels`): torch's max with indices is a scalar loop there, and each output's
+    gradient reaches one of the K rows, which the dense products cannot exploit."""
 
     @staticmethod
     @torch.amp.custom_fwd(device_type="cuda")
@@ -345,7 +349,7 @@ class _ChunkedNeighbourhoodMax(torch.autograd.Function):
 
 def _compiled_max(d: torch.Tensor, k: int) -> bool:
     """Whether the max over neighbours runs the compiled CPU loops (`cpu_kernels`)."""
-    return d.device.type == "cpu" and k <= 256
+    return runs_compiled(d) and k <= 256
 
 
 class ChannelMix(nn.Module):
