@@ -14,25 +14,33 @@ from __future__ import annotations
 
 import ctypes
 import os
+import platform
 
 # glibc's mallopt parameters (malloc.h).
 M_TRIM_THRESHOLD = -1
 M_MMAP_THRESHOLD = -3
 MMAP_THRESHOLD = 32 * 2**20  # glibc's largest on 64-bit: bigger blocks are still unmapped
 TRIM_THRESHOLD = 2**30  # free memory at the heap's top kept before trimming
-USER_SETTINGS = ("MALLOC_MMAP_THRESHOLD_", "MALLOC_TRIM_THRESHOLD_", "MALLOC_TOP_PAD_")
+
+
+def user_settings() -> bool:
+    """Whether the user tuned glibc's allocator: a MALLOC_*_ variable or a malloc tunable."""
+    return any(name.startswith("MALLOC_") and name.endswith("_") for name in os.environ) or (
+        "glibc.malloc." in os.environ.get("GLIBC_TUNABLES", "")
+    )
 
 
 def retain_freed_memory() -> bool:
     """Apply the policy to this process (and the processes it forks); whether it was.
-    Nothing happens off glibc, or when the user set glibc's MALLOC_* variables."""
-    if any(name in os.environ for name in USER_SETTINGS):
+    Nothing happens off glibc or when the user tuned its allocator (`user_settings`).
+    Under a preloaded jemalloc or tcmalloc the call reaches glibc's unused allocator."""
+    if platform.libc_ver()[0] != "glibc" or user_settings():
         return False
     try:
         mallopt = ctypes.CDLL(None).mallopt
-    except (OSError, AttributeError):  # not glibc (musl, macOS, Windows)
+    except (OSError, AttributeError, TypeError):
         return False
     mallopt.argtypes = (ctypes.c_int, ctypes.c_int)
-    return bool(mallopt(M_MMAP_THRESHOLD, MMAP_THRESHOLD)) and bool(
-        mallopt(M_TRIM_THRESHOLD, TRIM_THRESHOLD)
-    )
+    applied = [mallopt(option, value) for option, value in
+               ((M_MMAP_THRESHOLD, MMAP_THRESHOLD), (M_TRIM_THRESHOLD, TRIM_THRESHOLD))]  # fmt: skip
+    return all(applied)

@@ -2,7 +2,7 @@
 
 torch's max over a dimension with its indices runs one scalar loop per output on a CPU:
 for the embedding's (points, K, C) neighbourhood outputs it took 2.4 ms a chunk of 2,048
-points at C = 32, where `amax` takes 0.13 ms. `first_maximum` finds the indices given the
+points at C = 32, where `amax` takes 0.13 ms. `_first_maximum` finds the indices given the
 maxima, vectorised over the channels (0.38 ms).
 """
 
@@ -22,6 +22,8 @@ def runs_compiled(tensor: torch.Tensor) -> bool:
 def max_over_neighbours(out: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """out (n, K, C) contiguous, float, no gradient -> the maxima over K (n, C) and the
     first K index holding each (n, C) uint8 (K <= 256): torch.max(out, dim=1)'s answer."""
+    if out.shape[1] > 256:
+        raise ValueError(f"max over {out.shape[1]} neighbours: uint8 indices hold 256 at most")
     values = out.amax(dim=1)
     indices = np.empty(values.shape, dtype=np.int32)
     _first_maximum(out.numpy(), values.numpy(), indices)
@@ -34,7 +36,7 @@ def _first_maximum(out, values, indices):
     for i in range(points):
         for c in range(channels):
             indices[i, c] = 0
-        for m in range(k - 1, 0, -1):  # downwards, so that the first equal index stays
+        for m in range(k - 1, -1, -1):  # downwards, so that the first equal index stays
             for c in range(channels):
                 indices[i, c] = m if out[i, m, c] == values[i, c] else indices[i, c]
 

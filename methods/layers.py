@@ -26,6 +26,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import nn
+from torch.autograd.function import once_differentiable
 
 from methods.cpu_kernels import (
     column_moments,
@@ -83,12 +84,13 @@ class Embedding(nn.Module):
         offset = torch.arange(batch, device=x.device).view(batch, 1, 1) * points
         others = (neighbors[:, 1:] + offset).transpose(1, 2).reshape(-1)  # column 0: the point
         k = neighbors.shape[1] - 1
-        if synchronised(self.norm) or self.norm.weight is None:
+        if synchronised(self.norm) or self.norm.weight is None or features.requires_grad:
             local = neighbourhood_max(differences(rows, others, k), None, k, self.conv2)
         else:
             # x_j - x_i = gamma * (z_j - z_i) for the standardised features z: the norm's
-            # bias cancels and the differences of z need no gradient, so backward never
-            # spends a pass over the M*K differences; gamma joins the first weight.
+            # bias cancels and the differences of z need no gradient (the features have
+            # none), so backward never spends a pass over the M*K differences; gamma
+            # joins the first weight.
             with torch.no_grad():
                 standard = standardised(self.norm, features)
                 diffs = differences(standard.transpose(1, 2).reshape(batch * points, channels),
@@ -146,7 +148,9 @@ def normalising_statistics(
 
 
 def uses_running_estimates(norm: nn.modules.batchnorm._BatchNorm) -> bool:
-    return not norm.training and norm.track_running_stats
+    """torch's rule: in eval, the running estimates whenever the norm holds them (also
+    when track_running_stats was switched off after construction)."""
+    return not norm.training and norm.running_mean is not None and norm.running_var is not None
 
 
 def synchronised(norm: nn.modules.batchnorm._BatchNorm) -> bool:
@@ -171,12 +175,17 @@ def batch_moments(rows: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     if runs_compiled(rows):
         return _CompiledMoments.apply(rows)
     dtype = torch.promote_types(rows.dtype, torch.float32)
-    wide = rows.to(torch.float64)
+    wide = rows.to(wide_dtype(rows))
     ones = wide.new_ones(1, wide.shape[0])
     mean = (ones @ wide)[0] / wide.shape[0]
     centred = wide - mean
     var = (ones @ (centred * centred))[0] / wide.shape[0]
     return mean.to(dtype), var.to(dtype)
+
+
+def wide_dtype(tensor: torch.Tensor) -> torch.dtype:
+    """fp64 for sums, except on devices without it (Apple's MPS), fp32 there."""
+    return torch.float32 if tensor.device.type == "mps" else torch.float64
 
 
 class _CompiledMoments(torch.autograd.Function):
@@ -222,7 +231,7 @@ def neighbourhood_max(
 
     def mean_d():
         if not moments:
-            wide = d.to(torch.float64)  # as in `batch_moments`
+            wide = d.to(wide_dtype(d))  # as in `batch_moments`
             mean = wide.sum(dim=0) / count
             centred = wide - mean
             cov = (centred.T @ centred / count).to(scale.dtype)
@@ -273,7 +282,7 @@ def _neighbourhood_forward(d, weight_in, bias, weight_out, k, with_indices):
     for start, end in _chunks(points):
         hidden = _hidden(d[start * k : end * k], weight_in, bias)
         out = (hidden @ weight_out.T).view(end - start, k, -1)
-        if with_indices and _compiled_max(d, k):
+        if with_indices and _compiled_max(out, k):
             best, index = max_over_neighbours(out)
             values.append(best)
             indices.append(index)
@@ -308,6 +317,7 @@ class _ChunkedNeighbourhoodMax(torch.autograd.Function):
         return values
 
     @staticmethod
+    @once_differentiable
     @torch.amp.custom_bwd(device_type="cuda")
     def backward(ctx, grad):
         d, weight_in, bias, weight_out, indices = ctx.saved_tensors
@@ -317,16 +327,13 @@ class _ChunkedNeighbourhoodMax(torch.autograd.Function):
         dtype = torch.promote_types(weight_in.dtype, torch.float32)
         grad_in = weight_in.new_zeros(weight_in.shape[::-1], dtype=dtype)  # transposed
         grad_bias = weight_in.new_zeros(weight_in.shape[0], dtype=dtype)
-        compiled = _compiled_max(d, k)
-        if compiled:
-            sums = np.zeros(weight_out.shape)  # fp64: one sum over every point
-        else:
-            grad_out = weight_out.new_zeros(weight_out.shape, dtype=dtype)
+        sums = np.zeros(weight_out.shape)  # the compiled loops' fp64 sum over every point
+        grad_out = weight_out.new_zeros(weight_out.shape, dtype=dtype)
         for start, end in _chunks(d.shape[0] // k):
             chunk = d[start * k : end * k]
             hidden = _hidden(chunk, weight_in, bias)
             g = grad[start:end]
-            if compiled:
+            if _compiled_max(hidden, k):
                 grad_hidden = max_over_neighbours_backward(
                     g, indices[start:end], hidden, weight_out, sums
                 )
@@ -342,14 +349,14 @@ class _ChunkedNeighbourhoodMax(torch.autograd.Function):
             grad_bias += grad_hidden.sum(dim=0)
             if grad_d is not None:
                 grad_d[start * k : end * k] = grad_hidden @ weight_in
-        if compiled:
-            grad_out = torch.from_numpy(sums).to(dtype)
+        grad_out += torch.from_numpy(sums).to(grad_out)
         return grad_d, grad_in.T, grad_bias, grad_out, None
 
 
-def _compiled_max(d: torch.Tensor, k: int) -> bool:
-    """Whether the max over neighbours runs the compiled CPU loops (`cpu_kernels`)."""
-    return runs_compiled(d) and k <= 256
+def _compiled_max(values: torch.Tensor, k: int) -> bool:
+    """Whether the max over K neighbours of `values` runs the compiled CPU loops
+    (`cpu_kernels`); decided per chunk, from the tensor those loops would read."""
+    return runs_compiled(values) and k <= 256
 
 
 class ChannelMix(nn.Module):

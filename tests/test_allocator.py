@@ -25,7 +25,9 @@ print(before - resident())
 
 
 def _run(mode: str, **env) -> tuple[str, int]:
-    environment = {k: v for k, v in os.environ.items() if not k.startswith("MALLOC_")}
+    environment = {
+        k: v for k, v in os.environ.items() if not k.startswith("MALLOC_") and k != "GLIBC_TUNABLES"
+    }
     out = subprocess.run(
         [sys.executable, "-c", SCRIPT, mode],
         env={**environment, **env},
@@ -42,6 +44,10 @@ def test_a_freed_block_stays_in_the_process_only_under_the_policy():
     assert applied == "True" and released < 2**20
 
 
-def test_the_users_own_malloc_settings_win():
-    applied, released = _run("on", MALLOC_TRIM_THRESHOLD_="0")
+@pytest.mark.parametrize(
+    "setting",
+    [{"MALLOC_TRIM_THRESHOLD_": "0"}, {"GLIBC_TUNABLES": "glibc.malloc.trim_threshold=0"}],
+)
+def test_the_users_own_malloc_settings_win(setting):
+    applied, released = _run("on", **setting)
     assert applied == "False" and released >= 7 * 2**20

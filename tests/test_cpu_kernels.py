@@ -10,6 +10,7 @@ def _outputs_with_ties(points=300, k=16, channels=24, dtype=torch.float32):
     torch.manual_seed(0)
     out = torch.randn(points, k, channels, dtype=dtype)
     out[:, 5] = out[:, 2]  # a duplicated neighbour: every channel tied
+    out[1::3, 9] = out[1::3, 0]  # tied with the first neighbour
     out[::3, 7:] = 0.0  # dead ReLU rows: ties at zero
     out[::3, :7] = -1.0
     return out
@@ -22,6 +23,7 @@ def test_max_over_neighbours_is_torch_max_with_its_first_index_on_ties():
     assert torch.equal(values, expected.values)
     assert torch.equal(indices.long(), expected.indices)
     assert (indices[::3] == 7).all()  # the first of the tied zeros
+    assert (indices[1::3] != 9).all()  # index 0 wins its ties
 
 
 def test_max_backward_equals_the_dense_gradient_of_the_max():

@@ -1,6 +1,7 @@
 import numpy as np
 import pytest
 import torch
+from torch import nn
 
 from harness.data.batch import collate
 from harness.data.preprocess import preprocess
@@ -155,15 +156,17 @@ def test_model_follows_the_input_device_and_dtype(toy_root):
     assert out.dtype == torch.float64 and np.isfinite(out.numpy()).all()
 
 
-def test_neighbourhood_branch_equals_the_module_stack_applied_channel_first():
+@pytest.mark.parametrize("mode", ["train", "features with gradient", "eval"])
+def test_neighbourhood_branch_equals_the_module_stack_applied_channel_first(mode):
     """The point-major branch against the official order of operations: the nn.Sequential
-    run as convolutions on B x C x K x N, then the max over K. Logits, gradients and the
-    BatchNorm running estimates must agree (training mode, two samples, own neighbours)."""
+    run as convolutions on B x C x K x N, then the max over K. Outputs, gradients (of the
+    features too, where they have one) and the BatchNorm running estimates must agree (two
+    samples, own neighbours; the norms' weights, biases and running estimates random)."""
     from methods.layers import Embedding
 
     torch.manual_seed(0)
     batch, points, k = 2, 40, 4
-    features = torch.randn(batch, 5, points, dtype=torch.float64)
+    features = torch.randn(batch, 5, points, dtype=torch.float64) * 2 + 1
     neighbors = torch.cat(
         [
             torch.arange(points).expand(batch, 1, points),
@@ -172,8 +175,16 @@ def test_neighbourhood_branch_equals_the_module_stack_applied_channel_first():
         dim=1,
     )
     ours = Embedding(5, 8).double()
+    for norm in (m for m in ours.modules() if isinstance(m, nn.modules.batchnorm._BatchNorm)):
+        with torch.no_grad():
+            for tensor in (norm.weight, norm.bias, norm.running_mean):
+                tensor.normal_()
+            norm.running_var.uniform_(0.5, 2.0)
     reference = Embedding(5, 8).double()
     reference.load_state_dict(ours.state_dict())
+    ours.train(mode != "eval")
+    reference.train(mode != "eval")
+    inputs = [features.clone().requires_grad_(mode == "features with gradient") for _ in "ab"]
 
     def plain(module, features, neighbors):
         x = module.norm(features)
@@ -185,13 +196,14 @@ def test_neighbourhood_branch_equals_the_module_stack_applied_channel_first():
 
     weights = torch.randn(batch, points, 8, dtype=torch.float64)
     outputs = []
-    for module, fn in (
-        (ours, lambda f, n: ours(f, n)),
-        (reference, lambda f, n: plain(reference, f, n)),
+    for module, fn, f in (
+        (ours, lambda f, n: ours(f, n), inputs[0]),
+        (reference, lambda f, n: plain(reference, f, n), inputs[1]),
     ):
-        tokens, local = fn(features, neighbors)
+        tokens, local = fn(f, neighbors)
         ((tokens + local) * weights).sum().backward()
-        outputs.append((tokens, local, {n: p.grad for n, p in module.named_parameters()}))
+        outputs.append((tokens, local, f.grad if f.requires_grad else f,
+                        {n: p.grad for n, p in module.named_parameters()}))  # fmt: skip
     _assert_same_results(outputs, ours, reference)
 
 

@@ -18,6 +18,7 @@ from pathlib import Path
 import torch.distributed as dist
 import torch.multiprocessing as mp
 
+from harness.allocator import retain_freed_memory
 from harness.errors import HarnessError
 from harness.run.runner import RunRequest, run_repeats
 
@@ -43,6 +44,7 @@ def _worker(rank: int, request: RunRequest, processes: int, port: int) -> None:
             "MASTER_PORT": str(port),
         }
     )
+    retain_freed_memory()  # a spawned interpreter, not the `harness` command's process
     try:
         run_repeats(request)  # joins the process group the environment now describes
     finally:
@@ -51,6 +53,7 @@ def _worker(rank: int, request: RunRequest, processes: int, port: int) -> None:
 
 def run_single_repeat(request: RunRequest, repeat: int) -> list:
     """One task of a job array: repeat `repeat` of the request."""
+    retain_freed_memory()  # the task's own process, started by submitit
     return run_repeats(dataclasses.replace(request, only_repeat=repeat))
 
 
