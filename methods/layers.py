@@ -327,13 +327,14 @@ class _ChunkedNeighbourhoodMax(torch.autograd.Function):
         dtype = torch.promote_types(weight_in.dtype, torch.float32)
         grad_in = weight_in.new_zeros(weight_in.shape[::-1], dtype=dtype)  # transposed
         grad_bias = weight_in.new_zeros(weight_in.shape[0], dtype=dtype)
-        sums = np.zeros(weight_out.shape)  # the compiled loops' fp64 sum over every point
+        sums = None  # the compiled loops' fp64 sum over every point, where they run
         grad_out = weight_out.new_zeros(weight_out.shape, dtype=dtype)
         for start, end in _chunks(d.shape[0] // k):
             chunk = d[start * k : end * k]
             hidden = _hidden(chunk, weight_in, bias)
             g = grad[start:end]
             if _compiled_max(hidden, k):
+                sums = np.zeros(weight_out.shape) if sums is None else sums
                 grad_hidden = max_over_neighbours_backward(
                     g, indices[start:end], hidden, weight_out, sums
                 )
@@ -349,7 +350,8 @@ class _ChunkedNeighbourhoodMax(torch.autograd.Function):
             grad_bias += grad_hidden.sum(dim=0)
             if grad_d is not None:
                 grad_d[start * k : end * k] = grad_hidden @ weight_in
-        grad_out += torch.from_numpy(sums).to(grad_out)
+        if sums is not None:
+            grad_out += torch.from_numpy(sums).to(grad_out)
         return grad_d, grad_in.T, grad_bias, grad_out, None
 
 
