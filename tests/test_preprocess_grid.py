@@ -117,3 +117,25 @@ def test_absurd_queries_are_handed_over_or_refused():
         column_grid(np.concatenate([points, [[np.inf, 0.0, 0.0]]]))
     empty, proven = grid_nearest(grid, points[:5], 0)
     assert empty.shape == (5, 0) and proven.all()
+
+
+def test_a_tall_cloud_gets_taller_bands():
+    # Two clusters a thousand kilometres apart in height (and one 1e150 m away): 0.1 m
+    # bands would need a table of 1e7 entries (or overflow), so the bands grow; the
+    # answers stay exact.
+    rng = np.random.default_rng(9)
+    points = np.concatenate(
+        [rng.normal(0, 0.3, (300, 3)), rng.normal(0, 0.3, (300, 3)) + [0, 0, 1e6]]
+    )
+    grid = column_grid(points)
+    assert grid.bands <= 4 * len(points) and 1 / grid.inverse[2] > 0.1
+    own = np.arange(len(points))
+    expected = brute_force(points, points, 17, own)
+    np.testing.assert_array_equal(nearest(NeighbourSearch(points), points, 17, own), expected)
+    far = np.concatenate([points[:50], [[0.0, 0.0, 1e150]]])
+    grid = column_grid(far)
+    assert grid.bands <= 4 * len(far)
+    np.testing.assert_array_equal(
+        nearest(NeighbourSearch(far), far, 5, np.arange(len(far))),
+        brute_force(far, far, 5, np.arange(len(far))),
+    )

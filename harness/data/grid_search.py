@@ -31,8 +31,9 @@ CELL = 0.4
 # Rings of columns searched before a query is handed to the KD-tree (3.2 m at 0.4 m):
 # about 1 % of the real frame's points are farther from their 17th neighbour.
 RINGS = 8
-# The column table stays within this many columns per point (a cloud spread over a huge
-# area gets wider columns instead of a table larger than the cloud).
+# The column table, and the count of height bands, stay within this many per point (a
+# cloud spread over a huge area or height gets wider columns or taller bands instead of
+# tables larger than the cloud).
 COLUMNS_PER_POINT = 4
 # Height bands sort each column bottom to top (nearer points first into the list) and
 # let a query skip the parts of a column out of its reach; 0.05 to 0.2 m measured alike.
@@ -55,7 +56,7 @@ class ColumnGrid:
     low: np.ndarray  # (3,) float64, the grid's minimum corner
     high: np.ndarray  # (3,) float64, its maximum corner
     cell: float  # column width
-    inverse: np.ndarray  # (3,) 1 / (cell, cell, BAND): the cell coordinates' factors
+    inverse: np.ndarray  # (3,) 1 / (cell, cell, band height): the cell coordinates' factors
     bands: int  # number of height bands
     slack: float  # absolute distance margin covering float64 rounding in the bounds
 
@@ -73,17 +74,64 @@ def column_grid(points: np.ndarray, cell: float = CELL) -> ColumnGrid:
     cell = column_width(high - low, len(points), cell)
     # Cell coordinates by multiplying with the inverse sizes and truncating (p - low >= 0),
     # the kernel bounds its bands by the same formula: monotone, so never off by one.
-    inverse = 1.0 / np.array([cell, cell, BAND])
-    cells = ((points - low) * inverse).astype(np.int64)
-    nx, ny, nz = (int(cells[:, axis].max()) + 1 for axis in range(3))
-    column = cells[:, 0] * ny + cells[:, 1]
-    order = np.argsort(column * nz + cells[:, 2])  # the order among equal keys is immaterial
-    start = np.zeros(nx * ny + 1, dtype=np.int64)
-    np.cumsum(np.bincount(column, minlength=nx * ny), out=start[1:])
+    inverse = 1.0 / np.array([cell, cell, band_height(high[2] - low[2], len(points))])
+    # The farthest corner's cells by the same formula: the table's extent.
+    nx, ny, nz = (int(extent) + 1 for extent in (high - low) * inverse)
+    order, start, xyz, band = _sorted_columns(points, low, inverse, ny, nx * ny, nz)
     # Rounding in (p - low) * inverse is below 1e-15 of the coordinates' magnitude.
     slack = 1e-9 * (float(max(np.abs(low).max(), np.abs(high).max())) + cell)
-    return ColumnGrid(points, np.take(points, order, axis=0), cells[:, 2][order], order, start,
+    return ColumnGrid(points, xyz, band, order, start,
                       (nx, ny), low, high, cell, inverse, nz, slack)  # fmt: skip
+
+
+@jit
+def _sorted_columns(points, low, inverse, ny, columns, bands):
+    """The permutation sorting points by (column, height band), each column's first row
+    (columns + 1 entries), and the sorted points and bands: two counting passes, in a
+    third of the time numpy's cell arithmetic and argsort take."""
+    n = len(points)
+    column = np.empty(n, np.int64)
+    band = np.empty(n, np.int64)
+    start = np.zeros(columns + 1, np.int64)
+    for i in range(n):
+        # Truncation of (p - low) * inverse >= 0, the formula the search bounds bands by.
+        cx = int((points[i, 0] - low[0]) * inverse[0])
+        cy = int((points[i, 1] - low[1]) * inverse[1])
+        band[i] = int((points[i, 2] - low[2]) * inverse[2])
+        column[i] = cx * ny + cy
+        start[column[i] + 1] += 1
+    for c in range(columns):
+        start[c + 1] += start[c]
+    first = np.zeros(bands + 1, np.int64)
+    for i in range(n):
+        first[band[i] + 1] += 1
+    for b in range(bands):
+        first[b + 1] += first[b]
+    by_band = np.empty(n, np.int64)
+    for i in range(n):
+        by_band[first[band[i]]] = i
+        first[band[i]] += 1
+    fill = start[:-1].copy()
+    order = np.empty(n, np.int64)
+    for i in by_band:  # stable: within a column, bands stay ascending
+        order[fill[column[i]]] = i
+        fill[column[i]] += 1
+    xyz = np.empty((n, 3))
+    sorted_band = np.empty(n, np.int64)
+    for row in range(n):
+        i = order[row]
+        xyz[row, 0], xyz[row, 1], xyz[row, 2] = points[i, 0], points[i, 1], points[i, 2]
+        sorted_band[row] = band[i]
+    return order, start, xyz, sorted_band
+
+
+def band_height(span: float, points: int) -> float:
+    """BAND, or taller where the cloud's height would need more than COLUMNS_PER_POINT
+    bands a point (the build counts points per band)."""
+    band = max(BAND, float(span) / (COLUMNS_PER_POINT * points))
+    while int(span * (1.0 / band)) + 1 > COLUMNS_PER_POINT * points:  # the build's count
+        band *= 1.25
+    return band
 
 
 def column_width(span: np.ndarray, points: int, cell: float = CELL) -> float:
