@@ -77,7 +77,7 @@ def column_grid(points: np.ndarray, cell: float = CELL) -> ColumnGrid:
     inverse = 1.0 / np.array([cell, cell, band_height(high[2] - low[2], len(points))])
     # The farthest corner's cells by the same formula: the table's extent.
     nx, ny, nz = (int(extent) + 1 for extent in (high - low) * inverse)
-    order, start, xyz, band = _sorted_columns(points, low, inverse, ny, nx * ny, nz)
+    order, start, xyz, band = _sorted_columns(points, low, inverse, nx, ny, nz)
     # Rounding in (p - low) * inverse is below 1e-15 of the coordinates' magnitude.
     slack = 1e-9 * (float(max(np.abs(low).max(), np.abs(high).max())) + cell)
     return ColumnGrid(points, xyz, band, order, start,
@@ -85,23 +85,48 @@ def column_grid(points: np.ndarray, cell: float = CELL) -> ColumnGrid:
 
 
 @jit
-def _sorted_columns(points, low, inverse, ny, columns, bands):
+def _sorted_columns(points, low, inverse, nx, ny, bands):
     """The permutation sorting points by (column, height band), each column's first row
-    (columns + 1 entries), and the sorted points and bands: two counting passes, in a
-    third of the time numpy's cell arithmetic and argsort take."""
-    n = len(points)
-    column = np.empty(n, np.int64)
-    band = np.empty(n, np.int64)
-    start = np.zeros(columns + 1, np.int64)
-    for i in range(n):
-        # Truncation of (p - low) * inverse >= 0, the formula the search bounds bands by.
-        cx = int((points[i, 0] - low[0]) * inverse[0])
-        cy = int((points[i, 1] - low[1]) * inverse[1])
-        band[i] = int((points[i, 2] - low[2]) * inverse[2])
-        column[i] = cx * ny + cy
-        start[column[i] + 1] += 1
-    for c in range(columns):
-        start[c + 1] += start[c]
+    (nx * ny + 1 entries), and the sorted points and bands: counting passes, in a third
+    of the time numpy's cell arithmetic and argsort take."""
+    column, band = _cells(points, low, inverse, nx, ny, bands)
+    order, start = _counting_order(column, band, nx * ny, bands)
+    xyz = np.empty((len(points), 3))
+    sorted_band = np.empty(len(points), np.int64)
+    for row in range(len(points)):
+        i = order[row]
+        xyz[row, 0], xyz[row, 1], xyz[row, 2] = points[i, 0], points[i, 1], points[i, 2]
+        sorted_band[row] = band[i]
+    return order, start, xyz, sorted_band
+
+
+@inline
+def _cell(value, low, inverse, size):
+    """Truncation of (value - low) * inverse, the formula the search bounds bands by,
+    clipped to 0 .. size - 1 before it becomes an integer (a far or non-finite query
+    gets a border cell, not an overflow)."""
+    v = (value - low) * inverse
+    if not v >= 0.0:
+        return 0
+    return int(min(v, size - 1.0))
+
+
+@jit
+def _cells(points, low, inverse, nx, ny, bands):
+    column = np.empty(len(points), np.int64)
+    band = np.empty(len(points), np.int64)
+    for i in range(len(points)):
+        column[i] = _cell(points[i, 0], low[0], inverse[0], nx) * ny + _cell(
+            points[i, 1], low[1], inverse[1], ny
+        )
+        band[i] = _cell(points[i, 2], low[2], inverse[2], bands)
+    return column, band
+
+
+@jit
+def _counting_order(column, band, columns, bands):
+    """The stable permutation sorting by (column, band), and each column's first row."""
+    n = len(column)
     first = np.zeros(bands + 1, np.int64)
     for i in range(n):
         first[band[i] + 1] += 1
@@ -111,18 +136,17 @@ def _sorted_columns(points, low, inverse, ny, columns, bands):
     for i in range(n):
         by_band[first[band[i]]] = i
         first[band[i]] += 1
+    start = np.zeros(columns + 1, np.int64)
+    for i in range(n):
+        start[column[i] + 1] += 1
+    for c in range(columns):
+        start[c + 1] += start[c]
     fill = start[:-1].copy()
     order = np.empty(n, np.int64)
     for i in by_band:  # stable: within a column, bands stay ascending
         order[fill[column[i]]] = i
         fill[column[i]] += 1
-    xyz = np.empty((n, 3))
-    sorted_band = np.empty(n, np.int64)
-    for row in range(n):
-        i = order[row]
-        xyz[row, 0], xyz[row, 1], xyz[row, 2] = points[i, 0], points[i, 1], points[i, 2]
-        sorted_band[row] = band[i]
-    return order, start, xyz, sorted_band
+    return order, start
 
 
 def band_height(span: float, points: int) -> float:
@@ -154,10 +178,10 @@ def grid_order(grid: ColumnGrid, points: np.ndarray) -> np.ndarray:
     """The permutation visiting `points` column by column, bottom to top (points beyond
     the grid with its border columns). Queries in this order start each search bounded by
     a near predecessor's answer."""
-    cells = np.floor((np.asarray(points, dtype=np.float64) - grid.low) * grid.inverse)
     nx, ny = grid.shape
-    cells = np.clip(cells, 0, [nx - 1, ny - 1, grid.bands - 1]).astype(np.int64)
-    return np.argsort((cells[:, 0] * ny + cells[:, 1]) * grid.bands + cells[:, 2])
+    points = np.ascontiguousarray(points, dtype=np.float64)
+    column, band = _cells(points, grid.low, grid.inverse, nx, ny, grid.bands)
+    return _counting_order(column, band, nx * ny, grid.bands)[0]
 
 
 def grid_nearest(
