@@ -37,6 +37,7 @@ from harness.data.preprocess import (  # noqa: E402
     neighbor_indices,
     point_features,
     preprocess,
+    rows,
     upsample_index,
     voxel_downsample,
     voxel_keys,
@@ -86,12 +87,15 @@ def steps(scan, split, planes, r: int) -> list[tuple[str, Timing]]:
     """Each step of preprocess() on its own, on the previous step's output."""
     kept, t_vox = timed(lambda: voxel_downsample(scan.points, split.voxel_size), r)
     inside, t_crop = timed(
-        lambda: kept[crop_mask(scan.points[kept], split.crop_min, split.crop_max)], r
+        lambda: kept[crop_mask(rows(scan.points, kept), split.crop_min, split.crop_max)], r
     )
-    ordered, t_order = timed(
-        lambda: inside[morton_order(voxel_keys(scan.points[inside], split.voxel_size))], r
-    )
-    xyz = scan.points[ordered]
+
+    def morton():
+        xyz = rows(scan.points, inside)
+        order = morton_order(voxel_keys(xyz, split.voxel_size))
+        return inside[order], rows(xyz, order)
+
+    (ordered, xyz), t_order = timed(morton, r)
     _, t_feat = timed(lambda: point_features(xyz, scan.intensity[ordered]), r)
     plane_times = [
         (f"cells: {p.kind}", timed(lambda p=p: cell_index(xyz, p), r)[1]) for p in planes

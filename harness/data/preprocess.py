@@ -18,6 +18,7 @@ from functools import cached_property
 import numpy as np
 from pykdtree.kdtree import KDTree
 
+from harness.compiled import jit
 from harness.config import VOXEL_ANCHORS
 from harness.data.grid_search import column_grid, grid_nearest, grid_order
 from harness.data.labels import IGNORE
@@ -163,13 +164,21 @@ def morton_order(coords: np.ndarray) -> np.ndarray:
     """
     if len(coords) == 0:
         return np.zeros(0, dtype=np.int64)
-    code = np.zeros(len(coords), dtype=np.uint64)
-    for axis in range(3):
-        bits = np.asarray(coords[:, axis]).astype(np.uint64) & np.uint64(0x1FFFFF)
-        for shift, mask in _MORTON_SPREAD:
-            bits = (bits | (bits << np.uint64(shift))) & np.uint64(mask)
-        code |= bits << np.uint64(axis)
-    return stable_argsort(code.view(np.int64))  # 63 bits at most: non-negative as int64
+    code = _morton_codes(np.ascontiguousarray(coords, dtype=np.int64))
+    return stable_argsort(code)  # 63 bits at most: non-negative as int64
+
+
+@jit
+def _morton_codes(coords):
+    """One pass instead of numpy's 45 (about ten times faster)."""
+    code = np.zeros(len(coords), np.int64)
+    for i in range(len(coords)):
+        for axis in range(3):
+            bits = coords[i, axis] & 0x1FFFFF
+            for shift, mask in _MORTON_SPREAD:
+                bits = (bits | (bits << shift)) & mask
+            code[i] |= bits << axis
+    return code
 
 
 def training_crop(points: np.ndarray, max_points: int, rng: np.random.Generator) -> np.ndarray:
@@ -179,6 +188,12 @@ def training_crop(points: np.ndarray, max_points: int, rng: np.random.Generator)
     centre = points[rng.integers(len(points))]
     distance = np.sum((points - centre) ** 2, axis=1)
     return np.sort(np.argpartition(distance, max_points - 1)[:max_points])
+
+
+def rows(array: np.ndarray, index: np.ndarray) -> np.ndarray:
+    """array[index] along the first axis: for an (N, 3) array np.take is about four
+    times faster than indexing."""
+    return np.take(array, index, axis=0)
 
 
 def point_features(points: np.ndarray, intensity: np.ndarray) -> np.ndarray:
@@ -287,8 +302,9 @@ def upsample_index(search: NeighbourSearch, all_points: np.ndarray, kept: np.nda
     if len(dropped):
         # In grid order each search starts bounded by a near predecessor's answer (in the
         # scan's own order the index takes about a third longer).
-        dropped = dropped[grid_order(search.grid, all_points[dropped])]
-        result[dropped] = nearest(search, all_points[dropped], 1)[:, 0]
+        queries = rows(all_points, dropped)
+        order = grid_order(search.grid, queries)
+        result[dropped[order]] = nearest(search, rows(queries, order), 1)[:, 0]
     return result
 
 
@@ -304,7 +320,10 @@ def preprocess(
     replaces the xyz the input features are computed from (the official augmentation)."""
     training = rng is not None
     kept = voxel_downsample(scan.points, config.voxel_size, rng, config.voxel_anchor)
-    kept = kept[crop_mask(scan.points[kept], config.crop_min, config.crop_max, config.crop_margin)]
+    inside = crop_mask(
+        rows(scan.points, kept), config.crop_min, config.crop_max, config.crop_margin
+    )
+    kept = kept[inside]
     if training and config.drop_unlabeled and scan.labels is not None:
         kept = kept[scan.labels[kept] != IGNORE]
     if not len(kept):
@@ -314,9 +333,10 @@ def preprocess(
             f"the crop box {tuple(config.crop_min)} .. {tuple(config.crop_max)} m",
         )
     if training and config.max_points is not None:
-        kept = kept[training_crop(scan.points[kept], config.max_points, rng)]
-    kept = kept[morton_order(voxel_keys(scan.points[kept], config.voxel_size))]
-    xyz = scan.points[kept]
+        kept = kept[training_crop(rows(scan.points, kept), config.max_points, rng)]
+    xyz = rows(scan.points, kept)
+    order = morton_order(voxel_keys(xyz, config.voxel_size))
+    kept, xyz = kept[order], rows(xyz, order)
     ring = scan.ring[kept] if scan.ring is not None else None
     cells = np.zeros((len(config.planes), len(kept)), dtype=np.int64)
     for row, plane in enumerate(config.planes):
@@ -325,7 +345,7 @@ def preprocess(
     upsample = upsample_index(search, scan.points, kept) if with_upsample else None
     return Sample(
         features=point_features(
-            xyz if feature_points is None else feature_points[kept], scan.intensity[kept]
+            xyz if feature_points is None else rows(feature_points, kept), scan.intensity[kept]
         ),
         neighbors=neighbor_indices(xyz, config.neighbors, search),
         cells=cells,
