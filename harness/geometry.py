@@ -29,3 +29,10 @@ def world_to_local(points: np.ndarray, rotation: np.ndarray, translation: np.nda
 def rotation_z(angle: float) -> np.ndarray:
     c, s = np.cos(angle), np.sin(angle)
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def row_norms(points: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+    """np.linalg.norm(points, axis=1) of (N, 3) points bit for bit (it sums (x² + y²) + z²
+    in the array's precision, as this does), about six times faster."""
+    x, y, z = points[:, 0], points[:, 1], points[:, 2]
+    return np.sqrt(x * x + y * y + z * z, out=out)

@@ -21,6 +21,7 @@ from harness.data.projections import cartesian_plane, cell_index
 from harness.data.scan import Scan
 from harness.data.splits import load_split
 from harness.errors import ConfigError
+from harness.geometry import row_norms
 from harness.train.method import get_method, resolve_config
 
 VOXEL_POINTS = np.array(
@@ -130,6 +131,15 @@ def test_range_feature_is_numpys_float32_norm_bit_for_bit():
     points = np.random.default_rng(9).uniform(-80, 80, (20000, 3)).astype(np.float32)
     expected = np.linalg.norm(points, axis=1)
     np.testing.assert_array_equal(point_features(points, np.zeros(20000))[:, 4], expected)
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_row_norms_are_numpys_norm_bit_for_bit(dtype):
+    # The range image's depth: its cells must not move at a border by a rounding.
+    points = np.random.default_rng(10).uniform(-80, 80, (20000, 3)).astype(dtype)
+    norms = row_norms(points)
+    assert norms.dtype == dtype
+    np.testing.assert_array_equal(norms, np.linalg.norm(points, axis=1))
 
 
 def test_morton_order_matches_bit_interleaving():

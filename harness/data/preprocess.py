@@ -25,6 +25,7 @@ from harness.data.labels import IGNORE
 from harness.data.projections import PlaneSpec, cell_index
 from harness.data.scan import Scan
 from harness.errors import DataError
+from harness.geometry import row_norms
 
 NUM_FEATURES = 5  # intensity, x, y, z, range
 OFFICIAL_CROP_MARGIN = 1e-4  # the authors' crop keeps points this far inside the box
@@ -202,9 +203,7 @@ def point_features(points: np.ndarray, intensity: np.ndarray) -> np.ndarray:
     features = np.empty((len(points), NUM_FEATURES), dtype=np.float32)
     features[:, 0] = intensity
     features[:, 1:4] = points
-    x, y, z = points[:, 0], points[:, 1], points[:, 2]
-    # float32 (x² + y²) + z², summed in this order: np.linalg.norm(axis=1) bit for bit.
-    np.sqrt(x * x + y * y + z * z, out=features[:, 4])
+    row_norms(points, out=features[:, 4])
     return features
 
 

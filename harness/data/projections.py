@@ -12,6 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from harness.config import POLAR_LOGS, PROJECTION_DTYPES
+from harness.geometry import row_norms
 
 CARTESIAN_AXES = {"xy": (0, 1), "xz": (0, 2), "yz": (1, 2)}
 KINDS = ("xy", "xz", "yz", "polar", "range")
@@ -135,7 +136,7 @@ def _range_image(points, plane, ring):
     cols = np.floor(0.5 * (1.0 - yaw / np.pi) * width).astype(np.int64)
     if ring is not None:
         return np.asarray(ring, dtype=np.int64), cols
-    depth = np.maximum(np.linalg.norm(points, axis=1), 1e-6)
+    depth = np.maximum(row_norms(points), 1e-6)
     pitch = np.arcsin(np.clip(points[:, 2] / depth, -1.0, 1.0))
     up, down = plane.fov_up / 180.0 * np.pi, plane.fov_down / 180.0 * np.pi
     rows_used = plane.fov_rows or height
