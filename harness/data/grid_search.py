@@ -196,7 +196,7 @@ def grid_nearest(
     if not np.isfinite(queries).all():
         raise ValueError("neighbour search: a query holds non-finite coordinates")
     own = np.full(len(queries), -1, dtype=np.int64) if own is None else own.astype(np.int64)
-    result = np.zeros((len(queries), count), dtype=np.int64)
+    result = np.empty((len(queries), count), dtype=np.int64)
     if count == 0:
         return result, np.ones(len(queries), dtype=bool)
     outside = np.maximum(np.maximum(grid.low - queries, queries - grid.high), 0.0)
@@ -204,7 +204,9 @@ def grid_nearest(
     proven = np.zeros(len(queries), dtype=bool)
     if not near.any():
         return result, proven
-    slack = grid.slack + 1e-9 * float(np.abs(queries).max(axis=1)[near].max())
+    # The searched queries lie within the rings of the box: their coordinates' rounding
+    # is bounded as the grid's own.
+    slack = 2 * grid.slack + 1e-9 * RINGS * grid.cell
     _search(grid.points, grid.xyz, grid.band, grid.index, grid.start, grid.shape[0],
             grid.shape[1], grid.low, grid.cell, grid.inverse, slack, queries, own, near, RINGS,
             result, proven)  # fmt: skip
