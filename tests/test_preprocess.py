@@ -72,6 +72,18 @@ def test_voxel_grid_anchor():
         voxel_downsample(points, 0.1, anchor="corner")
 
 
+def test_scan_min_keys_round_as_float32_numpy():
+    # The authors' arithmetic written out in numpy: float32 offsets from the minimum
+    # corner, divided by the float32 voxel size, truncated; offsets on voxel borders too.
+    rng = np.random.default_rng(11)
+    points = rng.uniform(-80, 80, (50000, 3)).astype(np.float32)
+    points[:500] = np.round(points[:500] * 10) / 10  # multiples of 0.1 m
+    offsets = points - points.min(axis=0)
+    expected = (offsets / np.float32(0.1)).astype(np.int64)
+    np.testing.assert_array_equal(voxel_keys(points, 0.1), expected)
+    np.testing.assert_array_equal(voxel_keys(points.astype(np.float64), 0.1), expected)
+
+
 def test_crop_is_strict():
     points = np.array([[0.0, 0.0, 0.0], [50.0, 0.0, 0.0], [-49.99, 49.99, 1.99], [0.0, 0.0, -3.0]])
     assert crop_mask(points, (-50, -50, -3), (50, 50, 2), margin=0).tolist() == [

@@ -73,13 +73,22 @@ def voxel_keys(points: np.ndarray, voxel_size: float, anchor: str = "scan-min") 
     if len(points) == 0:
         return np.zeros((0, 3), dtype=np.int64)
     if anchor == "scan-min":
-        offsets = np.asarray(points, dtype=np.float32)
-        offsets = offsets - column_min(offsets)
-        return (offsets / np.float32(voxel_size)).astype(np.int64)
+        points = np.ascontiguousarray(points, dtype=np.float32)
+        return _float32_offset_keys(points, column_min(points), np.float32(voxel_size))
     if anchor != "origin":
         raise ValueError(f"unknown voxel anchor {anchor!r}; known: {', '.join(VOXEL_ANCHORS)}")
     coords = np.floor(np.asarray(points, dtype=np.float64) / voxel_size).astype(np.int64)
     return coords - column_min(coords)
+
+
+@jit
+def _float32_offset_keys(points, low, size):
+    """trunc((p - low) / size) in float32 arithmetic, one pass instead of numpy's three."""
+    keys = np.empty(points.shape, np.int64)
+    for i in range(len(points)):
+        for axis in range(3):
+            keys[i, axis] = int((points[i, axis] - low[axis]) / size)
+    return keys
 
 
 def column_min(values: np.ndarray) -> np.ndarray:
