@@ -9,6 +9,7 @@ upsampling index). The neighbour steps are the column grid (harness/data/grid_se
 with pykdtree for the rows the grid cannot prove, the KD-tree's build included.
 `--verify` also checks, on every real frame in ../shared/data, that the k-NN and
 upsampling indices equal an independent exact search (scipy's cKDTree, ties by index).
+Against an older revision, side by side: benchmarks/compare_preprocess.sh REV.
 """
 
 from __future__ import annotations

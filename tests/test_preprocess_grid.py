@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from harness.data.grid_search import CELL, RINGS, column_grid, grid_nearest
-from harness.data.preprocess import NeighbourSearch, nearest
+from harness.data.preprocess import NeighbourSearch, nearest, neighbor_indices
 from tests.test_preprocess import brute_force
 
 
@@ -115,6 +115,8 @@ def test_absurd_queries_are_handed_over_or_refused():
         grid_nearest(grid, np.array([[0.0, np.nan, 0.0]]), 4)
     with pytest.raises(ValueError, match="cloud holds non-finite"):
         column_grid(np.concatenate([points, [[np.inf, 0.0, 0.0]]]))
+    with pytest.raises(ValueError, match="distances overflow float64"):
+        neighbor_indices(np.concatenate([points, [[1e200, 0.0, 0.0]]]), 4)
     empty, proven = grid_nearest(grid, points[:5], 0)
     assert empty.shape == (5, 0) and proven.all()
 

@@ -200,7 +200,8 @@ def grid_nearest(
     if count == 0:
         return result, np.ones(len(queries), dtype=bool)
     outside = np.maximum(np.maximum(grid.low - queries, queries - grid.high), 0.0)
-    near = np.einsum("ij,ij->i", outside, outside) <= (RINGS * grid.cell) ** 2
+    rings = RINGS * grid.cell
+    near = np.einsum("ij,ij->i", outside, outside) <= rings * rings  # inf, not an error
     proven = np.zeros(len(queries), dtype=bool)
     if not near.any():
         return result, proven

@@ -279,6 +279,11 @@ def tree_nearest(
 
 def _query(tree: KDTree, queries: np.ndarray, width: int) -> tuple[np.ndarray, np.ndarray]:
     dist, idx = tree.query(queries, k=width, sqr_dists=True)
+    if (idx >= tree.n).any():  # pykdtree's "none found": no finite distance to compare
+        raise ValueError(
+            "neighbour search: squared distances overflow float64 (coordinates of about "
+            "1e154 m or more)"
+        )
     return dist.reshape(len(queries), width), idx.reshape(len(queries), width)
 
 
