@@ -87,8 +87,8 @@ def column_grid(points: np.ndarray, cell: float = CELL) -> ColumnGrid:
 @jit
 def _sorted_columns(points, low, inverse, nx, ny, bands):
     """The permutation sorting points by (column, height band), each column's first row
-    (nx * ny + 1 entries), and the sorted points and bands: counting passes, in a third
-    of the time numpy's cell arithmetic and argsort take."""
+    (nx * ny + 1 entries), and the sorted points and bands: counting passes, in half the
+    time numpy's cell arithmetic and argsort took (real frame: 9.2 -> 4.4 ms)."""
     column, band = _cells(points, low, inverse, nx, ny, bands)
     order, start = _counting_order(column, band, nx * ny, bands)
     xyz = np.empty((len(points), 3))

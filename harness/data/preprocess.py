@@ -1,9 +1,10 @@
 """Scan -> Sample: voxelise, crop, features, neighbours, plane cells, upsampling index.
 
-Each step is a pure vectorised function; `preprocess` chains them in the order of
-SPEC section 2. Kept points are stored in Morton (Z-curve) order of their voxel: consecutive
-nearest-neighbour queries are then neighbours in space, which the grid search uses to
-bound each query's list by the previous one's (harness/data/grid_search.py).
+Each step is a pure function (NumPy, or a numba loop where that is several times
+faster); `preprocess` chains them in the order of SPEC section 2. Kept points are stored
+in Morton (Z-curve) order of their voxel: consecutive nearest-neighbour queries are then
+neighbours in space, which the grid search uses to bound each query's list by the
+previous one's (harness/data/grid_search.py).
 
 Nearest neighbours are exact under one stated order: by squared float64 distance, then
 by index (a point's own index first among points at its own position), so equal
