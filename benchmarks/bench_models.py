@@ -11,7 +11,6 @@ allocation (CUDA); `ours-checkpointing` is our model with model.checkpointing=tr
 Time ratios come from models interleaved in one process: ours against the official
 (forward and forward + backward), and ours with checkpointing against ours (forward +
 backward); medians of --rounds rounds, and the spread of the per-round (paired) ratio.
-Each timed call follows an untimed call of the same step.
 The first call of a fresh checkpointed model is much slower than the next ones, which
 is why its time is taken from the interleaved rounds and not from its own process.
 """
@@ -109,11 +108,6 @@ def interleaved(method_name: str, depth: int, channels: int, device_name: str, r
     for round_ in range(rounds + 1):
         for name, (fns, steps) in calls.items():
             for step in steps:
-                # Each timed call follows an untimed one of the same step, so it finds the
-                # heap as its own previous step left it, as in training: right after the
-                # official model's 4 GB forward + backward our forward took 0.63-0.94 s,
-                # 0.46-0.84 s in its own process.
-                fns[step]()
                 elapsed = _timed(fns[step], device)
                 if round_:  # the first round warms up
                     times[f"{name}_{step}"].append(elapsed)

@@ -167,13 +167,6 @@ def column_width(span: np.ndarray, points: int, cell: float = CELL) -> float:
     return cell
 
 
-def warm_up() -> None:
-    """Compile (or load from the disk cache) the search in this process: data-loader
-    workers forked afterwards inherit it instead of each loading or compiling it."""
-    grid = column_grid(np.eye(3))
-    grid_nearest(grid, grid.points, 2, np.arange(3))
-
-
 def grid_order(grid: ColumnGrid, points: np.ndarray) -> np.ndarray:
     """The permutation visiting `points` column by column, bottom to top (points beyond
     the grid with its border columns). Queries in this order start each search bounded by

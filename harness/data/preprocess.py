@@ -288,6 +288,15 @@ def _query(tree: KDTree, queries: np.ndarray, width: int) -> tuple[np.ndarray, n
     return dist.reshape(len(queries), width), idx.reshape(len(queries), width)
 
 
+def warm_up() -> None:
+    """Compile (or load from the disk cache) the preprocessing loops in this process:
+    data-loader workers forked afterwards inherit them instead of each loading them."""
+    points = np.eye(3)
+    morton_order(voxel_keys(points, 0.1))
+    upsample_index(NeighbourSearch(points[:2]), points, np.arange(2))
+    neighbor_indices(points, 1)
+
+
 def neighbor_indices(
     points: np.ndarray, k: int, search: NeighbourSearch | None = None
 ) -> np.ndarray:

@@ -37,7 +37,7 @@ from harness.data.dataset import (
     part_frames,
     training_bank,
 )
-from harness.data.grid_search import warm_up
+from harness.data.preprocess import warm_up
 from harness.data.splits import Split
 from harness.errors import ConfigError, DataError, HarnessError
 from harness.seeding import derive_seed, seed_everything, worker_init
@@ -168,7 +168,7 @@ def _loader_options(config: RunConfig, device: torch.device, training: bool) -> 
     """DataLoader settings shared by training and scoring."""
     workers = loader_workers(config, device, training)
     if workers:
-        warm_up()  # the workers fork with the compiled neighbour search in them
+        warm_up()  # the workers fork with the compiled preprocessing loops in them
     return {
         "num_workers": workers,
         "worker_init_fn": functools.partial(_worker_init, lowest_priority=device.type == "cpu"),
