@@ -1,3 +1,7 @@
+import os
+import subprocess
+import sys
+
 import numpy as np
 import pytest
 from scipy.spatial import cKDTree
@@ -328,3 +332,26 @@ def test_collate_pads():
     np.testing.assert_array_equal(batch.features[1, :, : len(b)].numpy(), b.features.T)
     with pytest.raises(ValueError):
         collate([])
+
+
+def test_a_worker_forked_after_a_tree_query_still_queries():
+    # pykdtree's OpenMP pool, started in a parent, hangs a forked child's next query (a
+    # data-loader worker after warm_up or a parent-side evaluation): the harness loads it
+    # with one thread, so no pool exists to inherit.
+    script = """
+import multiprocessing, numpy as np
+from harness.data.preprocess import KDTree
+points = np.random.default_rng(0).uniform(size=(5000, 3))
+KDTree(points).query(points, k=3)
+def child(_):
+    return float(KDTree(points).query(points, k=3)[0].sum())
+with multiprocessing.get_context("fork").Pool(1) as pool:
+    try:
+        print("answered", pool.map_async(child, [0]).get(timeout=30))
+    except multiprocessing.TimeoutError:
+        print("hung")
+"""
+    env = {k: v for k, v in os.environ.items() if k != "OMP_NUM_THREADS"}
+    out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
+                         timeout=120, env=env)  # fmt: skip
+    assert out.stdout.startswith("answered"), out.stdout + out.stderr

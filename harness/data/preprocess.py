@@ -17,9 +17,8 @@ from dataclasses import dataclass, field
 from functools import cached_property
 
 import numpy as np
-from pykdtree.kdtree import KDTree
 
-from harness.compiled import jit
+from harness.compiled import jit, one_openmp_thread
 from harness.config import VOXEL_ANCHORS
 from harness.data.grid_search import column_grid, grid_nearest, grid_order
 from harness.data.labels import IGNORE
@@ -27,6 +26,12 @@ from harness.data.projections import PlaneSpec, cell_index
 from harness.data.scan import Scan
 from harness.errors import DataError
 from harness.geometry import row_norms
+
+# pykdtree's bundled OpenMP runtime reads OMP_NUM_THREADS once, when it loads. With one
+# thread it never starts a thread pool, which a process forked afterwards (a data-loader
+# worker) would inherit locked and hang on; a worker's preprocessing stays on one core.
+with one_openmp_thread():
+    from pykdtree.kdtree import KDTree
 
 NUM_FEATURES = 5  # intensity, x, y, z, range
 OFFICIAL_CROP_MARGIN = 1e-4  # the authors' crop keeps points this far inside the box
