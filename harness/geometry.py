@@ -32,7 +32,7 @@ def rotation_z(angle: float) -> np.ndarray:
 
 
 def row_norms(points: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
-    """np.linalg.norm(points, axis=1) of (N, 3) points bit for bit (it sums (x² + y²) + z²
-    in the array's precision, as this does), about six times faster."""
+    """np.linalg.norm(points, axis=1) of (N, 3) float32 or float64 points bit for bit (it
+    sums (x² + y²) + z² in the array's precision, as this does), about six times faster."""
     x, y, z = points[:, 0], points[:, 1], points[:, 2]
     return np.sqrt(x * x + y * y + z * z, out=out)

@@ -4,7 +4,7 @@ exact ties and duplicates, the rows it proves itself, and the hand-over to the K
 import numpy as np
 import pytest
 
-from harness.data.grid_search import CELL, RINGS, column_grid, grid_nearest
+from harness.data.grid_search import CELL, RINGS, column_grid, column_width, grid_nearest
 from harness.data.preprocess import NeighbourSearch, nearest, neighbor_indices
 from tests.test_preprocess import brute_force
 
@@ -141,3 +141,20 @@ def test_a_tall_cloud_gets_taller_bands():
         nearest(NeighbourSearch(far), far, 5, np.arange(len(far))),
         brute_force(far, far, 5, np.arange(len(far))),
     )
+
+
+def test_a_reach_beyond_the_integers_still_reads_every_band():
+    # A cloud 1e20 m wide: a reach near 1e19 m overflowed the band index to a band below
+    # every point, a column in reach was skipped and the row still counted as proven.
+    span = 1e20
+    cell = column_width(np.array([span, 0.0, 0.0]), 5)
+    points = np.array(
+        [[1.05 * cell, 0, 0], [0.95 * cell, 0, 0], [1.9 * cell, 0, 0], [0, 0, 0], [span, 0, 0]]
+    )
+    own = np.arange(len(points))
+    expected = brute_force(points, points, 2, own)
+    result, proven = grid_nearest(column_grid(points), points, 2, own)
+    np.testing.assert_array_equal(result[proven], expected[proven])
+    np.testing.assert_array_equal(nearest(NeighbourSearch(points), points, 2, own), expected)
+    with pytest.raises(ValueError, match="extent overflows float64"):
+        column_grid(np.array([[0.0, 0.0, -1e308], [0.0, 0.0, 1e308]]))

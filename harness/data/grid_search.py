@@ -71,6 +71,9 @@ def column_grid(points: np.ndarray, cell: float = CELL) -> ColumnGrid:
         raise ValueError("neighbour search: the cloud holds non-finite coordinates")
     low = np.array([points[:, axis].min() for axis in range(3)])
     high = np.array([points[:, axis].max() for axis in range(3)])
+    with np.errstate(over="ignore"):
+        if not np.isfinite(high - low).all():
+            raise ValueError("neighbour search: the cloud's extent overflows float64")
     cell = column_width(high - low, len(points), cell)
     # Cell coordinates by multiplying with the inverse sizes and truncating (p - low >= 0),
     # the kernel bounds its bands by the same formula: monotone, so never off by one.
@@ -162,7 +165,9 @@ def column_width(span: np.ndarray, points: int, cell: float = CELL) -> float:
     """`cell`, or wider where the cloud's x-y span would need more than
     COLUMNS_PER_POINT columns a point (a thin cloud as well as a wide one)."""
     cell = max(cell, float(np.sqrt(span[0] * span[1] / (COLUMNS_PER_POINT * points))))
-    while (span[0] // cell + 1) * (span[1] // cell + 1) > COLUMNS_PER_POINT * points:
+    while (int(span[0] * (1.0 / cell)) + 1) * (int(span[1] * (1.0 / cell)) + 1) > (
+        COLUMNS_PER_POINT * points
+    ):  # the build's count
         cell *= 1.25
     return cell
 
@@ -245,9 +250,16 @@ def _reach(bound, pz, bottom_z, per_band, slack):
     reach = np.sqrt(bound) + slack
     return (
         reach,
-        int(np.floor((pz - reach - bottom_z) * per_band)),
-        int(np.floor((pz + reach - bottom_z) * per_band)),
+        _band_floor((pz - reach - bottom_z) * per_band),
+        _band_floor((pz + reach - bottom_z) * per_band),
     )
+
+
+@inline
+def _band_floor(value):
+    """floor(value) as an integer, clipped to +-4e18 first: a reach of 1e18 m would
+    otherwise overflow to a band below every point and skip the columns it must read."""
+    return int(np.floor(min(max(value, -4.0e18), 4.0e18)))
 
 
 @jit

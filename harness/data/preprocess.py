@@ -30,6 +30,7 @@ from harness.geometry import row_norms
 # pykdtree's bundled OpenMP runtime reads OMP_NUM_THREADS once, when it loads. With one
 # thread it never starts a thread pool, which a process forked afterwards (a data-loader
 # worker) would inherit locked and hang on; a worker's preprocessing stays on one core.
+# (Where a user's code imported pykdtree before the harness, its setting stands.)
 with one_openmp_thread():
     from pykdtree.kdtree import KDTree
 
