@@ -2,8 +2,8 @@
 
 Run on one core:  taskset -c 0 python benchmarks/bench_preprocess.py [--repeats 7]
 Uses the real PandaSet sample frame from ../shared/data (106,169 Pandar64 points); the
-thread pools are pinned to 1. Prints the time numba's first call took (compiling the grid
-search, or loading it from its disk cache), then the median over repeats of each step, in
+thread pools are pinned to 1. Prints the time numba's first call took (compiling the
+preprocessing loops, or loading them from its disk cache), then the median over repeats of each step, in
 the order preprocess() runs them, and of preprocess() end to end (evaluation: with the
 upsampling index). The neighbour steps are the column grid (harness/data/grid_search.py)
 with pykdtree for the rows the grid cannot prove, the KD-tree's build included.
@@ -42,6 +42,7 @@ from harness.data.preprocess import (  # noqa: E402
     upsample_index,
     voxel_downsample,
     voxel_keys,
+    warm_up,
 )
 from harness.data.projections import PlaneSpec, cartesian_plane, cell_index  # noqa: E402
 from harness.data.splits import load_split  # noqa: E402
@@ -171,9 +172,9 @@ def main() -> None:
     args = parser.parse_args()
     retain_freed_memory()  # as the `harness` command does (harness/allocator.py)
     start = time.perf_counter()
-    neighbor_indices(np.eye(3), 2)  # numba compiles the grid search, or loads its disk cache
+    warm_up()  # numba compiles the preprocessing loops, or loads them from its disk cache
     hits = sum(grid_search._search.stats.cache_hits.values())
-    print(f"numba grid search, first call in this process: {time.perf_counter() - start:.2f} s "
+    print(f"numba preprocessing loops, first call in this process: {time.perf_counter() - start:.2f} s "
           f"({'loaded from the disk cache' if hits else 'compiled'}; once per process)")  # fmt: skip
     split = load_split("pandaset_small")
     scan, t_read = timed(lambda: pandaset.read_scan(SAMPLE, "002", 0), args.repeats)
