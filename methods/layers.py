@@ -34,6 +34,7 @@ from methods.cpu_kernels import (
     max_over_neighbours_backward,
     runs_compiled,
 )
+from methods.linear import linear
 
 
 class DropPath(nn.Module):
@@ -99,8 +100,8 @@ class Embedding(nn.Module):
         # final(cat(conv1(x), local)) with conv1 folded into the first half of final.
         first, second = self.final.weight.flatten(1).split(local.shape[1], dim=1)
         conv1 = self.conv1.weight.flatten(1)
-        point = torch.addmm(first @ self.conv1.bias + self.final.bias, rows, (first @ conv1).T)
-        tokens = torch.addmm(point, local, second.T)
+        point = linear(rows, first @ conv1, first @ self.conv1.bias + self.final.bias)
+        tokens = linear(local, second).add_(point)
         return tokens.view(batch, points, -1), local.view(batch, points, -1)
 
 
@@ -122,6 +123,7 @@ def differences(rows: torch.Tensor, others: torch.Tensor, k: int) -> torch.Tenso
     """f_j - f_i for the K neighbour rows j of each row i: rows (M, C), others (M*K,)
     -> (M*K, C)."""
     points, channels = rows.shape
+    rows = rows.contiguous()  # a row gather from a strided table is a scalar loop: 12x slower
     around = F.embedding(others, rows).view(points, k, channels) - rows.unsqueeze(1)
     return around.view(points * k, channels)
 
@@ -273,7 +275,7 @@ def _chunks(points: int):
 
 def _hidden(d, weight_in, bias):
     """relu(d @ weight_in.T + bias) for a chunk of differences."""
-    return torch.addmm(bias, d, weight_in.T).relu_()
+    return linear(d, weight_in, bias, relu=True)
 
 
 def _neighbourhood_forward(d, weight_in, bias, weight_out, k, with_indices):
@@ -281,7 +283,7 @@ def _neighbourhood_forward(d, weight_in, bias, weight_out, k, with_indices):
     values, indices = [], []
     for start, end in _chunks(points):
         hidden = _hidden(d[start * k : end * k], weight_in, bias)
-        out = (hidden @ weight_out.T).view(end - start, k, -1)
+        out = linear(hidden, weight_out).view(end - start, k, -1)
         if with_indices and _compiled_max(out, k):
             best, index = max_over_neighbours(out)
             values.append(best)
@@ -345,11 +347,13 @@ class _ChunkedNeighbourhoodMax(torch.autograd.Function):
                 grad_out += spread.T @ hidden
                 # The ReLU's gradient: relu(x) > 0 exactly where x > 0 (a bool multiply
                 # is several times slower on a CPU).
-                grad_hidden = torch.ops.aten.threshold_backward(spread @ weight_out, hidden, 0)
+                grad_hidden = torch.ops.aten.threshold_backward(
+                    linear(spread, weight_out.T), hidden, 0
+                )
             grad_in += chunk.T @ grad_hidden
             grad_bias += grad_hidden.sum(dim=0)
             if grad_d is not None:
-                grad_d[start * k : end * k] = grad_hidden @ weight_in
+                grad_d[start * k : end * k] = linear(grad_hidden, weight_in.T)
         if sums is not None:
             grad_out += torch.from_numpy(sums).to(grad_out)
         return grad_d, grad_in.T, grad_bias, grad_out, None
@@ -378,34 +382,37 @@ class ChannelMix(nn.Module):
     def forward(self, tokens: torch.Tensor) -> torch.Tensor:
         first, _, second = self.mlp
         rows = tokens.view(-1, tokens.shape[-1])
-        hidden = normalised_linear(self.norm, rows, first.weight.flatten(1), first.bias).relu_()
+        hidden = normalised_linear(
+            self.norm, rows, first.weight.flatten(1), first.bias, relu=True
+        )
         # scale(conv(h)) = (s * W) h + s * b: one product instead of a product and a pass.
         scale = self.scale.weight.view(-1, 1)
-        weight, bias = second.weight.flatten(1) * scale, second.bias * scale.view(-1)
+        mixed = linear(hidden, second.weight.flatten(1) * scale, second.bias * scale.view(-1))
         if (self.drop_path.training and self.drop_path.p > 0.0) or torch.is_autocast_enabled(
             tokens.device.type
         ):  # the fused residual would round the tokens to the autocast dtype
-            mixed = F.linear(hidden, weight, bias).view_as(tokens)
-            return tokens + self.drop_path(mixed)
-        return torch.addmm(rows, hidden, weight.T).add_(bias).view_as(tokens)
+            return tokens + self.drop_path(mixed.view_as(tokens))
+        return mixed.add_(rows).view_as(tokens)
 
 
 def normalised_linear(
-    norm: nn.modules.batchnorm._BatchNorm, rows: torch.Tensor, weight, bias
+    norm: nn.modules.batchnorm._BatchNorm, rows: torch.Tensor, weight, bias, relu: bool = False
 ) -> torch.Tensor:
-    """F.linear(norm(rows), weight, bias) for rows (M, C), without the normalised rows:
-    the BatchNorm is folded into the product (its batch statistics, and their gradient,
-    in `_NormalisedLinear`; in eval its running estimates into the weights)."""
+    """F.linear(norm(rows), weight, bias) for rows (M, C), then a ReLU where `relu`,
+    without the normalised rows: the BatchNorm is folded into the product (its batch
+    statistics, and their gradient, in `_NormalisedLinear`; in eval its running
+    estimates into the weights)."""
     if synchronised(norm):
-        return F.linear(norm(rows), weight, bias)
+        return linear(norm(rows), weight, bias, relu)
     if uses_running_estimates(norm):
         scale = norm.weight * torch.rsqrt(norm.running_var + norm.eps)
         shift = norm.bias - norm.running_mean * scale
-        return torch.addmm(bias + weight @ shift, rows, (weight * scale).T)
+        return linear(rows, weight * scale, bias + weight @ shift, relu)
     with torch.no_grad():
         moments = batch_moments(rows)
     mean, var = normalising_statistics(norm, lambda: moments[0], lambda: moments[1], rows.shape[0])
-    return _NormalisedLinear.apply(rows, norm.weight, norm.bias, weight, bias, mean, var, norm.eps)
+    out = _NormalisedLinear.apply(rows, norm.weight, norm.bias, weight, bias, mean, var, norm.eps)
+    return out.relu_() if relu else out
 
 
 class _NormalisedLinear(torch.autograd.Function):
@@ -421,7 +428,7 @@ class _NormalisedLinear(torch.autograd.Function):
         rstd = torch.rsqrt(var + eps)
         scale = gamma * rstd
         ctx.save_for_backward(x, gamma, beta, weight, mean, rstd)
-        return torch.addmm(bias + weight @ (beta - mean * scale), x, (weight * scale).T)
+        return linear(x, weight * scale, bias + weight @ (beta - mean * scale))
 
     @staticmethod
     @torch.amp.custom_bwd(device_type="cuda")
@@ -435,7 +442,7 @@ class _NormalisedLinear(torch.autograd.Function):
         grad_z_x = (weight * grad_folded).sum(dim=0)  # ... times x
         grad_gamma = (grad_z_x - grad_z_sum * mean) * rstd  # ... times (x - mean) / std
         slope = -scale * rstd * grad_gamma / count
-        grad_x = torch.addmm(-scale * grad_z_sum / count - slope * mean, grad, weight * scale)
+        grad_x = linear(grad, (weight * scale).T, -scale * grad_z_sum / count - slope * mean)
         grad_x.addcmul_(x, slope)
         grad_weight = (grad_folded - torch.outer(grad_bias, mean)) * scale + torch.outer(
             grad_bias, beta

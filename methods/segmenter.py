@@ -11,11 +11,11 @@ waffleiron.spatial_mix.i, classif) so official checkpoints load without renaming
 from __future__ import annotations
 
 import torch
-import torch.nn.functional as F
 from torch import nn
 from torch.utils.checkpoint import checkpoint
 
 from methods.layers import ChannelMix, Embedding, SpatialMix, plane_index
+from methods.linear import linear
 
 
 def checkpointed(module: nn.Module, function, *args):
@@ -116,8 +116,9 @@ class Segmenter(nn.Module):
         head = tokens + local if self.head_skip else tokens
         # Point-major logits, transposed once (C_out is small); a channel-first product would
         # hand the backbone a transposed (strided) gradient.
-        logits = F.linear(head, self.classif.weight.flatten(1), self.classif.bias)
-        return logits.transpose(1, 2).contiguous()
+        logits = linear(head.view(-1, head.shape[-1]), self.classif.weight.flatten(1),
+                        self.classif.bias)  # fmt: skip
+        return logits.view(*head.shape[:2], -1).transpose(1, 2).contiguous()
 
 
 def count_parameters(model: nn.Module) -> int:

@@ -1,0 +1,79 @@
+"""The models' dense products x @ W^T + b (optionally with a ReLU), through oneDNN on a CPU.
+
+torch's CPU matrix product calls MKL, whose sgemm takes a generic path on AMD
+processors. On the project's 2-core EPYC VM a (71,681 x 64) @ (64 x 64) product took
+12.1 ms through `mm` and 7.9 ms through oneDNN's linear, the op that torch.compile's CPU
+backend emits, with equal results on the shapes measured; the bias and the ReLU are
+fused there, which saves a pass over the output. Elsewhere (float64, GPUs, autocast,
+a torch built without oneDNN) it is F.linear. In backward the input's gradient is the
+same kind of product; the weight's (a sum over the rows) stays a matrix product.
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch.autograd.function import once_differentiable
+
+
+def _onednn_linear():
+    try:
+        op = torch.ops.mkldnn._linear_pointwise.default
+    except (AttributeError, RuntimeError):  # a torch built without oneDNN
+        return None
+    return op if torch.backends.mkldnn.is_available() else None
+
+
+_ONEDNN = _onednn_linear()
+
+
+def linear(
+    x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None = None, relu: bool = False
+) -> torch.Tensor:
+    """F.linear(x, weight, bias), then a ReLU where `relu`: x (M, C_in), weight (C_out, C_in)."""
+    if not _runs_onednn(x, weight, bias):
+        out = F.linear(x, weight, bias)
+        return out.relu_() if relu else out
+    weight = weight.contiguous()
+    if torch.is_grad_enabled() and any(
+        t is not None and t.requires_grad for t in (x, weight, bias)
+    ):
+        return _Linear.apply(x.contiguous(), weight, bias, relu)
+    return _product(x.contiguous(), weight, bias, relu)
+
+
+def _runs_onednn(x, weight, bias) -> bool:
+    return (
+        _ONEDNN is not None
+        and x.device.type == "cpu"
+        and x.dim() == 2
+        and x.shape[0] > 0
+        and all(t.dtype == torch.float32 for t in (x, weight) + (() if bias is None else (bias,)))
+        and not torch.is_autocast_enabled("cpu")
+    )
+
+
+def _product(x, weight, bias, relu):
+    return _ONEDNN(x, weight, bias, "relu" if relu else "none", [], "")
+
+
+class _Linear(torch.autograd.Function):
+    @staticmethod
+    def forward(ctx, x, weight, bias, relu):
+        out = _product(x, weight, bias, relu)
+        ctx.save_for_backward(x, weight, out if relu else None)
+        ctx.has_bias = bias is not None
+        return out
+
+    @staticmethod
+    @once_differentiable
+    def backward(ctx, grad):
+        x, weight, out = ctx.saved_tensors
+        grad = grad.contiguous()
+        if out is not None:
+            grad = torch.ops.aten.threshold_backward(grad, out, 0)
+        needs = ctx.needs_input_grad
+        grad_x = _product(grad, weight.T.contiguous(), None, False) if needs[0] else None
+        grad_weight = grad.T @ x if needs[1] else None
+        grad_bias = grad.sum(dim=0) if ctx.has_bias and needs[2] else None
+        return grad_x, grad_weight, grad_bias, None
