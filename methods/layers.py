@@ -382,9 +382,7 @@ class ChannelMix(nn.Module):
     def forward(self, tokens: torch.Tensor) -> torch.Tensor:
         first, _, second = self.mlp
         rows = tokens.view(-1, tokens.shape[-1])
-        hidden = normalised_linear(
-            self.norm, rows, first.weight.flatten(1), first.bias, relu=True
-        )
+        hidden = normalised_linear(self.norm, rows, first.weight.flatten(1), first.bias, relu=True)
         # scale(conv(h)) = (s * W) h + s * b: one product instead of a product and a pass.
         scale = self.scale.weight.view(-1, 1)
         mixed = linear(hidden, second.weight.flatten(1) * scale, second.bias * scale.view(-1))
