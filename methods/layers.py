@@ -33,6 +33,7 @@ from methods.cpu_kernels import (
     max_over_neighbours,
     max_over_neighbours_backward,
     runs_compiled,
+    weighted_cell_sums,
 )
 from methods.linear import linear
 
@@ -491,7 +492,11 @@ def normalised_projection(
     if uses_running_estimates(norm):
         scale = norm.weight * torch.rsqrt(norm.running_var + norm.eps)
         shift = norm.bias - norm.running_mean * scale
-        return project(torch.addcmul(shift, rows, scale), plane)
+        if torch.is_grad_enabled() and any(t.requires_grad for t in (rows, scale, shift)):
+            return project(torch.addcmul(shift, rows, scale), plane)
+        with torch.autocast(device_type=rows.device.type, enabled=False):
+            dtype = torch.promote_types(rows.dtype, torch.float32)
+            return _affine_projection(rows.to(dtype), scale, shift, plane)
     with torch.no_grad():
         moments = batch_moments(rows)
     mean, var = normalising_statistics(norm, lambda: moments[0], lambda: moments[1], rows.shape[0])
@@ -511,10 +516,9 @@ class _NormalisedProjection(torch.autograd.Function):
     def forward(ctx, x, gamma, beta, mean, var, eps, plane):
         rstd = torch.rsqrt(var + eps)
         scale = gamma * rstd
-        values = torch.addcmul(beta - mean * scale, x, scale).mul_(plane.weight)
         ctx.save_for_backward(x, gamma, mean, rstd)
         ctx.plane = plane
-        return values.new_zeros(plane.filled.shape[0], x.shape[1]).index_add_(0, plane.rows, values)
+        return _affine_projection(x, scale, beta - mean * scale, plane)
 
     @staticmethod
     def backward(ctx, grad):
@@ -529,6 +533,14 @@ class _NormalisedProjection(torch.autograd.Function):
         grad_x = torch.addcmul(-scale * grad_beta / count - slope * mean, x, slope)
         grad_x.addcmul_(grad_z, scale)
         return grad_x, grad_gamma, grad_beta, None, None, None, None
+
+
+def _affine_projection(x, scale, shift, plane: PlaneIndex) -> torch.Tensor:
+    """project(x * scale + shift, plane) without a gradient, in x's dtype."""
+    if runs_compiled(x):
+        return weighted_cell_sums(x, scale, shift, plane.weight, plane.rows, plane.filled.shape[0])
+    values = torch.addcmul(shift, x, scale).mul_(plane.weight)
+    return values.new_zeros(plane.filled.shape[0], x.shape[1]).index_add_(0, plane.rows, values)
 
 
 def back_project(grid: torch.Tensor, plane: PlaneIndex) -> torch.Tensor:

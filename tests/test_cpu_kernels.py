@@ -2,7 +2,11 @@
 
 import torch
 
-from methods.cpu_kernels import max_over_neighbours, max_over_neighbours_backward
+from methods.cpu_kernels import (
+    max_over_neighbours,
+    max_over_neighbours_backward,
+    weighted_cell_sums,
+)
 from methods.layers import batch_moments
 
 
@@ -62,3 +66,18 @@ def test_batch_moments_gradient_is_the_closed_form_one():
     torch.manual_seed(3)
     rows = torch.randn(40, 5, dtype=torch.float64, requires_grad=True)
     assert torch.autograd.gradcheck(lambda r: batch_moments(r), (rows,))
+
+
+def test_weighted_cell_sums_equal_a_dense_membership_product():
+    """Against sums through a one-hot point-to-cell matrix in float64; empty cells are 0."""
+    torch.manual_seed(4)
+    points, channels, cells = 500, 7, 40
+    x = torch.randn(points, channels) * 3
+    scale, shift = torch.rand(channels) + 0.5, torch.randn(channels)
+    weight = torch.rand(points, 1)
+    rows = torch.randint(0, cells - 5, (points,))  # the last five cells stay empty
+    grid = weighted_cell_sums(x, scale, shift, weight, rows, cells)
+    member = torch.nn.functional.one_hot(rows, cells).double()  # points x cells
+    expected = member.T @ ((x.double() * scale.double() + shift.double()) * weight.double())
+    assert grid.dtype == torch.float32 and (grid[-5:] == 0).all()
+    torch.testing.assert_close(grid.double(), expected, rtol=1e-5, atol=1e-5)
