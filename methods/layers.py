@@ -49,13 +49,25 @@ class DropPath(nn.Module):
         return f"p={self.p}"
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
+        factor = self._factor(x)
+        return x if factor is None else x * factor
+
+    def in_place(self, x: torch.Tensor) -> torch.Tensor:
+        """forward, written into x: for a branch autograd does not keep (an output no
+        backward reads). Each temporary of a residual branch leaves a hole in the heap
+        between the tensors a training step keeps: with the two of the out-of-place form,
+        a checkpointed forward's resident memory grew by about 90 MB a layer (real frame,
+        C = 64); in place, by about 30, what it keeps."""
+        factor = self._factor(x)
+        return x if factor is None else x.mul_(factor)
+
+    def _factor(self, x: torch.Tensor) -> torch.Tensor | None:
+        """0 or 1 / (1 - p) per sample, broadcastable to x; None when nothing is dropped."""
         if not self.training or self.p == 0.0:
-            return x
+            return None
         keep = 1.0 - self.p
-        mask = (
-            torch.rand((x.shape[0],) + (1,) * (x.ndim - 1), device=x.device, dtype=x.dtype) < keep
-        )
-        return x * mask / keep
+        shape = (x.shape[0],) + (1,) * (x.ndim - 1)
+        return (torch.rand(shape, device=x.device, dtype=x.dtype) < keep).to(x.dtype) / keep
 
 
 class Embedding(nn.Module):
@@ -387,11 +399,10 @@ class ChannelMix(nn.Module):
         # scale(conv(h)) = (s * W) h + s * b: one product instead of a product and a pass.
         scale = self.scale.weight.view(-1, 1)
         mixed = linear(hidden, second.weight.flatten(1) * scale, second.bias * scale.view(-1))
-        if (self.drop_path.training and self.drop_path.p > 0.0) or torch.is_autocast_enabled(
-            tokens.device.type
-        ):  # the fused residual would round the tokens to the autocast dtype
-            return tokens + self.drop_path(mixed.view_as(tokens))
-        return mixed.add_(rows).view_as(tokens)
+        mixed = mixed.view_as(tokens)
+        if torch.is_autocast_enabled(tokens.device.type):  # add_ would round the tokens
+            return tokens + self.drop_path(mixed)
+        return self.drop_path.in_place(mixed).add_(tokens)
 
 
 def normalised_linear(
@@ -603,7 +614,7 @@ class SpatialMix(nn.Module):
         else:
             gated = mixed * self.scale.weight.view(1, -1)
         residual = back_project(gated, plane).view_as(tokens)
-        return tokens + self.drop_path(residual), mixed
+        return tokens + self.drop_path.in_place(residual), mixed
 
     def _gate_logits(self, mixed: torch.Tensor) -> torch.Tensor:
         """BN(a * mixed) for the depthwise weight a, as mixed * (a * scale) + shift: the

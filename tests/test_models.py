@@ -145,6 +145,9 @@ def test_drop_path_per_sample():
     per_sample = out.reshape(400, -1)
     assert ((per_sample == 0).all(1) | (per_sample == 2).all(1)).all()
     assert 0.35 < (per_sample[:, 0] == 0).float().mean() < 0.65
+    torch.manual_seed(0)
+    branch = x.clone()
+    assert layer.in_place(branch) is branch and torch.equal(branch, out)  # the same draw
 
 
 def test_model_follows_the_input_device_and_dtype(toy_root):
