@@ -3,10 +3,12 @@
 torch's CPU matrix product calls MKL, whose sgemm takes a generic path on AMD
 processors. On the project's 2-core EPYC VM a (71,681 x 64) @ (64 x 64) product took
 12.1 ms through `mm` and 7.9 ms through oneDNN's linear, the op that torch.compile's CPU
-backend emits, with equal results on the shapes measured; the bias and the ReLU are
-fused there, which saves a pass over the output. Elsewhere (float64, GPUs, autocast,
-a torch built without oneDNN) it is F.linear. In backward the input's gradient is the
-same kind of product; the weight's (a sum over the rows) stays a matrix product.
+backend emits, with equal results on the shapes measured; the bias is fused there. The
+ReLU is not: oneDNN's turns NaN into 0, torch's keeps it, and a diverging run must show.
+Elsewhere (float64, GPUs, autocast, a torch built without oneDNN) it is F.linear. In
+backward the input's gradient is the same kind of product; the weight's (a sum over the
+rows) stays a matrix product. Its backward is not differentiable again (no double
+backward through these products).
 """
 
 from __future__ import annotations
@@ -33,13 +35,18 @@ def linear(
     """F.linear(x, weight, bias), then a ReLU where `relu`: x (M, C_in), weight (C_out, C_in)."""
     if not _runs_onednn(x, weight, bias):
         out = F.linear(x, weight, bias)
-        return out.relu_() if relu else out
-    weight = weight.contiguous()
-    if torch.is_grad_enabled() and any(
+    elif torch.is_grad_enabled() and any(
         t is not None and t.requires_grad for t in (x, weight, bias)
     ):
-        return _Linear.apply(x.contiguous(), weight, bias, relu)
-    return _product(x.contiguous(), weight, bias, relu)
+        out = _Linear.apply(*_dense(x, weight, bias))
+    else:
+        out = _product(*_dense(x, weight, bias))
+    return out.relu_() if relu else out  # in place: no backward reads a product's output
+
+
+def _dense(*tensors):
+    """oneDNN reads a tensor in storage order, whatever its strides."""
+    return [None if t is None else t.contiguous() for t in tensors]
 
 
 def _runs_onednn(x, weight, bias) -> bool:
@@ -53,27 +60,24 @@ def _runs_onednn(x, weight, bias) -> bool:
     )
 
 
-def _product(x, weight, bias, relu):
-    return _ONEDNN(x, weight, bias, "relu" if relu else "none", [], "")
+def _product(x, weight, bias):
+    return _ONEDNN(x, weight, bias, "none", [], "")
 
 
 class _Linear(torch.autograd.Function):
     @staticmethod
-    def forward(ctx, x, weight, bias, relu):
-        out = _product(x, weight, bias, relu)
-        ctx.save_for_backward(x, weight, out if relu else None)
+    def forward(ctx, x, weight, bias):
+        ctx.save_for_backward(x, weight)
         ctx.has_bias = bias is not None
-        return out
+        return _product(x, weight, bias)
 
     @staticmethod
     @once_differentiable
     def backward(ctx, grad):
-        x, weight, out = ctx.saved_tensors
+        x, weight = ctx.saved_tensors
         grad = grad.contiguous()
-        if out is not None:
-            grad = torch.ops.aten.threshold_backward(grad, out, 0)
         needs = ctx.needs_input_grad
-        grad_x = _product(grad, weight.T.contiguous(), None, False) if needs[0] else None
+        grad_x = _product(grad, weight.T.contiguous(), None) if needs[0] else None
         grad_weight = grad.T @ x if needs[1] else None
         grad_bias = grad.sum(dim=0) if ctx.has_bias and needs[2] else None
-        return grad_x, grad_weight, grad_bias, None
+        return grad_x, grad_weight, grad_bias

@@ -116,7 +116,7 @@ class Segmenter(nn.Module):
         head = tokens + local if self.head_skip else tokens
         # Point-major logits, transposed once (C_out is small); a channel-first product would
         # hand the backbone a transposed (strided) gradient.
-        logits = linear(head.view(-1, head.shape[-1]), self.classif.weight.flatten(1),
+        logits = linear(head.reshape(-1, head.shape[-1]), self.classif.weight.flatten(1),
                         self.classif.bias)  # fmt: skip
         return logits.view(*head.shape[:2], -1).transpose(1, 2).contiguous()
 

@@ -48,6 +48,17 @@ def test_float32_cpu_products_run_through_onednn_where_torch_has_it(monkeypatch)
     assert len(calls) == 1
 
 
+def test_a_strided_bias_and_nan_inputs_give_torch_answers():
+    torch.manual_seed(1)
+    x, weight = torch.randn(8, 4), torch.randn(3, 4)
+    bias = torch.randn(3, 2)[:, 0]  # strided
+    x[2, 1] = float("nan")
+    out = linear(x, weight, bias, relu=True)
+    expected = _reference(x, weight, bias, relu=False).relu()  # torch's ReLU keeps NaN
+    assert out[2].isnan().all() and not out[[0, 1, 3]].isnan().any()
+    torch.testing.assert_close(out.double(), expected, rtol=1e-5, atol=1e-5, equal_nan=True)
+
+
 def test_no_rows_and_float64_give_torch_answers():
     weight, bias = torch.randn(3, 4, dtype=torch.float64), torch.randn(3, dtype=torch.float64)
     x = torch.randn(6, 4, dtype=torch.float64)
