@@ -82,8 +82,11 @@ class Backbone(nn.Module):
 class Segmenter(nn.Module):
     """forward(features B x 5 x N, cells B x P x N, occupied B x N, neighbors B x (K+1) x N)
     -> logits B x classes x N, the official models' signature. `checkpointing` recomputes
-    the embedding and each layer in backward instead of storing their activations
-    (training only): less memory for about one more forward pass of time."""
+    each layer in backward instead of storing its activations (training only): less memory
+    for about one more forward pass of the layers. The embedding is not recomputed: it
+    keeps only its neighbour differences and arg-max, and recomputing it took a
+    WaffleAndRange step (real frame, L = 10, C = 64) 1.35x the time without checkpointing,
+    where the layers alone take 1.08x."""
 
     def __init__(
         self,
@@ -100,7 +103,6 @@ class Segmenter(nn.Module):
     ):
         super().__init__()
         self.head_skip = head_skip
-        self.checkpointing = checkpointing
         self.embed = Embedding(input_channels, channels)
         self.waffleiron = Backbone(
             channels, depth, grids, drop_path, gate, layer_skip, checkpointing
@@ -108,10 +110,7 @@ class Segmenter(nn.Module):
         self.classif = nn.Conv1d(channels, num_classes, 1)
 
     def forward(self, features, cells, occupied, neighbors) -> torch.Tensor:
-        if self.checkpointing and self.training and torch.is_grad_enabled():
-            tokens, local = checkpointed(self.embed, self.embed, features, neighbors)
-        else:
-            tokens, local = self.embed(features, neighbors)
+        tokens, local = self.embed(features, neighbors)
         tokens = self.waffleiron(tokens, cells, occupied)
         head = tokens + local if self.head_skip else tokens
         # Point-major logits, transposed once (C_out is small); a channel-first product would
