@@ -288,7 +288,7 @@ def _chunks(points: int):
 
 def _hidden(d, weight_in, bias):
     """relu(d @ weight_in.T + bias) for a chunk of differences."""
-    return linear(d, weight_in, bias, relu=True)
+    return linear(d, weight_in, bias).relu_()
 
 
 def _neighbourhood_forward(d, weight_in, bias, weight_out, k, with_indices):
@@ -395,7 +395,7 @@ class ChannelMix(nn.Module):
     def forward(self, tokens: torch.Tensor) -> torch.Tensor:
         first, _, second = self.mlp
         rows = tokens.view(-1, tokens.shape[-1])
-        hidden = normalised_linear(self.norm, rows, first.weight.flatten(1), first.bias, relu=True)
+        hidden = normalised_linear(self.norm, rows, first.weight.flatten(1), first.bias).relu_()
         # scale(conv(h)) = (s * W) h + s * b: one product instead of a product and a pass.
         scale = self.scale.weight.view(-1, 1)
         mixed = linear(hidden, second.weight.flatten(1) * scale, second.bias * scale.view(-1))
@@ -406,23 +406,21 @@ class ChannelMix(nn.Module):
 
 
 def normalised_linear(
-    norm: nn.modules.batchnorm._BatchNorm, rows: torch.Tensor, weight, bias, relu: bool = False
+    norm: nn.modules.batchnorm._BatchNorm, rows: torch.Tensor, weight, bias
 ) -> torch.Tensor:
-    """F.linear(norm(rows), weight, bias) for rows (M, C), then a ReLU where `relu`,
-    without the normalised rows: the BatchNorm is folded into the product (its batch
-    statistics, and their gradient, in `_NormalisedLinear`; in eval its running
-    estimates into the weights)."""
+    """F.linear(norm(rows), weight, bias) for rows (M, C), without the normalised rows:
+    the BatchNorm is folded into the product (its batch statistics, and their gradient,
+    in `_NormalisedLinear`; in eval its running estimates into the weights)."""
     if synchronised(norm):
-        return linear(norm(rows), weight, bias, relu)
+        return linear(norm(rows), weight, bias)
     if uses_running_estimates(norm):
         scale = norm.weight * torch.rsqrt(norm.running_var + norm.eps)
         shift = norm.bias - norm.running_mean * scale
-        return linear(rows, weight * scale, bias + weight @ shift, relu)
+        return linear(rows, weight * scale, bias + weight @ shift)
     with torch.no_grad():
         moments = batch_moments(rows)
     mean, var = normalising_statistics(norm, lambda: moments[0], lambda: moments[1], rows.shape[0])
-    out = _NormalisedLinear.apply(rows, norm.weight, norm.bias, weight, bias, mean, var, norm.eps)
-    return out.relu_() if relu else out
+    return _NormalisedLinear.apply(rows, norm.weight, norm.bias, weight, bias, mean, var, norm.eps)
 
 
 class _NormalisedLinear(torch.autograd.Function):

@@ -1,10 +1,11 @@
-"""The models' dense products x @ W^T + b (optionally with a ReLU), through oneDNN on a CPU.
+"""The models' dense products x @ W^T + b, through oneDNN on a CPU.
 
 torch's CPU matrix product calls MKL, whose sgemm takes a generic path on AMD
 processors. On the project's 2-core EPYC VM a (71,681 x 64) @ (64 x 64) product took
 12.1 ms through `mm` and 7.9 ms through oneDNN's linear, the op that torch.compile's CPU
-backend emits, with equal results on the shapes measured; the bias is fused there. The
-ReLU is not: oneDNN's turns NaN into 0, torch's keeps it, and a diverging run must show.
+backend emits, with equal results on the shapes measured; the bias is fused there. A
+ReLU after it stays torch's: oneDNN's fused one turns NaN into 0, and a diverging run
+must show.
 Elsewhere (float64, GPUs, autocast, a torch built without oneDNN) it is F.linear. In
 backward the input's gradient is the same kind of product; the weight's (a sum over the
 rows) stays a matrix product. Its backward is not differentiable again (no double
@@ -29,19 +30,16 @@ def _onednn_linear():
 _ONEDNN = _onednn_linear()
 
 
-def linear(
-    x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None = None, relu: bool = False
-) -> torch.Tensor:
-    """F.linear(x, weight, bias), then a ReLU where `relu`: x (M, C_in), weight (C_out, C_in)."""
+def linear(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None = None) -> torch.Tensor:
+    """F.linear(x, weight, bias) for x (M, C_in), weight (C_out, C_in). No backward reads
+    the output, so callers may change it in place (a ReLU, a residual)."""
     if not _runs_onednn(x, weight, bias):
-        out = F.linear(x, weight, bias)
-    elif torch.is_grad_enabled() and any(
+        return F.linear(x, weight, bias)
+    if torch.is_grad_enabled() and any(
         t is not None and t.requires_grad for t in (x, weight, bias)
     ):
-        out = _Linear.apply(*_dense(x, weight, bias))
-    else:
-        out = _product(*_dense(x, weight, bias))
-    return out.relu_() if relu else out  # in place: no backward reads a product's output
+        return _Linear.apply(*_dense(x, weight, bias))
+    return _product(*_dense(x, weight, bias))
 
 
 def _dense(*tensors):

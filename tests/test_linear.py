@@ -19,7 +19,8 @@ def test_forward_and_gradients_equal_the_float64_product(relu, with_bias):
     x = torch.randn(300, 7)[:, :5]  # strided rows: the product must not read them as dense
     weight, bias = torch.randn(9, 5), torch.randn(9) if with_bias else None
     leaves = [t.detach().clone().requires_grad_() for t in (x, weight, bias) if t is not None]
-    out = linear(leaves[0], leaves[1], leaves[2] if with_bias else None, relu=relu)
+    out = linear(leaves[0], leaves[1], leaves[2] if with_bias else None)
+    out = out.relu_() if relu else out  # in place: no backward reads the product's output
     expected = _reference(x, weight, bias, relu)
     torch.testing.assert_close(out.double(), expected, rtol=1e-5, atol=1e-5)
     if relu:
@@ -53,7 +54,7 @@ def test_a_strided_bias_and_nan_inputs_give_torch_answers():
     x, weight = torch.randn(8, 4), torch.randn(3, 4)
     bias = torch.randn(3, 2)[:, 0]  # strided
     x[2, 1] = float("nan")
-    out = linear(x, weight, bias, relu=True)
+    out = linear(x, weight, bias).relu_()
     expected = _reference(x, weight, bias, relu=False).relu()  # torch's ReLU keeps NaN
     assert out[2].isnan().all() and not out[[0, 1, 3]].isnan().any()
     torch.testing.assert_close(out.double(), expected, rtol=1e-5, atol=1e-5, equal_nan=True)
