@@ -130,3 +130,39 @@ def _weighted_cell_sums(x, scale, shift, weight, rows, grid):
         w = weight[i, 0]
         for c in range(x.shape[1]):
             grid[cell, c] += (x[i, c] * scale[c] + shift[c]) * w
+
+
+def column_covariance(rows: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Per-column mean (C,) and biased covariance (C, C) of rows (M, C), float, no gradient,
+    in float64: one pass, shifted by the first row as `column_moments` is. torch's
+    float64 conversion, centring and product took 27 ms on 422 k x 5 differences, this 3."""
+    mean = np.empty(rows.shape[1])
+    cov = np.empty((rows.shape[1], rows.shape[1]))
+    _column_covariance(rows.detach().contiguous().numpy(), mean, cov)
+    return torch.from_numpy(mean), torch.from_numpy(cov)
+
+
+@jit
+def _column_covariance(rows, mean, cov):
+    count, channels = rows.shape
+    shift = np.empty(channels)
+    sums = np.zeros(channels)
+    products = np.zeros((channels, channels))
+    x = np.empty(channels)
+    for c in range(channels):
+        shift[c] = rows[0, c] if count else 0.0
+    for i in range(count):
+        for c in range(channels):
+            x[c] = rows[i, c] - shift[c]
+            sums[c] += x[c]
+        for a in range(channels):
+            for b in range(a + 1):
+                products[a, b] += x[a] * x[b]
+    for a in range(channels):
+        m = sums[a] / count
+        mean[a] = shift[a] + m
+    for a in range(channels):
+        for b in range(a + 1):
+            c = products[a, b] / count - (sums[a] / count) * (sums[b] / count)
+            cov[a, b] = c
+            cov[b, a] = c

@@ -29,6 +29,7 @@ from torch import nn
 from torch.autograd.function import once_differentiable
 
 from methods.cpu_kernels import (
+    column_covariance,
     column_moments,
     max_over_neighbours,
     max_over_neighbours_backward,
@@ -246,11 +247,15 @@ def neighbourhood_max(
 
     def mean_d():
         if not moments:
-            wide = d.to(wide_dtype(d))  # as in `batch_moments`
-            mean = wide.sum(dim=0) / count
-            centred = wide - mean
-            cov = (centred.T @ centred / count).to(scale.dtype)
-            moments.extend((mean.to(scale.dtype) * scale, cov * torch.outer(scale, scale)))
+            if runs_compiled(d) and not d.requires_grad and count:
+                mean, cov = column_covariance(d)
+            else:
+                wide = d.to(wide_dtype(d))  # as in `batch_moments`
+                mean = wide.sum(dim=0) / count
+                centred = wide - mean
+                cov = centred.T @ centred / count
+            mean, cov = mean.to(scale), cov.to(scale)
+            moments.extend((mean * scale, cov * torch.outer(scale, scale)))
         return moments[0]
 
     def cov_d():

@@ -3,6 +3,7 @@
 import torch
 
 from methods.cpu_kernels import (
+    column_covariance,
     max_over_neighbours,
     max_over_neighbours_backward,
     weighted_cell_sums,
@@ -81,3 +82,14 @@ def test_weighted_cell_sums_equal_a_dense_membership_product():
     expected = member.T @ ((x.double() * scale.double() + shift.double()) * weight.double())
     assert grid.dtype == torch.float32 and (grid[-5:] == 0).all()
     torch.testing.assert_close(grid.double(), expected, rtol=1e-5, atol=1e-5)
+
+
+def test_column_covariance_is_the_two_pass_float64_covariance():
+    torch.manual_seed(5)
+    rows = torch.randn(200_000, 5) @ torch.randn(5, 5) + 40.0  # correlated, far from 0
+    mean, cov = column_covariance(rows)
+    wide = rows.double()
+    centred = wide - wide.mean(dim=0)
+    assert mean.dtype == cov.dtype == torch.float64
+    torch.testing.assert_close(mean, wide.mean(dim=0), rtol=1e-12, atol=0)
+    torch.testing.assert_close(cov, centred.T @ centred / len(wide), rtol=1e-9, atol=1e-12)
