@@ -5,11 +5,10 @@ processors. On the project's 2-core EPYC VM a (71,681 x 64) @ (64 x 64) product 
 12.1 ms through `mm` and 7.9 ms through oneDNN's linear, the op that torch.compile's CPU
 backend emits, with equal results on the shapes measured; the bias is fused there. A
 ReLU after it stays torch's: oneDNN's fused one turns NaN into 0, and a diverging run
-must show.
-Elsewhere (float64, GPUs, autocast, a torch built without oneDNN) it is F.linear. In
-backward the input's gradient is the same kind of product; the weight's (a sum over the
-rows) stays a matrix product. Its backward is not differentiable again (no double
-backward through these products).
+must show. Elsewhere (float64, GPUs, autocast, a torch built without oneDNN) it is
+F.linear. In backward the input's gradient is the same kind of product; the weight's (a
+sum over the rows) stays a matrix product. Its backward is not differentiable again (no
+double backward through these products).
 """
 
 from __future__ import annotations
