@@ -40,8 +40,8 @@ from harness.data.preprocess import (  # noqa: E402
     preprocess,
     rows,
     upsample_index,
-    voxel_downsample,
     voxel_keys,
+    voxels,
     warm_up,
 )
 from harness.data.projections import PlaneSpec, cartesian_plane, cell_index  # noqa: E402
@@ -87,7 +87,7 @@ def timed(fn, repeats: int):
 
 def steps(scan, split, planes, r: int) -> list[tuple[str, Timing]]:
     """Each step of preprocess() on its own, on the previous step's output."""
-    kept, t_vox = timed(lambda: voxel_downsample(scan.points, split.voxel_size), r)
+    (kept, representative), t_vox = timed(lambda: voxels(scan.points, split.voxel_size), r)
     inside, t_crop = timed(
         lambda: kept[crop_mask(rows(scan.points, kept), split.crop_min, split.crop_max)], r
     )
@@ -110,7 +110,9 @@ def steps(scan, split, planes, r: int) -> list[tuple[str, Timing]]:
     searches = [NeighbourSearch(xyz) for _ in range(r)]
     for search in searches:
         search.tree  # noqa: B018 -- built here, outside the timing
-    _, t_up = timed(lambda: upsample_index(searches.pop(), scan.points, ordered), r)
+    _, t_up = timed(
+        lambda: upsample_index(searches.pop(), scan.points, ordered, representative, knn), r
+    )
     left = _tree_rows(xyz, knn.shape[1])
     return [("voxelise (0.1 m)", t_vox), ("crop", t_crop), ("Morton order", t_order),
             ("features", t_feat), *plane_times, ("neighbour grid build (numba)", t_grid),

@@ -12,6 +12,7 @@ from harness.data.preprocess import (
     PreprocessConfig,
     crop_mask,
     morton_order,
+    nearest_in_lists,
     neighbor_indices,
     point_features,
     preprocess,
@@ -20,6 +21,7 @@ from harness.data.preprocess import (
     upsample_index,
     voxel_downsample,
     voxel_keys,
+    voxels,
 )
 from harness.data.projections import cartesian_plane, cell_index
 from harness.data.scan import Scan
@@ -263,6 +265,71 @@ def test_upsample_ties_go_to_the_lowest_kept_index():
     expected = brute_force(grid, dropped, 1, np.full(len(dropped), -1))[:, 0]
     np.testing.assert_array_equal(up[: len(dropped)], expected)
     assert (up[kept] == np.arange(len(kept))).all()
+
+
+def test_voxels_give_each_point_the_kept_point_of_its_voxel():
+    rng = np.random.default_rng(11)
+    points = rng.uniform(-2, 2, (4000, 3)).astype(np.float32)
+    keys = voxel_keys(points, 0.5)
+    for draw in (None, np.random.default_rng(3)):
+        kept, representative = voxels(points, 0.5, draw)
+        assert set(representative.tolist()) == set(kept.tolist())
+        np.testing.assert_array_equal(keys[representative], keys)  # the same voxel
+        assert (representative[kept] == kept).all()
+
+
+def _lattice_and_dropped(seed):
+    """Kept points on a shuffled 0.125 m lattice (exact in binary: many equal distances)
+    and dropped points near them, each with the lattice point it rounds to as its voxel's
+    kept point; 60 of them lie exactly halfway between two lattice points, and 20 have a
+    representative that is not kept (a cropped voxel point: they are searched)."""
+    rng = np.random.default_rng(seed)
+    lattice = np.stack(np.meshgrid(*[np.arange(12)] * 2, [0, 1], indexing="ij"), axis=-1)
+    lattice = lattice.reshape(-1, 3)[rng.permutation(288)]
+    near = lattice[rng.integers(0, 288, 900)] * 0.125 + rng.uniform(-0.05, 0.05, (900, 3))
+    halves = lattice[:60] * 0.125 + [0.0625, 0.0, 0.0]
+    all_points = np.concatenate([lattice * 0.125, near, halves])
+    index = {tuple(p): i for i, p in enumerate(lattice.tolist())}
+    representative = np.array(
+        [index.get(tuple(p), -1) for p in np.rint(all_points / 0.125).astype(int).tolist()]
+    )
+    outside = np.flatnonzero(representative < 0)  # rounded off the lattice: a cropped one
+    representative[outside] = outside
+    representative[300:320] = np.arange(300, 320)
+    return all_points, np.arange(288), representative
+
+
+def test_upsample_from_the_representatives_lists_equals_brute_force():
+    all_points, kept, representative = _lattice_and_dropped(12)
+    xyz = all_points[kept]
+    search = NeighbourSearch(xyz)
+    neighbors = neighbor_indices(xyz, 16, search)
+    up = upsample_index(search, all_points, kept, representative, neighbors)
+    expected = brute_force(xyz, all_points, 1, np.full(len(all_points), -1))[:, 0]
+    np.testing.assert_array_equal(up, expected)
+    # The lists answered most rows themselves (ties included), the rest were searched.
+    dropped = np.arange(288, len(all_points))
+    start = np.where(representative[dropped] < 288, representative[dropped], -1)
+    answer = np.full(len(dropped), -1)
+    found = nearest_in_lists(all_points[dropped], start, xyz, neighbors, answer)
+    assert found.sum() > 800 and not found[300 - 288 : 320 - 288].any()
+    halves = start[-60:] >= 0  # the halfway points that round onto the lattice: ties
+    assert halves.sum() > 40 and found[-60:][halves].all()
+    np.testing.assert_array_equal(answer[found], expected[dropped][found])
+
+
+def test_upsample_searches_a_point_too_far_from_its_representative():
+    # s = 0 keeps 16 copies of (-1, 0, 0) as its neighbours (radius 1); x = 1.005 lies
+    # outside that list. p = 0.505 is nearer x than s, and 4 |p - s|^2 = 1.0201 > 1: only
+    # the search finds x. p = 0.3 is answered from the list (4 * 0.09 < 1): s.
+    kept_points = np.array([[0.0, 0, 0]] + [[-1.0, 0, 0]] * 16 + [[1.005, 0, 0]])
+    all_points = np.concatenate([kept_points, [[0.505, 0, 0], [0.3, 0, 0]]])
+    kept = np.arange(18)
+    search = NeighbourSearch(kept_points)
+    neighbors = neighbor_indices(kept_points, 16, search)
+    assert 17 not in neighbors[0]
+    up = upsample_index(search, all_points, kept, np.array([*range(18), 0, 0]), neighbors)
+    assert up[18:].tolist() == [17, 0]
 
 
 def test_training_crop_keeps_a_ball_around_one_of_its_points():

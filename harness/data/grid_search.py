@@ -213,7 +213,7 @@ def grid_nearest(
 
 
 @inline
-def _sq(ax, ay, az, bx, by, bz):
+def squared_distance(ax, ay, az, bx, by, bz):
     dx, dy, dz = ax - bx, ay - by, az - bz
     return dx * dx + dy * dy + dz * dz  # left to right, as the KD-tree sums
 
@@ -283,7 +283,9 @@ def _search(points, xyz, band, index, start, nx, ny, low, cell, inverse, slack, 
             limit = 0.0
             for m in range(count):
                 s = result[last, m]
-                limit = max(limit, _sq(points[s, 0], points[s, 1], points[s, 2], px, py, pz))
+                limit = max(
+                    limit, squared_distance(points[s, 0], points[s, 1], points[s, 2], px, py, pz)
+                )
         reach, bottom, top = _reach(limit, pz, low[2], inverse[2], slack)
         filled = 0
         stale = False  # the list's last entry moved since `reach` was computed
@@ -329,7 +331,7 @@ def _search(points, xyz, band, index, start, nx, ny, low, cell, inverse, slack, 
                         bound = dist[count - 1] if filled == count else limit
                         within = 0
                         while j < stop and band[j] <= top:
-                            d = _sq(xyz[j, 0], xyz[j, 1], xyz[j, 2], px, py, pz)
+                            d = squared_distance(xyz[j, 0], xyz[j, 1], xyz[j, 2], px, py, pz)
                             near_d[within], near_j[within] = d, j
                             within += d <= bound
                             j += 1

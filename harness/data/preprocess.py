@@ -20,7 +20,7 @@ import numpy as np
 
 from harness.compiled import jit, one_openmp_thread
 from harness.config import VOXEL_ANCHORS
-from harness.data.grid_search import column_grid, grid_nearest, grid_order
+from harness.data.grid_search import column_grid, grid_nearest, grid_order, squared_distance
 from harness.data.labels import IGNORE
 from harness.data.projections import PlaneSpec, cell_index
 from harness.data.scan import Scan
@@ -120,8 +120,34 @@ def voxel_downsample(
     Without `rng` the kept point is the first of its voxel in file order (evaluation);
     with it, a uniformly random one (training).
     """
+    by_voxel, first = _voxel_groups(points, voxel_size, rng, anchor)
+    keep = np.zeros(len(points), dtype=bool)  # ascending without a second sort
+    keep[by_voxel[first]] = True
+    return np.flatnonzero(keep)
+
+
+def voxels(
+    points: np.ndarray,
+    voxel_size: float,
+    rng: np.random.Generator | None = None,
+    anchor: str = "scan-min",
+) -> tuple[np.ndarray, np.ndarray]:
+    """`voxel_downsample`'s kept indices, and for every point the index of the point kept
+    from its voxel (the upsampling index starts from it)."""
+    by_voxel, first = _voxel_groups(points, voxel_size, rng, anchor)
+    chosen = by_voxel[first]
+    keep = np.zeros(len(points), dtype=bool)
+    keep[chosen] = True
+    representative = np.empty(len(points), dtype=np.int64)
+    representative[by_voxel] = chosen[np.cumsum(first) - 1]
+    return np.flatnonzero(keep), representative
+
+
+def _voxel_groups(points, voxel_size, rng, anchor) -> tuple[np.ndarray, np.ndarray]:
+    """The point indices grouped by voxel (each voxel's in file order, or in a random
+    order with `rng`), and whether each is the first of its voxel."""
     if len(points) == 0:
-        return np.zeros(0, dtype=np.int64)
+        return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=bool)
     coords = voxel_keys(points, voxel_size, anchor)
     extent = column_max(coords) + 1
     flat = (coords[:, 0] * extent[1] + coords[:, 1]) * extent[2] + coords[:, 2]
@@ -129,14 +155,11 @@ def voxel_downsample(
     if order is not None:
         flat = flat[order]
     by_voxel = stable_argsort(flat)
-    voxels = flat[by_voxel]
-    first = np.empty(len(flat), dtype=bool)  # first of each voxel in (permuted) file order
+    ordered = flat[by_voxel]
+    first = np.empty(len(flat), dtype=bool)
     first[0] = True
-    np.not_equal(voxels[1:], voxels[:-1], out=first[1:])
-    chosen = by_voxel[first]
-    keep = np.zeros(len(points), dtype=bool)  # ascending without a second sort
-    keep[chosen if order is None else order[chosen]] = True
-    return np.flatnonzero(keep)
+    np.not_equal(ordered[1:], ordered[:-1], out=first[1:])
+    return (by_voxel if order is None else order[by_voxel]), first
 
 
 def stable_argsort(keys: np.ndarray) -> np.ndarray:
@@ -299,8 +322,9 @@ def warm_up() -> None:
     data-loader workers forked afterwards inherit them instead of each loading them."""
     points = np.eye(3)
     morton_order(voxel_keys(points, 0.1))
-    upsample_index(NeighbourSearch(points[:2]), points, np.arange(2))
-    neighbor_indices(points, 1)
+    search = NeighbourSearch(points[:2])
+    neighbors = neighbor_indices(points[:2], 1, search)
+    upsample_index(search, points, np.arange(2), np.array([0, 1, 0]), neighbors)
 
 
 def neighbor_indices(
@@ -320,14 +344,40 @@ def neighbor_indices(
     return idx
 
 
-def upsample_index(search: NeighbourSearch, all_points: np.ndarray, kept: np.ndarray) -> np.ndarray:
+def upsample_index(
+    search: NeighbourSearch,
+    all_points: np.ndarray,
+    kept: np.ndarray,
+    representative: np.ndarray | None = None,
+    neighbors: np.ndarray | None = None,
+) -> np.ndarray:
     """For every scan point, the index (into `kept`) of its nearest kept point; `search`
-    is NeighbourSearch(all_points[kept]). Equal distances go to the lowest index."""
+    is NeighbourSearch(all_points[kept]). Equal distances go to the lowest index.
+
+    Given `representative` (each point's voxel's kept point, from `voxels`) and the kept
+    points' `neighbors` (`neighbor_indices`), a point lying close to its representative r
+    is answered from r's list alone: its nearest kept point n has |r - n| <= 2 |r - p|,
+    so where that is below the distance of r's last neighbour, n and every point tied
+    with it are in the list. The others are searched. Real frame: 31,800 of the 34,488
+    dropped points answered so, the index in 7.6 ms instead of 13.4 (interleaved medians)."""
     result = np.empty(len(all_points), dtype=np.int64)
     result[kept] = np.arange(len(kept))
     others = np.ones(len(all_points), dtype=bool)
     others[kept] = False
     dropped = np.flatnonzero(others)
+    if len(dropped) and representative is not None and neighbors is not None:
+        position = np.full(len(all_points), -1, dtype=np.int64)
+        position[kept] = np.arange(len(kept))
+        start = position[representative[dropped]]
+        # In the order of their start points the lists are read in sequence (real frame:
+        # 4.6 -> 2.8 ms for the loop); points whose representative is cropped go last.
+        order = stable_argsort(np.where(start < 0, len(kept), start))
+        dropped, start = dropped[order], start[order]
+        queries = np.ascontiguousarray(rows(all_points, dropped), dtype=np.float64)
+        answer = np.empty(len(dropped), dtype=np.int64)
+        found = nearest_in_lists(queries, start, search.points, neighbors, answer)
+        result[dropped[found]] = answer[found]
+        dropped = dropped[~found]
     if len(dropped):
         # In grid order each search starts bounded by a near predecessor's answer (in the
         # scan's own order the index takes about a third longer).
@@ -335,6 +385,42 @@ def upsample_index(search: NeighbourSearch, all_points: np.ndarray, kept: np.nda
         order = grid_order(search.grid, queries)
         result[dropped[order]] = nearest(search, rows(queries, order), 1)[:, 0]
     return result
+
+
+# The computed squared distances are within a relative 1e-15 of the exact ones, so the
+# bound |r - n| <= 2 |r - p| holds for them with a relative margin of 1e-12; the absolute
+# floor (far below any float32 coordinate's square) keeps underflow out.
+_LIST_MARGIN = 1e-12
+_LIST_FLOOR = 1e-290
+
+
+@jit
+def nearest_in_lists(queries, start, points, neighbors, answer):
+    """Per query q with a start point s = start[q] >= 0: where 4 |q - s|^2 is below the
+    squared distance of s's last neighbour, answer[q] is the nearest of s's neighbours
+    (equal distances: lowest index) and the row is found. Returns the found rows."""
+    found = np.zeros(len(queries), dtype=np.bool_)
+    last = neighbors.shape[1] - 1
+    for q in range(len(queries)):
+        s = start[q]
+        if s < 0:
+            continue
+        px, py, pz = queries[q, 0], queries[q, 1], queries[q, 2]
+        far = neighbors[s, last]
+        reach = squared_distance(points[s, 0], points[s, 1], points[s, 2],
+                                 points[far, 0], points[far, 1], points[far, 2])  # fmt: skip
+        own = squared_distance(points[s, 0], points[s, 1], points[s, 2], px, py, pz)
+        if not 4.0 * own * (1.0 + _LIST_MARGIN) + _LIST_FLOOR < reach:
+            continue
+        best, best_d = -1, np.inf
+        for m in range(last + 1):
+            j = neighbors[s, m]
+            d = squared_distance(points[j, 0], points[j, 1], points[j, 2], px, py, pz)
+            if d < best_d or (d == best_d and j < best):
+                best, best_d = j, d
+        answer[q] = best
+        found[q] = True
+    return found
 
 
 def preprocess(
@@ -348,7 +434,10 @@ def preprocess(
     representative, training crop, dropping unlabelled points). `feature_points`
     replaces the xyz the input features are computed from (the official augmentation)."""
     training = rng is not None
-    kept = voxel_downsample(scan.points, config.voxel_size, rng, config.voxel_anchor)
+    if with_upsample:
+        kept, representative = voxels(scan.points, config.voxel_size, rng, config.voxel_anchor)
+    else:
+        kept = voxel_downsample(scan.points, config.voxel_size, rng, config.voxel_anchor)
     inside = crop_mask(
         rows(scan.points, kept), config.crop_min, config.crop_max, config.crop_margin
     )
@@ -371,12 +460,15 @@ def preprocess(
     for row, plane in enumerate(config.planes):
         cells[row] = cell_index(xyz, plane, ring)
     search = NeighbourSearch(xyz)  # one grid (and tree) for the k-NN and the upsampling
-    upsample = upsample_index(search, scan.points, kept) if with_upsample else None
+    neighbors = neighbor_indices(xyz, config.neighbors, search)
+    upsample = None
+    if with_upsample:
+        upsample = upsample_index(search, scan.points, kept, representative, neighbors)
     return Sample(
         features=point_features(
             xyz if feature_points is None else rows(feature_points, kept), scan.intensity[kept]
         ),
-        neighbors=neighbor_indices(xyz, config.neighbors, search),
+        neighbors=neighbors,
         cells=cells,
         labels=scan.labels[kept] if scan.labels is not None else None,
         kept=kept,
