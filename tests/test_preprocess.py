@@ -271,8 +271,11 @@ def test_voxels_give_each_point_the_kept_point_of_its_voxel():
     rng = np.random.default_rng(11)
     points = rng.uniform(-2, 2, (4000, 3)).astype(np.float32)
     keys = voxel_keys(points, 0.5)
-    for draw in (None, np.random.default_rng(3)):
+    for seed in (None, 3):
+        draw = None if seed is None else np.random.default_rng(seed)
         kept, representative = voxels(points, 0.5, draw)
+        again = None if seed is None else np.random.default_rng(seed)
+        np.testing.assert_array_equal(kept, voxel_downsample(points, 0.5, again))
         assert set(representative.tolist()) == set(kept.tolist())
         np.testing.assert_array_equal(keys[representative], keys)  # the same voxel
         assert (representative[kept] == kept).all()
@@ -280,8 +283,8 @@ def test_voxels_give_each_point_the_kept_point_of_its_voxel():
 
 def _lattice_and_dropped(seed):
     """Kept points on a shuffled 0.125 m lattice (exact in binary: many equal distances)
-    and dropped points near them, each with the lattice point it rounds to as its voxel's
-    kept point; 60 of them lie exactly halfway between two lattice points, and 20 have a
+    and dropped points near them, each with the lattice point it rounds to as its
+    representative (as a voxel's kept point would be); 60 of them lie exactly halfway between two lattice points, and 20 have a
     representative that is not kept (a cropped voxel point: they are searched)."""
     rng = np.random.default_rng(seed)
     lattice = np.stack(np.meshgrid(*[np.arange(12)] * 2, [0, 1], indexing="ij"), axis=-1)
@@ -330,6 +333,45 @@ def test_upsample_searches_a_point_too_far_from_its_representative():
     assert 17 not in neighbors[0]
     up = upsample_index(search, all_points, kept, np.array([*range(18), 0, 0]), neighbors)
     assert up[18:].tolist() == [17, 0]
+
+
+def test_upsample_searches_a_point_at_exactly_half_the_lists_radius():
+    # r = 0 (index 17) lists itself and 16 of the 17 points at distance 1, the lowest
+    # indices: m = (1, 0, 0), index 16, is left out. p = (0.5, 0, 0) is as far from m as
+    # from r, and 4 |p - r|^2 equals the list's radius: the list cannot prove p's answer,
+    # which is m (the tie goes to the lower index).
+    ring = [[0, 1.0, 0], [0, -1.0, 0], [0, 0, 1.0], [0, 0, -1.0]] * 4
+    kept_points = np.array(ring + [[1.0, 0, 0], [0.0, 0, 0]])
+    all_points = np.concatenate([kept_points, [[0.5, 0, 0]]])
+    search = NeighbourSearch(kept_points)
+    neighbors = neighbor_indices(kept_points, 16, search)
+    assert 16 not in neighbors[17]
+    up = upsample_index(search, all_points, np.arange(18), np.array([*range(18), 17]), neighbors)
+    assert up[18] == 16
+
+
+def test_preprocess_upsampling_of_points_sharing_voxels(monkeypatch):
+    # About 12 points a voxel: most dropped points are answered from their voxel's list
+    # (counted through the module's function), and every one equals brute force.
+    from harness.data import preprocess as module
+
+    rng = np.random.default_rng(13)
+    points = rng.uniform([-0.5, -0.5, -1.0], [0.5, 0.5, -0.5], (6000, 3)).astype(np.float32)
+    points[::50] = points[1::50]  # exact duplicates across voxels' kept points too
+    scan = Scan(points, np.ones(6000, np.float32), None, None, "mem")
+    answered, lists = [], module.nearest_in_lists
+
+    def counted(*args):
+        found = lists(*args)
+        answered.append(int(found.sum()))
+        return found
+
+    monkeypatch.setattr(module, "nearest_in_lists", counted)
+    sample = preprocess(scan, PreprocessConfig(0.1, LOW, HIGH, PLANES), with_upsample=True)
+    xyz = points[sample.kept].astype(np.float64)
+    expected = brute_force(xyz, points.astype(np.float64), 1, np.full(6000, -1))[:, 0]
+    np.testing.assert_array_equal(sample.upsample, expected)
+    assert answered and answered[0] > 0.5 * (6000 - len(sample))  # 4,303 of 5,500
 
 
 def test_training_crop_keeps_a_ball_around_one_of_its_points():

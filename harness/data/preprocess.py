@@ -387,18 +387,21 @@ def upsample_index(
     return result
 
 
-# The computed squared distances are within a relative 1e-15 of the exact ones, so the
-# bound |r - n| <= 2 |r - p| holds for them with a relative margin of 1e-12; the absolute
-# floor (far below any float32 coordinate's square) keeps underflow out.
+# Without underflow or overflow the computed squared distances are within a relative 1e-15
+# of the exact ones (pykdtree's too, for the lists the KD-tree answered: the same formula),
+# so the bound |r - n| <= 2 |r - p| holds for them with a relative margin of 1e-12. The
+# absolute floor lies far below the square of any difference of float32 coordinates
+# (about 2e-90 at least); below it, the search answers.
 _LIST_MARGIN = 1e-12
 _LIST_FLOOR = 1e-290
 
 
 @jit
 def nearest_in_lists(queries, start, points, neighbors, answer):
-    """Per query q with a start point s = start[q] >= 0: where 4 |q - s|^2 is below the
-    squared distance of s's last neighbour, answer[q] is the nearest of s's neighbours
-    (equal distances: lowest index) and the row is found. Returns the found rows."""
+    """Per query q with a start point s = start[q] >= 0: where 4 |q - s|^2 (with the
+    margins above) is below the squared distance of s's last neighbour, answer[q] is the
+    nearest of s's neighbours (equal distances: lowest index) and the row is found.
+    Returns the found rows. `start` and `neighbors` index rows of `points`, unchecked."""
     found = np.zeros(len(queries), dtype=np.bool_)
     last = neighbors.shape[1] - 1
     for q in range(len(queries)):
