@@ -43,6 +43,22 @@ def test_grid_rows_equal_brute_force_with_ties_and_duplicates(cloud, count):
     np.testing.assert_array_equal(nearest(NeighbourSearch(points), points, count, own), expected)
 
 
+def test_a_query_beyond_the_guess_is_searched_again():
+    # Queries alternate between a dense patch (k-th distance about 0.03 m) and a sparse
+    # line (0.3 m apart): each sparse query's k-th neighbour lies far beyond 1.25 times its
+    # predecessor's, so only the second search, with the proven bound, finds it. The grid
+    # still proves every row itself.
+    patch = np.stack(np.meshgrid(np.arange(10), np.arange(10), indexing="ij"), -1).reshape(-1, 2)
+    patch = np.column_stack([patch * 0.02, np.zeros(100)])
+    line = np.column_stack([np.zeros(20), 2.0 + 0.3 * np.arange(20), np.zeros(20)])
+    points = np.concatenate([patch, line])
+    own = np.arange(len(points))
+    order = np.ravel(np.column_stack([np.arange(20), 100 + np.arange(20)]))
+    result, proven = grid_nearest(column_grid(points), points[order], 8, own[order])
+    assert proven.all()
+    np.testing.assert_array_equal(result, brute_force(points, points[order], 8, own[order]))
+
+
 def test_isolated_points_fall_back_to_the_tree():
     # A dense 0.1 m patch and points farther from everything than the rings reach: the
     # grid cannot prove those rows, the KD-tree answers them.

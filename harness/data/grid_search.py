@@ -7,7 +7,9 @@ from its own column, skipping columns (and the height bands within a column) tha
 farther than its current k-th distance, and stops once the next ring is farther than
 that: no point left unvisited can then enter the list. The list starts bounded by the
 distances to the previous query's neighbours (queries arrive in Morton order, so that
-bound is close), which keeps the insertion list short.
+bound is close), which keeps the insertion list short; tighter still, it is first bounded
+by a guess, 1.25 times the previous query's k-th distance, and searched again with the
+proven bound where fewer than k points lie within the guess.
 
 A query that needs more than `rings` rings (isolated points, queries far outside the
 cloud) is returned as not proven; the caller answers it with the KD-tree instead.
@@ -41,6 +43,9 @@ BAND = 0.1
 # Columns with more points than this are entered by binary search on their bands (0 to
 # 16 measured alike).
 TALL = 16
+# A query's k-th neighbour is first looked for within 1.25 times the previous query's
+# k-th distance (squared here; 1.15 to 1.35 measured alike).
+GUESS = 1.25**2
 
 
 @dataclass(frozen=True)
@@ -271,6 +276,7 @@ def _search(points, xyz, band, index, start, nx, ny, low, cell, inverse, slack, 
     near_d = np.empty(len(xyz))  # a column's rows within the list's bound
     near_j = np.empty(len(xyz), np.int64)
     last = -1  # the latest proven query: its neighbours bound the next query's list
+    last_radius = np.inf  # the squared distance of its last neighbour
     for q in range(len(queries)):
         if not near[q]:
             continue  # beyond the rings: left unproven, its cell never computed
@@ -286,74 +292,85 @@ def _search(points, xyz, band, index, start, nx, ny, low, cell, inverse, slack, 
                 limit = max(
                     limit, squared_distance(points[s, 0], points[s, 1], points[s, 2], px, py, pz)
                 )
-        reach, bottom, top = _reach(limit, pz, low[2], inverse[2], slack)
-        filled = 0
-        stale = False  # the list's last entry moved since `reach` was computed
-        done = False
-        for r in range(rings + 1):
-            if stale:
-                reach, bottom, top = _reach(dist[count - 1], pz, low[2], inverse[2], slack)
-                stale = False
-            if r > 0:
-                if cx - r < 0 and cy - r < 0 and cx + r >= nx and cy + r >= ny:
-                    done = True  # rings 0 .. r-1 covered the whole grid
-                    break
-                # No column of ring r or beyond is nearer than `gap` in x-y.
-                gap = min(
-                    px - (low[0] + (cx - r + 1) * cell),
-                    low[0] + (cx + r) * cell - px,
-                    py - (low[1] + (cy - r + 1) * cell),
-                    low[1] + (cy + r) * cell - py,
-                )
-                if gap > reach:
-                    done = True
-                    break
-            for x in range(max(cx - r, 0), min(cx + r, nx - 1) + 1):
-                side = x == cx - r or x == cx + r  # a full row of the ring, else its ends
-                bx = max(low[0] + x * cell - px, px - (low[0] + (x + 1) * cell), 0.0)
-                y = cy - r
-                while y <= cy + r:
-                    c = x * ny + y
-                    if 0 <= y < ny and start[c] < start[c + 1]:
-                        if stale:
-                            reach, bottom, top = _reach(dist[count - 1], pz, low[2], inverse[2],
-                                                        slack)  # fmt: skip
-                            stale = False
-                        by = max(low[1] + y * cell - py, py - (low[1] + (y + 1) * cell), 0.0)
-                        j, stop = start[c], start[c + 1]
-                        if bx * bx + by * by > reach * reach:
-                            stop = j  # the whole column is out of reach
-                        elif stop - j > TALL:
-                            j = _first_band(band, j, stop, bottom)
-                        # The distances first, keeping the rows that can enter (a loop
-                        # without branches on them), then the insertions: 0.87x the time
-                        # of testing each row in turn on the real frame.
-                        bound = dist[count - 1] if filled == count else limit
-                        within = 0
-                        while j < stop and band[j] <= top:
-                            d = squared_distance(xyz[j, 0], xyz[j, 1], xyz[j, 2], px, py, pz)
-                            near_d[within], near_j[within] = d, j
-                            within += d <= bound
-                            j += 1
-                        for u in range(within):
-                            d, i = near_d[u], index[near_j[u]]
-                            if filled == count and (
-                                d > dist[count - 1]
-                                or not _before(d, i, dist[count - 1], best[count - 1], mine)
-                            ):
-                                continue
-                            m = min(filled, count - 1)  # insert, shifting the farther ones
-                            while m > 0 and (
-                                d < dist[m - 1]
-                                or (d == dist[m - 1] and _before(d, i, d, best[m - 1], mine))
-                            ):
-                                dist[m], best[m] = dist[m - 1], best[m - 1]
-                                m -= 1
-                            dist[m], best[m] = d, i
-                            filled = min(filled + 1, count)
-                            stale = filled == count
-                    y += 1 if side or r == 0 else 2 * r
+        # First bounded tighter, by a guess from the previous answer's radius: where fewer
+        # than `count` points lie within it, the query is searched again with the proven
+        # bound (real frame: 5.6 % of the queries; the loop 0.92x the time, interleaved).
+        proven_limit = limit
+        limit = min(limit, last_radius * GUESS)
+        while True:
+            reach, bottom, top = _reach(limit, pz, low[2], inverse[2], slack)
+            filled = 0
+            stale = False  # the list's last entry moved since `reach` was computed
+            done = False
+            for r in range(rings + 1):
+                if stale:
+                    reach, bottom, top = _reach(dist[count - 1], pz, low[2], inverse[2], slack)
+                    stale = False
+                if r > 0:
+                    if cx - r < 0 and cy - r < 0 and cx + r >= nx and cy + r >= ny:
+                        done = True  # rings 0 .. r-1 covered the whole grid
+                        break
+                    # No column of ring r or beyond is nearer than `gap` in x-y.
+                    gap = min(
+                        px - (low[0] + (cx - r + 1) * cell),
+                        low[0] + (cx + r) * cell - px,
+                        py - (low[1] + (cy - r + 1) * cell),
+                        low[1] + (cy + r) * cell - py,
+                    )
+                    if gap > reach:
+                        done = True
+                        break
+                for x in range(max(cx - r, 0), min(cx + r, nx - 1) + 1):
+                    side = x == cx - r or x == cx + r  # a full row of the ring, else its ends
+                    bx = max(low[0] + x * cell - px, px - (low[0] + (x + 1) * cell), 0.0)
+                    y = cy - r
+                    while y <= cy + r:
+                        c = x * ny + y
+                        if 0 <= y < ny and start[c] < start[c + 1]:
+                            if stale:
+                                reach, bottom, top = _reach(dist[count - 1], pz, low[2], inverse[2],
+                                                            slack)  # fmt: skip
+                                stale = False
+                            by = max(low[1] + y * cell - py, py - (low[1] + (y + 1) * cell), 0.0)
+                            j, stop = start[c], start[c + 1]
+                            if bx * bx + by * by > reach * reach:
+                                stop = j  # the whole column is out of reach
+                            elif stop - j > TALL:
+                                j = _first_band(band, j, stop, bottom)
+                            # The distances first, keeping the rows that can enter (a loop
+                            # without branches on them), then the insertions: 0.87x the time
+                            # of testing each row in turn on the real frame.
+                            bound = dist[count - 1] if filled == count else limit
+                            within = 0
+                            while j < stop and band[j] <= top:
+                                d = squared_distance(xyz[j, 0], xyz[j, 1], xyz[j, 2], px, py, pz)
+                                near_d[within], near_j[within] = d, j
+                                within += d <= bound
+                                j += 1
+                            for u in range(within):
+                                d, i = near_d[u], index[near_j[u]]
+                                if filled == count and (
+                                    d > dist[count - 1]
+                                    or not _before(d, i, dist[count - 1], best[count - 1], mine)
+                                ):
+                                    continue
+                                m = min(filled, count - 1)  # insert, shifting the farther ones
+                                while m > 0 and (
+                                    d < dist[m - 1]
+                                    or (d == dist[m - 1] and _before(d, i, d, best[m - 1], mine))
+                                ):
+                                    dist[m], best[m] = dist[m - 1], best[m - 1]
+                                    m -= 1
+                                dist[m], best[m] = d, i
+                                filled = min(filled + 1, count)
+                                stale = filled == count
+                        y += 1 if side or r == 0 else 2 * r
+            if done and filled < count and limit < proven_limit:
+                limit = proven_limit
+                continue
+            break
         proven[q] = done and filled == count
         if proven[q]:
             result[q] = best
             last = q
+            last_radius = dist[count - 1]
