@@ -267,6 +267,83 @@ def _band_floor(value):
     return int(np.floor(min(max(value, -4.0e18), 4.0e18)))
 
 
+@inline
+def _rings(xyz, band, index, start, nx, ny, low, cell, inverse, slack, rings, px, py, pz, cx,
+           cy, mine, limit, dist, best, near_d, near_j):  # fmt: skip
+    """One query's search of the rings around its column (cx, cy), only points at most
+    `limit` away entering its list dist/best; returns how many it filled and whether the
+    rings it searched hold every point within reach."""
+    count = len(dist)
+    reach, bottom, top = _reach(limit, pz, low[2], inverse[2], slack)
+    filled = 0
+    stale = False  # the list's last entry moved since `reach` was computed
+    done = False
+    for r in range(rings + 1):
+        if stale:
+            reach, bottom, top = _reach(dist[count - 1], pz, low[2], inverse[2], slack)
+            stale = False
+        if r > 0:
+            if cx - r < 0 and cy - r < 0 and cx + r >= nx and cy + r >= ny:
+                done = True  # rings 0 .. r-1 covered the whole grid
+                break
+            # No column of ring r or beyond is nearer than `gap` in x-y.
+            gap = min(
+                px - (low[0] + (cx - r + 1) * cell),
+                low[0] + (cx + r) * cell - px,
+                py - (low[1] + (cy - r + 1) * cell),
+                low[1] + (cy + r) * cell - py,
+            )
+            if gap > reach:
+                done = True
+                break
+        for x in range(max(cx - r, 0), min(cx + r, nx - 1) + 1):
+            side = x == cx - r or x == cx + r  # a full row of the ring, else its ends
+            bx = max(low[0] + x * cell - px, px - (low[0] + (x + 1) * cell), 0.0)
+            y = cy - r
+            while y <= cy + r:
+                c = x * ny + y
+                if 0 <= y < ny and start[c] < start[c + 1]:
+                    if stale:
+                        reach, bottom, top = _reach(dist[count - 1], pz, low[2], inverse[2],
+                                                    slack)  # fmt: skip
+                        stale = False
+                    by = max(low[1] + y * cell - py, py - (low[1] + (y + 1) * cell), 0.0)
+                    j, stop = start[c], start[c + 1]
+                    if bx * bx + by * by > reach * reach:
+                        stop = j  # the whole column is out of reach
+                    elif stop - j > TALL:
+                        j = _first_band(band, j, stop, bottom)
+                    # The distances first, keeping the rows that can enter (a loop
+                    # without branches on them), then the insertions: 0.87x the time
+                    # of testing each row in turn on the real frame.
+                    bound = dist[count - 1] if filled == count else limit
+                    within = 0
+                    while j < stop and band[j] <= top:
+                        d = squared_distance(xyz[j, 0], xyz[j, 1], xyz[j, 2], px, py, pz)
+                        near_d[within], near_j[within] = d, j
+                        within += d <= bound
+                        j += 1
+                    for u in range(within):
+                        d, i = near_d[u], index[near_j[u]]
+                        if filled == count and (
+                            d > dist[count - 1]
+                            or not _before(d, i, dist[count - 1], best[count - 1], mine)
+                        ):
+                            continue
+                        m = min(filled, count - 1)  # insert, shifting the farther ones
+                        while m > 0 and (
+                            d < dist[m - 1]
+                            or (d == dist[m - 1] and _before(d, i, d, best[m - 1], mine))
+                        ):
+                            dist[m], best[m] = dist[m - 1], best[m - 1]
+                            m -= 1
+                        dist[m], best[m] = d, i
+                        filled = min(filled + 1, count)
+                        stale = filled == count
+                y += 1 if side or r == 0 else 2 * r
+    return filled, done
+
+
 @jit
 def _search(points, xyz, band, index, start, nx, ny, low, cell, inverse, slack, queries, own,
             near, rings, result, proven):  # fmt: skip
@@ -294,81 +371,15 @@ def _search(points, xyz, band, index, start, nx, ny, low, cell, inverse, slack, 
                 )
         # First bounded tighter, by a guess from the previous answer's radius: where fewer
         # than `count` points lie within it, the query is searched again with the proven
-        # bound (real frame: 5.6 % of the queries; the loop 0.92x the time, interleaved).
-        proven_limit = limit
-        limit = min(limit, last_radius * GUESS)
+        # bound (real frame: 5.6 % of the queries; the loop 0.93-0.97x the time, interleaved).
+        bound = min(limit, last_radius * GUESS)
         while True:
-            reach, bottom, top = _reach(limit, pz, low[2], inverse[2], slack)
-            filled = 0
-            stale = False  # the list's last entry moved since `reach` was computed
-            done = False
-            for r in range(rings + 1):
-                if stale:
-                    reach, bottom, top = _reach(dist[count - 1], pz, low[2], inverse[2], slack)
-                    stale = False
-                if r > 0:
-                    if cx - r < 0 and cy - r < 0 and cx + r >= nx and cy + r >= ny:
-                        done = True  # rings 0 .. r-1 covered the whole grid
-                        break
-                    # No column of ring r or beyond is nearer than `gap` in x-y.
-                    gap = min(
-                        px - (low[0] + (cx - r + 1) * cell),
-                        low[0] + (cx + r) * cell - px,
-                        py - (low[1] + (cy - r + 1) * cell),
-                        low[1] + (cy + r) * cell - py,
-                    )
-                    if gap > reach:
-                        done = True
-                        break
-                for x in range(max(cx - r, 0), min(cx + r, nx - 1) + 1):
-                    side = x == cx - r or x == cx + r  # a full row of the ring, else its ends
-                    bx = max(low[0] + x * cell - px, px - (low[0] + (x + 1) * cell), 0.0)
-                    y = cy - r
-                    while y <= cy + r:
-                        c = x * ny + y
-                        if 0 <= y < ny and start[c] < start[c + 1]:
-                            if stale:
-                                reach, bottom, top = _reach(dist[count - 1], pz, low[2], inverse[2],
-                                                            slack)  # fmt: skip
-                                stale = False
-                            by = max(low[1] + y * cell - py, py - (low[1] + (y + 1) * cell), 0.0)
-                            j, stop = start[c], start[c + 1]
-                            if bx * bx + by * by > reach * reach:
-                                stop = j  # the whole column is out of reach
-                            elif stop - j > TALL:
-                                j = _first_band(band, j, stop, bottom)
-                            # The distances first, keeping the rows that can enter (a loop
-                            # without branches on them), then the insertions: 0.87x the time
-                            # of testing each row in turn on the real frame.
-                            bound = dist[count - 1] if filled == count else limit
-                            within = 0
-                            while j < stop and band[j] <= top:
-                                d = squared_distance(xyz[j, 0], xyz[j, 1], xyz[j, 2], px, py, pz)
-                                near_d[within], near_j[within] = d, j
-                                within += d <= bound
-                                j += 1
-                            for u in range(within):
-                                d, i = near_d[u], index[near_j[u]]
-                                if filled == count and (
-                                    d > dist[count - 1]
-                                    or not _before(d, i, dist[count - 1], best[count - 1], mine)
-                                ):
-                                    continue
-                                m = min(filled, count - 1)  # insert, shifting the farther ones
-                                while m > 0 and (
-                                    d < dist[m - 1]
-                                    or (d == dist[m - 1] and _before(d, i, d, best[m - 1], mine))
-                                ):
-                                    dist[m], best[m] = dist[m - 1], best[m - 1]
-                                    m -= 1
-                                dist[m], best[m] = d, i
-                                filled = min(filled + 1, count)
-                                stale = filled == count
-                        y += 1 if side or r == 0 else 2 * r
-            if done and filled < count and limit < proven_limit:
-                limit = proven_limit
-                continue
-            break
+            filled, done = _rings(xyz, band, index, start, nx, ny, low, cell, inverse, slack,
+                                  rings, px, py, pz, cx, cy, mine, bound, dist, best, near_d,
+                                  near_j)  # fmt: skip
+            if not (done and filled < count and bound < limit):
+                break
+            bound = limit
         proven[q] = done and filled == count
         if proven[q]:
             result[q] = best
