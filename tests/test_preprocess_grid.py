@@ -1,10 +1,21 @@
 """The column-grid k-NN (harness/data/grid_search.py) against brute force: its order with
-exact ties and duplicates, the rows it proves itself, and the hand-over to the KD-tree."""
+exact ties and duplicates, the rows it proves itself, and the hand-over to the KD-tree;
+for foreign queries (grid_nearest) and for the cloud's own points in tiles
+(grid_self_nearest)."""
 
 import numpy as np
 import pytest
 
-from harness.data.grid_search import CELL, RINGS, column_grid, column_width, grid_nearest
+from harness.data.grid_search import (
+    CELL,
+    MARGIN,
+    RINGS,
+    TILE,
+    column_grid,
+    column_width,
+    grid_nearest,
+    grid_self_nearest,
+)
 from harness.data.preprocess import NeighbourSearch, nearest, neighbor_indices
 from tests.test_preprocess import brute_force
 
@@ -41,6 +52,70 @@ def test_grid_rows_equal_brute_force_with_ties_and_duplicates(cloud, count):
     assert proven.mean() > 0.9  # the grid itself answers, not the KD-tree behind it
     np.testing.assert_array_equal(result[proven], expected[proven])
     np.testing.assert_array_equal(nearest(NeighbourSearch(points), points, count, own), expected)
+
+
+@pytest.mark.parametrize("margin", [MARGIN, 0.0])
+@pytest.mark.parametrize("count", [1, 5, 17])
+@pytest.mark.parametrize("cloud", [lattice_with_duplicates, random_cloud])
+def test_tiles_equal_brute_force_with_ties_and_duplicates(cloud, count, margin):
+    # The lattice puts points exactly on the tiles' box borders (2.0 m is a border of the
+    # 0.4 m columns and a lattice coordinate), tied with neighbours inside. With no
+    # margin a tile gathers only the columns and bands its own points lie in: most rows
+    # then hinge on those borders, and the rest are searched on their own.
+    points = cloud(4)
+    own = np.arange(len(points))
+    expected = brute_force(points.astype(np.float64), points.astype(np.float64), count, own)
+    result, proven = grid_self_nearest(column_grid(points), count, margin)
+    assert proven.all()
+    np.testing.assert_array_equal(result, expected)
+
+
+def test_rows_a_tile_cannot_prove_are_searched_on_their_own():
+    # A tile of a dense patch (k-th distance about 0.03 m) followed by tiles along a
+    # sparse line (0.3 m apart): their candidates, within 1.2 times the patch's distance,
+    # are too few, so each line point is searched on its own; then patch tiles again,
+    # whose guess from the line's distances admits far more rows than they keep.
+    patch = np.stack(np.meshgrid(np.arange(12), np.arange(12), indexing="ij"), -1).reshape(-1, 2)
+    patch = np.column_stack([patch * 0.02, np.zeros(len(patch))])
+    line = np.column_stack([np.zeros(30), 2.0 + 0.3 * np.arange(30), np.zeros(30)])
+    points = np.concatenate([patch[: 2 * TILE], line, patch[2 * TILE :]])
+    own = np.arange(len(points))
+    result, proven = grid_self_nearest(column_grid(points), 8)
+    assert proven.all()
+    np.testing.assert_array_equal(result, brute_force(points, points, 8, own))
+
+
+def test_tiles_whose_reach_falls_short():
+    # Tiles alternate between a tight cluster (k-th distance about 0.02 m) and a sparse
+    # cloud (about 0.7 m): each sparse tile's reach, from the cluster's distances, leaves
+    # many of its rows' neighbours outside the box it gathered, and only the box's true
+    # borders tell the rows it proves from those it must search on their own.
+    rng = np.random.default_rng(13)
+    tight = rng.normal(0, 0.01, (40 * TILE, 3)) + [2.0, 2.0, 0.5]
+    sparse = rng.uniform([0, 0, 0], [4, 4, 1.5], (40 * TILE, 3))
+    points = np.stack([tight.reshape(40, TILE, 3), sparse.reshape(40, TILE, 3)], 1)
+    points = points.reshape(-1, 3)
+    own = np.arange(len(points))
+    result, proven = grid_self_nearest(column_grid(points), 17)
+    assert proven.all()
+    np.testing.assert_array_equal(result, brute_force(points, points, 17, own))
+
+
+def test_a_tile_far_from_the_rest_and_isolated_points():
+    # Two clusters 50 m apart in every tile (its box spans both), and points farther from
+    # everything than the rings reach: proven by their tile's wide box, or left to the
+    # KD-tree.
+    rng = np.random.default_rng(12)
+    points = np.concatenate([rng.normal(0, 0.3, (200, 3)), rng.normal(0, 0.3, (200, 3)) + 50])
+    points = points[np.ravel(np.column_stack([np.arange(200), 200 + np.arange(200)]))]
+    far = RINGS * CELL + 1.0
+    points = np.concatenate([points, [[25.0, 25.0 + far, 0.0], [-far, 0.0, -far]]])
+    own = np.arange(len(points))
+    expected = brute_force(points, points, 17, own)
+    result, proven = grid_self_nearest(column_grid(points), 17)
+    assert proven[:-2].all()
+    np.testing.assert_array_equal(result[proven], expected[proven])
+    np.testing.assert_array_equal(neighbor_indices(points, 16), expected)
 
 
 def test_a_query_beyond_the_guess_is_searched_again():

@@ -46,6 +46,17 @@ TALL = 16
 # A query's k-th neighbour is first looked for within 1.25 times the previous query's
 # k-th distance (squared here; 1.15 to 1.35 measured alike).
 GUESS = 1.25**2
+# The cloud's own points are searched in tiles of TILE consecutive ones (Morton order keeps
+# them close), sharing one gathered set of candidates: the points within MARGIN times the
+# previous tile's largest k-th distance of the tile's box. A point's list is first bounded
+# by TILE_GUESS times its predecessor's k-th distance (squared).
+TILE = 6
+MARGIN = 1.2
+TILE_GUESS = 1.3
+# A tile whose box spans more columns, or holds more candidates, than these (a jump in the
+# order, or points in no order at all) has its rows searched one by one instead.
+TILE_COLUMNS = 256
+TILE_CANDIDATES = 2048
 
 
 @dataclass(frozen=True)
@@ -217,6 +228,26 @@ def grid_nearest(
     return result, proven
 
 
+def grid_self_nearest(
+    grid: ColumnGrid, count: int, margin: float = MARGIN
+) -> tuple[np.ndarray, np.ndarray]:
+    """`grid_nearest(grid, grid.points, count, own=arange(N))`, each point its own first
+    neighbour, searched in tiles of consecutive points (in Morton order they lie close):
+    the real frame's 17-NN in about 0.8 times the time of the query-by-query search. A
+    tile's candidates lie within `margin` times the previous tile's largest k-th distance
+    of its box; rows it cannot prove are searched on their own, and those beyond the
+    rings left unproven."""
+    result = np.empty((len(grid), count), dtype=np.int64)
+    proven = np.zeros(len(grid), dtype=bool)
+    if count == 0:
+        return result, ~proven
+    slack = 2 * grid.slack + 1e-9 * RINGS * grid.cell
+    _tiled_search(grid.points, grid.xyz, grid.band, grid.index, grid.start, grid.shape[0],
+                  grid.shape[1], grid.low, grid.cell, grid.inverse, slack, RINGS, margin,
+                  result, proven)  # fmt: skip
+    return result, proven
+
+
 @inline
 def squared_distance(ax, ay, az, bx, by, bz):
     dx, dy, dz = ax - bx, ay - by, az - bz
@@ -265,6 +296,16 @@ def _band_floor(value):
     """floor(value) as an integer, clipped to +-4e18 first: a reach of 1e18 m would
     otherwise overflow to a band below every point and skip the columns it must read."""
     return int(np.floor(min(max(value, -4.0e18), 4.0e18)))
+
+
+@inline
+def _shift_in(d, i, m, dist, best, mine):
+    """(d, i) into the list dist/best sorted in `_before`'s order, at or before place m:
+    the entries it comes before shift one place on (the one at m, if any, is dropped)."""
+    while m > 0 and (d < dist[m - 1] or (d == dist[m - 1] and _before(d, i, d, best[m - 1], mine))):
+        dist[m], best[m] = dist[m - 1], best[m - 1]
+        m -= 1
+    dist[m], best[m] = d, i
 
 
 @inline
@@ -330,18 +371,24 @@ def _rings(xyz, band, index, start, nx, ny, low, cell, inverse, slack, rings, px
                             or not _before(d, i, dist[count - 1], best[count - 1], mine)
                         ):
                             continue
-                        m = min(filled, count - 1)  # insert, shifting the farther ones
-                        while m > 0 and (
-                            d < dist[m - 1]
-                            or (d == dist[m - 1] and _before(d, i, d, best[m - 1], mine))
-                        ):
-                            dist[m], best[m] = dist[m - 1], best[m - 1]
-                            m -= 1
-                        dist[m], best[m] = d, i
+                        _shift_in(d, i, min(filled, count - 1), dist, best, mine)
                         filled = min(filled + 1, count)
                         stale = filled == count
                 y += 1 if side or r == 0 else 2 * r
     return filled, done
+
+
+@inline
+def _seed_bound(points, result, last, px, py, pz):
+    """The squared distance within which a query has `count` points at least: the
+    farthest of the neighbours of `last`, a proven query before it (inf if -1)."""
+    if last < 0:
+        return np.inf
+    bound = 0.0
+    for m in range(result.shape[1]):
+        s = result[last, m]
+        bound = max(bound, squared_distance(points[s, 0], points[s, 1], points[s, 2], px, py, pz))
+    return bound
 
 
 @jit
@@ -361,14 +408,7 @@ def _search(points, xyz, band, index, start, nx, ny, low, cell, inverse, slack, 
         mine = own[q]
         cx = int(np.floor((px - low[0]) * inverse[0]))
         cy = int(np.floor((py - low[1]) * inverse[1]))
-        limit = np.inf  # only points at most this far can enter (the seeds are that close)
-        if last >= 0:
-            limit = 0.0
-            for m in range(count):
-                s = result[last, m]
-                limit = max(
-                    limit, squared_distance(points[s, 0], points[s, 1], points[s, 2], px, py, pz)
-                )
+        limit = _seed_bound(points, result, last, px, py, pz)
         # First bounded tighter, by a guess from the previous answer's radius: where fewer
         # than `count` points lie within it, the query is searched again with the proven
         # bound (real frame: 5.6 % of the queries; the loop 0.93-0.97x the time, interleaved).
@@ -385,3 +425,108 @@ def _search(points, xyz, band, index, start, nx, ny, low, cell, inverse, slack, 
             result[q] = best
             last = q
             last_radius = dist[count - 1]
+
+
+@jit
+def _tiled_search(points, xyz, band, index, start, nx, ny, low, cell, inverse, slack, rings,
+                  margin, result, proven):  # fmt: skip
+    n, count = result.shape
+    # The tile's candidates, coordinates apart so that their distances vectorise.
+    cx, cy, cz = np.empty(n), np.empty(n), np.empty(n)
+    ci = np.empty(n, np.int64)
+    cd = np.empty(n)
+    within = np.empty(n, np.int64)  # the candidates within a query's bound
+    dist = np.empty(count)
+    best = np.empty(count, np.int64)
+    near_d = np.empty(n)  # the rings' buffers, for the rows searched on their own
+    near_j = np.empty(n, np.int64)
+    radius = np.inf  # the previous tile's largest k-th distance (squared)
+    last = -1  # the latest proven row
+    last_radius = np.inf  # its k-th distance
+    for t0 in range(0, n, TILE):
+        t1 = min(t0 + TILE, n)
+        x_lo = x_hi = points[t0, 0]
+        y_lo = y_hi = points[t0, 1]
+        z_lo = z_hi = points[t0, 2]
+        for q in range(t0 + 1, t1):
+            x_lo, x_hi = min(x_lo, points[q, 0]), max(x_hi, points[q, 0])
+            y_lo, y_hi = min(y_lo, points[q, 1]), max(y_hi, points[q, 1])
+            z_lo, z_hi = min(z_lo, points[q, 2]), max(z_hi, points[q, 2])
+        reach = min(margin * np.sqrt(radius), rings * cell)
+        # The columns and bands the tile's box widened by `reach` touches, and the box
+        # they cover: no point outside it is a candidate.
+        x0 = _cell(x_lo - reach, low[0], inverse[0], nx)
+        x1 = _cell(x_hi + reach, low[0], inverse[0], nx)
+        y0 = _cell(y_lo - reach, low[1], inverse[1], ny)
+        y1 = _cell(y_hi + reach, low[1], inverse[1], ny)
+        bottom = _band_floor((z_lo - reach - low[2]) * inverse[2])
+        top = _band_floor((z_hi + reach - low[2]) * inverse[2])
+        left = low[0] + x0 * cell if x0 > 0 else -np.inf
+        right = low[0] + (x1 + 1) * cell if x1 < nx - 1 else np.inf
+        front = low[1] + y0 * cell if y0 > 0 else -np.inf
+        back = low[1] + (y1 + 1) * cell if y1 < ny - 1 else np.inf
+        floor = low[2] + bottom / inverse[2] if bottom > 0 else -np.inf
+        ceiling = low[2] + (top + 1) / inverse[2]
+        c = 0
+        tiled = (x1 - x0 + 1) * (y1 - y0 + 1) <= TILE_COLUMNS
+        for x in range(x0, x1 + 1 if tiled else x0):
+            for y in range(y0, y1 + 1):
+                j, stop = start[x * ny + y], start[x * ny + y + 1]
+                if stop - j > TALL:
+                    j = _first_band(band, j, stop, bottom)
+                while j < stop and band[j] <= top:
+                    if band[j] >= bottom:
+                        cx[c], cy[c], cz[c], ci[c] = xyz[j, 0], xyz[j, 1], xyz[j, 2], index[j]
+                        c += 1
+                    j += 1
+        tiled = tiled and c <= TILE_CANDIDATES
+        tile_radius = 0.0
+        for q in range(t0, t1):
+            px, py, pz = points[q, 0], points[q, 1], points[q, 2]
+            # Every point nearer than `gap` to the query is a candidate, so where `count`
+            # candidates lie within `proof` (the rounding of the borders and distances
+            # allowed for, and strictly nearer: a point outside may tie), they are the
+            # answer.
+            gap = min(px - left, right - px, py - front, back - py, pz - floor, ceiling - pz)
+            done = False
+            if tiled and gap > slack:
+                for j in range(c):
+                    cd[j] = squared_distance(cx[j], cy[j], cz[j], px, py, pz)
+                proof = (gap - slack) * (gap - slack)
+                bound = min(proof, last_radius * TILE_GUESS)
+                while True:
+                    w = 0
+                    for j in range(c):  # without branches: the rows within the bound
+                        within[w] = j
+                        w += cd[j] <= bound
+                    if w >= count or bound >= proof:
+                        break
+                    bound = proof
+                done = w >= count
+                if done:
+                    filled = 0
+                    for u in range(w):
+                        j = within[u]
+                        d, i = cd[j], ci[j]
+                        if filled == count and (
+                            d > dist[count - 1]
+                            or not _before(d, i, dist[count - 1], best[count - 1], q)
+                        ):
+                            continue
+                        _shift_in(d, i, min(filled, count - 1), dist, best, q)
+                        filled = min(filled + 1, count)
+            if not done:
+                filled, done = _rings(xyz, band, index, start, nx, ny, low, cell, inverse, slack,
+                                      rings, px, py, pz, int(np.floor((px - low[0]) * inverse[0])),
+                                      int(np.floor((py - low[1]) * inverse[1])), q,
+                                      _seed_bound(points, result, last, px, py, pz), dist, best,
+                                      near_d, near_j)  # fmt: skip
+                done = done and filled == count
+            proven[q] = done
+            if done:
+                result[q] = best
+                last = q
+                last_radius = dist[count - 1]
+                tile_radius = max(tile_radius, last_radius)
+        if tile_radius > 0.0:
+            radius = tile_radius

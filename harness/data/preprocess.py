@@ -20,7 +20,13 @@ import numpy as np
 
 from harness.compiled import jit, one_openmp_thread
 from harness.config import VOXEL_ANCHORS
-from harness.data.grid_search import column_grid, grid_nearest, grid_order, squared_distance
+from harness.data.grid_search import (
+    column_grid,
+    grid_nearest,
+    grid_order,
+    grid_self_nearest,
+    squared_distance,
+)
 from harness.data.labels import IGNORE
 from harness.data.projections import PlaneSpec, cell_index
 from harness.data.scan import Scan
@@ -273,11 +279,26 @@ def nearest(
     """
     count = min(count, search.n)
     result, proven = grid_nearest(search.grid, queries, count, own)
+    return _completed(search, queries, result, proven, own)
+
+
+def nearest_of_own(search: NeighbourSearch, count: int) -> np.ndarray:
+    """`nearest(search, search.points, count, own=arange(N))`: each cloud point's nearest
+    cloud points, itself first, the grid searching the points in tiles of consecutive
+    ones (harness/data/grid_search.py: grid_self_nearest)."""
+    count = min(count, search.n)
+    result, proven = grid_self_nearest(search.grid, count)
+    return _completed(search, search.points, result, proven, np.arange(search.n))
+
+
+def _completed(search, queries, result, proven, own) -> np.ndarray:
+    """`result` with the rows the grid did not prove answered by the KD-tree."""
     rest = np.flatnonzero(~proven)
     if len(rest):
         result[rest] = tree_nearest(
-            search.tree, np.asarray(queries)[rest], count, None if own is None else own[rest]
-        )
+            search.tree, np.asarray(queries)[rest], result.shape[1],
+            None if own is None else own[rest],
+        )  # fmt: skip
     return result
 
 
@@ -338,7 +359,7 @@ def neighbor_indices(
     where the caller has it already.
     """
     search = NeighbourSearch(points) if search is None else search
-    idx = nearest(search, points, k + 1, own=np.arange(len(points)))
+    idx = nearest_of_own(search, k + 1)
     if idx.shape[1] < k + 1:  # tiny clouds: repeat the farthest neighbour
         idx = np.concatenate([idx, np.repeat(idx[:, -1:], k + 1 - idx.shape[1], axis=1)], axis=1)
     return idx
