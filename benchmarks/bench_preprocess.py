@@ -5,8 +5,9 @@ Uses the real PandaSet sample frame from ../shared/data (106,169 Pandar64 points
 thread pools are pinned to 1. Prints the time numba's first call took (compiling the
 preprocessing loops, or loading them from its disk cache), then the median over repeats of each step, in
 the order preprocess() runs them, and of preprocess() end to end (evaluation: with the
-upsampling index). The neighbour steps are the column grid (harness/data/grid_search.py)
-with pykdtree for the rows the grid cannot prove, the KD-tree's build included.
+upsampling index). The neighbour steps are the column grid (harness/data/grid_search.py;
+the k-NN in tiles of consecutive points) with pykdtree for the rows the grid cannot prove,
+the KD-tree's build included.
 `--verify` also checks, on every real frame in ../shared/data, that the k-NN and
 upsampling indices equal an independent exact search (scipy's cKDTree, ties by index).
 Against an older revision, side by side: benchmarks/compare_preprocess.sh REV.
@@ -122,8 +123,7 @@ def steps(scan, split, planes, r: int) -> list[tuple[str, Timing]]:
 
 def _tree_rows(xyz, count: int) -> int:
     """How many k-NN rows the grid leaves to the KD-tree."""
-    own = np.arange(len(xyz))
-    return int((~grid_search.grid_nearest(grid_search.column_grid(xyz), xyz, count, own)[1]).sum())
+    return int((~grid_search.grid_self_nearest(grid_search.column_grid(xyz), count)[1]).sum())
 
 
 def verify(config_for) -> None:
@@ -175,7 +175,8 @@ def main() -> None:
     retain_freed_memory()  # as the `harness` command does (harness/allocator.py)
     start = time.perf_counter()
     warm_up()  # numba compiles the preprocessing loops, or loads them from its disk cache
-    hits = sum(grid_search._search.stats.cache_hits.values())
+    kernels = (grid_search._search, grid_search._tiled_search)
+    hits = all(sum(kernel.stats.cache_hits.values()) for kernel in kernels)
     print(f"numba preprocessing loops, first call in this process: {time.perf_counter() - start:.2f} s "
           f"({'loaded from the disk cache' if hits else 'compiled'}; once per process)")  # fmt: skip
     split = load_split("pandaset_small")

@@ -11,6 +11,11 @@ bound is close), which keeps the insertion list short; tighter still, it is firs
 by a guess, 1.25 times the previous query's k-th distance, and searched again with the
 proven bound where fewer than k points lie within the guess.
 
+The cloud's own points (the k-NN of a scan) are searched in tiles of consecutive points
+instead (`grid_self_nearest`): a tile gathers the points near its box once, each of its
+points ranks those candidates, and a row is proven where k of them lie nearer than the
+borders of what was gathered; its other rows walk the rings on their own.
+
 A query that needs more than `rings` rings (isolated points, queries far outside the
 cloud) is returned as not proven; the caller answers it with the KD-tree instead.
 

@@ -254,8 +254,8 @@ def point_features(points: np.ndarray, intensity: np.ndarray) -> np.ndarray:
 
 class NeighbourSearch:
     """The searches `nearest` runs over one cloud: the column grid (harness/data/
-    grid_search.py; the real frame's 17-NN about 1.2x faster than with the KD-tree
-    alone), and for the few queries the grid cannot prove within its rings, a pykdtree
+    grid_search.py; the real frame's 17-NN in tiles about 1.9x faster than pykdtree's
+    build and query), and for the few queries the grid cannot prove, a pykdtree
     KD-tree over float64 copies of the points (exact for float32 input; about 1.8x
     faster than scipy's cKDTree), built on first need."""
 
