@@ -179,6 +179,7 @@ def test_a_cloud_over_a_wide_area_gets_wider_columns():
     own = np.arange(len(points))
     expected = brute_force(points, points, 17, own)
     np.testing.assert_array_equal(nearest(NeighbourSearch(points), points, 17, own), expected)
+    np.testing.assert_array_equal(neighbor_indices(points, 16), expected)  # in tiles
 
 
 def test_a_thin_cloud_keeps_the_column_table_small():
@@ -189,6 +190,7 @@ def test_a_thin_cloud_keeps_the_column_table_small():
     own = np.arange(len(points))
     expected = brute_force(points, points, 3, own)
     np.testing.assert_array_equal(nearest(NeighbourSearch(points), points, 3, own), expected)
+    np.testing.assert_array_equal(neighbor_indices(points, 2), expected)
 
 
 def test_absurd_queries_are_handed_over_or_refused():
@@ -225,13 +227,15 @@ def test_a_tall_cloud_gets_taller_bands():
     own = np.arange(len(points))
     expected = brute_force(points, points, 17, own)
     np.testing.assert_array_equal(nearest(NeighbourSearch(points), points, 17, own), expected)
+    np.testing.assert_array_equal(neighbor_indices(points, 16), expected)
     far = np.concatenate([points[:50], [[0.0, 0.0, 1e150]]])
     grid = column_grid(far)
     assert grid.bands <= 4 * len(far)
+    expected = brute_force(far, far, 5, np.arange(len(far)))
     np.testing.assert_array_equal(
-        nearest(NeighbourSearch(far), far, 5, np.arange(len(far))),
-        brute_force(far, far, 5, np.arange(len(far))),
+        nearest(NeighbourSearch(far), far, 5, np.arange(len(far))), expected
     )
+    np.testing.assert_array_equal(neighbor_indices(far, 4), expected)
 
 
 def test_a_reach_beyond_the_integers_still_reads_every_band():
@@ -247,5 +251,8 @@ def test_a_reach_beyond_the_integers_still_reads_every_band():
     result, proven = grid_nearest(column_grid(points), points, 2, own)
     np.testing.assert_array_equal(result[proven], expected[proven])
     np.testing.assert_array_equal(nearest(NeighbourSearch(points), points, 2, own), expected)
+    result, proven = grid_self_nearest(column_grid(points), 2)
+    np.testing.assert_array_equal(result[proven], expected[proven])
+    np.testing.assert_array_equal(neighbor_indices(points, 1), expected)
     with pytest.raises(ValueError, match="extent overflows float64"):
         column_grid(np.array([[0.0, 0.0, -1e308], [0.0, 0.0, 1e308]]))
