@@ -54,6 +54,16 @@ def test_grid_rows_equal_brute_force_with_ties_and_duplicates(cloud, count):
     np.testing.assert_array_equal(nearest(NeighbourSearch(points), points, count, own), expected)
 
 
+def assert_tiles_prove_every_row(points, count, margin=MARGIN):
+    """grid_self_nearest answers every row itself, and equals brute force."""
+    points64 = points.astype(np.float64)
+    result, proven = grid_self_nearest(column_grid(points), count, margin)
+    assert proven.all()
+    np.testing.assert_array_equal(
+        result, brute_force(points64, points64, count, np.arange(len(points)))
+    )
+
+
 @pytest.mark.parametrize("margin", [MARGIN, 0.0])
 @pytest.mark.parametrize("count", [1, 5, 17])
 @pytest.mark.parametrize("cloud", [lattice_with_duplicates, random_cloud])
@@ -62,12 +72,7 @@ def test_tiles_equal_brute_force_with_ties_and_duplicates(cloud, count, margin):
     # 0.4 m columns and a lattice coordinate), tied with neighbours inside. With no
     # margin a tile gathers only the columns and bands its own points lie in: most rows
     # then hinge on those borders, and the rest are searched on their own.
-    points = cloud(4)
-    own = np.arange(len(points))
-    expected = brute_force(points.astype(np.float64), points.astype(np.float64), count, own)
-    result, proven = grid_self_nearest(column_grid(points), count, margin)
-    assert proven.all()
-    np.testing.assert_array_equal(result, expected)
+    assert_tiles_prove_every_row(cloud(4), count, margin)
 
 
 def test_rows_a_tile_cannot_prove_are_searched_on_their_own():
@@ -78,11 +83,7 @@ def test_rows_a_tile_cannot_prove_are_searched_on_their_own():
     patch = np.stack(np.meshgrid(np.arange(12), np.arange(12), indexing="ij"), -1).reshape(-1, 2)
     patch = np.column_stack([patch * 0.02, np.zeros(len(patch))])
     line = np.column_stack([np.zeros(30), 2.0 + 0.3 * np.arange(30), np.zeros(30)])
-    points = np.concatenate([patch[: 2 * TILE], line, patch[2 * TILE :]])
-    own = np.arange(len(points))
-    result, proven = grid_self_nearest(column_grid(points), 8)
-    assert proven.all()
-    np.testing.assert_array_equal(result, brute_force(points, points, 8, own))
+    assert_tiles_prove_every_row(np.concatenate([patch[: 2 * TILE], line, patch[2 * TILE :]]), 8)
 
 
 def test_tiles_whose_reach_falls_short():
@@ -94,11 +95,7 @@ def test_tiles_whose_reach_falls_short():
     tight = rng.normal(0, 0.01, (40 * TILE, 3)) + [2.0, 2.0, 0.5]
     sparse = rng.uniform([0, 0, 0], [4, 4, 1.5], (40 * TILE, 3))
     points = np.stack([tight.reshape(40, TILE, 3), sparse.reshape(40, TILE, 3)], 1)
-    points = points.reshape(-1, 3)
-    own = np.arange(len(points))
-    result, proven = grid_self_nearest(column_grid(points), 17)
-    assert proven.all()
-    np.testing.assert_array_equal(result, brute_force(points, points, 17, own))
+    assert_tiles_prove_every_row(points.reshape(-1, 3), 17)
 
 
 def test_a_tile_far_from_the_rest_and_isolated_points():

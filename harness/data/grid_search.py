@@ -306,7 +306,10 @@ def _band_floor(value):
 @inline
 def _shift_in(d, i, m, dist, best, mine):
     """(d, i) into the list dist/best sorted in `_before`'s order, at or before place m:
-    the entries it comes before shift one place on (the one at m, if any, is dropped)."""
+    the entries it comes before shift one place on (the one at m, if any, is dropped).
+    Its callers test first whether a full list takes the row at all: with that test in
+    here as well, returning whether it entered or the new count, numba's code took 1.12x
+    (the rings) and 1.15x (the tiles) the time."""
     while m > 0 and (d < dist[m - 1] or (d == dist[m - 1] and _before(d, i, d, best[m - 1], mine))):
         dist[m], best[m] = dist[m - 1], best[m - 1]
         m -= 1
