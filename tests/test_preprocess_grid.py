@@ -98,6 +98,13 @@ def test_tiles_whose_reach_falls_short():
     assert_tiles_prove_every_row(points.reshape(-1, 3), 17)
 
 
+def test_tiles_of_exact_copies():
+    # Every point 20 times over, in order: each row's 17 neighbours lie at distance 0 (its
+    # own copies, lowest indices first), and so does each tile's largest 17th distance.
+    rng = np.random.default_rng(14)
+    assert_tiles_prove_every_row(np.repeat(rng.uniform(0, 3, (60, 3)), 20, axis=0), 17)
+
+
 def test_a_tile_far_from_the_rest_and_isolated_points():
     # Two clusters 50 m apart in every tile (its box spans both), and points farther from
     # everything than the rings reach: proven by their tile's wide box, or left to the

@@ -53,15 +53,20 @@ TALL = 16
 GUESS = 1.25**2
 # The cloud's own points are searched in tiles of TILE consecutive ones (Morton order keeps
 # them close), sharing one gathered set of candidates: the points within MARGIN times the
-# previous tile's largest k-th distance of the tile's box. A point's list is first bounded
-# by TILE_GUESS times its predecessor's k-th distance (squared).
+# largest k-th distance of the latest tile that proved rows, of the tile's box. A point
+# keeps the candidates within TILE_GUESS times the latest proven row's squared k-th
+# distance (about 1.14 times in distance). Tiles of 4 to 8, margins 1.1 to 1.35 and
+# guesses 1.2 to 1.45 measured alike.
 TILE = 6
 MARGIN = 1.2
 TILE_GUESS = 1.3
-# A tile whose box spans more columns, or holds more candidates, than these (a jump in the
-# order, or points in no order at all) has its rows searched one by one instead.
-TILE_COLUMNS = 256
-TILE_CANDIDATES = 2048
+# A tile whose box spans more columns, or that meets more candidates, than these (a jump in
+# the order, or points in no order at all) stops gathering and has its rows searched one by
+# one instead (the real frame's tiles gather 146 candidates on average; 20,000 points in
+# random order took 1.8x the query-by-query search's time with caps of 256 and 2,048,
+# 1.07x with these).
+TILE_COLUMNS = 100
+TILE_CANDIDATES = 1024
 
 
 @dataclass(frozen=True)
@@ -237,19 +242,20 @@ def grid_self_nearest(
     grid: ColumnGrid, count: int, margin: float = MARGIN
 ) -> tuple[np.ndarray, np.ndarray]:
     """`grid_nearest(grid, grid.points, count, own=arange(N))`, each point its own first
-    neighbour, searched in tiles of consecutive points (in Morton order they lie close):
-    the real frame's 17-NN in about 0.8 times the time of the query-by-query search. A
-    tile's candidates lie within `margin` times the previous tile's largest k-th distance
-    of its box; rows it cannot prove are searched on their own, and those beyond the
-    rings left unproven."""
+    neighbour, searched in tiles of consecutive points: the real frame's 17-NN in about
+    0.75 times the time of the query-by-query search. A tile's candidates lie within
+    `margin` times the latest tile's largest k-th distance of its box; rows it cannot
+    prove are searched on their own, and those beyond the rings left unproven. The speed
+    needs points near each other in the order (Morton order): in no order at all every
+    tile spans the cloud, and each row is searched on its own."""
     result = np.empty((len(grid), count), dtype=np.int64)
     proven = np.zeros(len(grid), dtype=bool)
     if count == 0:
         return result, ~proven
     slack = 2 * grid.slack + 1e-9 * RINGS * grid.cell
     _tiled_search(grid.points, grid.xyz, grid.band, grid.index, grid.start, grid.shape[0],
-                  grid.shape[1], grid.low, grid.cell, grid.inverse, slack, RINGS, margin,
-                  result, proven)  # fmt: skip
+                  grid.shape[1], grid.low, grid.cell, grid.inverse, grid.bands, slack, RINGS,
+                  margin, result, proven)  # fmt: skip
     return result, proven
 
 
@@ -399,6 +405,25 @@ def _seed_bound(points, result, last, px, py, pz):
     return bound
 
 
+@inline
+def _guessed_rings(xyz, band, index, start, nx, ny, low, cell, inverse, slack, rings, px, py,
+                   pz, mine, limit, last_radius, dist, best, near_d, near_j):  # fmt: skip
+    """`_rings` around the query's own column, bounded by `limit` (a proven bound) and
+    first tighter, by a guess from the previous answer's radius `last_radius`: where fewer
+    than len(dist) points lie within the guess, searched again with `limit` (real frame:
+    5.6 % of the queries; the loop 0.93-0.97x the time, interleaved)."""
+    cx = int(np.floor((px - low[0]) * inverse[0]))
+    cy = int(np.floor((py - low[1]) * inverse[1]))
+    bound = min(limit, last_radius * GUESS)
+    while True:
+        filled, done = _rings(xyz, band, index, start, nx, ny, low, cell, inverse, slack,
+                              rings, px, py, pz, cx, cy, mine, bound, dist, best, near_d,
+                              near_j)  # fmt: skip
+        if not (done and filled < len(dist) and bound < limit):
+            return filled, done
+        bound = limit
+
+
 @jit
 def _search(points, xyz, band, index, start, nx, ny, low, cell, inverse, slack, queries, own,
             near, rings, result, proven):  # fmt: skip
@@ -414,20 +439,10 @@ def _search(points, xyz, band, index, start, nx, ny, low, cell, inverse, slack, 
             continue  # beyond the rings: left unproven, its cell never computed
         px, py, pz = queries[q, 0], queries[q, 1], queries[q, 2]
         mine = own[q]
-        cx = int(np.floor((px - low[0]) * inverse[0]))
-        cy = int(np.floor((py - low[1]) * inverse[1]))
-        limit = _seed_bound(points, result, last, px, py, pz)
-        # First bounded tighter, by a guess from the previous answer's radius: where fewer
-        # than `count` points lie within it, the query is searched again with the proven
-        # bound (real frame: 5.6 % of the queries; the loop 0.93-0.97x the time, interleaved).
-        bound = min(limit, last_radius * GUESS)
-        while True:
-            filled, done = _rings(xyz, band, index, start, nx, ny, low, cell, inverse, slack,
-                                  rings, px, py, pz, cx, cy, mine, bound, dist, best, near_d,
-                                  near_j)  # fmt: skip
-            if not (done and filled < count and bound < limit):
-                break
-            bound = limit
+        filled, done = _guessed_rings(xyz, band, index, start, nx, ny, low, cell, inverse,
+                                      slack, rings, px, py, pz, mine,
+                                      _seed_bound(points, result, last, px, py, pz),
+                                      last_radius, dist, best, near_d, near_j)  # fmt: skip
         proven[q] = done and filled == count
         if proven[q]:
             result[q] = best
@@ -436,8 +451,8 @@ def _search(points, xyz, band, index, start, nx, ny, low, cell, inverse, slack, 
 
 
 @jit
-def _tiled_search(points, xyz, band, index, start, nx, ny, low, cell, inverse, slack, rings,
-                  margin, result, proven):  # fmt: skip
+def _tiled_search(points, xyz, band, index, start, nx, ny, low, cell, inverse, bands, slack,
+                  rings, margin, result, proven):  # fmt: skip
     n, count = result.shape
     # The tile's candidates, coordinates apart so that their distances vectorise.
     cx, cy, cz = np.empty(n), np.empty(n), np.empty(n)
@@ -448,7 +463,7 @@ def _tiled_search(points, xyz, band, index, start, nx, ny, low, cell, inverse, s
     best = np.empty(count, np.int64)
     near_d = np.empty(n)  # the rings' buffers, for the rows searched on their own
     near_j = np.empty(n, np.int64)
-    radius = np.inf  # the previous tile's largest k-th distance (squared)
+    radius = np.inf  # the largest k-th distance (squared) of the latest tile that proved rows
     last = -1  # the latest proven row
     last_radius = np.inf  # its k-th distance
     for t0 in range(0, n, TILE):
@@ -460,7 +475,7 @@ def _tiled_search(points, xyz, band, index, start, nx, ny, low, cell, inverse, s
             x_lo, x_hi = min(x_lo, points[q, 0]), max(x_hi, points[q, 0])
             y_lo, y_hi = min(y_lo, points[q, 1]), max(y_hi, points[q, 1])
             z_lo, z_hi = min(z_lo, points[q, 2]), max(z_hi, points[q, 2])
-        reach = min(margin * np.sqrt(radius), rings * cell)
+        reach = rings * cell if radius == np.inf else min(margin * np.sqrt(radius), rings * cell)
         # The columns and bands the tile's box widened by `reach` touches, and the box
         # they cover: no point outside it is a candidate.
         x0 = _cell(x_lo - reach, low[0], inverse[0], nx)
@@ -474,7 +489,7 @@ def _tiled_search(points, xyz, band, index, start, nx, ny, low, cell, inverse, s
         front = low[1] + y0 * cell if y0 > 0 else -np.inf
         back = low[1] + (y1 + 1) * cell if y1 < ny - 1 else np.inf
         floor = low[2] + bottom / inverse[2] if bottom > 0 else -np.inf
-        ceiling = low[2] + (top + 1) / inverse[2]
+        ceiling = low[2] + (top + 1) / inverse[2] if top < bands - 1 else np.inf
         c = 0
         tiled = (x1 - x0 + 1) * (y1 - y0 + 1) <= TILE_COLUMNS
         for x in range(x0, x1 + 1 if tiled else x0):
@@ -482,13 +497,13 @@ def _tiled_search(points, xyz, band, index, start, nx, ny, low, cell, inverse, s
                 j, stop = start[x * ny + y], start[x * ny + y + 1]
                 if stop - j > TALL:
                     j = _first_band(band, j, stop, bottom)
-                while j < stop and band[j] <= top:
+                while j < stop and band[j] <= top and c <= TILE_CANDIDATES:
                     if band[j] >= bottom:
                         cx[c], cy[c], cz[c], ci[c] = xyz[j, 0], xyz[j, 1], xyz[j, 2], index[j]
                         c += 1
                     j += 1
         tiled = tiled and c <= TILE_CANDIDATES
-        tile_radius = 0.0
+        tile_radius = -1.0  # no row proven yet
         for q in range(t0, t1):
             px, py, pz = points[q, 0], points[q, 1], points[q, 2]
             # Every point nearer than `gap` to the query is a candidate, so where `count`
@@ -524,11 +539,11 @@ def _tiled_search(points, xyz, band, index, start, nx, ny, low, cell, inverse, s
                         _shift_in(d, i, min(filled, count - 1), dist, best, q)
                         filled = min(filled + 1, count)
             if not done:
-                filled, done = _rings(xyz, band, index, start, nx, ny, low, cell, inverse, slack,
-                                      rings, px, py, pz, int(np.floor((px - low[0]) * inverse[0])),
-                                      int(np.floor((py - low[1]) * inverse[1])), q,
-                                      _seed_bound(points, result, last, px, py, pz), dist, best,
-                                      near_d, near_j)  # fmt: skip
+                filled, done = _guessed_rings(xyz, band, index, start, nx, ny, low, cell, inverse,
+                                              slack, rings, px, py, pz, q,
+                                              _seed_bound(points, result, last, px, py, pz),
+                                              last_radius, dist, best, near_d,
+                                              near_j)  # fmt: skip
                 done = done and filled == count
             proven[q] = done
             if done:
@@ -536,5 +551,5 @@ def _tiled_search(points, xyz, band, index, start, nx, ny, low, cell, inverse, s
                 last = q
                 last_radius = dist[count - 1]
                 tile_radius = max(tile_radius, last_radius)
-        if tile_radius > 0.0:
+        if tile_radius >= 0.0:
             radius = tile_radius
