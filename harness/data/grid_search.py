@@ -394,8 +394,8 @@ def _rings(xyz, band, index, start, nx, ny, low, cell, inverse, slack, rings, px
 
 @inline
 def _seed_bound(points, result, last, px, py, pz):
-    """The squared distance within which a query has `count` points at least: the
-    farthest of the neighbours of `last`, a proven query before it (inf if -1)."""
+    """A squared distance within which the query has as many points as a list holds: that
+    of the farthest of the neighbours of `last`, a proven query before it (inf if -1)."""
     if last < 0:
         return np.inf
     bound = 0.0
@@ -492,7 +492,7 @@ def _tiled_search(points, xyz, band, index, start, nx, ny, low, cell, inverse, b
         ceiling = low[2] + (top + 1) / inverse[2] if top < bands - 1 else np.inf
         c = 0
         tiled = (x1 - x0 + 1) * (y1 - y0 + 1) <= TILE_COLUMNS
-        for x in range(x0, x1 + 1 if tiled else x0):
+        for x in range(x0, x1 + 1 if tiled else x0):  # none if the box spans too many
             for y in range(y0, y1 + 1):
                 j, stop = start[x * ny + y], start[x * ny + y + 1]
                 if stop - j > TALL:
