@@ -59,7 +59,7 @@ def run_folder(request, repeat: int = 0) -> Path:
     from harness.run.records import run_dir
     from harness.run.runner import prepare, repeat_seed, run_identity
 
-    method, split, config, root, _ = prepare(request)
-    identity = run_identity(request, method, split, config, root)
+    method, split, config, root, device = prepare(request)
+    identity = run_identity(request, method, split, config, root, device)
     seed = repeat_seed(request.base_seed, method.name, split.name, repeat)
     return run_dir(request.results, method.name, split.name, identity.folder, seed)

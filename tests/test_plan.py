@@ -60,8 +60,10 @@ def test_reproduce_list(capsys, tmp_path):
 
 
 def test_reproduce_runs_the_missing_rows_and_renders(monkeypatch, tmp_path, capsys):
+    import harness.run.provenance as provenance
     import harness.run.reproduce as reproduce
 
+    monkeypatch.setattr(provenance, "git_commit", lambda: "abc123")  # a clean checkout
     asked = []
     monkeypatch.setattr(
         reproduce, "run_repeats", lambda request, on_outcome=None: asked.append(request)
@@ -74,3 +76,19 @@ def test_reproduce_runs_the_missing_rows_and_renders(monkeypatch, tmp_path, caps
     ]
     assert main(["reproduce", "tab-99", "--results", str(tmp_path)]) == 2
     assert "no such table in the plans; known: val-semantickitti-sdata" in capsys.readouterr().err
+
+
+def test_reproduce_refuses_a_dirty_checkout_unless_allowed(monkeypatch, tmp_path, capsys):
+    import harness.run.provenance as provenance
+    import harness.run.reproduce as reproduce
+
+    asked = []
+    monkeypatch.setattr(provenance, "git_commit", lambda: "abc123-dirty")
+    monkeypatch.setattr(
+        reproduce, "run_repeats", lambda request, on_outcome=None: asked.append(request)
+    )
+    assert main(["reproduce", "toy", "--results", str(tmp_path / "r"), "--out", str(tmp_path / "o")]) == 2
+    assert "uncommitted changes (abc123-dirty)" in capsys.readouterr().err and asked == []
+    with pytest.raises(Exception, match="no finished runs"):
+        reproduce.reproduce("toy", None, tmp_path / "r", tmp_path / "o", allow_dirty=True)
+    assert asked and all(r.allow_dirty for r in asked)

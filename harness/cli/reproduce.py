@@ -25,7 +25,7 @@ def _reproduce(args) -> int:
     written = reproduce(
         args.table, args.root, args.results, out, repeats=args.repeats, device=args.device,
         progress=not args.quiet, on_outcome=print_outcome, launcher=args.launcher, slurm=slurm,
-        choose=args.choose,
+        choose=args.choose, allow_dirty=args.allow_dirty,
     )  # fmt: skip
     print(
         f"wrote {len(written)} files to {out} (the {args.table} table and reproduction.md among them)"
@@ -63,6 +63,10 @@ def add_reproduce(commands) -> None:
     reproduce.add_argument(
         "--launcher", choices=["local", "submitit"], default="local",
         help="local: one run after the other here; submitit: one SLURM job-array task per seed, waited for",
+    )  # fmt: skip
+    reproduce.add_argument(
+        "--allow-dirty", action="store_true",
+        help="run from a checkout with uncommitted changes (refused otherwise); every record says so",
     )  # fmt: skip
     reproduce.add_argument("--slurm-partition", default=None, help="SLURM partition for submitit")
     reproduce.add_argument(

@@ -205,10 +205,15 @@ def _pose(root: str | Path, sequence: str, frame: int) -> tuple[np.ndarray, np.n
     return rotation, translation
 
 
+def laser_path(laser_root: str | Path, sequence: str, frame: str | int) -> Path:
+    """The KITTI-style file of a frame's per-point laser rows (float32 x, y, z, i, laser_id)."""
+    return Path(laser_root) / sequence / "velodyne" / f"{_frame_name(frame)}.bin"
+
+
 def _read_laser_ids(
     laser_root: Path, sequence: str, frame: str | int, num_points: int
 ) -> np.ndarray:
-    path = laser_root / sequence / "velodyne" / f"{_frame_name(frame)}.bin"
+    path = laser_path(laser_root, sequence, frame)
     if not path.is_file():
         raise DataError(path, "missing laser-id file (float32 x, y, z, intensity, laser_id)")
     data = np.fromfile(path, dtype="<f4")
@@ -233,14 +238,18 @@ def _frame_name(frame: str | int) -> str:
     return f"{int(frame):02d}"
 
 
-def frame_files(root: str | Path, sequence: str, frame: str | int) -> list[Path]:
+def frame_files(
+    root: str | Path, sequence: str, frame: str | int, laser_root: str | Path | None = None
+) -> list[Path]:
     """The files one frame is read from (points, the sequence's poses that bring them to the
-    ego frame, labels): what the data fingerprint stats."""
-    return [
+    ego frame, labels, and the laser rows where a laser root is used): what the data
+    fingerprint hashes."""
+    files = [
         lidar_path(root, sequence, frame),
         poses_path(root, sequence),
         semseg_path(root, sequence, frame),
     ]
+    return files + ([laser_path(laser_root, sequence, frame)] if laser_root else [])
 
 
 DATASET = Dataset(

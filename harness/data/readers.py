@@ -38,7 +38,8 @@ class Dataset:
     list_label_frames: Callable[[str | Path, str], list[str]]  # frames with a label file
     read_scan: Callable[..., Scan]  # (root, sequence, frame) -> Scan with training labels
     read_labels: Callable[[str | Path, str, str], object]  # -> (N,) training ids
-    frame_files: Callable[[str | Path, str, str], list[Path]]  # what the data fingerprint stats
+    # What the data fingerprint hashes; with laser_rows it also takes laser_root=.
+    frame_files: Callable[..., list[Path]]
     scan_path: Callable[[str | Path, str, str], Path]  # the points file given to external methods
     label_map: Callable[[], LabelMap]
     defaults: SplitDefaults

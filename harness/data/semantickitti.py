@@ -162,7 +162,7 @@ def _frame_name(frame: str | int) -> str:
 
 
 def frame_files(root: str | Path, sequence: str, frame: str | int) -> list[Path]:
-    """The files one frame is read from (scan, then labels): what the data fingerprint stats."""
+    """The files one frame is read from (scan, then labels): what the data fingerprint hashes."""
     return [scan_path(root, sequence, frame), label_path(root, sequence, frame)]
 
 

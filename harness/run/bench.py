@@ -34,7 +34,7 @@ def _sync(device: torch.device) -> None:
 
 def run_bench(request: RunRequest, scans: int = 50, warmup: int = 5) -> dict:
     method, split, config, root, device = prepare(request)
-    identity = run_identity(request, method, split, config, root)
+    identity = run_identity(request, method, split, config, root, device)
     model = method.build_model(config, split).to(device).eval()
     frames = part_frames(split, root, (request.eval_part,))[: scans + warmup]
     pp = method.preprocess_config(config, split)

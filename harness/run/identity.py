@@ -3,9 +3,11 @@
 A run set is (method, split, variant, digest). The digest covers everything that can
 change the numbers: the resolved configuration without bookkeeping fields, the split's
 resolved content (parts, sequences, classes, crop, voxel, range image, toy generator),
-a fingerprint of the data actually read (per part: scans, bytes, a hash of the file
-names and sizes) and the version of the harness's training protocol. The dataset's
-location is not part of it (moving a dataset keeps its runs), its content is. A variant
+the content of the data actually read (per part: scans, bytes and a digest of every file's
+bytes, labels, poses and laser rows included; harness/data/content.py), how it executes
+(device class, fp32 or mixed precision, process count), a digest of the code that computes
+a run (harness/run/code_digest.py) and the version of the harness's training protocol. The
+dataset's location is not part of it (moving a dataset keeps its runs), its content is. A variant
 is a short name: given with --variant (a named entry of harness/variants.yaml), else
 derived from the overrides against the method's defaults. Folder names are built from
 sanitised identifiers, never from raw strings of a YAML file.
@@ -20,6 +22,7 @@ from pathlib import Path
 from typing import Any
 
 from harness.config import RunConfig, apply_overrides, config_digest, science_config
+from harness.data.content import DigestCache, files_digest
 from harness.data.dataset import part_frames
 from harness.data.readers import reader_for
 from harness.data.splits import Split
@@ -46,28 +49,44 @@ def split_content(split: Split) -> dict[str, Any]:
     return data
 
 
-def data_fingerprint(split: Split, root: str | Path, parts: tuple[str, ...]) -> dict[str, dict]:
-    """Per part: scans, bytes and a hash of the (sequence, file name, size) list, each file
-    once (frames may share one, such as a sequence's poses). One stat per file, no file is
-    opened, so it is computed once per run set in seconds."""
+def data_fingerprint(
+    split: Split,
+    root: str | Path,
+    parts: tuple[str, ...],
+    cache_dir: Path | None = None,
+    laser_root: str | None = None,
+) -> dict[str, dict]:
+    """Per part: scans, bytes and a digest of every file's content (harness/data/content.py),
+    each file once (frames may share one, such as a sequence's poses). Digests are cached in
+    `cache_dir` by path, size and mtime, so only new or changed files are read."""
     reader = reader_for(split.dataset)
+    extra = {"laser_root": laser_root} if reader.laser_rows and laser_root else {}
+    cache = DigestCache(cache_dir)
     out = {}
-    for part in parts:
-        files: dict[Path, str] = {}
-        frames = part_frames(split, root, (part,))
-        for ref in frames:
-            for path in reader.frame_files(root, ref.sequence, ref.frame):
-                files.setdefault(path, ref.sequence)
-        entries = [
-            (sequence, path.name, path.stat().st_size if path.is_file() else -1)
-            for path, sequence in files.items()
-        ]
-        out[part] = {
-            "scans": len(frames),
-            "bytes": sum(max(size, 0) for _, _, size in entries),
-            "files": stable_hash(entries)[:12],
-        }
+    try:
+        for part in parts:
+            frames = part_frames(split, root, (part,))
+            entries = [
+                (ref.sequence, path)
+                for ref in frames
+                for path in reader.frame_files(root, ref.sequence, ref.frame, **extra)
+            ]
+            out[part] = {"scans": len(frames), **files_digest(entries, cache)}
+    finally:
+        cache.close()
     return out
+
+
+def execution(device_type: str, amp: bool, processes: int) -> dict[str, Any]:
+    """How a run executes, as far as it changes the numbers: the device class, the precision
+    actually used (mixed only on CUDA), the process count (each process takes its share of
+    the batch and its own DropPath stream) and whether BatchNorm is synchronised."""
+    return {
+        "device": device_type,
+        "precision": "mixed" if amp and device_type == "cuda" else "fp32",
+        "processes": int(processes),
+        "sync_batchnorm": processes > 1 and device_type == "cuda",
+    }
 
 
 @dataclass(frozen=True)
@@ -75,10 +94,12 @@ class RunIdentity:
     method: str
     split: str
     variant: str
-    digest: str  # of config, split content and data fingerprint
+    digest: str  # of config, split content, data, execution, code and protocol
     config_digest: str
     split_digest: str
     data: dict[str, dict]
+    execution: dict[str, Any]
+    code_digest: str
     protocol_version: int
 
     @property
@@ -94,12 +115,20 @@ class RunIdentity:
 
 
 def identify(
-    method_name: str, split: Split, config: RunConfig, variant: str, data: dict[str, dict]
+    method_name: str,
+    split: Split,
+    config: RunConfig,
+    variant: str,
+    data: dict[str, dict],
+    execution: dict[str, Any],
+    code: str,
 ) -> RunIdentity:
     parts = {
         "config": science_config(config),
         "split": split_content(split),
         "data": data,
+        "execution": execution,
+        "code": code,
         "protocol": PROTOCOL_VERSION,
     }
     return RunIdentity(
@@ -110,6 +139,8 @@ def identify(
         config_digest=config_digest(config),
         split_digest=stable_hash(parts["split"])[:12],
         data=data,
+        execution=execution,
+        code_digest=code,
         protocol_version=PROTOCOL_VERSION,
     )
 

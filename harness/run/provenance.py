@@ -12,6 +12,7 @@ import scipy
 import torch
 
 from harness import __version__
+from harness.errors import HarnessError
 
 
 def environment(device: torch.device) -> dict:
@@ -54,3 +55,15 @@ def git_commit() -> str | None:
     except (OSError, subprocess.SubprocessError):
         return None
     return commit + ("-dirty" if dirty else "")
+
+
+def require_clean_tree(allow_dirty: bool) -> None:
+    """Refuse to reproduce the paper's tables from a checkout with uncommitted changes: its
+    records would name a commit whose code is not the code that ran. `allow_dirty` (the
+    --allow-dirty flag, which every record of the run names) lets it go ahead."""
+    commit = git_commit()
+    if commit is not None and commit.endswith("-dirty") and not allow_dirty:
+        raise HarnessError(
+            f"the harness checkout has uncommitted changes ({commit}): commit them first, or pass "
+            "--allow-dirty (every record then says so)"
+        )

@@ -15,6 +15,7 @@ from harness.report.table_files import write_tables
 from harness.report.tables import load_reported
 from harness.run.bench import load_bench_records, run_bench
 from harness.run.launch import submit_repeats
+from harness.run.provenance import require_clean_tree
 from harness.run.records import load_records
 from harness.run.runner import RunRequest, run_repeats
 
@@ -45,12 +46,14 @@ def status_lines(results: Path, choose=()) -> list[str]:
 def run_missing(
     table: PlanTable, root: Path | None, results: Path, repeats: int | None, device: str,
     progress: bool = True, on_outcome=None, launcher: str = "local", slurm: dict | None = None,
+    allow_dirty: bool = False,
 ) -> None:  # fmt: skip
     """Train (or bench) every run of the table not finished yet."""
     for spec in table.specs():
         request = RunRequest(
             method=spec.method, split=spec.split, root=root, results=results,
             repeats=table.repeats if repeats is None else repeats, device=device, progress=progress, variant=spec.variant,
+            allow_dirty=allow_dirty,
         )  # fmt: skip
         if table.kind == "bench":
             if find(load_bench_records(results), spec) is None:
@@ -65,10 +68,13 @@ def run_missing(
 def reproduce(
     label: str, root: Path | None, results: Path, out: Path, repeats: int | None = None,
     device: str = "cpu", progress: bool = True, on_outcome=None, launcher: str = "local",
-    slurm: dict | None = None, choose=(),
+    slurm: dict | None = None, choose=(), allow_dirty: bool = False,
 ) -> list[Path]:  # fmt: skip
     table = plan_table(label)
-    run_missing(table, root, results, repeats, device, progress, on_outcome, launcher, slurm)
+    require_clean_tree(allow_dirty)
+    run_missing(
+        table, root, results, repeats, device, progress, on_outcome, launcher, slurm, allow_dirty
+    )
     records = load_records(results)
     if not records and table.kind != "bench":
         raise HarnessError(f"{results}: no finished runs after reproducing {label}")

@@ -4,8 +4,8 @@ Owns the repeat loop: resolve and check the request once (prepare, harness/run/p
 then per repeat derive its seed and folder, take the folder's lock, skip what is finished or
 held, train, and store the record (built by harness/run/schema.py). The seed of repeat r is
 derived from (base seed, method, split, r), so adding a method or a repeat never changes
-another run's seed. Runs belong to a run set (method, split, variant, digest of config + split
-content + data fingerprint; harness/run/identity.py), one folder per run set. Finished runs
+another run's seed. Runs belong to a run set (method, split, variant, digest of config, split
+content, data content, execution and code; harness/run/identity.py), one folder per run set. Finished runs
 are skipped on rerun; a run whose folder another process holds is left to it. Under several
 processes (harness/train/distributed.py) rank 0 decides and tells the others.
 """
@@ -22,10 +22,18 @@ from harness.config import RunConfig
 from harness.data.cache import default_cache_dir, toy_root
 from harness.data.dataset import part_frames
 from harness.data.inventory import labelled_points
+from harness.data.readers import reader_for
 from harness.data.splits import Split, load_split
 from harness.errors import HarnessError
 from harness.run.external import run_external
-from harness.run.identity import RunIdentity, data_fingerprint, derive_variant, identify
+from harness.run.code_digest import code_digest, modules_of
+from harness.run.identity import (
+    RunIdentity,
+    data_fingerprint,
+    derive_variant,
+    execution,
+    identify,
+)
 from harness.run.locks import RunLock
 from harness.run.preflight import check_laser_root, check_parts, check_request, check_scans
 from harness.run.provenance import environment
@@ -68,6 +76,7 @@ class RunRequest:
     track_uri: str | None = None
     only_repeat: int | None = None  # one repeat of the N (a task of a job array)
     variant: str | None = None  # a named variant of harness/variants.yaml (--variant)
+    allow_dirty: bool = False  # reproduce --allow-dirty: the checkout had uncommitted changes
 
     def applied_overrides(self) -> list[str]:
         """The variant's overrides, then the user's (--set): later ones win."""
@@ -117,13 +126,22 @@ def data_root(request: RunRequest, split: Split) -> Path:
 
 
 def run_identity(
-    request: RunRequest, method: Method, split: Split, config: RunConfig, root: Path
+    request: RunRequest,
+    method: Method,
+    split: Split,
+    config: RunConfig,
+    root: Path,
+    device: torch.device,
 ) -> RunIdentity:
-    """The run set of the request: its variant and the digest of config, split and data."""
+    """The run set of the request: its variant and the digest of config, split, data content,
+    execution (device, precision, processes) and code."""
     variant = derive_variant(method.default_config(split), config, request.variant)
     parts = config.train.parts
     parts += tuple(p for p in scored_parts(split) if p not in parts)
-    return identify(method.name, split, config, variant, data_fingerprint(split, root, parts))
+    data = data_fingerprint(split, root, parts, request.cache(), config.data.laser_root)
+    how = execution(device.type, config.train.amp, Distributed.current().world)
+    code = code_digest(modules_of(type(method), reader_for(split.dataset).read_scan))
+    return identify(method.name, split, config, variant, data, how, code)
 
 
 def run_repeats(request: RunRequest, on_outcome=None) -> list[RepeatOutcome]:
@@ -160,7 +178,9 @@ def run_set_facts(
     frames = part_frames(split, root, config.train.parts)
     train_points = labelled_points(split, root, [(f.sequence, f.frame) for f in frames])
     ddp = Distributed.current()
-    identity = ddp.decide(run_identity(request, method, split, config, root) if ddp.main else None)
+    identity = ddp.decide(
+        run_identity(request, method, split, config, root, device) if ddp.main else None
+    )
     return RunSetFacts(
         method, split, root, config, identity, request.applied_overrides(), request.base_seed,
         train_points, device,
@@ -208,10 +228,10 @@ def run_one(
     outcome = train(facts, request, seed, folder)
     if not ddp.main:
         return None
+    env = {**environment(facts.device), "allow_dirty": request.allow_dirty}
     record = build_record(
-        facts, repeat, seed, folder, outcome, ddp.world, time.time() - started,
-        environment(facts.device),
-    )  # fmt: skip
+        facts, repeat, seed, folder, outcome, ddp.world, time.time() - started, env
+    )
     write_record(folder, record)
     return record
 
