@@ -141,7 +141,9 @@ def _swap_bytes(path: Path, first: bytes, second: bytes) -> None:
     """Exchange two byte strings of equal length in a file: other content, the same size."""
     data = path.read_bytes()
     assert len(first) == len(second) and first in data and second in data
-    path.write_bytes(data.replace(first, b"\0TMP\0").replace(second, first).replace(b"\0TMP\0", second))
+    path.write_bytes(
+        data.replace(first, b"\0TMP\0").replace(second, first).replace(b"\0TMP\0", second)
+    )
 
 
 def test_a_pandaset_sequence_poses_are_part_of_its_data(tmp_path):
@@ -190,7 +192,9 @@ def test_a_file_rewritten_in_place_is_hashed_again(tmp_path):
     size, first = cache.digest(path)
     assert (size, first) == (10, hashlib.sha256(b"a" * 10).hexdigest())
     path.write_bytes(b"b" * 10)
-    assert cache.digest(path) == (10, hashlib.sha256(b"b" * 10).hexdigest()) == (10, file_digest(path))
+    assert (
+        cache.digest(path) == (10, hashlib.sha256(b"b" * 10).hexdigest()) == (10, file_digest(path))
+    )
     # A cache that cannot be written costs time only.
     assert DigestCache(path / "not-a-folder").digest(path)[1] == file_digest(path)
 
@@ -257,7 +261,9 @@ def test_a_change_of_code_is_a_new_run_set_and_a_comment_is_not(tmp_path):
 
     # A comment, a docstring, a blank line and the README change nothing that runs.
     (copy / "README.md").write_text("other docs\n")
-    assert digest_with("# why this loss\n" + text.replace('"""', '"""Reworded. ', 1) + "\n\n") == base
+    assert (
+        digest_with("# why this loss\n" + text.replace('"""', '"""Reworded. ', 1) + "\n\n") == base
+    )
     # One statement more, one constant changed, a recipe value: each a new digest.
     digests = {
         digest_with(text + "\nUNUSED = 1\n"),

@@ -87,7 +87,10 @@ def test_reproduce_refuses_a_dirty_checkout_unless_allowed(monkeypatch, tmp_path
     monkeypatch.setattr(
         reproduce, "run_repeats", lambda request, on_outcome=None: asked.append(request)
     )
-    assert main(["reproduce", "toy", "--results", str(tmp_path / "r"), "--out", str(tmp_path / "o")]) == 2
+    assert (
+        main(["reproduce", "toy", "--results", str(tmp_path / "r"), "--out", str(tmp_path / "o")])
+        == 2
+    )
     assert "uncommitted changes (abc123-dirty)" in capsys.readouterr().err and asked == []
     with pytest.raises(Exception, match="no finished runs"):
         reproduce.reproduce("toy", None, tmp_path / "r", tmp_path / "o", allow_dirty=True)

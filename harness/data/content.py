@@ -111,4 +111,3 @@ def files_digest(entries: Iterable[tuple[str, Path]], cache: DigestCache) -> dic
         listed.append(f"{group}/{path.name}:{size}:{sha}")
     text = "\n".join(listed)
     return {"bytes": total, "content": hashlib.sha256(text.encode()).hexdigest()[:16]}
-

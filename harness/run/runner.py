@@ -25,8 +25,8 @@ from harness.data.inventory import labelled_points
 from harness.data.readers import reader_for
 from harness.data.splits import Split, load_split
 from harness.errors import HarnessError
-from harness.run.external import run_external
 from harness.run.code_digest import code_digest, modules_of
+from harness.run.external import run_external
 from harness.run.identity import (
     RunIdentity,
     data_fingerprint,
