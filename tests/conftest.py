@@ -63,3 +63,32 @@ def run_folder(request, repeat: int = 0) -> Path:
     identity = run_identity(request, method, split, config, root, device)
     seed = repeat_seed(request.base_seed, method.name, split.name, repeat)
     return run_dir(request.results, method.name, split.name, identity.folder, seed)
+
+
+def scores_of(confusion, classes=("car", "road"), train=(5, 5)) -> dict:
+    """The scores a record stores for one part, from its confusion matrix (what a run writes
+    and what a reader recomputes)."""
+    import numpy as np
+
+    from harness.train.metrics import summarise
+
+    cm = np.asarray(confusion, dtype=np.int64)
+    return {**summarise(cm, tuple(classes), np.asarray(train)), "confusion": cm.tolist()}
+
+
+def car_scores(percent: int) -> dict:
+    """Scores whose car IoU is `percent` % and road's 0 (mIoU over all = percent / 2)."""
+    return scores_of([[percent, 100 - percent], [0, 0]])
+
+
+def fake_record(folder: Path, scores: dict | None = None, **fields) -> Path:
+    """A finished record of the toy waffleiron whose numbers agree with its confusion matrix."""
+    from harness.run.records import write_record
+
+    scores = scores or car_scores(20)
+    record = {"method": "waffleiron", "split": "toy", "seed": 1, "config_hash": "h", "config": {},
+              "checkpoint": "last.pt", "classes": ["car", "road"], "eval_part": "val",
+              "train_class_points": {"car": 5, "road": 5}, **scores,
+              "parts": {"val": scores}, **fields}  # fmt: skip
+    write_record(folder, record)
+    return folder / "record.json"

@@ -114,24 +114,21 @@ def test_export_of_an_unlabelled_test_part(data_and_split, tmp_path, capsys):
 def test_export_takes_the_best_on_validation_of_one_run_set(tmp_path, capsys):
     # Finding 1: before, the best run over every configuration and part was exported.
     from harness.run.export import choose_run
-    from harness.run.records import write_record
+    from tests.conftest import car_scores, fake_record
 
     def stored(variant, digest, seed, val, test):
         folder = tmp_path / "runs" / "3pnet" / "toy" / f"{variant}-{digest}" / f"seed-{seed}"
-        parts = {p: {"miou_all": v, "iou": {"car": v}, "class_flags": {"car": {}}}
-                 for p, v in (("val", val), ("test", test))}  # fmt: skip
-        write_record(folder, {"method": "3pnet", "split": "toy", "variant": variant, "seed": seed,
-                              "run_set": {"digest": digest}, "miou_all": val, "parts": parts,
-                              "config_hash": digest, "config": {}, "miou_present": val,
-                              "classes": ["car"], "iou": {"car": val}, "class_flags": {"car": {}}})  # fmt: skip
+        parts = {"val": car_scores(val), "test": car_scores(test)}
+        fake_record(folder, car_scores(val), method="3pnet", variant=variant, seed=seed,
+                    run_set={"digest": digest}, parts=parts, config_hash=digest)  # fmt: skip
 
-    stored("default", "aaa", 1, val=10.0, test=80.0)
-    stored("default", "aaa", 2, val=20.0, test=5.0)
-    stored("no-gate", "bbb", 3, val=90.0, test=90.0)
+    stored("default", "aaa", 1, val=10, test=80)
+    stored("default", "aaa", 2, val=20, test=5)
+    stored("no-gate", "bbb", 3, val=90, test=90)
     assert choose_run(tmp_path, "3pnet", "toy", None, variant="default")["seed"] == 2
     assert choose_run(tmp_path, "3pnet", "toy", None, variant="no-gate")["seed"] == 3
     assert choose_run(tmp_path, "3pnet", "toy", 1, variant="default")["seed"] == 1
-    stored("default", "ccc", 4, val=30.0, test=30.0)  # a second run set of the same row
+    stored("default", "ccc", 4, val=30, test=30)  # a second run set of the same row
     argv = ["export", "--method", "3pnet", "--split", "toy", "--out", str(tmp_path / "x"),
             "--results", str(tmp_path), "--variant", "default"]  # fmt: skip
     assert main(argv) == 2

@@ -33,7 +33,7 @@ from harness.errors import ConfigError, DataError, HarnessError
 from harness.run.locks import RunLock, process_start
 from harness.run.records import load_records, write_record
 from harness.run.runner import RunRequest
-from tests.conftest import run_folder
+from tests.conftest import fake_record, run_folder
 from tests.test_pandaset import _write_sequence
 
 TOY_SPLIT = Path(__file__).resolve().parents[1] / "splits" / "toy.yaml"
@@ -217,14 +217,6 @@ def test_finished_meanwhile_is_skipped_after_taking_the_lock(toy_root, tmp_path,
     assert not (outcome.folder / "last.pt").exists() and not (outcome.folder / "lock").exists()
 
 
-def _fake_record(folder: Path, **fields) -> Path:
-    record = {"method": "waffleiron", "split": "toy", "seed": 1, "config_hash": "h", "config": {},
-              "miou_all": 10.0, "miou_present": 10.0, "checkpoint": "last.pt", "classes": ["car"],
-              "iou": {"car": 10.0}, "class_flags": {"car": {"in_train": True}}, **fields}  # fmt: skip
-    write_record(folder, record)
-    return folder / "record.json"
-
-
 def test_moved_results_folder_still_exports(toy_root, tmp_path, capsys):
     assert _run(toy_root, tmp_path / "results") == 0
     moved = tmp_path / "elsewhere" / "results"
@@ -248,7 +240,7 @@ def test_moved_results_folder_still_exports(toy_root, tmp_path, capsys):
 
 @pytest.mark.parametrize("named", ["../../../../../../evil.pt", "/etc/passwd"])
 def test_export_follows_only_checkpoints_inside_the_run_folder(tmp_path, named):
-    path = _fake_record(tmp_path / "runs/waffleiron/toy/h/seed-1", checkpoint=named)
+    path = fake_record(tmp_path / "runs/waffleiron/toy/h/seed-1", checkpoint=named)
     [record] = load_records(tmp_path)
     with pytest.raises(HarnessError, match="lies outside the run folder; refused"):
         harness_records.checkpoint_file(record)
@@ -382,7 +374,7 @@ def test_a_bad_predict_template_is_refused_before_training(toy_root, tmp_path, c
 
 
 def test_records_are_strict_json(tmp_path):
-    path = _fake_record(tmp_path, miou_present=float("nan"), history=[{"loss": float("inf")}])
+    path = fake_record(tmp_path, miou_present=float("nan"), history=[{"loss": float("inf")}])
     text = path.read_text()
     assert "NaN" not in text and "Infinity" not in text
 
@@ -504,7 +496,7 @@ def test_runs_folder_not_writable_under_a_writable_results_folder(toy_root, tmp_
 
 def test_impossible_out_paths(tmp_path, capsys):
     results = tmp_path / "results"
-    _fake_record(results / "runs/waffleiron/toy/h/seed-1")
+    fake_record(results / "runs/waffleiron/toy/h/seed-1")
     blocker = tmp_path / "file"
     blocker.write_text("")
     for command in ("tables", "report"):
@@ -515,7 +507,7 @@ def test_impossible_out_paths(tmp_path, capsys):
 def test_disk_full_while_writing_the_record(tmp_path, monkeypatch):
     monkeypatch.setattr(atomic.os, "fsync", _disk_full)
     with pytest.raises(HarnessError, match=r"record\.json: cannot be written \(No space left"):
-        _fake_record(tmp_path)
+        fake_record(tmp_path)
     assert list(tmp_path.iterdir()) == []
 
 
@@ -547,14 +539,14 @@ def test_parquet_into_an_impossible_path(tmp_path, capsys, monkeypatch):
         raise FileNotFoundError(errno.ENOENT, "No such file or directory", str(path))
 
     monkeypatch.setattr(pd.DataFrame, "to_parquet", unwritable)
-    _fake_record(tmp_path / "runs/waffleiron/toy/h/seed-1")
+    fake_record(tmp_path / "runs/waffleiron/toy/h/seed-1")
     target = tmp_path / "missing/dir/runs.parquet"
     assert main(["results", "--results", str(tmp_path), "--parquet", str(target)]) == 2
     assert f"--parquet {target}: cannot be written" in _error(capsys)
 
 
 def test_non_utf8_and_wrong_shape_records_are_skipped_one_by_one(tmp_path):
-    good = _fake_record(tmp_path / "runs/waffleiron/toy/h/seed-1")
+    good = fake_record(tmp_path / "runs/waffleiron/toy/h/seed-1")
     bad = {
         "seed-2": b"\xff\xfe{not utf-8",
         "seed-3": json.dumps({"method": "w", "miou_all": 1.0}).encode(),  # keys missing

@@ -8,6 +8,7 @@ from harness.errors import HarnessError
 from harness.run.locks import RunLock
 from harness.run.records import load_records, write_record
 from harness.run.runner import RunRequest, repeat_seed, run_repeats
+from tests.conftest import fake_record
 
 TINY = ["model.depth=2", "model.channels=8", "train.epochs=1"]
 
@@ -61,10 +62,8 @@ def test_stale_lock_of_a_dead_process_is_taken_over(tmp_path):
 
 
 def test_corrupt_record_is_named_skipped_and_kept(tmp_path, capsys):
-    good = tmp_path / "runs/m/toy/h/seed-1"
-    write_record(good, {"method": "m", "split": "toy", "seed": 1, "config_hash": "h", "config": {},
-                        "miou_all": 1.0, "miou_present": 1.0, "classes": [], "iou": {}, "class_flags": {}})  # fmt: skip
-    bad = tmp_path / "runs/m/toy/h/seed-2/record.json"
+    fake_record(tmp_path / "runs/waffleiron/toy/h/seed-1")
+    bad = tmp_path / "runs/waffleiron/toy/h/seed-2/record.json"
     bad.parent.mkdir(parents=True)
     bad.write_text("{not json")
     with pytest.warns(UserWarning, match=r"seed-2/record\.json: corrupt run record"):
@@ -129,3 +128,90 @@ def test_changed_split_file_or_data_is_not_already_finished(toy_root, tmp_path):
         statuses += [o.status for o in run_repeats(request)]
     assert statuses == ["finished", "finished", "finished", "skipped"]
     assert len({r["run_set"]["digest"] for r in load_records(tmp_path / "r")}) == 3
+
+
+# ------------------------------------------------------------- records verified on read
+# Two classes, confusion [[4, 1], [0, 8]] (rows truth): car 4 / (5 + 4 - 4) = 80 %, road
+# 8 / (8 + 9 - 8) = 88.8889 %, mIoU 84.4444 %, worked out by hand.
+HAND = [[4, 1], [0, 8]]
+
+
+def _hand_record(tmp_path, seed=1):
+    from tests.conftest import scores_of
+
+    return fake_record(tmp_path / f"runs/waffleiron/toy/h/seed-{seed}", scores_of(HAND), seed=seed)
+
+
+def _edit(path, change, redigest=True):
+    """Change a stored record as a hand editor would; with `redigest` the content digest is
+    made to match, so that only the numbers give the edit away."""
+    from harness.run.verify import content_digest
+
+    data = json.loads(path.read_text())
+    change(data)
+    if redigest:
+        data["content_digest"] = content_digest(data)
+    path.write_text(json.dumps(data))
+
+
+def _refused(tmp_path, why):
+    with pytest.warns(UserWarning, match=why):
+        assert load_records(tmp_path) == []
+
+
+def test_a_record_is_read_back_with_its_hand_computed_numbers(tmp_path):
+    _hand_record(tmp_path)
+    [record] = load_records(tmp_path)
+    assert record["iou"] == {"car": 80.0, "road": 88.8889} and record["miou_all"] == 84.4444
+    assert record["parts"]["val"]["confusion"] == HAND
+
+
+@pytest.mark.parametrize(
+    "change, why",
+    [
+        (lambda r: r["iou"].update(road=99.9), "IoU of road .* is 99.9 but its confusion matrix gives 88.8889"),
+        (lambda r: r["parts"]["val"]["iou"].update(road=99.9), r"IoU of road \(val\) is 99.9"),
+        (lambda r: r.update(miou_all=95), r"miou_all \(headline\) is 95 but"),
+        (lambda r: r.update(miou_all=float("nan")), r"miou_all \(headline\) is nan, not a finite"),
+        (lambda r: r["iou"].update(car=-80.0), "is -80.0, outside 0-100"),
+        (lambda r: r["iou"].update(car=180.0), "is 180.0, outside 0-100"),
+        (lambda r: r["iou"].update(car="80"), "is '80', not a finite number"),
+        (lambda r: r["iou"].pop("car"), r"must give every class \(missing: \['car'\]\)"),
+        (lambda r: r.update(confusion=[[4, 1], [0, 9]]), "IoU of road .* is 88.8889 but its confusion matrix gives 90"),
+        (lambda r: r.update(confusion=[[4, 1], [0, -8]]), "must be a 2 x 2 matrix of counts"),
+        (lambda r: r.update(confusion=[[0, 0], [0, 0]]), "scores no labelled point"),
+        (lambda r: r["class_flags"]["car"].update(in_train=False), "class_flags of part headline disagree"),
+        (lambda r: r["train_class_points"].pop("road"), "train_class_points must give every class"),
+        (lambda r: r["parts"]["val"].update(confusion_per_sequence={"01": [[4, 1], [0, 7]]}), "do not sum to its own"),
+    ],
+)  # fmt: skip
+def test_an_edited_number_is_refused_naming_the_file(tmp_path, change, why):
+    path = _hand_record(tmp_path)
+    _edit(path, change)
+    with pytest.warns(
+        UserWarning, match=str(path).replace("+", r"\+") + ": refused run record"
+    ) as w:
+        assert load_records(tmp_path) == []
+    assert any(__import__("re").search(why, str(m.message)) for m in w), [str(m.message) for m in w]
+
+
+def test_an_edit_without_its_digest_is_refused(tmp_path):
+    path = _hand_record(tmp_path)
+    _edit(path, lambda r: r.update(seed=1, finished_at="yesterday"), redigest=False)
+    _refused(tmp_path, "content digest does not match")
+
+
+def test_a_copied_seed_folder_is_an_error_naming_both(tmp_path):
+    import shutil
+
+    first = _hand_record(tmp_path, seed=1)
+    copy = tmp_path / "runs/waffleiron/toy/h/seed-6"
+    shutil.copytree(first.parent, copy)
+    with pytest.raises(
+        HarnessError, match=f"{first} and {copy / 'record.json'} hold the same seed 1"
+    ):
+        load_records(tmp_path)
+    assert main(["results", "--results", str(tmp_path)]) == 2
+    # Moved rather than copied: the folder names another seed than the record.
+    shutil.rmtree(first.parent)
+    _refused(tmp_path, "describes waffleiron/toy/seed-1 but lies in waffleiron/toy/seed-6")

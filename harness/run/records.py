@@ -22,8 +22,10 @@ from pathlib import Path
 from harness import atomic, jsontext
 from harness.errors import HarnessError
 from harness.names import sanitise
+from harness.report.selection import run_set_key
 from harness.run.locks import live_draft
 from harness.run.schema import SCHEMA, check_record
+from harness.run.verify import content_digest, verify_location
 
 RECORD = "record.json"
 LOCK = "lock"
@@ -62,13 +64,15 @@ def remove_orphaned_temporaries(folder: Path) -> list[Path]:
 
 
 def write_record(folder: Path, record: dict) -> Path:
-    """Write record.json once; a finished record is never replaced."""
+    """Write record.json once, with the digest of its content; a finished record is never
+    replaced."""
     path = folder / RECORD
     if path.exists():
         raise HarnessError(f"{path}: a finished record exists and is never overwritten")
-    atomic.write_text(
-        path, jsontext.dumps({"schema": SCHEMA, **record}, indent=1, sort_keys=True) + "\n"
-    )
+    # The digest is of the values as JSON stores them (NaN as null), what a reader recomputes.
+    stored = json.loads(jsontext.dumps({"schema": SCHEMA, **record}))
+    stored["content_digest"] = content_digest(stored)
+    atomic.write_text(path, jsontext.dumps(stored, indent=1, sort_keys=True) + "\n")
     return path
 
 
@@ -101,11 +105,26 @@ def checkpoint_file(record: dict) -> Path:
 
 
 def load_records(results: Path) -> list[dict]:
-    """Every readable record under `results`; corrupt ones are named in a warning and skipped."""
+    """Every readable record under `results`; corrupt ones (unreadable, numbers that disagree
+    with their confusion matrices, lying in another run's folder) are named in a warning and
+    skipped. Two records of one seed of one run set are an error naming both."""
     records = []
+    seen: dict[tuple, Path] = {}
     for path in sorted(Path(results).glob(f"runs/*/*/*/*/{RECORD}")):
         try:
             record = read_record(path)
+        except HarnessError as exc:
+            warnings.warn(f"skipped: {exc}", stacklevel=2)
+            continue
+        key = (*run_set_key(record), record["seed"])
+        if key in seen:
+            raise HarnessError(
+                f"{seen[key]} and {path} hold the same seed {record['seed']} of one run set: "
+                "move one of them out of the results folder"
+            )
+        seen[key] = path
+        try:
+            verify_location(path, record)
         except HarnessError as exc:
             warnings.warn(f"skipped: {exc}", stacklevel=2)
             continue

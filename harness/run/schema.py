@@ -22,6 +22,7 @@ import numpy as np
 from harness.config import SELECTION_PART, RunConfig
 from harness.data.splits import Split
 from harness.errors import HarnessError
+from harness.run.verify import verify_content, verify_numbers
 from harness.train.metrics import summarise
 
 if TYPE_CHECKING:  # for the annotations only: reading records (tables, results) needs no torch
@@ -31,7 +32,9 @@ if TYPE_CHECKING:  # for the annotations only: reading records (tables, results)
     from harness.train.engine import TrainingOutcome
     from harness.train.method import Method
 
-SCHEMA = 2  # 2: run sets (variant, run_set), scores of every labelled part
+# 2: run sets (variant, run_set), scores of every labelled part; 3: a content digest, the
+# run set's execution and code digest, records verified against their confusion matrices.
+SCHEMA = 3
 
 # The keys every reader of records relies on, with the JSON types they must have.
 REQUIRED_KEYS: dict[str, tuple[type, ...]] = {
@@ -45,6 +48,8 @@ REQUIRED_KEYS: dict[str, tuple[type, ...]] = {
     "classes": (list,),
     "iou": (dict,),
     "class_flags": (dict,),
+    "confusion": (list,),
+    "train_class_points": (dict,),
 }
 
 # Written by every run since run sets; older records may lack them.
@@ -160,7 +165,9 @@ def protocol(
 
 
 def check_record(path: Path, data: dict) -> None:
-    """Refuse a record read back from `path` that lacks what readers rely on."""
+    """Refuse a record read back from `path` that lacks what readers rely on, whose numbers
+    disagree with its confusion matrices, or (schema 3 on) whose content digest does not
+    match (harness/run/verify.py)."""
     for key, types in REQUIRED_KEYS.items():
         value = data.get(key)
         if key not in data or not isinstance(value, types) or isinstance(value, bool):
@@ -175,3 +182,6 @@ def check_record(path: Path, data: dict) -> None:
             not isinstance(scores.get(k), REQUIRED_KEYS[k]) for k in PART_KEYS
         ):
             raise HarnessError(f"{path}: corrupt run record (scores of part {part!r})")
+    if data.get("schema", 0) >= 3:
+        verify_content(path, data)
+    verify_numbers(path, data)

@@ -1,0 +1,150 @@
+"""A stored record's numbers checked against what they were computed from.
+
+The confusion matrices are the truth of a record: every derived number (per-class IoU, both
+mIoUs, the class flags, of the headline and of every part, the per-sequence matrices' sum)
+is recomputed from them and the training points when the record is read, and a record whose
+stored numbers disagree, hold NaN, a negative or > 100 IoU, a wrong type or a missing class,
+or whose matrices score no labelled point, is refused with one line naming the file. A hand
+edit of any number, or a record copied into another seed's folder, cannot reach a table.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+
+from harness.errors import HarnessError
+from harness.names import sanitise, stable_hash
+from harness.train.metrics import summarise
+
+# Stored IoUs are rounded to 4 decimals; a recomputed value farther than this was edited.
+TOLERANCE = 1e-3
+HEADLINE = "headline"
+
+
+def refuse(path: Path, why: str) -> HarnessError:
+    return HarnessError(f"{path}: refused run record ({why})")
+
+
+def content_digest(record: dict) -> str:
+    """The digest a record carries of everything else it holds (its JSON values)."""
+    return stable_hash({k: v for k, v in record.items() if k != "content_digest"})
+
+
+def verify_content(path: Path, record: dict) -> None:
+    if record.get("content_digest") != content_digest(record):
+        raise refuse(path, "its content digest does not match what it holds: edited by hand?")
+
+
+def verify_numbers(path: Path, record: dict) -> None:
+    """Every derived number of `record` against its confusion matrices."""
+    classes = record["classes"]
+    if not classes or not all(isinstance(c, str) and c for c in classes):
+        raise refuse(path, "classes must be a non-empty list of names")
+    if len(set(classes)) != len(classes):
+        raise refuse(path, "a class is listed twice")
+    train_points = _train_points(path, record.get("train_class_points"), classes)
+    parts = record.get("parts") or {record.get("eval_part", "val"): record}
+    for part, scores in [(HEADLINE, record), *parts.items()]:
+        _verify_part(path, part, scores, classes, train_points)
+    selected = parts.get(record.get("eval_part"))
+    if selected is not None and any(
+        selected.get(k) != record.get(k) for k in ("confusion", "iou", "miou_all")
+    ):
+        raise refuse(path, f"its headline numbers are not those of part {record['eval_part']}")
+
+
+def _train_points(path: Path, counts: object, classes: list[str]) -> np.ndarray:
+    if not isinstance(counts, dict) or set(counts) != set(classes):
+        raise refuse(path, "train_class_points must give every class of the record")
+    values = [counts[c] for c in classes]
+    if any(not _count(v) for v in values):
+        raise refuse(path, "train_class_points must be counts (integers >= 0)")
+    return np.asarray(values, dtype=np.int64)
+
+
+def _count(value: object) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool) and value >= 0
+
+
+def _matrix(path: Path, what: str, value: object, k: int) -> np.ndarray:
+    if (
+        not isinstance(value, list)
+        or len(value) != k
+        or any(not isinstance(row, list) or len(row) != k for row in value)
+        or any(not _count(v) for row in value for v in row)
+    ):
+        raise refuse(path, f"{what} must be a {k} x {k} matrix of counts")
+    return np.asarray(value, dtype=np.int64)
+
+
+def _verify_part(
+    path: Path, part: str, scores: object, classes: list[str], train_points: np.ndarray
+) -> None:
+    if not isinstance(scores, dict):
+        raise refuse(path, f"scores of part {part} are not a mapping")
+    cm = _matrix(
+        path, f"the confusion matrix of part {part}", scores.get("confusion"), len(classes)
+    )
+    if cm.sum() == 0:
+        raise refuse(path, f"part {part} scores no labelled point")
+    per_sequence = scores.get("confusion_per_sequence", {})
+    if not isinstance(per_sequence, dict):
+        raise refuse(path, f"confusion_per_sequence of part {part} is not a mapping")
+    if per_sequence:
+        total = sum(
+            _matrix(path, f"the confusion matrix of sequence {s} ({part})", m, len(classes))
+            for s, m in per_sequence.items()
+        )
+        if not np.array_equal(total, cm):
+            raise refuse(
+                path, f"the sequences' confusion matrices of part {part} do not sum to its own"
+            )
+    expected = summarise(cm, tuple(classes), train_points)
+    iou = scores.get("iou")
+    if not isinstance(iou, dict) or set(iou) != set(classes):
+        missing = sorted(set(classes) - set(iou or {})) if isinstance(iou, dict) else classes
+        raise refuse(path, f"iou of part {part} must give every class (missing: {missing})")
+    for name in classes:
+        _same(path, f"IoU of {name} ({part})", iou[name], expected["iou"][name], percent=True)
+    for key in ("miou_all", "miou_present"):
+        _same(path, f"{key} ({part})", scores.get(key), expected[key], percent=True)
+    if scores.get("class_flags") != expected["class_flags"]:
+        raise refuse(path, f"class_flags of part {part} disagree with its confusion matrix")
+
+
+def _same(path: Path, what: str, stored: object, computed: float | None, percent: bool) -> None:
+    """A stored number against the one recomputed (None: undefined, as 0/0 or NaN)."""
+    if computed is not None and math.isnan(computed):
+        computed = None
+    if stored is None or computed is None:
+        if stored is not computed:
+            raise refuse(path, f"{what} is {stored} but its confusion matrix gives {computed}")
+        return
+    if not isinstance(stored, int | float) or isinstance(stored, bool) or not math.isfinite(stored):
+        raise refuse(path, f"{what} is {stored!r}, not a finite number")
+    if percent and not 0.0 <= stored <= 100.0:
+        raise refuse(path, f"{what} is {stored}, outside 0-100")
+    if abs(stored - computed) > TOLERANCE:
+        raise refuse(path, f"{what} is {stored} but its confusion matrix gives {computed:.4f}")
+
+
+def verify_location(path: Path, record: dict) -> None:
+    """A record lies in the folder its own method, split, run set and seed name, so a folder
+    copied under another seed's name is refused rather than counted twice."""
+    folder = Path(path).parent
+    expected = [sanitise(record["method"]), sanitise(record["split"])]
+    run_set = record.get("run_set")
+    found = [folder.parent.parent.parent.name, folder.parent.parent.name]
+    if isinstance(run_set, dict) and "digest" in run_set:
+        expected.append(f"{sanitise(record.get('variant', ''))}-{run_set['digest']}")
+        found.append(folder.parent.name)
+    expected.append(f"seed-{record['seed']}")
+    found.append(folder.name)
+    if found != expected:
+        raise refuse(
+            path,
+            f"it describes {'/'.join(expected)} but lies in {'/'.join(found)}: a copied folder?",
+        )
