@@ -132,3 +132,31 @@ def test_run_sets_of_two_protocols_are_listed_with_their_protocol():
     assert "aaaa1111 (2 seeds, data feedbeef, protocol 1," in message
     assert "bbbb2222 (3 seeds, data feedbeef, protocol 2," in message
     assert find(old + new, RowSpec("3pnet", "pandaset_small"), ["bbbb"]).n == 3
+
+
+def _hand_run(seed: int, confusion) -> dict:
+    """A run of three classes, truck absent from training (a \\xmark) but in the truth."""
+    from tests.conftest import scores_of
+
+    scores = scores_of(confusion, ("car", "road", "truck"), (5, 5, 0))
+    return {"method": "3pnet", "split": "toy", "variant": "default", "seed": seed, "repeat": seed,
+            "run_set": {"digest": "d"}, "config_hash": "c", "classes": ["car", "road", "truck"],
+            "eval_part": "val", **scores, "parts": {"val": scores}}  # fmt: skip
+
+
+def test_best_of_n_is_the_best_by_the_tables_own_miou():
+    """Run A learned nothing but happened to hit every truck point; by hand: A's cells are car
+    1 / 3 = 33.3, road 33.3, truck \\xmark, its table mIoU (33.3 + 33.3 + 0) / 3 = 22.2 while
+    its miou_all, the truck's 100 counted, is 55.6; B's cells car 3 / 5 = 60.0, road 3 / 10 =
+    30.0, truck \\xmark: table mIoU 30.0, miou_all 30.0. The table's best of 2 is B."""
+    from harness.report.stats import group_summary, runs_table
+
+    a = _hand_run(0, [[1, 1, 0], [1, 1, 0], [0, 0, 5]])
+    b = _hand_run(1, [[3, 1, 0], [1, 3, 0], [0, 5, 0]])
+    assert a["miou_all"] > b["miou_all"]
+    [run_set] = run_sets([a, b])
+    assert run_set.best_run()["seed"] == 1
+    table = runs_table([a, b])
+    assert table["miou"].round(4).tolist() == [22.2, 30.0]
+    [summary] = group_summary(table).itertuples()
+    assert (summary.best, round(summary.mean, 4)) == (30.0, 26.1)

@@ -40,11 +40,15 @@ def test_overlapping_samples_are_inconclusive():
 
 
 def _records():
+    """Car at twice the wanted mIoU, bicycle absent from training (a \\xmark counting 0): the
+    tables' mIoU of each run is base + seed."""
     out = []
+    flags = {"car": {"in_train": True}, "bicycle": {"in_train": False}}
     for method, base in (("a", 30.0), ("b", 20.0)):
         for seed in range(3):
             out.append({"method": method, "split": "toy", "config_hash": "h", "seed": seed, "repeat": seed,
-                        "miou_all": base + seed, "miou_present": base + seed + 1, "iou": {"car": 50.0, "bicycle": None}})  # fmt: skip
+                        "miou_all": base + seed, "miou_present": 2 * (base + seed), "classes": ["car", "bicycle"],
+                        "iou": {"car": 2 * (base + seed), "bicycle": None}, "class_flags": flags})  # fmt: skip
     return out
 
 

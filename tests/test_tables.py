@@ -8,6 +8,7 @@ from harness.report.table_files import write_tables
 from harness.report.tables import (
     column_marks,
     load_reported,
+    render_cells,
     render_latex,
     render_markdown,
     reported_table,
@@ -172,3 +173,23 @@ def test_bench_is_stored_and_rendered_in_tab7(toy_root, tmp_path, capsys):
         ["WaffleIron", "5.0", "cpu", "250"],
     ]
     assert rows[1][1] == "--"  # the merged-layer WaffleIron has no harness twin
+
+
+def test_marks_rank_the_printed_values():
+    # 0.04 prints as 0.0: never marked; 45.04 and 45.02 both print 45.0: a tie, both bold.
+    assert column_marks([0.04, 0.02, None]) == ["", "", ""]
+    assert column_marks([45.04, 45.02, 30.0, 0.04]) == ["best", "best", "second", ""]
+
+
+def test_a_single_run_prints_no_spread():
+    one = [_record("3pnet", 30.0, 40.0)]
+    two = one + [_record("3pnet", 32.0, 44.0, seed=1)]
+    table = table_from_runs("val-semantickitti-sdata", load_reported(), one, statistic="mean")
+    [row] = [r for r in table.rows if not r.reported]
+    assert row.miou_spread is None and row.spread is None
+    assert "\\pm" not in "".join(render_cells(table)[table.rows.index(row)])
+    table = table_from_runs("val-semantickitti-sdata", load_reported(), two, statistic="mean")
+    [row] = [r for r in table.rows if not r.reported]
+    # car 40 and 44: std sqrt(((40 - 42)^2 + (44 - 42)^2) / 1) = 2.83
+    car = table.classes.index("car")
+    assert round(row.spread[car], 2) == 2.83 and row.values[car] == 42.0

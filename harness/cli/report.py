@@ -32,7 +32,7 @@ def _results(args) -> int:
     import pandas as pd
 
     with pd.option_context("display.width", 160, "display.max_columns", 20, "display.precision", 2):
-        print("per method and split (mIoU over all classes, %):")
+        print("per method and split (mIoU as the tables print it, absent classes counting 0, %):")
         print(group_summary(table).drop(columns=["runs"]).to_string(index=False))
         pairs = pairwise(table)
         if len(pairs):

@@ -12,6 +12,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
+from harness.report.convention import TABLE_MIOU  # noqa: E402
 from harness.report.stats import run_set_groups  # noqa: E402
 
 
@@ -54,11 +55,11 @@ def miou_strip(table: pd.DataFrame, split: str, path: Path) -> Path:
     fig, ax = plt.subplots(figsize=(1.8 * max(len(groups), 2) + 2, 4))
     rng = np.random.default_rng(0)  # horizontal jitter only, for legibility
     for i, (_, group) in enumerate(groups):
-        values = group["miou_all"].to_numpy(dtype=float)
+        values = group[TABLE_MIOU].to_numpy(dtype=float)
         ax.plot(i + rng.uniform(-0.08, 0.08, len(values)), values, "o", alpha=0.8)
         ax.hlines(values.mean(), i - 0.25, i + 0.25, colors="k")
     ax.set_xticks(range(len(groups)), [name for name, _ in groups], rotation=20, ha="right")
-    ax.set_ylabel("mIoU over all classes (%)")
+    ax.set_ylabel("mIoU (%), absent classes counting 0")
     ax.set_title(f"mIoU per seed on {split} (line: mean)")
     fig.tight_layout()
     fig.savefig(path, dpi=120)

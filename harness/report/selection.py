@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 
 from harness.config import SELECTION_PART
 from harness.errors import HarnessError
+from harness.report.convention import scores_miou
 
 
 class SelectionError(HarnessError):
@@ -66,9 +67,12 @@ class RunSet:
         return any(trained_on_validation(r) for r in self.runs)
 
     def best_run(self) -> dict:
-        """The best of N on validation (the paper's convention), never on test."""
+        """The best of N on validation (the paper's convention), never on test, by the mIoU
+        the table prints (harness/report/convention.py); the first of equal runs."""
         scores = self.scores(SELECTION_PART)
-        return max(zip(self.runs, scores), key=lambda pair: pair[1]["miou_all"])[0]
+        return max(
+            zip(self.runs, scores), key=lambda pair: scores_miou(pair[1], pair[0]["classes"])
+        )[0]
 
     def scored_on(self, part: str) -> bool:
         """Whether every run of the set has scores of `part` (a row shows them all or none)."""

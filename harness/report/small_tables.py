@@ -12,10 +12,11 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from harness.report.convention import scores_miou
 from harness.report.plan import PlanRow, load_plan, paper_row
 from harness.report.selection import SELECTION_PART, RunSet, find, part_scores
 from harness.report.stats import Summary, summarise_values
-from harness.report.tables import run_set_note, table_miou, table_values, template_environment
+from harness.report.tables import run_set_note, template_environment
 
 ABLATION_CAPTION = (
     "Ablation study on the proposed segmentation pipeline, SemanticKITTI validation set, small data "
@@ -46,8 +47,8 @@ class CellStats:
 
 def cell_stats(run_set: RunSet, part: str = SELECTION_PART) -> CellStats:
     classes = list(run_set.runs[0]["classes"])
-    best = table_miou(table_values(part_scores(run_set.best_run(), part), classes))
-    values = [table_miou(table_values(s, classes)) for s in run_set.scores(part)]
+    best = scores_miou(part_scores(run_set.best_run(), part), classes)
+    values = [scores_miou(s, classes) for s in run_set.scores(part)]
     return CellStats(run_set, best, summarise_values(values))
 
 

@@ -1,6 +1,8 @@
 """Statistics over seeds: the long results table, per-group summaries, pairwise tests.
 
 What the numbers mean:
+- mIoU: the tables' (harness/report/convention.py): printed cells averaged, a class absent
+  from training counting 0.
 - best: the highest mIoU of the N runs — the paper's convention, optimistic by design.
 - mean ± std: the sample mean and the sample standard deviation (ddof = 1) over seeds.
 - median, min, max, n: of the runs.
@@ -22,14 +24,17 @@ import numpy as np
 import pandas as pd
 from scipy import stats
 
+from harness.report.convention import TABLE_MIOU, scores_miou
 from harness.report.selection import run_set_key, trained_on_validation
 
 ALPHA = 0.05
 
 
 def runs_table(records: list[dict]) -> pd.DataFrame:
-    """One row per run: run set (harness/report/selection.py), validation numbers, per-class IoU
-    (columns iou.<class>) and the mIoU of every other scored part (columns <part>.miou_all)."""
+    """One row per run: run set (harness/report/selection.py), validation numbers (`miou`, the
+    tables' convention of harness/report/convention.py, beside the stored `miou_all` and
+    `miou_present`), per-class IoU (columns iou.<class>) and the table's mIoU of every other
+    scored part (columns <part>.miou)."""
     rows = []
     for r in records:
         _, _, variant, digest = run_set_key(r)
@@ -45,6 +50,7 @@ def runs_table(records: list[dict]) -> pd.DataFrame:
             "config_hash": r["config_hash"],
             "repeat": r.get("repeat"),
             "seed": r["seed"],
+            TABLE_MIOU: scores_miou(r, r["classes"]),
             "miou_all": r["miou_all"],
             "miou_present": r["miou_present"],
             "epochs": r.get("epochs"),
@@ -57,7 +63,7 @@ def runs_table(records: list[dict]) -> pd.DataFrame:
         }
         for part, scores in r.get("parts", {}).items():
             if part != row["eval_part"]:
-                row[f"{part}.miou_all"] = scores["miou_all"]
+                row[f"{part}.{TABLE_MIOU}"] = scores_miou(scores, r["classes"])
         iou = r.get("iou", {})
         for name in r.get("classes", iou):  # the split's class order, not the JSON's
             value = iou.get(name)
@@ -101,7 +107,7 @@ def summarise_values(values) -> Summary:
     )
 
 
-def group_summary(table: pd.DataFrame, value: str = "miou_all") -> pd.DataFrame:
+def group_summary(table: pd.DataFrame, value: str = TABLE_MIOU) -> pd.DataFrame:
     """Per run set (method, split, variant, digest): n, best, mean, std, median, min, max, ci95.
     Runs of two run sets are never pooled."""
     rows = []
@@ -168,7 +174,7 @@ def run_set_groups(table: pd.DataFrame) -> list[tuple[str, pd.DataFrame]]:
     return groups
 
 
-def pairwise(table: pd.DataFrame, value: str = "miou_all") -> pd.DataFrame:
+def pairwise(table: pd.DataFrame, value: str = TABLE_MIOU) -> pd.DataFrame:
     """Every pair of run sets on the same split and evaluation part."""
     rows = []
     for (split, part), group in table.groupby(["split", "eval_part"], sort=True):

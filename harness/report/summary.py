@@ -23,7 +23,8 @@ def write_report(
     lines = [
         "# Results",
         "",
-        f"{len(table)} runs. mIoU is the mean IoU over all classes (%), the paper's convention.",
+        f"{len(table)} runs. mIoU is the tables' (%): the mean of the printed per-class IoUs, a "
+        "class absent from training (✗) counting 0, the paper's convention.",
         "",
     ]
     groups = group_summary(table)

@@ -18,6 +18,7 @@ from pathlib import Path
 import jinja2
 import yaml
 
+from harness.report.convention import table_miou, table_values
 from harness.report.plan import paper_row
 from harness.report.selection import SELECTION_PART, RunSet, find, part_scores, run_sets
 from harness.report.stats import summarise_values
@@ -103,13 +104,15 @@ def _block_of(label: str, row: dict) -> str:
 
 
 def column_marks(values: list[float | None]) -> list[str]:
-    """'best', 'second' or '' per value: ties all marked, zeros and crosses never."""
-    numbers = sorted({v for v in values if v is not None and v > 0}, reverse=True)
+    """'best', 'second' or '' per value, ranked as printed (one decimal): ties all marked,
+    crosses and a printed 0.0 never."""
+    printed = [None if v is None else round(v, 1) for v in values]
+    numbers = sorted({v for v in printed if v is not None and v > 0}, reverse=True)
     best = numbers[0] if numbers else None
     second = numbers[1] if len(numbers) > 1 else None
     return [
         "best" if v is not None and v == best else "second" if v is not None and v == second else ""
-        for v in values
+        for v in printed
     ]
 
 
@@ -243,19 +246,6 @@ def _latex_escape(text: str) -> str:
     return text.replace("_", "\\_").replace("%", "\\%").replace("#", "\\#")
 
 
-def table_values(scores: dict, classes: list[str]) -> list[float | None]:
-    """Per-class IoU (%) as a table prints it: None (\\xmark) where absent from training."""
-    return [
-        None if not scores["class_flags"][c]["in_train"] else float(scores["iou"][c] or 0.0)
-        for c in classes
-    ]
-
-
-def table_miou(values: list[float | None]) -> float:
-    """The mean of the printed cells (one decimal), \\xmark counting 0 as in the paper."""
-    return sum(0.0 if v is None else round(v, 1) for v in values) / len(values)
-
-
 def row_from_run_set(
     template: Row, run_set: RunSet, classes: list[str], statistic: str, part: str = SELECTION_PART
 ) -> Row:
@@ -271,16 +261,14 @@ def row_from_run_set(
     columns = list(zip(*per_run))
     summaries = [None if None in col else summarise_values(col) for col in columns]
     headline = summarise_values([table_miou(v) for v in per_run])
+    # One run has no spread: it prints its value alone, not "± 0.0".
+    several = headline.n > 1
     return replace(
         template, name=name, reported=False,
         values=[None if s is None else s.mean for s in summaries],
-        spread=[None if s is None else _zero_if_nan(s.std) for s in summaries],
-        miou=headline.mean, miou_spread=_zero_if_nan(headline.std),
+        spread=[None if s is None else s.std for s in summaries] if several else None,
+        miou=headline.mean, miou_spread=headline.std if several else None,
     )  # fmt: skip
-
-
-def _zero_if_nan(value: float) -> float:
-    return 0.0 if value != value else value
 
 
 PAPER_LABELS = (
