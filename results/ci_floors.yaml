@@ -1,14 +1,26 @@
-# mIoU floors (over all classes, %) of the CI regression on the toy split
-# (tests/test_regression_toy.py): each run must stay at or above its method's floor.
-# Measured on 2026-12-15 (protocol version 2: DropPath seeded per rank and epoch) on the 2-core CI machine with the overrides below, seeds
-# derived from base seed 0 (repeats 0 and 1); floor = lowest measured run - margin.
+# The CI regression on the toy split (tests/test_regression_toy.py): every run must pass each
+# check below, and each breakage of tests/broken_harness.py must fail at least one.
+# Measured on 2026-12-18 on the 2-core CI machine with the overrides below, seeds derived from
+# base seed 0 (repeats 0 and 1). mIoU is the tables' (absent classes counting 0).
 overrides: [model.depth=4, model.channels=16, train.epochs=6]
 repeats: 2
-margin: 5.0
+# The toy simulator draws no bicyclist, motorcycle, motorcyclist, other-ground or
+# other-vehicle (harness/data/toy.py, RAW), and its training sequence none of truck and
+# bicycle (splits/toy.yaml): exactly these seven classes have no training point.
+absent_from_train: [bicycle, bicyclist, motorcycle, motorcyclist, other-ground, other-vehicle, truck]
+# floor = lowest measured run - 2.5 (the seeds spread 1.4 and 2.5; the backbone removed: 14.8).
 methods:
   3pnet:
     measured: [24.1, 22.7]
-    floor: 17.7
+    floor: 20.2
+    first_epoch_loss: [3.656, 3.624]
   waffleiron:
     measured: [22.8, 20.3]
-    floor: 15.3
+    floor: 17.8
+    first_epoch_loss: [3.666, 3.760]
+# The mean training loss of epoch 1 (cross-entropy + Lovász-softmax) within this of the
+# measured range: without the Lovász term it is about 2.7.
+first_epoch_loss_tolerance: 0.3
+# Per-class IoU floors of the three classes every run learns (lowest measured: road 86.1,
+# car 72.5, building 46.0).
+class_floors: {road: 75.0, car: 60.0, building: 35.0}

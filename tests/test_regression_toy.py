@@ -1,7 +1,9 @@
 """CI regression: 3PNet and WaffleIron on the toy split, end to end through the CLI.
 
-Fails when a run falls below its floor in results/ci_floors.yaml, when the same seed
-does not reproduce the same confusion matrix, or when the tables do not render.
+Fails when a run misses a check of results/ci_floors.yaml (its mIoU floor, the classes absent
+from training, per-class floors, the first epoch's loss), when one of the breakages of
+tests/broken_harness.py passes those checks, when the same seed does not reproduce the same
+confusion matrix, or when the tables do not render.
 """
 
 import json
@@ -13,6 +15,8 @@ import pytest
 import yaml
 
 from harness.cli.main import main
+from harness.report.convention import scores_miou
+from tests.broken_harness import BREAKAGES
 
 FLOORS = yaml.safe_load(
     (Path(__file__).resolve().parents[1] / "results" / "ci_floors.yaml").read_text()
@@ -37,20 +41,63 @@ def _records(results: Path) -> list[dict]:
     return [json.loads(p.read_text()) for p in sorted(results.glob("runs/*/toy/*/*/record.json"))]
 
 
-def test_every_run_stays_above_its_floor(regression, capsys):
+def regression_failures(record: dict) -> list[str]:
+    """What is wrong with one run against the regression's checks (empty: it passes), each
+    failure with its margin."""
+    method = FLOORS["methods"][record["method"]]
+    failures = []
+    miou = scores_miou(record, record["classes"])
+    if miou < method["floor"]:
+        failures.append(
+            f"mIoU {miou:.2f} < floor {method['floor']} (by {method['floor'] - miou:.2f})"
+        )
+    absent = sorted(c for c, f in record["class_flags"].items() if not f["in_train"])
+    if absent != sorted(FLOORS["absent_from_train"]):
+        failures.append(
+            f"classes absent from training {absent}, expected {FLOORS['absent_from_train']}"
+        )
+    for name, floor in FLOORS["class_floors"].items():
+        iou = record["iou"][name] or 0.0
+        if iou < floor:
+            failures.append(f"{name} IoU {iou:.1f} < floor {floor} (by {floor - iou:.1f})")
+    loss = record["history"][0]["loss"]
+    low = min(method["first_epoch_loss"]) - FLOORS["first_epoch_loss_tolerance"]
+    high = max(method["first_epoch_loss"]) + FLOORS["first_epoch_loss_tolerance"]
+    if not low <= loss <= high:
+        failures.append(f"first-epoch loss {loss:.3f} outside [{low:.3f}, {high:.3f}]")
+    return failures
+
+
+def test_every_run_passes_the_regression(regression):
     base, _ = regression
     records = _records(base / "results")
     assert sorted(r["method"] for r in records) == ["3pnet"] * 2 + ["waffleiron"] * 2
     for r in records:
-        floor = FLOORS["methods"][r["method"]]["floor"]
-        print(f"{r['method']} seed {r['seed']}: mIoU {r['miou_all']:.2f} (floor {floor})")
-        assert r["miou_all"] >= floor, (
-            f"{r['method']} seed {r['seed']}: {r['miou_all']:.2f} < floor {floor}"
-        )
+        print(f"{r['method']} seed {r['seed']}: mIoU {scores_miou(r, r['classes']):.2f}")
+        assert regression_failures(r) == [], f"{r['method']} seed {r['seed']}"
         # Truck and bicycle never appear in the toy training sequence.
         assert (
             not r["class_flags"]["truck"]["in_train"] and r["class_flags"]["truck"]["in_eval_truth"]
         )
+
+
+@pytest.mark.parametrize("breakage", list(BREAKAGES))
+def test_each_breakage_fails_the_regression(breakage, regression, tmp_path):
+    """3PNet's repeat 0 trained with the harness broken: the checks that pass the real runs
+    must fail it (the failures and their margins are printed)."""
+    _, sets = regression
+    patch = pytest.MonkeyPatch()
+    BREAKAGES[breakage](patch)
+    try:
+        argv = ["run", "--method", "3pnet", "--split", "toy", "--repeats", "1",
+                "--results", str(tmp_path), "--quiet"] + sets  # fmt: skip
+        assert main(argv) == 0
+    finally:
+        patch.undo()
+    [record] = _records(tmp_path)
+    failures = regression_failures(record)
+    print(f"{breakage}: " + "; ".join(failures))
+    assert failures, f"{breakage}: the regression passes a broken harness"
 
 
 def test_same_seed_reproduces_the_confusion_matrix(regression):

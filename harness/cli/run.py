@@ -9,13 +9,17 @@ from harness.cli.common import add, count
 
 def print_outcome(o) -> None:
     if o.status == "finished" and o.record is not None:
+        from harness.report.convention import scores_miou
+
+        classes = o.record["classes"]
         scores = ", ".join(
-            f"{part} {p['miou_all']:.1f} ({p['miou_present']:.1f} present)"
+            f"{part} {scores_miou(p, classes):.1f} (miou_all {p['miou_all']:.1f}, "
+            f"miou_present {p['miou_present'] if p['miou_present'] is None else round(p['miou_present'], 1)})"
             for part, p in o.record["parts"].items()
         )
         print(
             f"repeat {o.repeat} (seed {o.seed}), variant {o.record['variant']}: "
-            f"mIoU over all classes {scores} -> {o.folder}",
+            f"mIoU (absent classes counting 0) {scores} -> {o.folder}",
             flush=True,
         )
     elif o.status == "skipped":
