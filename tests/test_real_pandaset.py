@@ -131,7 +131,8 @@ def test_a_small_model_overfits_one_real_frame(root):
 
 def _row_shares(root, frame: str) -> np.ndarray:
     split = load_split("pandaset_002")
-    plane = PlaneSpec("range", (64, 1024), fov_up=split.range_fov_up, fov_down=split.range_fov_down)
+    plane = PlaneSpec("range", (64, 1024), fov_up=split.range_fov_up,
+                      fov_down=split.range_fov_down, origin_z=split.range_origin_z)  # fmt: skip
     scan = pandaset.read_scan(root, "002", frame, with_labels=False)
     rows = cell_index(scan.points, plane) // 1024
     return np.bincount(rows, minlength=64) / len(rows)
@@ -152,14 +153,17 @@ def test_range_image_rows_from_elevation_are_plausible(root):
         assert shares[20:34].sum() > 0.3, frame
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="in the poses.json frame up to 20 % of a frame's points (frames 59-79) lie above "
-    "the +15 degree limit and are clipped into row 0: the pose origin is not the sensor's",
-)
 def test_no_range_row_holds_a_large_share(root):
+    """From the pose's origin up to 20 % of a frame's points (frames 59-79) lay above +15
+    degrees and piled into row 0; seen from the sensor's height (1.5 m up) at most 1 % of a
+    frame's points leave the field of view, counted here with numpy's own arctan."""
+    split = load_split("pandaset_002")
+    assert split.range_origin_z == 1.5
     for frame in pandaset.list_frames(root, "002"):
         assert _row_shares(root, frame).max() < 0.10, frame
+        p = pandaset.read_scan(root, "002", frame, with_labels=False).points.astype(np.float64)
+        elevation = np.degrees(np.arctan2(p[:, 2] - 1.5, np.hypot(p[:, 0], p[:, 1])))
+        assert ((elevation > 15) | (elevation < -25)).mean() < 0.01, frame
 
 
 def test_cpu_real_variant_resolves_for_every_method():

@@ -214,4 +214,6 @@ def test_a_copied_seed_folder_is_an_error_naming_both(tmp_path):
     assert main(["results", "--results", str(tmp_path)]) == 2
     # Moved rather than copied: the folder names another seed than the record.
     shutil.rmtree(first.parent)
-    _refused(tmp_path, "describes waffleiron/toy/seed-1 but lies in waffleiron/toy/seed-6")
+    _refused(
+        tmp_path, "describes runs/waffleiron/toy/h/seed-1 but lies in runs/waffleiron/toy/h/seed-6"
+    )

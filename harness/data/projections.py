@@ -25,7 +25,8 @@ class PlaneSpec:
 
     Cartesian planes use `low`/`high` (the field of view along their two axes); the
     range image uses `fov_up`/`fov_down` in degrees, spread over its first `fov_rows`
-    rows (None: all H); the polar grid takes its radial limits from each scan,
+    rows (None: all H), its elevation measured from `origin_z` metres above the scan
+    frame's origin (the sensor's height where the scan frame is not the sensor's); the polar grid takes its radial limits from each scan,
     `official_sector` reproduces the official sector rounding and `polar_log` its log.
     `dtype` is the arithmetic of the polar and range projections (Cartesian cells are
     computed in float64, as the authors' code does).
@@ -39,6 +40,7 @@ class PlaneSpec:
     fov_down: float = 0.0
     official_sector: bool = False
     fov_rows: int | None = None
+    origin_z: float = 0.0
     polar_log: str = "shift"
     dtype: str = "float32"
 
@@ -136,6 +138,8 @@ def _range_image(points, plane, ring):
     cols = np.floor(0.5 * (1.0 - yaw / np.pi) * width).astype(np.int64)
     if ring is not None:
         return np.asarray(ring, dtype=np.int64), cols
+    if plane.origin_z:
+        points = points - np.asarray([0.0, 0.0, plane.origin_z], dtype=points.dtype)
     depth = np.maximum(row_norms(points), 1e-6)
     pitch = np.arcsin(np.clip(points[:, 2] / depth, -1.0, 1.0))
     up, down = plane.fov_up / 180.0 * np.pi, plane.fov_down / 180.0 * np.pi

@@ -60,6 +60,9 @@ class Split:
     range_fov_down: float
     notes: tuple[str, ...] = ()
     toy: dict[str, Any] | None = None  # generator settings of a simulated split
+    # Height (m) above the scan frame's origin from which elevation is measured for the
+    # range image's rows: the sensor's, where the scan frame is not the sensor's own.
+    range_origin_z: float = 0.0
     # Which recipe of each method applies (methods/recipes/*.yaml, `setups:`).
     setup: str = DEFAULT_SETUP
     source: str = ""
@@ -154,10 +157,13 @@ def parse_split(text: str, source: str) -> Split:
         raise ConfigError(f"{source}: key 'crop': every min must be below its max")
     voxel = get.positive_float("voxel_size") if "voxel_size" in data else defaults.voxel_size
     fov_up, fov_down = defaults.range_fov_up, defaults.range_fov_down
+    origin_z = defaults.range_origin_z
     if "range_image" in data:
         rget = _Getter(get.mapping("range_image"), source, "range_image.")
-        rget.known(("fov_up", "fov_down"))
+        rget.known(("fov_up", "fov_down", "origin_z"))
         fov_up, fov_down = rget.float("fov_up"), rget.float("fov_down")
+        if "origin_z" in rget.data:
+            origin_z = rget.float("origin_z")
     if fov_up <= fov_down:
         raise ConfigError(f"{source}: key 'range_image': fov_up must be above fov_down")
     known = {"name", "dataset", "description", "classes", "parts", "crop", "voxel_size",
@@ -179,6 +185,7 @@ def parse_split(text: str, source: str) -> Split:
         voxel_size=voxel,
         range_fov_up=fov_up,
         range_fov_down=fov_down,
+        range_origin_z=origin_z,
         notes=tuple(get.str_list("notes")) if "notes" in data else (),
         toy=toy,
         setup=get.str("setup") if "setup" in data else DEFAULT_SETUP,

@@ -25,7 +25,7 @@ from harness.names import sanitise
 from harness.report.selection import run_set_key
 from harness.run.locks import live_draft
 from harness.run.schema import SCHEMA, check_record
-from harness.run.verify import content_digest, verify_location
+from harness.run.verify import content_digest, refuse
 
 RECORD = "record.json"
 LOCK = "lock"
@@ -85,6 +85,22 @@ def read_record(path: Path) -> dict:
         raise HarnessError(f"{path}: corrupt run record (not a JSON object)")
     check_record(path, data)
     return data
+
+
+def verify_location(path: Path, record: dict) -> None:
+    """A record lies in the folder `harness run` gives its own method, split, run set and
+    seed, so a folder copied or moved under another seed's name is refused rather than
+    counted as another seed."""
+    folder = Path(path).parent
+    run_set = record.get("run_set")
+    if isinstance(run_set, dict) and "digest" in run_set:
+        named = f"{sanitise(record.get('variant', ''))}-{run_set['digest']}"
+    else:  # records before run sets: any run-set folder
+        named = folder.parent.name
+    expected = run_dir(Path(), record["method"], record["split"], named, record["seed"])
+    found = Path(*folder.parts[-5:])
+    if found != expected:
+        raise refuse(path, f"it describes {expected} but lies in {found}: a copied folder?")
 
 
 def checkpoint_file(record: dict) -> Path:

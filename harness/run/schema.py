@@ -22,6 +22,7 @@ import numpy as np
 from harness.config import SELECTION_PART, RunConfig
 from harness.data.splits import Split
 from harness.errors import HarnessError
+from harness.run.identity import execution
 from harness.run.verify import verify_content, verify_numbers
 from harness.train.metrics import summarise
 
@@ -113,7 +114,7 @@ def build_record(
         "classes": list(split.classes),
         **headline,
         "train_class_points": {n: int(v) for n, v in zip(split.classes, facts.train_points)},
-        "protocol": protocol(outcome, config, processes, facts.device),
+        "protocol": protocol(outcome, config, processes, facts.device, split),
         # Relative to the run folder, so the results folder can move.
         "checkpoint": os.path.relpath(outcome.checkpoint, folder),
         "epochs": outcome.epochs,
@@ -146,7 +147,11 @@ def part_summaries(
 
 
 def protocol(
-    outcome: TrainingOutcome, config: RunConfig, processes: int, device: torch.device
+    outcome: TrainingOutcome,
+    config: RunConfig,
+    processes: int,
+    device: torch.device,
+    split: Split,
 ) -> dict:
     """How the scores were produced: what a reader needs to compare two runs fairly."""
     return {
@@ -155,11 +160,11 @@ def protocol(
         "tta_votes": config.eval.tta_votes,
         "trainval": config.train.trainval,
         "total_batch_size": config.train.batch_size,
-        "processes": processes,
-        "sync_batchnorm": processes > 1 and device.type == "cuda",
-        "mixed_precision": bool(config.train.amp and device.type == "cuda"),
+        **execution(device.type, config.train.amp, processes),
         # True to what ran: the run refuses a laser root that is missing or not PandaSet's.
-        "range_image_rows": "laser_id" if config.data.laser_root else "elevation",
+        "range_image_rows": "laser_id"
+        if config.data.laser_root
+        else f"elevation from {split.range_origin_z} m above the scan frame's origin",
         "evaluated_points": "every original point (nearest kept point)",
     }
 

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from harness.errors import HarnessError
-from harness.names import sanitise, stable_hash
+from harness.names import stable_hash
 from harness.train.metrics import summarise
 
 # Stored IoUs are rounded to 4 decimals; a recomputed value farther than this was edited.
@@ -129,22 +129,3 @@ def _same(path: Path, what: str, stored: object, computed: float | None, percent
         raise refuse(path, f"{what} is {stored}, outside 0-100")
     if abs(stored - computed) > TOLERANCE:
         raise refuse(path, f"{what} is {stored} but its confusion matrix gives {computed:.4f}")
-
-
-def verify_location(path: Path, record: dict) -> None:
-    """A record lies in the folder its own method, split, run set and seed name, so a folder
-    copied under another seed's name is refused rather than counted twice."""
-    folder = Path(path).parent
-    expected = [sanitise(record["method"]), sanitise(record["split"])]
-    run_set = record.get("run_set")
-    found = [folder.parent.parent.parent.name, folder.parent.parent.name]
-    if isinstance(run_set, dict) and "digest" in run_set:
-        expected.append(f"{sanitise(record.get('variant', ''))}-{run_set['digest']}")
-        found.append(folder.parent.name)
-    expected.append(f"seed-{record['seed']}")
-    found.append(folder.name)
-    if found != expected:
-        raise refuse(
-            path,
-            f"it describes {'/'.join(expected)} but lies in {'/'.join(found)}: a copied folder?",
-        )
