@@ -54,13 +54,19 @@ def toy_root(tmp_path_factory) -> Path:
     return root
 
 
-def run_folder(request, repeat: int = 0) -> Path:
-    """The folder `harness run` uses for one repeat of `request` (its run set and seed)."""
+def run_folder(request, repeat: int = 0, processes: int = 1) -> Path:
+    """The folder `harness run` uses for one repeat of `request` (its run set and seed) when
+    it runs in `processes` processes (part of the run set)."""
+    from unittest import mock
+
     from harness.run.records import run_dir
     from harness.run.runner import prepare, repeat_seed, run_identity
+    from harness.train.distributed import Distributed
 
     method, split, config, root, device = prepare(request)
-    identity = run_identity(request, method, split, config, root, device)
+    world = classmethod(lambda cls: cls(0, processes))
+    with mock.patch.object(Distributed, "current", world):
+        identity = run_identity(request, method, split, config, root, device)
     seed = repeat_seed(request.base_seed, method.name, split.name, repeat)
     return run_dir(request.results, method.name, split.name, identity.folder, seed)
 
@@ -92,3 +98,24 @@ def fake_record(folder: Path, scores: dict | None = None, **fields) -> Path:
               "parts": {"val": scores}, **fields}  # fmt: skip
     write_record(folder, record)
     return folder / "record.json"
+
+
+# The comparisons with the authors' code need their checkouts (HARNESS_OFFICIAL_*), which CI
+# does not have: the log says how many ran and how many were skipped, so nobody reads a green
+# run as "equal to the authors'" when none of those tests ran.
+OFFICIAL_TESTS = "tests/test_official.py"
+
+
+def pytest_terminal_summary(terminalreporter):
+    counts = {}
+    for outcome in ("passed", "failed", "skipped"):
+        counts[outcome] = sum(
+            1
+            for report in terminalreporter.stats.get(outcome, [])
+            if getattr(report, "nodeid", "").startswith(OFFICIAL_TESTS)
+        )
+    if any(counts.values()):
+        terminalreporter.write_line(
+            f"comparisons with the authors' code ({OFFICIAL_TESTS}): {counts['passed']} passed, "
+            f"{counts['failed']} failed, {counts['skipped']} skipped (no HARNESS_OFFICIAL_* checkout)"
+        )

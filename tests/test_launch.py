@@ -37,7 +37,7 @@ def test_a_busy_run_is_left_alone_by_every_rank(toy_root, tmp_path):
 
     results = tmp_path / "results"
     request = RunRequest("waffleiron", "toy", toy_root, results, overrides=TINY, progress=False)
-    folder = run_folder(request)
+    folder = run_folder(request, processes=2)
     folder.mkdir(parents=True)
     held = RunLock(folder / "lock")
     assert held.acquire()  # this (live) process holds it: busy
