@@ -155,7 +155,7 @@ def test_bench_is_stored_and_rendered_in_tab7(toy_root, tmp_path, capsys):
 
     # A toy bench with a depth-2 model is not the plan's Tab. 7 row (kitti_small, default).
     rows = inference_rows(load_reported(), [record]).rows
-    assert [r[1] for r in rows] == ["--"] * 4
+    assert [r[1] for r in rows] == ["–"] * 4
     # The same record as if measured on kitti_small with the defaults, on two devices: one
     # line each, labelled with its own device, the latest record of each device.
     mine = dict(
@@ -171,4 +171,4 @@ def test_bench_is_stored_and_rendered_in_tab7(toy_root, tmp_path, capsys):
         ["WaffleIron", "3.0", "NVIDIA H100", "250"],
         ["WaffleIron", "5.0", "cpu", "250"],
     ]
-    assert rows[1][1] == "--"  # the merged-layer WaffleIron has no harness twin
+    assert rows[1][1] == "–"  # the merged-layer WaffleIron has no harness twin

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from harness.report import escape
 from harness.report.plan import PlanRow, load_plan, paper_row
 from harness.report.selection import SELECTION_PART, RunSet, find, part_scores
 from harness.report.stats import Summary, summarise_values
@@ -35,6 +36,9 @@ INFERENCE_CAPTION = (
 )
 
 
+NONE = "–"  # a cell no run set fills
+
+
 @dataclass(frozen=True)
 class CellStats:
     """A run set's numbers for one part: table mIoU (mean of printed cells, \\xmark = 0)."""
@@ -53,9 +57,9 @@ def cell_stats(run_set: RunSet, part: str = SELECTION_PART) -> CellStats:
 
 def cell(stats: CellStats | None) -> str:
     if stats is None:
-        return "--"
+        return NONE
     s = stats.summary
-    spread = f" ({s.mean:.1f}$\\pm${s.std:.1f}, n={s.n})" if s.n > 1 else " (n=1)"
+    spread = f" ({s.mean:.1f}±{s.std:.1f}, n={s.n})" if s.n > 1 else " (n=1)"
     return f"{stats.best:.1f}{spread}"
 
 
@@ -83,8 +87,7 @@ def ablation_rows(reported: dict, records: list[dict], choose=()) -> SmallTable:
         stats = _stats(records, planned, choose)
         used += [(stats.run_set, SELECTION_PART)] if stats else []
         rows.append(
-            ["\\cmark" if on else "" for on in row["switches"]]
-            + [cell(stats), f"{row['miou']:.1f}"]
+            ["✓" if on else "" for on in row["switches"]] + [cell(stats), f"{row['miou']:.1f}"]
         )
     return SmallTable(header, rows, run_set_note(used))
 
@@ -100,9 +103,9 @@ def augmentation_rows(reported: dict, records: list[dict], choose=()) -> SmallTa
             planned = plan.row_for(row["method"], column=column, full_pc=row["full_pc"])
             stats = _stats(records, planned, choose)
             used += [(stats.run_set, SELECTION_PART)] if stats else []
-            cells.append(f"{stats.best:.1f}" if stats else "--")
+            cells.append(f"{stats.best:.1f}" if stats else NONE)
             cells[-1] += f" ({row[column]:.1f})"
-        rows.append([row["method"], "\\cmark" if row["full_pc"] else "\\xmark"] + cells)
+        rows.append([row["method"], "✓" if row["full_pc"] else "✗"] + cells)
     return SmallTable(header, rows, run_set_note(used))
 
 
@@ -117,7 +120,7 @@ def inference_rows(reported: dict, bench_records: list[dict], choose=()) -> Smal
         planned = plan.row_for(row["method"])
         run_set = find(bench_records, planned.spec, choose) if planned else None
         if run_set is None:
-            rows.append([row["method"], "--", "--", str(row["ms"])])
+            rows.append([row["method"], NONE, NONE, str(row["ms"])])
             continue
         used.append((run_set, "bench"))
         latest: dict[str, dict] = {}
@@ -142,8 +145,8 @@ def reproduction_rows(reported: dict, records: list[dict], choose=()) -> SmallTa
         "Row",
         "paper",
         "harness best",
-        "mean $\\pm$ std (n)",
-        "best $-$ paper",
+        "mean ± std (n)",
+        "best − paper",
         "verdict",
     ]
     rows, used = [], []
@@ -187,7 +190,7 @@ def reproduction_rows(reported: dict, records: list[dict], choose=()) -> SmallTa
 
 def _reproduction_row(label: str, name: str, paper: float, stats: CellStats) -> list[str]:
     s = stats.summary
-    spread = f"{s.mean:.1f}$\\pm${s.std:.1f} ({s.n})" if s.n > 1 else f"{s.mean:.1f} (1)"
+    spread = f"{s.mean:.1f}±{s.std:.1f} ({s.n})" if s.n > 1 else f"{s.mean:.1f} (1)"
     return [label, name, f"{paper:.1f}", f"{stats.best:.1f}", spread,
             f"{stats.best - paper:+.1f}", verdict(paper, s)]  # fmt: skip
 
@@ -205,34 +208,28 @@ def verdict(paper: float, s: Summary) -> str:
 
 @dataclass
 class SmallTable:
+    """Header, cells and note as plain text (escaped per format when rendered)."""
+
     header: list[str]
     rows: list[list[str]]
     note: str = ""  # which run set filled which row
 
 
 def render(label: str, caption: str, table: SmallTable) -> str:
+    """LaTeX: `caption` is LaTeX already; the header, cells and note are escaped."""
     template = template_environment().get_template("summary.tex.j2")
     return template.render(
-        label=label, caption=caption + table.note, header=table.header, rows=table.rows
-    )
+        label=label, caption=caption + escape.latex(table.note), header=table.header,
+        rows=table.rows,
+    )  # fmt: skip
 
 
 def render_markdown(table: SmallTable) -> str:
-    def plain(text: str) -> str:
-        return (
-            text.replace("$^{\\dag}$", "†")
-            .replace("\\cmark", "✓")
-            .replace("\\xmark", "✗")
-            .replace("$\\pm$", " ± ")
-            .replace("--", "–")
-            .replace("$-$", "−")
-        )
+    def line(cells: list[str]) -> str:
+        return "| " + " | ".join(escape.markdown(c) for c in cells) + " |"
 
-    lines = [
-        "| " + " | ".join(plain(c) for c in table.header) + " |",
-        "|" + "---|" * len(table.header),
-    ]
-    lines += ["| " + " | ".join(plain(c) for c in row) + " |" for row in table.rows]
+    lines = [line(table.header), "|" + "---|" * len(table.header)]
+    lines += [line(row) for row in table.rows]
     if table.note:
-        lines += ["", plain(table.note.strip()).replace("\\_", "_")]
+        lines += ["", escape.markdown(table.note.strip())]
     return "\n".join(lines) + "\n"

@@ -5,6 +5,8 @@ from __future__ import annotations
 from pathlib import Path
 
 from harness import atomic
+from harness.names import sanitise
+from harness.report.escape import markdown
 from harness.report.plots import miou_strip, per_class_bars
 from harness.report.stats import group_summary, pairwise, runs_table
 from harness.report.table_files import write_tables
@@ -33,26 +35,27 @@ def write_report(
     for g in groups.itertuples():
         spread = f"{g.mean:.1f} ± {g.std:.1f}" if g.n > 1 else f"{g.mean:.1f}"
         ci = f"[{g.ci95_low:.1f}, {g.ci95_high:.1f}]" if g.n > 1 else "–"
-        lines.append(
-            f"| {g.method} | {g.split} | {g.variant} | {g.run_set[:8]} | {g.n} | {g.best:.1f} | {spread} | {g.median:.1f} | {ci} |"
-        )
+        names = " | ".join(markdown(v) for v in (g.method, g.split, g.variant, g.run_set[:8]))
+        lines.append(f"| {names} | {g.n} | {g.best:.1f} | {spread} | {g.median:.1f} | {ci} |")
     pairs = pairwise(table)
     if len(pairs):
         lines += ["", "## Between methods", "", "| split | A | B | mean A − B | Welch p | Mann–Whitney p | P(A > B) | verdict |",
                   "|---|---|---|---|---|---|---|---|"]  # fmt: skip
         for p in pairs.itertuples():
+            names = " | ".join(markdown(v) for v in (p.split, p.a, p.b))
             lines.append(
-                f"| {p.split} | {p.a} | {p.b} | {p.mean_difference:+.2f} | {p.welch_p:.3g} | "
+                f"| {names} | {p.mean_difference:+.2f} | {p.welch_p:.3g} | "
                 f"{p.mann_whitney_p:.3g} | {p.p_improvement:.2f} | {p.verdict} |"
             )
     lines += ["", "## Figures", ""]
     for split in sorted(table.split.unique()):
-        bars = per_class_bars(table, split, out / "figures" / f"per-class-{split}.png")
-        strip = miou_strip(table, split, out / "figures" / f"miou-{split}.png")
+        # A file name from a record stays one plain name inside figures/ (never '/', '..').
+        bars = per_class_bars(table, split, out / "figures" / f"per-class-{sanitise(split)}.png")
+        strip = miou_strip(table, split, out / "figures" / f"miou-{sanitise(split)}.png")
         lines += [
-            f"![per-class IoU on {split}](figures/{bars.name})",
+            f"![per-class IoU on {markdown(split)}](figures/{bars.name})",
             "",
-            f"![mIoU per seed on {split}](figures/{strip.name})",
+            f"![mIoU per seed on {markdown(split)}](figures/{strip.name})",
             "",
         ]
     lines += [

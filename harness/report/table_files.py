@@ -7,6 +7,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from harness import atomic
+from harness.names import sanitise
 from harness.report import small_tables
 from harness.report.tables import (
     PAPER_LABELS,
@@ -51,7 +52,10 @@ def write_tables(
                 table = runs_only_table(split, part, records, statistic)
                 if table is None:
                     continue
-                rendered[table.label + suffix] = (render_latex(table), render_markdown(table))
+                # The label holds a split and a part name: one plain file name inside `out`.
+                rendered[sanitise(table.label) + suffix] = (
+                    render_latex(table), render_markdown(table),
+                )  # fmt: skip
         for label, caption, table in (
             ("ablation-study", small_tables.ABLATION_CAPTION,
              small_tables.ablation_rows(reported, records, choose)),

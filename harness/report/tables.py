@@ -18,6 +18,8 @@ from pathlib import Path
 import jinja2
 import yaml
 
+from harness.names import sanitise
+from harness.report import escape
 from harness.report.plan import paper_row
 from harness.report.selection import SELECTION_PART, RunSet, find, part_scores, run_sets
 from harness.report.stats import summarise_values
@@ -36,7 +38,7 @@ HEADER_NAMES = {"traffic-sign@pandaset": "traffic sign"}
 
 @dataclass
 class Row:
-    name: str  # LaTeX of the method cell
+    text: str  # the method cell as plain text (escaped per format when rendered)
     values: list[float | None]  # per-class IoU (%), None = absent from training (\xmark)
     miou: float
     own: bool = False
@@ -46,6 +48,15 @@ class Row:
     spread: list[float | None] | None = None  # std over seeds per class, for the mean ± std variant
     miou_spread: float | None = None
     reported: bool = True
+    citation: str | None = None  # a BibTeX key of the paper's bibliography
+
+    @property
+    def name(self) -> str:
+        """The method cell as LaTeX: escaped text, citation, bold for the paper's own rows."""
+        name = escape.latex(self.text)
+        if self.citation:
+            name += f" \\citep{{{self.citation}}}"
+        return f"\\textbf{{{name}}}" if self.own else name
 
 
 @dataclass
@@ -55,7 +66,7 @@ class PerClassTable:
     dataset: str
     rows: list[Row]
     block_titles: dict[str, str] = field(default_factory=dict)  # Tab. 2's rotated part names
-    note: str = ""
+    note: str = ""  # plain text, escaped per format
 
 
 def load_reported(path: Path | None = None) -> dict:
@@ -71,13 +82,7 @@ def reported_table(label: str, reported: dict) -> PerClassTable:
     spec = reported["per_class"][label]
     rows = []
     for r in spec["rows"]:
-        name = r["method"]
-        if r.get("reproduced_with_public_code"):
-            name += "$^{\\dag}$"
-        if r.get("citation"):
-            name += f" \\citep{{{r['citation']}}}"
-        if r.get("own"):
-            name = f"\\textbf{{{name}}}"
+        name = r["method"] + ("†" if r.get("reproduced_with_public_code") else "")
         rows.append(
             Row(
                 name,
@@ -87,6 +92,7 @@ def reported_table(label: str, reported: dict) -> PerClassTable:
                 rule_before=bool(r.get("rule_before")),
                 block=_block_of(label, r),
                 modalities=r.get("modalities"),
+                citation=r.get("citation"),
             )  # fmt: skip
         )
     dataset = "pandaset" if "pandaset" in label else "semantickitti"
@@ -150,20 +156,24 @@ def template_environment() -> jinja2.Environment:
         lambda name: resources.files("harness.report").joinpath("templates", name).read_text()
     )
     # LaTeX is full of { and %: the templates use << >>, <% %> and <# #> instead.
-    return jinja2.Environment(
+    environment = jinja2.Environment(
         loader=loader, keep_trailing_newline=True, trim_blocks=True, lstrip_blocks=True,
         block_start_string="<%", block_end_string="%>", variable_start_string="<<",
         variable_end_string=">>", comment_start_string="<#", comment_end_string="#>",
         undefined=jinja2.StrictUndefined,
     )  # fmt: skip
+    # Display text goes through `| latex`; cells and captions are LaTeX the code built.
+    environment.filters["latex"] = escape.latex
+    return environment
 
 
 def render_latex(table: PerClassTable) -> str:
     headers = [HEADER_NAMES.get(f"{c}@{table.dataset}", c) for c in table.classes]
     template = template_environment().get_template("per_class.tex.j2")
+    caption = " ".join(p for p in (CAPTIONS.get(table.label, ""), escape.latex(table.note)) if p)
     return template.render(
-        table=table, cells=render_cells(table), headers=headers,
-        caption=" ".join(part for part in (CAPTIONS.get(table.label, ""), table.note) if part),
+        table=table, cells=render_cells(table), headers=headers, caption=caption,
+        label=sanitise(table.label),
         block_sizes={b: sum(r.block == b for r in table.rows) for b in table.block_titles},
     )  # fmt: skip
 
@@ -171,21 +181,14 @@ def render_latex(table: PerClassTable) -> str:
 def render_markdown(table: PerClassTable) -> str:
     cells = render_cells(table)
     header = ["Method", "mIoU %"] + table.classes
-    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    lines = ["| " + " | ".join(map(escape.markdown, header)) + " |", "|" + "---|" * len(header)]
     for row, row_cells in zip(table.rows, cells):
-        name = _plain(row.name) + (f" [{row.block}]" if row.block else "")
-        lines.append("| " + " | ".join([name] + [_plain_cell(c) for c in row_cells]) + " |")
+        name = row.text + (f" [{row.block}]" if row.block else "")
+        cells_md = [escape.markdown(name)] + [_plain_cell(c) for c in row_cells]
+        lines.append("| " + " | ".join(cells_md) + " |")
     if table.note:
-        lines += ["", _plain(table.note).replace("$\\pm$", "±").replace("\\xmark{}", "✗")]
+        lines += ["", escape.markdown(table.note)]
     return "\n".join(lines) + "\n"
-
-
-def _plain(latex: str) -> str:
-    text = re.sub(r"\s*\\citep\{[^}]*\}", "", latex)
-    text = re.sub(r"\\textbf\{(.*)\}", r"\1", text)
-    return (
-        text.replace("$^{\\dag}$", "†").replace("$^2$", "²").replace("~", " ").replace("\\_", "_")
-    )
 
 
 def _plain_cell(cell: str) -> str:
@@ -220,27 +223,24 @@ def table_from_runs(
     convention = (
         "best of N seeds on validation"
         if statistic == "best"
-        else "mean $\\pm$ standard deviation over seeds"
+        else "mean ± standard deviation over seeds"
     )
     note = (
         "Rows marked (harness) are runs of this harness, each after the paper's row it reruns ("
         + convention
-        + "; test scores are those of the runs chosen on validation; mIoU is the mean of the printed cells, \\xmark{} counting 0)."
+        + "; test scores are those of the runs chosen on validation; mIoU is the mean of the printed cells, ✗ counting 0)."
         + run_set_note(list(used.values()))
     )
     return PerClassTable(label, base.classes, base.dataset, rows, base.block_titles, note)
 
 
 def run_set_note(used: list[tuple[RunSet, str]]) -> str:
-    """One sentence per row source: which run set (variant, digest, seeds, data) filled it."""
+    """One sentence per row source: which run set (variant, digest, seeds, data) filled it
+    (plain text)."""
     if not used:
         return ""
-    listed = "; ".join(f"{_latex_escape(s.describe())} ({part})" for s, part in used)
+    listed = "; ".join(f"{s.describe()} ({part})" for s, part in used)
     return f" Run sets: {listed}."
-
-
-def _latex_escape(text: str) -> str:
-    return text.replace("_", "\\_").replace("%", "\\%").replace("#", "\\#")
 
 
 def table_values(scores: dict, classes: list[str]) -> list[float | None]:
@@ -260,19 +260,18 @@ def row_from_run_set(
     template: Row, run_set: RunSet, classes: list[str], statistic: str, part: str = SELECTION_PART
 ) -> Row:
     method = run_set.method
-    variant = "" if run_set.variant == "default" else f" [{_latex_escape(run_set.variant)}]"
+    variant = "" if run_set.variant == "default" else f" [{run_set.variant}]"
     name = f"{DISPLAY_NAMES.get(method, method)} (harness, {statistic} of {run_set.n}){variant}"
-    if template.own:
-        name = f"\\textbf{{{name}}}"
+    template = replace(template, text=name, citation=None, reported=False)
     if statistic == "best":
         values = table_values(part_scores(run_set.best_run(), part), classes)
-        return replace(template, name=name, values=values, miou=table_miou(values), reported=False)
+        return replace(template, values=values, miou=table_miou(values))
     per_run = [table_values(s, classes) for s in run_set.scores(part)]
     columns = list(zip(*per_run))
     summaries = [None if None in col else summarise_values(col) for col in columns]
     headline = summarise_values([table_miou(v) for v in per_run])
     return replace(
-        template, name=name, reported=False,
+        template,
         values=[None if s is None else s.mean for s in summaries],
         spread=[None if s is None else _zero_if_nan(s.std) for s in summaries],
         miou=headline.mean, miou_spread=_zero_if_nan(headline.std),
@@ -307,15 +306,15 @@ def runs_only_table(
     ]
     for i, s in enumerate(sets):
         display = DISPLAY_NAMES.get(s.method, s.method)
-        name = f"{display} (harness, {statistic} of {s.n}) [{_latex_escape(s.variant)}, {s.digest[:8]}]"
-        rows[i] = replace(rows[i], name=f"\\textbf{{{name}}}" if s.method == "3pnet" else name)
+        name = f"{display} (harness, {statistic} of {s.n}) [{s.variant}, {s.digest[:8]}]"
+        rows[i] = replace(rows[i], text=name)
     dataset = sets[0].runs[0].get("dataset", "semantickitti")
-    note = f"Runs of this harness on split {split.replace('_', chr(92) + '_')} ({part}), " + (
+    note = f"Runs of this harness on split {split} ({part}), " + (
         "best of N seeds on validation."
         if statistic == "best"
-        else "mean $\\pm$ standard deviation over seeds."
+        else "mean ± standard deviation over seeds."
     )
-    note += " mIoU is the mean of the printed cells, \\xmark{} counting 0." + run_set_note(
+    note += " mIoU is the mean of the printed cells, ✗ counting 0." + run_set_note(
         [(s, part) for s in sets]
     )
     return PerClassTable(f"runs-{split}-{part}", classes, dataset, rows, {}, note)

@@ -2,7 +2,8 @@
 # (../shared/reference/3pnet-paper.tex). Tables are keyed by the paper's label without `tab:`.
 # iou: per-class IoU in % in the table's column order; null = the paper's \xmark (class absent
 # from training). miou: the printed mIoU. own: the paper's own (shaded) rows. part: validation or
-# test half of Tab. 2. rule_before: the table has a horizontal rule above this row.
+# test half of Tab. 2. rule_before: the table has a horizontal rule above this row. method: plain
+# text (†, ² as such), escaped for LaTeX and Markdown when a table is rendered.
 # These are reported figures, never results of this harness; tables label them so.
 
 per_class:
@@ -125,7 +126,7 @@ per_class:
         citation: yan20222dpass
         miou: 67.4
         iou: [96.3, 51.1, 55.8, 54.9, 51.6, 76.8, 79.8, 30.3, 89.8, 62.1, 73.8, 33.5, 91.9, 68.7, 86.5, 72.3, 71.3, 63.7, 70.2]
-      - method: "(AF)$^2$-S3Net"
+      - method: "(AF)²-S3Net"
         citation: cheng2021af2s3net
         miou: 69.7
         iou: [94.5, 65.4, 86.8, 39.2, 41.1, 80.7, 80.4, 74.3, 91.3, 68.8, 72.5, 53.5, 87.9, 63.2, 70.2, 68.5, 53.7, 61.5, 71.0]
@@ -258,6 +259,6 @@ inference-time:
   device: NVIDIA A40
   rows:
     - {method: Cylinder3D, ms: 139}
-    - {method: "WaffleIron$^{\\dag}$", note: layers merged for inference, ms: 184}
+    - {method: "WaffleIron†", note: layers merged for inference, ms: 184}
     - {method: WaffleIron, ms: 250}
     - {method: 3PNet (Our), own: true, ms: 234}
