@@ -14,6 +14,7 @@ from importlib.metadata import EntryPoint, entry_points
 from typing import TypeVar
 
 from harness.errors import ConfigError
+from harness.names import check_name
 
 METHODS = "harness.methods"
 DATASETS = "harness.datasets"
@@ -93,8 +94,9 @@ def get(group: str, name: str, kind: type[T], what: str) -> T:
         )
     key = (group, name, found[name].value)
     if key not in _LOADED:
-        target = load(group, name)
         where = f"{group} plug-in {name!r} ({found[name].value}, {_origin(found[name])})"
+        check_name(name, where)  # a method's or dataset's name becomes a results folder
+        target = load(group, name)
         try:
             plugin = target() if isinstance(target, type) and issubclass(target, kind) else target
         except Exception as exc:  # someone else's constructor

@@ -7,7 +7,7 @@ from functools import lru_cache
 from importlib import resources
 
 from harness.errors import ConfigError
-from harness.names import sanitise
+from harness.names import check_name
 from harness.yamltext import load_strict
 
 DEFAULT_VARIANT = "default"
@@ -29,8 +29,7 @@ def known_variants() -> dict[str, Variant]:
     for name, entry in data.items():
         if not isinstance(entry, dict) or not isinstance(entry.get("overrides"), list):
             raise ConfigError(f"harness/variants.yaml: {name}: expected description and overrides")
-        if sanitise(str(name)) != name:
-            raise ConfigError(f"harness/variants.yaml: {name!r} is not a plain name (a-z, 0-9, -)")
+        check_name(name, "harness/variants.yaml")  # names run folders
         variants[name] = Variant(name, str(entry.get("description", "")), tuple(entry["overrides"]))
     return variants
 

@@ -754,3 +754,135 @@ def test_a_stale_lock_taken_over_meanwhile_is_left_to_its_new_owner(tmp_path, mo
     assert not second.acquire()
     assert path.read_text() == fresh and not second.held
     assert sorted(p.name for p in tmp_path.iterdir()) == ["lock"]
+
+
+# ---------------------------------------------------------------- names: checked at the door, escaped at every exit
+
+# Every character LaTeX, Markdown or HTML treat specially, a TeX command that reads a file,
+# a newline and a climb out of the folder.
+HOSTILE = "../../x/y_%#$&{}^~\\input{/etc/hostname}\n|*e* `c` [l](u) <b>h</b> &amp; !<script>"
+
+
+def _hostile_records(tmp_path: Path) -> Path:
+    from tests.test_tables import _record
+
+    results = tmp_path / "results"
+    paper = _record("3pnet", 40.0, 95.0)  # fills the paper tables' 3PNet rows
+    classes = [HOSTILE + str(i) for i in range(len(paper["classes"]))]
+    for i, record in enumerate([paper, _record("waffleiron", 30.0, 90.0, variant=HOSTILE)]):
+        if i == 1:  # a record whose every name is hostile (records are files too)
+            record.update(split=HOSTILE, method=HOSTILE, classes=classes)
+            for scores in (record, record["parts"]["val"]):
+                scores["iou"] = dict(zip(classes, scores["iou"].values()))
+                scores["class_flags"] = dict(zip(classes, scores["class_flags"].values()))
+        write_record(results / "runs" / "m" / "s" / f"v{i}" / "seed-0", record)
+    return results
+
+
+def test_hostile_names_are_escaped_in_every_table_and_report(tmp_path, capsys):
+    results = _hostile_records(tmp_path)
+    before = {p for p in tmp_path.rglob("*")}
+    tables, report = tmp_path / "a" / "b" / "tables", tmp_path / "a" / "b" / "report"
+    assert main(["tables", "--results", str(results), "--out", str(tables)]) == 0
+    assert main(["report", "--results", str(results), "--out", str(report)]) == 0
+    new = {p for p in tmp_path.rglob("*")} - before
+    outside = [p for p in new if tables not in p.parents and report not in p.parents]
+    assert sorted(outside) == sorted({tables, report, tables.parent, tables.parent.parent})
+    markdown = sorted(tables.glob("*.md")) + sorted(report.rglob("*.md"))
+    runs_only = [p for p in tables.glob("runs-*.md") if "waffleiron" not in p.name]
+    assert runs_only and (report / "figures").is_dir() and len(list(report.rglob("*.png"))) == 4
+    for path in markdown:
+        text = path.read_text()
+        assert "<b>" not in text and "<script" not in text and "*e*" not in text, path
+        rows = [line for line in text.splitlines() if line.startswith("|")]
+        borders = {len(re.findall(r"(?<!\\)\|", row)) for row in rows}  # unescaped ones
+        assert len(borders) <= 1 and (not rows or rows[1].count("|") in borders), path
+    # The hostile record's row, one line, shows its name (method and variant) in full,
+    # escaped by hand: Markdown's specials with a backslash, HTML's as entities.
+    shown = (
+        r"../../x/y\_%#$&amp;{}^\~\\input{/etc/hostname} \|\*e\* \`c\` \[l\](u) "
+        r"&lt;b&gt;h&lt;/b&gt; &amp;amp; !&lt;script&gt;"
+    )
+    assert any(f"| {shown} (harness, best of 1) \\[{shown}, d1" in p.read_text() for p in runs_only)
+    if shutil.which("pdflatex") is None:
+        pytest.skip("pdflatex is not installed (Debian: texlive-latex-base texlive-latex-extra)")
+    for folder in (tables, report / "tables"):
+        result = subprocess.run(
+            ["pdflatex", "-interaction=nonstopmode", "-halt-on-error", "-recorder", "tables.tex"],
+            cwd=folder, capture_output=True, text=True, timeout=300,
+        )  # fmt: skip
+        assert result.returncode == 0, result.stdout[-3000:]
+        # -recorder lists every file TeX read: the name's \input never ran.
+        read = (folder / "tables.fls").read_text()
+        assert "/etc/hostname" not in read and "runs-" in read
+
+
+@pytest.mark.parametrize(
+    "old, new, key",
+    [
+        ("name: toy", "name: ../../escaped", "'name'"),
+        ("name: toy", "name: 'a/b'", "'name'"),
+        ("val: {sequences", "'../val': {sequences", "'parts'"),
+        ('val: {sequences: ["01"]', 'val: {sequences: ["../01"]', "'parts.val.sequences'"),
+        ('"01": {scans: 8', '"0/1": {scans: 8', "'toy.sequences'"),
+        ("name: toy", "name: 'to\\x79 {}'", "'name'"),
+    ],
+)
+def test_names_that_become_paths_are_checked_when_loaded(tmp_path, capsys, old, new, key):
+    path = _split_file(tmp_path, old, new)
+    assert main(["splits", "show", str(path)]) == 2
+    err = _error(capsys)
+    assert str(path) in err and f"key {key}" in err and "not a plain name" in err
+
+
+# ---------------------------------------------------------------- flags and plans that match nothing
+
+PLAN = """repeats: 2
+tables:
+  toy:
+    title: t
+    kind: runs
+    split: toy
+    rows:
+      - {method: 3pnet, variant: ci}
+"""
+
+
+@pytest.mark.parametrize(
+    "old, new, message",
+    [
+        ("repeats: 2", "repeats: -1", "key 'repeats': expected a whole number of at least 1"),
+        ("repeats: 2", "repeats: '5'", "key 'repeats': expected a whole number of at least 1"),
+        ("repeats: 2", "repeats: 2\nrepeats: 3", "key 'repeats' is given twice"),
+        ("title: t", "title: t\n    extra: 1", "key 'tables.toy.extra': unknown key"),
+        (
+            "{method: 3pnet, variant: ci}",
+            "{variant: ci}",
+            "key 'tables.toy.rows[0].method': missing",
+        ),
+        ("method: 3pnet", "method: nosuch", "key 'tables.toy.rows[0].method': 'nosuch' is not one"),
+        ("variant: ci", "variant: nosuch", "key 'tables.toy.rows[0].variant': 'nosuch' is not one"),
+        ("split: toy", "split: nosuch", "key 'tables.toy.split': 'nosuch' is not one"),
+        ("  toy:\n", "  ../x:\n", "key 'tables': '../x' is not a plain name"),
+        (
+            "rows:\n      - {method: 3pnet, variant: ci}",
+            "rows: []",
+            "key 'tables.toy.rows': expected",
+        ),
+    ],
+)
+def test_plan_files_are_checked_like_split_files(old, new, message):
+    from harness.report.plan import parse_plan
+
+    assert old in PLAN
+    assert parse_plan(PLAN, "plan.yaml", "p")["toy"].repeats == 2  # the untouched plan is fine
+    with pytest.raises(ConfigError, match=re.escape(message)) as caught:
+        parse_plan(PLAN.replace(old, new), "plan.yaml", "p")
+    assert str(caught.value).startswith("plan.yaml: ") and "\n" not in str(caught.value)
+
+
+def test_tables_null_in_a_plan_is_refused():
+    from harness.report.plan import parse_plan
+
+    with pytest.raises(ConfigError, match="key 'tables': expected a non-empty mapping, got None"):
+        parse_plan("repeats: 2\ntables: null\n", "plan.yaml", "p")

@@ -86,9 +86,7 @@ def test_small_tables_take_one_run_set_per_cell():
     other = [_run("3pnet", "no-polar", "e2", 9, 90.0, split="kitti_small", classes=kitti)]
     rows = ablation_rows(load_reported(), records).rows
     per_class = (len(kitti) - 1) / len(kitti)  # one cross among the classes
-    assert (
-        rows[3][5] == f"{28.0 * per_class:.1f} ({27.0 * per_class:.1f}±{per_class:.1f}, n=3)"
-    )
+    assert rows[3][5] == f"{28.0 * per_class:.1f} ({27.0 * per_class:.1f}±{per_class:.1f}, n=3)"
     with pytest.raises(SelectionError, match="2 run sets fit"):
         ablation_rows(load_reported(), records + other)
     [row] = reproduction_rows(load_reported(), records).rows

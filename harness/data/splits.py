@@ -17,6 +17,7 @@ from harness.data import labels as label_maps
 from harness.data.readers import known_datasets, reader_for
 from harness.data.toy import Sensor
 from harness.errors import ConfigError
+from harness.names import check_name
 from harness.yamltext import load_strict
 
 # `frames` (a selection of scans within the sequences) is read by the part's frame
@@ -108,7 +109,7 @@ def parse_split(text: str, source: str) -> Split:
     data = load_strict(text, source)
     if not isinstance(data, dict):
         raise ConfigError(f"{source}: expected a mapping at the top level")
-    get = _Getter(data, source)
+    get = Fields(data, source)
     dataset = get.choice("dataset", tuple(known_datasets()))
     reader = reader_for(dataset)
     expected = reader.label_map().class_names
@@ -122,9 +123,10 @@ def parse_split(text: str, source: str) -> Split:
         raise ConfigError(f"{source}: key 'parts' needs a 'train' part")
     parts = {}
     for part_name, part_raw in parts_raw.items():
-        pget = _Getter(part_raw, source, f"parts.{part_name}.")
+        check_name(part_name, f"{source}: key 'parts'")  # names table files
+        pget = Fields(part_raw, source, f"parts.{part_name}.")
         pget.known(PART_KEYS)
-        sequences = pget.str_list("sequences")
+        sequences = pget.names("sequences")
         twice = sorted({s for s in sequences if sequences.count(s) > 1})
         if twice:
             raise pget._fail("sequences", f"lists {twice} more than once")
@@ -147,7 +149,7 @@ def parse_split(text: str, source: str) -> Split:
     defaults = reader.defaults
     crop_min, crop_max = defaults.crop_min, defaults.crop_max
     if "crop" in data:
-        cget = _Getter(get.mapping("crop"), source, "crop.")
+        cget = Fields(get.mapping("crop"), source, "crop.")
         cget.known(("min", "max"))
         crop_min, crop_max = cget.vector3("min"), cget.vector3("max")
     if any(lo >= hi for lo, hi in zip(crop_min, crop_max)):
@@ -155,7 +157,7 @@ def parse_split(text: str, source: str) -> Split:
     voxel = get.positive_float("voxel_size") if "voxel_size" in data else defaults.voxel_size
     fov_up, fov_down = defaults.range_fov_up, defaults.range_fov_down
     if "range_image" in data:
-        rget = _Getter(get.mapping("range_image"), source, "range_image.")
+        rget = Fields(get.mapping("range_image"), source, "range_image.")
         rget.known(("fov_up", "fov_down"))
         fov_up, fov_down = rget.float("fov_up"), rget.float("fov_down")
     if fov_up <= fov_down:
@@ -169,7 +171,7 @@ def parse_split(text: str, source: str) -> Split:
     if toy is not None:
         _check_toy(toy, source)
     return Split(
-        name=get.str("name"),
+        name=check_name(get.str("name"), f"{source}: key 'name'"),
         dataset=dataset,
         description=get.str("description"),
         classes=classes,
@@ -208,12 +210,12 @@ def _refuse_shared_sequences(parts: dict[str, Part], source: str) -> None:
 
 def _check_toy(toy: Any, source: str) -> None:
     """The simulated dataset's settings, checked before anything is generated."""
-    tget = _Getter(toy, source, "toy.")
+    tget = Fields(toy, source, "toy.")
     tget.known(TOY_KEYS)
     if "seed" in toy:
         tget.optional_int("seed")
     if "sensor" in toy:
-        sensor = _Getter(toy["sensor"], source, "toy.sensor.")
+        sensor = Fields(toy["sensor"], source, "toy.sensor.")
         sensor.known(tuple(f.name for f in fields(Sensor)))
         for f in fields(Sensor):
             if f.name in toy["sensor"]:
@@ -226,7 +228,8 @@ def _check_toy(toy: Any, source: str) -> None:
             raise ConfigError(f"{source}: key 'toy.sensor': {exc}") from None
     sequences = tget.mapping("sequences")
     for name, spec in sequences.items():
-        sget = _Getter(spec, source, f"toy.sequences.{name}.")
+        check_name(name, f"{source}: key 'toy.sequences'")  # generated as a folder
+        sget = Fields(spec, source, f"toy.sequences.{name}.")
         sget.known(TOY_SEQUENCE_KEYS)
         if sget.optional_int("scans") in (None, 0):
             raise sget._fail(
@@ -236,8 +239,9 @@ def _check_toy(toy: Any, source: str) -> None:
             sget.str_list("without")
 
 
-class _Getter:
-    """Typed access to one mapping of a YAML file, with errors naming file and key."""
+class Fields:
+    """Typed access to one mapping of a YAML file, with errors naming file and key (split
+    files and the experiment plans, harness/report/plan.py)."""
 
     def __init__(self, data: Any, source: str, prefix: str = ""):
         if not isinstance(data, dict):
@@ -275,6 +279,13 @@ class _Getter:
             raise self._fail(
                 key, f"expected a non-empty list of strings (quote sequence names), got {value!r}"
             )
+        return value
+
+    def names(self, key: str) -> list[str]:
+        """A list of plain names (harness/names.py): each becomes a folder read or written."""
+        value = self.str_list(key)
+        for name in value:
+            check_name(name, f"{self.source}: key '{self.prefix}{key}'")
         return value
 
     def mapping(self, key: str) -> dict:
@@ -346,6 +357,18 @@ class _Getter:
         if repeated:
             raise self._fail(key, f"frames listed more than once: {repeated}")
         return tuple(names)
+
+    def whole(self, key: str, low: int) -> int:
+        value = self._value(key)
+        if isinstance(value, bool) or not isinstance(value, int) or value < low:
+            raise self._fail(key, f"expected a whole number of at least {low}, got {value!r}")
+        return value
+
+    def list_of_mappings(self, key: str) -> list[dict]:
+        value = self._value(key)
+        if not isinstance(value, list) or not value or not all(isinstance(v, dict) for v in value):
+            raise self._fail(key, f"expected a non-empty list of mappings, got {value!r}")
+        return value
 
     def optional_bool(self, key: str, default: bool) -> bool:
         value = self.data.get(key, default)

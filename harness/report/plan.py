@@ -11,14 +11,20 @@ from dataclasses import dataclass
 from functools import cache
 from importlib import resources
 
-import yaml
-
+from harness import plugins
+from harness.data.splits import Fields, known_splits
 from harness.errors import ConfigError
+from harness.names import check_name
 from harness.report.selection import RowSpec
-from harness.variants import DEFAULT_VARIANT, variant_overrides
+from harness.variants import DEFAULT_VARIANT, known_variants
+from harness.yamltext import load_strict
 
 PLANS = ("paper", "toy")
 KINDS = ("per_class", "ablation", "augmentation", "bench", "runs")
+PLAN_KEYS = ("description", "repeats", "tables")
+TABLE_KEYS = ("title", "kind", "split", "rows")
+ROW_KEYS = ("method", "variant", "reported", "column", "full_pc")
+COLUMNS = ("baseline", "cutmix", "geometry_aware")  # Tab. 6
 
 
 @dataclass(frozen=True)
@@ -52,30 +58,43 @@ class PlanTable:
 
 @cache
 def load_plan(name: str) -> dict[str, PlanTable]:
-    source = f"harness/report/experiments/{name}.yaml"
     text = resources.files("harness.report").joinpath("experiments", f"{name}.yaml").read_text()
-    data = yaml.safe_load(text)
-    repeats = int(data.get("repeats", 1))
+    return parse_plan(text, f"harness/report/experiments/{name}.yaml", name)
+
+
+def parse_plan(text: str, source: str, name: str) -> dict[str, PlanTable]:
+    """A plan file checked as strictly as a split file: types, ranges, unknown and duplicate
+    keys, and splits, methods and variants that exist; errors name the file and key."""
+    data = load_strict(text, source)
+    get = Fields(data, source)
+    get.known(PLAN_KEYS)
+    repeats = get.whole("repeats", 1) if "repeats" in data else 1
     tables = {}
-    for label, spec in data["tables"].items():
-        if spec.get("kind") not in KINDS:
-            raise ConfigError(f"{source}: {label}: kind must be one of {list(KINDS)}")
+    for label, spec in get.mapping("tables").items():
+        check_name(label, f"{source}: key 'tables'")  # names the output folder
+        tget = Fields(spec, source, f"tables.{label}.")
+        tget.known(TABLE_KEYS)
+        kind = tget.choice("kind", KINDS)
+        split = tget.choice("split", tuple(known_splits()))
         rows = []
-        for raw in spec["rows"]:
-            variant = raw.get("variant", DEFAULT_VARIANT)
-            variant_overrides(variant)  # an unknown name fails here, naming the known ones
-            rows.append(
-                PlanRow(
-                    RowSpec(raw["method"], spec["split"], variant),
-                    raw.get("reported"),
-                    raw.get("column"),
-                    raw.get("full_pc"),
-                )  # fmt: skip
-            )
-        tables[label] = PlanTable(
-            label, name, spec.get("title", label), spec["kind"], spec["split"], repeats, tuple(rows)
-        )
+        for i, raw in enumerate(tget.list_of_mappings("rows")):
+            rows.append(_plan_row(Fields(raw, source, f"tables.{label}.rows[{i}]."), split))
+        title = tget.str("title") if "title" in spec else label
+        tables[label] = PlanTable(label, name, title, kind, split, repeats, tuple(rows))
     return tables
+
+
+def _plan_row(rget: Fields, split: str) -> PlanRow:
+    rget.known(ROW_KEYS)
+    method = rget.choice("method", tuple(plugins.names(plugins.METHODS)))
+    variants = (DEFAULT_VARIANT, *known_variants())
+    variant = rget.choice("variant", variants) if "variant" in rget.data else DEFAULT_VARIANT
+    return PlanRow(
+        RowSpec(method, split, variant),
+        rget.str("reported") if "reported" in rget.data else None,
+        rget.choice("column", COLUMNS) if "column" in rget.data else None,
+        rget.optional_bool("full_pc", False) if "full_pc" in rget.data else None,
+    )
 
 
 def all_tables() -> dict[str, PlanTable]:
