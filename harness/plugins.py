@@ -69,7 +69,11 @@ def load(group: str, name: str):
     entry = found[name]
     try:
         return entry.load()
-    except Exception as exc:  # any import-time failure of someone else's package
+    except KeyboardInterrupt:
+        raise
+    # Anything someone else's package raises at import, SystemExit included: a plug-in that
+    # calls sys.exit() would otherwise end the command (exit 0) having done nothing.
+    except BaseException as exc:
         first = (str(exc).splitlines() or [""])[0]
         raise ConfigError(
             f"{group} plug-in {name!r} ({entry.value}, {_origin(entry)}) cannot be loaded: "
@@ -99,7 +103,9 @@ def get(group: str, name: str, kind: type[T], what: str) -> T:
         target = load(group, name)
         try:
             plugin = target() if isinstance(target, type) and issubclass(target, kind) else target
-        except Exception as exc:  # someone else's constructor
+        except KeyboardInterrupt:
+            raise
+        except BaseException as exc:  # someone else's constructor, SystemExit included
             raise ConfigError(f"{where}: {type(exc).__name__}: {exc}") from exc
         if not isinstance(plugin, kind):
             raise ConfigError(f"{where}: names {target!r}, not a {kind.__name__}")

@@ -20,6 +20,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import torch
 import pytest
 
 import harness.config as harness_config
@@ -886,3 +887,100 @@ def test_tables_null_in_a_plan_is_refused():
 
     with pytest.raises(ConfigError, match="key 'tables': expected a non-empty mapping, got None"):
         parse_plan("repeats: 2\ntables: null\n", "plan.yaml", "p")
+
+
+# ---------------------------------------------------------------- runs that diverge are not results
+
+
+class _Changed(torch.nn.Module):
+    """A method's model whose logits pass through `change` (a misbehaving plug-in)."""
+
+    def __init__(self, inner, change):
+        super().__init__()
+        self.inner, self.change = inner, change
+
+    def forward(self, *inputs):
+        return self.change(self.inner(*inputs))
+
+
+def _patch_logits(monkeypatch, change) -> None:
+    from harness.train.method import get_method
+
+    cls = type(get_method("waffleiron"))
+    build = cls.build_model
+    monkeypatch.setattr(cls, "build_model", lambda self, c, s: _Changed(build(self, c, s), change))
+
+
+@pytest.mark.parametrize(
+    "change, message",
+    [
+        (lambda x: x * float("nan"), "training diverged at step 1: loss is nan (the logits hold"),
+        (
+            lambda x: x + 0.0 * torch.sqrt(x - x),
+            "training diverged at step 1: gradient norm is nan",
+        ),
+        (
+            lambda x: x[:, :-1],
+            "method waffleiron: the model returned torch.float32 of shape (2, 18,",
+        ),
+        (lambda x: x.argmax(1), "method waffleiron: the model returned torch.int64 of shape (2, "),
+        (lambda x: x.permute(0, 2, 1), "expected floating-point logits of shape (batch, classes"),
+    ],
+    ids=["nan-logits", "nan-gradient", "wrong-classes", "integer", "transposed"],
+)
+def test_diverging_or_misshapen_logits_stop_the_run(
+    toy_root, tmp_path, capsys, monkeypatch, change, message
+):
+    _patch_logits(monkeypatch, change)
+    assert _run(toy_root, tmp_path / "results") == 2
+    assert message in _error(capsys)
+    _no_records(tmp_path / "results")
+
+
+def test_an_evaluation_without_a_labelled_point_is_refused(toy_root, tmp_path, capsys):
+    root = _copy(toy_root, tmp_path)
+    labels = sorted((root / "sequences" / "01" / "labels").glob("*.label"))
+    assert labels
+    for path in labels:  # raw id 0 is "unlabelled": every validation point ignored
+        path.write_bytes(bytes(path.stat().st_size))
+    assert _run(root, tmp_path / "results") == 2
+    assert "no labelled point to score" in _error(capsys)
+    _no_records(tmp_path / "results")
+
+
+# ---------------------------------------------------------------- plug-ins fail alone and loudly
+
+
+@pytest.mark.parametrize(
+    "body, shown",
+    [
+        ("import sys\nsys.exit(0)\n", "SystemExit: 0"),
+        ("raise SystemExit('bye')\n", "SystemExit: bye"),
+        ("raise RuntimeError('first\\nsecond')\n", "RuntimeError: first"),
+    ],
+    ids=["exit-0", "exit-text", "two-lines"],
+)
+def test_a_plugin_that_exits_at_import_fails_alone(tmp_path, capsys, monkeypatch, body, shown):
+    from tests.test_plugins import install
+
+    site = tmp_path / "site"
+    install(site, "exiting-plugin", "[harness.methods]\nexiting = exiting_plugin:Thing\n",
+            {"exiting_plugin/__init__.py": body})  # fmt: skip
+    monkeypatch.syspath_prepend(str(site))
+    assert main(["methods", "show", "exiting", "--split", "toy"]) == 2
+    err = _error(capsys)
+    assert "'exiting'" in err and "exiting-plugin 0.1" in err and shown in err
+    assert main(["methods", "list"]) == 2  # the healthy ones listed, the broken one named
+    out, err = capsys.readouterr()
+    assert "3pnet" in out and "waffleiron" in out and "exiting" not in out
+    assert err.count("\n") == 1 and "'exiting'" in err and "exiting-plugin 0.1" in err
+
+
+def test_ctrl_c_while_a_plugin_imports_is_an_interruption(tmp_path, capsys, monkeypatch):
+    from tests.test_plugins import install
+
+    site = tmp_path / "site"
+    install(site, "slow-plugin", "[harness.methods]\nslow = slow_plugin:Thing\n",
+            {"slow_plugin/__init__.py": "raise KeyboardInterrupt\n"})  # fmt: skip
+    monkeypatch.syspath_prepend(str(site))
+    assert main(["methods", "show", "slow", "--split", "toy"]) == 130

@@ -43,7 +43,7 @@ from harness.errors import ConfigError, DataError, HarnessError
 from harness.seeding import derive_seed, seed_everything, worker_init
 from harness.train.distributed import Distributed
 from harness.train.losses import segmentation_loss
-from harness.train.method import Method
+from harness.train.method import Method, check_logits
 from harness.train.metrics import confusion_matrix, iou_per_class, miou_all_from_ious
 
 LAST = "last.pt"
@@ -230,12 +230,26 @@ class Optimisation:
         return cls(optimizer, scheduler, scaler)
 
     def step(self, loss: torch.Tensor) -> None:
-        """One optimiser step on `loss` (scaled under mixed precision), then the schedule's."""
+        """One optimiser step on `loss` (scaled under mixed precision), then the schedule's.
+        Non-finite gradients stop the run; under mixed precision they are the scaler's
+        overflow signal (it skips the step and lowers the scale), so there only the loss is
+        checked."""
         self.optimizer.zero_grad(set_to_none=True)
         self.scaler.scale(loss).backward()
+        if not self.scaler.is_enabled():
+            grads = [p.grad for g in self.optimizer.param_groups for p in g["params"]
+                     if p.grad is not None]  # fmt: skip
+            # One fused norm over the gradients, a small fraction of AdamW's own passes.
+            norm = float(torch.nn.utils.get_total_norm(grads)) if grads else 0.0
+            if not math.isfinite(norm):
+                raise TrainingDiverged(self.steps_done + 1, f"gradient norm is {norm}")
         self.scaler.step(self.optimizer)
         self.scaler.update()
         self.scheduler.step()
+
+    @property
+    def steps_done(self) -> int:
+        return self.scheduler.last_epoch
 
     @property
     def lr(self) -> float:
@@ -274,6 +288,8 @@ class Training:
     validate_every: int | None  # validation cadence during training (None: never)
     state: dict = field(default_factory=_fresh_state)
     resumed_from: int | None = None
+    method: str = "?"
+    logits_checked: bool = False  # the method boundary's check, once per run
 
     @classmethod
     def build(cls, method, split, root, config, seed, device, cache_dir) -> Training:
@@ -305,6 +321,7 @@ class Training:
             config, seed, device, ddp, model,
             Optimisation.create(model, config, steps_per_epoch, device), train_set, eval_sets,
             every if SELECTION_PART in eval_sets else None,  # nothing to validate on otherwise
+            method=method.name,
         )  # fmt: skip
 
     @property
@@ -365,9 +382,21 @@ class Training:
             batch = batch.to(self.device, non_blocking=True)
             with torch.autocast(device_type=self.device.type, dtype=torch.float16, enabled=amp):
                 logits = self.model(batch.features, batch.cells, batch.occupied, batch.neighbors)
+            if not self.logits_checked:
+                classes = len(self.train_set.split.classes)
+                check_logits(logits, self.method, (*batch.labels.shape[:1], classes,
+                                                   batch.labels.shape[1]))  # fmt: skip
+                self.logits_checked = True
             loss = segmentation_loss(logits, batch.labels, self.config.optim.lovasz_weight)
+            value = float(loss.detach())  # read for the progress bar anyway: the check is free
+            if not math.isfinite(value):
+                finite = bool(torch.isfinite(logits).all())
+                raise TrainingDiverged(
+                    self.optimisation.steps_done + 1,
+                    f"loss is {value}" + ("" if finite else " (the logits hold non-finite values)"),
+                )
             self.optimisation.step(loss)
-            total += float(loss.detach())
+            total += value
             count += 1
             bar.set_postfix(loss=f"{total / count:.4f}", lr=f"{self.optimisation.lr:.2e}")
         return round(total / max(count, 1), 6)
@@ -473,6 +502,15 @@ def _model(method, split, config, device, ddp: Distributed) -> torch.nn.Module:
     )
 
 
+class TrainingDiverged(HarnessError):
+    """A non-finite loss, gradient or logit: the run is not a result (no record is written;
+    last.pt of the epochs before stays, and other settings are another run set)."""
+
+    def __init__(self, step: int, problem: str):
+        super().__init__(f"training diverged at step {step}: {problem}; no record was written")
+        self.step = step
+
+
 class TrainingInterrupted(Exception):
     """Raised by `stop_after_epoch` to simulate a run killed after an epoch."""
 
@@ -513,6 +551,8 @@ def iter_predictions(
         batch = collate(samples).to(device)
         with torch.autocast(device_type=device.type, dtype=torch.float16, enabled=use_amp):
             logits = model(batch.features, batch.cells, batch.occupied, batch.neighbors)
+        if not bool(torch.isfinite(logits).all()):  # one pass; NaN would argmax to class 0
+            raise HarnessError("evaluation: the model's logits hold non-finite values (NaN or inf)")
         probabilities = torch.softmax(logits.float(), dim=1).cpu().numpy()
         position = 0
         for item in items:
@@ -548,6 +588,12 @@ def evaluate(
         [per_sequence.get(s, np.zeros((num_classes, num_classes), np.int64)) for s in sequences]
     )
     stacked = ddp.sum(stacked)
+    if not stacked.sum():  # every label unlabelled (ignored): an mIoU of 0 would mean nothing
+        raise DataError(
+            dataset.root,
+            f"sequences {', '.join(sequences)} of split {dataset.split.name}: no labelled "
+            "point to score (every label is an ignored class)",
+        )
     return Evaluation(
         confusion=stacked.sum(axis=0),
         per_sequence={s: stacked[i] for i, s in enumerate(sequences)},

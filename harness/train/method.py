@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 
+import torch
 from torch import nn
 
 from harness import plugins
@@ -119,3 +120,23 @@ def resolve_config(method: Method, split: Split, overrides: list[str] | None = N
         config.check_trainable()
     method.preprocess_config(config, split)  # fail early on a bad plane list or crop margin
     return config
+
+
+def check_logits(logits: object, method: str, expected: tuple[int, int, int]) -> None:
+    """The method boundary, once per run before its first step: the model returns floating
+    logits of shape B x classes x N (a wrong shape would otherwise end deep in the loss)."""
+    if (
+        isinstance(logits, torch.Tensor)
+        and logits.is_floating_point()
+        and tuple(logits.shape) == expected
+    ):
+        return
+    got = (
+        f"{logits.dtype} of shape {tuple(logits.shape)}"
+        if isinstance(logits, torch.Tensor)
+        else type(logits).__name__
+    )
+    raise ConfigError(
+        f"method {method}: the model returned {got}; expected floating-point logits of shape "
+        f"(batch, classes, points) = {expected}"
+    )
