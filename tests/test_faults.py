@@ -984,3 +984,45 @@ def test_ctrl_c_while_a_plugin_imports_is_an_interruption(tmp_path, capsys, monk
             {"slow_plugin/__init__.py": "raise KeyboardInterrupt\n"})  # fmt: skip
     monkeypatch.syspath_prepend(str(site))
     assert main(["methods", "show", "slow", "--split", "toy"]) == 130
+
+
+def _one_run_set(tmp_path: Path) -> Path:
+    from tests.test_tables import _record
+
+    results = tmp_path / "results"
+    write_record(results / "runs" / "m" / "s" / "v" / "seed-0", _record("3pnet", 40.0, 95.0))
+    return results
+
+
+@pytest.mark.parametrize(
+    "command",
+    [
+        ["tables", "--out", "OUT"],
+        ["report", "--out", "OUT"],
+        ["reproduce", "--list"],
+        ["export", "--method", "3pnet", "--split", "kitti_small", "--part", "val", "--out", "OUT"],
+    ],
+    ids=lambda c: c[0],
+)
+def test_choose_that_matches_nothing_is_an_error_listing_the_run_sets(tmp_path, capsys, command):
+    results = _one_run_set(tmp_path)  # its one run set: digest d1default (tests.test_tables)
+    argv = [str(tmp_path / "out") if a == "OUT" else a for a in command]
+    assert main(argv + ["--results", str(results), "--choose", "ffff"]) == 2
+    err = _error(capsys)
+    assert "--choose 'ffff'" in err and "3pnet/kitti_small/default d1default" in err
+    assert not (tmp_path / "out").exists()
+
+
+def test_results_that_is_a_file_is_refused(tmp_path, capsys):
+    results = tmp_path / "results.json"
+    results.write_text("{}")
+    for argv in (["reproduce", "--list"], ["results"], ["tables", "--out", str(tmp_path / "o")]):
+        assert main(argv + ["--results", str(results)]) == 2
+        assert f"--results {results}: not a folder" in _error(capsys)
+
+
+def test_reproduce_an_unknown_table_creates_nothing(tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    assert main(["reproduce", "../../nosuch", "--results", str(tmp_path / "r")]) == 2
+    assert "no such table in the plans" in _error(capsys)
+    assert list(tmp_path.rglob("*")) == []

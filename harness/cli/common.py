@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from harness.errors import HarnessError
+
 SET_HELP = (
     "override one configuration value, e.g. optim.lr=0.001 or model.planes=xy,xz,yz; repeatable. "
     "Sections: model, data, optim, train, augment, eval, external (see `harness methods show`)"
@@ -31,6 +33,28 @@ def writable_out(folder: Path) -> Path:
 
     ensure_writable(folder, "--out folder")
     return folder
+
+
+def results_folder(results: Path) -> Path:
+    """--results names a folder (absent: nothing run yet); a file there would read as empty."""
+    if results.exists() and not results.is_dir():
+        raise HarnessError(f"--results {results}: not a folder (the results folder holds runs/)")
+    return results
+
+
+def check_choices(choose: list[str], records: list[dict], results: Path) -> None:
+    """Every --choose DIGEST picks some run set among `records`; one that picks nothing
+    would be ignored silently, so it is an error listing the run sets there are."""
+    from harness.report.selection import run_sets
+
+    sets = run_sets(records)
+    for prefix in choose:
+        if not prefix or not any(s.digest.startswith(prefix) for s in sets):
+            listed = "; ".join(f"{s.method}/{s.split}/{s.variant} {s.digest[:12]}" for s in sets)
+            raise HarnessError(
+                f"--choose {prefix!r}: no run set under {results} has a digest starting with "
+                f"it; run sets: {listed or 'none'}"
+            )
 
 
 COMMON_ARGUMENTS = {

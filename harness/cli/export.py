@@ -4,12 +4,14 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from harness.cli.common import add
+from harness.cli.common import add, check_choices, results_folder
 
 
 def _export(args) -> int:
     from harness.run.export import export_predictions
+    from harness.run.records import load_records
 
+    check_choices(args.choose, load_records(results_folder(args.results)), args.results)
     done = export_predictions(
         args.results, args.method, args.split, args.part, args.out, seed=args.seed,
         device_name=args.device, root=args.root, progress=not args.quiet,

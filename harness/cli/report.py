@@ -5,7 +5,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from harness.cli.common import add, writable_out
+from harness.cli.common import add, check_choices, results_folder, writable_out
 from harness.errors import HarnessError
 
 
@@ -47,6 +47,7 @@ def _load_records_reporting(results: Path) -> list[dict]:
 
     from harness.run.records import load_records
 
+    results_folder(results)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         records = load_records(results)
@@ -76,6 +77,7 @@ def _tables(args) -> int:
     from harness.run.bench import load_bench_records
 
     bench = [] if args.reported else load_bench_records(args.results)
+    check_choices(args.choose, records + bench, args.results)
     writable_out(args.out)
     written = write_tables(
         args.out, records, load_reported(), reported_only=args.reported, bench_records=bench,
@@ -93,8 +95,10 @@ def _report(args) -> int:
     records = require_records(args.results)
     from harness.run.bench import load_bench_records
 
+    bench = load_bench_records(args.results)
+    check_choices(args.choose, records + bench, args.results)
     writable_out(args.out)
-    summary = write_report(args.out, records, load_bench_records(args.results), args.choose)
+    summary = write_report(args.out, records, bench, args.choose)
     print(
         f"wrote the report to {summary} (tables in {args.out / 'tables'}, figures in {args.out / 'figures'})"
     )

@@ -4,21 +4,30 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from harness.cli.common import add, count, writable_out
+from harness.cli.common import add, check_choices, count, results_folder, writable_out
 from harness.cli.run import print_outcome
 
 
 def _reproduce(args) -> int:
+    from harness.report.plan import plan_table
     from harness.run.reproduce import reproduce, status_lines
 
+    results_folder(args.results)
     if args.list or args.table is None:
+        from harness.run.bench import load_bench_records
+        from harness.run.records import load_records
         from harness.variants import known_variants
 
+        found = []  # no results folder yet: nothing run, nothing to choose
+        if args.results.is_dir():
+            found = load_records(args.results) + load_bench_records(args.results)
+        check_choices(args.choose, found, args.results)
         print("\n".join(status_lines(args.results, args.choose)))
         print("\nvariants (harness/variants.yaml):")
         for variant in known_variants().values():
             print(f"  {variant.name:<20} {' '.join(variant.overrides)}: {variant.description}")
         return 0
+    plan_table(args.table)  # an unknown table is refused before any folder is made
     out = writable_out(args.out or Path("reports") / f"reproduce-{args.table}")  # before training
     slurm = {"partition": args.slurm_partition, "timeout_min": args.slurm_minutes,
              "gpus": 1 if args.device.startswith("cuda") else 0}  # fmt: skip
