@@ -16,10 +16,9 @@ import typing
 from dataclasses import dataclass, field
 from typing import Any
 
-import yaml
-
 from harness.errors import ConfigError
 from harness.names import stable_hash
+from harness.yamltext import load_strict
 
 CHECKPOINT_POLICIES = ("last", "best")
 VOXEL_ANCHORS = ("scan-min", "origin")  # scan-min: the authors' code; origin: a fixed grid
@@ -280,9 +279,9 @@ def apply_overrides(config: RunConfig, assignments: list[str]) -> RunConfig:
 def _parse_value(raw: str, annotation: Any, key: str) -> Any:
     if annotation is str:  # commands and names are taken as written, never as YAML
         return raw
-    try:
-        value = yaml.safe_load(raw) if raw.strip() else None
-    except yaml.YAMLError:
+    try:  # the strict loader: nesting bounded, so `[[[[...` is refused, not a RecursionError
+        value = load_strict(raw, f"--set {key}") if raw.strip() else None
+    except ConfigError:
         value = raw
     origin = typing.get_origin(annotation)
     if origin is list and isinstance(value, str) and "," in value:

@@ -20,8 +20,8 @@ import time
 from pathlib import Path
 
 import numpy as np
-import torch
 import pytest
+import torch
 
 import harness.config as harness_config
 import harness.run.records as harness_records
@@ -1026,3 +1026,74 @@ def test_reproduce_an_unknown_table_creates_nothing(tmp_path, capsys, monkeypatc
     assert main(["reproduce", "../../nosuch", "--results", str(tmp_path / "r")]) == 2
     assert "no such table in the plans" in _error(capsys)
     assert list(tmp_path.rglob("*")) == []
+
+
+# ---------------------------------------------------------------- resources
+
+
+@pytest.mark.parametrize(
+    "frames, message",
+    [
+        ('"٠٠-٤٩"', "expected digits of equal width"),  # Arabic-Indic digits: isdigit() is True
+        ('"²-³"', "expected digits of equal width"),
+        ('"0000000000-9999999999"', "selects more than 100000 frames"),
+        ('["000000-060000", "060001-099999", "100000-100009"]', "selects more than 100000"),
+    ],
+)
+def test_frame_selections_are_bounded_and_ascii(tmp_path, capsys, frames, message):
+    path = _split_file(tmp_path, 'val: {sequences: ["01"], scans: 8}',
+                       f'val: {{sequences: ["01"], scans: 8, frames: {frames}}}')  # fmt: skip
+    start = time.perf_counter()
+    assert main(["splits", "show", str(path)]) == 2
+    assert time.perf_counter() - start < 5  # refused before the range is expanded
+    err = _error(capsys)
+    assert str(path) in err and "parts.val.frames" in err and message in err
+
+
+@pytest.mark.parametrize(
+    "old, new, message",
+    [
+        ("voxel_size: 0.1", "voxel_size: " + "[" * 5000 + "]" * 5000, "nested more than 40"),
+        ("voxel_size: 0.1", "voxel_size: 0.1\n[a, b]: 1", "key ['a', 'b'] is not a string"),
+        ("voxel_size: 0.1", "voxel_size: 0.1\n7: 1", "key 7 is not a string"),
+    ],
+    ids=["deep", "list-key", "number-key"],
+)
+def test_yaml_depth_is_bounded_and_keys_are_strings(tmp_path, capsys, old, new, message):
+    path = _split_file(tmp_path, old, new)
+    assert main(["splits", "show", str(path)]) == 2
+    err = _error(capsys)
+    assert str(path) in err and message in err
+
+
+def test_a_deep_set_value_is_one_line(tmp_path, capsys):
+    argv = ["methods", "show", "waffleiron", "--split", "toy", "--set"]
+    assert main(argv + ["model.depth=" + "[" * 5000 + "]" * 5000]) == 2
+    assert "--set model.depth=" in _error(capsys)
+
+
+@pytest.mark.parametrize(
+    "sets",
+    [
+        ["model.depth=100000"],
+        ["model.channels=1000000"],
+        ["model.depth=4000", "model.channels=4000"],
+    ],
+)
+def test_model_sizes_beyond_memory_are_refused_before_allocating(toy_root, tmp_path, capsys, sets):
+    argv = ["methods", "show", "waffleiron", "--split", "toy"]
+    start = time.perf_counter()
+    assert main(argv + [a for s in sets for a in ("--set", s)]) == 2
+    err = _error(capsys)
+    assert "model.depth=" in err and "model.channels=" in err and "GiB" in err
+    assert _run(toy_root, tmp_path / "results", sets=TINY + sets) == 2
+    assert "lower model.depth or model.channels" in _error(capsys)
+    assert time.perf_counter() - start < 60
+    _no_records(tmp_path / "results")
+
+
+def test_results_into_a_closed_pipe_ends_quietly(tmp_path):
+    results = _one_run_set(tmp_path)
+    command = f"{sys.executable} -m harness.cli results --csv --results {results} | head -c 1"
+    done = subprocess.run(["bash", "-c", command], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0 and len(done.stdout) == 1 and done.stderr == "", done.stderr

@@ -8,6 +8,7 @@ error never pay for importing torch.
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 
 from harness import __version__
@@ -48,3 +49,8 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("harness: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:
+        # The reader went away (`harness results | head -1`): end quietly as Unix tools do;
+        # stdout points at /dev/null so the interpreter's last flush cannot fail again.
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 141  # 128 + SIGPIPE, what a shell reports for a tool the pipe ended

@@ -43,6 +43,11 @@ def _methods_show(args) -> int:
     recipe = [f.source for f in load_recipe(method.recipe)] if method.recipe else []
     parameters = None
     if not method.runs_itself:
+        import torch
+
+        from harness.train.method import check_model_size
+
+        check_model_size(config, torch.device("cpu"))  # built here, on the CPU
         parameters = sum(p.numel() for p in method.build_model(config, split).parameters())
     if args.json:
         print(

@@ -7,6 +7,7 @@ the file and key that is wrong.
 
 from __future__ import annotations
 
+import re
 from collections import Counter
 from dataclasses import dataclass, fields
 from importlib import resources
@@ -23,6 +24,9 @@ from harness.yamltext import load_strict
 # `frames` (a selection of scans within the sequences) is read by the part's frame
 # selection; it is a known key here so a part using it is not refused as a typo.
 PART_KEYS = ("sequences", "scans", "labelled", "frames")
+# The most frames one `frames:` selection may name: above any sequence of SemanticKITTI
+# (4,661 scans) or PandaSet (80) many times over, and checked before a range is expanded.
+MAX_FRAMES = 100_000
 TOY_KEYS = ("seed", "sensor", "sequences")
 TOY_SEQUENCE_KEYS = ("scans", "without")
 # The paper's small-data protocol; a split of another protocol says so with `setup:`.
@@ -346,12 +350,16 @@ class Fields:
             if not dash:
                 names.append(entry)
                 continue
-            if not (first.isdigit() and last.isdigit() and len(first) == len(last)):
+            # ASCII digits only: str.isdigit() also takes '²' and Arabic-Indic digits.
+            ascii_digits = re.fullmatch(r"[0-9]+", first) and re.fullmatch(r"[0-9]+", last)
+            if not (ascii_digits and len(first) == len(last)):
                 raise self._fail(
                     key, f'range {entry!r}: expected digits of equal width, e.g. "00-49"'
                 )
             if int(first) > int(last):
                 raise self._fail(key, f"range {entry!r}: the first frame is after the last")
+            if int(last) - int(first) + 1 + len(names) > MAX_FRAMES:
+                raise self._fail(key, f"range {entry!r}: selects more than {MAX_FRAMES} frames")
             names += [f"{i:0{len(first)}d}" for i in range(int(first), int(last) + 1)]
         repeated = sorted(n for n, count in Counter(names).items() if count > 1)
         if repeated:

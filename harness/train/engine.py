@@ -43,7 +43,7 @@ from harness.errors import ConfigError, DataError, HarnessError
 from harness.seeding import derive_seed, seed_everything, worker_init
 from harness.train.distributed import Distributed
 from harness.train.losses import segmentation_loss
-from harness.train.method import Method, check_logits
+from harness.train.method import Method, check_logits, check_model_size
 from harness.train.metrics import confusion_matrix, iou_per_class, miou_all_from_ious
 
 LAST = "last.pt"
@@ -492,6 +492,7 @@ def _training_set(split, root, config, seed, preprocessing, cache_dir) -> Traini
 
 def _model(method, split, config, device, ddp: Distributed) -> torch.nn.Module:
     """The method's model on `device`, wrapped for DistributedDataParallel under torchrun."""
+    check_model_size(config, device)
     model = method.build_model(config, split).to(device)
     if ddp.world == 1:
         return model

@@ -8,6 +8,7 @@ Method subclass (the built-ins are declared in the harness's pyproject.toml the 
 
 from __future__ import annotations
 
+import os
 from abc import ABC, abstractmethod
 
 import torch
@@ -120,6 +121,31 @@ def resolve_config(method: Method, split: Split, overrides: list[str] | None = N
         config.check_trainable()
     method.preprocess_config(config, split)  # fail early on a bad plane list or crop margin
     return config
+
+
+# A lower bound of what training a model of this size takes, so that no size that fits is
+# ever refused: per layer of depth at least 2 C x C weights (3PNet has 2.3 C^2 a layer) with
+# their gradient and AdamW's two moments in float32 (16 bytes a value), and at least one
+# float32 of C channels per training point (measured: 24 bytes, README "Performance") for
+# at most 10,000 points a scan. Enough to refuse `model.depth=100000` before allocating.
+_WEIGHT_BYTES, _ACTIVATION_BYTES, _POINTS_BOUND = 2 * 16, 4, 10_000
+
+
+def check_model_size(config: RunConfig, device: torch.device) -> None:
+    """Refuse a model size whose estimated memory exceeds the device's, naming the keys."""
+    depth, channels = config.model.depth, config.model.channels
+    points = config.train.batch_size * min(config.data.max_points or _POINTS_BOUND, _POINTS_BOUND)
+    needed = depth * channels * (channels * _WEIGHT_BYTES + points * _ACTIVATION_BYTES)
+    if device.type == "cuda":
+        available = torch.cuda.get_device_properties(device).total_memory
+    else:
+        available = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    if needed > available:
+        raise ConfigError(
+            f"model.depth={depth}, model.channels={channels}: the model needs at least "
+            f"{needed / 2**30:,.0f} GiB to train, more than the {available / 2**30:,.0f} GiB "
+            f"of {device.type}; lower model.depth or model.channels"
+        )
 
 
 def check_logits(logits: object, method: str, expected: tuple[int, int, int]) -> None:
