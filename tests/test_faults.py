@@ -21,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 
 import harness.config as harness_config
 import harness.run.records as harness_records
@@ -746,3 +747,371 @@ def test_a_stale_lock_taken_over_meanwhile_is_left_to_its_new_owner(tmp_path, mo
     assert not second.acquire()
     assert path.read_text() == fresh and not second.held
     assert sorted(p.name for p in tmp_path.iterdir()) == ["lock"]
+
+
+# ---------------------------------------------------------------- names: checked at the door, escaped at every exit
+
+# Every character LaTeX, Markdown or HTML treat specially, a TeX command that reads a file,
+# a newline and a climb out of the folder.
+HOSTILE = "../../x/y_%#$&{}^~\\input{/etc/hostname}\n|*e* `c` [l](u) <b>h</b> &amp; !<script>"
+
+
+def _stored(results: Path, record: dict) -> Path:
+    """Write an in-memory table record (tests.test_tables._record) as a run would: numbers
+    from a confusion matrix that gives its IoUs (1,000 points a class, the misses predicted
+    as its first class absent from training), in the folder of its run set and seed."""
+    import numpy as np
+
+    from harness.names import sanitise
+    from harness.run.records import run_dir
+    from tests.conftest import scores_of
+
+    classes = record["classes"]
+    flags = record["class_flags"]
+    absent = [k for k, c in enumerate(classes) if not flags[c]["in_train"]]
+    cm = np.zeros((len(classes), len(classes)), dtype=np.int64)
+    for k, c in enumerate(classes):
+        if k != absent[0]:
+            cm[k, k] = round(10 * (record["iou"][c] or 0.0))
+            cm[k, absent[0]] = 1000 - cm[k, k]
+    train = [0 if k in absent else 5 for k in range(len(classes))]
+    scores = scores_of(cm, classes, train)
+    record.update(scores, parts={"val": scores}, train_class_points=dict(zip(classes, train)))
+    run_set = f"{sanitise(record['variant'])}-{record['run_set']['digest']}"
+    write_record(
+        run_dir(results, record["method"], record["split"], run_set, record["seed"]), record
+    )
+    return results
+
+
+def _hostile_records(tmp_path: Path) -> Path:
+    from tests.test_tables import _record
+
+    results = tmp_path / "results"
+    paper = _record("3pnet", 40.0, 95.0)  # fills the paper tables' 3PNet rows
+    classes = [HOSTILE + str(i) for i in range(len(paper["classes"]))]
+    for i, record in enumerate([paper, _record("waffleiron", 30.0, 90.0, variant=HOSTILE)]):
+        if i == 1:  # a record whose every name is hostile (records are files too)
+            record.update(split=HOSTILE, method=HOSTILE, classes=classes)
+            for scores in (record, record["parts"]["val"]):
+                scores["iou"] = dict(zip(classes, scores["iou"].values()))
+                scores["class_flags"] = dict(zip(classes, scores["class_flags"].values()))
+        _stored(results, record)
+    return results
+
+
+def test_hostile_names_are_escaped_in_every_table_and_report(tmp_path, capsys):
+    results = _hostile_records(tmp_path)
+    before = {p for p in tmp_path.rglob("*")}
+    tables, report = tmp_path / "a" / "b" / "tables", tmp_path / "a" / "b" / "report"
+    assert main(["tables", "--results", str(results), "--out", str(tables)]) == 0
+    assert main(["report", "--results", str(results), "--out", str(report)]) == 0
+    new = {p for p in tmp_path.rglob("*")} - before
+    outside = [p for p in new if tables not in p.parents and report not in p.parents]
+    assert sorted(outside) == sorted({tables, report, tables.parent, tables.parent.parent})
+    markdown = sorted(tables.glob("*.md")) + sorted(report.rglob("*.md"))
+    runs_only = [p for p in tables.glob("runs-*.md") if "waffleiron" not in p.name]
+    assert runs_only and (report / "figures").is_dir() and len(list(report.rglob("*.png"))) == 4
+    for path in markdown:
+        text = path.read_text()
+        assert "<b>" not in text and "<script" not in text and "*e*" not in text, path
+        rows = [line for line in text.splitlines() if line.startswith("|")]
+        borders = {len(re.findall(r"(?<!\\)\|", row)) for row in rows}  # unescaped ones
+        assert len(borders) <= 1 and (not rows or rows[1].count("|") in borders), path
+    # The hostile record's row, one line, shows its name (method and variant) in full,
+    # escaped by hand: Markdown's specials with a backslash, HTML's as entities.
+    shown = (
+        r"../../x/y\_%#$&amp;{}^\~\\input{/etc/hostname} \|\*e\* \`c\` \[l\](u) "
+        r"&lt;b&gt;h&lt;/b&gt; &amp;amp; !&lt;script&gt;"
+    )
+    assert any(f"| {shown} (harness, best of 1) \\[{shown}, d1" in p.read_text() for p in runs_only)
+    if shutil.which("pdflatex") is None:
+        pytest.skip("pdflatex is not installed (Debian: texlive-latex-base texlive-latex-extra)")
+    for folder in (tables, report / "tables"):
+        result = subprocess.run(
+            ["pdflatex", "-interaction=nonstopmode", "-halt-on-error", "-recorder", "tables.tex"],
+            cwd=folder, capture_output=True, text=True, timeout=300,
+        )  # fmt: skip
+        assert result.returncode == 0, result.stdout[-3000:]
+        # -recorder lists every file TeX read: the name's \input never ran.
+        read = (folder / "tables.fls").read_text()
+        assert "/etc/hostname" not in read and "runs-" in read
+
+
+@pytest.mark.parametrize(
+    "old, new, key",
+    [
+        ("name: toy", "name: ../../escaped", "'name'"),
+        ("name: toy", "name: 'a/b'", "'name'"),
+        ("val: {sequences", "'../val': {sequences", "'parts'"),
+        ('val: {sequences: ["01"]', 'val: {sequences: ["../01"]', "'parts.val.sequences'"),
+        ('"01": {scans: 8', '"0/1": {scans: 8', "'toy.sequences'"),
+        ("name: toy", "name: 'to\\x79 {}'", "'name'"),
+    ],
+)
+def test_names_that_become_paths_are_checked_when_loaded(tmp_path, capsys, old, new, key):
+    path = _split_file(tmp_path, old, new)
+    assert main(["splits", "show", str(path)]) == 2
+    err = _error(capsys)
+    assert str(path) in err and f"key {key}" in err and "not a plain name" in err
+
+
+# ---------------------------------------------------------------- flags and plans that match nothing
+
+PLAN = """repeats: 2
+tables:
+  toy:
+    title: t
+    kind: runs
+    split: toy
+    rows:
+      - {method: 3pnet, variant: ci}
+"""
+
+
+@pytest.mark.parametrize(
+    "old, new, message",
+    [
+        ("repeats: 2", "repeats: -1", "key 'repeats': expected a whole number of at least 1"),
+        ("repeats: 2", "repeats: '5'", "key 'repeats': expected a whole number of at least 1"),
+        ("repeats: 2", "repeats: 2\nrepeats: 3", "key 'repeats' is given twice"),
+        ("title: t", "title: t\n    extra: 1", "key 'tables.toy.extra': unknown key"),
+        (
+            "{method: 3pnet, variant: ci}",
+            "{variant: ci}",
+            "key 'tables.toy.rows[0].method': missing",
+        ),
+        ("method: 3pnet", "method: nosuch", "key 'tables.toy.rows[0].method': 'nosuch' is not one"),
+        ("variant: ci", "variant: nosuch", "key 'tables.toy.rows[0].variant': 'nosuch' is not one"),
+        ("split: toy", "split: nosuch", "key 'tables.toy.split': 'nosuch' is not one"),
+        ("  toy:\n", "  ../x:\n", "key 'tables': '../x' is not a plain name"),
+        (
+            "rows:\n      - {method: 3pnet, variant: ci}",
+            "rows: []",
+            "key 'tables.toy.rows': expected",
+        ),
+    ],
+)
+def test_plan_files_are_checked_like_split_files(old, new, message):
+    from harness.report.plan import parse_plan
+
+    assert old in PLAN
+    assert parse_plan(PLAN, "plan.yaml", "p")["toy"].repeats == 2  # the untouched plan is fine
+    with pytest.raises(ConfigError, match=re.escape(message)) as caught:
+        parse_plan(PLAN.replace(old, new), "plan.yaml", "p")
+    assert str(caught.value).startswith("plan.yaml: ") and "\n" not in str(caught.value)
+
+
+def test_tables_null_in_a_plan_is_refused():
+    from harness.report.plan import parse_plan
+
+    with pytest.raises(ConfigError, match="key 'tables': expected a non-empty mapping, got None"):
+        parse_plan("repeats: 2\ntables: null\n", "plan.yaml", "p")
+
+
+# ---------------------------------------------------------------- runs that diverge are not results
+
+
+class _Changed(torch.nn.Module):
+    """A method's model whose logits pass through `change` (a misbehaving plug-in)."""
+
+    def __init__(self, inner, change):
+        super().__init__()
+        self.inner, self.change = inner, change
+
+    def forward(self, *inputs):
+        return self.change(self.inner(*inputs))
+
+
+def _patch_logits(monkeypatch, change) -> None:
+    from harness.train.method import get_method
+
+    cls = type(get_method("waffleiron"))
+    build = cls.build_model
+    monkeypatch.setattr(cls, "build_model", lambda self, c, s: _Changed(build(self, c, s), change))
+
+
+@pytest.mark.parametrize(
+    "change, message",
+    [
+        (lambda x: x * float("nan"), "training diverged at step 1: loss is nan (the logits hold"),
+        (
+            lambda x: x + 0.0 * torch.sqrt(x - x),
+            "training diverged at step 1: gradient norm is nan",
+        ),
+        (
+            lambda x: x[:, :-1],
+            "method waffleiron: the model returned torch.float32 of shape (2, 18,",
+        ),
+        (lambda x: x.argmax(1), "method waffleiron: the model returned torch.int64 of shape (2, "),
+        (lambda x: x.permute(0, 2, 1), "expected floating-point logits of shape (batch, classes"),
+    ],
+    ids=["nan-logits", "nan-gradient", "wrong-classes", "integer", "transposed"],
+)
+def test_diverging_or_misshapen_logits_stop_the_run(
+    toy_root, tmp_path, capsys, monkeypatch, change, message
+):
+    _patch_logits(monkeypatch, change)
+    assert _run(toy_root, tmp_path / "results") == 2
+    assert message in _error(capsys)
+    _no_records(tmp_path / "results")
+
+
+def test_an_evaluation_without_a_labelled_point_is_refused(toy_root, tmp_path, capsys):
+    root = _copy(toy_root, tmp_path)
+    labels = sorted((root / "sequences" / "01" / "labels").glob("*.label"))
+    assert labels
+    for path in labels:  # raw id 0 is "unlabelled": every validation point ignored
+        path.write_bytes(bytes(path.stat().st_size))
+    assert _run(root, tmp_path / "results") == 2
+    assert "no labelled point to score" in _error(capsys)
+    _no_records(tmp_path / "results")
+
+
+# ---------------------------------------------------------------- plug-ins fail alone and loudly
+
+
+@pytest.mark.parametrize(
+    "body, shown",
+    [
+        ("import sys\nsys.exit(0)\n", "SystemExit: 0"),
+        ("raise SystemExit('bye')\n", "SystemExit: bye"),
+        ("raise RuntimeError('first\\nsecond')\n", "RuntimeError: first"),
+    ],
+    ids=["exit-0", "exit-text", "two-lines"],
+)
+def test_a_plugin_that_exits_at_import_fails_alone(tmp_path, capsys, monkeypatch, body, shown):
+    from tests.test_plugins import install
+
+    site = tmp_path / "site"
+    install(site, "exiting-plugin", "[harness.methods]\nexiting = exiting_plugin:Thing\n",
+            {"exiting_plugin/__init__.py": body})  # fmt: skip
+    monkeypatch.syspath_prepend(str(site))
+    assert main(["methods", "show", "exiting", "--split", "toy"]) == 2
+    err = _error(capsys)
+    assert "'exiting'" in err and "exiting-plugin 0.1" in err and shown in err
+    assert main(["methods", "list"]) == 2  # the healthy ones listed, the broken one named
+    out, err = capsys.readouterr()
+    assert "3pnet" in out and "waffleiron" in out and "exiting" not in out
+    assert err.count("\n") == 1 and "'exiting'" in err and "exiting-plugin 0.1" in err
+
+
+def test_ctrl_c_while_a_plugin_imports_is_an_interruption(tmp_path, capsys, monkeypatch):
+    from tests.test_plugins import install
+
+    site = tmp_path / "site"
+    install(site, "slow-plugin", "[harness.methods]\nslow = slow_plugin:Thing\n",
+            {"slow_plugin/__init__.py": "raise KeyboardInterrupt\n"})  # fmt: skip
+    monkeypatch.syspath_prepend(str(site))
+    assert main(["methods", "show", "slow", "--split", "toy"]) == 130
+
+
+def _one_run_set(tmp_path: Path) -> Path:
+    from tests.test_tables import _record
+
+    return _stored(tmp_path / "results", _record("3pnet", 40.0, 95.0))
+
+
+@pytest.mark.parametrize(
+    "command",
+    [
+        ["tables", "--out", "OUT"],
+        ["report", "--out", "OUT"],
+        ["reproduce", "--list"],
+        ["export", "--method", "3pnet", "--split", "kitti_small", "--part", "val", "--out", "OUT"],
+    ],
+    ids=lambda c: c[0],
+)
+def test_choose_that_matches_nothing_is_an_error_listing_the_run_sets(tmp_path, capsys, command):
+    results = _one_run_set(tmp_path)  # its one run set: digest d1default (tests.test_tables)
+    argv = [str(tmp_path / "out") if a == "OUT" else a for a in command]
+    assert main(argv + ["--results", str(results), "--choose", "ffff"]) == 2
+    err = _error(capsys)
+    assert "--choose 'ffff'" in err and "3pnet/kitti_small/default d1default" in err
+    assert not (tmp_path / "out").exists()
+
+
+def test_results_that_is_a_file_is_refused(tmp_path, capsys):
+    results = tmp_path / "results.json"
+    results.write_text("{}")
+    for argv in (["reproduce", "--list"], ["results"], ["tables", "--out", str(tmp_path / "o")]):
+        assert main(argv + ["--results", str(results)]) == 2
+        assert f"--results {results}: not a folder" in _error(capsys)
+
+
+def test_reproduce_an_unknown_table_creates_nothing(tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    assert main(["reproduce", "../../nosuch", "--results", str(tmp_path / "r")]) == 2
+    assert "no such table in the plans" in _error(capsys)
+    assert list(tmp_path.rglob("*")) == []
+
+
+# ---------------------------------------------------------------- resources
+
+
+@pytest.mark.parametrize(
+    "frames, message",
+    [
+        ('"٠٠-٤٩"', "expected digits of equal width"),  # Arabic-Indic digits: isdigit() is True
+        ('"²-³"', "expected digits of equal width"),
+        ('"0000000000-9999999999"', "selects more than 100000 frames"),
+        ('["000000-060000", "060001-099999", "100000-100009"]', "selects more than 100000"),
+    ],
+)
+def test_frame_selections_are_bounded_and_ascii(tmp_path, capsys, frames, message):
+    path = _split_file(tmp_path, 'val: {sequences: ["01"], scans: 8}',
+                       f'val: {{sequences: ["01"], scans: 8, frames: {frames}}}')  # fmt: skip
+    start = time.perf_counter()
+    assert main(["splits", "show", str(path)]) == 2
+    assert time.perf_counter() - start < 5  # refused before the range is expanded
+    err = _error(capsys)
+    assert str(path) in err and "parts.val.frames" in err and message in err
+
+
+@pytest.mark.parametrize(
+    "old, new, message",
+    [
+        ("voxel_size: 0.1", "voxel_size: " + "[" * 5000 + "]" * 5000, "nested more than 40"),
+        ("voxel_size: 0.1", "voxel_size: 0.1\n[a, b]: 1", "key ['a', 'b'] is not a string"),
+        ("voxel_size: 0.1", "voxel_size: 0.1\n7: 1", "key 7 is not a string"),
+    ],
+    ids=["deep", "list-key", "number-key"],
+)
+def test_yaml_depth_is_bounded_and_keys_are_strings(tmp_path, capsys, old, new, message):
+    path = _split_file(tmp_path, old, new)
+    assert main(["splits", "show", str(path)]) == 2
+    err = _error(capsys)
+    assert str(path) in err and message in err
+
+
+def test_a_deep_set_value_is_one_line(tmp_path, capsys):
+    argv = ["methods", "show", "waffleiron", "--split", "toy", "--set"]
+    assert main(argv + ["model.depth=" + "[" * 5000 + "]" * 5000]) == 2
+    assert "--set model.depth=" in _error(capsys)
+
+
+@pytest.mark.parametrize(
+    "sets",
+    [
+        ["model.depth=100000"],
+        ["model.channels=1000000"],
+        ["model.depth=4000", "model.channels=4000"],
+    ],
+)
+def test_model_sizes_beyond_memory_are_refused_before_allocating(toy_root, tmp_path, capsys, sets):
+    argv = ["methods", "show", "waffleiron", "--split", "toy"]
+    start = time.perf_counter()
+    assert main(argv + [a for s in sets for a in ("--set", s)]) == 2
+    err = _error(capsys)
+    assert "model.depth=" in err and "model.channels=" in err and "GiB" in err
+    assert _run(toy_root, tmp_path / "results", sets=TINY + sets) == 2
+    assert "lower model.depth or model.channels" in _error(capsys)
+    assert time.perf_counter() - start < 60
+    _no_records(tmp_path / "results")
+
+
+def test_results_into_a_closed_pipe_ends_quietly(tmp_path):
+    results = _one_run_set(tmp_path)
+    command = f"{sys.executable} -m harness.cli results --csv --results {results} | head -c 1"
+    done = subprocess.run(["bash", "-c", command], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0 and len(done.stdout) == 1 and done.stderr == "", done.stderr

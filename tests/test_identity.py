@@ -101,8 +101,13 @@ def test_unknown_variant_is_refused(toy_root, tmp_path):
 
 
 def test_folder_names_never_leave_the_results(toy_root, tmp_path):
+    from harness.errors import ConfigError
+
     evil = _split_file(tmp_path, "name: toy", "name: ../../../../escaped")
-    identity = _identity(toy_root, tmp_path, evil)
+    with pytest.raises(ConfigError, match="key 'name': '../../../../escaped' is not a plain name"):
+        _identity(toy_root, tmp_path, evil)
+    # A name that reaches run_dir another way (a crafted record) is still made folder-safe.
+    identity = _identity(toy_root, tmp_path)
     results = tmp_path / "results"
     folder = run_dir(results, "3pnet", "../../../../escaped", identity.folder, 1)
     assert folder.resolve().is_relative_to(results.resolve())
