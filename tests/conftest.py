@@ -1,5 +1,6 @@
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import pytest
@@ -9,7 +10,11 @@ from harness.data import toy
 
 retain_freed_memory()  # as the `harness` command does: the tests train as users do
 
-SHARED = Path(__file__).resolve().parents[1].parent / "shared"
+# ../shared beside the checkout; HARNESS_SHARED names it where the tests run from a copy
+# (mutation testing runs them in mutants/, tests/mutation_score.py).
+SHARED = Path(
+    os.environ.get("HARNESS_SHARED") or Path(__file__).resolve().parents[1].parent / "shared"
+)
 SHARED_DATA = SHARED / "data"
 
 

@@ -90,3 +90,64 @@ def test_tab1_3pnet_row_sums_to_509_3():
         if label == "val-semantickitti-sdata" and r["method"] == "3PNet (Our)"
     )
     assert sum(v or 0 for v in row["iou"]) == pytest.approx(509.3)
+
+
+def test_class_flags_tell_training_truth_and_prediction_apart():
+    # Each class has another pattern of (in train, in the truth, predicted), read off by hand:
+    # class 0 is in the truth only (its points predicted as 1), class 1 predicted only,
+    # class 2 in all three, class 3 in none but the training set.
+    cm = np.array([[0, 4, 0, 0], [0, 0, 0, 0], [0, 1, 2, 0], [0, 0, 0, 0]])
+    flags = class_flags(cm, np.array([0, 7, 1, 3]))
+    assert [(f.in_train, f.in_eval_truth, f.predicted) for f in flags] == [
+        (False, True, False), (True, False, True), (True, True, True), (True, False, False),
+    ]  # fmt: skip
+    summary = summarise(cm, ("a", "b", "c", "d"), np.array([0, 7, 1, 3]))
+    assert summary["class_flags"] == {
+        "a": {"in_train": False, "in_eval_truth": True, "predicted": False},
+        "b": {"in_train": True, "in_eval_truth": False, "predicted": True},
+        "c": {"in_train": True, "in_eval_truth": True, "predicted": True},
+        "d": {"in_train": True, "in_eval_truth": False, "predicted": False},
+    }
+    # IoU: a 0 / 4, b 0 / 5, c 2 / 3, d undefined; stored in % to four decimals.
+    assert summary["iou"] == {"a": 0.0, "b": 0.0, "c": 66.6667, "d": None}
+    assert summary["miou_all"] == 16.6667  # (0 + 0 + 200/3 + 0) / 4
+    assert summary["miou_present"] == 22.2222  # (0 + 0 + 200/3) / 3
+
+
+def test_summary_rounds_to_four_decimals():
+    # class 0: TP 1, FN 6 -> 1 / 7 = 14.285714..%; class 1: TP 6, FP 6 -> 50 %
+    cm = np.array([[1, 6], [0, 6]])
+    summary = summarise(cm, ("a", "b"), np.array([1, 1]))
+    assert summary["iou"] == {"a": 14.2857, "b": 50.0}
+    assert summary["miou_all"] == summary["miou_present"] == 32.1429  # 32.142857..
+
+
+def test_confusion_matrix_bounds_are_exact():
+    # The largest valid id is K - 1; K and anything below 0 (other than IGNORE in the truth) are not.
+    np.testing.assert_array_equal(
+        confusion_matrix([2, 0], [0, 2], 3), [[0, 0, 1], [0, 0, 0], [1, 0, 0]]
+    )
+    with pytest.raises(ValueError, match=r"^ground truth outside 0\.\.2$"):
+        confusion_matrix(np.array([3]), np.array([0]), 3)
+    with pytest.raises(ValueError, match=r"^ground truth outside 0\.\.2$"):
+        confusion_matrix(np.array([-2]), np.array([0]), 3)
+    with pytest.raises(ValueError, match=r"^predictions outside 0\.\.2$"):
+        confusion_matrix(np.array([0]), np.array([3]), 3)
+    with pytest.raises(ValueError, match=r"^predictions outside 0\.\.2$"):
+        confusion_matrix(np.array([0]), np.array([-1]), 3)
+    with pytest.raises(ValueError, match=r"^2 labels but 1 predictions$"):
+        confusion_matrix(np.array([0, 1]), np.array([0]), 3)
+    # The prediction of an ignored point is not checked: it is not scored.
+    assert confusion_matrix([-1, 1], [7, 1], 2).tolist() == [[0, 0], [0, 1]]
+
+
+def test_empty_and_all_ignored_inputs_give_a_zero_matrix():
+    for truth, pred in (([], []), ([-1, -1], [0, 1])):
+        cm = confusion_matrix(np.array(truth, dtype=int), np.array(pred, dtype=int), 2)
+        assert cm.tolist() == [[0, 0], [0, 0]] and cm.dtype == np.int64
+
+
+def test_miou_present_of_no_defined_class_is_nan_and_miou_all_is_zero():
+    ious = np.array([np.nan, np.nan])
+    assert np.isnan(miou_present_from_ious(ious)) and miou_all_from_ious(ious) == 0.0
+    assert miou_all_from_ious([0.5, np.nan, 1.0]) == 0.5  # (0.5 + 0 + 1) / 3
