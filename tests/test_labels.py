@@ -144,7 +144,7 @@ def test_to_raw_bounds_and_ignore():
     m = semantickitti.label_map()
     out = m.to_raw(np.array([18, -1, 0]))
     assert out.tolist() == [81, 0, 10] and out.dtype == np.uint32  # the .label format's type
-    assert m.to_raw(np.array([], dtype=np.int64)).tolist() == []
+    assert m.to_raw([]).tolist() == []  # no predictions, as a plain list
     with pytest.raises(ValueError, match=r"^training ids outside \[-1, 18\]$"):
         m.to_raw(np.array([19]))
     with pytest.raises(ValueError, match=r"^training ids outside \[-1, 18\]$"):

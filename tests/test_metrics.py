@@ -1,3 +1,4 @@
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -142,12 +143,44 @@ def test_confusion_matrix_bounds_are_exact():
 
 
 def test_empty_and_all_ignored_inputs_give_a_zero_matrix():
-    for truth, pred in (([], []), ([-1, -1], [0, 1])):
-        cm = confusion_matrix(np.array(truth, dtype=int), np.array(pred, dtype=int), 2)
+    for truth, pred in (([], []), ([-1, -1], [0, 1])):  # plain lists, as a caller may pass
+        cm = confusion_matrix(truth, pred, 2)
         assert cm.tolist() == [[0, 0], [0, 0]] and cm.dtype == np.int64
+
+
+def test_confusion_matrix_of_small_integer_and_float_labels():
+    # uint8 labels (K = 20): truth * K + prediction reaches 19 * 20 + 19 = 399, past uint8's 255.
+    truth = np.array([19, 19, 0, 13], dtype=np.uint8)
+    pred = np.array([19, 18, 0, 19], dtype=np.uint8)
+    expected = np.zeros((20, 20), dtype=np.int64)
+    for t, p in ((19, 19), (19, 18), (0, 0), (13, 19)):
+        expected[t, p] += 1
+    np.testing.assert_array_equal(confusion_matrix(truth, pred, 20), expected)
+    floats = confusion_matrix(np.array([1.0, 0.0]), np.array([1.0, 1.0], dtype=np.float32), 2)
+    assert floats.tolist() == [[0, 1], [0, 1]]
 
 
 def test_miou_present_of_no_defined_class_is_nan_and_miou_all_is_zero():
     ious = np.array([np.nan, np.nan])
-    assert np.isnan(miou_present_from_ious(ious)) and miou_all_from_ious(ious) == 0.0
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # NaN by the rule, not numpy's mean of an empty slice
+        assert np.isnan(miou_present_from_ious(ious)) and miou_all_from_ious(ious) == 0.0
     assert miou_all_from_ious([0.5, np.nan, 1.0]) == 0.5  # (0.5 + 0 + 1) / 3
+    # A record's undefined IoU is a JSON null: None counts 0 in miou_all, is left out of present.
+    assert miou_all_from_ious([0.5, None]) == 0.25
+    assert miou_present_from_ious([0.5, None]) == 0.5
+
+
+def test_an_empty_class_gives_nan_without_a_warning():
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        ious = iou_per_class(np.array([[2, 0], [0, 0]]))
+    assert ious[0] == 1.0 and np.isnan(ious[1])
+
+
+def test_class_flags_count_a_single_point():
+    # One training point, one point of truth, one prediction each make the flag true.
+    cm = np.array([[1, 0], [0, 0]])
+    [flag, other] = class_flags(cm, np.array([1, 0]))
+    assert (flag.in_train, flag.in_eval_truth, flag.predicted) == (True, True, True)
+    assert (other.in_train, other.in_eval_truth, other.predicted) == (False, False, False)

@@ -1,9 +1,18 @@
+import warnings
+
 import numpy as np
 import pandas as pd
 import pytest
 from scipy import stats
 
-from harness.report.stats import compare, group_summary, pairwise, runs_table, summarise_values
+from harness.report.stats import (
+    compare,
+    group_summary,
+    pairwise,
+    run_set_groups,
+    runs_table,
+    summarise_values,
+)
 
 
 def test_summary_by_hand():
@@ -66,3 +75,189 @@ def test_runs_trained_on_validation_are_never_compared_with_runs_that_were_not()
     table = runs_table(records)
     assert sorted(set(table["eval_part"])) == ["val", "val (trained on)"]
     assert len(pairwise(table)) == 0
+
+
+def test_summary_of_two_and_three_runs_by_closed_forms():
+    # t(0.975, 1) is a Cauchy quantile, tan(0.475 pi); t(0.975, 2) = (2p - 1) / sqrt(2p(1 - p)).
+    s = summarise_values([10.0, 14.0])
+    assert (s.n, s.best, s.mean, s.median, s.minimum, s.maximum) == (
+        2,
+        14.0,
+        12.0,
+        12.0,
+        10.0,
+        14.0,
+    )
+    assert s.std == pytest.approx(np.sqrt(8.0))
+    half = np.tan(0.475 * np.pi) * np.sqrt(8.0) / np.sqrt(2)
+    assert s.ci95 == pytest.approx((12 - half, 12 + half), rel=1e-9)
+    s = summarise_values([1.0, 10.0, 2.0])  # median, mean, min and max all differ
+    assert (s.n, s.best, s.median, s.minimum, s.maximum) == (3, 10.0, 2.0, 1.0, 10.0)
+    assert s.mean == pytest.approx(13 / 3)
+    std = np.sqrt(((1 - 13 / 3) ** 2 + (10 - 13 / 3) ** 2 + (2 - 13 / 3) ** 2) / 2)
+    assert s.std == pytest.approx(std)
+    half = 0.95 / np.sqrt(2 * 0.975 * 0.025) * std / np.sqrt(3)
+    assert s.ci95 == pytest.approx((13 / 3 - half, 13 / 3 + half), rel=1e-9)
+    with pytest.raises(ValueError, match="^no values to summarise$"):
+        summarise_values([])
+
+
+def test_welch_of_two_runs_each_by_closed_form_and_both_tests_needed():
+    # a = (0, 2), b = (10, 12): variances 2, se = sqrt(2/2 + 2/2), t = -10 / sqrt(2), Welch's
+    # df = (1 + 1)^2 / (1 + 1) = 2, and for 2 df the two-sided p is 1 - |t| / sqrt(t^2 + 2).
+    c = compare("A", [0.0, 2.0], "B", [10.0, 12.0])
+    t = 10 / np.sqrt(2)
+    assert c.welch_p == pytest.approx(1 - t / np.sqrt(t**2 + 2), rel=1e-9)  # 0.0194
+    assert c.mann_whitney_p == pytest.approx(2 / 6)  # 2 of C(4, 2) orderings as extreme
+    assert (c.mean_difference, c.p_improvement) == (-10.0, 0.0)
+    # Welch alone says p < 0.05; Mann-Whitney cannot with 2 + 2 runs: not a verdict.
+    assert c.verdict == "inconclusive"
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no Welch test is tried on one run (no variance)
+        one = compare("A", [30.0], "B", [20.0, 21.0, 22.0])
+    assert np.isnan(one.welch_p) and one.mann_whitney_p == pytest.approx(2 / 4)
+    assert one.p_improvement == 1.0 and one.verdict == "inconclusive"
+    assert (one.a, one.b) == ("A", "B")
+
+
+def test_welch_does_not_assume_equal_variances():
+    # n 2 and 3, variances 2 and 16: Welch's t and Welch-Satterthwaite df by hand.
+    a, b = [1.0, 3.0], [10.0, 14.0, 18.0]
+    va, vb = 2.0 / 2, 16.0 / 3  # s^2 / n
+    t = (2.0 - 14.0) / np.sqrt(va + vb)
+    df = (va + vb) ** 2 / (va**2 / 1 + vb**2 / 2)
+    c = compare("A", a, "B", b)
+    assert c.welch_p == pytest.approx(2 * stats.t.sf(abs(t), df), rel=1e-9)
+    student = 2 * stats.t.sf(12.0 / np.sqrt(((2.0 + 32.0) / 3) * (1 / 2 + 1 / 3)), 3)
+    assert abs(c.welch_p - student) > 1e-3  # the pooled-variance test gives another p
+
+
+def test_a_small_significant_difference_has_its_sign():
+    # Separated, low variance, the means 0.5 apart: both tests say p < 0.05.
+    a, b = [1.0, 1.1, 1.2, 1.3, 1.4], [0.5, 0.6, 0.7, 0.8, 0.9]
+    assert compare("A", a, "B", b).verdict == "A better"
+    assert compare("B", b, "A", a).verdict == "A better"
+    assert compare("B", b, "A", a).mean_difference == pytest.approx(-0.5)
+
+
+def test_verdict_needs_p_strictly_below_alpha(monkeypatch):
+    from harness.report import stats as stats_module
+
+    a, b = [30, 31, 32, 33, 34], [20, 21, 22, 23, 24]
+    mw = 2 / 252  # exact Mann-Whitney p of two separated samples of five
+    welch = compare("A", a, "B", b).welch_p  # 2 t.sf(10, 8), checked above
+    monkeypatch.setattr(stats_module, "ALPHA", mw)  # Mann-Whitney p equal to alpha: not below
+    assert compare("A", a, "B", b).verdict == "inconclusive"
+    monkeypatch.setattr(stats_module, "ALPHA", mw * (1 + 1e-9))
+    assert compare("A", a, "B", b).verdict == "A better"
+    assert compare("B", b, "A", a).verdict == "A better"
+    assert welch < mw
+    # An outlier in A: still separated (Mann-Whitney 2 / 252) but Welch's p is larger.
+    a = [25.0, 26.0, 27.0, 28.0, 90.0]
+    va, vb = np.var(a, ddof=1) / 5, 2.5 / 5
+    t = (np.mean(a) - 22.0) / np.sqrt(va + vb)
+    df = (va + vb) ** 2 / (va**2 / 4 + vb**2 / 4)
+    c = compare("A", a, "B", b)
+    assert c.welch_p == pytest.approx(2 * stats.t.sf(t, df), rel=1e-9) and c.welch_p > mw
+    monkeypatch.setattr(stats_module, "ALPHA", c.welch_p)  # Welch's p equal to alpha: not below
+    assert compare("A", a, "B", b).verdict == "inconclusive"
+    monkeypatch.setattr(stats_module, "ALPHA", c.welch_p * (1 + 1e-9))
+    assert compare("A", a, "B", b).verdict == "A better"
+
+
+def test_mann_whitney_is_exact_up_to_400_pairs_then_normal():
+    # Separated samples: exact p = 2 / C(n_a + n_b, n_a). 20 x 20 = 400 pairs is still exact;
+    # 21 x 20 uses scipy's "auto": the normal approximation with continuity correction,
+    # z = (U - n_a n_b / 2 - 0.5) / sqrt(n_a n_b (n_a + n_b + 1) / 12).
+    from math import comb
+
+    b = list(range(20))
+    c = compare("A", [100.0 + i for i in range(20)], "B", b)
+    assert c.mann_whitney_p == pytest.approx(2 / comb(40, 20), rel=1e-9)
+    c = compare("A", [100.0 + i for i in range(21)], "B", b)
+    z = (420 - 210 - 0.5) / np.sqrt(420 * 42 / 12)
+    assert c.mann_whitney_p == pytest.approx(2 * stats.norm.sf(z), rel=1e-9)
+
+
+def _full_record(method, variant, digest, seed, miou, **extra):
+    return {
+        "method": method, "split": "toy", "variant": variant, "run_set": {"digest": digest},
+        "config_hash": "cfg" + method, "repeat": seed, "seed": 100 + seed, "miou_all": miou,
+        "miou_present": miou + 0.5, "epochs": 7, "eval_part": "val",
+        "protocol": {"checkpoint_policy": "last", "tta_votes": 1, "trainval": False},
+        "environment": {"device": "cpu"}, "timings": {"train_seconds": 12.5},
+        "record_path": f"/r/{method}/{seed}.json", "classes": ["road", "car"],
+        "iou": {"car": 40.0, "road": None},
+        "parts": {"val": {"miou_all": miou}, "test": {"miou_all": miou - 1}},
+        **extra,
+    }  # fmt: skip
+
+
+def test_runs_table_row_by_hand():
+    [row, on_test] = runs_table(
+        [
+            _full_record("a", "v1", "d" * 12, 0, 30.0),
+            _full_record("a", "v1", "d" * 12, 1, 5.0, eval_part="test"),
+        ]
+    ).to_dict("records")
+    # A run evaluated on test has test as its part and its val score as a column.
+    assert (on_test["eval_part"], on_test["val.miou_all"], on_test["repeat"]) == ("test", 5.0, 1)
+    assert np.isnan(on_test["test.miou_all"])
+    expected = {
+        "method": "a", "split": "toy", "variant": "v1", "run_set": "d" * 12, "eval_part": "val",
+        "config_hash": "cfga", "repeat": 0, "seed": 100, "miou_all": 30.0, "miou_present": 30.5,
+        "epochs": 7, "checkpoint_policy": "last", "tta_votes": 1, "trainval": False,
+        "device": "cpu", "train_seconds": 12.5, "record": "/r/a/0.json",
+        "test.miou_all": 29.0, "iou.road": row["iou.road"], "iou.car": 40.0,
+        "val.miou_all": row["val.miou_all"],
+    }  # fmt: skip
+    assert row == expected and np.isnan(row["iou.road"]) and np.isnan(row["val.miou_all"])
+    # The split's class order, not the JSON's: road before car.
+    assert list(row).index("iou.road") == list(row).index("iou.car") - 1
+    # A record before run sets: its config hash stands for the digest, its variant "unnamed".
+    old = {"method": "a", "split": "toy", "config_hash": "h1", "seed": 1, "miou_all": 1.0,
+           "miou_present": 2.0}  # fmt: skip
+    [row] = runs_table([old]).to_dict("records")
+    assert (row["variant"], row["run_set"], row["eval_part"], row["repeat"]) == (
+        "unnamed",
+        "h1",
+        "val",
+        None,
+    )
+    assert (row["epochs"], row["device"], row["train_seconds"], row["record"]) == (None,) * 4
+    assert (row["checkpoint_policy"], row["tta_votes"], row["trainval"]) == (None,) * 3
+
+
+def test_groups_and_pairs_per_run_set():
+    records = [_full_record("b", "v", "d3cccccccccc", s, 10.0 + s) for s in range(2)]
+    records += [_full_record("a", "w", "d2bbbbbbbbbb", s, 20.123456 + s) for s in range(2)]
+    records += [_full_record("a", "v", "d1aaaaaaaaaa", s, 30.0 + 2 * s) for s in range(3)]
+    table = runs_table(records)  # out of order: groups and pairs come sorted
+    assert group_summary(table).run_set.tolist() == ["d1aaaaaaaaaa", "d2bbbbbbbbbb", "d3cccccccccc"]
+    groups = group_summary(table).set_index("run_set")
+    first = groups.loc["d1aaaaaaaaaa"]
+    assert (first.method, first.variant, first.n, first.best, first["min"], first["max"]) == (
+        "a",
+        "v",
+        3,
+        34.0,
+        30.0,
+        34.0,
+    )
+    assert (first["mean"], first["median"], first["std"]) == (32.0, 32.0, 2.0)
+    half = 0.95 / np.sqrt(2 * 0.975 * 0.025) * 2.0 / np.sqrt(3)  # t(0.975, 2) in closed form
+    assert (first.ci95_low, first.ci95_high) == pytest.approx((32 - half, 32 + half))
+    assert groups.loc["d2bbbbbbbbbb", "runs"] == [20.1235, 21.1235]  # rounded to 4 decimals
+    present = group_summary(table, "miou_present").set_index("run_set")
+    assert present.loc["d3cccccccccc", "mean"] == 11.0  # (10.5 + 11.5) / 2
+    # Method a has two run sets: each is labelled with its variant and digest prefix.
+    labels = [name for name, _ in run_set_groups(table)]
+    assert labels == ["a v [d1aaaaaa]", "a w [d2bbbbbb]", "b"]
+    pairs = pairwise(table).set_index(["a", "b"])
+    assert sorted(pairs.index) == [
+        ("a v [d1aaaaaa]", "a w [d2bbbbbb]"), ("a v [d1aaaaaa]", "b"), ("a w [d2bbbbbb]", "b"),
+    ]  # fmt: skip
+    assert pairs.loc[("a w [d2bbbbbb]", "b"), "mean_difference"] == pytest.approx(10.123456)
+    assert set(pairs.split) == {"toy"} and set(pairs.eval_part) == {"val"}
+    on_present = pairwise(table, "miou_present").set_index(["a", "b"])
+    assert on_present.loc[("a v [d1aaaaaa]", "b"), "mean_difference"] == pytest.approx(21.5)
