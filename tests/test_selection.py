@@ -2,7 +2,16 @@
 
 import pytest
 
-from harness.report.selection import RowSpec, SelectionError, find, run_sets, select
+from harness.report.selection import (
+    RowSpec,
+    SelectionError,
+    find,
+    part_scores,
+    run_set_key,
+    run_sets,
+    select,
+    trained_on_validation,
+)
 from harness.report.tables import load_reported, table_from_runs
 
 CLASSES = load_reported()["per_class"]["pandaset-smalldata"]["classes"]
@@ -132,3 +141,79 @@ def test_run_sets_of_two_protocols_are_listed_with_their_protocol():
     assert "aaaa1111 (2 seeds, data feedbeef, protocol 1," in message
     assert "bbbb2222 (3 seeds, data feedbeef, protocol 2," in message
     assert find(old + new, RowSpec("3pnet", "pandaset_small"), ["bbbb"]).n == 3
+
+
+def test_row_specs_name_and_fit_their_run_sets():
+    from harness.report.selection import RunSet
+
+    assert str(RowSpec("3pnet", "toy")) == "3pnet on toy, variant default"
+    assert str(RowSpec("3pnet", "toy", None)) == "3pnet on toy, any variant"
+    default, other = RunSet("3pnet", "toy", "default", "d1"), RunSet("3pnet", "toy", "ci", "d2")
+    assert RowSpec("3pnet", "toy").fits(default) and not RowSpec("3pnet", "toy").fits(other)
+    assert RowSpec("3pnet", "toy", None).fits(other)
+    assert not RowSpec("3pnet", "kitti_small", None).fits(other)
+    assert not RowSpec("waffleiron", "toy", None).fits(other)
+
+
+def test_run_set_description_and_keys_by_hand():
+    one = _run("3pnet", "ci", "0123456789abcdef", 0, 10.0)
+    [run_set] = run_sets([one])
+    assert run_set.describe() == "3pnet/ci [01234567], 1 seed, data feedbeef"
+    assert run_sets([one, _run("3pnet", "ci", "0123456789abcdef", 1, 11.0)])[0].describe() == (
+        "3pnet/ci [01234567], 2 seeds, data feedbeef"
+    )
+    # A record before run sets: its config hash is its digest, its variant "unnamed".
+    old = {"method": "m", "split": "s", "config_hash": "cafe", "seed": 0}
+    assert run_set_key(old) == ("m", "s", "unnamed", "cafe")
+    [legacy] = run_sets([old])
+    assert legacy.data_digest == "?" and legacy.describe() == "m/unnamed [cafe], 1 seed, data ?"
+    assert run_set_key({"method": "m", "split": "s"}) == ("m", "s", "unnamed", "?")
+
+
+def test_run_sets_are_sorted_and_their_runs_by_repeat_then_seed():
+    records = [
+        _run("waffleiron", "default", "b2", 5, 10.0),
+        _run("3pnet", "default", "z9", 2, 10.0),
+        _run("3pnet", "default", "a1", 1, 10.0),
+        _run("3pnet", "default", "a1", 0, 10.0),
+    ]
+    records[3]["repeat"] = 1  # the same repeat as seed 1: the seed decides
+    sets = run_sets(records)
+    assert [(s.method, s.digest, s.n) for s in sets] == [
+        ("3pnet", "a1", 2), ("3pnet", "z9", 1), ("waffleiron", "b2", 1),
+    ]  # fmt: skip
+    assert [r["seed"] for r in sets[0].runs] == [0, 1]
+
+
+def test_part_scores_with_and_without_parts():
+    run = _run("3pnet", "default", "d", 0, val=30.0, test=20.0)
+    assert part_scores(run, "test")["miou_all"] == 20.0 and part_scores(run, "train") is None
+    flat = {"eval_part": "test", "miou_all": 5.0}  # a record before parts
+    assert part_scores(flat, "test") is flat and part_scores(flat, "val") is None
+    assert part_scores({"miou_all": 5.0}, "val")["miou_all"] == 5.0  # val by default
+    [run_set] = run_sets([run, _run("3pnet", "default", "d", 1, val=31.0)])
+    assert run_set.scored_on("val") and not run_set.scored_on("test")
+    assert [s["miou_all"] for s in run_set.scores("val")] == [30.0, 31.0]
+    assert not trained_on_validation(run)
+    assert trained_on_validation({"config": {"train": {"trainval": True}}})
+
+
+def test_choose_keeps_every_candidate_when_no_prefix_matches():
+    records = [_run("3pnet", "default", "aaaa", 0, 1.0), _run("3pnet", "default", "bbbb", 0, 1.0)]
+    spec = RowSpec("3pnet", "pandaset_small")
+    with pytest.raises(SelectionError, match="2 run sets fit"):
+        find(records, spec, choose=["cccc"])
+    assert find(records, spec, choose=["cccc", "bb"]).digest == "bbbb"
+    with pytest.raises(SelectionError) as error:
+        select(records, RowSpec("3pnet", "kitti_small"))
+    assert str(error.value) == (
+        "3pnet on kitti_small, variant default: no finished run set; run sets of 3pnet on "
+        "kitti_small: none"
+    )
+    records[0]["finished_at"] = "2026-01-02T03:04:05"
+    with pytest.raises(SelectionError) as error:
+        find(records, spec)
+    assert "default aaaa (1 seeds, data feedbeef, protocol 1, last 2026-01-02T03:04:05)" in str(
+        error.value
+    )
+    assert "default bbbb (1 seeds, data feedbeef, protocol 1, last ?)" in str(error.value)

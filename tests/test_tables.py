@@ -6,12 +6,15 @@ import pytest
 
 from harness.report.table_files import write_tables
 from harness.report.tables import (
+    _format,
     column_marks,
     load_reported,
     render_latex,
     render_markdown,
     reported_table,
     table_from_runs,
+    table_miou,
+    table_values,
 )
 
 from .conftest import SHARED
@@ -172,3 +175,39 @@ def test_bench_is_stored_and_rendered_in_tab7(toy_root, tmp_path, capsys):
         ["WaffleIron", "5.0", "cpu", "250"],
     ]
     assert rows[1][1] == "--"  # the merged-layer WaffleIron has no harness twin
+
+
+def test_marks_ties_all_marked_and_second_needs_two_values():
+    assert column_marks([50.0, 50.0, 40.0, 40.0, 30.0]) == ["best", "best", "second", "second", ""]
+    assert column_marks([12.0]) == ["best"]
+    assert column_marks([None, 7.5, None, 2.5]) == ["", "best", "", "second"]
+    assert column_marks([None, None]) == ["", ""]
+    assert column_marks([]) == []
+
+
+def test_cells_by_hand():
+    assert _format(None, "best") == "\\xmark"  # a cross is never marked
+    assert _format(12.345, "") == "12.3"
+    assert _format(12.35, "best") == "\\textbf{12.3}"  # 12.35 is 12.3499.. as a float
+    assert _format(7.0, "second") == "\\underline{7.0}"
+    assert _format(7.04, "second", 0.26) == "\\underline{7.0$\\pm$0.3}"
+    assert _format(7.0, "", 0.0) == "7.0$\\pm$0.0"
+
+
+def test_table_values_cross_only_where_absent_from_training():
+    flags = {
+        "car": {"in_train": True, "in_eval_truth": True, "predicted": True},
+        "bus": {"in_train": False, "in_eval_truth": True, "predicted": False},
+        # trained on, but no point of it in the evaluation truth nor predicted: IoU undefined,
+        # printed as 0 (not a cross: the class was learnable)
+        "van": {"in_train": True, "in_eval_truth": False, "predicted": False},
+    }
+    scores = {"iou": {"car": 81.25, "bus": 3.0, "van": None}, "class_flags": flags}
+    assert table_values(scores, ["van", "car", "bus"]) == [0.0, 81.25, None]
+
+
+def test_table_miou_is_the_mean_of_the_printed_cells():
+    # Cells print 10.0, 20.0 (19.96), 0.0 (0.03) and a cross: (10 + 20 + 0 + 0) / 4 = 7.5,
+    # not the mean of the unrounded values, 7.4975.
+    assert table_miou([10.0, 19.96, 0.03, None]) == pytest.approx(7.5, abs=1e-12)
+    assert table_miou([33.33, 33.33, 33.34]) == pytest.approx(33.3, abs=1e-12)  # not 33.33..
