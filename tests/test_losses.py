@@ -1,4 +1,5 @@
 import itertools
+import warnings
 
 import numpy as np
 import pytest
@@ -127,3 +128,17 @@ def test_the_lovasz_term_changes_the_gradient():
     onehot = F.one_hot(torch.tensor(TINY_LABELS), 3).float()
     np.testing.assert_allclose(logits.grad[0].T, (probs - onehot) / 2, atol=1e-6)
     assert (with_lovasz - logits.grad).abs().max() > 1e-3
+
+
+def test_lovasz_of_one_point():
+    # One point of its class with probability 0.25: error 0.75, Δ of the point = 1.
+    assert lovasz_softmax(torch.tensor([[0.25, 0.75]]), torch.tensor([0])).item() == 0.75
+    assert lovasz_softmax(torch.tensor([[0.25]]), torch.tensor([0])).item() == 0.75
+
+
+def test_segmentation_loss_warns_of_nothing():
+    logits = torch.randn(2, 3, 5, generator=torch.Generator().manual_seed(1))
+    labels = torch.tensor([[0, 1, 2, -1, 0], [2, 2, -1, 1, 0]])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # e.g. torch's implicit softmax dimension
+        segmentation_loss(logits, labels)

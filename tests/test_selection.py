@@ -217,3 +217,19 @@ def test_choose_keeps_every_candidate_when_no_prefix_matches():
         error.value
     )
     assert "default bbbb (1 seeds, data feedbeef, protocol 1, last ?)" in str(error.value)
+
+
+def test_select_chooses_and_names_the_other_run_sets_of_its_method_and_split():
+    records = [_run("3pnet", "default", "aaaa", 0, 1.0), _run("3pnet", "default", "bbbb", 0, 1.0)]
+    records.append(_run("3pnet", "ci", "cccc", 0, 1.0))
+    records.append(_run("waffleiron", "ga-cutmix", "dddd", 0, 1.0))
+    assert select(records, RowSpec("3pnet", "pandaset_small"), choose=["bb"]).digest == "bbbb"
+    with pytest.raises(SelectionError) as error:
+        select(records, RowSpec("3pnet", "pandaset_small", "no-gate"))
+    message = str(error.value)
+    assert message.startswith(
+        "3pnet on pandaset_small, variant no-gate: no finished run set; run sets of 3pnet on "
+        "pandaset_small: ci cccc (1 seeds, "
+    )
+    assert "; default aaaa (1 seeds" in message and "; default bbbb (1 seeds" in message
+    assert "dddd" not in message  # another method's run sets are not listed
