@@ -233,3 +233,38 @@ def test_select_chooses_and_names_the_other_run_sets_of_its_method_and_split():
     )
     assert "; default aaaa (1 seeds" in message and "; default bbbb (1 seeds" in message
     assert "dddd" not in message  # another method's run sets are not listed
+
+
+def test_runs_without_a_repeat_come_first_and_copies_of_a_seed_by_finish_time():
+    legacy = _run("3pnet", "default", "d", 7, 1.0)
+    del legacy["repeat"]  # written before repeats were stored
+    later = dict(_run("3pnet", "default", "d", 0, 2.0), finished_at="2026-02-01")
+    unknown = _run("3pnet", "default", "d", 0, 3.0)  # the same seed, no finish time
+    [run_set] = run_sets([later, unknown, legacy])
+    assert [r["miou_all"] for r in run_set.runs] == [1.0, 3.0, 2.0]
+
+
+def test_the_error_for_two_run_sets_in_full():
+    # Two records before run sets (no run_set: protocol 1, digest = config hash).
+    old = [
+        {"method": "m", "split": "s", "config_hash": h, "seed": 0, "finished_at": t}
+        for h, t in (("h1", "2026-01-01"), ("h2", ""))
+    ]
+    with pytest.raises(SelectionError) as error:
+        find(old, RowSpec("m", "s", None))
+    assert str(error.value) == (
+        "m on s, any variant: 2 run sets fit (unnamed h1 (1 seeds, data ?, protocol 1, last "
+        "2026-01-01); unnamed h2 (1 seeds, data ?, protocol 1, last ?)); pick one with --choose "
+        "DIGEST (a digest prefix) or --variant, or move the others' folders out of the results "
+        "folder"
+    )
+
+
+def test_training_scores_error_says_how_to_export():
+    records = [_run("3pnet", "trainval", "t", 0, 90.0)]
+    records[0]["config"] = {"train": {"trainval": True}}
+    with pytest.raises(
+        SelectionError,
+        match=r"export one of its runs with --seed, and keep such runs in their own --results folder$",
+    ):
+        run_sets(records)[0].scores("val")

@@ -24,7 +24,9 @@ def test_summary_by_hand():
 
 
 def test_single_run_has_no_spread():
-    s = summarise_values([30.0])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # NaN by the rule, not numpy's std of one value
+        s = summarise_values([30.0])
     assert s.best == 30.0 and np.isnan(s.std) and np.isnan(s.ci95[0])
 
 
