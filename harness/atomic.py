@@ -1,9 +1,18 @@
-"""Atomic file writes: a reader never sees a half-written file, a crash never leaves one."""
+"""Atomic writes: a reader never sees a half-written file or a half-rewritten output folder, a
+crash never leaves one."""
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
+import glob
 import os
+import shutil
+import signal
 import tempfile
+import threading
+import uuid
+from collections.abc import Iterator
 from pathlib import Path
 
 from harness.errors import HarnessError
@@ -31,3 +40,90 @@ def write_bytes(path: str | Path, payload: bytes) -> None:
 
 def write_text(path: str | Path, text: str) -> None:
     write_bytes(path, text.encode("utf-8"))
+
+
+OUTPUT_MARK = ".harness-output"  # names a folder the harness wrote whole, so it may replace it
+
+
+def moved_into(paths: list[Path], staging: Path, out: Path) -> list[Path]:
+    """Where files written into a staging folder lie once it has become `out`."""
+    return [out / Path(p).relative_to(staging) for p in paths]
+
+
+@contextlib.contextmanager
+def replaced_folder(out: str | Path) -> Iterator[Path]:
+    """Write a whole output folder or nothing: yields a staging folder beside `out`; when the
+    block ends normally the staging folder takes the place of `out` (the old one is removed),
+    so a reader sees the previous set complete or the new one, never a mixture. An exception,
+    Ctrl-C or SIGTERM removes the staging folder and leaves `out` as it was; staging folders
+    of killed processes are removed by the next writer. Two writers of one folder each stage
+    their own and swap in turn under a lock: the last one's set stands, complete.
+
+    A folder the harness did not write (no OUTPUT_MARK) that holds files is refused rather
+    than replaced, so `--out .` never deletes anything of the user's."""
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise HarnessError(f"{out}: --out is a file, not a folder")
+    if out.is_dir() and any(out.iterdir()) and not (out / OUTPUT_MARK).is_file():
+        raise HarnessError(
+            f"{out}: --out holds files the harness did not write; it replaces its output folder "
+            "whole, so give a new or empty folder (or one it wrote before)"
+        )
+    _remove_dead_staging(out)
+    staging = out.with_name(f".{out.name}.staging-{os.getpid()}-{uuid.uuid4().hex[:8]}")
+    try:
+        staging.mkdir(parents=True)
+    except OSError as exc:
+        raise HarnessError(f"{out.parent}: cannot write there ({exc.strerror or exc})") from exc
+    previous = _terminate_as_exit()
+    try:
+        yield staging
+        (staging / OUTPUT_MARK).write_text("written by the harness; replaced whole on rewrite\n")
+        _swap_in(staging, out)
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
+        shutil.rmtree(staging, ignore_errors=True)
+
+
+def _terminate_as_exit():
+    """Let SIGTERM unwind like Ctrl-C (so `finally` cleans up); None off the main thread."""
+    if threading.current_thread() is not threading.main_thread():
+        return None
+
+    def stop(signum, frame):
+        raise SystemExit(128 + signum)
+
+    return signal.signal(signal.SIGTERM, stop)
+
+
+def _swap_in(staging: Path, out: Path) -> None:
+    # One swap at a time in a folder, so each writer's set lands whole: the lock is on the
+    # parent folder itself, which leaves no lock file beside the output.
+    parent = os.open(out.parent, os.O_RDONLY)
+    try:
+        fcntl.flock(parent, fcntl.LOCK_EX)
+        old = out.with_name(f".{out.name}.old-{os.getpid()}-{uuid.uuid4().hex[:8]}")
+        if out.exists():
+            os.replace(out, old)
+        os.replace(staging, out)
+        shutil.rmtree(old, ignore_errors=True)
+    finally:
+        os.close(parent)
+
+
+def _remove_dead_staging(out: Path) -> None:
+    for path in out.parent.glob(f".{glob.escape(out.name)}.*-*-*"):
+        kind, pid = path.name[len(out.name) + 2 :].split("-")[:2]
+        if kind in ("staging", "old") and pid.isdigit() and not _alive(int(pid)):
+            shutil.rmtree(path, ignore_errors=True)
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True

@@ -1115,3 +1115,138 @@ def test_results_into_a_closed_pipe_ends_quietly(tmp_path):
     command = f"{sys.executable} -m harness.cli results --csv --results {results} | head -c 1"
     done = subprocess.run(["bash", "-c", command], capture_output=True, text=True, timeout=120)
     assert done.returncode == 0 and len(done.stdout) == 1 and done.stderr == "", done.stderr
+
+
+# ---------------------------------------------------------------- atomic outputs, shared data
+
+
+def _tables(results: Path, out: Path) -> int:
+    return main(["tables", "--results", str(results), "--out", str(out)])
+
+
+def _snapshot(folder: Path) -> dict[str, bytes]:
+    return {
+        str(p.relative_to(folder)): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()
+    }
+
+
+def test_an_interrupted_tables_leaves_the_previous_set_whole(tmp_path, monkeypatch, capsys):
+    import harness.report.table_files as table_files
+
+    results = _one_run_set(tmp_path)
+    out = tmp_path / "tables"
+    assert _tables(results, out) == 0
+    before = _snapshot(out)
+    assert len(before) > 10
+    render = table_files.small_tables.render
+
+    def dies_halfway(*args):  # a few tables written, then the process is interrupted
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(table_files.small_tables, "render", dies_halfway)
+    assert _tables(results, out) == 130  # the CLI's exit for an interruption
+    assert capsys.readouterr().err == "harness: interrupted\n"
+    assert _snapshot(out) == before  # nothing new, nothing lost
+    assert not [p.name for p in tmp_path.iterdir() if p.name.startswith(".tables")]
+    monkeypatch.setattr(table_files.small_tables, "render", render)
+    assert _tables(results, out) == 0 and _snapshot(out) == before  # the same set, rewritten
+
+
+def test_sigterm_during_tables_leaves_the_previous_set_and_no_temporary(tmp_path):
+    import signal
+    import subprocess
+    import time
+
+    results = _one_run_set(tmp_path)
+    out = tmp_path / "tables"
+    assert _tables(results, out) == 0
+    before = _snapshot(out)
+    slow = (
+        "import sys, time\n"
+        "import harness.report.table_files as t\n"
+        "render = t.small_tables.render\n"
+        "def slow(*a):\n"
+        "    time.sleep(60)\n"
+        "    return render(*a)\n"
+        "t.small_tables.render = slow\n"
+        "from harness.cli.main import main\n"
+        f"sys.exit(main(['tables', '--results', {str(results)!r}, '--out', {str(out)!r}]))\n"
+    )
+    child = subprocess.Popen([sys.executable, "-c", slow], cwd=Path(__file__).parents[1])
+    deadline = time.time() + 60
+    while not list(tmp_path.glob(".tables.staging-*")) and time.time() < deadline:
+        time.sleep(0.1)
+    assert list(tmp_path.glob(".tables.staging-*")), "the child never started writing"
+    child.send_signal(signal.SIGTERM)
+    assert child.wait(timeout=30) == 128 + signal.SIGTERM
+    assert _snapshot(out) == before
+    assert not list(tmp_path.glob(".tables.staging-*")) and not list(out.rglob("*.tmp"))
+
+
+def test_two_writers_of_one_folder_each_leave_a_whole_set(tmp_path):
+    import threading
+    import time
+
+    from harness.atomic import replaced_folder
+
+    out = tmp_path / "out"
+
+    def write(name: str) -> None:
+        with replaced_folder(out) as staging:
+            for i in range(20):
+                (staging / f"{i}.txt").write_text(name)
+                time.sleep(0.005)
+
+    writers = [threading.Thread(target=write, args=(n,)) for n in ("a", "b")]
+    for w in writers:
+        w.start()
+    for w in writers:
+        w.join()
+    written = {p.read_text() for p in out.glob("*.txt")}
+    assert len(list(out.glob("*.txt"))) == 20 and written in ({"a"}, {"b"})
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]
+
+
+def test_a_folder_the_harness_did_not_write_is_never_replaced(tmp_path, capsys):
+    results = _one_run_set(tmp_path)
+    mine = tmp_path / "mine"
+    mine.mkdir()
+    (mine / "thesis.tex").write_text("months of work")
+    for command in ("tables", "report"):
+        assert main([command, "--results", str(results), "--out", str(mine)]) == 2
+        assert "--out holds files the harness did not write" in _error(capsys)
+    assert [p.name for p in mine.iterdir()] == ["thesis.tex"]
+
+
+def _shared_split(tmp_path: Path, root: Path, val_sequence: str, scans: int) -> Path:
+    text = (Path(__file__).resolve().parents[1] / "splits" / "toy.yaml").read_text()
+    text = text.replace(
+        'val: {sequences: ["01"], scans: 8}',
+        f'val: {{sequences: ["{val_sequence}"], scans: {scans}}}',
+    )
+    path = tmp_path / "shared.yaml"
+    path.write_text(text.replace("name: toy", "name: shared"))
+    return path
+
+
+@pytest.mark.parametrize("how", ["symlink", "hard links", "copy"])
+def test_a_part_that_shares_the_training_scans_is_refused(toy_root, tmp_path, capsys, how):
+    root = _copy(toy_root, tmp_path)
+    sequences = root / "sequences"
+    if how == "symlink":
+        (sequences / "02").symlink_to(sequences / "00", target_is_directory=True)
+    elif how == "hard links":
+        shutil.copytree(sequences / "00", sequences / "02", copy_function=os.link)
+    else:
+        shutil.copytree(sequences / "00", sequences / "02")
+    split = _shared_split(tmp_path, root, "02", 16)
+    assert _run(root, tmp_path / "r", split=split) == 2
+    err = _error(capsys)
+    assert (
+        "holds the points of scan" in err
+        and "(val)" in err
+        and "(train): two parts share data" in err
+    )
+    assert not (tmp_path / "r" / "runs").exists() or not list((tmp_path / "r").rglob("record.json"))
+    assert main(["splits", "check", str(split), "--root", str(root), "--quiet"]) == 1
+    assert capsys.readouterr().out.count("shared between parts:") == 8  # 16 shared, 8 shown

@@ -5,6 +5,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
+from harness.atomic import replaced_folder
 from harness.cli.common import add, check_choices, results_folder, writable_out
 from harness.errors import HarnessError
 
@@ -79,10 +80,11 @@ def _tables(args) -> int:
     bench = [] if args.reported else load_bench_records(args.results)
     check_choices(args.choose, records + bench, args.results)
     writable_out(args.out)
-    written = write_tables(
-        args.out, records, load_reported(), reported_only=args.reported, bench_records=bench,
-        choose=args.choose,
-    )  # fmt: skip
+    with replaced_folder(args.out) as staging:  # the previous set stays whole until the end
+        written = write_tables(
+            staging, records, load_reported(), reported_only=args.reported, bench_records=bench,
+            choose=args.choose,
+        )  # fmt: skip
     print(
         f"wrote {len(written)} files to {args.out} (compile all with: cd {args.out} && pdflatex tables.tex)"
     )
@@ -98,7 +100,8 @@ def _report(args) -> int:
     bench = load_bench_records(args.results)
     check_choices(args.choose, records + bench, args.results)
     writable_out(args.out)
-    summary = write_report(args.out, records, bench, args.choose)
+    with replaced_folder(args.out) as staging:  # the previous report stays whole until the end
+        summary = args.out / write_report(staging, records, bench, args.choose).relative_to(staging)
     print(
         f"wrote the report to {summary} (tables in {args.out / 'tables'}, figures in {args.out / 'figures'})"
     )

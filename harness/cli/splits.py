@@ -51,12 +51,13 @@ def _split_dict(split) -> dict:
 
 
 def _splits_check(args) -> int:
+    from harness.data.cache import default_cache_dir
     from harness.data.inventory import check_split
     from harness.data.splits import load_split
 
     split = load_split(args.name)
     laser_root = str(args.laser_root) if args.laser_root else None
-    report = check_split(split, args.root, progress=not args.quiet, laser_root=laser_root)
+    report = check_split(split, args.root, not args.quiet, laser_root, default_cache_dir())
     if args.json:
         print(json.dumps(report.to_dict(), indent=2))
         return 0 if report.ok else 1
@@ -79,6 +80,10 @@ def _splits_check(args) -> int:
                 print(f"      ... {len(seq.bad_scans)} refused scans in all")
     absent = ", ".join(report.absent_from_train) or "none"
     print(f"  classes absent from the training part: {absent}")
+    for problem in report.shared_scans[:8]:
+        print(f"  shared between parts: {problem}")
+    if len(report.shared_scans) > 8:
+        print(f"  ... {len(report.shared_scans)} shared scans in all")
     for note in split.notes:
         print(f"  note: {note}")
     return 0 if report.ok else 1

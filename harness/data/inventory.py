@@ -9,6 +9,8 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from harness.data.content import DigestCache
+from harness.data.dataset import part_frames
 from harness.data.labels import IGNORE
 from harness.data.preprocess import crop_mask
 from harness.data.readers import reader_for
@@ -55,10 +57,11 @@ class SplitReport:
     parts: list[PartReport]
     train_class_points: dict[str, int]  # every class of the split, 0 where absent
     absent_from_train: list[str]
+    shared_scans: list[str] = field(default_factory=list)  # scans two parts share
 
     @property
     def ok(self) -> bool:
-        return all(p.ok for p in self.parts)
+        return all(p.ok for p in self.parts) and not self.shared_scans
 
     def to_dict(self) -> dict:
         out = asdict(self)
@@ -69,17 +72,26 @@ class SplitReport:
 
 
 def check_split(
-    split: Split, root: str | Path, progress: bool = True, laser_root: str | None = None
+    split: Split,
+    root: str | Path,
+    progress: bool = True,
+    laser_root: str | None = None,
+    cache_dir: Path | None = None,
 ) -> SplitReport:
     """Count scans and labels per part, read every scan as a run would (what it refuses
-    is listed per sequence), and count the training points of every class."""
+    is listed per sequence), count the training points of every class and list the scans
+    two parts share."""
     parts = [
         PartReport(part.name, part.scans, sequence_reports(split, root, part, laser_root, progress))
         for part in split.parts.values()
     ]
     counts = class_counts_of_part(split, root, "train", progress)
     absent = [name for name, n in counts.items() if n == 0]
-    return SplitReport(split.name, str(root), parts, counts, absent)
+    try:
+        shared = shared_scans(split, root, cache_dir)
+    except DataError:
+        shared = []  # a part missing on disk: reported above, sequence by sequence
+    return SplitReport(split.name, str(root), parts, counts, absent, shared)
 
 
 def scan_problems(
@@ -227,3 +239,35 @@ def describe_scan(scan: Scan, class_names: tuple[str, ...]) -> dict:
     if scan.instances is not None:
         info["instances"] = int(len(np.unique(scan.instances[scan.instances > 0])))
     return info
+
+
+def shared_scans(split: Split, root: str | Path, cache_dir: Path | None = None) -> list[str]:
+    """One line per scan that two parts of `split` share: the same file reached twice (a
+    sequence folder that is a symlink to another, a hard link) or two files of equal content
+    (a copy). Training on what is then scored is no result. The points files are compared by
+    their SHA-256 (harness/data/content.py, cached), never the labels: two real scans never
+    hold the same points, while two unlabelled scans may hold the same label file."""
+    reader = reader_for(split.dataset)
+    cache = DigestCache(cache_dir)
+    seen: dict[str, tuple[str, str, str]] = {}
+    problems = []
+    try:
+        for name in split.parts:
+            for ref in part_frames(split, root, (name,)):
+                path = reader.scan_path(root, ref.sequence, ref.frame)
+                _, digest = cache.digest(path)
+                first = seen.setdefault(digest, (name, ref.sequence, ref.frame))
+                if first[0] != name:
+                    problems.append(
+                        str(
+                            DataError(
+                                path,
+                                f"scan {ref.frame} of sequence {ref.sequence} ({name}) "
+                                f"holds the points of scan {first[2]} of sequence {first[1]} "
+                                f"({first[0]}): two parts share data",
+                            )
+                        )
+                    )
+    finally:
+        cache.close()
+    return problems

@@ -13,7 +13,7 @@ from pathlib import Path
 
 from harness.config import RunConfig
 from harness.data.dataset import part_frames
-from harness.data.inventory import scan_problems
+from harness.data.inventory import scan_problems, shared_scans
 from harness.data.readers import laser_row_datasets, reader_for
 from harness.data.splits import Split
 from harness.errors import ConfigError, HarnessError
@@ -52,11 +52,16 @@ def check_laser_root(config: RunConfig, split: Split) -> None:
         raise HarnessError(f"data.laser_root={laser_root}: no such folder")
 
 
-def check_parts(split: Split, root: Path, config: RunConfig) -> None:
+def check_parts(split: Split, root: Path, config: RunConfig, cache_dir: Path) -> None:
     """Every part the run trains on or scores is on disk with the scans the split expects
-    (listing them is cheap: a wrong --root fails here, before anything is written)."""
+    (listing them is cheap: a wrong --root fails here, before anything is written), and no
+    two parts share a scan (a sequence linked or copied into another part)."""
     for part in dict.fromkeys(config.train.parts + scored_parts(split)):
         part_frames(split, root, (part,))
+    shared = shared_scans(split, root, cache_dir)
+    if shared:
+        more = f" (and {len(shared) - 1} more)" if len(shared) > 1 else ""
+        raise HarnessError(shared[0] + more)
 
 
 def check_scans(split: Split, root: Path, config: RunConfig, progress: bool) -> None:

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from harness.atomic import moved_into, replaced_folder
 from harness.errors import HarnessError
 from harness.report.plan import PlanTable, all_tables, plan_table
 from harness.report.selection import SelectionError, find
@@ -78,6 +79,9 @@ def reproduce(
     records = load_records(results)
     if not records and table.kind != "bench":
         raise HarnessError(f"{results}: no finished runs after reproducing {label}")
-    return write_tables(
-        out, records, load_reported(), bench_records=load_bench_records(results), choose=choose
-    )
+    with replaced_folder(out) as staging:  # the previous tables stay whole until the end
+        written = write_tables(
+            staging, records, load_reported(), bench_records=load_bench_records(results),
+            choose=choose,
+        )  # fmt: skip
+        return moved_into(written, staging, out)

@@ -109,7 +109,7 @@ def prepare(request: RunRequest) -> tuple[Method, Split, RunConfig, Path, torch.
     root = data_root(request, split)
     check_laser_root(config, split)
     check_request(split, config, request.eval_part)
-    check_parts(split, root, config)
+    check_parts(split, root, config, request.cache())
     ensure_writable(request.results)
     ensure_writable(request.results / "runs", "runs folder of the results")  # where records go
     check_scans(split, root, config, request.progress)
