@@ -2,15 +2,22 @@
 
 from __future__ import annotations
 
+import argparse
 import sys
 from pathlib import Path
 
-from harness.cli.common import add, check_choices, results_folder, writable_out
+from harness.cli.common import add, check_choices, count, results_folder, writable_out
 from harness.errors import HarnessError
 
 
 def _results(args) -> int:
-    from harness.report.stats import group_summary, pairwise, runs_table
+    from harness.report.stats import (
+        class_table,
+        group_summary,
+        pairwise,
+        per_class_pairwise,
+        runs_table,
+    )
 
     records = require_records(args.results)
     table = runs_table(records)
@@ -38,6 +45,12 @@ def _results(args) -> int:
         if len(pairs):
             print("\nbetween methods (Welch's t-test, exact Mann-Whitney U, P(improvement)):")
             print(pairs.to_string(index=False))
+        per_class = per_class_pairwise(class_table(records))
+        if len(per_class):
+            print(
+                "\nbetween methods, class by class (p-values Holm-adjusted over each pair's classes):"
+            )
+            print(per_class.to_string(index=False))
     return 0
 
 
@@ -69,6 +82,11 @@ def _tables(args) -> int:
     from harness.report.table_files import write_tables
     from harness.report.tables import load_reported
 
+    if args.check:
+        return _check_reported(load_reported())
+    if args.out is None:
+        raise HarnessError("tables: --out FOLDER is needed (only --check writes nothing)")
+
     records = [] if args.reported else _load_records_reporting(args.results)
     if not args.reported and not records:
         raise HarnessError(
@@ -81,12 +99,47 @@ def _tables(args) -> int:
     writable_out(args.out)
     written = write_tables(
         args.out, records, load_reported(), reported_only=args.reported, bench_records=bench,
-        choose=args.choose,
+        choose=args.choose, best_of=args.best_of, delta=args.delta,
     )  # fmt: skip
     print(
         f"wrote {len(written)} files to {args.out} (compile all with: cd {args.out} && pdflatex tables.tex)"
     )
     return 0
+
+
+def _check_reported(reported: dict) -> int:
+    """Print every reported row the paper's own numbers contradict; exit 1 when there is one."""
+    from harness.report.reported_check import check
+
+    findings = check(reported)
+    for finding in findings:
+        print(finding.line())
+    print(f"{len(findings)} reported rows flagged (printed mIoU vs the mean of its cells, ✗ = 0, "
+          "±0.1 for rounding; one setup reported with two numbers)")  # fmt: skip
+    return 1 if findings else 0
+
+
+def positive_float(text: str) -> float:
+    """An argparse type: a number above 0 (argparse names the flag)."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not value > 0:  # also refuses nan
+        raise argparse.ArgumentTypeError(f"must be above 0, got {text}")
+    return value
+
+
+def add_verdict_flags(parser) -> None:
+    """The reproduction table's N and equivalence margin (harness/report/stats.py)."""
+    parser.add_argument(
+        "--best-of", type=count(1), default=None, metavar="N",
+        help="the reported rows are the best of N runs (default: the paper plan's best_of, 5)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--delta", type=positive_float, default=1.0, metavar="MIOU",
+        help="reproduced within ±MIOU points: the equivalence test's margin (default 1)",
+    )  # fmt: skip
 
 
 def _report(args) -> int:
@@ -98,7 +151,7 @@ def _report(args) -> int:
     bench = load_bench_records(args.results)
     check_choices(args.choose, records + bench, args.results)
     writable_out(args.out)
-    summary = write_report(args.out, records, bench, args.choose)
+    summary = write_report(args.out, records, bench, args.choose, args.best_of, args.delta)
     print(
         f"wrote the report to {summary} (tables in {args.out / 'tables'}, figures in {args.out / 'figures'})"
     )
@@ -142,10 +195,20 @@ def add_tables(commands) -> None:
     )
     add(tables, "results")
     tables.add_argument(
-        "--out", type=Path, required=True, help="output folder, e.g. reports/tables"
+        "--out",
+        type=Path,
+        default=None,
+        help="output folder, e.g. reports/tables (needed unless --check)",
     )
     tables.add_argument("--reported", action="store_true", help="only the paper's reported numbers")
+    tables.add_argument(
+        "--check", action="store_true",
+        help="with --reported: list every reported row whose printed mIoU is not the mean of its "
+        "printed cells (✗ = 0) within rounding, and every setup reported with two numbers; exit 1 "
+        "if any (writes nothing)",
+    )  # fmt: skip
     add(tables, "choose")
+    add_verdict_flags(tables)
     tables.set_defaults(func=_tables)
 
 
@@ -158,4 +221,5 @@ def add_report(commands) -> None:
         "--out", type=Path, required=True, help="output folder, e.g. reports/latest"
     )
     add(report, "choose")
+    add_verdict_flags(report)
     report.set_defaults(func=_report)

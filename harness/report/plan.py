@@ -16,12 +16,13 @@ from harness.data.splits import Fields, known_splits
 from harness.errors import ConfigError
 from harness.names import check_name
 from harness.report.selection import RowSpec
+from harness.report.stats import BEST_OF_N
 from harness.variants import DEFAULT_VARIANT, known_variants
 from harness.yamltext import load_strict
 
 PLANS = ("paper", "toy")
 KINDS = ("per_class", "ablation", "augmentation", "bench", "runs")
-PLAN_KEYS = ("description", "repeats", "tables")
+PLAN_KEYS = ("description", "repeats", "best_of", "tables")
 TABLE_KEYS = ("title", "kind", "split", "rows")
 ROW_KEYS = ("method", "variant", "reported", "column", "full_pc")
 COLUMNS = ("baseline", "cutmix", "geometry_aware")  # Tab. 6
@@ -44,6 +45,7 @@ class PlanTable:
     split: str
     repeats: int
     rows: tuple[PlanRow, ...]
+    best_of: int = BEST_OF_N  # N of the reported "best of N" its rows are compared with
 
     def specs(self) -> list[RowSpec]:
         """The distinct run sets the table needs, in row order."""
@@ -69,6 +71,8 @@ def parse_plan(text: str, source: str, name: str) -> dict[str, PlanTable]:
     get = Fields(data, source)
     get.known(PLAN_KEYS)
     repeats = get.whole("repeats", 1) if "repeats" in data else 1
+    # The paper reports the best of 5 runs; a plan of another paper says its own N.
+    best_of = get.whole("best_of", 1) if "best_of" in data else BEST_OF_N
     tables = {}
     for label, spec in get.mapping("tables").items():
         check_name(label, f"{source}: key 'tables'")  # names the output folder
@@ -80,7 +84,7 @@ def parse_plan(text: str, source: str, name: str) -> dict[str, PlanTable]:
         for i, raw in enumerate(tget.list_of_mappings("rows")):
             rows.append(_plan_row(Fields(raw, source, f"tables.{label}.rows[{i}]."), split))
         title = tget.str("title") if "title" in spec else label
-        tables[label] = PlanTable(label, name, title, kind, split, repeats, tuple(rows))
+        tables[label] = PlanTable(label, name, title, kind, split, repeats, tuple(rows), best_of)
     return tables
 
 

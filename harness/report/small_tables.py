@@ -12,11 +12,18 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from harness.report import escape
+from harness.report import escape, reported_check
 from harness.report.convention import scores_miou
 from harness.report.plan import PlanRow, load_plan, paper_row
 from harness.report.selection import SELECTION_PART, RunSet, find, part_scores
-from harness.report.stats import Summary, summarise_values
+from harness.report.stats import (
+    DELTA,
+    Summary,
+    best_of_n,
+    equivalence,
+    sequence_interval,
+    summarise_values,
+)
 from harness.report.tables import run_set_note, template_environment
 
 ABLATION_CAPTION = (
@@ -47,13 +54,14 @@ class CellStats:
     run_set: RunSet
     best: float  # of the run best on validation
     summary: Summary  # over the runs
+    values: tuple[float, ...]  # the runs' mIoU, for the best-of-N statistics
 
 
 def cell_stats(run_set: RunSet, part: str = SELECTION_PART) -> CellStats:
     classes = list(run_set.runs[0]["classes"])
     best = scores_miou(part_scores(run_set.best_run(), part), classes)
     values = [scores_miou(s, classes) for s in run_set.scores(part)]
-    return CellStats(run_set, best, summarise_values(values))
+    return CellStats(run_set, best, summarise_values(values), tuple(values))
 
 
 def cell(stats: CellStats | None) -> str:
@@ -137,20 +145,30 @@ def bench_device(record: dict) -> str:
     return env.get("cuda_device", env["device"])
 
 
-def reproduction_rows(reported: dict, records: list[dict], choose=()) -> SmallTable:
+def reproduction_rows(
+    reported: dict, records: list[dict], choose=(), best_of: int | None = None,
+    delta: float = DELTA,
+) -> SmallTable:  # fmt: skip
     """Per rerun row: the paper's mIoU, the harness's best of N and mean ± std, the
-    difference (best − paper) and whether the paper's value lies within the seed noise
-    (the runs' range and the 95 % confidence interval of their mean)."""
+    difference (best − paper), whether the paper's value lies within the seed noise (the runs'
+    range and the 95 % interval of their mean), and like with like, the paper's best of
+    `best_of` (default: the paper plan's) against the best of as many harness runs
+    (harness/report/stats.py: E[best of N] and its 95 % interval, P(best of N ≥ paper), TOST
+    within ±`delta`), plus the best run's interval over evaluation sequences. The note adds the
+    check of the paper's own numbers (harness/report/reported_check.py)."""
+    n = best_of or load_plan("paper")["val-semantickitti-sdata"].best_of
     header = [
-        "Table",
-        "Row",
-        "paper",
-        "harness best",
-        "mean ± std (n)",
-        "best − paper",
-        "verdict",
-    ]
+        "Table", "Row", "paper", "harness best", "mean ± std (n)", "best − paper",
+        "range / mean CI", f"E[best of {n}] [95 %]", f"P(best of {n} ≥ paper) (normal)",
+        f"best of {n}", f"TOST ±{delta:g} [90 %]", "best run over sequences [95 %]",
+    ]  # fmt: skip
     rows, used = [], []
+
+    def add(label: str, name: str, paper: float, stats: CellStats | None, part: str) -> None:
+        if stats:
+            used.append((stats.run_set, part))
+            rows.append(_reproduction_row(label, name, paper, stats, part, n, delta))
+
     for label in ("val-semantickitti-sdata", "pandaset-smalldata"):
         spec = reported["per_class"][label]
         for raw in spec["rows"]:
@@ -158,42 +176,53 @@ def reproduction_rows(reported: dict, records: list[dict], choose=()) -> SmallTa
                 raw.get("part"), spec.get("part", "val")
             )
             stats = _stats(records, paper_row(label, raw["method"]), choose, part)
-            if stats:
-                used.append((stats.run_set, part))
-                rows.append(
-                    _reproduction_row(label, f"{raw['method']} [{part}]", raw["miou"], stats)
-                )
+            add(label, f"{raw['method']} [{part}]", raw["miou"], stats, part)
     ablation = load_plan("paper")["ablation-study"]
     for i, (row, planned) in enumerate(zip(reported["ablation-study"]["rows"], ablation.rows)):
         stats = _stats(records, planned, choose)
-        if stats:
-            used.append((stats.run_set, SELECTION_PART))
-            rows.append(
-                _reproduction_row(
-                    "ablation-study", f"row {i + 1} ({planned.spec.variant})", row["miou"], stats
-                )
-            )
+        name = f"row {i + 1} ({planned.spec.variant})"
+        add("ablation-study", name, row["miou"], stats, SELECTION_PART)
     augmentation = load_plan("paper")["augmentation_comparison"]
     for planned in augmentation.rows:
         stats = _stats(records, planned, choose)
-        if stats:
-            paper = next(
-                r for r in reported["augmentation_comparison"]["rows"]
-                if r["method"] == planned.reported and r["full_pc"] == planned.full_pc
-            )  # fmt: skip
-            used.append((stats.run_set, SELECTION_PART))
-            name = f"{planned.reported} ({'full' if planned.full_pc else 'crop'}, {planned.column})"
-            rows.append(
-                _reproduction_row("augmentation_comparison", name, paper[planned.column], stats)
-            )
-    return SmallTable(header, rows, run_set_note(used))
+        paper = next(
+            r for r in reported["augmentation_comparison"]["rows"]
+            if r["method"] == planned.reported and r["full_pc"] == planned.full_pc
+        )  # fmt: skip
+        name = f"{planned.reported} ({'full' if planned.full_pc else 'crop'}, {planned.column})"
+        add("augmentation_comparison", name, paper[planned.column], stats, SELECTION_PART)
+    findings = reported_check.check(reported)
+    checked = " The paper's own numbers, checked (printed mIoU against the mean of its cells, ✗ = 0, " + (
+        "±0.1 for rounding; one setup in two tables): "
+        + ("; ".join(f.line() for f in findings) if findings else "no mismatch")
+        + "."
+    )  # fmt: skip
+    return SmallTable(header, rows, run_set_note(used) + checked)
 
 
-def _reproduction_row(label: str, name: str, paper: float, stats: CellStats) -> list[str]:
+def _reproduction_row(
+    label: str, name: str, paper: float, stats: CellStats, part: str, n: int, delta: float
+) -> list[str]:
     s = stats.summary
     spread = f"{s.mean:.1f}±{s.std:.1f} ({s.n})" if s.n > 1 else f"{s.mean:.1f} (1)"
-    return [label, name, f"{paper:.1f}", f"{stats.best:.1f}", spread,
-            f"{stats.best - paper:+.1f}", verdict(paper, s)]  # fmt: skip
+    cells = [label, name, f"{paper:.1f}", f"{stats.best:.1f}", spread,
+             f"{stats.best - paper:+.1f}", verdict(paper, s)]  # fmt: skip
+    if s.n < 2:
+        cells += [NONE, NONE, "one seed: no noise estimate", NONE]
+    else:
+        b = best_of_n(stats.values, paper, n)
+        tost = equivalence(stats.values, paper, delta, n)
+        cells += [
+            f"{b.expected:.1f} [{b.interval[0]:.1f}, {b.interval[1]:.1f}]",
+            f"{b.p_at_least:.2f} ({b.p_at_least_normal:.2f})",
+            b.verdict,
+            f"{tost.verdict} [{tost.interval[0]:.1f}, {tost.interval[1]:.1f}]",
+        ]
+    classes = list(stats.run_set.runs[0]["classes"])
+    over = sequence_interval(part_scores(stats.run_set.best_run(), part), classes)
+    low_high = f"[{over.interval[0]:.1f}, {over.interval[1]:.1f}] " if over.interval else ""
+    cells.append(f"{low_high}({over.note})")
+    return cells
 
 
 def verdict(paper: float, s: Summary) -> str:

@@ -8,19 +8,28 @@ from harness import atomic
 from harness.names import sanitise
 from harness.report.escape import markdown
 from harness.report.plots import miou_strip, per_class_bars
-from harness.report.stats import group_summary, pairwise, runs_table
+from harness.report.stats import (
+    DELTA,
+    class_table,
+    group_summary,
+    pairwise,
+    per_class_pairwise,
+    runs_table,
+)
 from harness.report.table_files import write_tables
 from harness.report.tables import load_reported
 
 
 def write_report(
-    out: Path, records: list[dict], bench_records: list[dict] | None = None, choose=()
-) -> Path:
+    out: Path, records: list[dict], bench_records: list[dict] | None = None, choose=(),
+    best_of: int | None = None, delta: float = DELTA,
+) -> Path:  # fmt: skip
     out = Path(out)
     (out / "figures").mkdir(parents=True, exist_ok=True)
     write_tables(
-        out / "tables", records, load_reported(), bench_records=bench_records, choose=choose
-    )
+        out / "tables", records, load_reported(), bench_records=bench_records, choose=choose,
+        best_of=best_of, delta=delta,
+    )  # fmt: skip
     table = runs_table(records)
     lines = [
         "# Results",
@@ -47,6 +56,17 @@ def write_report(
             lines.append(
                 f"| {names} | {p.mean_difference:+.2f} | {p.welch_p:.3g} | "
                 f"{p.mann_whitney_p:.3g} | {p.p_improvement:.2f} | {p.verdict} |"
+            )
+    per_class = per_class_pairwise(class_table(records))
+    if len(per_class):
+        lines += ["", "## Between methods, class by class (Holm-adjusted over each pair's classes)", "",
+                  "| split | class | A | B | mean A − B | Welch p (Holm) | Mann–Whitney p (Holm) | verdict |",
+                  "|---|---|---|---|---|---|---|---|"]  # fmt: skip
+        for c in per_class.to_dict("records"):
+            names = " | ".join(markdown(c[k]) for k in ("split", "class", "a", "b"))
+            lines.append(
+                f"| {names} | {c['mean_difference']:+.2f} | {c['welch_p_holm']:.3g} | "
+                f"{c['mann_whitney_p_holm']:.3g} | {c['verdict']} |"
             )
     lines += ["", "## Figures", ""]
     for split in sorted(table.split.unique()):

@@ -9,6 +9,7 @@ from pathlib import Path
 from harness import atomic
 from harness.names import sanitise
 from harness.report import small_tables
+from harness.report.stats import DELTA
 from harness.report.tables import (
     PAPER_LABELS,
     render_latex,
@@ -34,8 +35,11 @@ def write_tables(
     reported_only: bool = False,
     bench_records: list[dict] | None = None,
     choose=(),
+    best_of: int | None = None,
+    delta: float = DELTA,
 ) -> list[Path]:
-    """Render every table into `out` (.tex and .md) plus tables.tex that compiles them all."""
+    """Render every table into `out` (.tex and .md) plus tables.tex that compiles them all;
+    `best_of` and `delta` are the reproduction table's N and equivalence margin."""
     out = Path(out)
     rendered: dict[str, tuple[str, str]] = {}
     for label in PAPER_LABELS:
@@ -64,7 +68,7 @@ def write_tables(
             ("inference-time", small_tables.INFERENCE_CAPTION,
              small_tables.inference_rows(reported, bench_records or [], choose)),
             ("reproduction", small_tables.REPRODUCTION_CAPTION,
-             small_tables.reproduction_rows(reported, records, choose)),
+             small_tables.reproduction_rows(reported, records, choose, best_of, delta)),
         ):  # fmt: skip
             rendered[label] = (
                 small_tables.render(label, caption, table),

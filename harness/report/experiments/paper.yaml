@@ -5,6 +5,7 @@
 # Tab. 3 and 4 are scored by the benchmarks' test servers: predict them with `harness export`.
 description: Mosco et al., 3PNet, small-data setups (SemanticKITTI sequence 04, PandaSet 3 sequences)
 repeats: 5
+best_of: 5  # the paper reports the best of 5 runs: the reproduction table's N
 tables:
   val-semantickitti-sdata:
     title: Tab. 1, SemanticKITTI small data, validation
