@@ -220,8 +220,10 @@ def _reproduction_row(
         ]
     classes = list(stats.run_set.runs[0]["classes"])
     over = sequence_interval(part_scores(stats.run_set.best_run(), part), classes)
-    low_high = f"[{over.interval[0]:.1f}, {over.interval[1]:.1f}] " if over.interval else ""
-    cells.append(f"{low_high}({over.note})")
+    if over.interval:
+        cells.append(f"[{over.interval[0]:.1f}, {over.interval[1]:.1f}] ({over.note})")
+    else:
+        cells.append(over.note)
     return cells
 
 

@@ -14,6 +14,15 @@ What the numbers mean:
   (U / (n_A n_B), ties counting one half).
 - verdict: "A better" / "B better" when both tests give p < 0.05, else "inconclusive":
   the difference is within seed noise.
+- per class: the same two tests on each class's printed cell, Holm-adjusted over a pair's
+  classes (family-wise error 5 %), ✗ classes left out.
+Against a reported best of N (the paper: N = 5):
+- E[best of N], its 95 % interval, P(best of N ≥ reported): the best of N runs drawn from the
+  harness's runs with replacement (a bootstrap over seeds), computed exactly from their order
+  statistics; P under a normal fit beside it, since the empirical one is 0 above the runs' max.
+- TOST: reproduced within ±δ when the 90 % bootstrap interval of E[best of N] lies inside
+  reported ± δ (two one-sided tests at 5 %).
+- one run: a 95 % bootstrap interval over its evaluation sequences (whole sequences resampled).
 """
 
 from __future__ import annotations
@@ -247,7 +256,7 @@ def best_of_n(values, reported: float, n: int = BEST_OF_N) -> BestOfN:
     """The harness's runs as a distribution of the best of `n` next to a reported best of `n`.
 
     verdict: "best of N below" when P(best of N ≥ reported) < 2.5 %, "best of N above" when
-    P(best of N ≤ reported) < 2.5 %, else "consistent with best of N"."""
+    P(best of N ≤ reported) < 2.5 %, else "consistent with best of N" (N as a number)."""
     if n < 1:
         raise ValueError(f"best of N needs N ≥ 1, not {n}")
     v = np.sort(np.asarray(values, dtype=np.float64))
@@ -259,7 +268,7 @@ def best_of_n(values, reported: float, n: int = BEST_OF_N) -> BestOfN:
         p_normal = 1.0 - float(stats.norm.cdf((reported - v.mean()) / std)) ** n
     else:
         p_normal = float("nan")
-    verdict = "consistent with best of N"
+    verdict = f"consistent with best of {n}"
     if k < 2:
         verdict = "one seed: no noise estimate"
     elif p_at_least < ALPHA / 2:
@@ -383,9 +392,8 @@ def sequence_interval(scores: dict, classes: list[str], seed: int = 0) -> Sequen
     matrices = np.array([per_sequence[s] for s in sorted(per_sequence)], dtype=np.int64)
     in_train = np.array([scores["class_flags"][c]["in_train"] for c in classes])
     if len(matrices) < 2:
-        return SequenceInterval(
-            len(matrices), None, "one sequence: no interval (no per-scan matrices stored)"
-        )
+        why = "one sequence" if len(matrices) else "no per-sequence matrices in the record"
+        return SequenceInterval(len(matrices), None, f"{why}: no interval (scans are not stored)")
     result = stats.bootstrap(
         (np.arange(len(matrices)),), lambda idx: _confusion_miou(matrices[idx].sum(axis=0), in_train),
         vectorized=False, confidence_level=0.95, method="percentile", n_resamples=2999,
