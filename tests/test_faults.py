@@ -277,6 +277,25 @@ def test_bench_scans_zero_is_refused(tmp_path, capsys):
     assert exc.value.code == 2 and "argument --scans: must be at least 1" in capsys.readouterr().err
 
 
+@pytest.mark.parametrize("command", ["tables", "report"])
+@pytest.mark.parametrize(
+    "flag, value, message",
+    [("--delta", "-1", "must be above 0"), ("--delta", "0", "must be above 0"),
+     ("--delta", "nan", "must be above 0"), ("--delta", "x", "expected a number"),
+     ("--best-of", "0", "must be at least 1")],
+)  # fmt: skip
+def test_bad_verdict_flags_are_refused(command, flag, value, message, tmp_path, capsys):
+    with pytest.raises(SystemExit) as exc:
+        main([command, "--out", str(tmp_path / "out"), flag, value])
+    assert exc.value.code == 2 and f"argument {flag}: {message}" in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()
+
+
+def test_tables_without_out_needs_check(tmp_path, capsys):
+    assert main(["tables", "--reported"]) == 2
+    assert "--out FOLDER is needed" in _error(capsys)
+
+
 # ---------------------------------------------------------------- security
 
 

@@ -117,7 +117,7 @@ def test_holm_by_hand():
     assert holm([0.02, 0.5]) == pytest.approx([0.04, 0.5])
 
 
-def _record(method, seed, cells, classes=("car", "road", "pole")):
+def _record(method, seed, cells, classes=("car", "road", "pole", "sign")):
     """A run whose per-class IoU are `cells` (None: absent from training)."""
     iou = {c: (0.0 if v is None else v) for c, v in zip(classes, cells)}
     flags = {c: {"in_train": v is not None} for c, v in zip(classes, cells)}
@@ -127,10 +127,11 @@ def _record(method, seed, cells, classes=("car", "road", "pole")):
 
 
 def test_per_class_comparisons_are_holm_adjusted_over_the_pairs_classes():
-    records = [_record("a", s, [90.0 + s, 10.0 + s, None]) for s in range(5)]
-    records += [_record("b", s, [80.04 + s, 10.0 + s, None]) for s in range(5)]
+    records = [_record("a", s, [90.0 + s, 10.0 + s, None, 0.0]) for s in range(5)]
+    records += [_record("b", s, [80.04 + s, 10.0 + s, None, 0.0]) for s in range(5)]
     rows = per_class_pairwise(class_table(records)).set_index("class")
-    assert list(rows.index) == ["car", "road"]  # pole is ✗: left out
+    # pole is ✗ and sign 0.0 in every run: neither is a test, neither counts in Holm's m.
+    assert list(rows.index) == ["car", "road"]
     # car: cells 90..94 against 80.0..84.0 (80.04 prints 80.0). Welch: difference 10, both
     # variances 2.5, se = sqrt(2·2.5/5) = 1, t = 10 on 8 degrees of freedom; exact
     # Mann-Whitney of two separated samples of 5: 2 / C(10, 5). Two classes: Holm doubles
@@ -145,12 +146,12 @@ def test_per_class_comparisons_are_holm_adjusted_over_the_pairs_classes():
 
 
 def test_a_difference_significant_alone_is_not_after_holm():
-    # Three runs apart: exact Mann-Whitney p = 2 / C(6, 3) = 0.1 already; with 4 runs each
-    # p = 2/70 = 0.029 < 0.05, times 3 classes = 0.086: inconclusive after Holm.
-    records = [_record("a", s, [50.0 + s, 10.0 + s, 20.0 + s]) for s in range(4)]
-    records += [_record("b", s, [40.0 + s, 10.0 + s, 20.0 + s]) for s in range(4)]
+    # Four runs each, car fully separated: exact Mann-Whitney p = 2 / C(8, 4) = 2/70 = 0.029,
+    # significant alone; times 4 classes = 0.114: inconclusive after Holm.
+    records = [_record("a", s, [50.0 + s, 10.0 + s, 20.0 + s, 1.0 + s]) for s in range(4)]
+    records += [_record("b", s, [40.0 + s, 10.0 + s, 20.0 + s, 1.0 + s]) for s in range(4)]
     rows = per_class_pairwise(class_table(records)).set_index("class")
-    assert rows.loc["car"].mann_whitney_p_holm == pytest.approx(3 * 2 / 70)
+    assert rows.loc["car"].mann_whitney_p_holm == pytest.approx(4 * 2 / 70)
     assert rows.loc["car"].verdict == "inconclusive"
 
 
@@ -284,12 +285,7 @@ def test_tables_check_prints_the_rows_and_fails(capsys):
     assert len(flagged) == 5 and "test-pandaset, Cylinder3D: printed mIoU 61.1" in out
 
 
-@pytest.mark.parametrize(
-    "flag, value, message",
-    [("--delta", "-1", "must be above 0"), ("--delta", "nan", "must be above 0"),
-     ("--best-of", "0", "must be at least 1")],
-)  # fmt: skip
-def test_bad_verdict_flags_are_refused(flag, value, message, tmp_path, capsys):
-    with pytest.raises(SystemExit) as exc:
-        main(["tables", "--out", str(tmp_path), flag, value])
-    assert exc.value.code == 2 and f"argument {flag}: {message}" in capsys.readouterr().err
+def test_the_comparison_sign_prints_in_latex():
+    from harness.report.escape import latex
+
+    assert latex("P(best of 5 ≥ paper) ≤ 1") == "P(best of 5 $\\geq$ paper) $\\leq$ 1"

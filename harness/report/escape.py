@@ -1,6 +1,6 @@
 """Display text (names, class names, descriptions, notes) made safe for each output format:
 one function per format, used by every table, template (the `latex` jinja2 filter) and
-summary. The text is plain Unicode; the few symbols the tables print (±, ✗, ✓, †, ², −, –)
+summary. The text is plain Unicode; the few symbols the tables print (±, ✗, ✓, †, ², −, –, ≥, ≤)
 are written as such and each format spells them its own way."""
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ _LATEX = {
     "%": "\\%", "_": "\\_", "^": "\\^{}", "~": "\\~{}", "<": "\\textless{}",
     ">": "\\textgreater{}", "|": "\\textbar{}",
     "±": "$\\pm$", "✗": "\\xmark{}", "✓": "\\cmark{}", "†": "$^{\\dag}$", "²": "$^2$",
-    "−": "$-$", "–": "--",
+    "−": "$-$", "–": "--", "≥": "$\\geq$", "≤": "$\\leq$",
 }  # fmt: skip
 # Markdown (GitHub's tables): what starts emphasis, code, links or ends a cell; HTML is
 # neutralised first, since Markdown passes tags through.

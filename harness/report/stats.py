@@ -347,6 +347,8 @@ def per_class_pairwise(table: pd.DataFrame) -> pd.DataFrame:
                     va, vb = by_method[a][column].to_numpy(), by_method[b][column].to_numpy()
                     if np.isnan(va).any() or np.isnan(vb).any():
                         continue  # ✗: no cell to compare
+                    if np.unique(np.concatenate([va, vb])).size == 1:
+                        continue  # every run prints the same (often 0.0): nothing to test
                     pair.append((column[len("cell.") :], compare(a, va, b, vb)))
                 welch = holm([c.welch_p for _, c in pair])
                 mann_whitney = holm([c.mann_whitney_p for _, c in pair])
