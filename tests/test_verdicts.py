@@ -289,3 +289,44 @@ def test_the_comparison_sign_prints_in_latex():
     from harness.report.escape import latex
 
     assert latex("P(best of 5 ≥ paper) ≤ 1") == "P(best of 5 $\\geq$ paper) $\\leq$ 1"
+
+
+def test_one_seed_row_has_every_column_and_says_why():
+    from .test_selection import _run
+
+    kitti = load_reported()["per_class"]["val-semantickitti-sdata"]["classes"]
+    records = [_run("3pnet", "no-polar", "e1", 0, 25.0, split="kitti_small", classes=kitti)]
+    table = reproduction_rows(load_reported(), records)
+    [row] = table.rows
+    assert len(row) == len(table.header) == 12
+    assert row[7:11] == ["–", "–", "one seed: no noise estimate", "–"]
+
+
+def test_a_plan_says_its_best_of_n():
+    from harness.errors import ConfigError
+    from harness.report.plan import load_plan, parse_plan
+
+    assert load_plan("paper")["ablation-study"].best_of == 5
+    text = "best_of: {}\ntables:\n  t:\n    kind: runs\n    split: toy\n    rows: [{{method: 3pnet}}]\n"
+    assert parse_plan(text.format(3), "p.yaml", "p")["t"].best_of == 3
+    with pytest.raises(ConfigError, match="best_of.*at least 1, got 0"):
+        parse_plan(text.format(0), "p.yaml", "p")
+
+
+@pytest.mark.parametrize("command", ["tables", "report"])
+def test_best_of_and_delta_reach_the_reproduction_table(command, tmp_path):
+    from .test_faults import _stored
+    from .test_tables import _record
+
+    results = tmp_path / "results"
+    for seed, miou in enumerate((40.0, 41.0)):
+        _stored(results, _record("3pnet", miou, 95.0, seed=seed))
+    out = tmp_path / "out"
+    argv = [command, "--results", str(results), "--out", str(out), "--best-of", "3"]
+    assert main(argv + ["--delta", "0.5"]) == 0
+    folder = out if command == "tables" else out / "tables"
+    header = (folder / "reproduction.md").read_text().splitlines()[0]
+    assert "E\\[best of 3\\]" in header and "TOST ±0.5" in header
+    assert (
+        "test-pandaset, Cylinder3D: printed mIoU 61.1" in (folder / "reproduction.md").read_text()
+    )

@@ -166,7 +166,8 @@ def add_results(commands) -> None:
         "split the best of N (the paper's convention), mean ± std, median, min, max and a 95%% "
         "confidence interval of the mean; between methods Welch's t-test, the exact Mann-Whitney "
         "U test, the probability of improvement and a verdict ('inconclusive' when the difference "
-        "is within seed noise). The options print the long table of runs instead.",
+        "is within seed noise), then the same two tests class by class, Holm-adjusted over each "
+        "pair's classes. The options print the long table of runs instead.",
     )
     add(results, "results")
     fmt = results.add_mutually_exclusive_group()
