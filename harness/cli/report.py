@@ -109,13 +109,12 @@ def _tables(args) -> int:
 
 def _check_reported(reported: dict) -> int:
     """Print every reported row the paper's own numbers contradict; exit 1 when there is one."""
-    from harness.report.reported_check import check
+    from harness.report.reported_check import WHAT, check
 
     findings = check(reported)
     for finding in findings:
         print(finding.line())
-    print(f"{len(findings)} reported rows flagged (printed mIoU vs the mean of its cells, ✗ = 0, "
-          "±0.1 for rounding; one setup reported with two numbers)")  # fmt: skip
+    print(f"{len(findings)} reported rows flagged ({WHAT})")
     return 1 if findings else 0
 
 

@@ -13,6 +13,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 ROUNDING = 0.05 + 0.05  # the cells' mean ± 0.05, the printed mIoU ± 0.05
+WHAT = (
+    "printed mIoU against the mean of its printed cells (✗ = 0, ±0.1 for rounding); "
+    "one method and setup printed with two numbers in two tables"
+)  # what the check looks for, in the lines that report it
 TOLERANCE = 1e-9  # float error on sums of one-decimal numbers, never a rounding allowance
 
 # A row reference: (table, key) with key the per-class row's method (and part for Tab. 2), the

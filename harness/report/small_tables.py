@@ -156,7 +156,7 @@ def reproduction_rows(
     (harness/report/stats.py: E[best of N] and its 95 % interval, P(best of N ≥ paper), TOST
     within ±`delta`), plus the best run's interval over evaluation sequences. The note adds the
     check of the paper's own numbers (harness/report/reported_check.py)."""
-    n = best_of or load_plan("paper")["val-semantickitti-sdata"].best_of
+    n = best_of or load_plan("paper")["val-semantickitti-sdata"].best_of  # plan-wide: any table
     header = [
         "Table", "Row", "paper", "harness best", "mean ± std (n)", "best − paper",
         "range / mean CI", f"E[best of {n}] [95 %]", f"P(best of {n} ≥ paper) (normal)",
@@ -191,12 +191,8 @@ def reproduction_rows(
         )  # fmt: skip
         name = f"{planned.reported} ({'full' if planned.full_pc else 'crop'}, {planned.column})"
         add("augmentation_comparison", name, paper[planned.column], stats, SELECTION_PART)
-    findings = reported_check.check(reported)
-    checked = " The paper's own numbers, checked (printed mIoU against the mean of its cells, ✗ = 0, " + (
-        "±0.1 for rounding; one setup in two tables): "
-        + ("; ".join(f.line() for f in findings) if findings else "no mismatch")
-        + "."
-    )  # fmt: skip
+    findings = "; ".join(f.line() for f in reported_check.check(reported)) or "no mismatch"
+    checked = f" The paper's own numbers checked ({reported_check.WHAT}): {findings}."
     return SmallTable(header, rows, run_set_note(used) + checked)
 
 

@@ -218,8 +218,9 @@ def pairwise(table: pd.DataFrame, value: str = TABLE_MIOU) -> pd.DataFrame:
 # --- A harness row against a reported "best of N" -----------------------------------------
 # The paper reports the best of N runs; the harness's k runs give an empirical distribution of
 # one run's mIoU, and under it the best of N draws (with replacement: a bootstrap over seeds) has
-# an exact distribution, P(best ≤ x) = F(x)^N. Everything below is that distribution's, no
-# random draws, so a table rendered twice prints the same numbers.
+# an exact distribution, P(best ≤ x) = F(x)^N: E[best of N], its interval and P are that
+# distribution's, with no random draws. The bootstrap intervals (TOST, sequences) draw with a
+# fixed seed, so a table rendered twice prints the same numbers.
 
 BEST_OF_N = 5  # the paper's runs per row
 DELTA = 1.0  # mIoU points within which a row counts as reproduced (TOST)
