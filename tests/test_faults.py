@@ -280,15 +280,25 @@ def test_bench_scans_zero_is_refused(tmp_path, capsys):
 @pytest.mark.parametrize("command", ["tables", "report"])
 @pytest.mark.parametrize(
     "flag, value, message",
-    [("--delta", "-1", "must be above 0"), ("--delta", "0", "must be above 0"),
-     ("--delta", "nan", "must be above 0"), ("--delta", "x", "expected a number"),
-     ("--best-of", "0", "must be at least 1")],
+    [("--delta", "-1", "--delta -1: must be above 0"), ("--delta", "0", "--delta 0: must be above 0"),
+     ("--delta", "nan", "--delta nan: must be above 0"), ("--best-of", "0", "--best-of 0: must be at least 1"),
+     ("--best-of", "-3", "--best-of -3: must be at least 1")],
 )  # fmt: skip
-def test_bad_verdict_flags_are_refused(command, flag, value, message, tmp_path, capsys):
+def test_bad_verdict_flags_are_one_line_naming_the_flag(
+    command, flag, value, message, tmp_path, capsys
+):
+    results = tmp_path / "results"
+    fake_record(results / "runs/waffleiron/toy/h/seed-1")
+    out = tmp_path / "out"
+    assert main([command, "--results", str(results), "--out", str(out), flag, value]) == 2
+    assert message in _error(capsys) and not out.exists()
+
+
+@pytest.mark.parametrize("value", ["x", "1.5"])
+def test_verdict_flags_that_are_not_numbers_are_usage_errors(value, capsys):
     with pytest.raises(SystemExit) as exc:
-        main([command, "--out", str(tmp_path / "out"), flag, value])
-    assert exc.value.code == 2 and f"argument {flag}: {message}" in capsys.readouterr().err
-    assert not (tmp_path / "out").exists()
+        main(["tables", "--out", "o", "--delta" if value == "x" else "--best-of", value])
+    assert exc.value.code == 2 and "invalid" in capsys.readouterr().err
 
 
 def test_tables_without_out_needs_check(tmp_path, capsys):

@@ -2,11 +2,10 @@
 
 from __future__ import annotations
 
-import argparse
 import sys
 from pathlib import Path
 
-from harness.cli.common import add, check_choices, count, results_folder, writable_out
+from harness.cli.common import add, check_choices, results_folder, writable_out
 from harness.errors import HarnessError
 
 
@@ -82,6 +81,7 @@ def _tables(args) -> int:
     from harness.report.table_files import write_tables
     from harness.report.tables import load_reported
 
+    best_of, delta = verdict_options(args)
     if args.check:
         return _check_reported(load_reported())
     if args.out is None:
@@ -99,7 +99,7 @@ def _tables(args) -> int:
     writable_out(args.out)
     written = write_tables(
         args.out, records, load_reported(), reported_only=args.reported, bench_records=bench,
-        choose=args.choose, best_of=args.best_of, delta=args.delta,
+        choose=args.choose, best_of=best_of, delta=delta,
     )  # fmt: skip
     print(
         f"wrote {len(written)} files to {args.out} (compile all with: cd {args.out} && pdflatex tables.tex)"
@@ -118,39 +118,39 @@ def _check_reported(reported: dict) -> int:
     return 1 if findings else 0
 
 
-def positive_float(text: str) -> float:
-    """An argparse type: a number above 0 (argparse names the flag)."""
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not value > 0:  # also refuses nan
-        raise argparse.ArgumentTypeError(f"must be above 0, got {text}")
-    return value
-
-
 def add_verdict_flags(parser) -> None:
     """The reproduction table's N and equivalence margin (harness/report/stats.py)."""
     parser.add_argument(
-        "--best-of", type=count(1), default=None, metavar="N",
+        "--best-of", type=int, default=None, metavar="N",
         help="the reported rows are the best of N runs (default: the paper plan's best_of, 5)",
     )  # fmt: skip
     parser.add_argument(
-        "--delta", type=positive_float, default=1.0, metavar="MIOU",
+        "--delta", type=float, default=1.0, metavar="MIOU",
         help="reproduced within ±MIOU points: the equivalence test's margin (default 1)",
     )  # fmt: skip
+
+
+def verdict_options(args) -> tuple[int | None, float]:
+    """--best-of and --delta, checked before anything is read or written: one line naming the
+    flag (exit 2) for an N below 1 or a margin that is not above 0 (nan included)."""
+    if args.best_of is not None and args.best_of < 1:
+        raise HarnessError(f"--best-of {args.best_of}: must be at least 1 (the paper's N is 5)")
+    if not args.delta > 0:
+        raise HarnessError(f"--delta {args.delta:g}: must be above 0 (mIoU points)")
+    return args.best_of, args.delta
 
 
 def _report(args) -> int:
     from harness.report.summary import write_report
 
+    best_of, delta = verdict_options(args)
     records = require_records(args.results)
     from harness.run.bench import load_bench_records
 
     bench = load_bench_records(args.results)
     check_choices(args.choose, records + bench, args.results)
     writable_out(args.out)
-    summary = write_report(args.out, records, bench, args.choose, args.best_of, args.delta)
+    summary = write_report(args.out, records, bench, args.choose, best_of, delta)
     print(
         f"wrote the report to {summary} (tables in {args.out / 'tables'}, figures in {args.out / 'figures'})"
     )
