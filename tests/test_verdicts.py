@@ -330,3 +330,20 @@ def test_best_of_and_delta_reach_the_reproduction_table(command, tmp_path):
     assert (
         "test-pandaset, Cylinder3D: printed mIoU 61.1" in (folder / "reproduction.md").read_text()
     )
+
+
+def test_the_summary_gives_the_best_runs_interval_over_sequences(tmp_path):
+    from harness.report.summary import write_report
+
+    from .test_selection import CLASSES, _run
+
+    k = len(CLASSES)  # the first class is a ✗
+    a = 10 * np.eye(k, dtype=int)  # every class found: IoU 100, mIoU 13·100/14 = 92.86
+    b = a.copy()
+    b[:, 0] += 10  # each class half missed into the ✗ class: IoU 10/20, mIoU 13·50/14 = 46.43
+    # A + B: 20/30 per class prints 66.7, mIoU 61.9, between the two ends.
+    records = [_run("3pnet", "default", "f1", s, 30.0 + s) for s in range(2)]
+    for r in records:
+        r["parts"]["val"]["confusion_per_sequence"] = {"s1": a.tolist(), "s2": b.tolist()}
+    summary = write_report(tmp_path, records).read_text()
+    assert "| [46.4, 92.9] (2 sequences resampled) |" in summary

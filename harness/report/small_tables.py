@@ -216,11 +216,7 @@ def _reproduction_row(
         ]
     classes = list(stats.run_set.runs[0]["classes"])
     over = sequence_interval(part_scores(stats.run_set.best_run(), part), classes)
-    if over.interval:
-        cells.append(f"[{over.interval[0]:.1f}, {over.interval[1]:.1f}] ({over.note})")
-    else:
-        cells.append(over.note)
-    return cells
+    return cells + [over.text()]
 
 
 def verdict(paper: float, s: Summary) -> str:

@@ -374,6 +374,12 @@ class SequenceInterval:
     interval: tuple[float, float] | None  # None: one sequence, nothing to resample
     note: str
 
+    def text(self) -> str:
+        """As a table cell: the interval and how many sequences, or why there is none."""
+        if self.interval is None:
+            return self.note
+        return f"[{self.interval[0]:.1f}, {self.interval[1]:.1f}] ({self.note})"
+
 
 def _confusion_miou(cm: np.ndarray, in_train: np.ndarray) -> float:
     """The tables' mIoU of one confusion matrix (rows = truth): IoU in % rounded as printed,

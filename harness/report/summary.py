@@ -8,6 +8,7 @@ from harness import atomic
 from harness.names import sanitise
 from harness.report.escape import markdown
 from harness.report.plots import miou_strip, per_class_bars
+from harness.report.selection import SELECTION_PART, RunSet, part_scores, run_sets
 from harness.report.stats import (
     DELTA,
     class_table,
@@ -15,9 +16,20 @@ from harness.report.stats import (
     pairwise,
     per_class_pairwise,
     runs_table,
+    sequence_interval,
 )
 from harness.report.table_files import write_tables
 from harness.report.tables import load_reported
+
+
+def _over_sequences(run_set: RunSet) -> str:
+    """The best run's interval over its validation sequences; "–" for a run set that has no
+    best on validation (trained on it, or never scored on it)."""
+    if run_set.trained_on_validation or not run_set.scored_on(SELECTION_PART):
+        return "–"
+    best = part_scores(run_set.best_run(), SELECTION_PART)
+    # Numbers and a fixed note, no text from a record: nothing to escape.
+    return sequence_interval(best, list(run_set.runs[0]["classes"])).text()
 
 
 def write_report(
@@ -39,14 +51,18 @@ def write_report(
         "",
     ]
     groups = group_summary(table)
+    sets = {(s.method, s.split, s.variant, s.digest): s for s in run_sets(records)}
     lines += ["## Per run set (method, split, variant, digest; validation)", "",
-              "| method | split | variant | run set | n | best | mean ± std | median | 95 % CI |",
-              "|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
+              "| method | split | variant | run set | n | best | mean ± std | median | 95 % CI | best run over sequences (95 %) |",
+              "|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
     for g in groups.itertuples():
         spread = f"{g.mean:.1f} ± {g.std:.1f}" if g.n > 1 else f"{g.mean:.1f}"
         ci = f"[{g.ci95_low:.1f}, {g.ci95_high:.1f}]" if g.n > 1 else "–"
         names = " | ".join(markdown(v) for v in (g.method, g.split, g.variant, g.run_set[:8]))
-        lines.append(f"| {names} | {g.n} | {g.best:.1f} | {spread} | {g.median:.1f} | {ci} |")
+        over = _over_sequences(sets[(g.method, g.split, g.variant, g.run_set)])
+        lines.append(
+            f"| {names} | {g.n} | {g.best:.1f} | {spread} | {g.median:.1f} | {ci} | {over} |"
+        )
     pairs = pairwise(table)
     if len(pairs):
         lines += ["", "## Between methods", "", "| split | A | B | mean A − B | Welch p | Mann–Whitney p | P(A > B) | verdict |",
