@@ -11,7 +11,13 @@ from harness.errors import HarnessError
 
 
 def _results(args) -> int:
-    from harness.report.stats import group_summary, pairwise, runs_table
+    from harness.report.stats import (
+        class_table,
+        group_summary,
+        pairwise,
+        per_class_pairwise,
+        runs_table,
+    )
 
     records = require_records(args.results)
     table = runs_table(records)
@@ -39,6 +45,12 @@ def _results(args) -> int:
         if len(pairs):
             print("\nbetween methods (Welch's t-test, exact Mann-Whitney U, P(improvement)):")
             print(pairs.to_string(index=False))
+        per_class = per_class_pairwise(class_table(records))
+        if len(per_class):
+            print(
+                "\nbetween methods, class by class (p-values Holm-adjusted over each pair's classes):"
+            )
+            print(per_class.to_string(index=False))
     return 0
 
 
@@ -70,6 +82,12 @@ def _tables(args) -> int:
     from harness.report.table_files import write_tables
     from harness.report.tables import load_reported
 
+    best_of, delta = verdict_options(args)
+    if args.check:
+        return _check_reported(load_reported())
+    if args.out is None:
+        raise HarnessError("tables: --out FOLDER is needed (only --check writes nothing)")
+
     records = [] if args.reported else _load_records_reporting(args.results)
     if not args.reported and not records:
         raise HarnessError(
@@ -83,7 +101,7 @@ def _tables(args) -> int:
     with replaced_folder(args.out) as staging:  # the previous set stays whole until the end
         written = write_tables(
             staging, records, load_reported(), reported_only=args.reported, bench_records=bench,
-            choose=args.choose,
+            choose=args.choose, best_of=best_of, delta=delta,
         )  # fmt: skip
     print(
         f"wrote {len(written)} files to {args.out} (compile all with: cd {args.out} && pdflatex tables.tex)"
@@ -91,9 +109,43 @@ def _tables(args) -> int:
     return 0
 
 
+def _check_reported(reported: dict) -> int:
+    """Print every reported row the paper's own numbers contradict; exit 1 when there is one."""
+    from harness.report.reported_check import WHAT, check
+
+    findings = check(reported)
+    for finding in findings:
+        print(finding.line())
+    print(f"{len(findings)} reported rows flagged ({WHAT})")
+    return 1 if findings else 0
+
+
+def add_verdict_flags(parser) -> None:
+    """The reproduction table's N and equivalence margin (harness/report/stats.py)."""
+    parser.add_argument(
+        "--best-of", type=int, default=None, metavar="N",
+        help="the reported rows are the best of N runs (default: the paper plan's best_of, 5)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--delta", type=float, default=1.0, metavar="MIOU",
+        help="reproduced within ±MIOU points: the equivalence test's margin (default 1)",
+    )  # fmt: skip
+
+
+def verdict_options(args) -> tuple[int | None, float]:
+    """--best-of and --delta, checked before anything is read or written: one line naming the
+    flag (exit 2) for an N below 1 or a margin that is not above 0 (nan included)."""
+    if args.best_of is not None and args.best_of < 1:
+        raise HarnessError(f"--best-of {args.best_of}: must be at least 1 (the paper's N is 5)")
+    if not args.delta > 0:
+        raise HarnessError(f"--delta {args.delta:g}: must be above 0 (mIoU points)")
+    return args.best_of, args.delta
+
+
 def _report(args) -> int:
     from harness.report.summary import write_report
 
+    best_of, delta = verdict_options(args)
     records = require_records(args.results)
     from harness.run.bench import load_bench_records
 
@@ -101,7 +153,8 @@ def _report(args) -> int:
     check_choices(args.choose, records + bench, args.results)
     writable_out(args.out)
     with replaced_folder(args.out) as staging:  # the previous report stays whole until the end
-        summary = args.out / write_report(staging, records, bench, args.choose).relative_to(staging)
+        written = write_report(staging, records, bench, args.choose, best_of, delta)
+        summary = args.out / written.relative_to(staging)
     print(
         f"wrote the report to {summary} (tables in {args.out / 'tables'}, figures in {args.out / 'figures'})"
     )
@@ -116,7 +169,8 @@ def add_results(commands) -> None:
         "split the best of N (the paper's convention), mean ± std, median, min, max and a 95%% "
         "confidence interval of the mean; between methods Welch's t-test, the exact Mann-Whitney "
         "U test, the probability of improvement and a verdict ('inconclusive' when the difference "
-        "is within seed noise). The options print the long table of runs instead.",
+        "is within seed noise), then the same two tests class by class, Holm-adjusted over each "
+        "pair's classes. The options print the long table of runs instead.",
     )
     add(results, "results")
     fmt = results.add_mutually_exclusive_group()
@@ -145,10 +199,20 @@ def add_tables(commands) -> None:
     )
     add(tables, "results")
     tables.add_argument(
-        "--out", type=Path, required=True, help="output folder, e.g. reports/tables"
+        "--out",
+        type=Path,
+        default=None,
+        help="output folder, e.g. reports/tables (needed unless --check)",
     )
     tables.add_argument("--reported", action="store_true", help="only the paper's reported numbers")
+    tables.add_argument(
+        "--check", action="store_true",
+        help="with --reported: list every reported row whose printed mIoU is not the mean of its "
+        "printed cells (✗ = 0) within rounding, and every setup reported with two numbers; exit 1 "
+        "if any (writes nothing)",
+    )  # fmt: skip
     add(tables, "choose")
+    add_verdict_flags(tables)
     tables.set_defaults(func=_tables)
 
 
@@ -161,4 +225,5 @@ def add_report(commands) -> None:
         "--out", type=Path, required=True, help="output folder, e.g. reports/latest"
     )
     add(report, "choose")
+    add_verdict_flags(report)
     report.set_defaults(func=_report)

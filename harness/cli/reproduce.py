@@ -5,6 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from harness.cli.common import add, check_choices, count, results_folder, writable_out
+from harness.cli.report import add_verdict_flags, verdict_options
 from harness.cli.run import print_outcome
 
 
@@ -27,6 +28,7 @@ def _reproduce(args) -> int:
         for variant in known_variants().values():
             print(f"  {variant.name:<20} {' '.join(variant.overrides)}: {variant.description}")
         return 0
+    best_of, delta = verdict_options(args)  # checked before anything is made
     plan_table(args.table)  # an unknown table is refused before any folder is made
     out = writable_out(args.out or Path("reports") / f"reproduce-{args.table}")  # before training
     slurm = {"partition": args.slurm_partition, "timeout_min": args.slurm_minutes,
@@ -34,7 +36,7 @@ def _reproduce(args) -> int:
     written = reproduce(
         args.table, args.root, args.results, out, repeats=args.repeats, device=args.device,
         progress=not args.quiet, on_outcome=print_outcome, launcher=args.launcher, slurm=slurm,
-        choose=args.choose, allow_dirty=args.allow_dirty,
+        choose=args.choose, allow_dirty=args.allow_dirty, best_of=best_of, delta=delta,
     )  # fmt: skip
     print(
         f"wrote {len(written)} files to {out} (the {args.table} table and reproduction.md among them)"
@@ -60,6 +62,7 @@ def add_reproduce(commands) -> None:
         "--root", type=Path, default=None, help="dataset root (a toy split is generated if omitted)"
     )
     add(reproduce, "results", "device", "quiet", "choose")
+    add_verdict_flags(reproduce)
     reproduce.add_argument(
         "--repeats",
         type=count(1),

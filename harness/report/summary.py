@@ -8,19 +8,40 @@ from harness import atomic
 from harness.names import sanitise
 from harness.report.escape import markdown
 from harness.report.plots import miou_strip, per_class_bars
-from harness.report.stats import group_summary, pairwise, runs_table
+from harness.report.selection import SELECTION_PART, RunSet, part_scores, run_sets
+from harness.report.stats import (
+    DELTA,
+    class_table,
+    group_summary,
+    pairwise,
+    per_class_pairwise,
+    runs_table,
+    sequence_interval,
+)
 from harness.report.table_files import write_tables
 from harness.report.tables import load_reported
 
 
+def _over_sequences(run_set: RunSet) -> str:
+    """The best run's interval over its validation sequences; "–" for a run set that has no
+    best on validation (trained on it, or never scored on it)."""
+    if run_set.trained_on_validation or not run_set.scored_on(SELECTION_PART):
+        return "–"
+    best = part_scores(run_set.best_run(), SELECTION_PART)
+    # Numbers and a fixed note, no text from a record: nothing to escape.
+    return sequence_interval(best, list(run_set.runs[0]["classes"])).text()
+
+
 def write_report(
-    out: Path, records: list[dict], bench_records: list[dict] | None = None, choose=()
-) -> Path:
+    out: Path, records: list[dict], bench_records: list[dict] | None = None, choose=(),
+    best_of: int | None = None, delta: float = DELTA,
+) -> Path:  # fmt: skip
     out = Path(out)
     (out / "figures").mkdir(parents=True, exist_ok=True)
     write_tables(
-        out / "tables", records, load_reported(), bench_records=bench_records, choose=choose
-    )
+        out / "tables", records, load_reported(), bench_records=bench_records, choose=choose,
+        best_of=best_of, delta=delta,
+    )  # fmt: skip
     table = runs_table(records)
     lines = [
         "# Results",
@@ -30,14 +51,18 @@ def write_report(
         "",
     ]
     groups = group_summary(table)
+    sets = {(s.method, s.split, s.variant, s.digest): s for s in run_sets(records)}
     lines += ["## Per run set (method, split, variant, digest; validation)", "",
-              "| method | split | variant | run set | n | best | mean ± std | median | 95 % CI |",
-              "|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
+              "| method | split | variant | run set | n | best | mean ± std | median | 95 % CI | best run over sequences (95 %) |",
+              "|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
     for g in groups.itertuples():
         spread = f"{g.mean:.1f} ± {g.std:.1f}" if g.n > 1 else f"{g.mean:.1f}"
         ci = f"[{g.ci95_low:.1f}, {g.ci95_high:.1f}]" if g.n > 1 else "–"
         names = " | ".join(markdown(v) for v in (g.method, g.split, g.variant, g.run_set[:8]))
-        lines.append(f"| {names} | {g.n} | {g.best:.1f} | {spread} | {g.median:.1f} | {ci} |")
+        over = _over_sequences(sets[(g.method, g.split, g.variant, g.run_set)])
+        lines.append(
+            f"| {names} | {g.n} | {g.best:.1f} | {spread} | {g.median:.1f} | {ci} | {over} |"
+        )
     pairs = pairwise(table)
     if len(pairs):
         lines += ["", "## Between methods", "", "| split | A | B | mean A − B | Welch p | Mann–Whitney p | P(A > B) | verdict |",
@@ -47,6 +72,17 @@ def write_report(
             lines.append(
                 f"| {names} | {p.mean_difference:+.2f} | {p.welch_p:.3g} | "
                 f"{p.mann_whitney_p:.3g} | {p.p_improvement:.2f} | {p.verdict} |"
+            )
+    per_class = per_class_pairwise(class_table(records))
+    if len(per_class):
+        lines += ["", "## Between methods, class by class (Holm-adjusted over each pair's classes)", "",
+                  "| split | class | A | B | mean A − B | Welch p (Holm) | Mann–Whitney p (Holm) | verdict |",
+                  "|---|---|---|---|---|---|---|---|"]  # fmt: skip
+        for c in per_class.to_dict("records"):
+            names = " | ".join(markdown(c[k]) for k in ("split", "class", "a", "b"))
+            lines.append(
+                f"| {names} | {c['mean_difference']:+.2f} | {c['welch_p_holm']:.3g} | "
+                f"{c['mann_whitney_p_holm']:.3g} | {c['verdict']} |"
             )
     lines += ["", "## Figures", ""]
     for split in sorted(table.split.unique()):

@@ -12,6 +12,7 @@ from harness.atomic import moved_into, replaced_folder
 from harness.errors import HarnessError
 from harness.report.plan import PlanTable, all_tables, plan_table
 from harness.report.selection import SelectionError, find
+from harness.report.stats import DELTA
 from harness.report.table_files import write_tables
 from harness.report.tables import load_reported
 from harness.run.bench import load_bench_records, run_bench
@@ -70,6 +71,7 @@ def reproduce(
     label: str, root: Path | None, results: Path, out: Path, repeats: int | None = None,
     device: str = "cpu", progress: bool = True, on_outcome=None, launcher: str = "local",
     slurm: dict | None = None, choose=(), allow_dirty: bool = False,
+    best_of: int | None = None, delta: float = DELTA,
 ) -> list[Path]:  # fmt: skip
     table = plan_table(label)
     require_clean_tree(allow_dirty)
@@ -82,6 +84,6 @@ def reproduce(
     with replaced_folder(out) as staging:  # the previous tables stay whole until the end
         written = write_tables(
             staging, records, load_reported(), bench_records=load_bench_records(results),
-            choose=choose,
+            choose=choose, best_of=best_of, delta=delta,
         )  # fmt: skip
         return moved_into(written, staging, out)
