@@ -20,6 +20,9 @@ from harness.errors import DataError
 
 BLOCK = 1 << 20
 CACHE_FILE = "file-digests.sqlite"
+# New digests are committed in batches: one transaction (and fsync) per file would cost more
+# than hashing a small file; a crash loses at most a batch, which is hashed again.
+COMMIT_EVERY = 1000
 
 
 def file_digest(path: Path) -> str:
@@ -42,6 +45,7 @@ class DigestCache:
 
     def __init__(self, folder: Path | None):
         self._db = None
+        self._pending = 0
         if folder is None:
             return
         try:
@@ -83,15 +87,25 @@ class DigestCache:
         if self._db is None:
             return
         try:
-            with self._db:
-                self._db.execute(
-                    "INSERT OR REPLACE INTO digests VALUES (?, ?, ?, ?, ?)", (path, *key, sha256)
-                )
+            self._db.execute(
+                "INSERT OR REPLACE INTO digests VALUES (?, ?, ?, ?, ?)", (path, *key, sha256)
+            )
+            self._pending += 1
+            if self._pending >= COMMIT_EVERY:
+                self._commit()
         except sqlite3.Error:
             pass  # a busy or read-only cache: the next run hashes this file again
 
+    def _commit(self) -> None:
+        try:
+            self._db.commit()
+        except sqlite3.Error:
+            self._db.rollback()
+        self._pending = 0
+
     def close(self) -> None:
         if self._db is not None:
+            self._commit()
             self._db.close()
             self._db = None
 
