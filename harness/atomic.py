@@ -60,8 +60,9 @@ def replaced_folder(out: str | Path) -> Iterator[Path]:
     their own and swap in turn under a lock: the last one's set stands, complete.
 
     A folder the harness did not write (no OUTPUT_MARK) that holds files is refused rather
-    than replaced, so `--out .` never deletes anything of the user's."""
-    out = Path(out)
+    than replaced, so `--out .` never deletes anything of the user's. A symlinked `--out` has
+    its target replaced, never the link."""
+    out = Path(out).resolve()
     if out.exists() and not out.is_dir():
         raise HarnessError(f"{out}: --out is a file, not a folder")
     if out.is_dir() and any(out.iterdir()) and not (out / OUTPUT_MARK).is_file():

@@ -1279,3 +1279,26 @@ def test_a_part_that_shares_the_training_scans_is_refused(toy_root, tmp_path, ca
     assert not (tmp_path / "r" / "runs").exists() or not list((tmp_path / "r").rglob("record.json"))
     assert main(["splits", "check", str(split), "--root", str(root), "--quiet"]) == 1
     assert capsys.readouterr().out.count("shared between parts:") == 8  # 16 shared, 8 shown
+
+
+def test_a_killed_writers_staging_is_removed_and_a_linked_out_keeps_its_link(tmp_path):
+    import subprocess
+
+    from harness.atomic import OUTPUT_MARK, replaced_folder
+
+    out = tmp_path / "out"
+    dies = (
+        "import os\nfrom harness.atomic import replaced_folder\n"
+        f"with replaced_folder({str(out)!r}) as s:\n"
+        "    (s / 'half').write_text('1')\n    os.kill(os.getpid(), 9)\n"
+    )
+    assert subprocess.run([sys.executable, "-c", dies]).returncode == -9
+    [left] = tmp_path.glob(".out.staging-*")  # what kill -9 leaves: no cleanup ran
+    with replaced_folder(out) as staging:
+        (staging / "whole").write_text("2")
+    assert not left.exists() and sorted(p.name for p in tmp_path.iterdir()) == ["out"]
+    assert sorted(p.name for p in out.iterdir()) == [OUTPUT_MARK, "whole"]
+    (tmp_path / "link").symlink_to(out, target_is_directory=True)
+    with replaced_folder(tmp_path / "link") as staging:
+        (staging / "again").write_text("3")
+    assert (tmp_path / "link").is_symlink() and (out / "again").is_file()
