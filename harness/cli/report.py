@@ -102,7 +102,59 @@ def _report(args) -> int:
     print(
         f"wrote the report to {summary} (tables in {args.out / 'tables'}, figures in {args.out / 'figures'})"
     )
+    if args.html:
+        index = _html(args, records)
+        print(f"wrote the HTML report to {index} (open it in a browser; it needs no network)")
     return 0
+
+
+def _method_defaults(records: list[dict]) -> dict:
+    """(method, split) -> the method's resolved default configuration for that split, None
+    where the method or split is not installed here (a record from elsewhere)."""
+    from harness.data.splits import load_split
+    from harness.train.method import get_method, resolve_config
+
+    defaults = {}
+    for key in sorted({(r["method"], r["split"]) for r in records}):
+        try:
+            defaults[key] = resolve_config(get_method(key[0]), load_split(key[1]), []).to_dict()
+        except HarnessError:
+            defaults[key] = None
+    return defaults
+
+
+def _scan_renders(args, records: list[dict], folder) -> dict:
+    """Run set digest -> its renders, or a note saying why it has none."""
+    from harness.report.selection import run_sets
+    from harness.run.records import checkpoint_file
+    from harness.run.scan_renders import render_run
+
+    if args.root is None:
+        note = "renders need the data: rerun with --root DATA (the dataset the runs used)"
+        return {s.digest: note for s in run_sets(records)}
+    folder.mkdir(parents=True, exist_ok=True)
+    out = {}
+    for index, run_set in enumerate(run_sets(records)):
+        try:
+            run = run_set.best_run()
+            checkpoint_file(run)  # a record without its checkpoint is noted, not fatal
+            out[run_set.digest] = render_run(
+                run, args.root, folder, f"run-set-{index}", args.device
+            )
+        except HarnessError as exc:
+            out[run_set.digest] = str(exc)
+    return out
+
+
+def _html(args, records: list[dict]) -> Path:
+    from harness.report.html import SCANS, write_html
+    from harness.report.tables import load_reported
+
+    folder = args.out / "html"
+    renders = _scan_renders(args, records, folder / SCANS)
+    return write_html(
+        folder, records, load_reported(), args.choose, _method_defaults(records), renders
+    )
 
 
 def add_results(commands) -> None:
@@ -158,4 +210,18 @@ def add_report(commands) -> None:
         "--out", type=Path, required=True, help="output folder, e.g. reports/latest"
     )
     add(report, "choose")
+    report.add_argument(
+        "--html",
+        action="store_true",
+        help="also write OUT/html: a self-contained HTML report (index.html) with tables, "
+        "provenance, per-class IoU, confusion matrices and, with --root, scan renders",
+    )
+    report.add_argument(
+        "--root",
+        type=Path,
+        default=None,
+        help="with --html: the dataset the runs used; each run set's best run then predicts "
+        "its evaluation scans from its checkpoint for the scan renders (without it: none)",
+    )
+    add(report, "device")
     report.set_defaults(func=_report)

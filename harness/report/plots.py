@@ -65,3 +65,26 @@ def miou_strip(table: pd.DataFrame, split: str, path: Path) -> Path:
     fig.savefig(path, dpi=120)
     plt.close(fig)
     return path
+
+
+def confusion_heatmap(confusion, classes: list[str], title: str, path: Path) -> Path:
+    """The confusion matrix as a heat map: rows = ground truth, each normalised to its
+    points (a row sums to 100 %), so a rare class's confusions are as visible as a common
+    one's; a class without truth points stays an empty row."""
+    cm = np.asarray(confusion, dtype=np.float64)
+    totals = cm.sum(axis=1, keepdims=True)
+    share = np.divide(100.0 * cm, totals, out=np.zeros_like(cm), where=totals > 0)
+    size = max(4.0, 0.38 * len(classes) + 2.5)
+    fig, ax = plt.subplots(figsize=(size + 1.2, size))
+    shown = ax.imshow(share, cmap="viridis", vmin=0, vmax=100)
+    ticks = range(len(classes))
+    ax.set_xticks(ticks, classes, rotation=60, ha="right", fontsize=8)
+    ax.set_yticks(ticks, classes, fontsize=8)
+    ax.set_xlabel("prediction")
+    ax.set_ylabel("ground truth")
+    ax.set_title(title, fontsize=9)
+    fig.colorbar(shown, ax=ax, label="% of the truth class's points")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

@@ -135,8 +135,9 @@ def _format(value: float | None, mark: str, spread: float | None = None) -> str:
     return text
 
 
-def render_cells(table: PerClassTable) -> list[list[str]]:
-    """The formatted cells of each row: mIoU then one per class, marks applied per block."""
+def render_cells(table: PerClassTable, fmt=_format) -> list:
+    """The formatted cells of each row: mIoU then one per class, marks applied per block;
+    `fmt(value, mark, spread)` formats one cell (LaTeX here, HTML in harness/report/html.py)."""
     cells = [[""] * (len(table.classes) + 1) for _ in table.rows]
     for block in dict.fromkeys(r.block for r in table.rows):
         members = [i for i, r in enumerate(table.rows) if r.block == block]
@@ -150,7 +151,7 @@ def render_cells(table: PerClassTable) -> list[list[str]]:
                 row = table.rows[i]
                 value = row.miou if c == 0 else row.values[c - 1]
                 spread = row.miou_spread if c == 0 else (row.spread[c - 1] if row.spread else None)
-                cells[i][c] = _format(value, marks.get(i, ""), spread)
+                cells[i][c] = fmt(value, marks.get(i, ""), spread)
     return cells
 
 

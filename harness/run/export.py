@@ -56,17 +56,11 @@ def check_same_training_data(run: dict, split, root: Path) -> None:
         )
 
 
-def export_predictions(
-    results: Path, method_name: str, split_name: str, part: str, out: Path,
-    seed: int | None = None, device_name: str = "cpu", root: Path | None = None, progress: bool = True,
-    variant: str | None = None, choose=(),
-) -> dict:  # fmt: skip
-    split, method = load_split(split_name), get_method(method_name)
-    run = choose_run(results, method.name, split.name, seed, variant, choose)
+def predict_part(run: dict, split, method, root: Path, part: str, device_name="cpu", progress=True):
+    """(frames, iterator of (item, training-id prediction of every point)) of every scan of
+    `part`, from the run's stored checkpoint: what the export writes and the report renders."""
     checkpoint = checkpoint_file(run)
     config = run_config_from_dict(run["config"])
-    root = Path(root or run["dataset_root"])
-    check_same_training_data(run, split, root)
     device = resolve_device(device_name)
     model = method.build_model(config, split).to(device)
     model.load_state_dict(load_checkpoint(checkpoint, device)["model"])
@@ -80,9 +74,22 @@ def export_predictions(
         run["seed"],
         config.data.laser_root,
     )
+    return frames, iter_predictions(model, dataset, config, device, progress=progress)
+
+
+def export_predictions(
+    results: Path, method_name: str, split_name: str, part: str, out: Path,
+    seed: int | None = None, device_name: str = "cpu", root: Path | None = None, progress: bool = True,
+    variant: str | None = None, choose=(),
+) -> dict:  # fmt: skip
+    split, method = load_split(split_name), get_method(method_name)
+    run = choose_run(results, method.name, split.name, seed, variant, choose)
+    root = Path(root or run["dataset_root"])
+    check_same_training_data(run, split, root)
+    frames, predictions = predict_part(run, split, method, root, part, device_name, progress)
     folder = Path(out) / "sequences"
     written: dict[str, int] = {}
-    for item, predicted in iter_predictions(model, dataset, config, device, progress=progress):
+    for item, predicted in predictions:
         path = folder / item.ref.sequence / "predictions" / f"{int(item.ref.frame):06d}.label"
         atomic.write_bytes(path, split.label_map.to_raw(predicted).astype("<u4").tobytes())
         written[item.ref.sequence] = written.get(item.ref.sequence, 0) + 1

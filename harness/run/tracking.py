@@ -16,21 +16,10 @@ import json
 from pathlib import Path
 
 from harness.errors import HarnessError
+from harness.report.config_diff import flatten
 from harness.report.selection import run_set_key
 
 SINKS = ("mlflow", "tensorboard")
-
-
-def flatten(data: dict, prefix: str = "") -> dict[str, str]:
-    """Nested config -> {'model.depth': '50', ...} as strings (grids stay one JSON value)."""
-    out: dict[str, str] = {}
-    for key, value in data.items():
-        name = f"{prefix}{key}"
-        if isinstance(value, dict) and key != "grids":
-            out.update(flatten(value, name + "."))
-        else:
-            out[name] = value if isinstance(value, str) else json.dumps(value)
-    return out
 
 
 def final_metrics(record: dict) -> dict[str, float]:

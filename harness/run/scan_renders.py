@@ -1,0 +1,89 @@
+"""Scan renders for the HTML report: a run set's best run predicts every scan of its
+evaluation part from its stored checkpoint (harness/run/export.py, the export's own
+prediction), the scans are scored one by one, and the first, the median and the worst by
+mIoU are drawn (harness/report/renders.py) as ground truth, prediction and errors, each
+as a bird's-eye and a range-image view.
+
+A scan's mIoU is the mean IoU over the classes in its ground truth or its prediction (the
+others have no IoU on one scan), in %.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from harness.data.dataset import read_frame
+from harness.data.splits import load_split
+from harness.report import renders
+from harness.run.export import check_same_training_data, predict_part
+from harness.train.method import get_method
+from harness.train.metrics import confusion_matrix, iou_per_class, miou_present_from_ious
+
+
+@dataclass
+class ScanRender:
+    label: str  # "first", "median" or "worst"
+    sequence: str
+    frame: str
+    miou: float
+    images: dict[str, str] = field(default_factory=dict)  # "bev-truth" -> file name
+
+
+@dataclass
+class RunRenders:
+    seed: int
+    part: str
+    scans: int
+    note: str  # what the colours are
+    renders: list[ScanRender]
+
+
+def scan_miou(truth: np.ndarray, predicted: np.ndarray, classes: int) -> float:
+    return 100.0 * miou_present_from_ious(
+        iou_per_class(confusion_matrix(truth, predicted, classes))
+    )
+
+
+def render_run(run: dict, root: Path, folder: Path, prefix: str, device: str = "cpu") -> RunRenders:
+    """Predict, score and draw; PNGs go to `folder` as `prefix`-LABEL-VIEW.png."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    split, method = load_split(run["split"]), get_method(run["method"])
+    check_same_training_data(run, split, root)
+    part = run.get("eval_part", "val")
+    frames, predictions = predict_part(run, split, method, root, part, device, progress=False)
+    kept, scores = {}, []
+    for index, (item, predicted) in enumerate(predictions):
+        scores.append(scan_miou(item.labels, predicted, len(split.classes)))
+        kept[index] = predicted  # a few MB a scan; parts are a few hundred scans at most
+    median, worst = renders.median_and_worst(scores)
+    colours = renders.palette(split.dataset, list(split.classes))
+    bev = renders.bird_eye_plane(split.crop_min, split.crop_max)
+    rng = renders.range_plane(split.range_fov_up, split.range_fov_down, split.range_origin_z)
+    out = []
+    for label, index in (("first", 0), ("median", median), ("worst", worst)):
+        ref = frames[index]
+        scan = read_frame(split, root, ref, run["config"].get("data", {}).get("laser_root"))
+        predicted = kept[index]
+        per_point = {
+            "truth": renders.label_colours(scan.labels, colours),
+            "prediction": renders.label_colours(predicted, colours),
+            "errors": renders.error_colours(scan.labels, predicted),
+        }
+        render = ScanRender(label, ref.sequence, str(ref.frame), scores[index])
+        for view, point_colours in per_point.items():
+            for kind, image in (
+                ("bev", renders.bird_eye(scan.points, point_colours, bev)),
+                ("range", renders.range_view(scan.points, point_colours, rng, scan.ring)),
+            ):
+                name = f"{prefix}-{label}-{kind}-{view}.png"
+                plt.imsave(folder / name, image)
+                render.images[f"{kind}-{view}"] = name
+        out.append(render)
+    return RunRenders(run["seed"], part, len(frames), renders.palette_note(split.dataset), out)
