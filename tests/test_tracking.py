@@ -73,3 +73,75 @@ def test_missing_extra_is_a_clear_error(toy_root, tmp_path, capsys, monkeypatch)
     assert _run(toy_root, tmp_path, "--track", "mlflow") == 2
     assert "pip install 'lidar-harness[tracking]'" in capsys.readouterr().err
     assert not list(tmp_path.glob("runs/*/*/*/*/record.json"))  # refused before any work
+
+
+def wandb_records(path):
+    """Every record of a W&B offline run file (its LevelDB-style log: a 7-byte header, then
+    32 KiB blocks of chunks, each `crc u32, length u16, type u8` then the bytes; type 1 a
+    whole record, 2 / 3 / 4 its first, middle and last part), parsed as W&B's protobuf."""
+    import struct
+
+    from wandb.proto import wandb_internal_pb2
+
+    data, position, pending, block = path.read_bytes(), 7, b"", 32768
+    assert data[:4] == b":W&B"
+    while position + 7 <= len(data):
+        left = block - position % block
+        _, length, kind = struct.unpack("<IHB", data[position : position + 7])
+        if left < 7 or (length == 0 and kind == 0):  # the rest of a block is padding
+            position += left
+            continue
+        chunk = data[position + 7 : position + 7 + length]
+        position += 7 + length
+        pending = chunk if kind in (1, 2) else pending + chunk
+        if kind in (1, 4):
+            record = wandb_internal_pb2.Record()
+            record.ParseFromString(pending)
+            yield record
+
+
+def test_wandb_offline_runs_hold_what_mlflow_gets(toy_root, tmp_path, monkeypatch):
+    pytest.importorskip("wandb")
+    monkeypatch.delenv("WANDB_MODE", raising=False)  # the default: offline
+    monkeypatch.setenv("WANDB_SILENT", "true")
+    assert _run(toy_root, tmp_path, "--track", "wandb") == 0
+    records = {
+        r["seed"]: r
+        for r in (json.loads(p.read_text()) for p in tmp_path.glob("runs/*/*/*/*/record.json"))
+    }
+    runs = sorted((tmp_path / "wandb").glob("offline-run-*"))
+    assert len(runs) == 2 and not list((tmp_path / "wandb").glob("run-*"))  # none online
+    for folder in runs:
+        (log,) = folder.glob("run-*.wandb")
+        parsed = list(wandb_records(log))
+        (run,) = [r.run for r in parsed if r.WhichOneof("record_type") == "run"]
+        record = records[int(run.display_name.removeprefix("seed-"))]
+        variant, digest = record["variant"], record["run_set"]["digest"]
+        assert run.run_group == f"waffleiron/toy/{variant}/{digest}"
+        config = {
+            c.key or "/".join(c.nested_key): json.loads(c.value_json) for c in run.config.update
+        }
+        assert config["optim.lr"] == str(record["config"]["optim"]["lr"])
+        assert config["seed"] == str(record["seed"])
+        history = [
+            {i.key or "/".join(i.nested_key): json.loads(i.value_json) for i in r.history.item}
+            for r in parsed
+            if r.WhichOneof("record_type") == "history"
+        ]
+        assert [h["_step"] for h in history] == [h["epoch"] for h in record["history"]]
+        assert [h["loss"] for h in history] == pytest.approx([h["loss"] for h in record["history"]])
+        assert history[-1]["miou_all"] == pytest.approx(record["miou_all"])
+        assert history[-1]["iou.road"] == pytest.approx(record["iou"]["road"])
+        stored = json.loads((folder / "files" / "record.json").read_text())
+        assert stored["seed"] == record["seed"] and stored["confusion"] == record["confusion"]
+        assert (folder / "files" / "per-class-iou.png").stat().st_size > 0
+
+
+def test_wandb_mode_is_offline_unless_the_user_set_one(tmp_path, monkeypatch):
+    pytest.importorskip("wandb")
+    from harness.run.tracking import make_sink
+
+    monkeypatch.delenv("WANDB_MODE", raising=False)
+    assert make_sink("wandb", tmp_path).mode == "offline"
+    monkeypatch.setenv("WANDB_MODE", "online")
+    assert make_sink("wandb", tmp_path).mode == "online"

@@ -72,6 +72,8 @@ def _run(args) -> int:
 
 
 def add_run(commands) -> None:
+    from harness.run.tracking import SINKS  # the one list of sinks (the runner makes them)
+
     run = commands.add_parser(
         "run",
         help="train and evaluate a method on a split, several seeds, storing a record per run",
@@ -105,9 +107,10 @@ def add_run(commands) -> None:
         "anyway, and an unlabelled one is refused (predict it with `harness export`)",
     )  # fmt: skip
     run.add_argument(
-        "--track", choices=["mlflow", "tensorboard"], default=None,
-        help="also log each finished run to MLflow (nested runs; SQLite store in the results folder) "
-        "or TensorBoard (event files in the run folder); needs the 'tracking' extra",
+        "--track", choices=list(SINKS), default=None,
+        help="also log each finished run to MLflow (nested runs; SQLite store in the results folder), "
+        "TensorBoard (event files in the run folder; both need the 'tracking' extra) or W&B "
+        "(runs grouped by run set in RESULTS/wandb, offline unless WANDB_MODE is set; the 'wandb' extra)",
     )  # fmt: skip
     run.add_argument(
         "--launcher", choices=["local", "submitit"], default="local",
@@ -129,7 +132,7 @@ def add_run(commands) -> None:
     run.add_argument(
         "--track-uri",
         default=None,
-        help="MLflow tracking URI (default: sqlite in the results folder)",
+        help="MLflow tracking URI (default: sqlite in the results folder); with --track wandb, the W&B project (default harness)",
     )
     run.add_argument(
         "--processes", type=count(1), default=1,

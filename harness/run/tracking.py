@@ -6,20 +6,30 @@ mlflow:      one parent run per run set (harness/report/selection.py), one neste
              per-class IoU, miou_all, miou_present; artifacts = record.json and a figure.
              Local SQLite store under the results folder unless a URI is given.
 tensorboard: event files per run in its run folder.
+wandb:       what the MLflow sink logs, in W&B's terms: one W&B run per repeat, grouped by
+             run set (W&B's groups are MLflow's parent runs); config = the resolved config,
+             history = per-epoch loss / lr / val_miou_all, summary = the final per-class IoU,
+             miou_all, miou_present; files = record.json and the figure. Offline unless
+             WANDB_MODE says otherwise (nothing leaves the machine before `wandb login` and
+             WANDB_MODE=online); the runs lie in RESULTS/wandb (`wandb sync` uploads them).
 
-Both are optional dependencies (the tracking extra), imported only when their sink is made.
+All are optional dependencies (the tracking and wandb extras), imported only when their
+sink is made.
 """
 
 from __future__ import annotations
 
 import json
+import os
+import shutil
 from pathlib import Path
 
 from harness.errors import HarnessError
 from harness.report.config_diff import flatten
 from harness.report.selection import run_set_key
 
-SINKS = ("mlflow", "tensorboard")
+SINKS = ("mlflow", "tensorboard", "wandb")
+HISTORY = ("loss", "lr", "val_miou_all")  # the per-epoch values every sink logs
 
 
 def final_metrics(record: dict) -> dict[str, float]:
@@ -79,7 +89,7 @@ class MlflowSink:
         run_id = run.info.run_id
         metrics = []
         for entry in record.get("history", []):
-            for key in ("loss", "lr", "val_miou_all"):
+            for key in HISTORY:
                 if key in entry:
                     metrics.append(Metric(key, float(entry[key]), 0, int(entry["epoch"])))
         metrics += [
@@ -94,12 +104,17 @@ class MlflowSink:
         return run_id
 
 
+def run_params(record: dict) -> dict[str, str]:
+    """The parameters every sink logs: the flattened config, the seed and the config hash."""
+    values = flatten(record["config"])
+    values.update({"seed": str(record["seed"]), "config_hash": record["config_hash"]})
+    return values
+
+
 def _params(record: dict):
     from mlflow.entities import Param
 
-    values = flatten(record["config"])
-    values.update({"seed": str(record["seed"]), "config_hash": record["config_hash"]})
-    return [Param(k, v[:6000]) for k, v in sorted(values.items())]
+    return [Param(k, v[:6000]) for k, v in sorted(run_params(record).items())]
 
 
 def _run_figure(record: dict, folder: Path) -> Path | None:
@@ -125,7 +140,7 @@ class TensorboardSink:
         log_dir = Path(folder) / "tensorboard"
         writer = self.writer_class(log_dir=str(log_dir))
         for entry in record.get("history", []):
-            for key in ("loss", "lr", "val_miou_all"):
+            for key in HISTORY:
                 if key in entry:
                     writer.add_scalar(f"train/{key}", entry[key], entry["epoch"])
         for key, value in final_metrics(record).items():
@@ -135,6 +150,49 @@ class TensorboardSink:
         return str(log_dir)
 
 
+class WandbSink:
+    def __init__(self, results: Path, project: str | None = None):
+        # The user's WANDB_MODE wins; otherwise offline: no upload, no login, no telemetry.
+        # Set in the environment before W&B is imported: its process-wide settings (and its
+        # telemetry) are read from there, not from wandb.init's arguments alone.
+        self.mode = os.environ.setdefault("WANDB_MODE", "offline")
+        try:
+            import wandb
+        except ImportError as exc:
+            raise HarnessError(
+                "--track wandb needs Weights & Biases: pip install 'lidar-harness[wandb]' (or pip install wandb)"
+            ) from exc
+        self.wandb, self.project = wandb, project or "harness"
+        self.dir = Path(results).resolve()  # W&B adds wandb/ below it
+
+    def log_run(self, record: dict, folder: Path) -> str:
+        self.dir.mkdir(parents=True, exist_ok=True)
+        run = self.wandb.init(
+            project=self.project, dir=str(self.dir), mode=self.mode,
+            group="/".join(run_set_key(record)), name=f"seed-{record['seed']}",
+            config=run_params(record), tags=[f"seed-{record['seed']}"],
+            settings=self.wandb.Settings(console="off", silent=True),
+        )  # fmt: skip
+        steps: dict[int, dict[str, float]] = {}
+        for entry in record.get("history", []):
+            values = {key: float(entry[key]) for key in HISTORY if key in entry}
+            steps.setdefault(int(entry["epoch"]), {}).update(values)
+        # The final values at the last epoch, as MLflow has them (W&B's steps only increase).
+        last = max([int(record.get("epochs", 0)), *steps])
+        steps.setdefault(last, {}).update(final_metrics(record))
+        for step in sorted(steps):
+            run.log(steps[step], step=step)
+        run.summary.update(final_metrics(record))
+        figure = _run_figure(record, Path(folder))
+        for path in (Path(folder) / "record.json", figure):
+            if path is not None:  # copied, not linked: the offline run holds its own files
+                copy = Path(run.dir) / path.name
+                shutil.copyfile(path, copy)
+                run.save(str(copy), base_path=run.dir, policy="now")
+        run.finish()
+        return run.id
+
+
 def make_sink(name: str | None, results: Path, uri: str | None = None):
     if name is None:
         return None
@@ -142,4 +200,6 @@ def make_sink(name: str | None, results: Path, uri: str | None = None):
         return MlflowSink(results, uri)
     if name == "tensorboard":
         return TensorboardSink(results, uri)
+    if name == "wandb":
+        return WandbSink(results, uri)
     raise HarnessError(f"--track {name}: unknown sink; known: {', '.join(SINKS)}")
