@@ -805,13 +805,20 @@ def test_hostile_names_are_escaped_in_every_table_and_report(tmp_path, capsys):
     before = {p for p in tmp_path.rglob("*")}
     tables, report = tmp_path / "a" / "b" / "tables", tmp_path / "a" / "b" / "report"
     assert main(["tables", "--results", str(results), "--out", str(tables)]) == 0
-    assert main(["report", "--results", str(results), "--out", str(report)]) == 0
+    assert main(["report", "--results", str(results), "--out", str(report), "--html"]) == 0
     new = {p for p in tmp_path.rglob("*")} - before
     outside = [p for p in new if tables not in p.parents and report not in p.parents]
     assert sorted(outside) == sorted({tables, report, tables.parent, tables.parent.parent})
     markdown = sorted(tables.glob("*.md")) + sorted(report.rglob("*.md"))
     runs_only = [p for p in tables.glob("runs-*.md") if "waffleiron" not in p.name]
-    assert runs_only and (report / "figures").is_dir() and len(list(report.rglob("*.png"))) == 4
+    assert runs_only and (report / "figures").is_dir() and len(list(report.glob("figures/*.png"))) == 4
+    # The HTML report (tests/test_html_report.py opens it in a browser): no tag from a name.
+    pages = sorted((report / "html").glob("*.html"))
+    assert len(pages) == 4  # index, tables and the two run sets
+    for path in pages:
+        text = path.read_text()
+        assert "<b>" not in text and "<script" not in text, path
+        assert "&lt;b&gt;h&lt;/b&gt; &amp;amp; !&lt;script&gt;" in text, path  # shown, escaped
     for path in markdown:
         text = path.read_text()
         assert "<b>" not in text and "<script" not in text and "*e*" not in text, path
