@@ -65,7 +65,11 @@ def render_run(run: dict, root: Path, folder: Path, prefix: str, device: str = "
     median, worst = renders.median_and_worst(scores)
     colours = renders.palette(split.dataset, list(split.classes))
     bev = renders.bird_eye_plane(split.crop_min, split.crop_max)
-    rng = renders.range_plane(split.range_fov_up, split.range_fov_down, split.range_origin_z)
+    # The range image at the size of the model's own (its grid; the default where it has none)
+    shape = run["config"].get("model", {}).get("grids", {}).get("range") or (64, 1024)
+    rng = renders.range_plane(
+        split.range_fov_up, split.range_fov_down, split.range_origin_z, tuple(shape)
+    )
     out = []
     for label, index in (("first", 0), ("median", median), ("worst", worst)):
         ref = frames[index]
