@@ -811,7 +811,9 @@ def test_hostile_names_are_escaped_in_every_table_and_report(tmp_path, capsys):
     assert sorted(outside) == sorted({tables, report, tables.parent, tables.parent.parent})
     markdown = sorted(tables.glob("*.md")) + sorted(report.rglob("*.md"))
     runs_only = [p for p in tables.glob("runs-*.md") if "waffleiron" not in p.name]
-    assert runs_only and (report / "figures").is_dir() and len(list(report.glob("figures/*.png"))) == 4
+    assert (
+        runs_only and (report / "figures").is_dir() and len(list(report.glob("figures/*.png"))) == 4
+    )
     # The HTML report (tests/test_html_report.py opens it in a browser): no tag from a name.
     pages = sorted((report / "html").glob("*.html"))
     assert len(pages) == 4  # index, tables and the two run sets

@@ -195,6 +195,11 @@ def test_the_report_in_a_browser_holds_the_records_numbers_and_hostile_names_as_
     row = tab1.locator("tbody tr").nth(harness)
     assert row.locator('td[data-column="car"]').inner_text() == best["car"]
     assert row.locator('td[data-column="miou"]').inner_text() == best["miou"]
+    # Without --root no renders, and each run set's page says why.
+    for page in pages:
+        assert "No renders: renders need the data: rerun with --root" in page.page.inner_text(
+            "body"
+        )
     # Hostile names: shown in full as text wherever they appear, never parsed as markup.
     for name, visit in visits.items():
         assert visit.page.evaluate("document.querySelectorAll('b, img[onerror]').length") == 0

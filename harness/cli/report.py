@@ -137,7 +137,13 @@ def _scan_renders(args, records: list[dict], folder) -> dict:
     for index, run_set in enumerate(run_sets(records)):
         try:
             run = run_set.best_run()
-            checkpoint_file(run)  # a record without its checkpoint is noted, not fatal
+            if not checkpoint_file(run).is_file():  # records kept without their weights
+                out[run_set.digest] = (
+                    f"the best run's checkpoint {checkpoint_file(run)} is not stored"
+                )
+                continue
+            # a part of real scans takes a while to predict: say which run set is rendering
+            print(f"rendering scans of {run_set.describe()}", file=sys.stderr)
             out[run_set.digest] = render_run(
                 run, args.root, folder, f"run-set-{index}", args.device
             )
