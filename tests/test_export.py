@@ -36,6 +36,10 @@ def data_and_split(toy_root, tmp_path):
     shutil.copytree(toy_root, root)
     shutil.copytree(root / "sequences/01", root / "sequences/11")
     shutil.rmtree(root / "sequences/11/labels")
+    for scan in (root / "sequences/11/velodyne").glob("*.bin"):  # other scans than val's
+        points = np.fromfile(scan, dtype="<f4").reshape(-1, 4)
+        points[:, 0] += 0.5
+        points.tofile(scan)
     text = split_files()["toy"].read_text().replace("name: toy", "name: toy_with_test")
     text = text.replace(
         '  val: {sequences: ["01"], scans: 8}',
