@@ -16,6 +16,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 from harness.errors import HarnessError
+from harness.processes import alive
 
 
 def write_bytes(path: str | Path, payload: bytes) -> None:
@@ -116,15 +117,5 @@ def _swap_in(staging: Path, out: Path) -> None:
 def _remove_dead_staging(out: Path) -> None:
     for path in out.parent.glob(f".{glob.escape(out.name)}.*-*-*"):
         kind, pid = path.name[len(out.name) + 2 :].split("-")[:2]
-        if kind in ("staging", "old") and pid.isdigit() and not _alive(int(pid)):
+        if kind in ("staging", "old") and pid.isdigit() and not alive(int(pid)):
             shutil.rmtree(path, ignore_errors=True)
-
-
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True

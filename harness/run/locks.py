@@ -16,13 +16,14 @@ from pathlib import Path
 
 from harness import atomic
 from harness.errors import HarnessError
+from harness.processes import alive
 
 
 def live_draft(path: Path, lock: str) -> bool:
     """Whether `path` is the draft of lock file `lock` that a live process is writing now
     (drafts are named .<lock>.<pid>.tmp), which no clean-up may remove."""
     pid = path.name.removeprefix(f".{lock}.").removesuffix(".tmp")
-    return path.name.startswith(f".{lock}.") and pid.isdigit() and _alive(int(pid))
+    return path.name.startswith(f".{lock}.") and pid.isdigit() and alive(int(pid))
 
 
 @dataclass
@@ -91,7 +92,7 @@ class RunLock:
                 f"remove {self.path}"
             )
             return False, content
-        if not _alive(pid):
+        if not alive(pid):
             return True, content
         now = process_start(pid)
         if started is not None and now is not None and now != started:
@@ -137,16 +138,6 @@ def process_start(pid: int) -> int | None:
         return None
     # The command name (field 2) may hold spaces; the fields after it are plain numbers.
     return int(stat.rsplit(")", 1)[1].split()[19])
-
-
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True  # exists, owned by someone else
-    return True
 
 
 def _user() -> str:
