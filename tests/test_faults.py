@@ -593,7 +593,7 @@ def test_non_utf8_and_wrong_shape_records_are_skipped_one_by_one(tmp_path):
         records = load_records(tmp_path)
     assert [r["seed"] for r in records] == [1]
     messages = sorted(str(w.message) for w in caught)
-    assert len(messages) == 6 and all("corrupt run record" in m for m in messages)
+    assert len(messages) == 6 and all(" run record (" in m for m in messages)
     assert [m.split("/")[-2] for m in messages] == [f"seed-{i}" for i in range(2, 8)]
 
 

@@ -217,3 +217,11 @@ def test_a_copied_seed_folder_is_an_error_naming_both(tmp_path):
     _refused(
         tmp_path, "describes runs/waffleiron/toy/h/seed-1 but lies in runs/waffleiron/toy/h/seed-6"
     )
+
+
+def test_a_record_of_another_schema_is_refused(tmp_path):
+    """A schema-2 record has no content digest to check: setting "schema": 2 must not be a way
+    around the check."""
+    path = _hand_record(tmp_path)
+    _edit(path, lambda r: (r.update(schema=2), r.pop("content_digest")), redigest=False)
+    _refused(tmp_path, "schema 2, this harness reads schema 3")

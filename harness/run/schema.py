@@ -170,9 +170,15 @@ def protocol(
 
 
 def check_record(path: Path, data: dict) -> None:
-    """Refuse a record read back from `path` that lacks what readers rely on, whose numbers
-    disagree with its confusion matrices, or (schema 3 on) whose content digest does not
-    match (harness/run/verify.py)."""
+    """Refuse a record read back from `path` of another schema, that lacks what readers rely
+    on, whose content digest does not match or whose numbers disagree with its confusion
+    matrices (harness/run/verify.py). Records before schema 3 carry no content digest and
+    name no code or data content, so nothing would say they are what they claim: rerun them."""
+    if data.get("schema") != SCHEMA:
+        raise HarnessError(
+            f"{path}: refused run record (schema {data.get('schema')}, this harness reads "
+            f"schema {SCHEMA}: a record without content and code digests; rerun it)"
+        )
     for key, types in REQUIRED_KEYS.items():
         value = data.get(key)
         if key not in data or not isinstance(value, types) or isinstance(value, bool):
@@ -187,6 +193,5 @@ def check_record(path: Path, data: dict) -> None:
             not isinstance(scores.get(k), REQUIRED_KEYS[k]) for k in PART_KEYS
         ):
             raise HarnessError(f"{path}: corrupt run record (scores of part {part!r})")
-    if data.get("schema", 0) >= 3:
-        verify_content(path, data)
+    verify_content(path, data)
     verify_numbers(path, data)
