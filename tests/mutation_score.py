@@ -2,7 +2,7 @@
 
 Runs mutmut (configured in pyproject.toml, [tool.mutmut]) on the mutants of SCOPE, one worker,
 then prints killed / total per module and lists every survivor. `--score` prints the score of
-the last run without running. The README's "Mutation testing" section explains the survivors.
+the last run without running. The "Mutation testing" section of docs/testing.md explains the survivors.
 """
 
 from __future__ import annotations
@@ -68,7 +68,7 @@ def report() -> int:
         f"{'mutation score':32s} {total['killed']:4d} / {n:4d} = {100 * total['killed'] / n:.1f} %"
     )
     if survivors:
-        print("not killed (see the README's Mutation testing section; `mutmut show NAME`):")
+        print("not killed (see docs/testing.md, Mutation testing; `mutmut show NAME`):")
         print("\n".join(survivors))
     return 0
 
