@@ -99,7 +99,7 @@ class ModelConfig:
     head_skip: bool  # head on backbone output + max-pooled neighbour features
     drop_path: float = 0.2
     polar_official_sector: bool = False  # official rounding of the polar sector index
-    # Preprocessing details of the planes; the defaults are the authors' code (README,
+    # Preprocessing details of the planes; the defaults are the authors' code (docs/authors-code.md,
     # "Where the harness follows the authors' code"). A method sets its own in its recipe.
     polar_log: str = "shift"  # log(rho + 1e-6) ("shift", official) or log(max(rho, 1e-6)) ("clamp")
     projection_dtype: str = "float32"  # arithmetic of the polar and range cells

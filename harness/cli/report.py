@@ -225,7 +225,7 @@ def add_results(commands) -> None:
         "results",
         help="every stored run as one long table, summaries over seeds, tests between methods",
         description="Read every run record under RESULTS/runs. Without an option: per method and "
-        "split the best of N (the paper's convention), mean ± std, median, min, max and a 95%% "
+        "split the best of N (the paper's convention), mean ± std, median, min, max and a 95 % "
         "confidence interval of the mean; between methods Welch's t-test, the exact Mann-Whitney "
         "U test, the probability of improvement and a verdict ('inconclusive' when the difference "
         "is within seed noise), then the same two tests class by class, Holm-adjusted over each "

@@ -24,8 +24,8 @@ from harness.errors import HarnessError
 from harness.names import sanitise
 from harness.report.selection import run_set_key
 from harness.run.locks import live_draft
-from harness.run.schema import SCHEMA, check_record
-from harness.run.verify import content_digest, refuse
+from harness.run.schema import SCHEMA
+from harness.run.verify import check_record, content_digest, refuse
 
 RECORD = "record.json"
 LOCK = "lock"

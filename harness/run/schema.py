@@ -6,7 +6,7 @@ the resolved config, its hash and the overrides applied), the scores of every la
 (`parts`, each scored with the same weights), the headline numbers of the part runs are
 selected on copied to the top level, the training points per class, the protocol that
 produced the scores, the training history, the timings and the environment. SCHEMA numbers
-this layout; REQUIRED_KEYS is what every reader relies on.
+this layout; what a reader checks of it is harness/run/verify.py's.
 """
 
 from __future__ import annotations
@@ -21,9 +21,7 @@ import numpy as np
 
 from harness.config import SELECTION_PART, RunConfig
 from harness.data.splits import Split
-from harness.errors import HarnessError
 from harness.run.identity import execution
-from harness.run.verify import verify_content, verify_numbers
 from harness.train.metrics import summarise
 
 if TYPE_CHECKING:  # for the annotations only: reading records (tables, results) needs no torch
@@ -36,30 +34,6 @@ if TYPE_CHECKING:  # for the annotations only: reading records (tables, results)
 # 2: run sets (variant, run_set), scores of every labelled part; 3: a content digest, the
 # run set's execution and code digest, records verified against their confusion matrices.
 SCHEMA = 3
-
-# The keys every reader of records relies on, with the JSON types they must have.
-REQUIRED_KEYS: dict[str, tuple[type, ...]] = {
-    "method": (str,),
-    "split": (str,),
-    "seed": (int,),
-    "config_hash": (str,),
-    "config": (dict,),
-    "miou_all": (int, float),
-    "miou_present": (int, float, type(None)),
-    "classes": (list,),
-    "iou": (dict,),
-    "class_flags": (dict,),
-    "confusion": (list,),
-    "train_class_points": (dict,),
-}
-
-# Written by every run since run sets; older records may lack them.
-RUN_SET_KEYS: dict[str, tuple[type, ...]] = {
-    "variant": (str,),
-    "run_set": (dict,),
-    "parts": (dict,),
-}
-PART_KEYS = ("miou_all", "iou", "class_flags")
 
 
 @dataclass(frozen=True)
@@ -167,31 +141,3 @@ def protocol(
         else f"elevation from {split.range_origin_z} m above the scan frame's origin",
         "evaluated_points": "every original point (nearest kept point)",
     }
-
-
-def check_record(path: Path, data: dict) -> None:
-    """Refuse a record read back from `path` of another schema, that lacks what readers rely
-    on, whose content digest does not match or whose numbers disagree with its confusion
-    matrices (harness/run/verify.py). Records before schema 3 carry no content digest and
-    name no code or data content, so nothing would say they are what they claim: rerun them."""
-    if data.get("schema") != SCHEMA:
-        raise HarnessError(
-            f"{path}: refused run record (schema {data.get('schema')}, this harness reads "
-            f"schema {SCHEMA}: a record without content and code digests; rerun it)"
-        )
-    for key, types in REQUIRED_KEYS.items():
-        value = data.get(key)
-        if key not in data or not isinstance(value, types) or isinstance(value, bool):
-            raise HarnessError(
-                f"{path}: corrupt run record (key {key!r} missing or of the wrong type)"
-            )
-    for key, types in RUN_SET_KEYS.items():  # what selection and tables read
-        if key in data and not isinstance(data[key], types):
-            raise HarnessError(f"{path}: corrupt run record (key {key!r} of the wrong type)")
-    for part, scores in data.get("parts", {}).items():
-        if not isinstance(scores, dict) or any(
-            not isinstance(scores.get(k), REQUIRED_KEYS[k]) for k in PART_KEYS
-        ):
-            raise HarnessError(f"{path}: corrupt run record (scores of part {part!r})")
-    verify_content(path, data)
-    verify_numbers(path, data)

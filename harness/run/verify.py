@@ -1,4 +1,7 @@
-"""A stored record's numbers checked against what they were computed from.
+"""A stored record checked when read: its schema, the keys readers rely on, its content
+digest, and its numbers against what they were computed from. Reading is not computing a run,
+so this module is outside the run-set code digest (harness/run/code_digest.py), while the
+record's builder (harness/run/schema.py) is inside it.
 
 The confusion matrices are the truth of a record: every derived number (per-class IoU, both
 mIoUs, the class flags, of the headline and of every part, the per-sequence matrices' sum)
@@ -17,7 +20,32 @@ import numpy as np
 
 from harness.errors import HarnessError
 from harness.names import stable_hash
+from harness.run.schema import SCHEMA
 from harness.train.metrics import summarise
+
+# The keys every reader of records relies on, with the JSON types they must have.
+REQUIRED_KEYS: dict[str, tuple[type, ...]] = {
+    "method": (str,),
+    "split": (str,),
+    "seed": (int,),
+    "config_hash": (str,),
+    "config": (dict,),
+    "miou_all": (int, float),
+    "miou_present": (int, float, type(None)),
+    "classes": (list,),
+    "iou": (dict,),
+    "class_flags": (dict,),
+    "confusion": (list,),
+    "train_class_points": (dict,),
+}
+
+# Written by every run since run sets; older records may lack them.
+RUN_SET_KEYS: dict[str, tuple[type, ...]] = {
+    "variant": (str,),
+    "run_set": (dict,),
+    "parts": (dict,),
+}
+PART_KEYS = ("miou_all", "iou", "class_flags")
 
 # Stored IoUs are rounded to 4 decimals; a recomputed value farther than this was edited.
 TOLERANCE = 1e-3
@@ -129,3 +157,31 @@ def _same(path: Path, what: str, stored: object, computed: float | None, percent
         raise refuse(path, f"{what} is {stored}, outside 0-100")
     if abs(stored - computed) > TOLERANCE:
         raise refuse(path, f"{what} is {stored} but its confusion matrix gives {computed:.4f}")
+
+
+def check_record(path: Path, data: dict) -> None:
+    """Refuse a record read back from `path` of another schema, that lacks what readers rely
+    on, whose content digest does not match or whose numbers disagree with its confusion
+    matrices (harness/run/verify.py). Records before schema 3 carry no content digest and
+    name no code or data content, so nothing would say they are what they claim: rerun them."""
+    if data.get("schema") != SCHEMA:
+        raise HarnessError(
+            f"{path}: refused run record (schema {data.get('schema')}, this harness reads "
+            f"schema {SCHEMA}: a record without content and code digests; rerun it)"
+        )
+    for key, types in REQUIRED_KEYS.items():
+        value = data.get(key)
+        if key not in data or not isinstance(value, types) or isinstance(value, bool):
+            raise HarnessError(
+                f"{path}: corrupt run record (key {key!r} missing or of the wrong type)"
+            )
+    for key, types in RUN_SET_KEYS.items():  # what selection and tables read
+        if key in data and not isinstance(data[key], types):
+            raise HarnessError(f"{path}: corrupt run record (key {key!r} of the wrong type)")
+    for part, scores in data.get("parts", {}).items():
+        if not isinstance(scores, dict) or any(
+            not isinstance(scores.get(k), REQUIRED_KEYS[k]) for k in PART_KEYS
+        ):
+            raise HarnessError(f"{path}: corrupt run record (scores of part {part!r})")
+    verify_content(path, data)
+    verify_numbers(path, data)

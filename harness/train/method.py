@@ -126,7 +126,7 @@ def resolve_config(method: Method, split: Split, overrides: list[str] | None = N
 # A lower bound of what training a model of this size takes, so that no size that fits is
 # ever refused: per layer of depth at least 2 C x C weights (3PNet has 2.3 C^2 a layer) with
 # their gradient and AdamW's two moments in float32 (16 bytes a value), and at least one
-# float32 of C channels per training point (measured: 24 bytes, README "Performance") for
+# float32 of C channels per training point (measured: 24 bytes, docs/performance.md) for
 # at most 10,000 points a scan. Enough to refuse `model.depth=100000` before allocating.
 _WEIGHT_BYTES, _ACTIVATION_BYTES, _POINTS_BOUND = 2 * 16, 4, 10_000
 
