@@ -9,6 +9,7 @@ import glob
 import os
 import shutil
 import signal
+import socket
 import tempfile
 import threading
 import uuid
@@ -43,7 +44,35 @@ def write_text(path: str | Path, text: str) -> None:
     write_bytes(path, text.encode("utf-8"))
 
 
-OUTPUT_MARK = ".harness-output"  # names a folder the harness wrote whole, so it may replace it
+OUTPUT_MARK = ".harness-output"  # lists the files the harness wrote, so it may replace them
+MARK_HEADER = "# written by the harness, replaced whole on rewrite; the files it wrote:"
+
+
+def check_replaceable(out: str | Path) -> Path:
+    """`out` resolved, refused (one line) where replacing it whole would lose something: a
+    file, or a folder holding a file the harness did not write there. Call it before long
+    work, so the refusal comes before hours of training."""
+    out = Path(out).resolve()
+    if out.exists() and not out.is_dir():
+        raise HarnessError(f"{out}: --out is a file, not a folder")
+    if not out.is_dir():
+        return out
+    mark = out / OUTPUT_MARK
+    ours = set(mark.read_text().splitlines()[1:]) if mark.is_file() else set()
+    ours.add(OUTPUT_MARK)
+    for path in sorted(out.rglob("*")):
+        if (path.is_file() or path.is_symlink()) and str(path.relative_to(out)) not in ours:
+            raise HarnessError(
+                f"{out}: --out holds {path.relative_to(out)}, which the harness did not write "
+                "there; it replaces its output folder whole, so give a new or empty folder"
+            )
+    return out
+
+
+def _owner() -> str:
+    """Host and pid of this process, as staging folders are named: a pid alone could be
+    another host's live writer on a shared filesystem."""
+    return f"{socket.gethostname().replace('-', '_').replace('.', '_')}_{os.getpid()}"
 
 
 def moved_into(paths: list[Path], staging: Path, out: Path) -> list[Path]:
@@ -60,19 +89,13 @@ def replaced_folder(out: str | Path) -> Iterator[Path]:
     of killed processes are removed by the next writer. Two writers of one folder each stage
     their own and swap in turn under a lock: the last one's set stands, complete.
 
-    A folder the harness did not write (no OUTPUT_MARK) that holds files is refused rather
-    than replaced, so `--out .` never deletes anything of the user's. A symlinked `--out` has
-    its target replaced, never the link."""
-    out = Path(out).resolve()
-    if out.exists() and not out.is_dir():
-        raise HarnessError(f"{out}: --out is a file, not a folder")
-    if out.is_dir() and any(out.iterdir()) and not (out / OUTPUT_MARK).is_file():
-        raise HarnessError(
-            f"{out}: --out holds files the harness did not write; it replaces its output folder "
-            "whole, so give a new or empty folder (or one it wrote before)"
-        )
+    A folder holding anything the harness did not write there (OUTPUT_MARK lists every file
+    it wrote) is refused rather than replaced, so neither `--out .` nor a paper's main.tex put
+    beside the tables is ever deleted. A symlinked `--out` has its target replaced, never the
+    link."""
+    out = check_replaceable(out)
     _remove_dead_staging(out)
-    staging = out.with_name(f".{out.name}.staging-{os.getpid()}-{uuid.uuid4().hex[:8]}")
+    staging = out.with_name(f".{out.name}.staging-{_owner()}-{uuid.uuid4().hex[:8]}")
     try:
         staging.mkdir(parents=True)
     except OSError as exc:
@@ -80,7 +103,8 @@ def replaced_folder(out: str | Path) -> Iterator[Path]:
     previous = _terminate_as_exit()
     try:
         yield staging
-        (staging / OUTPUT_MARK).write_text("written by the harness; replaced whole on rewrite\n")
+        written = sorted(str(p.relative_to(staging)) for p in staging.rglob("*") if p.is_file())
+        (staging / OUTPUT_MARK).write_text("\n".join([MARK_HEADER, *written]) + "\n")
         _swap_in(staging, out)
     finally:
         if previous is not None:
@@ -105,17 +129,28 @@ def _swap_in(staging: Path, out: Path) -> None:
     parent = os.open(out.parent, os.O_RDONLY)
     try:
         fcntl.flock(parent, fcntl.LOCK_EX)
-        old = out.with_name(f".{out.name}.old-{os.getpid()}-{uuid.uuid4().hex[:8]}")
-        if out.exists():
-            os.replace(out, old)
-        os.replace(staging, out)
+        old = out.with_name(f".{out.name}.old-{_owner()}-{uuid.uuid4().hex[:8]}")
+        # No SIGTERM between the two renames: `out` is never missing when one lands.
+        blocked = threading.current_thread() is threading.main_thread()
+        if blocked:
+            signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGTERM})
+        try:
+            if out.exists():
+                os.replace(out, old)
+            os.replace(staging, out)
+        finally:
+            if blocked:
+                signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGTERM})
         shutil.rmtree(old, ignore_errors=True)
     finally:
         os.close(parent)
 
 
 def _remove_dead_staging(out: Path) -> None:
+    host = socket.gethostname().replace("-", "_").replace(".", "_")
     for path in out.parent.glob(f".{glob.escape(out.name)}.*-*-*"):
-        kind, pid = path.name[len(out.name) + 2 :].split("-")[:2]
-        if kind in ("staging", "old") and pid.isdigit() and not alive(int(pid)):
-            shutil.rmtree(path, ignore_errors=True)
+        kind, owner = path.name[len(out.name) + 2 :].split("-")[:2]
+        writer_host, _, pid = owner.rpartition("_")
+        if kind in ("staging", "old") and writer_host == host and pid.isdigit():
+            if not alive(int(pid)):
+                shutil.rmtree(path, ignore_errors=True)

@@ -20,3 +20,8 @@ class DataError(HarnessError):
 
 class ConfigError(HarnessError):
     """A configuration file or value that is invalid; the message names the file and key."""
+
+
+class SkippedRecord(UserWarning):
+    """A stored record refused on read and left out (harness/run/records.py): every command
+    prints it as one `harness:` line, whatever PYTHONWARNINGS says (harness/cli/main.py)."""

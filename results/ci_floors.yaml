@@ -8,7 +8,11 @@ repeats: 2
 # other-vehicle (harness/data/toy.py, RAW), and its training sequence none of truck and
 # bicycle (splits/toy.yaml): exactly these seven classes have no training point.
 absent_from_train: [bicycle, bicyclist, motorcycle, motorcyclist, other-ground, other-vehicle, truck]
-# floor = lowest measured run - 2.5 (the seeds spread 1.4 and 2.5; the backbone removed: 14.8).
+# floor = lowest measured run - 2.5 (the seeds spread 1.4 and 2.5; the backbone removed: 14.8);
+# ceiling = highest measured run + ceiling_margin (a scoring that flatters fails too).
+ceiling_margin: 5.0
+# IoU (%) a class absent from training may reach by chance (measured: 0.0 for all seven).
+absent_class_iou_limit: 1.0
 methods:
   3pnet:
     measured: [24.1, 22.7]

@@ -391,3 +391,26 @@ def test_trainval_bank_is_never_reused_by_train_only_runs(toy_root, tmp_path):
     assert bicycle in class_ids(split, ("bicycle",))
     assert len(train.instances[bicycle]) == 0
     assert len(both.instances[bicycle]) > 0
+
+
+def test_a_relabelled_copy_builds_its_own_bank(toy_root, tmp_path):
+    """The review's case: person points relabelled as road kept the old bank of persons."""
+    import shutil
+
+    from harness.data.dataset import training_bank
+
+    split = load_split("toy")
+    person = split.classes.index("person")
+    cache = tmp_path / "cache"
+    original = training_bank(split, toy_root, part_frames(split, toy_root, ("train",)), cache)
+    assert len(original.instances[person]) > 0
+    copy = tmp_path / "copy"
+    shutil.copytree(toy_root, copy)
+    for path in (copy / "sequences" / "00" / "labels").glob("*.label"):
+        raw = np.fromfile(path, dtype="<u4")
+        semantic = raw & 0xFFFF
+        raw[semantic == 30] = (raw[semantic == 30] & ~np.uint32(0xFFFF)) | 40  # person -> road
+        raw.tofile(path)
+    relabelled = training_bank(split, copy, part_frames(split, copy, ("train",)), cache)
+    assert len(relabelled.instances[person]) == 0
+    assert len(list((cache / "instance-banks").glob("*.npz"))) == 2

@@ -141,3 +141,22 @@ def test_export_takes_the_best_on_validation_of_one_run_set(tmp_path, capsys):
     assert choose_run(tmp_path, "3pnet", "toy", None, "default", choose=["cc"])["seed"] == 4
     assert main(argv[:-2]) == 2  # no variant: all three run sets fit
     assert "3 run sets fit" in capsys.readouterr().err
+
+
+def test_another_runs_checkpoint_is_refused(toy_root, tmp_path, capsys):
+    """The review's swap: seed B's weights copied over seed A's exported as seed A."""
+    import shutil
+
+    results = tmp_path / "results"
+    sets = [a for o in TINY for a in ("--set", o)]
+    argv = ["run", "--method", "waffleiron", "--split", "toy", "--root", str(toy_root),
+            "--results", str(results), "--quiet", "--repeats", "2"]  # fmt: skip
+    assert main(argv + sets) == 0
+    first, second = sorted(results.glob("runs/*/*/*/*/last.pt"))
+    shutil.copyfile(second, first)
+    seed = int(first.parent.name.removeprefix("seed-"))
+    capsys.readouterr()
+    assert main(["export", "--method", "waffleiron", "--split", "toy", "--part", "val",
+                 "--seed", str(seed), "--out", str(tmp_path / "x"), "--results", str(results),
+                 "--quiet"]) == 2  # fmt: skip
+    assert "not the checkpoint of" in capsys.readouterr().err

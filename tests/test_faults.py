@@ -1252,8 +1252,19 @@ def test_a_folder_the_harness_did_not_write_is_never_replaced(tmp_path, capsys):
     (mine / "thesis.tex").write_text("months of work")
     for command in ("tables", "report"):
         assert main([command, "--results", str(results), "--out", str(mine)]) == 2
-        assert "--out holds files the harness did not write" in _error(capsys)
+        assert "--out holds thesis.tex, which the harness did not write there" in _error(capsys)
     assert [p.name for p in mine.iterdir()] == ["thesis.tex"]
+    # The review's cases: a paper beside tables the harness wrote, the results inside --out.
+    tables = tmp_path / "tables"
+    assert main(["tables", "--results", str(results), "--out", str(tables)]) == 0
+    (tables / "main.tex").write_text("the paper")
+    assert main(["tables", "--results", str(results), "--out", str(tables)]) == 2
+    assert "--out holds main.tex, which the harness did not write there" in _error(capsys)
+    (tables / "main.tex").unlink()
+    for out in (results, results / "runs", tmp_path):
+        assert main(["tables", "--results", str(results), "--out", str(out)]) == 2
+        assert f"--out {out}: overlaps --results" in _error(capsys)
+    assert len(list(results.rglob("record.json"))) == 1
 
 
 def _shared_split(tmp_path: Path, root: Path, val_sequence: str, scans: int) -> Path:

@@ -297,3 +297,24 @@ def test_a_model_without_its_backbone_is_another_run_set(toy_root, tmp_path):
     assert call in segmenter.read_text()
     segmenter.write_text(segmenter.read_text().replace(call, ""))
     assert code_digest.__wrapped__(("methods.threepnet",), copy) != base.code_digest
+
+
+def test_every_loaded_module_of_a_plug_ins_package_counts(tmp_path, monkeypatch):
+    """The review's plug-in: its method module imports its model from a second module; a
+    change there computed other numbers under the same run set."""
+    import importlib
+
+    from harness.run.code_digest import code_digest
+
+    package = tmp_path / "plug" / "myplug"
+    package.mkdir(parents=True)
+    (package / "__init__.py").write_text("")
+    (package / "model.py").write_text("SCALE = 1.0\n")
+    (package / "method.py").write_text("from myplug.model import SCALE\n")
+    monkeypatch.syspath_prepend(str(tmp_path / "plug"))
+    importlib.import_module("myplug.method")
+    before = code_digest.__wrapped__(("myplug.method",))
+    (package / "model.py").write_text("SCALE = -1.0\n")
+    assert code_digest.__wrapped__(("myplug.method",)) != before
+    for name in ("myplug", "myplug.model", "myplug.method"):
+        monkeypatch.delitem(__import__("sys").modules, name)

@@ -201,22 +201,20 @@ def test_an_edit_without_its_digest_is_refused(tmp_path):
     _refused(tmp_path, "content digest does not match")
 
 
-def test_a_copied_seed_folder_is_an_error_naming_both(tmp_path):
+def test_a_copied_seed_folder_is_refused_naming_both(tmp_path):
+    """A seed folder copied under another seed's name: the copy is refused with the folder its
+    record belongs in, the original kept (counted once, not as a sixth seed)."""
     import shutil
 
     first = _hand_record(tmp_path, seed=1)
     copy = tmp_path / "runs/waffleiron/toy/h/seed-6"
     shutil.copytree(first.parent, copy)
-    with pytest.raises(
-        HarnessError, match=f"{first} and {copy / 'record.json'} hold the same seed 1"
+    with pytest.warns(
+        UserWarning,
+        match="describes runs/waffleiron/toy/h/seed-1 but lies in runs/waffleiron/toy/h/seed-6",
     ):
-        load_records(tmp_path)
-    assert main(["results", "--results", str(tmp_path)]) == 2
-    # Moved rather than copied: the folder names another seed than the record.
-    shutil.rmtree(first.parent)
-    _refused(
-        tmp_path, "describes runs/waffleiron/toy/h/seed-1 but lies in runs/waffleiron/toy/h/seed-6"
-    )
+        [kept] = load_records(tmp_path)
+    assert kept["record_path"] == str(first)
 
 
 def test_a_record_of_another_schema_is_refused(tmp_path):
@@ -225,3 +223,19 @@ def test_a_record_of_another_schema_is_refused(tmp_path):
     path = _hand_record(tmp_path)
     _edit(path, lambda r: (r.update(schema=2), r.pop("content_digest")), redigest=False)
     _refused(tmp_path, "schema 2, this harness reads schema 3")
+
+
+def test_two_runs_of_one_run_set_that_score_other_truth_are_an_error(tmp_path):
+    """One run set scores one data set: every run's confusion rows (the truth per class) are
+    equal. A record whose matrix was replaced by a better one with other row sums, its
+    numbers and digest recomputed, is caught by its sibling."""
+    from tests.conftest import scores_of
+
+    first = _hand_record(tmp_path, seed=1)
+    forged = fake_record(
+        tmp_path / "runs/waffleiron/toy/h/seed-2", scores_of([[6, 0], [0, 8]]), seed=2
+    )
+    with pytest.raises(
+        HarnessError, match=f"{first} and {forged}: one run set, but their confusion"
+    ):
+        load_records(tmp_path)

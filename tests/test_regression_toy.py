@@ -51,6 +51,14 @@ def regression_failures(record: dict) -> list[str]:
         failures.append(
             f"mIoU {miou:.2f} < floor {method['floor']} (by {method['floor'] - miou:.2f})"
         )
+    ceiling = max(method["measured"]) + FLOORS["ceiling_margin"]
+    if miou > ceiling:  # a scoring that flatters (kept points only, say) is a regression too
+        failures.append(f"mIoU {miou:.2f} > ceiling {ceiling:.1f}")
+    for name in FLOORS["absent_from_train"]:
+        # A model cannot learn a class it never saw: a hit rate above this means the scored
+        # part leaked into training.
+        if (record["iou"][name] or 0.0) > FLOORS["absent_class_iou_limit"]:
+            failures.append(f"{name} (absent from training) IoU {record['iou'][name]:.1f}")
     absent = sorted(c for c, f in record["class_flags"].items() if not f["in_train"])
     if absent != sorted(FLOORS["absent_from_train"]):
         failures.append(

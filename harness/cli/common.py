@@ -28,9 +28,23 @@ def count(low: int):
     return parse
 
 
-def writable_out(folder: Path) -> Path:
+def writable_out(folder: Path, results: Path) -> Path:
+    """--out, checked before any work: writable, replaceable whole (harness/atomic.py), and
+    neither inside nor holding the results folder or the cache, which replacing it would
+    delete."""
+    from harness.atomic import check_replaceable
+    from harness.data.cache import default_cache_dir
     from harness.run.records import ensure_writable
 
+    out = Path(folder).resolve()
+    for name, kept in (("--results", Path(results)), ("the cache", default_cache_dir())):
+        kept = kept.resolve()
+        if out == kept or out.is_relative_to(kept) or kept.is_relative_to(out):
+            raise HarnessError(
+                f"--out {folder}: overlaps {name} ({kept}), which replacing the output folder "
+                "would delete; give a folder apart from it"
+            )
+    check_replaceable(folder)
     ensure_writable(folder, "--out folder")
     return folder
 

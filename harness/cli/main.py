@@ -10,11 +10,12 @@ from __future__ import annotations
 import argparse
 import os
 import sys
+import warnings
 
 from harness import __version__
 from harness.allocator import retain_freed_memory
 from harness.cli import bench, data, export, methods, report, reproduce, run, splits
-from harness.errors import HarnessError
+from harness.errors import HarnessError, SkippedRecord
 
 # In the order `harness --help` lists them.
 COMMANDS = (
@@ -37,12 +38,23 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _show_warning(message, category, filename, lineno, file=None, line=None) -> None:
+    """A skipped record as one line naming its file; other warnings as Python prints them."""
+    if issubclass(category, SkippedRecord):
+        print(f"harness: {message}", file=sys.stderr)
+    else:
+        sys.stderr.write(warnings.formatwarning(message, category, filename, lineno, line))
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     retain_freed_memory()
     try:
-        return args.func(args)
+        with warnings.catch_warnings():
+            warnings.filterwarnings("always", category=SkippedRecord)
+            warnings.showwarning = _show_warning
+            return args.func(args)
     except HarnessError as exc:
         print(f"harness: error: {exc}", file=sys.stderr)
         return 2

@@ -55,18 +55,11 @@ def _results(args) -> int:
 
 
 def _load_records_reporting(results: Path) -> list[dict]:
-    """Every readable record; corrupt ones are named on stderr and skipped."""
-    import warnings
-
+    """Every readable record; corrupt ones are named on stderr and skipped (as one line each,
+    printed by harness/cli/main.py)."""
     from harness.run.records import load_records
 
-    results_folder(results)
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
-        records = load_records(results)
-    for warning in caught:
-        print(f"harness: {warning.message}", file=sys.stderr)
-    return records
+    return load_records(results_folder(results))
 
 
 def require_records(results: Path) -> list[dict]:
@@ -97,7 +90,7 @@ def _tables(args) -> int:
 
     bench = [] if args.reported else load_bench_records(args.results)
     check_choices(args.choose, records + bench, args.results)
-    writable_out(args.out)
+    writable_out(args.out, args.results)
     with replaced_folder(args.out) as staging:  # the previous set stays whole until the end
         written = write_tables(
             staging, records, load_reported(), reported_only=args.reported, bench_records=bench,
@@ -151,7 +144,7 @@ def _report(args) -> int:
 
     bench = load_bench_records(args.results)
     check_choices(args.choose, records + bench, args.results)
-    writable_out(args.out)
+    writable_out(args.out, args.results)
     with replaced_folder(args.out) as staging:  # the previous report stays whole until the end
         written = write_report(staging, records, bench, args.choose, best_of, delta)
         summary = args.out / written.relative_to(staging)

@@ -30,7 +30,8 @@ def _reproduce(args) -> int:
         return 0
     best_of, delta = verdict_options(args)  # checked before anything is made
     plan_table(args.table)  # an unknown table is refused before any folder is made
-    out = writable_out(args.out or Path("reports") / f"reproduce-{args.table}")  # before training
+    # checked before training: a refusal after hours of it would come too late
+    out = writable_out(args.out or Path("reports") / f"reproduce-{args.table}", args.results)
     slurm = {"partition": args.slurm_partition, "timeout_min": args.slurm_minutes,
              "gpus": 1 if args.device.startswith("cuda") else 0}  # fmt: skip
     written = reproduce(

@@ -120,16 +120,24 @@ def extract_instances(scan: Scan, class_ids: tuple[int, ...]) -> dict[int, list[
 
 
 def bank_cache_path(
-    cache_dir: Path, split_name: str, root: Path, frames: list, class_ids: tuple[int, ...]
+    cache_dir: Path,
+    split_name: str,
+    data: str,
+    frames: list,
+    class_ids: tuple[int, ...],
+    code: tuple[Path, ...],
 ) -> Path:
-    """The bank's cache file, keyed by everything the bank is built from: the dataset, the
-    training frame list (a train+val bank is never reused by a train-only run), the
-    class ids and the extraction parameters."""
+    """The bank's cache file, keyed by everything the bank is built from: the content digest
+    of the training frames' files (`data`, harness/data/content.py: relabelled scans build
+    another bank), the frame list (a train+val bank is never reused by a train-only run),
+    the class ids, the extraction parameters and the source of the `code` that reads and
+    extracts them (an edited extraction never reuses an old bank)."""
     content = {
-        "root": str(Path(root).resolve()),
+        "data": data,
         "frames": [list(f) for f in frames],
         "class_ids": list(class_ids),
         "min_instance_points": MIN_INSTANCE_POINTS,
+        "code": [hashlib.sha256(Path(p).read_bytes()).hexdigest() for p in code],
     }
     key = hashlib.sha256(json.dumps(content, sort_keys=True).encode()).hexdigest()[:12]
     return Path(cache_dir) / "instance-banks" / f"{sanitise(split_name)}-{key}.npz"

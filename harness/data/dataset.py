@@ -7,6 +7,8 @@ resumed run sees the same data as an uninterrupted one.
 
 from __future__ import annotations
 
+import inspect
+import sys
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -14,6 +16,7 @@ import numpy as np
 from torch.utils.data import Dataset
 
 from harness.config import AugmentConfig
+from harness.data import augment, labels
 from harness.data.augment import (
     CUTMIX_CLASSES,
     CUTMIX_SURFACES,
@@ -24,6 +27,7 @@ from harness.data.augment import (
     polarmix,
     rotate_flip_scale,
 )
+from harness.data.content import DigestCache, files_digest
 from harness.data.preprocess import PreprocessConfig, Sample, preprocess
 from harness.data.readers import reader_for
 from harness.data.scan import Scan
@@ -76,11 +80,26 @@ def class_ids(split: Split, names: tuple[str, ...]) -> tuple[int, ...]:
 def training_bank(
     split: Split, root: str | Path, frames: list[FrameRef], cache_dir: Path
 ) -> InstanceBank:
-    """The Instance CutMix bank of exactly these training frames (cached by their list)."""
+    """The Instance CutMix bank of exactly these training frames, cached by their content
+    and the code that extracts it."""
+    reader = reader_for(split.dataset)
+    cache = DigestCache(cache_dir)
+    try:
+        files = [
+            (f.sequence, p) for f in frames for p in reader.frame_files(root, f.sequence, f.frame)
+        ]
+        data = files_digest(files, cache)["content"]
+    finally:
+        cache.close()
     scans = (read_frame(split, root, ref) for ref in frames)
     ids = class_ids(split, CUTMIX_CLASSES)
     refs = [(f.sequence, f.frame) for f in frames]
-    return load_or_build_bank(scans, ids, bank_cache_path(cache_dir, split.name, root, refs, ids))
+    code = tuple(
+        Path(inspect.getsourcefile(m))
+        for m in (augment, labels, sys.modules[__name__], inspect.getmodule(reader.read_scan))
+    )
+    path = bank_cache_path(cache_dir, split.name, data, refs, ids, code)
+    return load_or_build_bank(scans, ids, path)
 
 
 class TrainingSet(Dataset):

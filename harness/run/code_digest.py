@@ -69,9 +69,17 @@ def _code_paths(root: Path, extra_modules: tuple[str, ...]) -> list[Path]:
         for pattern in ("*.py", "*.yaml"):
             paths.update((root / folder).rglob(pattern))
     own = [CODE_ROOT / folder for folder in CODE_FOLDERS]
-    for name in extra_modules:
-        module = sys.modules.get(name)
-        source = inspect.getsourcefile(module) if module is not None else None
+    # A plug-in's code may span its package: every module of it loaded by now counts (the
+    # harness's own packages are read by the lists above).
+    packages = {n.split(".")[0] for n in extra_modules} - {"harness", "methods"}
+    loaded = [
+        m for n, m in list(sys.modules.items()) if n in extra_modules or n.split(".")[0] in packages
+    ]
+    for module in loaded:
+        try:
+            source = inspect.getsourcefile(module)
+        except TypeError:  # a built-in or namespace module: no source
+            continue
         # A built-in method or dataset is already read with its folder.
         if source and not any(Path(source).resolve().is_relative_to(f) for f in own):
             paths.add(Path(source).resolve())
@@ -81,7 +89,8 @@ def _code_paths(root: Path, extra_modules: tuple[str, ...]) -> list[Path]:
 @lru_cache(maxsize=16)
 def code_digest(extra_modules: tuple[str, ...] = (), root: Path = CODE_ROOT) -> str:
     """SHA-256 (16 hex digits) over the normalised source of the run's code, each file named
-    relative to the code root (so a checkout may move), a plug-in's module by its file name."""
+    relative to the code root (so a checkout may move), a plug-in's modules (every loaded
+    module of the package its method or dataset comes from) by their file names."""
     digest = hashlib.sha256()
     for path in _code_paths(root, extra_modules):
         name = str(path.relative_to(root)) if path.is_relative_to(root) else path.name

@@ -20,7 +20,8 @@ import warnings
 from pathlib import Path
 
 from harness import atomic, jsontext
-from harness.errors import HarnessError
+from harness.data.content import file_digest
+from harness.errors import HarnessError, SkippedRecord
 from harness.names import sanitise
 from harness.report.selection import run_set_key
 from harness.run.locks import live_draft
@@ -81,6 +82,8 @@ def read_record(path: Path) -> dict:
         data = json.loads(Path(path).read_bytes().decode("utf-8"))
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise HarnessError(f"{path}: corrupt run record ({exc})") from exc
+    except (RecursionError, MemoryError) as exc:  # a crafted file nested beyond reason
+        raise HarnessError(f"{path}: corrupt run record (nested too deeply)") from exc
     if not isinstance(data, dict):
         raise HarnessError(f"{path}: corrupt run record (not a JSON object)")
     check_record(path, data)
@@ -117,33 +120,37 @@ def checkpoint_file(record: dict) -> Path:
         raise HarnessError(
             f"{record['record_path']}: checkpoint {named} lies outside the run folder; refused"
         )
+    expected = record.get("checkpoint_sha256")
+    if path.is_file() and expected is not None and file_digest(path) != expected:
+        raise HarnessError(
+            f"{path}: not the checkpoint of {record['record_path']} (its SHA-256 differs from "
+            "the one the record holds: another run's weights?); refused"
+        )
     return path
 
 
 def load_records(results: Path) -> list[dict]:
     """Every readable record under `results`; corrupt ones (unreadable, numbers that disagree
     with their confusion matrices, lying in another run's folder) are named in a warning and
-    skipped. Two records of one seed of one run set are an error naming both."""
+    skipped; a copy in another seed's folder is one of these, so each seed of a run set is
+    read once. Two records of one run set whose ground truth differs (the rows of their
+    confusion matrices: one run set scores one data set) are an error naming both."""
     records = []
-    seen: dict[tuple, Path] = {}
+    truth: dict[tuple, tuple[Path, list]] = {}
     for path in sorted(Path(results).glob(f"runs/*/*/*/*/{RECORD}")):
         try:
             record = read_record(path)
-        except HarnessError as exc:
-            warnings.warn(f"skipped: {exc}", stacklevel=2)
-            continue
-        key = (*run_set_key(record), record["seed"])
-        if key in seen:
-            raise HarnessError(
-                f"{seen[key]} and {path} hold the same seed {record['seed']} of one run set: "
-                "move one of them out of the results folder"
-            )
-        seen[key] = path
-        try:
             verify_location(path, record)
         except HarnessError as exc:
-            warnings.warn(f"skipped: {exc}", stacklevel=2)
+            warnings.warn(f"skipped: {exc}", SkippedRecord, stacklevel=2)
             continue
+        rows = {p: [sum(r) for r in s["confusion"]] for p, s in record.get("parts", {}).items()}
+        first = truth.setdefault(run_set_key(record), (path, rows))
+        if any(first[1].get(p, r) != r for p, r in rows.items()):
+            raise HarnessError(
+                f"{first[0]} and {path}: one run set, but their confusion matrices score other "
+                "ground truth (row sums differ); one of them was edited or comes from other data"
+            )
         record["record_path"] = str(path)
         records.append(record)
     return records

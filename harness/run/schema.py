@@ -20,6 +20,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from harness.config import SELECTION_PART, RunConfig
+from harness.data.content import file_digest
 from harness.data.splits import Split
 from harness.run.identity import execution
 from harness.train.metrics import summarise
@@ -91,6 +92,11 @@ def build_record(
         "protocol": protocol(outcome, config, processes, facts.device, split),
         # Relative to the run folder, so the results folder can move.
         "checkpoint": os.path.relpath(outcome.checkpoint, folder),
+        # What export and the report's renders check before they load the weights (an
+        # external method's "checkpoint" is its folder of predictions: none).
+        "checkpoint_sha256": (
+            file_digest(Path(outcome.checkpoint)) if Path(outcome.checkpoint).is_file() else None
+        ),
         "epochs": outcome.epochs,
         "resumed_from_epoch": outcome.resumed_from_epoch,
         "history": outcome.history,

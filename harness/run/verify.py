@@ -21,6 +21,7 @@ import numpy as np
 from harness.errors import HarnessError
 from harness.names import stable_hash
 from harness.run.schema import SCHEMA
+from harness.seeding import derive_seed
 from harness.train.metrics import summarise
 
 # The keys every reader of records relies on, with the JSON types they must have.
@@ -93,8 +94,12 @@ def _train_points(path: Path, counts: object, classes: list[str]) -> np.ndarray:
     return np.asarray(values, dtype=np.int64)
 
 
+# A count above this cannot come from a scan (and would overflow int64 sums).
+MAX_COUNT = 2**53
+
+
 def _count(value: object) -> bool:
-    return isinstance(value, int) and not isinstance(value, bool) and value >= 0
+    return isinstance(value, int) and not isinstance(value, bool) and 0 <= value < MAX_COUNT
 
 
 def _matrix(path: Path, what: str, value: object, k: int) -> np.ndarray:
@@ -184,4 +189,20 @@ def check_record(path: Path, data: dict) -> None:
         ):
             raise HarnessError(f"{path}: corrupt run record (scores of part {part!r})")
     verify_content(path, data)
+    verify_seed(path, data)
     verify_numbers(path, data)
+
+
+def verify_seed(path: Path, record: dict) -> None:
+    """A record's seed is the one `harness run` derives for its repeat (harness/run/runner.py),
+    so a copy renamed to another repeat's seed is refused. Every record `harness run` writes
+    names both; one without them (written by hand) has nothing to check."""
+    base, repeat = record.get("base_seed"), record.get("repeat")
+    if base is None and repeat is None:
+        return
+    if not all(isinstance(v, int) and not isinstance(v, bool) for v in (base, repeat)):
+        raise refuse(path, "base_seed and repeat must be integers")
+    if record["seed"] != derive_seed(base, record["method"], record["split"], repeat):
+        raise refuse(
+            path, f"seed {record['seed']} is not the seed of repeat {repeat} (base seed {base})"
+        )
