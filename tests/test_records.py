@@ -239,3 +239,34 @@ def test_two_runs_of_one_run_set_that_score_other_truth_are_an_error(tmp_path):
         HarnessError, match=f"{first} and {forged}: one run set, but their confusion"
     ):
         load_records(tmp_path)
+
+
+def test_a_record_nested_too_deeply_or_with_huge_counts_is_refused(tmp_path):
+    path = _hand_record(tmp_path)
+    _edit(path, lambda r: r.update(confusion=[[4, 1], [0, 10**30]]))
+    _refused(tmp_path, "must be a 2 x 2 matrix of counts")
+    path.write_text("[" * 200_000 + "]" * 200_000)
+    _refused(tmp_path, "corrupt run record")
+
+
+def test_a_skipped_record_is_one_line_in_every_command_whatever_pythonwarnings_says(tmp_path):
+    import os
+    import subprocess
+    import sys
+
+    good = _hand_record(tmp_path, seed=1)
+    bad = _hand_record(tmp_path, seed=2)
+    _edit(bad, lambda r: r["iou"].update(road=99.9))
+    commands = [["results"], ["reproduce", "--list"]]
+    for setting in ("ignore", "error", "default"):
+        env = dict(os.environ, PYTHONWARNINGS=setting)
+        for command in commands:
+            done = subprocess.run(
+                [sys.executable, "-m", "harness.cli", *command, "--results", str(tmp_path)],
+                capture_output=True, text=True, env=env, timeout=120,
+            )  # fmt: skip
+            lines = [line for line in done.stderr.splitlines() if "seed-2" in line]
+            assert lines == [
+                f"harness: skipped: {bad}: refused run record (IoU of road (headline) is 99.9 but its confusion matrix gives 88.8889)"
+            ], (setting, command, done.stderr)
+            assert str(good) not in done.stderr

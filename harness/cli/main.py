@@ -52,7 +52,8 @@ def main(argv: list[str] | None = None) -> int:
     retain_freed_memory()
     try:
         with warnings.catch_warnings():
-            warnings.filterwarnings("always", category=SkippedRecord)
+            # once per record and command (reproduce --list reads the records twice)
+            warnings.filterwarnings("default", category=SkippedRecord)
             warnings.showwarning = _show_warning
             return args.func(args)
     except HarnessError as exc:

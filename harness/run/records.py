@@ -142,7 +142,9 @@ def load_records(results: Path) -> list[dict]:
             record = read_record(path)
             verify_location(path, record)
         except HarnessError as exc:
-            warnings.warn(f"skipped: {exc}", SkippedRecord, stacklevel=2)
+            # stacklevel 1, this line: one site for every caller, so a record read twice in
+            # one command is printed once
+            warnings.warn(f"skipped: {exc}", SkippedRecord, stacklevel=1)
             continue
         rows = {p: [sum(r) for r in s["confusion"]] for p, s in record.get("parts", {}).items()}
         first = truth.setdefault(run_set_key(record), (path, rows))
