@@ -340,7 +340,9 @@ def test_best_policy_reuses_the_validation_of_the_chosen_weights(toy_root, tmp_p
 
 def test_every_labelled_part_is_scored_with_the_same_weights(toy_root, tmp_path):
     # Finding 3: a split with a test part scores val and test from one training; here the test
-    # part is a copy of the validation sequence, so both confusion matrices must be equal.
+    # part is the validation sequence plus one unlabelled point far outside the crop box in
+    # each scan (other files, so no shared scan, and the same scored points), so both
+    # confusion matrices must be equal.
     text = (Path(__file__).resolve().parents[1] / "splits" / "toy.yaml").read_text()
     path = tmp_path / "toy_test.yaml"
     path.write_text(text.replace('  val: {sequences: ["01"], scans: 8}',
@@ -348,6 +350,11 @@ def test_every_labelled_part_is_scored_with_the_same_weights(toy_root, tmp_path)
     root = tmp_path / "data"
     shutil.copytree(toy_root, root)
     shutil.copytree(root / "sequences" / "01", root / "sequences" / "02")
+    for scan in (root / "sequences" / "02" / "velodyne").glob("*.bin"):
+        with scan.open("ab") as f:
+            f.write(np.array([1000.0, 1000.0, 1000.0, 0.0], dtype="<f4").tobytes())
+        with (scan.parent.parent / "labels" / (scan.stem + ".label")).open("ab") as f:
+            f.write(np.zeros(1, dtype="<u4").tobytes())  # unlabelled: never scored
     request = RunRequest("3pnet", str(path), root, tmp_path / "results", overrides=TINY,
                          progress=False, cache_dir=tmp_path / "c", eval_part="test")  # fmt: skip
     [outcome] = run_repeats(request)
