@@ -347,3 +347,43 @@ def test_the_summary_gives_the_best_runs_interval_over_sequences(tmp_path):
         r["parts"]["val"]["confusion_per_sequence"] = {"s1": a.tolist(), "s2": b.tolist()}
     summary = write_report(tmp_path, records).read_text()
     assert "| [46.4, 92.9] (2 sequences resampled) |" in summary
+
+
+def test_best_of_n_at_its_boundaries_by_hand():
+    import warnings
+
+    from harness.report.stats import best_of_n
+
+    # N = 1 is allowed: the best of one run is a run; P(a run >= 2) of runs 1, 2, 3 is 2 / 3.
+    one = best_of_n([1.0, 2.0, 3.0], 2.0, n=1)
+    assert one.expected == pytest.approx(2.0) and one.p_at_least == pytest.approx(2 / 3)
+    # Paper below every run but one: P(best of 5 <= 10) = (1 / 4)^5 < 2.5 %: the harness is above.
+    assert best_of_n([10.0, 20.0, 21.0, 22.0], 10.0, n=5).verdict == "best of 5 above"
+    # A reported value equal to a run counts as reached: P(best of 1 <= 10) = 1 / 3.
+    assert best_of_n([10.0, 11.0, 12.0], 10.0, n=1).verdict == "consistent with best of 1"
+    # Two runs 10, 12: std sqrt(2), P_normal(best of 1 >= 13) = 1 - Phi(2 / sqrt(2)) = 0.0786.
+    assert best_of_n([10.0, 12.0], 13.0, n=1).p_at_least_normal == pytest.approx(0.078650, abs=1e-6)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # one run: no spread, and no numpy warning either
+        single = best_of_n([10.0], 10.0, n=5)
+    assert (
+        single.verdict == "one seed: no noise estimate"
+        and single.p_at_least_normal != single.p_at_least_normal
+    )
+
+
+def test_best_of_n_verdicts_at_alpha_by_hand():
+    """The verdict's 2.5 % on either side, with runs 0, 1, ..., k - 1 (counts by hand)."""
+    from harness.report.stats import best_of_n
+
+    # 99 of 100 runs below 98.5: P(best of 2 >= 98.5) = 1 - 0.99^2 = 0.0199 < 0.025.
+    assert best_of_n(range(100), 98.5, n=2).verdict == "best of 2 below"
+    # 49 of 50: 1 - 0.98^2 = 0.0396, not below 0.025.
+    assert best_of_n(range(50), 48.5, n=2).verdict == "consistent with best of 2"
+    # One of 50 runs at or below 0: P(best of 1 <= 0) = 0.02 < 0.025; one of 25: 0.04.
+    assert best_of_n(range(50), 0.0, n=1).verdict == "best of 1 above"
+    assert best_of_n(range(25), 0.0, n=1).verdict == "consistent with best of 1"
+    # Two runs are enough for a verdict; equal runs have no normal fit.
+    assert best_of_n([10.0, 12.0], 11.0, n=1).verdict == "consistent with best of 1"
+    equal = best_of_n([5.0, 5.0], 6.0, n=1)
+    assert equal.p_at_least_normal != equal.p_at_least_normal
