@@ -69,10 +69,15 @@ def check_replaceable(out: str | Path) -> Path:
     return out
 
 
+def _host() -> str:
+    """This host's name without the '-' and '.' that separate a staging folder's fields."""
+    return socket.gethostname().replace("-", "_").replace(".", "_")
+
+
 def _owner() -> str:
     """Host and pid of this process, as staging folders are named: a pid alone could be
     another host's live writer on a shared filesystem."""
-    return f"{socket.gethostname().replace('-', '_').replace('.', '_')}_{os.getpid()}"
+    return f"{_host()}_{os.getpid()}"
 
 
 def moved_into(paths: list[Path], staging: Path, out: Path) -> list[Path]:
@@ -147,7 +152,7 @@ def _swap_in(staging: Path, out: Path) -> None:
 
 
 def _remove_dead_staging(out: Path) -> None:
-    host = socket.gethostname().replace("-", "_").replace(".", "_")
+    host = _host()
     for path in out.parent.glob(f".{glob.escape(out.name)}.*-*-*"):
         kind, owner = path.name[len(out.name) + 2 :].split("-")[:2]
         writer_host, _, pid = owner.rpartition("_")
