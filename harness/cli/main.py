@@ -29,7 +29,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="harness",
         description="Reproducibility benchmark harness for LiDAR semantic segmentation with little "
-        "training data: 3PNet, WaffleIron and WaffleAndRange under one protocol.",
+        "training data: 3PNet, WaffleIron, WaffleAndRange, FRNet, CENet, Cylinder3D and 2DPASS* "
+        "under one protocol.",
     )
     parser.add_argument("--version", action="version", version=f"harness {__version__}")
     commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
