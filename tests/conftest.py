@@ -3,10 +3,30 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-import pytest
 
-from harness.allocator import retain_freed_memory
-from harness.data import toy
+def _worker_threads() -> int | None:
+    """Threads for torch in a pytest-xdist worker (None outside one): the cores shared out
+    among the workers, so two workers never book four threads on two cores. On the toy's
+    small models one thread is also no slower than two (a toy 3PNet run: 12.5 s, 13 s CPU,
+    against 12.9 s, 18 s CPU) and gives the same numbers."""
+    if "PYTEST_XDIST_WORKER" not in os.environ:
+        return None
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    return max(1, (cores or 1) // int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1")))
+
+
+# Before torch loads: OMP_NUM_THREADS also reaches what a test spawns (gloo ranks, CLIs).
+if (_threads := _worker_threads()) is not None:
+    os.environ["OMP_NUM_THREADS"] = str(_threads)
+
+import pytest  # noqa: E402
+import torch  # noqa: E402
+
+from harness.allocator import retain_freed_memory  # noqa: E402
+
+if _threads is not None:
+    torch.set_num_threads(_threads)
+from harness.data import toy  # noqa: E402
 
 retain_freed_memory()  # as the `harness` command does: the tests train as users do
 
@@ -133,3 +153,22 @@ def pytest_terminal_summary(terminalreporter):
             f"comparisons with the authors' code ({', '.join(OFFICIAL_TESTS)}): {counts['passed']} passed, "
             f"{counts['failed']} failed, {counts['skipped']} skipped (no HARNESS_OFFICIAL_* checkout)"
         )
+
+
+# Tests that share a module- or class-scoped fixture (a trained set of runs, a built wheel)
+# run on one xdist worker, so the fixture is built once; every other test is its own unit
+# (pyproject's --dist loadgroup). The groups go first: the longest units start earliest.
+SHARED_SCOPES = ("module", "class", "package")
+
+
+def pytest_collection_modifyitems(config, items):
+    if _threads is None:  # not an xdist worker
+        return
+    grouped = set()
+    for item in items:
+        info = getattr(item, "_fixtureinfo", None)
+        definitions = info.name2fixturedefs.values() if info else ()
+        if any(d[-1].scope in SHARED_SCOPES for d in definitions if d):
+            item.add_marker(pytest.mark.xdist_group(item.nodeid.split("::")[0]))
+            grouped.add(item.nodeid)
+    items.sort(key=lambda item: item.nodeid not in grouped)

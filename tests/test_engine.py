@@ -76,17 +76,25 @@ def _train(toy_root, folder, cache, seed=7, **kw):
     )
 
 
-def test_same_seed_same_confusion_matrix(toy_root, tmp_path):
-    a = _train(toy_root, tmp_path / "a", tmp_path / "cache")
+@pytest.fixture(scope="session")
+def tiny_3pnet(toy_root, tmp_path_factory):
+    """The TINY 3PNet of seed 7, trained once for the tests that only read its outcome
+    (session-scoped, so those tests still spread over the xdist workers)."""
+    base = tmp_path_factory.mktemp("tiny-3pnet")
+    return _train(toy_root, base / "run", base / "cache")
+
+
+def test_same_seed_same_confusion_matrix(toy_root, tmp_path, tiny_3pnet):
+    a = tiny_3pnet
     b = _train(toy_root, tmp_path / "b", tmp_path / "cache")
     np.testing.assert_array_equal(a.evaluation.confusion, b.evaluation.confusion)
     assert a.evaluation.confusion.dtype == np.int64
 
 
-def test_confusion_counts_every_labelled_point(toy_root, tmp_path):
+def test_confusion_counts_every_labelled_point(toy_root, tiny_3pnet):
     from harness.data import semantickitti
 
-    outcome = _train(toy_root, tmp_path / "a", tmp_path / "cache")
+    outcome = tiny_3pnet
     labelled = sum(
         int((semantickitti.read_labels(toy_root, "01", f) != -1).sum())
         for f in semantickitti.list_frames(toy_root, "01")
@@ -107,9 +115,9 @@ def test_confusion_counts_every_labelled_point(toy_root, tmp_path):
     assert expected[1:].sum() > 0  # the toy's points reach past the first bin
 
 
-def test_resume_after_interruption_gives_the_same_result(toy_root, tmp_path):
+def test_resume_after_interruption_gives_the_same_result(toy_root, tmp_path, tiny_3pnet):
     cache = tmp_path / "cache"
-    whole = _train(toy_root, tmp_path / "whole", cache)
+    whole = tiny_3pnet
     with pytest.raises(TrainingInterrupted):
         _train(toy_root, tmp_path / "cut", cache, stop_after_epoch=1)
     assert (tmp_path / "cut" / "last.pt").is_file()

@@ -97,10 +97,12 @@ def test_every_run_passes_the_regression(regression):
 
 
 @pytest.mark.parametrize("breakage", list(BREAKAGES))
-def test_each_breakage_fails_the_regression(breakage, regression, tmp_path):
+def test_each_breakage_fails_the_regression(breakage, tmp_path, monkeypatch):
     """3PNet's repeat 0 trained with the harness broken: the checks that pass the real runs
-    must fail it (the failures and their margins are printed)."""
-    _, sets = regression
+    must fail it (the failures and their margins are printed). It trains in a folder of its
+    own, without the intact runs, so the breakages run beside them on other cores."""
+    monkeypatch.setenv("HARNESS_CACHE", str(tmp_path / "cache"))
+    sets = _sets(FLOORS["overrides"])
     patch = pytest.MonkeyPatch()
     BREAKAGES[breakage](patch)
     try:
