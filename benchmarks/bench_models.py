@@ -192,12 +192,18 @@ def _setup(method_name: str, overrides: list[str], device_name: str):
 
 
 def _scalar(output):
-    """A scalar of every output (all heads of a model that has several) to backpropagate."""
+    """A scalar of every output that carries a gradient (all heads of a model that has
+    several), to backpropagate. What else a result holds is left out: FRNet's holds its
+    batch too (integer labels, sizes), which has no gradient and no float()."""
+    import torch
+
     if dataclasses.is_dataclass(output):
         output = tuple(getattr(output, f.name) for f in dataclasses.fields(output))
     if isinstance(output, (tuple, list)):
-        return sum(_scalar(o) for o in output)
-    return output.float().mean()
+        return sum((_scalar(o) for o in output), start=0.0)
+    if isinstance(output, torch.Tensor) and output.requires_grad:
+        return output.float().mean()
+    return 0.0
 
 
 def _steps(model, pipeline, batch) -> dict:
