@@ -79,6 +79,15 @@ def toy_root(tmp_path_factory) -> Path:
     return root
 
 
+@pytest.fixture(scope="session")
+def two_rank_runs(toy_root, tmp_path_factory) -> Path:
+    """Two-process runs, whole and resumed, shared by the tests that read them (tests/two_ranks.py);
+    those tests are one xdist group, so the runs are made once."""
+    from tests.two_ranks import record_two_rank_runs
+
+    return record_two_rank_runs(toy_root, tmp_path_factory.mktemp("two-ranks"))
+
+
 def run_folder(request, repeat: int = 0, processes: int = 1) -> Path:
     """The folder `harness run` uses for one repeat of `request` (its run set and seed) when
     it runs in `processes` processes (part of the run set)."""
@@ -164,11 +173,9 @@ SHARED_SCOPES = ("module", "class", "package")
 def pytest_collection_modifyitems(config, items):
     if _threads is None:  # not an xdist worker
         return
-    grouped = set()
     for item in items:
         info = getattr(item, "_fixtureinfo", None)
         definitions = info.name2fixturedefs.values() if info else ()
         if any(d[-1].scope in SHARED_SCOPES for d in definitions if d):
             item.add_marker(pytest.mark.xdist_group(item.nodeid.split("::")[0]))
-            grouped.add(item.nodeid)
-    items.sort(key=lambda item: item.nodeid not in grouped)
+    items.sort(key=lambda item: item.get_closest_marker("xdist_group") is None)

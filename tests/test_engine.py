@@ -272,41 +272,14 @@ def test_two_processes_on_gloo(toy_root, tmp_path):
     np.testing.assert_array_equal(np.array(record["confusion"]), single.confusion)
 
 
-def _two_rank_worker(rank, toy_root, folder, cache, port, stop):
-    import os
-
-    from harness.train.distributed import init_distributed_from_env
-
-    os.environ.update({"RANK": str(rank), "LOCAL_RANK": str(rank), "WORLD_SIZE": "2",
-                       "MASTER_ADDR": "127.0.0.1", "MASTER_PORT": str(port)})  # fmt: skip
-    init_distributed_from_env("cpu")
-    try:
-        outcome = _train(toy_root, folder, cache, stop_after_epoch=stop)
-        if rank == 0:
-            np.save(folder / "losses.npy", [h["loss"] for h in outcome.history])
-    except TrainingInterrupted:
-        pass
-    finally:
-        torch.distributed.destroy_process_group()
-
-
-def test_two_ranks_resumed_train_as_if_never_stopped(toy_root, tmp_path):
+@pytest.mark.xdist_group("two_rank_runs")
+def test_two_ranks_resumed_train_as_if_never_stopped(two_rank_runs):
     # Each rank draws its own DropPath masks. A resumed run must draw, on every rank, what
     # the uninterrupted run drew; restoring the one random state the checkpoint holds (the
-    # writing rank's) on every rank did not.
-    from torch.multiprocessing import spawn
-
-    from harness.run.launch import free_port
-
-    cache = tmp_path / "cache"
-    for folder, stops in (("whole", [None]), ("cut", [1, None])):
-        (tmp_path / folder).mkdir()
-        for stop in stops:
-            spawn(_two_rank_worker, args=(toy_root, tmp_path / folder, cache, free_port(), stop),
-                  nprocs=2, join=True)  # fmt: skip
+    # writing rank's) on every rank did not. The runs: tests/two_ranks.py.
     whole, cut = (
-        np.load(tmp_path / "whole" / "losses.npy"),
-        np.load(tmp_path / "cut" / "losses.npy"),
+        np.load(two_rank_runs / "whole" / "losses.npy"),
+        np.load(two_rank_runs / "cut" / "losses.npy"),
     )
     assert len(whole) == 2
     np.testing.assert_array_equal(whole, cut)
