@@ -3,6 +3,7 @@ plans, variants and splits are found. Builds the wheel, installs it (no dependen
 fresh virtual environment that borrows this environment's third-party packages, and runs
 the commands that read package data from a folder outside the checkout."""
 
+import shutil
 import subprocess
 import sys
 import sysconfig
@@ -11,14 +12,26 @@ from pathlib import Path
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
+# Not copied: what is no source (the build writes build/ and *.egg-info into its tree).
+NOT_SOURCE = {".git", ".venv", ".tox", "build", "dist", "mutants", "site", "reports", "__pycache__"}
+NOT_SOURCE_RESULTS = {"runs", "bench", "submitit", "mlflow-artifacts"}
+
+
+def _not_source(folder: str, names: list[str]) -> list[str]:
+    skip = NOT_SOURCE_RESULTS if Path(folder) == REPO / "results" else set()
+    return [n for n in names if n in NOT_SOURCE | skip or n.endswith(".egg-info")]
 
 
 @pytest.fixture(scope="module")
 def installed(tmp_path_factory):
     base = tmp_path_factory.mktemp("wheel")
+    # Built from a copy: building in the checkout rewrites its lidar_harness.egg-info, which
+    # tests running beside this one on another xdist worker read their entry points from.
+    source = base / "source"
+    shutil.copytree(REPO, source, ignore=_not_source)
     built = subprocess.run(
         [sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "-q",
-         "-w", str(base / "dist"), str(REPO)],
+         "-w", str(base / "dist"), str(source)],
         capture_output=True, text=True, timeout=300,
     )  # fmt: skip
     if built.returncode != 0:
