@@ -27,7 +27,7 @@ import jinja2
 import numpy as np
 
 from harness import atomic
-from harness.report import escape
+from harness.report import escape, viewer
 from harness.report.config_diff import config_diff
 from harness.report.convention import TABLE_MIOU, table_miou, table_values
 from harness.report.distance import distance_table, distance_view
@@ -153,9 +153,29 @@ def seed_rows(run_set: RunSet) -> list[dict]:
 SCANS = "scans"  # the renders' folder inside the report (harness/run/scan_renders.py)
 
 
-def write_run_set_page(env, out: Path, page: dict, nav: list[dict], defaults, render) -> None:
-    """One run set's page and its figures."""
+def write_viewer_pages(env, out: Path, name: str, render, nav: list[dict]) -> dict[str, str]:
+    """A 3D viewer page per rendered scan (harness/report/viewer.py); label -> page."""
+    pages = {}
+    for scan in render.renders:
+        if scan.viewer is None:
+            continue
+        pages[scan.label] = f"{name}-viewer-{scan.label}.html"
+        text = env.get_template("viewer.html.j2").render(
+            title=f"3D viewer: {scan.label} scan", scan=scan, data=scan.viewer,
+            json=viewer.embedded(scan.viewer), note=render.note, back=f"{name}.html",
+            plotly=viewer.PLOTLY, script=viewer.SCRIPT, cap=viewer.MAX_POINTS, sets=nav,
+        )  # fmt: skip
+        atomic.write_text(out / pages[scan.label], text)
+    return pages
+
+
+def write_run_set_page(
+    env, out: Path, page: dict, nav: list[dict], defaults, render, viewer_note=None
+) -> None:
+    """One run set's page, its figures and its viewer pages."""
     run_set, name = page["run_set"], page["page"].removesuffix(".html")
+    rendered = render is not None and not isinstance(render, str)
+    viewers = write_viewer_pages(env, out, name, render, nav) if rendered and not viewer_note else {}
     classes = list(run_set.runs[0]["classes"])
     table = runs_table(run_set.runs)
     bars = per_class_bars(table, run_set.split, out / "figures" / f"{name}-per-class.png")
@@ -173,7 +193,7 @@ def write_run_set_page(env, out: Path, page: dict, nav: list[dict], defaults, re
         run_set=run_set, provenance=provenance(run_set), diff=diff, classes=classes,
         seeds=seed_rows(run_set), bars=f"figures/{bars.name}", heat=f"figures/{heat.name}",
         render=render, title=f"{run_set.method} / {run_set.split} / {run_set.variant}",
-        sets=nav, scans=SCANS, distance=distance,
+        sets=nav, scans=SCANS, distance=distance, viewers=viewers, viewer_note=viewer_note,
     )  # fmt: skip
     atomic.write_text(out / page["page"], text)
 
@@ -197,11 +217,13 @@ def write_html(
     defaults, renders = defaults or {}, renders or {}
     # Pages are numbered, not named after a digest: a record's text never becomes a path.
     sets = [{"page": f"run-set-{i}.html", "run_set": s} for i, s in enumerate(run_sets(records))]
+    drawn = any(not isinstance(r, str) for r in renders.values())
+    viewer_note = viewer.write_assets(out) if drawn else None
     for page in sets:
         run_set = page["run_set"]
         write_run_set_page(
             env, out, page, sets, defaults.get((run_set.method, run_set.split)),
-            renders.get(run_set.digest),
+            renders.get(run_set.digest), viewer_note,
         )  # fmt: skip
     pages = {s["run_set"].digest: s["page"] for s in sets}
     table = runs_table(records)

@@ -8,8 +8,12 @@ render shows a scan the way the split's own geometry sees it:
   left to right starting behind the car; where several points share a pixel the nearest
   is drawn (what the sensor sees).
 Colours: SemanticKITTI's official colour map (harness/data/labels/semantic-kitti.yaml,
-stored BGR, shown RGB); PandaSet has none, so its classes take matplotlib's fixed `tab20`
-palette in the split's class order. Errors: correct points grey, wrong points red.
+stored BGR, shown RGB), the one the field's figures use. PandaSet has no official map: its
+classes take the SemanticKITTI colour of the class they correspond to (PANDASET_AS_KITTI,
+fixed here and in docs/html-report.md), so a car is the same blue on both datasets. Error
+panels use colours no class of either map uses (ERRORS): grey correct, spring green wrong,
+dark grey unscored; tests/test_renders.py checks every error colour is far from every
+class colour.
 """
 
 from __future__ import annotations
@@ -25,9 +29,20 @@ from harness.data.projections import PlaneSpec, cartesian_plane, cell_index
 from harness.geometry import row_norms
 
 BACKGROUND = (0, 0, 0)  # no point in the pixel (black, as SemanticKITTI's own viewer)
-UNLABELLED = (100, 100, 100)  # truth IGNORE: not scored
-CORRECT = (200, 200, 200)
-WRONG = (220, 30, 30)
+# Red, the usual "wrong", is SemanticKITTI's person, traffic-sign and outlier: errors take
+# colours at least 90 (RGB distance) from every class colour instead.
+UNLABELLED = (60, 60, 60)  # truth IGNORE: not scored
+CORRECT = (128, 128, 128)
+WRONG = (0, 255, 120)
+ERRORS = {"correct": CORRECT, "wrong": WRONG, "unscored": UNLABELLED}
+# PandaSet class -> the SemanticKITTI class whose official colour it takes.
+PANDASET_AS_KITTI = {
+    "car": "car", "bicycle": "bicycle", "motorcycle": "motorcycle", "truck": "truck",
+    "other-vehicle": "other-vehicle", "person": "person", "road": "road",
+    "road barriers": "fence", "sidewalk": "sidewalk", "building": "building",
+    "vegetation": "vegetation", "terrain": "terrain", "background": "other-structure",
+    "traffic-sign": "traffic-sign",
+}  # fmt: skip
 # tab20's 20 colours (matplotlib's, fixed here so a render never depends on its version).
 TAB20 = (
     (31, 119, 180), (174, 199, 232), (255, 127, 14), (255, 187, 120), (44, 160, 44),
@@ -48,12 +63,21 @@ def _kitti_colours() -> dict[str, tuple[int, int, int]]:
     }
 
 
+def _dataset_colours(dataset: str) -> dict[str, tuple[int, int, int]]:
+    kitti = _kitti_colours()
+    if dataset == "semantickitti":
+        return kitti
+    if dataset == "pandaset":
+        return {name: kitti[as_kitti] for name, as_kitti in PANDASET_AS_KITTI.items()}
+    return {}
+
+
 def palette(dataset: str, classes: list[str]) -> np.ndarray:
-    """(K, 3) uint8 colour of each training class: the dataset's own map where it has one
-    (SemanticKITTI; a class it lacks falls back to tab20), else tab20 in class order."""
-    kitti = _kitti_colours() if dataset == "semantickitti" else {}
+    """(K, 3) uint8 colour of each training class: the dataset's fixed map (a class it lacks,
+    and every class of another dataset, takes tab20's colour of its index)."""
+    known = _dataset_colours(dataset)
     return np.array(
-        [kitti.get(name, TAB20[k % len(TAB20)]) for k, name in enumerate(classes)], np.uint8
+        [known.get(name, TAB20[k % len(TAB20)]) for k, name in enumerate(classes)], np.uint8
     )
 
 
@@ -61,7 +85,13 @@ def palette_note(dataset: str) -> str:
     """What the colours are, for the page that shows them."""
     if dataset == "semantickitti":
         return "colours: SemanticKITTI's official colour map (semantic-kitti.yaml)"
-    return f"colours: {dataset} has no official colour map; matplotlib's tab20 in class order"
+    if dataset == "pandaset":
+        return (
+            "colours: PandaSet has no official colour map; each class takes the official "
+            "SemanticKITTI colour of its counterpart (road barriers as fence, background as "
+            "other-structure)"
+        )
+    return f"colours: {dataset} has no colour map here; matplotlib's tab20 in class order"
 
 
 def label_colours(labels: np.ndarray, colours: np.ndarray) -> np.ndarray:
@@ -74,7 +104,8 @@ def label_colours(labels: np.ndarray, colours: np.ndarray) -> np.ndarray:
 
 
 def error_colours(truth: np.ndarray, predicted: np.ndarray) -> np.ndarray:
-    """(N, 3): grey where the prediction equals the truth, red where not, dark where unscored."""
+    """(N, 3): ERRORS' correct where the prediction equals the truth, wrong where not,
+    unscored where the truth is IGNORE."""
     truth, predicted = np.asarray(truth), np.asarray(predicted)
     out = np.tile(np.array(WRONG, np.uint8), (len(truth), 1))
     out[truth == predicted] = CORRECT
@@ -108,6 +139,22 @@ def bird_eye(points: np.ndarray, colours: np.ndarray, plane: PlaneSpec) -> np.nd
     return image[::-1, ::-1]
 
 
+def points_box(points: np.ndarray, crop_min, crop_max, pixel: float = 0.2, margin: float = 2.0):
+    """The xy box a bird's-eye view draws: the points' extent inside the crop box, widened by
+    `margin` metres and snapped outwards to whole pixels from the crop box's corner (so a
+    point keeps the pixel it has in the full view), never beyond the crop box."""
+    low, high = np.asarray(crop_min[:2], float), np.asarray(crop_max[:2], float)
+    xy = np.asarray(points, dtype=np.float64)[:, :2]
+    xy = xy[np.all((xy >= low) & (xy < high), axis=1)]
+    if not len(xy):
+        return tuple(low), tuple(high)
+    first = np.floor((xy.min(axis=0) - margin - low) / pixel)
+    last = np.ceil((xy.max(axis=0) + margin - low) / pixel)
+    box_low = np.maximum(low, low + first * pixel)
+    box_high = np.minimum(high, low + last * pixel)
+    return tuple(box_low.tolist()), tuple(box_high.tolist())
+
+
 def range_plane(
     fov_up: float, fov_down: float, origin_z: float = 0.0, shape=(64, 1024)
 ) -> PlaneSpec:
@@ -121,6 +168,12 @@ def range_view(
     points = np.asarray(points, dtype=np.float32)
     cells = cell_index(points, plane, ring)
     return paint(cells, -row_norms(points.astype(np.float64)), colours, plane.shape)
+
+
+def present_classes(truth: np.ndarray, predicted: np.ndarray, classes: int) -> np.ndarray:
+    """The training ids a scan's legend lists: those in its truth or its prediction."""
+    ids = np.concatenate([np.asarray(truth).ravel(), np.asarray(predicted).ravel()])
+    return np.unique(ids[(ids >= 0) & (ids < classes)])
 
 
 def median_and_worst(scores: list[float]) -> tuple[int, int]:

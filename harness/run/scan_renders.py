@@ -1,8 +1,9 @@
 """Scan renders for the HTML report: a run set's best run predicts every scan of its
 evaluation part from its stored checkpoint (harness/run/export.py, the export's own
 prediction), the scans are scored one by one, and the first, the median and the worst by
-mIoU are drawn (harness/report/renders.py) as ground truth, prediction and errors, each
-as a bird's-eye and a range-image view.
+mIoU are drawn (harness/report/renders.py) as ground truth, prediction and errors, in a
+bird's-eye figure and a range-image figure with their legend (harness/report/render_figures.py),
+and kept, subsampled, for the scan's 3D viewer page (harness/report/viewer.py).
 
 A scan's mIoU is the mean IoU over the classes in its ground truth or its prediction (the
 others have no IoU on one scan), in %.
@@ -18,6 +19,8 @@ import numpy as np
 from harness.data.dataset import read_frame
 from harness.data.splits import load_split
 from harness.report import renders
+from harness.report.render_figures import bird_eye_figure, range_figure
+from harness.report.viewer import viewer_data
 from harness.run.export import check_same_training_data, predict_part
 from harness.train.method import get_method
 from harness.train.metrics import confusion_matrix, iou_per_class, miou_present_from_ious
@@ -29,7 +32,8 @@ class ScanRender:
     sequence: str
     frame: str
     miou: float
-    images: dict[str, str] = field(default_factory=dict)  # "bev-truth" -> file name
+    images: dict[str, str] = field(default_factory=dict)  # "bev" or "range" -> file name
+    viewer: dict | None = None  # harness/report/viewer.py's viewer_data
 
 
 @dataclass
@@ -49,11 +53,6 @@ def scan_miou(truth: np.ndarray, predicted: np.ndarray, classes: int) -> float:
 
 def render_run(run: dict, root: Path, folder: Path, prefix: str, device: str = "cpu") -> RunRenders:
     """Predict, score and draw; PNGs go to `folder` as `prefix`-LABEL-VIEW.png."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     split, method = load_split(run["split"]), get_method(run["method"])
     check_same_training_data(run, split, root)
     part = run.get("eval_part", "val")
@@ -63,8 +62,8 @@ def render_run(run: dict, root: Path, folder: Path, prefix: str, device: str = "
         scores.append(scan_miou(item.labels, predicted, len(split.classes)))
         kept[index] = predicted  # a few MB a scan; parts are a few hundred scans at most
     median, worst = renders.median_and_worst(scores)
-    colours = renders.palette(split.dataset, list(split.classes))
-    bev = renders.bird_eye_plane(split.crop_min, split.crop_max)
+    classes = list(split.classes)
+    colours = renders.palette(split.dataset, classes)
     # The range image at the size of the model's own (its grid; the default where it has none)
     shape = run["config"].get("model", {}).get("grids", {}).get("range") or (64, 1024)
     rng = renders.range_plane(
@@ -80,14 +79,19 @@ def render_run(run: dict, root: Path, folder: Path, prefix: str, device: str = "
             "prediction": renders.label_colours(predicted, colours),
             "errors": renders.error_colours(scan.labels, predicted),
         }
+        shown = renders.present_classes(scan.labels, predicted, len(classes))
+        legend = ([classes[k] for k in shown], colours[shown])
+        low, high = renders.points_box(scan.points, split.crop_min, split.crop_max)
+        bev = renders.bird_eye_plane(low, high)
         render = ScanRender(label, ref.sequence, str(ref.frame), scores[index])
-        for view, point_colours in per_point.items():
-            for kind, image in (
-                ("bev", renders.bird_eye(scan.points, point_colours, bev)),
-                ("range", renders.range_view(scan.points, point_colours, rng, scan.ring)),
-            ):
-                name = f"{prefix}-{label}-{kind}-{view}.png"
-                plt.imsave(folder / name, image)
-                render.images[f"{kind}-{view}"] = name
+        tops = {v: renders.bird_eye(scan.points, c, bev) for v, c in per_point.items()}
+        path = folder / f"{prefix}-{label}-bev.png"
+        render.images["bev"] = bird_eye_figure(tops, low, high, *legend, path).name
+        views = {v: renders.range_view(scan.points, c, rng, scan.ring) for v, c in per_point.items()}
+        path = folder / f"{prefix}-{label}-range.png"
+        render.images["range"] = range_figure(
+            views, split.range_fov_up, split.range_fov_down, *legend, path
+        ).name
+        render.viewer = viewer_data(scan.points, scan.labels, predicted, classes, colours)
         out.append(render)
     return RunRenders(run["seed"], part, len(frames), renders.palette_note(split.dataset), out)
