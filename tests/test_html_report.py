@@ -21,7 +21,13 @@ MARKUP = '<img src="x" onerror="alert(2)"><b>bold</b>'
 LAUNCH_ARGS = [
     "--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
     "--disable-component-update", "--disable-sync", "--no-first-run",
+    "--enable-unsafe-swiftshader",  # WebGL in software, for the 3D viewer
 ]  # fmt: skip
+# The report's own scripts (plotly.js and the viewer's, harness/report/viewer.py); no page
+# holds any other, and none inline.
+SCRIPTS = {"plotly.min.js", "viewer.js", "sort.js"}
+# Notices of the software WebGL renderer itself, not of the page
+RENDERER_NOTICES = ("[.WebGL-", "Canvas2D: Multiple readback")
 
 
 def chromium_path() -> str | None:
@@ -62,7 +68,9 @@ class Visit:
         dialog.dismiss()  # an open dialog would stop the page loading
 
     def _console(self, message):
-        if message.type in ("error", "warning"):
+        if message.type == "error" or (
+            message.type == "warning" and not message.text.startswith(RENDERER_NOTICES)
+        ):
             self.problems.append(f"console {message.type}: {message.text}")
 
     def images(self) -> list[dict]:
@@ -109,11 +117,14 @@ def visit_every_page(browser, folder: Path) -> dict[str, Visit]:
         assert {i["src"] for i in images} == set(visit.image_sources()), name
         assert not visit.problems, (name, visit.problems)
         assert all(url.startswith(("file:", "data:")) for url in visit.requests), visit.requests
-        # no markup from a record: the pages carry no script at all
-        assert visit.page.evaluate("document.querySelectorAll('script').length") == 0, name
+        # no markup from a record: the only scripts are the report's own files
+        scripts = visit.page.evaluate(
+            "Array.from(document.querySelectorAll('script')).map(s => s.getAttribute('src'))"
+        )
+        assert set(scripts) <= SCRIPTS, (name, scripts)
     assert {"index.html", "tables.html"} <= set(visits)
     assert visits["index.html"].images() and all(
-        v.images() for name, v in visits.items() if name.startswith("run-set-")
+        v.images() for name, v in visits.items() if name.startswith("run-set-") and "viewer" not in name
     )  # the mIoU strips; each run set's per-class and confusion figures
     return visits
 
@@ -212,9 +223,11 @@ def test_the_report_in_a_browser_holds_the_records_numbers_and_hostile_names_as_
 def test_scan_renders_from_the_checkpoint_load_and_pick_first_median_and_worst(
     browser, toy_root, tmp_path
 ):
-    """A tiny trained run: its page shows 18 decoded renders (3 scans x 2 views x truth,
-    prediction, errors), and the scans shown are the first, the median and the worst by
-    the mIoU this test computes from the exported predictions and the label files."""
+    """A tiny trained run: its page shows 6 decoded render figures (3 scans x bird's-eye and
+    range image, each with truth, prediction and errors), and the scans shown are the first,
+    the median and the worst by the mIoU this test computes from the exported predictions
+    and the label files. Each scan's 3D viewer draws every point the page says it draws,
+    and switching its layer or a class in its legend changes what is drawn."""
     import re
 
     import matplotlib.image
@@ -231,7 +244,7 @@ def test_scan_renders_from_the_checkpoint_load_and_pick_first_median_and_worst(
     visits = visit_every_page(browser, out / "html")
     page = visits["run-set-0.html"]
     scans = [i for i in page.images() if i["src"].startswith("scans/")]
-    assert len(scans) == 18
+    assert len(scans) == 6
     # The test's own scoring: raw ids of the export against the label files' lower 16 bits.
     split = load_split("toy")
     exported = tmp_path / "export"
@@ -255,7 +268,52 @@ def test_scan_renders_from_the_checkpoint_load_and_pick_first_median_and_worst(
         ).groups()
         expected = scores[chosen[label]]
         assert (sequence, str(int(frame)), miou) == (expected[0], expected[1], f"{expected[2]:.1f}")
-    # The truth views are in SemanticKITTI's colours: road (raw 40) is BGR [255, 0, 255].
-    truth = matplotlib.image.imread(out / "html" / "scans" / "run-set-0-first-bev-truth.png")
-    pixels = {tuple(p) for p in (truth[..., :3] * 255).round().astype(int).reshape(-1, 3)}
-    assert (255, 0, 255) in pixels
+    # The truth views are in SemanticKITTI's colours: road (raw 40) is BGR [255, 0, 255];
+    # the errors' wrong points in spring green (0, 255, 120), a colour no class has.
+    for kind in ("bev", "range"):
+        figure = matplotlib.image.imread(out / "html" / "scans" / f"run-set-0-first-{kind}.png")
+        pixels = {tuple(p) for p in (figure[..., :3] * 255).round().astype(int).reshape(-1, 3)}
+        assert {(255, 0, 255), (0, 255, 120)} <= pixels, kind
+    viewer_shows_the_scan(visits["run-set-0-viewer-first.html"], toy_root)
+
+
+def viewer_shows_the_scan(visit: Visit, toy_root: Path) -> None:
+    """The viewer of the first scan (sequence 01, frame 0): the count it states is the scan
+    file's (16 bytes a point) kept every k-th point, k the smallest under the cap; that many
+    points are drawn; a layer switch and a legend click each change the pixels."""
+    import io
+    import math
+
+    from PIL import Image
+
+    from harness.report.viewer import MAX_POINTS
+
+    page = visit.page
+    page.set_viewport_size({"width": 1000, "height": 700})
+    page.wait_for_selector('#viewer[data-ready="truth"]', timeout=60000)
+    total = (toy_root / "sequences" / "01" / "velodyne" / "000000.bin").stat().st_size // 16
+    step = math.ceil(total / MAX_POINTS)
+    drawn = math.ceil(total / step)
+    count = page.locator("#count")
+    assert (count.get_attribute("data-total"), count.get_attribute("data-drawn")) == (
+        str(total), str(drawn),
+    )  # fmt: skip
+    assert count.inner_text().startswith(f"{drawn} of the scan's {total} points drawn")
+    visible = "l => document.getElementById('viewer').data.filter(t => t.visible === true)"
+    points = page.evaluate(f"({visible})().reduce((n, t) => n + t.x.length, 0)")
+    assert points == drawn
+
+    def shot():
+        return np.asarray(Image.open(io.BytesIO(page.locator("#viewer").screenshot())))[..., :3]
+
+    truth = shot()
+    page.click('button[data-layer="errors"]')
+    page.wait_for_selector('#viewer[data-ready="errors"]', timeout=60000)
+    errors = shot()
+    changed = np.any(truth != errors, axis=2).mean()
+    assert changed > 0.01, changed  # more than 1 % of the pixels differ
+    assert set(page.evaluate(f"({visible})().map(t => t.meta)")) == {"errors"}
+    page.locator(".legend .traces").first.click()  # hides that error kind's points
+    page.wait_for_timeout(500)
+    assert np.any(shot() != errors, axis=2).mean() > 0.001
+    assert visit.problems == []

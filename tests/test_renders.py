@@ -19,10 +19,85 @@ def test_semantickitti_colours_are_the_official_ones_in_rgb():
 
 
 def test_a_dataset_without_a_colour_map_takes_tab20_in_class_order():
-    colours = renders.palette("pandaset", [f"c{i}" for i in range(21)])
+    colours = renders.palette("other", [f"c{i}" for i in range(21)])
     assert colours[0].tolist() == [31, 119, 180] and colours[1].tolist() == [174, 199, 232]
     assert colours[20].tolist() == colours[0].tolist()  # 20 colours, then again
-    assert "tab20" in renders.palette_note("pandaset")
+    assert "tab20" in renders.palette_note("other")
+
+
+def test_pandaset_classes_take_their_semantickitti_counterparts_official_colours():
+    # semantic-kitti.yaml (BGR): road 40 -> [255, 0, 255], fence 51 -> [50, 120, 255],
+    # other-structure 52 -> [0, 150, 255], car 10 -> [245, 150, 100]
+    colours = renders.palette("pandaset", ["road", "road barriers", "background", "car"])
+    assert colours.tolist() == [[255, 0, 255], [255, 120, 50], [255, 150, 0], [100, 150, 245]]
+
+
+def _official_rgb() -> list[tuple[int, int, int]]:
+    from importlib import resources
+
+    import yaml
+
+    text = resources.files("harness.data.labels").joinpath("semantic-kitti.yaml").read_text()
+    return [tuple(reversed(bgr)) for bgr in yaml.safe_load(text)["color_map"].values()]
+
+
+def test_error_colours_are_far_from_every_class_colour_and_from_each_other():
+    from harness.data.splits import load_split
+
+    classes = set(_official_rgb())
+    for name in ("pandaset_002", "toy"):
+        split = load_split(name)
+        classes |= {tuple(c) for c in renders.palette(split.dataset, list(split.classes)).tolist()}
+    errors = list(renders.ERRORS.values())
+    for colour in errors:
+        nearest = min(np.linalg.norm(np.subtract(colour, c)) for c in classes)
+        assert nearest >= 80, (colour, nearest)  # not a class colour, nor close to one
+    assert min(
+        np.linalg.norm(np.subtract(a, b)) for i, a in enumerate(errors) for b in errors[i + 1 :]
+    ) >= 60
+
+
+def test_points_box_crops_to_the_points_on_the_full_views_pixel_grid():
+    crop_min, crop_max = (-50.0, -50.0, -3.0), (50.0, 50.0, 2.0)
+    points = np.array([[-3.3, 10.1, 0.0], [12.05, -7.0, 0.0], [80.0, 0.0, 0.0]])  # last: outside
+    low, high = renders.points_box(points, crop_min, crop_max, pixel=0.5, margin=1.0)
+    # x: -4.3 .. 13.05 -> snapped out on the 0.5 m grid from -50: -4.5 .. 13.5
+    # y: -8.0 .. 11.1 -> -8.0 .. 11.5
+    assert low == pytest.approx((-4.5, -8.0)) and high == pytest.approx((13.5, 11.5))
+    # near the crop box's edge the box stops at it
+    low, high = renders.points_box(np.array([[49.9, -49.9, 0.0]]), crop_min, crop_max, 0.5, 1.0)
+    assert high[0] == 50.0 and low[1] == -50.0
+    # no point inside: the whole crop box
+    assert renders.points_box(points[2:], crop_min, crop_max) == ((-50.0, -50.0), (50.0, 50.0))
+
+
+def test_present_classes_are_those_in_truth_or_prediction():
+    assert renders.present_classes(np.array([3, IGNORE, 3]), np.array([0, 1, 3]), 5).tolist() == [
+        0, 1, 3,
+    ]  # fmt: skip
+
+
+def test_scale_bar_is_a_round_length_near_a_fifth_of_the_span():
+    from harness.report.render_figures import scale_length
+
+    assert scale_length(100.0) == 20.0 and scale_length(37.0) == 5.0 and scale_length(8.0) == 1.0
+
+
+def test_viewer_keeps_every_kth_point_with_the_smallest_k_under_the_cap():
+    import base64
+
+    from harness.report import viewer
+
+    assert [viewer.stride(n, 10) for n in (1, 10, 11, 20, 21)] == [1, 1, 2, 2, 3]
+    points = np.arange(21 * 4, dtype=np.float64).reshape(21, 4)
+    truth, predicted = np.arange(21) % 3 - 1, np.zeros(21, int)
+    data = viewer.viewer_data(points, truth, predicted, ["a", "b"], [RED, BLUE], cap=10)
+    assert (data["total"], data["stride"], data["drawn"]) == (21, 3, 7)  # points 0, 3, ..., 18
+    xyz = np.frombuffer(base64.b64decode(data["xyz"]), "<f4").reshape(-1, 3)
+    assert xyz[:, 0].tolist() == [4.0 * i for i in range(0, 21, 3)]
+    kept_truth = np.frombuffer(base64.b64decode(data["truth"]), "<i2")
+    assert kept_truth.tolist() == [i % 3 - 1 for i in range(0, 21, 3)]
+    assert data["colours"] == ["#ff0000", "#0000ff"]
 
 
 def test_label_and_error_colours():

@@ -12,7 +12,7 @@ stored BGR, shown RGB), the one the field's figures use. PandaSet has no officia
 classes take the SemanticKITTI colour of the class they correspond to (PANDASET_AS_KITTI,
 fixed here and in docs/html-report.md), so a car is the same blue on both datasets. Error
 panels use colours no class of either map uses (ERRORS): grey correct, spring green wrong,
-dark grey unscored; tests/test_renders.py checks every error colour is far from every
+darker grey unscored; tests/test_renders.py checks every error colour is far from every
 class colour.
 """
 
@@ -30,9 +30,9 @@ from harness.geometry import row_norms
 
 BACKGROUND = (0, 0, 0)  # no point in the pixel (black, as SemanticKITTI's own viewer)
 # Red, the usual "wrong", is SemanticKITTI's person, traffic-sign and outlier: errors take
-# colours at least 90 (RGB distance) from every class colour instead.
-UNLABELLED = (60, 60, 60)  # truth IGNORE: not scored
-CORRECT = (128, 128, 128)
+# colours at least 80 (RGB distance) from every class colour instead.
+UNLABELLED = (84, 84, 84)  # truth IGNORE: not scored
+CORRECT = (150, 150, 150)
 WRONG = (0, 255, 120)
 ERRORS = {"correct": CORRECT, "wrong": WRONG, "unscored": UNLABELLED}
 # PandaSet class -> the SemanticKITTI class whose official colour it takes.

@@ -52,7 +52,8 @@
   var plot = document.getElementById("viewer");
   var layout = {
     paper_bgcolor: "#000", font: { color: "#ddd" }, margin: { l: 0, r: 0, t: 0, b: 0 },
-    legend: { itemsizing: "constant", bgcolor: "rgba(0,0,0,0.5)" },
+    // top left: plotly's tool bar sits top right
+    legend: { itemsizing: "constant", bgcolor: "rgba(0,0,0,0.5)", x: 0.01, y: 0.99, xanchor: "left" },
     scene: {
       aspectmode: "data", bgcolor: "#000",
       xaxis: { title: { text: "x (m)" }, color: "#aaa" },
