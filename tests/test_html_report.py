@@ -124,7 +124,9 @@ def visit_every_page(browser, folder: Path) -> dict[str, Visit]:
         assert set(scripts) <= SCRIPTS, (name, scripts)
     assert {"index.html", "tables.html"} <= set(visits)
     assert visits["index.html"].images() and all(
-        v.images() for name, v in visits.items() if name.startswith("run-set-") and "viewer" not in name
+        v.images()
+        for name, v in visits.items()
+        if name.startswith("run-set-") and "viewer" not in name
     )  # the mIoU strips; each run set's per-class and confusion figures
     return visits
 

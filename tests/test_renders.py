@@ -52,9 +52,12 @@ def test_error_colours_are_far_from_every_class_colour_and_from_each_other():
     for colour in errors:
         nearest = min(np.linalg.norm(np.subtract(colour, c)) for c in classes)
         assert nearest >= 80, (colour, nearest)  # not a class colour, nor close to one
-    assert min(
-        np.linalg.norm(np.subtract(a, b)) for i, a in enumerate(errors) for b in errors[i + 1 :]
-    ) >= 60
+    assert (
+        min(
+            np.linalg.norm(np.subtract(a, b)) for i, a in enumerate(errors) for b in errors[i + 1 :]
+        )
+        >= 60
+    )
 
 
 def test_points_box_crops_to_the_points_on_the_full_views_pixel_grid():

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import time
 from pathlib import Path
 
 from harness.cli.common import add, count
@@ -31,6 +32,58 @@ def print_outcome(o) -> None:
             + (f" ({o.note})" if o.note else ""),
             flush=True,
         )
+
+
+class Progress:
+    """After each repeat: "repeat 3/5, seed S, ~40 s left", the time left being the mean of
+    the repeats trained so far times those still to come (skipped ones take no time)."""
+
+    def __init__(self, repeats: int):
+        self.repeats, self.done, self.trained = repeats, 0, []
+        self.started = time.monotonic()
+
+    def __call__(self, outcome) -> None:
+        now = time.monotonic()
+        if outcome.status == "finished":
+            self.trained.append(now - self.started)
+        self.started, self.done = now, self.done + 1
+        print_outcome(outcome)
+        left = self.repeats - self.done
+        mean = sum(self.trained) / len(self.trained) if self.trained else 0.0
+        eta = f", ~{mean * left:.0f} s left" if left and self.trained else ""
+        print(f"repeat {self.done}/{self.repeats}, seed {outcome.seed}{eta}", flush=True)
+
+
+def run_set_summary(records: list[dict]) -> str:
+    """The closing line over every seed the results hold of one run set: the tables' mIoU on
+    validation, mean ± std, best (its seed), median."""
+    from harness.report.convention import TABLE_MIOU
+    from harness.report.stats import group_summary, runs_table
+
+    table = runs_table(records)
+    (row,) = group_summary(table).to_dict("records")
+    best_seed = int(table.loc[table[TABLE_MIOU].idxmax(), "seed"])
+    spread = f"{row['mean']:.1f} ± {row['std']:.1f}" if row["n"] > 1 else f"{row['mean']:.1f}"
+    return (
+        f"run set {row['method']}/{row['split']}/{row['variant']} [{row['run_set'][:12]}], "
+        f"{row['n']} seed{'s' if row['n'] > 1 else ''}: mIoU (validation, absent classes "
+        f"counting 0) mean ± std {spread}, best {row['best']:.1f} (seed {best_seed}), "
+        f"median {row['median']:.1f}"
+    )
+
+
+def print_summary(results: Path, outcomes) -> None:
+    """run_set_summary of each run set the repeats ran in (its folder), over all its seeds."""
+    from harness.run.records import load_records
+
+    folders = {o.folder.parent.resolve() for o in outcomes if o.status != "busy"}
+    if not folders:
+        return
+    records = load_records(results)
+    for folder in sorted(folders):
+        own = [r for r in records if Path(r["record_path"]).parent.parent.resolve() == folder]
+        if own:
+            print(run_set_summary(own), flush=True)
 
 
 def _run(args) -> int:
@@ -67,7 +120,9 @@ def _run(args) -> int:
         ]
         print(f"{len(done)} finished runs of {args.method} on {args.split} in {args.results}")
         return 0
-    run_repeats(request, on_outcome=print_outcome)  # joins torchrun's process group first
+    # joins torchrun's process group first
+    outcomes = run_repeats(request, on_outcome=Progress(args.repeats))
+    print_summary(args.results, outcomes)
     return 0
 
 

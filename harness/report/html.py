@@ -175,7 +175,9 @@ def write_run_set_page(
     """One run set's page, its figures and its viewer pages."""
     run_set, name = page["run_set"], page["page"].removesuffix(".html")
     rendered = render is not None and not isinstance(render, str)
-    viewers = write_viewer_pages(env, out, name, render, nav) if rendered and not viewer_note else {}
+    viewers = (
+        write_viewer_pages(env, out, name, render, nav) if rendered and not viewer_note else {}
+    )
     classes = list(run_set.runs[0]["classes"])
     table = runs_table(run_set.runs)
     bars = per_class_bars(table, run_set.split, out / "figures" / f"{name}-per-class.png")

@@ -58,8 +58,9 @@ def bird_eye_figure(images: dict, box_low, box_high, classes, colours, path: Pat
         ax.set_title(view)
         ax.set_xlabel("y (m, + left)")
         ax.set_facecolor("black")
-        x0, y0 = box_high[1] - 0.05 * (box_high[1] - box_low[1]), box_low[0] + 0.04 * (
-            box_high[0] - box_low[0]
+        x0, y0 = (
+            box_high[1] - 0.05 * (box_high[1] - box_low[1]),
+            box_low[0] + 0.04 * (box_high[0] - box_low[0]),
         )
         ax.plot([x0, x0 - bar], [y0, y0], color="white", linewidth=3)
         ax.text(x0 - bar / 2, y0, f"{bar:g} m\n", color="white", ha="center", va="bottom",

@@ -87,7 +87,9 @@ def render_run(run: dict, root: Path, folder: Path, prefix: str, device: str = "
         tops = {v: renders.bird_eye(scan.points, c, bev) for v, c in per_point.items()}
         path = folder / f"{prefix}-{label}-bev.png"
         render.images["bev"] = bird_eye_figure(tops, low, high, *legend, path).name
-        views = {v: renders.range_view(scan.points, c, rng, scan.ring) for v, c in per_point.items()}
+        views = {
+            v: renders.range_view(scan.points, c, rng, scan.ring) for v, c in per_point.items()
+        }
         path = folder / f"{prefix}-{label}-range.png"
         render.images["range"] = range_figure(
             views, split.range_fov_up, split.range_fov_down, *legend, path

@@ -1,0 +1,58 @@
+"""`harness run`'s own lines: one per repeat with the time left, and the closing summary
+over every seed of the run set (numbers worked out here from the records' confusion
+matrices, not read back from the summary's code)."""
+
+from __future__ import annotations
+
+from types import SimpleNamespace
+
+import numpy as np
+
+from harness.cli import run as run_cli
+
+
+def test_progress_line_per_repeat_with_the_mean_trained_time_times_the_repeats_left(
+    monkeypatch, capsys
+):
+    clock = iter([0.0, 20.0, 21.0, 61.0])  # start; repeat 1 takes 20 s, 2 is skipped, 3: 40 s
+    monkeypatch.setattr(run_cli.time, "monotonic", lambda: next(clock))
+    monkeypatch.setattr(run_cli, "print_outcome", lambda o: None)
+    progress = run_cli.Progress(4)
+    for status, seed in (("finished", 11), ("skipped", 12), ("finished", 13)):
+        progress(SimpleNamespace(status=status, seed=seed))
+    lines = capsys.readouterr().out.splitlines()
+    # left after 1: 3 x 20 s; after 2 (skipped, no time of its own): 2 x 20 s;
+    # after 3: 1 x mean(20, 40) = 30 s
+    assert lines == [
+        "repeat 1/4, seed 11, ~60 s left",
+        "repeat 2/4, seed 12, ~40 s left",
+        "repeat 3/4, seed 13, ~30 s left",
+    ]
+
+
+def table_miou(record: dict) -> float:
+    """IoU = TP / (TP + FP + FN) in % from the validation confusion matrix; a class without
+    a training point counts 0; the mean over the classes."""
+    cm = np.asarray(record["parts"]["val"]["confusion"], dtype=float)
+    tp = np.diag(cm)
+    union = cm.sum(0) + cm.sum(1) - tp
+    iou = np.where(union > 0, 100 * tp / np.maximum(union, 1), 0.0)
+    trained = np.array([record["train_class_points"][c] > 0 for c in record["classes"]])
+    return float(np.where(trained, iou, 0.0).mean())
+
+
+def test_summary_over_the_seeds_mean_std_best_median(tmp_path):
+    from tests.test_faults import _stored
+    from tests.test_html_report import stored_records
+    from tests.test_tables import _record
+
+    for seed, car in ((0, 95.0), (1, 91.0), (2, 60.0)):
+        _stored(tmp_path, _record("3pnet", 40.0, car, seed=seed))
+    records = stored_records(tmp_path)
+    values = [table_miou(r) for r in records]
+    line = run_cli.run_set_summary(records)
+    best = int(np.argmax(values))
+    assert "3 seeds" in line
+    assert f"mean ± std {np.mean(values):.1f} ± {np.std(values, ddof=1):.1f}" in line
+    assert f"best {max(values):.1f} (seed {records[best]['seed']})" in line
+    assert f"median {np.median(values):.1f}" in line
