@@ -140,6 +140,8 @@ def _report(args) -> int:
 
     best_of, delta = verdict_options(args)
     records = require_records(args.results)
+    if args.keep_checkpoints:
+        _keep_checkpoints(records)
     from harness.run.bench import load_bench_records
 
     bench = load_bench_records(args.results)
@@ -156,6 +158,21 @@ def _report(args) -> int:
     if args.html:
         print(f"wrote the HTML report to {index} (open it in a browser; it needs no network)")
     return 0
+
+
+def _keep_checkpoints(records: list[dict]) -> None:
+    """--keep-checkpoints: each run set's best run's weights into RESULTS/checkpoints."""
+    from harness.report.selection import run_sets
+    from harness.run.kept import keep_weights, weights_file
+
+    for run_set in run_sets(records):
+        run = run_set.best_run()
+        try:
+            path = keep_weights(run)
+        except HarnessError:
+            weights_file(run)  # kept already (fine), else refused with the recreate command
+            continue
+        print(f"kept {path} ({path.stat().st_size / 1e6:.2f} MB): {run_set.describe()}")
 
 
 def _method_defaults(records: list[dict]) -> dict:
@@ -176,7 +193,7 @@ def _method_defaults(records: list[dict]) -> dict:
 def _scan_renders(args, records: list[dict], folder) -> dict:
     """Run set digest -> its renders, or a note saying why it has none."""
     from harness.report.selection import run_sets
-    from harness.run.records import checkpoint_file
+    from harness.run.kept import weights_file
     from harness.run.scan_renders import render_run
 
     if args.root is None:
@@ -187,12 +204,7 @@ def _scan_renders(args, records: list[dict], folder) -> dict:
     for index, run_set in enumerate(run_sets(records)):
         try:
             run = run_set.best_run()
-            if not checkpoint_file(run).is_file():  # records kept without their weights
-                out[run_set.digest] = (
-                    f"the best run's checkpoint ({run['checkpoint']} beside its record, seed "
-                    f"{run['seed']}) is not stored"
-                )
-                continue
+            weights_file(run)  # refused, with the command that recreates it, where not stored
             # a part of real scans takes a while to predict: say which run set is rendering
             print(f"rendering scans of {run_set.describe()}", file=sys.stderr)
             out[run_set.digest] = render_run(
@@ -200,6 +212,7 @@ def _scan_renders(args, records: list[dict], folder) -> dict:
             )
         except HarnessError as exc:
             out[run_set.digest] = str(exc)
+            print(f"no renders of {run_set.describe()}: {exc}", file=sys.stderr)
     return out
 
 
@@ -291,5 +304,11 @@ def add_report(commands) -> None:
         help="with --html: the dataset the runs used; each run set's best run then predicts "
         "its evaluation scans from its checkpoint for the scan renders (without it: none)",
     )
+    report.add_argument(
+        "--keep-checkpoints", action="store_true",
+        help="first copy each run set's best run's model weights (without the optimiser state, "
+        "with their SHA-256) to RESULTS/checkpoints, small enough to commit: --html --root then "
+        "renders scans where the full checkpoints are absent (a fresh clone)",
+    )  # fmt: skip
     add(report, "device")
     report.set_defaults(func=_report)

@@ -18,7 +18,7 @@ from harness.data.inventory import labelled_points
 from harness.data.splits import load_split
 from harness.errors import HarnessError
 from harness.report.selection import RowSpec, select
-from harness.run.records import checkpoint_file, load_records
+from harness.run.records import load_records
 from harness.run.submission import (
     check_description,
     check_submission,
@@ -66,7 +66,9 @@ def check_same_training_data(run: dict, split, root: Path) -> None:
 def predict_part(run: dict, split, method, root: Path, part: str, device_name="cpu", progress=True):
     """(frames, iterator of (item, training-id prediction of every point)) of every scan of
     `part`, from the run's stored checkpoint: what the export writes and the report renders."""
-    checkpoint = checkpoint_file(run)
+    from harness.run.kept import weights_file
+
+    checkpoint = weights_file(run)  # the full checkpoint, else the committed kept weights
     config = run_config_from_dict(run["config"])
     device = resolve_device(device_name)
     model = method.build_model(config, split).to(device)

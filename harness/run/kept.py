@@ -1,0 +1,95 @@
+"""Kept weights: the model weights of a run set's best run, small enough to commit, so that a
+fresh clone's `harness report --html --root DATA` renders scans without training.
+
+Layout: RESULTS/checkpoints/METHOD/SPLIT/RUNSET/seed-SEED/weights.pt (the run folder's path
+under runs/, mirrored) beside weights.json, which names the SHA-256 of weights.pt and the
+SHA-256 of the full checkpoint the weights came from (the record's `checkpoint_sha256`).
+Kept weights are used only where both match: the file is intact and it is this run's.
+The full checkpoint (optimiser state included) is about three times larger and stays
+ignored by git.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import shlex
+from pathlib import Path
+
+import torch
+
+from harness import atomic
+from harness.data.content import file_digest
+from harness.errors import HarnessError
+from harness.run.records import checkpoint_file
+
+WEIGHTS, FACTS = "weights.pt", "weights.json"
+
+
+def kept_folder(run: dict) -> Path:
+    """RESULTS/checkpoints/... of a loaded record (its record_path lies in RESULTS/runs/...)."""
+    seed_folder = Path(run["record_path"]).parent
+    results = seed_folder.parents[4]  # runs/METHOD/SPLIT/RUNSET/seed-SEED
+    return results / "checkpoints" / seed_folder.relative_to(results / "runs")
+
+
+def keep_weights(run: dict) -> Path:
+    """Write the run's model weights (from its verified full checkpoint) into kept_folder."""
+    from harness.train.engine import load_checkpoint
+
+    source = checkpoint_file(run)
+    if not source.is_file():
+        raise HarnessError(f"{source}: not stored, so its weights cannot be kept")
+    buffer = io.BytesIO()
+    torch.save({"model": load_checkpoint(source, torch.device("cpu"))["model"]}, buffer)
+    folder = kept_folder(run)
+    atomic.write_bytes(folder / WEIGHTS, buffer.getvalue())
+    facts = {"sha256": file_digest(folder / WEIGHTS), "checkpoint_sha256": file_digest(source)}
+    atomic.write_text(folder / FACTS, json.dumps(facts, indent=1) + "\n")
+    return folder / WEIGHTS
+
+
+def kept_weights(run: dict) -> Path | None:
+    """The run's kept weights where they are intact and its own, else None."""
+    folder = kept_folder(run)
+    try:
+        facts = json.loads((folder / FACTS).read_text())
+    except (OSError, ValueError):
+        return None
+    if facts.get("checkpoint_sha256") != run.get("checkpoint_sha256"):
+        return None  # another run's weights
+    if not (folder / WEIGHTS).is_file() or file_digest(folder / WEIGHTS) != facts.get("sha256"):
+        return None
+    return folder / WEIGHTS
+
+
+def weights_file(run: dict) -> Path:
+    """The run's full checkpoint where stored, else its kept weights; refused (with the
+    command that recreates it) where neither is."""
+    full = checkpoint_file(run)
+    if full.is_file():
+        return full
+    kept = kept_weights(run)
+    if kept is not None:
+        return kept
+    raise HarnessError(
+        f"the best run's checkpoint ({run['checkpoint']} beside its record, seed {run['seed']}) "
+        f"is not stored, nor its kept weights; recreate it with: {recreate_command(run)}"
+    )
+
+
+def recreate_command(run: dict) -> str:
+    """The `harness run` that retrains this run (its seed is repeat `repeat` of the base seed)
+    into a fresh results folder, keeping its weights."""
+    argv = [
+        "harness", "run", "--method", run["method"], "--split", run["split"],
+        "--root", "DATA", "--seed", str(run.get("base_seed", 0)),
+        "--repeats", str(int(run.get("repeat", 0)) + 1), "--variant", run.get("variant", ""),
+        "--results", "FRESH",
+    ]  # fmt: skip
+    for override in run.get("overrides") or []:
+        argv += ["--set", override]
+    return (
+        shlex.join(argv)
+        + " && harness report --results FRESH --out FRESH/report --keep-checkpoints"
+    )

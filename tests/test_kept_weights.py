@@ -1,0 +1,61 @@
+"""Kept weights (harness/run/kept.py): used only where intact and the run's own; else the
+refusal names the command that recreates them."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+import torch
+
+from harness.data.content import file_digest
+from harness.errors import HarnessError
+from harness.run import kept
+
+
+def _run(tmp_path):
+    folder = tmp_path / "results" / "runs" / "m" / "s" / "v-abc" / "seed-7"
+    folder.mkdir(parents=True)
+    torch.save(
+        {"model": {"w": torch.arange(4.0)}, "optimiser": {"m": torch.ones(4)}}, folder / "last.pt"
+    )
+    return {
+        "record_path": str(folder / "record.json"), "checkpoint": "last.pt",
+        "checkpoint_sha256": file_digest(folder / "last.pt"), "method": "m", "split": "s",
+        "seed": 7, "base_seed": 3, "repeat": 2, "variant": "v", "overrides": ["a.b=1"],
+    }  # fmt: skip
+
+
+def test_kept_weights_are_the_models_alone_and_used_when_the_checkpoint_is_gone(tmp_path):
+    run = _run(tmp_path)
+    path = kept.keep_weights(run)
+    assert path == tmp_path / "results/checkpoints/m/s/v-abc/seed-7/weights.pt"
+    assert set(torch.load(path, weights_only=True)) == {"model"}
+    assert torch.equal(torch.load(path, weights_only=True)["model"]["w"], torch.arange(4.0))
+    assert kept.weights_file(run).name == "last.pt"  # the full checkpoint first
+    (tmp_path / "results/runs/m/s/v-abc/seed-7/last.pt").unlink()
+    assert kept.weights_file(run) == path
+
+
+def test_kept_weights_of_another_run_or_altered_are_not_used(tmp_path):
+    run = _run(tmp_path)
+    path = kept.keep_weights(run)
+    (tmp_path / "results/runs/m/s/v-abc/seed-7/last.pt").unlink()
+    other = {**run, "checkpoint_sha256": "0" * 64}
+    assert kept.kept_weights(other) is None
+    torch.save({"model": {"w": torch.zeros(4)}}, path)  # altered after keeping
+    assert kept.kept_weights(run) is None
+    with pytest.raises(HarnessError, match="recreate it with: harness run --method m --split s"):
+        kept.weights_file(run)
+    facts = json.loads((path.parent / kept.FACTS).read_text())
+    assert facts["checkpoint_sha256"] == run["checkpoint_sha256"]
+
+
+def test_recreate_command_reruns_the_repeat_with_its_base_seed_and_overrides():
+    run = {"method": "m", "split": "s", "base_seed": 3, "repeat": 2, "variant": "v",
+           "overrides": ["a.b=1"]}  # fmt: skip
+    command = kept.recreate_command(run)
+    assert command.startswith(
+        "harness run --method m --split s --root DATA --seed 3 --repeats 3 --variant v "
+        "--results FRESH --set a.b=1 && "
+    )
