@@ -110,7 +110,7 @@ def visit_every_page(browser, folder: Path) -> dict[str, Visit]:
             "Array.from(document.querySelectorAll('a')).map(a => a.getAttribute('href'))"
         )
         assert all((folder / link).is_file() for link in links), (name, links)
-        queue += links
+        queue += [link for link in links if link.endswith(".html")]  # the rest: CSV numbers
         images = visit.images()
         assert all(i["complete"] and i["width"] > 0 for i in images), (name, images)
         # every figure file the page names is one it shows
@@ -208,6 +208,16 @@ def test_the_report_in_a_browser_holds_the_records_numbers_and_hostile_names_as_
     row = tab1.locator("tbody tr").nth(harness)
     assert row.locator('td[data-column="car"]').inner_text() == best["car"]
     assert row.locator('td[data-column="miou"]').inner_text() == best["miou"]
+    # The index's run-set table sorts by a clicked column, as numbers, and back.
+    index = visits["index.html"].page
+    header = index.locator("#run-sets th", has_text="best")
+    column = "l => l.map(td => parseFloat(td.textContent))"
+    cells = index.locator("#run-sets tbody tr td:nth-child(6)")
+    header.click()
+    assert cells.evaluate_all(column) == sorted(cells.evaluate_all(column))
+    header.click()
+    assert cells.evaluate_all(column) == sorted(cells.evaluate_all(column), reverse=True)
+    assert len(set(cells.evaluate_all(column))) > 1  # the order is not the same either way
     # Without --root no renders, and each run set's page says why.
     for page in pages:
         assert "No renders: renders need the data: rerun with --root" in page.page.inner_text(

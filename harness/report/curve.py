@@ -227,7 +227,10 @@ def curve_axes(spec: CurveSpec, points: list[CurvePoint]) -> plt.Axes:
         means = np.array([np.mean(p.values) for p in mine])
         stds = np.array([np.std(p.values, ddof=1) if len(p.values) > 1 else 0.0 for p in mine])
         (line,) = ax.plot(x, means, "o-", label=_name(method))
-        ax.fill_between(x, means - stds, means + stds, color=line.get_color(), alpha=0.2)
+        # a band only between sizes that have a spread: a single run is its dot alone
+        ax.fill_between(
+            x, means - stds, means + stds, where=stds > 0, color=line.get_color(), alpha=0.2
+        )
         for p in mine:
             ax.plot([p.scans] * len(p.values), p.values, ".", color=line.get_color(), alpha=0.6)
     ax.set_xscale("log")
@@ -236,7 +239,10 @@ def curve_axes(spec: CurveSpec, points: list[CurvePoint]) -> plt.Axes:
     ax.minorticks_off()
     ax.set_xlabel("training scans (log scale)")
     ax.set_ylabel("val mIoU (%), absent classes counting 0")
-    ax.set_title(f"Label efficiency on {spec.split} (band: ± std over seeds and draws)", fontsize=9)
+    ax.set_title(
+        f"Label efficiency on {spec.split} (band: ± std over seeds and draws, where several)",
+        fontsize=9,
+    )
     ax.legend(fontsize=8)
     fig.tight_layout()
     return ax
@@ -278,3 +284,21 @@ def write_curve(out: Path, records: list[dict], spec: CurveSpec, choose=()) -> l
             written.append(out / f"{name}{ext}")
     atomic.write_text(out / "draws.md", draws_text(spec))
     return [*written, out / "draws.md"]
+
+
+def spec_from_records(records: list[dict]) -> list[CurveSpec]:
+    """The curve each split's subset-draw records describe (for the HTML report, which has
+    the records but not the `harness curve` command's request): its methods, every draw
+    they ran on, and the variant each (method, size, draw) recorded."""
+    by_split: dict[str, list[tuple[dict, Subset]]] = {}
+    for record in records:
+        subset = subset_of(record)
+        if subset is not None:
+            by_split.setdefault(record["split"], []).append((record, subset))
+    specs = []
+    for split, runs in sorted(by_split.items()):
+        variants = {(r["method"], s.size, s.draw): r["variant"] for r, s in runs}
+        methods = tuple(sorted({r["method"] for r, _ in runs}))
+        subsets = tuple(sorted({s for _, s in runs}, key=lambda s: (s.size, s.draw)))
+        specs.append(CurveSpec(split, methods, runs[0][0]["variant"], subsets, variants))
+    return specs

@@ -19,6 +19,7 @@ forget it.
 
 from __future__ import annotations
 
+import csv
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
@@ -27,6 +28,7 @@ import jinja2
 import numpy as np
 
 from harness import atomic
+from harness.errors import HarnessError
 from harness.report import escape, viewer
 from harness.report.config_diff import config_diff
 from harness.report.convention import TABLE_MIOU, table_miou, table_values
@@ -151,6 +153,50 @@ def seed_rows(run_set: RunSet) -> list[dict]:
 
 
 SCANS = "scans"  # the renders' folder inside the report (harness/run/scan_renders.py)
+SORT = "sort.js"  # sorts the index's tables (templates/sort.js)
+
+
+def split_figures(folder: Path, table) -> list[dict]:
+    """Per split: the mIoU per seed and the per-class IoU figures, each with its numbers as
+    a CSV beside it (every run's mIoU; each run set's per-class mean and std)."""
+    shown = []
+    for i, split in enumerate(sorted(table.split.unique())):
+        runs = table[table.split == split]
+        keys = ["method", "variant", "run_set"]
+        runs[keys + ["seed", TABLE_MIOU]].to_csv(folder / f"miou-{i}.csv", index=False)
+        columns = [c for c in runs.columns if c.startswith("iou.")]
+        grouped = runs.groupby(keys)[columns]
+        per_class = grouped.mean().add_suffix(".mean").join(grouped.std().add_suffix(".std"))
+        per_class.reset_index().to_csv(folder / f"per-class-{i}.csv", index=False)
+        shown.append({
+            "split": split,
+            "strip": f"figures/{miou_strip(table, split, folder / f'miou-{i}.png').name}",
+            "strip_csv": f"figures/miou-{i}.csv",
+            "bars": f"figures/{per_class_bars(table, split, folder / f'per-class-{i}.png').name}",
+            "bars_csv": f"figures/per-class-{i}.csv",
+        })  # fmt: skip
+    return shown
+
+
+def curve_figures(folder: Path, records: list[dict]) -> list[dict]:
+    """The label-efficiency curve of each split whose records hold subset draws, with its
+    table (harness/report/curve.py) as a CSV; a note where the records fit no one curve."""
+    from harness.report.curve import curve_figure, curve_points, curve_table, spec_from_records
+
+    shown = []
+    for i, spec in enumerate(spec_from_records(records)):
+        try:
+            points = curve_points(records, spec)
+        except HarnessError as exc:
+            shown.append({"split": spec.split, "note": str(exc)})
+            continue
+        figure = curve_figure(spec, points, folder / f"curve-{i}.png")
+        table = curve_table(spec, points)
+        with open(folder / f"curve-{i}.csv", "w", newline="") as handle:
+            csv.writer(handle).writerows([table.header, *table.rows])
+        shown.append({"split": spec.split, "figure": f"figures/{figure.name}",
+                      "csv": f"figures/curve-{i}.csv", "note": ""})  # fmt: skip
+    return shown
 
 
 def write_viewer_pages(env, out: Path, name: str, render, nav: list[dict]) -> dict[str, str]:
@@ -232,10 +278,11 @@ def write_html(
     summary = group_summary(table).to_dict("records")
     for row in summary:
         row["page"] = pages.get(row["run_set"], "")
-    strips = [
-        (split, f"figures/{miou_strip(table, split, out / 'figures' / f'miou-{i}.png').name}")
-        for i, split in enumerate(sorted(table.split.unique()))
-    ]
+    atomic.write_text(
+        out / SORT, resources.files("harness.report").joinpath("templates", SORT).read_text()
+    )
+    figures = split_figures(out / "figures", table)
+    curves = curve_figures(out / "figures", records)
     shown, not_rerun = paper_tables(records, reported, choose)
     atomic.write_text(
         out / "tables.html",
@@ -254,7 +301,9 @@ def write_html(
             title="Results",
             runs=len(table),
             summary=summary,
-            strips=strips,
+            figures=figures,
+            curves=curves,
+            sort=SORT,
             sets=sets,
             pairs=pairwise(table).to_dict("records"),
             miou=TABLE_MIOU,
