@@ -4,6 +4,7 @@ matrices, not read back from the summary's code)."""
 
 from __future__ import annotations
 
+import json
 from types import SimpleNamespace
 
 import numpy as np
@@ -56,3 +57,16 @@ def test_summary_over_the_seeds_mean_std_best_median(tmp_path):
     assert f"mean ± std {np.mean(values):.1f} ± {np.std(values, ddof=1):.1f}" in line
     assert f"best {max(values):.1f} (seed {records[best]['seed']})" in line
     assert f"median {np.median(values):.1f}" in line
+
+
+def test_methods_show_without_split_uses_and_names_the_default_setup(capsys):
+    from harness.cli.main import main
+
+    assert main(["methods", "show", "3pnet", "--json", "--split", "kitti_standard"]) == 0
+    named = json.loads(capsys.readouterr().out)
+    assert main(["methods", "show", "3pnet", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["config_hash"] == named["config_hash"]
+    assert main(["methods", "show", "3pnet"]) == 0
+    out = capsys.readouterr().out
+    assert out.startswith("(no --split: the default setup, kitti_standard:")
+    assert f"3pnet on kitti_standard: {named['parameters']:,} parameters" in out

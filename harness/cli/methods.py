@@ -32,12 +32,20 @@ def _methods_list(args) -> int:
     return 2 if broken else 0
 
 
+# `methods show` without --split: every method's recipe is written for SemanticKITTI's
+# standard split first (the authors' own setup); the others adapt it.
+DEFAULT_SPLIT = "kitti_standard"
+DEFAULT_WHY = "SemanticKITTI's standard split, the setup the authors' recipes are written for"
+
+
 def _methods_show(args) -> int:
     from harness.data.splits import load_split
     from harness.train.method import get_method, resolve_config
     from harness.train.recipe import load_recipe
 
-    method, split = get_method(args.name), load_split(args.split)
+    method, split = get_method(args.name), load_split(args.split or DEFAULT_SPLIT)
+    if args.split is None and not args.json:
+        print(f"(no --split: the default setup, {DEFAULT_SPLIT}: {DEFAULT_WHY})")
     config = resolve_config(method, split, args.set)
     # The files the defaults came from, base first (none: the method's own default_config).
     recipe = (
@@ -101,7 +109,10 @@ def add_methods(commands) -> None:
         "show", help="the resolved configuration of a method on a split, and its parameter count"
     )
     mshow.add_argument("name", help="method name (see `harness methods list`)")
-    add(mshow, "split")
+    mshow.add_argument(
+        "--split", default=None,
+        help=f"split name or split YAML file (default {DEFAULT_SPLIT}: {DEFAULT_WHY}; said so)",
+    )  # fmt: skip
     add(mshow, "set")
     mshow.add_argument(
         "--json", action="store_true", help="print JSON (parameter count under 'parameters')"
