@@ -11,6 +11,7 @@ theme:
     - content.code.copy
 exclude_docs: |
   gen_reference.py
+  screenshots.py
 markdown_extensions:
   - tables
   - toc:
@@ -29,6 +30,7 @@ nav:
   - Reproducing on a GPU: gpu.md
   - Label-efficiency curves: curve.md
   - The HTML report: html-report.md
+  - Tracking: tracking.md
   - Bad input: bad-input.md
   - The authors' code: authors-code.md
   - Performance: performance.md
