@@ -19,6 +19,7 @@ forget it.
 
 from __future__ import annotations
 
+import csv
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
@@ -27,7 +28,8 @@ import jinja2
 import numpy as np
 
 from harness import atomic
-from harness.report import escape
+from harness.errors import HarnessError
+from harness.report import escape, viewer
 from harness.report.config_diff import config_diff
 from harness.report.convention import TABLE_MIOU, table_miou, table_values
 from harness.report.distance import distance_table, distance_view
@@ -151,11 +153,77 @@ def seed_rows(run_set: RunSet) -> list[dict]:
 
 
 SCANS = "scans"  # the renders' folder inside the report (harness/run/scan_renders.py)
+SORT = "sort.js"  # sorts the index's tables (templates/sort.js)
 
 
-def write_run_set_page(env, out: Path, page: dict, nav: list[dict], defaults, render) -> None:
-    """One run set's page and its figures."""
+def split_figures(folder: Path, table) -> list[dict]:
+    """Per split: the mIoU per seed and the per-class IoU figures, each with its numbers as
+    a CSV beside it (every run's mIoU; each run set's per-class mean and std)."""
+    shown = []
+    for i, split in enumerate(sorted(table.split.unique())):
+        runs = table[table.split == split]
+        keys = ["method", "variant", "run_set"]
+        runs[keys + ["seed", TABLE_MIOU]].to_csv(folder / f"miou-{i}.csv", index=False)
+        columns = [c for c in runs.columns if c.startswith("iou.")]
+        grouped = runs.groupby(keys)[columns]
+        per_class = grouped.mean().add_suffix(".mean").join(grouped.std().add_suffix(".std"))
+        per_class.reset_index().to_csv(folder / f"per-class-{i}.csv", index=False)
+        shown.append({
+            "split": split,
+            "strip": f"figures/{miou_strip(table, split, folder / f'miou-{i}.png').name}",
+            "strip_csv": f"figures/miou-{i}.csv",
+            "bars": f"figures/{per_class_bars(table, split, folder / f'per-class-{i}.png').name}",
+            "bars_csv": f"figures/per-class-{i}.csv",
+        })  # fmt: skip
+    return shown
+
+
+def curve_figures(folder: Path, records: list[dict]) -> list[dict]:
+    """The label-efficiency curve of each split whose records hold subset draws, with its
+    table (harness/report/curve.py) as a CSV; a note where the records fit no one curve."""
+    from harness.report.curve import curve_figure, curve_points, curve_table, spec_from_records
+
+    shown = []
+    for i, spec in enumerate(spec_from_records(records)):
+        try:
+            points = curve_points(records, spec)
+        except HarnessError as exc:
+            shown.append({"split": spec.split, "note": str(exc)})
+            continue
+        figure = curve_figure(spec, points, folder / f"curve-{i}.png")
+        table = curve_table(spec, points)
+        with open(folder / f"curve-{i}.csv", "w", newline="") as handle:
+            csv.writer(handle).writerows([table.header, *table.rows])
+        shown.append({"split": spec.split, "figure": f"figures/{figure.name}",
+                      "csv": f"figures/curve-{i}.csv", "note": ""})  # fmt: skip
+    return shown
+
+
+def write_viewer_pages(env, out: Path, name: str, render, nav: list[dict]) -> dict[str, str]:
+    """A 3D viewer page per rendered scan (harness/report/viewer.py); label -> page."""
+    pages = {}
+    for scan in render.renders:
+        if scan.viewer is None:
+            continue
+        pages[scan.label] = f"{name}-viewer-{scan.label}.html"
+        text = env.get_template("viewer.html.j2").render(
+            title=f"3D viewer: {scan.label} scan", scan=scan, data=scan.viewer,
+            json=viewer.embedded(scan.viewer), note=render.note, back=f"{name}.html",
+            plotly=viewer.PLOTLY, script=viewer.SCRIPT, cap=viewer.MAX_POINTS, sets=nav,
+        )  # fmt: skip
+        atomic.write_text(out / pages[scan.label], text)
+    return pages
+
+
+def write_run_set_page(
+    env, out: Path, page: dict, nav: list[dict], defaults, render, viewer_note=None
+) -> None:
+    """One run set's page, its figures and its viewer pages."""
     run_set, name = page["run_set"], page["page"].removesuffix(".html")
+    rendered = render is not None and not isinstance(render, str)
+    viewers = (
+        write_viewer_pages(env, out, name, render, nav) if rendered and not viewer_note else {}
+    )
     classes = list(run_set.runs[0]["classes"])
     table = runs_table(run_set.runs)
     bars = per_class_bars(table, run_set.split, out / "figures" / f"{name}-per-class.png")
@@ -173,7 +241,7 @@ def write_run_set_page(env, out: Path, page: dict, nav: list[dict], defaults, re
         run_set=run_set, provenance=provenance(run_set), diff=diff, classes=classes,
         seeds=seed_rows(run_set), bars=f"figures/{bars.name}", heat=f"figures/{heat.name}",
         render=render, title=f"{run_set.method} / {run_set.split} / {run_set.variant}",
-        sets=nav, scans=SCANS, distance=distance,
+        sets=nav, scans=SCANS, distance=distance, viewers=viewers, viewer_note=viewer_note,
     )  # fmt: skip
     atomic.write_text(out / page["page"], text)
 
@@ -197,21 +265,24 @@ def write_html(
     defaults, renders = defaults or {}, renders or {}
     # Pages are numbered, not named after a digest: a record's text never becomes a path.
     sets = [{"page": f"run-set-{i}.html", "run_set": s} for i, s in enumerate(run_sets(records))]
+    drawn = any(not isinstance(r, str) for r in renders.values())
+    viewer_note = viewer.write_assets(out) if drawn else None
     for page in sets:
         run_set = page["run_set"]
         write_run_set_page(
             env, out, page, sets, defaults.get((run_set.method, run_set.split)),
-            renders.get(run_set.digest),
+            renders.get(run_set.digest), viewer_note,
         )  # fmt: skip
     pages = {s["run_set"].digest: s["page"] for s in sets}
     table = runs_table(records)
     summary = group_summary(table).to_dict("records")
     for row in summary:
         row["page"] = pages.get(row["run_set"], "")
-    strips = [
-        (split, f"figures/{miou_strip(table, split, out / 'figures' / f'miou-{i}.png').name}")
-        for i, split in enumerate(sorted(table.split.unique()))
-    ]
+    atomic.write_text(
+        out / SORT, resources.files("harness.report").joinpath("templates", SORT).read_text()
+    )
+    figures = split_figures(out / "figures", table)
+    curves = curve_figures(out / "figures", records)
     shown, not_rerun = paper_tables(records, reported, choose)
     atomic.write_text(
         out / "tables.html",
@@ -230,7 +301,9 @@ def write_html(
             title="Results",
             runs=len(table),
             summary=summary,
-            strips=strips,
+            figures=figures,
+            curves=curves,
+            sort=SORT,
             sets=sets,
             pairs=pairwise(table).to_dict("records"),
             miou=TABLE_MIOU,
