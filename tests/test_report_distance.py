@@ -14,15 +14,16 @@ from tests.conftest import fake_record, scores_of
 EMPTY = [[0, 0], [0, 0]]
 SEED_1 = [[[3, 1], [0, 0]], [[1, 0], [0, 5]], EMPTY, EMPTY, EMPTY, [[0, 0], [0, 3]]]
 SEED_2 = [[[2, 2], [0, 0]], [[1, 0], [1, 4]], EMPTY, EMPTY, EMPTY, [[0, 0], [1, 2]]]
-# Per seed, IoU car / road / bins' mIoU (% ; None: undefined):
-#   seed 1: 0-10 m 75 / 0 / 37.5; 10-20 m 100 / 100 / 100; >= 50 m None / 100 / 100
+# Per seed, IoU car / road / bins' mIoU (% ; None: undefined, 0 in the mIoU of both classes):
+#   seed 1: 0-10 m 75 / 0 / 37.5; 10-20 m 100 / 100 / 100; >= 50 m None / 100 / 50
 #   seed 2: 0-10 m 50 / 0 / 25;   10-20 m 50 / 80 / 65;    >= 50 m 0 (a prediction, no truth)
-#           / 66.67 / 33.33
+#           / 66.7 (printed) / 33.35
+# The empty bins have no mIoU (n/a).
 # Mean ± std (n - 1) over the seeds that define the cell: e.g. car 0-10 m 62.5 ± 25 / sqrt 2.
 EXPECTED = [
     ["car", "62.5 ± 17.7", "75.0 ± 35.4", "n/a", "n/a", "n/a", "0.0"],
     ["road", "0.0 ± 0.0", "90.0 ± 14.1", "n/a", "n/a", "n/a", "83.3 ± 23.6"],
-    ["mIoU (defined classes)", "31.2 ± 8.8", "82.5 ± 24.7", "n/a", "n/a", "n/a", "66.7 ± 47.1"],
+    ["mIoU (every class, n/a and ✗ = 0)", "31.2 ± 8.8", "82.5 ± 24.7", "n/a", "n/a", "n/a", "41.7 ± 11.8"],
     ["labelled points", "4", "6", "0", "0", "0", "3"],
 ]
 
@@ -56,7 +57,7 @@ def test_report_writes_the_table_and_figure_of_each_run_set(results, tmp_path):
     summary = write_report(out, records).read_text()
     [view] = distance_views(records)
     assert "## IoU by distance from the sensor (validation)" in summary
-    assert "| mIoU (defined classes) | 31.2 ± 8.8 | 82.5 ± 24.7 | n/a |" in summary
+    assert "| mIoU (every class, n/a and ✗ = 0) | 31.2 ± 8.8 | 82.5 ± 24.7 | n/a |" in summary
     figure = out / "figures" / f"{view.name}.png"
     assert figure.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and f"(figures/{figure.name})" in summary
     markdown = (out / "tables" / f"{view.name}.md").read_text()

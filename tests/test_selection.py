@@ -100,7 +100,7 @@ def test_small_tables_take_one_run_set_per_cell():
         ablation_rows(load_reported(), records + other)
     [row] = reproduction_rows(load_reported(), records).rows
     assert row[:4] == ["ablation-study", "row 4 (no-polar)", "26.2", f"{28.0 * per_class:.1f}"]
-    assert row[6] == "within seed noise"  # 26.2 lies within the three runs' spread
+    assert row[8].startswith("consistent with best of 5")  # 26.2 within the runs' noise
 
 
 def test_a_run_set_trained_on_validation_is_never_chosen_or_scored_on_it():

@@ -6,12 +6,15 @@ import pytest
 from scipy import stats
 
 from harness.report.stats import (
+    TEST_RANK,
+    TEST_WELCH,
     compare,
     group_summary,
     pairwise,
     run_set_groups,
     runs_table,
     summarise_values,
+    verdict_test,
 )
 
 
@@ -108,7 +111,7 @@ def test_summary_of_two_and_three_runs_by_closed_forms():
         summarise_values([])
 
 
-def test_welch_of_two_runs_each_by_closed_form_and_both_tests_needed():
+def test_welch_of_two_runs_each_by_closed_form_decides_where_mann_whitney_cannot():
     # a = (0, 2), b = (10, 12): variances 2, se = sqrt(2/2 + 2/2), t = -10 / sqrt(2), Welch's
     # df = (1 + 1)^2 / (1 + 1) = 2, and for 2 df the two-sided p is 1 - |t| / sqrt(t^2 + 2).
     c = compare("A", [0.0, 2.0], "B", [10.0, 12.0])
@@ -116,13 +119,13 @@ def test_welch_of_two_runs_each_by_closed_form_and_both_tests_needed():
     assert c.welch_p == pytest.approx(1 - t / np.sqrt(t**2 + 2), rel=1e-9)  # 0.0194
     assert c.mann_whitney_p == pytest.approx(2 / 6)  # 2 of C(4, 2) orderings as extreme
     assert (c.mean_difference, c.p_improvement) == (-10.0, 0.0)
-    # Welch alone says p < 0.05; Mann-Whitney cannot with 2 + 2 runs: not a verdict.
-    assert c.verdict == "inconclusive"
+    # Mann-Whitney cannot reach 5 % with 2 + 2 runs (at best 1/3): Welch's normal model decides.
+    assert (c.test, c.p, c.verdict) == (TEST_WELCH, c.welch_p, "B better")
     with warnings.catch_warnings():
         warnings.simplefilter("error")  # no Welch test is tried on one run (no variance)
         one = compare("A", [30.0], "B", [20.0, 21.0, 22.0])
     assert np.isnan(one.welch_p) and one.mann_whitney_p == pytest.approx(2 / 4)
-    assert one.p_improvement == 1.0 and one.verdict == "inconclusive"
+    assert one.p_improvement == 1.0 and one.verdict == "not testable with 1 + 3 seeds"
     assert (one.a, one.b) == ("A", "B")
 
 
@@ -157,31 +160,33 @@ def test_verdict_needs_p_strictly_below_alpha(monkeypatch):
     monkeypatch.setattr(stats_module, "ALPHA", mw * (1 + 1e-9))
     assert compare("A", a, "B", b).verdict == "A better"
     assert compare("B", b, "A", a).verdict == "A better"
-    assert welch < mw
-    # An outlier in A: still separated (Mann-Whitney 2 / 252) but Welch's p is larger.
-    a = [25.0, 26.0, 27.0, 28.0, 90.0]
-    va, vb = np.var(a, ddof=1) / 5, 2.5 / 5
-    t = (np.mean(a) - 22.0) / np.sqrt(va + vb)
-    df = (va + vb) ** 2 / (va**2 / 4 + vb**2 / 4)
-    c = compare("A", a, "B", b)
-    assert c.welch_p == pytest.approx(2 * stats.t.sf(t, df), rel=1e-9) and c.welch_p > mw
-    monkeypatch.setattr(stats_module, "ALPHA", c.welch_p)  # Welch's p equal to alpha: not below
-    assert compare("A", a, "B", b).verdict == "inconclusive"
+    assert welch < mw and compare("A", a, "B", b).test == TEST_RANK
+    # Two runs a side: Welch decides, and its p equal to alpha is not below either.
+    c = compare("A", [0.0, 2.0], "B", [10.0, 12.0])
+    monkeypatch.setattr(stats_module, "ALPHA", c.welch_p)
+    assert compare("A", [0.0, 2.0], "B", [10.0, 12.0]).verdict == "inconclusive"
     monkeypatch.setattr(stats_module, "ALPHA", c.welch_p * (1 + 1e-9))
-    assert compare("A", a, "B", b).verdict == "A better"
+    assert compare("A", [0.0, 2.0], "B", [10.0, 12.0]).verdict == "B better"
 
 
-def test_mann_whitney_is_exact_up_to_400_pairs_then_normal():
-    # Separated samples: exact p = 2 / C(n_a + n_b, n_a). 20 x 20 = 400 pairs is still exact;
-    # 21 x 20 uses scipy's "auto": the normal approximation with continuity correction,
+def test_the_verdicts_test_follows_the_family_level():
+    # 5 + 5 runs: Mann-Whitney's floor 2/252 = 0.0079 reaches 0.05 / 6 but not 0.05 / 7.
+    assert verdict_test(5, 5, 0.05 / 6) == TEST_RANK
+    assert verdict_test(5, 5, 0.05 / 7) == TEST_WELCH
+    assert verdict_test(1, 5, 0.05 / 7) == "" and verdict_test(1, 40, 0.05) == TEST_RANK  # 2/41
+
+
+def test_mann_whitney_is_exact_up_to_80_pooled_runs_then_normal():
+    # Separated samples: exact p = 2 / C(n_a + n_b, n_a), through 40 + 40 runs; 41 + 40 uses
+    # the normal approximation with continuity correction,
     # z = (U - n_a n_b / 2 - 0.5) / sqrt(n_a n_b (n_a + n_b + 1) / 12).
     from math import comb
 
-    b = list(range(20))
-    c = compare("A", [100.0 + i for i in range(20)], "B", b)
-    assert c.mann_whitney_p == pytest.approx(2 / comb(40, 20), rel=1e-9)
-    c = compare("A", [100.0 + i for i in range(21)], "B", b)
-    z = (420 - 210 - 0.5) / np.sqrt(420 * 42 / 12)
+    b = list(range(40))
+    c = compare("A", [100.0 + i for i in range(40)], "B", b)
+    assert c.mann_whitney_p == pytest.approx(2 / comb(80, 40), rel=1e-9)
+    c = compare("A", [100.0 + i for i in range(41)], "B", b)
+    z = (1640 - 820 - 0.5) / np.sqrt(1640 * 82 / 12)
     assert c.mann_whitney_p == pytest.approx(2 * stats.norm.sf(z), rel=1e-9)
 
 
@@ -218,7 +223,7 @@ def test_runs_table_row_by_hand():
     expected = {
         "method": "a", "split": "toy", "variant": "v1", "run_set": "d" * 12, "eval_part": "val",
         "config_hash": "cfga", "repeat": 0, "seed": 100, "miou": 30.0, "miou_all": 30.0,
-        "miou_present": 30.5, "epochs": 7, "checkpoint_policy": "last", "tta_votes": 1,
+        "epochs": 7, "checkpoint_policy": "last", "tta_votes": 1,
         "trainval": False, "device": "cpu", "train_seconds": 12.5, "record": "/r/a/0.json",
         "test.miou": 29.0, "iou.road": row["iou.road"], "iou.car": 60.0,
         "val.miou": row["val.miou"],
@@ -262,8 +267,9 @@ def test_groups_and_pairs_per_run_set():
     assert (first.ci95_low, first.ci95_high) == pytest.approx((32 - half, 32 + half))
     # car 40.246912 and 42.246912 print as 40.2 and 42.2: the table's mIoU 20.1 and 21.1
     assert groups.loc["d2bbbbbbbbbb", "runs"] == pytest.approx([20.1, 21.1], abs=1e-12)
-    present = group_summary(table, "miou_present").set_index("run_set")
-    assert present.loc["d3cccccccccc", "mean"] == 11.0  # (10.5 + 11.5) / 2
+    stored = group_summary(table, "miou_all").set_index("run_set")
+    assert stored.loc["d3cccccccccc", "mean"] == 10.5  # (10 + 11) / 2
+    assert "miou_present" not in table  # a different class set per run: never compared
     # Method a has two run sets: each is labelled with its variant and digest prefix.
     labels = [name for name, _ in run_set_groups(table)]
     assert labels == ["a v [d1aaaaaa]", "a w [d2bbbbbb]", "b"]
@@ -273,5 +279,5 @@ def test_groups_and_pairs_per_run_set():
     ]  # fmt: skip
     assert pairs.loc[("a w [d2bbbbbb]", "b"), "mean_difference"] == pytest.approx(10.1)
     assert set(pairs.split) == {"toy"} and set(pairs.eval_part) == {"val"}
-    on_present = pairwise(table, "miou_present").set_index(["a", "b"])
-    assert on_present.loc[("a v [d1aaaaaa]", "b"), "mean_difference"] == pytest.approx(21.5)
+    on_all = pairwise(table, "miou_all").set_index(["a", "b"])
+    assert on_all.loc[("a v [d1aaaaaa]", "b"), "mean_difference"] == pytest.approx(21.5)

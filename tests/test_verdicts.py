@@ -12,12 +12,15 @@ from scipy import stats
 from harness.cli.main import main
 from harness.report.reported_check import check, cross_table_mismatches, miou_mismatches
 from harness.report.small_tables import reproduction_rows
+from harness.report.distributions import predictive_cdf, predictive_quantile, rank_at_least
 from harness.report.stats import (
+    TEST_RANK,
+    TEST_WELCH,
     _confusion_miou,
     best_of_n,
     class_table,
+    compare,
     equivalence,
-    expected_best_of_n,
     holm,
     per_class_pairwise,
     sequence_interval,
@@ -25,85 +28,127 @@ from harness.report.stats import (
 from harness.report.tables import load_reported
 
 
-def _maxima(values, n):
-    """The best of n of every one of the k^n equally likely draws with replacement."""
-    return np.array([max(draw) for draw in itertools.product(values, repeat=n)])
+def _pivot(k, n, size=400_000, seed=0):
+    """Draws of T = (best of n − x̄) / s for k standard normal runs, by simulation."""
+    rng = np.random.default_rng(seed)
+    runs = rng.standard_normal((size, k))
+    best = rng.standard_normal((size, n)).max(axis=1)
+    return (best - runs.mean(axis=1)) / runs.std(axis=1, ddof=1)
 
 
 # ------------------------------------------------------------------ best of N
 
 
-@pytest.mark.parametrize(
-    "values, n", [([20.0, 21.0, 25.0, 22.5], 3), ([1.0, 1.0, 2.0], 4), ([7.0], 2), ([3.0, 1.0], 1)]
-)
-def test_expected_best_of_n_equals_the_mean_over_every_draw(values, n):
-    assert expected_best_of_n(values, n) == pytest.approx(_maxima(values, n).mean())
+def test_the_rank_law_by_enumerating_every_order():
+    # k harness runs and n paper runs, every one of the C(k + n, n) placements of the paper's
+    # runs in the pooled order equally likely: J = harness runs above the paper's best.
+    for k, n in ((3, 2), (5, 5), (4, 1)):
+        j = [min(places) for places in itertools.combinations(range(k + n), n)]
+        for at_least in range(k + 2):
+            share = np.mean([x >= at_least for x in j])
+            assert rank_at_least(at_least, k, n) == pytest.approx(share)
 
 
-def test_expected_best_of_two_of_two_values_by_hand():
-    # max of two draws from {a, b}: a only when both are a (1/4).
-    assert expected_best_of_n([10.0, 30.0], 2) == pytest.approx(10 / 4 + 30 * 3 / 4)
+@pytest.mark.parametrize("k", [2, 3, 6])
+def test_the_predictive_law_of_one_run_is_students_t(k):
+    # N = 1: (Y − x̄) / (s sqrt(1 + 1/k)) is Student's t with k − 1 degrees of freedom.
+    t = np.array([-3.0, -0.5, 0.0, 1.0, 4.0, 12.0])
+    expected = stats.t.cdf(t / np.sqrt(1 + 1 / k), k - 1)
+    assert predictive_cdf(t, k, 1) == pytest.approx(expected, abs=2e-5)
 
 
-def test_best_of_n_probability_and_interval_by_enumeration():
-    values, n = [24.0, 25.0, 25.0, 26.5, 27.0], 3
-    maxima = np.sort(_maxima(values, n))
-    for reported in (24.0, 25.0, 26.0, 26.5, 27.0):
-        b = best_of_n(values, reported, n)
-        assert b.p_at_least == pytest.approx(np.mean(maxima >= reported))
-    # The interval: the smallest maxima whose share at or below them reaches 2.5 % / 97.5 %.
-    low = next(m for m in maxima if np.mean(maxima <= m) >= 0.025)
-    high = next(m for m in maxima if np.mean(maxima <= m) >= 0.975)
-    assert best_of_n(values, 25.0, n).interval == (low, high) == (25.0, 27.0)
+@pytest.mark.parametrize("k, n", [(2, 5), (3, 5), (5, 5), (10, 3)])
+def test_the_predictive_law_of_a_best_of_n_against_simulation(k, n):
+    draws = _pivot(k, n)
+    for q in (0.025, 0.5, 0.975):
+        x = predictive_quantile(q, k, n)
+        assert np.mean(draws <= x) == pytest.approx(q, abs=4 * np.sqrt(q * (1 - q) / draws.size))
 
 
-def test_best_of_n_verdicts_and_the_normal_fit():
-    runs = [1.0, 2.0, 3.0]  # mean 2, std 1
-    above_every_run = best_of_n(runs, 3.5, 2)
-    assert above_every_run.p_at_least == 0 and above_every_run.verdict == "best of 2 below"
-    # The normal fit still gives a chance: 1 - Φ(1.5)^2.
-    assert above_every_run.p_at_least_normal == pytest.approx(1 - 0.9331928**2, abs=1e-6)
-    assert best_of_n(runs, 3.0, 2).p_at_least_normal == pytest.approx(1 - 0.8413447**2, abs=1e-6)
-    # Below every run: P(best of N ≤ 0.5) = 0.
-    assert best_of_n(runs, 0.5, 2).verdict == "best of 2 above"
-    # P(best of 2 ≥ 3) = 1 - (2/3)^2 = 5/9: consistent.
-    middle = best_of_n(runs, 3.0, 2)
-    assert (
-        middle.p_at_least == pytest.approx(5 / 9) and middle.verdict == "consistent with best of 2"
-    )
-    # One run above the others, N = 5: P(best of 5 ≥ max) = 1 - (2/3)^5 = 0.868.
-    assert best_of_n(runs, 3.0, 5).p_at_least == pytest.approx(1 - (2 / 3) ** 5)
-    assert best_of_n([5.0], 5.0, 5).verdict == "one seed: no noise estimate"
+def test_best_of_n_by_rank_at_five_against_five():
+    # P(J ≥ 5) = 1/252 and P(J ≥ 4) = 5/210 = 0.0238 are below 2.5 %, P(J ≥ 3) = 10/120 is not:
+    # a reported best of 5 with 4 or 5 of the 5 runs strictly above it is flagged, by rank.
+    runs = [10.0, 20.0, 21.0, 22.0, 23.0]
+    low = best_of_n(runs, 15.0, 5)
+    assert low.verdict == "best of 5 above" and low.tests[0] == "rank" and low.flags[0] == 20.0
+    assert best_of_n(runs, 20.0, 5).verdict == "consistent with best of 5"  # 20 is not above 20
+    assert low.p_rank == pytest.approx(1 - 1 / 252)  # P(J ≤ 4 runs at or above it)
+    # Too high is never testable by rank at k = 5 (P(J = 0) = 5/10): the normal predictive.
+    assert low.tests[1] == "normal predictive"
+
+
+def test_best_of_n_by_rank_with_fifty_runs_and_n_one():
+    # N = 1: P(J ≥ j) = (51 − j) / 51, P(J ≤ 0) = 1/51 < 2.5 % and P(J ≥ 50) = 1/51.
+    runs = np.arange(50.0)
+    assert best_of_n(runs, 49.5, 1).verdict == "best of 1 below"
+    assert best_of_n(runs, 49.0, 1).verdict == "consistent with best of 1"  # one run reaches it
+    assert best_of_n(runs, -0.5, 1).verdict == "best of 1 above"
+    assert best_of_n(runs, 0.0, 1).verdict == "consistent with best of 1"
+    assert best_of_n(runs, 0.0, 1).tests == ("rank", "rank")
+
+
+def test_best_of_n_normal_predictive_by_students_t():
+    # Runs 10, 12, N = 1: x̄ 11, s √2; flagged beyond 11 ± √2 · √1.5 · t(0.975, 1) = 11 ± 22.0.
+    edge = np.sqrt(2) * np.sqrt(1.5) * stats.t.ppf(0.975, 1)
+    b = best_of_n([10.0, 12.0], 11 + edge - 0.01, 1)
+    assert b.verdict == "consistent with best of 1" and b.flags == pytest.approx((11 - edge, 11 + edge))
+    assert b.interval == pytest.approx((11 - edge, 11 + edge))
+    assert best_of_n([10.0, 12.0], 11 + edge + 0.01, 1).verdict == "best of 1 below"
+    assert best_of_n([10.0, 12.0], 11 - edge - 0.01, 1).verdict == "best of 1 above"
+    # P(best of 1 ≥ 13) = P(t_1 ≥ 2 / (√2 √1.5)).
+    expected = stats.t.sf(2 / np.sqrt(3), 1)
+    assert best_of_n([10.0, 12.0], 13.0, 1).p_at_least == pytest.approx(expected, abs=2e-5)
+    # E[best of 2] of the normal fit: x̄ + s E[max of 2 standard normals] = x̄ + s / √π.
+    assert best_of_n([1.0, 2.0, 3.0], 2.0, 2).expected == pytest.approx(2 + 1 / np.sqrt(np.pi))
+
+
+def test_best_of_n_says_when_seeds_cannot_tell():
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # one run: no spread, and no numpy warning either
+        single = best_of_n([10.0], 30.0, n=5)
+    assert single.verdict == "1 seed cannot tell" and single.flags == (-np.inf, np.inf)
+    assert np.isnan(single.p_at_least) and single.tests == ("", "")
+    # Equal runs: no spread, so no predictive test, and k = 2 too few for the rank one.
+    equal = best_of_n([5.0, 5.0], 9.0, n=1)
+    assert equal.verdict == "2 seeds cannot tell"
+    # Five equal runs: too low is testable by rank; too high by nothing: no claim.
+    assert best_of_n([22.0] * 5, 20.0, 5).verdict == "best of 5 above"
+    assert best_of_n([22.0] * 5, 30.0, 5).verdict == "5 seeds cannot tell"
     with pytest.raises(ValueError, match="N ≥ 1"):
-        best_of_n(runs, 3.0, 0)
+        best_of_n([1.0, 2.0], 3.0, 0)
 
 
 # ------------------------------------------------------------------ TOST
 
 
-def test_equivalence_without_spread_is_the_distance_to_the_reported_value():
-    assert equivalence([30.0] * 3, 30.9, delta=1.0).verdict == "within ±1"
-    assert equivalence([30.0] * 3, 31.1, delta=1.0).verdict == "not shown within ±1"
-    assert equivalence([30.0] * 3, 31.1, delta=1.5).verdict == "within ±1.5"
-    assert equivalence([30.0], 30.0).verdict == "one seed: no noise estimate"
-    for delta in (0.0, -1.0):
+def test_equivalence_needs_seeds_and_a_spread():
+    assert equivalence([30.0, 30.5], 30.2).verdict == "too few seeds (2 < 3)"
+    # Zero spread is no evidence: three equal runs never show equivalence.
+    assert equivalence([30.0] * 3, 30.0).verdict == "no spread across seeds: no evidence"
+    for delta in (0.0, -1.0, float("nan")):
         with pytest.raises(ValueError, match="margin"):
-            equivalence([1.0, 2.0], 1.0, delta=delta)
+            equivalence([1.0, 2.0, 3.0], 1.0, delta=delta)
 
 
-def test_equivalence_interval_is_the_exact_bootstraps_within_its_monte_carlo_error():
-    # Three runs: 27 equally likely resamples, each with its E[best of 5] in closed form.
-    values, n = [20.0, 21.0, 25.0], 5
-    resampled = np.sort([expected_best_of_n(r, n) for r in itertools.product(values, repeat=3)])
-    cdf = np.arange(1, 28) / 27
-    # 5 % and 95 % fall inside plateaus (CDF 1/27 -> 4/27 and 23/27 -> 26/27), so the Monte
-    # Carlo percentiles land on the exact atoms.
-    low, high = resampled[np.searchsorted(cdf, 0.05)], resampled[np.searchsorted(cdf, 0.95)]
-    e = equivalence(values, 24.0, delta=1.0, n=n)
-    assert e.interval == pytest.approx((low, high))
-    # 20.87 is 3.1 below 24: no equivalence within 1 point, but within 4.
+def test_equivalence_interval_of_one_reported_run_is_students_t():
+    # N = 1: θ's 90 % interval is gap ± s √(1 + 1/k) t(0.95, k − 1); runs 20, 21, 22: x̄ 21,
+    # s 1, gap 0.5, half-width √(4/3) · 2.92 = 3.37.
+    half = np.sqrt(4 / 3) * stats.t.ppf(0.95, 2)
+    e = equivalence([20.0, 21.0, 22.0], 21.5, delta=1.0, n=1)
+    assert e.interval == pytest.approx((0.5 - half, 0.5 + half), abs=1e-4)
     assert e.verdict == "not shown within ±1"
-    assert equivalence(values, 23.0, delta=4.0, n=n).verdict == "within ±4"
+    assert equivalence([20.0, 21.0, 22.0], 21.5, delta=3.9, n=1).verdict == "within ±3.9"
+    assert equivalence([20.0, 21.0, 22.0], 21.5, delta=3.8, n=1).verdict == "not shown within ±3.8"
+
+
+def test_equivalence_interval_of_a_best_of_five_against_simulation():
+    runs = np.array([30.0, 31.0, 30.5, 29.5, 31.5])
+    draws = _pivot(5, 5)
+    gap, s = 31.0 - runs.mean(), runs.std(ddof=1)
+    expected = (gap - s * np.quantile(draws, 0.95), gap - s * np.quantile(draws, 0.05))
+    assert equivalence(runs, 31.0, 5.0, 5).interval == pytest.approx(expected, abs=0.02)
 
 
 # ------------------------------------------------------------------ Holm
@@ -126,33 +171,54 @@ def _record(method, seed, cells, classes=("car", "road", "pole", "sign")):
             "iou": iou, "class_flags": flags, "eval_part": "val"}  # fmt: skip
 
 
-def test_per_class_comparisons_are_holm_adjusted_over_the_pairs_classes():
+def test_per_class_comparisons_are_one_holm_family():
     records = [_record("a", s, [90.0 + s, 10.0 + s, None, 0.0]) for s in range(5)]
     records += [_record("b", s, [80.04 + s, 10.0 + s, None, 0.0]) for s in range(5)]
     rows = per_class_pairwise(class_table(records)).set_index("class")
     # pole is ✗ and sign 0.0 in every run: neither is a test, neither counts in Holm's m.
     assert list(rows.index) == ["car", "road"]
-    # car: cells 90..94 against 80.0..84.0 (80.04 prints 80.0). Welch: difference 10, both
-    # variances 2.5, se = sqrt(2·2.5/5) = 1, t = 10 on 8 degrees of freedom; exact
-    # Mann-Whitney of two separated samples of 5: 2 / C(10, 5). Two classes: Holm doubles
-    # the smaller p-value of each family.
+    # m = 2: the exact Mann-Whitney reaches α/2 at 5 + 5 (2 / C(10, 5) = 0.0079), so it
+    # decides. car: 90..94 against 80.0..84.0 (80.04 prints 80.0), separated: 2/252, doubled.
     car = rows.loc["car"]
-    assert car.mean_difference == pytest.approx(10.0)
-    assert car.welch_p_holm == pytest.approx(2 * 2 * stats.t.sf(10, 8))
-    assert car.mann_whitney_p_holm == pytest.approx(2 * 2 / 252)
-    assert car.verdict == "a better"
-    road = rows.loc["road"]  # the same runs: p = 1 in both families
-    assert (road.welch_p_holm, road.mann_whitney_p_holm, road.verdict) == (1.0, 1.0, "inconclusive")
+    assert car.mean_difference == pytest.approx(10.0) and car.test == TEST_RANK
+    assert car.welch_p == pytest.approx(2 * stats.t.sf(10, 8))  # t = 10 on 8 df, by hand
+    assert car.p_holm == pytest.approx(2 * 2 / 252) and car.verdict == "a better"
+    road = rows.loc["road"]  # the same runs: p = 1
+    assert (road.p_holm, road.verdict) == (1.0, "inconclusive")
 
 
-def test_a_difference_significant_alone_is_not_after_holm():
-    # Four runs each, car fully separated: exact Mann-Whitney p = 2 / C(8, 4) = 2/70 = 0.029,
-    # significant alone; times 4 classes = 0.114: inconclusive after Holm.
+def test_where_mann_whitney_cannot_reach_the_family_level_welch_decides():
+    # Four runs each, four classes: α/4 = 0.0125 is below Mann-Whitney's floor 2 / C(8, 4) =
+    # 0.029, so Welch decides: car 50..53 against 40..43, t = 10 / sqrt(2 · (5/3) / 4) on 6 df.
     records = [_record("a", s, [50.0 + s, 10.0 + s, 20.0 + s, 1.0 + s]) for s in range(4)]
     records += [_record("b", s, [40.0 + s, 10.0 + s, 20.0 + s, 1.0 + s]) for s in range(4)]
     rows = per_class_pairwise(class_table(records)).set_index("class")
-    assert rows.loc["car"].mann_whitney_p_holm == pytest.approx(4 * 2 / 70)
-    assert rows.loc["car"].verdict == "inconclusive"
+    car = rows.loc["car"]
+    assert car.test == TEST_WELCH and car.mann_whitney_p == pytest.approx(2 / 70)
+    welch = 2 * stats.t.sf(10 / np.sqrt(2 * (5 / 3) / 4), 6)
+    assert car.p_holm == pytest.approx(4 * welch) and car.verdict == "a better"
+    assert set(rows.drop("car").verdict) == {"inconclusive"}
+
+
+def test_one_seed_is_not_testable_and_says_so():
+    c = compare("A", [30.0], "B", [20.0, 21.0, 22.0])
+    assert c.test == "" and c.verdict == "not testable with 1 + 3 seeds"
+    # Two equal runs a side: Welch has no spread, Mann-Whitney cannot reach 5 % (2/6).
+    c = compare("A", [30.0, 30.0], "B", [20.0, 20.0])
+    assert c.test == TEST_WELCH and c.verdict == "not testable: no spread"
+
+
+def test_mann_whitney_is_exact_with_ties_by_enumeration():
+    a, b = [1.0, 2.0, 2.0, 3.0, 5.0], [2.0, 3.0, 3.0, 4.0, 6.0]
+    pooled = np.array(a + b)
+    ranks = stats.rankdata(pooled)
+    sums = np.array([ranks[list(c)].sum() for c in itertools.combinations(range(10), 5)])
+    centre = 5 * 11 / 2
+    expected = np.mean(np.abs(sums - centre) >= abs(ranks[:5].sum() - centre) - 1e-9)
+    c = compare("A", a, "B", b)
+    assert c.mann_whitney_p == pytest.approx(expected)
+    wins = sum((x > y) + 0.5 * (x == y) for x in a for y in b)
+    assert c.p_improvement == pytest.approx(wins / 25)
 
 
 # ------------------------------------------------------------------ one run over sequences
@@ -202,22 +268,27 @@ def test_reproduction_row_compares_best_of_five_with_best_of_five():
         _run("3pnet", "no-polar", "e1", s, 25.0 + s, split="kitti_small", classes=kitti)
         for s in range(3)
     ]
-    [row] = reproduction_rows(load_reported(), records, best_of=5, delta=1.0).rows
+    table = reproduction_rows(load_reported(), records, best_of=5, delta=1.0)
+    [row] = table.rows
+    assert len(row) == len(table.header) == 14
     # One ✗ among 19 classes: the runs' table mIoU are 25, 26, 27 times 18/19.
-    runs = [m * 18 / 19 for m in (25.0, 26.0, 27.0)]  # 23.68, 24.63, 25.58
-    weights = [(1 / 3) ** 5, (2 / 3) ** 5 - (1 / 3) ** 5, 1 - (2 / 3) ** 5]
-    expected = sum(w * v for w, v in zip(weights, runs))
-    assert row[7].startswith(f"{expected:.1f} [{runs[1]:.1f}, {runs[2]:.1f}]")
-    # Tab. 5 row 4 reports 26.2, above every run: P(best of 5 ≥ 26.2) = 0.
-    assert row[8].startswith("0.00 (") and row[9] == "best of 5 below"
-    # TOST, 90 %: of the 27 resamples of 3 runs, "the lowest three times" has 1/27 < 5 %, so
-    # the lower end is the resample (lowest, lowest, middle): E = w1·23.68 + w2·23.68 +
-    # w3·24.63 = 24.5; the upper end is at most the top run, 25.58.
-    lower = (weights[0] + weights[1]) * runs[0] + weights[2] * runs[1]
-    assert row[10] == f"not shown within ±1 [{lower:.1f}, {runs[2]:.1f}]"  # 24.5 < 26.2 - 1
-    wide = reproduction_rows(load_reported(), records, best_of=5, delta=2.0).rows[0]
-    assert wide[10].startswith("within ±2 [")  # 24.5 ≥ 26.2 - 2 and 25.58 ≤ 28.2
-    assert row[11].startswith("no per-sequence matrices")
+    runs = np.array([m * 18 / 19 for m in (25.0, 26.0, 27.0)])  # 23.68, 24.63, 25.58
+    mean, s = runs.mean(), runs.std(ddof=1)
+    draws = _pivot(3, 5)
+    low, high = mean + s * np.quantile(draws, [0.025, 0.975])
+    interval = [float(x) for x in row[6].strip("[]").split(", ")]
+    assert interval == pytest.approx([low, high], abs=0.1)  # printed to 0.1, and the MC error
+    # Tab. 5 row 4 reports 26.2: inside; too low is tested by rank (P(J ≥ 3) = 1/56 < 2.5 %,
+    # flagged below the lowest run), too high by the normal predictive.
+    assert row[8] == "consistent with best of 5 (low: rank; high: normal predictive)"
+    assert row[9].startswith(f"[{runs[0]:.1f}, ")
+    # TOST: gap 26.2 − x̄ = 1.57, minus s times the pivot's 95 % and 5 % quantiles.
+    gap = 26.2 - mean
+    tost = gap - s * np.quantile(draws, [0.95, 0.05])
+    assert row[12].startswith("not shown within ±1 [")
+    wide = reproduction_rows(load_reported(), records, best_of=5, delta=8.0).rows[0]
+    assert wide[12] == f"within ±8 [{tost[0]:+.1f}, {tost[1]:+.1f}]"
+    assert row[13].startswith("no per-sequence matrices")
 
 
 # ------------------------------------------------------------------ the paper's own numbers
@@ -298,8 +369,10 @@ def test_one_seed_row_has_every_column_and_says_why():
     records = [_run("3pnet", "no-polar", "e1", 0, 25.0, split="kitti_small", classes=kitti)]
     table = reproduction_rows(load_reported(), records)
     [row] = table.rows
-    assert len(row) == len(table.header) == 12
-    assert row[7:11] == ["–", "–", "one seed: no noise estimate", "–"]
+    assert len(row) == len(table.header) == 14
+    assert row[6:13] == [
+        "", "–", "1 seed cannot tell (none)", "[–, –]", "–", "–", "too few seeds (1 < 3)"
+    ]
 
 
 def test_a_plan_says_its_best_of_n():
@@ -326,7 +399,7 @@ def test_best_of_and_delta_reach_the_reproduction_table(command, tmp_path):
     assert main(argv + ["--delta", "0.5"]) == 0
     folder = out if command == "tables" else out / "tables"
     header = (folder / "reproduction.md").read_text().splitlines()[0]
-    assert "E\\[best of 3\\]" in header and "TOST ±0.5" in header
+    assert "best of 3 \\[95 % predictive\\]" in header and "TOST ±0.5" in header
     assert (
         "test-pandaset, Cylinder3D: printed mIoU 61.1" in (folder / "reproduction.md").read_text()
     )
@@ -347,43 +420,3 @@ def test_the_summary_gives_the_best_runs_interval_over_sequences(tmp_path):
         r["parts"]["val"]["confusion_per_sequence"] = {"s1": a.tolist(), "s2": b.tolist()}
     summary = write_report(tmp_path, records).read_text()
     assert "| [46.4, 92.9] (2 sequences resampled) |" in summary
-
-
-def test_best_of_n_at_its_boundaries_by_hand():
-    import warnings
-
-    from harness.report.stats import best_of_n
-
-    # N = 1 is allowed: the best of one run is a run; P(a run >= 2) of runs 1, 2, 3 is 2 / 3.
-    one = best_of_n([1.0, 2.0, 3.0], 2.0, n=1)
-    assert one.expected == pytest.approx(2.0) and one.p_at_least == pytest.approx(2 / 3)
-    # Paper below every run but one: P(best of 5 <= 10) = (1 / 4)^5 < 2.5 %: the harness is above.
-    assert best_of_n([10.0, 20.0, 21.0, 22.0], 10.0, n=5).verdict == "best of 5 above"
-    # A reported value equal to a run counts as reached: P(best of 1 <= 10) = 1 / 3.
-    assert best_of_n([10.0, 11.0, 12.0], 10.0, n=1).verdict == "consistent with best of 1"
-    # Two runs 10, 12: std sqrt(2), P_normal(best of 1 >= 13) = 1 - Phi(2 / sqrt(2)) = 0.0786.
-    assert best_of_n([10.0, 12.0], 13.0, n=1).p_at_least_normal == pytest.approx(0.078650, abs=1e-6)
-    with warnings.catch_warnings():
-        warnings.simplefilter("error")  # one run: no spread, and no numpy warning either
-        single = best_of_n([10.0], 10.0, n=5)
-    assert (
-        single.verdict == "one seed: no noise estimate"
-        and single.p_at_least_normal != single.p_at_least_normal
-    )
-
-
-def test_best_of_n_verdicts_at_alpha_by_hand():
-    """The verdict's 2.5 % on either side, with runs 0, 1, ..., k - 1 (counts by hand)."""
-    from harness.report.stats import best_of_n
-
-    # 99 of 100 runs below 98.5: P(best of 2 >= 98.5) = 1 - 0.99^2 = 0.0199 < 0.025.
-    assert best_of_n(range(100), 98.5, n=2).verdict == "best of 2 below"
-    # 49 of 50: 1 - 0.98^2 = 0.0396, not below 0.025.
-    assert best_of_n(range(50), 48.5, n=2).verdict == "consistent with best of 2"
-    # One of 50 runs at or below 0: P(best of 1 <= 0) = 0.02 < 0.025; one of 25: 0.04.
-    assert best_of_n(range(50), 0.0, n=1).verdict == "best of 1 above"
-    assert best_of_n(range(25), 0.0, n=1).verdict == "consistent with best of 1"
-    # Two runs are enough for a verdict; equal runs have no normal fit.
-    assert best_of_n([10.0, 12.0], 11.0, n=1).verdict == "consistent with best of 1"
-    equal = best_of_n([5.0, 5.0], 6.0, n=1)
-    assert equal.p_at_least_normal != equal.p_at_least_normal

@@ -12,6 +12,7 @@ from harness.errors import HarnessError
 
 def _results(args) -> int:
     from harness.report.stats import (
+        MAX_SEEDS,
         class_table,
         group_summary,
         pairwise,
@@ -42,14 +43,20 @@ def _results(args) -> int:
         print("per method and split (mIoU as the tables print it, absent classes counting 0, %):")
         print(group_summary(table).drop(columns=["runs"]).to_string(index=False))
         pairs = pairwise(table)
+        power = ["detectable_difference", "seeds_for_1"]
         if len(pairs):
-            print("\nbetween methods (Welch's t-test, exact Mann-Whitney U, P(improvement)):")
-            print(pairs.to_string(index=False))
+            print("\nbetween methods, one Holm family over every pair below (the test named: exact "
+                  "Mann-Whitney with ties where it can reach alpha/m, else Welch):")  # fmt: skip
+            shown = pairs if args.power else pairs.drop(columns=power)
+            print(shown.to_string(index=False))
+        if args.power and len(pairs):
+            print(f"\npower: detectable_difference is the difference of mean mIoU found with 80 % "
+                  f"power at alpha/{len(pairs)} with these seeds and the pair's pooled spread; "
+                  f"seeds_for_1 the seeds per method that would find 1 mIoU ({MAX_SEEDS + 1}: "
+                  f"more than {MAX_SEEDS})")  # fmt: skip
         per_class = per_class_pairwise(class_table(records))
         if len(per_class):
-            print(
-                "\nbetween methods, class by class (p-values Holm-adjusted over each pair's classes):"
-            )
+            print("\nbetween methods, class by class (one Holm family over every row below):")
             print(per_class.to_string(index=False))
     return 0
 
@@ -220,11 +227,20 @@ def add_results(commands) -> None:
         description="Read every run record under RESULTS/runs. Without an option: per method and "
         "split the best of N (the paper's convention), mean ± std, median, min, max and a 95 % "
         "confidence interval of the mean; between methods Welch's t-test, the exact Mann-Whitney "
-        "U test, the probability of improvement and a verdict ('inconclusive' when the difference "
-        "is within seed noise), then the same two tests class by class, Holm-adjusted over each "
-        "pair's classes. The options print the long table of runs instead.",
+        "U test (ties included), the probability of improvement and a verdict from the test "
+        "named, Holm-adjusted over every pair printed ('inconclusive': the test could have "
+        "found a difference and did not; 'not testable with n seeds': no test can reach the "
+        "level with so few runs), then the same class by class, one family over every row. "
+        "docs/concepts.md explains the tests. The format options print the long table of runs "
+        "instead.",
     )
     add(results, "results")
+    results.add_argument(
+        "--power", action="store_true",
+        help="also print, per pair of methods, the smallest mIoU difference detectable at 80 %% "
+        "power with the seeds at hand and the seeds per method needed to detect 1 mIoU at the "
+        "pair's observed spread",
+    )  # fmt: skip
     fmt = results.add_mutually_exclusive_group()
     fmt.add_argument("--json", action="store_true", help="the long table as JSON records")
     fmt.add_argument("--csv", action="store_true", help="the long table as CSV")

@@ -3,8 +3,11 @@
 
 A cell is the mean over the seeds whose IoU is defined there (± their std where two or more
 are); "n/a" where no seed defines it (no point of the class in the bin, in truth or
-prediction): never 0, which would read as a miss. A bin's mIoU is the mean of its defined
-IoUs, as the records store it.
+prediction): never 0, which would read as a miss. A bin's mIoU is the tables' convention
+(harness/report/convention.py) over every class of the split, an undefined or ✗ class counting
+0: one class set for every bin, run and method, so bins and methods compare like with like
+(the records' per-bin `miou_present` averages whichever classes a run defined there, a
+different set per run; it is not used). A bin with no point at all has no mIoU (n/a).
 """
 
 from __future__ import annotations
@@ -14,11 +17,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from harness.names import sanitise
+from harness.report.convention import scores_miou
 from harness.report.selection import SELECTION_PART, RunSet, run_sets
 from harness.report.small_tables import SmallTable
 
 UNDEFINED = "n/a"
-MIOU_ROW = "mIoU (defined classes)"
+MIOU_ROW = "mIoU (every class, n/a and ✗ = 0)"
 CAPTION = (
     "IoU (\\%) by distance from the sensor (the norm of x, y, z; each bin holds its lower edge, "
     "not its upper one), validation: mean over the seeds $\\pm$ std; n/a: no point of the class "
@@ -63,7 +67,7 @@ def distance_view(run_set: RunSet, part: str = SELECTION_PART) -> DistanceView |
     values = np.array(
         [
             [[_number(b["iou"][c]) for b in s["by_distance"]] for c in classes]
-            + [[_number(b["miou_present"]) for b in s["by_distance"]]]
+            + [[_bin_miou(s, b, classes) for b in s["by_distance"]]]
             for s in scores
         ],
         dtype=np.float64,
@@ -75,6 +79,13 @@ def distance_view(run_set: RunSet, part: str = SELECTION_PART) -> DistanceView |
 def distance_views(records: list[dict]) -> list[DistanceView]:
     """The view of every run set that has one, in run-set order."""
     return [v for v in map(distance_view, run_sets(records)) if v is not None]
+
+
+def _bin_miou(scores: dict, bin_scores: dict, classes: list[str]) -> float:
+    """The table's mIoU of one bin (the part's ✗ flags, the bin's IoUs), NaN for an empty bin."""
+    if not np.asarray(bin_scores["confusion"]).sum():
+        return np.nan
+    return scores_miou({"class_flags": scores["class_flags"], "iou": bin_scores["iou"]}, classes)
 
 
 def _number(value: float | None) -> float:

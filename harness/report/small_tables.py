@@ -12,6 +12,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numpy as np
+
 from harness.report import escape, reported_check
 from harness.report.convention import scores_miou
 from harness.report.plan import PlanRow, load_plan, paper_row
@@ -21,6 +23,7 @@ from harness.report.stats import (
     Summary,
     best_of_n,
     equivalence,
+    seeds_text,
     sequence_interval,
     summarise_values,
 )
@@ -36,7 +39,8 @@ AUGMENTATION_CAPTION = (
 )
 REPRODUCTION_CAPTION = (
     "The paper's mIoU next to this harness's runs of the same row (best of N on validation; "
-    "mean $\\pm$ std over seeds): the difference and whether the paper's value is within seed noise."
+    "mean $\\pm$ std over seeds): the difference, and whether the paper's best of N could come "
+    "from the harness's runs (a test at 5 \\%, named), what it could detect, and equivalence."
 )
 INFERENCE_CAPTION = (
     "Inference time per scan (ms, median over scans after warm-up; preprocessing timed apart) "
@@ -150,17 +154,20 @@ def reproduction_rows(
     delta: float = DELTA,
 ) -> SmallTable:  # fmt: skip
     """Per rerun row: the paper's mIoU, the harness's best of N and mean ± std, the
-    difference (best − paper), whether the paper's value lies within the seed noise (the runs'
-    range and the 95 % interval of their mean), and like with like, the paper's best of
-    `best_of` (default: the paper plan's) against the best of as many harness runs
-    (harness/report/stats.py: E[best of N] and its 95 % interval, P(best of N ≥ paper), TOST
-    within ±`delta`), plus the best run's interval over evaluation sequences. The note adds the
+    difference (best − paper), and like with like, the paper's best of `best_of` (default:
+    the paper plan's) against the harness's runs (harness/report/stats.py `best_of_n`: the
+    normal predictive interval of a best of N, P(best of N ≥ paper), the verdict and the test
+    that gave it, the paper values it flags, the shifts it finds with 80 % power and the seeds
+    that would find 1 mIoU; `equivalence`: TOST within ±`delta`), plus the best run's interval
+    over evaluation sequences. The note adds the
     check of the paper's own numbers (harness/report/reported_check.py)."""
     n = best_of or load_plan("paper")["val-semantickitti-sdata"].best_of  # plan-wide: any table
     header = [
         "Table", "Row", "paper", "harness best", "mean ± std (n)", "best − paper",
-        "range / mean CI", f"E[best of {n}] [95 %]", f"P(best of {n} ≥ paper) (normal)",
-        f"best of {n}", f"TOST ±{delta:g} [90 %]", "best run over sequences [95 %]",
+        f"best of {n} [95 % predictive]", f"P(best of {n} ≥ paper) (normal)",
+        f"best of {n} (test)", "flags paper outside", "detectable at 80 % (−/+)",
+        "seeds for 1 mIoU", f"TOST ±{delta:g}: paper − harness [90 %]",
+        "best run over sequences [95 %]",
     ]  # fmt: skip
     rows, used = [], []
 
@@ -202,32 +209,31 @@ def _reproduction_row(
     s = stats.summary
     spread = f"{s.mean:.1f}±{s.std:.1f} ({s.n})" if s.n > 1 else f"{s.mean:.1f} (1)"
     cells = [label, name, f"{paper:.1f}", f"{stats.best:.1f}", spread,
-             f"{stats.best - paper:+.1f}", verdict(paper, s)]  # fmt: skip
-    if s.n < 2:
-        cells += [NONE, NONE, "one seed: no noise estimate", NONE]
-    else:
-        b = best_of_n(stats.values, paper, n)
-        tost = equivalence(stats.values, paper, delta, n)
-        cells += [
-            f"{b.expected:.1f} [{b.interval[0]:.1f}, {b.interval[1]:.1f}]",
-            f"{b.p_at_least:.2f} ({b.p_at_least_normal:.2f})",
-            b.verdict,
-            f"{tost.verdict} [{tost.interval[0]:.1f}, {tost.interval[1]:.1f}]",
-        ]
+             f"{stats.best - paper:+.1f}"]  # fmt: skip
+    b = best_of_n(stats.values, paper, n)
+    tost = equivalence(stats.values, paper, delta, n)
+    cells += [
+        _interval(b.interval), _number(b.p_at_least, ".2f"), f"{b.verdict} ({b.test_text()})",
+        _interval(b.flags),
+        NONE if np.isnan(b.detectable[0]) else f"−{b.detectable[0]:.1f} / +{b.detectable[1]:.1f}",
+        seeds_text(b.seeds_for_1), f"{tost.verdict} {_interval(tost.interval, signed=True)}".strip(),
+    ]  # fmt: skip
     classes = list(stats.run_set.runs[0]["classes"])
     over = sequence_interval(part_scores(stats.run_set.best_run(), part), classes)
     return cells + [over.text()]
 
 
-def verdict(paper: float, s: Summary) -> str:
-    """Within seed noise when the paper's value lies within the runs' range or the 95 %
-    confidence interval of their mean; else the harness is below or above it."""
-    if s.n < 2:
-        return "one seed: no noise estimate"
-    low, high = min(s.minimum, s.ci95[0]), max(s.maximum, s.ci95[1])
-    if low <= paper <= high:
-        return "within seed noise"
-    return "harness below" if high < paper else "harness above"
+def _number(value: float, form: str = ".1f") -> str:
+    return NONE if np.isnan(value) else f"{value:{form}}"
+
+
+def _interval(bounds: tuple[float, float], signed: bool = False) -> str:
+    """[low, high] as a cell ("" for NaN: no interval; ±inf: "–", no edge on that side)."""
+    if any(np.isnan(bounds)):
+        return ""
+    form = "+.1f" if signed else ".1f"
+    low, high = (NONE if np.isinf(x) else f"{x:{form}}" for x in bounds)
+    return f"[{low}, {high}]"
 
 
 @dataclass

@@ -34,6 +34,17 @@ import pandas as pd
 from scipy import stats
 
 from harness.report.convention import TABLE_MIOU, scores_miou, table_values
+from harness.report.distributions import (
+    expected_max_normal,
+    mann_whitney,
+    mann_whitney_floor,
+    predictive_cdf,
+    predictive_detectable,
+    predictive_quantile,
+    rank_at_least,
+    t_detectable,
+    welch_p,
+)
 from harness.report.selection import run_set_key, trained_on_validation
 
 ALPHA = 0.05
@@ -41,8 +52,9 @@ ALPHA = 0.05
 
 def runs_table(records: list[dict]) -> pd.DataFrame:
     """One row per run: run set (harness/report/selection.py), validation numbers (`miou`, the
-    tables' convention of harness/report/convention.py, beside the stored `miou_all` and
-    `miou_present`), per-class IoU (columns iou.<class>) and the table's mIoU of every other
+    tables' convention of harness/report/convention.py, beside the stored `miou_all`; not the
+    stored `miou_present`, a mean over whichever classes a run defined, a different class set
+    per run, so never compared between runs), per-class IoU (columns iou.<class>) and the table's mIoU of every other
     scored part (columns <part>.miou)."""
     rows = []
     for r in records:
@@ -53,7 +65,6 @@ def runs_table(records: list[dict]) -> pd.DataFrame:
             "seed": r["seed"],
             TABLE_MIOU: scores_miou(r, r["classes"]),
             "miou_all": r["miou_all"],
-            "miou_present": r["miou_present"],
             "epochs": r.get("epochs"),
             "checkpoint_policy": r.get("protocol", {}).get("checkpoint_policy"),
             "tta_votes": r.get("protocol", {}).get("tta_votes"),
@@ -166,28 +177,55 @@ class Comparison:
     b: str
     mean_difference: float
     welch_p: float
-    mann_whitney_p: float
+    mann_whitney_p: float  # exact with ties (harness/report/distributions.py)
     p_improvement: float
+    test: str  # the test that gives the verdict (TEST_RANK, TEST_WELCH), or "" when none can
+    p: float  # that test's p-value (NaN when none)
     verdict: str
 
 
-def compare(a_name: str, a_values, b_name: str, b_values) -> Comparison:
+TEST_RANK = "Mann–Whitney (exact)"
+TEST_WELCH = "Welch (normal model)"
+
+
+def verdict_test(n_a: int, n_b: int, level: float) -> str:
+    """The test a comparison of n_a against n_b runs uses at `level` (the strictest level of
+    its family, α / m under Holm): the distribution-free exact Mann–Whitney where it can reach
+    that level with these numbers of runs, else Welch's t-test (a normal model, stated as
+    such), which needs two runs a side; "" where neither can. The choice depends on the numbers
+    of runs only, never on their values, so each side keeps its level."""
+    if mann_whitney_floor(n_a, n_b) <= level:
+        return TEST_RANK
+    return TEST_WELCH if min(n_a, n_b) >= 2 else ""
+
+
+def compare(a_name: str, a_values, b_name: str, b_values, family: int = 1) -> Comparison:
+    """Two run sets: Welch's p, the exact Mann–Whitney p, P(improvement) and the verdict of
+    the test `verdict_test` picks at α / `family` (its p unadjusted: `pairwise` adjusts)."""
     a = np.asarray(a_values, dtype=np.float64)
     b = np.asarray(b_values, dtype=np.float64)
-    if a.size < 2 or b.size < 2:
-        welch = float("nan")
-    else:
-        welch = float(stats.ttest_ind(a, b, equal_var=False).pvalue)
-    u = stats.mannwhitneyu(
-        a, b, alternative="two-sided", method="exact" if a.size * b.size <= 400 else "auto"
-    )
-    p_improvement = float(u.statistic) / (a.size * b.size)
+    welch = float(welch_p(a, b))
+    u, mann_whitney_p = (float(x) for x in mann_whitney(a, b))
+    test = verdict_test(a.size, b.size, ALPHA / family)
+    p = {TEST_RANK: mann_whitney_p, TEST_WELCH: welch}.get(test, float("nan"))
     difference = float(a.mean() - b.mean())
-    significant = welch < ALPHA and float(u.pvalue) < ALPHA
-    verdict = "inconclusive"
-    if significant:
-        verdict = f"{a_name} better" if difference > 0 else f"{b_name} better"
-    return Comparison(a_name, b_name, difference, welch, float(u.pvalue), p_improvement, verdict)
+    return Comparison(
+        a_name, b_name, difference, welch, mann_whitney_p, u / (a.size * b.size), test, p,
+        pair_verdict(a_name, b_name, difference, test, p, (a.size, b.size)),
+    )  # fmt: skip
+
+
+def pair_verdict(a: str, b: str, difference: float, test: str, p: float, runs) -> str:
+    """"A better" / "B better" when p < α; "not testable with n_A + n_B seeds" where no test
+    can reach the level with so few runs; "not testable: no spread" where every run of both
+    is equal (zero spread is no evidence); else "inconclusive"."""
+    if not test:
+        return f"not testable with {runs[0]} + {runs[1]} seeds"
+    if np.isnan(p):
+        return "not testable: no spread"
+    if p < ALPHA:
+        return f"{a} better" if difference > 0 else f"{b} better"
+    return "inconclusive"
 
 
 def run_set_groups(table: pd.DataFrame) -> list[tuple[str, pd.DataFrame]]:
@@ -202,114 +240,237 @@ def run_set_groups(table: pd.DataFrame) -> list[tuple[str, pd.DataFrame]]:
     return groups
 
 
-def pairwise(table: pd.DataFrame, value: str = TABLE_MIOU) -> pd.DataFrame:
-    """Every pair of run sets on the same split and evaluation part."""
-    rows = []
+def _pairs(table: pd.DataFrame):
+    """(split, part, name A, runs A, name B, runs B) for every pair of run sets on the same
+    split and evaluation part, in a fixed order."""
     for (split, part), group in table.groupby(["split", "eval_part"], sort=True):
-        by_method = {name: g[value].to_numpy() for name, g in run_set_groups(group)}
+        by_method = dict(run_set_groups(group))
         names = sorted(by_method)
         for i, a in enumerate(names):
             for b in names[i + 1 :]:
-                c = compare(a, by_method[a], b, by_method[b])
-                rows.append({"split": split, "eval_part": part, **c.__dict__})
+                yield split, part, a, by_method[a], b, by_method[b]
+
+
+def _family(comparisons: list[tuple[dict, Comparison]]) -> list[dict]:
+    """Rows of a family of comparisons, Holm-adjusted over all of them (family-wise error
+    ≤ α over every row the table prints), each verdict from its adjusted p."""
+    adjusted = holm([c.p for _, c in comparisons])
+    rows = []
+    for (keys, c), p in zip(comparisons, adjusted):
+        runs = keys.pop("runs")
+        rows.append({
+            **keys, **{k: v for k, v in c.__dict__.items() if k != "verdict"}, "p_holm": p,
+            "verdict": pair_verdict(c.a, c.b, c.mean_difference, c.test, p, runs),
+        })  # fmt: skip
+    return rows
+
+
+def pairwise(table: pd.DataFrame, value: str = TABLE_MIOU) -> pd.DataFrame:
+    """Every pair of run sets on the same split and evaluation part, one family: the tests are
+    chosen at α / m and Holm-adjusted over the m pairs, so all pairs together say "better"
+    wrongly with probability ≤ α. Beside each: the power columns of `detectable`."""
+    pairs = list(_pairs(table))
+    comparisons = []
+    for split, part, a, ga, b, gb in pairs:
+        va, vb = ga[value].to_numpy(), gb[value].to_numpy()
+        keys = {"split": split, "eval_part": part, "runs": (va.size, vb.size)}
+        comparisons.append((keys, compare(a, va, b, vb, family=len(pairs))))
+    rows = _family(comparisons)
+    for row, (_, _, _, ga, _, gb) in zip(rows, pairs):
+        row.update(detectable(ga[value].to_numpy(), gb[value].to_numpy(), len(pairs)))
     return pd.DataFrame(rows)
 
 
+# --- Power: what the seeds at hand can detect ---------------------------------------------
+
+MAX_SEEDS = 200  # the largest number of seeds the power columns search
+
+
+def detectable(a, b, family: int = 1, difference: float = 1.0) -> dict:
+    """At the pair's level α / `family` and the pooled spread of its runs: the smallest
+    difference of means found with 80 % power by the t-test with these runs
+    (`detectable_difference`), and the seeds per method that would find `difference` mIoU
+    (`seeds_for_1`; MAX_SEEDS + 1 when more than MAX_SEEDS; NaN without a spread)."""
+    a, b = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
+    if min(a.size, b.size) < 2:
+        return {"detectable_difference": float("nan"), "seeds_for_1": float("nan")}
+    spread = float(np.sqrt(
+        ((a.size - 1) * a.var(ddof=1) + (b.size - 1) * b.var(ddof=1)) / (a.size + b.size - 2)
+    ))  # fmt: skip
+    level = ALPHA / family
+    return {
+        "detectable_difference": t_detectable(a.size, b.size, level) * spread,
+        "seeds_for_1": _fewest_seeds(lambda n: t_detectable(n, n, level) * spread <= difference),
+    }
+
+
+def seeds_text(seeds: float) -> str:
+    """A seeds-needed number as a cell: "–" without a spread, "> MAX_SEEDS" past the search."""
+    if np.isnan(seeds):
+        return "–"
+    return f"> {MAX_SEEDS}" if seeds > MAX_SEEDS else str(int(seeds))
+
+
+def _fewest_seeds(enough) -> float:
+    """The smallest n in [2, MAX_SEEDS] with enough(n) (monotone in n), else MAX_SEEDS + 1."""
+    if not enough(MAX_SEEDS):
+        return MAX_SEEDS + 1
+    low, high = 1, MAX_SEEDS  # enough(high), not enough(low) (one seed: no spread, no test)
+    while high - low > 1:
+        middle = (low + high) // 2
+        low, high = (low, middle) if enough(middle) else (middle, high)
+    return high
+
+
 # --- A harness row against a reported "best of N" -----------------------------------------
-# The paper reports the best of N runs; the harness's k runs give an empirical distribution of
-# one run's mIoU, and under it the best of N draws (with replacement: a bootstrap over seeds) has
-# an exact distribution, P(best ≤ x) = F(x)^N: E[best of N], its interval and P are that
-# distribution's, with no random draws. The bootstrap intervals (TOST, sequences) draw with a
-# fixed seed, so a table rendered twice prints the same numbers.
+# The paper reports the best of N runs, one draw of a best of N, with its own noise. Two tests,
+# each side (reported too high: the harness's best of N is below it; too low: above it) at
+# α / 2 (harness/report/distributions.py for both laws):
+# - by rank, distribution-free: the k harness runs and the paper's N runs exchangeable, J
+#   harness runs above the reported best has P(J ≥ j) = C(k, j) / C(k + N, j). It can flag a
+#   reported value too low once 1 / C(k + N, k) < α / 2 (k = 3 at N = 5), too high only once
+#   N / (N + k) < α / 2 (k > 39 N): below that it cannot, and a side it cannot test goes to
+# - the normal predictive: the runs normal, (best of N − x̄) / s is a pivot T whose law carries
+#   the uncertainty of x̄ and s (not the plug-in normal): flagged outside x̄ + s [T_{α/2},
+#   T_{1−α/2}], the 95 % predictive interval of the best of N. It needs k ≥ 2 and s > 0.
+# Which test decides a side depends on k and N only, so each side keeps its level.
 
 BEST_OF_N = 5  # the paper's runs per row
 DELTA = 1.0  # mIoU points within which a row counts as reproduced (TOST)
+MIN_EQUIVALENCE_SEEDS = 3  # below: the pivot's interval is too wide to show anything (k = 2: ~40 s)
+TEST_BEST_RANK = "rank"
+TEST_BEST_NORMAL = "normal predictive"
 
 
 @dataclass(frozen=True)
 class BestOfN:
     n: int  # N, the reported row's number of runs
-    expected: float  # E[best of N] under the runs' empirical distribution
-    interval: tuple[float, float]  # 2.5 % and 97.5 % quantiles of the best of N
-    p_at_least: float  # P(best of N ≥ reported), empirical: 0 above the runs' maximum
-    p_at_least_normal: float  # the same under a normal fit (mean, std), which extrapolates
+    k: int  # the harness's runs
+    expected: float  # x̄ + s E[max of N standard normals]: E[best of N] under a normal fit
+    interval: tuple[float, float]  # the normal predictive 95 % interval of the best of N
+    p_at_least: float  # normal predictive P(best of N ≥ reported)
+    p_rank: float  # by rank: P(J ≤ j), j harness runs at or above the reported value
+    flags: tuple[float, float]  # reported values below / above these are flagged (±inf: never)
+    tests: tuple[str, str]  # the test deciding each side (low, high), "" where none can
+    detectable: tuple[float, float]  # shifts of the reported value (down, up) found with 80 % power
+    seeds_for_1: float  # harness seeds that would find a shift of 1 mIoU both ways, at this s
     verdict: str
 
-
-def expected_best_of_n(values, n: int, axis: int = -1):
-    """E[max of n draws with replacement from `values`] in closed form: the i-th smallest of k
-    values is the maximum with probability (i/k)^n - ((i-1)/k)^n (ties add up correctly)."""
-    v = np.sort(np.asarray(values, dtype=np.float64), axis=axis)
-    k = v.shape[axis]
-    i = np.arange(1, k + 1, dtype=np.float64)
-    weights = (i / k) ** n - ((i - 1) / k) ** n
-    return np.sum(np.moveaxis(v, axis, -1) * weights, axis=-1)
+    def test_text(self) -> str:
+        """Which test decided which side, for a table cell."""
+        low, high = (t or "none" for t in self.tests)
+        return low if low == high else f"low: {low}; high: {high}"
 
 
-def _best_of_n_quantile(sorted_values: np.ndarray, n: int, q: float) -> float:
-    """The smallest run value x with P(best of n ≤ x) = (rank(x)/k)^n ≥ q."""
-    k = sorted_values.size
-    cdf = (np.arange(1, k + 1) / k) ** n
-    return float(sorted_values[np.searchsorted(cdf, q - 1e-12)])
+def best_of_n_edges(values, n: int) -> tuple[np.ndarray, np.ndarray, tuple[str, str]]:
+    """(low, high, (low test, high test)) over the last axis (k runs; leading axes: independent
+    rows): a reported best of `n` below `low` or above `high` is flagged at α / 2 a side, by
+    rank where the rank test can reach α / 2 with k runs, else by the normal predictive
+    (±inf in rows without spread, and "" as its test where no row has one)."""
+    v = np.asarray(values, dtype=np.float64)
+    k = v.shape[-1]
+    desc = -np.sort(-v, axis=-1)
+    std = v.std(axis=-1, ddof=1) if k > 1 else np.zeros(v.shape[:-1])
+    spread = std > 0
+    edges, tests = [], []
+    for side in ("low", "high"):
+        q = ALPHA / 2 if side == "low" else 1 - ALPHA / 2
+        if side == "low":  # too low: the smallest j with P(J ≥ j runs above it) < α/2
+            j = next((j for j in range(1, k + 1) if rank_at_least(j, k, n) < ALPHA / 2), None)
+            rank = None if j is None else desc[..., j - 1]
+        else:  # too high: the largest j with P(J ≤ j runs at or above it) < α/2
+            j = max((j for j in range(k) if 1 - rank_at_least(j + 1, k, n) < ALPHA / 2), default=None)  # fmt: skip
+            rank = None if j is None else desc[..., j]
+        if rank is not None:
+            edges.append(rank)
+            tests.append(TEST_BEST_RANK)
+            continue
+        normal = v.mean(axis=-1) + std * predictive_quantile(q, k, n) if k > 1 else std
+        edges.append(np.where(spread, normal, -np.inf if side == "low" else np.inf))
+        tests.append(TEST_BEST_NORMAL if spread.any() else "")
+    return edges[0], edges[1], (tests[0], tests[1])
 
 
 def best_of_n(values, reported: float, n: int = BEST_OF_N) -> BestOfN:
-    """The harness's runs as a distribution of the best of `n` next to a reported best of `n`.
-
-    verdict: "best of N below" when P(best of N ≥ reported) < 2.5 %, "best of N above" when
-    P(best of N ≤ reported) < 2.5 %, else "consistent with best of N" (N as a number)."""
+    """The harness's k runs against a reported best of `n`: "best of N below" (the reported
+    value is above what the harness's best of N gives, at α / 2), "best of N above" (below
+    it), "k seeds cannot tell" where neither side can be tested, else "consistent with best
+    of N" (N as a number). Also the normal predictive interval and the power columns."""
     if n < 1:
         raise ValueError(f"best of N needs N ≥ 1, not {n}")
-    v = np.sort(np.asarray(values, dtype=np.float64))
+    v = np.asarray(values, dtype=np.float64)
     k = v.size
-    p_at_least = 1.0 - (np.count_nonzero(v < reported) / k) ** n
-    p_at_most = (np.count_nonzero(v <= reported) / k) ** n
-    std = float(v.std(ddof=1)) if k > 1 else float("nan")
-    if k > 1 and std > 0:
-        p_normal = 1.0 - float(stats.norm.cdf((reported - v.mean()) / std)) ** n
+    if k < 1:
+        raise ValueError("best of N needs at least one run")
+    low, high, (low_test, high_test) = best_of_n_edges(v, n)
+    low, high = float(low), float(high)
+    at_or_above = int(np.count_nonzero(v >= reported))
+    p_rank = 1 - rank_at_least(at_or_above + 1, k, n)
+    std = float(v.std(ddof=1)) if k > 1 else 0.0
+    if std > 0:
+        mean = float(v.mean())
+        interval = tuple(mean + std * predictive_quantile(q, k, n) for q in (ALPHA / 2, 1 - ALPHA / 2))
+        p_at_least = 1 - float(predictive_cdf((reported - mean) / std, k, n))
+        shifts = (predictive_detectable(k, n, ALPHA, False) * std,
+                  predictive_detectable(k, n, ALPHA, True) * std)  # fmt: skip
+        seeds = _fewest_seeds(lambda m: _best_detectable(m, n) * std <= 1.0)
+        expected = mean + std * expected_max_normal(n)
     else:
-        p_normal = float("nan")
-    verdict = f"consistent with best of {n}"
-    if k < 2:
-        verdict = "one seed: no noise estimate"
-    elif p_at_least < ALPHA / 2:
+        interval = shifts = (float("nan"), float("nan"))
+        p_at_least = expected = seeds = float("nan")
+    if reported > high:
         verdict = f"best of {n} below"
-    elif p_at_most < ALPHA / 2:
+    elif reported < low:
         verdict = f"best of {n} above"
-    interval = (_best_of_n_quantile(v, n, ALPHA / 2), _best_of_n_quantile(v, n, 1 - ALPHA / 2))
-    return BestOfN(
-        n, float(expected_best_of_n(v, n)), interval, float(p_at_least), p_normal, verdict
-    )
+    elif not (low_test and high_test):  # a side no test can reach: no claim of consistency
+        verdict = f"{k} seed{'s' if k > 1 else ''} cannot tell"
+    else:
+        verdict = f"consistent with best of {n}"
+    return BestOfN(n, k, float(expected), interval, p_at_least, p_rank, (low, high),
+                   (low_test, high_test), shifts, seeds, verdict)  # fmt: skip
+
+
+def _best_detectable(k: int, n: int) -> float:
+    """The larger of the two shifts (in σ) the predictive test finds with 80 % power."""
+    return max(predictive_detectable(k, n, ALPHA, True), predictive_detectable(k, n, ALPHA, False))
 
 
 @dataclass(frozen=True)
 class Equivalence:
     delta: float
-    interval: tuple[float, float]  # 90 % bootstrap interval of E[best of N]
+    interval: tuple[float, float]  # 90 % interval of the shift reported − harness (mIoU)
     verdict: str
 
 
-def equivalence(values, reported: float, delta: float = DELTA, n: int = BEST_OF_N, seed: int = 0):
-    """TOST in its interval form, like with like: the row is "reproduced within δ" when the
-    90 % interval of the harness's expected best of N (percentile bootstrap over seeds, two
-    one-sided tests at 5 % each) lies inside [reported − δ, reported + δ]; "not shown" when it
-    does not (too few seeds, or a real gap)."""
-    if delta <= 0:
+def equivalence_interval(values, reported, n: int = BEST_OF_N) -> tuple[np.ndarray, np.ndarray]:
+    """The 90 % interval of θ = reported − harness under the normal model, over the last axis
+    (k runs; leading axes: rows, with `reported` one per row)."""
+    v = np.asarray(values, dtype=np.float64)
+    k = v.shape[-1]
+    gap, std = np.asarray(reported) - v.mean(axis=-1), v.std(axis=-1, ddof=1)
+    return (gap - std * predictive_quantile(0.95, k, n), gap - std * predictive_quantile(0.05, k, n))
+
+
+def equivalence(values, reported: float, delta: float = DELTA, n: int = BEST_OF_N):
+    """TOST in its interval form, like with like, under the normal model of `best_of_n`: the
+    paper's runs are the harness's shifted by θ, so (reported − θ − x̄) / s is the pivot T and
+    [reported − x̄ − s T_0.95, reported − x̄ − s T_0.05] is a 90 % interval of θ that carries
+    the harness's spread (x̄ and s) and the reported value's own (one best of N of the same
+    spread). "within ±δ" when it lies inside [−δ, δ] (two one-sided tests at 5 %); "too few
+    seeds" below MIN_EQUIVALENCE_SEEDS; zero spread is no evidence; else "not shown"."""
+    if not delta > 0:
         raise ValueError(f"the equivalence margin must be > 0, not {delta}")
     v = np.asarray(values, dtype=np.float64)
-    if v.size < 2:
-        return Equivalence(delta, (float("nan"), float("nan")), "one seed: no noise estimate")
-    if np.all(v == v[0]):  # no spread: every resample has the same best
-        low = high = float(v[0])
-    else:
-        ci = stats.bootstrap(
-            (v,), lambda x, axis: expected_best_of_n(x, n, axis), confidence_level=0.90,
-            method="percentile", n_resamples=9999, rng=np.random.default_rng(seed),
-        ).confidence_interval  # fmt: skip
-        low, high = float(ci.low), float(ci.high)
-    inside = reported - delta <= low and high <= reported + delta
+    nothing = (float("nan"), float("nan"))
+    if v.size < MIN_EQUIVALENCE_SEEDS:
+        return Equivalence(delta, nothing, f"too few seeds ({v.size} < {MIN_EQUIVALENCE_SEEDS})")
+    std = float(v.std(ddof=1))
+    if std == 0:
+        return Equivalence(delta, nothing, "no spread across seeds: no evidence")
+    low, high = equivalence_interval(v, reported, n)
+    inside = -delta <= low and high <= delta
     return Equivalence(
-        delta, (low, high), f"within ±{delta:g}" if inside else f"not shown within ±{delta:g}"
+        delta, (float(low), float(high)), f"within ±{delta:g}" if inside else f"not shown within ±{delta:g}"
     )
 
 
@@ -317,52 +478,43 @@ def equivalence(values, reported: float, delta: float = DELTA, n: int = BEST_OF_
 
 
 def holm(p_values) -> np.ndarray:
-    """Holm's step-down adjusted p-values (family-wise error ≤ α): the i-th smallest p times
-    (m - i + 1), made monotone and capped at 1; NaN stays NaN and does not count in m."""
+    """Holm's step-down adjusted p-values over the last axis (family-wise error ≤ α): the
+    i-th smallest p times (m - i + 1), made monotone and capped at 1; NaN stays NaN and does
+    not count in m."""
     p = np.asarray(p_values, dtype=np.float64)
-    adjusted = np.full(p.shape, np.nan)
-    finite = np.flatnonzero(~np.isnan(p))
-    order = finite[np.argsort(p[finite], kind="stable")]
-    m = order.size
-    running = 0.0
-    for rank, index in enumerate(order):
-        running = max(running, min(1.0, (m - rank) * p[index]))
-        adjusted[index] = running
-    return adjusted
+    order = np.argsort(p, axis=-1, kind="stable")  # NaN last
+    ranked = np.take_along_axis(p, order, axis=-1)
+    m = np.count_nonzero(~np.isnan(p), axis=-1)[..., None]
+    scaled = np.minimum(1.0, (m - np.arange(p.shape[-1])) * ranked)
+    adjusted = np.maximum.accumulate(np.where(np.isnan(scaled), -np.inf, scaled), axis=-1)
+    out = np.empty_like(p)
+    np.put_along_axis(out, order, np.where(np.isnan(ranked), np.nan, adjusted), axis=-1)
+    return out
 
 
 def per_class_pairwise(table: pd.DataFrame) -> pd.DataFrame:
-    """Every pair of run sets of `class_table` on the same split and part, class by class: the
-    per-class IoU as the tables print it, Welch and Mann-Whitney as in `compare`, each family of
-    p-values Holm-adjusted over the pair's classes; a class is a win only when both adjusted
-    p-values are below α. Classes absent from training (✗) are left out."""
-    rows = []
+    """Every pair of run sets of `class_table` on the same split and part, class by class (the
+    per-class IoU as the tables print it), as one family: every (pair, class) row is tested at
+    α / m (`verdict_test`: exact Mann–Whitney where it can reach that, else Welch) and
+    Holm-adjusted over all m rows. Classes absent from training (✗) are left out, and so are
+    classes every run of both prints the same (often 0.0): nothing to test. Records hold no
+    per-scan matrices (one confusion matrix per sequence), so there is no scan-level test."""
     classes = [c for c in table.columns if c.startswith("cell.")]
-    for (split, part), group in table.groupby(["split", "eval_part"], sort=True):
-        by_method = dict(run_set_groups(group))
-        names = sorted(by_method)
-        for i, a in enumerate(names):
-            for b in names[i + 1 :]:
-                pair = []
-                for column in classes:
-                    va, vb = by_method[a][column].to_numpy(), by_method[b][column].to_numpy()
-                    if np.isnan(va).any() or np.isnan(vb).any():
-                        continue  # ✗: no cell to compare
-                    if np.unique(np.concatenate([va, vb])).size == 1:
-                        continue  # every run prints the same (often 0.0): nothing to test
-                    pair.append((column[len("cell.") :], compare(a, va, b, vb)))
-                welch = holm([c.welch_p for _, c in pair])
-                mann_whitney = holm([c.mann_whitney_p for _, c in pair])
-                for (name, c), pw, pm in zip(pair, welch, mann_whitney):
-                    win = pw < ALPHA and pm < ALPHA
-                    rows.append({
-                        "split": split, "eval_part": part, "class": name, "a": a, "b": b,
-                        "mean_difference": c.mean_difference, "welch_p_holm": pw,
-                        "mann_whitney_p_holm": pm,
-                        "verdict": (f"{a} better" if c.mean_difference > 0 else f"{b} better")
-                        if win else "inconclusive",
-                    })  # fmt: skip
-    return pd.DataFrame(rows)
+    cells = []
+    for split, part, a, ga, b, gb in _pairs(table):
+        for column in classes:
+            va, vb = ga[column].to_numpy(), gb[column].to_numpy()
+            if np.isnan(va).any() or np.isnan(vb).any():
+                continue  # ✗: no cell to compare
+            if np.unique(np.concatenate([va, vb])).size == 1:
+                continue
+            keys = {"split": split, "eval_part": part, "class": column[len("cell.") :]}
+            cells.append((keys, a, va, b, vb))
+    comparisons = [
+        ({**keys, "runs": (va.size, vb.size)}, compare(a, va, b, vb, family=len(cells)))
+        for keys, a, va, b, vb in cells
+    ]
+    return pd.DataFrame(_family(comparisons))
 
 
 # --- One run: an interval over evaluation sequences -----------------------------------------

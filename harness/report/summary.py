@@ -18,6 +18,7 @@ from harness.report.stats import (
     pairwise,
     per_class_pairwise,
     runs_table,
+    seeds_text,
     sequence_interval,
 )
 from harness.report.table_files import write_tables
@@ -46,6 +47,49 @@ def _by_distance(out: Path, records: list[dict]) -> list[str]:
         figure = iou_by_distance(view, out / "figures" / f"{view.name}.png")
         lines += [f"### {markdown(view.run_set.describe())}", "", render_markdown(distance_table(view)),
                   f"![IoU by distance, {markdown(view.run_set.describe())}](figures/{figure.name})", ""]  # fmt: skip
+    return lines
+
+
+PAIRS_NOTE = (
+    "One family: every pair below is tested by the test named (the exact Mann–Whitney, ties "
+    "included, where it can reach α / m with these seeds, else Welch's t-test, a normal model) "
+    "and the p-values are Holm-adjusted over the m pairs, so the table as a whole says "
+    "\"better\" wrongly with probability ≤ 5 %. \"not testable with n seeds\": no test can "
+    "reach the level with so few runs; \"inconclusive\": it could, and did not. Power: the "
+    "smallest difference of means found with 80 % power at α / m with these seeds and the "
+    "pooled spread, and the seeds per method that would find 1 mIoU (docs/concepts.md)."
+)
+
+
+def _between_methods(table, records: list[dict]) -> list[str]:
+    """The pairs of run sets, on mIoU and class by class, each table one Holm family."""
+    lines = []
+    pairs = pairwise(table)
+    if len(pairs):
+        lines += ["", "## Between methods", "", PAIRS_NOTE, "",
+                  "| split | A | B | mean A − B | Welch p | Mann–Whitney p | P(A > B) | test | p (Holm) | verdict | detectable (80 %) | seeds for 1 mIoU |",
+                  "|---|---|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
+        for p in pairs.itertuples():
+            names = " | ".join(markdown(v) for v in (p.split, p.a, p.b))
+            lines.append(
+                f"| {names} | {p.mean_difference:+.2f} | {p.welch_p:.3g} | "
+                f"{p.mann_whitney_p:.3g} | {p.p_improvement:.2f} | {p.test or '–'} | "
+                f"{p.p_holm:.3g} | {p.verdict} | {p.detectable_difference:.2f} | "
+                f"{seeds_text(p.seeds_for_1)} |"
+            )
+    per_class = per_class_pairwise(class_table(records))
+    if len(per_class):
+        lines += ["", "## Between methods, class by class", "",
+                  "One family of every (pair, class) row, tested and Holm-adjusted as above.", "",
+                  "| split | class | A | B | mean A − B | Welch p | Mann–Whitney p | test | p (Holm) | verdict |",
+                  "|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
+        for c in per_class.to_dict("records"):
+            names = " | ".join(markdown(c[k]) for k in ("split", "class", "a", "b"))
+            lines.append(
+                f"| {names} | {c['mean_difference']:+.2f} | {c['welch_p']:.3g} | "
+                f"{c['mann_whitney_p']:.3g} | {c['test'] or '–'} | {c['p_holm']:.3g} | "
+                f"{c['verdict']} |"
+            )
     return lines
 
 
@@ -80,27 +124,7 @@ def write_report(
         lines.append(
             f"| {names} | {g.n} | {g.best:.1f} | {spread} | {g.median:.1f} | {ci} | {over} |"
         )
-    pairs = pairwise(table)
-    if len(pairs):
-        lines += ["", "## Between methods", "", "| split | A | B | mean A − B | Welch p | Mann–Whitney p | P(A > B) | verdict |",
-                  "|---|---|---|---|---|---|---|---|"]  # fmt: skip
-        for p in pairs.itertuples():
-            names = " | ".join(markdown(v) for v in (p.split, p.a, p.b))
-            lines.append(
-                f"| {names} | {p.mean_difference:+.2f} | {p.welch_p:.3g} | "
-                f"{p.mann_whitney_p:.3g} | {p.p_improvement:.2f} | {p.verdict} |"
-            )
-    per_class = per_class_pairwise(class_table(records))
-    if len(per_class):
-        lines += ["", "## Between methods, class by class (Holm-adjusted over each pair's classes)", "",
-                  "| split | class | A | B | mean A − B | Welch p (Holm) | Mann–Whitney p (Holm) | verdict |",
-                  "|---|---|---|---|---|---|---|---|"]  # fmt: skip
-        for c in per_class.to_dict("records"):
-            names = " | ".join(markdown(c[k]) for k in ("split", "class", "a", "b"))
-            lines.append(
-                f"| {names} | {c['mean_difference']:+.2f} | {c['welch_p_holm']:.3g} | "
-                f"{c['mann_whitney_p_holm']:.3g} | {c['verdict']} |"
-            )
+    lines += _between_methods(table, records)
     lines += ["", "## Figures", ""]
     for split in sorted(table.split.unique()):
         # A file name from a record stays one plain name inside figures/ (never '/', '..').

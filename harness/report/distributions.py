@@ -1,0 +1,186 @@
+"""The null distributions and power behind the verdicts of harness/report/stats.py.
+
+- Mann–Whitney, exact with ties: the statistic is the sum of A's midranks over the pooled
+  values; under the null every split of the pooled values into groups of n_A and n_B is equally
+  likely (a permutation distribution), counted exactly by a subset-sum recursion over the
+  doubled midranks (integers), so ties are handled exactly and nothing is sampled.
+- Best of N by rank (distribution-free): when the k harness runs and the paper's N runs are
+  exchangeable, the number J of harness runs above the paper's best of N has
+  P(J ≥ j) = C(k, j) / C(k + N, j) (the j largest of the k + N runs are all harness runs).
+- Best of N, normal predictive: with x̄ and s the mean and sample std of k normal runs and M the
+  best of N further runs of the same normal, T = (M − x̄) / s is a pivot: its law depends only
+  on k and N, T = (max_i Z_i − Z̄) / S with Z_i standard normal, Z̄ ~ N(0, 1/k) and
+  S² ~ χ²_{k−1} / (k − 1) independent. Its CDF, P(T ≤ t) = E[Φ(Z̄ + tS)^N], is computed by
+  quadrature (Gauss–Hermite in Z̄, Gauss–Legendre over the CDF of S). The same law is the Bayesian
+  predictive under the prior 1/σ²; unlike a plug-in normal it carries the uncertainty of x̄
+  and s, so a test on it keeps its level for every k ≥ 2.
+"""
+
+from __future__ import annotations
+
+from functools import lru_cache
+from math import comb
+
+import numpy as np
+from scipy import optimize, special, stats
+
+EXACT_POOLED = 80  # pooled runs up to which Mann–Whitney is counted exactly (beyond: normal)
+POWER = 0.8  # the power at which the smallest detectable difference is quoted
+
+
+def mann_whitney(a, b) -> tuple[np.ndarray, np.ndarray]:
+    """(U of A, two-sided p), over the last axis (leading axes: independent comparisons): U
+    counts the pairs where A's run beats B's, ties one half; p is P(|R − E R| ≥ |r − E R|)
+    under the permutation distribution of A's midrank sum R given the pooled values."""
+    a, b = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
+    pooled = np.concatenate([a, b], axis=-1)  # leading axes alike
+    n_a = a.shape[-1]
+    doubled = np.rint(2 * stats.rankdata(pooled, axis=-1)).astype(np.int64)
+    observed = doubled[..., :n_a].sum(axis=-1)
+    u = observed / 2 - n_a * (n_a + 1) / 2
+    centre = n_a * (pooled.shape[-1] + 1)  # E[doubled rank sum]
+    if pooled.shape[-1] > EXACT_POOLED:
+        return u, stats.mannwhitneyu(a, b, method="asymptotic", axis=-1).pvalue
+    # One exact law per pattern of ties (one for all when there are none).
+    patterns, which = np.unique(
+        np.sort(doubled, axis=-1).reshape(-1, pooled.shape[-1]), axis=0, return_inverse=True
+    )
+    p = np.empty(which.size)
+    distance = np.abs(observed.reshape(-1) - centre)
+    for index, pattern in enumerate(patterns):
+        counts = _rank_sum_counts(tuple(pattern.tolist()), n_a)
+        cumulative = _extreme_shares(counts, centre)
+        rows = which.reshape(-1) == index
+        p[rows] = cumulative[distance[rows]]
+    return u, p.reshape(observed.shape)
+
+
+def _extreme_shares(counts: np.ndarray, centre: int) -> np.ndarray:
+    """share[d]: P(|R − centre| ≥ d) for every integer distance d of the doubled rank sum."""
+    sums = np.arange(counts.size)
+    by_distance = np.bincount(np.abs(sums - centre), weights=counts, minlength=counts.size + 1)
+    return np.cumsum(by_distance[::-1])[::-1] / counts.sum()
+
+
+def welch_p(a, b) -> np.ndarray:
+    """Welch's two-sided p over the last axis (Welch–Satterthwaite degrees of freedom); NaN
+    with fewer than two runs a side or no spread in either."""
+    a, b = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
+    n_a, n_b = a.shape[-1], b.shape[-1]
+    if min(n_a, n_b) < 2:
+        return np.full(np.broadcast_shapes(a.shape[:-1], b.shape[:-1]), np.nan)
+    va, vb = a.var(axis=-1, ddof=1) / n_a, b.var(axis=-1, ddof=1) / n_b
+    se2 = va + vb
+    with np.errstate(invalid="ignore", divide="ignore"):
+        t = (a.mean(axis=-1) - b.mean(axis=-1)) / np.sqrt(se2)
+        df = se2**2 / (va**2 / (n_a - 1) + vb**2 / (n_b - 1))
+        return np.where(se2 > 0, 2 * stats.t.sf(np.abs(t), df), np.nan)
+
+
+@lru_cache(maxsize=4096)
+def _rank_sum_counts(doubled: tuple[int, ...], size: int) -> np.ndarray:
+    """counts[r]: how many subsets of `size` of the pooled runs have doubled-rank sum r."""
+    table = np.zeros((size + 1, sum(doubled) + 1))
+    table[0, 0] = 1.0
+    for r in doubled:
+        table[1:, r:] = table[1:, r:] + table[:-1, : table.shape[1] - r]
+    return table[size]
+
+
+def mann_whitney_floor(n_a: int, n_b: int) -> float:
+    """The smallest two-sided p the exact test can give n_a against n_b runs (no ties)."""
+    return min(1.0, 2 / comb(n_a + n_b, n_a))
+
+
+# --- Best of N by rank ----------------------------------------------------------------------
+
+
+def rank_at_least(j: int, k: int, n: int) -> float:
+    """P(J ≥ j): at least j of k exchangeable harness runs above the best of n others."""
+    if j <= 0:
+        return 1.0
+    if j > k:
+        return 0.0
+    return float(np.prod([(k - i) / (k + n - i) for i in range(j)]))
+
+
+# --- Best of N, normal predictive -----------------------------------------------------------
+
+_HERMITE = 48  # Gauss–Hermite nodes in Z̄
+_SPREAD = 600  # Gauss–Legendre nodes in the probability of S
+
+
+@lru_cache(maxsize=256)
+def _nodes(k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Quadrature nodes and weights of Z̄ ~ N(0, 1/k) and S ~ sqrt(χ²_{k−1} / (k − 1)); S
+    by Gauss–Legendre over its CDF u ∈ (0, 1), E[g(S)] = ∫ g(F⁻¹(u)) du, whose nodes crowd
+    the ends, where S is near 0 (a large t: the tails) or large."""
+    x, w = special.roots_hermitenorm(_HERMITE)
+    u, uw = special.roots_legendre(_SPREAD)
+    s = stats.chi(k - 1, scale=1 / np.sqrt(k - 1)).ppf((u + 1) / 2)
+    return x / np.sqrt(k), w / w.sum(), s, uw / uw.sum()
+
+
+def predictive_cdf(t, k: int, n: int, shift: float = 0.0) -> np.ndarray:
+    """P(T ≤ t) for T = (M − x̄)/s, M the best of n runs shifted up by `shift` σ."""
+    zbar, zw, s, sw = _nodes(k)
+    t = np.asarray(t, dtype=np.float64)
+    x = zbar[:, None] + t[..., None, None] * s[None, :] - shift
+    return np.einsum("...ij,i,j->...", np.exp(n * special.log_ndtr(x)), zw, sw)
+
+
+@lru_cache(maxsize=1024)
+def predictive_quantile(q: float, k: int, n: int) -> float:
+    """The q-quantile of T (k ≥ 2 runs, best of n)."""
+    low, high = -1.0, 1.0
+    while predictive_cdf(low, k, n) > q:
+        low *= 2
+    while predictive_cdf(high, k, n) < q:
+        high *= 2
+    return float(optimize.brentq(lambda t: predictive_cdf(t, k, n) - q, low, high, xtol=1e-10))
+
+
+def expected_max_normal(n: int) -> float:
+    """E[max of n standard normals], by Gauss–Hermite quadrature of n z φ(z) Φ(z)^(n−1)."""
+    x, w = special.roots_hermitenorm(96)
+    return float(np.sum(w * x * n * special.ndtr(x) ** (n - 1)) / w.sum())
+
+
+@lru_cache(maxsize=1024)
+def predictive_detectable(k: int, n: int, alpha: float, upward: bool) -> float:
+    """The shift in σ of the reported best of n (up, or down) that the predictive test at
+    level α/2 on that side finds with probability POWER: the power is
+    1 − P(T' ≤ t_{1−α/2}) upward (T' the pivot with M shifted) and P(T' ≤ t_{α/2}) downward."""
+    if upward:
+        edge = predictive_quantile(1 - alpha / 2, k, n)
+        power = lambda d: 1 - predictive_cdf(edge, k, n, d)  # noqa: E731
+    else:
+        edge = predictive_quantile(alpha / 2, k, n)
+        power = lambda d: predictive_cdf(edge, k, n, -d)  # noqa: E731
+    high = 1.0
+    while power(high) < POWER:
+        high *= 2
+    return float(optimize.brentq(lambda d: power(d) - POWER, 0.0, high, xtol=1e-8))
+
+
+# --- Two groups, Welch / Student power ------------------------------------------------------
+
+
+@lru_cache(maxsize=4096)
+def t_detectable(n_a: int, n_b: int, alpha: float) -> float:
+    """The difference of means in σ that a two-sided t-test at `alpha` with n_a and n_b runs
+    (n_a + n_b − 2 degrees of freedom, the equal-spread case of Welch's) finds with
+    probability POWER (the noncentral t)."""
+    df = n_a + n_b - 2
+    edge = stats.t.isf(alpha / 2, df)
+    scale = np.sqrt(1 / n_a + 1 / n_b)
+
+    def power(d: float) -> float:
+        nc = d / scale
+        # The far tail is below 1e-20 where scipy's noncentral t returns NaN for it.
+        return float(stats.nct.sf(edge, df, nc) + np.nan_to_num(stats.nct.cdf(-edge, df, nc)))
+
+    high = 1.0
+    while power(high) < POWER:
+        high *= 2
+    return float(optimize.brentq(lambda d: power(d) - POWER, 0.0, high, xtol=1e-8))

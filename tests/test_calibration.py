@@ -1,0 +1,150 @@
+"""Issue 35 item 7: every verdict function against a known truth, by simulation.
+
+Under the null (every run from one distribution) no verdict says "better", "below", "above"
+or "within" more often than its nominal level α plus three Monte-Carlo standard errors, for
+k = 2, 5 and 10 seeds; under a large effect each finds it in most trials (floors stated per
+test). The simulations are vectorised: the verdict functions' own primitives over thousands of
+trials at once, each checked against the scalar function on a few trials. docs/concepts.md
+prints the rates (benchmarks/verdict_calibration.py measures them)."""
+
+import numpy as np
+import pytest
+
+from harness.report.distributions import mann_whitney, welch_p
+from harness.report.stats import (
+    ALPHA,
+    TEST_RANK,
+    best_of_n,
+    best_of_n_edges,
+    compare,
+    equivalence,
+    equivalence_interval,
+    holm,
+    verdict_test,
+)
+
+TRIALS = 4000
+SEEDS = (2, 5, 10)
+N = 5  # the paper's best of N
+CLASSES = 13  # pandaset_002's trained classes
+METHODS = 7  # the committed table's methods: 21 pairs
+
+
+def bound(trials: int = TRIALS) -> float:
+    """α plus three Monte-Carlo standard errors of a rate α over `trials`."""
+    return ALPHA + 3 * np.sqrt(ALPHA * (1 - ALPHA) / trials)
+
+
+def rng(*key: int) -> np.random.Generator:
+    return np.random.default_rng([35, *key])
+
+
+def flagged_best_of_n(k: int, shift: float, trials: int = TRIALS, seed: int = 0) -> np.ndarray:
+    """Per trial: is a reported best of N (its runs shifted by `shift` σ) flagged against k
+    harness runs of the same normal."""
+    r = rng(1, k, seed)
+    harness = r.normal(size=(trials, k))
+    reported = r.normal(size=(trials, N)).max(axis=1) + shift
+    low, high, _ = best_of_n_edges(harness, N)
+    return (reported < low) | (reported > high)
+
+
+def pair_p(a: np.ndarray, b: np.ndarray, family: int) -> np.ndarray:
+    """The p-value `compare` uses: its test chosen at α / family, over the last axis."""
+    test = verdict_test(a.shape[-1], b.shape[-1], ALPHA / family)
+    return mann_whitney(a, b)[1] if test == TEST_RANK else welch_p(a, b)
+
+
+@pytest.mark.parametrize("k", SEEDS)
+def test_best_of_n_keeps_its_level_when_the_paper_is_one_of_us(k):
+    assert flagged_best_of_n(k, 0.0).mean() <= bound()
+
+
+def test_best_of_n_finds_a_large_gap():
+    # A reported best 4 σ above (below) what the harness's best of 5 gives, 10 seeds.
+    assert flagged_best_of_n(10, 4.0, 2000).mean() >= 0.8
+    assert flagged_best_of_n(10, -4.0, 2000).mean() >= 0.95
+
+
+def test_best_of_n_edges_are_the_scalar_verdicts():
+    r = rng(2)
+    for k in SEEDS:
+        runs = r.normal(30, 2, size=(20, k))
+        reported = r.normal(30, 2, size=(20, N)).max(axis=1) + r.choice([-6, 0, 6], 20)
+        low, high, _ = best_of_n_edges(runs, N)
+        for i in range(20):
+            verdict = best_of_n(runs[i], reported[i], N).verdict
+            flagged = "below" in verdict or "above" in verdict
+            assert flagged == bool(reported[i] < low[i] or reported[i] > high[i])
+
+
+@pytest.mark.parametrize("k", SEEDS)
+def test_one_pair_keeps_its_level(k):
+    r = rng(3, k)
+    a, b = r.normal(size=(2, TRIALS, k))
+    assert (pair_p(a, b, 1) < ALPHA).mean() <= bound()
+
+
+@pytest.mark.parametrize("k", SEEDS)
+def test_a_tables_pairs_keep_the_family_wise_level(k):
+    r = rng(4, k)
+    runs = r.normal(size=(TRIALS // 4, METHODS, k))
+    i, j = np.triu_indices(METHODS, 1)
+    p = pair_p(runs[:, i], runs[:, j], i.size)
+    any_better = (holm(p) < ALPHA).any(axis=1)
+    assert any_better.mean() <= bound(TRIALS // 4)
+
+
+def test_a_large_difference_between_two_of_seven_methods_is_found():
+    r = rng(5)
+    runs = r.normal(size=(1000, METHODS, 5))
+    runs[:, 0] += 4.0
+    i, j = np.triu_indices(METHODS, 1)
+    found = holm(pair_p(runs[:, i], runs[:, j], i.size))[:, : METHODS - 1] < ALPHA
+    assert found.any(axis=1).mean() >= 0.8
+
+
+@pytest.mark.parametrize("k", SEEDS)
+def test_per_class_keeps_the_family_wise_level(k):
+    r = rng(6, k)
+    a, b = r.normal(size=(2, TRIALS // 4, CLASSES, k))
+    p = pair_p(a, b, CLASSES)
+    assert (holm(p) < ALPHA).any(axis=1).mean() <= bound(TRIALS // 4)
+
+
+@pytest.mark.parametrize("k, floor", [(5, 0.9), (10, 0.99)])
+def test_four_standard_deviations_in_every_class_are_found(k, floor):
+    r = rng(7, k)
+    a, b = r.normal(size=(2, 1000, CLASSES, k))
+    found = (holm(pair_p(a + 4.0, b, CLASSES)) < ALPHA).any(axis=1)
+    assert found.mean() >= floor
+
+
+def test_pair_p_is_what_compare_uses():
+    r = rng(8)
+    for k, family in ((2, 1), (5, 1), (5, 21), (10, 273)):
+        a, b = r.normal(size=(2, k))
+        c = compare("A", a, "B", b, family=family)
+        assert c.p == pytest.approx(float(pair_p(a, b, family)))
+
+
+@pytest.mark.parametrize("k", (3, 5, 10))
+@pytest.mark.parametrize("spread", (0.25, 1.0))
+def test_equivalence_keeps_its_level_at_the_margin(k, spread):
+    # The paper's runs 1 point (= δ) above the harness's: "within ±1" is the false claim.
+    r = rng(9, k, int(4 * spread))
+    harness = r.normal(scale=spread, size=(TRIALS, k))
+    reported = r.normal(scale=spread, size=(TRIALS, N)).max(axis=1) + 1.0
+    low, high = equivalence_interval(harness, reported, N)
+    assert ((-1.0 <= low) & (high <= 1.0)).mean() <= bound()
+
+
+def test_equivalence_is_shown_for_a_small_spread():
+    r = rng(10)
+    harness = r.normal(scale=0.1, size=(1000, 5))
+    reported = r.normal(scale=0.1, size=(1000, N)).max(axis=1)
+    low, high = equivalence_interval(harness, reported, N)
+    assert ((-1.0 <= low) & (high <= 1.0)).mean() >= 0.95
+    assert equivalence(harness[0], reported[0], 1.0, N).interval == pytest.approx(
+        (low[0], high[0])
+    )
