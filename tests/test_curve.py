@@ -22,6 +22,7 @@ from harness.data.subsets import (
 )
 from harness.errors import ConfigError, DataError
 from harness.report.curve import (
+    spread_name,
     CurveSpec,
     classes_table,
     curve_axes,
@@ -298,6 +299,16 @@ def test_the_figure_and_files_from_hand_made_records(tmp_path):
         if line.get_label()[0] != "_"
     }
     assert means == {"WaffleIron": [37.5, 80.0], "3PNet": [50.0]}
+    # 3PNet's only point is one run: no marker of a spread and no band (not a zero-width one).
+    markers = {line.get_color(): line.get_xdata().tolist() for line in ax.get_lines()
+               if line.get_marker() == "o"}  # fmt: skip
+    colours = {line.get_label(): line.get_color() for line in ax.get_lines()}
+    assert markers[colours["WaffleIron"]] == [1.0, 2.0] and markers[colours["3PNet"]] == []
+    band = ax.collections[1].get_paths()  # 3PNet's band: no polygon at all
+    assert len(band) == 0
+    # One seed per draw: the spread is over draws, and the title and note say so.
+    assert "± std over draws, one training seed each" in ax.get_title()
+    assert "std is over draws, one training seed each" in curve_table(spec, curve_points(records, spec)).note
     written = write_curve(tmp_path, records, spec)
     assert sorted(p.name for p in written) == sorted(
         ["curve.png", "curve.md", "curve.tex", "curve-classes.md", "curve-classes.tex", "draws.md"]
@@ -307,6 +318,17 @@ def test_the_figure_and_files_from_hand_made_records(tmp_path):
     assert "road & WaffleIron & 25.0 & 80.0 \\\\" in tex
     assert "37.5 $\\pm$ 17.7 (n=2)" in (tmp_path / "curve.tex").read_text()
     assert "- size 2 frames, draw 1, seed 101: 00/01, 00/02" in (tmp_path / "draws.md").read_text()
+
+
+def test_the_spread_is_named_for_what_it_is_over():
+    spec, records = _hand_made()
+    seeds = [_record("waffleiron", _subset(2, 0), P2, True, seed=2)]  # a second seed, one draw
+    assert spread_name(curve_points(records + seeds, spec)) == "seeds and draws"
+    one_draw = CurveSpec("toy", ("waffleiron",), "default", (_subset(2, 0),))
+    points = curve_points(records + seeds, one_draw)
+    assert spread_name(points) == "seeds of one draw"
+    single = curve_points([records[2]], one_draw)
+    assert spread_name(single) == "nothing: single runs"
 
 
 def test_a_tiny_curve_on_the_toy_split(toy_root, tmp_path, capsys, monkeypatch):

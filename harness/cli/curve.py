@@ -67,8 +67,11 @@ def add_curve(commands) -> None:
         "--part", default="train", help="the part subsets are drawn from (default train)"
     )
     curve.add_argument(
-        "--repeats", type=count(1), default=1, help="seeds per method, size and draw (default 1)"
-    )
+        "--seeds", "--repeats", dest="repeats", type=count(1), default=1, metavar="K",
+        help="training seeds per method, size and draw, derived as `harness run` derives a "
+        "repeat's (harness/seeding.py); with K >= 2 every point has a spread over seeds as well "
+        "as draws (default 1)",
+    )  # fmt: skip
     curve.add_argument(
         "--seed", type=int, default=0,
         help="base seed of the training runs and of the draws (default 0)",

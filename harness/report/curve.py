@@ -33,7 +33,8 @@ from harness.report.tables import DISPLAY_NAMES  # noqa: E402
 ABSENT = "✗"
 NONE = small_tables.NONE
 CURVE_CAPTION = (
-    "Label efficiency: validation mIoU (mean $\\pm$ std over every run of every draw of a size; "
+    "Label efficiency: validation mIoU (mean $\\pm$ std over every run of every draw of a size, "
+    "the note says over what; "
     "\\xmark{} counting 0) against the number of training scans, nested random subsets."
 )
 CLASSES_CAPTION = (
@@ -92,6 +93,23 @@ class CurvePoint:
     @property
     def draws_found(self) -> int:
         return sum(s is not None for s in self.run_sets)
+
+    @property
+    def seeds_per_draw(self) -> int:
+        """The most runs (training seeds) any draw found has."""
+        return max((len(s.runs) for s in self.run_sets if s is not None), default=0)
+
+
+def spread_name(points: list[CurvePoint]) -> str:
+    """What a point's spread is over: draws (one seed each), seeds (one draw), or both."""
+    several = [p for p in points if len(p.values) > 1]
+    draws = any(p.draws_found > 1 for p in several)
+    seeds = any(p.seeds_per_draw > 1 for p in several)
+    if draws and seeds:
+        return "seeds and draws"
+    if draws:
+        return "draws, one training seed each"
+    return "seeds of one draw" if seeds else "nothing: single runs"
 
 
 def subset_of(record: dict) -> Subset | None:
@@ -163,7 +181,8 @@ def curve_table(spec: CurveSpec, points: list[CurvePoint]) -> small_tables.Small
     ]
     note = (
         f" Split {spec.split}, variant {spec.variant}, subsets of part "
-        f"{spec.subsets[0].part} by {spec.subsets[0].by}; n = runs, over draws and seeds."
+        f"{spec.subsets[0].part} by {spec.subsets[0].by}; n = runs; the std is over "
+        f"{spread_name(points)}."
         + (f" Missing: {'; '.join(missing)}." if missing else "")
     )
     return small_tables.SmallTable(["method", *_size_header(spec, points)], rows, note)
@@ -217,7 +236,8 @@ def _class_cell(point: CurvePoint, name: str) -> str:
 
 def curve_axes(spec: CurveSpec, points: list[CurvePoint]) -> plt.Axes:
     """mIoU against training scans (log x axis): per method the mean over runs and draws,
-    a band of ± one std, a dot per run."""
+    a band of ± one std where a point has two runs or more (none for a single run: it has no
+    spread), a dot per run; the title says what the spread is over."""
     fig, ax = plt.subplots(figsize=(6.5, 4.2))
     for method in spec.methods:
         mine = [p for p in points if p.method == method and p.values]
@@ -225,9 +245,12 @@ def curve_axes(spec: CurveSpec, points: list[CurvePoint]) -> plt.Axes:
             continue
         x = np.array([p.scans for p in mine])
         means = np.array([np.mean(p.values) for p in mine])
-        stds = np.array([np.std(p.values, ddof=1) if len(p.values) > 1 else 0.0 for p in mine])
-        (line,) = ax.plot(x, means, "o-", label=_name(method))
-        ax.fill_between(x, means - stds, means + stds, color=line.get_color(), alpha=0.2)
+        stds = np.array([np.std(p.values, ddof=1) if len(p.values) > 1 else np.nan for p in mine])
+        (line,) = ax.plot(x, means, "-", label=_name(method))
+        several = ~np.isnan(stds)
+        ax.plot(x[several], means[several], "o", color=line.get_color())
+        band = np.where(several, stds, np.nan)  # NaN: a gap in the band, not a zero width
+        ax.fill_between(x, means - band, means + band, color=line.get_color(), alpha=0.2)
         for p in mine:
             ax.plot([p.scans] * len(p.values), p.values, ".", color=line.get_color(), alpha=0.6)
     ax.set_xscale("log")
@@ -236,7 +259,10 @@ def curve_axes(spec: CurveSpec, points: list[CurvePoint]) -> plt.Axes:
     ax.minorticks_off()
     ax.set_xlabel("training scans (log scale)")
     ax.set_ylabel("val mIoU (%), absent classes counting 0")
-    ax.set_title(f"Label efficiency on {spec.split} (band: ± std over seeds and draws)", fontsize=9)
+    ax.set_title(
+        f"Label efficiency on {spec.split} (band: ± std over {spread_name(points)}; "
+        "dots: runs)", fontsize=9,
+    )  # fmt: skip
     ax.legend(fontsize=8)
     fig.tight_layout()
     return ax
