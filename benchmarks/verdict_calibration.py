@@ -43,7 +43,9 @@ def null_rates(k: int, trials: int) -> dict[str, float]:
         "one pair (better)": (pair_p(a, b, 1) < ALPHA).mean(),
         f"{METHODS} methods, any of {i.size} pairs": (
             holm(pair_p(runs[:, i], runs[:, j], i.size)) < ALPHA
-        ).any(axis=1).mean(),
+        )
+        .any(axis=1)
+        .mean(),
         f"2 methods, any of {CLASSES} classes": (holm(pair_p(ca, cb, CLASSES)) < ALPHA)
         .any(axis=1)
         .mean(),
@@ -84,7 +86,9 @@ def main() -> None:
         cells = [f"{rates[k][name]:.3f}" if name in rates[k] else "–" for k in SEEDS]
         print(f"| {name} | " + " | ".join(cells) + " |")
     se = np.sqrt(ALPHA * (1 - ALPHA) / args.trials)
-    print(f"\nnominal {ALPHA}; Monte-Carlo SE {se:.4f} ({args.trials} trials; 1/4 of them for families)")
+    print(
+        f"\nnominal {ALPHA}; Monte-Carlo SE {se:.4f} ({args.trials} trials; 1/4 of them for families)"
+    )
     shifts = np.arange(0, 8.5, 0.5)
     fig, axes = plt.subplots(1, 3, figsize=(13, 3.8), sharey=True)
     for ax, k in zip(axes, (3, 5, 10)):

@@ -145,6 +145,4 @@ def test_equivalence_is_shown_for_a_small_spread():
     reported = r.normal(scale=0.1, size=(1000, N)).max(axis=1)
     low, high = equivalence_interval(harness, reported, N)
     assert ((-1.0 <= low) & (high <= 1.0)).mean() >= 0.95
-    assert equivalence(harness[0], reported[0], 1.0, N).interval == pytest.approx(
-        (low[0], high[0])
-    )
+    assert equivalence(harness[0], reported[0], 1.0, N).interval == pytest.approx((low[0], high[0]))

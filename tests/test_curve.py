@@ -22,12 +22,12 @@ from harness.data.subsets import (
 )
 from harness.errors import ConfigError, DataError
 from harness.report.curve import (
-    spread_name,
     CurveSpec,
     classes_table,
     curve_axes,
     curve_points,
     curve_table,
+    spread_name,
     write_curve,
 )
 from harness.report.selection import SelectionError
@@ -308,7 +308,10 @@ def test_the_figure_and_files_from_hand_made_records(tmp_path):
     assert len(band) == 0
     # One seed per draw: the spread is over draws, and the title and note say so.
     assert "± std over draws, one training seed each" in ax.get_title()
-    assert "std is over draws, one training seed each" in curve_table(spec, curve_points(records, spec)).note
+    assert (
+        "std is over draws, one training seed each"
+        in curve_table(spec, curve_points(records, spec)).note
+    )
     written = write_curve(tmp_path, records, spec)
     assert sorted(p.name for p in written) == sorted(
         ["curve.png", "curve.md", "curve.tex", "curve-classes.md", "curve-classes.tex", "draws.md"]

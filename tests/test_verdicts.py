@@ -10,9 +10,9 @@ import pytest
 from scipy import stats
 
 from harness.cli.main import main
+from harness.report.distributions import predictive_cdf, predictive_quantile, rank_at_least
 from harness.report.reported_check import check, cross_table_mismatches, miou_mismatches
 from harness.report.small_tables import reproduction_rows
-from harness.report.distributions import predictive_cdf, predictive_quantile, rank_at_least
 from harness.report.stats import (
     TEST_RANK,
     TEST_WELCH,
@@ -91,7 +91,9 @@ def test_best_of_n_normal_predictive_by_students_t():
     # Runs 10, 12, N = 1: x̄ 11, s √2; flagged beyond 11 ± √2 · √1.5 · t(0.975, 1) = 11 ± 22.0.
     edge = np.sqrt(2) * np.sqrt(1.5) * stats.t.ppf(0.975, 1)
     b = best_of_n([10.0, 12.0], 11 + edge - 0.01, 1)
-    assert b.verdict == "consistent with best of 1" and b.flags == pytest.approx((11 - edge, 11 + edge))
+    assert b.verdict == "consistent with best of 1" and b.flags == pytest.approx(
+        (11 - edge, 11 + edge)
+    )
     assert b.interval == pytest.approx((11 - edge, 11 + edge))
     assert best_of_n([10.0, 12.0], 11 + edge + 0.01, 1).verdict == "best of 1 below"
     assert best_of_n([10.0, 12.0], 11 - edge - 0.01, 1).verdict == "best of 1 above"
@@ -371,7 +373,13 @@ def test_one_seed_row_has_every_column_and_says_why():
     [row] = table.rows
     assert len(row) == len(table.header) == 14
     assert row[6:13] == [
-        "", "–", "1 seed cannot tell (none)", "[–, –]", "–", "–", "too few seeds (1 < 3)"
+        "",
+        "–",
+        "1 seed cannot tell (none)",
+        "[–, –]",
+        "–",
+        "–",
+        "too few seeds (1 < 3)",
     ]
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 from pathlib import Path
 
 from harness.cli.common import add, count, results_folder, writable_out
@@ -67,11 +68,14 @@ def add_curve(commands) -> None:
         "--part", default="train", help="the part subsets are drawn from (default train)"
     )
     curve.add_argument(
-        "--seeds", "--repeats", dest="repeats", type=count(1), default=1, metavar="K",
+        "--seeds", dest="repeats", type=count(1), default=argparse.SUPPRESS, metavar="K",
         help="training seeds per method, size and draw, derived as `harness run` derives a "
         "repeat's (harness/seeding.py); with K >= 2 every point has a spread over seeds as well "
-        "as draws (default 1)",
+        "as draws (default 1; the same as --repeats)",
     )  # fmt: skip
+    curve.add_argument(
+        "--repeats", type=count(1), default=1, help="seeds per method, size and draw (default 1)"
+    )
     curve.add_argument(
         "--seed", type=int, default=0,
         help="base seed of the training runs and of the draws (default 0)",

@@ -182,8 +182,7 @@ def curve_table(spec: CurveSpec, points: list[CurvePoint]) -> small_tables.Small
     note = (
         f" Split {spec.split}, variant {spec.variant}, subsets of part "
         f"{spec.subsets[0].part} by {spec.subsets[0].by}; n = runs; the std is over "
-        f"{spread_name(points)}."
-        + (f" Missing: {'; '.join(missing)}." if missing else "")
+        f"{spread_name(points)}." + (f" Missing: {'; '.join(missing)}." if missing else "")
     )
     return small_tables.SmallTable(["method", *_size_header(spec, points)], rows, note)
 

@@ -216,7 +216,7 @@ def compare(a_name: str, a_values, b_name: str, b_values, family: int = 1) -> Co
 
 
 def pair_verdict(a: str, b: str, difference: float, test: str, p: float, runs) -> str:
-    """"A better" / "B better" when p < α; "not testable with n_A + n_B seeds" where no test
+    """ "A better" / "B better" when p < α; "not testable with n_A + n_B seeds" where no test
     can reach the level with so few runs; "not testable: no spread" where every run of both
     is equal (zero spread is no evidence); else "inconclusive"."""
     if not test:
@@ -409,7 +409,9 @@ def best_of_n(values, reported: float, n: int = BEST_OF_N) -> BestOfN:
     std = float(v.std(ddof=1)) if k > 1 else 0.0
     if std > 0:
         mean = float(v.mean())
-        interval = tuple(mean + std * predictive_quantile(q, k, n) for q in (ALPHA / 2, 1 - ALPHA / 2))
+        interval = tuple(
+            mean + std * predictive_quantile(q, k, n) for q in (ALPHA / 2, 1 - ALPHA / 2)
+        )
         p_at_least = 1 - float(predictive_cdf((reported - mean) / std, k, n))
         shifts = (predictive_detectable(k, n, ALPHA, False) * std,
                   predictive_detectable(k, n, ALPHA, True) * std)  # fmt: skip
@@ -448,7 +450,10 @@ def equivalence_interval(values, reported, n: int = BEST_OF_N) -> tuple[np.ndarr
     v = np.asarray(values, dtype=np.float64)
     k = v.shape[-1]
     gap, std = np.asarray(reported) - v.mean(axis=-1), v.std(axis=-1, ddof=1)
-    return (gap - std * predictive_quantile(0.95, k, n), gap - std * predictive_quantile(0.05, k, n))
+    return (
+        gap - std * predictive_quantile(0.95, k, n),
+        gap - std * predictive_quantile(0.05, k, n),
+    )
 
 
 def equivalence(values, reported: float, delta: float = DELTA, n: int = BEST_OF_N):
@@ -470,7 +475,9 @@ def equivalence(values, reported: float, delta: float = DELTA, n: int = BEST_OF_
     low, high = equivalence_interval(v, reported, n)
     inside = -delta <= low and high <= delta
     return Equivalence(
-        delta, (float(low), float(high)), f"within ±{delta:g}" if inside else f"not shown within ±{delta:g}"
+        delta,
+        (float(low), float(high)),
+        f"within ±{delta:g}" if inside else f"not shown within ±{delta:g}",
     )
 
 

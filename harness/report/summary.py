@@ -54,8 +54,8 @@ PAIRS_NOTE = (
     "One family: every pair below is tested by the test named (the exact Mann–Whitney, ties "
     "included, where it can reach α / m with these seeds, else Welch's t-test, a normal model) "
     "and the p-values are Holm-adjusted over the m pairs, so the table as a whole says "
-    "\"better\" wrongly with probability ≤ 5 %. \"not testable with n seeds\": no test can "
-    "reach the level with so few runs; \"inconclusive\": it could, and did not. Power: the "
+    '"better" wrongly with probability ≤ 5 %. "not testable with n seeds": no test can '
+    'reach the level with so few runs; "inconclusive": it could, and did not. Power: the '
     "smallest difference of means found with 80 % power at α / m with these seeds and the "
     "pooled spread, and the seeds per method that would find 1 mIoU (docs/concepts.md)."
 )
