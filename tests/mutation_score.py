@@ -21,6 +21,7 @@ SCOPE = (
     "harness.train.losses.*",
     "harness.data.labels.*",
     "harness.report.stats.*",
+    "harness.report.distributions.*",  # the verdicts' null laws and power
     "harness.report.selection.*",
     "harness.report.convention.*",  # the per-class values and the mIoU a table prints
     # tables.py: the cell logic only (marks, cell text)
