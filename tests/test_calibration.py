@@ -146,3 +146,53 @@ def test_equivalence_is_shown_for_a_small_spread():
     low, high = equivalence_interval(harness, reported, N)
     assert ((-1.0 <= low) & (high <= 1.0)).mean() >= 0.95
     assert equivalence(harness[0], reported[0], 1.0, N).interval == pytest.approx((low[0], high[0]))
+
+
+def test_vectorised_welch_and_mann_whitney_are_scipys_row_by_row():
+    from scipy import stats
+
+    r = rng(11)
+    a, b = r.normal(size=(6, 4)), r.normal(size=(6, 5)) + 1.0  # no ties: scipy's exact is right
+    welch, (u, mw) = welch_p(a, b), mann_whitney(a, b)
+    for i in range(6):
+        assert welch[i] == pytest.approx(stats.ttest_ind(a[i], b[i], equal_var=False).pvalue)
+        exact = stats.mannwhitneyu(a[i], b[i], method="exact")
+        assert (u[i], mw[i]) == pytest.approx((exact.statistic, exact.pvalue))
+    assert welch_p(a[:, :1], b).shape == (6,) and np.isnan(welch_p(a[:, :1], b)).all()
+    assert np.isnan(welch_p(np.ones((2, 3)), np.ones((2, 3)))).all()  # no spread: no test
+
+
+@pytest.mark.parametrize("k, family", [(5, 1), (5, 21), (3, 1)])
+def test_the_detectable_difference_has_80_percent_power(k, family):
+    from harness.report.stats import detectable
+
+    # Two runs sets of pooled std 1 exactly: the detectable difference is in units of σ.
+    base = np.linspace(-1, 1, k)
+    base /= base.std(ddof=1)
+    d = detectable(base, base, family)["detectable_difference"]
+    r = rng(12, k, family)
+    a, b = r.normal(size=(2, 20000, k))
+    from scipy import stats
+
+    t = stats.ttest_ind(a + d, b, axis=1).pvalue  # the equal-spread t-test the power is of
+    assert (t < ALPHA / family).mean() == pytest.approx(0.8, abs=3 * np.sqrt(0.16 / 20000))
+
+
+def test_the_seeds_for_one_point_are_the_fewest_with_80_percent_power():
+    from scipy import stats
+
+    from harness.report.stats import detectable
+
+    a, b = np.array([0.0, 2.0]), np.array([10.0, 12.0, 14.0])  # pooled var (2 + 2·4) / 3
+    spread = np.sqrt(10 / 3)
+    seeds = detectable(a, b)["seeds_for_1"]
+
+    def power(n: int) -> float:  # the noncentral t of n + n runs, difference 1, by simulation
+        x = rng(13, n).normal(scale=spread, size=(2, 20000, n))
+        return (stats.ttest_ind(x[0] + 1.0, x[1], axis=1).pvalue < ALPHA).mean()
+
+    assert power(seeds) >= 0.8 - 0.01 and power(seeds - 1) <= 0.8 + 0.01
+    assert seeds == pytest.approx(2 * (1.96 + 0.84) ** 2 * spread**2, abs=2)  # normal approx.
+    one = detectable([1.0], b)
+    assert np.isnan(one["detectable_difference"]) and np.isnan(one["seeds_for_1"])
+    assert detectable(a * 100, b * 100)["seeds_for_1"] == 201  # past the search: MAX_SEEDS + 1
