@@ -196,3 +196,32 @@ def test_the_seeds_for_one_point_are_the_fewest_with_80_percent_power():
     one = detectable([1.0], b)
     assert np.isnan(one["detectable_difference"]) and np.isnan(one["seeds_for_1"])
     assert detectable(a * 100, b * 100)["seeds_for_1"] == 201  # past the search: MAX_SEEDS + 1
+
+
+def test_the_best_of_n_power_columns_by_simulation():
+    # Runs of std 0.25: 1 mIoU is a 4 σ shift. At the seeds the row names, the verdict finds a
+    # paper best of 5 shifted 4 σ up in ≥ 80 % of trials (the high side is the normal
+    # predictive's for k ≤ 39 N, the test the power columns are of); one seed fewer, it does not.
+    runs = np.linspace(-1, 1, 5)
+    runs *= 0.25 / runs.std(ddof=1)
+    row = best_of_n(runs, 0.0, N)
+    seeds, se = row.seeds_for_1, 3 * np.sqrt(0.16 / 8000)
+    assert 2 < seeds < 40
+    assert flagged_best_of_n(seeds, 4.0, 8000, seed=3).mean() >= 0.8 - se
+    weaker = min(flagged_best_of_n(seeds - 1, 4.0, 8000, seed=4).mean(),
+                 _flagged_low_by_predictive(seeds - 1, 8000))  # fmt: skip
+    assert weaker <= 0.8 + se
+    # The shifts the row quotes at k = 5, in mIoU: up, by simulation of the same verdict.
+    up = row.detectable[1] / 0.25
+    assert flagged_best_of_n(5, up, 8000, seed=5).mean() == pytest.approx(0.8, abs=se)
+
+
+def _flagged_low_by_predictive(k: int, trials: int) -> float:
+    """Share of trials the normal predictive's low edge flags a best of N shifted 4 σ down."""
+    from harness.report.distributions import predictive_quantile
+
+    r = rng(14, k)
+    harness = r.normal(size=(trials, k))
+    reported = r.normal(size=(trials, N)).max(axis=1) - 4.0
+    edge = harness.mean(axis=1) + harness.std(axis=1, ddof=1) * predictive_quantile(ALPHA / 2, k, N)
+    return float((reported < edge).mean())

@@ -126,6 +126,7 @@ def test_welch_of_two_runs_each_by_closed_form_decides_where_mann_whitney_cannot
         one = compare("A", [30.0], "B", [20.0, 21.0, 22.0])
     assert np.isnan(one.welch_p) and one.mann_whitney_p == pytest.approx(2 / 4)
     assert one.p_improvement == 1.0 and one.verdict == "not testable with 1 + 3 seeds"
+    assert np.isnan(one.p)  # no test, no p
     assert (one.a, one.b) == ("A", "B")
 
 
