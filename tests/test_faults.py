@@ -1356,3 +1356,102 @@ def test_a_killed_writers_staging_is_removed_and_a_linked_out_keeps_its_link(tmp
     with replaced_folder(tmp_path / "link") as staging:
         (staging / "again").write_text("3")
     assert (tmp_path / "link").is_symlink() and (out / "again").is_file()
+
+
+# ---------------------------------------------------------------- what a plug-in's pipeline returns
+
+
+@pytest.fixture
+def pointwise(tmp_path, monkeypatch):
+    """The per-point plug-in of tests/test_pipeline.py, installed, its pipeline class given."""
+    from tests.test_pipeline import POINTWISE, RECIPE
+    from tests.test_plugins import install
+
+    site = tmp_path / "site"
+    install(
+        site, "pointwise-plugin", "[harness.methods]\npointwise = pointwise_plugin:Pointwise\n",
+        {"pointwise_plugin/__init__.py": POINTWISE, "pointwise_plugin/pointwise.yaml": RECIPE},
+    )  # fmt: skip
+    monkeypatch.syspath_prepend(str(site))
+    import importlib
+
+    return importlib.import_module("pointwise_plugin").PerPoint
+
+
+def _shifted_upsample(shift):
+    def evaluation_sample(self, scan, rng):
+        sample = self._sample(scan)
+        sample.upsample = sample.upsample + shift
+        return sample
+
+    return evaluation_sample
+
+
+def _fewer_points(self, scan, rng):
+    sample = self._sample(scan)
+    sample.upsample = sample.upsample[:-1]
+    return sample
+
+
+def _scores(change):
+    from harness.train.pipeline import InputPipeline
+
+    def point_scores(self, probabilities, sample):
+        return change(InputPipeline.point_scores(self, probabilities, sample))
+
+    return point_scores
+
+
+PIPELINE_FAULTS = [
+    ("point_scores", _scores(lambda s: s * np.nan),
+     "the point scores hold non-finite values"),
+    ("point_scores", _scores(lambda s: s[:1]),
+     "the point scores are float32 of shape (1, 19); expected floating-point scores of shape "
+     "(points, classes) = ({points}, 19), one row per point of the scan"),
+    ("point_scores", _scores(lambda s: s.astype(np.int64)),
+     "the point scores are int64 of shape"),
+    ("evaluation_sample", _shifted_upsample(-1),
+     "an evaluation sample's upsample runs from -1 to {before}; expected output positions 0 to {last}"),
+    ("evaluation_sample", _shifted_upsample(1),
+     "an evaluation sample's upsample runs from 1 to {points}; expected output positions 0 to {last}"),
+    ("evaluation_sample", _fewer_points,
+     "an evaluation sample's upsample is int64 of shape ({last},); expected integer indices of "
+     "shape (points,) = ({points},)"),
+]
+
+
+@pytest.mark.parametrize(
+    "attribute, fault, message", PIPELINE_FAULTS,
+    ids=["nan-scores", "one-row-broadcast", "integer-scores", "negative-upsample",
+         "upsample-past-the-end", "fewer-points-than-the-scan"],
+)  # fmt: skip
+def test_a_plugins_wrong_point_scores_are_refused_before_training(
+    pointwise, toy_root, tmp_path, capsys, monkeypatch, attribute, fault, message
+):
+    monkeypatch.setattr(pointwise, attribute, fault)
+    assert _run(toy_root, tmp_path / "results", method="pointwise", sets=[]) == 2
+    err = _error(capsys)
+    assert "method pointwise (distribution pointwise-plugin 0.1): " in err
+    # The first scan scored: val's first, 16 bytes a point (x, y, z, intensity float32).
+    points = (toy_root / "sequences/01/velodyne/000000.bin").stat().st_size // 16
+    assert message.format(points=points, last=points - 1, before=points - 2) in err, err
+    _no_records(tmp_path / "results")
+    assert not list((tmp_path / "results").glob("runs/**/last.pt"))  # refused before an epoch
+
+
+@pytest.mark.parametrize("shift", [100, -5])
+def test_a_plugins_training_labels_out_of_range_are_refused(
+    pointwise, toy_root, tmp_path, capsys, monkeypatch, shift
+):
+    collate = pointwise.collate
+
+    def shifted(self, samples):
+        batch = collate(self, samples)
+        batch.labels[batch.labels >= 0] += shift
+        return batch
+
+    monkeypatch.setattr(pointwise, "collate", shifted)
+    assert _run(toy_root, tmp_path / "results", method="pointwise", sets=[]) == 2
+    err = _error(capsys)
+    assert "the batch's labels" in err and "expected training ids 0 to 18 or -1 (ignored)" in err, err
+    _no_records(tmp_path / "results")

@@ -27,6 +27,7 @@ from harness.run.submission import (
     zip_path,
 )
 from harness.train.engine import iter_predictions, load_checkpoint, resolve_device
+from harness.train.outputs import method_origin
 from harness.train.method import get_method
 
 
@@ -81,7 +82,8 @@ def predict_part(run: dict, split, method, root: Path, part: str, device_name="c
         run["seed"],
         config.data.laser_root,
     )
-    return frames, iter_predictions(model, dataset, config, device, progress=progress)
+    return frames, iter_predictions(model, dataset, config, device, progress=progress,
+                                    method=method_origin(method.name))  # fmt: skip
 
 
 def export_predictions(

@@ -46,6 +46,7 @@ from harness.train.distance import distance_confusions
 from harness.train.distributed import Distributed
 from harness.train.method import Method, check_logits, check_model_size
 from harness.train.metrics import confusion_matrix, iou_per_class, miou_all_from_ious
+from harness.train.outputs import Boundary, method_origin
 
 LAST = "last.pt"
 BEST = "best.pt"
@@ -202,6 +203,7 @@ def train_and_evaluate(
     score already computed for those weights is reused, never recomputed.
     `stop_after_epoch` ends training early without evaluating (tests of resume)."""
     training = Training.build(method, split, root, config, seed, device, cache_dir)
+    training.check_scoring()
     training.resume(run_dir / LAST)
     training.fit(run_dir, progress, stop_after_epoch)
     return training.score(run_dir, progress)
@@ -295,7 +297,7 @@ class Training:
     validate_every: int | None  # validation cadence during training (None: never)
     state: dict = field(default_factory=_fresh_state)
     resumed_from: int | None = None
-    method: str = "?"
+    method: str = "?"  # as method_origin gives it
     logits_checked: bool = False  # the method boundary's check, once per run
 
     @classmethod
@@ -328,7 +330,7 @@ class Training:
             config, seed, device, ddp, model,
             Optimisation.create(model, config, steps_per_epoch, device), train_set, eval_sets,
             every if SELECTION_PART in eval_sets else None,  # nothing to validate on otherwise
-            method=method.name,
+            method=method_origin(method.name),
         )  # fmt: skip
 
     @property
@@ -395,6 +397,7 @@ class Training:
                 classes = len(self.train_set.split.classes)
                 check_logits(logits, self.method, (*batch.labels.shape[:1], classes,
                                                    batch.labels.shape[1]))  # fmt: skip
+                Boundary(self.method, classes).training_labels(batch.labels, logits.shape)
                 self.logits_checked = True
             loss = pipeline.loss(output, batch)
             value = float(loss.detach())  # read for the progress bar anyway: the check is free
@@ -456,7 +459,20 @@ class Training:
 
     def _evaluate(self, data: EvaluationSet, progress: bool) -> Evaluation:
         return evaluate(self.model, data, self.config, self.device,
-                        progress=progress and self.ddp.main, ddp=self.ddp)  # fmt: skip
+                        progress=progress and self.ddp.main, ddp=self.ddp, method=self.method)  # fmt: skip
+
+    def check_scoring(self) -> None:
+        """Score the first scan of the first scored part with the initial weights before any
+        training: a pipeline whose samples or point scores are wrong fails now, not after
+        the whole training. No random state is drawn from or changed."""
+        if not self.eval_sets:
+            return
+        data = next(iter(self.eval_sets.values()))
+        devices = [self.device] if self.device.type == "cuda" else []
+        with torch.random.fork_rng(devices=devices):
+            for _ in iter_predictions(self.model, data, self.config, self.device, [0],
+                                      progress=False, method=self.method, workers=0):  # fmt: skip
+                pass
 
     def score(self, run_dir: Path, progress: bool) -> TrainingOutcome:
         """Score every labelled part once with the weights the policy names."""
@@ -549,33 +565,42 @@ def iter_predictions(
     device: torch.device,
     indices: list[int] | None = None,
     progress: bool = True,
+    method: str = "?",
+    workers: int | None = None,
 ):
-    """(item, training-id prediction of every original point) for each scan of `dataset`."""
+    """(item, training-id prediction of every original point) for each scan of `dataset`;
+    `method` names it when what its pipeline gives is refused (harness/train/outputs.py)."""
     model.eval()  # DropPath off, BatchNorm on running statistics, for every vote
+    options = _loader_options(config, device, training=False)
+    if workers is not None:
+        options["num_workers"] = workers
     loader = DataLoader(
         dataset,
         batch_size=max(config.train.batch_size, 1),
         sampler=_ListSampler(list(range(len(dataset))) if indices is None else indices),
         collate_fn=keep_items,
-        **_loader_options(config, device, training=False),
+        **options,
         # Its own generator: scoring never draws from the training's random state, so
         # how often a run is validated cannot change its weights.
         generator=torch.Generator().manual_seed(0),
     )
     use_amp = config.train.amp and device.type == "cuda"
     pipeline = dataset.pipeline
+    boundary = Boundary(method, len(dataset.split.classes))
     for items in tqdm(loader, desc="predicting", unit="batch", disable=not progress, leave=False):
         samples = [v for item in items for v in item.votes]
         batch = pipeline.collate(samples).to(device)
         with torch.autocast(device_type=device.type, dtype=torch.float16, enabled=use_amp):
             logits = pipeline.logits(pipeline.forward(model, batch))
+        positions = logits.shape[-1] if isinstance(logits, torch.Tensor) and logits.dim() else -1
+        check_logits(logits, method, (len(samples), boundary.classes, positions))
         if not bool(torch.isfinite(logits).all()):  # one pass; NaN would argmax to class 0
             raise HarnessError("evaluation: the model's logits hold non-finite values (NaN or inf)")
         probabilities = torch.softmax(logits.float(), dim=1).cpu().numpy()
         position = 0
         for item in items:
-            votes = vote(probabilities[position : position + len(item.votes)], item.votes,
-                         pipeline.point_scores)  # fmt: skip
+            scores = _checked_scores(pipeline.point_scores, boundary, len(item.distances))
+            votes = vote(probabilities[position : position + len(item.votes)], item.votes, scores)
             position += len(item.votes)
             yield item, votes.argmax(axis=1)
 
@@ -587,6 +612,7 @@ def evaluate(
     device: torch.device,
     progress: bool = True,
     ddp: Distributed | None = None,
+    method: str = "?",
 ) -> Evaluation:
     """Score every original point of every scan (nearest kept point's prediction)."""
     ddp = ddp or Distributed()
@@ -595,7 +621,8 @@ def evaluate(
     per_sequence: dict[str, np.ndarray] = {}
     per_distance = np.zeros((len(DISTANCE_BINS), num_classes, num_classes), np.int64)
     indices = list(range(ddp.rank, len(dataset), ddp.world))
-    for item, predicted in iter_predictions(model, dataset, config, device, indices, progress):
+    for item, predicted in iter_predictions(model, dataset, config, device, indices, progress,
+                                            method):  # fmt: skip
         if item.labels is None:
             raise DataError(
                 f"{dataset.root}/{item.ref.sequence}",
@@ -632,6 +659,20 @@ def vote(probabilities: np.ndarray, votes: list, point_scores) -> np.ndarray:
     for p, sample in zip(probabilities, votes):
         total += point_scores(p, sample)
     return total
+
+
+def _checked_scores(point_scores, boundary: Boundary, points: int):
+    """The pipeline's `point_scores` for a scan of `points` points, its sample and its
+    result checked at the boundary (a pass over the indices and the scores, small beside
+    the forward that made them)."""
+
+    def checked(probabilities: np.ndarray, sample) -> np.ndarray:
+        boundary.evaluation_sample(sample, points, probabilities.shape[1])
+        scores = point_scores(probabilities, sample)
+        boundary.point_scores(scores, points)
+        return scores
+
+    return checked
 
 
 def _unwrap(model: torch.nn.Module) -> torch.nn.Module:
