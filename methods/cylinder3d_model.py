@@ -28,6 +28,7 @@ import torch
 from torch import nn
 
 from methods.scatter import scatter_max
+from methods.sparse.sites import check_sites
 
 CONTEXT_A, CONTEXT_B = (1, 3, 3), (3, 1, 3)  # the asymmetric pair of kernels
 RECON_KERNELS = ((3, 1, 1), (1, 3, 1), (1, 1, 3))
@@ -180,6 +181,7 @@ class AsymmetricUNet(nn.Module):  # the authors' Asymm_3d_spconv
 
     def forward(self, features, coords, batch_size: int) -> torch.Tensor:
         """(V, classes) logits of the input voxels, in their order."""
+        check_sites(coords, self.grid, batch_size)  # once a batch; the layers' derive from them
         x = self.downCntx(self.sp.SparseConvTensor(features, coords, self.grid, batch_size))
         skips = []
         for level in range(self.levels):

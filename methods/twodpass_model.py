@@ -24,6 +24,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from methods.scatter import scatter_mean
+from methods.sparse.sites import check_sites
 
 SLOPE = 0.1  # every LeakyReLU of the baseline
 
@@ -128,6 +129,9 @@ class TwoDPassBaseline(nn.Module):
         voxel = scatter_mean(
             self.voxel_3d_generator.PPmodel(point_features), fine.point_voxel, len(fine.coords)
         )
+        # The sites of every tensor built below, once a batch rather than in every layer.
+        for scale, shape in [(fine, self.shapes[0]), *zip(scales[1:], self.shapes)]:
+            check_sites(scale.coords, shape, batch_size)
         x = self.sp.SparseConvTensor(voxel, fine.coords, self.shapes[0], batch_size)
         per_point = []
         for block, here, nxt, shape in zip(self.spv_enc, scales[:-1], scales[1:], self.shapes):

@@ -1455,3 +1455,83 @@ def test_a_plugins_training_labels_out_of_range_are_refused(
     err = _error(capsys)
     assert "the batch's labels" in err and "expected training ids 0 to 18 or -1 (ignored)" in err, err
     _no_records(tmp_path / "results")
+
+
+# ---------------------------------------------------------------- sparse sites a backend cannot hold
+
+
+def _sites(*rows) -> torch.Tensor:
+    return torch.tensor(rows, dtype=torch.int64)
+
+
+# Grown by MAX_REACH = 8 cells a side, (2**20 - 16) x (2**21 - 16) x (2**21 - 16) has
+# 2**62 keys a scan: a batch of 1 fits int64 (2**63 - 1), a batch of 2 (2**63) does not.
+WIDE = [2**20 - 16, 2**21 - 16, 2**21 - 16]
+
+
+def test_a_spatial_shape_whose_key_would_overflow_int64_is_refused():
+    from methods.sparse import check_sites
+    from methods.sparse.kernel_map import submanifold_map
+
+    far = _sites([0, 0, 0, 0], [0, WIDE[0] - 1, WIDE[1] - 1, WIDE[2] - 1], [0, 1, 0, 0])
+    check_sites(far, WIDE, 1)  # the largest batch that fits
+    # and there the keys are exact: the corner and its neighbour along d0 pair, the far
+    # corner pairs with nothing but itself (2 + 1 identity pairs, 2 neighbour pairs)
+    kernel_map = submanifold_map(far.int(), WIDE, (3, 3, 3), (1, 1, 1))
+    pairs = {(int(i), int(o)) for ins, outs in zip(kernel_map.in_rows, kernel_map.out_rows)
+             for i, o in zip(ins, outs)}  # fmt: skip
+    assert pairs == {(0, 0), (1, 1), (2, 2), (0, 2), (2, 0)}
+    with pytest.raises(ConfigError, match=r"sparse sites: batch 2 x spatial_shape .* more than one int64 key"):
+        check_sites(far, WIDE, 2)
+
+
+@pytest.mark.parametrize(
+    "shape, fits", [([1, 1, 2**31 - 1], True), ([1, 1, 2**31], False), ([0, 4, 4], False)]
+)
+def test_spatial_sizes_past_int32_are_refused(shape, fits):
+    from methods.sparse import check_sites
+    from methods.sparse.tensor import SparseConvTensor
+
+    sites = _sites([0, 0, 0, 0])
+    if fits:
+        check_sites(sites, shape, 1)
+        SparseConvTensor(torch.zeros(1, 1), sites, shape, 1)
+        return
+    with pytest.raises(ConfigError, match=r"must be 3 sizes from 1 to 2147483647"):
+        check_sites(sites, shape, 1)
+    with pytest.raises(ConfigError, match=r"must be 3 sizes"):  # the layers' shapes too
+        SparseConvTensor(torch.zeros(1, 1), sites, shape, 1)
+
+
+def test_a_site_past_int32_is_refused_not_wrapped():
+    from methods.sparse import check_sites
+
+    # int32 would store 2**32 + 1 as 1, inside the grid: it must be refused as outside.
+    with pytest.raises(ConfigError, match=r"sites span \[0, 0, 0, 0\] \.\. \[0, 0, 0, 4294967297\], outside"):
+        check_sites(_sites([0, 0, 0, 0], [0, 0, 0, 2**32 + 1]), [1, 1, 2**31 - 1], 1)
+
+
+def test_duplicate_sites_are_refused_and_one_site_in_two_scans_is_not():
+    from methods.sparse import check_sites
+
+    check_sites(_sites([0, 1, 2, 3], [1, 1, 2, 3]), [4, 4, 4], 2)  # another scan's site
+    with pytest.raises(ConfigError, match=r"1 of 3 sites are duplicates"):
+        check_sites(_sites([0, 1, 2, 3], [1, 1, 2, 3], [0, 1, 2, 3]), [4, 4, 4], 2)
+
+
+def test_sites_are_checked_once_a_batch_not_in_every_layer(monkeypatch):
+    """Cylinder3D's forward checks its input sites once; its dozens of layers do not."""
+    import methods.cylinder3d_model as model_module
+    from methods.sparse import sparse_modules
+
+    calls = []
+    check = model_module.check_sites
+    monkeypatch.setattr(model_module, "check_sites", lambda *a: calls.append(a) or check(*a))
+    net = model_module.AsymmetricUNet(sparse_modules("harness"), (8, 8, 8), in_channels=9,
+                                      init_size=4, classes=3, levels=2)  # fmt: skip
+    coords = _sites([0, 1, 1, 1], [0, 2, 3, 1], [1, 5, 5, 5]).int()
+    with pytest.raises(ConfigError, match="duplicates"):
+        net(torch.zeros(4, 9), torch.cat([coords, coords[:1]]), 2)
+    calls.clear()
+    net(torch.zeros(3, 9), coords, 2)
+    assert len(calls) == 1

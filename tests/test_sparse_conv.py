@@ -442,8 +442,8 @@ def test_one_state_dict_gives_the_same_logits_under_both_backends(spconv):
 def test_a_site_outside_the_grid_or_the_batch_is_refused(site):
     """A batch of 1 in a 4 x 4 x 4 grid: every site must lie in it (the kernel map would
     otherwise pair sites across the grid's edge)."""
-    from methods.sparse.tensor import SparseConvTensor
+    from methods.sparse import check_sites
 
     indices = torch.tensor([[0, 0, 0, 0], site], dtype=torch.int32)
     with pytest.raises(ValueError, match="outside batch 1 x spatial_shape"):
-        SparseConvTensor(torch.zeros(2, 1), indices, [4, 4, 4], 1)
+        check_sites(indices, [4, 4, 4], 1)

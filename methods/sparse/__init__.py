@@ -1,5 +1,6 @@
 """Sparse 3D convolution: the harness's own backend and the switch to spconv (backends.py)."""
 
 from methods.sparse.backends import BACKENDS, default_backend, sparse_modules, spconv_available
+from methods.sparse.sites import check_sites
 
-__all__ = ["BACKENDS", "default_backend", "sparse_modules", "spconv_available"]
+__all__ = ["BACKENDS", "check_sites", "default_backend", "sparse_modules", "spconv_available"]

@@ -1,10 +1,14 @@
 """The sparse tensor of the harness's backend, with spconv.pytorch.SparseConvTensor's
 names: features (N x C), indices (N x 4: batch, d0, d1, d2), spatial_shape, batch_size
-and indice_dict, the kernel maps of the convolutions that produced it, by indice_key."""
+and indice_dict, the kernel maps of the convolutions that produced it, by indice_key.
+Its sites are checked where a model builds it from the pipeline's voxels (sites.py), not
+here: every layer makes a new one, and reading the sites' range costs a synchronisation."""
 
 from __future__ import annotations
 
 import torch
+
+from methods.sparse.sites import check_shape
 
 
 class SparseConvTensor:
@@ -29,18 +33,7 @@ class SparseConvTensor:
             raise ValueError(
                 f"SparseConvTensor: {features.shape[0]} feature rows for {indices.shape[0]} sites"
             )
-        if len(spatial_shape) != 3:
-            raise ValueError(
-                f"SparseConvTensor: spatial_shape must have 3 sizes, got {spatial_shape}"
-            )
-        if len(indices):  # a site outside the grid would meet wrong neighbours, silently
-            low, high = indices.min(dim=0).values, indices.max(dim=0).values
-            limits = torch.tensor([int(batch_size), *spatial_shape], device=indices.device)
-            if bool((low < 0).any()) or bool((high >= limits).any()):
-                raise ValueError(
-                    f"SparseConvTensor: sites span {low.tolist()} .. {high.tolist()}, outside "
-                    f"batch {batch_size} x spatial_shape {list(spatial_shape)}"
-                )
+        check_shape(spatial_shape, batch_size)  # plain integers: no synchronisation
         self._features = features
         self.indices = indices.to(torch.int32)  # spconv's dtype; a no-op for int32
         self.spatial_shape = [int(size) for size in spatial_shape]
