@@ -188,12 +188,15 @@ def _field_notes(config, source: str):
         for item in node.body:
             if not (isinstance(item, ast.AnnAssign) and isinstance(item.target, ast.Name)):
                 continue
+            if "ClassVar" in ast.unparse(item.annotation):  # RANGES: not a key
+                continue
             name = item.target.id
             if item.end_lineno in comments:
                 trailing[name] = comments[item.end_lineno]
             block, line = [], item.lineno - 1
             while line >= 1 and lines[line - 1].strip().startswith("#"):
-                block.insert(0, comments[line])
+                if comments[line] not in ("fmt: off", "fmt: on"):  # the formatter's, not a note
+                    block.insert(0, comments[line])
                 line -= 1
             if block:
                 above.append((name, " ".join(block)))
@@ -247,8 +250,10 @@ def _key_table(section, cls, notes, choices, bookkeeping, last_only, title=None)
             default = _value(item.default_factory())
         else:
             default = "*required*"
-        if key in config.RANGES:
-            accepts = escape(config.RANGES[key].describe())
+        ranges = config.option_ranges(cls) if section == config.OPTIONS else config.RANGES
+        name = item.name if section == config.OPTIONS else key
+        if name in ranges:
+            accepts = escape(ranges[name].describe())
             if typing.get_origin(typing.get_type_hints(cls)[item.name]) in (list, dict):
                 accepts = "each entry " + accepts
         elif key in choices:

@@ -56,14 +56,25 @@ class Range:
         return above and below
 
     def describe(self) -> str:
-        low = f"{'>' if self.low_open else '>='} {self.low:g}"
+        low = f"{'>' if self.low_open else '>='} {_bound(self.low)}"
+        if math.isinf(self.low) and math.isinf(self.high):
+            return "a finite number"
         if math.isinf(self.high):
             return f"a finite number {low}"
-        return f"a finite number {low} and {'<' if self.high_open else '<='} {self.high:g}"
+        return f"a finite number {low} and {'<' if self.high_open else '<='} {_bound(self.high)}"
+
+
+def _bound(value: float) -> str:
+    """A range's end as written: 2147483647, not 2.14748e+09."""
+    return str(int(value)) if float(value).is_integer() else f"{value:g}"
 
 
 AT_LEAST_ONE = Range(1)
 NON_NEGATIVE = Range(0)
+POSITIVE = Range(0, low_open=True)
+FINITE = Range(-math.inf)
+FRACTION = Range(0, 1)
+DEGREES = Range(-90, 90)
 # Every numeric field of every section (a test checks none is missing); for lists and
 # dicts of numbers, the range of each entry.
 RANGES: dict[str, Range] = {
@@ -229,7 +240,7 @@ class RunConfig:
         for name, value in numeric_values(self):
             if name in RANGES and not RANGES[name].accepts(value):
                 raise ConfigError(f"{name}: must be {RANGES[name].describe()}, got {value}")
-        # A method's options have no ranges here (its dataclass checks them), but a record
+        # A method's options have their ranges in its dataclass (option_ranges), but a record
         # is JSON: a NaN or infinity would read back as null, another configuration.
         for name, value in option_numbers(self.options):
             if not math.isfinite(value):
@@ -282,6 +293,25 @@ def run_config_from_dict(data: dict[str, Any]) -> RunConfig:
     return RunConfig(**kwargs)
 
 
+def option_ranges(options: type | None) -> dict[str, Range]:
+    """Key -> the range of each number of a method's option: its options dataclass declares
+    them beside its fields, as `RANGES: ClassVar[dict[str, Range]]`."""
+    return dict(getattr(options, "RANGES", {})) if options is not None else {}
+
+
+def check_option(options: type | None, key: str, value: Any, where: str) -> None:
+    """A ConfigError starting with `where` when a number of option `key` is out of range."""
+    accepts = option_ranges(options).get(key)
+    if accepts is None:
+        return
+    entries = value.values() if isinstance(value, dict) else value
+    for number in entries if isinstance(value, (list, dict)) else [value]:
+        if isinstance(number, (int, float)) and not isinstance(number, bool):
+            if not accepts.accepts(number):
+                each = "each entry " if isinstance(value, (list, dict)) else ""
+                raise ConfigError(f"{where}: {each}must be {accepts.describe()}, got {number}")
+
+
 def option_hints(options: type | None) -> dict[str, Any]:
     """Key -> type of a method's options dataclass (none for a method without one)."""
     return typing.get_type_hints(options) if options is not None else {}
@@ -309,6 +339,7 @@ def apply_overrides(
                 has = ", ".join(hints) if hints else "no options"
                 raise ConfigError(f"--set {key}: unknown key; method {config.method} has {has}")
             config.options[field_name] = _parse_value(raw, hints[field_name], key)
+            check_option(options, field_name, config.options[field_name], key)
             continue
         if not dot or section_name not in sections:
             raise ConfigError(
@@ -376,7 +407,10 @@ def checked_sections(
                 raise ConfigError(
                     f"{source}: key '{name}.{key}': unknown; {name} has {', '.join(fields)}"
                 )
-            out[name][key] = _checked(value, fields[key], f"{source}: key '{name}.{key}'")
+            where = f"{source}: key '{name}.{key}'"
+            out[name][key] = _checked(value, fields[key], where)
+            if name == OPTIONS:
+                check_option(options, key, out[name][key], where)
     return out
 
 

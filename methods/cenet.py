@@ -15,12 +15,22 @@ from __future__ import annotations
 from dataclasses import dataclass
 from functools import cache
 from importlib import resources
+from typing import ClassVar
 
 import numpy as np
 import yaml
 from torch import nn
 
-from harness.config import RunConfig
+from harness.config import (
+    AT_LEAST_ONE,
+    DEGREES,
+    FINITE,
+    FRACTION,
+    NON_NEGATIVE,
+    POSITIVE,
+    Range,
+    RunConfig,
+)
 from harness.data import semantickitti
 from harness.data.labels import IGNORE
 from harness.data.splits import Split
@@ -78,6 +88,14 @@ class CENetOptions:
     knn_search: int = 7  # side of the search window in pixels (odd)
     knn_sigma: float = 1.0  # of the Gaussian weighting the window, in pixels
     knn_cutoff: float = 2.0  # metres of weighted range difference beyond which no vote
+    # The range of each number (harness/config.py option_ranges); a cutoff <= 0: none.
+    RANGES: ClassVar[dict[str, Range]] = {
+        "height": AT_LEAST_ONE, "width": AT_LEAST_ONE, "fov_up": DEGREES, "fov_down": DEGREES,
+        "aux_weight": NON_NEGATIVE, "class_weight_epsilon": POSITIVE,
+        "augment_probability": FRACTION, "max_drop": Range(0, 1, high_open=True),
+        "knn_k": AT_LEAST_ONE, "knn_search": AT_LEAST_ONE, "knn_sigma": POSITIVE,
+        "knn_cutoff": FINITE,
+    }  # fmt: skip
 
 
 POST_PROCESSING = ("knn", "nearest")

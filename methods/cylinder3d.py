@@ -11,12 +11,21 @@ loss_builder.py, passes no weights): the harness's segmentation_loss on the voxe
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import ClassVar
 
 import numpy as np
 import torch
 from torch import nn
 
-from harness.config import AugmentConfig, RunConfig
+from harness.config import (
+    AT_LEAST_ONE,
+    FINITE,
+    NON_NEGATIVE,
+    POSITIVE,
+    AugmentConfig,
+    Range,
+    RunConfig,
+)
 from harness.data.scan import Scan
 from harness.data.splits import Split
 from methods.cylinder3d_model import Cylinder3D
@@ -59,6 +68,20 @@ class Cylinder3DOptions:
     compressed_channels: int = 16  # after the compression layer: the U-Net's input
     sparse_backend: str = "auto"  # auto (spconv on CUDA where installed, else harness), harness, spconv
     # fmt: on
+    # The range of each number (harness/config.py option_ranges); cells up to int32's
+    # largest, the sparse backends' site index.
+    RANGES: ClassVar[dict[str, Range]] = {
+        "grid": Range(2, 2**31 - 1),
+        "min_volume": FINITE,
+        "max_volume": FINITE,
+        "intensity_scale": POSITIVE,
+        "rotation_degrees": Range(0, 360),
+        "scale_low": POSITIVE,
+        "scale_high": POSITIVE,
+        "translate_std": NON_NEGATIVE,
+        "pooled_channels": AT_LEAST_ONE,
+        "compressed_channels": AT_LEAST_ONE,
+    }  # fmt: skip
 
     def __post_init__(self):
         check_volume("grid", self.grid, self.min_volume, self.max_volume)

@@ -12,13 +12,23 @@ interpolated ones are appended after them and not scored).
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import ClassVar
 
 import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import nn
 
-from harness.config import AugmentConfig, RunConfig
+from harness.config import (
+    AT_LEAST_ONE,
+    DEGREES,
+    FRACTION,
+    NON_NEGATIVE,
+    POSITIVE,
+    AugmentConfig,
+    Range,
+    RunConfig,
+)  # fmt: skip
 from harness.data.labels import IGNORE
 from harness.data.scan import Scan
 from harness.data.splits import Split
@@ -77,6 +87,16 @@ class FRNetOptions:
     compression: int = 16  # frustum feature channels entering the backbone
     bn_eps: float = 1e-3  # every BatchNorm (the authors' SyncBN)
     bn_momentum: float = 0.01  # the authors' (for 50,000 iterations); short CPU runs need 0.1
+    # The range of each number (harness/config.py option_ranges); the backbone's stride of
+    # 8 asks for at least 8 rows and columns (and multiples of 8, __post_init__).
+    RANGES: ClassVar[dict[str, Range]] = {
+        "height": Range(8), "width": Range(8), "fov_up": DEGREES, "fov_down": DEGREES,
+        "interpolation_width": NON_NEGATIVE, "frustum_mix_bands": AT_LEAST_ONE,
+        "max_train_points": AT_LEAST_ONE, "scale_range": Range(0, 1, high_open=True),
+        "translation_std": NON_NEGATIVE, "lovasz_weight": NON_NEGATIVE,
+        "boundary_weight": NON_NEGATIVE, "compression": AT_LEAST_ONE, "bn_eps": POSITIVE,
+        "bn_momentum": FRACTION,
+    }  # fmt: skip
 
     def __post_init__(self):
         if self.postprocessing not in POSTPROCESSING:

@@ -17,13 +17,22 @@ its hashing's business).
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import ClassVar
 
 import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import nn
 
-from harness.config import AugmentConfig, RunConfig
+from harness.config import (
+    AT_LEAST_ONE,
+    FINITE,
+    NON_NEGATIVE,
+    POSITIVE,
+    AugmentConfig,
+    Range,
+    RunConfig,
+)
 from harness.data.labels import IGNORE
 from harness.data.scan import Scan
 from harness.data.splits import Split
@@ -74,6 +83,20 @@ class TwoDPassOptions:
     class_weights: str = "auto"  # auto (the authors' SemanticKITTI weights there, none elsewhere), semantickitti, none
     sparse_backend: str = "auto"  # auto (spconv on CUDA where installed, else harness), harness, spconv
     # fmt: on
+    # The range of each number (harness/config.py option_ranges); cells up to int32's
+    # largest, the sparse backends' site index.
+    RANGES: ClassVar[dict[str, Range]] = {
+        "grid": Range(2, 2**31 - 1),
+        "min_volume": FINITE,
+        "max_volume": FINITE,
+        "intensity_scale": POSITIVE,
+        "rotation_degrees": Range(0, 360),
+        "scale_low": POSITIVE,
+        "scale_high": POSITIVE,
+        "translate_std": NON_NEGATIVE,
+        "first_scale": AT_LEAST_ONE,
+        "max_dropout": Range(0, 1, high_open=True),
+    }  # fmt: skip
 
     def __post_init__(self):
         check_volume("grid", self.grid, self.min_volume, self.max_volume)

@@ -112,7 +112,14 @@ class VoxelMethod(Method):
         return self._built
 
     def execution(self, config: RunConfig, device_type: str) -> dict:
+        """The backend a run trains on; spconv is refused on a CPU before training: its CPU
+        build computes a forward (export runs it) but has no backward (it asks torch.cuda)."""
         backend = self.options_of(config).sparse_backend
+        if backend == "spconv" and device_type == "cpu":
+            raise ConfigError(
+                "options.sparse_backend=spconv: spconv cannot train on a CPU (its CPU build has "
+                "no backward); use harness or auto there, or --device cuda"
+            )
         return {"sparse_backend": default_backend(device_type) if backend == AUTO else backend}
 
     def provenance(self) -> dict:

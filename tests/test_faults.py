@@ -1403,20 +1403,30 @@ def _scores(change):
 
 
 PIPELINE_FAULTS = [
-    ("point_scores", _scores(lambda s: s * np.nan),
-     "the point scores hold non-finite values"),
-    ("point_scores", _scores(lambda s: s[:1]),
-     "the point scores are float32 of shape (1, 19); expected floating-point scores of shape "
-     "(points, classes) = ({points}, 19), one row per point of the scan"),
-    ("point_scores", _scores(lambda s: s.astype(np.int64)),
-     "the point scores are int64 of shape"),
-    ("evaluation_sample", _shifted_upsample(-1),
-     "an evaluation sample's upsample runs from -1 to {before}; expected output positions 0 to {last}"),
-    ("evaluation_sample", _shifted_upsample(1),
-     "an evaluation sample's upsample runs from 1 to {points}; expected output positions 0 to {last}"),
-    ("evaluation_sample", _fewer_points,
-     "an evaluation sample's upsample is int64 of shape ({last},); expected integer indices of "
-     "shape (points,) = ({points},)"),
+    ("point_scores", _scores(lambda s: s * np.nan), "the point scores hold non-finite values"),
+    (
+        "point_scores",
+        _scores(lambda s: s[:1]),
+        "the point scores are float32 of shape (1, 19); expected floating-point scores of shape "
+        "(points, classes) = ({points}, 19), one row per point of the scan",
+    ),
+    ("point_scores", _scores(lambda s: s.astype(np.int64)), "the point scores are int64 of shape"),
+    (
+        "evaluation_sample",
+        _shifted_upsample(-1),
+        "an evaluation sample's upsample runs from -1 to {before}; expected output positions 0 to {last}",
+    ),
+    (
+        "evaluation_sample",
+        _shifted_upsample(1),
+        "an evaluation sample's upsample runs from 1 to {points}; expected output positions 0 to {last}",
+    ),
+    (
+        "evaluation_sample",
+        _fewer_points,
+        "an evaluation sample's upsample is int64 of shape ({last},); expected integer indices of "
+        "shape (points,) = ({points},)",
+    ),
 ]
 
 
@@ -1453,7 +1463,9 @@ def test_a_plugins_training_labels_out_of_range_are_refused(
     monkeypatch.setattr(pointwise, "collate", shifted)
     assert _run(toy_root, tmp_path / "results", method="pointwise", sets=[]) == 2
     err = _error(capsys)
-    assert "the batch's labels" in err and "expected training ids 0 to 18 or -1 (ignored)" in err, err
+    assert "the batch's labels" in err and "expected training ids 0 to 18 or -1 (ignored)" in err, (
+        err
+    )
     _no_records(tmp_path / "results")
 
 
@@ -1481,7 +1493,9 @@ def test_a_spatial_shape_whose_key_would_overflow_int64_is_refused():
     pairs = {(int(i), int(o)) for ins, outs in zip(kernel_map.in_rows, kernel_map.out_rows)
              for i, o in zip(ins, outs)}  # fmt: skip
     assert pairs == {(0, 0), (1, 1), (2, 2), (0, 2), (2, 0)}
-    with pytest.raises(ConfigError, match=r"sparse sites: batch 2 x spatial_shape .* more than one int64 key"):
+    with pytest.raises(
+        ConfigError, match=r"sparse sites: batch 2 x spatial_shape .* more than one int64 key"
+    ):
         check_sites(far, WIDE, 2)
 
 
@@ -1507,7 +1521,9 @@ def test_a_site_past_int32_is_refused_not_wrapped():
     from methods.sparse import check_sites
 
     # int32 would store 2**32 + 1 as 1, inside the grid: it must be refused as outside.
-    with pytest.raises(ConfigError, match=r"sites span \[0, 0, 0, 0\] \.\. \[0, 0, 0, 4294967297\], outside"):
+    with pytest.raises(
+        ConfigError, match=r"sites span \[0, 0, 0, 0\] \.\. \[0, 0, 0, 4294967297\], outside"
+    ):
         check_sites(_sites([0, 0, 0, 0], [0, 0, 0, 2**32 + 1]), [1, 1, 2**31 - 1], 1)
 
 
@@ -1535,3 +1551,95 @@ def test_sites_are_checked_once_a_batch_not_in_every_layer(monkeypatch):
     calls.clear()
     net(torch.zeros(3, 9), coords, 2)
     assert len(calls) == 1
+
+
+# ---------------------------------------------------------------- method options have ranges
+
+
+def _builtin_options():
+    from harness.train.method import get_method, known_methods
+
+    found = {}
+    for name in known_methods():
+        method = get_method(name)
+        if method.options is not None and type(method).__module__.startswith("methods."):
+            found[name] = method.options
+    return found
+
+
+def test_every_numeric_method_option_has_a_range():
+    import dataclasses
+    import typing
+
+    from harness.config import _matches, option_ranges
+
+    options = _builtin_options()
+    assert {"frnet", "2dpass", "cylinder3d", "cenet"} <= set(options)
+    missing, stray = [], []
+    for name, cls in options.items():
+        hints = typing.get_type_hints(cls)
+        for item in dataclasses.fields(cls):
+            numeric = any(_matches(v, hints[item.name]) for v in (1, 1.5, [1], {"k": [1]}))
+            if numeric and item.name not in option_ranges(cls):
+                missing.append(f"{name}: options.{item.name}")
+        stray += [f"{name}: {k}" for k in option_ranges(cls) if k not in hints]
+    assert missing == [] and stray == []
+
+
+BAD_OPTIONS = [
+    ("frnet", "options.height=0", "options.height: must be a finite number >= 8, got 0"),
+    ("frnet", "options.bn_eps=0", "options.bn_eps: must be a finite number > 0, got 0"),
+    ("2dpass", "options.first_scale=0", "options.first_scale: must be a finite number >= 1, got 0"),
+    (
+        "2dpass",
+        "options.grid=[4, 4, 2147483648]",
+        "options.grid: each entry must be a finite number >= 2 and <= 2147483647, got 2147483648",
+    ),
+    (
+        "cylinder3d",
+        "options.pooled_channels=0",
+        "options.pooled_channels: must be a finite number >= 1",
+    ),
+    (
+        "cenet",
+        "options.augment_probability=1.5",
+        "options.augment_probability: must be a finite number >= 0 and <= 1, got 1.5",
+    ),
+]
+
+
+@pytest.mark.parametrize(
+    "method, setting, message", BAD_OPTIONS, ids=[s for _, s, _ in BAD_OPTIONS]
+)
+def test_out_of_range_options_are_refused_in_one_line(method, setting, message, capsys):
+    assert main(["methods", "show", method, "--split", "toy", "--set", setting]) == 2
+    assert message in _error(capsys)
+
+
+def test_an_out_of_range_option_in_a_recipe_is_refused_naming_the_file(tmp_path):
+    from harness.config import checked_sections
+    from methods.twodpass import TwoDPassOptions
+
+    with pytest.raises(
+        ConfigError,
+        match=r"^mine\.yaml: key 'options\.first_scale': must be a finite number >= 1, got 0$",
+    ):
+        checked_sections({"options": {"first_scale": 0}}, "mine.yaml", TwoDPassOptions)
+
+
+def test_methods_show_options_lists_the_ranges(capsys):
+    assert main(["methods", "show", "frnet", "--options"]) == 0
+    out = capsys.readouterr().out
+    assert "  options.height: int = 64, a finite number >= 8\n" in out
+    assert (
+        "  options.frustum_mix_bands: list[int] = [3, 4, 5, 6], each entry a finite number >= 1\n"
+        in out
+    )
+    assert "  options.postprocessing: str = 'point-head'\n" in out  # a choice, not a range
+
+
+def test_spconv_on_a_cpu_is_refused_before_training(toy_root, tmp_path, capsys):
+    sets = ["options.sparse_backend=spconv", "train.epochs=1"]
+    assert _run(toy_root, tmp_path / "results", method="cylinder3d", sets=sets) == 2
+    assert "options.sparse_backend=spconv: spconv cannot train on a CPU" in _error(capsys)
+    assert not list((tmp_path / "results").glob("runs/**/last.pt"))

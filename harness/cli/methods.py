@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 import sys
 
-from harness.cli.common import add
+from harness.cli.common import COMMON_ARGUMENTS, add
 from harness.errors import HarnessError
 
 
@@ -32,11 +32,40 @@ def _methods_list(args) -> int:
     return 2 if broken else 0
 
 
+def option_lines(options: type | None) -> list[str]:
+    """One line per option of a method: key, type, default and the range it accepts."""
+    import dataclasses
+    import typing
+
+    from harness.config import option_ranges
+
+    if options is None:
+        return ["  no options"]
+    ranges, hints = option_ranges(options), typing.get_type_hints(options)
+    lines = []
+    for item in dataclasses.fields(options):
+        factory = item.default_factory
+        default = item.default if factory is dataclasses.MISSING else factory()
+        hint = hints[item.name]
+        kind = hint.__name__ if isinstance(hint, type) else str(hint)
+        each = "each entry " if typing.get_origin(hint) in (list, dict) else ""
+        accepts = f", {each}{ranges[item.name].describe()}" if item.name in ranges else ""
+        lines.append(f"  options.{item.name}: {kind} = {default!r}{accepts}")
+    return lines
+
+
 def _methods_show(args) -> int:
     from harness.data.splits import load_split
     from harness.train.method import get_method, resolve_config
     from harness.train.recipe import load_recipe
 
+    if args.options:  # no split, no model: the options dataclass alone
+        method = get_method(args.name)
+        print(f"{method.name}'s options (--set options.KEY=VALUE), default and range:")
+        print("\n".join(option_lines(method.options)))
+        return 0
+    if args.split is None:
+        raise HarnessError("methods show: --split is needed (or --options, which needs none)")
     method, split = get_method(args.name), load_split(args.split)
     config = resolve_config(method, split, args.set)
     # The files the defaults came from, base first (none: the method's own default_config).
@@ -101,7 +130,11 @@ def add_methods(commands) -> None:
         "show", help="the resolved configuration of a method on a split, and its parameter count"
     )
     mshow.add_argument("name", help="method name (see `harness methods list`)")
-    add(mshow, "split")
+    flags, split = COMMON_ARGUMENTS["split"]
+    mshow.add_argument(
+        *flags,
+        **{**split, "required": False, "help": split["help"] + " (needed without --options)"},
+    )
     add(mshow, "set")
     mshow.add_argument(
         "--json", action="store_true", help="print JSON (parameter count under 'parameters')"
@@ -109,5 +142,9 @@ def add_methods(commands) -> None:
     mshow.add_argument(
         "--estimate", action="store_true",
         help="also estimate a training step's FLOPs and activation memory, and which GPU it fits",
+    )  # fmt: skip
+    mshow.add_argument(
+        "--options", action="store_true",
+        help="list the method's options instead: type, default and the range each accepts",
     )  # fmt: skip
     mshow.set_defaults(func=_methods_show)

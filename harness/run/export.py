@@ -27,8 +27,8 @@ from harness.run.submission import (
     zip_path,
 )
 from harness.train.engine import iter_predictions, load_checkpoint, resolve_device
-from harness.train.outputs import method_origin
 from harness.train.method import get_method
+from harness.train.outputs import method_origin
 
 
 def choose_run(

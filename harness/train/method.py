@@ -18,7 +18,7 @@ import torch
 from torch import nn
 
 from harness import plugins
-from harness.config import RunConfig, apply_overrides
+from harness.config import OPTIONS, RunConfig, apply_overrides, check_option
 from harness.data.preprocess import NUM_FEATURES, PreprocessConfig
 from harness.data.projections import CARTESIAN_AXES, PlaneSpec, cartesian_plane
 from harness.data.splits import Split
@@ -58,8 +58,8 @@ class Method(ABC):
         return {}
 
     def options_of(self, config: RunConfig) -> Any:
-        """config.options as the method's options dataclass (None without one); its own
-        checks (__post_init__) run here."""
+        """config.options as the method's options dataclass (None without one); the ranges
+        it declares and its own checks (__post_init__) run here."""
         if self.options is None:
             if config.options:
                 raise ConfigError(
@@ -72,6 +72,8 @@ class Method(ABC):
             raise ConfigError(
                 f"options.{unknown[0]}: unknown; method {self.name} has {', '.join(sorted(known))}"
             )
+        for key, value in config.options.items():
+            check_option(self.options, key, value, f"{OPTIONS}.{key}")
         return self.options(**config.options)
 
     # A method that trains and predicts by itself (external commands) instead of the engine.

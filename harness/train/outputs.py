@@ -101,9 +101,7 @@ class Boundary:
         (points, classes), one row per original point of the scan."""
         expected = (points, self.classes)
         if not (
-            isinstance(scores, np.ndarray)
-            and scores.dtype.kind == "f"
-            and scores.shape == expected
+            isinstance(scores, np.ndarray) and scores.dtype.kind == "f" and scores.shape == expected
         ):
             raise self._refuse(
                 f"the point scores are {_described(scores)}; expected floating-point scores "
