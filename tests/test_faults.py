@@ -974,19 +974,33 @@ def _patch_logits(monkeypatch, change) -> None:
 @pytest.mark.parametrize(
     "change, message",
     [
-        (lambda x: x * float("nan"), "training diverged at step 1: loss is nan (the logits hold"),
+        (  # NaN in training only (the first scan scored before training is clean)
+            lambda x: x * float("nan") if torch.is_grad_enabled() else x,
+            "training diverged at step 1: loss is nan (the logits hold",
+        ),
+        (
+            lambda x: x * float("nan"),
+            "method waffleiron: the model's logits hold non-finite values (NaN or inf) in evaluation",
+        ),
         (
             lambda x: x + 0.0 * torch.sqrt(x - x),
             "training diverged at step 1: gradient norm is nan",
         ),
-        (
+        (  # refused on the first scan scored before training: a batch of 1
             lambda x: x[:, :-1],
-            "method waffleiron: the model returned torch.float32 of shape (2, 18,",
+            "method waffleiron: the model returned torch.float32 of shape (1, 18,",
         ),
-        (lambda x: x.argmax(1), "method waffleiron: the model returned torch.int64 of shape (2, "),
+        (lambda x: x.argmax(1), "method waffleiron: the model returned torch.int64 of shape (1, "),
         (lambda x: x.permute(0, 2, 1), "expected floating-point logits of shape (batch, classes"),
     ],
-    ids=["nan-logits", "nan-gradient", "wrong-classes", "integer", "transposed"],
+    ids=[
+        "nan-logits",
+        "nan-before-training",
+        "nan-gradient",
+        "wrong-classes",
+        "integer",
+        "transposed",
+    ],
 )
 def test_diverging_or_misshapen_logits_stop_the_run(
     toy_root, tmp_path, capsys, monkeypatch, change, message
@@ -1643,3 +1657,50 @@ def test_spconv_on_a_cpu_is_refused_before_training(toy_root, tmp_path, capsys):
     assert _run(toy_root, tmp_path / "results", method="cylinder3d", sets=sets) == 2
     assert "options.sparse_backend=spconv: spconv cannot train on a CPU" in _error(capsys)
     assert not list((tmp_path / "results").glob("runs/**/last.pt"))
+
+
+# ---------------------------------------------------------------- every --out checked, exports whole
+
+
+def test_a_refused_export_leaves_the_previous_one_whole(toy_root, tmp_path, capsys, monkeypatch):
+    import harness.run.export as export
+
+    assert _run(toy_root, tmp_path / "results") == 0
+    out = tmp_path / "export"
+    argv = ["export", "--method", "waffleiron", "--split", "toy", "--part", "val", "--out", str(out),
+            "--results", str(tmp_path / "results"), "--quiet"]  # fmt: skip
+    assert main(argv) == 0
+    before = _snapshot(tmp_path / "export")
+    archive = tmp_path / "export-predictions.zip"
+    zipped = archive.read_bytes()
+    assert len([n for n in before if n.endswith(".label")]) == 8
+
+    def refuse(path, scans, raw_ids):
+        raise HarnessError(f"{path}: refused as the server would")
+
+    monkeypatch.setattr(export, "check_submission", refuse)
+    capsys.readouterr()
+    assert main(argv) == 2
+    assert "refused as the server would" in _error(capsys)
+    assert _snapshot(tmp_path / "export") == before and archive.read_bytes() == zipped
+    assert not [
+        p.name for p in tmp_path.iterdir() if p.name.startswith(".")
+    ]  # no staging, no zip.tmp
+    # and --out is checked as every command checks it: not inside the results it reads
+    capsys.readouterr()
+    inside = (
+        argv[: argv.index("--out") + 1]
+        + [str(tmp_path / "results" / "x")]
+        + argv[argv.index("--out") + 2 :]
+    )
+    assert main(inside) == 2
+    assert "overlaps --results" in _error(capsys)
+
+
+def test_make_toy_checks_its_out_like_every_command(tmp_path, capsys):
+    mine = tmp_path / "mine"
+    mine.mkdir()
+    (mine / "notes.txt").write_text("not the harness's")
+    assert main(["data", "make-toy", "--split", "toy", "--out", str(mine), "--quiet"]) == 2
+    assert "--out holds notes.txt, which the harness did not write" in _error(capsys)
+    assert (mine / "notes.txt").read_text() == "not the harness's"

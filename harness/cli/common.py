@@ -28,16 +28,19 @@ def count(low: int):
     return parse
 
 
-def writable_out(folder: Path, results: Path) -> Path:
-    """--out, checked before any work: writable, replaceable whole (harness/atomic.py), and
-    neither inside nor holding the results folder or the cache, which replacing it would
-    delete."""
+def writable_out(folder: Path, results: Path | None = None) -> Path:
+    """--out, checked before any work by every command that writes a folder: writable,
+    replaceable whole (harness/atomic.py), and neither inside nor holding the results folder
+    (a command that reads one) or the cache, which replacing it would delete."""
     from harness.atomic import check_replaceable
     from harness.data.cache import default_cache_dir
     from harness.run.records import ensure_writable
 
     out = Path(folder).resolve()
-    for name, kept in (("--results", Path(results)), ("the cache", default_cache_dir())):
+    kept_folders = [("the cache", default_cache_dir())]
+    if results is not None:
+        kept_folders.insert(0, ("--results", Path(results)))
+    for name, kept in kept_folders:
         kept = kept.resolve()
         if out == kept or out.is_relative_to(kept) or kept.is_relative_to(out):
             raise HarnessError(

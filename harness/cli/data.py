@@ -10,6 +10,8 @@ from harness.errors import HarnessError
 
 
 def _make_toy(args) -> int:
+    from harness.atomic import replaced_folder
+    from harness.cli.common import writable_out
     from harness.data.splits import load_split
     from harness.data.toy import make_toy, toy_config
 
@@ -20,7 +22,9 @@ def _make_toy(args) -> int:
         split.toy, seed=args.seed, beams=args.beams, azimuth_steps=args.azimuth_steps,
         fov_up=args.fov_up, fov_down=args.fov_down,
     )  # fmt: skip
-    make_toy(args.out, config, progress=not args.quiet)
+    writable_out(args.out)  # as every command that writes a folder: checked, written whole
+    with replaced_folder(args.out) as staging:
+        make_toy(staging, config, progress=not args.quiet)
     scans = sum(s.scans for s in config.sequences)
     print(f"wrote {scans} toy scans (seed {config.seed}) in SemanticKITTI format to {args.out}")
     return 0

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from harness.cli.common import add, check_choices, results_folder
+from harness.cli.common import add, check_choices, results_folder, writable_out
 
 
 def _export(args) -> int:
@@ -12,6 +12,7 @@ def _export(args) -> int:
     from harness.run.records import load_records
 
     check_choices(args.choose, load_records(results_folder(args.results)), args.results)
+    writable_out(args.out, args.results)  # as every command that writes a folder, before work
     done = export_predictions(
         args.results, args.method, args.split, args.part, args.out, seed=args.seed,
         device_name=args.device, root=args.root, progress=not args.quiet,

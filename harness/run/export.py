@@ -9,6 +9,8 @@ else the best on validation (the paper's convention).
 
 from __future__ import annotations
 
+import os
+import uuid
 from pathlib import Path
 
 from harness import atomic
@@ -98,22 +100,31 @@ def export_predictions(
     root = Path(root or run["dataset_root"])
     check_same_training_data(run, split, root)
     frames, predictions = predict_part(run, split, method, root, part, device_name, progress)
-    folder = Path(out) / "sequences"
-    written: dict[str, int] = {}
-    scans: dict[str, dict[str, int]] = {}  # sequence -> frame -> points of the scan read
-    for item, predicted in predictions:
-        path = Path(out) / label_file(item.ref.sequence, item.ref.frame)
-        atomic.write_bytes(path, split.label_map.to_raw(predicted).astype("<u4").tobytes())
-        written[item.ref.sequence] = written.get(item.ref.sequence, 0) + 1
-        scans.setdefault(item.ref.sequence, {})[item.ref.frame] = len(item.distances)
-    expected = {s: sum(f.sequence == s for f in frames) for s in split.part(part).sequences}
-    on_disk = {s: len(list((folder / s / "predictions").glob("*.label"))) for s in expected}
-    if on_disk != expected:
-        raise HarnessError(
-            f"{out}: prediction files per sequence {on_disk} differ from the scans {expected}"
-        )
-    archive = write_submission(zip_path(out), Path(out), text)
-    check_submission(archive, scans, split.label_map.to_raw_table)
+    # The folder is staged and the zip written beside its place under another name: a
+    # refused export (a check below, a crash, Ctrl-C) leaves the previous folder and zip whole.
+    with atomic.replaced_folder(out) as staging:
+        folder = staging / "sequences"
+        written: dict[str, int] = {}
+        scans: dict[str, dict[str, int]] = {}  # sequence -> frame -> points of the scan read
+        for item, predicted in predictions:
+            path = staging / label_file(item.ref.sequence, item.ref.frame)
+            atomic.write_bytes(path, split.label_map.to_raw(predicted).astype("<u4").tobytes())
+            written[item.ref.sequence] = written.get(item.ref.sequence, 0) + 1
+            scans.setdefault(item.ref.sequence, {})[item.ref.frame] = len(item.distances)
+        expected = {s: sum(f.sequence == s for f in frames) for s in split.part(part).sequences}
+        on_disk = {s: len(list((folder / s / "predictions").glob("*.label"))) for s in expected}
+        if on_disk != expected:
+            raise HarnessError(
+                f"{out}: prediction files per sequence {on_disk} differ from the scans {expected}"
+            )
+        archive = zip_path(out)
+        candidate = archive.with_name(f".{archive.name}.{uuid.uuid4().hex[:8]}.tmp")
+        try:
+            write_submission(candidate, staging, text)
+            check_submission(candidate, scans, split.label_map.to_raw_table)
+            os.replace(candidate, archive)
+        finally:
+            candidate.unlink(missing_ok=True)
     return {
         "run": run["record_path"],
         "seed": run["seed"],

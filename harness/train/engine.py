@@ -595,7 +595,9 @@ def iter_predictions(
         positions = logits.shape[-1] if isinstance(logits, torch.Tensor) and logits.dim() else -1
         check_logits(logits, method, (len(samples), boundary.classes, positions))
         if not bool(torch.isfinite(logits).all()):  # one pass; NaN would argmax to class 0
-            raise HarnessError("evaluation: the model's logits hold non-finite values (NaN or inf)")
+            raise HarnessError(
+                f"method {method}: the model's logits hold non-finite values (NaN or inf) in evaluation"
+            )
         probabilities = torch.softmax(logits.float(), dim=1).cpu().numpy()
         position = 0
         for item in items:
