@@ -1704,3 +1704,44 @@ def test_make_toy_checks_its_out_like_every_command(tmp_path, capsys):
     assert main(["data", "make-toy", "--split", "toy", "--out", str(mine), "--quiet"]) == 2
     assert "--out holds notes.txt, which the harness did not write" in _error(capsys)
     assert (mine / "notes.txt").read_text() == "not the harness's"
+
+
+# ---------------------------------------------------------------- records of another class list, names in plots
+
+
+def test_a_record_of_another_class_list_is_skipped_with_a_line(tmp_path, capsys):
+    from tests.conftest import scores_of
+
+    fake_record(tmp_path / "results/runs/waffleiron/toy/h/seed-1")
+    fake_record(tmp_path / "results/runs/waffleiron/toy/h/seed-2", seed=2)
+    other = scores_of(
+        [[3, 1, 0], [1, 3, 0], [0, 0, 4]], classes=("car", "road", "sky"), train=(5, 5, 5)
+    )
+    fake_record(tmp_path / "results/runs/waffleiron/toy/h2/seed-3", other, seed=3, config_hash="h2",
+                classes=["car", "road", "sky"], train_class_points={"car": 5, "road": 5, "sky": 5})  # fmt: skip
+    assert (
+        main(["tables", "--results", str(tmp_path / "results"), "--out", str(tmp_path / "tables")])
+        == 0
+    )
+    err = capsys.readouterr().err
+    lines = [line for line in err.splitlines() if "classes are not" in line]
+    assert len(lines) == 1 and "seed-3" in lines[0], err
+    assert "its 3 classes are not the 2 of split toy (they differ in sky)" in lines[0]
+    # the table is the two runs of the split's own class list: best of 2 (car 20 %, road 0 %)
+    table = (tmp_path / "tables" / "runs-toy-val.md").read_text()
+    assert "best of 2" in table and "best of 3" not in table
+
+
+def test_names_reach_matplotlib_as_plain_text(tmp_path):
+    """A `$` pair in a class name or title is shown as written: the figure is what the
+    same names with mathtext's escaped dollars (always plain text) give."""
+    from matplotlib.image import imread
+
+    from harness.report.plots import confusion_heatmap
+
+    names, title = ["$\\frac{1}{$", "$x^2$"], "on $\\nosuchcommand{$"
+    cm = np.array([[3, 1], [0, 4]])
+    confusion_heatmap(cm, names, title, tmp_path / "plain.png")  # mathtext would fail it
+    escaped = [n.replace("$", "\\$") for n in names]
+    confusion_heatmap.__wrapped__(cm, escaped, title.replace("$", "\\$"), tmp_path / "escaped.png")
+    assert (imread(tmp_path / "plain.png") == imread(tmp_path / "escaped.png")).all()

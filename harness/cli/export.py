@@ -12,11 +12,11 @@ def _export(args) -> int:
     from harness.run.records import load_records
 
     check_choices(args.choose, load_records(results_folder(args.results)), args.results)
-    writable_out(args.out, args.results)  # as every command that writes a folder, before work
     done = export_predictions(
         args.results, args.method, args.split, args.part, args.out, seed=args.seed,
         device_name=args.device, root=args.root, progress=not args.quiet,
         variant=args.variant, choose=args.choose, description=args.description,
+        check_out=lambda out: writable_out(out, args.results),  # as every command checks it
     )  # fmt: skip
     print(
         f"exported {done['scans']} scans of run seed {done['seed']} ({done['run']}) to {args.out}; zip: {done['zip']}"

@@ -26,6 +26,7 @@ from harness import atomic  # noqa: E402
 from harness.data.splits import Subset  # noqa: E402
 from harness.report import small_tables  # noqa: E402
 from harness.report.convention import scores_miou, table_values  # noqa: E402
+from harness.report.plots import plain_text  # noqa: E402
 from harness.report.selection import RowSpec, RunSet, find  # noqa: E402
 from harness.report.stats import summarise_values  # noqa: E402
 from harness.report.tables import DISPLAY_NAMES  # noqa: E402
@@ -215,6 +216,7 @@ def _class_cell(point: CurvePoint, name: str) -> str:
     return f"{np.mean([0.0 if v is None else round(v, 1) for v in cells]):.1f}"
 
 
+@plain_text
 def curve_axes(spec: CurveSpec, points: list[CurvePoint]) -> plt.Axes:
     """mIoU against training scans (log x axis): per method the mean over runs and draws,
     a band of ± one std, a dot per run."""
@@ -242,6 +244,7 @@ def curve_axes(spec: CurveSpec, points: list[CurvePoint]) -> plt.Axes:
     return ax
 
 
+@plain_text
 def curve_figure(spec: CurveSpec, points: list[CurvePoint], path: Path) -> Path:
     fig = curve_axes(spec, points).figure
     path.parent.mkdir(parents=True, exist_ok=True)

@@ -3,6 +3,7 @@ matrix and IoU by distance from the sensor."""
 
 from __future__ import annotations
 
+import functools
 from pathlib import Path
 
 import matplotlib
@@ -18,6 +19,19 @@ from harness.report.distance import DistanceView  # noqa: E402
 from harness.report.stats import run_set_groups  # noqa: E402
 
 
+def plain_text(figure):
+    """`figure` (a function that draws) with its text shown as written: a `$` in a method,
+    variant, split or class name is no mathtext, which would typeset it or fail the figure."""
+
+    @functools.wraps(figure)
+    def drawn(*args, **kwargs):
+        with plt.rc_context({"text.parse_math": False}):
+            return figure(*args, **kwargs)
+
+    return drawn
+
+
+@plain_text
 def per_class_bars(table: pd.DataFrame, split: str, path: Path) -> Path:
     """Mean per-class IoU per method, error bars = std over seeds, dots = single runs."""
     columns = [c for c in table.columns if c.startswith("iou.")]
@@ -51,6 +65,7 @@ def per_class_bars(table: pd.DataFrame, split: str, path: Path) -> Path:
     return path
 
 
+@plain_text
 def miou_strip(table: pd.DataFrame, split: str, path: Path) -> Path:
     """mIoU of every run, one column per method: the seed noise at a glance."""
     groups = run_set_groups(table[table.split == split])
@@ -69,6 +84,7 @@ def miou_strip(table: pd.DataFrame, split: str, path: Path) -> Path:
     return path
 
 
+@plain_text
 def confusion_heatmap(confusion, classes: list[str], title: str, path: Path) -> Path:
     """The confusion matrix as a heat map: rows = ground truth, each normalised to its
     points (a row sums to 100 %), so a rare class's confusions are as visible as a common
@@ -92,6 +108,7 @@ def confusion_heatmap(confusion, classes: list[str], title: str, path: Path) -> 
     return path
 
 
+@plain_text
 def iou_by_distance(view: DistanceView, path: Path) -> Path:
     """IoU against distance from the sensor, one line per class and the bins' mIoU in bold:
     each point the mean over the seeds; a gap where the IoU is undefined (no such point)."""

@@ -11,6 +11,8 @@ paper.yaml) comes the harness's row, unmarked, from exactly one run set (harness
 from __future__ import annotations
 
 import re
+import warnings
+from collections import Counter
 from dataclasses import dataclass, field, replace
 from importlib import resources
 from pathlib import Path
@@ -18,6 +20,7 @@ from pathlib import Path
 import jinja2
 import yaml
 
+from harness.errors import SkippedRecord
 from harness.names import sanitise
 from harness.report import escape
 from harness.report.convention import table_miou, table_values
@@ -224,7 +227,9 @@ def table_from_runs(
     for row, raw in zip(base.rows, spec["rows"]):
         rows.append(row)
         planned = paper_row(label, raw["method"])
-        run_set = find(records, planned.spec, choose) if planned else None
+        split_records = [r for r in records if planned and r.get("split") == planned.spec.split]
+        split_records = of_classes(split_records, list(spec["classes"]), f"table {label}")
+        run_set = find(split_records, planned.spec, choose) if planned else None
         part = {"validation": "val", "test": "test"}.get(row.block, default_part)
         if run_set is None or not run_set.scored_on(part):
             continue  # not rerun, or runs that did not score this part
@@ -242,6 +247,26 @@ def table_from_runs(
         + run_set_note(list(used.values()))
     )
     return PerClassTable(label, base.classes, base.dataset, rows, base.block_titles, note)
+
+
+def of_classes(records: list[dict], classes: list[str], where: str) -> list[dict]:
+    """The records scored over `classes`; each other one is skipped with a line, like a
+    record refused on reading (its cells would name classes the table does not have)."""
+    kept = []
+    for record in records:
+        theirs = list(record.get("classes") or [])
+        if theirs == classes:
+            kept.append(record)
+            continue
+        differ = sorted(set(theirs) ^ set(classes)) or ["their order"]
+        warnings.warn(
+            f"skipped: {record.get('record_path', record.get('method'))}: its {len(theirs)} "
+            f"classes are not the {len(classes)} of {where} (they differ in "
+            f"{', '.join(map(str, differ[:3]))})",
+            SkippedRecord,
+            stacklevel=1,
+        )
+    return kept
 
 
 def run_set_note(used: list[tuple[RunSet, str]]) -> str:
@@ -290,10 +315,15 @@ def runs_only_table(
 ) -> PerClassTable | None:
     """Every run set with scores of `part` on a split (toy splits included), no reported rows;
     None when no run set has scores of `part` for every run."""
-    sets = [s for s in run_sets(records) if s.split == split and s.scored_on(part)]
+    records = [r for r in records if r.get("split") == split]
+    lists = Counter(tuple(r.get("classes") or ()) for r in records)
+    if not lists:
+        return None
+    classes = list(lists.most_common(1)[0][0])  # the split's; a record of another is skipped
+    records = of_classes(records, classes, f"split {split}")
+    sets = [s for s in run_sets(records) if s.scored_on(part)]
     if not sets:
         return None
-    classes = list(sets[0].runs[0]["classes"])
     template = Row("", [], 0.0)
     rows = [
         row_from_run_set(replace(template, own=s.method == "3pnet"), s, classes, statistic, part)

@@ -91,14 +91,18 @@ def predict_part(run: dict, split, method, root: Path, part: str, device_name="c
 def export_predictions(
     results: Path, method_name: str, split_name: str, part: str, out: Path,
     seed: int | None = None, device_name: str = "cpu", root: Path | None = None, progress: bool = True,
-    variant: str | None = None, choose=(), description: Path | None = None,
+    variant: str | None = None, choose=(), description: Path | None = None, check_out=None,
 ) -> dict:  # fmt: skip
-    """`description`: a description.txt for the server's leaderboard (harness/run/submission.py)."""
+    """`description`: a description.txt for the server's leaderboard (harness/run/submission.py).
+    `check_out(out)`: the command's --out check, once the cheap checks pass and before any
+    prediction (it creates the folder, which a refused description should not leave)."""
     text = _description(description)
     split, method = load_split(split_name), get_method(method_name)
     run = choose_run(results, method.name, split.name, seed, variant, choose)
     root = Path(root or run["dataset_root"])
     check_same_training_data(run, split, root)
+    if check_out is not None:
+        check_out(out)
     frames, predictions = predict_part(run, split, method, root, part, device_name, progress)
     # The folder is staged and the zip written beside its place under another name: a
     # refused export (a check below, a crash, Ctrl-C) leaves the previous folder and zip whole.
