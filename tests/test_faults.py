@@ -1745,3 +1745,31 @@ def test_names_reach_matplotlib_as_plain_text(tmp_path):
     escaped = [n.replace("$", "\\$") for n in names]
     confusion_heatmap.__wrapped__(cm, escaped, title.replace("$", "\\$"), tmp_path / "escaped.png")
     assert (imread(tmp_path / "plain.png") == imread(tmp_path / "escaped.png")).all()
+
+
+# ---------------------------------------------------------------- bounded work
+
+
+@pytest.mark.parametrize(
+    "extra, message",
+    [  # the toy train part: 16 frames of one sequence; C(16, 15) = 16, C(16, 16) = 1
+        (["15", "16", "--draws", "17"], "--draws 17: the sizes 15, 16 of 16 frames have at most 16 distinct"),
+        (["16", "--draws", "1000000000"], "--draws 1000000000: the sizes 16 of 16 frames have at most 1 distinct"),
+        (["1", "--by", "sequences", "--draws", "2"], "the sizes 1 of 1 sequences have at most 1 distinct"),
+    ],
+)  # fmt: skip
+def test_more_draws_than_distinct_subsets_are_refused(toy_root, tmp_path, capsys, extra, message):
+    argv = ["curve", "--split", "toy", "--root", str(toy_root), "--methods", "waffleiron",
+            "--results", str(tmp_path / "r"), "--out", str(tmp_path / "o"), "--sizes", *extra]  # fmt: skip
+    assert main(argv) == 2
+    assert message in _error(capsys)
+    assert list(tmp_path.rglob("*")) == []
+
+
+def test_as_many_draws_as_distinct_subsets_are_taken():
+    from harness.data.subsets import check_draws
+
+    check_draws(16, 16, (15, 16))  # C(16, 15) = 16
+    check_draws(6, 4, (2,))  # C(4, 2) = 6
+    with pytest.raises(ConfigError, match="at most 6 distinct"):
+        check_draws(7, 4, (2,))

@@ -77,6 +77,17 @@ def _size(text: str, units: int, by: str) -> int:
     return count
 
 
+def check_draws(draws: int, units: int, sizes: tuple[int, ...], by: str = "frames") -> None:
+    """Refuse more draws than any size has distinct subsets (C(units, size)): every draw
+    past that repeats one already drawn for every size, and is left out after its work."""
+    most = max(math.comb(units, size) for size in sizes)
+    if draws > most:
+        raise ConfigError(
+            f"--draws {draws}: the sizes {', '.join(map(str, sizes))} of {units} {by} have at "
+            f"most {most} distinct subsets (C({units}, k)); give --draws {most} or fewer"
+        )
+
+
 def draw_seed(split: Split, part: str, by: str, draw: int, base_seed: int = 0) -> int:
     return derive_seed(base_seed, "subset", split.name, part, by, draw)
 

@@ -16,7 +16,14 @@ from pathlib import Path
 from harness.atomic import moved_into, replaced_folder
 from harness.config import RunConfig
 from harness.data.splits import Split, Subset, load_split
-from harness.data.subsets import SubsetPlan, draw_subsets, parse_sizes, part_units, with_subset
+from harness.data.subsets import (
+    SubsetPlan,
+    check_draws,
+    draw_subsets,
+    parse_sizes,
+    part_units,
+    with_subset,
+)  # fmt: skip
 from harness.errors import ConfigError, HarnessError
 from harness.report.curve import CurveSpec, write_curve
 from harness.run.identity import derive_variant
@@ -78,6 +85,7 @@ def plan_curve(request: CurveRequest) -> tuple[CurveSpec, list[CurveRun], Path]:
     root = data_root(request.run_request(request.methods[0], request.root), split)
     frames, units = part_units(split, root, request.part, request.by)
     sizes = parse_sizes(list(request.sizes), len(units), request.by)
+    check_draws(request.draws, len(units), sizes, request.by)
     plan = SubsetPlan(request.part, request.by, sizes, request.draws, request.base_seed)
     subsets = sorted(draw_subsets(split, root, plan).values(), key=lambda s: (s.size, s.draw))
     runs = [
