@@ -1,11 +1,13 @@
 """YAML as the harness reads every file a person writes (splits, plans, recipes, variants,
 `--set` values): safe (no objects built), a key given twice in one mapping refused (PyYAML
-keeps the last one silently), keys strings only, nesting at most MAX_DEPTH deep (deeper
+keeps the last one silently), numbers as YAML 1.2 reads them, keys strings only, nesting at most MAX_DEPTH deep (deeper
 input would end in a RecursionError), and any problem a one-line ConfigError naming the
 file and the line."""
 
 from __future__ import annotations
 
+import math
+import re
 from typing import Any
 
 import yaml
@@ -48,6 +50,40 @@ def _no_duplicates(loader: _StrictLoader, node: yaml.MappingNode, deep: bool = F
 
 
 _StrictLoader.add_constructor(yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG, _no_duplicates)
+
+# Numbers as YAML 1.2 (its core schema) reads them, not PyYAML's YAML 1.1: 1e-6 is a number
+# (1.1: text), 010 is ten (1.1: eight), 0o10 is eight (1.1: text), 1_000, 0b11 and 1:30 are
+# text (1.1: 1000, 3 and 90), so `--set` and a file mean what a reader of either expects.
+_INT, _FLOAT = "tag:yaml.org,2002:int", "tag:yaml.org,2002:float"
+_INT_12 = re.compile(r"^(?:[-+]?[0-9]+|0o[0-7]+|0x[0-9a-fA-F]+)$")
+_FLOAT_12 = re.compile(
+    r"^(?:[-+]?(?:\.[0-9]+|[0-9]+(?:\.[0-9]*)?)(?:[eE][-+]?[0-9]+)?"
+    r"|[-+]?\.(?:inf|Inf|INF)|\.(?:nan|NaN|NAN))$"
+)
+_StrictLoader.yaml_implicit_resolvers = {
+    first: [(tag, regexp) for tag, regexp in resolvers if tag not in (_INT, _FLOAT)]
+    for first, resolvers in yaml.SafeLoader.yaml_implicit_resolvers.items()
+}
+_StrictLoader.add_implicit_resolver(_INT, _INT_12, list("-+0123456789"))
+_StrictLoader.add_implicit_resolver(_FLOAT, _FLOAT_12, list("-+.0123456789"))
+
+
+def _int_12(loader: _StrictLoader, node: yaml.ScalarNode) -> int:
+    text = loader.construct_scalar(node)
+    if text[:2] in ("0o", "0x"):
+        return int(text[2:], 8 if text[1] == "o" else 16)
+    return int(text)
+
+
+def _float_12(loader: _StrictLoader, node: yaml.ScalarNode) -> float:
+    text = loader.construct_scalar(node).lower()
+    if text.lstrip("+-") == ".inf":
+        return -math.inf if text.startswith("-") else math.inf
+    return math.nan if text == ".nan" else float(text)
+
+
+_StrictLoader.add_constructor(_INT, _int_12)
+_StrictLoader.add_constructor(_FLOAT, _float_12)
 
 
 def load_strict(text: str, source: str) -> Any:

@@ -1773,3 +1773,36 @@ def test_as_many_draws_as_distinct_subsets_are_taken():
     check_draws(6, 4, (2,))  # C(4, 2) = 6
     with pytest.raises(ConfigError, match="at most 6 distinct"):
         check_draws(7, 4, (2,))
+
+
+# ---------------------------------------------------------------- the review's leftovers
+
+
+@pytest.mark.parametrize(
+    "setting, key, value",
+    [  # as YAML 1.2 reads them (PyYAML's 1.1: 0o10 text, 010 eight, 1e-6 text, 1_000 1000)
+        ("train.epochs=0x10", "epochs", 16),
+        ("train.epochs=0o10", "epochs", 8),
+        ("train.epochs=010", "epochs", 10),
+        ("optim.lr=1e-6", "lr", 1e-6),
+        ("optim.lr=.5", "lr", 0.5),
+        ("optim.lr=1.5E+0", "lr", 1.5),
+    ],
+)
+def test_set_numbers_are_read_as_yaml_1_2_reads_them(setting, key, value):
+    from harness.data.splits import load_split
+    from harness.train.method import get_method, resolve_config
+
+    sets = ["optim.final_lr=0", setting]  # the recipe's final_lr is above 1e-6
+    config = resolve_config(get_method("waffleiron"), load_split("toy"), sets)
+    section = config.train if setting.startswith("train.") else config.optim
+    assert getattr(section, key) == value and type(getattr(section, key)) is type(value)
+
+
+@pytest.mark.parametrize("text", ["1_000", "0b11", "1:30"])
+def test_yaml_1_1_only_numbers_are_text(text, capsys):
+    assert (
+        main(["methods", "show", "waffleiron", "--split", "toy", "--set", f"train.epochs={text}"])
+        == 2
+    )
+    assert f"--set train.epochs={text}: expected a whole number" in _error(capsys)
