@@ -1806,3 +1806,23 @@ def test_yaml_1_1_only_numbers_are_text(text, capsys):
         == 2
     )
     assert f"--set train.epochs={text}: expected a whole number" in _error(capsys)
+
+
+@pytest.mark.parametrize(
+    "payload, message",
+    [
+        ("\ufeffname: Ours\n".encode(), "starts with a byte order mark (U+FEFF)"),
+        ("name: Ours\u2028code url: x\n".encode(), "line 1 holds '\\u2028', a line break to some"),
+        ("name: Ours\npdf url: a\u2029b\n".encode(), "line 2 holds '\\u2029'"),
+    ],
+    ids=["bom", "line-separator", "paragraph-separator"],
+)
+def test_descriptions_are_read_as_the_server_reads_them(tmp_path, payload, message):
+    from harness.run.export import _description
+
+    path = tmp_path / "description.txt"
+    path.write_bytes(payload)
+    with pytest.raises(HarnessError, match=re.escape(f"{path}: {message}")):
+        _description(path)
+    path.write_bytes(b"name: Ours\r\ncode url: https://example.org\r\n")  # CRLF is fine
+    assert _description(path).startswith("name: Ours")

@@ -43,9 +43,28 @@ def zip_path(out: Path) -> Path:
     return folder.with_name(folder.name + "-predictions.zip")
 
 
+# Line breaks of str.splitlines() that a file read line by line (the server's) does not break at.
+_OTHER_BREAKS = "\r\x0b\x0c\x1c\x1d\x1e\x85\u2028\u2029"
+
+
 def check_description(text: str, source: str | Path) -> None:
-    """Refuse a description.txt that is not `key: value` lines of the server's keys."""
-    for number, line in enumerate(text.splitlines(), 1):
+    """Refuse a description.txt that is not `key: value` lines of the server's keys, as the
+    server reads it: lines end at a newline only (a U+2028 would join two of our lines into
+    one of its), and a byte order mark would be part of its first key."""
+    if text.startswith("\ufeff"):
+        raise HarnessError(
+            f"{source}: starts with a byte order mark (U+FEFF), which the server reads as part "
+            "of the first key; save it as UTF-8 without one"
+        )
+    lines = [line.removesuffix("\r") for line in text.split("\n")]
+    for number, line in enumerate(lines, 1):
+        other = next((c for c in line if c in _OTHER_BREAKS), None)
+        if other is not None:
+            raise HarnessError(
+                f"{source}: line {number} holds {ascii(other)}, a line break to some readers "
+                "but not to the server's; write one key a line, lines ended by newlines"
+            )
+    for number, line in enumerate(lines, 1):
         key = line.partition(":")[0].strip()
         if line.strip() and (":" not in line or key not in DESCRIPTION_KEYS):
             raise HarnessError(
