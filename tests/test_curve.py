@@ -115,7 +115,7 @@ def test_every_method_gets_the_same_draws(toy_root, tmp_path, monkeypatch):
     monkeypatch.setattr(provenance, "git_commit", lambda: "abc123")  # a clean checkout
     asked = []
     monkeypatch.setattr(
-        curve, "run_repeats", lambda request, on_outcome=None: asked.append(request)
+        curve, "run_repeats", lambda request, on_outcome=None: asked.append(request) or []
     )
     plans = []
     for methods in (("3pnet", "waffleiron"), ("waffleiron",)):

@@ -1826,3 +1826,30 @@ def test_descriptions_are_read_as_the_server_reads_them(tmp_path, payload, messa
         _description(path)
     path.write_bytes(b"name: Ours\r\ncode url: https://example.org\r\n")  # CRLF is fine
     assert _description(path).startswith("name: Ours")
+
+
+def test_a_curve_waits_for_the_runs_another_process_holds(toy_root, tmp_path, monkeypatch):
+    """Two curves at once: the runs the other holds (busy) are waited for, as two `harness
+    run`s share work through the run locks, not left out of this curve."""
+    import harness.run.curve as curve
+    import harness.run.provenance as provenance
+    from harness.run.runner import RepeatOutcome
+
+    monkeypatch.setattr(provenance, "git_commit", lambda: "abc123")  # a clean checkout
+    monkeypatch.setattr(curve.time, "sleep", lambda seconds: None)
+    asked, held = [], {"busy for": 2}  # size 4's run: busy at its first try and two more looks
+
+    def run_repeats(request, on_outcome=None):
+        asked.append(request.subset.size)
+        first = request.subset.size == 4
+        status = "busy" if first and held["busy for"] >= 0 else "skipped"
+        if first:
+            held["busy for"] -= 1
+        return [RepeatOutcome(0, 1, status, tmp_path)]
+
+    monkeypatch.setattr(curve, "run_repeats", run_repeats)
+    request = curve.CurveRequest("toy", ("waffleiron",), ("4", "8"), 1, toy_root, tmp_path / "r")
+    spec, runs, root = curve.plan_curve(request)
+    with pytest.raises(HarnessError, match="no finished runs after the curve"):
+        curve.run_curve(request, spec, runs, root, tmp_path / "out")
+    assert asked == [4, 8, 4, 4, 4]  # each run once, then the held one until it is not busy

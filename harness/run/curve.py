@@ -10,6 +10,7 @@ trains one, so finished runs are skipped and a second call only renders.
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -131,6 +132,13 @@ def _curve_run(request: CurveRequest, split: Split, method_name: str, whole: int
     return CurveRun(method_name, split.subset, overrides, variant)
 
 
+BUSY_POLL_SECONDS = 10.0  # between looks at runs another process trains
+
+
+def _busy(outcomes) -> bool:
+    return any(o.status == "busy" for o in outcomes)
+
+
 def run_curve(
     request: CurveRequest, spec: CurveSpec, runs: list[CurveRun], root: Path, out: Path,
     on_outcome=None, choose=(),
@@ -138,8 +146,18 @@ def run_curve(
     """Train what the curve's `runs` (plan_curve's) are missing, smallest subsets first,
     then write the curve `spec` into `out`."""
     require_clean_tree(request.allow_dirty)
+    waiting = []
     for run in runs:
-        run_repeats(request.run_request(run.method, root, run.subset, run.overrides), on_outcome)
+        repeats = request.run_request(run.method, root, run.subset, run.overrides)
+        if _busy(run_repeats(repeats, on_outcome)):
+            waiting.append(repeats)
+    # Runs another process holds (a second curve sharing them, as two `harness run`s share
+    # theirs through the run locks): wait for their records rather than draw without them; a
+    # holder that died leaves a stale lock, which the next try takes over and trains.
+    while waiting:
+        time.sleep(BUSY_POLL_SECONDS)
+        quiet = None if on_outcome is None else (lambda o: o.status != "busy" and on_outcome(o))
+        waiting = [r for r in waiting if _busy(run_repeats(r, quiet))]
     records = load_records(request.results)
     if not records:
         raise HarnessError(f"{request.results}: no finished runs after the curve")
