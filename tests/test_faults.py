@@ -974,19 +974,33 @@ def _patch_logits(monkeypatch, change) -> None:
 @pytest.mark.parametrize(
     "change, message",
     [
-        (lambda x: x * float("nan"), "training diverged at step 1: loss is nan (the logits hold"),
+        (  # NaN in training only (the first scan scored before training is clean)
+            lambda x: x * float("nan") if torch.is_grad_enabled() else x,
+            "training diverged at step 1: loss is nan (the logits hold",
+        ),
+        (
+            lambda x: x * float("nan"),
+            "method waffleiron: the model's logits hold non-finite values (NaN or inf) in evaluation",
+        ),
         (
             lambda x: x + 0.0 * torch.sqrt(x - x),
             "training diverged at step 1: gradient norm is nan",
         ),
-        (
+        (  # refused on the first scan scored before training: a batch of 1
             lambda x: x[:, :-1],
-            "method waffleiron: the model returned torch.float32 of shape (2, 18,",
+            "method waffleiron: the model returned torch.float32 of shape (1, 18,",
         ),
-        (lambda x: x.argmax(1), "method waffleiron: the model returned torch.int64 of shape (2, "),
+        (lambda x: x.argmax(1), "method waffleiron: the model returned torch.int64 of shape (1, "),
         (lambda x: x.permute(0, 2, 1), "expected floating-point logits of shape (batch, classes"),
     ],
-    ids=["nan-logits", "nan-gradient", "wrong-classes", "integer", "transposed"],
+    ids=[
+        "nan-logits",
+        "nan-before-training",
+        "nan-gradient",
+        "wrong-classes",
+        "integer",
+        "transposed",
+    ],
 )
 def test_diverging_or_misshapen_logits_stop_the_run(
     toy_root, tmp_path, capsys, monkeypatch, change, message
@@ -1356,3 +1370,486 @@ def test_a_killed_writers_staging_is_removed_and_a_linked_out_keeps_its_link(tmp
     with replaced_folder(tmp_path / "link") as staging:
         (staging / "again").write_text("3")
     assert (tmp_path / "link").is_symlink() and (out / "again").is_file()
+
+
+# ---------------------------------------------------------------- what a plug-in's pipeline returns
+
+
+@pytest.fixture
+def pointwise(tmp_path, monkeypatch):
+    """The per-point plug-in of tests/test_pipeline.py, installed, its pipeline class given."""
+    from tests.test_pipeline import POINTWISE, RECIPE
+    from tests.test_plugins import install
+
+    site = tmp_path / "site"
+    install(
+        site, "pointwise-plugin", "[harness.methods]\npointwise = pointwise_plugin:Pointwise\n",
+        {"pointwise_plugin/__init__.py": POINTWISE, "pointwise_plugin/pointwise.yaml": RECIPE},
+    )  # fmt: skip
+    monkeypatch.syspath_prepend(str(site))
+    import importlib
+
+    return importlib.import_module("pointwise_plugin").PerPoint
+
+
+def _shifted_upsample(shift):
+    def evaluation_sample(self, scan, rng):
+        sample = self._sample(scan)
+        sample.upsample = sample.upsample + shift
+        return sample
+
+    return evaluation_sample
+
+
+def _fewer_points(self, scan, rng):
+    sample = self._sample(scan)
+    sample.upsample = sample.upsample[:-1]
+    return sample
+
+
+def _scores(change):
+    from harness.train.pipeline import InputPipeline
+
+    def point_scores(self, probabilities, sample):
+        return change(InputPipeline.point_scores(self, probabilities, sample))
+
+    return point_scores
+
+
+PIPELINE_FAULTS = [
+    ("point_scores", _scores(lambda s: s * np.nan), "the point scores hold non-finite values"),
+    (
+        "point_scores",
+        _scores(lambda s: s[:1]),
+        "the point scores are float32 of shape (1, 19); expected floating-point scores of shape "
+        "(points, classes) = ({points}, 19), one row per point of the scan",
+    ),
+    ("point_scores", _scores(lambda s: s.astype(np.int64)), "the point scores are int64 of shape"),
+    (
+        "evaluation_sample",
+        _shifted_upsample(-1),
+        "an evaluation sample's upsample runs from -1 to {before}; expected output positions 0 to {last}",
+    ),
+    (
+        "evaluation_sample",
+        _shifted_upsample(1),
+        "an evaluation sample's upsample runs from 1 to {points}; expected output positions 0 to {last}",
+    ),
+    (
+        "evaluation_sample",
+        _fewer_points,
+        "an evaluation sample's upsample is int64 of shape ({last},); expected integer indices of "
+        "shape (points,) = ({points},)",
+    ),
+]
+
+
+@pytest.mark.parametrize(
+    "attribute, fault, message", PIPELINE_FAULTS,
+    ids=["nan-scores", "one-row-broadcast", "integer-scores", "negative-upsample",
+         "upsample-past-the-end", "fewer-points-than-the-scan"],
+)  # fmt: skip
+def test_a_plugins_wrong_point_scores_are_refused_before_training(
+    pointwise, toy_root, tmp_path, capsys, monkeypatch, attribute, fault, message
+):
+    monkeypatch.setattr(pointwise, attribute, fault)
+    assert _run(toy_root, tmp_path / "results", method="pointwise", sets=[]) == 2
+    err = _error(capsys)
+    assert "method pointwise (distribution pointwise-plugin 0.1): " in err
+    # The first scan scored: val's first, 16 bytes a point (x, y, z, intensity float32).
+    points = (toy_root / "sequences/01/velodyne/000000.bin").stat().st_size // 16
+    assert message.format(points=points, last=points - 1, before=points - 2) in err, err
+    _no_records(tmp_path / "results")
+    assert not list((tmp_path / "results").glob("runs/**/last.pt"))  # refused before an epoch
+
+
+@pytest.mark.parametrize("shift", [100, -5])
+def test_a_plugins_training_labels_out_of_range_are_refused(
+    pointwise, toy_root, tmp_path, capsys, monkeypatch, shift
+):
+    collate = pointwise.collate
+
+    def shifted(self, samples):
+        batch = collate(self, samples)
+        batch.labels[batch.labels >= 0] += shift
+        return batch
+
+    monkeypatch.setattr(pointwise, "collate", shifted)
+    assert _run(toy_root, tmp_path / "results", method="pointwise", sets=[]) == 2
+    err = _error(capsys)
+    assert "the batch's labels" in err and "expected training ids 0 to 18 or -1 (ignored)" in err, (
+        err
+    )
+    _no_records(tmp_path / "results")
+
+
+# ---------------------------------------------------------------- sparse sites a backend cannot hold
+
+
+def _sites(*rows) -> torch.Tensor:
+    return torch.tensor(rows, dtype=torch.int64)
+
+
+# Grown by MAX_REACH = 8 cells a side, (2**20 - 16) x (2**21 - 16) x (2**21 - 16) has
+# 2**62 keys a scan: a batch of 1 fits int64 (2**63 - 1), a batch of 2 (2**63) does not.
+WIDE = [2**20 - 16, 2**21 - 16, 2**21 - 16]
+
+
+def test_a_spatial_shape_whose_key_would_overflow_int64_is_refused():
+    from methods.sparse import check_sites
+    from methods.sparse.kernel_map import submanifold_map
+
+    far = _sites([0, 0, 0, 0], [0, WIDE[0] - 1, WIDE[1] - 1, WIDE[2] - 1], [0, 1, 0, 0])
+    check_sites(far, WIDE, 1)  # the largest batch that fits
+    # and there the keys are exact: the corner and its neighbour along d0 pair, the far
+    # corner pairs with nothing but itself (2 + 1 identity pairs, 2 neighbour pairs)
+    kernel_map = submanifold_map(far.int(), WIDE, (3, 3, 3), (1, 1, 1))
+    pairs = {(int(i), int(o)) for ins, outs in zip(kernel_map.in_rows, kernel_map.out_rows)
+             for i, o in zip(ins, outs)}  # fmt: skip
+    assert pairs == {(0, 0), (1, 1), (2, 2), (0, 2), (2, 0)}
+    with pytest.raises(
+        ConfigError, match=r"sparse sites: batch 2 x spatial_shape .* more than one int64 key"
+    ):
+        check_sites(far, WIDE, 2)
+
+
+@pytest.mark.parametrize(
+    "shape, fits", [([1, 1, 2**31 - 1], True), ([1, 1, 2**31], False), ([0, 4, 4], False)]
+)
+def test_spatial_sizes_past_int32_are_refused(shape, fits):
+    from methods.sparse import check_sites
+    from methods.sparse.tensor import SparseConvTensor
+
+    sites = _sites([0, 0, 0, 0])
+    if fits:
+        check_sites(sites, shape, 1)
+        SparseConvTensor(torch.zeros(1, 1), sites, shape, 1)
+        return
+    with pytest.raises(ConfigError, match=r"must be 3 sizes from 1 to 2147483647"):
+        check_sites(sites, shape, 1)
+    with pytest.raises(ConfigError, match=r"must be 3 sizes"):  # the layers' shapes too
+        SparseConvTensor(torch.zeros(1, 1), sites, shape, 1)
+
+
+def test_a_site_past_int32_is_refused_not_wrapped():
+    from methods.sparse import check_sites
+
+    # int32 would store 2**32 + 1 as 1, inside the grid: it must be refused as outside.
+    with pytest.raises(
+        ConfigError, match=r"sites span \[0, 0, 0, 0\] \.\. \[0, 0, 0, 4294967297\], outside"
+    ):
+        check_sites(_sites([0, 0, 0, 0], [0, 0, 0, 2**32 + 1]), [1, 1, 2**31 - 1], 1)
+
+
+def test_duplicate_sites_are_refused_and_one_site_in_two_scans_is_not():
+    from methods.sparse import check_sites
+
+    check_sites(_sites([0, 1, 2, 3], [1, 1, 2, 3]), [4, 4, 4], 2)  # another scan's site
+    with pytest.raises(ConfigError, match=r"1 of 3 sites are duplicates"):
+        check_sites(_sites([0, 1, 2, 3], [1, 1, 2, 3], [0, 1, 2, 3]), [4, 4, 4], 2)
+
+
+def test_sites_are_checked_once_a_batch_not_in_every_layer(monkeypatch):
+    """Cylinder3D's forward checks its input sites once; its dozens of layers do not."""
+    import methods.cylinder3d_model as model_module
+    from methods.sparse import sparse_modules
+
+    calls = []
+    check = model_module.check_sites
+    monkeypatch.setattr(model_module, "check_sites", lambda *a: calls.append(a) or check(*a))
+    net = model_module.AsymmetricUNet(sparse_modules("harness"), (8, 8, 8), in_channels=9,
+                                      init_size=4, classes=3, levels=2)  # fmt: skip
+    coords = _sites([0, 1, 1, 1], [0, 2, 3, 1], [1, 5, 5, 5]).int()
+    with pytest.raises(ConfigError, match="duplicates"):
+        net(torch.zeros(4, 9), torch.cat([coords, coords[:1]]), 2)
+    calls.clear()
+    net(torch.zeros(3, 9), coords, 2)
+    assert len(calls) == 1
+
+
+# ---------------------------------------------------------------- method options have ranges
+
+
+def _builtin_options():
+    from harness.train.method import get_method, known_methods
+
+    found = {}
+    for name in known_methods():
+        method = get_method(name)
+        if method.options is not None and type(method).__module__.startswith("methods."):
+            found[name] = method.options
+    return found
+
+
+def test_every_numeric_method_option_has_a_range():
+    import dataclasses
+    import typing
+
+    from harness.config import _matches, option_ranges
+
+    options = _builtin_options()
+    assert {"frnet", "2dpass", "cylinder3d", "cenet"} <= set(options)
+    missing, stray = [], []
+    for name, cls in options.items():
+        hints = typing.get_type_hints(cls)
+        for item in dataclasses.fields(cls):
+            numeric = any(_matches(v, hints[item.name]) for v in (1, 1.5, [1], {"k": [1]}))
+            if numeric and item.name not in option_ranges(cls):
+                missing.append(f"{name}: options.{item.name}")
+        stray += [f"{name}: {k}" for k in option_ranges(cls) if k not in hints]
+    assert missing == [] and stray == []
+
+
+BAD_OPTIONS = [
+    ("frnet", "options.height=0", "options.height: must be a finite number >= 8, got 0"),
+    ("frnet", "options.bn_eps=0", "options.bn_eps: must be a finite number > 0, got 0"),
+    ("2dpass", "options.first_scale=0", "options.first_scale: must be a finite number >= 1, got 0"),
+    (
+        "2dpass",
+        "options.grid=[4, 4, 2147483648]",
+        "options.grid: each entry must be a finite number >= 2 and <= 2147483647, got 2147483648",
+    ),
+    (
+        "cylinder3d",
+        "options.pooled_channels=0",
+        "options.pooled_channels: must be a finite number >= 1",
+    ),
+    (
+        "cenet",
+        "options.augment_probability=1.5",
+        "options.augment_probability: must be a finite number >= 0 and <= 1, got 1.5",
+    ),
+]
+
+
+@pytest.mark.parametrize(
+    "method, setting, message", BAD_OPTIONS, ids=[s for _, s, _ in BAD_OPTIONS]
+)
+def test_out_of_range_options_are_refused_in_one_line(method, setting, message, capsys):
+    assert main(["methods", "show", method, "--split", "toy", "--set", setting]) == 2
+    assert message in _error(capsys)
+
+
+def test_an_out_of_range_option_in_a_recipe_is_refused_naming_the_file(tmp_path):
+    from harness.config import checked_sections
+    from methods.twodpass import TwoDPassOptions
+
+    with pytest.raises(
+        ConfigError,
+        match=r"^mine\.yaml: key 'options\.first_scale': must be a finite number >= 1, got 0$",
+    ):
+        checked_sections({"options": {"first_scale": 0}}, "mine.yaml", TwoDPassOptions)
+
+
+def test_methods_show_options_lists_the_ranges(capsys):
+    assert main(["methods", "show", "frnet", "--options"]) == 0
+    out = capsys.readouterr().out
+    assert "  options.height: int = 64, a finite number >= 8\n" in out
+    assert (
+        "  options.frustum_mix_bands: list[int] = [3, 4, 5, 6], each entry a finite number >= 1\n"
+        in out
+    )
+    assert "  options.postprocessing: str = 'point-head'\n" in out  # a choice, not a range
+
+
+def test_spconv_on_a_cpu_is_refused_before_training(toy_root, tmp_path, capsys):
+    sets = ["options.sparse_backend=spconv", "train.epochs=1"]
+    assert _run(toy_root, tmp_path / "results", method="cylinder3d", sets=sets) == 2
+    assert "options.sparse_backend=spconv: spconv cannot train on a CPU" in _error(capsys)
+    assert not list((tmp_path / "results").glob("runs/**/last.pt"))
+
+
+# ---------------------------------------------------------------- every --out checked, exports whole
+
+
+def test_a_refused_export_leaves_the_previous_one_whole(toy_root, tmp_path, capsys, monkeypatch):
+    import harness.run.export as export
+
+    assert _run(toy_root, tmp_path / "results") == 0
+    out = tmp_path / "export"
+    argv = ["export", "--method", "waffleiron", "--split", "toy", "--part", "val", "--out", str(out),
+            "--results", str(tmp_path / "results"), "--quiet"]  # fmt: skip
+    assert main(argv) == 0
+    before = _snapshot(tmp_path / "export")
+    archive = tmp_path / "export-predictions.zip"
+    zipped = archive.read_bytes()
+    assert len([n for n in before if n.endswith(".label")]) == 8
+
+    def refuse(path, scans, raw_ids):
+        raise HarnessError(f"{path}: refused as the server would")
+
+    monkeypatch.setattr(export, "check_submission", refuse)
+    capsys.readouterr()
+    assert main(argv) == 2
+    assert "refused as the server would" in _error(capsys)
+    assert _snapshot(tmp_path / "export") == before and archive.read_bytes() == zipped
+    assert not [
+        p.name for p in tmp_path.iterdir() if p.name.startswith(".")
+    ]  # no staging, no zip.tmp
+    # and --out is checked as every command checks it: not inside the results it reads
+    capsys.readouterr()
+    inside = (
+        argv[: argv.index("--out") + 1]
+        + [str(tmp_path / "results" / "x")]
+        + argv[argv.index("--out") + 2 :]
+    )
+    assert main(inside) == 2
+    assert "overlaps --results" in _error(capsys)
+
+
+def test_make_toy_checks_its_out_like_every_command(tmp_path, capsys):
+    mine = tmp_path / "mine"
+    mine.mkdir()
+    (mine / "notes.txt").write_text("not the harness's")
+    assert main(["data", "make-toy", "--split", "toy", "--out", str(mine), "--quiet"]) == 2
+    assert "--out holds notes.txt, which the harness did not write" in _error(capsys)
+    assert (mine / "notes.txt").read_text() == "not the harness's"
+
+
+# ---------------------------------------------------------------- records of another class list, names in plots
+
+
+def test_a_record_of_another_class_list_is_skipped_with_a_line(tmp_path, capsys):
+    from tests.conftest import scores_of
+
+    fake_record(tmp_path / "results/runs/waffleiron/toy/h/seed-1")
+    fake_record(tmp_path / "results/runs/waffleiron/toy/h/seed-2", seed=2)
+    other = scores_of(
+        [[3, 1, 0], [1, 3, 0], [0, 0, 4]], classes=("car", "road", "sky"), train=(5, 5, 5)
+    )
+    fake_record(tmp_path / "results/runs/waffleiron/toy/h2/seed-3", other, seed=3, config_hash="h2",
+                classes=["car", "road", "sky"], train_class_points={"car": 5, "road": 5, "sky": 5})  # fmt: skip
+    assert (
+        main(["tables", "--results", str(tmp_path / "results"), "--out", str(tmp_path / "tables")])
+        == 0
+    )
+    err = capsys.readouterr().err
+    lines = [line for line in err.splitlines() if "classes are not" in line]
+    assert len(lines) == 1 and "seed-3" in lines[0], err
+    assert "its 3 classes are not the 2 of split toy (they differ in sky)" in lines[0]
+    # the table is the two runs of the split's own class list: best of 2 (car 20 %, road 0 %)
+    table = (tmp_path / "tables" / "runs-toy-val.md").read_text()
+    assert "best of 2" in table and "best of 3" not in table
+
+
+def test_names_reach_matplotlib_as_plain_text(tmp_path):
+    """A `$` pair in a class name or title is shown as written: the figure is what the
+    same names with mathtext's escaped dollars (always plain text) give."""
+    from matplotlib.image import imread
+
+    from harness.report.plots import confusion_heatmap
+
+    names, title = ["$\\frac{1}{$", "$x^2$"], "on $\\nosuchcommand{$"
+    cm = np.array([[3, 1], [0, 4]])
+    confusion_heatmap(cm, names, title, tmp_path / "plain.png")  # mathtext would fail it
+    escaped = [n.replace("$", "\\$") for n in names]
+    confusion_heatmap.__wrapped__(cm, escaped, title.replace("$", "\\$"), tmp_path / "escaped.png")
+    assert (imread(tmp_path / "plain.png") == imread(tmp_path / "escaped.png")).all()
+
+
+# ---------------------------------------------------------------- bounded work
+
+
+@pytest.mark.parametrize(
+    "extra, message",
+    [  # the toy train part: 16 frames of one sequence; C(16, 15) = 16, C(16, 16) = 1
+        (["15", "16", "--draws", "17"], "--draws 17: the sizes 15, 16 of 16 frames have at most 16 distinct"),
+        (["16", "--draws", "1000000000"], "--draws 1000000000: the sizes 16 of 16 frames have at most 1 distinct"),
+        (["1", "--by", "sequences", "--draws", "2"], "the sizes 1 of 1 sequences have at most 1 distinct"),
+    ],
+)  # fmt: skip
+def test_more_draws_than_distinct_subsets_are_refused(toy_root, tmp_path, capsys, extra, message):
+    argv = ["curve", "--split", "toy", "--root", str(toy_root), "--methods", "waffleiron",
+            "--results", str(tmp_path / "r"), "--out", str(tmp_path / "o"), "--sizes", *extra]  # fmt: skip
+    assert main(argv) == 2
+    assert message in _error(capsys)
+    assert list(tmp_path.rglob("*")) == []
+
+
+def test_as_many_draws_as_distinct_subsets_are_taken():
+    from harness.data.subsets import check_draws
+
+    check_draws(16, 16, (15, 16))  # C(16, 15) = 16
+    check_draws(6, 4, (2,))  # C(4, 2) = 6
+    with pytest.raises(ConfigError, match="at most 6 distinct"):
+        check_draws(7, 4, (2,))
+
+
+# ---------------------------------------------------------------- the review's leftovers
+
+
+@pytest.mark.parametrize(
+    "setting, key, value",
+    [  # as YAML 1.2 reads them (PyYAML's 1.1: 0o10 text, 010 eight, 1e-6 text, 1_000 1000)
+        ("train.epochs=0x10", "epochs", 16),
+        ("train.epochs=0o10", "epochs", 8),
+        ("train.epochs=010", "epochs", 10),
+        ("optim.lr=1e-6", "lr", 1e-6),
+        ("optim.lr=.5", "lr", 0.5),
+        ("optim.lr=1.5E+0", "lr", 1.5),
+    ],
+)
+def test_set_numbers_are_read_as_yaml_1_2_reads_them(setting, key, value):
+    from harness.data.splits import load_split
+    from harness.train.method import get_method, resolve_config
+
+    sets = ["optim.final_lr=0", setting]  # the recipe's final_lr is above 1e-6
+    config = resolve_config(get_method("waffleiron"), load_split("toy"), sets)
+    section = config.train if setting.startswith("train.") else config.optim
+    assert getattr(section, key) == value and type(getattr(section, key)) is type(value)
+
+
+@pytest.mark.parametrize("text", ["1_000", "0b11", "1:30"])
+def test_yaml_1_1_only_numbers_are_text(text, capsys):
+    assert (
+        main(["methods", "show", "waffleiron", "--split", "toy", "--set", f"train.epochs={text}"])
+        == 2
+    )
+    assert f"--set train.epochs={text}: expected a whole number" in _error(capsys)
+
+
+@pytest.mark.parametrize(
+    "payload, message",
+    [
+        ("\ufeffname: Ours\n".encode(), "starts with a byte order mark (U+FEFF)"),
+        ("name: Ours\u2028code url: x\n".encode(), "line 1 holds '\\u2028', a line break to some"),
+        ("name: Ours\npdf url: a\u2029b\n".encode(), "line 2 holds '\\u2029'"),
+    ],
+    ids=["bom", "line-separator", "paragraph-separator"],
+)
+def test_descriptions_are_read_as_the_server_reads_them(tmp_path, payload, message):
+    from harness.run.export import _description
+
+    path = tmp_path / "description.txt"
+    path.write_bytes(payload)
+    with pytest.raises(HarnessError, match=re.escape(f"{path}: {message}")):
+        _description(path)
+    path.write_bytes(b"name: Ours\r\ncode url: https://example.org\r\n")  # CRLF is fine
+    assert _description(path).startswith("name: Ours")
+
+
+def test_a_curve_waits_for_the_runs_another_process_holds(toy_root, tmp_path, monkeypatch):
+    """Two curves at once: the runs the other holds (busy) are waited for, as two `harness
+    run`s share work through the run locks, not left out of this curve."""
+    import harness.run.curve as curve
+    import harness.run.provenance as provenance
+    from harness.run.runner import RepeatOutcome
+
+    monkeypatch.setattr(provenance, "git_commit", lambda: "abc123")  # a clean checkout
+    monkeypatch.setattr(curve.time, "sleep", lambda seconds: None)
+    asked, held = [], {"busy for": 2}  # size 4's run: busy at its first try and two more looks
+
+    def run_repeats(request, on_outcome=None):
+        asked.append(request.subset.size)
+        first = request.subset.size == 4
+        status = "busy" if first and held["busy for"] >= 0 else "skipped"
+        if first:
+            held["busy for"] -= 1
+        return [RepeatOutcome(0, 1, status, tmp_path)]
+
+    monkeypatch.setattr(curve, "run_repeats", run_repeats)
+    request = curve.CurveRequest("toy", ("waffleiron",), ("4", "8"), 1, toy_root, tmp_path / "r")
+    spec, runs, root = curve.plan_curve(request)
+    with pytest.raises(HarnessError, match="no finished runs after the curve"):
+        curve.run_curve(request, spec, runs, root, tmp_path / "out")
+    assert asked == [4, 8, 4, 4, 4]  # each run once, then the held one until it is not busy

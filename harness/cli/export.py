@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from harness.cli.common import add, check_choices, results_folder
+from harness.cli.common import add, check_choices, results_folder, writable_out
 
 
 def _export(args) -> int:
@@ -16,6 +16,7 @@ def _export(args) -> int:
         args.results, args.method, args.split, args.part, args.out, seed=args.seed,
         device_name=args.device, root=args.root, progress=not args.quiet,
         variant=args.variant, choose=args.choose, description=args.description,
+        check_out=lambda out: writable_out(out, args.results),  # as every command checks it
     )  # fmt: skip
     print(
         f"exported {done['scans']} scans of run seed {done['seed']} ({done['run']}) to {args.out}; zip: {done['zip']}"
