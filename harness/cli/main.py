@@ -12,7 +12,7 @@ import os
 import sys
 import warnings
 
-from harness import __version__
+from harness import __version__, numerics
 from harness.allocator import retain_freed_memory
 from harness.cli import bench, curve, data, export, methods, report, reproduce, run, splits
 from harness.errors import HarnessError, SkippedRecord
@@ -32,6 +32,15 @@ def build_parser() -> argparse.ArgumentParser:
         "training data: 3PNet, WaffleIron and WaffleAndRange under one protocol.",
     )
     parser.add_argument("--version", action="version", version=f"harness {__version__}")
+    parser.add_argument(
+        "--numerics",
+        choices=numerics.MODES,
+        default=None,
+        help="portable (default; also HARNESS_NUMERICS): CPU kernels pinned at AVX2, MKL's "
+        f"reproducible branch, oneDNN off, {numerics.PORTABLE_THREADS} compute threads, so a "
+        "run gives the same numbers on any x86-64 CPU with AVX2; native: this CPU's fastest "
+        "kernels (the record and the run-set digest say so). See docs/concepts.md",
+    )
     commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for add_command in COMMANDS:
         add_command(commands)
@@ -51,6 +60,8 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     retain_freed_memory()
     try:
+        # Before any handler imports torch or numba: they read these variables once.
+        numerics.pin_environment(args.numerics)
         with warnings.catch_warnings():
             # once per record and command (reproduce --list reads the records twice)
             warnings.filterwarnings("default", category=SkippedRecord)

@@ -21,6 +21,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from harness import numerics
 from harness.config import RunConfig, apply_overrides, config_digest, science_config
 from harness.data.content import DigestCache
 from harness.data.dataset import frames_digest, part_frames
@@ -74,8 +75,12 @@ def execution(
     """How a run executes, as far as it changes the numbers: the device class, the precision
     actually used (mixed only on CUDA), the process count (each process takes its share of
     the batch and its own DropPath stream), whether BatchNorm is synchronised, and what the
-    method says the device decides (`method`: Method.execution, e.g. a sparse backend)."""
+    method says the device decides (`method`: Method.execution, e.g. a sparse backend), and
+    on a CPU the numerics mode in force (with the CPU's instruction-set class where it is
+    native; harness/numerics.py). Thread counts and library versions are recorded, not in
+    the digest: the portable mode fixes what of them changes numbers."""
     return {
+        **numerics.identity(device_type),
         "device": device_type,
         "precision": "mixed" if amp and device_type == "cuda" else "fp32",
         "processes": int(processes),

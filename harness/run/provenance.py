@@ -11,12 +11,13 @@ import numpy as np
 import scipy
 import torch
 
-from harness import __version__
+from harness import __version__, numerics
 from harness.compiled import generic_kernels
 from harness.errors import HarnessError
+from harness.names import stable_hash
 
 
-def environment(device: torch.device) -> dict:
+def environment(device: torch.device, nondeterministic: tuple[str, ...] = ()) -> dict:
     env = {
         "harness_version": __version__,
         "git_commit": git_commit(),
@@ -29,11 +30,54 @@ def environment(device: torch.device) -> dict:
         # The CPU-only kernels or the path a GPU takes: equal numbers (tests/
         # test_generic_kernels.py), so named here and not in the run-set digest.
         "generic_kernels": generic_kernels(),
+        "cpu_model": cpu_model(),
+        "numerics": numerics.description(device.type, nondeterministic),
+        "builds": builds(),
     }
     if device.type == "cuda":
         env["cuda_device"] = torch.cuda.get_device_name(device)
         env["cuda"] = torch.version.cuda
+        env["cudnn"] = torch.backends.cudnn.version()
+        env["cuda_driver"] = _driver()
     return env
+
+
+def cpu_model() -> str:
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8") as info:
+            for line in info:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown"
+
+
+def builds() -> dict:
+    """The BLAS and oneDNN builds torch and numpy carry (their kernels are the arithmetic)."""
+    shown = torch.__config__.show()
+    lines = [line.strip(" -") for line in shown.splitlines()]
+    try:
+        blas = np.show_config(mode="dicts")["Build Dependencies"]["blas"]
+        numpy_blas = f"{blas.get('name')} {blas.get('version')}"
+    except (TypeError, KeyError, AttributeError):
+        numpy_blas = "unknown"
+    return {
+        "torch_mkl": next((x for x in lines if "Math Kernel Library" in x), None),
+        "torch_onednn": next((x for x in lines if "MKL-DNN" in x or "oneDNN" in x), None),
+        "torch_config_digest": stable_hash(shown)[:12],
+        "numpy_blas": numpy_blas,
+    }
+
+
+def _driver() -> str | None:
+    try:
+        return subprocess.run(
+            ["nvidia-smi", "--query-gpu=driver_version", "--format=csv,noheader"],
+            capture_output=True, text=True, timeout=10, check=True,
+        ).stdout.strip().splitlines()[0]  # fmt: skip
+    except (OSError, subprocess.SubprocessError, IndexError):
+        return None
 
 
 def git_commit() -> str | None:

@@ -19,6 +19,7 @@ from pathlib import Path
 import torch
 
 from harness.compiled import generic_kernels
+from harness.numerics import configure_torch
 from harness.config import RunConfig
 from harness.data.cache import default_cache_dir, toy_root
 from harness.data.dataset import part_frames
@@ -108,6 +109,7 @@ def prepare(request: RunRequest) -> tuple[Method, Split, RunConfig, Path, torch.
     # Read here, not first by a kernel: on a GPU no kernel reads it, and the record's
     # environment would refuse a bad value only after the whole training.
     generic_kernels()
+    configure_torch(request.device.split(":")[0])
     method = get_method(request.method)
     split = load_split(request.split)
     if request.subset is not None:
@@ -237,12 +239,21 @@ def run_one(
     outcome = train(facts, request, seed, folder)
     if not ddp.main:
         return None
-    env = {**environment(facts.device), "allow_dirty": request.allow_dirty}
+    env = {**environment(facts.device, nondeterministic(facts)), "allow_dirty": request.allow_dirty}
     record = build_record(
         facts, repeat, seed, folder, outcome, ddp.world, time.time() - started, env
     )
     write_record(folder, record)
     return record
+
+
+def nondeterministic(facts: RunSetFacts) -> tuple[str, ...]:
+    """What of the run has no deterministic form on its device: a sparse-convolution
+    library's scatter on a GPU adds with atomics, in whatever order the threads arrive."""
+    backend = facts.identity.execution.get("sparse_backend")
+    if facts.device.type == "cuda" and backend:
+        return (f"{backend} sparse convolution (atomic adds)",)
+    return ()
 
 
 def train(facts: RunSetFacts, request: RunRequest, seed: int, folder: Path) -> TrainingOutcome:
