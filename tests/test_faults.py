@@ -721,7 +721,9 @@ def test_kill_9_at_a_random_moment_resumes_to_the_uninterrupted_result(toy_root,
             "--root", str(toy_root), "--results", str(cut), "--quiet"]  # fmt: skip
     for assignment in sets:
         argv += ["--set", assignment]
-    child = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    # native, as the in-process runs beside it (the pins must precede torch's import)
+    env = dict(os.environ, HARNESS_NUMERICS="native")
+    child = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)
     deadline = time.time() + 60
     while not list(cut.glob("runs/*/*/*/*/lock")) and time.time() < deadline:
         time.sleep(0.05)

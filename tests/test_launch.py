@@ -44,7 +44,8 @@ def test_a_busy_run_is_left_alone_by_every_rank(toy_root, tmp_path):
     command = "run --method waffleiron --split toy --processes 2 --quiet".split()
     argv = [sys.executable, "-m", "harness.cli", *command, "--root", str(toy_root)]
     argv += ["--results", str(results)] + [a for o in TINY for a in ("--set", o)]
-    env = dict(os.environ, HARNESS_CACHE=str(tmp_path / "cache"))
+    # native: the in-process run_folder above runs with the numerics this process loaded
+    env = dict(os.environ, HARNESS_CACHE=str(tmp_path / "cache"), HARNESS_NUMERICS="native")
     done = subprocess.run(argv, capture_output=True, text=True, timeout=180, env=env)
     assert done.returncode == 0, done.stderr[-2000:]
     assert "0 finished runs" in done.stdout

@@ -1,0 +1,131 @@
+"""`harness rerun RECORD`: train one record again from its own configuration, seed and data,
+into another results folder, and say how the two agree: the way to check a committed or a
+published result on one's own machine (docs/concepts.md).
+
+The comparison is pure (compare): the cells of every part's confusion matrix that differ, the
+mIoU change, the environment keys that differ (what explains a difference: the CPU, its
+instruction set, the numerics mode, the thread counts, the libraries' builds), and the first
+epoch whose training loss parts.
+"""
+
+from __future__ import annotations
+
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from harness.data.splits import Subset
+from harness.errors import HarnessError
+from harness.run.records import read_record, verify_location
+
+# Environment entries that change on every run without touching the numbers.
+_VOLATILE = ("allow_dirty",)
+
+
+@dataclass(frozen=True)
+class Comparison:
+    cells: dict[str, int]  # per part: confusion cells that differ
+    miou_change: float  # headline mIoU (absent classes counting 0), rerun minus record
+    environment: dict[str, tuple[Any, Any]]  # key: (record's, rerun's)
+    loss_parts_at: int | None  # the first epoch whose training loss differs
+    same_run_set: bool
+
+    @property
+    def identical(self) -> bool:
+        return not any(self.cells.values())
+
+    def lines(self) -> list[str]:
+        if self.identical:
+            head = ["identical: every confusion cell of every part is the same"]
+        else:
+            head = [
+                f"differs in {sum(self.cells.values())} confusion cells ("
+                + ", ".join(f"{p} {n}" for p, n in self.cells.items() if n)
+                + f"); mIoU {self.miou_change:+.4f}"
+            ]
+        if not self.same_run_set:
+            head.append("the run-set digest differs (another code, data or configuration)")
+        if self.loss_parts_at is not None:
+            head.append(f"the training losses part at epoch {self.loss_parts_at}")
+        if self.environment:
+            head.append("environment that differs (record -> rerun):")
+            head += [f"  {k}: {a!r} -> {b!r}" for k, (a, b) in self.environment.items()]
+        elif not self.identical:
+            head.append("the environment is the same in every recorded respect")
+        return head
+
+
+def _flat(value: Any, prefix: str = "") -> dict[str, Any]:
+    if isinstance(value, dict):
+        out: dict[str, Any] = {}
+        for key, item in value.items():
+            out.update(_flat(item, f"{prefix}{key}."))
+        return out
+    return {prefix[:-1]: value}
+
+
+def environment_difference(old: dict, new: dict) -> dict[str, tuple[Any, Any]]:
+    """Every leaf of the two environments that differs (a key one lacks: None there)."""
+    a, b = _flat(old or {}), _flat(new or {})
+    keys = sorted((set(a) | set(b)) - set(_VOLATILE))
+    return {k: (a.get(k), b.get(k)) for k in keys if a.get(k) != b.get(k)}
+
+
+def _cells(old: list, new: list) -> int:
+    if len(old) != len(new) or any(len(r) != len(s) for r, s in zip(old, new)):
+        raise HarnessError("the rerun scores other classes than the record")
+    return sum(x != y for r, s in zip(old, new) for x, y in zip(r, s))
+
+
+def first_parting_epoch(old: list[dict], new: list[dict]) -> int | None:
+    for a, b in zip(old or [], new or []):
+        if a.get("loss") != b.get("loss"):
+            return a.get("epoch")
+    return None
+
+
+def compare(record: dict, rerun: dict) -> Comparison:
+    parts = record.get("parts") or {record.get("eval_part", "val"): record}
+    again = rerun.get("parts") or {rerun.get("eval_part", "val"): rerun}
+    cells = {p: _cells(s["confusion"], again[p]["confusion"]) for p, s in parts.items() if p in again}
+    return Comparison(
+        cells=cells,
+        miou_change=round(float(rerun["miou_all"]) - float(record["miou_all"]), 4),
+        environment=environment_difference(record.get("environment"), rerun.get("environment")),
+        loss_parts_at=first_parting_epoch(record.get("history"), rerun.get("history")),
+        same_run_set=(record.get("run_set") or {}).get("digest")
+        == (rerun.get("run_set") or {}).get("digest"),
+    )
+
+
+def rerun_request(record: dict, results: Path, root: Path | None, device: str | None):
+    from harness.run.runner import RunRequest
+
+    if record.get("protocol", {}).get("processes", 1) != 1:
+        raise HarnessError("rerun trains in one process; this record ran in several")
+    subset = record.get("subset")
+    return RunRequest(
+        method=record["method"], split=record["split"],
+        root=root if root is not None else Path(record["dataset_root"]),
+        results=results, repeats=record["repeat"] + 1, base_seed=record["base_seed"],
+        overrides=list(record.get("overrides", [])), device=device or record["environment"]["device"],
+        progress=False, only_repeat=record["repeat"],
+        subset=Subset(**{**subset, "frames": tuple(subset["frames"])}) if subset else None,
+    )  # fmt: skip
+
+
+def rerun(path: Path, results: Path | None, root: Path | None = None, device: str | None = None):
+    """(the rerun's record, the comparison, the rerun's folder); the record is only read."""
+    from harness.run.runner import run_repeats
+
+    record = read_record(path)
+    verify_location(path, record)
+    own = Path(path).resolve().parents[4]
+    results = Path(results or tempfile.mkdtemp(prefix="harness-rerun-"))
+    if results.resolve() == own:
+        raise HarnessError(f"--results {results}: the record's own results folder; name another")
+    outcome = run_repeats(rerun_request(record, results, root, device))[0]
+    if outcome.record is None:
+        raise HarnessError(f"{outcome.folder}: holds a finished run already; name an empty --results")
+    return outcome.record, compare(record, outcome.record), outcome.folder

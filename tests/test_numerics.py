@@ -1,0 +1,114 @@
+"""Portable numerics (harness/numerics.py) and `harness rerun` (harness/run/rerun.py).
+
+The runs go through subprocesses: the pins are environment variables the libraries read once,
+when they load, which in this test process happened long ago."""
+
+from __future__ import annotations
+
+import copy
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+
+from harness.errors import HarnessError
+from harness.numerics import PORTABLE_THREADS, isa_class, requested_mode
+from harness.run.rerun import compare, environment_difference, first_parting_epoch
+
+TINY = ["model.depth=2", "model.channels=8", "train.epochs=2"]
+
+
+def test_isa_class_is_the_widest_vector_extension():
+    assert isa_class({"sse4_2", "avx", "avx2", "avx512f"}) == "avx512"
+    assert isa_class({"sse4_2", "avx", "avx2", "fma"}) == "avx2"
+    assert isa_class({"sse4_2", "avx2", "avx512f", "amx_tile"}) == "amx"
+    assert isa_class({"sse4_2"}) == "default"
+
+
+def test_an_unknown_mode_is_refused(monkeypatch):
+    monkeypatch.setenv("HARNESS_NUMERICS", "fast")
+    with pytest.raises(HarnessError, match="HARNESS_NUMERICS='fast'"):
+        requested_mode()
+    assert requested_mode("native") == "native"
+
+
+def _scores(confusion):
+    return {"confusion": confusion, "miou_all": 0.0}
+
+
+def test_compare_names_the_cells_the_epoch_and_the_environment():
+    record = {
+        "parts": {"val": _scores([[5, 1], [0, 4]]), "test": _scores([[3, 0], [0, 3]])},
+        "miou_all": 50.0,
+        "run_set": {"digest": "abc"},
+        "history": [{"epoch": 1, "loss": 2.0}, {"epoch": 2, "loss": 1.5}, {"epoch": 3, "loss": 1.2}],
+        "environment": {"cpu_model": "A", "numerics": {"mode": "native", "isa_class": "avx512"}},
+    }
+    again = copy.deepcopy(record)
+    again["parts"]["val"]["confusion"] = [[4, 2], [0, 4]]  # one point moved within row 0
+    again["miou_all"] = 47.5
+    again["history"][1]["loss"] = 1.5000001
+    again["environment"]["numerics"]["isa_class"] = "avx2"
+    found = compare(record, again)
+    assert found.cells == {"val": 2, "test": 0} and not found.identical
+    assert found.miou_change == -2.5 and found.loss_parts_at == 2 and found.same_run_set
+    assert found.environment == {"numerics.isa_class": ("avx512", "avx2")}
+    text = "\n".join(found.lines())
+    assert "differs in 2 confusion cells (val 2); mIoU -2.5000" in text
+    assert "epoch 2" in text and "numerics.isa_class: 'avx512' -> 'avx2'" in text
+    assert compare(record, copy.deepcopy(record)).identical
+
+
+def test_environment_difference_sees_a_key_one_side_lacks():
+    assert environment_difference({"a": 1}, {"a": 1, "b": {"c": 2}}) == {"b.c": (None, 2)}
+    assert first_parting_epoch([{"epoch": 1, "loss": 1.0}], [{"epoch": 1, "loss": 1.0}]) is None
+
+
+def _harness(args, threads, cache):
+    env = dict(os.environ, OMP_NUM_THREADS=str(threads), HARNESS_CACHE=str(cache))
+    env.pop("HARNESS_NUMERICS", None)  # the default: portable
+    return subprocess.run([sys.executable, "-m", "harness.cli", *args], capture_output=True,
+                          text=True, env=env, timeout=300)  # fmt: skip
+
+
+def test_a_toy_record_reruns_identically_with_another_thread_count(toy_root, tmp_path):
+    sets = [a for o in TINY for a in ("--set", o)]
+    run = ["run", "--method", "3pnet", "--split", "toy", "--root", str(toy_root), "--quiet"]
+    done = _harness([*run, "--results", str(tmp_path / "one"), *sets], 1, tmp_path / "cache")
+    assert done.returncode == 0, done.stderr[-2000:]
+    [path] = (tmp_path / "one").glob("runs/*/*/*/*/record.json")
+    record = json.loads(path.read_text())
+    numerics = record["environment"]["numerics"]
+    assert numerics["mode"] == "portable" and record["protocol"]["numerics"] == "portable"
+    assert numerics["torch_cpu_capability"] == "AVX2" and not numerics["onednn_enabled"]
+    assert numerics["torch_threads"] == PORTABLE_THREADS  # whatever OMP_NUM_THREADS says
+    again = _harness(["rerun", str(path), "--results", str(tmp_path / "two")], 2, tmp_path / "cache")
+    assert again.returncode == 0, again.stdout + again.stderr[-2000:]
+    assert again.stdout.startswith("identical")
+    [second] = (tmp_path / "two").glob("runs/*/*/*/*/record.json")
+    rerun = json.loads(second.read_text())
+    assert rerun["parts"] == record["parts"] or all(
+        rerun["parts"][p]["confusion"] == s["confusion"] for p, s in record["parts"].items()
+    )
+    assert rerun["run_set"]["digest"] == record["run_set"]["digest"]
+    assert json.loads(path.read_text()) == record  # the record itself is untouched
+    # The record with one count moved by hand: the rerun names the cells it finds.
+    edited = copy.deepcopy(record)
+    row = edited["parts"]["val"]["confusion"][0]
+    moved = next(j for j, v in enumerate(row) if v > 0)
+    row[moved] -= 1
+    row[(moved + 1) % len(row)] += 1
+    edited["environment"]["cpu_model"] = "another CPU"
+    found = compare(edited, rerun)
+    assert found.cells["val"] == 2
+    assert found.environment["cpu_model"] == ("another CPU", record["environment"]["cpu_model"])
+
+
+def test_rerun_refuses_the_records_own_results_folder(tmp_path):
+    from tests.test_records import _hand_record
+
+    path = _hand_record(tmp_path)
+    done = _harness(["rerun", str(path), "--results", str(tmp_path)], 1, tmp_path / "cache")
+    assert done.returncode == 2 and "the record's own results folder" in done.stderr
