@@ -20,6 +20,11 @@ def _results(args) -> int:
     )
 
     records = require_records(args.results)
+    if args.environment:
+        from harness.report.environment import environment_lines
+
+        print("\n".join(environment_lines(records)))
+        return 0
     table = runs_table(records)
     if args.csv:
         table.to_csv(sys.stdout, index=False)
@@ -227,6 +232,12 @@ def add_results(commands) -> None:
     add(results, "results")
     fmt = results.add_mutually_exclusive_group()
     fmt.add_argument("--json", action="store_true", help="the long table as JSON records")
+    fmt.add_argument(
+        "--environment",
+        action="store_true",
+        help="how the run sets' recorded environments differ (CPU, instruction set, numerics "
+        "mode, threads, library builds): one row per run set and environment",
+    )
     fmt.add_argument("--csv", action="store_true", help="the long table as CSV")
     fmt.add_argument(
         "--parquet",

@@ -56,18 +56,18 @@ class Comparison:
         return head
 
 
-def _flat(value: Any, prefix: str = "") -> dict[str, Any]:
+def flat(value: Any, prefix: str = "") -> dict[str, Any]:
     if isinstance(value, dict):
         out: dict[str, Any] = {}
         for key, item in value.items():
-            out.update(_flat(item, f"{prefix}{key}."))
+            out.update(flat(item, f"{prefix}{key}."))
         return out
     return {prefix[:-1]: value}
 
 
 def environment_difference(old: dict, new: dict) -> dict[str, tuple[Any, Any]]:
     """Every leaf of the two environments that differs (a key one lacks: None there)."""
-    a, b = _flat(old or {}), _flat(new or {})
+    a, b = flat(old or {}), flat(new or {})
     keys = sorted((set(a) | set(b)) - set(_VOLATILE))
     return {k: (a.get(k), b.get(k)) for k in keys if a.get(k) != b.get(k)}
 
