@@ -31,6 +31,7 @@ CODE_FILES = (
     "harness/seeding.py",
     "harness/geometry.py",
     "harness/compiled.py",
+    "harness/numerics.py",  # the pins of the portable mode
     "harness/variants.py",
     "harness/variants.yaml",
     "harness/yamltext.py",
