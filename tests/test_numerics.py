@@ -89,9 +89,8 @@ def test_a_toy_record_reruns_identically_with_another_thread_count(toy_root, tmp
     assert again.stdout.startswith("identical")
     [second] = (tmp_path / "two").glob("runs/*/*/*/*/record.json")
     rerun = json.loads(second.read_text())
-    assert rerun["parts"] == record["parts"] or all(
-        rerun["parts"][p]["confusion"] == s["confusion"] for p, s in record["parts"].items()
-    )
+    assert all(rerun["parts"][p]["confusion"] == s["confusion"] for p, s in record["parts"].items())
+    assert [e["loss"] for e in rerun["history"]] == [e["loss"] for e in record["history"]]
     assert rerun["run_set"]["digest"] == record["run_set"]["digest"]
     assert json.loads(path.read_text()) == record  # the record itself is untouched
     # The record with one count moved by hand: the rerun names the cells it finds.
