@@ -177,7 +177,9 @@ def description(device_type: str, nondeterministic: tuple[str, ...] = ()) -> dic
         "numba_threads": int(numba.config.NUMBA_NUM_THREADS),
         "numba_threading_layer": str(numba.config.THREADING_LAYER),
         "numba_cpu_name": numba.config.CPU_NAME,
-        "variables": {k: os.environ[k] for k in {**PORTABLE_ENVIRONMENT, **CUBLAS} if k in os.environ},
+        "variables": {
+            k: os.environ[k] for k in {**PORTABLE_ENVIRONMENT, **CUBLAS} if k in os.environ
+        },
         "deterministic_algorithms": torch.are_deterministic_algorithms_enabled(),
         # Operations without a deterministic form on this device (a sparse library's atomics).
         "nondeterministic_ops": list(nondeterministic),

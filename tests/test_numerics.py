@@ -43,7 +43,11 @@ def test_compare_names_the_cells_the_epoch_and_the_environment():
         "parts": {"val": _scores([[5, 1], [0, 4]]), "test": _scores([[3, 0], [0, 3]])},
         "miou_all": 50.0,
         "run_set": {"digest": "abc"},
-        "history": [{"epoch": 1, "loss": 2.0}, {"epoch": 2, "loss": 1.5}, {"epoch": 3, "loss": 1.2}],
+        "history": [
+            {"epoch": 1, "loss": 2.0},
+            {"epoch": 2, "loss": 1.5},
+            {"epoch": 3, "loss": 1.2},
+        ],
         "environment": {"cpu_model": "A", "numerics": {"mode": "native", "isa_class": "avx512"}},
     }
     again = copy.deepcopy(record)
@@ -84,7 +88,9 @@ def test_a_toy_record_reruns_identically_with_another_thread_count(toy_root, tmp
     assert numerics["mode"] == "portable" and record["protocol"]["numerics"] == "portable"
     assert numerics["torch_cpu_capability"] == "AVX2" and not numerics["onednn_enabled"]
     assert numerics["torch_threads"] == PORTABLE_THREADS  # whatever OMP_NUM_THREADS says
-    again = _harness(["rerun", str(path), "--results", str(tmp_path / "two")], 2, tmp_path / "cache")
+    again = _harness(
+        ["rerun", str(path), "--results", str(tmp_path / "two")], 2, tmp_path / "cache"
+    )
     assert again.returncode == 0, again.stdout + again.stderr[-2000:]
     assert again.stdout.startswith("identical")
     [second] = (tmp_path / "two").glob("runs/*/*/*/*/record.json")

@@ -4,8 +4,6 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from harness.cli.common import add
-
 
 def _rerun(args) -> int:
     from harness.run.rerun import rerun

@@ -88,7 +88,9 @@ def first_parting_epoch(old: list[dict], new: list[dict]) -> int | None:
 def compare(record: dict, rerun: dict) -> Comparison:
     parts = record.get("parts") or {record.get("eval_part", "val"): record}
     again = rerun.get("parts") or {rerun.get("eval_part", "val"): rerun}
-    cells = {p: _cells(s["confusion"], again[p]["confusion"]) for p, s in parts.items() if p in again}
+    cells = {
+        p: _cells(s["confusion"], again[p]["confusion"]) for p, s in parts.items() if p in again
+    }
     return Comparison(
         cells=cells,
         miou_change=round(float(rerun["miou_all"]) - float(record["miou_all"]), 4),
@@ -127,5 +129,7 @@ def rerun(path: Path, results: Path | None, root: Path | None = None, device: st
         raise HarnessError(f"--results {results}: the record's own results folder; name another")
     outcome = run_repeats(rerun_request(record, results, root, device))[0]
     if outcome.record is None:
-        raise HarnessError(f"{outcome.folder}: holds a finished run already; name an empty --results")
+        raise HarnessError(
+            f"{outcome.folder}: holds a finished run already; name an empty --results"
+        )
     return outcome.record, compare(record, outcome.record), outcome.folder

@@ -19,7 +19,6 @@ from pathlib import Path
 import torch
 
 from harness.compiled import generic_kernels
-from harness.numerics import configure_torch
 from harness.config import RunConfig
 from harness.data.cache import default_cache_dir, toy_root
 from harness.data.dataset import part_frames
@@ -28,6 +27,7 @@ from harness.data.readers import reader_for
 from harness.data.splits import Split, Subset, load_split
 from harness.data.subsets import with_subset
 from harness.errors import HarnessError
+from harness.numerics import configure_torch
 from harness.run.code_digest import code_digest, modules_of
 from harness.run.external import run_external
 from harness.run.identity import (
