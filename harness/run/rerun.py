@@ -101,6 +101,12 @@ def compare(record: dict, rerun: dict) -> Comparison:
     )
 
 
+def _root(record: dict) -> Path:
+    if not record.get("dataset_root"):
+        raise HarnessError("the record names no dataset folder: give --root")
+    return Path(record["dataset_root"])
+
+
 def rerun_request(record: dict, results: Path, root: Path | None, device: str | None):
     from harness.run.runner import RunRequest
 
@@ -109,7 +115,7 @@ def rerun_request(record: dict, results: Path, root: Path | None, device: str | 
     subset = record.get("subset")
     return RunRequest(
         method=record["method"], split=record["split"],
-        root=root if root is not None else Path(record["dataset_root"]),
+        root=root if root is not None else _root(record),
         results=results, repeats=record["repeat"] + 1, base_seed=record["base_seed"],
         overrides=list(record.get("overrides", [])), device=device or record["environment"]["device"],
         progress=False, only_repeat=record["repeat"],
@@ -123,7 +129,7 @@ def rerun(path: Path, results: Path | None, root: Path | None = None, device: st
 
     record = read_record(path)
     verify_location(path, record)
-    own = Path(path).resolve().parents[4]
+    own = Path(path).resolve().parents[5]  # RESULTS/runs/method/split/run set/seed/
     results = Path(results or tempfile.mkdtemp(prefix="harness-rerun-"))
     if results.resolve() == own:
         raise HarnessError(f"--results {results}: the record's own results folder; name another")
