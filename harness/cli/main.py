@@ -12,15 +12,15 @@ import os
 import sys
 import warnings
 
-from harness import __version__
+from harness import __version__, numerics
 from harness.allocator import retain_freed_memory
-from harness.cli import bench, curve, data, export, methods, report, reproduce, run, splits
+from harness.cli import bench, curve, data, export, methods, report, reproduce, rerun, run, splits
 from harness.errors import HarnessError, SkippedRecord
 
 # In the order `harness --help` lists them.
 COMMANDS = (
     splits.add_splits, run.add_run, report.add_results, bench.add_bench, export.add_export,
-    report.add_tables, report.add_report, reproduce.add_reproduce, curve.add_curve,
+    report.add_tables, report.add_report, reproduce.add_reproduce, rerun.add_rerun, curve.add_curve,
     methods.add_methods, data.add_data,
 )  # fmt: skip
 
@@ -33,6 +33,15 @@ def build_parser() -> argparse.ArgumentParser:
         "under one protocol.",
     )
     parser.add_argument("--version", action="version", version=f"harness {__version__}")
+    parser.add_argument(
+        "--numerics",
+        choices=numerics.MODES,
+        default=None,
+        help="portable (default; also HARNESS_NUMERICS): CPU kernels pinned at AVX2, MKL's "
+        f"reproducible branch, oneDNN off, {numerics.PORTABLE_THREADS} compute threads, so a "
+        "run gives the same numbers on any x86-64 CPU with AVX2; native: this CPU's fastest "
+        "kernels (the record and the run-set digest say so). See docs/concepts.md",
+    )
     commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for add_command in COMMANDS:
         add_command(commands)
@@ -52,6 +61,8 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     retain_freed_memory()
     try:
+        # Before any handler imports torch or numba: they read these variables once.
+        numerics.pin_environment(args.numerics)
         with warnings.catch_warnings():
             # once per record and command (reproduce --list reads the records twice)
             warnings.filterwarnings("default", category=SkippedRecord)
