@@ -1,103 +1,202 @@
-"""Forward and forward + backward time of a SubMConv3d (3x3x3) followed by a strided
-SparseConv3d (3x3x3, stride 2, padding 1) on random voxels, the harness's backend
-against spconv's forward (spconv's CPU build has no backward), float32.
+"""The sparse convolutions of the voxel methods on real scans: the harness's backend against
+spconv's single-threaded CPU forward, per layer type, float32.
 
-Run: python benchmarks/bench_sparse.py [--voxels 60000] [--channels 32]
-     [--shape 480 360 32] [--threads 1] [--repeats 5] [--device cpu|cuda]
-The default grid is Cylinder3D's SemanticKITTI grid; random voxels in it have few
-neighbours (the mean kernel-map size is printed), real scans have more. spconv runs
-where it is installed (`pip install -e '.[sparse]'`), on the CPU single-threaded (its
-multi-threaded CPU forward is not exact). Times (wall and process CPU) are medians of
---repeats runs after one warm-up run; the kernel maps are built inside each timed run, as in training.
+Input: real PandaSet frames of the pandaset_002 split (--root, default ../shared/data/pandaset-002
+beside the repository) through each method's own input pipeline (Cylinder3D's cylindrical
+grid, 2DPASS*'s Cartesian voxels), one scan a batch, the models at the authors' sizes (the
+recipes' defaults). One forward of each backend's network records every sparse
+convolution's input (with the kernel maps it carries, so a layer that reuses a key's map
+reuses it here too); each layer is then timed on its own input:
+- forward (no grad) for both backends, summed per layer type (submanifold, strided,
+  inverse; a 1x1x1 kernel counts as submanifold);
+- forward + backward (input and weight gradients) for the harness's backend only (spconv's
+  CPU build has no backward);
+- the harness's kernel-map build alone (a map reused through its indice_key costs nothing).
+The whole sparse network's forward is timed too. Backends run interleaved, --repeats
+rounds, medians printed, with ratios harness / spconv (below 1: the harness is faster).
+
+spconv's CPU build refuses a fused bias ("cpu don't support act and bias"): its biased
+layers (Cylinder3D's logits) run without it and the bias is added after the convolution.
+
+Run: python benchmarks/bench_sparse.py [--methods cylinder3d 2dpass] [--root DIR]
+     [--scans 2] [--repeats 3] [--threads 1]
+spconv runs where it is installed (`pip install -e '.[sparse]'`), always on one thread.
 """
 
 from __future__ import annotations
 
 import argparse
+import copy
 import statistics
 import time
+from collections import defaultdict
+from pathlib import Path
 
 import torch
 
 from methods.sparse import sparse_modules, spconv_available
-from methods.sparse.kernel_map import submanifold_map
+
+ROOT = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "pandaset-002"
+KINDS = {"SubMConv3d": "submanifold", "SparseConv3d": "strided", "SparseInverseConv3d": "inverse"}
 
 
-def random_voxels(count: int, shape, batch: int, seed: int = 0) -> torch.Tensor:
-    """count distinct sites (batch, d0, d1, d2), int32, contiguous (spconv reads raw memory)."""
-    generator = torch.Generator().manual_seed(seed)
-    cells = batch * shape[0] * shape[1] * shape[2]
-    keys = torch.randperm(cells, generator=generator)[:count].sort().values
-    sites = []
-    for size in reversed(shape):
-        sites.append(keys % size)
-        keys = keys // size
-    return torch.stack([keys, *reversed(sites)], dim=1).to(torch.int32).contiguous()
+def real_batches(method_name: str, root: Path, scans: int):
+    """The method, its config (the authors' sizes) and `scans` one-scan evaluation batches."""
+    from harness.data.dataset import EvaluationSet, part_frames
+    from harness.data.splits import load_split
+    from harness.train.method import get_method, resolve_config
+
+    split = load_split("pandaset_002")
+    method = get_method(method_name)
+    config = resolve_config(method, split, [])
+    pipeline = method.pipeline(config, split)
+    frames = part_frames(split, root, ("val",))[:scans]
+    items = EvaluationSet(split, root, frames, pipeline)
+    batches = [pipeline.collate([items[i].votes[0]]) for i in range(len(frames))]
+    return method, config, split, pipeline, batches
 
 
-def _timed(step, repeats: int, device: torch.device) -> tuple[float, float]:
-    """Median wall and process CPU seconds of step (on a shared machine, the CPU time of
-    a single-threaded run is the steadier figure)."""
-    step()  # warm-up
-    walls, cpus = [], []
-    for _ in range(repeats):
-        if device.type == "cuda":
-            torch.cuda.synchronize()
-        wall, cpu = time.perf_counter(), time.process_time()
-        step()
-        if device.type == "cuda":
-            torch.cuda.synchronize()
-        walls.append(time.perf_counter() - wall)
-        cpus.append(time.process_time() - cpu)
-    return statistics.median(walls), statistics.median(cpus)
+def _add_bias_after(model: torch.nn.Module) -> None:
+    """spconv's CPU build refuses a fused bias: run its biased convolutions without one
+    and add the bias to their output."""
+    for module in model.modules():
+        if type(module).__name__ in KINDS and module.bias is not None:
+            bias = module.bias
+            module.bias = None
+            module.register_parameter("bias_after", bias)
+            module.register_forward_hook(
+                lambda layer, _, out: out.replace_feature(out.features + layer.bias_after)
+            )
 
 
-def measure(backend: str, sites, features, shape, batch, repeats, device, backward: bool):
-    modules = sparse_modules(backend)
-    channels = features.shape[1]
-    torch.manual_seed(1)
-    subm = modules.SubMConv3d(channels, channels, 3, bias=False, indice_key="subm").to(device)
-    down = modules.SparseConv3d(channels, channels, 3, stride=2, padding=1, bias=False).to(device)
+def build(method, config, split, backend: str, state: dict | None):
+    torch.manual_seed(0)
+    model = method.build_sparse_model(sparse_modules(backend), config, split)
+    if state is not None:
+        model.load_state_dict(state)
+    if backend == "spconv":
+        _add_bias_after(model)
+    return model.eval()
 
-    def step():
-        inputs = features.detach().requires_grad_(backward)
-        out = down(subm(modules.SparseConvTensor(inputs, sites, list(shape), batch)))
-        if backward:
-            out.features.sum().backward()
-        return out
 
+def recorded_inputs(model, pipeline, batch) -> list[tuple[torch.nn.Module, object]]:
+    """(layer, a copy of its input with the kernel maps it carried then) of every sparse
+    convolution, in the order the network runs them."""
+    calls = []
+
+    def record(layer, inputs):
+        x = copy.copy(inputs[0])
+        x.indice_dict = dict(x.indice_dict)
+        calls.append((layer, x))
+
+    hooks = [
+        m.register_forward_pre_hook(record) for m in model.modules() if type(m).__name__ in KINDS
+    ]
+    with torch.no_grad():
+        pipeline.forward(model, batch)
+    for hook in hooks:
+        hook.remove()
+    return calls
+
+
+def _fresh(x, features):
+    x = copy.copy(x)
+    x.indice_dict = dict(x.indice_dict)
+    return x.replace_feature(features)
+
+
+def _seconds(fn, *args) -> float:
+    start = time.perf_counter()
+    fn(*args)
+    return time.perf_counter() - start
+
+
+def _run_layer(layer, x, backward: bool) -> None:
+    features = x.features.detach().requires_grad_(backward)
     with torch.set_grad_enabled(backward):
-        return _timed(step, repeats, device)
+        out = layer(_fresh(x, features))
+        if backward:
+            out.features.backward(torch.ones_like(out.features))
+
+
+def _build_map(layer, x) -> None:
+    layer._kernel_map(_fresh(x, x.features))
+
+
+def _network_forward(pipeline, model, batch) -> None:
+    with torch.no_grad():
+        pipeline.forward(model, batch)
+
+
+def layer_times(calls, backward: bool) -> dict[str, float]:
+    """Seconds per layer type of running every recorded layer on its input."""
+    totals: dict[str, float] = defaultdict(float)
+    for layer, x in calls:
+        totals[KINDS[type(layer).__name__]] += _seconds(_run_layer, layer, x, backward)
+    return totals
+
+
+def map_times(calls) -> dict[str, float]:
+    totals: dict[str, float] = defaultdict(float)
+    for layer, x in calls:
+        if not layer.conv1x1:
+            totals[KINDS[type(layer).__name__]] += _seconds(_build_map, layer, x)
+    return totals
+
+
+def bench_method(name: str, root: Path, scans: int, repeats: int, threads: int) -> None:
+    method, config, split, pipeline, batches = real_batches(name, root, scans)
+    backends = ["harness"] + (["spconv"] if spconv_available() else [])
+    harness_model = build(method, config, split, "harness", None)
+    models = {"harness": harness_model}
+    if "spconv" in backends:
+        models["spconv"] = build(method, config, split, "spconv", harness_model.state_dict())
+    samples: dict[str, list[float]] = defaultdict(list)
+    sites = []
+    for batch in batches:
+        calls = {b: recorded_inputs(models[b], pipeline, batch) for b in backends}
+        sites.append(len(calls["harness"][0][1].indices))
+        for _ in range(repeats):  # interleaved: harness, spconv, harness, ...
+            for backend in backends:
+                torch.set_num_threads(threads if backend == "harness" else 1)
+                network = _seconds(_network_forward, pipeline, models[backend], batch)
+                samples[f"{backend} network forward"].append(network)
+                for kind, s in layer_times(calls[backend], False).items():
+                    samples[f"{backend} {kind} forward"].append(s)
+                if backend == "harness":
+                    for kind, s in layer_times(calls[backend], True).items():
+                        samples[f"{backend} {kind} forward+backward"].append(s)
+                    for kind, s in map_times(calls[backend]).items():
+                        samples[f"{backend} {kind} kernel map"].append(s)
+    torch.set_num_threads(threads)
+    median = {key: statistics.median(values) for key, values in samples.items()}
+    print(f"\n{name}: {len(batches)} real scans ({', '.join(map(str, sites))} input voxels), "
+          f"{repeats} interleaved repeats, harness on {threads} thread(s), spconv on 1; ms per scan (median)")  # fmt: skip
+    print(f"{'':32s} {'harness':>10s} {'spconv':>10s} {'ratio':>7s}")
+    for key in sorted({k.split(" ", 1)[1] for k in median}):
+        ours, theirs = median.get(f"harness {key}"), median.get(f"spconv {key}")
+        ratio = f"{ours / theirs:7.2f}" if ours is not None and theirs else ""
+        print(
+            f"{key:32s} {ours * 1e3:10.1f} {theirs * 1e3 if theirs else float('nan'):10.1f} {ratio}"
+        )
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--voxels", type=int, default=60_000)
-    parser.add_argument("--channels", type=int, default=32)
-    parser.add_argument("--shape", type=int, nargs=3, default=[480, 360, 32])
-    parser.add_argument("--batch", type=int, default=1)
-    parser.add_argument("--threads", type=int, default=1)
-    parser.add_argument("--repeats", type=int, default=5)
-    parser.add_argument("--device", default="cpu")
+    parser.add_argument("--methods", nargs="+", default=["cylinder3d", "2dpass"],
+                        help="voxel methods whose networks and inputs are timed")  # fmt: skip
+    parser.add_argument("--root", type=Path, default=ROOT,
+                        help="the PandaSet frames of pandaset_002 (default: %(default)s)")  # fmt: skip
+    parser.add_argument("--scans", type=int, default=2, help="real validation scans, one a batch")
+    parser.add_argument("--repeats", type=int, default=3, help="interleaved rounds per scan")
+    parser.add_argument("--threads", type=int, default=1, help="threads of the harness's backend")
     args = parser.parse_args()
-    torch.set_num_threads(args.threads)
-    device = torch.device(args.device)
-    sites = random_voxels(args.voxels, args.shape, args.batch).to(device)
-    features = torch.randn(args.voxels, args.channels, device=device)
-    pairs = sum(map(len, submanifold_map(sites, tuple(args.shape), (3, 3, 3), (1, 1, 1)).in_rows))
-    print(f"{args.voxels} voxels in {args.batch} x {args.shape}, C={args.channels}, "
-          f"{pairs / args.voxels:.2f} submanifold pairs per voxel, {args.threads} thread(s), {device}")  # fmt: skip
-    rows = [("harness", "forward", False), ("harness", "forward+backward", True)]
-    if spconv_available():
-        rows.append(("spconv", "forward", False))
-    else:
-        print("spconv: not installed (pip install -e '.[sparse]')")
-    for backend, label, backward in rows:
-        if backend == "spconv" and device.type == "cpu":
-            torch.set_num_threads(1)
-        wall, cpu = measure(backend, sites, features, args.shape, args.batch, args.repeats, device, backward)  # fmt: skip
-        torch.set_num_threads(args.threads)
-        print(f"{backend:8s} {label:17s} {wall * 1e3:9.1f} ms wall {cpu * 1e3:9.1f} ms CPU")
+    if not args.root.is_dir():
+        raise SystemExit(f"--root {args.root}: not a directory (the pandaset-002 frames)")
+    if not spconv_available():
+        print("spconv: not installed (pip install -e '.[sparse]'); the harness's backend only")
+    for name in args.methods:
+        bench_method(name, args.root, args.scans, args.repeats, args.threads)
 
 
 if __name__ == "__main__":

@@ -9,7 +9,7 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from methods.sparse import BACKENDS, default_backend, sparse_modules
+from methods.sparse import BACKENDS, convolution, default_backend, sparse_modules
 from methods.sparse.kernel_map import strided_map, submanifold_map, transposed_map
 
 harness = sparse_modules("harness")
@@ -183,6 +183,41 @@ def test_inverse_returns_to_the_paired_input_sites_and_equals_conv_transpose3d(
         inverse, low_features, low.indices, low.spatial_shape, dense_inverse, inputs=low_input
     )
     assert torch.equal(out.indices, sites) and out.spatial_shape == list(SHAPE)
+
+
+@pytest.mark.parametrize(
+    ("kind", "options"),
+    [
+        ("SubMConv3d", dict(kernel_size=3)),
+        ("SparseConv3d", dict(kernel_size=3, stride=2, padding=1)),
+    ],
+)
+def test_float32_products_of_many_rows_equal_float64_dense_for_any_thread_count(kind, options):
+    """Products of many float32 rows go through oneDNN (convolution._rows_mm): against the
+    float64 dense convolution to float32 accuracy, and bitwise the same on 1 and 2 threads."""
+    shape = (48, 48, 12)
+    features, sites = _random_input(seed=31, channels=16, shape=shape, fraction=0.5)
+    layer = getattr(harness, kind)(16, 8, bias=False, **options)
+    kernel_map, _ = layer._kernel_map(harness.SparseConvTensor(features, sites, shape, 2))
+    assert min(map(len, kernel_map.in_rows)) >= convolution._ONEDNN_ROWS  # all take oneDNN
+    dense = F.conv3d(_densify(features, sites, 2, shape), _as_conv3d(layer.weight.double()),
+                     stride=layer.stride, padding=(1, 1, 1))  # fmt: skip
+    single = features.detach().float().requires_grad_()
+    threads = torch.get_num_threads()
+    runs = []
+    try:
+        for count in (1, 2):
+            torch.set_num_threads(count)
+            out = layer(harness.SparseConvTensor(single, sites, shape, 2))
+            (grad,) = torch.autograd.grad(out.features.sum(), single)
+            runs.append((out, grad))
+    finally:
+        torch.set_num_threads(threads)
+    (out, grad), (again, grad_again) = runs
+    assert torch.equal(out.features, again.features) and torch.equal(grad, grad_again)
+    assert _relative(out.features.double(), _read(dense, out.indices)) <= 1e-5
+    (dense_grad,) = torch.autograd.grad(_read(dense, out.indices).sum(), features)
+    assert _relative(grad.double(), dense_grad) <= 1e-5
 
 
 def test_a_batch_keeps_its_samples_apart():

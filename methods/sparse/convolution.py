@@ -5,7 +5,9 @@ loads under either backend.
 Computation: per kernel offset, gather the input rows of the offset's kernel map,
 multiply by that offset's (in x out) matrix and scatter-add into the output rows. It is
 plain torch on any device; the gradient is written out (`_GatherProductScatter`) so
-that backward gathers again instead of keeping K gathered copies of the input.
+that backward gathers again instead of keeping K gathered copies of the input. The
+products are the time (about 90% of a real scan's forward on a CPU): float32 products of
+many rows go through oneDNN's matmul, about twice MKL's sgemm there (`_rows_mm`).
 
 Determinism: within one offset each output row (and each input row) appears at most
 once (kernel_map.py), so no `index_add_` ever adds two values into one element, and
@@ -73,12 +75,15 @@ class _GatherProductScatter(torch.autograd.Function):
     @autocast_forward(cast_inputs=torch.float32)
     def forward(ctx, features, weight, kernel_map: KernelMap):
         centre = kernel_map.identity_offset
+        transposed = weight.transpose(1, 2).contiguous()  # (K x out x in), what _rows_mm takes
         if centre is None:
             out = features.new_zeros(kernel_map.out_count, weight.shape[2])
         else:
-            out = features @ weight[centre]
+            out = _rows_mm(features, transposed[centre])
         for offset, in_rows, out_rows in _gathered_offsets(kernel_map):
-            out.index_add_(0, out_rows, features.index_select(0, in_rows) @ weight[offset])
+            out.index_add_(
+                0, out_rows, _rows_mm(features.index_select(0, in_rows), transposed[offset])
+            )
         ctx.save_for_backward(features, weight)
         ctx.kernel_map = kernel_map
         return out
@@ -95,7 +100,7 @@ class _GatherProductScatter(torch.autograd.Function):
         grad_features = grad_weight = None
         if need_features:
             grad_features = (
-                torch.zeros_like(features) if centre is None else grad_out @ weight[centre].T
+                torch.zeros_like(features) if centre is None else _rows_mm(grad_out, weight[centre])
             )
         if need_weight:
             grad_weight = torch.zeros_like(weight)
@@ -106,8 +111,28 @@ class _GatherProductScatter(torch.autograd.Function):
             if need_weight:
                 grad_weight[offset] = features.index_select(0, in_rows).T @ grad_rows
             if need_features:
-                grad_features.index_add_(0, in_rows, grad_rows @ weight[offset].T)
+                grad_features.index_add_(0, in_rows, _rows_mm(grad_rows, weight[offset]))
         return grad_features, grad_weight, None
+
+
+# below this many rows oneDNN's call costs more than MKL's whole product
+_ONEDNN_ROWS = 1024
+
+
+def _rows_mm(rows: torch.Tensor, matrix_t: torch.Tensor) -> torch.Tensor:
+    """rows @ matrix_t.T. Float32 on a CPU, for many rows, through oneDNN's matmul: on this
+    kind of product (a few thousand rows, 16-512 channels) about 2x MKL's sgemm, which
+    takes its slower code path on AMD CPUs. Both reduce over the channels only and split
+    the rows between threads, so each row comes out the same for any thread count. Weight
+    gradients (a reduction over the rows, which oneDNN splits between threads) stay on
+    torch.mm."""
+    on_onednn = rows.device.type == "cpu" and rows.dtype == torch.float32
+    if _ONEDNN and on_onednn and len(rows) >= _ONEDNN_ROWS:
+        return torch.ops.mkldnn._linear_pointwise(rows, matrix_t, None, "none", [], "")
+    return rows @ matrix_t.T
+
+
+_ONEDNN = torch.backends.mkldnn.is_available() and hasattr(torch.ops.mkldnn, "_linear_pointwise")
 
 
 def _gathered_offsets(kernel_map: KernelMap):
