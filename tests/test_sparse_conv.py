@@ -196,10 +196,11 @@ def test_float32_products_of_many_rows_equal_float64_dense_for_any_thread_count(
     """Products of many float32 rows go through oneDNN (convolution._rows_mm): against the
     float64 dense convolution to float32 accuracy, and bitwise the same on 1 and 2 threads."""
     shape = (48, 48, 12)
-    features, sites = _random_input(seed=31, channels=16, shape=shape, fraction=0.5)
-    layer = getattr(harness, kind)(16, 8, bias=False, **options)
+    features, sites = _random_input(seed=31, channels=32, shape=shape, fraction=0.5)
+    layer = getattr(harness, kind)(32, 32, bias=False, **options)
     kernel_map, _ = layer._kernel_map(harness.SparseConvTensor(features, sites, shape, 2))
-    assert min(map(len, kernel_map.in_rows)) >= convolution._ONEDNN_ROWS  # all take oneDNN
+    fewest = min(map(len, kernel_map.in_rows))
+    assert fewest * 32 * 32 >= convolution._ONEDNN_WORK  # every offset takes oneDNN
     dense = F.conv3d(_densify(features, sites, 2, shape), _as_conv3d(layer.weight.double()),
                      stride=layer.stride, padding=(1, 1, 1))  # fmt: skip
     single = features.detach().float().requires_grad_()

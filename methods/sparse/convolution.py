@@ -115,8 +115,9 @@ class _GatherProductScatter(torch.autograd.Function):
         return grad_features, grad_weight, None
 
 
-# below this many rows oneDNN's call costs more than MKL's whole product
-_ONEDNN_ROWS = 1024
+# multiply-adds below which oneDNN's call costs more than MKL's whole product (measured:
+# equal at 1024 x 32 x 32 and 256 x 64 x 64, oneDNN 2x faster from 128 x 256 x 256)
+_ONEDNN_WORK = 1 << 20
 
 
 def _rows_mm(rows: torch.Tensor, matrix_t: torch.Tensor) -> torch.Tensor:
@@ -127,7 +128,7 @@ def _rows_mm(rows: torch.Tensor, matrix_t: torch.Tensor) -> torch.Tensor:
     gradients (a reduction over the rows, which oneDNN splits between threads) stay on
     torch.mm."""
     on_onednn = rows.device.type == "cpu" and rows.dtype == torch.float32
-    if _ONEDNN and on_onednn and len(rows) >= _ONEDNN_ROWS:
+    if _ONEDNN and on_onednn and rows.shape[0] * rows.shape[1] * len(matrix_t) >= _ONEDNN_WORK:
         return torch.ops.mkldnn._linear_pointwise(rows, matrix_t, None, "none", [], "")
     return rows @ matrix_t.T
 
