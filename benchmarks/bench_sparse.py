@@ -19,7 +19,7 @@ spconv's CPU build refuses a fused bias ("cpu don't support act and bias"): its 
 layers (Cylinder3D's logits) run without it and the bias is added after the convolution.
 
 Run: python benchmarks/bench_sparse.py [--methods cylinder3d 2dpass] [--root DIR]
-     [--scans 2] [--repeats 3] [--threads 1]
+     [--scans 2] [--repeats 3] [--threads 1] [--device cpu|cuda] [--set KEY=VALUE ...]
 spconv runs where it is installed (`pip install -e '.[sparse]'`), always on one thread.
 """
 
@@ -40,7 +40,7 @@ ROOT = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "pandase
 KINDS = {"SubMConv3d": "submanifold", "SparseConv3d": "strided", "SparseInverseConv3d": "inverse"}
 
 
-def real_batches(method_name: str, root: Path, scans: int):
+def real_batches(method_name: str, root: Path, scans: int, overrides: list[str]):
     """The method, its config (the authors' sizes) and `scans` one-scan evaluation batches."""
     from harness.data.dataset import EvaluationSet, part_frames
     from harness.data.splits import load_split
@@ -48,7 +48,7 @@ def real_batches(method_name: str, root: Path, scans: int):
 
     split = load_split("pandaset_002")
     method = get_method(method_name)
-    config = resolve_config(method, split, [])
+    config = resolve_config(method, split, overrides)
     pipeline = method.pipeline(config, split)
     frames = part_frames(split, root, ("val",))[:scans]
     items = EvaluationSet(split, root, frames, pipeline)
@@ -106,9 +106,16 @@ def _fresh(x, features):
 
 
 def _seconds(fn, *args) -> float:
+    _synchronize()
     start = time.perf_counter()
     fn(*args)
+    _synchronize()
     return time.perf_counter() - start
+
+
+def _synchronize() -> None:
+    if torch.cuda.is_available() and torch.cuda.is_initialized():
+        torch.cuda.synchronize()
 
 
 def _run_layer(layer, x, backward: bool) -> None:
@@ -144,13 +151,16 @@ def map_times(calls) -> dict[str, float]:
     return totals
 
 
-def bench_method(name: str, root: Path, scans: int, repeats: int, threads: int) -> None:
-    method, config, split, pipeline, batches = real_batches(name, root, scans)
+def bench_method(name: str, args: argparse.Namespace) -> None:
+    scans, repeats, threads, device = args.scans, args.repeats, args.threads, args.device
+    method, config, split, pipeline, batches = real_batches(name, args.root, scans, args.set)
+    batches = [batch.to(device) for batch in batches]
     backends = ["harness"] + (["spconv"] if spconv_available() else [])
     harness_model = build(method, config, split, "harness", None)
-    models = {"harness": harness_model}
+    models = {"harness": harness_model.to(device)}
     if "spconv" in backends:
-        models["spconv"] = build(method, config, split, "spconv", harness_model.state_dict())
+        spconv_model = build(method, config, split, "spconv", harness_model.state_dict())
+        models["spconv"] = spconv_model.to(device)
     samples: dict[str, list[float]] = defaultdict(list)
     sites = []
     for batch in batches:
@@ -171,7 +181,8 @@ def bench_method(name: str, root: Path, scans: int, repeats: int, threads: int) 
     torch.set_num_threads(threads)
     median = {key: statistics.median(values) for key, values in samples.items()}
     print(f"\n{name}: {len(batches)} real scans ({', '.join(map(str, sites))} input voxels), "
-          f"{repeats} interleaved repeats, harness on {threads} thread(s), spconv on 1; ms per scan (median)")  # fmt: skip
+          f"{repeats} interleaved repeats, {device}, harness on {threads} thread(s), spconv on 1;"
+          " ms per scan (median)")  # fmt: skip
     print(f"{'':32s} {'harness':>10s} {'spconv':>10s} {'ratio':>7s}")
     for key in sorted({k.split(" ", 1)[1] for k in median}):
         ours, theirs = median.get(f"harness {key}"), median.get(f"spconv {key}")
@@ -190,13 +201,16 @@ def main() -> None:
     parser.add_argument("--scans", type=int, default=2, help="real validation scans, one a batch")
     parser.add_argument("--repeats", type=int, default=3, help="interleaved rounds per scan")
     parser.add_argument("--threads", type=int, default=1, help="threads of the harness's backend")
+    parser.add_argument("--device", type=torch.device, default="cpu", help="cpu or cuda")
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                        help="a config override for every method (default: the authors' sizes)")  # fmt: skip
     args = parser.parse_args()
     if not args.root.is_dir():
         raise SystemExit(f"--root {args.root}: not a directory (the pandaset-002 frames)")
     if not spconv_available():
         print("spconv: not installed (pip install -e '.[sparse]'); the harness's backend only")
     for name in args.methods:
-        bench_method(name, args.root, args.scans, args.repeats, args.threads)
+        bench_method(name, args)
 
 
 if __name__ == "__main__":
