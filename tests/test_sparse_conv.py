@@ -10,6 +10,7 @@ import torch
 import torch.nn.functional as F
 
 from methods.sparse import BACKENDS, convolution, default_backend, sparse_modules
+from methods.sparse import kernel_map as kernel_map_module
 from methods.sparse.kernel_map import strided_map, submanifold_map, transposed_map
 
 harness = sparse_modules("harness")
@@ -310,6 +311,20 @@ def test_no_offset_adds_twice_into_one_row():
         for in_rows, out_rows in zip(kernel_map.in_rows, kernel_map.out_rows):
             assert len(torch.unique(in_rows)) == len(in_rows)
             assert len(torch.unique(out_rows)) == len(out_rows)
+
+
+@pytest.mark.parametrize(("kernel", "dilation"), [((3, 3, 3), (1, 1, 1)), ((3, 1, 5), (2, 1, 1))])
+def test_the_dense_table_and_the_binary_search_find_the_same_neighbours(
+    monkeypatch, kernel, dilation
+):
+    """Small grids look neighbours up in a dense table, large ones by binary search."""
+    _, sites = _random_input(seed=21, fraction=0.4)
+    dense = submanifold_map(sites, SHAPE, kernel, dilation)
+    monkeypatch.setattr(kernel_map_module, "_DENSE_CELLS", 0)
+    searched = submanifold_map(sites, SHAPE, kernel, dilation)
+    assert sum(map(len, dense.in_rows)) > 3 * len(sites)  # neighbours were found
+    for ours, theirs in [(dense.in_rows, searched.in_rows), (dense.out_rows, searched.out_rows)]:
+        assert all(torch.equal(a, b) for a, b in zip(ours, theirs, strict=True))
 
 
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="no CUDA device")

@@ -110,6 +110,26 @@ def _pairs(hit: torch.Tensor):
     return flat, flat % hit.shape[1], hit.sum(dim=1).tolist()
 
 
+# grids up to this many cells (64 MB of int32) are looked up in a dense table
+_DENSE_CELLS = 1 << 24
+
+
+def _lookup(sorted_keys: torch.Tensor, wanted: torch.Tensor):
+    """(position in sorted_keys of each wanted key, whether it is there). wanted lies in
+    [0, the largest key]. A dense table of the keys' range where it is small enough (one
+    read per query instead of a binary search's ~17), else a binary search."""
+    if not len(sorted_keys):
+        return torch.zeros_like(wanted), torch.zeros_like(wanted, dtype=torch.bool)
+    cells = int(sorted_keys[-1]) + 1
+    if cells <= _DENSE_CELLS:
+        table = torch.full((cells,), -1, dtype=torch.int32, device=sorted_keys.device)
+        table[sorted_keys] = torch.arange(len(sorted_keys), dtype=torch.int32, device=table.device)
+        found = table[wanted].long()
+        return found, found >= 0
+    found = torch.searchsorted(sorted_keys, wanted).clamp(max=len(sorted_keys) - 1)
+    return found, sorted_keys[found] == wanted
+
+
 def submanifold_map(
     indices: torch.Tensor, spatial_shape: Triple, kernel_size: Triple, dilation: Triple
 ) -> KernelMap:
@@ -136,8 +156,7 @@ def submanifold_map(
     # Sorted sites make each offset's queries sorted: consecutive binary searches touch
     # the same memory.
     wanted = sorted_keys[None, :] + encode(torch.zeros_like(shifts[:, 0]), shifts, grown)[:, None]
-    found = torch.searchsorted(sorted_keys, wanted).clamp(max=max(len(sorted_keys) - 1, 0))
-    hit = sorted_keys[found] == wanted if len(sorted_keys) else wanted.bool()
+    found, hit = _lookup(sorted_keys, wanted)
     flat, columns, counts = _pairs(hit)
     readers = order[columns].split(counts)
     neighbours = order[found.reshape(-1)[flat]].split(counts)
