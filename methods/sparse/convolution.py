@@ -121,12 +121,12 @@ _ONEDNN_WORK = 1 << 20
 
 
 def _rows_mm(rows: torch.Tensor, matrix_t: torch.Tensor) -> torch.Tensor:
-    """rows @ matrix_t.T. Float32 on a CPU, for many rows, through oneDNN's matmul: on this
-    kind of product (a few thousand rows, 16-512 channels) about 2x MKL's sgemm, which
-    takes its slower code path on AMD CPUs. Both reduce over the channels only and split
-    the rows between threads, so each row comes out the same for any thread count. Weight
-    gradients (a reduction over the rows, which oneDNN splits between threads) stay on
-    torch.mm."""
+    """rows @ matrix_t.T. Float32 on a CPU, for many rows, through oneDNN's matmul: on these
+    products (thousands of rows, 16-1024 channels) about 2x MKL's sgemm on the project's
+    AMD EPYC machine (docs/performance.md). The reduction is over the channels only, and
+    the outputs were bitwise equal on 1 and 2 threads on every shape tried (a test checks
+    it). Weight gradients, a reduction over the rows that oneDNN does split between
+    threads, stay on torch.mm."""
     on_onednn = rows.device.type == "cpu" and rows.dtype == torch.float32
     if _ONEDNN and on_onednn and rows.shape[0] * rows.shape[1] * len(matrix_t) >= _ONEDNN_WORK:
         return torch.ops.mkldnn._linear_pointwise(rows, matrix_t, None, "none", [], "")
