@@ -9,7 +9,8 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from methods.sparse import BACKENDS, default_backend, sparse_modules
+from methods.sparse import BACKENDS, convolution, default_backend, sparse_modules
+from methods.sparse import kernel_map as kernel_map_module
 from methods.sparse.kernel_map import strided_map, submanifold_map, transposed_map
 
 harness = sparse_modules("harness")
@@ -185,6 +186,42 @@ def test_inverse_returns_to_the_paired_input_sites_and_equals_conv_transpose3d(
     assert torch.equal(out.indices, sites) and out.spatial_shape == list(SHAPE)
 
 
+@pytest.mark.parametrize(
+    ("kind", "options"),
+    [
+        ("SubMConv3d", dict(kernel_size=3)),
+        ("SparseConv3d", dict(kernel_size=3, stride=2, padding=1)),
+    ],
+)
+def test_float32_products_of_many_rows_equal_float64_dense_for_any_thread_count(kind, options):
+    """Products of many float32 rows go through oneDNN (convolution._rows_mm): against the
+    float64 dense convolution to float32 accuracy, and bitwise the same on 1 and 2 threads."""
+    shape = (48, 48, 12)
+    features, sites = _random_input(seed=31, channels=32, shape=shape, fraction=0.5)
+    layer = getattr(harness, kind)(32, 32, bias=False, **options)
+    kernel_map, _ = layer._kernel_map(harness.SparseConvTensor(features, sites, shape, 2))
+    fewest = min(map(len, kernel_map.in_rows))
+    assert fewest * 32 * 32 >= convolution._ONEDNN_WORK  # every offset takes oneDNN
+    dense = F.conv3d(_densify(features, sites, 2, shape), _as_conv3d(layer.weight.double()),
+                     stride=layer.stride, padding=(1, 1, 1))  # fmt: skip
+    single = features.detach().float().requires_grad_()
+    threads = torch.get_num_threads()
+    runs = []
+    try:
+        for count in (1, 2):
+            torch.set_num_threads(count)
+            out = layer(harness.SparseConvTensor(single, sites, shape, 2))
+            (grad,) = torch.autograd.grad(out.features.sum(), single)
+            runs.append((out, grad))
+    finally:
+        torch.set_num_threads(threads)
+    (out, grad), (again, grad_again) = runs
+    assert torch.equal(out.features, again.features) and torch.equal(grad, grad_again)
+    assert _relative(out.features.double(), _read(dense, out.indices)) <= 1e-5
+    (dense_grad,) = torch.autograd.grad(_read(dense, out.indices).sum(), features)
+    assert _relative(grad.double(), dense_grad) <= 1e-5
+
+
 def test_a_batch_keeps_its_samples_apart():
     """Two samples with one site each at the same coordinates: no mixing across batch."""
     sites = torch.tensor([[0, 3, 3, 3], [1, 3, 3, 4]], dtype=torch.int32)
@@ -274,6 +311,20 @@ def test_no_offset_adds_twice_into_one_row():
         for in_rows, out_rows in zip(kernel_map.in_rows, kernel_map.out_rows):
             assert len(torch.unique(in_rows)) == len(in_rows)
             assert len(torch.unique(out_rows)) == len(out_rows)
+
+
+@pytest.mark.parametrize(("kernel", "dilation"), [((3, 3, 3), (1, 1, 1)), ((3, 1, 5), (2, 1, 1))])
+def test_the_dense_table_and_the_binary_search_find_the_same_neighbours(
+    monkeypatch, kernel, dilation
+):
+    """Small grids look neighbours up in a dense table, large ones by binary search."""
+    _, sites = _random_input(seed=21, fraction=0.4)
+    dense = submanifold_map(sites, SHAPE, kernel, dilation)
+    monkeypatch.setattr(kernel_map_module, "_DENSE_CELLS", 0)
+    searched = submanifold_map(sites, SHAPE, kernel, dilation)
+    assert sum(map(len, dense.in_rows)) > 3 * len(sites)  # neighbours were found
+    for ours, theirs in [(dense.in_rows, searched.in_rows), (dense.out_rows, searched.out_rows)]:
+        assert all(torch.equal(a, b) for a, b in zip(ours, theirs, strict=True))
 
 
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="no CUDA device")
