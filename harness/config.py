@@ -88,6 +88,7 @@ RANGES: dict[str, Range] = {
     "train.batch_size": AT_LEAST_ONE,
     "train.num_workers": NON_NEGATIVE,
     "train.eval_every": AT_LEAST_ONE,
+    "train.steps": AT_LEAST_ONE,
     "augment.cutmix_max_per_class": AT_LEAST_ONE,
     "eval.tta_votes": AT_LEAST_ONE,
 }
@@ -150,6 +151,9 @@ class TrainConfig:
     checkpoint_policy: str = "last"  # which checkpoint the reported numbers come from
     eval_every: int | None = None  # also validate every N epochs (None: once, after the last)
     trainval: bool = False  # train on train + val (then no honest validation exists)
+    # A budget's optimiser steps (harness/train/budget.py): the schedule spans them and
+    # training stops there, inside the last of `epochs`; None: every step of `epochs`.
+    steps: int | None = None
 
     @property
     def parts(self) -> tuple[str, ...]:
@@ -218,6 +222,7 @@ class RunConfig:
                 raise ConfigError(f"{name}: {value!r} is not one of {list(known)}")
         if self.optim.nesterov and not self.optim.momentum:
             raise ConfigError("optim.nesterov: Nesterov's method needs optim.momentum above 0")
+        check_optimiser_reads(self.optim)
         up, down = self.model.range_fov_up, self.model.range_fov_down
         if up is not None and down is not None and up <= down:
             raise ConfigError(
@@ -243,6 +248,34 @@ class RunConfig:
         if self.optim.final_lr > self.optim.lr:
             raise ConfigError(
                 f"optim.final_lr: {self.optim.final_lr} is above optim.lr={self.optim.lr}"
+            )
+        warmup, epochs = self.optim.warmup_epochs, self.train.epochs
+        if warmup >= epochs:  # a budget scales both alike (harness/train/budget.py)
+            raise RecipeError(
+                f"warm-up {warmup:g} epochs >= training {epochs} epochs: the learning rate "
+                f"never reaches its peak {self.optim.lr:g}"
+            )
+
+
+class RecipeError(ConfigError):
+    """A configuration that runs but cannot be what its recipe means: a schedule that never
+    reaches its peak, a setting the optimiser never reads."""
+
+
+# The settings only one optimiser reads; another one set away from its default would be
+# ignored by the run and still split the run set.
+OPTIMISER_ONLY = {"momentum": "sgd", "nesterov": "sgd", "eps": "adamw"}
+
+
+def check_optimiser_reads(optim: OptimConfig) -> None:
+    """Refuse a setting, changed from its default, that the chosen optimiser does not read."""
+    defaults = {f.name: f.default for f in dataclasses.fields(OptimConfig)}
+    for key, reader in OPTIMISER_ONLY.items():
+        value = getattr(optim, key)
+        if optim.optimizer != reader and value != defaults[key]:
+            raise RecipeError(
+                f"optim.{key}={value}: optimizer {optim.optimizer} does not read it (only "
+                f"{reader} does); leave it at {defaults[key]} or set optim.optimizer={reader}"
             )
 
 

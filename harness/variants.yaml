@@ -1,7 +1,8 @@
 # Named variants: `harness run --variant NAME` applies NAME's overrides first, then any --set
 # on top, and records NAME. Each override is exactly what --set accepts. A run without
 # --variant whose configuration differs from the method's defaults exactly as one entry's
-# does is given that entry's name (otherwise a name spelt from the changed keys).
+# does is given that entry's name (otherwise a name spelt from the changed keys). An entry's
+# `methods` names the methods it is written for (absent: every method); another is refused.
 no-gate:
   description: 3PNet without the swish gate (WaffleIron's per-channel scale instead)
   overrides: [model.gate=false]
@@ -37,12 +38,14 @@ full-pc-ga-cutmix:
   overrides: [data.max_points=null, augment.instance_cutmix=true, augment.geometry_aware=true]
 ci:
   description: the CI regression's small model on the toy split (results/ci_floors.yaml)
+  methods: [3pnet, 3pnet-official, waffleiron, waffleiron-official, waffleandrange, waffleandrange-official]
   overrides: [model.depth=4, model.channels=16, train.epochs=6]
 cpu-real:
   description: >-
     CPU recipe for the real pandaset_002 split (2 cores, about 2 minutes a run): depth 6,
     32 channels, coarser grids, 5,000-point training crop, batch 2, 6 epochs at learning
     rate 0.01 without DropPath, one evaluation at the end.
+  methods: [3pnet, 3pnet-official, waffleiron, waffleiron-official, waffleandrange, waffleandrange-official]
   overrides:
     - model.depth=6
     - model.channels=32
@@ -59,6 +62,7 @@ cpu-cylinder3d:
     CPU recipe of cylinder3d for the real pandaset_002 split (2 cores, under a minute a run
     on the harness's sparse backend): two U-Net levels of 8 channels on a 120 x 90 x 16
     cylindrical grid, a 32-channel point MLP output, one epoch of batch 2 at a flat 0.01.
+  methods: [cylinder3d, cylinder3d-official]
   overrides:
     - model.depth=2
     - model.channels=8
@@ -74,6 +78,7 @@ cpu-2dpass:
     CPU recipe of 2dpass for the real pandaset_002 split (2 cores, under a minute a run on
     the harness's sparse backend): 0.2 m voxels, three point-voxel blocks of 16 channels,
     one epoch of batch 2, AdamW at 0.01.
+  methods: [2dpass, 2dpass-official]
   overrides:
     - model.depth=3
     - model.channels=16
@@ -89,7 +94,9 @@ cpu-real-frnet:
     FRNet's CPU recipe for the real pandaset_002 split (2 cores, about as long a run as
     cpu-real's): ResNet-18 of width 16 on 32 x 256 frusta (two laser rows a frustum),
     BatchNorm momentum 0.1, 10,000 training positions a scan, batch 2, 3 epochs at
-    learning rate 0.01, one evaluation of every point at the end.
+    learning rate 0.01 after a warm-up of 20 % of them (the authors' one-cycle share; the
+    recipe's 9 epochs would never reach the peak), one evaluation of every point at the end.
+  methods: [frnet, frnet-official]
   overrides:
     - model.depth=18
     - model.channels=16
@@ -101,12 +108,14 @@ cpu-real-frnet:
     - train.epochs=3
     - train.num_workers=1
     - optim.lr=0.01
+    - optim.warmup_epochs=0.6
 cpu-real-cenet:
   description: >-
     CENet's CPU recipe for the real pandaset_002 split (one core pair, about as long a run
     as cpu-real's for the others): 4 blocks of 16 channels, a 64 x 512 image (the Pandar64's
     64 rows, a quarter of the authors' columns), batch 2, 2 epochs of AdamW at 0.01, one
     evaluation at the end (k-NN post-processing included).
+  methods: [cenet, cenet-official]
   overrides:
     - model.depth=4
     - model.channels=16

@@ -127,3 +127,79 @@ def test_a_setup_the_recipe_lacks_is_refused_with_the_known_ones(tmp_path):
         resolve_config(get_method("3pnet"), load_split(path))
     # `external` has one recipe for every setup.
     assert resolve_config(get_method("external"), load_split(path)).split == "toy"
+
+
+def _one_split_per_setup() -> list[str]:
+    by_setup = {load_split(name).setup: name for name in sorted(known_splits())}
+    return sorted(by_setup.values())
+
+
+@pytest.mark.parametrize("method", sorted(known_methods()))
+def test_every_recipe_variant_and_setup_passes_the_recipe_checks(method):
+    from harness.config import RecipeError
+    from harness.errors import ConfigError
+    from harness.variants import known_variants, variant_overrides
+
+    walked = 0
+    for split_name in _one_split_per_setup():
+        split = load_split(split_name)
+        for variant in [None, *known_variants().values()]:
+            if variant is not None and not variant.applies_to(method):
+                continue
+            name = variant.name if variant else None
+            try:
+                resolve_config(get_method(method), split, variant_overrides(name, method), name)
+            except RecipeError as exc:
+                pytest.fail(str(exc))
+            except ConfigError:
+                # A variant for every method that this one cannot take (planes it lacks):
+                # refused, which is allowed only where the variant names no methods.
+                assert variant is not None and not variant.methods
+            walked += 1
+    assert walked >= len(_one_split_per_setup())  # at least the recipe of every setup
+
+
+def test_a_warm_up_as_long_as_training_is_refused_in_one_line():
+    from harness.config import RecipeError
+
+    overrides = ["train.epochs=3", "optim.warmup_epochs=9", "optim.lr=0.01"]
+    with pytest.raises(RecipeError) as caught:
+        resolve_config(get_method("frnet"), load_split("pandaset_002"), overrides, "mine")
+    text = str(caught.value)
+    assert text == (
+        "recipe frnet variant mine on pandaset_002: warm-up 9 epochs >= training 3 epochs: "
+        "the learning rate never reaches its peak 0.01"
+    )
+    assert "\n" not in text
+    # One step of training left after the warm-up is a schedule that peaks: accepted.
+    peaks = resolve_config(get_method("frnet"), load_split("pandaset_002"), overrides[:1] + ["optim.warmup_epochs=2.9"])
+    assert peaks.optim.warmup_epochs == 2.9
+
+
+@pytest.mark.parametrize(
+    "method, overrides, key",
+    [
+        ("waffleiron", ["optim.momentum=0.5"], "optim.momentum=0.5: optimizer adamw"),
+        ("waffleiron", ["optim.nesterov=true"], "optim.nesterov=True: optimizer adamw"),
+        ("cenet", ["optim.eps=1e-6"], "optim.eps=1e-06: optimizer sgd"),
+    ],
+)
+def test_a_setting_the_optimiser_does_not_read_is_refused(method, overrides, key):
+    from harness.config import RecipeError
+
+    with pytest.raises(RecipeError, match=re.escape(key)):
+        resolve_config(get_method(method), load_split("kitti_small"), overrides)
+    # Where the optimiser reads it, the same value is taken.
+    reader = "sgd" if "eps" not in key else "adamw"
+    config = resolve_config(get_method(method), load_split("kitti_small"),
+                            [f"optim.optimizer={reader}", *overrides])  # fmt: skip
+    assert config.optim.optimizer == reader
+
+
+def test_a_variant_is_refused_for_a_method_it_is_not_written_for():
+    from harness.errors import ConfigError
+    from harness.variants import variant_overrides
+
+    with pytest.raises(ConfigError, match="--variant cpu-real-frnet: written for frnet"):
+        variant_overrides("cpu-real-frnet", "cenet")
+    assert "optim.warmup_epochs=0.6" in variant_overrides("cpu-real-frnet", "frnet")

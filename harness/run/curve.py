@@ -107,7 +107,7 @@ def steps_schedule(config: RunConfig, factor: float) -> tuple[str, ...]:
 def _curve_run(request: CurveRequest, split: Split, method_name: str, whole: int) -> CurveRun:
     """The run of `method_name` on the subset of `split`, named as `harness run` names it."""
     method = get_method(method_name)
-    named = variant_overrides(request.variant)
+    named = variant_overrides(request.variant, method_name)
     overrides: tuple[str, ...] = ()
     if request.schedule == "steps":
         overrides = steps_schedule(

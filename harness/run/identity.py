@@ -163,13 +163,15 @@ def derive_variant(
     without, the named variant whose changes are exactly these, else "default" when
     nothing changed, else a name spelt from the changed keys (e.g. depth-4+epochs-6)."""
     if named is not None and named != DEFAULT_VARIANT:
-        start = apply_overrides(base, variant_overrides(named), options)
+        start = apply_overrides(base, variant_overrides(named, base.method), options)
         extra = _changes(config, start)
         return named + ("+" + _spell(extra) if extra else "")
     changes = _changes(config, base)
     if not changes:
         return DEFAULT_VARIANT
     for name, variant in sorted(known_variants().items()):
+        if not variant.applies_to(base.method):
+            continue
         try:
             named_config = apply_overrides(base, list(variant.overrides), options)
         except ConfigError:

@@ -83,7 +83,7 @@ class RunRequest:
 
     def applied_overrides(self) -> list[str]:
         """The variant's overrides, then the user's (--set): later ones win."""
-        return variant_overrides(self.variant) + list(self.overrides)
+        return variant_overrides(self.variant, self.method) + list(self.overrides)
 
     def cache(self) -> Path:
         return self.cache_dir or default_cache_dir()
@@ -112,7 +112,7 @@ def prepare(request: RunRequest) -> tuple[Method, Split, RunConfig, Path, torch.
     split = load_split(request.split)
     if request.subset is not None:
         split = with_subset(split, request.subset)
-    config = resolve_config(method, split, request.applied_overrides())
+    config = resolve_config(method, split, request.applied_overrides(), request.variant)
     device = local_device(resolve_device(request.device))
     root = data_root(request, split)
     check_laser_root(config, split)

@@ -18,7 +18,7 @@ import torch
 from torch import nn
 
 from harness import plugins
-from harness.config import RunConfig, apply_overrides
+from harness.config import RecipeError, RunConfig, apply_overrides
 from harness.data.preprocess import NUM_FEATURES, PreprocessConfig
 from harness.data.projections import CARTESIAN_AXES, PlaneSpec, cartesian_plane
 from harness.data.splits import Split
@@ -151,10 +151,18 @@ def get_method(name: str) -> Method:
     return plugins.get(plugins.METHODS, name, Method, "method")
 
 
-def resolve_config(method: Method, split: Split, overrides: list[str] | None = None) -> RunConfig:
-    config = apply_overrides(method.default_config(split), overrides or [], method.options)
-    if not method.runs_itself:
-        config.check_trainable()
+def resolve_config(
+    method: Method, split: Split, overrides: list[str] | None = None, variant: str | None = None
+) -> RunConfig:
+    """The method's recipe on `split` with `overrides`, checked (`variant`: the name the
+    overrides start with, for the error's first words)."""
+    try:
+        config = apply_overrides(method.default_config(split), overrides or [], method.options)
+        if not method.runs_itself:
+            config.check_trainable()
+    except RecipeError as exc:  # which recipe, variant and split, in the one line
+        named = f" variant {variant}" if variant else ""
+        raise RecipeError(f"recipe {method.name}{named} on {split.name}: {exc}") from None
     method.options_of(config)  # fail early on a bad option,
     method.pipeline(config, split)  # a bad plane list or crop margin
     return config
