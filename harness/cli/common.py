@@ -79,6 +79,7 @@ COMMON_ARGUMENTS = {
     "set": (("--set",), {"action": "append", "default": [], "metavar": "KEY=VALUE", "help": SET_HELP}),
     "quiet": (("--quiet",), {"action": "store_true", "help": "no progress bars"}),
     "variant": (("--variant",), {"default": None, "metavar": "NAME", "help": "a named variant (harness/variants.yaml; `harness reproduce --list` shows them): its overrides first, then --set; the name is recorded"}),
+    "budget": (("--budget",), {"default": None, "metavar": "steps=N[,batch=B]", "help": "train every method for N optimiser steps of B scans (default B: the method's own batch size), each keeping its input, loss, augmentations and schedule shape, its warm-up and validation rhythm scaled to the budget; recorded and part of the run set (docs/concepts.md, Budgets)"}),
     "choose": (("--choose",), {"action": "append", "default": [], "metavar": "DIGEST", "help": "where several run sets fit one row, the one whose digest starts with DIGEST (repeatable; the error lists the candidates)"}),
 }  # fmt: skip
 

@@ -28,7 +28,10 @@ def _reproduce(args) -> int:
         for variant in known_variants().values():
             print(f"  {variant.name:<20} {' '.join(variant.overrides)}: {variant.description}")
         return 0
+    from harness.train.budget import parse_budget
+
     best_of, delta = verdict_options(args)  # checked before anything is made
+    budget = parse_budget(args.budget) if args.budget else None
     plan_table(args.table)  # an unknown table is refused before any folder is made
     # checked before training: a refusal after hours of it would come too late
     out = writable_out(args.out or Path("reports") / f"reproduce-{args.table}", args.results)
@@ -38,6 +41,7 @@ def _reproduce(args) -> int:
         args.table, args.root, args.results, out, repeats=args.repeats, device=args.device,
         progress=not args.quiet, on_outcome=print_outcome, launcher=args.launcher, slurm=slurm,
         choose=args.choose, allow_dirty=args.allow_dirty, best_of=best_of, delta=delta,
+        budget=budget,
     )  # fmt: skip
     print(
         f"wrote {len(written)} files to {out} (the {args.table} table and reproduction.md among them)"
@@ -62,7 +66,7 @@ def add_reproduce(commands) -> None:
     reproduce.add_argument(
         "--root", type=Path, default=None, help="dataset root (a toy split is generated if omitted)"
     )
-    add(reproduce, "results", "device", "quiet", "choose")
+    add(reproduce, "results", "device", "quiet", "choose", "budget")
     add_verdict_flags(reproduce)
     reproduce.add_argument(
         "--repeats",

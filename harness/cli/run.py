@@ -35,12 +35,13 @@ def print_outcome(o) -> None:
 
 def _run(args) -> int:
     from harness.run.runner import RunRequest, run_repeats
+    from harness.train.budget import parse_budget
 
     request = RunRequest(
         method=args.method, split=args.split, root=args.root, results=args.results,
         repeats=args.repeats, base_seed=args.seed, overrides=args.set, device=args.device,
         progress=not args.quiet, track=args.track, track_uri=args.track_uri, eval_part=args.eval_part,
-        variant=args.variant,
+        variant=args.variant, budget=parse_budget(args.budget) if args.budget else None,
     )  # fmt: skip
     if args.launcher == "submitit":
         from harness.run.launch import submit_repeats
@@ -100,6 +101,7 @@ def add_run(commands) -> None:
     )
     add(run, "variant")
     add(run, "set")
+    add(run, "budget")
     add(run, "device")
     run.add_argument(
         "--eval-part", default="val",

@@ -17,13 +17,14 @@ from harness.errors import ConfigError
 from harness.names import check_name
 from harness.report.selection import RowSpec
 from harness.report.stats import BEST_OF_N
+from harness.train.budget import Budget, parse_budget
 from harness.variants import DEFAULT_VARIANT, known_variants
 from harness.yamltext import load_strict
 
 PLANS = ("paper", "toy")
 KINDS = ("per_class", "ablation", "augmentation", "bench", "runs")
-PLAN_KEYS = ("description", "repeats", "best_of", "tables")
-TABLE_KEYS = ("title", "kind", "split", "rows")
+PLAN_KEYS = ("description", "repeats", "best_of", "budget", "tables")
+TABLE_KEYS = ("title", "kind", "split", "budget", "rows")
 ROW_KEYS = ("method", "variant", "reported", "column", "full_pc")
 COLUMNS = ("baseline", "cutmix", "geometry_aware")  # Tab. 6
 
@@ -46,6 +47,7 @@ class PlanTable:
     repeats: int
     rows: tuple[PlanRow, ...]
     best_of: int = BEST_OF_N  # N of the reported "best of N" its rows are compared with
+    budget: Budget | None = None  # every row's optimiser steps (harness/train/budget.py)
 
     def specs(self) -> list[RowSpec]:
         """The distinct run sets the table needs, in row order."""
@@ -73,6 +75,7 @@ def parse_plan(text: str, source: str, name: str) -> dict[str, PlanTable]:
     repeats = get.whole("repeats", 1) if "repeats" in data else 1
     # The paper reports the best of 5 runs; a plan of another paper says its own N.
     best_of = get.whole("best_of", 1) if "best_of" in data else BEST_OF_N
+    budget = _budget(get, data, source, "budget")
     tables = {}
     for label, spec in get.mapping("tables").items():
         check_name(label, f"{source}: key 'tables'")  # names the output folder
@@ -84,8 +87,18 @@ def parse_plan(text: str, source: str, name: str) -> dict[str, PlanTable]:
         for i, raw in enumerate(tget.list_of_mappings("rows")):
             rows.append(_plan_row(Fields(raw, source, f"tables.{label}.rows[{i}]."), split))
         title = tget.str("title") if "title" in spec else label
-        tables[label] = PlanTable(label, name, title, kind, split, repeats, tuple(rows), best_of)
+        own = _budget(tget, spec, source, f"tables.{label}.budget") or budget
+        tables[label] = PlanTable(
+            label, name, title, kind, split, repeats, tuple(rows), best_of, own
+        )
     return tables
+
+
+def _budget(get: Fields, data: dict, source: str, key: str) -> Budget | None:
+    """The `budget:` of a plan or table (steps=N or steps=N,batch=B), or None."""
+    if "budget" not in data:
+        return None
+    return parse_budget(get.str("budget"), f"{source}: key '{key}':")
 
 
 def _plan_row(rget: Fields, split: str) -> PlanRow:

@@ -22,7 +22,7 @@ from harness.data.dataset import part_frames, read_frame
 from harness.errors import HarnessError
 from harness.names import sanitise
 from harness.run.provenance import environment
-from harness.run.runner import RunRequest, prepare, run_identity
+from harness.run.runner import RunRequest, budgeted, prepare, run_identity
 
 
 def _sync(device: torch.device) -> None:
@@ -31,6 +31,7 @@ def _sync(device: torch.device) -> None:
 
 
 def run_bench(request: RunRequest, scans: int = 50, warmup: int = 5) -> dict:
+    request = budgeted(request)
     method, split, config, root, device = prepare(request)
     identity = run_identity(request, method, split, config, root, device)
     model = method.build_model(config, split).to(device).eval()

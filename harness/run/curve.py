@@ -22,7 +22,8 @@ from harness.report.curve import CurveSpec, write_curve
 from harness.run.identity import derive_variant
 from harness.run.provenance import require_clean_tree
 from harness.run.records import load_records
-from harness.run.runner import RunRequest, data_root, run_repeats
+from harness.run.runner import RunRequest, budgeted, data_root, run_repeats
+from harness.train.budget import Budget
 from harness.train.method import get_method, resolve_config
 from harness.variants import DEFAULT_VARIANT, variant_overrides
 
@@ -49,13 +50,14 @@ class CurveRequest:
     device: str = "cpu"
     progress: bool = True
     allow_dirty: bool = False
+    budget: Budget | None = None  # --budget: the same steps on every subset, for every method
 
     def run_request(self, method: str, root: Path, subset=None, overrides=()) -> RunRequest:
         return RunRequest(
             method=method, split=self.split, root=root, results=self.results,
             repeats=self.repeats, base_seed=self.base_seed, device=self.device,
             progress=self.progress, variant=self.variant, allow_dirty=self.allow_dirty,
-            subset=subset, overrides=list(overrides),
+            subset=subset, overrides=list(overrides), budget=self.budget,
         )  # fmt: skip
 
 
@@ -67,6 +69,7 @@ class CurveRun:
     subset: Subset
     overrides: tuple[str, ...]
     variant: str
+    batch: int  # its train.batch_size (a budget without batch= keeps each method's)
 
 
 def plan_curve(request: CurveRequest) -> tuple[CurveSpec, list[CurveRun], Path]:
@@ -74,6 +77,8 @@ def plan_curve(request: CurveRequest) -> tuple[CurveSpec, list[CurveRun], Path]:
     any training."""
     if request.schedule not in SCHEDULES:
         raise ConfigError(f"--schedule: {request.schedule!r} is not one of {list(SCHEDULES)}")
+    if request.budget is not None and request.schedule == "steps":
+        raise ConfigError("--schedule steps with --budget: the budget fixes the steps already")
     split = load_split(request.split)
     root = data_root(request.run_request(request.methods[0], request.root), split)
     frames, units = part_units(split, root, request.part, request.by)
@@ -81,10 +86,17 @@ def plan_curve(request: CurveRequest) -> tuple[CurveSpec, list[CurveRun], Path]:
     plan = SubsetPlan(request.part, request.by, sizes, request.draws, request.base_seed)
     subsets = sorted(draw_subsets(split, root, plan).values(), key=lambda s: (s.size, s.draw))
     runs = [
-        _curve_run(request, with_subset(split, subset), method, len(frames))
+        _curve_run(request, with_subset(split, subset), method, len(frames), root)
         for subset in subsets
         for method in request.methods
     ]
+    batches = {r.method: r.batch for r in runs}
+    if request.budget is not None and len(set(batches.values())) > 1:
+        listed = ", ".join(f"{m} {b}" for m, b in batches.items())
+        raise ConfigError(
+            f"--budget {request.budget}: the methods' batch sizes differ ({listed}); name "
+            "one for all with batch=B"
+        )
     variants = {(r.method, r.subset.size, r.subset.draw): r.variant for r in runs}
     spec = CurveSpec(split.name, request.methods, request.variant, tuple(subsets), variants)
     return spec, runs, root
@@ -104,7 +116,9 @@ def steps_schedule(config: RunConfig, factor: float) -> tuple[str, ...]:
     return tuple(f"{key}={value}" for key, value in changed.items() if value != was[key])
 
 
-def _curve_run(request: CurveRequest, split: Split, method_name: str, whole: int) -> CurveRun:
+def _curve_run(
+    request: CurveRequest, split: Split, method_name: str, whole: int, root: Path
+) -> CurveRun:
     """The run of `method_name` on the subset of `split`, named as `harness run` names it."""
     method = get_method(method_name)
     named = variant_overrides(request.variant, method_name)
@@ -113,14 +127,16 @@ def _curve_run(request: CurveRequest, split: Split, method_name: str, whole: int
         overrides = steps_schedule(
             resolve_config(method, split, named), whole / len(split.subset.frames)
         )
-    config = resolve_config(method, split, named + list(overrides))
+    run_request = budgeted(request.run_request(method_name, root, split.subset, overrides))
+    config = resolve_config(method, split, run_request.applied_overrides(), request.variant)
     if split.subset.part not in config.train.parts:
         raise ConfigError(
             f"--part {split.subset.part}: {method_name} trains on {', '.join(config.train.parts)}; "
             "a curve draws its subsets from a part the runs train on"
         )
-    variant = derive_variant(method.default_config(split), config, request.variant, method.options)
-    return CurveRun(method_name, split.subset, overrides, variant)
+    variant = derive_variant(method.default_config(split), config, request.variant,
+                             method.options, run_request.rescale())  # fmt: skip
+    return CurveRun(method_name, split.subset, overrides, variant, config.train.batch_size)
 
 
 def run_curve(

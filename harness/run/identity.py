@@ -155,28 +155,36 @@ def _changes(config: RunConfig, base: RunConfig) -> dict[str, Any]:
 
 
 def derive_variant(
-    base: RunConfig, config: RunConfig, named: str | None = None, options: type | None = None
-) -> str:
+    base: RunConfig, config: RunConfig, named: str | None = None, options: type | None = None,
+    rescale=None,
+) -> str:  # fmt: skip
     """The variant name of `config` against the method's defaults `base`.
 
     With `named` (from --variant), the name itself, plus the keys --set changed on top;
     without, the named variant whose changes are exactly these, else "default" when
-    nothing changed, else a name spelt from the changed keys (e.g. depth-4+epochs-6)."""
+    nothing changed, else a name spelt from the changed keys (e.g. depth-4+epochs-6).
+    `rescale` (a budget: config -> its assignments) is applied to every configuration
+    compared, so that a budget's schedule is not spelt into the name (the record and the
+    run-set digest hold it)."""
+
+    def fit(c: RunConfig) -> RunConfig:
+        return apply_overrides(c, rescale(c), options) if rescale else c
+
     if named is not None and named != DEFAULT_VARIANT:
-        start = apply_overrides(base, variant_overrides(named, base.method), options)
+        start = fit(apply_overrides(base, variant_overrides(named, base.method), options))
         extra = _changes(config, start)
         return named + ("+" + _spell(extra) if extra else "")
-    changes = _changes(config, base)
+    changes = _changes(config, fit(base))
     if not changes:
         return DEFAULT_VARIANT
     for name, variant in sorted(known_variants().items()):
         if not variant.applies_to(base.method):
             continue
         try:
-            named_config = apply_overrides(base, list(variant.overrides), options)
+            named_config = fit(apply_overrides(base, list(variant.overrides), options))
         except ConfigError:
             continue  # a variant that does not apply to this method (e.g. planes it lacks)
-        if _changes(named_config, base) == changes:
+        if _changes(named_config, fit(base)) == changes:
             return name
     return _spell(changes)
 

@@ -20,6 +20,7 @@ from harness.run.launch import submit_repeats
 from harness.run.provenance import require_clean_tree
 from harness.run.records import load_records
 from harness.run.runner import RunRequest, run_repeats
+from harness.train.budget import Budget
 
 
 def status_lines(results: Path, choose=()) -> list[str]:
@@ -48,14 +49,15 @@ def status_lines(results: Path, choose=()) -> list[str]:
 def run_missing(
     table: PlanTable, root: Path | None, results: Path, repeats: int | None, device: str,
     progress: bool = True, on_outcome=None, launcher: str = "local", slurm: dict | None = None,
-    allow_dirty: bool = False,
+    allow_dirty: bool = False, budget: Budget | None = None,
 ) -> None:  # fmt: skip
-    """Train (or bench) every run of the table not finished yet."""
+    """Train (or bench) every run of the table not finished yet (`budget`: --budget, else
+    the table's own)."""
     for spec in table.specs():
         request = RunRequest(
             method=spec.method, split=spec.split, root=root, results=results,
             repeats=table.repeats if repeats is None else repeats, device=device, progress=progress, variant=spec.variant,
-            allow_dirty=allow_dirty,
+            allow_dirty=allow_dirty, budget=budget or table.budget,
         )  # fmt: skip
         if table.kind == "bench":
             if find(load_bench_records(results), spec) is None:
@@ -71,12 +73,13 @@ def reproduce(
     label: str, root: Path | None, results: Path, out: Path, repeats: int | None = None,
     device: str = "cpu", progress: bool = True, on_outcome=None, launcher: str = "local",
     slurm: dict | None = None, choose=(), allow_dirty: bool = False,
-    best_of: int | None = None, delta: float = DELTA,
+    best_of: int | None = None, delta: float = DELTA, budget: Budget | None = None,
 ) -> list[Path]:  # fmt: skip
     table = plan_table(label)
     require_clean_tree(allow_dirty)
     run_missing(
-        table, root, results, repeats, device, progress, on_outcome, launcher, slurm, allow_dirty
+        table, root, results, repeats, device, progress, on_outcome, launcher, slurm, allow_dirty,
+        budget,
     )
     records = load_records(results)
     if not records and table.kind != "bench":

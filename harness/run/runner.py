@@ -13,7 +13,7 @@ processes (harness/train/distributed.py) rank 0 decides and tells the others.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import torch
@@ -50,6 +50,7 @@ from harness.run.records import (
 from harness.run.schema import RunSetFacts, build_record
 from harness.run.tracking import make_sink
 from harness.seeding import derive_seed
+from harness.train.budget import Budget, budget_overrides
 from harness.train.distributed import Distributed, init_distributed_from_env, local_device
 from harness.train.engine import (
     TrainingOutcome,
@@ -80,10 +81,21 @@ class RunRequest:
     variant: str | None = None  # a named variant of harness/variants.yaml (--variant)
     allow_dirty: bool = False  # reproduce --allow-dirty: the checkout had uncommitted changes
     subset: Subset | None = None  # a label-efficiency curve's draw of the training part
+    budget: Budget | None = None  # --budget: the same optimiser steps for every method
+    budget_scans: int | None = None  # the training scans the budget was resolved on (budgeted)
+    budget_assignments: tuple[str, ...] = ()  # what the budget sets (budgeted)
 
     def applied_overrides(self) -> list[str]:
-        """The variant's overrides, then the user's (--set): later ones win."""
-        return variant_overrides(self.variant, self.method) + list(self.overrides)
+        """The variant's overrides, then the user's (--set), then the budget's: later ones win."""
+        named = variant_overrides(self.variant, self.method)
+        return named + list(self.overrides) + list(self.budget_assignments)
+
+    def rescale(self):
+        """The budget as a function of a configuration (derive_variant's), or None."""
+        if self.budget is None or self.budget_scans is None:
+            return None
+        budget, scans = self.budget, self.budget_scans
+        return lambda config: budget_overrides(config, budget, scans)
 
     def cache(self) -> Path:
         return self.cache_dir or default_cache_dir()
@@ -101,6 +113,20 @@ class RepeatOutcome:
 
 def repeat_seed(base_seed: int, method: str, split: str, repeat: int) -> int:
     return derive_seed(base_seed, method, split, repeat)
+
+
+def budgeted(request: RunRequest) -> RunRequest:
+    """The request with its budget resolved on the training part it trains on (the same
+    request where it has none, or where it is resolved already)."""
+    if request.budget is None or request.budget_scans is not None:
+        return request
+    method, split = get_method(request.method), load_split(request.split)
+    if request.subset is not None:
+        split = with_subset(split, request.subset)
+    config = resolve_config(method, split, request.applied_overrides(), request.variant)
+    scans = len(part_frames(split, data_root(request, split), config.train.parts))
+    assignments = tuple(budget_overrides(config, request.budget, scans))
+    return replace(request, budget_scans=scans, budget_assignments=assignments)
 
 
 def prepare(request: RunRequest) -> tuple[Method, Split, RunConfig, Path, torch.device]:
@@ -143,7 +169,9 @@ def run_identity(
 ) -> RunIdentity:
     """The run set of the request: its variant and the digest of config, split, data content,
     execution (device, precision, processes) and code."""
-    variant = derive_variant(method.default_config(split), config, request.variant, method.options)
+    variant = derive_variant(
+        method.default_config(split), config, request.variant, method.options, request.rescale()
+    )
     parts = config.train.parts
     parts += tuple(p for p in scored_parts(split) if p not in parts)
     data = data_fingerprint(split, root, parts, request.cache(), config.data.laser_root)
@@ -158,6 +186,7 @@ def run_repeats(request: RunRequest, on_outcome=None) -> list[RepeatOutcome]:
 
     Joins the process group the environment describes (torchrun), if any, first."""
     init_distributed_from_env(request.device)
+    request = budgeted(request)
     method, split, config, root, device = prepare(request)
     main = Distributed.current().main
     sink = make_sink(request.track, request.results, request.track_uri) if main else None

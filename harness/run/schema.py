@@ -90,6 +90,12 @@ def build_record(
         "config": config.to_dict(),
         "config_hash": config.digest(),
         "overrides": list(facts.overrides),
+        # --budget (harness/train/budget.py): the optimiser steps and batch every method of a
+        # comparison trains for; None: the recipe's epochs.
+        "budget": (
+            {"steps": config.train.steps, "batch": config.train.batch_size}
+            if config.train.steps is not None else None
+        ),
         "classes": list(split.classes),
         **headline,
         "train_class_points": {n: int(v) for n, v in zip(split.classes, facts.train_points)},

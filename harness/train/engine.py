@@ -64,6 +64,26 @@ def lr_factor(
     return floor + (1.0 - floor) * 0.5 * (1.0 + math.cos(math.pi * progress))
 
 
+def planned_steps(config: RunConfig, steps_per_epoch: int) -> int:
+    """The optimiser steps the run takes: a budget's train.steps, else every epoch's."""
+    every = steps_per_epoch * config.train.epochs
+    steps = config.train.steps
+    if steps is None:
+        return every
+    if steps > every:
+        raise ConfigError(
+            f"train.steps={steps}: more than the {every} steps of train.epochs="
+            f"{config.train.epochs} at {steps_per_epoch} a pass; raise train.epochs"
+        )
+    if steps <= every - steps_per_epoch:  # a last pass of no step would score a loss of 0
+        raise ConfigError(
+            f"train.steps={steps}: train.epochs={config.train.epochs} passes of "
+            f"{steps_per_epoch} steps are more than it needs; set train.epochs="
+            f"{math.ceil(steps / steps_per_epoch)}"
+        )
+    return steps
+
+
 def epoch_seed(seed: int, rank: int, epoch: int) -> int:
     """The torch seed of one rank's epoch (its DropPath masks). Derived, not carried in
     the checkpoint: a resumed run draws what the uninterrupted one drew on every rank,
@@ -225,7 +245,7 @@ class Optimisation:
             optimizer = torch.optim.AdamW(
                 model.parameters(), lr=o.lr, weight_decay=o.weight_decay, eps=o.eps
             )
-        total_steps = steps_per_epoch * config.train.epochs
+        total_steps = planned_steps(config, steps_per_epoch)
         warmup_steps = int(round(config.optim.warmup_epochs * steps_per_epoch))
         scheduler = torch.optim.lr_scheduler.LambdaLR(
             optimizer,
@@ -422,6 +442,10 @@ class Training:
                                  self.ddp.rank, self.ddp.world)
             for epoch in epochs
         }  # fmt: skip
+        if self.config.train.steps is not None:  # a budget ends inside its last epoch
+            for epoch in epochs:
+                left = self.config.train.steps - (epoch - 1) * len(plan[epoch])
+                plan[epoch] = plan[epoch][: max(left, 0)]
         loader = DataLoader(
             self.train_set,
             batch_sampler=[
