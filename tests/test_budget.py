@@ -79,6 +79,10 @@ def test_a_budgeted_run_takes_exactly_its_steps_and_records_the_budget(toy_root,
     final_lr = record["config"]["optim"]["final_lr"]
     assert record["history"][-1]["lr"] == pytest.approx(final_lr)
     assert record["history"][0]["lr"] > 10 * final_lr  # mid-schedule after 8 of 10 steps
+    # Its convergence is judged and stored: two epochs, so the loss's last fall is known.
+    first, last = (h["loss"] for h in record["history"])
+    assert record["convergence"]["loss_drop"] == pytest.approx((first - last) / first, abs=1e-6)
+    assert record["convergence"]["converged"] is ((first - last) / first <= 0.05)
     # Another budget is another run set.
     other = RunRequest("waffleiron", "toy", toy_root, tmp_path, variant="ci",
                        progress=False, budget=Budget(5, 2))  # fmt: skip
@@ -90,9 +94,7 @@ def test_a_budgeted_run_takes_exactly_its_steps_and_records_the_budget(toy_root,
     assert identity.variant == "ci" and identity.folder != outcome.folder.parent.name
 
 
-def test_a_curve_budget_names_runs_as_run_does_and_excludes_the_steps_schedule(
-    toy_root, tmp_path
-):
+def test_a_curve_budget_names_runs_as_run_does_and_excludes_the_steps_schedule(toy_root, tmp_path):
     from harness.run.curve import CurveRequest, plan_curve
 
     request = CurveRequest("toy", ("waffleiron", "cylinder3d"), ("4",), 1, toy_root, tmp_path,

@@ -172,7 +172,9 @@ def test_a_warm_up_as_long_as_training_is_refused_in_one_line():
     )
     assert "\n" not in text
     # One step of training left after the warm-up is a schedule that peaks: accepted.
-    peaks = resolve_config(get_method("frnet"), load_split("pandaset_002"), overrides[:1] + ["optim.warmup_epochs=2.9"])
+    peaks = resolve_config(
+        get_method("frnet"), load_split("pandaset_002"), overrides[:1] + ["optim.warmup_epochs=2.9"]
+    )
     assert peaks.optim.warmup_epochs == 2.9
 
 

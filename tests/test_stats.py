@@ -219,7 +219,8 @@ def test_runs_table_row_by_hand():
         "method": "a", "split": "toy", "variant": "v1", "run_set": "d" * 12, "eval_part": "val",
         "config_hash": "cfga", "repeat": 0, "seed": 100, "miou": 30.0, "miou_all": 30.0,
         "miou_present": 30.5, "epochs": 7, "checkpoint_policy": "last", "tta_votes": 1,
-        "trainval": False, "device": "cpu", "train_seconds": 12.5, "record": "/r/a/0.json",
+        "trainval": False, "device": "cpu", "train_seconds": 12.5, "unconverged": False,
+        "record": "/r/a/0.json",
         "test.miou": 29.0, "iou.road": row["iou.road"], "iou.car": 60.0,
         "val.miou": row["val.miou"],
     }  # fmt: skip

@@ -40,7 +40,10 @@ def _results(args) -> int:
 
     with pd.option_context("display.width", 160, "display.max_columns", 20, "display.precision", 2):
         print("per method and split (mIoU as the tables print it, absent classes counting 0, %):")
-        print(group_summary(table).drop(columns=["runs"]).to_string(index=False))
+        groups = group_summary(table).drop(columns=["runs"])
+        late = table.groupby(["method", "split", "variant", "run_set"], sort=True)["unconverged"]
+        groups["unconverged"] = late.sum().astype(int).to_numpy()  # the same sorted groups
+        print(groups.to_string(index=False))
         pairs = pairwise(table)
         if len(pairs):
             print("\nbetween methods (Welch's t-test, exact Mann-Whitney U, P(improvement)):")

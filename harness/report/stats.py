@@ -34,6 +34,7 @@ import pandas as pd
 from scipy import stats
 
 from harness.report.convention import TABLE_MIOU, scores_miou, table_values
+from harness.report.convergence import unconverged
 from harness.report.selection import run_set_key, trained_on_validation
 
 ALPHA = 0.05
@@ -60,6 +61,7 @@ def runs_table(records: list[dict]) -> pd.DataFrame:
             "trainval": r.get("protocol", {}).get("trainval"),
             "device": r.get("environment", {}).get("device"),
             "train_seconds": r.get("timings", {}).get("train_seconds"),
+            "unconverged": unconverged(r),  # harness/report/convergence.py
             "record": r.get("record_path"),
         }
         for part, scores in r.get("parts", {}).items():

@@ -6,6 +6,7 @@ from pathlib import Path
 
 from harness import atomic
 from harness.names import sanitise
+from harness.report.convergence import unconverged
 from harness.report.distance import distance_table, distance_views
 from harness.report.escape import markdown
 from harness.report.plots import iou_by_distance, miou_strip, per_class_bars
@@ -70,15 +71,18 @@ def write_report(
     groups = group_summary(table)
     sets = {(s.method, s.split, s.variant, s.digest): s for s in run_sets(records)}
     lines += ["## Per run set (method, split, variant, digest; validation)", "",
-              "| method | split | variant | run set | n | best | mean ± std | median | 95 % CI | best run over sequences (95 %) |",
-              "|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
+              "| method | split | variant | run set | n | best | mean ± std | median | 95 % CI | best run over sequences (95 %) | unconverged |",
+              "|---|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
     for g in groups.itertuples():
         spread = f"{g.mean:.1f} ± {g.std:.1f}" if g.n > 1 else f"{g.mean:.1f}"
         ci = f"[{g.ci95_low:.1f}, {g.ci95_high:.1f}]" if g.n > 1 else "–"
         names = " | ".join(markdown(v) for v in (g.method, g.split, g.variant, g.run_set[:8]))
-        over = _over_sequences(sets[(g.method, g.split, g.variant, g.run_set)])
+        run_set = sets[(g.method, g.split, g.variant, g.run_set)]
+        over = _over_sequences(run_set)
+        late = sum(unconverged(r) for r in run_set.runs)
         lines.append(
-            f"| {names} | {g.n} | {g.best:.1f} | {spread} | {g.median:.1f} | {ci} | {over} |"
+            f"| {names} | {g.n} | {g.best:.1f} | {spread} | {g.median:.1f} | {ci} | {over} "
+            f"| {late} of {g.n} |"
         )
     pairs = pairwise(table)
     if len(pairs):

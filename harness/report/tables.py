@@ -21,6 +21,7 @@ import yaml
 from harness.names import sanitise
 from harness.report import escape
 from harness.report.convention import table_miou, table_values
+from harness.report.convergence import mark, unconverged_note
 from harness.report.plan import paper_row
 from harness.report.selection import SELECTION_PART, RunSet, find, part_scores, run_sets
 from harness.report.stats import summarise_values
@@ -239,9 +240,21 @@ def table_from_runs(
         "Rows marked (harness) are runs of this harness, each after the paper's row it reruns ("
         + convention
         + "; test scores are those of the runs chosen on validation; mIoU is the mean of the printed cells, ✗ counting 0)."
+        + unconverged_note([s.runs for s, _ in used.values()])
         + run_set_note(list(used.values()))
     )
     return PerClassTable(label, base.classes, base.dataset, rows, base.block_titles, note)
+
+
+def budget_note(sets: list[RunSet]) -> str:
+    """The budget the rows trained for (--budget), one for all or each row's, or ''."""
+    budgets = {str(r.get("budget")) for s in sets for r in s.runs}
+    if budgets == {"None"}:
+        return ""
+    if len(budgets) == 1:
+        budget = sets[0].runs[0]["budget"]
+        return f" Every row trained {budget['steps']} optimiser steps of {budget['batch']} scans."
+    return " The rows trained for different budgets (see each record's budget)."
 
 
 def run_set_note(used: list[tuple[RunSet, str]]) -> str:
@@ -258,7 +271,10 @@ def row_from_run_set(
 ) -> Row:
     method = run_set.method
     variant = "" if run_set.variant == "default" else f" [{run_set.variant}]"
-    name = f"{DISPLAY_NAMES.get(method, method)} (harness, {statistic} of {run_set.n}){variant}"
+    name = (
+        f"{DISPLAY_NAMES.get(method, method)} (harness, {statistic} of {run_set.n}"
+        f"{mark(run_set.runs)}){variant}"
+    )
     template = replace(template, text=name, citation=None, reported=False)
     if statistic == "best":
         values = table_values(part_scores(run_set.best_run(), part), classes)
@@ -301,7 +317,9 @@ def runs_only_table(
     ]
     for i, s in enumerate(sets):
         display = DISPLAY_NAMES.get(s.method, s.method)
-        name = f"{display} (harness, {statistic} of {s.n}) [{s.variant}, {s.digest[:8]}]"
+        name = (
+            f"{display} (harness, {statistic} of {s.n}{mark(s.runs)}) [{s.variant}, {s.digest[:8]}]"
+        )
         rows[i] = replace(rows[i], text=name)
     dataset = sets[0].runs[0].get("dataset", "semantickitti")
     note = f"Runs of this harness on split {split} ({part}), " + (
@@ -309,7 +327,6 @@ def runs_only_table(
         if statistic == "best"
         else "mean ± standard deviation over seeds."
     )
-    note += " mIoU is the mean of the printed cells, ✗ counting 0." + run_set_note(
-        [(s, part) for s in sets]
-    )
+    note += " mIoU is the mean of the printed cells, ✗ counting 0." + budget_note(sets)
+    note += unconverged_note([s.runs for s in sets]) + run_set_note([(s, part) for s in sets])
     return PerClassTable(f"runs-{split}-{part}", classes, dataset, rows, {}, note)

@@ -80,7 +80,7 @@ def reproduce(
     run_missing(
         table, root, results, repeats, device, progress, on_outcome, launcher, slurm, allow_dirty,
         budget,
-    )
+    )  # fmt: skip
     records = load_records(results)
     if not records and table.kind != "bench":
         raise HarnessError(f"{results}: no finished runs after reproducing {label}")

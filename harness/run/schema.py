@@ -24,6 +24,7 @@ import numpy as np
 from harness.config import SELECTION_PART, RunConfig
 from harness.data.content import file_digest
 from harness.data.splits import Split
+from harness.report.convergence import convergence
 from harness.run.identity import execution
 from harness.train.distance import summarise_bins
 from harness.train.metrics import summarise
@@ -94,7 +95,8 @@ def build_record(
         # comparison trains for; None: the recipe's epochs.
         "budget": (
             {"steps": config.train.steps, "batch": config.train.batch_size}
-            if config.train.steps is not None else None
+            if config.train.steps is not None
+            else None
         ),
         "classes": list(split.classes),
         **headline,
@@ -110,6 +112,8 @@ def build_record(
         "epochs": outcome.epochs,
         "resumed_from_epoch": outcome.resumed_from_epoch,
         "history": outcome.history,
+        # Whether it had stopped learning (harness/report/convergence.py): flagged in tables.
+        "convergence": convergence(outcome.history),
         "timings": {
             "train_seconds": round(outcome.train_seconds, 3),
             "eval_seconds": round(sum(e.seconds for e in outcome.evaluations.values()), 3),
