@@ -31,6 +31,9 @@ PROJECTION_DTYPES = ("float32", "float64")
 # The part every choice is made on: the checkpoint under policy `best`, the best run of a
 # run set. Never the test part.
 SELECTION_PART = "val"
+# A split's part for choosing hyperparameters (`harness tune`, harness/run/tune.py): never
+# scored by a run of the split itself, only by the tuning runs, which validate on it.
+TUNING_PART = "tune"
 # Fields that cannot change the numbers: data loader processes; activation checkpointing
 # (recomputed in backward, the same gradients: tested); the validation rhythm under policy
 # `last` (evaluation never touches the training's random state).

@@ -19,7 +19,7 @@ def _curve(args) -> int:
         draws=args.draws, root=args.root, results=args.results, by=args.by, part=args.part,
         variant=args.variant or DEFAULT_VARIANT, schedule=args.schedule, repeats=args.repeats, base_seed=args.seed,
         device=args.device, progress=not args.quiet, allow_dirty=args.allow_dirty,
-        budget=parse_budget(args.budget) if args.budget else None,
+        budget=parse_budget(args.budget) if args.budget else None, tuning=args.tuning,
     )  # fmt: skip
     spec, runs, root = plan_curve(request)  # bad sizes are refused before any folder is made
     out = writable_out(args.out or Path("reports") / f"{Path(args.split).stem}_curve", args.results)
@@ -43,7 +43,7 @@ def add_curve(commands) -> None:
         "curve.png (mIoU against training scans, log axis), curve.md/.tex, curve-classes.md/.tex "
         "(the classes that appear or vanish with the size) and draws.md (every draw's frames).",
     )
-    add(curve, "split", "results", "device", "quiet", "variant", "choose", "budget")
+    add(curve, "split", "results", "device", "quiet", "variant", "choose", "budget", "tuning")
     curve.add_argument(
         "--methods", nargs="+", required=True, metavar="METHOD",
         help="methods to train (see `harness methods list`)",

@@ -15,12 +15,14 @@ import warnings
 from harness import __version__
 from harness.allocator import retain_freed_memory
 from harness.cli import bench, curve, data, export, methods, report, reproduce, run, splits
+from harness.cli import tune as tuning
 from harness.errors import HarnessError, SkippedRecord
 
 # In the order `harness --help` lists them.
 COMMANDS = (
     splits.add_splits, run.add_run, report.add_results, bench.add_bench, export.add_export,
     report.add_tables, report.add_report, reproduce.add_reproduce, curve.add_curve,
+    tuning.add_tune,
     methods.add_methods, data.add_data,
 )  # fmt: skip
 

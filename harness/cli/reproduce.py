@@ -41,7 +41,7 @@ def _reproduce(args) -> int:
         args.table, args.root, args.results, out, repeats=args.repeats, device=args.device,
         progress=not args.quiet, on_outcome=print_outcome, launcher=args.launcher, slurm=slurm,
         choose=args.choose, allow_dirty=args.allow_dirty, best_of=best_of, delta=delta,
-        budget=budget,
+        budget=budget, tuning=args.tuning,
     )  # fmt: skip
     print(
         f"wrote {len(written)} files to {out} (the {args.table} table and reproduction.md among them)"
@@ -66,7 +66,7 @@ def add_reproduce(commands) -> None:
     reproduce.add_argument(
         "--root", type=Path, default=None, help="dataset root (a toy split is generated if omitted)"
     )
-    add(reproduce, "results", "device", "quiet", "choose", "budget")
+    add(reproduce, "results", "device", "quiet", "choose", "budget", "tuning")
     add_verdict_flags(reproduce)
     reproduce.add_argument(
         "--repeats",

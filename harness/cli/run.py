@@ -42,6 +42,7 @@ def _run(args) -> int:
         repeats=args.repeats, base_seed=args.seed, overrides=args.set, device=args.device,
         progress=not args.quiet, track=args.track, track_uri=args.track_uri, eval_part=args.eval_part,
         variant=args.variant, budget=parse_budget(args.budget) if args.budget else None,
+        tuning=args.tuning,
     )  # fmt: skip
     if args.launcher == "submitit":
         from harness.run.launch import submit_repeats
@@ -101,7 +102,7 @@ def add_run(commands) -> None:
     )
     add(run, "variant")
     add(run, "set")
-    add(run, "budget")
+    add(run, "budget", "tuning")
     add(run, "device")
     run.add_argument(
         "--eval-part", default="val",

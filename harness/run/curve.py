@@ -51,13 +51,14 @@ class CurveRequest:
     progress: bool = True
     allow_dirty: bool = False
     budget: Budget | None = None  # --budget: the same steps on every subset, for every method
+    tuning: Path | None = None  # --tuning: each method's tuned choice (harness/run/tune.py)
 
     def run_request(self, method: str, root: Path, subset=None, overrides=()) -> RunRequest:
         return RunRequest(
             method=method, split=self.split, root=root, results=self.results,
             repeats=self.repeats, base_seed=self.base_seed, device=self.device,
             progress=self.progress, variant=self.variant, allow_dirty=self.allow_dirty,
-            subset=subset, overrides=list(overrides), budget=self.budget,
+            subset=subset, overrides=list(overrides), budget=self.budget, tuning=self.tuning,
         )  # fmt: skip
 
 

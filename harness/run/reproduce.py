@@ -49,7 +49,7 @@ def status_lines(results: Path, choose=()) -> list[str]:
 def run_missing(
     table: PlanTable, root: Path | None, results: Path, repeats: int | None, device: str,
     progress: bool = True, on_outcome=None, launcher: str = "local", slurm: dict | None = None,
-    allow_dirty: bool = False, budget: Budget | None = None,
+    allow_dirty: bool = False, budget: Budget | None = None, tuning: Path | None = None,
 ) -> None:  # fmt: skip
     """Train (or bench) every run of the table not finished yet (`budget`: --budget, else
     the table's own)."""
@@ -57,7 +57,7 @@ def run_missing(
         request = RunRequest(
             method=spec.method, split=spec.split, root=root, results=results,
             repeats=table.repeats if repeats is None else repeats, device=device, progress=progress, variant=spec.variant,
-            allow_dirty=allow_dirty, budget=budget or table.budget,
+            allow_dirty=allow_dirty, budget=budget or table.budget, tuning=tuning,
         )  # fmt: skip
         if table.kind == "bench":
             if find(load_bench_records(results), spec) is None:
@@ -74,12 +74,13 @@ def reproduce(
     device: str = "cpu", progress: bool = True, on_outcome=None, launcher: str = "local",
     slurm: dict | None = None, choose=(), allow_dirty: bool = False,
     best_of: int | None = None, delta: float = DELTA, budget: Budget | None = None,
+    tuning: Path | None = None,
 ) -> list[Path]:  # fmt: skip
     table = plan_table(label)
     require_clean_tree(allow_dirty)
     run_missing(
         table, root, results, repeats, device, progress, on_outcome, launcher, slurm, allow_dirty,
-        budget,
+        budget, tuning,
     )  # fmt: skip
     records = load_records(results)
     if not records and table.kind != "bench":

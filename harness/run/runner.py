@@ -26,7 +26,7 @@ from harness.data.inventory import labelled_points
 from harness.data.readers import reader_for
 from harness.data.splits import Split, Subset, load_split
 from harness.data.subsets import with_subset
-from harness.errors import HarnessError
+from harness.errors import ConfigError, HarnessError
 from harness.run.code_digest import code_digest, modules_of
 from harness.run.external import run_external
 from harness.run.identity import (
@@ -84,11 +84,16 @@ class RunRequest:
     budget: Budget | None = None  # --budget: the same optimiser steps for every method
     budget_scans: int | None = None  # the training scans the budget was resolved on (budgeted)
     budget_assignments: tuple[str, ...] = ()  # what the budget sets (budgeted)
+    tuning: Path | None = None  # --tuning: a folder of `harness tune` files (harness/run/tune.py)
+    tuning_assignments: tuple[str, ...] = ()  # what the tuning chose (budgeted)
+    tuning_reference: dict | None = None  # the tuning file the records name (budgeted)
 
     def applied_overrides(self) -> list[str]:
-        """The variant's overrides, then the user's (--set), then the budget's: later ones win."""
+        """The variant's overrides, the user's (--set), the tuning's choice, then the
+        budget's: later ones win."""
         named = variant_overrides(self.variant, self.method)
-        return named + list(self.overrides) + list(self.budget_assignments)
+        chosen = list(self.tuning_assignments)
+        return named + list(self.overrides) + chosen + list(self.budget_assignments)
 
     def rescale(self):
         """The budget as a function of a configuration (derive_variant's), or None."""
@@ -116,8 +121,17 @@ def repeat_seed(base_seed: int, method: str, split: str, repeat: int) -> int:
 
 
 def budgeted(request: RunRequest) -> RunRequest:
-    """The request with its budget resolved on the training part it trains on (the same
-    request where it has none, or where it is resolved already)."""
+    """The request with its tuning's choice read and its budget resolved on the training
+    part it trains on (the same request where it has neither, or where they are resolved)."""
+    if request.tuning is not None and request.tuning_reference is None:
+        from harness.run.tune import tuned  # tune runs requests: imported where needed
+
+        chosen, reference = tuned(request)
+        keys = {a.partition("=")[0] for a in chosen}
+        clash = [a for a in request.overrides if a.partition("=")[0].strip() in keys]
+        if clash:
+            raise ConfigError(f"--set {clash[0]} and --tuning {request.tuning}: one or the other")
+        request = replace(request, tuning_assignments=tuple(chosen), tuning_reference=reference)
     if request.budget is None or request.budget_scans is not None:
         return request
     method, split = get_method(request.method), load_split(request.split)
@@ -221,7 +235,7 @@ def run_set_facts(
     )
     return RunSetFacts(
         method, split, root, config, identity, request.applied_overrides(), request.base_seed,
-        train_points, device,
+        train_points, device, request.tuning_reference,
     )  # fmt: skip
 
 

@@ -55,6 +55,7 @@ class RunSetFacts:
     base_seed: int
     train_points: np.ndarray  # (K,) labelled points per class of the training parts
     device: torch.device
+    tuning: dict | None = None  # the `harness tune` file whose choice it applied
 
 
 def build_record(
@@ -112,6 +113,8 @@ def build_record(
         "epochs": outcome.epochs,
         "resumed_from_epoch": outcome.resumed_from_epoch,
         "history": outcome.history,
+        # --tuning (harness/run/tune.py): the tuning file (grid, choice, runs) it applied.
+        "tuning": facts.tuning,
         # Whether it had stopped learning (harness/report/convergence.py): flagged in tables.
         "convergence": convergence(outcome.history),
         "timings": {

@@ -27,6 +27,7 @@ from tqdm import tqdm
 from harness import atomic
 from harness.config import (  # checkpoints are chosen on SELECTION_PART, never on test
     SELECTION_PART,
+    TUNING_PART,
     RunConfig,
     config_digest,
 )
@@ -198,8 +199,10 @@ def _loader_options(config: RunConfig, device: torch.device, training: bool) -> 
 
 
 def scored_parts(split: Split) -> tuple[str, ...]:
-    """Every labelled part but train, in the split's order: each is scored with the same weights."""
-    return tuple(name for name, part in split.parts.items() if name != "train" and part.labelled)
+    """Every labelled part but train and the tuning part, in the split's order: each is
+    scored with the same weights."""
+    skipped = ("train", TUNING_PART)
+    return tuple(n for n, part in split.parts.items() if n not in skipped and part.labelled)
 
 
 def train_and_evaluate(

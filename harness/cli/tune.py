@@ -1,0 +1,51 @@
+"""`harness tune`: choose a method's setting on a split's tuning part, the same grid for all."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from harness.cli.common import add, results_folder
+from harness.cli.run import print_outcome
+
+
+def _tune(args) -> int:
+    from harness.run.runner import RunRequest
+    from harness.run.tune import parse_grid, tune
+    from harness.train.budget import parse_budget
+
+    results_folder(args.results)
+    grid = parse_grid(args.grid)  # refused before any run
+    request = RunRequest(
+        method=args.method, split=args.split, root=args.root, results=args.results,
+        base_seed=args.seed, overrides=args.set, device=args.device, progress=not args.quiet,
+        variant=args.variant, budget=parse_budget(args.budget) if args.budget else None,
+    )  # fmt: skip
+    result = tune(request, grid, on_outcome=print_outcome)
+    listed = ", ".join(f"{p['value']}: {p['miou']:.1f}" for p in result["points"])
+    print(f"{args.method} on {result['tuned_on']} ({listed}): chose {result['choice']}")
+    return 0
+
+
+def add_tune(commands) -> None:
+    tune = commands.add_parser(
+        "tune",
+        help="choose a method's learning rate (any --set key) on a split's tuning part",
+        description="Trains METHOD once per value of --grid (one seed a point, the same seed "
+        "for every point), on the split's training part, and scores each on the split's "
+        "'tune' part, never on val or test. Writes RESULTS/tuning/METHOD/SPLIT/VARIANT-BUDGET.json "
+        "(the grid, every point's score and record, the choice); `harness run --tuning "
+        "RESULTS/tuning` then trains with the choice and names the file in each record. Give "
+        "every method of a comparison the same grid and --budget.",
+    )
+    add(tune, "method", "split", "results", "device", "quiet", "variant", "set", "budget")
+    tune.add_argument(
+        "--grid", required=True, metavar="KEY=A,B,C",
+        help="the setting and its values, e.g. optim.lr=0.003,0.01,0.03 (at least two)",
+    )  # fmt: skip
+    tune.add_argument(
+        "--root", type=Path, default=None, help="dataset root (a toy split is generated if omitted)"
+    )
+    tune.add_argument(
+        "--seed", type=int, default=0, help="base seed the one seed derives from (default 0)"
+    )
+    tune.set_defaults(func=_tune)

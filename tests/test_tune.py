@@ -1,0 +1,83 @@
+"""`harness tune` (harness/run/tune.py): one grid, one seed a point, chosen on the tuning part."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from harness.data.splits import load_split, split_files
+from harness.errors import ConfigError, HarnessError
+from harness.run.tune import parse_grid
+
+
+def test_a_grid_is_parsed_and_a_bad_one_refused():
+    grid = parse_grid("optim.lr=0.003, 0.01,0.03")
+    assert (grid.key, grid.values) == ("optim.lr", ("0.003", "0.01", "0.03"))
+    for bad in ("optim.lr=0.1", "lr=0.1,0.2", "optim.lr", "optim.lr=0.1,0.1"):
+        with pytest.raises(ConfigError, match="--grid"):
+            parse_grid(bad)
+
+
+def test_pandaset_002_has_a_tuning_part_disjoint_from_train_and_val():
+    split = load_split("pandaset_002")
+    frames = {name: set(part.frames) for name, part in split.parts.items()}
+    assert frames["tune"] == {f"{i:02d}" for i in range(50, 56)}
+    assert not frames["tune"] & (frames["train"] | frames["val"])
+    assert split.parts["val"].frames == tuple(f"{i:02d}" for i in range(60, 80))
+    from harness.train.engine import scored_parts
+
+    assert scored_parts(split) == ("val",)  # a run of the split never scores tune
+
+
+def _split_with_tune_part(tmp_path):
+    text = split_files()["toy"].read_text()
+    text = text.replace('train: {sequences: ["00"], scans: 16}',
+                        'train: {sequences: ["00"], frames: "000000-000011", scans: 12}\n'
+                        '  tune: {sequences: ["00"], frames: "000012-000015", scans: 4}')  # fmt: skip
+    path = tmp_path / "toytune.yaml"
+    path.write_text(text.replace("name: toy", "name: toytune"))
+    return path
+
+
+def test_tune_chooses_on_the_tuning_part_and_run_applies_and_names_it(toy_root, tmp_path):
+    from harness.run.runner import RunRequest, run_repeats
+    from harness.run.tune import tune
+    from harness.train.budget import Budget
+
+    split = _split_with_tune_part(tmp_path)
+    results = tmp_path / "r"
+    base = RunRequest("waffleiron", str(split), toy_root, results, variant="ci",
+                      progress=False, budget=Budget(4, 2))  # fmt: skip
+    result = tune(base, parse_grid("optim.lr=0.0001,0.01"))
+    assert result["grid"] == {"key": "optim.lr", "values": ["0.0001", "0.01"]}
+    records = [json.loads((results / p["record"] / "record.json").read_text())
+               for p in result["points"]]  # fmt: skip
+    # Each point trained on train and was scored on the tuning part's 4 scans, never on val.
+    for record, point in zip(records, result["points"]):
+        assert record["split"] == "toytune-tune" and list(record["parts"]) == ["val"]
+        assert record["run_set"]["data"]["val"]["scans"] == 4
+        assert record["config"]["optim"]["lr"] == float(point["value"])
+    assert len({r["seed"] for r in records}) == 1  # one seed, the same for every point
+    best = max(result["points"], key=lambda p: p["miou"])["value"]
+    assert result["choice"] == {"optim.lr": best}
+    # A run with --tuning trains with the choice and names the file.
+    request = RunRequest("waffleiron", str(split), toy_root, results, variant="ci",
+                         progress=False, budget=Budget(4, 2), tuning=results / "tuning")  # fmt: skip
+    (outcome,) = run_repeats(request)
+    record = json.loads((outcome.folder / "record.json").read_text())
+    assert record["config"]["optim"]["lr"] == float(best)
+    assert record["tuning"]["choice"] == {"optim.lr": best}
+    assert record["tuning"]["file"] == "waffleiron/toytune/ci-steps-4_batch-2.json"
+    # Untuned for this budget: refused, naming what is missing.
+    other = RunRequest("waffleiron", str(split), toy_root, results, variant="ci",
+                       progress=False, budget=Budget(6, 2), tuning=results / "tuning")  # fmt: skip
+    with pytest.raises(HarnessError, match="no tuning of waffleiron on toytune"):
+        run_repeats(other)
+
+
+def test_a_split_without_a_tuning_part_is_refused(tmp_path):
+    from harness.run.tune import tuning_split_file
+
+    with pytest.raises(ConfigError, match="--split toy: no 'tune' part"):
+        tuning_split_file("toy", tmp_path)
