@@ -23,6 +23,9 @@ from harness.yamltext import load_strict
 CHECKPOINT_POLICIES = ("last", "best")
 # AdamW (the WaffleIron family's) or SGD with momentum (CENet's, 2DPASS's).
 OPTIMIZERS = ("adamw", "sgd")
+# The learning-rate schedule (harness/train/engine.py, lr_factor): warm-up + cosine (SPEC
+# section 5), OneCycle (FRNet's), or 2DPASS's (its cosine spans the warm-up too).
+SCHEDULES = ("warmup-cosine", "onecycle", "2dpass")
 VOXEL_ANCHORS = ("scan-min", "origin")  # scan-min: the authors' code; origin: a fixed grid
 # log(rho + eps) as the authors' code, or log(max(rho, eps)); they differ next to rho_min.
 POLAR_LOGS = ("shift", "clamp")
@@ -143,6 +146,9 @@ class OptimConfig:
     momentum: float = 0.9  # SGD only
     nesterov: bool = False  # SGD only
     eps: float = 1e-8  # AdamW only: the denominator's guard (FRNet's code: 1e-6)
+    # The shape of the learning rate over the steps (SCHEDULES); warm-up share and length
+    # are warmup_epochs and train.epochs (or a budget's train.steps) for every one.
+    schedule: str = "warmup-cosine"
 
 
 @dataclass
@@ -217,6 +223,7 @@ class RunConfig:
         for name, value, known in (
             ("train.checkpoint_policy", self.train.checkpoint_policy, CHECKPOINT_POLICIES),
             ("optim.optimizer", self.optim.optimizer, OPTIMIZERS),
+            ("optim.schedule", self.optim.schedule, SCHEDULES),
             ("data.voxel_anchor", self.data.voxel_anchor, VOXEL_ANCHORS),
             ("model.polar_log", self.model.polar_log, POLAR_LOGS),
             ("model.projection_dtype", self.model.projection_dtype, PROJECTION_DTYPES),

@@ -46,6 +46,34 @@ def test_lr_schedule_by_hand():
     )
 
 
+def test_onecycle_equals_torchs_one_cycle_lr():
+    # FRNet's schedule: torch's OneCycleLR (cosine, two phases, div 25, final div 100) is the
+    # independent reference; 20 % warm-up of 50 steps.
+    base, total, warmup = 0.01, 50, 10
+    model = torch.nn.Linear(1, 1)
+    optimizer = torch.optim.AdamW(model.parameters(), lr=base)
+    reference = torch.optim.lr_scheduler.OneCycleLR(
+        optimizer, max_lr=base, total_steps=total, pct_start=warmup / total, div_factor=25.0,
+        final_div_factor=100.0,
+    )  # fmt: skip
+    expected = []
+    for _ in range(total):
+        expected.append(optimizer.param_groups[0]["lr"])
+        optimizer.step()
+        reference.step()
+    final = base / 25 / 100
+    ours = [base * lr_factor(k, warmup, total, base, final, "onecycle") for k in range(total)]
+    assert ours == pytest.approx(expected, rel=1e-9, abs=1e-12)
+
+
+def test_the_2dpass_schedule_spans_its_cosine_over_every_step():
+    # Its authors' per-step factor after the warm-up: 0.5 (1 + cos(pi (k - w) / total)).
+    for k in (3, 10, 19):
+        got = lr_factor(k, 3, 20, 0.24, 0.0, "2dpass")
+        assert got == pytest.approx(0.5 * (1 + math.cos(math.pi * (k - 3) / 20)))
+    assert lr_factor(1, 3, 20, 0.24, 0.0, "2dpass") == pytest.approx(1 / 3)
+
+
 def test_epoch_order_shards_are_disjoint_and_equal():
     shards = [epoch_order(11, 5, 3, rank, 2) for rank in range(2)]
     assert len(shards[0]) == len(shards[1]) == 5

@@ -52,17 +52,36 @@ LAST = "last.pt"
 BEST = "best.pt"
 
 
+# OneCycle's start: the peak / 25 (FRNet's div_factor); its end is optim.final_lr.
+ONECYCLE_START_DIV = 25.0
+
+
+def _cosine(start: float, end: float, progress: float) -> float:
+    """From `start` (progress 0) to `end` (progress 1) along half a cosine."""
+    return end + (start - end) * 0.5 * (1.0 + math.cos(math.pi * min(max(progress, 0.0), 1.0)))
+
+
 def lr_factor(
-    step: int, warmup_steps: int, total_steps: int, base_lr: float, final_lr: float
-) -> float:
-    """Multiplier of the base learning rate at optimiser step `step` (0-based): linear
-    warm-up from 0 over `warmup_steps`, then cosine from base_lr down to final_lr."""
+    step: int, warmup_steps: int, total_steps: int, base_lr: float, final_lr: float,
+    schedule: str = "warmup-cosine",
+) -> float:  # fmt: skip
+    """Multiplier of the base learning rate at optimiser step `step` (0-based).
+
+    warmup-cosine: linear warm-up from 0 over `warmup_steps`, then cosine from base_lr down
+    to final_lr. onecycle (FRNet's): cosine up from base_lr / 25 over the warm-up, then
+    cosine down to final_lr. 2dpass: the linear warm-up, but the cosine from base_lr to
+    final_lr spans every step from the end of the warm-up over `total_steps`, as its authors'
+    (with one GPU they warm up none)."""
+    floor = final_lr / base_lr
+    if schedule == "onecycle":  # the peak at step warmup_steps - 1, the end at the last step
+        peak, last = warmup_steps - 1, total_steps - 1
+        if step <= peak:
+            return _cosine(1.0 / ONECYCLE_START_DIV, 1.0, step / peak if peak > 0 else 1.0)
+        return _cosine(1.0, floor, (step - peak) / max(last - peak, 1))
     if warmup_steps > 0 and step < warmup_steps:
         return step / warmup_steps
-    span = max(total_steps - warmup_steps, 1)
-    progress = min((step - warmup_steps) / span, 1.0)
-    floor = final_lr / base_lr
-    return floor + (1.0 - floor) * 0.5 * (1.0 + math.cos(math.pi * progress))
+    span = total_steps if schedule == "2dpass" else max(total_steps - warmup_steps, 1)
+    return _cosine(1.0, floor, (step - warmup_steps) / span)
 
 
 def planned_steps(config: RunConfig, steps_per_epoch: int) -> int:
@@ -250,11 +269,10 @@ class Optimisation:
             )
         total_steps = planned_steps(config, steps_per_epoch)
         warmup_steps = int(round(config.optim.warmup_epochs * steps_per_epoch))
+        o = config.optim
         scheduler = torch.optim.lr_scheduler.LambdaLR(
             optimizer,
-            lambda step: lr_factor(
-                step, warmup_steps, total_steps, config.optim.lr, config.optim.final_lr
-            ),
+            lambda step: lr_factor(step, warmup_steps, total_steps, o.lr, o.final_lr, o.schedule),
         )
         scaler = torch.amp.GradScaler("cuda", enabled=config.train.amp and device.type == "cuda")
         return cls(optimizer, scheduler, scaler)

@@ -4,13 +4,14 @@
 # (model.depth) of 64 channels (model.channels): 1,933,460 parameters, the same as the
 # authors' model (tests/test_voxel_models.py). Loss: class-weighted CE + 0.1 x Lovász.
 # The authors train with SGD (learning rate 0.24, momentum 0.9, Nesterov, weight decay 1e-4,
-# a cosine schedule to 0, warm-up only with several GPUs), batch 8, 64 epochs: the same here.
+# a cosine schedule to 0, warm-up only with several GPUs), batch 8, 64 epochs: the same here
+# (optim.schedule 2dpass: with a warm-up its cosine would span the warm-up's steps too).
 # The toy setup and the CPU variant train with AdamW (a few epochs only).
 recipe:
   model: {depth: 4, channels: 64, drop_path: 0.0}
   data: {max_points: null, drop_unlabeled: false}
   optim: {optimizer: sgd, lr: 0.24, momentum: 0.9, nesterov: true, weight_decay: 0.0001,
-          warmup_epochs: 0.0, final_lr: 0.0, lovasz_weight: 0.1}
+          warmup_epochs: 0.0, final_lr: 0.0, lovasz_weight: 0.1, schedule: 2dpass}
   train: {epochs: 64, batch_size: 8}
 setups:
   small-data: {}
@@ -19,4 +20,5 @@ setups:
     # ~10 k points a scan: three blocks of 16 channels, seconds an epoch on a CPU
     model: {depth: 3, channels: 16}
     train: {epochs: 6, batch_size: 2}
-    optim: {optimizer: adamw, nesterov: false, lr: 0.01, warmup_epochs: 0.5}
+    optim: {optimizer: adamw, nesterov: false, lr: 0.01, warmup_epochs: 0.5,
+            schedule: warmup-cosine}

@@ -3,8 +3,8 @@
 # backbone of width 128 (model.depth, model.channels; every other width is a multiple of
 # it), 64 x 512 frusta, +3 / -25 degree field of view (the split's range_image), batch 4,
 # AdamW at 0.01 with weight decay 0.01 and a one-cycle schedule (20 % warm-up, down to
-# 0.01 / 25 / 100). The engine's warm-up + cosine stands for OneCycleLR: a linear rise
-# from 0 instead of a cosine from lr / 25. Their AdamW eps (1e-6) and mixed precision
+# 0.01 / 25 / 100): optim.schedule onecycle, their OneCycleLR (a cosine up from lr / 25
+# over the warm-up, then down to final_lr). Their AdamW eps (1e-6) and mixed precision
 # (AMP) are the engine's business: eps 1e-8, AMP on CUDA only.
 # Their schedule is 50,000 iterations (about 10.5 epochs of the 19,130 training scans):
 # kitti-standard keeps it in epochs; small-data trains the harness's small-data budget of
@@ -17,7 +17,7 @@
 recipe:
   model: {depth: 34, channels: 128, drop_path: 0.0}
   data: {max_points: null, drop_unlabeled: false}
-  optim: {lr: 0.01, weight_decay: 0.01, warmup_epochs: 9.0, final_lr: 4.0e-6}
+  optim: {lr: 0.01, weight_decay: 0.01, warmup_epochs: 9.0, final_lr: 4.0e-6, schedule: onecycle}
   train: {epochs: 45, batch_size: 4}
   # The authors train without the harness's rotate / flip / scale: their own flips, rotation,
   # scale and translation run inside FRNet's pipeline, switched by these same keys.
@@ -36,4 +36,5 @@ setups:
     model: {depth: 18, channels: 16}
     options: {height: 32, width: 256, interpolation_width: 512, bn_momentum: 0.1}
     train: {epochs: 10, batch_size: 2}
-    optim: {lr: 0.01, warmup_epochs: 1.0}
+    # The CI floors (results/ci_floors.yaml) were measured under warm-up + cosine.
+    optim: {lr: 0.01, warmup_epochs: 1.0, schedule: warmup-cosine}
