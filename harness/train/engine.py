@@ -269,7 +269,6 @@ class Optimisation:
             )
         total_steps = planned_steps(config, steps_per_epoch)
         warmup_steps = int(round(config.optim.warmup_epochs * steps_per_epoch))
-        o = config.optim
         scheduler = torch.optim.lr_scheduler.LambdaLR(
             optimizer,
             lambda step: lr_factor(step, warmup_steps, total_steps, o.lr, o.final_lr, o.schedule),
