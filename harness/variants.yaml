@@ -3,6 +3,8 @@
 # --variant whose configuration differs from the method's defaults exactly as one entry's
 # does is given that entry's name (otherwise a name spelt from the changed keys). An entry's
 # `methods` names the methods it is written for (absent: every method); another is refused.
+# A family (`family: {method: variant}`, optionally `budget: steps=N[,batch=B]`) is one name
+# for each method's own variant of this file, and the budget all of them train for.
 no-gate:
   description: 3PNet without the swish gate (WaffleIron's per-channel scale instead)
   overrides: [model.gate=false]
@@ -125,3 +127,18 @@ cpu-real-cenet:
     - train.num_workers=1
     - optim.optimizer=adamw
     - optim.warmup_epochs=0.5
+real-comparison:
+  description: >-
+    The seven methods on the real pandaset_002 split under one budget (issue 37): each
+    method's own CPU variant, every one 48 optimiser steps of one scan (about 50 minutes of
+    2 CPU cores for a learning-rate grid of 3, 5 seeds and a two-size curve of all seven;
+    benchmarks/real_comparison.sh).
+  family:
+    3pnet: cpu-real
+    waffleiron: cpu-real
+    waffleandrange: cpu-real
+    frnet: cpu-real-frnet
+    cenet: cpu-real-cenet
+    cylinder3d: cpu-cylinder3d
+    2dpass: cpu-2dpass
+  budget: steps=48,batch=1

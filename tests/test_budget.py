@@ -118,3 +118,25 @@ def test_a_plan_table_carries_its_budget():
     assert tables["a"].budget == Budget(100, 2) and tables["b"].budget == Budget(50)
     with pytest.raises(ConfigError, match="plan.yaml: key 'budget':"):
         parse_plan("budget: steps=x\ntables: {}\n", "plan.yaml", "p")
+
+
+def test_a_variant_family_gives_each_method_its_member_and_one_budget(toy_root, tmp_path):
+    from harness.run.runner import RunRequest, budgeted
+    from harness.variants import known_variants, variant_overrides
+
+    family = known_variants()["real-comparison"]
+    members = dict(family.family)
+    assert len(members) == 7 and family.budget == "steps=48,batch=1"
+    for method, member in members.items():
+        assert variant_overrides("real-comparison", method) == variant_overrides(member, method)
+    with pytest.raises(ConfigError, match="--variant real-comparison: written for"):
+        variant_overrides("real-comparison", "external")
+    # The family's budget applies where --budget gives none, and --budget replaces it.
+    request = budgeted(
+        RunRequest("waffleiron", "toy", toy_root, tmp_path, variant="real-comparison")
+    )
+    assert request.budget == Budget(48, 1)
+    assert {"train.steps=48", "train.batch_size=1"} <= set(request.budget_assignments)
+    given = RunRequest("waffleiron", "toy", toy_root, tmp_path, variant="real-comparison",
+                       budget=Budget(10, 2))  # fmt: skip
+    assert budgeted(given).budget == Budget(10, 2)

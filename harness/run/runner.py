@@ -50,7 +50,7 @@ from harness.run.records import (
 from harness.run.schema import RunSetFacts, build_record
 from harness.run.tracking import make_sink
 from harness.seeding import derive_seed
-from harness.train.budget import Budget, budget_overrides
+from harness.train.budget import Budget, budget_overrides, parse_budget
 from harness.train.distributed import Distributed, init_distributed_from_env, local_device
 from harness.train.engine import (
     TrainingOutcome,
@@ -59,7 +59,7 @@ from harness.train.engine import (
     train_and_evaluate,
 )
 from harness.train.method import Method, get_method, resolve_config
-from harness.variants import variant_overrides
+from harness.variants import family_budget, variant_overrides
 
 
 @dataclass
@@ -132,6 +132,9 @@ def budgeted(request: RunRequest) -> RunRequest:
         if clash:
             raise ConfigError(f"--set {clash[0]} and --tuning {request.tuning}: one or the other")
         request = replace(request, tuning_assignments=tuple(chosen), tuning_reference=reference)
+    family = family_budget(request.variant)
+    if request.budget is None and family is not None:  # --budget replaces a family's
+        request = replace(request, budget=parse_budget(family, f"--variant {request.variant}:"))
     if request.budget is None or request.budget_scans is not None:
         return request
     method, split = get_method(request.method), load_split(request.split)
