@@ -120,9 +120,18 @@ def repeat_seed(base_seed: int, method: str, split: str, repeat: int) -> int:
     return derive_seed(base_seed, method, split, repeat)
 
 
+def with_family_budget(request: RunRequest) -> RunRequest:
+    """The request with its variant family's budget, where it names one and --budget none."""
+    family = family_budget(request.variant)
+    if request.budget is not None or family is None:
+        return request
+    return replace(request, budget=parse_budget(family, f"--variant {request.variant}:"))
+
+
 def budgeted(request: RunRequest) -> RunRequest:
     """The request with its tuning's choice read and its budget resolved on the training
     part it trains on (the same request where it has neither, or where they are resolved)."""
+    request = with_family_budget(request)
     if request.tuning is not None and request.tuning_reference is None:
         from harness.run.tune import tuned  # tune runs requests: imported where needed
 
@@ -132,9 +141,6 @@ def budgeted(request: RunRequest) -> RunRequest:
         if clash:
             raise ConfigError(f"--set {clash[0]} and --tuning {request.tuning}: one or the other")
         request = replace(request, tuning_assignments=tuple(chosen), tuning_reference=reference)
-    family = family_budget(request.variant)
-    if request.budget is None and family is not None:  # --budget replaces a family's
-        request = replace(request, budget=parse_budget(family, f"--variant {request.variant}:"))
     if request.budget is None or request.budget_scans is not None:
         return request
     method, split = get_method(request.method), load_split(request.split)

@@ -24,7 +24,7 @@ from harness.data.splits import load_split, split_files
 from harness.errors import ConfigError, HarnessError
 from harness.names import sanitise
 from harness.report.convention import scores_miou
-from harness.run.runner import RunRequest, run_repeats
+from harness.run.runner import RunRequest, run_repeats, with_family_budget
 from harness.variants import DEFAULT_VARIANT
 
 TUNING_FOLDER = "tuning"
@@ -78,6 +78,7 @@ def tune(base: RunRequest, grid: Grid, on_outcome=None) -> dict:
     """Run every point of `grid` for `base` (one seed; its split replaced by SPLIT-tune),
     write the tuning file and return it (the choice: the point of the highest tuning mIoU,
     the first of equals)."""
+    base = with_family_budget(base)  # the file is named by the budget the runs train for
     folder = base.results / TUNING_FOLDER
     split = load_split(base.split).name
     path = tuning_split_file(base.split, folder)
