@@ -23,6 +23,9 @@ from harness.yamltext import load_strict
 CHECKPOINT_POLICIES = ("last", "best")
 # AdamW (the WaffleIron family's) or SGD with momentum (CENet's, 2DPASS's).
 OPTIMIZERS = ("adamw", "sgd")
+# The learning-rate schedule (harness/train/engine.py, lr_factor): warm-up + cosine (SPEC
+# section 5), OneCycle (FRNet's), or 2DPASS's (its cosine spans the warm-up too).
+SCHEDULES = ("warmup-cosine", "onecycle", "2dpass")
 VOXEL_ANCHORS = ("scan-min", "origin")  # scan-min: the authors' code; origin: a fixed grid
 # log(rho + eps) as the authors' code, or log(max(rho, eps)); they differ next to rho_min.
 POLAR_LOGS = ("shift", "clamp")
@@ -31,6 +34,9 @@ PROJECTION_DTYPES = ("float32", "float64")
 # The part every choice is made on: the checkpoint under policy `best`, the best run of a
 # run set. Never the test part.
 SELECTION_PART = "val"
+# A split's part for choosing hyperparameters (`harness tune`, harness/run/tune.py): never
+# scored by a run of the split itself, only by the tuning runs, which validate on it.
+TUNING_PART = "tune"
 # Fields that cannot change the numbers: data loader processes; activation checkpointing
 # (recomputed in backward, the same gradients: tested); the validation rhythm under policy
 # `last` (evaluation never touches the training's random state).
@@ -99,6 +105,7 @@ RANGES: dict[str, Range] = {
     "train.batch_size": AT_LEAST_ONE,
     "train.num_workers": NON_NEGATIVE,
     "train.eval_every": AT_LEAST_ONE,
+    "train.steps": AT_LEAST_ONE,
     "augment.cutmix_max_per_class": AT_LEAST_ONE,
     "eval.tta_votes": AT_LEAST_ONE,
 }
@@ -150,6 +157,9 @@ class OptimConfig:
     momentum: float = 0.9  # SGD only
     nesterov: bool = False  # SGD only
     eps: float = 1e-8  # AdamW only: the denominator's guard (FRNet's code: 1e-6)
+    # The shape of the learning rate over the steps (SCHEDULES); warm-up share and length
+    # are warmup_epochs and train.epochs (or a budget's train.steps) for every one.
+    schedule: str = "warmup-cosine"
 
 
 @dataclass
@@ -161,6 +171,9 @@ class TrainConfig:
     checkpoint_policy: str = "last"  # which checkpoint the reported numbers come from
     eval_every: int | None = None  # also validate every N epochs (None: once, after the last)
     trainval: bool = False  # train on train + val (then no honest validation exists)
+    # A budget's optimiser steps (harness/train/budget.py): the schedule spans them and
+    # training stops there, inside the last of `epochs`; None: every step of `epochs`.
+    steps: int | None = None
 
     @property
     def parts(self) -> tuple[str, ...]:
@@ -221,6 +234,7 @@ class RunConfig:
         for name, value, known in (
             ("train.checkpoint_policy", self.train.checkpoint_policy, CHECKPOINT_POLICIES),
             ("optim.optimizer", self.optim.optimizer, OPTIMIZERS),
+            ("optim.schedule", self.optim.schedule, SCHEDULES),
             ("data.voxel_anchor", self.data.voxel_anchor, VOXEL_ANCHORS),
             ("model.polar_log", self.model.polar_log, POLAR_LOGS),
             ("model.projection_dtype", self.model.projection_dtype, PROJECTION_DTYPES),
@@ -229,6 +243,7 @@ class RunConfig:
                 raise ConfigError(f"{name}: {value!r} is not one of {list(known)}")
         if self.optim.nesterov and not self.optim.momentum:
             raise ConfigError("optim.nesterov: Nesterov's method needs optim.momentum above 0")
+        check_optimiser_reads(self.optim)
         up, down = self.model.range_fov_up, self.model.range_fov_down
         if up is not None and down is not None and up <= down:
             raise ConfigError(
@@ -254,6 +269,34 @@ class RunConfig:
         if self.optim.final_lr > self.optim.lr:
             raise ConfigError(
                 f"optim.final_lr: {self.optim.final_lr} is above optim.lr={self.optim.lr}"
+            )
+        warmup, epochs = self.optim.warmup_epochs, self.train.epochs
+        if warmup >= epochs:  # a budget scales both alike (harness/train/budget.py)
+            raise RecipeError(
+                f"warm-up {warmup:g} epochs >= training {epochs} epochs: the learning rate "
+                f"never reaches its peak {self.optim.lr:g}"
+            )
+
+
+class RecipeError(ConfigError):
+    """A configuration that runs but cannot be what its recipe means: a schedule that never
+    reaches its peak, a setting the optimiser never reads."""
+
+
+# The settings only one optimiser reads; another one set away from its default would be
+# ignored by the run and still split the run set.
+OPTIMISER_ONLY = {"momentum": "sgd", "nesterov": "sgd", "eps": "adamw"}
+
+
+def check_optimiser_reads(optim: OptimConfig) -> None:
+    """Refuse a setting, changed from its default, that the chosen optimiser does not read."""
+    defaults = {f.name: f.default for f in dataclasses.fields(OptimConfig)}
+    for key, reader in OPTIMISER_ONLY.items():
+        value = getattr(optim, key)
+        if optim.optimizer != reader and value != defaults[key]:
+            raise RecipeError(
+                f"optim.{key}={value}: optimizer {optim.optimizer} does not read it (only "
+                f"{reader} does); leave it at {defaults[key]} or set optim.optimizer={reader}"
             )
 
 

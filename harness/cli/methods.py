@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 import sys
 
-from harness.cli.common import COMMON_ARGUMENTS, add
+from harness.cli.common import add
 from harness.errors import HarnessError
 
 

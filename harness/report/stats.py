@@ -34,6 +34,7 @@ import pandas as pd
 from scipy import stats
 
 from harness.report.convention import TABLE_MIOU, scores_miou, table_values
+from harness.report.convergence import unconverged
 from harness.report.distributions import (
     expected_max_normal,
     mann_whitney,
@@ -71,6 +72,7 @@ def runs_table(records: list[dict]) -> pd.DataFrame:
             "trainval": r.get("protocol", {}).get("trainval"),
             "device": r.get("environment", {}).get("device"),
             "train_seconds": r.get("timings", {}).get("train_seconds"),
+            "unconverged": unconverged(r),  # harness/report/convergence.py
             "record": r.get("record_path"),
         }
         for part, scores in r.get("parts", {}).items():

@@ -13,7 +13,7 @@ processes (harness/train/distributed.py) rank 0 decides and tells the others.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import torch
@@ -26,7 +26,7 @@ from harness.data.inventory import labelled_points
 from harness.data.readers import reader_for
 from harness.data.splits import Split, Subset, load_split
 from harness.data.subsets import with_subset
-from harness.errors import HarnessError
+from harness.errors import ConfigError, HarnessError
 from harness.numerics import configure_torch
 from harness.run.code_digest import code_digest, modules_of
 from harness.run.external import run_external
@@ -51,6 +51,7 @@ from harness.run.records import (
 from harness.run.schema import RunSetFacts, build_record
 from harness.run.tracking import make_sink
 from harness.seeding import derive_seed
+from harness.train.budget import Budget, budget_overrides, parse_budget
 from harness.train.distributed import Distributed, init_distributed_from_env, local_device
 from harness.train.engine import (
     TrainingOutcome,
@@ -59,7 +60,7 @@ from harness.train.engine import (
     train_and_evaluate,
 )
 from harness.train.method import Method, get_method, resolve_config
-from harness.variants import variant_overrides
+from harness.variants import family_budget, variant_overrides
 
 
 @dataclass
@@ -81,10 +82,26 @@ class RunRequest:
     variant: str | None = None  # a named variant of harness/variants.yaml (--variant)
     allow_dirty: bool = False  # reproduce --allow-dirty: the checkout had uncommitted changes
     subset: Subset | None = None  # a label-efficiency curve's draw of the training part
+    budget: Budget | None = None  # --budget: the same optimiser steps for every method
+    budget_scans: int | None = None  # the training scans the budget was resolved on (budgeted)
+    budget_assignments: tuple[str, ...] = ()  # what the budget sets (budgeted)
+    tuning: Path | None = None  # --tuning: a folder of `harness tune` files (harness/run/tune.py)
+    tuning_assignments: tuple[str, ...] = ()  # what the tuning chose (budgeted)
+    tuning_reference: dict | None = None  # the tuning file the records name (budgeted)
 
     def applied_overrides(self) -> list[str]:
-        """The variant's overrides, then the user's (--set): later ones win."""
-        return variant_overrides(self.variant) + list(self.overrides)
+        """The variant's overrides, the user's (--set), the tuning's choice, then the
+        budget's: later ones win."""
+        named = variant_overrides(self.variant, self.method)
+        chosen = list(self.tuning_assignments)
+        return named + list(self.overrides) + chosen + list(self.budget_assignments)
+
+    def rescale(self):
+        """The budget as a function of a configuration (derive_variant's), or None."""
+        if self.budget is None or self.budget_scans is None:
+            return None
+        budget, scans = self.budget, self.budget_scans
+        return lambda config: budget_overrides(config, budget, scans)
 
     def cache(self) -> Path:
         return self.cache_dir or default_cache_dir()
@@ -104,6 +121,38 @@ def repeat_seed(base_seed: int, method: str, split: str, repeat: int) -> int:
     return derive_seed(base_seed, method, split, repeat)
 
 
+def with_family_budget(request: RunRequest) -> RunRequest:
+    """The request with its variant family's budget, where it names one and --budget none."""
+    family = family_budget(request.variant)
+    if request.budget is not None or family is None:
+        return request
+    return replace(request, budget=parse_budget(family, f"--variant {request.variant}:"))
+
+
+def budgeted(request: RunRequest) -> RunRequest:
+    """The request with its tuning's choice read and its budget resolved on the training
+    part it trains on (the same request where it has neither, or where they are resolved)."""
+    request = with_family_budget(request)
+    if request.tuning is not None and request.tuning_reference is None:
+        from harness.run.tune import tuned  # tune runs requests: imported where needed
+
+        chosen, reference = tuned(request)
+        keys = {a.partition("=")[0] for a in chosen}
+        clash = [a for a in request.overrides if a.partition("=")[0].strip() in keys]
+        if clash:
+            raise ConfigError(f"--set {clash[0]} and --tuning {request.tuning}: one or the other")
+        request = replace(request, tuning_assignments=tuple(chosen), tuning_reference=reference)
+    if request.budget is None or request.budget_scans is not None:
+        return request
+    method, split = get_method(request.method), load_split(request.split)
+    if request.subset is not None:
+        split = with_subset(split, request.subset)
+    config = resolve_config(method, split, request.applied_overrides(), request.variant)
+    scans = len(part_frames(split, data_root(request, split), config.train.parts))
+    assignments = tuple(budget_overrides(config, request.budget, scans))
+    return replace(request, budget_scans=scans, budget_assignments=assignments)
+
+
 def prepare(request: RunRequest) -> tuple[Method, Split, RunConfig, Path, torch.device]:
     """Resolve everything and check the inputs before any work starts."""
     # Read here, not first by a kernel: on a GPU no kernel reads it, and the record's
@@ -114,7 +163,7 @@ def prepare(request: RunRequest) -> tuple[Method, Split, RunConfig, Path, torch.
     split = load_split(request.split)
     if request.subset is not None:
         split = with_subset(split, request.subset)
-    config = resolve_config(method, split, request.applied_overrides())
+    config = resolve_config(method, split, request.applied_overrides(), request.variant)
     device = local_device(resolve_device(request.device))
     root = data_root(request, split)
     check_laser_root(config, split)
@@ -145,7 +194,9 @@ def run_identity(
 ) -> RunIdentity:
     """The run set of the request: its variant and the digest of config, split, data content,
     execution (device, precision, processes) and code."""
-    variant = derive_variant(method.default_config(split), config, request.variant, method.options)
+    variant = derive_variant(
+        method.default_config(split), config, request.variant, method.options, request.rescale()
+    )
     parts = config.train.parts
     parts += tuple(p for p in scored_parts(split) if p not in parts)
     data = data_fingerprint(split, root, parts, request.cache(), config.data.laser_root)
@@ -160,6 +211,7 @@ def run_repeats(request: RunRequest, on_outcome=None) -> list[RepeatOutcome]:
 
     Joins the process group the environment describes (torchrun), if any, first."""
     init_distributed_from_env(request.device)
+    request = budgeted(request)
     method, split, config, root, device = prepare(request)
     main = Distributed.current().main
     sink = make_sink(request.track, request.results, request.track_uri) if main else None
@@ -194,7 +246,7 @@ def run_set_facts(
     )
     return RunSetFacts(
         method, split, root, config, identity, request.applied_overrides(), request.base_seed,
-        train_points, device,
+        train_points, device, request.tuning_reference,
     )  # fmt: skip
 
 

@@ -24,6 +24,7 @@ import numpy as np
 from harness.config import SELECTION_PART, RunConfig
 from harness.data.content import file_digest
 from harness.data.splits import Split
+from harness.report.convergence import convergence
 from harness.run.identity import execution
 from harness.train.distance import summarise_bins
 from harness.train.metrics import summarise
@@ -54,6 +55,7 @@ class RunSetFacts:
     base_seed: int
     train_points: np.ndarray  # (K,) labelled points per class of the training parts
     device: torch.device
+    tuning: dict | None = None  # the `harness tune` file whose choice it applied
 
 
 def build_record(
@@ -90,6 +92,13 @@ def build_record(
         "config": config.to_dict(),
         "config_hash": config.digest(),
         "overrides": list(facts.overrides),
+        # --budget (harness/train/budget.py): the optimiser steps and batch every method of a
+        # comparison trains for; None: the recipe's epochs.
+        "budget": (
+            {"steps": config.train.steps, "batch": config.train.batch_size}
+            if config.train.steps is not None
+            else None
+        ),
         "classes": list(split.classes),
         **headline,
         "train_class_points": {n: int(v) for n, v in zip(split.classes, facts.train_points)},
@@ -104,6 +113,10 @@ def build_record(
         "epochs": outcome.epochs,
         "resumed_from_epoch": outcome.resumed_from_epoch,
         "history": outcome.history,
+        # --tuning (harness/run/tune.py): the tuning file (grid, choice, runs) it applied.
+        "tuning": facts.tuning,
+        # Whether it had stopped learning (harness/report/convergence.py): flagged in tables.
+        "convergence": convergence(outcome.history),
         "timings": {
             "train_seconds": round(outcome.train_seconds, 3),
             "eval_seconds": round(sum(e.seconds for e in outcome.evaluations.values()), 3),
