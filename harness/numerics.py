@@ -3,9 +3,8 @@ bit for bit on another machine.
 
 `portable` (the default) pins the instruction set that torch's own kernels, oneDNN, MKL and
 numba dispatch to at AVX2, turns MKL's conditional numerical reproducibility on (COMPATIBLE,
-the branch MKL keeps bitwise equal on every x86-64 CPU, Intel or not), routes convolutions and
-products away from oneDNN (whose blocking follows the cache sizes of the CPU it runs on) to
-MKL, and fixes the intra-op thread count: full reductions and the weight gradients' long
+the branch MKL keeps bitwise equal on every x86-64 CPU, Intel or not), caps oneDNN at AVX2
+and fixes the intra-op thread count: full reductions and the weight gradients' long
 products split their sums by thread count (measured: 3 and 8 threads differ from 1 and 2;
 docs/performance.md). `native` lets every library take the fastest path of this CPU, a choice
 the record and the run-set digest name with the CPU's instruction-set class.
@@ -122,25 +121,25 @@ def _pinned() -> bool:
 
 def in_force() -> bool:
     """Whether the portable mode governs this process: pinned, and configure_torch fixed the
-    thread count and turned oneDNN off."""
+    thread count."""
     import torch
 
-    return (
-        _pinned()
-        and torch.get_num_threads() == PORTABLE_THREADS
-        and not torch.backends.mkldnn.enabled
-    )
+    return _pinned() and torch.get_num_threads() == PORTABLE_THREADS
 
 
 def configure_torch(device_type: str) -> None:
-    """The settings torch takes after import: the portable mode's threads and oneDNN off; on
-    CUDA, deterministic algorithms (in both modes: a GPU has no portable form, only a
-    deterministic one)."""
+    """The settings torch takes after import: the portable mode's threads; on CUDA,
+    deterministic algorithms (in both modes: a GPU has no portable form, only a deterministic
+    one).
+
+    oneDNN stays on, capped at AVX2 by ONEDNN_MAX_CPU_ISA: turning it off made a real
+    pandaset_002 step 4.5 times slower (docs/performance.md). Its blocking follows the cache
+    sizes of the CPU, which no variable pins; that its results agree across CPUs of other cache
+    sizes is not shown (docs/performance.md, "The portable numerics' cost")."""
     import torch
 
     if _pinned():
         torch.set_num_threads(PORTABLE_THREADS)
-        torch.backends.mkldnn.enabled = False
     if device_type == "cuda":
         torch.use_deterministic_algorithms(True, warn_only=True)
         torch.backends.cudnn.benchmark = False

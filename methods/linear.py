@@ -57,7 +57,7 @@ def _runs_onednn(x, weight, bias) -> bool:
         and all(t.dtype == torch.float32 for t in (x, weight) + (() if bias is None else (bias,)))
         and not torch.is_autocast_enabled("cpu")
         and not generic_kernels()
-        and torch.backends.mkldnn.enabled  # off in the portable numerics (harness/numerics.py)
+        and torch.backends.mkldnn.enabled  # a user may turn oneDNN off (torch.backends.mkldnn)
     )
 
 

@@ -86,7 +86,7 @@ def test_a_toy_record_reruns_identically_with_another_thread_count(toy_root, tmp
     record = json.loads(path.read_text())
     numerics = record["environment"]["numerics"]
     assert numerics["mode"] == "portable" and record["protocol"]["numerics"] == "portable"
-    assert numerics["torch_cpu_capability"] == "AVX2" and not numerics["onednn_enabled"]
+    assert numerics["torch_cpu_capability"] == "AVX2" and numerics["onednn_enabled"]
     assert numerics["torch_threads"] == PORTABLE_THREADS  # whatever OMP_NUM_THREADS says
     again = _harness(
         ["rerun", str(path), "--results", str(tmp_path / "two")], 2, tmp_path / "cache"
