@@ -28,6 +28,9 @@ VOXEL_ANCHORS = ("scan-min", "origin")  # scan-min: the authors' code; origin: a
 POLAR_LOGS = ("shift", "clamp")
 # Arithmetic of the polar and range projections: the authors' code runs it in float32.
 PROJECTION_DTYPES = ("float32", "float64")
+# Where the range image's elevation is measured from: the scan frame's origin, as the
+# authors' code does, or the split's sensor height above it (range_image.origin_z).
+RANGE_ORIGINS = ("scan", "sensor")
 # The part every choice is made on: the checkpoint under policy `best`, the best run of a
 # run set. Never the test part.
 SELECTION_PART = "val"
@@ -115,6 +118,9 @@ class ModelConfig:
     range_rows: int | None = None  # rows the range image's field of view spans (None: all)
     range_fov_up: float | None = None  # degrees; None: the split's range_image.fov_up
     range_fov_down: float | None = None  # degrees; None: the split's range_image.fov_down
+    # "scan": elevation from the scan frame's origin (official); "sensor": from the split's
+    # range_image.origin_z above it (PandaSet: 1.5 m, its poses' origin is not the sensor)
+    range_origin: str = "scan"
     checkpointing: bool = False  # activation checkpointing: recompute layers in backward
 
 
@@ -213,6 +219,7 @@ class RunConfig:
             ("data.voxel_anchor", self.data.voxel_anchor, VOXEL_ANCHORS),
             ("model.polar_log", self.model.polar_log, POLAR_LOGS),
             ("model.projection_dtype", self.model.projection_dtype, PROJECTION_DTYPES),
+            ("model.range_origin", self.model.range_origin, RANGE_ORIGINS),
         ):
             if value not in known:
                 raise ConfigError(f"{name}: {value!r} is not one of {list(known)}")

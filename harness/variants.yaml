@@ -20,6 +20,11 @@ no-skip-polar:
 no-gate-skip-polar:
   description: 3PNet with none of its three changes (Tab. 5, first row)
   overrides: [model.gate=false, model.layer_skip=false, "model.planes=xy,xz,yz,range"]
+sensor-rows:
+  description: >-
+    range-image elevation from the split's sensor height (PandaSet: 1.5 m above the pose's
+    origin) instead of the scan frame's origin as the authors' code measures it
+  overrides: [model.range_origin=sensor]
 cutmix:
   description: plain Instance CutMix (instances pasted anywhere on the ground)
   overrides: [augment.instance_cutmix=true, augment.geometry_aware=false]

@@ -100,3 +100,30 @@ def test_range_image_rows_from_laser_ids():
 def test_unknown_plane_kind():
     with pytest.raises(ValueError, match="unknown plane kind 'xw'"):
         PlaneSpec("xw", (4, 4))
+
+
+@pytest.mark.parametrize("origin, row", [("scan", 10), ("sensor", 24)])
+def test_range_origin_switch_on_pandaset(origin, row):
+    """PandaSet's scan frame is the pose's, 1.5 m below its sensor (range_image.origin_z).
+    A point 10 m ahead and 1.5 m up: seen from the frame's origin (the authors' arithmetic,
+    the default) its elevation is atan(0.15) = 8.53 deg, row floor((1 - 33.53 / 40) * 64) = 10;
+    from the sensor (model.range_origin=sensor) 0 deg, row floor((1 - 25 / 40) * 64) = 24.
+    The record's protocol says which."""
+    import types
+
+    import torch
+
+    from harness.data.splits import load_split
+    from harness.run.schema import protocol
+    from harness.train.method import get_method, plane_specs, resolve_config
+
+    split, method = load_split("pandaset_002"), get_method("3pnet")
+    overrides = [] if origin == "scan" else ["model.range_origin=sensor"]
+    config = resolve_config(method, split, overrides)
+    [plane] = [p for p in plane_specs(config, split) if p.kind == "range"]
+    assert (plane.fov_up, plane.fov_down, plane.shape[1]) == (15.0, -25.0, 1024)
+    assert cell_index(np.array([[10.0, 0.0, 1.5]]), plane).tolist() == [row * 1024 + 512]
+    outcome = types.SimpleNamespace(checkpoint_policy="last", best_epoch=None)
+    rows = protocol(outcome, config, 1, torch.device("cpu"), split, method)["range_image_rows"]
+    height = "0.0" if origin == "scan" else "1.5"
+    assert rows == f"elevation from {height} m above the scan frame's origin"

@@ -154,9 +154,10 @@ def test_range_image_rows_from_elevation_are_plausible(root):
 
 
 def test_no_range_row_holds_a_large_share(root):
-    """From the pose's origin up to 20 % of a frame's points (frames 59-79) lay above +15
-    degrees and piled into row 0; seen from the sensor's height (1.5 m up) at most 1 % of a
-    frame's points leave the field of view, counted here with numpy's own arctan."""
+    """From the pose's origin (the authors' arithmetic, the default) up to 20 % of a frame's
+    points (frames 59-79) lie above +15 degrees and pile into row 0; seen from the sensor's
+    height (1.5 m up, model.range_origin=sensor) at most 1 % of a frame's points leave the
+    field of view, counted here with numpy's own arctan."""
     split = load_split("pandaset_002")
     assert split.range_origin_z == 1.5
     for frame in pandaset.list_frames(root, "002"):

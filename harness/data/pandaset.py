@@ -262,8 +262,8 @@ DATASET = Dataset(
     frame_files=frame_files,
     scan_path=lidar_path,
     label_map=label_map,
-    # The box and voxel of the paper's PandaSet runs; the Pandar64's field of view, seen
-    # from 1.5 m above the pose's origin: measured on sequence 002, the nearest road ring
+    # The box and voxel of the paper's PandaSet runs; the Pandar64's field of view; the
+    # sensor 1.5 m above the pose's origin (used by model.range_origin=sensor): measured on sequence 002, the nearest road ring
     # lies 4.1-4.3 m out (the -25 degree beam: the sensor 1.9-2.0 m above the road) and the
     # road 0.35-0.45 m below the origin; from the origin itself 6.4 % of the points (18.8 %
     # of frame 70's) lie above +15 degrees, from 1.5 m up 0.5 % (at most 0.9 % a frame).

@@ -87,8 +87,8 @@ class Split:
     range_fov_down: float
     notes: tuple[str, ...] = ()
     toy: dict[str, Any] | None = None  # generator settings of a simulated split
-    # Height (m) above the scan frame's origin from which elevation is measured for the
-    # range image's rows: the sensor's, where the scan frame is not the sensor's own.
+    # The sensor's height (m) above the scan frame's origin, where the scan frame is not the
+    # sensor's own: the range image measures elevation from it under model.range_origin=sensor.
     range_origin_z: float = 0.0
     # Which recipe of each method applies (methods/recipes/*.yaml, `setups:`).
     setup: str = DEFAULT_SETUP
@@ -101,6 +101,12 @@ class Split:
                 f"split {self.name} has no part {name!r}; it has {', '.join(self.parts)}"
             )
         return self.parts[name]
+
+    def range_origin_height(self, range_origin: str) -> float:
+        """Height (m) above the scan frame's origin the range image's elevation is measured
+        from under `model.range_origin`: 0 for "scan" (the authors' arithmetic), the
+        sensor's height for "sensor"."""
+        return self.range_origin_z if range_origin == "sensor" else 0.0
 
     @property
     def label_map(self) -> label_maps.LabelMap:

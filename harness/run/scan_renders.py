@@ -67,9 +67,8 @@ def render_run(run: dict, root: Path, folder: Path, prefix: str, device: str = "
     bev = renders.bird_eye_plane(split.crop_min, split.crop_max)
     # The range image at the size of the model's own (its grid; the default where it has none)
     shape = run["config"].get("model", {}).get("grids", {}).get("range") or (64, 1024)
-    rng = renders.range_plane(
-        split.range_fov_up, split.range_fov_down, split.range_origin_z, tuple(shape)
-    )
+    origin = split.range_origin_height(run["config"].get("model", {}).get("range_origin", "scan"))
+    rng = renders.range_plane(split.range_fov_up, split.range_fov_down, origin, tuple(shape))
     out = []
     for label, index in (("first", 0), ("median", median), ("worst", worst)):
         ref = frames[index]

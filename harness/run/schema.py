@@ -154,7 +154,8 @@ def protocol(
         # True to what ran: the run refuses a laser root that is missing or not PandaSet's.
         "range_image_rows": "laser_id"
         if config.data.laser_root
-        else f"elevation from {split.range_origin_z} m above the scan frame's origin",
+        else f"elevation from {split.range_origin_height(config.model.range_origin)} m"
+        " above the scan frame's origin",
         "evaluated_points": "every original point ("
         + (
             "the method's own prediction"

@@ -129,7 +129,7 @@ def plane_specs(config: RunConfig, split: Split) -> tuple[PlaneSpec, ...]:
             down = split.range_fov_down if m.range_fov_down is None else m.range_fov_down
             specs.append(
                 PlaneSpec("range", shape, fov_up=up, fov_down=down, fov_rows=m.range_rows,
-                          origin_z=split.range_origin_z, dtype=m.projection_dtype)
+                          origin_z=split.range_origin_height(m.range_origin), dtype=m.projection_dtype)
             )  # fmt: skip
         else:
             raise ConfigError(
