@@ -24,7 +24,7 @@ from harness.data.splits import Split
 from harness.errors import ConfigError
 from methods.frnet import FRNet
 from methods.frnet_model import FRNetOutput
-from methods.official import OfficialAdapter, checkout_for
+from methods.official import OfficialAdapter, checkout_for, read_only_import
 from methods.official_shims import shimmed_modules
 
 PACKAGE = "frnet"
@@ -68,7 +68,7 @@ def official_package(checkout: Path) -> Iterator[None]:
     saved_path = list(sys.path)
     sys.path.insert(0, str(checkout))
     try:
-        with shimmed_modules():
+        with shimmed_modules(), read_only_import():
             yield
     finally:
         sys.path[:] = saved_path

@@ -17,6 +17,8 @@ import importlib
 import os
 import subprocess
 import sys
+import tempfile
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -101,6 +103,25 @@ def _purge_shadowing_modules() -> dict[str, object]:
     return removed
 
 
+NUMBA_CACHE = Path(tempfile.gettempdir()) / "harness-official-numba-cache"
+
+
+@contextlib.contextmanager
+def read_only_import() -> Iterator[None]:
+    """While a checkout's code imports: no Python bytecode and no numba cache beside it
+    (the checkouts are read-only, ../shared/official, and permissions do not stop root).
+    numba caches where NUMBA_CACHE_DIR says, a temporary folder unless the user named one."""
+    from numba.core import config as numba_config  # numba read the variable at its import
+
+    saved = sys.dont_write_bytecode, numba_config.CACHE_DIR
+    sys.dont_write_bytecode = True
+    numba_config.CACHE_DIR = os.environ.get("NUMBA_CACHE_DIR") or str(NUMBA_CACHE)
+    try:
+        yield
+    finally:
+        sys.dont_write_bytecode, numba_config.CACHE_DIR = saved
+
+
 def import_official_module(checkout: Path, name: str):
     """Module `name` of a checkout (e.g. its `datasets.pc_dataset`), imported without
     leaking its packages: the module keeps working, nothing stays in sys.modules."""
@@ -108,7 +129,8 @@ def import_official_module(checkout: Path, name: str):
     saved_path = list(sys.path)
     sys.path.insert(0, str(checkout))
     try:
-        with contextlib.redirect_stdout(sys.stderr):  # the official packages print on import
+        # the official packages print on import
+        with contextlib.redirect_stdout(sys.stderr), read_only_import():
             return importlib.import_module(name)
     finally:
         sys.path[:] = saved_path

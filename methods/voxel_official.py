@@ -33,7 +33,7 @@ from harness.data.splits import Split
 from harness.errors import ConfigError, HarnessError
 from methods import scatter
 from methods.cylinder3d import Cylinder3DMethod
-from methods.official import _commit
+from methods.official import _commit, read_only_import
 from methods.twodpass import TwoDPassMethod, scales_of
 from methods.twodpass_model import ScaleIndex
 from methods.voxel_method import SparseBackendModel
@@ -85,7 +85,7 @@ def _isolated(checkout: Path, stubs: dict[str, ModuleType]):
     sys.path.insert(0, str(checkout))
     sys.modules.update(stubs)
     try:
-        with contextlib.redirect_stdout(sys.stderr):
+        with contextlib.redirect_stdout(sys.stderr), read_only_import():
             yield
     finally:
         sys.path[:] = saved_path

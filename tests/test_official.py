@@ -334,3 +334,23 @@ def test_official_adapter_trains_through_the_harness(kind, toy_root, tmp_path):
     assert record["method"] == f"{kind}-official"
     assert record["method_provenance"]["official_checkout"] == os.environ[env]
     assert sum(map(sum, record["confusion"])) > 0
+
+
+def test_importing_a_checkout_writes_nothing_beside_it(tmp_path, monkeypatch):
+    """A checkout's module that numba-compiles with its on-disk cache at import (as
+    Cylinder3D's dataloader does): neither bytecode nor numba's cache lands in the
+    checkout, even where writing is allowed and the environment does not forbid it; numba's
+    cache goes to NUMBA_CACHE_DIR."""
+    from methods.official import import_official_module
+
+    checkout, cache = tmp_path / "checkout", tmp_path / "numba-cache"
+    (checkout / "utils").mkdir(parents=True)
+    (checkout / "utils" / "__init__.py").write_text("")
+    (checkout / "utils" / "kernel.py").write_text(
+        "import numba\n\n\n@numba.njit('i8(i8)', cache=True)\ndef twice(x):\n    return 2 * x\n"
+    )
+    monkeypatch.setattr("sys.dont_write_bytecode", False)
+    monkeypatch.setenv("NUMBA_CACHE_DIR", str(cache))
+    assert import_official_module(checkout, "utils.kernel").twice(21) == 42
+    assert sorted(p.name for p in checkout.rglob("*")) == ["__init__.py", "kernel.py", "utils"]
+    assert any(cache.rglob("*.nbi"))  # the cache was written, elsewhere
