@@ -114,10 +114,34 @@ def fake_record(folder: Path, scores: dict | None = None, **fields) -> Path:
     return folder / "record.json"
 
 
-# The comparisons with the authors' code need their checkouts (HARNESS_OFFICIAL_*), which CI
-# does not have: the log says how many ran and how many were skipped, so nobody reads a green
-# run as "equal to the authors'" when none of those tests ran.
-OFFICIAL_TESTS = ("tests/test_official.py", "tests/test_frnet_official.py")
+# The comparisons with the authors' code need their checkouts (HARNESS_OFFICIAL_*; .ci/run
+# points them at ../shared/official): the log says how many ran and how many were skipped,
+# so nobody reads a green run as "equal to the authors'" when none of those tests ran. Where
+# .ci/run found the checkouts (HARNESS_OFFICIAL_REQUIRED=1) a skip of one of them fails,
+# but the opt-in full size (HARNESS_OFFICIAL_FULL).
+OFFICIAL_TESTS = (
+    "tests/test_official.py",
+    "tests/test_official_cenet.py",
+    "tests/test_frnet_official.py",
+    "tests/test_voxel_models.py",
+)
+OPT_IN = "HARNESS_OFFICIAL_FULL"
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_makereport(item, call):
+    report = (yield).get_result()
+    if (
+        report.skipped
+        and os.environ.get("HARNESS_OFFICIAL_REQUIRED") == "1"
+        and report.nodeid.startswith(OFFICIAL_TESTS)
+        and OPT_IN not in str(report.longrepr)
+    ):
+        report.outcome = "failed"
+        report.longrepr = (
+            f"skipped where the authors' code is required (HARNESS_OFFICIAL_REQUIRED=1): "
+            f"{report.longrepr[-1] if isinstance(report.longrepr, tuple) else report.longrepr}"
+        )
 
 
 def pytest_terminal_summary(terminalreporter):
@@ -131,5 +155,5 @@ def pytest_terminal_summary(terminalreporter):
     if any(counts.values()):
         terminalreporter.write_line(
             f"comparisons with the authors' code ({', '.join(OFFICIAL_TESTS)}): {counts['passed']} passed, "
-            f"{counts['failed']} failed, {counts['skipped']} skipped (no HARNESS_OFFICIAL_* checkout)"
+            f"{counts['failed']} failed, {counts['skipped']} skipped (a checkout, the data or the opt-in missing)"
         )
