@@ -176,9 +176,10 @@ def cross_entropy(
 
 
 class FRNetPipeline(InputPipeline):
-    """Scans -> FrustumSamples -> FrustumBatch -> FRNet, and FRNet's losses. `mixes_scans`:
-    the training set hands training_sample a second scan of the training part, drawn with
-    the item's rng (FrustumMix and InstanceCopy mix two scans)."""
+    """Scans -> FrustumSamples -> FrustumBatch -> FRNet, and FRNet's losses. `partner_scans`:
+    how many other scans of the training part the training set hands training_sample, each
+    drawn with the item's rng: FrustumMix and InstanceCopy each mix in a scan of its own
+    draw, augmented on its own, as the authors' transforms do."""
 
     def __init__(self, options: FRNetOptions, split: Split, num_classes: int):
         self.options, self.split, self.num_classes = options, split, num_classes
@@ -186,7 +187,7 @@ class FRNetPipeline(InputPipeline):
             "FRNet's point head" if options.postprocessing == "point-head"
             else "its frustum's prediction (first frustum head)"
         )  # fmt: skip
-        self.mixes_scans = options.frustum_mix or options.instance_copy
+        self.partner_scans = int(options.frustum_mix) + int(options.instance_copy)
         self.view = range_view(options, split)
         self.interpolation_width = (SENSOR_COLUMNS[split.dataset] if options.interpolation_width is None
                                     else options.interpolation_width)  # fmt: skip
@@ -218,17 +219,26 @@ class FRNetPipeline(InputPipeline):
         )
 
     def training_sample(self, scan: Scan, augment: AugmentConfig, rng: np.random.Generator,
-                        other: Scan | None = None) -> FrustumSample:  # fmt: skip
+                        others: list[Scan] = ()) -> FrustumSample:  # fmt: skip
+        """The scan augmented, then FrustumMix with `others`' first scan and InstanceCopy
+        from the next one (each augmented as the scan), as far as the options enable them."""
         points = authors_flip_rotate_scale(stacked(scan), augment, self.options, rng)
         labels = _labels(scan)
-        if other is not None and other.labels is not None and scan.labels is not None:
-            partner = authors_flip_rotate_scale(stacked(other), augment, self.options, rng)
-            if self.options.frustum_mix:
-                points, labels = frustum_mix(points, labels, partner, other.labels, self.view,
-                                             self.options.frustum_mix_bands, rng)  # fmt: skip
-            if self.options.instance_copy:
-                points, labels = instance_copy(points, labels, partner, other.labels, self.copy_ids)
+        partners = iter(others)
+        for enabled, mix in ((self.options.frustum_mix, self._frustum_mix),
+                             (self.options.instance_copy, self._instance_copy)):  # fmt: skip
+            other = next(partners, None) if enabled else None
+            if other is not None and other.labels is not None and scan.labels is not None:
+                partner = authors_flip_rotate_scale(stacked(other), augment, self.options, rng)
+                points, labels = mix(points, labels, partner, other.labels, rng)
         return self._sample(points, labels, len(points), rng)
+
+    def _frustum_mix(self, points, labels, partner, partner_labels, rng):
+        return frustum_mix(points, labels, partner, partner_labels, self.view,
+                           self.options.frustum_mix_bands, rng)  # fmt: skip
+
+    def _instance_copy(self, points, labels, partner, partner_labels, rng):
+        return instance_copy(points, labels, partner, partner_labels, self.copy_ids)
 
     def evaluation_sample(self, scan: Scan, rng: np.random.Generator | None) -> FrustumSample:
         points = stacked(scan)

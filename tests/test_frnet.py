@@ -193,3 +193,45 @@ def test_every_original_point_is_scored_and_frustum_postprocessing_shares_a_pixe
     assert not np.allclose(
         scores["point-head"][0], scores["point-head"][1]
     )  # the point head tells them apart
+
+
+def test_frustum_mix_and_instance_copy_each_draw_their_own_scan(toy_root, monkeypatch):
+    """The training set hands FRNet one scan per mixing transform, each of its own draw
+    (the authors' FrustumMix and InstanceCopy each pick a scan): over every item of an epoch
+    the two differ somewhere, and FrustumMix gets the first, InstanceCopy the second."""
+    from harness.config import AugmentConfig
+    from harness.data.dataset import TrainingSet, part_frames
+    from harness.data.splits import load_split
+    from methods import frnet
+    from methods.frnet import FRNetPipeline, stacked
+
+    split = load_split("toy")
+    frames = part_frames(split, toy_root, ("train",))
+    pipeline = FRNetPipeline(FRNetOptions(max_train_points=64), split, len(split.classes))
+    assert pipeline.partner_scans == 2
+    handed, mixed = [], {}
+
+    def recorded(name, function):
+        def call(points, labels, partner, *args):
+            mixed[name] = partner
+            return function(points, labels, partner, *args)
+        return call
+
+    monkeypatch.setattr(frnet, "frustum_mix", recorded("mix", frustum_mix))
+    monkeypatch.setattr(frnet, "instance_copy", recorded("copy", instance_copy))
+    original = pipeline.training_sample
+
+    def training_sample(scan, augment, rng, others=()):
+        handed.append(others)
+        return original(scan, augment, rng, others)
+
+    pipeline.training_sample = training_sample
+    still = AugmentConfig(rotation=False, flip=False, scale=False)
+    dataset = TrainingSet(split, toy_root, frames, pipeline, still, seed=0)
+    for index in range(len(frames)):
+        dataset[(0, index)]
+        first, second = handed[-1]
+        np.testing.assert_array_equal(mixed["mix"], stacked(first))
+        np.testing.assert_array_equal(mixed["copy"], stacked(second))
+    assert all(len(others) == 2 for others in handed)
+    assert any(len(a) != len(b) or (a.points != b.points).any() for a, b in handed)

@@ -178,11 +178,15 @@ class TrainingSet(Dataset):
             scan = instance_cutmix(
                 scan, self.bank, class_ids(self.split, CUTMIX_SURFACES), self.augment, rng
             )
-        if getattr(self.pipeline, "mixes_scans", False):  # FRNet's FrustumMix and InstanceCopy
-            other = read_frame(
-                self.split, self.root, self.frames[int(rng.integers(len(self)))], self.laser_root
-            )
-            return self.pipeline.training_sample(scan, self.augment, rng, other)
+        # FRNet's FrustumMix and InstanceCopy: each mixes in a scan of its own draw
+        partners = getattr(self.pipeline, "partner_scans", 0)
+        if partners:
+            others = [
+                read_frame(self.split, self.root, self.frames[int(rng.integers(len(self)))],
+                           self.laser_root)
+                for _ in range(partners)
+            ]  # fmt: skip
+            return self.pipeline.training_sample(scan, self.augment, rng, others)
         return self.pipeline.training_sample(scan, self.augment, rng)
 
 
