@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 import torch
 
+from harness.config import AugmentConfig
 from harness.data import pandaset, semantickitti
 from harness.data.labels import IGNORE
 from harness.data.splits import load_split
@@ -173,3 +174,128 @@ def test_the_adapter_builds_the_authors_model_at_the_recipe(checkout, monkeypatc
         == sum(p.numel() for p in ours.build_model(config, split).parameters())
     )
     assert adapter.provenance()["official_checkout"] == str(checkout)
+
+
+class _TorchPoints:
+    """What the authors' FrustumMix and InstanceCopy call on mmdet3d's points object:
+    `coord`, masking (torch or numpy) and `cat`."""
+
+    def __init__(self, array):
+        self.tensor = torch.as_tensor(array)
+
+    @property
+    def coord(self):
+        return self.tensor[:, :3]
+
+    def __getitem__(self, mask):
+        return _TorchPoints(self.tensor[torch.as_tensor(mask)])
+
+    def cat(self, parts):
+        return _TorchPoints(torch.cat([p.tensor for p in parts]))
+
+    def numpy(self):
+        return self.tensor.numpy()
+
+    def new_point(self, array):
+        return _TorchPoints(array)
+
+
+class _Partners:
+    """The authors' `dataset` argument: get_data_info hands the partner scans in call order
+    (whatever index was drawn), so each transform gets the scan the harness hands it."""
+
+    def __init__(self, partners):
+        self.partners = list(partners)
+
+    def __len__(self):
+        return 80
+
+    def get_data_info(self, index):
+        points, labels = self.partners.pop(0)
+        return {"points": _TorchPoints(points), "pts_semantic_mask": labels}
+
+
+class _Recorder:
+    """Wraps numpy's global draws the authors' transforms make, keeping each value."""
+
+    def __init__(self, monkeypatch):
+        self.values = []
+        for name in ("rand", "randint", "choice"):
+            monkeypatch.setattr(np.random, name, self._keep(getattr(np.random, name)))
+
+    def _keep(self, draw):
+        def call(*args, **kwargs):
+            value = draw(*args, **kwargs)
+            self.values.append(value)
+            return value
+        return call
+
+
+class _GivenDraws:
+    """A Generator that answers the harness's FrustumMix with the authors' recorded draws:
+    random() for the direction, choice() for the band count, integers() for the columns."""
+
+    def __init__(self, direction, band_or_start):
+        self.direction, self.band_or_start = direction, band_or_start
+
+    def random(self):
+        return self.direction
+
+    def choice(self, values):
+        assert int(self.band_or_start) in values
+        return self.band_or_start
+
+    def integers(self, low, high):
+        assert low <= self.band_or_start < high
+        return self.band_or_start
+
+
+@pytest.mark.parametrize("seed", [0, 1, 4, 5])  # vertical 6, 4 bands; halves from 104, 144
+def test_frustum_mix_and_instance_copy_equal_the_authors(checkout, shared_data, monkeypatch, seed):
+    """Three real PandaSet frames: the scan, FrustumMix's partner and InstanceCopy's. The
+    authors' FrustumMix, InstanceCopy and RangeInterpolation, their draws from numpy's
+    global generator seeded `seed` (vertical bands or horizontal halves, which seed gives
+    which is printed), against the harness's training sample given the same draws and the
+    same partners, augmentation off on both sides (their pre_transform is mmdet3d's):
+    the same points in the same order, the same labels."""
+    split = load_split("pandaset_002")
+    root = shared_data / "pandaset-002"
+    scan, first, second = (pandaset.read_scan(root, "002", f) for f in ("03", "20", "40"))
+    options = FRNetOptions()
+    unlabelled = len(split.classes)
+    pipeline = FRNetPipeline(options, split, unlabelled)
+    view = pipeline.view
+    transforms = official_transforms(checkout)
+    steps = [
+        transforms.FrustumMix(H=view.height, W=view.width, fov_up=view.fov_up, fov_down=view.fov_down,
+                              num_areas=list(options.frustum_mix_bands)),
+        transforms.InstanceCopy(instance_classes=list(pipeline.copy_ids)),
+        transforms.RangeInterpolation(H=view.height, W=pipeline.interpolation_width, fov_up=view.fov_up,
+                                      fov_down=view.fov_down, ignore_index=unlabelled),
+    ]  # fmt: skip
+    assert len(pipeline.copy_ids) == 6  # of the authors' 11 classes, those PandaSet has
+
+    def theirs(s):
+        return stacked(s), np.where(s.labels == IGNORE, unlabelled, s.labels)
+
+    points, labels = theirs(scan)
+    data = {"points": _TorchPoints(points), "pts_semantic_mask": labels,
+            "dataset": _Partners([theirs(first), theirs(second)])}  # fmt: skip
+    np.random.seed(seed)
+    recorder = _Recorder(monkeypatch)
+    for step in steps:
+        data = step(data)
+    # FrustumMix: p, scan index, direction, bands or start; InstanceCopy: p, scan index.
+    p_mix, _, direction, band_or_start, p_copy, _ = recorder.values
+    assert p_mix <= 1 and p_copy <= 1
+    band_or_start = band_or_start[0] if direction > 0.5 else band_or_start
+    print(f"seed {seed}: {'vertical' if direction > 0.5 else 'horizontal'} {band_or_start}")
+    monkeypatch.undo()
+    still = AugmentConfig(rotation=False, flip=False, scale=False)
+    sample = pipeline.training_sample(scan, still, _GivenDraws(direction, band_or_start),
+                                      [first, second])  # fmt: skip
+    np.testing.assert_array_equal(sample.points, data["points"].numpy())
+    np.testing.assert_array_equal(np.where(sample.labels == IGNORE, unlabelled, sample.labels),
+                                  data["pts_semantic_mask"])  # fmt: skip
+    copied = np.isin(theirs(second)[1], pipeline.copy_ids).sum()
+    assert copied > 0 and len(sample.points) > len(scan) // 2
