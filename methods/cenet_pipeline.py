@@ -137,13 +137,20 @@ class CENetPipeline(InputPipeline):
         targets = target_channels(batch.labels.view(b, h, w), self.data.unlabeled_channel)
         return cenet_loss(output, targets, self.data.loss)
 
+    def prediction_logits(self, output: tuple[torch.Tensor, ...]) -> torch.Tensor:
+        """The main head over every output, the unlabelled one (channel 0) included."""
+        return output[0].flatten(2)
+
     def point_scores(self, probabilities: np.ndarray, sample: RangeSample) -> np.ndarray:
-        """(M, classes): k-NN vote counts (the authors'), or the pixel's probabilities."""
+        """(M, classes): k-NN vote counts (the authors'), or the pixel's probabilities. As the
+        authors, each pixel votes with its arg-max over every output; a pixel whose arg-max
+        is the unlabelled output does not vote."""
         probabilities = np.asarray(probabilities)[:, : len(sample)]
+        first = int(self.data.unlabeled_channel)  # where the harness's classes start
         if self.data.knn is None:
-            return probabilities.T[sample.upsample]
+            return probabilities[first:].T[sample.upsample]
         h, w = sample.range_image.shape
         predicted = probabilities.argmax(axis=0).reshape(h, w)
         rows, columns = np.divmod(sample.upsample, w)
         return knn_votes(sample.range_image, predicted, rows, columns, sample.point_range,
-                         probabilities.shape[0], self.data.knn)  # fmt: skip
+                         probabilities.shape[0], self.data.knn)[:, first:]  # fmt: skip

@@ -193,16 +193,21 @@ def test_every_point_is_scored_also_when_sharing_a_pixel(toy_pipeline):
     assert len(sample.upsample) == 3 and sample.upsample[0] == sample.upsample[1]
     assert sample.labels[sample.upsample[0]] == 1  # the nearer point's label on the pixel
     classes = len(split.classes)
-    probabilities = np.random.default_rng(0).random((classes, len(sample)))
+    # Every output, the unlabelled one (channel 0) first, as prediction_logits gives them.
+    probabilities = np.random.default_rng(0).random((classes + 1, len(sample)))
+    probabilities[0] = 0.0
     nearest = get_method("cenet").pipeline(
         resolve_config(get_method("cenet"), split, ["options.post_processing=nearest"]), split
     )
     scores = nearest.point_scores(probabilities, sample)
-    assert np.array_equal(scores, probabilities.T[sample.upsample])
+    assert np.array_equal(scores, probabilities[1:].T[sample.upsample])
     votes = pipeline.point_scores(probabilities, sample)
     assert votes.shape == (3, classes)
-    # Alone in its window, a point takes its own pixel's class.
-    assert votes[2].argmax() == probabilities[:, sample.upsample[2]].argmax()
+    # Alone in its window, a point takes its own pixel's class...
+    assert votes[2].argmax() == probabilities[1:, sample.upsample[2]].argmax()
+    # ...and where the unlabelled output wins there, its pixel casts no vote.
+    probabilities[0, sample.upsample[2]] = 2.0
+    assert not pipeline.point_scores(probabilities, sample)[2].any()
 
 
 def test_bad_options_are_named(toy_pipeline):

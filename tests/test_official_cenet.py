@@ -167,19 +167,36 @@ def test_same_weights_same_logits_as_the_official_model(heads, name):
 
 
 @pytest.mark.parametrize("name", ["pandaset", "semantickitti-format"])
-def test_knn_post_processing_equals_theirs(checkout, heads, name):
-    sample, _, _, probabilities = heads[name]
+def test_knn_post_processing_equals_theirs(checkout, heads, cases, name):
+    """Every point's class through the harness's own evaluation path (the pipeline's
+    prediction logits, their softmax, the engine's vote with the pipeline's k-NN scores,
+    the arg-max) against the authors' KNN module on the arg-max of their model's output
+    over all 20 outputs. Random weights seldom let the unlabelled output win, so its bias
+    is raised in both models until it wins on about 30 % of the pixels, which then vote in
+    neither."""
+    from harness.train.engine import vote
+    from methods.cenet_pipeline import CENetPipeline
+
+    sample, mine, official, _ = heads[name]
+    _, g, statistics, _ = cases[name]
+    margin = official[0][0, 1:].max(0).values - official[0][0, 0]
+    raised = torch.zeros(KITTI_OUTPUTS, 1, 1)
+    raised[0] = torch.quantile(margin.flatten(), 0.3)
+    mine = (mine[0] + raised, *mine[1:])
+    argmax = (official[0][0] + raised).argmax(0)
     knn = official_module(checkout, "postproc.KNN").KNN(
         {"knn": 7, "search": 7, "sigma": 1.0, "cutoff": 2.0}, KITTI_OUTPUTS
     )
-    h, w = sample.range_image.shape
-    argmax = probabilities[0][0].argmax(0)
+    w = sample.range_image.shape[1]
     rows, columns = np.divmod(sample.upsample, w)
     theirs = knn(torch.from_numpy(sample.range_image), torch.from_numpy(sample.point_range),
                  argmax, torch.from_numpy(columns), torch.from_numpy(rows)).numpy()  # fmt: skip
-    votes = knn_votes(sample.range_image, argmax.numpy(), rows, columns, sample.point_range,
-                      KITTI_OUTPUTS, KnnParameters())  # fmt: skip
-    ours = votes[:, 1:].argmax(axis=1) + 1  # they never choose channel 0 (unlabeled)
-    differ = int((ours != theirs).sum())
-    print(f"{name}: k-NN classes differ on {differ} of {len(ours):,} points")
+    pipeline = CENetPipeline(_data(g, statistics))
+    ours_probabilities = torch.softmax(pipeline.prediction_logits(mine), dim=1).numpy()
+    ours = vote(ours_probabilities, [sample], pipeline.point_scores).argmax(axis=1)
+    unlabelled_pixels = int((argmax.view(-1)[sample.upsample] == 0).sum())
+    differ = int((ours + 1 != theirs).sum())  # their class 0 is the unlabelled
+    print(f"{name}: {unlabelled_pixels:,} points on a pixel whose arg-max is unlabelled; "
+          f"k-NN classes differ on {differ} of {len(ours):,} points")  # fmt: skip
+    assert unlabelled_pixels > 0.1 * len(ours)
     assert differ == 0

@@ -568,7 +568,7 @@ def iter_predictions(
         samples = [v for item in items for v in item.votes]
         batch = pipeline.collate(samples).to(device)
         with torch.autocast(device_type=device.type, dtype=torch.float16, enabled=use_amp):
-            logits = pipeline.logits(pipeline.forward(model, batch))
+            logits = pipeline.prediction_logits(pipeline.forward(model, batch))
         if not bool(torch.isfinite(logits).all()):  # one pass; NaN would argmax to class 0
             raise HarnessError("evaluation: the model's logits hold non-finite values (NaN or inf)")
         probabilities = torch.softmax(logits.float(), dim=1).cpu().numpy()
@@ -628,10 +628,8 @@ def vote(probabilities: np.ndarray, votes: list, point_scores) -> np.ndarray:
 
     probabilities: (V, K, N) for the V votes of one scan; `point_scores(p, sample)` gives
     every original point its scores in one vote (the pipeline's: its upsampling index)."""
-    total = np.zeros((len(votes[0].upsample), probabilities.shape[1]), dtype=np.float64)
-    for p, sample in zip(probabilities, votes):
-        total += point_scores(p, sample)
-    return total
+    scores = [point_scores(p, sample) for p, sample in zip(probabilities, votes)]
+    return np.sum(scores, axis=0, dtype=np.float64)
 
 
 def _unwrap(model: torch.nn.Module) -> torch.nn.Module:

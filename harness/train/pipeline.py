@@ -54,13 +54,19 @@ class InputPipeline(ABC):
         """(B, classes, N) logits over the output positions of `output`."""
         return output
 
+    def prediction_logits(self, output: Any) -> torch.Tensor:
+        """(B, K, N) what `point_scores` reads after a softmax over K: `logits`, unless a
+        post-processing reads more outputs than the classes (CENet's k-NN, its unlabelled)."""
+        return self.logits(output)
+
     def loss(self, output: Any, batch: Any) -> torch.Tensor:
         """The training loss; the harness's cross-entropy + Lovász unless the method's own."""
         return segmentation_loss(self.logits(output), batch.labels, self.lovasz_weight)
 
     def point_scores(self, probabilities: np.ndarray, sample: Any) -> np.ndarray:
-        """(M, classes) scores of every original point from one vote's (classes, N)
-        probabilities: the output position `upsample` names (a post-processing overrides)."""
+        """(M, classes) scores of every original point from one vote's (K, N) probabilities
+        (of `prediction_logits`): the output position `upsample` names (a post-processing
+        overrides)."""
         return probabilities[:, : len(sample)].T[sample.upsample]
 
 
