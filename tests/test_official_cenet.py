@@ -200,3 +200,38 @@ def test_knn_post_processing_equals_theirs(checkout, heads, cases, name):
           f"k-NN classes differ on {differ} of {len(ours):,} points")  # fmt: skip
     assert unlabelled_pixels > 0.1 * len(ours)
     assert differ == 0
+
+
+def test_loss_equals_the_authors_trainer(checkout, heads, cases, shared_data, monkeypatch):
+    """The training loss of the real PandaSet frame with its labels on the full-size model:
+    the authors' trainer's formula (aux_loss, lamda 1.0 of senet-2048p.yml) with their own
+    modules (NLLLoss on log of the clamped softmax weighted by the class weights, their
+    Lovasz_softmax ignoring label 0 at 1.5, their BoundaryLoss on every head) against
+    methods/cenet_loss.py on our logits. Their one_hot builds its identity on CUDA:
+    torch.eye is given the CPU while it runs."""
+    import dataclasses
+
+    from methods.cenet_loss import cenet_loss, target_channels
+
+    sample, mine, _, probabilities = heads["pandaset"]
+    scan, g, statistics, _ = cases["pandaset"]
+    frame = pandaset.read_scan(shared_data / "pandaset-002", "002", "03")
+    data = _data(g, statistics)
+    labelled = range_sample(dataclasses.replace(scan, labels=frame.labels), data, with_points=False)
+    targets = target_channels(torch.from_numpy(labelled.labels).view(1, g.height, g.width), True)
+    assert len(targets.unique()) > 5 and (targets == 0).any()  # classes, and label 0 (empty)
+    lovasz = official_module(checkout, "modules.losses.Lovasz_Softmax").Lovasz_softmax(ignore=0)
+    boundary = official_module(checkout, "modules.losses.boundary_loss").BoundaryLoss()
+    criterion = torch.nn.NLLLoss(weight=data.loss.class_weights)
+    eye = torch.eye
+    monkeypatch.setattr(torch, "eye", lambda *args, device=None, **kwargs: eye(*args, **kwargs))
+    with torch.no_grad():
+        theirs = sum(
+            criterion(torch.log(p.clamp(min=1e-8)), targets) + 1.5 * lovasz(p, targets)
+            + boundary(p, targets)
+            for p in probabilities
+        )  # fmt: skip
+        ours = cenet_loss(mine, targets, data.loss)
+    print(f"CENet loss: ours {float(ours):.6f}, the authors' {float(theirs):.6f}")
+    assert len(probabilities) == 4
+    assert abs(float(ours) - float(theirs)) <= 1e-5 * abs(float(theirs))
