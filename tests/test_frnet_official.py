@@ -15,10 +15,11 @@ from harness.config import AugmentConfig
 from harness.data import pandaset, semantickitti
 from harness.data.labels import IGNORE
 from harness.data.splits import load_split
-from methods.frnet import FRNetOptions, FRNetPipeline, stacked
+from methods.frnet import FRNetOptions, FRNetPipeline, boundary_loss, cross_entropy, stacked
 from methods.frnet_model import FrustumRangeNet
 from methods.frnet_official import (
     build_official_frnet,
+    official_kitti_model_config,
     official_logits,
     official_package,
     official_preprocessor,
@@ -299,3 +300,32 @@ def test_frustum_mix_and_instance_copy_equal_the_authors(checkout, shared_data, 
                                   data["pts_semantic_mask"])  # fmt: skip
     copied = np.isin(theirs(second)[1], pipeline.copy_ids).sum()
     assert copied > 0 and len(sample.points) > len(scan) // 2
+
+
+def test_frustum_head_losses_equal_the_authors(checkout, scans):
+    """A frustum head's terms on the real PandaSet frame's frustum labels and random logits:
+    their BoundaryLoss (frnet/models/losses) against ours; the loss weights of their
+    SemanticKITTI config against the options' defaults; mmdet's CrossEntropyLoss (mean of
+    the per-position losses, the ignored ones counting 0) against ours."""
+    import importlib
+
+    split, scan = scans["pandaset"]
+    options = FRNetOptions()
+    unlabelled = len(split.classes)
+    sample = FRNetPipeline(options, split, unlabelled).evaluation_sample(scan, None)
+    pixels = torch.from_numpy(sample.pixel_labels)[None]
+    logits = torch.randn(1, unlabelled + 1, *pixels.shape[1:], generator=torch.Generator().manual_seed(0))
+    with official_package(checkout):
+        module = importlib.import_module("frnet.models.losses.boundary_loss")
+        theirs = module.BoundaryLoss()(logits, pixels)
+    ours = boundary_loss(logits, pixels)
+    print(f"boundary loss: ours {float(ours):.6f}, the authors' {float(theirs):.6f}")
+    assert abs(float(ours) - float(theirs)) <= 1e-6
+    head = official_kitti_model_config(checkout)["auxiliary_head"]
+    assert len(head) == 4
+    for h in head:
+        assert h["loss_lovasz"]["loss_weight"] == options.lovasz_weight
+        assert h["loss_boundary"]["loss_weight"] == options.boundary_weight
+        assert h["loss_ce"]["loss_weight"] == 1.0
+    mmdet = torch.nn.functional.cross_entropy(logits, pixels, ignore_index=unlabelled, reduction="none").mean()
+    assert torch.allclose(cross_entropy(logits, pixels, unlabelled, options.ce_over_all_positions), mmdet)
