@@ -215,6 +215,7 @@ def test_frustum_mix_and_instance_copy_each_draw_their_own_scan(toy_root, monkey
         def call(points, labels, partner, *args):
             mixed[name] = partner
             return function(points, labels, partner, *args)
+
         return call
 
     monkeypatch.setattr(frnet, "frustum_mix", recorded("mix", frustum_mix))

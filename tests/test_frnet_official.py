@@ -229,6 +229,7 @@ class _Recorder:
             value = draw(*args, **kwargs)
             self.values.append(value)
             return value
+
         return call
 
 
@@ -314,7 +315,9 @@ def test_frustum_head_losses_equal_the_authors(checkout, scans):
     unlabelled = len(split.classes)
     sample = FRNetPipeline(options, split, unlabelled).evaluation_sample(scan, None)
     pixels = torch.from_numpy(sample.pixel_labels)[None]
-    logits = torch.randn(1, unlabelled + 1, *pixels.shape[1:], generator=torch.Generator().manual_seed(0))
+    logits = torch.randn(
+        1, unlabelled + 1, *pixels.shape[1:], generator=torch.Generator().manual_seed(0)
+    )
     with official_package(checkout):
         module = importlib.import_module("frnet.models.losses.boundary_loss")
         theirs = module.BoundaryLoss()(logits, pixels)
@@ -327,5 +330,9 @@ def test_frustum_head_losses_equal_the_authors(checkout, scans):
         assert h["loss_lovasz"]["loss_weight"] == options.lovasz_weight
         assert h["loss_boundary"]["loss_weight"] == options.boundary_weight
         assert h["loss_ce"]["loss_weight"] == 1.0
-    mmdet = torch.nn.functional.cross_entropy(logits, pixels, ignore_index=unlabelled, reduction="none").mean()
-    assert torch.allclose(cross_entropy(logits, pixels, unlabelled, options.ce_over_all_positions), mmdet)
+    mmdet = torch.nn.functional.cross_entropy(
+        logits, pixels, ignore_index=unlabelled, reduction="none"
+    ).mean()
+    assert torch.allclose(
+        cross_entropy(logits, pixels, unlabelled, options.ce_over_all_positions), mmdet
+    )

@@ -25,7 +25,7 @@ from methods.cenet_loss import LossWeights, class_weights
 from methods.cenet_network import CENetNetwork
 from methods.cenet_pipeline import CENetData, range_sample
 from methods.official import build_official_cenet, checkout_for, import_official_module
-from methods.range_knn import KnnParameters, knn_votes
+from methods.range_knn import KnnParameters
 from methods.range_projection import RangeGeometry, project
 from methods.segmenter import count_parameters
 

@@ -28,7 +28,9 @@ class SplitDefaults:
     voxel_size: float  # metres
     range_fov_up: float  # degrees
     range_fov_down: float
-    range_origin_z: float = 0.0  # m: the sensor above the scan frame's origin (model.range_origin=sensor)
+    range_origin_z: float = (
+        0.0  # m: the sensor above the scan frame's origin (model.range_origin=sensor)
+    )
 
 
 @dataclass(frozen=True)
