@@ -25,7 +25,7 @@ from methods.cenet_loss import LossWeights, class_weights
 from methods.cenet_network import CENetNetwork
 from methods.cenet_pipeline import CENetData, range_sample
 from methods.official import build_official_cenet, checkout_for, import_official_module
-from methods.range_knn import KnnParameters, knn_votes
+from methods.range_knn import KnnParameters
 from methods.range_projection import RangeGeometry, project
 from methods.segmenter import count_parameters
 
@@ -167,19 +167,71 @@ def test_same_weights_same_logits_as_the_official_model(heads, name):
 
 
 @pytest.mark.parametrize("name", ["pandaset", "semantickitti-format"])
-def test_knn_post_processing_equals_theirs(checkout, heads, name):
-    sample, _, _, probabilities = heads[name]
+def test_knn_post_processing_equals_theirs(checkout, heads, cases, name):
+    """Every point's class through the harness's own evaluation path (the pipeline's
+    prediction logits, their softmax, the engine's vote with the pipeline's k-NN scores,
+    the arg-max) against the authors' KNN module on the arg-max of their model's output
+    over all 20 outputs. Random weights seldom let the unlabelled output win, so its bias
+    is raised in both models until it wins on about 30 % of the pixels, which then vote in
+    neither."""
+    from harness.train.engine import vote
+    from methods.cenet_pipeline import CENetPipeline
+
+    sample, mine, official, _ = heads[name]
+    _, g, statistics, _ = cases[name]
+    margin = official[0][0, 1:].max(0).values - official[0][0, 0]
+    raised = torch.zeros(KITTI_OUTPUTS, 1, 1)
+    raised[0] = torch.quantile(margin.flatten(), 0.3)
+    mine = (mine[0] + raised, *mine[1:])
+    argmax = (official[0][0] + raised).argmax(0)
     knn = official_module(checkout, "postproc.KNN").KNN(
         {"knn": 7, "search": 7, "sigma": 1.0, "cutoff": 2.0}, KITTI_OUTPUTS
     )
-    h, w = sample.range_image.shape
-    argmax = probabilities[0][0].argmax(0)
+    w = sample.range_image.shape[1]
     rows, columns = np.divmod(sample.upsample, w)
     theirs = knn(torch.from_numpy(sample.range_image), torch.from_numpy(sample.point_range),
                  argmax, torch.from_numpy(columns), torch.from_numpy(rows)).numpy()  # fmt: skip
-    votes = knn_votes(sample.range_image, argmax.numpy(), rows, columns, sample.point_range,
-                      KITTI_OUTPUTS, KnnParameters())  # fmt: skip
-    ours = votes[:, 1:].argmax(axis=1) + 1  # they never choose channel 0 (unlabeled)
-    differ = int((ours != theirs).sum())
-    print(f"{name}: k-NN classes differ on {differ} of {len(ours):,} points")
+    pipeline = CENetPipeline(_data(g, statistics))
+    ours_probabilities = torch.softmax(pipeline.prediction_logits(mine), dim=1).numpy()
+    ours = vote(ours_probabilities, [sample], pipeline.point_scores).argmax(axis=1)
+    unlabelled_pixels = int((argmax.view(-1)[sample.upsample] == 0).sum())
+    differ = int((ours + 1 != theirs).sum())  # their class 0 is the unlabelled
+    print(f"{name}: {unlabelled_pixels:,} points on a pixel whose arg-max is unlabelled; "
+          f"k-NN classes differ on {differ} of {len(ours):,} points")  # fmt: skip
+    assert unlabelled_pixels > 0.1 * len(ours)
     assert differ == 0
+
+
+def test_loss_equals_the_authors_trainer(checkout, heads, cases, shared_data, monkeypatch):
+    """The training loss of the real PandaSet frame with its labels on the full-size model:
+    the authors' trainer's formula (aux_loss, lamda 1.0 of senet-2048p.yml) with their own
+    modules (NLLLoss on log of the clamped softmax weighted by the class weights, their
+    Lovasz_softmax ignoring label 0 at 1.5, their BoundaryLoss on every head) against
+    methods/cenet_loss.py on our logits. Their one_hot builds its identity on CUDA:
+    torch.eye is given the CPU while it runs."""
+    import dataclasses
+
+    from methods.cenet_loss import cenet_loss, target_channels
+
+    sample, mine, _, probabilities = heads["pandaset"]
+    scan, g, statistics, _ = cases["pandaset"]
+    frame = pandaset.read_scan(shared_data / "pandaset-002", "002", "03")
+    data = _data(g, statistics)
+    labelled = range_sample(dataclasses.replace(scan, labels=frame.labels), data, with_points=False)
+    targets = target_channels(torch.from_numpy(labelled.labels).view(1, g.height, g.width), True)
+    assert len(targets.unique()) > 5 and (targets == 0).any()  # classes, and label 0 (empty)
+    lovasz = official_module(checkout, "modules.losses.Lovasz_Softmax").Lovasz_softmax(ignore=0)
+    boundary = official_module(checkout, "modules.losses.boundary_loss").BoundaryLoss()
+    criterion = torch.nn.NLLLoss(weight=data.loss.class_weights)
+    eye = torch.eye
+    monkeypatch.setattr(torch, "eye", lambda *args, device=None, **kwargs: eye(*args, **kwargs))
+    with torch.no_grad():
+        theirs = sum(
+            criterion(torch.log(p.clamp(min=1e-8)), targets) + 1.5 * lovasz(p, targets)
+            + boundary(p, targets)
+            for p in probabilities
+        )  # fmt: skip
+        ours = cenet_loss(mine, targets, data.loss)
+    print(f"CENet loss: ours {float(ours):.6f}, the authors' {float(theirs):.6f}")
+    assert len(probabilities) == 4
+    assert abs(float(ours) - float(theirs)) <= 1e-5 * abs(float(theirs))

@@ -66,9 +66,8 @@ def render_run(run: dict, root: Path, folder: Path, prefix: str, device: str = "
     colours = renders.palette(split.dataset, classes)
     # The range image at the size of the model's own (its grid; the default where it has none)
     shape = run["config"].get("model", {}).get("grids", {}).get("range") or (64, 1024)
-    rng = renders.range_plane(
-        split.range_fov_up, split.range_fov_down, split.range_origin_z, tuple(shape)
-    )
+    origin = split.range_origin_height(run["config"].get("model", {}).get("range_origin", "scan"))
+    rng = renders.range_plane(split.range_fov_up, split.range_fov_down, origin, tuple(shape))
     out = []
     for label, index in (("first", 0), ("median", median), ("worst", worst)):
         ref = frames[index]
