@@ -19,8 +19,10 @@ from torch import nn
 from harness.config import AugmentConfig, RunConfig
 from harness.data.scan import Scan
 from harness.data.splits import Split
+from harness.errors import ConfigError
 from methods.cylinder3d_model import Cylinder3D
 from methods.voxel_batch import VoxelBatch, VoxelSample
+from methods.voxel_keys import INDICE_KEYS
 from methods.voxel_input import (
     AuthorAugment,
     CylinderGrid,
@@ -58,11 +60,16 @@ class Cylinder3DOptions:
     pooled_channels: int = 256  # the point MLP's output, max-pooled per voxel
     compressed_channels: int = 16  # after the compression layer: the U-Net's input
     sparse_backend: str = "auto"  # auto (spconv on CUDA where installed, else harness), harness, spconv
+    indice_keys: str = "shared"  # shared: spconv 1.x's reuse of a key's map across kernel shapes (the authors'); per-shape
     # fmt: on
 
     def __post_init__(self):
         check_volume("grid", self.grid, self.min_volume, self.max_volume)
         check_backend(self.sparse_backend)
+        if self.indice_keys not in INDICE_KEYS:
+            raise ConfigError(
+                f"options.indice_keys: {self.indice_keys!r}; choose one of {', '.join(INDICE_KEYS)}"
+            )
 
 
 class CylinderPipeline(VoxelPipeline):
@@ -114,7 +121,7 @@ class Cylinder3DMethod(VoxelMethod):
         o: Cylinder3DOptions = self.options_of(config)
         return Cylinder3D(sp, tuple(o.grid), len(split.classes), init_size=config.model.channels,
                           levels=config.model.depth, pooled=o.pooled_channels,
-                          compressed=o.compressed_channels)  # fmt: skip
+                          compressed=o.compressed_channels, indice_keys=o.indice_keys)  # fmt: skip
 
     def pipeline(self, config: RunConfig, split: Split) -> CylinderPipeline:
         return CylinderPipeline(self.options_of(config), config, split)

@@ -10,11 +10,12 @@ precede their BatchNorm, as in the authors' code. Module names follow the author
 state dict matches theirs key for key (their spconv 1.x kernels are stored as
 k0, k1, k2, in, out; spconv 2's, used here, as out, k0, k1, k2, in).
 
-Every submanifold convolution has its own kernel map here, as in every spconv 2 port. The
-authors' code gives convolutions of different kernel shapes one indice_key; spconv 1.x then
-reused the first one's kernel offsets (issue xinge008/Cylinder3D#102: a 3x1x3 layer ran the
+The authors' code gives convolutions of different kernel shapes one indice_key; spconv 1.x
+then reused the first one's kernel offsets (xinge008/Cylinder3D#102: a 3x1x3 layer ran the
 1x3x3 offsets with its own 9 weights, a 3x3x3 layer used 9 of its 27), and spconv 2 refuses
-it. The published checkpoints were trained under the 1.x behaviour.
+it. `indice_keys` picks the function (methods/voxel_keys.py): "shared", spconv 1.x's, which
+the published checkpoints were trained under (the default), or "per-shape", each kernel
+its own map, as in every spconv 2 port.
 
 `sp` is a sparse backend namespace (methods.sparse.sparse_modules) with spconv.pytorch's
 SparseConvTensor, SubMConv3d, SparseConv3d and SparseInverseConv3d.
@@ -28,6 +29,7 @@ import torch
 from torch import nn
 
 from methods.scatter import scatter_max
+from methods.voxel_keys import keyed_modules
 
 CONTEXT_A, CONTEXT_B = (1, 3, 3), (3, 1, 3)  # the asymmetric pair of kernels
 RECON_KERNELS = ((3, 1, 1), (1, 3, 1), (1, 1, 3))
@@ -37,7 +39,7 @@ def subm(sp: SimpleNamespace, cin: int, cout: int, kernel, key: str, bias: bool 
     kernel = (kernel,) * 3 if isinstance(kernel, int) else tuple(kernel)
     return sp.SubMConv3d(cin, cout, kernel_size=kernel, stride=1,
                          padding=tuple(k // 2 for k in kernel), bias=bias,
-                         indice_key=f"{key}_{''.join(map(str, kernel))}")  # fmt: skip
+                         indice_key=key)  # fmt: skip
 
 
 def conv_act_norm(x, conv: nn.Module, act: nn.Module, norm: nn.Module):
@@ -211,11 +213,14 @@ class PointVoxelEncoder(nn.Module):  # the authors' cylinder_fea
 
 class Cylinder3D(nn.Module):
     """forward(point features (P, 9), point -> voxel index (P,), voxel coords (V, 4) int32
-    batch, rho, phi, z, batch size) -> (V, classes) voxel logits."""
+    batch, rho, phi, z, batch size) -> (V, classes) voxel logits. indice_keys: "shared"
+    (spconv 1.x's function, the authors') or "per-shape" (methods/voxel_keys.py)."""
 
     def __init__(self, sp, grid=(480, 360, 32), classes: int = 20, point_features: int = 9,
-                 init_size: int = 32, levels: int = 4, pooled: int = 256, compressed: int = 16):  # fmt: skip
+                 init_size: int = 32, levels: int = 4, pooled: int = 256, compressed: int = 16,
+                 indice_keys: str = "shared"):  # fmt: skip
         super().__init__()
+        sp = keyed_modules(sp, indice_keys)
         self.cylinder_3d_generator = PointVoxelEncoder(point_features, pooled, compressed)
         self.cylinder_3d_spconv_seg = AsymmetricUNet(
             sp, grid, compressed, init_size, classes, levels

@@ -16,7 +16,7 @@ from harness.data.splits import Split
 from harness.errors import ConfigError
 from harness.train.method import Method
 from harness.train.pipeline import InputPipeline
-from methods.sparse import BACKENDS, default_backend, sparse_modules
+from methods.sparse import BACKENDS, default_backend, sparse_modules, spconv_cpu_threads
 from methods.voxel_batch import VoxelBatch, VoxelSample, collate_voxels
 from methods.voxel_input import AuthorAugment
 
@@ -87,7 +87,14 @@ class SparseBackendModel(nn.Module):
         return super().to(*args, **kwargs)
 
     def forward(self, *inputs):
+        if self.backend == "spconv" and not _on_cuda(self.net):
+            with spconv_cpu_threads():
+                return self.net(*inputs)
         return self.net(*inputs)
+
+
+def _on_cuda(model: nn.Module) -> bool:
+    return any(p.is_cuda for p in model.parameters())
 
 
 class VoxelPipeline(InputPipeline):

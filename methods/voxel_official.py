@@ -8,7 +8,9 @@ changes, made here from outside their code and nothing else:
   - Cylinder3D assigns `tensor.features = ...`, which spconv 2 forbids: allowed while its
     model runs;
   - both give submanifold convolutions of different kernel sizes one indice_key, which
-    spconv 2.3 refuses: each kernel size gets its own key (what the harness's models do);
+    spconv 2.3 refuses: the layers compute as options.indice_keys says (methods/voxel_keys.py,
+    as the harness's Cylinder3D does): spconv 1.x's shared maps or one map per kernel shape
+    (2DPASS: per shape);
   - Cylinder3D asks torch.randperm for device `get_device()`, -1 on a CPU: given "cpu";
   - torch_scatter's scatter_max / scatter_mean come from methods.scatter, 2DPASS's Lightning
     base class is a plain nn.Module, its (unused) image backbone import a stub, and its
@@ -36,6 +38,7 @@ from methods.cylinder3d import Cylinder3DMethod
 from methods.official import _commit
 from methods.twodpass import TwoDPassMethod, scales_of
 from methods.twodpass_model import ScaleIndex
+from methods.voxel_keys import keyed_modules
 from methods.voxel_method import SparseBackendModel
 
 SHADOWING = ("network", "utils", "dataloader", "builder", "config")
@@ -57,19 +60,6 @@ def _torch_scatter() -> ModuleType:
         return scatter.scatter_mean(values, index, int(index.max()) + 1)
 
     return _module("torch_scatter", scatter_max=scatter_max, scatter_mean=scatter_mean)
-
-
-def keyed_by_kernel(sp) -> SimpleNamespace:
-    """`sp` with a SubMConv3d whose indice_key names its kernel size too."""
-
-    class SubMConv3d(sp.SubMConv3d):
-        def __init__(self, *args, indice_key=None, **kwargs):
-            super().__init__(*args, indice_key=indice_key, **kwargs)
-            if indice_key is not None:
-                self.indice_key = f"{indice_key}_k{'x'.join(map(str, self.kernel_size))}"
-
-    return SimpleNamespace(**{**{k: getattr(sp, k) for k in dir(sp) if not k.startswith("_")},
-                              "SubMConv3d": SubMConv3d})  # fmt: skip
 
 
 @contextlib.contextmanager
@@ -112,15 +102,13 @@ class SettableFeatures(contextlib.ContextDecorator):
         self.tensor_class = tensor_class
 
     def __enter__(self):
-        self.saved = self.tensor_class.__dict__.get("features")  # the harness's: an attribute
-        if isinstance(self.saved, property):
-            self.tensor_class.features = property(
-                self.saved.fget, lambda t, v: setattr(t, "_features", v)
-            )
+        # the class that defines it: spconv's, beneath the harness's contiguous-indices subclass
+        self.owner = next(c for c in self.tensor_class.__mro__ if "features" in c.__dict__)
+        self.saved = self.owner.__dict__["features"]
+        self.owner.features = property(self.saved.fget, lambda t, v: setattr(t, "_features", v))
 
     def __exit__(self, *exc):
-        if isinstance(self.saved, property):
-            self.tensor_class.features = self.saved
+        self.owner.features = self.saved
 
 
 @contextlib.contextmanager
@@ -158,15 +146,17 @@ class OfficialCylinder3D(nn.Module):
 
 
 def build_official_cylinder3d(
-    checkout: Path, sp, classes: int = 20, changes: dict | None = None
+    checkout: Path, sp, classes: int = 20, changes: dict | None = None,
+    indice_keys: str | None = "shared",
 ) -> OfficialCylinder3D:
     """The authors' model at config/semantickitti.yaml (their model_builder), its
-    model_params updated with `changes`."""
+    model_params updated with `changes`, its shared indice_keys computing as `indice_keys`
+    (methods/voxel_keys.py; None: their keys as written, under `sp`'s own rule)."""
     _checked(checkout, "network/segmentator_3d_asymm_spconv.py", "Asymm_3d_spconv", "Cylinder3D")
     with _isolated(checkout, {"torch_scatter": _torch_scatter()}):
         builder = importlib.import_module("builder.model_builder")
         segmentator = importlib.import_module("network.segmentator_3d_asymm_spconv")
-        segmentator.spconv = keyed_by_kernel(sp)
+        segmentator.spconv = sp if indice_keys is None else keyed_modules(sp, indice_keys)
         params = yaml.safe_load((checkout / "config/semantickitti.yaml").read_text())[
             "model_params"
         ]
@@ -221,7 +211,7 @@ def build_official_2dpass(
         baseline = importlib.import_module("network.baseline")
         spconv = importlib.import_module("spconv.pytorch")  # its blocks are spconv's modules
         blocks = {"SparseModule": spconv.SparseModule, "SparseSequential": spconv.SparseSequential}
-        keyed = keyed_by_kernel(SimpleNamespace(**{**vars(sp), **blocks}))
+        keyed = keyed_modules(SimpleNamespace(**{**vars(sp), **blocks}), "per-shape")
         for name in ("network.baseline", "network.basic_block", "network.voxel_fea_generator"):
             sys.modules[name].spconv = keyed
         config = yaml.safe_load((checkout / "config/2DPASS-semantickitti.yaml").read_text())
@@ -282,7 +272,9 @@ class Cylinder3DOfficial(OfficialVoxelAdapter, Cylinder3DMethod):
             )
         changes = {"output_shape": list(o.grid), "init_size": config.model.channels,
                    "out_fea_dim": o.pooled_channels, "num_input_features": o.compressed_channels}  # fmt: skip
-        return build_official_cylinder3d(self.checkout(), sp, len(split.classes), changes)
+        return build_official_cylinder3d(
+            self.checkout(), sp, len(split.classes), changes, o.indice_keys
+        )
 
 
 class TwoDPassOfficial(OfficialVoxelAdapter, TwoDPassMethod):

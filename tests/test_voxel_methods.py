@@ -128,13 +128,15 @@ def test_one_state_dict_gives_the_same_logits_on_both_backends(method):
     assert (harness.backend, spconv.backend) == ("harness", "spconv")
     spconv.load_state_dict(harness.state_dict())
     threads = torch.get_num_threads()
-    torch.set_num_threads(1)  # spconv's CPU forward is exact on one thread only
+    torch.set_num_threads(2)  # spconv is wrong on 2 threads: the model runs it on one
     try:
         with torch.no_grad():  # training mode: spconv's CPU convolution takes no bias in eval
             ours, theirs = (pipeline.forward(model.train(), batch) for model in (harness, spconv))
     finally:
         torch.set_num_threads(threads)
-    torch.testing.assert_close(ours, theirs, rtol=1e-4, atol=1e-5)
+    # float32 sums in another order (the harness's matrix products split over 2 threads):
+    # 3e-5 at most; spconv's own 2 threads, unguarded, were off by 3.7 here
+    torch.testing.assert_close(ours, theirs, rtol=1e-4, atol=1e-4)
 
 
 def test_the_backend_the_device_decides_is_part_of_the_run_set(monkeypatch):
@@ -153,3 +155,40 @@ def test_the_backend_the_device_decides_is_part_of_the_run_set(monkeypatch):
     with_spconv = execution("cuda", True, 1, method.execution(auto, "cuda"))
     without = execution("cuda", True, 1, method.execution(chosen, "cuda"))
     assert with_spconv != without and with_spconv["sparse_backend"] == "spconv"
+
+
+def test_spconv_on_a_cpu_runs_on_one_thread_and_is_refused_where_it_cannot():
+    from methods.voxel_method import SparseBackendModel
+
+    seen = []
+
+    class Probe(torch.nn.Module):
+        def __init__(self):
+            super().__init__()
+            self.weight = torch.nn.Parameter(torch.zeros(1))
+
+        def forward(self, x):
+            seen.append(torch.get_num_threads())
+            return x
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        SparseBackendModel(lambda sp: Probe(), "harness")(torch.zeros(1))
+        if spconv_available():
+            SparseBackendModel(lambda sp: Probe(), "spconv")(torch.zeros(1))
+            assert torch.get_num_threads() == 2  # restored
+        assert seen == [2, 1][: len(seen)] and len(seen) == 1 + spconv_available()
+    finally:
+        torch.set_num_threads(threads)
+
+
+def test_spconv_on_a_cpu_is_refused_where_one_thread_cannot_be_set(monkeypatch):
+    from harness.errors import HarnessError
+    from methods.sparse import spconv_cpu_threads
+
+    monkeypatch.setattr(torch, "set_num_threads", lambda n: None)
+    monkeypatch.setattr(torch, "get_num_threads", lambda: 2)
+    with pytest.raises(HarnessError, match="one torch thread"):
+        with spconv_cpu_threads():
+            pass

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -189,3 +190,118 @@ def test_the_authors_cylinder3d_runs_on_the_harness_backend_as_ours_does():
     grads = dict(official.model.named_parameters())
     for name, parameter in ours.named_parameters():
         torch.testing.assert_close(parameter.grad, grads[name].grad, rtol=1e-8, atol=1e-9)
+
+
+def spconv1_modules() -> SimpleNamespace:
+    """The harness's backend with spconv 1.x's indice_key rule, written as its indiceConv
+    loop (not as methods/voxel_keys.py does it): a SubMConv3d whose key is stored runs
+    that map's K offsets with its own weights 0..K-1, whatever its kernel shape."""
+    sp = sparse_modules("harness")
+
+    class SubMConv3d(sp.SubMConv3d):
+        def forward(self, input):
+            cached = input.find_indice_pair(self.indice_key)
+            if cached is None:  # stored in the input's dict, as spconv 1.x's one dict did
+                output = super().forward(input)
+                input.indice_dict[self.indice_key] = output.indice_dict[self.indice_key]
+                return output
+            maps = cached.kernel_map
+            weights = self.weight.reshape(self.out_channels, -1, self.in_channels)
+            out = input.features.new_zeros(len(input.features), self.out_channels)
+            for k, (rows_in, rows_out) in enumerate(zip(maps.in_rows, maps.out_rows)):
+                out = out.index_add(0, rows_out, input.features[rows_in] @ weights[:, k].T)
+            if self.bias is not None:
+                out = out + self.bias
+            return input.replace_feature(out)
+
+    return SimpleNamespace(**{**vars(sp), "SubMConv3d": SubMConv3d})
+
+
+def small_cylinder_input(points: int = 3000):
+    rng = np.random.default_rng(0)
+    xyz = rng.uniform(-30, 30, (points, 3)) * [1, 1, 0.1]
+    part = cylinder_partition(
+        xyz, rng.random(points), CylinderGrid((40, 30, 8), (0, -np.pi, -4), (50, np.pi, 2))
+    )
+    coords = torch.from_numpy(np.c_[np.zeros(len(part.voxels), np.int32), part.voxels])
+    return (torch.from_numpy(part.features).double(), torch.from_numpy(part.point_voxel), coords, 1)
+
+
+SMALL_OFFICIAL = {"output_shape": [40, 30, 8], "init_size": 4, "out_fea_dim": 16}
+
+
+def test_shared_keys_compute_what_the_authors_model_computed_under_spconv1():
+    """indice_keys=shared against the authors' model on spconv 1.x's rule (logits and
+    gradients), and per-shape is another function."""
+    from methods.voxel_official import build_official_cylinder3d
+
+    official = build_official_cylinder3d(
+        checkout("HARNESS_OFFICIAL_CYLINDER3D"), spconv1_modules(), 5, SMALL_OFFICIAL, None
+    ).double()  # None: the authors' keys as written, under the namespace's own rule
+    sp = sparse_modules("harness")
+    models = {keys: Cylinder3D(sp, (40, 30, 8), classes=5, init_size=4, pooled=16,
+                               indice_keys=keys).double() for keys in ("shared", "per-shape")}  # fmt: skip
+    state = random_state(models["shared"])
+    for model in (*models.values(), official.model):
+        model.load_state_dict(state)
+    args = small_cylinder_input()
+    theirs = official.train()(*args)
+    shared, per_shape = (models[k].train()(*args) for k in ("shared", "per-shape"))
+    torch.testing.assert_close(shared, theirs, rtol=1e-9, atol=1e-9)
+    assert (shared - per_shape).abs().max() > 1e-2  # the rule changes the function
+    shared.square().sum().backward()
+    theirs.square().sum().backward()
+    grads = dict(official.model.named_parameters())
+    for name, parameter in models["shared"].named_parameters():
+        torch.testing.assert_close(parameter.grad, grads[name].grad, rtol=1e-8, atol=1e-9)
+
+
+@pytest.mark.parametrize("indice_keys", ["shared", "per-shape"])
+def test_both_key_rules_equal_the_authors_model_built_on_them_on_spconv(indice_keys, one_thread):
+    """The authors' model on the backend the official adapter gets on CUDA (spconv, the
+    harness's namespace of it: it crashed there) equals ours under each rule."""
+    from methods.voxel_official import build_official_cylinder3d
+
+    spconv_modules()
+    sp = sparse_modules("spconv")
+    official = build_official_cylinder3d(
+        checkout("HARNESS_OFFICIAL_CYLINDER3D"), sp, 5, SMALL_OFFICIAL, indice_keys
+    ).double()
+    ours = Cylinder3D(sp, (40, 30, 8), classes=5, init_size=4, pooled=16, indice_keys=indice_keys)
+    ours.double().load_state_dict(random_state(ours))
+    official.model.load_state_dict(ours.state_dict())
+    reference = Cylinder3D(sparse_modules("harness"), (40, 30, 8), classes=5, init_size=4,
+                           pooled=16, indice_keys=indice_keys).double()  # fmt: skip
+    reference.load_state_dict(ours.state_dict())
+    args = small_cylinder_input()
+    with torch.no_grad():
+        mine, theirs, exact = (m.train()(*args) for m in (ours, official, reference))
+    torch.testing.assert_close(mine, theirs, rtol=1e-9, atol=1e-9)
+    torch.testing.assert_close(mine, exact, rtol=1e-9, atol=1e-9)
+
+
+def test_shared_recon_gates_all_run_along_the_first_kernel():
+    """Under spconv 1.x's rule the reconstruction block's 1x3x1 and 1x1x3 gates run the
+    3x1x1 offsets (its first layer's) with their own 3 weights each: each gate equals a
+    plain 3x1x1 convolution holding those weights."""
+    from methods.cylinder3d_model import ReconBlock
+    from methods.voxel_keys import keyed_modules
+
+    sp = sparse_modules("harness")
+    block = ReconBlock(keyed_modules(sp, "shared"), 3, "recon").double().eval()
+    state = random_state(block)
+    block.load_state_dict(state)
+    rng = np.random.default_rng(2)
+    sites = np.unique(rng.integers(0, 6, (120, 3)), axis=0)
+    coords = torch.from_numpy(np.c_[np.zeros(len(sites), np.int32), sites]).int()
+    x = sp.SparseConvTensor(torch.randn(len(sites), 3, dtype=torch.float64), coords, [6, 6, 6], 1)
+    gate = 0
+    for conv, norm in (("conv1", "bn0"), ("conv1_2", "bn0_2"), ("conv1_3", "bn0_3")):
+        plain = sp.SubMConv3d(3, 3, (3, 1, 1), padding=(1, 0, 0), bias=False).double()
+        plain.weight.data = state[f"{conv}.weight"].reshape(3, 3, 1, 1, 3)
+        features = plain(x).features
+        mean, var = state[f"{norm}.running_mean"], state[f"{norm}.running_var"]
+        normed = (features - mean) / torch.sqrt(var + 1e-5) * state[f"{norm}.weight"] + state[f"{norm}.bias"]
+        gate = gate + torch.sigmoid(normed)
+    with torch.no_grad():
+        torch.testing.assert_close(block(x).features, gate * x.features, rtol=1e-12, atol=1e-12)

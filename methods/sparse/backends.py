@@ -5,16 +5,21 @@ library, fast on CUDA: the optional extra `pip install -e '.[sparse]'`).
 Both give the same names, signatures and parameters, so a model takes the namespace
 `sparse_modules(backend)` and a state_dict saved under one backend loads under the other.
 spconv is never the default on a CPU: its CPU build has no backward (it asks
-torch.cuda for a stream) and its multi-threaded forward is not exact (issue 28).
+torch.cuda for a stream) and its multi-threaded forward is not exact (issue 28: strided
+convolutions off by 0.2-0.7 relative with 2 threads). Where it runs on a CPU anyway (asked
+for, or an official model built on it) it runs on one torch thread (`spconv_cpu_threads`).
 """
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import importlib
 from types import SimpleNamespace
 
 import torch
+
+from harness.errors import HarnessError
 
 BACKENDS = ("harness", "spconv")
 _NAMES = (
@@ -69,3 +74,22 @@ def sparse_modules(backend: str) -> SimpleNamespace:
 def default_backend(device: torch.device | str) -> str:
     """spconv on CUDA where it imports; the harness's own everywhere else."""
     return "spconv" if torch.device(device).type == "cuda" and spconv_available() else "harness"
+
+
+@contextlib.contextmanager
+def spconv_cpu_threads():
+    """One torch thread while spconv computes on a CPU (its CPU kernels split work over
+    torch's threads, and are exact on one only); the setting is restored afterwards.
+    Refused where one thread cannot be set (a pool that ignores set_num_threads)."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        if torch.get_num_threads() != 1:
+            raise HarnessError(
+                "sparse backend 'spconv' on a CPU needs one torch thread (its multi-threaded"
+                f" convolutions are wrong), but torch kept {torch.get_num_threads()};"
+                " use options.sparse_backend=harness"
+            )
+        yield
+    finally:
+        torch.set_num_threads(before)
