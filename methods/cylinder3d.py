@@ -22,19 +22,22 @@ from harness.data.splits import Split
 from harness.errors import ConfigError
 from methods.cylinder3d_model import Cylinder3D
 from methods.voxel_batch import VoxelBatch, VoxelSample
-from methods.voxel_keys import INDICE_KEYS
 from methods.voxel_input import (
     AuthorAugment,
     CylinderGrid,
     author_augment,
+    cartesian_to_polar,
     cylinder_partition,
     majority_labels,
 )
+from methods.voxel_keys import INDICE_KEYS
 from methods.voxel_method import (
+    OUTSIDE,
     VoxelMethod,
     VoxelPipeline,
     augmentation,
     check_backend,
+    check_outside,
     check_volume,
     intensity_scale,
     scan_labels,
@@ -60,12 +63,14 @@ class Cylinder3DOptions:
     pooled_channels: int = 256  # the point MLP's output, max-pooled per voxel
     compressed_channels: int = 16  # after the compression layer: the U-Net's input
     sparse_backend: str = "auto"  # auto (spconv on CUDA where installed, else harness), harness, spconv
+    outside: str = "clip"  # a point outside the volume: clip (the authors': clipped in, scored), unscored
     indice_keys: str = "shared"  # shared: spconv 1.x's reuse of a key's map across kernel shapes (the authors'); per-shape
     # fmt: on
 
     def __post_init__(self):
         check_volume("grid", self.grid, self.min_volume, self.max_volume)
         check_backend(self.sparse_backend)
+        check_outside(self.outside, ("clip", "unscored"))
         if self.indice_keys not in INDICE_KEYS:
             raise ConfigError(
                 f"options.indice_keys: {self.indice_keys!r}; choose one of {', '.join(INDICE_KEYS)}"
@@ -73,10 +78,12 @@ class Cylinder3DOptions:
 
 
 class CylinderPipeline(VoxelPipeline):
-    scoring = "its cylindrical voxel's logits"
-
     def __init__(self, options: Cylinder3DOptions, config: RunConfig, split: Split):
         self.options, self.lovasz_weight = options, config.optim.lovasz_weight
+        self.outside = options.outside if options.fixed_volume else "clip"  # nothing outside
+        self.scoring = (
+            f"its cylindrical voxel's logits; a point outside the volume {OUTSIDE[self.outside]}"
+        )
         self.grid = CylinderGrid(tuple(options.grid), tuple(options.min_volume), tuple(options.max_volume),
                                  options.fixed_volume)  # fmt: skip
         self.intensity = intensity_scale(options.intensity_scale, split.dataset)
@@ -88,8 +95,9 @@ class CylinderPipeline(VoxelPipeline):
             xyz, keep = author_augment(scan.points, aug, rng)
         part = cylinder_partition(xyz, scan.intensity[keep] * self.intensity, self.grid)
         labels = majority_labels(part.point_voxel, scan_labels(scan)[keep], len(part.voxels))
+        outside = None if aug is not None else ~self.grid.holds(cartesian_to_polar(xyz))
         return VoxelSample(
-            part.features, [(part.voxels, part.point_voxel)], labels, part.point_voxel
+            part.features, [(part.voxels, part.point_voxel)], labels, part.point_voxel, outside
         )
 
     def training_sample(self, scan: Scan, augment: AugmentConfig, rng: np.random.Generator):

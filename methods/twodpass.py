@@ -4,8 +4,9 @@ on the harness's data and metric.
 The method owns its input: the points strictly inside the authors' volume, voxelised at
 0.1 m and at the encoder's scales (methods/voxel_input.py), the authors' augmentations (point
 dropout, rotation, flips, scaling, translation). The model scores points; a point outside
-the volume, which the authors leave unscored (zero logits: their "unlabelled"), takes the
-prediction of the nearest point inside. Their loss: cross-entropy weighted by
+the volume is left out of the score (options.outside=unscored), as the authors' validation
+does (zero logits: their "unlabelled"; their test server counts those as misses), or takes
+the prediction of the nearest point inside (nearest). Their loss: cross-entropy weighted by
 (max f / f)^(1/3) of the SemanticKITTI class frequencies of their config, plus 0.1 x
 Lovász-softmax (optim.lovasz_weight).
 
@@ -39,10 +40,12 @@ from methods.voxel_input import (
     voxel_features,
 )
 from methods.voxel_method import (
+    OUTSIDE,
     VoxelMethod,
     VoxelPipeline,
     augmentation,
     check_backend,
+    check_outside,
     check_volume,
     intensity_scale,
     scan_labels,
@@ -73,11 +76,13 @@ class TwoDPassOptions:
     max_dropout: float = 0.2  # the dropped share of a training scan is uniform in [0, this)
     class_weights: str = "auto"  # auto (the authors' SemanticKITTI weights there, none elsewhere), semantickitti, none
     sparse_backend: str = "auto"  # auto (spconv on CUDA where installed, else harness), harness, spconv
+    outside: str = "unscored"  # a point outside the volume: unscored (the authors' validation), nearest
     # fmt: on
 
     def __post_init__(self):
         check_volume("grid", self.grid, self.min_volume, self.max_volume)
         check_backend(self.sparse_backend)
+        check_outside(self.outside, ("unscored", "nearest"))
 
 
 def class_weights(choice: str, split: Split) -> torch.Tensor | None:
@@ -99,10 +104,9 @@ def scales_of(options: TwoDPassOptions, depth: int) -> tuple[int, ...]:
 
 
 class TwoDPassPipeline(VoxelPipeline):
-    scoring = "the point head; outside the volume, the nearest point inside"
-
     def __init__(self, options: TwoDPassOptions, config: RunConfig, split: Split):
-        self.options = options
+        self.options, self.outside = options, options.outside
+        self.scoring = f"the point head; a point outside the volume {OUTSIDE[options.outside]}"
         self.grid = CartesianGrid(tuple(options.grid), tuple(options.min_volume), tuple(options.max_volume),
                                   scales_of(options, config.model.depth))  # fmt: skip
         self.intensity = intensity_scale(options.intensity_scale, split.dataset)
@@ -120,12 +124,13 @@ class TwoDPassPipeline(VoxelPipeline):
         features = voxel_features(xyz, scan.intensity[kept] * self.intensity, self.grid)
         scales = [cartesian_voxels(xyz, self.grid, s) for s in (1, *self.grid.scales)]
         labels = scan_labels(scan)[kept]
-        upsample = None
+        upsample = outside = None
         if not dropout:
             seen = np.zeros(len(scan.points), bool)
             seen[kept] = True
-            upsample = nearest_kept(scan.points, seen, scan.source)
-        return VoxelSample(features, [(s.voxels, s.point_voxel) for s in scales], labels, upsample)
+            upsample, outside = nearest_kept(scan.points, seen, scan.source), ~seen
+        return VoxelSample(features, [(s.voxels, s.point_voxel) for s in scales], labels,
+                           upsample, outside)  # fmt: skip
 
     def training_sample(self, scan: Scan, augment: AugmentConfig, rng: np.random.Generator):
         return self._sample(

@@ -24,6 +24,7 @@ class VoxelSample:
     ]  # per scale: voxels (V, 3) int32, point -> voxel (P,)
     labels: np.ndarray  # (len,) int64 at the output positions
     upsample: np.ndarray | None = None  # (M,) output position of every original point (evaluation)
+    outside: np.ndarray | None = None  # (M,) bool: original points outside the method's volume
 
     def __len__(self) -> int:
         return len(self.labels)

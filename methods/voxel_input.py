@@ -81,6 +81,13 @@ class CylinderGrid:
     max_bound: tuple[float, float, float]  # (50, pi, 2)
     fixed_volume: bool = True  # False: each scan's own min and max
 
+    def holds(self, polar: np.ndarray) -> np.ndarray:
+        """(N,) whether each (rho, phi, z) lies in the fixed volume's range and height, bounds
+        included (outside, the partition clips it into the edge cells; phi spans the circle,
+        up to the authors' rounded pi)."""
+        lo, hi = np.asarray(self.min_bound)[[0, 2]], np.asarray(self.max_bound)[[0, 2]]
+        return np.all((polar[:, [0, 2]] >= lo) & (polar[:, [0, 2]] <= hi), axis=1)
+
 
 @dataclass
 class CylinderInput:

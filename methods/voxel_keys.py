@@ -68,7 +68,9 @@ def keyed_modules(sp: SimpleNamespace, sharing: str) -> SimpleNamespace:
                 if sharing == "shared" and self.shared_key is not None:
                     # spconv 1.x stored the map in the input's own dict, so layers run
                     # beside this one on the same input see it (both backends copy it)
-                    input.indice_dict.setdefault(self.indice_key, output.indice_dict[self.indice_key])
+                    input.indice_dict.setdefault(
+                        self.indice_key, output.indice_dict[self.indice_key]
+                    )
                 return output
             return self._as_shape(first, input)
 

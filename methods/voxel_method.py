@@ -62,6 +62,20 @@ def check_volume(name: str, grid: list[int], low: list[float], high: list[float]
         )
 
 
+# What the score does with an original point outside the method's volume (options.outside)
+OUTSIDE = {
+    "clip": "clipped into the volume's edge cells and scored there",
+    "nearest": "scored with the nearest point inside's prediction",
+    "unscored": "left out of the score",
+}
+
+
+def check_outside(choice: str, allowed: tuple[str, ...]) -> str:
+    if choice not in allowed:
+        raise ConfigError(f"options.outside: {choice!r}; choose one of {', '.join(allowed)}")
+    return choice
+
+
 class SparseBackendModel(nn.Module):
     """The network built by `build(namespace)`. Under "auto" it is rebuilt on the backend of
     the device it is moved to (spconv on CUDA where installed, the harness's elsewhere); both
@@ -99,6 +113,13 @@ def _on_cuda(model: nn.Module) -> bool:
 
 class VoxelPipeline(InputPipeline):
     """Batches of voxel samples, spconv's way (methods/voxel_batch.py)."""
+
+    outside: str = "clip"
+
+    def scored_labels(self, labels: np.ndarray, sample: VoxelSample) -> np.ndarray:
+        if self.outside != "unscored" or sample.outside is None:
+            return labels
+        return np.where(sample.outside, IGNORE, labels)
 
     def collate(self, samples: list[VoxelSample]) -> VoxelBatch:
         return collate_voxels(samples)

@@ -146,7 +146,10 @@ class OfficialCylinder3D(nn.Module):
 
 
 def build_official_cylinder3d(
-    checkout: Path, sp, classes: int = 20, changes: dict | None = None,
+    checkout: Path,
+    sp,
+    classes: int = 20,
+    changes: dict | None = None,
     indice_keys: str | None = "shared",
 ) -> OfficialCylinder3D:
     """The authors' model at config/semantickitti.yaml (their model_builder), its

@@ -301,7 +301,9 @@ def test_shared_recon_gates_all_run_along_the_first_kernel():
         plain.weight.data = state[f"{conv}.weight"].reshape(3, 3, 1, 1, 3)
         features = plain(x).features
         mean, var = state[f"{norm}.running_mean"], state[f"{norm}.running_var"]
-        normed = (features - mean) / torch.sqrt(var + 1e-5) * state[f"{norm}.weight"] + state[f"{norm}.bias"]
+        normed = (features - mean) / torch.sqrt(var + 1e-5) * state[f"{norm}.weight"] + state[
+            f"{norm}.bias"
+        ]
         gate = gate + torch.sigmoid(normed)
     with torch.no_grad():
         torch.testing.assert_close(block(x).features, gate * x.features, rtol=1e-12, atol=1e-12)

@@ -601,9 +601,10 @@ def evaluate(
                 f"{dataset.root}/{item.ref.sequence}",
                 f"scan {item.ref.frame} of a labelled part has no label file",
             )
-        cm = confusion_matrix(item.labels, predicted, num_classes)
+        truth = dataset.pipeline.scored_labels(item.labels, item.votes[0])
+        cm = confusion_matrix(truth, predicted, num_classes)
         per_sequence[item.ref.sequence] = per_sequence.get(item.ref.sequence, 0) + cm
-        per_distance += distance_confusions(item.labels, predicted, item.distances, num_classes)
+        per_distance += distance_confusions(truth, predicted, item.distances, num_classes)
     sequences = sorted({ref.sequence for ref in dataset.frames})
     stacked = np.stack(
         [per_sequence.get(s, np.zeros((num_classes, num_classes), np.int64)) for s in sequences]

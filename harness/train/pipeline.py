@@ -58,6 +58,11 @@ class InputPipeline(ABC):
         """The training loss; the harness's cross-entropy + Lovász unless the method's own."""
         return segmentation_loss(self.logits(output), batch.labels, self.lovasz_weight)
 
+    def scored_labels(self, labels: np.ndarray, sample: Any) -> np.ndarray:
+        """The labels the score counts, from the scan's and its unaugmented sample: all of
+        them, unless the method leaves points unscored (IGNORE there)."""
+        return labels
+
     def point_scores(self, probabilities: np.ndarray, sample: Any) -> np.ndarray:
         """(M, classes) scores of every original point from one vote's (classes, N)
         probabilities: the output position `upsample` names (a post-processing overrides)."""

@@ -1,11 +1,14 @@
 """Recipes as data: a method's defaults per setup, read from a YAML file beside it.
 
 A recipe file holds `recipe:` (section -> key -> value, the values every setup shares)
-and `setups:` (setup name -> the sections that setup changes); `extends: NAME` starts
+`datasets:` (dataset name -> the sections a split of that dataset changes: per-dataset
+values such as volumes or sensor statistics, measured by `harness splits measure`) and
+`setups:` (setup name -> the sections that setup changes); `extends: NAME` starts
 from NAME.yaml in the same folder. A split names its setup (`setup:` in its YAML,
 default small-data), so no split name appears in code. The values resolve, lowest
-first: the config's dataclass defaults, each file's `recipe` from the base up, then each
-file's entry for the setup from the base up; `--variant` and `--set` apply afterwards.
+first: the config's dataclass defaults, each file's `recipe` from the base up, each
+file's entry for the split's dataset, then each file's entry for the setup from the base
+up; `--variant` and `--set` apply afterwards.
 """
 
 from __future__ import annotations
@@ -21,7 +24,7 @@ from harness.data.splits import Split
 from harness.errors import ConfigError
 from harness.yamltext import load_strict
 
-RECIPE_KEYS = ("extends", "recipe", "setups")
+RECIPE_KEYS = ("extends", "recipe", "datasets", "setups")
 
 
 @dataclass(frozen=True)
@@ -29,6 +32,7 @@ class RecipeFile:
     source: str  # e.g. methods/recipes/3pnet.yaml, for error messages
     recipe: dict[str, dict[str, Any]]
     setups: dict[str, dict[str, dict[str, Any]]] | None  # None: the same for every setup
+    datasets: dict[str, dict[str, dict[str, Any]]] | None = None  # dataset -> sections
 
 
 @cache
@@ -74,6 +78,12 @@ def load_recipe(
             )
             for name, s in _mapping(setups, f"{source}: key 'setups'").items()
         }
+    datasets = {
+        name: checked_sections(
+            _mapping(d, f"{source}: key 'datasets.{name}'"), f"{source} (datasets.{name})", options
+        )
+        for name, d in _mapping(data.get("datasets"), f"{source}: key 'datasets'").items()
+    }
     inherited = {name for f in chain for name in (f.setups or {})}
     unknown = sorted(set(setups or {}) - inherited) if inherited else []
     if unknown:  # a misspelt setup would never apply, without a word
@@ -81,7 +91,7 @@ def load_recipe(
             f"{source}: setups: {', '.join(unknown)} not among the setups of the recipe it "
             f"extends ({', '.join(sorted(inherited))})"
         )
-    return chain + (RecipeFile(source, recipe, setups),)
+    return chain + (RecipeFile(source, recipe, setups, datasets or None),)
 
 
 def _mapping(value: Any, where: str) -> dict:
@@ -94,8 +104,11 @@ def _mapping(value: Any, where: str) -> dict:
     return value
 
 
-def recipe_sections(chain: tuple[RecipeFile, ...], setup: str) -> dict[str, dict[str, Any]]:
-    """The merged sections of the chain for `setup` (a later file's key replaces an earlier's)."""
+def recipe_sections(
+    chain: tuple[RecipeFile, ...], setup: str, dataset: str | None = None
+) -> dict[str, dict[str, Any]]:
+    """The merged sections of the chain for a split of `dataset` in `setup` (a later
+    layer's key replaces an earlier's)."""
     with_setups = [f for f in chain if f.setups is not None]
     known = sorted({name for f in with_setups for name in f.setups})
     if with_setups and setup not in known:
@@ -104,7 +117,11 @@ def recipe_sections(chain: tuple[RecipeFile, ...], setup: str) -> dict[str, dict
             f"none; its setups are {', '.join(known)}"
         )
     merged: dict[str, dict[str, Any]] = {}
-    layers = [f.recipe for f in chain] + [(f.setups or {}).get(setup) or {} for f in chain]
+    layers = (
+        [f.recipe for f in chain]
+        + [(f.datasets or {}).get(dataset) or {} for f in chain]
+        + [(f.setups or {}).get(setup) or {} for f in chain]
+    )
     for layer in layers:
         for section, values in layer.items():
             merged.setdefault(section, {}).update(values or {})
@@ -118,5 +135,9 @@ def recipe_config(
     method's options dataclass)."""
     chain = load_recipe(address, options=options)
     return config_from_sections(
-        method, split.name, recipe_sections(chain, split.setup), chain[-1].source, options
+        method,
+        split.name,
+        recipe_sections(chain, split.setup, split.dataset),
+        chain[-1].source,
+        options,
     )

@@ -12,6 +12,14 @@ recipe:
   optim: {optimizer: sgd, lr: 0.24, momentum: 0.9, nesterov: true, weight_decay: 0.0001,
           warmup_epochs: 0.0, final_lr: 0.0, lovasz_weight: 0.1}
   train: {epochs: 64, batch_size: 8}
+datasets:
+  # The authors' volume ([-50, 50] x [-50, 50] x [-4, 2] m) is KITTI's: on pandaset_002 it
+  # leaves out 24 % of the points. PandaSet's, measured on pandaset_002's training scans
+  # (`harness splits measure pandaset_002`): a square of half-width the 99 % quantile of
+  # the horizontal range (rotations turn the scan all round), z between the 0.5 % and
+  # 99.5 % quantiles, rounded out to whole metres, at the authors' 0.1 m voxels.
+  pandaset:
+    options: {min_volume: [-97.0, -97.0, -2.0], max_volume: [97.0, 97.0, 8.0], grid: [1940, 1940, 100]}
 setups:
   small-data: {}
   kitti-standard: {}
