@@ -95,10 +95,17 @@ class CylinderPipeline(VoxelPipeline):
             xyz, keep = author_augment(scan.points, aug, rng)
         part = cylinder_partition(xyz, scan.intensity[keep] * self.intensity, self.grid)
         labels = majority_labels(part.point_voxel, scan_labels(scan)[keep], len(part.voxels))
-        outside = None if aug is not None else ~self.grid.holds(cartesian_to_polar(xyz))
+        outside = None if aug is not None else self.outside_points(scan)
         return VoxelSample(
             part.features, [(part.voxels, part.point_voxel)], labels, part.point_voxel, outside
         )
+
+    outside_action = "clips into its edge cells"
+
+    def outside_points(self, scan: Scan) -> np.ndarray:
+        if not self.grid.fixed_volume:
+            return np.zeros(len(scan.points), bool)
+        return ~self.grid.holds(cartesian_to_polar(scan.points.astype(np.float64)))
 
     def training_sample(self, scan: Scan, augment: AugmentConfig, rng: np.random.Generator):
         return self._sample(scan, augmentation(self.options, augment), rng)

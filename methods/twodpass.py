@@ -113,8 +113,13 @@ class TwoDPassPipeline(VoxelPipeline):
         self.weights = class_weights(options.class_weights, split)
         self.lovasz_weight = config.optim.lovasz_weight
 
+    outside_action = "drops"
+
+    def outside_points(self, scan: Scan) -> np.ndarray:
+        return ~inside_volume(scan.points, self.grid)
+
     def _sample(self, scan: Scan, aug, rng, dropout: bool) -> VoxelSample:
-        inside = np.flatnonzero(inside_volume(scan.points, self.grid))
+        inside = np.flatnonzero(~self.outside_points(scan))
         if aug is None:
             xyz, keep = scan.points[inside].astype(np.float64), np.arange(len(inside))
         else:

@@ -115,6 +115,11 @@ class VoxelPipeline(InputPipeline):
     """Batches of voxel samples, spconv's way (methods/voxel_batch.py)."""
 
     outside: str = "clip"
+    outside_action: str  # what the input does with a point outside the volume (splits check)
+
+    def outside_points(self, scan: Scan) -> np.ndarray:
+        """(M,) bool: the scan's points outside the method's volume, as read."""
+        raise NotImplementedError
 
     def scored_labels(self, labels: np.ndarray, sample: VoxelSample) -> np.ndarray:
         if self.outside != "unscored" or sample.outside is None:

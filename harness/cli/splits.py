@@ -86,7 +86,57 @@ def _splits_check(args) -> int:
         print(f"  ... {len(report.shared_scans)} shared scans in all")
     for note in split.notes:
         print(f"  note: {note}")
+    if report.ok and not args.quiet:
+        _print_input_shares(split, args.root)
     return 0 if report.ok else 1
+
+
+def _volume_pipelines(split) -> dict:
+    """The pipelines, at their recipe for `split`, of the methods whose input has a volume."""
+    from harness.train.method import get_method, known_methods, resolve_config
+
+    pipelines = {}
+    for name in known_methods():
+        method = get_method(name)
+        if method.runs_itself:
+            continue
+        pipeline = method.pipeline(resolve_config(method, split, []), split)
+        if hasattr(pipeline, "outside_points"):
+            pipelines[name] = pipeline
+    return pipelines
+
+
+def _print_input_shares(split, root) -> None:
+    from harness.data.measure import outside_shares, part_points
+
+    pipelines = _volume_pipelines(split)
+    for part in split.parts:
+        scans = part_points(split, root, part)[0]
+        for name, (action, share) in outside_shares(pipelines, scans).items():
+            print(
+                f"  {part:<6} {name}: {100 * share:.1f} % of the points outside its volume (it {action})"
+            )
+
+
+def _splits_measure(args) -> int:
+    from harness.data.measure import measure_points, part_points
+    from harness.data.splits import load_split
+
+    split = load_split(args.name)
+    scans, points, intensity, labels = part_points(split, args.root, args.part)
+    m = measure_points(args.part, len(scans), points, intensity, labels, tuple(split.classes))
+    if args.json:
+        print(json.dumps(m.__dict__, indent=2))
+        return 0
+    print(
+        f"split {split.name} ({split.dataset}), part {m.part}: {m.scans} scans, {m.points} points"
+    )
+    for channel, mean in m.means.items():
+        print(f"  {channel:<10} mean {mean:10.4f}  spread {m.spreads[channel]:10.4f}")
+    print("  class points: " + ", ".join(f"{k} {v}" for k, v in m.class_points.items()))
+    print(f"  volume: horizontal range up to {m.range_max:g} m, z {m.height[0]:g} .. {m.height[1]:g} m"
+          " (99 % of the range, 0.5-99.5 % of the height, rounded out to metres)")  # fmt: skip
+    return 0
 
 
 def _shorten(items: list[str], limit: int = 8) -> str:
@@ -107,7 +157,8 @@ def add_splits(commands) -> None:
     show.set_defaults(func=_splits_show)
     check = splits_cmd.add_parser(
         "check",
-        help="count scans and labels on disk, report missing files and classes absent from training",
+        help="count scans and labels on disk, report missing files and classes absent from"
+        " training, and per method the share of each part's points its input drops or clips",
     )
     check.add_argument("name", help="split name or path to a split YAML file")
     check.add_argument("--root", required=True, type=Path, help="dataset root folder")
@@ -118,3 +169,13 @@ def add_splits(commands) -> None:
     check.add_argument("--json", action="store_true", help="print JSON")
     add(check, "quiet")
     check.set_defaults(func=_splits_check)
+    measure = splits_cmd.add_parser(
+        "measure",
+        help="per-dataset values of a split's part for the recipes' datasets: sections: sensor"
+        " means and spreads, class frequencies, the volume (harness/data/measure.py)",
+    )
+    measure.add_argument("name", help="split name or path to a split YAML file")
+    measure.add_argument("--root", required=True, type=Path, help="dataset root folder")
+    measure.add_argument("--part", default="train", help="the part to measure (default: train)")
+    measure.add_argument("--json", action="store_true", help="print JSON")
+    measure.set_defaults(func=_splits_measure)

@@ -15,9 +15,10 @@ recipe:
 datasets:
   # The authors' volume ([-50, 50] x [-50, 50] x [-4, 2] m) is KITTI's: on pandaset_002 it
   # leaves out 24 % of the points. PandaSet's, measured on pandaset_002's training scans
-  # (`harness splits measure pandaset_002`): a square of half-width the 99 % quantile of
+  # (`harness splits measure pandaset_002 --root ...`): a square of half-width the 99 % quantile of
   # the horizontal range (rotations turn the scan all round), z between the 0.5 % and
-  # 99.5 % quantiles, rounded out to whole metres, at the authors' 0.1 m voxels.
+  # 99.5 % quantiles, rounded out to whole metres, at the authors' 0.1 m voxels; it leaves
+  # out 1.1 % of the training and of the validation points (`harness splits check`).
   pandaset:
     options: {min_volume: [-97.0, -97.0, -2.0], max_volume: [97.0, 97.0, 8.0], grid: [1940, 1940, 100]}
 setups:

@@ -12,7 +12,7 @@ recipe:
 datasets:
   # The authors' volume (rho 0-50 m, z -4-2 m) is KITTI's: on pandaset_002 it clips 24 % of
   # the points into its edge cells (21 % above 2 m). PandaSet's, measured on pandaset_002's
-  # training scans (`harness splits measure pandaset_002`): rho up to its 99 % quantile,
+  # training scans (`harness splits measure pandaset_002 --root ...`): rho up to its 99 % quantile,
   # z between its 0.5 % and 99.5 % quantiles, rounded out to whole metres; it leaves out
   # 1.2 % of the training points and 1.4 % of the validation points. The authors' grid
   # (480 x 360 x 32) is kept: cells of 0.2 m in rho and 0.32 m in z.

@@ -1,0 +1,108 @@
+"""The voxel methods' volumes per dataset, what their score does with points outside them
+(options.outside), and the per-dataset values `harness splits measure` gives."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from harness.cli.main import main
+from harness.data.labels import IGNORE
+from harness.data.measure import measure_points
+from harness.data.scan import Scan
+from harness.data.splits import load_split
+from harness.errors import ConfigError
+from harness.train.method import get_method, resolve_config
+
+
+def scan_of(points, labels) -> Scan:
+    points = np.asarray(points, np.float32)
+    return Scan(points, np.zeros(len(points), np.float32), np.asarray(labels, np.int64), None, "t")
+
+
+def pipeline(method: str, split: str = "kitti_small", overrides=()):
+    m = get_method(method)
+    return m.pipeline(resolve_config(m, load_split(split), list(overrides)), load_split(split))
+
+
+# inside KITTI's volumes; beyond 50 m; above 2 m; below -4 m (both methods' volumes)
+POINTS = [[10.0, 0.0, 0.0], [12.0, 1.0, -1.0], [60.0, 0.0, 0.0], [5.0, 5.0, 3.0], [3.0, 0.0, -5.0]]
+LABELS = [1, 2, 3, 4, 5]
+OUT = np.array([False, False, True, True, True])
+
+
+@pytest.mark.parametrize(
+    "method, overrides, unscored",
+    [("2dpass", [], True), ("2dpass", ["options.outside=nearest"], False),
+     ("cylinder3d", [], False), ("cylinder3d", ["options.outside=unscored"], True)],
+)  # fmt: skip
+def test_points_outside_the_volume_are_scored_as_the_switch_says(method, overrides, unscored):
+    p = pipeline(method, overrides=overrides)
+    sample = p.evaluation_sample(scan_of(POINTS, LABELS), None)
+    np.testing.assert_array_equal(sample.outside, OUT)
+    scored = p.scored_labels(np.array(LABELS), sample)
+    expected = np.where(OUT, IGNORE, LABELS) if unscored else np.array(LABELS)
+    np.testing.assert_array_equal(scored, expected)
+    # the record's protocol says it (harness/run/schema.py reads `scoring`)
+    assert ("left out of the score" in p.scoring) == unscored
+
+
+def test_the_authors_behaviour_is_each_methods_default_and_others_are_refused():
+    assert pipeline("2dpass").outside == "unscored"  # their validation leaves them out
+    assert pipeline("cylinder3d").outside == "clip"  # their partition clips them in
+    for method, bad in (("2dpass", "clip"), ("cylinder3d", "nearest"), ("2dpass", "miss")):
+        with pytest.raises(ConfigError, match="options.outside"):
+            pipeline(method, overrides=[f"options.outside={bad}"])
+
+
+def test_a_dataset_gets_its_volume_from_the_recipe_and_a_setup_still_applies():
+    m = get_method("cylinder3d")
+    kitti = m.options_of(resolve_config(m, load_split("kitti_small")))
+    panda = m.options_of(resolve_config(m, load_split("pandaset_002")))
+    assert (kitti.max_volume[0], kitti.min_volume[2], kitti.max_volume[2]) == (50.0, -4.0, 2.0)
+    assert (panda.max_volume[0], panda.min_volume[2], panda.max_volume[2]) == (97.0, -2.0, 8.0)
+    two = get_method("2dpass")
+    options = two.options_of(resolve_config(two, load_split("pandaset_002")))
+    # the authors' 0.1 m voxels over the measured box
+    cells = (np.array(options.max_volume) - options.min_volume) / np.array(options.grid)
+    np.testing.assert_allclose(cells, 0.1)
+    toy = m.options_of(resolve_config(m, load_split("toy")))
+    assert toy.grid == [60, 45, 8]  # the toy setup, over the dataset layer
+
+
+def test_measured_values_equal_their_definitions_on_known_points():
+    rng = np.random.default_rng(0)
+    rho = np.arange(1, 10_001) / 100.0  # 0.01 .. 100 m, evenly
+    angle = rng.uniform(-np.pi, np.pi, len(rho))
+    z = np.linspace(-3.0, 7.0, len(rho))
+    points = np.c_[rho * np.cos(angle), rho * np.sin(angle), z]
+    intensity = np.full(len(rho), 4.0)
+    labels = np.r_[np.zeros(6000, int), np.ones(3000, int), np.full(1000, IGNORE)]
+    m = measure_points("train", 2, points, intensity, labels, ("a", "b", "c"))
+    assert m.range_max == 100.0  # the 99 % quantile, 99.0x m, rounded up
+    assert m.height == (-3.0, 7.0)  # 0.5 %: -2.95 -> -3; 99.5 %: 6.95 -> 7
+    assert m.class_points == {"a": 6000, "b": 3000, "c": 0}
+    assert m.means["intensity"] == 4.0 and m.spreads["intensity"] == 0.0
+    assert m.means["z"] == pytest.approx(2.0)
+    assert m.spreads["z"] == pytest.approx(10.0 * np.sqrt((len(z) + 1) / (12.0 * (len(z) - 1))))
+
+
+def test_splits_check_states_each_methods_share_outside_its_volume(capsys, toy_root):
+    from harness.data.dataset import part_frames, read_frame
+
+    code = main(["splits", "check", "toy", "--root", str(toy_root)])
+    out = capsys.readouterr().out
+    assert code == 0
+    split = load_split("toy")
+    scans = [read_frame(split, toy_root, r) for r in part_frames(split, toy_root, ("val",))]
+    points = np.concatenate([s.points for s in scans]).astype(np.float64)
+    rho, z = np.hypot(points[:, 0], points[:, 1]), points[:, 2]
+    c3d = get_method("cylinder3d").options_of(resolve_config(get_method("cylinder3d"), split))
+    outside = (rho > c3d.max_volume[0]) | (z < c3d.min_volume[2]) | (z > c3d.max_volume[2])
+    assert f"val    cylinder3d: {100 * outside.mean():.1f} % of the points outside" in out
+    low, high = np.array([-50.0, -50.0, -4.0]), np.array([50.0, 50.0, 2.0])
+    dropped = ~np.all((points > low) & (points < high), axis=1)
+    assert (
+        f"val    2dpass: {100 * dropped.mean():.1f} % of the points outside its volume (it drops)"
+        in out
+    )
