@@ -16,7 +16,7 @@ from harness.data.splits import Split
 from harness.errors import ConfigError
 from harness.train.method import Method
 from harness.train.pipeline import InputPipeline
-from methods.sparse import BACKENDS, default_backend, sparse_modules
+from methods.sparse import BACKENDS, default_backend, sparse_modules, spconv_cpu_threads
 from methods.voxel_batch import VoxelBatch, VoxelSample, collate_voxels
 from methods.voxel_input import AuthorAugment
 
@@ -62,6 +62,20 @@ def check_volume(name: str, grid: list[int], low: list[float], high: list[float]
         )
 
 
+# What the score does with an original point outside the method's volume (options.outside)
+OUTSIDE = {
+    "clip": "clipped into the volume's edge cells and scored there",
+    "nearest": "scored with the nearest point inside's prediction",
+    "unscored": "left out of the score",
+}
+
+
+def check_outside(choice: str, allowed: tuple[str, ...]) -> str:
+    if choice not in allowed:
+        raise ConfigError(f"options.outside: {choice!r}; choose one of {', '.join(allowed)}")
+    return choice
+
+
 class SparseBackendModel(nn.Module):
     """The network built by `build(namespace)`. Under "auto" it is rebuilt on the backend of
     the device it is moved to (spconv on CUDA where installed, the harness's elsewhere); both
@@ -87,11 +101,30 @@ class SparseBackendModel(nn.Module):
         return super().to(*args, **kwargs)
 
     def forward(self, *inputs):
+        if self.backend == "spconv" and not _on_cuda(self.net):
+            with spconv_cpu_threads():
+                return self.net(*inputs)
         return self.net(*inputs)
+
+
+def _on_cuda(model: nn.Module) -> bool:
+    return any(p.is_cuda for p in model.parameters())
 
 
 class VoxelPipeline(InputPipeline):
     """Batches of voxel samples, spconv's way (methods/voxel_batch.py)."""
+
+    outside: str = "clip"
+    outside_action: str  # what the input does with a point outside the volume (splits check)
+
+    def outside_points(self, scan: Scan) -> np.ndarray:
+        """(M,) bool: the scan's points outside the method's volume, as read."""
+        raise NotImplementedError
+
+    def scored_labels(self, labels: np.ndarray, sample: VoxelSample) -> np.ndarray:
+        if self.outside != "unscored" or sample.outside is None:
+            return labels
+        return np.where(sample.outside, IGNORE, labels)
 
     def collate(self, samples: list[VoxelSample]) -> VoxelBatch:
         return collate_voxels(samples)
