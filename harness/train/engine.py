@@ -636,8 +636,12 @@ def iter_predictions(
         batch = pipeline.collate(samples).to(device)
         with torch.autocast(device_type=device.type, dtype=torch.float16, enabled=use_amp):
             logits = pipeline.prediction_logits(pipeline.forward(model, batch))
-        positions = logits.shape[-1] if isinstance(logits, torch.Tensor) and logits.dim() else -1
-        check_logits(logits, method, (len(samples), boundary.classes, positions))
+        shaped = isinstance(logits, torch.Tensor) and logits.dim() == 3
+        positions = logits.shape[-1] if shaped else -1
+        # a post-processing may read more outputs than the classes (CENet's unlabelled one);
+        # the point scores it makes are checked against the classes below
+        outputs = max(boundary.classes, logits.shape[1]) if shaped else boundary.classes
+        check_logits(logits, method, (len(samples), outputs, positions))
         if not bool(torch.isfinite(logits).all()):  # one pass; NaN would argmax to class 0
             raise HarnessError(
                 f"method {method}: the model's logits hold non-finite values (NaN or inf) in evaluation"
