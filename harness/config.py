@@ -177,7 +177,7 @@ class TrainConfig:
     checkpoint_policy: str = "last"  # which checkpoint the reported numbers come from
     eval_every: int | None = None  # also validate every N epochs (None: once, after the last)
     trainval: bool = False  # train on train + val (then no honest validation exists)
-    # A budget's optimiser steps (harness/train/budget.py): the schedule spans them and
+    # A budget's optimiser steps (harness/budget.py): the schedule spans them and
     # training stops there, inside the last of `epochs`; None: every step of `epochs`.
     steps: int | None = None
 
@@ -278,7 +278,7 @@ class RunConfig:
                 f"optim.final_lr: {self.optim.final_lr} is above optim.lr={self.optim.lr}"
             )
         warmup, epochs = self.optim.warmup_epochs, self.train.epochs
-        if warmup >= epochs:  # a budget scales both alike (harness/train/budget.py)
+        if warmup >= epochs:  # a budget scales both alike (harness/budget.py)
             raise RecipeError(
                 f"warm-up {warmup:g} epochs >= training {epochs} epochs: the learning rate "
                 f"never reaches its peak {self.optim.lr:g}"

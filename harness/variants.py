@@ -1,6 +1,6 @@
 """Named variants (harness/variants.yaml): a short name for a list of `--set` overrides, or
 a family: one name for several methods' own variants (each method its member) and, where
-given, the one budget they all train for (harness/train/budget.py)."""
+given, the one budget they all train for (harness/budget.py)."""
 
 from __future__ import annotations
 

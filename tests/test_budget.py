@@ -1,4 +1,4 @@
-"""One budget for every method (harness/train/budget.py): N optimiser steps of B scans,
+"""One budget for every method (harness/budget.py): N optimiser steps of B scans,
 each method's schedule shape scaled to it."""
 
 from __future__ import annotations
@@ -7,9 +7,9 @@ import json
 
 import pytest
 
+from harness.budget import Budget, budget_overrides, parse_budget
 from harness.data.splits import load_split
 from harness.errors import ConfigError
-from harness.train.budget import Budget, budget_overrides, parse_budget
 from harness.train.method import get_method, resolve_config
 
 

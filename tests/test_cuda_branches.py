@@ -19,7 +19,13 @@ from harness.data.splits import load_split
 from harness.train.engine import Optimisation, Training, _loader_options, loader_workers
 from harness.train.method import get_method, resolve_config
 
-TINY = ["model.depth=3", "model.channels=16", "train.epochs=1", "train.batch_size=2"]
+TINY = [
+    "model.depth=3",
+    "model.channels=16",
+    "train.epochs=1",
+    "optim.warmup_epochs=0.5",
+    "train.batch_size=2",
+]
 
 
 def _toy(name, toy_root, overrides=()):

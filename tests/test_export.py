@@ -9,7 +9,7 @@ from harness.cli.main import main
 from harness.data.semantickitti import label_map, list_frames
 from harness.data.splits import split_files
 
-TINY = ["model.depth=2", "model.channels=8", "train.epochs=1"]
+TINY = ["model.depth=2", "model.channels=8", "train.epochs=1", "optim.warmup_epochs=0.5"]
 
 
 def _train(toy_root, results, split="toy"):

@@ -38,7 +38,7 @@ from tests.conftest import fake_record, run_folder
 from tests.test_pandaset import _write_sequence
 
 TOY_SPLIT = Path(__file__).resolve().parents[1] / "splits" / "toy.yaml"
-TINY = ["model.depth=2", "model.channels=8", "train.epochs=1"]
+TINY = ["model.depth=2", "model.channels=8", "train.epochs=1", "optim.warmup_epochs=0.5"]
 
 
 def _copy(toy_root: Path, tmp_path: Path) -> Path:
@@ -1128,7 +1128,7 @@ def test_a_bad_generic_kernels_setting_is_refused_before_any_folder(
     device first), so only the record's environment read it, after the whole training."""
     monkeypatch.setenv("HARNESS_GENERIC_KERNELS", "yes")
     argv = ["run", "--method", "3pnet", "--split", "toy", "--root", str(toy_root), "--quiet",
-            "--results", str(tmp_path / "r"), "--set", "train.epochs=1", "--set", "model.depth=1"]  # fmt: skip
+            "--results", str(tmp_path / "r"), "--set", "train.epochs=1", "--set", "optim.warmup_epochs=0.5", "--set", "model.depth=1"]  # fmt: skip
     assert main(argv) == 2
     assert "HARNESS_GENERIC_KERNELS='yes': expected 1" in _error(capsys)
     assert list(tmp_path.rglob("*")) == []
@@ -1655,7 +1655,7 @@ def test_methods_show_options_lists_the_ranges(capsys):
 
 
 def test_spconv_on_a_cpu_is_refused_before_training(toy_root, tmp_path, capsys):
-    sets = ["options.sparse_backend=spconv", "train.epochs=1"]
+    sets = ["options.sparse_backend=spconv", "train.epochs=1", "optim.warmup_epochs=0.5"]
     assert _run(toy_root, tmp_path / "results", method="cylinder3d", sets=sets) == 2
     assert "options.sparse_backend=spconv: spconv cannot train on a CPU" in _error(capsys)
     assert not list((tmp_path / "results").glob("runs/**/last.pt"))

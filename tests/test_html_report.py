@@ -248,7 +248,7 @@ def test_scan_renders_from_the_checkpoint_load_and_pick_first_median_and_worst(
     from harness.run.export import export_predictions
 
     results, out = tmp_path / "results", tmp_path / "report"
-    tiny = ["model.depth=2", "model.channels=8", "train.epochs=1"]
+    tiny = ["model.depth=2", "model.channels=8", "train.epochs=1", "optim.warmup_epochs=0.5"]
     argv = ["run", "--method", "waffleiron", "--split", "toy", "--root", str(toy_root),
             "--results", str(results), "--quiet"] + [a for o in tiny for a in ("--set", o)]  # fmt: skip
     assert main(argv) == 0

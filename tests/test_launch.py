@@ -4,7 +4,7 @@ import pytest
 
 from harness.run.runner import RunRequest
 
-TINY = ["model.depth=2", "model.channels=8", "train.epochs=1"]
+TINY = ["model.depth=2", "model.channels=8", "train.epochs=1", "optim.warmup_epochs=0.5"]
 
 
 def test_submitit_job_array_with_the_local_executor(toy_root, tmp_path):

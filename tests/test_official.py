@@ -327,7 +327,7 @@ def test_official_adapter_trains_through_the_harness(kind, toy_root, tmp_path):
         pytest.skip(f"{env} is not set")
     from harness.run.runner import RunRequest, run_repeats
 
-    request = RunRequest(f"{kind}-official", "toy", toy_root, tmp_path, overrides=["model.depth=2", "model.channels=8", "train.epochs=1"],
+    request = RunRequest(f"{kind}-official", "toy", toy_root, tmp_path, overrides=["model.depth=2", "model.channels=8", "train.epochs=1", "optim.warmup_epochs=0.5"],
                          progress=False, cache_dir=tmp_path / "c")  # fmt: skip
     [outcome] = run_repeats(request)
     record = outcome.record

@@ -51,7 +51,8 @@ def _raw_train_ids(root, frame: str) -> np.ndarray:
 def test_pandaset_002_split_matches_the_frames_on_disk(root, capsys):
     report = check_split(load_split("pandaset_002"), root, progress=False)
     assert report.ok
-    assert [(p.part, p.scans) for p in report.parts] == [("train", 48), ("val", 19)]
+    # frames 50-55 on disk are the tuning part (01, 02, 56-58 and 71 are not in the data)
+    assert [(p.part, p.scans) for p in report.parts] == [("train", 48), ("val", 19), ("tune", 6)]
     assert main(["splits", "check", "pandaset_002", "--root", str(root), "--quiet"]) == 0
     out = capsys.readouterr().out
     assert (
@@ -71,7 +72,7 @@ def test_run_on_a_few_real_frames_writes_a_record(root, tmp_path):
         "waffleiron", str(split_file), root, tmp_path / "results", progress=False,
         cache_dir=tmp_path / "cache",
         overrides=["model.depth=2", "model.channels=8", SMALL_GRIDS, "data.max_points=2000",
-                   "train.epochs=1", "train.batch_size=2"],
+                   "train.epochs=1", "optim.warmup_epochs=0.5", "train.batch_size=2"],
     )  # fmt: skip
     [outcome] = run_repeats(request)
     [record] = load_records(tmp_path / "results")

@@ -10,7 +10,7 @@ from harness.run.records import load_records, write_record
 from harness.run.runner import RunRequest, repeat_seed, run_repeats
 from tests.conftest import fake_record
 
-TINY = ["model.depth=2", "model.channels=8", "train.epochs=1"]
+TINY = ["model.depth=2", "model.channels=8", "train.epochs=1", "optim.warmup_epochs=0.5"]
 
 
 def test_repeat_seeds_depend_only_on_their_own_names():

@@ -147,7 +147,10 @@ def test_pandaset_002_frames():
     assert train.frames == tuple(f"{i:02d}" for i in range(50)) and train.scans == 48
     assert val.frames == tuple(f"{i:02d}" for i in range(60, 80)) and val.scans == 19
     assert train.sequences == val.sequences == ("002",)
-    assert set(split.parts) == {"train", "val"}
+    # the tuning part: frames 50-55 of the old buffer (the data holds 00, 03-55, 59-70, 72-79)
+    tune = split.part("tune")
+    assert tune.frames == tuple(f"{i:02d}" for i in range(50, 56)) and tune.scans == 6
+    assert set(split.parts) == {"train", "tune", "val"}
     for key in ("dataset", "classes", "crop_min", "crop_max", "voxel_size", "range_fov_up",
                 "range_fov_down"):  # fmt: skip
         assert getattr(split, key) == getattr(small, key), key

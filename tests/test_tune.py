@@ -41,9 +41,9 @@ def _split_with_tune_part(tmp_path):
 
 
 def test_tune_chooses_on_the_tuning_part_and_run_applies_and_names_it(toy_root, tmp_path):
+    from harness.budget import Budget
     from harness.run.runner import RunRequest, run_repeats
     from harness.run.tune import tune
-    from harness.train.budget import Budget
 
     split = _split_with_tune_part(tmp_path)
     results = tmp_path / "r"

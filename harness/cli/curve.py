@@ -10,8 +10,8 @@ from harness.cli.run import print_outcome
 
 
 def _curve(args) -> int:
+    from harness.budget import parse_budget
     from harness.run.curve import CurveRequest, plan_curve, run_curve
-    from harness.train.budget import parse_budget
     from harness.variants import DEFAULT_VARIANT
 
     results_folder(args.results)

@@ -28,7 +28,7 @@ def _reproduce(args) -> int:
         for variant in known_variants().values():
             print(f"  {variant.name:<20} {' '.join(variant.overrides)}: {variant.description}")
         return 0
-    from harness.train.budget import parse_budget
+    from harness.budget import parse_budget
 
     best_of, delta = verdict_options(args)  # checked before anything is made
     budget = parse_budget(args.budget) if args.budget else None

@@ -87,8 +87,8 @@ def print_summary(results: Path, outcomes) -> None:
 
 
 def _run(args) -> int:
+    from harness.budget import parse_budget
     from harness.run.runner import RunRequest, run_repeats
-    from harness.train.budget import parse_budget
 
     request = RunRequest(
         method=args.method, split=args.split, root=args.root, results=args.results,

@@ -9,9 +9,9 @@ from harness.cli.run import print_outcome
 
 
 def _tune(args) -> int:
+    from harness.budget import parse_budget
     from harness.run.runner import RunRequest
     from harness.run.tune import parse_grid, tune
-    from harness.train.budget import parse_budget
 
     results_folder(args.results)
     grid = parse_grid(args.grid)  # refused before any run

@@ -4,10 +4,20 @@ environment, only the entries that are not the same in every record."""
 
 from __future__ import annotations
 
-from harness.run.rerun import flat
+from typing import Any
 
 # Entries that differ between any two runs without bearing on the numbers.
 _IGNORED = ("git_commit", "allow_dirty", "dataset_root")
+
+
+def flat(value: Any, prefix: str = "") -> dict[str, Any]:
+    """A nested record section as one level of dotted keys."""
+    if isinstance(value, dict):
+        out: dict[str, Any] = {}
+        for key, item in value.items():
+            out.update(flat(item, f"{prefix}{key}."))
+        return out
+    return {prefix[:-1]: value}
 
 
 def environment_rows(records: list[dict]) -> tuple[list[str], list[list[str]]]:

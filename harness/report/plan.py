@@ -12,12 +12,12 @@ from functools import cache
 from importlib import resources
 
 from harness import plugins
+from harness.budget import Budget, parse_budget
 from harness.data.splits import Fields, known_splits
 from harness.errors import ConfigError
 from harness.names import check_name
 from harness.report.selection import RowSpec
 from harness.report.stats import BEST_OF_N
-from harness.train.budget import Budget, parse_budget
 from harness.variants import DEFAULT_VARIANT, known_variants
 from harness.yamltext import load_strict
 
@@ -47,7 +47,7 @@ class PlanTable:
     repeats: int
     rows: tuple[PlanRow, ...]
     best_of: int = BEST_OF_N  # N of the reported "best of N" its rows are compared with
-    budget: Budget | None = None  # every row's optimiser steps (harness/train/budget.py)
+    budget: Budget | None = None  # every row's optimiser steps (harness/budget.py)
 
     def specs(self) -> list[RowSpec]:
         """The distinct run sets the table needs, in row order."""

@@ -15,6 +15,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from harness.atomic import moved_into, replaced_folder
+from harness.budget import Budget
 from harness.config import RunConfig
 from harness.data.splits import Split, Subset, load_split
 from harness.data.subsets import (
@@ -31,7 +32,6 @@ from harness.run.identity import derive_variant
 from harness.run.provenance import require_clean_tree
 from harness.run.records import load_records
 from harness.run.runner import RunRequest, budgeted, data_root, run_repeats
-from harness.train.budget import Budget
 from harness.train.method import get_method, resolve_config
 from harness.variants import DEFAULT_VARIANT, variant_overrides
 

@@ -9,6 +9,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from harness.atomic import moved_into, replaced_folder
+from harness.budget import Budget
 from harness.errors import HarnessError
 from harness.report.plan import PlanTable, all_tables, plan_table
 from harness.report.selection import SelectionError, find
@@ -20,7 +21,6 @@ from harness.run.launch import submit_repeats
 from harness.run.provenance import require_clean_tree
 from harness.run.records import load_records
 from harness.run.runner import RunRequest, run_repeats
-from harness.train.budget import Budget
 
 
 def status_lines(results: Path, choose=()) -> list[str]:

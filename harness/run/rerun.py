@@ -17,6 +17,7 @@ from typing import Any
 
 from harness.data.splits import Subset
 from harness.errors import HarnessError
+from harness.report.environment import flat
 from harness.run.records import read_record, verify_location
 
 # Environment entries that change on every run without touching the numbers.
@@ -54,15 +55,6 @@ class Comparison:
         elif not self.identical:
             head.append("the environment is the same in every recorded respect")
         return head
-
-
-def flat(value: Any, prefix: str = "") -> dict[str, Any]:
-    if isinstance(value, dict):
-        out: dict[str, Any] = {}
-        for key, item in value.items():
-            out.update(flat(item, f"{prefix}{key}."))
-        return out
-    return {prefix[:-1]: value}
 
 
 def environment_difference(old: dict, new: dict) -> dict[str, tuple[Any, Any]]:

@@ -18,6 +18,7 @@ from pathlib import Path
 
 import torch
 
+from harness.budget import Budget, budget_overrides, parse_budget
 from harness.compiled import generic_kernels
 from harness.config import RunConfig
 from harness.data.cache import default_cache_dir, toy_root
@@ -50,8 +51,8 @@ from harness.run.records import (
 )
 from harness.run.schema import RunSetFacts, build_record
 from harness.run.tracking import make_sink
+from harness.run.tuning import tuned
 from harness.seeding import derive_seed
-from harness.train.budget import Budget, budget_overrides, parse_budget
 from harness.train.distributed import Distributed, init_distributed_from_env, local_device
 from harness.train.engine import (
     TrainingOutcome,
@@ -134,8 +135,6 @@ def budgeted(request: RunRequest) -> RunRequest:
     part it trains on (the same request where it has neither, or where they are resolved)."""
     request = with_family_budget(request)
     if request.tuning is not None and request.tuning_reference is None:
-        from harness.run.tune import tuned  # tune runs requests: imported where needed
-
         chosen, reference = tuned(request)
         keys = {a.partition("=")[0] for a in chosen}
         clash = [a for a in request.overrides if a.partition("=")[0].strip() in keys]

@@ -92,7 +92,7 @@ def build_record(
         "config": config.to_dict(),
         "config_hash": config.digest(),
         "overrides": list(facts.overrides),
-        # --budget (harness/train/budget.py): the optimiser steps and batch every method of a
+        # --budget (harness/budget.py): the optimiser steps and batch every method of a
         # comparison trains for; None: the recipe's epochs.
         "budget": (
             {"steps": config.train.steps, "batch": config.train.batch_size}

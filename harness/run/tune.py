@@ -19,15 +19,12 @@ import yaml
 
 from harness import atomic
 from harness.config import SELECTION_PART, TUNING_PART
-from harness.data.content import file_digest
 from harness.data.splits import load_split, split_files
-from harness.errors import ConfigError, HarnessError
-from harness.names import sanitise
+from harness.errors import ConfigError
 from harness.report.convention import scores_miou
 from harness.run.runner import RunRequest, run_repeats, with_family_budget
+from harness.run.tuning import TUNING_FOLDER, tuning_file
 from harness.variants import DEFAULT_VARIANT
-
-TUNING_FOLDER = "tuning"
 
 
 @dataclass(frozen=True)
@@ -69,11 +66,6 @@ def tuning_split_file(split_name: str, folder: Path) -> Path:
     return path
 
 
-def tuning_file(folder: Path, method: str, split: str, variant: str | None, budget) -> Path:
-    name = sanitise(f"{variant or DEFAULT_VARIANT}-{budget or 'recipe'}")
-    return folder / method / split / f"{name}.json"
-
-
 def tune(base: RunRequest, grid: Grid, on_outcome=None) -> dict:
     """Run every point of `grid` for `base` (one seed; its split replaced by SPLIT-tune),
     write the tuning file and return it (the choice: the point of the highest tuning mIoU,
@@ -102,22 +94,3 @@ def tune(base: RunRequest, grid: Grid, on_outcome=None) -> dict:
     out.parent.mkdir(parents=True, exist_ok=True)
     atomic.write_text(out, json.dumps(result, indent=1) + "\n")
     return result
-
-
-def tuned(request: RunRequest) -> tuple[list[str], dict | None]:
-    """The assignments `request.tuning` (a folder of tuning files) chose for its method,
-    split, variant and budget, and the reference its records carry; none without it."""
-    if request.tuning is None:
-        return [], None
-    split = load_split(request.split).name
-    path = tuning_file(Path(request.tuning), request.method, split, request.variant, request.budget)
-    if not path.is_file():
-        raise HarnessError(
-            f"--tuning {request.tuning}: no tuning of {request.method} on {split} (variant "
-            f"{request.variant or DEFAULT_VARIANT}, budget {request.budget or 'none'}): "
-            f"{path.name} is missing; run `harness tune` first"
-        )
-    choice = json.loads(path.read_text())["choice"]
-    reference = {"file": f"{request.method}/{split}/{path.name}", "sha256": file_digest(path),
-                 "choice": choice}  # fmt: skip
-    return [f"{key}={value}" for key, value in choice.items()], reference
