@@ -850,7 +850,8 @@ def test_hostile_names_are_escaped_in_every_table_and_report(tmp_path, capsys):
     assert len(pages) == 4  # index, tables and the two run sets
     for path in pages:
         text = path.read_text()
-        assert "<b>" not in text and "<script" not in text, path
+        # the page's own scripts are <script src=...>; the name's tag would be <script>
+        assert "<b>" not in text and "<script>" not in text, path
         assert "&lt;b&gt;h&lt;/b&gt; &amp;amp; !&lt;script&gt;" in text, path  # shown, escaped
     for path in markdown:
         text = path.read_text()
@@ -1555,11 +1556,12 @@ def test_sites_are_checked_once_a_batch_not_in_every_layer(monkeypatch):
     """Cylinder3D's forward checks its input sites once; its dozens of layers do not."""
     import methods.cylinder3d_model as model_module
     from methods.sparse import sparse_modules
+    from methods.voxel_keys import keyed_modules
 
     calls = []
     check = model_module.check_sites
     monkeypatch.setattr(model_module, "check_sites", lambda *a: calls.append(a) or check(*a))
-    net = model_module.AsymmetricUNet(sparse_modules("harness"), (8, 8, 8), in_channels=9,
+    net = model_module.AsymmetricUNet(keyed_modules(sparse_modules("harness"), "per-shape"), (8, 8, 8), in_channels=9,
                                       init_size=4, classes=3, levels=2)  # fmt: skip
     coords = _sites([0, 1, 1, 1], [0, 2, 3, 1], [1, 5, 5, 5]).int()
     with pytest.raises(ConfigError, match="duplicates"):

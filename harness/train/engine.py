@@ -635,13 +635,12 @@ def iter_predictions(
         samples = [v for item in items for v in item.votes]
         batch = pipeline.collate(samples).to(device)
         with torch.autocast(device_type=device.type, dtype=torch.float16, enabled=use_amp):
-            logits = pipeline.prediction_logits(pipeline.forward(model, batch))
-        shaped = isinstance(logits, torch.Tensor) and logits.dim() == 3
-        positions = logits.shape[-1] if shaped else -1
-        # a post-processing may read more outputs than the classes (CENet's unlabelled one);
-        # the point scores it makes are checked against the classes below
-        outputs = max(boundary.classes, logits.shape[1]) if shaped else boundary.classes
-        check_logits(logits, method, (len(samples), outputs, positions))
+            output = pipeline.forward(model, batch)
+            # the class logits are checked; the post-processing may read more outputs
+            # (CENet's unlabelled one), and the point scores it makes are checked below
+            checked, logits = pipeline.logits(output), pipeline.prediction_logits(output)
+        positions = checked.shape[-1] if isinstance(checked, torch.Tensor) and checked.dim() else -1
+        check_logits(checked, method, (len(samples), boundary.classes, positions))
         if not bool(torch.isfinite(logits).all()):  # one pass; NaN would argmax to class 0
             raise HarnessError(
                 f"method {method}: the model's logits hold non-finite values (NaN or inf) in evaluation"
