@@ -24,6 +24,7 @@ from harness.errors import ConfigError
 from harness.report.convention import scores_miou
 from harness.run.runner import RunRequest, run_repeats, with_family_budget
 from harness.run.tuning import TUNING_FOLDER, tuning_file
+from harness.train.method import get_method, resolve_config
 from harness.variants import DEFAULT_VARIANT
 
 
@@ -66,6 +67,14 @@ def tuning_split_file(split_name: str, folder: Path) -> Path:
     return path
 
 
+def _flat_schedule(base: RunRequest) -> bool:
+    """Whether the method's schedule holds one learning rate throughout (final = peak, as
+    Cylinder3D's authors train): tuning its rate then moves the final rate with it."""
+    config = resolve_config(get_method(base.method), load_split(base.split),
+                            base.applied_overrides(), base.variant)  # fmt: skip
+    return config.optim.final_lr == config.optim.lr
+
+
 def tune(base: RunRequest, grid: Grid, on_outcome=None) -> dict:
     """Run every point of `grid` for `base` (one seed; its split replaced by SPLIT-tune),
     write the tuning file and return it (the choice: the point of the highest tuning mIoU,
@@ -74,21 +83,25 @@ def tune(base: RunRequest, grid: Grid, on_outcome=None) -> dict:
     folder = base.results / TUNING_FOLDER
     split = load_split(base.split).name
     path = tuning_split_file(base.split, folder)
-    points = []
+    points, flat = [], _flat_schedule(base)
     for value in grid.values:
+        assignments = [f"{grid.key}={value}"]
+        if flat and grid.key == "optim.lr":  # a flat schedule stays flat at every point
+            assignments.append(f"optim.final_lr={value}")
         request = replace(base, split=str(path), repeats=1,
-                          overrides=[*base.overrides, f"{grid.key}={value}"])  # fmt: skip
+                          overrides=[*base.overrides, *assignments])  # fmt: skip
         (outcome,) = run_repeats(request, on_outcome)
         record = json.loads((outcome.folder / "record.json").read_text())
         miou = scores_miou(record["parts"][SELECTION_PART], record["classes"])
-        points.append({"value": value, "miou": round(miou, 4), "seed": outcome.seed,
+        points.append({"value": value, "assignments": assignments, "miou": round(miou, 4),
+                       "seed": outcome.seed,
                        "record": str(outcome.folder.relative_to(base.results))})  # fmt: skip
     best = max(points, key=lambda p: p["miou"])  # max keeps the first of equals
     result = {
         "method": base.method, "split": split, "variant": base.variant or DEFAULT_VARIANT,
         "budget": str(base.budget) if base.budget else None, "tuned_on": f"{split}:{TUNING_PART}",
         "grid": {"key": grid.key, "values": list(grid.values)}, "seeds_per_point": 1,
-        "points": points, "choice": {grid.key: best["value"]},
+        "points": points, "choice": dict(a.split("=", 1) for a in best["assignments"]),
     }  # fmt: skip
     out = tuning_file(folder, base.method, split, base.variant, base.budget)
     out.parent.mkdir(parents=True, exist_ok=True)
