@@ -81,3 +81,15 @@ def test_a_split_without_a_tuning_part_is_refused(tmp_path):
 
     with pytest.raises(ConfigError, match="--split toy: no 'tune' part"):
         tuning_split_file("toy", tmp_path)
+
+
+def test_a_flat_schedule_stays_flat_at_every_grid_point(tmp_path):
+    """Cylinder3D's CPU variant holds lr = final lr = 0.01; a grid point of 0.003 with the
+    final rate left at 0.01 would be refused (final above peak) or no longer flat."""
+    from harness.run.runner import RunRequest
+    from harness.run.tune import _flat_schedule
+
+    flat = RunRequest("cylinder3d", "pandaset_002", tmp_path, tmp_path, variant="cpu-cylinder3d")
+    assert _flat_schedule(flat)
+    decaying = RunRequest("frnet", "pandaset_002", tmp_path, tmp_path, variant="cpu-real-frnet")
+    assert not _flat_schedule(decaying)
