@@ -13,10 +13,9 @@ def print_outcome(o) -> None:
         from harness.report.convention import scores_miou
 
         classes = o.record["classes"]
+        # one class set: every class of the split, absent ones counting 0 (docs/concepts.md)
         scores = ", ".join(
-            f"{part} {scores_miou(p, classes):.1f} (miou_all {p['miou_all']:.1f}, "
-            f"miou_present {p['miou_present'] if p['miou_present'] is None else round(p['miou_present'], 1)})"
-            for part, p in o.record["parts"].items()
+            f"{part} {scores_miou(p, classes):.1f}" for part, p in o.record["parts"].items()
         )
         print(
             f"repeat {o.repeat} (seed {o.seed}), variant {o.record['variant']}: "
