@@ -225,3 +225,31 @@ def _flagged_low_by_predictive(k: int, trials: int) -> float:
     reported = r.normal(size=(trials, N)).max(axis=1) - 4.0
     edge = harness.mean(axis=1) + harness.std(axis=1, ddof=1) * predictive_quantile(ALPHA / 2, k, N)
     return float((reported < edge).mean())
+
+
+def test_no_spread_detects_nothing_and_needs_no_seeds_it_cannot_name():
+    from harness.report.stats import detectable
+
+    # Every run of both equal (e.g. a class every run prints 0.0 on, or rounded cells): a
+    # difference in units of a zero spread is no difference, not "0 mIoU detectable with 2
+    # seeds" (the t-test's σ-multiple times 0).
+    for a, b in (([1.0] * 3, [1.0] * 3), ([2.0] * 4, [1.0] * 4)):
+        power = detectable(a, b, 21)
+        assert np.isnan(power["detectable_difference"]) and np.isnan(power["seeds_for_1"])
+    # One side with a spread is a spread: a number again.
+    assert detectable([1.0, 1.0, 1.0], [0.0, 1.0, 2.0])["detectable_difference"] > 0
+
+
+@pytest.mark.parametrize("k, family", [(4, 1), (5, 1), (5, 21)])
+def test_the_verdicts_own_test_has_less_power_than_quoted(k, family):
+    # The quoted detectable difference is the equal-spread t-test's; the verdict's test (exact
+    # Mann-Whitney at 4 + 4 and 5 + 5, Welch at 5 + 5 and α/21) finds it less often: the column
+    # is a lower bound on the difference the verdict needs (docs/concepts.md, Power).
+    from harness.report.stats import detectable
+
+    base = np.linspace(-1, 1, k)
+    base /= base.std(ddof=1)
+    d = detectable(base, base, family)["detectable_difference"]
+    a, b = rng(15, k, family).normal(size=(2, TRIALS, k))
+    power = (pair_p(a + d, b, family) < ALPHA / family).mean()
+    assert 0.55 < power < 0.8 - 3 * np.sqrt(0.16 / TRIALS)

@@ -59,7 +59,9 @@ def _results(args) -> int:
             print(shown.to_string(index=False))
         if args.power and len(pairs):
             print(f"\npower: detectable_difference is the difference of mean mIoU found with 80 % "
-                  f"power at alpha/{len(pairs)} with these seeds and the pair's pooled spread; "
+                  f"power by the equal-spread t-test at alpha/{len(pairs)} with these seeds and the pair's "
+                  f"pooled spread (the verdict's own test, exact Mann-Whitney or Welch, has less "
+                  f"power there: a lower bound); "
                   f"seeds_for_1 the seeds per method that would find 1 mIoU ({MAX_SEEDS + 1}: "
                   f"more than {MAX_SEEDS})")  # fmt: skip
         per_class = per_class_pairwise(class_table(records))

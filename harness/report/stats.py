@@ -12,16 +12,22 @@ What the numbers mean:
   assuming normality; exact p-values for small n.
 - P(improvement): the probability that a random run of A beats a random run of B
   (U / (n_A n_B), ties counting one half).
-- verdict: "A better" / "B better" when both tests give p < 0.05, else "inconclusive":
-  the difference is within seed noise.
-- per class: the same two tests on each class's printed cell, Holm-adjusted over a pair's
-  classes (family-wise error 5 %), ✗ classes left out.
+- verdict: "A better" / "B better" when the one test `verdict_test` picks (exact Mann-Whitney
+  where it can reach the level with these numbers of runs, else Welch) gives p < 0.05, Holm-
+  adjusted over every pair printed; else "inconclusive": the difference is within seed noise.
+- per class: the same test on each class's printed cell, Holm-adjusted over one family of
+  every (pair, class) row (family-wise error 5 %), ✗ classes left out.
 Against a reported best of N (the paper: N = 5):
-- E[best of N], its 95 % interval, P(best of N ≥ reported): the best of N runs drawn from the
-  harness's runs with replacement (a bootstrap over seeds), computed exactly from their order
-  statistics; P under a normal fit beside it, since the empirical one is 0 above the runs' max.
-- TOST: reproduced within ±δ when the 90 % bootstrap interval of E[best of N] lies inside
-  reported ± δ (two one-sided tests at 5 %).
+- E[best of N] under a normal fit (x̄ + s E[max of N standard normals]); the 95 % normal
+  predictive interval of the best of N and P(best of N ≥ reported) under it (the pivot
+  (best of N − x̄) / s of harness/report/distributions.py, which carries the uncertainty of x̄
+  and s); the verdict by rank (distribution-free) on a side where k runs can reach α / 2, else
+  by the normal predictive.
+- TOST: reproduced within ±δ when the 90 % interval of the shift reported − harness (the same
+  pivot) lies inside ±δ (two one-sided tests at 5 %).
+- power: the detectable differences are those of the equal-spread t-test (pairs) and of the
+  normal predictive test (best of N); where the exact Mann-Whitney or the rank test decides,
+  its power at that difference is lower (a lower bound on what the verdict needs).
 - one run: a 95 % bootstrap interval over its evaluation sequences (whole sequences resampled).
 """
 
@@ -299,6 +305,8 @@ def detectable(a, b, family: int = 1, difference: float = 1.0) -> dict:
     spread = float(np.sqrt(
         ((a.size - 1) * a.var(ddof=1) + (b.size - 1) * b.var(ddof=1)) / (a.size + b.size - 2)
     ))  # fmt: skip
+    if not spread > 0:  # every run of both equal: no spread to scale a difference by
+        return {"detectable_difference": float("nan"), "seeds_for_1": float("nan")}
     level = ALPHA / family
     return {
         "detectable_difference": t_detectable(a.size, b.size, level) * spread,

@@ -57,8 +57,9 @@ PAIRS_NOTE = (
     "and the p-values are Holm-adjusted over the m pairs, so the table as a whole says "
     '"better" wrongly with probability ≤ 5 %. "not testable with n seeds": no test can '
     'reach the level with so few runs; "inconclusive": it could, and did not. Power: the '
-    "smallest difference of means found with 80 % power at α / m with these seeds and the "
-    "pooled spread, and the seeds per method that would find 1 mIoU (docs/concepts.md)."
+    "smallest difference of means the equal-spread t-test finds with 80 % power at α / m with "
+    "these seeds and the pooled spread (the verdict's own test has less power there: a lower "
+    "bound), and the seeds per method that would find 1 mIoU (docs/concepts.md)."
 )
 
 
