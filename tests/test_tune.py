@@ -93,3 +93,39 @@ def test_a_flat_schedule_stays_flat_at_every_grid_point(tmp_path):
     assert _flat_schedule(flat)
     decaying = RunRequest("frnet", "pandaset_002", tmp_path, tmp_path, variant="cpu-real-frnet")
     assert not _flat_schedule(decaying)
+
+
+@pytest.mark.parametrize("grid, why", [
+    ("optim.lr=0.01,abc", "abc"),  # a typo in the last value
+    ("optim.lr=0.01,-1", "-1"),  # out of range
+    ("optim.nosuch=1,2", "nosuch"),  # no such key
+])  # fmt: skip
+def test_every_grid_point_is_refused_before_the_first_trains(
+    tmp_path, monkeypatch, capsys, grid, why
+):
+    from harness.cli.main import main
+    from harness.run import tune as tune_module
+
+    def trained(*args, **kwargs):
+        raise AssertionError("a point trained before the grid was checked")
+
+    monkeypatch.setattr(tune_module, "run_repeats", trained)
+    split = _split_with_tune_part(tmp_path)
+    argv = ["tune", "--method", "waffleiron", "--split", str(split), "--results",
+            str(tmp_path / "r"), "--grid", grid, "--quiet"]  # fmt: skip
+    assert main(argv) == 2
+    error = capsys.readouterr().err.strip().splitlines()
+    assert len(error) == 1 and error[0].startswith("harness: error:") and why in error[0]
+    assert not (tmp_path / "r" / "runs").exists()
+
+
+def test_a_good_grid_passes_the_check_with_a_flat_schedule(tmp_path):
+    # Cylinder3D's flat schedule: 0.003 is below its flat final rate 0.01, trained with the
+    # final rate moved along (refused if the check forgot the rule). No data is read.
+    from harness.cli.tune import _check_points
+    from harness.run.runner import RunRequest
+
+    flat = RunRequest("cylinder3d", "pandaset_002", tmp_path, tmp_path, variant="cpu-cylinder3d")
+    _check_points(flat, parse_grid("optim.lr=0.003,0.03"))
+    with pytest.raises(ConfigError, match="final"):  # a final rate above the peak 0.01
+        _check_points(flat, parse_grid("optim.final_lr=0.02,0.03"))
