@@ -13,6 +13,7 @@ import pytest
 from harness.report.distributions import mann_whitney, welch_p
 from harness.report.stats import (
     ALPHA,
+    TEST_BEST_RANK,
     TEST_RANK,
     best_of_n,
     best_of_n_edges,
@@ -253,3 +254,15 @@ def test_the_verdicts_own_test_has_less_power_than_quoted(k, family):
     a, b = rng(15, k, family).normal(size=(2, TRIALS, k))
     power = (pair_p(a + d, b, family) < ALPHA / family).mean()
     assert 0.55 < power < 0.8 - 3 * np.sqrt(0.16 / TRIALS)
+
+
+def test_a_rank_share_of_exactly_half_alpha_is_not_below_it():
+    from harness.report.distributions import rank_at_least
+
+    # 39 runs against one: P(all 39 above it) = 1/40 = α/2 exactly; the rank test may take a
+    # side only where its share is below α/2 (k > 39 N, harness/report/stats.py), so at
+    # k = 39, N = 1 both sides are the normal predictive's, at k = 40 both are by rank.
+    assert rank_at_least(39, 39, 1) == ALPHA / 2 and rank_at_least(1, 39, 1) == 39 / 40
+    runs = np.linspace(0.0, 1.0, 39)
+    assert best_of_n_edges(runs, 1)[2] == ("normal predictive", "normal predictive")
+    assert best_of_n_edges(np.linspace(0.0, 1.0, 40), 1)[2] == (TEST_BEST_RANK, TEST_BEST_RANK)

@@ -101,7 +101,9 @@ def rank_at_least(j: int, k: int, n: int) -> float:
         return 1.0
     if j > k:
         return 0.0
-    return float(np.prod([(k - i) / (k + n - i) for i in range(j)]))
+    # Whole numbers, one rounding: a product of ratios rounds 1/40 (k = 39, j = 39, n = 1)
+    # to just below 0.025, and a test at exactly α/2 would pass as below it.
+    return comb(k, j) / comb(k + n, j)
 
 
 # --- Best of N, normal predictive -----------------------------------------------------------
