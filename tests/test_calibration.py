@@ -266,3 +266,22 @@ def test_a_rank_share_of_exactly_half_alpha_is_not_below_it():
     runs = np.linspace(0.0, 1.0, 39)
     assert best_of_n_edges(runs, 1)[2] == ("normal predictive", "normal predictive")
     assert best_of_n_edges(np.linspace(0.0, 1.0, 40), 1)[2] == (TEST_BEST_RANK, TEST_BEST_RANK)
+
+
+def test_a_table_of_the_committed_spreads_keeps_the_family_wise_level():
+    # Under the null of equal means with the committed real-data spreads (docs/real-data.md,
+    # 5 seeds a method, 21 pairs): Welch decides at α/21 and is liberal in the tail when spreads
+    # differ, but Holm over the table still keeps 5 % (docs/concepts.md, the tests).
+    spreads = np.array([1.1, 3.4, 0.8, 0.5, 1.0, 2.6, 0.7])
+    runs = rng(16).normal(size=(TRIALS, METHODS, 5)) * spreads[:, None]
+    i, j = np.triu_indices(METHODS, 1)
+    assert (holm(pair_p(runs[:, i], runs[:, j], i.size)) < ALPHA).any(axis=1).mean() <= bound()
+
+
+def test_welch_is_liberal_in_the_tail_when_spreads_differ():
+    # The limit docs/concepts.md states: at 3 + 3 seeds, spreads 1 and 10, α/21, Welch's
+    # Satterthwaite df reject a true null about 2.8 times as often as nominal.
+    a, b = rng(17).normal(size=(2, 100000, 3))
+    level = ALPHA / 21
+    rate = (welch_p(a, 10 * b) < level).mean() / level
+    assert 2.2 < rate < 3.4
