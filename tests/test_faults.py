@@ -1857,3 +1857,14 @@ def test_a_curve_waits_for_the_runs_another_process_holds(toy_root, tmp_path, mo
     with pytest.raises(HarnessError, match="no finished runs after the curve"):
         curve.run_curve(request, spec, runs, root, tmp_path / "out")
     assert asked == [4, 8, 4, 4, 4]  # each run once, then the held one until it is not busy
+
+
+@pytest.mark.parametrize("where, message", [
+    ("missing.json", "missing.json: no such file"),
+    (".", ": a folder, not a record.json"),
+])  # fmt: skip
+def test_rerun_of_a_record_that_is_not_there_says_so(tmp_path, monkeypatch, capsys, where, message):
+    monkeypatch.chdir(tmp_path)
+    assert main(["rerun", where]) == 2
+    error = capsys.readouterr().err.strip().splitlines()
+    assert len(error) == 1 and message in error[0] and "corrupt" not in error[0]

@@ -6,8 +6,12 @@ from pathlib import Path
 
 
 def _rerun(args) -> int:
+    from harness.errors import HarnessError
     from harness.run.rerun import rerun
 
+    if not args.record.is_file():  # missing is not corrupt: say which
+        what = "a folder, not a record.json" if args.record.is_dir() else "no such file"
+        raise HarnessError(f"{args.record}: {what} (a record.json under RESULTS/runs/...)")
     _, comparison, folder = rerun(args.record, args.results, args.root, args.device)
     print("\n".join(comparison.lines()))
     print(f"the rerun's record: {folder}")
