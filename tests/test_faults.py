@@ -1868,3 +1868,25 @@ def test_rerun_of_a_record_that_is_not_there_says_so(tmp_path, monkeypatch, caps
     assert main(["rerun", where]) == 2
     error = capsys.readouterr().err.strip().splitlines()
     assert len(error) == 1 and message in error[0] and "corrupt" not in error[0]
+
+
+@pytest.mark.parametrize("command", ["run", "tune"])
+@pytest.mark.parametrize("text", ["steps=²", "steps=５", "steps=4,batch=²"])
+def test_a_budget_with_a_digit_int_cannot_read_is_refused_by_its_flag(command, text, capsys):
+    # "²".isdigit() is true and int("²") raises: was a ValueError traceback.
+    argv = [command, "--method", "waffleiron", "--split", "toy", "--budget", text]
+    with pytest.raises(SystemExit) as caught:
+        main(argv + (["--grid", "optim.lr=1,2"] if command == "tune" else []))
+    assert caught.value.code == 2
+    assert "argument --budget:" in capsys.readouterr().err
+
+
+def test_a_plans_budget_with_a_digit_int_cannot_read_is_one_line(tmp_path):
+    from harness.report.plan import _budget
+
+    class Get:
+        def str(self, key):
+            return "steps=²"
+
+    with pytest.raises(ConfigError, match="ASCII digits"):
+        _budget(Get(), {"budget": "steps=²"}, "plan.yaml", "budget")

@@ -13,6 +13,17 @@ SET_HELP = (
 )
 
 
+def budget_text(text: str) -> str:
+    """An argparse type for --budget: the text as given, refused here where a digit is not an
+    ASCII one (`steps=²` passes str.isdigit and then fails int(): a traceback; `steps=５` would
+    be read as 5). harness/budget.py checks the rest."""
+    if not text.isascii():
+        raise argparse.ArgumentTypeError(
+            f"{text!r}: expected steps=N or steps=N,batch=B with ASCII digits"
+        )
+    return text
+
+
 def count(low: int):
     """An argparse type: a whole number of at least `low` (argparse names the flag)."""
 
@@ -82,7 +93,7 @@ COMMON_ARGUMENTS = {
     "set": (("--set",), {"action": "append", "default": [], "metavar": "KEY=VALUE", "help": SET_HELP}),
     "quiet": (("--quiet",), {"action": "store_true", "help": "no progress bars"}),
     "variant": (("--variant",), {"default": None, "metavar": "NAME", "help": "a named variant (harness/variants.yaml; `harness reproduce --list` shows them): its overrides first, then --set; the name is recorded"}),
-    "budget": (("--budget",), {"default": None, "metavar": "steps=N[,batch=B]", "help": "train every method for N optimiser steps of B scans (default B: the method's own batch size), each keeping its input, loss, augmentations and schedule shape, its warm-up and validation rhythm scaled to the budget; recorded and part of the run set (docs/concepts.md, Budgets)"}),
+    "budget": (("--budget",), {"type": budget_text, "default": None, "metavar": "steps=N[,batch=B]", "help": "train every method for N optimiser steps of B scans (default B: the method's own batch size), each keeping its input, loss, augmentations and schedule shape, its warm-up and validation rhythm scaled to the budget; recorded and part of the run set (docs/concepts.md, Budgets)"}),
     "tuning": (("--tuning",), {"type": Path, "default": None, "metavar": "FOLDER", "help": "a folder of `harness tune` files (RESULTS/tuning): train with the choice tuned for this method, split, variant and budget, and name the file in every record (refused where none was tuned)"}),
     "choose": (("--choose",), {"action": "append", "default": [], "metavar": "DIGEST", "help": "where several run sets fit one row, the one whose digest starts with DIGEST (repeatable; the error lists the candidates)"}),
 }  # fmt: skip

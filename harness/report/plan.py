@@ -98,7 +98,10 @@ def _budget(get: Fields, data: dict, source: str, key: str) -> Budget | None:
     """The `budget:` of a plan or table (steps=N or steps=N,batch=B), or None."""
     if "budget" not in data:
         return None
-    return parse_budget(get.str("budget"), f"{source}: key '{key}':")
+    text, where = get.str("budget"), f"{source}: key '{key}':"
+    if not text.isascii():  # `steps=²` passes str.isdigit, then int() raises ValueError
+        raise ConfigError(f"{where} {text!r}: expected steps=N or steps=N,batch=B (ASCII digits)")
+    return parse_budget(text, where)
 
 
 def _plan_row(rget: Fields, split: str) -> PlanRow:
