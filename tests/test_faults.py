@@ -1890,3 +1890,10 @@ def test_a_plans_budget_with_a_digit_int_cannot_read_is_one_line(tmp_path):
 
     with pytest.raises(ConfigError, match="ASCII digits"):
         _budget(Get(), {"budget": "steps=²"}, "plan.yaml", "budget")
+
+
+@pytest.mark.parametrize("other", [["--json"], ["--csv"], ["--environment"], ["--parquet", "x.pq"]])
+def test_results_power_with_a_format_that_prints_no_pairs_is_refused(tmp_path, capsys, other):
+    assert main(["results", "--results", str(tmp_path), "--power", *other]) == 2
+    error = capsys.readouterr().err.strip().splitlines()
+    assert len(error) == 1 and f"--power adds to the default tables; {other[0]}" in error[0]

@@ -20,6 +20,9 @@ def _results(args) -> int:
         runs_table,
     )
 
+    formats = [f for f in ("environment", "json", "csv", "parquet") if getattr(args, f)]
+    if args.power and formats:  # was silently dropped
+        raise HarnessError(f"--power adds to the default tables; --{formats[0]} prints none")
     records = require_records(args.results)
     if args.environment:
         from harness.report.environment import environment_lines
