@@ -32,6 +32,10 @@ class Budget:
         return {"steps": self.steps, "batch": self.batch}
 
 
+# Beyond this the epochs a budget implies lose their whole-step precision as floats.
+MAX_STEPS = 10**9
+
+
 def parse_budget(text: str, where: str = "--budget") -> Budget:
     """`steps=N` or `steps=N,batch=B`, each a whole number >= 1; errors start with `where`."""
     values: dict[str, int] = {}
@@ -39,8 +43,13 @@ def parse_budget(text: str, where: str = "--budget") -> Budget:
         key, sep, raw = item.strip().partition("=")
         if not sep or key not in KEYS or key in values:
             raise ConfigError(f"{where} {text!r}: expected steps=N or steps=N,batch=B")
-        if not raw.strip().isdigit() or int(raw) < 1:
-            raise ConfigError(f"{where} {text!r}: {key} must be a whole number >= 1, got {raw!r}")
+        raw = raw.strip()
+        # ASCII digits only: str.isdigit takes '²' (int() refuses it) and '５' (read as 5)
+        if not (raw.isascii() and raw.isdigit()) or not 1 <= int(raw) <= MAX_STEPS:
+            raise ConfigError(
+                f"{where} {text!r}: {key} must be a whole number >= 1 (at most {MAX_STEPS:,}), "
+                f"got {raw!r}"
+            )
         values[key] = int(raw)
     if "steps" not in values:
         raise ConfigError(f"{where} {text!r}: expected steps=N or steps=N,batch=B")

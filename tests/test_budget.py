@@ -26,7 +26,8 @@ def test_a_budget_is_parsed(text, budget):
     "text, message",
     [("epochs=3", "expected steps=N"), ("steps=0", "steps must be a whole number >= 1"),
      ("steps=1.5", "whole number"), ("batch=2", "expected steps=N"),
-     ("steps=3,steps=4", "expected steps=N")],
+     ("steps=3,steps=4", "expected steps=N"), ("steps=²", "whole number"),
+     ("steps=５", "whole number"), ("steps=1000000001", "at most 1,000,000,000")],
 )  # fmt: skip
 def test_a_bad_budget_is_one_line(text, message):
     with pytest.raises(ConfigError, match=message) as caught:
