@@ -40,7 +40,8 @@ def test_an_old_record_without_the_field_is_judged_from_its_history():
     old = {"history": _history([2.0, 1.0, 0.5])}
     assert of_record(old)["converged"] is False and "convergence" not in old
     assert mark([old, {"history": _history([1.0, 1.0])}]) == ", 1 of 2 unconverged"
-    assert mark([{"history": []}]) == ""
+    # no history to judge: said so, not counted as converged
+    assert mark([{"history": []}]) == ", 1 of 1 unjudged"
 
 
 def test_a_table_marks_an_unconverged_run_beside_its_numbers():

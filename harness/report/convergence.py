@@ -15,9 +15,15 @@ VAL_RISE_POINTS = 0.5  # mIoU points between the last two validations
 
 def unconverged_note(run_lists: list[list[dict]]) -> str:
     """The sentence under a table that marks unconverged runs ('' where it marks none)."""
-    if not any(unconverged(r) for runs in run_lists for r in runs):
-        return ""
-    return (
+    runs = [r for runs in run_lists for r in runs]
+    unjudged = (
+        ' "unjudged": runs of one epoch validated fewer than twice, where neither test can tell.'
+        if any(of_record(r)["converged"] is None for r in runs)
+        else ""
+    )
+    if not any(unconverged(r) for r in runs):
+        return unjudged
+    return unjudged + (
         f' "k of n unconverged": k runs whose training loss fell more than '
         f"{100 * LOSS_DROP_SHARE:.0f} % over their last epoch or whose validation mIoU was "
         f"still rising (more than {VAL_RISE_POINTS} points): trained longer, they may score "
@@ -60,6 +66,9 @@ def unconverged(record: dict) -> bool:
 
 
 def mark(runs: list[dict]) -> str:
-    """What a table prints beside a run set's numbers: '' or ', k of n unconverged'."""
+    """What a table prints beside a run set's numbers: '', ', k of n unconverged' and/or
+    ', k of n unjudged' (one epoch and fewer than two validations: no evidence either way)."""
     count = sum(unconverged(r) for r in runs)
-    return f", {count} of {len(runs)} unconverged" if count else ""
+    unjudged = sum(of_record(r)["converged"] is None for r in runs)
+    text = f", {count} of {len(runs)} unconverged" if count else ""
+    return text + (f", {unjudged} of {len(runs)} unjudged" if unjudged else "")
