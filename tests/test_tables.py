@@ -80,6 +80,8 @@ def _record(method, miou, car, cutmix=False, seed=0, variant=None, digest="d1"):
         "config_hash": config.digest(), "seed": seed, **scores, "parts": {"val": scores},
         "config": config.to_dict(), "classes": classes, "variant": variant,
         "run_set": {"digest": f"{digest}{variant}", "data_digest": "data0000"},
+        # two epochs, the loss level at the end: a converged run (tests/test_convergence.py)
+        "history": [{"epoch": 1, "loss": 1.0}, {"epoch": 2, "loss": 1.0}],
     }  # fmt: skip
 
 
