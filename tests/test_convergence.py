@@ -5,7 +5,13 @@ from __future__ import annotations
 
 import pytest
 
-from harness.report.convergence import LOSS_DROP_SHARE, convergence, mark, of_record
+from harness.report.convergence import (
+    LOSS_DROP_SHARE,
+    convergence,
+    mark,
+    of_record,
+    unconverged_note,
+)
 
 
 def _history(losses, vals=None):
@@ -40,8 +46,8 @@ def test_an_old_record_without_the_field_is_judged_from_its_history():
     old = {"history": _history([2.0, 1.0, 0.5])}
     assert of_record(old)["converged"] is False and "convergence" not in old
     assert mark([old, {"history": _history([1.0, 1.0])}]) == ", 1 of 2 unconverged"
-    # no history to judge: said so, not counted as converged
-    assert mark([{"history": []}]) == ", 1 of 1 unjudged"
+    assert mark([{"history": []}]) == ""  # cannot tell: the table's note counts it
+    assert "1 of 1 runs are unjudged" in unconverged_note([[{"history": []}]])
 
 
 def test_a_table_marks_an_unconverged_run_beside_its_numbers():

@@ -16,9 +16,11 @@ VAL_RISE_POINTS = 0.5  # mIoU points between the last two validations
 def unconverged_note(run_lists: list[list[dict]]) -> str:
     """The sentence under a table that marks unconverged runs ('' where it marks none)."""
     runs = [r for runs in run_lists for r in runs]
+    count = sum(of_record(r)["converged"] is None for r in runs)
     unjudged = (
-        ' "unjudged": runs of one epoch validated fewer than twice, where neither test can tell.'
-        if any(of_record(r)["converged"] is None for r in runs)
+        f" {count} of {len(runs)} runs are unjudged for convergence: one epoch, validated fewer "
+        "than twice, where neither test can tell."
+        if count
         else ""
     )
     if not any(unconverged(r) for r in runs):
@@ -66,9 +68,7 @@ def unconverged(record: dict) -> bool:
 
 
 def mark(runs: list[dict]) -> str:
-    """What a table prints beside a run set's numbers: '', ', k of n unconverged' and/or
-    ', k of n unjudged' (one epoch and fewer than two validations: no evidence either way)."""
+    """What a table prints beside a run set's numbers: '' or ', k of n unconverged' (runs it
+    cannot judge are counted in the table's note, unconverged_note)."""
     count = sum(unconverged(r) for r in runs)
-    unjudged = sum(of_record(r)["converged"] is None for r in runs)
-    text = f", {count} of {len(runs)} unconverged" if count else ""
-    return text + (f", {unjudged} of {len(runs)} unjudged" if unjudged else "")
+    return f", {count} of {len(runs)} unconverged" if count else ""
