@@ -122,8 +122,11 @@ def test_every_grid_point_is_refused_before_the_first_trains(
 def test_a_good_grid_passes_the_check_with_a_flat_schedule(tmp_path):
     # Cylinder3D's flat schedule: 0.003 is below its flat final rate 0.01, trained with the
     # final rate moved along (refused if the check forgot the rule). No data is read.
-    from harness.cli.tune import _check_points
     from harness.run.runner import RunRequest
+    from harness.run.tune import _grid_requests, tuning_split_file
+
+    def _check_points(request, grid):  # every point resolved as tune() resolves it first
+        _grid_requests(request, grid, tuning_split_file(request.split, tmp_path / "tuning"))
 
     flat = RunRequest("cylinder3d", "pandaset_002", tmp_path, tmp_path, variant="cpu-cylinder3d")
     _check_points(flat, parse_grid("optim.lr=0.003,0.03"))

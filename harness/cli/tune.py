@@ -20,36 +20,10 @@ def _tune(args) -> int:
         base_seed=args.seed, overrides=args.set, device=args.device, progress=not args.quiet,
         variant=args.variant, budget=parse_budget(args.budget) if args.budget else None,
     )  # fmt: skip
-    _check_points(request, grid)  # every point refused now, not after the ones before it trained
     result = tune(request, grid, on_outcome=print_outcome)
     listed = ", ".join(f"{p['value']}: {p['miou']:.1f}" for p in result["points"])
     print(f"{args.method} on {result['tuned_on']} ({listed}): chose {result['choice']}")
     return 0
-
-
-def _check_points(request, grid) -> None:
-    """Resolve every grid point's configuration as `tune` will train it (its tuning split,
-    the flat-schedule rule, the budget) before the first point trains: a value that cannot be
-    trained (`optim.lr=0.01,abc`, out of range) is refused here with the configuration's own
-    error, not after the points before it trained for hours."""
-    from dataclasses import replace
-
-    from harness.data.splits import load_split
-    from harness.run.runner import budgeted, with_family_budget
-    from harness.run.tune import _flat_schedule, tuning_split_file
-    from harness.run.tuning import TUNING_FOLDER
-    from harness.train.method import get_method, resolve_config
-
-    base = with_family_budget(request)
-    path = tuning_split_file(base.split, base.results / TUNING_FOLDER)
-    flat, method, split = _flat_schedule(base), get_method(base.method), load_split(str(path))
-    for value in grid.values:
-        assignments = [f"{grid.key}={value}"]
-        if flat and grid.key == "optim.lr":
-            assignments.append(f"optim.final_lr={value}")
-        point = budgeted(replace(base, split=str(path), repeats=1,
-                                 overrides=[*base.overrides, *assignments]))  # fmt: skip
-        resolve_config(method, split, point.applied_overrides(), point.variant)
 
 
 def add_tune(commands) -> None:

@@ -22,7 +22,7 @@ from harness.config import SELECTION_PART, TUNING_PART
 from harness.data.splits import load_split, split_files
 from harness.errors import ConfigError
 from harness.report.convention import scores_miou
-from harness.run.runner import RunRequest, run_repeats, with_family_budget
+from harness.run.runner import RunRequest, budgeted, run_repeats, with_family_budget
 from harness.run.tuning import TUNING_FOLDER, tuning_file
 from harness.train.method import get_method, resolve_config
 from harness.variants import DEFAULT_VARIANT
@@ -75,6 +75,24 @@ def _flat_schedule(base: RunRequest) -> bool:
     return config.optim.final_lr == config.optim.lr
 
 
+def _grid_requests(base: RunRequest, grid: Grid, path: Path):
+    """(value, assignments, request) of every grid point on the tuning split at `path`, each
+    configuration resolved first (budget included): a value that cannot be trained
+    (`optim.lr=0.01,abc`, out of range) is refused before any point trains."""
+    flat, points = _flat_schedule(base), []
+    method, split = get_method(base.method), load_split(str(path))
+    for value in grid.values:
+        assignments = [f"{grid.key}={value}"]
+        if flat and grid.key == "optim.lr":  # a flat schedule stays flat at every point
+            assignments.append(f"optim.final_lr={value}")
+        request = replace(base, split=str(path), repeats=1,
+                          overrides=[*base.overrides, *assignments])  # fmt: skip
+        point = budgeted(request)
+        resolve_config(method, split, point.applied_overrides(), point.variant)
+        points.append((value, assignments, request))
+    return points
+
+
 def tune(base: RunRequest, grid: Grid, on_outcome=None) -> dict:
     """Run every point of `grid` for `base` (one seed; its split replaced by SPLIT-tune),
     write the tuning file and return it (the choice: the point of the highest tuning mIoU,
@@ -83,13 +101,8 @@ def tune(base: RunRequest, grid: Grid, on_outcome=None) -> dict:
     folder = base.results / TUNING_FOLDER
     split = load_split(base.split).name
     path = tuning_split_file(base.split, folder)
-    points, flat = [], _flat_schedule(base)
-    for value in grid.values:
-        assignments = [f"{grid.key}={value}"]
-        if flat and grid.key == "optim.lr":  # a flat schedule stays flat at every point
-            assignments.append(f"optim.final_lr={value}")
-        request = replace(base, split=str(path), repeats=1,
-                          overrides=[*base.overrides, *assignments])  # fmt: skip
+    points = []
+    for value, assignments, request in _grid_requests(base, grid, path):
         (outcome,) = run_repeats(request, on_outcome)
         record = json.loads((outcome.folder / "record.json").read_text())
         miou = scores_miou(record["parts"][SELECTION_PART], record["classes"])
