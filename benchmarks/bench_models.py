@@ -139,7 +139,7 @@ def voxel_times(method_name: str, device_name: str, repeats: int) -> list[dict]:
     from harness.data import pandaset
     from harness.data.splits import load_split
     from harness.train.method import get_method, resolve_config
-    from methods.sparse import spconv_available
+    from methods.voxel.sparse import spconv_available
 
     split, method = load_split("pandaset_small"), get_method(method_name)
     scan, device = pandaset.read_scan(SAMPLE, "002", 0), torch.device(device_name)

@@ -34,7 +34,7 @@ from pathlib import Path
 
 import torch
 
-from methods.sparse import sparse_modules, spconv_available
+from methods.voxel.sparse import sparse_modules, spconv_available
 
 ROOT = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "pandaset-002"
 KINDS = {"SubMConv3d": "submanifold", "SparseConv3d": "strided", "SparseInverseConv3d": "inverse"}

@@ -118,7 +118,7 @@ RANGES: dict[str, Range] = {
 class ModelConfig:
     depth: int
     channels: int
-    # The WaffleIron family's backbone (methods/segmenter.py); another method leaves them
+    # The WaffleIron family's backbone (methods/waffleiron/segmenter.py); another method leaves them
     # unset and keeps its own settings in RunConfig.options.
     planes: list[str] = field(
         default_factory=list

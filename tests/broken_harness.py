@@ -16,7 +16,7 @@ import pytest
 from harness.data.labels import IGNORE, LabelMap
 from harness.data.readers import Dataset
 from harness.train import pipeline
-from methods import segmenter
+from methods.waffleiron import segmenter
 
 
 def constant_logits(patch: pytest.MonkeyPatch) -> None:

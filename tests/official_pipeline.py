@@ -30,7 +30,7 @@ from harness.data.preprocess import (
 from harness.data.projections import PlaneSpec, cell_index
 from harness.data.scan import Scan
 from harness.data.splits import Split
-from methods.official import import_official_module
+from methods.shared.official import import_official_module
 
 # The official configs pick each Cartesian plane by the axis it projects along; the codes
 # differ between WaffleIron and the two repositories derived from it.

@@ -17,13 +17,19 @@ from harness.data.splits import load_split
 from harness.errors import ConfigError
 from harness.train.losses import lovasz_softmax
 from harness.train.method import get_method, resolve_config
-from methods.cenet import OFFICIAL_PARAMETERS, kitti_frequencies
-from methods.cenet_augment import AugmentSwitches, augment_scan
-from methods.cenet_loss import LossWeights, boundary_loss, class_weights, head_loss, target_channels
-from methods.cenet_network import CENetNetwork, stage_blocks
-from methods.range_knn import KnnParameters, inverse_gaussian_weights, knn_votes
-from methods.range_projection import RangeGeometry, channel_image, project, standardised
-from methods.segmenter import count_parameters
+from methods.rangeview.cenet import OFFICIAL_PARAMETERS, kitti_frequencies
+from methods.rangeview.cenet_augment import AugmentSwitches, augment_scan
+from methods.rangeview.cenet_loss import (
+    LossWeights,
+    boundary_loss,
+    class_weights,
+    head_loss,
+    target_channels,
+)
+from methods.rangeview.cenet_network import CENetNetwork, stage_blocks
+from methods.rangeview.knn import KnnParameters, inverse_gaussian_weights, knn_votes
+from methods.rangeview.projection import RangeGeometry, channel_image, project, standardised
+from methods.waffleiron.segmenter import count_parameters
 
 KITTI = RangeGeometry(64, 2048, 3.0, -25.0)
 

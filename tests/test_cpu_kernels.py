@@ -2,13 +2,13 @@
 
 import torch
 
-from methods.cpu_kernels import (
+from methods.waffleiron.cpu_kernels import (
     column_covariance,
     max_over_neighbours,
     max_over_neighbours_backward,
     weighted_cell_sums,
 )
-from methods.layers import batch_moments
+from methods.waffleiron.layers import batch_moments
 
 
 def _outputs_with_ties(points=300, k=16, channels=24, dtype=torch.float32):

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 import torch
 
-import methods.layers as layers
+import methods.waffleiron.layers as layers
 from harness.data import semantickitti
 from harness.data.batch import collate
 from harness.data.preprocess import preprocess
@@ -145,7 +145,7 @@ def test_a_gpu_run_gets_several_loader_workers_at_normal_priority(toy_root, tmp_
 def test_the_sparse_convolution_computes_in_float32_under_cpu_autocast():
     """The sparse backend's product under bfloat16 autocast: float32 inputs, autocast off,
     the plain float32 result bit for bit, forward and backward (its CUDA test's check)."""
-    from methods.sparse import sparse_modules
+    from methods.voxel.sparse import sparse_modules
     from tests.test_sparse_conv import SHAPE, _random_input
 
     harness = sparse_modules("harness")

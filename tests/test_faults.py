@@ -338,7 +338,7 @@ def test_a_planted_last_pt_is_refused_not_run(toy_root, tmp_path, capsys):
 def test_official_checkpoints_load_weights_only(tmp_path):
     import torch
 
-    from methods.official import load_official_checkpoint
+    from methods.shared.official import load_official_checkpoint
 
     model = torch.nn.Linear(2, 3)
     good = tmp_path / "ckpt.pth"  # as the authors' trainer saves it: a numpy best mIoU
@@ -1499,8 +1499,8 @@ WIDE = [2**20 - 16, 2**21 - 16, 2**21 - 16]
 
 
 def test_a_spatial_shape_whose_key_would_overflow_int64_is_refused():
-    from methods.sparse import check_sites
-    from methods.sparse.kernel_map import submanifold_map
+    from methods.voxel.sparse import check_sites
+    from methods.voxel.sparse.kernel_map import submanifold_map
 
     far = _sites([0, 0, 0, 0], [0, WIDE[0] - 1, WIDE[1] - 1, WIDE[2] - 1], [0, 1, 0, 0])
     check_sites(far, WIDE, 1)  # the largest batch that fits
@@ -1520,8 +1520,8 @@ def test_a_spatial_shape_whose_key_would_overflow_int64_is_refused():
     "shape, fits", [([1, 1, 2**31 - 1], True), ([1, 1, 2**31], False), ([0, 4, 4], False)]
 )
 def test_spatial_sizes_past_int32_are_refused(shape, fits):
-    from methods.sparse import check_sites
-    from methods.sparse.tensor import SparseConvTensor
+    from methods.voxel.sparse import check_sites
+    from methods.voxel.sparse.tensor import SparseConvTensor
 
     sites = _sites([0, 0, 0, 0])
     if fits:
@@ -1535,7 +1535,7 @@ def test_spatial_sizes_past_int32_are_refused(shape, fits):
 
 
 def test_a_site_past_int32_is_refused_not_wrapped():
-    from methods.sparse import check_sites
+    from methods.voxel.sparse import check_sites
 
     # int32 would store 2**32 + 1 as 1, inside the grid: it must be refused as outside.
     with pytest.raises(
@@ -1545,7 +1545,7 @@ def test_a_site_past_int32_is_refused_not_wrapped():
 
 
 def test_duplicate_sites_are_refused_and_one_site_in_two_scans_is_not():
-    from methods.sparse import check_sites
+    from methods.voxel.sparse import check_sites
 
     check_sites(_sites([0, 1, 2, 3], [1, 1, 2, 3]), [4, 4, 4], 2)  # another scan's site
     with pytest.raises(ConfigError, match=r"1 of 3 sites are duplicates"):
@@ -1554,9 +1554,9 @@ def test_duplicate_sites_are_refused_and_one_site_in_two_scans_is_not():
 
 def test_sites_are_checked_once_a_batch_not_in_every_layer(monkeypatch):
     """Cylinder3D's forward checks its input sites once; its dozens of layers do not."""
-    import methods.cylinder3d_model as model_module
-    from methods.sparse import sparse_modules
-    from methods.voxel_keys import keyed_modules
+    import methods.voxel.cylinder3d_model as model_module
+    from methods.voxel.keys import keyed_modules
+    from methods.voxel.sparse import sparse_modules
 
     calls = []
     check = model_module.check_sites
@@ -1636,7 +1636,7 @@ def test_out_of_range_options_are_refused_in_one_line(method, setting, message, 
 
 def test_an_out_of_range_option_in_a_recipe_is_refused_naming_the_file(tmp_path):
     from harness.config import checked_sections
-    from methods.twodpass import TwoDPassOptions
+    from methods.voxel.twodpass import TwoDPassOptions
 
     with pytest.raises(
         ConfigError,

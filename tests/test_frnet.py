@@ -6,9 +6,9 @@ import pytest
 import torch
 
 from harness.data.labels import IGNORE
-from methods.frnet import FRNetOptions, boundary_loss, cross_entropy
-from methods.frnet_model import FrustumRangeNet, group_frusta, pool_max, pool_mean
-from methods.frnet_projection import (
+from methods.rangeview.frnet import FRNetOptions, boundary_loss, cross_entropy
+from methods.rangeview.frnet_model import FrustumRangeNet, group_frusta, pool_max, pool_mean
+from methods.rangeview.frnet_projection import (
     RangeView,
     frustum_cells,
     frustum_labels,
@@ -18,7 +18,7 @@ from methods.frnet_projection import (
 )
 
 # Counted on the authors' model (Xiangxu-0103/FRNet at d3749c8, built with
-# methods/official_shims.py from configs/frnet/frnet-semantickitti_seg.py: 20 outputs).
+# methods/shared/official_shims.py from configs/frnet/frnet-semantickitti_seg.py: 20 outputs).
 OFFICIAL_KITTI_PARAMETERS = 10_029_572
 VIEW = RangeView(height=8, width=16, fov_up=10.0, fov_down=-30.0)
 
@@ -162,7 +162,7 @@ def _tiny_split():
 
 def test_every_original_point_is_scored_and_frustum_postprocessing_shares_a_pixel():
     from harness.data.scan import Scan
-    from methods.frnet import FRNetPipeline
+    from methods.rangeview.frnet import FRNetPipeline
 
     split = _tiny_split()
     rng = np.random.default_rng(0)
@@ -202,8 +202,8 @@ def test_frustum_mix_and_instance_copy_each_draw_their_own_scan(toy_root, monkey
     from harness.config import AugmentConfig
     from harness.data.dataset import TrainingSet, part_frames
     from harness.data.splits import load_split
-    from methods import frnet
-    from methods.frnet import FRNetPipeline, stacked
+    from methods.rangeview import frnet
+    from methods.rangeview.frnet import FRNetPipeline, stacked
 
     split = load_split("toy")
     frames = part_frames(split, toy_root, ("train",))

@@ -2,7 +2,7 @@
 test skips without it): parameter count, logits with the same weights, and the data path
 (RangeInterpolation's points and labels, the frustum indices and frustum labels of their
 FrustumRangePreprocessor) point for point on real scans. Their code is built with the
-stand-ins of methods/official_shims.py."""
+stand-ins of methods/shared/official_shims.py."""
 
 import os
 from pathlib import Path
@@ -15,9 +15,15 @@ from harness.config import AugmentConfig
 from harness.data import pandaset, semantickitti
 from harness.data.labels import IGNORE
 from harness.data.splits import load_split
-from methods.frnet import FRNetOptions, FRNetPipeline, boundary_loss, cross_entropy, stacked
-from methods.frnet_model import FrustumRangeNet
-from methods.frnet_official import (
+from methods.rangeview.frnet import (
+    FRNetOptions,
+    FRNetPipeline,
+    boundary_loss,
+    cross_entropy,
+    stacked,
+)
+from methods.rangeview.frnet_model import FrustumRangeNet
+from methods.rangeview.frnet_official import (
     build_official_frnet,
     official_kitti_model_config,
     official_logits,

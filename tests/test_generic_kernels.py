@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 import torch
 
-import methods.layers as layers
-import methods.linear as linear_module
+import methods.waffleiron.layers as layers
+import methods.waffleiron.linear as linear_module
 from harness.compiled import GENERIC_KERNELS, generic_kernels
 from harness.data import semantickitti, toy
 from harness.data.batch import collate
@@ -22,7 +22,7 @@ from harness.train.losses import segmentation_loss
 from harness.train.method import get_method, resolve_config
 
 METHODS = ["3pnet", "waffleiron", "waffleandrange"]
-# The compiled loops as methods/layers.py calls them.
+# The compiled loops as methods/waffleiron/layers.py calls them.
 KERNELS = ("column_moments", "column_covariance", "max_over_neighbours",
            "max_over_neighbours_backward", "weighted_cell_sums")  # fmt: skip
 # float64: both paths sum in float64 in another order; 1e-9 relative leaves room for the

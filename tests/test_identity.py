@@ -300,12 +300,12 @@ def test_a_model_without_its_backbone_is_another_run_set(toy_root, tmp_path):
 
     base = _identity(toy_root, tmp_path)
     copy = _code_copy(tmp_path)
-    assert code_digest.__wrapped__(("methods.threepnet",), copy) == base.code_digest
-    segmenter = copy / "methods" / "segmenter.py"
+    assert code_digest.__wrapped__(("methods.waffleiron.threepnet",), copy) == base.code_digest
+    segmenter = copy / "methods" / "waffleiron" / "segmenter.py"
     call = "        tokens = self.waffleiron(tokens, cells, occupied)\n"
     assert call in segmenter.read_text()
     segmenter.write_text(segmenter.read_text().replace(call, ""))
-    assert code_digest.__wrapped__(("methods.threepnet",), copy) != base.code_digest
+    assert code_digest.__wrapped__(("methods.waffleiron.threepnet",), copy) != base.code_digest
 
 
 def test_every_loaded_module_of_a_plug_ins_package_counts(tmp_path, monkeypatch):

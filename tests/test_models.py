@@ -7,8 +7,8 @@ from harness.data.batch import collate
 from harness.data.preprocess import preprocess
 from harness.data.splits import load_split
 from harness.train.method import get_method, known_methods, resolve_config
-from methods.layers import DropPath, back_project, plane_index, project
-from methods.segmenter import count_parameters
+from methods.waffleiron.layers import DropPath, back_project, plane_index, project
+from methods.waffleiron.segmenter import count_parameters
 
 from .conftest import small_toy_config  # noqa: F401
 
@@ -166,7 +166,7 @@ def test_neighbourhood_branch_equals_the_module_stack_applied_channel_first(mode
     run as convolutions on B x C x K x N, then the max over K. Outputs, gradients (of the
     features too, where they have one) and the BatchNorm running estimates must agree (two
     samples, own neighbours; the norms' weights, biases and running estimates random)."""
-    from methods.layers import Embedding
+    from methods.waffleiron.layers import Embedding
 
     torch.manual_seed(0)
     batch, points, k = 2, 40, 4
@@ -252,7 +252,7 @@ def _assert_same_step(first, second):
 def _official_order(module, tokens, plane_cells=None, occupied=None, shape=None, skip=None):
     """The mixing layers as the official modules compute them, channel-first B x C x N:
     the nn modules called in order, the projection a dense average per cell."""
-    from methods.layers import ChannelMix
+    from methods.waffleiron.layers import ChannelMix
 
     if isinstance(module, ChannelMix):
         mixed = module.scale(module.mlp(module.norm(tokens)))
@@ -281,7 +281,7 @@ def test_mixing_layers_equal_the_official_order_of_operations(kind):
     """Point-major layers with folded BatchNorms and written-out gradients against the
     official modules run channel-first (float64, training mode, two samples with padding,
     a layer skip): outputs, every parameter and input gradient, and running estimates."""
-    from methods.layers import ChannelMix, SpatialMix, as_image, as_rows
+    from methods.waffleiron.layers import ChannelMix, SpatialMix, as_image, as_rows
 
     torch.manual_seed(0)
     batch, points, channels, shape = 2, 50, 6, (3, 4)
@@ -323,7 +323,7 @@ def test_mixing_layers_equal_the_official_order_of_operations(kind):
 def test_synchronised_batchnorm_runs_its_own_forward_with_the_same_numbers(toy_root, monkeypatch):
     """Beside other ranks a SyncBatchNorm must run its forward (only that all-reduces the
     statistics); the unfused path it takes must compute what the folded paths compute."""
-    import methods.layers as layers
+    import methods.waffleiron.layers as layers
 
     method, split, config, samples = _toy_batch("3pnet", toy_root, overrides=["model.depth=4"])
     batch = collate(samples)
@@ -350,7 +350,7 @@ def test_synchronised_batchnorm_runs_its_own_forward_with_the_same_numbers(toy_r
 
 
 def test_synchronised_asks_for_a_sync_norm_in_training_beside_other_ranks(monkeypatch):
-    from methods.layers import synchronised
+    from methods.waffleiron.layers import synchronised
 
     sync = torch.nn.SyncBatchNorm(4)
     assert not synchronised(sync)  # no process group

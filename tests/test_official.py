@@ -21,7 +21,7 @@ from harness.data.projections import PlaneSpec, cell_index
 from harness.data.splits import load_split
 from harness.errors import HarnessError
 from harness.train.method import get_method, resolve_config
-from methods.official import (
+from methods.shared.official import (
     REPOSITORIES,
     build_official_model,
     checkout_for,
@@ -341,7 +341,7 @@ def test_importing_a_checkout_writes_nothing_beside_it(tmp_path, monkeypatch):
     Cylinder3D's dataloader does): neither bytecode nor numba's cache lands in the
     checkout, even where writing is allowed and the environment does not forbid it; numba's
     cache goes to NUMBA_CACHE_DIR."""
-    from methods.official import import_official_module
+    from methods.shared.official import import_official_module
 
     checkout, cache = tmp_path / "checkout", tmp_path / "numba-cache"
     (checkout / "utils").mkdir(parents=True)

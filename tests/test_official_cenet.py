@@ -19,15 +19,15 @@ import pytest
 import torch
 
 from harness.data import pandaset, semantickitti
-from methods.cenet import KITTI_STATISTICS, OFFICIAL_PARAMETERS, PANDASET_STATISTICS
-from methods.cenet_augment import AugmentSwitches
-from methods.cenet_loss import LossWeights, class_weights
-from methods.cenet_network import CENetNetwork
-from methods.cenet_pipeline import CENetData, range_sample
-from methods.official import build_official_cenet, checkout_for, import_official_module
-from methods.range_knn import KnnParameters
-from methods.range_projection import RangeGeometry, project
-from methods.segmenter import count_parameters
+from methods.rangeview.cenet import KITTI_STATISTICS, OFFICIAL_PARAMETERS, PANDASET_STATISTICS
+from methods.rangeview.cenet_augment import AugmentSwitches
+from methods.rangeview.cenet_loss import LossWeights, class_weights
+from methods.rangeview.cenet_network import CENetNetwork
+from methods.rangeview.cenet_pipeline import CENetData, range_sample
+from methods.rangeview.knn import KnnParameters
+from methods.rangeview.projection import RangeGeometry, project
+from methods.shared.official import build_official_cenet, checkout_for, import_official_module
+from methods.waffleiron.segmenter import count_parameters
 
 KITTI_OUTPUTS = 20  # the authors' SemanticKITTI model: 19 classes + unlabeled
 RELATIVE_TOLERANCE = 1e-5
@@ -175,7 +175,7 @@ def test_knn_post_processing_equals_theirs(checkout, heads, cases, name):
     is raised in both models until it wins on about 30 % of the pixels, which then vote in
     neither."""
     from harness.train.engine import vote
-    from methods.cenet_pipeline import CENetPipeline
+    from methods.rangeview.cenet_pipeline import CENetPipeline
 
     sample, mine, official, _ = heads[name]
     _, g, statistics, _ = cases[name]
@@ -207,11 +207,11 @@ def test_loss_equals_the_authors_trainer(checkout, heads, cases, shared_data, mo
     the authors' trainer's formula (aux_loss, lamda 1.0 of senet-2048p.yml) with their own
     modules (NLLLoss on log of the clamped softmax weighted by the class weights, their
     Lovasz_softmax ignoring label 0 at 1.5, their BoundaryLoss on every head) against
-    methods/cenet_loss.py on our logits. Their one_hot builds its identity on CUDA:
+    methods/rangeview/cenet_loss.py on our logits. Their one_hot builds its identity on CUDA:
     torch.eye is given the CPU while it runs."""
     import dataclasses
 
-    from methods.cenet_loss import cenet_loss, target_channels
+    from methods.rangeview.cenet_loss import cenet_loss, target_channels
 
     sample, mine, _, probabilities = heads["pandaset"]
     scan, g, statistics, _ = cases["pandaset"]

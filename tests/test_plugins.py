@@ -45,7 +45,7 @@ def site(tmp_path, monkeypatch) -> Path:
         """,
         {
             "tiny_plugin/__init__.py": """\
-                from methods.common import SegmenterMethod
+                from methods.waffleiron.method import SegmenterMethod
 
 
                 class Tiny(SegmenterMethod):
@@ -109,7 +109,7 @@ def test_the_listing_names_a_method_whose_recipe_does_not_load(site, capsys):
         "[harness.methods]\nbadrecipe = badrecipe_plugin:BadRecipe\n",
         {
             "badrecipe_plugin/__init__.py": """\
-                from methods.common import SegmenterMethod
+                from methods.waffleiron.method import SegmenterMethod
 
 
                 class BadRecipe(SegmenterMethod):

@@ -1,4 +1,4 @@
-"""The harness's sparse convolutions (methods/sparse/) against dense torch convolutions of
+"""The harness's sparse convolutions (methods/voxel/sparse/) against dense torch convolutions of
 the densified input, read at the output sites, in float64: outputs and the gradients of
 the input and the weight. Where spconv is installed, against spconv's single-threaded
 forward, and one state_dict under both backends."""
@@ -9,9 +9,9 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from methods.sparse import BACKENDS, convolution, default_backend, sparse_modules
-from methods.sparse import kernel_map as kernel_map_module
-from methods.sparse.kernel_map import strided_map, submanifold_map, transposed_map
+from methods.voxel.sparse import BACKENDS, convolution, default_backend, sparse_modules
+from methods.voxel.sparse import kernel_map as kernel_map_module
+from methods.voxel.sparse.kernel_map import strided_map, submanifold_map, transposed_map
 
 harness = sparse_modules("harness")
 SHAPE = (7, 9, 6)
@@ -493,7 +493,7 @@ def test_one_state_dict_gives_the_same_logits_under_both_backends(spconv):
 def test_a_site_outside_the_grid_or_the_batch_is_refused(site):
     """A batch of 1 in a 4 x 4 x 4 grid: every site must lie in it (the kernel map would
     otherwise pair sites across the grid's edge)."""
-    from methods.sparse import check_sites
+    from methods.voxel.sparse import check_sites
 
     indices = torch.tensor([[0, 0, 0, 0], site], dtype=torch.int32)
     with pytest.raises(ValueError, match="outside batch 1 x spatial_shape"):

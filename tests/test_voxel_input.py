@@ -7,8 +7,7 @@ import pytest
 import torch
 
 from harness.data.labels import IGNORE
-from methods.scatter import scatter_max, scatter_mean
-from methods.voxel_input import (
+from methods.voxel.input import (
     AuthorAugment,
     CartesianGrid,
     CylinderGrid,
@@ -19,6 +18,7 @@ from methods.voxel_input import (
     majority_labels,
     voxel_features,
 )
+from methods.voxel.scatter import scatter_max, scatter_mean
 
 # 4 rho intervals of 1 m over 5 cells, 3 phi intervals of 120 degrees, 2 z intervals of 3 m
 SMALL_CYLINDER = CylinderGrid((5, 4, 3), (0.0, -np.pi, -4.0), (4.0, np.pi, 2.0))

@@ -12,9 +12,9 @@ from harness.data.scan import Scan
 from harness.data.splits import load_split
 from harness.errors import ConfigError
 from harness.train.method import get_method, resolve_config
-from methods.sparse import spconv_available
-from methods.twodpass import class_weights
-from methods.voxel_batch import VoxelSample, collate_voxels
+from methods.voxel.batch import VoxelSample, collate_voxels
+from methods.voxel.sparse import spconv_available
+from methods.voxel.twodpass import class_weights
 
 
 def scan_of(points, labels, intensity=None) -> Scan:
@@ -143,7 +143,7 @@ def test_the_backend_the_device_decides_is_part_of_the_run_set(monkeypatch):
     """Under "auto" a CUDA machine with spconv computes in float16 and one without it in
     float32 (the harness's backend): two run sets, told apart by the resolved backend."""
     from harness.run.identity import execution
-    from methods import voxel_method
+    from methods.voxel import method as voxel_method
 
     method, split = get_method("cylinder3d"), load_split("toy")
     auto = resolve_config(method, split)
@@ -158,7 +158,7 @@ def test_the_backend_the_device_decides_is_part_of_the_run_set(monkeypatch):
 
 
 def test_spconv_on_a_cpu_runs_on_one_thread_and_is_refused_where_it_cannot():
-    from methods.voxel_method import SparseBackendModel
+    from methods.voxel.method import SparseBackendModel
 
     seen = []
 
@@ -185,7 +185,7 @@ def test_spconv_on_a_cpu_runs_on_one_thread_and_is_refused_where_it_cannot():
 
 def test_spconv_on_a_cpu_is_refused_where_one_thread_cannot_be_set(monkeypatch):
     from harness.errors import HarnessError
-    from methods.sparse import spconv_cpu_threads
+    from methods.voxel.sparse import spconv_cpu_threads
 
     monkeypatch.setattr(torch, "set_num_threads", lambda n: None)
     monkeypatch.setattr(torch, "get_num_threads", lambda: 2)

@@ -1,7 +1,7 @@
 """Cylinder3D and the 2DPASS baseline against the authors' models.
 
 The authors' models are built from checkouts (HARNESS_OFFICIAL_CYLINDER3D,
-HARNESS_OFFICIAL_2DPASS; methods/voxel_official.py) on spconv 2.3.8; each test that needs
+HARNESS_OFFICIAL_2DPASS; methods/voxel/official.py) on spconv 2.3.8; each test that needs
 one skips without it. The parameter counts below were read off those models.
 """
 
@@ -15,10 +15,8 @@ import numpy as np
 import pytest
 import torch
 
-from methods.cylinder3d_model import Cylinder3D
-from methods.sparse import sparse_modules
-from methods.twodpass_model import ScaleIndex, TwoDPassBaseline
-from methods.voxel_input import (
+from methods.voxel.cylinder3d_model import Cylinder3D
+from methods.voxel.input import (
     CartesianGrid,
     CylinderGrid,
     cartesian_voxels,
@@ -26,6 +24,8 @@ from methods.voxel_input import (
     inside_volume,
     voxel_features,
 )
+from methods.voxel.sparse import sparse_modules
+from methods.voxel.twodpass_model import ScaleIndex, TwoDPassBaseline
 
 # sum(p.numel() for p in model.parameters()) of the authors' models at their SemanticKITTI
 # configurations (config/semantickitti.yaml; config/2DPASS-semantickitti.yaml with
@@ -75,7 +75,7 @@ def test_fewer_levels_and_narrower_blocks_shrink_cylinder3d():
 
 
 def test_names_and_shapes_match_the_authors_one_to_one():
-    from methods.voxel_official import build_official_2dpass, build_official_cylinder3d
+    from methods.voxel.official import build_official_2dpass, build_official_cylinder3d
 
     sp = spconv_modules()
     pairs = [
@@ -120,7 +120,7 @@ def one_thread():
 
 
 def test_2dpass_forward_equals_the_authors_on_a_real_frame(shared_data, one_thread):
-    from methods.voxel_official import build_official_2dpass
+    from methods.voxel.official import build_official_2dpass
 
     sp = spconv_modules()
     official = build_official_2dpass(checkout("HARNESS_OFFICIAL_2DPASS"), sp).double().eval()
@@ -147,7 +147,7 @@ def test_2dpass_forward_equals_the_authors_on_a_real_frame(shared_data, one_thre
 
 
 def test_cylinder3d_forward_equals_the_authors_on_a_real_frame(shared_data, one_thread):
-    from methods.voxel_official import build_official_cylinder3d
+    from methods.voxel.official import build_official_cylinder3d
 
     sp = spconv_modules()
     official = build_official_cylinder3d(checkout("HARNESS_OFFICIAL_CYLINDER3D"), sp).double()
@@ -168,7 +168,7 @@ def test_cylinder3d_forward_equals_the_authors_on_a_real_frame(shared_data, one_
 def test_the_authors_cylinder3d_runs_on_the_harness_backend_as_ours_does():
     """The official adapter trains on a CPU: the authors' model on the harness's backend (no
     spconv needed at run time) gives our model's logits and gradients."""
-    from methods.voxel_official import build_official_cylinder3d
+    from methods.voxel.official import build_official_cylinder3d
 
     sp = sparse_modules("harness")
     changes = {"output_shape": [40, 30, 8], "init_size": 4, "out_fea_dim": 16}
@@ -194,7 +194,7 @@ def test_the_authors_cylinder3d_runs_on_the_harness_backend_as_ours_does():
 
 def spconv1_modules() -> SimpleNamespace:
     """The harness's backend with spconv 1.x's indice_key rule, written as its indiceConv
-    loop (not as methods/voxel_keys.py does it): a SubMConv3d whose key is stored runs
+    loop (not as methods/voxel/keys.py does it): a SubMConv3d whose key is stored runs
     that map's K offsets with its own weights 0..K-1, whatever its kernel shape."""
     sp = sparse_modules("harness")
 
@@ -233,7 +233,7 @@ SMALL_OFFICIAL = {"output_shape": [40, 30, 8], "init_size": 4, "out_fea_dim": 16
 def test_shared_keys_compute_what_the_authors_model_computed_under_spconv1():
     """indice_keys=shared against the authors' model on spconv 1.x's rule (logits and
     gradients), and per-shape is another function."""
-    from methods.voxel_official import build_official_cylinder3d
+    from methods.voxel.official import build_official_cylinder3d
 
     official = build_official_cylinder3d(
         checkout("HARNESS_OFFICIAL_CYLINDER3D"), spconv1_modules(), 5, SMALL_OFFICIAL, None
@@ -260,7 +260,7 @@ def test_shared_keys_compute_what_the_authors_model_computed_under_spconv1():
 def test_both_key_rules_equal_the_authors_model_built_on_them_on_spconv(indice_keys, one_thread):
     """The authors' model on the backend the official adapter gets on CUDA (spconv, the
     harness's namespace of it: it crashed there) equals ours under each rule."""
-    from methods.voxel_official import build_official_cylinder3d
+    from methods.voxel.official import build_official_cylinder3d
 
     spconv_modules()
     sp = sparse_modules("spconv")
@@ -284,8 +284,8 @@ def test_shared_recon_gates_all_run_along_the_first_kernel():
     """Under spconv 1.x's rule the reconstruction block's 1x3x1 and 1x1x3 gates run the
     3x1x1 offsets (its first layer's) with their own 3 weights each: each gate equals a
     plain 3x1x1 convolution holding those weights."""
-    from methods.cylinder3d_model import ReconBlock
-    from methods.voxel_keys import keyed_modules
+    from methods.voxel.cylinder3d_model import ReconBlock
+    from methods.voxel.keys import keyed_modules
 
     sp = sparse_modules("harness")
     block = ReconBlock(keyed_modules(sp, "shared"), 3, "recon").double().eval()

@@ -13,7 +13,7 @@ import numpy as np
 import torch
 
 from harness.train.engine import TrainingInterrupted
-from methods.layers import DropPath
+from methods.waffleiron.layers import DropPath
 
 from .test_engine import _train
 

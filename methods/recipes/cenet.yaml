@@ -3,7 +3,7 @@
 # ResNet-34's 3, 4, 6, 3 blocks, batch 6, one warm-up epoch then a cosine from 0.01 down
 # to 0.0001, weight decay 0.0001, Lovász weighted 1.5. Their image size, field of view,
 # channels, normalisation, heads, loss weights, augmentation and k-NN parameters are the
-# defaults of `options` (methods/cenet.py, CENetOptions).
+# defaults of `options` (methods/rangeview/cenet.py, CENetOptions).
 #
 # Where the harness differs from the authors' training:
 # - Optimiser: SGD with momentum 0.9 as theirs; the warm-up starts from 0 rather than from
@@ -18,7 +18,7 @@
 # 64 rows, over the split's range_image field of view (+15 / -25 degrees, the sensor's
 # nominal one), and the authors' 2048 columns (the Pandar64 turns 1,800 steps a sweep, so
 # no azimuth step shares a column). Sensor means / spreads and class frequencies are
-# measured on pandaset_002's training scans (methods/cenet.py). In the ego frame of the
+# measured on pandaset_002's training scans (methods/rangeview/cenet.py). In the ego frame of the
 # harness's PandaSet reader about 30 % of a frame's points are the nearest of their pixel;
 # the others are still scored, through their pixel (k-NN or nearest).
 recipe:

@@ -3,7 +3,7 @@
 # TABLE --root DATA` runs what is missing and renders the table; `harness tables` reads the
 # same rows. `reported` names the paper's row (results/reported/paper_tables.yaml).
 # Tab. 3 and 4 are scored by the benchmarks' test servers: predict them with `harness export`;
-# of Tab. 3 the harness reruns CENet, the range-view baseline (methods/cenet.py).
+# of Tab. 3 the harness reruns CENet, the range-view baseline (methods/rangeview/cenet.py).
 description: Mosco et al., 3PNet, small-data setups (SemanticKITTI sequence 04, PandaSet 3 sequences)
 repeats: 5
 best_of: 5  # the paper reports the best of 5 runs: the reproduction table's N

@@ -8,11 +8,11 @@ changes, made here from outside their code and nothing else:
   - Cylinder3D assigns `tensor.features = ...`, which spconv 2 forbids: allowed while its
     model runs;
   - both give submanifold convolutions of different kernel sizes one indice_key, which
-    spconv 2.3 refuses: the layers compute as options.indice_keys says (methods/voxel_keys.py,
+    spconv 2.3 refuses: the layers compute as options.indice_keys says (methods/voxel/keys.py,
     as the harness's Cylinder3D does): spconv 1.x's shared maps or one map per kernel shape
     (2DPASS: per shape);
   - Cylinder3D asks torch.randperm for device `get_device()`, -1 on a CPU: given "cpu";
-  - torch_scatter's scatter_max / scatter_mean come from methods.scatter, 2DPASS's Lightning
+  - torch_scatter's scatter_max / scatter_mean come from methods.voxel.scatter, 2DPASS's Lightning
     base class is a plain nn.Module, its (unused) image backbone import a stub, and its
     criterion, called inside forward, is left out (the harness computes the loss).
 """
@@ -33,13 +33,13 @@ from torch import nn
 from harness.config import RunConfig
 from harness.data.splits import Split
 from harness.errors import ConfigError, HarnessError
-from methods import scatter
-from methods.cylinder3d import Cylinder3DMethod
-from methods.official import _commit, read_only_import
-from methods.twodpass import TwoDPassMethod, scales_of
-from methods.twodpass_model import ScaleIndex
-from methods.voxel_keys import keyed_modules
-from methods.voxel_method import SparseBackendModel
+from methods.shared.official import _commit, read_only_import
+from methods.voxel import scatter
+from methods.voxel.cylinder3d import Cylinder3DMethod
+from methods.voxel.keys import keyed_modules
+from methods.voxel.method import SparseBackendModel
+from methods.voxel.twodpass import TwoDPassMethod, scales_of
+from methods.voxel.twodpass_model import ScaleIndex
 
 SHADOWING = ("network", "utils", "dataloader", "builder", "config")
 
@@ -154,7 +154,7 @@ def build_official_cylinder3d(
 ) -> OfficialCylinder3D:
     """The authors' model at config/semantickitti.yaml (their model_builder), its
     model_params updated with `changes`, its shared indice_keys computing as `indice_keys`
-    (methods/voxel_keys.py; None: their keys as written, under `sp`'s own rule)."""
+    (methods/voxel/keys.py; None: their keys as written, under `sp`'s own rule)."""
     _checked(checkout, "network/segmentator_3d_asymm_spconv.py", "Asymm_3d_spconv", "Cylinder3D")
     with _isolated(checkout, {"torch_scatter": _torch_scatter()}):
         builder = importlib.import_module("builder.model_builder")

@@ -13,7 +13,7 @@ from pykdtree.kdtree import KDTree
 
 from harness.data.labels import IGNORE
 from harness.errors import DataError
-from methods.twodpass_model import ScaleIndex
+from methods.voxel.twodpass_model import ScaleIndex
 
 
 @dataclass

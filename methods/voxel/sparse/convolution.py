@@ -34,16 +34,16 @@ import torch
 from torch import nn
 from torch.autograd.function import once_differentiable
 
-from methods.autocast import autocast_backward, autocast_forward
-from methods.sparse.kernel_map import (
+from methods.shared.autocast import autocast_backward, autocast_forward
+from methods.voxel.sparse.kernel_map import (
     KernelMap,
     Triple,
     strided_map,
     submanifold_map,
     transposed_map,
 )
-from methods.sparse.sequential import SparseModule
-from methods.sparse.tensor import SparseConvTensor
+from methods.voxel.sparse.sequential import SparseModule
+from methods.voxel.sparse.tensor import SparseConvTensor
 
 
 @dataclass(frozen=True)

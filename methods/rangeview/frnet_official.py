@@ -1,6 +1,6 @@
 """FRNet from the authors' checkout (HARNESS_OFFICIAL_FRNET), built without mmdet3d.
 
-Their model classes are imported with the stand-ins of methods/official_shims.py in
+Their model classes are imported with the stand-ins of methods/shared/official_shims.py in
 sys.modules, and built from their own SemanticKITTI config files (the base model file and
 frnet-semantickitti_seg.py, merged as mmengine merges `_base_`), the number of classes
 set to the split's plus the authors' "unlabelled" output. Nothing of the checkout stays
@@ -22,10 +22,10 @@ from torch import nn
 from harness.config import RunConfig
 from harness.data.splits import Split
 from harness.errors import ConfigError
-from methods.frnet import FRNet
-from methods.frnet_model import FRNetOutput
-from methods.official import OfficialAdapter, checkout_for, read_only_import
-from methods.official_shims import shimmed_modules
+from methods.rangeview.frnet import FRNet
+from methods.rangeview.frnet_model import FRNetOutput
+from methods.shared.official import OfficialAdapter, checkout_for, read_only_import
+from methods.shared.official_shims import shimmed_modules
 
 PACKAGE = "frnet"
 BASE_MODEL_CONFIG = "configs/_base_/models/frnet.py"

@@ -1,7 +1,7 @@
 """`cylinder3d`: Cylinder3D (Zhu et al. 2021) on the harness's data, loss and metric.
 
 The method owns its input: the cylindrical partition and its point features
-(methods/voxel_input.py), voxel labels by majority, the authors' augmentations. The model
+(methods/voxel/input.py), voxel labels by majority, the authors' augmentations. The model
 scores the occupied voxels; every original point takes its voxel's logits, as the authors'
 evaluation does (they index the dense voxel output at each point's cell). Their loss is
 CE + Lovász-softmax over the voxel labels, unweighted (the paper says weighted CE; the code,
@@ -29,9 +29,9 @@ from harness.config import (
 from harness.data.scan import Scan
 from harness.data.splits import Split
 from harness.errors import ConfigError
-from methods.cylinder3d_model import Cylinder3D
-from methods.voxel_batch import VoxelBatch, VoxelSample
-from methods.voxel_input import (
+from methods.voxel.batch import VoxelBatch, VoxelSample
+from methods.voxel.cylinder3d_model import Cylinder3D
+from methods.voxel.input import (
     AuthorAugment,
     CylinderGrid,
     author_augment,
@@ -39,8 +39,8 @@ from methods.voxel_input import (
     cylinder_partition,
     majority_labels,
 )
-from methods.voxel_keys import INDICE_KEYS
-from methods.voxel_method import (
+from methods.voxel.keys import INDICE_KEYS
+from methods.voxel.method import (
     OUTSIDE,
     VoxelMethod,
     VoxelPipeline,

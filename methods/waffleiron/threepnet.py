@@ -1,6 +1,6 @@
 """3PNet (Mosco et al.): five point-plane projections, swish gate, layer skip."""
 
-from methods.common import SegmenterMethod
+from methods.waffleiron.method import SegmenterMethod
 
 
 class ThreePNet(SegmenterMethod):

@@ -1,6 +1,6 @@
 """WaffleAndRange (Fusaro et al.): WaffleIron plus a range-image plane."""
 
-from methods.common import SegmenterMethod
+from methods.waffleiron.method import SegmenterMethod
 
 
 class WaffleAndRange(SegmenterMethod):

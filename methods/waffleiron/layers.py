@@ -28,8 +28,8 @@ import torch.nn.functional as F
 from torch import nn
 from torch.autograd.function import once_differentiable
 
-from methods.autocast import autocast_backward, autocast_forward, autocasting, full_precision
-from methods.cpu_kernels import (
+from methods.shared.autocast import autocast_backward, autocast_forward, autocasting, full_precision
+from methods.waffleiron.cpu_kernels import (
     column_covariance,
     column_moments,
     max_over_neighbours,
@@ -37,7 +37,7 @@ from methods.cpu_kernels import (
     runs_compiled,
     weighted_cell_sums,
 )
-from methods.linear import linear
+from methods.waffleiron.linear import linear
 
 
 class DropPath(nn.Module):

@@ -23,8 +23,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from methods.scatter import scatter_mean
-from methods.sparse.sites import check_sites
+from methods.voxel.scatter import scatter_mean
+from methods.voxel.sparse.sites import check_sites
 
 SLOPE = 0.1  # every LeakyReLU of the baseline
 

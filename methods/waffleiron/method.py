@@ -10,7 +10,7 @@ from harness.config import RunConfig
 from harness.data.splits import Split
 from harness.train.method import Method, input_channels
 from harness.train.pipeline import InputPipeline, PlanePipeline
-from methods.segmenter import Segmenter
+from methods.waffleiron.segmenter import Segmenter
 
 
 @dataclass(frozen=True)

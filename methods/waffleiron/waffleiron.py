@@ -1,6 +1,6 @@
 """WaffleIron (Puy et al.): xy, xz, yz planes, per-channel scale, head on tokens."""
 
-from methods.common import SegmenterMethod
+from methods.waffleiron.method import SegmenterMethod
 
 
 class WaffleIron(SegmenterMethod):

@@ -13,11 +13,11 @@ k0, k1, k2, in, out; spconv 2's, used here, as out, k0, k1, k2, in).
 The authors' code gives convolutions of different kernel shapes one indice_key; spconv 1.x
 then reused the first one's kernel offsets (xinge008/Cylinder3D#102: a 3x1x3 layer ran the
 1x3x3 offsets with its own 9 weights, a 3x3x3 layer used 9 of its 27), and spconv 2 refuses
-it. `indice_keys` picks the function (methods/voxel_keys.py): "shared", spconv 1.x's, which
+it. `indice_keys` picks the function (methods/voxel/keys.py): "shared", spconv 1.x's, which
 the published checkpoints were trained under (the default), or "per-shape", each kernel
 its own map, as in every spconv 2 port.
 
-`sp` is a sparse backend namespace (methods.sparse.sparse_modules) with spconv.pytorch's
+`sp` is a sparse backend namespace (methods.voxel.sparse.sparse_modules) with spconv.pytorch's
 SparseConvTensor, SubMConv3d, SparseConv3d and SparseInverseConv3d.
 """
 
@@ -28,9 +28,9 @@ from types import SimpleNamespace
 import torch
 from torch import nn
 
-from methods.scatter import scatter_max
-from methods.sparse.sites import check_sites
-from methods.voxel_keys import keyed_modules
+from methods.voxel.keys import keyed_modules
+from methods.voxel.scatter import scatter_max
+from methods.voxel.sparse.sites import check_sites
 
 CONTEXT_A, CONTEXT_B = (1, 3, 3), (3, 1, 3)  # the asymmetric pair of kernels
 RECON_KERNELS = ((3, 1, 1), (1, 3, 1), (1, 1, 3))
@@ -216,7 +216,7 @@ class PointVoxelEncoder(nn.Module):  # the authors' cylinder_fea
 class Cylinder3D(nn.Module):
     """forward(point features (P, 9), point -> voxel index (P,), voxel coords (V, 4) int32
     batch, rho, phi, z, batch size) -> (V, classes) voxel logits. indice_keys: "shared"
-    (spconv 1.x's function, the authors') or "per-shape" (methods/voxel_keys.py)."""
+    (spconv 1.x's function, the authors') or "per-shape" (methods/voxel/keys.py)."""
 
     def __init__(self, sp, grid=(480, 360, 32), classes: int = 20, point_features: int = 9,
                  init_size: int = 32, levels: int = 4, pooled: int = 256, compressed: int = 16,

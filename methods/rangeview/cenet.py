@@ -36,12 +36,12 @@ from harness.data.labels import IGNORE
 from harness.data.splits import Split
 from harness.errors import ConfigError
 from harness.train.method import Method
-from methods.cenet_augment import AugmentSwitches
-from methods.cenet_loss import LossWeights, class_weights
-from methods.cenet_network import ACTIVATIONS, CENetNetwork, stage_blocks
-from methods.cenet_pipeline import CENetData, CENetPipeline, SensorStatistics
-from methods.range_knn import KnnParameters
-from methods.range_projection import CHANNELS, RangeGeometry
+from methods.rangeview.cenet_augment import AugmentSwitches
+from methods.rangeview.cenet_loss import LossWeights, class_weights
+from methods.rangeview.cenet_network import ACTIVATIONS, CENetNetwork, stage_blocks
+from methods.rangeview.cenet_pipeline import CENetData, CENetPipeline, SensorStatistics
+from methods.rangeview.knn import KnnParameters
+from methods.rangeview.projection import CHANNELS, RangeGeometry
 
 # The authors' SemanticKITTI statistics (range, x, y, z, remission), from their config.
 KITTI_STATISTICS = SensorStatistics(

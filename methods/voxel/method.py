@@ -16,9 +16,9 @@ from harness.data.splits import Split
 from harness.errors import ConfigError
 from harness.train.method import Method
 from harness.train.pipeline import InputPipeline
-from methods.sparse import BACKENDS, default_backend, sparse_modules, spconv_cpu_threads
-from methods.voxel_batch import VoxelBatch, VoxelSample, collate_voxels
-from methods.voxel_input import AuthorAugment
+from methods.voxel.batch import VoxelBatch, VoxelSample, collate_voxels
+from methods.voxel.input import AuthorAugment
+from methods.voxel.sparse import BACKENDS, default_backend, sparse_modules, spconv_cpu_threads
 
 AUTO = "auto"
 
@@ -112,7 +112,7 @@ def _on_cuda(model: nn.Module) -> bool:
 
 
 class VoxelPipeline(InputPipeline):
-    """Batches of voxel samples, spconv's way (methods/voxel_batch.py)."""
+    """Batches of voxel samples, spconv's way (methods/voxel/batch.py)."""
 
     outside: str = "clip"
     outside_action: str  # what the input does with a point outside the volume (splits check)

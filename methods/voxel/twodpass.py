@@ -2,7 +2,7 @@
 on the harness's data and metric.
 
 The method owns its input: the points strictly inside the authors' volume, voxelised at
-0.1 m and at the encoder's scales (methods/voxel_input.py), the authors' augmentations (point
+0.1 m and at the encoder's scales (methods/voxel/input.py), the authors' augmentations (point
 dropout, rotation, flips, scaling, translation). The model scores points; a point outside
 the volume is left out of the score (options.outside=unscored), as the authors' validation
 does (zero logits: their "unlabelled"; their test server counts those as misses), or takes
@@ -39,16 +39,15 @@ from harness.data.scan import Scan
 from harness.data.splits import Split
 from harness.errors import ConfigError
 from harness.train.losses import lovasz_softmax
-from methods.twodpass_model import TwoDPassBaseline
-from methods.voxel_batch import VoxelBatch, VoxelSample, nearest_kept
-from methods.voxel_input import (
+from methods.voxel.batch import VoxelBatch, VoxelSample, nearest_kept
+from methods.voxel.input import (
     CartesianGrid,
     author_augment,
     cartesian_voxels,
     inside_volume,
     voxel_features,
 )
-from methods.voxel_method import (
+from methods.voxel.method import (
     OUTSIDE,
     VoxelMethod,
     VoxelPipeline,
@@ -59,6 +58,7 @@ from methods.voxel_method import (
     intensity_scale,
     scan_labels,
 )
+from methods.voxel.twodpass_model import TwoDPassBaseline
 
 # the authors' baseline at config/2DPASS-semantickitti.yaml, counted (tests/test_voxel_models.py)
 OFFICIAL_PARAMETERS = 1_933_460

@@ -31,11 +31,11 @@ from harness.data.splits import Split
 from harness.errors import HarnessError
 from harness.train.engine import safe_torch_load
 from harness.train.method import input_channels
-from methods.cenet import CENet
-from methods.cenet_network import stage_blocks
-from methods.threepnet import ThreePNet
-from methods.waffleandrange import WaffleAndRange
-from methods.waffleiron import WaffleIron
+from methods.rangeview.cenet import CENet
+from methods.rangeview.cenet_network import stage_blocks
+from methods.waffleiron.threepnet import ThreePNet
+from methods.waffleiron.waffleandrange import WaffleAndRange
+from methods.waffleiron.waffleiron import WaffleIron
 
 SHADOWING_PACKAGES = (
     "waffleiron",
@@ -67,7 +67,7 @@ REPOSITORIES = {
                                      absent_text="local_features"),
     "waffleandrange": OfficialRepository("WaffleAndRange (Bender97/WaffleAndRange)", "HARNESS_OFFICIAL_WAFFLEANDRANGE",
                                          "waffleiron.segmenter", "waffleiron/segmenter.py", "local_features"),
-    # Built by methods/frnet_official.py (its imports need methods/official_shims.py).
+    # Built by methods/rangeview/frnet_official.py (its imports need methods/shared/official_shims.py).
     "frnet": OfficialRepository("FRNet (Xiangxu-0103/FRNet)", "HARNESS_OFFICIAL_FRNET", "frnet.models",
                                 "frnet/models/backbones/frnet_backbone.py", "class FRNetBackbone"),
     "cenet": OfficialRepository("CENet (huixiancheng/CENet)", "HARNESS_OFFICIAL_CENET",

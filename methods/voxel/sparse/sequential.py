@@ -6,7 +6,7 @@ from __future__ import annotations
 
 from torch import nn
 
-from methods.sparse.tensor import SparseConvTensor
+from methods.voxel.sparse.tensor import SparseConvTensor
 
 
 class SparseModule(nn.Module):

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import torch
 
-from methods.sparse.sites import check_shape
+from methods.voxel.sparse.sites import check_shape
 
 
 class SparseConvTensor:

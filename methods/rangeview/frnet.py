@@ -1,6 +1,6 @@
 """FRNet as a harness method: its options, its input pipeline and its losses.
 
-The model is methods/frnet_model.py, the NumPy data path methods/frnet_projection.py.
+The model is methods/rangeview/frnet_model.py, the NumPy data path methods/rangeview/frnet_projection.py.
 Training follows the authors' SemanticKITTI pipeline: random flips of x and y, rotation,
 scale and translation, FrustumMix and InstanceCopy with a second scan, RangeInterpolation
 on a 64 x 2048 image; the loss is CE on the points plus, for each of the four auxiliary
@@ -37,8 +37,8 @@ from harness.geometry import rotation_z
 from harness.train.losses import lovasz_softmax
 from harness.train.method import Method
 from harness.train.pipeline import InputPipeline
-from methods.frnet_model import FRNetOutput, FrustumRangeNet
-from methods.frnet_projection import (
+from methods.rangeview.frnet_model import FRNetOutput, FrustumRangeNet
+from methods.rangeview.frnet_projection import (
     RangeView,
     frustum_cells,
     frustum_labels,

@@ -56,7 +56,7 @@ def sparse_modules(backend: str) -> SimpleNamespace:
     """The backend's SparseConvTensor, SubMConv3d, SparseConv3d, SparseInverseConv3d,
     SparseConvTranspose3d, SparseModule and SparseSequential."""
     if backend == "harness":
-        from methods.sparse import convolution, sequential, tensor
+        from methods.voxel.sparse import convolution, sequential, tensor
 
         source = SimpleNamespace(**{**vars(tensor), **vars(sequential), **vars(convolution)})
     elif backend == "spconv":

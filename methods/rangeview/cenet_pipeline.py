@@ -19,10 +19,10 @@ from harness.data.labels import IGNORE
 from harness.data.scan import Scan
 from harness.geometry import rotation_z
 from harness.train.pipeline import InputPipeline
-from methods.cenet_augment import AugmentSwitches, augment_scan
-from methods.cenet_loss import LossWeights, cenet_loss, target_channels
-from methods.range_knn import KnnParameters, knn_votes
-from methods.range_projection import (
+from methods.rangeview.cenet_augment import AugmentSwitches, augment_scan
+from methods.rangeview.cenet_loss import LossWeights, cenet_loss, target_channels
+from methods.rangeview.knn import KnnParameters, knn_votes
+from methods.rangeview.projection import (
     EMPTY,
     RangeGeometry,
     channel_image,
