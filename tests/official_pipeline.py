@@ -30,7 +30,7 @@ from harness.data.preprocess import (
 from harness.data.projections import PlaneSpec, cell_index
 from harness.data.scan import Scan
 from harness.data.splits import Split
-from methods.shared.official import import_official_module
+from methods.waffleiron.official import REPOSITORIES
 
 # The official configs pick each Cartesian plane by the axis it projects along; the codes
 # differ between WaffleIron and the two repositories derived from it.
@@ -114,7 +114,7 @@ def official_training_sample(
     builds for SemanticKITTI (max_points crop, rotation of the geometry and of the
     features' x, y, flip of x or y with p = 2/3, scale of the features by 1 +- 0.1), torch's
     random draws replaced by `draws`. Its output keeps no upsampling index (training)."""
-    transforms = import_official_module(checkout, "utils.transforms")
+    transforms = REPOSITORIES["waffleiron"].import_module(checkout, "utils.transforms")
     augmentations = transforms.Compose([
         transforms.LimitNumPoints(dims=(0, 1, 2), max_point=config.data.max_points, random=True),
         transforms.Rotation(inplace=True, dim=2),
@@ -162,7 +162,7 @@ def official_cloud(scan: Scan, with_ring: bool) -> np.ndarray:
 
 def _official_dataset(kind, checkout, scan, config, split, phase="val", augmentations=None):
     """The authors' PCDataset of one item, `scan`, whose labels are its point indices."""
-    module = import_official_module(checkout, "datasets.pc_dataset")
+    module = REPOSITORIES[kind].import_module(checkout, "datasets.pc_dataset")
     planes = list(config.model.planes)
     head, tail = FIXED_PLANES[kind]
     middle = planes[len(head) : len(planes) - len(tail)]

@@ -24,6 +24,7 @@ from methods.rangeview.frnet import (
 )
 from methods.rangeview.frnet_model import FrustumRangeNet
 from methods.rangeview.frnet_official import (
+    FRNET_CODE,
     build_official_frnet,
     official_kitti_model_config,
     official_logits,
@@ -66,6 +67,7 @@ def test_parameter_count_equals_the_live_model(checkout):
     official = build_official_frnet(checkout, 20)
     assert sum(p.numel() for p in official.parameters()) == OFFICIAL_KITTI_PARAMETERS
     assert sum(p.numel() for p in FrustumRangeNet(20).parameters()) == OFFICIAL_KITTI_PARAMETERS
+    assert FRNET_CODE.parameters == OFFICIAL_KITTI_PARAMETERS  # the declaration's
 
 
 class _Points:

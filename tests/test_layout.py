@@ -151,3 +151,71 @@ def test_the_checker_finds_a_cycle_through_three_modules():
     graph = {"a.x": {"a.y"}, "a.y": {"a.z"}, "a.z": {"a.x"}, "a.w": {"a.x"}, "a": set()}
     assert cycles(graph) == [["a.x", "a.y", "a.z"]]
     assert cycles({"a": set(), "a.x": {"a"}}) == []  # a module importing its own package
+
+
+# methods/: one package per family of methods, and one the families share; a family reaches
+# another's code only through the shared package (docs/layout.md).
+FAMILIES = ("waffleiron", "rangeview", "voxel")
+SHARED = "shared"
+
+
+def family_of(module: str) -> str | None:
+    """The family (or "shared") a methods module belongs to; None outside methods/."""
+    parts = module.split(".")
+    if parts[0] != "methods":
+        return None
+    return parts[1] if len(parts) > 1 and parts[1] in (*FAMILIES, SHARED) else "methods"
+
+
+def across_families(graph: dict[str, set[str]]) -> list[str]:
+    """Each import of a methods module into another family, or of shared code into a family."""
+    problems = []
+    for module, targets in sorted(graph.items()):
+        own = family_of(module)
+        if own is None:
+            continue
+        for target in sorted(targets):
+            theirs = family_of(target)
+            if theirs in (None, own, SHARED) or (own, theirs) == ("methods", "methods"):
+                continue
+            problems.append(f"{module} ({own}) imports {target} ({theirs})")
+    return problems
+
+
+def test_every_method_module_lives_in_a_family_or_the_shared_package():
+    loose = [m for m in source_graph() if family_of(m) == "methods" and m != "methods"]
+    assert loose == []
+    assert {family_of(m) for m in source_graph()} >= {*FAMILIES, SHARED}
+
+
+def test_families_import_each_other_only_through_the_shared_package():
+    problems = across_families(source_graph())
+    assert not problems, "\n".join(problems)
+
+
+def test_the_family_checker_flags_a_crossing_and_shared_code_leaning_on_a_family():
+    graph = {
+        "methods.voxel.a": {"methods.voxel.b", "methods.shared.c", "harness.train.method"},
+        "methods.voxel.b": {"methods.rangeview.d"},
+        "methods.shared.c": {"methods.waffleiron.e"},
+        "methods.rangeview.d": {"methods.shared.c"},
+    }
+    assert across_families(graph) == [
+        "methods.shared.c (shared) imports methods.waffleiron.e (waffleiron)",
+        "methods.voxel.b (voxel) imports methods.rangeview.d (rangeview)",
+    ]
+
+
+def test_every_built_in_method_is_declared_in_a_family_or_the_shared_package():
+    """The pyproject's entry points name modules of the families (the installed metadata
+    follows them after `pip install -e .`) and the classes they hold."""
+    import importlib
+
+    import tomllib
+
+    project = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]
+    declared = project["entry-points"]["harness.methods"]
+    for name, target in declared.items():
+        module, _, attribute = target.partition(":")
+        assert family_of(module) in (*FAMILIES, SHARED), f"{name}: {module}"
+        assert getattr(importlib.import_module(module), attribute).name == name

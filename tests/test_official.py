@@ -21,12 +21,8 @@ from harness.data.projections import PlaneSpec, cell_index
 from harness.data.splits import load_split
 from harness.errors import HarnessError
 from harness.train.method import get_method, resolve_config
-from methods.shared.official import (
-    REPOSITORIES,
-    build_official_model,
-    checkout_for,
-    load_official_checkpoint,
-)
+from methods.shared.official import load_official_checkpoint
+from methods.waffleiron.official import REPOSITORIES, build_official_model
 from tests.official_pipeline import (
     GivenGenerator,
     TrainingDraws,
@@ -50,7 +46,7 @@ def _checkout(kind):
     env = REPOSITORIES[kind].env
     if not os.environ.get(env):
         pytest.skip(f"{env} is not set")
-    return checkout_for(kind)
+    return REPOSITORIES[kind].checkout()
 
 
 def _batch(method, split, config, toy_root):
@@ -62,7 +58,7 @@ def _twin_models(kind, config, split, inputs, tmp_path):
     """The official model with random weights and BatchNorm statistics from one pass over
     `inputs`, and ours with those weights loaded from a checkpoint; both in eval mode."""
     torch.manual_seed(0)
-    official = build_official_model(kind, checkout_for(kind), config, split)
+    official = build_official_model(kind, REPOSITORIES[kind].checkout(), config, split)
     inner = getattr(official, "model", official)
     inner.train()
     with torch.no_grad():
@@ -262,7 +258,7 @@ def test_same_weights_same_training_step_as_the_official_model(kind, toy_root):
     ours_method = get_method(kind)
     config = resolve_config(ours_method, split, SMALL + ["model.drop_path=0.0"])
     torch.manual_seed(0)
-    official = build_official_model(kind, checkout_for(kind), config, split)
+    official = build_official_model(kind, REPOSITORIES[kind].checkout(), config, split)
     inner = getattr(official, "model", official)
     ours = ours_method.build_model(config, split)
     ours.load_state_dict(inner.state_dict())
@@ -310,14 +306,14 @@ def test_checkpoint_with_wrong_keys_is_named(tmp_path):
 def test_missing_or_wrong_checkout(tmp_path, monkeypatch):
     monkeypatch.delenv("HARNESS_OFFICIAL_3PNET", raising=False)
     with pytest.raises(HarnessError, match="set HARNESS_OFFICIAL_3PNET"):
-        checkout_for("3pnet")
+        REPOSITORIES["3pnet"].checkout()
     (tmp_path / "waffleiron").mkdir()
     (tmp_path / "waffleiron" / "segmenter.py").write_text("class Segmenter: pass\n")
     with pytest.raises(HarnessError, match="no network/backbone.py"):
-        checkout_for("3pnet", tmp_path)
+        REPOSITORIES["3pnet"].checkout(tmp_path)
     with pytest.raises(HarnessError, match="is not the one of WaffleAndRange"):
-        checkout_for("waffleandrange", tmp_path)
-    assert checkout_for("waffleiron", tmp_path) == tmp_path
+        REPOSITORIES["waffleandrange"].checkout(tmp_path)
+    assert REPOSITORIES["waffleiron"].checkout(tmp_path) == tmp_path
 
 
 @pytest.mark.parametrize("kind", ["3pnet", "waffleiron", "waffleandrange"])
@@ -341,7 +337,7 @@ def test_importing_a_checkout_writes_nothing_beside_it(tmp_path, monkeypatch):
     Cylinder3D's dataloader does): neither bytecode nor numba's cache lands in the
     checkout, even where writing is allowed and the environment does not forbid it; numba's
     cache goes to NUMBA_CACHE_DIR."""
-    from methods.shared.official import import_official_module
+    from methods.shared.official import OfficialCode
 
     checkout, cache = tmp_path / "checkout", tmp_path / "numba-cache"
     (checkout / "utils").mkdir(parents=True)
@@ -351,6 +347,9 @@ def test_importing_a_checkout_writes_nothing_beside_it(tmp_path, monkeypatch):
     )
     monkeypatch.setattr("sys.dont_write_bytecode", False)
     monkeypatch.setenv("NUMBA_CACHE_DIR", str(cache))
-    assert import_official_module(checkout, "utils.kernel").twice(21) == 42
+    code = OfficialCode(
+        "a kernel", "UNUSED", "utils.kernel", "utils/kernel.py", "twice", ("utils",)
+    )
+    assert code.import_module(checkout).twice(21) == 42
     assert sorted(p.name for p in checkout.rglob("*")) == ["__init__.py", "kernel.py", "utils"]
     assert any(cache.rglob("*.nbi"))  # the cache was written, elsewhere

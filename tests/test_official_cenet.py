@@ -23,10 +23,10 @@ from methods.rangeview.cenet import KITTI_STATISTICS, OFFICIAL_PARAMETERS, PANDA
 from methods.rangeview.cenet_augment import AugmentSwitches
 from methods.rangeview.cenet_loss import LossWeights, class_weights
 from methods.rangeview.cenet_network import CENetNetwork
+from methods.rangeview.cenet_official import CENET_CODE, build_official_cenet
 from methods.rangeview.cenet_pipeline import CENetData, range_sample
 from methods.rangeview.knn import KnnParameters
 from methods.rangeview.projection import RangeGeometry, project
-from methods.shared.official import build_official_cenet, checkout_for, import_official_module
 from methods.waffleiron.segmenter import count_parameters
 
 KITTI_OUTPUTS = 20  # the authors' SemanticKITTI model: 19 classes + unlabeled
@@ -38,14 +38,14 @@ UNUSED_IMPORTS = ("cv2", "torchvision")
 def checkout():
     if not os.environ.get("HARNESS_OFFICIAL_CENET"):
         pytest.skip("HARNESS_OFFICIAL_CENET is not set")
-    return checkout_for("cenet")
+    return CENET_CODE.checkout()
 
 
 def official_module(checkout, name):
     stand_ins = {n: types.ModuleType(n) for n in UNUSED_IMPORTS if n not in sys.modules}
     sys.modules.update(stand_ins)
     try:
-        return import_official_module(checkout, name)
+        return CENET_CODE.import_module(checkout, name)
     finally:
         for n in stand_ins:
             sys.modules.pop(n, None)
@@ -80,6 +80,7 @@ def test_parameter_count_equals_the_official_model(checkout):
     ours = CENetNetwork(5, KITTI_OUTPUTS)
     print(f"parameters: ours {count_parameters(ours):,}, official {count_parameters(official):,}")
     assert count_parameters(ours) == count_parameters(official) == OFFICIAL_PARAMETERS
+    assert CENET_CODE.parameters == OFFICIAL_PARAMETERS  # the declaration's
 
 
 @pytest.mark.parametrize("name", ["pandaset", "semantickitti-format"])

@@ -75,7 +75,12 @@ def test_fewer_levels_and_narrower_blocks_shrink_cylinder3d():
 
 
 def test_names_and_shapes_match_the_authors_one_to_one():
-    from methods.voxel.official import build_official_2dpass, build_official_cylinder3d
+    from methods.voxel.official import (
+        CYLINDER3D_CODE,
+        TWODPASS_CODE,
+        build_official_2dpass,
+        build_official_cylinder3d,
+    )
 
     sp = spconv_modules()
     pairs = [
@@ -87,6 +92,7 @@ def test_names_and_shapes_match_the_authors_one_to_one():
     for ours, official, parameters in pairs:
         assert shapes(ours) == shapes(official)
         assert count(official) == parameters
+    assert (CYLINDER3D_CODE.parameters, TWODPASS_CODE.parameters) == tuple(p for *_, p in pairs)
 
 
 def real_frame(shared_data, radius: float):

@@ -9,11 +9,8 @@ in sys.modules afterwards.
 
 from __future__ import annotations
 
-import contextlib
 import copy
 import importlib
-import sys
-from collections.abc import Iterator
 from pathlib import Path
 
 import torch
@@ -24,10 +21,17 @@ from harness.data.splits import Split
 from harness.errors import ConfigError
 from methods.rangeview.frnet import FRNet
 from methods.rangeview.frnet_model import FRNetOutput
-from methods.shared.official import OfficialAdapter, checkout_for, read_only_import
-from methods.shared.official_shims import shimmed_modules
+from methods.shared.official import OfficialAdapter, OfficialCode
+from methods.shared.official_shims import shim_modules
 
 PACKAGE = "frnet"
+# Counted on the authors' model (Xiangxu-0103/FRNet at d3749c8, built with the shims of
+# methods/shared/official_shims.py from configs/frnet/frnet-semantickitti_seg.py: 20 outputs).
+FRNET_CODE = OfficialCode(
+    "FRNet (Xiangxu-0103/FRNet)", "HARNESS_OFFICIAL_FRNET", f"{PACKAGE}.models",
+    "frnet/models/backbones/frnet_backbone.py", "class FRNetBackbone", (PACKAGE,),
+    shims=shim_modules, parameters=10_029_572,
+)  # fmt: skip
 BASE_MODEL_CONFIG = "configs/_base_/models/frnet.py"
 KITTI_CONFIG = "configs/frnet/frnet-semantickitti_seg.py"
 
@@ -62,18 +66,9 @@ def official_kitti_data_config(checkout: Path) -> dict:
     return {step["type"]: step for step in values["train_pipeline"]}
 
 
-@contextlib.contextmanager
-def official_package(checkout: Path) -> Iterator[None]:
+def official_package(checkout: Path):
     """The checkout's `frnet` package importable, with the shims, for the duration of the block."""
-    saved_path = list(sys.path)
-    sys.path.insert(0, str(checkout))
-    try:
-        with shimmed_modules(), read_only_import():
-            yield
-    finally:
-        sys.path[:] = saved_path
-        for name in [n for n in sys.modules if n == PACKAGE or n.startswith(PACKAGE + ".")]:
-            del sys.modules[name]
+    return FRNET_CODE.isolated(checkout)
 
 
 def build_official_frnet(
@@ -135,7 +130,7 @@ class OfficialFRNetModule(nn.Module):
 class FRNetOfficial(OfficialAdapter, FRNet):
     name = "frnet-official"
     summary = "FRNet from the authors' code (HARNESS_OFFICIAL_FRNET, mmdet3d shimmed), harness data/loss/metric"
-    kind = "frnet"
+    official = FRNET_CODE
 
     def build_model(self, config: RunConfig, split: Split) -> nn.Module:
         options = self.options_of(config)
@@ -143,6 +138,6 @@ class FRNetOfficial(OfficialAdapter, FRNet):
             raise ConfigError(f"frnet-official: the authors' model is ResNet-34 of width 128 (model.depth=34, "
                               f"model.channels=128), got {config.model.depth} and {config.model.channels}")  # fmt: skip
         model = build_official_frnet(
-            checkout_for(self.kind), len(split.classes) + 1, (options.height, options.width)
+            self.checkout(), len(split.classes) + 1, (options.height, options.width)
         )
         return OfficialFRNetModule(model)

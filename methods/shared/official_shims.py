@@ -2,8 +2,8 @@
 
 FRNet (Xiangxu-0103/FRNet) is written against mmcv, mmengine, mmdet3d and torch_scatter,
 none of which install on the harness's machines. Its model code calls few of them; this
-module provides exactly those names as plain PyTorch, installs them in sys.modules for the
-duration of an import (`shimmed_modules`), and takes them out again afterwards.
+module provides exactly those names as plain PyTorch (`shim_modules`), which FRNet's
+declaration (methods/rangeview/frnet_official.py) puts in sys.modules while it imports.
 
 What is shimmed (module: names), and how:
 - torch_scatter: scatter_mean, scatter_max — torch.Tensor.scatter_reduce ("mean", "amax";
@@ -30,13 +30,12 @@ What is shimmed (module: names), and how:
 
 from __future__ import annotations
 
-import contextlib
-import sys
 import types
-from collections.abc import Iterator
 
 import torch
 from torch import nn
+
+from methods.shared.official import shim_module
 
 
 def scatter_mean(src: torch.Tensor, index: torch.Tensor, dim: int = 0) -> torch.Tensor:
@@ -224,46 +223,26 @@ TRANSFORMS = Registry("TRANSFORMS")
 DATASETS = Registry("DATASETS")
 
 
-def _module(name: str, **attributes) -> types.ModuleType:
-    module = types.ModuleType(name)
-    module.__dict__.update(attributes)
-    return module
-
-
 def shim_modules() -> dict[str, types.ModuleType]:
     """Every module name FRNet's model and transform code imports, mapped to its stand-in."""
     aliases = {"ConfigType": dict, "OptConfigType": dict, "OptMultiConfig": dict}
     return {
-        "torch_scatter": _module("torch_scatter", scatter_mean=scatter_mean, scatter_max=scatter_max),
-        "mmcv": _module("mmcv"),
-        "mmcv.cnn": _module("mmcv.cnn", ConvModule=ConvModule, build_activation_layer=build_activation_layer,
+        "torch_scatter": shim_module("torch_scatter", scatter_mean=scatter_mean, scatter_max=scatter_max),
+        "mmcv": shim_module("mmcv"),
+        "mmcv.cnn": shim_module("mmcv.cnn", ConvModule=ConvModule, build_activation_layer=build_activation_layer,
                             build_conv_layer=build_conv_layer, build_norm_layer=build_norm_layer),
-        "mmcv.transforms": _module("mmcv.transforms", BaseTransform=BaseTransform, Compose=Compose),
-        "mmengine": _module("mmengine"),
-        "mmengine.model": _module("mmengine.model", BaseModule=BaseModule,
+        "mmcv.transforms": shim_module("mmcv.transforms", BaseTransform=BaseTransform, Compose=Compose),
+        "mmengine": shim_module("mmengine"),
+        "mmengine.model": shim_module("mmengine.model", BaseModule=BaseModule,
                                   BaseDataPreprocessor=BaseDataPreprocessor),
-        "mmengine.utils": _module("mmengine.utils", is_list_of=is_list_of),
-        "mmdet3d": _module("mmdet3d"),
-        "mmdet3d.registry": _module("mmdet3d.registry", MODELS=MODELS, TRANSFORMS=TRANSFORMS, DATASETS=DATASETS),
-        "mmdet3d.datasets": _module("mmdet3d.datasets", Seg3DDataset=Seg3DDataset),
-        "mmdet3d.utils": _module("mmdet3d.utils", **aliases),
-        "mmdet3d.models": _module("mmdet3d.models", Base3DDecodeHead=Base3DDecodeHead,
+        "mmengine.utils": shim_module("mmengine.utils", is_list_of=is_list_of),
+        "mmdet3d": shim_module("mmdet3d"),
+        "mmdet3d.registry": shim_module("mmdet3d.registry", MODELS=MODELS, TRANSFORMS=TRANSFORMS, DATASETS=DATASETS),
+        "mmdet3d.datasets": shim_module("mmdet3d.datasets", Seg3DDataset=Seg3DDataset),
+        "mmdet3d.utils": shim_module("mmdet3d.utils", **aliases),
+        "mmdet3d.models": shim_module("mmdet3d.models", Base3DDecodeHead=Base3DDecodeHead,
                                   EncoderDecoder3D=EncoderDecoder3D),
-        "mmdet3d.structures": _module("mmdet3d.structures"),
-        "mmdet3d.structures.det3d_data_sample": _module("mmdet3d.structures.det3d_data_sample",
+        "mmdet3d.structures": shim_module("mmdet3d.structures"),
+        "mmdet3d.structures.det3d_data_sample": shim_module("mmdet3d.structures.det3d_data_sample",
                                                         SampleList=list, OptSampleList=list),
     }  # fmt: skip
-
-
-@contextlib.contextmanager
-def shimmed_modules() -> Iterator[None]:
-    """The stand-ins in sys.modules while the block runs; whatever was there before, after."""
-    shims = shim_modules()
-    saved = {name: sys.modules[name] for name in shims if name in sys.modules}
-    sys.modules.update(shims)
-    try:
-        yield
-    finally:
-        for name in shims:
-            sys.modules.pop(name, None)
-        sys.modules.update(saved)

@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import contextlib
 import importlib
-import os
 import sys
 from pathlib import Path
 from types import ModuleType, SimpleNamespace
@@ -32,22 +31,18 @@ from torch import nn
 
 from harness.config import RunConfig
 from harness.data.splits import Split
-from harness.errors import ConfigError, HarnessError
-from methods.shared.official import _commit, read_only_import
+from harness.errors import ConfigError
+from methods.shared.official import OfficialAdapter, OfficialCode, shim_module
 from methods.voxel import scatter
+from methods.voxel.cylinder3d import OFFICIAL_PARAMETERS as CYLINDER3D_PARAMETERS
 from methods.voxel.cylinder3d import Cylinder3DMethod
 from methods.voxel.keys import keyed_modules
 from methods.voxel.method import SparseBackendModel
+from methods.voxel.twodpass import OFFICIAL_PARAMETERS as TWODPASS_PARAMETERS
 from methods.voxel.twodpass import TwoDPassMethod, scales_of
 from methods.voxel.twodpass_model import ScaleIndex
 
-SHADOWING = ("network", "utils", "dataloader", "builder", "config")
-
-
-def _module(name: str, **attributes) -> ModuleType:
-    module = ModuleType(name)
-    module.__dict__.update(attributes)
-    return module
+PACKAGES = ("network", "utils", "dataloader", "builder", "config")
 
 
 def _torch_scatter() -> ModuleType:
@@ -59,40 +54,39 @@ def _torch_scatter() -> ModuleType:
         assert dim == 0
         return scatter.scatter_mean(values, index, int(index.max()) + 1)
 
-    return _module("torch_scatter", scatter_max=scatter_max, scatter_mean=scatter_mean)
+    return shim_module("torch_scatter", scatter_max=scatter_max, scatter_mean=scatter_mean)
 
 
-@contextlib.contextmanager
-def _isolated(checkout: Path, stubs: dict[str, ModuleType]):
-    """The checkout's packages importable and the stubs in place; afterwards the module
-    table is as before (the imported modules keep working)."""
+class LightningBaseModel(nn.Module):
+    """2DPASS's Lightning base class as a plain module: the harness trains it."""
 
-    def purge():
-        return {n: sys.modules.pop(n) for n in list(sys.modules) if n.split(".")[0] in SHADOWING}
+    def __init__(self, config):
+        super().__init__()
 
-    saved, saved_path = purge(), list(sys.path)
-    saved_stubs = {n: sys.modules.get(n) for n in stubs}
-    sys.path.insert(0, str(checkout))
-    sys.modules.update(stubs)
-    try:
-        with contextlib.redirect_stdout(sys.stderr), read_only_import():
-            yield
-    finally:
-        sys.path[:] = saved_path
-        purge()
-        sys.modules.update(saved)
-        for name, module in saved_stubs.items():
-            if module is None:
-                sys.modules.pop(name, None)
-            else:
-                sys.modules[name] = module
+    def save_hyperparameters(self):
+        pass
 
 
-def _checked(checkout: Path, marker: str, text: str, what: str) -> Path:
-    path = checkout / marker
-    if not path.is_file() or text not in path.read_text():
-        raise HarnessError(f"{checkout}: not a checkout of {what} (no {marker} with {text!r})")
-    return checkout
+def _twodpass_shims() -> dict[str, ModuleType]:
+    return {
+        "torch_scatter": _torch_scatter(),
+        "network.base_model": shim_module("network.base_model", LightningBaseModel=LightningBaseModel),
+        "torchvision": shim_module("torchvision"),
+        "torchvision.models": shim_module("torchvision.models"),
+        "torchvision.models.resnet": shim_module("torchvision.models.resnet", resnet34=None),
+    }  # fmt: skip
+
+
+CYLINDER3D_CODE = OfficialCode(
+    "Cylinder3D (xinge008/Cylinder3D)", "HARNESS_OFFICIAL_CYLINDER3D",
+    "network.segmentator_3d_asymm_spconv", "network/segmentator_3d_asymm_spconv.py",
+    "Asymm_3d_spconv", PACKAGES, shims=lambda: {"torch_scatter": _torch_scatter()},
+    parameters=CYLINDER3D_PARAMETERS,
+)  # fmt: skip
+TWODPASS_CODE = OfficialCode(
+    "2DPASS (yanx27/2DPASS)", "HARNESS_OFFICIAL_2DPASS", "network.baseline", "network/baseline.py",
+    "class SPVBlock", PACKAGES, shims=_twodpass_shims, parameters=TWODPASS_PARAMETERS,
+)  # fmt: skip
 
 
 class SettableFeatures(contextlib.ContextDecorator):
@@ -155,10 +149,9 @@ def build_official_cylinder3d(
     """The authors' model at config/semantickitti.yaml (their model_builder), its
     model_params updated with `changes`, its shared indice_keys computing as `indice_keys`
     (methods/voxel/keys.py; None: their keys as written, under `sp`'s own rule)."""
-    _checked(checkout, "network/segmentator_3d_asymm_spconv.py", "Asymm_3d_spconv", "Cylinder3D")
-    with _isolated(checkout, {"torch_scatter": _torch_scatter()}):
+    with CYLINDER3D_CODE.isolated(CYLINDER3D_CODE.checkout(checkout)):
         builder = importlib.import_module("builder.model_builder")
-        segmentator = importlib.import_module("network.segmentator_3d_asymm_spconv")
+        segmentator = importlib.import_module(CYLINDER3D_CODE.module)
         segmentator.spconv = sp if indice_keys is None else keyed_modules(sp, indice_keys)
         params = yaml.safe_load((checkout / "config/semantickitti.yaml").read_text())[
             "model_params"
@@ -194,24 +187,8 @@ def build_official_2dpass(
 ) -> OfficialTwoDPass:
     """The authors' baseline at config/2DPASS-semantickitti.yaml (main.py --baseline_only),
     its model_params and dataset_params updated with `changes` (section -> values)."""
-    _checked(checkout, "network/baseline.py", "class SPVBlock", "2DPASS")
-
-    class LightningBaseModel(nn.Module):
-        def __init__(self, config):
-            super().__init__()
-
-        def save_hyperparameters(self):
-            pass
-
-    stubs = {
-        "torch_scatter": _torch_scatter(),
-        "network.base_model": _module("network.base_model", LightningBaseModel=LightningBaseModel),
-        "torchvision": _module("torchvision"),
-        "torchvision.models": _module("torchvision.models"),
-        "torchvision.models.resnet": _module("torchvision.models.resnet", resnet34=None),
-    }
-    with _isolated(checkout, stubs):
-        baseline = importlib.import_module("network.baseline")
+    with TWODPASS_CODE.isolated(TWODPASS_CODE.checkout(checkout)):
+        baseline = importlib.import_module(TWODPASS_CODE.module)
         spconv = importlib.import_module("spconv.pytorch")  # its blocks are spconv's modules
         blocks = {"SparseModule": spconv.SparseModule, "SparseSequential": spconv.SparseSequential}
         keyed = keyed_modules(SimpleNamespace(**{**vars(sp), **blocks}), "per-shape")
@@ -228,44 +205,12 @@ def build_official_2dpass(
     return OfficialTwoDPass(model)
 
 
-def official_checkout(env: str, marker: str, text: str, what: str) -> Path:
-    raw = os.environ.get(env)
-    if not raw:
-        raise HarnessError(
-            f"the official {what} needs a checkout of it: set {env}=/path/to/checkout"
-        )
-    return _checked(Path(raw).expanduser(), marker, text, what)
-
-
-class OfficialVoxelAdapter:
-    """Mixin: the harness's method (recipe, options, pipeline) with the authors' model."""
-
-    env: str
-    marker: tuple[str, str, str]  # file, a text it holds, the repository's name
-
-    def checkout(self) -> Path:
-        return official_checkout(self.env, *self.marker)
-
-    def provenance(self) -> dict:
-        checkout = self.checkout()
-        return {
-            **super().provenance(),
-            "official_checkout": str(checkout),
-            "official_commit": _commit(checkout),
-        }
-
-
-class Cylinder3DOfficial(OfficialVoxelAdapter, Cylinder3DMethod):
+class Cylinder3DOfficial(OfficialAdapter, Cylinder3DMethod):
     name = "cylinder3d-official"
     summary = (
         "Cylinder3D from the authors' code (HARNESS_OFFICIAL_CYLINDER3D), harness data/loss/metric"
     )
-    env = "HARNESS_OFFICIAL_CYLINDER3D"
-    marker = (
-        "network/segmentator_3d_asymm_spconv.py",
-        "Asymm_3d_spconv",
-        "Cylinder3D (xinge008/Cylinder3D)",
-    )
+    official = CYLINDER3D_CODE
 
     def build_sparse_model(self, sp, config: RunConfig, split: Split) -> nn.Module:
         o = self.options_of(config)
@@ -280,11 +225,10 @@ class Cylinder3DOfficial(OfficialVoxelAdapter, Cylinder3DMethod):
         )
 
 
-class TwoDPassOfficial(OfficialVoxelAdapter, TwoDPassMethod):
+class TwoDPassOfficial(OfficialAdapter, TwoDPassMethod):
     name = "2dpass-official"
     summary = "2DPASS* baseline from the authors' code (HARNESS_OFFICIAL_2DPASS), harness data/loss/metric"
-    env = "HARNESS_OFFICIAL_2DPASS"
-    marker = ("network/baseline.py", "class SPVBlock", "2DPASS (yanx27/2DPASS)")
+    official = TWODPASS_CODE
 
     def build_model(self, config: RunConfig, split: Split) -> nn.Module:
         # the authors' blocks subclass spconv's SparseModule: spconv on every device
