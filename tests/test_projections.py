@@ -127,3 +127,28 @@ def test_range_origin_switch_on_pandaset(origin, row):
     rows = protocol(outcome, config, 1, torch.device("cpu"), split, method)["range_image_rows"]
     height = "0.0" if origin == "scan" else "1.5"
     assert rows == f"elevation from {height} m above the scan frame's origin"
+
+
+def test_the_spherical_projection_by_hand_and_its_switches():
+    """Rows and columns worked out on paper: 64 x 2048 rows over [-25°, +3°] (a row spans
+    28/64 = 0.4375°), column 0 behind the sensor, clockwise seen from above."""
+    from harness.data.projections import Spherical, spherical_pixels
+
+    sphere = Spherical(64, 2048, fov_up=3.0, fov_down=-25.0)
+    tan = np.tan(np.deg2rad([0.0, -10.0, 2.0, -30.0, 10.0]))
+    points = np.stack([np.ones(5), np.zeros(5), tan], axis=1).astype(np.float32)
+    points = np.concatenate([points, [[0, 0, 0], [0, 1, 0], [-1, -1e-3, 0]]]).astype(np.float32)
+    rows, cols = spherical_pixels(points, sphere)
+    # 3° / 0.4375° = 6.86 rows above the horizon; 13° -> 29.7; 1° -> 2.3; below and above the
+    # field of view: the last and first rows; the origin on the horizon's row.
+    assert rows.tolist() == [6, 29, 2, 63, 0, 6, 6, 6]
+    # ahead: the middle; +y (left) a quarter turn before it; just right of straight behind: the last
+    assert cols.tolist() == [1024] * 6 + [512, 2047]
+    top = Spherical(64, 2048, 3.0, -25.0, float32_angles=True, origin_on_top=True)
+    assert spherical_pixels(points, top)[0].tolist() == [6, 29, 2, 63, 0, 0, 6, 6]
+    # 40 rows over the field of view (0.7° each): below it, the 40th row, not the 64th
+    few = Spherical(64, 2048, 3.0, -25.0, fov_rows=40)
+    assert spherical_pixels(points, few)[0].tolist() == [4, 18, 1, 39, 0, 4, 4, 4]
+    # elevation from 1 m up: a point 1 m up and 1 m ahead is on the horizon there
+    raised = Spherical(64, 2048, 3.0, -25.0, origin_z=1.0)
+    assert spherical_pixels(np.array([[1, 0, 1]], np.float32), raised)[0].tolist() == [6]

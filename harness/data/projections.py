@@ -134,16 +134,60 @@ def _polar(points, plane):
 
 def _range_image(points, plane, ring):
     height, width = plane.shape
-    yaw = np.arctan2(points[:, 1], points[:, 0])
-    cols = np.floor(0.5 * (1.0 - yaw / np.pi) * width).astype(np.int64)
+    cols = spherical_columns(points, width)
     if ring is not None:
         return np.asarray(ring, dtype=np.int64), cols
-    if plane.origin_z:
-        points = points - np.asarray([0.0, 0.0, plane.origin_z], dtype=points.dtype)
-    depth = np.maximum(row_norms(points), 1e-6)
-    pitch = np.arcsin(np.clip(points[:, 2] / depth, -1.0, 1.0))
-    up, down = plane.fov_up / 180.0 * np.pi, plane.fov_down / 180.0 * np.pi
-    rows_used = plane.fov_rows or height
-    # Eq. 7: f = |f_up| + |f_down|; the field of view spans the first `rows_used` rows.
+    sphere = Spherical(height, width, plane.fov_up, plane.fov_down, fov_rows=plane.fov_rows,
+                       origin_z=plane.origin_z, min_depth=1e-6)  # fmt: skip
+    return spherical_rows(points, sphere), cols
+
+
+@dataclass(frozen=True)
+class Spherical:
+    """The spherical projection of every range image (the WaffleIron family's range plane,
+    CENet's image, FRNet's frusta), with the switches that reproduce each author's
+    arithmetic and clipping (Eq. 7: f = |f_up| + |f_down|)."""
+
+    height: int
+    width: int
+    fov_up: float  # degrees above the horizon of the top row's upper edge
+    fov_down: float  # degrees (negative: below the horizon) of the field of view's lower edge
+    fov_rows: int | None = None  # the rows the field of view spans (None: all); below, the last
+    origin_z: float = 0.0  # metres above the frame's origin where elevation is measured from
+    min_depth: float = 0.0  # a range below it counts as it (WaffleAndRange's guard: 1e-6)
+    float32_angles: bool = False  # the bounds rounded to float32, summed in float32 (FRNet)
+    origin_on_top: bool = False  # a point at the origin on the top row (FRNet's NaN pitch, zeroed)
+
+
+def spherical_columns(points: np.ndarray, width: int) -> np.ndarray:
+    """(N,) int64 column of every point: azimuth atan2(y, x), the image starting behind the
+    sensor and turning clockwise, clamped into the image. In the points' precision."""
+    yaw = np.arctan2(points[:, 1], points[:, 0])
+    return np.clip(np.floor(0.5 * (1.0 - yaw / np.pi) * width), 0, width - 1).astype(np.int64)
+
+
+def spherical_rows(points: np.ndarray, sphere: Spherical) -> np.ndarray:
+    """(N,) int64 row of every point: its elevation within [fov_down, fov_up] spread over
+    the field of view's rows, clamped into them. The arithmetic stays in the points' precision
+    and in the published order, so a point on a row edge falls on the authors' side."""
+    if sphere.origin_z:
+        points = points - np.asarray([0.0, 0.0, sphere.origin_z], dtype=points.dtype)
+    depth = row_norms(points[:, :3])  # never below |z|, so z / depth needs no clipping
+    if sphere.min_depth:
+        depth = np.maximum(depth, sphere.min_depth)
+    with np.errstate(invalid="ignore", divide="ignore"):  # a point at the origin: NaN
+        pitch = np.arcsin(points[:, 2] / depth)
+    if not sphere.origin_on_top:
+        pitch = np.where(depth > 0, pitch, pitch.dtype.type(0))  # on the horizon's row
+    if sphere.float32_angles:
+        up, down = np.float32(np.deg2rad(sphere.fov_up)), np.float32(np.deg2rad(sphere.fov_down))
+    else:
+        up, down = sphere.fov_up / 180.0 * np.pi, sphere.fov_down / 180.0 * np.pi
+    rows_used = sphere.fov_rows or sphere.height
     rows = np.floor((1.0 - (pitch + abs(down)) / (abs(up) + abs(down))) * rows_used)
-    return np.minimum(rows.astype(np.int64), rows_used - 1), cols
+    return np.clip(np.nan_to_num(rows, nan=0.0), 0, rows_used - 1).astype(np.int64)
+
+
+def spherical_pixels(points: np.ndarray, sphere: Spherical) -> tuple[np.ndarray, np.ndarray]:
+    """(rows, columns) int64 of every point on the range image `sphere` describes."""
+    return spherical_rows(points, sphere), spherical_columns(points, sphere.width)

@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from harness.data.labels import IGNORE
+from harness.data.projections import Spherical, spherical_pixels
 
 
 @dataclass(frozen=True)
@@ -27,19 +28,9 @@ class RangeView:
 
 def frustum_cells(points: np.ndarray, view: RangeView) -> tuple[np.ndarray, np.ndarray]:
     """(rows, columns) int64 of each point's pixel, in float32 arithmetic as the authors'."""
-    xyz = np.asarray(points[:, :3], dtype=np.float32)
-    up, down = np.float32(np.deg2rad(view.fov_up)), np.float32(np.deg2rad(view.fov_down))
-    depth = np.linalg.norm(xyz, axis=1)
-    with np.errstate(
-        invalid="ignore", divide="ignore"
-    ):  # a point at the origin: row 0 after clamping
-        pitch = np.arcsin(xyz[:, 2] / depth)
-    yaw = -np.arctan2(xyz[:, 1], xyz[:, 0])
-    column = np.float32(0.5) * (yaw / np.float32(np.pi) + np.float32(1.0)) * np.float32(view.width)
-    row = (np.float32(1.0) - (pitch + abs(down)) / (abs(down) + abs(up))) * np.float32(view.height)
-    rows = np.clip(np.nan_to_num(np.floor(row), nan=0.0), 0, view.height - 1).astype(np.int64)
-    columns = np.clip(np.floor(column), 0, view.width - 1).astype(np.int64)
-    return rows, columns
+    sphere = Spherical(view.height, view.width, view.fov_up, view.fov_down,
+                       float32_angles=True, origin_on_top=True)  # fmt: skip
+    return spherical_pixels(np.asarray(points[:, :3], dtype=np.float32), sphere)
 
 
 @dataclass(frozen=True)

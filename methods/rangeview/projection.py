@@ -14,6 +14,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from harness.data.projections import Spherical, spherical_pixels
+
 CHANNELS = ("range", "x", "y", "z", "remission")
 EMPTY = -1  # the value of a channel, and the point index, at a pixel no point lands on
 
@@ -40,19 +42,9 @@ class RangeImage:
 
 
 def point_pixels(points: np.ndarray, geometry: RangeGeometry) -> tuple[np.ndarray, np.ndarray]:
-    """(rows, columns) int64 of every point. The arithmetic stays in float32 and in the
-    order of the published projection, so a point on a pixel edge falls on the same side."""
-    depth = np.linalg.norm(points, 2, axis=1)
-    fov_down = abs(geometry.fov_down / 180.0 * np.pi)
-    fov = fov_down + abs(geometry.fov_up / 180.0 * np.pi)
-    yaw = -np.arctan2(points[:, 1], points[:, 0])
-    with np.errstate(invalid="ignore", divide="ignore"):  # a point at the origin: pitch 0
-        pitch = np.where(depth > 0, np.arcsin(points[:, 2] / depth), np.float32(0))
-    column = np.floor(0.5 * (yaw / np.pi + 1.0) * geometry.width)
-    row = np.floor((1.0 - (pitch + fov_down) / fov) * geometry.height)
-    column = np.clip(column, 0, geometry.width - 1).astype(np.int64)
-    row = np.clip(row, 0, geometry.height - 1).astype(np.int64)
-    return row, column
+    """(rows, columns) int64 of every point, in float32 as the published projection."""
+    sphere = Spherical(geometry.height, geometry.width, geometry.fov_up, geometry.fov_down)
+    return spherical_pixels(np.asarray(points, dtype=np.float32), sphere)
 
 
 def project(points: np.ndarray, geometry: RangeGeometry) -> RangeImage:
