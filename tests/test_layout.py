@@ -219,3 +219,15 @@ def test_every_built_in_method_is_declared_in_a_family_or_the_shared_package():
         module, _, attribute = target.partition(":")
         assert family_of(module) in (*FAMILIES, SHARED), f"{name}: {module}"
         assert getattr(importlib.import_module(module), attribute).name == name
+
+
+def test_no_function_in_methods_is_over_80_lines():
+    """The house rule, measured with ast from `def` to the last line of the body."""
+    long = [
+        f"{path.relative_to(ROOT)}:{node.lineno} {node.name} ({node.end_lineno - node.lineno + 1})"
+        for path in sorted((ROOT / "methods").rglob("*.py"))
+        for node in ast.walk(ast.parse(path.read_text()))
+        if isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef)
+        and node.end_lineno - node.lineno + 1 > 80
+    ]
+    assert long == []
