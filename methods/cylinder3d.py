@@ -5,7 +5,8 @@ The method owns its input: the cylindrical partition and its point features
 scores the occupied voxels; every original point takes its voxel's logits, as the authors'
 evaluation does (they index the dense voxel output at each point's cell). Their loss is
 CE + Lovász-softmax over the voxel labels, unweighted (the paper says weighted CE; the code,
-loss_builder.py, passes no weights): the harness's segmentation_loss on the voxels is that.
+loss_builder.py, passes no weights), on their 20 outputs: SemanticKITTI's classes after
+an "unlabelled" output (options.unlabeled_output), voxel_method.voxel_loss.
 """
 
 from __future__ import annotations
@@ -49,6 +50,7 @@ from methods.voxel_method import (
     check_outside,
     check_volume,
     intensity_scale,
+    outputs_of,
     scan_labels,
 )
 
@@ -74,6 +76,7 @@ class Cylinder3DOptions:
     sparse_backend: str = "auto"  # auto (spconv on CUDA where installed, else harness), harness, spconv
     outside: str = "clip"  # a point outside the volume: clip (the authors': clipped in, scored), unscored
     indice_keys: str = "shared"  # shared: spconv 1.x's reuse of a key's map across kernel shapes (the authors'); per-shape
+    unlabeled_output: bool = True  # the authors' extra "unlabelled" output (channel 0), trained, never predicted
     # fmt: on
     # The range of each number (harness/config.py option_ranges); cells up to int32's
     # largest, the sparse backends' site index.
@@ -103,6 +106,7 @@ class Cylinder3DOptions:
 class CylinderPipeline(VoxelPipeline):
     def __init__(self, options: Cylinder3DOptions, config: RunConfig, split: Split):
         self.options, self.lovasz_weight = options, config.optim.lovasz_weight
+        self.unlabeled = options.unlabeled_output
         self.outside = options.outside if options.fixed_volume else "clip"  # nothing outside
         self.scoring = (
             f"its cylindrical voxel's logits; a point outside the volume {OUTSIDE[self.outside]}"
@@ -157,7 +161,7 @@ class Cylinder3DMethod(VoxelMethod):
 
     def build_sparse_model(self, sp, config: RunConfig, split: Split) -> nn.Module:
         o: Cylinder3DOptions = self.options_of(config)
-        return Cylinder3D(sp, tuple(o.grid), len(split.classes), init_size=config.model.channels,
+        return Cylinder3D(sp, tuple(o.grid), outputs_of(split, o.unlabeled_output), init_size=config.model.channels,
                           levels=config.model.depth, pooled=o.pooled_channels,
                           compressed=o.compressed_channels, indice_keys=o.indice_keys)  # fmt: skip
 

@@ -22,7 +22,6 @@ from typing import ClassVar
 
 import numpy as np
 import torch
-import torch.nn.functional as F
 from torch import nn
 
 from harness.config import (
@@ -34,11 +33,9 @@ from harness.config import (
     Range,
     RunConfig,
 )
-from harness.data.labels import IGNORE
 from harness.data.scan import Scan
 from harness.data.splits import Split
 from harness.errors import ConfigError
-from harness.train.losses import lovasz_softmax
 from methods.twodpass_model import TwoDPassBaseline
 from methods.voxel_batch import VoxelBatch, VoxelSample, nearest_kept
 from methods.voxel_input import (
@@ -57,6 +54,7 @@ from methods.voxel_method import (
     check_outside,
     check_volume,
     intensity_scale,
+    outputs_of,
     scan_labels,
 )
 
@@ -68,6 +66,7 @@ SEMANTICKITTI_COUNTS = (
     170599734, 6369672, 230413074, 101130274, 476491114, 9833174, 129609852, 4506626, 1168181,
 )  # fmt: skip
 CLASS_WEIGHTS = ("auto", "semantickitti", "none")
+DROPOUT = ("copy-first", "remove")
 
 
 @dataclass(frozen=True)
@@ -83,9 +82,11 @@ class TwoDPassOptions:
     scale_high: float = 1.05  # upper end of the scaling
     translate_std: float = 0.1  # Gaussian translation of the scan, metres per axis
     max_dropout: float = 0.2  # the dropped share of a training scan is uniform in [0, this)
+    dropout: str = "copy-first"  # a dropped point: copy-first (becomes a copy of point 0, the authors'), remove
     class_weights: str = "auto"  # auto (the authors' SemanticKITTI weights there, none elsewhere), semantickitti, none
     sparse_backend: str = "auto"  # auto (spconv on CUDA where installed, else harness), harness, spconv
     outside: str = "unscored"  # a point outside the volume: unscored (the authors' validation), nearest
+    unlabeled_output: bool = True  # the authors' extra "unlabelled" output (channel 0), trained, never predicted
     # fmt: on
     # The range of each number (harness/config.py option_ranges); cells up to int32's
     # largest, the sparse backends' site index.
@@ -106,9 +107,13 @@ class TwoDPassOptions:
         check_volume("grid", self.grid, self.min_volume, self.max_volume)
         check_backend(self.sparse_backend)
         check_outside(self.outside, ("unscored", "nearest"))
+        if self.dropout not in DROPOUT:
+            raise ConfigError(f"options.dropout: {self.dropout!r}; choose one of {', '.join(DROPOUT)}")
 
 
-def class_weights(choice: str, split: Split) -> torch.Tensor | None:
+def class_weights(choice: str, split: Split, unlabeled: bool) -> torch.Tensor | None:
+    """The CE's weight per output: (max f / f)^(1/3) per class, 0 for the unlabelled output
+    (never a target: the authors' is infinite, their count 0, and ignored)."""
     if choice not in CLASS_WEIGHTS:
         raise ConfigError(
             f"options.class_weights: {choice!r}; choose one of {', '.join(CLASS_WEIGHTS)}"
@@ -119,7 +124,8 @@ def class_weights(choice: str, split: Split) -> torch.Tensor | None:
         raise ConfigError(f"options.class_weights=semantickitti: split {split.name} has "
                           f"{len(split.classes)} classes, the authors' weights 19")  # fmt: skip
     frequency = np.asarray(SEMANTICKITTI_COUNTS, np.float64)
-    return torch.tensor((frequency.max() / frequency) ** (1 / 3), dtype=torch.float32)
+    weights = (frequency.max() / frequency) ** (1 / 3)
+    return torch.tensor(np.r_[[0.0] * unlabeled, weights], dtype=torch.float32)
 
 
 def scales_of(options: TwoDPassOptions, depth: int) -> tuple[int, ...]:
@@ -133,7 +139,8 @@ class TwoDPassPipeline(VoxelPipeline):
         self.grid = CartesianGrid(tuple(options.grid), tuple(options.min_volume), tuple(options.max_volume),
                                   scales_of(options, config.model.depth))  # fmt: skip
         self.intensity = intensity_scale(options.intensity_scale, split.dataset)
-        self.weights = class_weights(options.class_weights, split)
+        self.unlabeled = options.unlabeled_output
+        self.weights = class_weights(options.class_weights, split, self.unlabeled)
         self.lovasz_weight = config.optim.lovasz_weight
 
     outside_action = "drops"
@@ -161,27 +168,21 @@ class TwoDPassPipeline(VoxelPipeline):
                            upsample, outside)  # fmt: skip
 
     def training_sample(self, scan: Scan, augment: AugmentConfig, rng: np.random.Generator):
-        return self._sample(
-            scan, augmentation(self.options, augment, self.options.max_dropout), rng, True
+        return self._sample(scan, self.augmentation(augment, self.options.max_dropout), rng, True)
+
+    def augmentation(self, augment: AugmentConfig, dropout: float = 0.0):
+        # the authors' angle is 360 u degrees, from 0
+        copies = self.options.dropout == "copy-first"
+        return augmentation(
+            self.options, augment, dropout, centred_rotation=False, dropout_copies=copies
         )
 
     def evaluation_sample(self, scan: Scan, rng: np.random.Generator | None):
-        aug = None if rng is None else augmentation(self.options, AugmentConfig())
+        aug = None if rng is None else self.augmentation(AugmentConfig())
         return self._sample(scan, aug, rng, False)
 
     def forward(self, model: nn.Module, batch: VoxelBatch) -> torch.Tensor:
         return batch.padded(model(batch.point_features, batch.scales, batch.batch_size))
-
-    def loss(self, output: torch.Tensor, batch: VoxelBatch) -> torch.Tensor:
-        logits = output.float().transpose(1, 2).reshape(-1, output.shape[1])
-        labels = batch.labels.reshape(-1)
-        keep = labels != IGNORE
-        if not keep.any():
-            return logits.sum() * 0.0
-        logits, labels = logits[keep], labels[keep]
-        weight = None if self.weights is None else self.weights.to(logits.device)
-        ce = F.cross_entropy(logits, labels, weight=weight)
-        return ce + self.lovasz_weight * lovasz_softmax(F.softmax(logits, dim=1), labels)
 
 
 class TwoDPassMethod(VoxelMethod):
@@ -196,7 +197,8 @@ class TwoDPassMethod(VoxelMethod):
 
     def build_sparse_model(self, sp, config: RunConfig, split: Split) -> nn.Module:
         o: TwoDPassOptions = self.options_of(config)
-        return TwoDPassBaseline(sp, tuple(o.grid), scales_of(o, config.model.depth), len(split.classes),
+        return TwoDPassBaseline(sp, tuple(o.grid), scales_of(o, config.model.depth),
+                                outputs_of(split, o.unlabeled_output),
                                 channels=config.model.channels)  # fmt: skip
 
     def pipeline(self, config: RunConfig, split: Split) -> TwoDPassPipeline:

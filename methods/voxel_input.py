@@ -19,11 +19,13 @@ class AuthorAugment:
     only), rotation about z, one of four flips (none, x, y, both; equally likely), scaling of
     x and y by one factor, a Gaussian translation of the whole scan."""
 
-    rotation_degrees: float  # the angle is uniform in [-r/2, r/2] (Cylinder3D 90, 2DPASS 360)
+    rotation_degrees: float  # the angle's range r (Cylinder3D 90, 2DPASS 360)
     flip: bool
     scale_range: tuple[float, float]  # (1, 1) = none
     translate_std: float  # metres per axis, 0 = none
     max_dropout: float = 0.0  # a ratio drawn uniform in [0, max) of the points is dropped
+    centred_rotation: bool = True  # the angle is r (u - 1/2) (Cylinder3D's); False: r u (2DPASS's)
+    dropout_copies: bool = True  # a dropped point becomes a copy of point 0 (2DPASS's); False: removed
 
 
 def author_augment(
@@ -31,16 +33,18 @@ def author_augment(
 ) -> tuple[np.ndarray, np.ndarray]:
     """(moved points (N', 3) float64, index (N',) of each kept point in `points`).
 
-    2DPASS replaces each dropped point by a copy of point 0 (its labels too), which keeps
-    the array length; the harness drops them instead, since a duplicate of one point only
-    adds weight to that point's voxel."""
+    Each draw is the authors' (u uniform in [0, 1)), taken in their order, so the same
+    draws give the same scan (tests/test_official_voxel_training.py). 2DPASS replaces each
+    dropped point by a copy of point 0 (its label too), which keeps the array length and
+    weighs point 0 once per copy in the point-wise loss; `dropout_copies=False` removes them."""
     keep = np.arange(len(points))
     if aug.max_dropout > 0:
         ratio = rng.random() * aug.max_dropout
-        keep = keep[rng.random(len(points)) > ratio]
+        dropped = rng.random(len(points)) <= ratio
+        keep = np.where(dropped, 0, keep) if aug.dropout_copies else keep[~dropped]
     xyz = points[keep].astype(np.float64)
     if aug.rotation_degrees:
-        angle = np.deg2rad((rng.random() - 0.5) * aug.rotation_degrees)
+        angle = np.deg2rad((rng.random() - 0.5 * aug.centred_rotation) * aug.rotation_degrees)
         c, s = np.cos(angle), np.sin(angle)
         xyz[:, :2] = xyz[:, :2] @ np.array([[c, s], [-s, c]])
     if aug.flip:

@@ -9,11 +9,14 @@ import numpy as np
 import torch
 from torch import nn
 
+import torch.nn.functional as F
+
 from harness.config import AugmentConfig, RunConfig
 from harness.data.labels import IGNORE
 from harness.data.scan import Scan
 from harness.data.splits import Split
 from harness.errors import ConfigError
+from harness.train.losses import lovasz_softmax
 from harness.train.method import Method
 from harness.train.pipeline import InputPipeline
 from methods.sparse import BACKENDS, default_backend, sparse_modules, spconv_cpu_threads
@@ -29,14 +32,18 @@ def intensity_scale(scale: float | None, dataset: str) -> float:
     return 1.0 / 255.0 if dataset == "pandaset" else 1.0
 
 
-def augmentation(options, augment: AugmentConfig, dropout: float = 0.0) -> AuthorAugment:
-    """The authors' augmentations, each switched by the harness's augment.* flag."""
+def augmentation(
+    options, augment: AugmentConfig, dropout: float = 0.0, **authors: bool
+) -> AuthorAugment:
+    """The authors' augmentations, each switched by the harness's augment.* flag; `authors`:
+    how their draws map to the scan (AuthorAugment's centred_rotation, dropout_copies)."""
     return AuthorAugment(
         rotation_degrees=options.rotation_degrees if augment.rotation else 0.0,
         flip=augment.flip,
         scale_range=(options.scale_low, options.scale_high) if augment.scale else (1.0, 1.0),
         translate_std=options.translate_std,
         max_dropout=dropout,
+        **authors,
     )
 
 
@@ -111,11 +118,49 @@ def _on_cuda(model: nn.Module) -> bool:
     return any(p.is_cuda for p in model.parameters())
 
 
+def voxel_loss(
+    output: torch.Tensor,
+    labels: torch.Tensor,
+    unlabeled: bool,
+    weights: torch.Tensor | None,
+    lovasz_weight: float,
+) -> torch.Tensor:
+    """The authors' loss (both voxel methods): CE, class-weighted where `weights` says, plus
+    `lovasz_weight` x Lovász-softmax over the classes present, on the labelled output
+    positions; softmax and CE run over every output, the authors' "unlabelled" channel 0
+    included where the model has it (their label 0 is their ignore index, so it is never a
+    target). output (B, K, N), labels (B, N) in the split's classes or IGNORE."""
+    logits = output.float().transpose(1, 2).reshape(-1, output.shape[1])
+    flat = labels.reshape(-1)
+    keep = flat != IGNORE
+    if not keep.any():
+        return logits.sum() * 0.0
+    logits, targets = logits[keep], flat[keep] + int(unlabeled)
+    weight = None if weights is None else weights.to(logits.device)
+    ce = F.cross_entropy(logits, targets, weight=weight)
+    return ce + lovasz_weight * lovasz_softmax(F.softmax(logits, dim=1), targets)
+
+
+def outputs_of(split: Split, unlabeled: bool) -> int:
+    """The model's outputs: the split's classes, after the authors' "unlabelled" one."""
+    return len(split.classes) + int(unlabeled)
+
+
 class VoxelPipeline(InputPipeline):
-    """Batches of voxel samples, spconv's way (methods/voxel_batch.py)."""
+    """Batches of voxel samples, spconv's way (methods/voxel_batch.py). With an unlabelled
+    output (options.unlabeled_output, the authors' 20 outputs on SemanticKITTI) it is channel
+    0, as theirs: trained by the loss, never predicted (`logits` leaves it out)."""
 
     outside: str = "clip"
     outside_action: str  # what the input does with a point outside the volume (splits check)
+    unlabeled: bool = False
+    weights: torch.Tensor | None = None  # the CE's class weights (the unlabelled channel's 0)
+
+    def logits(self, output: torch.Tensor) -> torch.Tensor:
+        return output[:, int(self.unlabeled) :]
+
+    def loss(self, output: torch.Tensor, batch: VoxelBatch) -> torch.Tensor:
+        return voxel_loss(output, batch.labels, self.unlabeled, self.weights, self.lovasz_weight)
 
     def outside_points(self, scan: Scan) -> np.ndarray:
         """(M,) bool: the scan's points outside the method's volume, as read."""

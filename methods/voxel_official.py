@@ -39,7 +39,7 @@ from methods.official import _commit, read_only_import
 from methods.twodpass import TwoDPassMethod, scales_of
 from methods.twodpass_model import ScaleIndex
 from methods.voxel_keys import keyed_modules
-from methods.voxel_method import SparseBackendModel
+from methods.voxel_method import SparseBackendModel, outputs_of
 
 SHADOWING = ("network", "utils", "dataloader", "builder", "config")
 
@@ -168,6 +168,38 @@ def build_official_cylinder3d(
     return OfficialCylinder3D(model, sp.SparseConvTensor)
 
 
+def twodpass_stubs() -> dict[str, ModuleType]:
+    """Stand-ins for what 2DPASS's network and data modules import and the baseline never
+    uses: Lightning's base class, torchvision's image parts, nuScenes' geometry."""
+
+    class LightningBaseModel(nn.Module):
+        def __init__(self, config):
+            super().__init__()
+
+        def save_hyperparameters(self):
+            pass
+
+    return {
+        "torch_scatter": _torch_scatter(),
+        "network.base_model": _module("network.base_model", LightningBaseModel=LightningBaseModel),
+        "torchvision": _module("torchvision"),
+        "torchvision.models": _module("torchvision.models"),
+        "torchvision.models.resnet": _module("torchvision.models.resnet", resnet34=None),
+        "torchvision.transforms": _module("torchvision.transforms", ColorJitter=None),
+        "pyquaternion": _module("pyquaternion", Quaternion=None),
+        "nuscenes": _module("nuscenes"),
+        "nuscenes.utils": _module("nuscenes.utils"),
+        "nuscenes.utils.geometry_utils": _module("nuscenes.utils.geometry_utils", view_points=None),
+    }
+
+
+def import_checkout_module(checkout: Path, name: str, stubs: dict[str, ModuleType] | None = None):
+    """Module `name` of a Cylinder3D or 2DPASS checkout (their loss, their datasets), with
+    `stubs` in place while it imports; nothing of the checkout stays in sys.modules."""
+    with _isolated(checkout, {"torch_scatter": _torch_scatter(), **(stubs or {})}):
+        return importlib.import_module(name)
+
+
 class _NoLoss(nn.Module):
     def forward(self, data: dict) -> dict:
         return data
@@ -196,21 +228,7 @@ def build_official_2dpass(
     its model_params and dataset_params updated with `changes` (section -> values)."""
     _checked(checkout, "network/baseline.py", "class SPVBlock", "2DPASS")
 
-    class LightningBaseModel(nn.Module):
-        def __init__(self, config):
-            super().__init__()
-
-        def save_hyperparameters(self):
-            pass
-
-    stubs = {
-        "torch_scatter": _torch_scatter(),
-        "network.base_model": _module("network.base_model", LightningBaseModel=LightningBaseModel),
-        "torchvision": _module("torchvision"),
-        "torchvision.models": _module("torchvision.models"),
-        "torchvision.models.resnet": _module("torchvision.models.resnet", resnet34=None),
-    }
-    with _isolated(checkout, stubs):
+    with _isolated(checkout, twodpass_stubs()):
         baseline = importlib.import_module("network.baseline")
         spconv = importlib.import_module("spconv.pytorch")  # its blocks are spconv's modules
         blocks = {"SparseModule": spconv.SparseModule, "SparseSequential": spconv.SparseSequential}
@@ -276,7 +294,7 @@ class Cylinder3DOfficial(OfficialVoxelAdapter, Cylinder3DMethod):
         changes = {"output_shape": list(o.grid), "init_size": config.model.channels,
                    "out_fea_dim": o.pooled_channels, "num_input_features": o.compressed_channels}  # fmt: skip
         return build_official_cylinder3d(
-            self.checkout(), sp, len(split.classes), changes, o.indice_keys
+            self.checkout(), sp, outputs_of(split, o.unlabeled_output), changes, o.indice_keys
         )
 
 
@@ -301,4 +319,6 @@ class TwoDPassOfficial(OfficialVoxelAdapter, TwoDPassMethod):
                              "scale_list": list(scales_of(o, config.model.depth))},
             "dataset_params": {"min_volume_space": list(o.min_volume), "max_volume_space": list(o.max_volume)},
         }  # fmt: skip
-        return build_official_2dpass(self.checkout(), sp, len(split.classes), changes)
+        return build_official_2dpass(
+            self.checkout(), sp, outputs_of(split, o.unlabeled_output), changes
+        )

@@ -153,6 +153,7 @@ OFFICIAL_TESTS = (
     "tests/test_official_cenet.py",
     "tests/test_frnet_official.py",
     "tests/test_voxel_models.py",
+    "tests/test_official_voxel_training.py",
 )
 OPT_IN = "HARNESS_OFFICIAL_FULL"
 

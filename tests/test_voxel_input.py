@@ -145,9 +145,37 @@ def test_scale_moves_xy_only_and_translation_moves_all():
 
 def test_dropout_keeps_at_least_the_complement_of_its_maximum():
     xyz = np.zeros((10_000, 3))
-    aug = AuthorAugment(0, False, (1, 1), 0.0, max_dropout=0.2)
+    aug = AuthorAugment(0, False, (1, 1), 0.0, max_dropout=0.2, dropout_copies=False)
     kept = [len(author_augment(xyz, aug, np.random.default_rng(s))[1]) for s in range(20)]
     assert min(kept) > 7_700 and max(kept) <= 10_000 and len(set(kept)) > 1
+
+
+def test_dropout_copies_replace_each_dropped_point_by_point_zero():
+    xyz = np.arange(30_000, dtype=np.float64).reshape(10_000, 3)
+    removed = AuthorAugment(0, False, (1, 1), 0.0, max_dropout=0.2, dropout_copies=False)
+    copied = AuthorAugment(0, False, (1, 1), 0.0, max_dropout=0.2)
+    for seed in range(5):
+        _, kept = author_augment(xyz, removed, np.random.default_rng(seed))
+        moved, index = author_augment(xyz, copied, np.random.default_rng(seed))
+        # the same draws drop the same points; the copies keep the length, in place
+        assert len(index) == 10_000
+        dropped = np.setdiff1d(np.arange(1, 10_000), kept)
+        assert len(dropped) > 0 and np.all(index[dropped] == 0)
+        np.testing.assert_array_equal(index[kept], kept)
+        np.testing.assert_array_equal(moved[dropped], np.broadcast_to(xyz[0], (len(dropped), 3)))
+
+
+def test_an_uncentred_rotation_starts_at_zero():
+    # u = 0.25 of a 360 degree range: 90 degrees from 0 (2DPASS), -90 centred (Cylinder3D)
+    class Quarter:
+        def random(self):
+            return 0.25
+
+    xyz = np.array([[10.0, 0.0, 1.0]])
+    for centred, angle in ((False, 90.0), (True, -90.0)):
+        aug = AuthorAugment(360, False, (1, 1), 0.0, centred_rotation=centred)
+        moved, _ = author_augment(xyz, aug, Quarter())
+        assert np.degrees(np.arctan2(moved[0, 1], moved[0, 0])) == pytest.approx(angle)
 
 
 def test_scatter_against_a_loop():

@@ -64,14 +64,18 @@ def test_2dpass_scores_points_outside_its_volume_by_the_nearest_inside():
     np.testing.assert_array_equal(sample.upsample, [0, 1, 1, 0, 1])
 
 
-def test_2dpass_training_drops_points_but_never_adds_any():
-    _, config, pipeline = pipeline_of("2dpass")
+@pytest.mark.parametrize("dropout", ["copy-first", "remove"])
+def test_2dpass_training_drops_points_but_never_adds_any(dropout):
+    _, config, pipeline = pipeline_of("2dpass", overrides=[f"options.dropout={dropout}"])
     rng = np.random.default_rng(0)
     points = rng.uniform(-30, 30, (2000, 3)) * [1, 1, 0.05]
     sample = pipeline.training_sample(
         scan_of(points, rng.integers(0, 19, 2000)), config.augment, rng
     )
-    assert 1500 < len(sample) < 2000 and sample.upsample is None
+    distinct = len(np.unique(sample.point_features[:, :3], axis=0))
+    assert 1500 < distinct < 2000 and sample.upsample is None
+    # the authors' copies of point 0 keep every row; removing them leaves the distinct ones
+    assert len(sample) == (2000 if dropout == "copy-first" else distinct)
     assert sample.point_features.shape == (len(sample), 10)
 
 
@@ -96,13 +100,16 @@ def test_collate_stacks_scans_with_a_batch_column_and_pads_the_output():
 
 
 def test_2dpass_class_weights_are_the_cube_root_of_the_frequency_ratio():
-    weights = class_weights("auto", load_split("kitti_small"))
+    weights = class_weights("auto", load_split("kitti_small"), unlabeled=False)
     # car: (476,491,114 vegetation points / 55,437,630 car points = 8.5951) ** (1/3)
     assert weights[0].item() == pytest.approx(2.0484, abs=1e-4)
     assert weights[14].item() == pytest.approx(1.0)  # vegetation, the most frequent
-    assert class_weights("auto", load_split("pandaset_small")) is None
+    # the unlabelled output first, never a target: weight 0
+    with_unlabeled = class_weights("auto", load_split("kitti_small"), unlabeled=True)
+    assert with_unlabeled[0].item() == 0 and with_unlabeled[1].item() == weights[0].item()
+    assert class_weights("auto", load_split("pandaset_small"), unlabeled=True) is None
     with pytest.raises(ConfigError, match="options.class_weights"):
-        class_weights("inverse", load_split("kitti_small"))
+        class_weights("inverse", load_split("kitti_small"), unlabeled=False)
 
 
 def test_a_bad_backend_or_volume_is_refused_by_name():
