@@ -5,6 +5,10 @@ U(0, max_drop) of its points (indices drawn with replacement, so fewer distinct 
 go), and each of three transforms applies with probability 1/2, in this order: the y
 axis mirrored, a translation by U(-5, 5), U(-3, 3), U(-1, 0) metres in x, y, z, and a
 rotation about z by an angle drawn from N(0, 90 degrees). Otherwise the scan is left as it is.
+
+The draws are the authors', in their order (their parser draws the translation's switch
+before the mirror's, u > 1/2 says yes), so the same draws give the same scan
+(tests/test_official_cenet.py replays theirs).
 """
 
 from __future__ import annotations
@@ -31,9 +35,9 @@ class AugmentSwitches:
 
 
 def augment_scan(scan: Scan, switches: AugmentSwitches, rng: np.random.Generator) -> Scan:
-    if rng.random() >= switches.probability:
+    if rng.random() <= 1.0 - switches.probability:
         return scan
-    flip, translate, rotate = (rng.random() < 0.5 for _ in range(3))
+    translate, flip, rotate = (rng.random() > 0.5 for _ in range(3))
     n = len(scan)
     dropped = rng.integers(0, max(n - 1, 1), size=int(n * rng.uniform(0, switches.max_drop)))
     keep = np.ones(n, dtype=bool)
@@ -44,7 +48,9 @@ def augment_scan(scan: Scan, switches: AugmentSwitches, rng: np.random.Generator
     if switches.translate and translate:
         points += rng.uniform(TRANSLATION_LOW, TRANSLATION_HIGH)
     if switches.rotate and rotate:
-        angle = np.radians(rng.normal(0.0, ROTATION_STD_DEGREES))
+        # minus the drawn angle, as theirs: they transpose scipy's (1, 3, 3) stack of one
+        # matrix into (3, 3, 1), and `points.dot` of that multiplies by the matrix itself
+        angle = -np.radians(rng.normal(0.0, ROTATION_STD_DEGREES))
         points = points @ rotation_z(angle).T
     return replace(
         scan,

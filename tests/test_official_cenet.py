@@ -20,7 +20,7 @@ import torch
 
 from harness.data import pandaset, semantickitti
 from methods.cenet import KITTI_STATISTICS, OFFICIAL_PARAMETERS, PANDASET_STATISTICS
-from methods.cenet_augment import AugmentSwitches
+from methods.cenet_augment import AugmentSwitches, augment_scan
 from methods.cenet_loss import LossWeights, class_weights
 from methods.cenet_network import CENetNetwork
 from methods.cenet_pipeline import CENetData, range_sample
@@ -235,3 +235,45 @@ def test_loss_equals_the_authors_trainer(checkout, heads, cases, shared_data, mo
     print(f"CENet loss: ours {float(ours):.6f}, the authors' {float(theirs):.6f}")
     assert len(probabilities) == 4
     assert abs(float(ours) - float(theirs)) <= 1e-5 * abs(float(theirs))
+
+
+# seeds whose draws leave the scan as read (1), and augment it with each of the eight sets
+# of transforms (translate, mirror, rotate: 42 none, 0 t, 10 m, 22 r, 17 t m, 24 t r, 37 m r, 5 all)
+AUGMENT_SEEDS = (1, 42, 0, 10, 22, 17, 24, 37, 5)
+
+
+@pytest.mark.parametrize("seed", AUGMENT_SEEDS)
+def test_training_augmentation_equals_their_dataset_with_the_same_draws(checkout, cases, monkeypatch, seed):
+    """Their `SemanticKitti` dataset in training (transform=True) on the frame, its random
+    calls recorded and replayed to the harness's training sample (tests/official_draws.py):
+    the same points kept and moved, the same network input."""
+    from methods.cenet_pipeline import CENetPipeline
+    from tests.official_draws import Replay, recorded_draws
+
+    scan, g, statistics, root = cases["semantickitti-format"]
+    sensor = {"img_prop": {"height": g.height, "width": g.width}, "fov_up": g.fov_up,
+              "fov_down": g.fov_down, "img_means": list(statistics.means),
+              "img_stds": list(statistics.stds)}  # fmt: skip
+    dataset = official_module(checkout, "dataset.kitti.parser").SemanticKitti(
+        str(root), [0], {}, {}, {}, {i: i for i in range(KITTI_OUTPUTS)}, sensor,
+        max_points=len(scan) + 1, gt=False, transform=True,
+    )  # fmt: skip
+    with recorded_draws(monkeypatch, seed) as draws:
+        item = dataset[0]
+    replay = Replay(draws)
+    sample = CENetPipeline(_data(g, statistics)).training_sample(scan, None, replay)
+    assert replay.left() == []
+    n = int(item[14])
+    augmented = len(draws) > 1
+    print(f"seed {seed}: {'augmented' if augmented else 'as read'}, {n:,} of {len(scan):,} points, "
+          f"draws {[d.kind for d in draws]}")  # fmt: skip
+    # they move the points in float32 (and rotate in float64), the harness in float64
+    mine = augment_scan(scan, AugmentSwitches(), Replay(draws)).points
+    assert len(mine) == n
+    np.testing.assert_allclose(item[11][:n].numpy(), mine, atol=2e-4)
+    theirs = item[0].numpy()
+    # pixels whose shown point or range differs by rounding: a few at most
+    differ = np.abs(theirs - sample.image).max(axis=0) > 1e-3
+    print(f"seed {seed}: {int(differ.sum())} of {differ.size:,} pixels differ")
+    assert differ.mean() < 1e-3
+
