@@ -199,3 +199,22 @@ def test_spconv_on_a_cpu_is_refused_where_one_thread_cannot_be_set(monkeypatch):
     with pytest.raises(HarnessError, match="one torch thread"):
         with spconv_cpu_threads():
             pass
+
+
+@pytest.mark.parametrize(
+    "method, overrides, parameters",
+    [
+        # the authors' models at SemanticKITTI, counted from their code (test_voxel_models.py)
+        ("cylinder3d", [], 55_853_366),
+        ("2dpass", [], 1_933_460),
+        # without the unlabelled output: one output fewer on the last layer (128 x 3^3
+        # weights and a bias for Cylinder3D; 128 weights and a bias for 2DPASS's head)
+        ("cylinder3d", ["options.unlabeled_output=false"], 55_853_366 - (128 * 27 + 1)),
+        ("2dpass", ["options.unlabeled_output=false"], 1_933_460 - (128 + 1)),
+    ],
+)
+def test_the_methods_build_the_authors_model_on_semantickitti(method, overrides, parameters):
+    m = get_method(method)
+    split = load_split("kitti_small")
+    model = m.build_model(resolve_config(m, split, overrides), split)
+    assert sum(p.numel() for p in model.parameters()) == parameters
