@@ -108,7 +108,9 @@ class TwoDPassOptions:
         check_backend(self.sparse_backend)
         check_outside(self.outside, ("unscored", "nearest"))
         if self.dropout not in DROPOUT:
-            raise ConfigError(f"options.dropout: {self.dropout!r}; choose one of {', '.join(DROPOUT)}")
+            raise ConfigError(
+                f"options.dropout: {self.dropout!r}; choose one of {', '.join(DROPOUT)}"
+            )
 
 
 def class_weights(choice: str, split: Split, unlabeled: bool) -> torch.Tensor | None:

@@ -25,7 +25,7 @@ class AuthorAugment:
     translate_std: float  # metres per axis, 0 = none
     max_dropout: float = 0.0  # a ratio drawn uniform in [0, max) of the points is dropped
     centred_rotation: bool = True  # the angle is r (u - 1/2) (Cylinder3D's); False: r u (2DPASS's)
-    dropout_copies: bool = True  # a dropped point becomes a copy of point 0 (2DPASS's); False: removed
+    dropout_copies: bool = True  # a dropped point becomes a copy of point 0 (2DPASS's); False: gone
 
 
 def author_augment(

@@ -7,9 +7,8 @@ from collections.abc import Callable
 
 import numpy as np
 import torch
-from torch import nn
-
 import torch.nn.functional as F
+from torch import nn
 
 from harness.config import AugmentConfig, RunConfig
 from harness.data.labels import IGNORE

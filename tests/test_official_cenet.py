@@ -243,7 +243,9 @@ AUGMENT_SEEDS = (1, 42, 0, 10, 22, 17, 24, 37, 5)
 
 
 @pytest.mark.parametrize("seed", AUGMENT_SEEDS)
-def test_training_augmentation_equals_their_dataset_with_the_same_draws(checkout, cases, monkeypatch, seed):
+def test_training_augmentation_equals_their_dataset_with_the_same_draws(
+    checkout, cases, monkeypatch, seed
+):
     """Their `SemanticKitti` dataset in training (transform=True) on the frame, its random
     calls recorded and replayed to the harness's training sample (tests/official_draws.py):
     the same points kept and moved, the same network input."""
@@ -276,4 +278,3 @@ def test_training_augmentation_equals_their_dataset_with_the_same_draws(checkout
     differ = np.abs(theirs - sample.image).max(axis=0) > 1e-3
     print(f"seed {seed}: {int(differ.sum())} of {differ.size:,} pixels differ")
     assert differ.mean() < 1e-3
-

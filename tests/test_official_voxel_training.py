@@ -17,7 +17,6 @@ import torch
 import torch.nn.functional as F
 import yaml
 
-from harness.config import AugmentConfig
 from harness.data import pandaset
 from harness.data.labels import IGNORE
 from harness.data.scan import Scan
@@ -47,8 +46,11 @@ def harness_batch(logits: list[torch.Tensor], labels: list[torch.Tensor]):
     """The harness's batch of the output rows `logits` (per scan, rows x K) with the
     authors' labels: the harness's labels are theirs minus one (IGNORE for their 0)."""
     samples = [
-        VoxelSample(np.zeros((len(y), 1), np.float32), [(np.zeros((len(y), 3), np.int32),
-                    np.arange(len(y)))], (y.numpy().astype(np.int64) - 1))  # fmt: skip
+        VoxelSample(
+            np.zeros((len(y), 1), np.float32),
+            [(np.zeros((len(y), 3), np.int32), np.arange(len(y)))],
+            (y.numpy().astype(np.int64) - 1),
+        )  # fmt: skip
         for y in labels
     ]
     assert IGNORE == -1  # their 0 becomes the harness's ignored label
@@ -65,7 +67,9 @@ def random_case(seed: int, shape: tuple[int, ...]):
 
 @pytest.mark.parametrize("unlabeled_output", [True, False])
 def test_cylinder3d_loss_equals_the_authors_on_their_dense_voxel_grid(unlabeled_output):
-    loss_builder = import_checkout_module(checkout("HARNESS_OFFICIAL_CYLINDER3D"), "builder.loss_builder")
+    loss_builder = import_checkout_module(
+        checkout("HARNESS_OFFICIAL_CYLINDER3D"), "builder.loss_builder"
+    )
     ce, lovasz = loss_builder.build(wce=True, lovasz=True, num_class=OUTPUTS, ignore_label=0)
     dense, labels = random_case(0, (6, 5, 4))
     occupied = torch.rand(2, 6, 5, 4, generator=torch.Generator().manual_seed(1)) < 0.4
@@ -80,7 +84,9 @@ def test_cylinder3d_loss_equals_the_authors_on_their_dense_voxel_grid(unlabeled_
     if not unlabeled_output:
         rows = [r[:, 1:] for r in rows]
     output, batch = harness_batch(rows, [labels[b][occupied[b]] for b in range(2)])
-    config, pipeline = pipeline_of("cylinder3d", [f"options.unlabeled_output={str(unlabeled_output).lower()}"])
+    config, pipeline = pipeline_of(
+        "cylinder3d", [f"options.unlabeled_output={str(unlabeled_output).lower()}"]
+    )
     assert config.optim.lovasz_weight == 1.0  # theirs: the plain sum
     ours = pipeline.loss(output, batch)
     print(f"cylinder3d loss: theirs {theirs.item():.6f}, ours {ours.item():.6f}")
@@ -95,7 +101,9 @@ def test_2dpass_loss_equals_the_authors_criterion_with_their_class_weights():
         criterion = baseline.criterion(config)
     logits, labels = random_case(2, (300,))
     point_logits = [logits[b].T for b in range(2)]  # (points, 20) per scan
-    theirs = criterion({"logits": torch.cat(point_logits), "labels": labels.reshape(-1), "loss": 0.0})
+    theirs = criterion(
+        {"logits": torch.cat(point_logits), "labels": labels.reshape(-1), "loss": 0.0}
+    )
     output, batch = harness_batch(point_logits, list(labels))
     recipe, pipeline = pipeline_of("2dpass")
     assert recipe.optim.lovasz_weight == config["train_params"].get("lambda_lovasz", 0.1)
@@ -121,8 +129,12 @@ def their_labels(scan: Scan) -> np.ndarray:
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
-def test_cylinder3d_training_sample_equals_the_authors_with_the_same_draws(frame, monkeypatch, seed):
-    module = import_checkout_module(checkout("HARNESS_OFFICIAL_CYLINDER3D"), "dataloader.dataset_semantickitti")
+def test_cylinder3d_training_sample_equals_the_authors_with_the_same_draws(
+    frame, monkeypatch, seed
+):
+    module = import_checkout_module(
+        checkout("HARNESS_OFFICIAL_CYLINDER3D"), "dataloader.dataset_semantickitti"
+    )
     # their data_builder's training dataset at config/semantickitti.yaml
     dataset = module.cylinder_dataset(
         [(frame.points.copy(), their_labels(frame), frame.intensity.copy())], grid_size=[480, 360, 32],
@@ -139,7 +151,9 @@ def test_cylinder3d_training_sample_equals_the_authors_with_the_same_draws(frame
     voxels, point_voxel = sample.scales[0]
     ours = voxels[point_voxel]
     differ = np.any(ours != cells, axis=1)
-    print(f"seed {seed}: {len(cells):,} points, {int(differ.sum())} in another cell (float32 rounding)")
+    print(
+        f"seed {seed}: {len(cells):,} points, {int(differ.sum())} in another cell (float32 rounding)"
+    )
     # they rotate, scale and translate in float32, the harness in float64: a point on a
     # cell border may fall on either side
     assert differ.mean() < 1e-3
@@ -176,7 +190,9 @@ def twodpass_training_item(root: Path, scan: Scan, monkeypatch, seed: int):
             "instance_label": np.zeros((n, 1), np.int64), "signal": scan.intensity.reshape(-1, 1).copy(),
             "origin_len": n, "img": np.zeros((8, 16, 3), np.float32).view(_Image),
             "proj_matrix": np.eye(4)[:3]}  # fmt: skip
-    dataset = module.point_image_dataset_semkitti(_Items([(data, "root")]), config, config["dataset_params"]["train_data_loader"])
+    dataset = module.point_image_dataset_semkitti(
+        _Items([(data, "root")]), config, config["dataset_params"]["train_data_loader"]
+    )
     with recorded_draws(monkeypatch, seed) as draws:
         item = dataset[0]
     return item, draws
@@ -184,7 +200,9 @@ def twodpass_training_item(root: Path, scan: Scan, monkeypatch, seed: int):
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_2dpass_training_sample_equals_the_authors_with_the_same_draws(frame, monkeypatch, seed):
-    item, draws = twodpass_training_item(checkout("HARNESS_OFFICIAL_2DPASS"), frame, monkeypatch, seed)
+    item, draws = twodpass_training_item(
+        checkout("HARNESS_OFFICIAL_2DPASS"), frame, monkeypatch, seed
+    )
     config, pipeline = pipeline_of("2dpass")
     replay = Replay(draws)
     sample = pipeline.training_sample(frame, config.augment, replay)
