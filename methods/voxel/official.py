@@ -37,7 +37,7 @@ from methods.voxel import scatter
 from methods.voxel.cylinder3d import OFFICIAL_PARAMETERS as CYLINDER3D_PARAMETERS
 from methods.voxel.cylinder3d import Cylinder3DMethod
 from methods.voxel.keys import keyed_modules
-from methods.voxel.method import SparseBackendModel
+from methods.voxel.method import SparseBackendModel, outputs_of
 from methods.voxel.twodpass import OFFICIAL_PARAMETERS as TWODPASS_PARAMETERS
 from methods.voxel.twodpass import TwoDPassMethod, scales_of
 from methods.voxel.twodpass_model import ScaleIndex
@@ -74,6 +74,12 @@ def _twodpass_shims() -> dict[str, ModuleType]:
         "torchvision": shim_module("torchvision"),
         "torchvision.models": shim_module("torchvision.models"),
         "torchvision.models.resnet": shim_module("torchvision.models.resnet", resnet34=None),
+        # what its data modules import and the harness never calls (tests/test_official_voxel_training.py)
+        "torchvision.transforms": shim_module("torchvision.transforms", ColorJitter=None),
+        "pyquaternion": shim_module("pyquaternion", Quaternion=None),
+        "nuscenes": shim_module("nuscenes"),
+        "nuscenes.utils": shim_module("nuscenes.utils"),
+        "nuscenes.utils.geometry_utils": shim_module("nuscenes.utils.geometry_utils", view_points=None),
     }  # fmt: skip
 
 
@@ -221,7 +227,7 @@ class Cylinder3DOfficial(OfficialAdapter, Cylinder3DMethod):
         changes = {"output_shape": list(o.grid), "init_size": config.model.channels,
                    "out_fea_dim": o.pooled_channels, "num_input_features": o.compressed_channels}  # fmt: skip
         return build_official_cylinder3d(
-            self.checkout(), sp, len(split.classes), changes, o.indice_keys
+            self.checkout(), sp, outputs_of(split, o.unlabeled_output), changes, o.indice_keys
         )
 
 
@@ -245,4 +251,6 @@ class TwoDPassOfficial(OfficialAdapter, TwoDPassMethod):
                              "scale_list": list(scales_of(o, config.model.depth))},
             "dataset_params": {"min_volume_space": list(o.min_volume), "max_volume_space": list(o.max_volume)},
         }  # fmt: skip
-        return build_official_2dpass(self.checkout(), sp, len(split.classes), changes)
+        return build_official_2dpass(
+            self.checkout(), sp, outputs_of(split, o.unlabeled_output), changes
+        )
