@@ -1,31 +1,39 @@
 """Issue 35 item 7: every verdict function against a known truth, by simulation.
 
-Under the null (every run from one distribution) no verdict says "better", "below", "above"
-or "within" more often than its nominal level α plus three Monte-Carlo standard errors, for
-k = 2, 5 and 10 seeds; under a large effect each finds it in most trials (floors stated per
-test). The simulations are vectorised: the verdict functions' own primitives over thousands of
-trials at once, each checked against the scalar function on a few trials. docs/concepts.md
-prints the rates (benchmarks/verdict_calibration.py measures them)."""
+Under the null (equal means; for the tests between methods, spreads equal or 5× and 10×
+apart) no verdict says "better", "below", "above" or "within" more often than its nominal
+level α plus three Monte-Carlo standard errors, for k = 2, 5 and 10 seeds; under a large
+effect each finds it in most trials (floors stated per test). The simulations are vectorised:
+the verdict functions' own primitives over thousands of trials at once, each checked against
+the scalar function on a few trials. docs/concepts.md prints the rates
+(benchmarks/verdict_calibration.py measures them)."""
 
 import numpy as np
 import pytest
+from scipy import stats
 
-from harness.report.distributions import mann_whitney, welch_p
+from harness.report.distributions import (
+    rank_at_least,
+    rank_power,
+    welch_p,
+    welch_power,
+)
 from harness.report.stats import (
     ALPHA,
     TEST_BEST_RANK,
-    TEST_RANK,
+    TEST_WELCH,
     best_of_n,
     best_of_n_edges,
     compare,
+    detectable,
     equivalence,
     equivalence_interval,
     holm,
-    verdict_test,
 )
 
 TRIALS = 4000
 SEEDS = (2, 5, 10)
+RATIOS = (1, 5, 10)  # the ratio of two run sets' spreads (2DPASS* 0.3 against 3PNet 2.2: 7×)
 N = 5  # the paper's best of N
 CLASSES = 13  # pandaset_002's trained classes
 METHODS = 7  # the committed table's methods: 21 pairs
@@ -40,25 +48,38 @@ def rng(*key: int) -> np.random.Generator:
     return np.random.default_rng([35, *key])
 
 
-def flagged_best_of_n(k: int, shift: float, trials: int = TRIALS, seed: int = 0) -> np.ndarray:
+def flagged_best_of_n(
+    k: int, shift: float, trials: int = TRIALS, seed: int = 0, scale: float = 1.0
+) -> np.ndarray:
     """Per trial: is a reported best of N (its runs shifted by `shift` σ) flagged against k
-    harness runs of the same normal."""
+    harness runs of the same normal (σ = `scale`)."""
     r = rng(1, k, seed)
-    harness = r.normal(size=(trials, k))
-    reported = r.normal(size=(trials, N)).max(axis=1) + shift
+    harness = scale * r.normal(size=(trials, k))
+    reported = scale * (r.normal(size=(trials, N)).max(axis=1) + shift)
     low, high, _ = best_of_n_edges(harness, N)
     return (reported < low) | (reported > high)
 
 
-def pair_p(a: np.ndarray, b: np.ndarray, family: int) -> np.ndarray:
-    """The p-value `compare` uses: its test chosen at α / family, over the last axis."""
-    test = verdict_test(a.shape[-1], b.shape[-1], ALPHA / family)
-    return mann_whitney(a, b)[1] if test == TEST_RANK else welch_p(a, b)
+def pair_p(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """The p-value `compare` decides by (Welch, Hsu's df), over the last axis."""
+    return welch_p(a, b)
+
+
+def spreads(ratio: float, count: int) -> np.ndarray:
+    """`count` spreads from 1 to `ratio`, evenly on a log scale."""
+    return np.geomspace(1.0, ratio, count)
+
+
+# --- Best of N --------------------------------------------------------------------------------
 
 
 @pytest.mark.parametrize("k", SEEDS)
-def test_best_of_n_keeps_its_level_when_the_paper_is_one_of_us(k):
-    assert flagged_best_of_n(k, 0.0).mean() <= bound()
+@pytest.mark.parametrize("scale", RATIOS)
+def test_best_of_n_keeps_its_level_when_the_paper_is_one_of_us(k, scale):
+    # The paper's runs and the harness's from one normal of spread 1, 5 or 10. (Spreads that
+    # differ between the paper and the harness are not this verdict's null: a wider paper
+    # spread gives a higher best of N, which "below" rightly reports.)
+    assert flagged_best_of_n(k, 0.0, scale=scale).mean() <= bound()
 
 
 def test_best_of_n_finds_a_large_gap():
@@ -79,58 +100,82 @@ def test_best_of_n_edges_are_the_scalar_verdicts():
             assert flagged == bool(reported[i] < low[i] or reported[i] > high[i])
 
 
-@pytest.mark.parametrize("k", SEEDS)
-def test_one_pair_keeps_its_level(k):
-    r = rng(3, k)
-    a, b = r.normal(size=(2, TRIALS, k))
-    assert (pair_p(a, b, 1) < ALPHA).mean() <= bound()
+# --- Between methods: one pair, a table's pairs, class by class ------------------------------
 
 
 @pytest.mark.parametrize("k", SEEDS)
-def test_a_tables_pairs_keep_the_family_wise_level(k):
-    r = rng(4, k)
-    runs = r.normal(size=(TRIALS // 4, METHODS, k))
+@pytest.mark.parametrize("ratio", RATIOS)
+def test_one_pair_keeps_its_level(k, ratio):
+    a, b = rng(3, k, ratio).normal(size=(2, TRIALS, k))
+    assert (pair_p(a, ratio * b) < ALPHA).mean() <= bound()
+
+
+@pytest.mark.parametrize(
+    "n_a, n_b, ratio", [(3, 3, 10), (2, 5, 5), (5, 2, 5), (5, 5, 10), (10, 10, 10), (2, 2, 10)]
+)
+def test_one_pair_keeps_its_level_far_in_the_tail(n_a, n_b, ratio):
+    # At α/21, where Satterthwaite's df rejected 2.8× (3 + 3, ratio 10) and 15× (2 + 5, the
+    # 2-run side spreading 5× more) as often as nominal. A spread ratio on the smaller side is
+    # Hsu's worst case.
+    trials, level = 100000, ALPHA / 21
+    r = rng(17, n_a, n_b, ratio)
+    a, b = ratio * r.normal(size=(trials, n_a)), r.normal(size=(trials, n_b))
+    rate = (pair_p(a, b) < level).mean()
+    assert rate <= level + 3 * np.sqrt(level * (1 - level) / trials)
+
+
+@pytest.mark.parametrize("k", SEEDS)
+@pytest.mark.parametrize("ratio", RATIOS)
+def test_a_tables_pairs_keep_the_family_wise_level(k, ratio):
+    runs = rng(4, k, ratio).normal(size=(TRIALS // 4, METHODS, k)) * spreads(ratio, METHODS)[:, None]
     i, j = np.triu_indices(METHODS, 1)
-    p = pair_p(runs[:, i], runs[:, j], i.size)
-    any_better = (holm(p) < ALPHA).any(axis=1)
+    any_better = (holm(pair_p(runs[:, i], runs[:, j])) < ALPHA).any(axis=1)
     assert any_better.mean() <= bound(TRIALS // 4)
 
 
-def test_a_large_difference_between_two_of_seven_methods_is_found():
-    r = rng(5)
-    runs = r.normal(size=(1000, METHODS, 5))
-    runs[:, 0] += 4.0
+@pytest.mark.parametrize("k, effect, floor", [(5, 6.0, 0.8), (10, 4.0, 0.99)])
+@pytest.mark.parametrize("ratio", RATIOS)
+def test_a_large_difference_between_two_of_seven_methods_is_found(k, effect, floor, ratio):
+    # Method 0 `effect` times the largest spread above six others; a pair of them found.
+    scale = spreads(ratio, METHODS)
+    runs = rng(5, k, ratio).normal(size=(1000, METHODS, k)) * scale[:, None]
+    runs[:, 0] += effect * ratio
     i, j = np.triu_indices(METHODS, 1)
-    found = holm(pair_p(runs[:, i], runs[:, j], i.size))[:, : METHODS - 1] < ALPHA
-    assert found.any(axis=1).mean() >= 0.8
+    found = holm(pair_p(runs[:, i], runs[:, j]))[:, : METHODS - 1] < ALPHA
+    assert found.any(axis=1).mean() >= floor
 
 
 @pytest.mark.parametrize("k", SEEDS)
-def test_per_class_keeps_the_family_wise_level(k):
-    r = rng(6, k)
-    a, b = r.normal(size=(2, TRIALS // 4, CLASSES, k))
-    p = pair_p(a, b, CLASSES)
+@pytest.mark.parametrize("ratio", RATIOS)
+def test_per_class_keeps_the_family_wise_level(k, ratio):
+    a, b = rng(6, k, ratio).normal(size=(2, TRIALS // 4, CLASSES, k))
+    p = pair_p(a, ratio * b)
     assert (holm(p) < ALPHA).any(axis=1).mean() <= bound(TRIALS // 4)
 
 
 @pytest.mark.parametrize("k, floor", [(5, 0.9), (10, 0.99)])
-def test_four_standard_deviations_in_every_class_are_found(k, floor):
-    r = rng(7, k)
-    a, b = r.normal(size=(2, 1000, CLASSES, k))
-    found = (holm(pair_p(a + 4.0, b, CLASSES)) < ALPHA).any(axis=1)
+@pytest.mark.parametrize("ratio", RATIOS)
+def test_four_standard_deviations_in_every_class_are_found(k, floor, ratio):
+    # B's spread `ratio` times A's, the difference 4 times the larger.
+    a, b = rng(7, k, ratio).normal(size=(2, 1000, CLASSES, k))
+    found = (holm(pair_p(a + 4.0 * ratio, ratio * b)) < ALPHA).any(axis=1)
     assert found.mean() >= floor
 
 
 def test_pair_p_is_what_compare_uses():
     r = rng(8)
-    for k, family in ((2, 1), (5, 1), (5, 21), (10, 273)):
+    for k, family, ratio in ((2, 1, 1), (5, 1, 5), (5, 21, 10), (10, 273, 1), (3, 1, 10)):
         a, b = r.normal(size=(2, k))
-        c = compare("A", a, "B", b, family=family)
-        assert c.p == pytest.approx(float(pair_p(a, b, family)))
+        c = compare("A", a, "B", ratio * b, family=family)
+        assert c.test == TEST_WELCH and c.p == pytest.approx(float(pair_p(a, ratio * b)))
+        assert (c.verdict != "inconclusive") == bool(c.p * family < ALPHA)
+
+
+# --- Equivalence ------------------------------------------------------------------------------
 
 
 @pytest.mark.parametrize("k", (3, 5, 10))
-@pytest.mark.parametrize("spread", (0.25, 1.0))
+@pytest.mark.parametrize("spread", (0.25, 1.0, 5.0, 10.0))
 def test_equivalence_keeps_its_level_at_the_margin(k, spread):
     # The paper's runs 1 point (= δ) above the harness's: "within ±1" is the false claim.
     r = rng(9, k, int(4 * spread))
@@ -149,91 +194,107 @@ def test_equivalence_is_shown_for_a_small_spread():
     assert equivalence(harness[0], reported[0], 1.0, N).interval == pytest.approx((low[0], high[0]))
 
 
-def test_vectorised_welch_and_mann_whitney_are_scipys_row_by_row():
-    from scipy import stats
+def test_vectorised_welch_and_mann_whitney_are_closed_forms_and_scipy_row_by_row():
+    from harness.report.distributions import mann_whitney
 
     r = rng(11)
-    a, b = r.normal(size=(6, 4)), r.normal(size=(6, 5)) + 1.0  # no ties: scipy's exact is right
+    a, b = r.normal(size=(6, 4)), 3 * r.normal(size=(6, 5)) + 1.0  # no ties: scipy's exact is right
     welch, (u, mw) = welch_p(a, b), mann_whitney(a, b)
     for i in range(6):
-        assert welch[i] == pytest.approx(stats.ttest_ind(a[i], b[i], equal_var=False).pvalue)
+        t = (a[i].mean() - b[i].mean()) / np.sqrt(a[i].var(ddof=1) / 4 + b[i].var(ddof=1) / 5)
+        assert welch[i] == pytest.approx(2 * stats.t.sf(abs(t), 3))  # Hsu: min(4, 5) - 1
         exact = stats.mannwhitneyu(a[i], b[i], method="exact")
         assert (u[i], mw[i]) == pytest.approx((exact.statistic, exact.pvalue))
     assert welch_p(a[:, :1], b).shape == (6,) and np.isnan(welch_p(a[:, :1], b)).all()
     assert np.isnan(welch_p(np.ones((2, 3)), np.ones((2, 3)))).all()  # no spread: no test
 
 
-@pytest.mark.parametrize("k, family", [(5, 1), (5, 21), (3, 1)])
-def test_the_detectable_difference_has_80_percent_power(k, family):
-    from harness.report.stats import detectable
+# --- Power: the columns are the deciding test's ------------------------------------------------
 
-    # Two runs sets of pooled std 1 exactly: the detectable difference is in units of σ.
+
+@pytest.mark.parametrize("n, alpha", [(2, 0.05), (3, 0.05 / 13), (5, 0.05 / 21), (10, 0.05)])
+def test_welch_power_at_equal_spreads_is_the_noncentral_t(n, alpha):
+    # n + n runs of one spread: S² = (U_A + U_B) / 2 is χ² on 2(n − 1) df over its df, so the
+    # statistic is a noncentral t on 2(n − 1) df, tested against Hsu's t on n − 1.
+    edge = stats.t.isf(alpha / 2, n - 1)
+    for shift in (1.0, 4.0, 9.0):
+        closed = stats.nct.sf(edge, 2 * (n - 1), shift) + stats.nct.cdf(-edge, 2 * (n - 1), shift)
+        assert welch_power(shift, 0.5, n, n, alpha) == pytest.approx(closed, abs=1e-5)
+
+
+def _exact_spread(k: int, std: float) -> np.ndarray:
+    """k runs of sample std exactly `std`."""
     base = np.linspace(-1, 1, k)
-    base /= base.std(ddof=1)
-    d = detectable(base, base, family)["detectable_difference"]
-    r = rng(12, k, family)
-    a, b = r.normal(size=(2, 20000, k))
-    from scipy import stats
+    return base * std / base.std(ddof=1)
 
-    t = stats.ttest_ind(a + d, b, axis=1).pvalue  # the equal-spread t-test the power is of
-    assert (t < ALPHA / family).mean() == pytest.approx(0.8, abs=3 * np.sqrt(0.16 / 20000))
+
+@pytest.mark.parametrize(
+    "n_a, n_b, ratio, family", [(5, 5, 1, 1), (5, 5, 5, 21), (3, 3, 10, 1), (2, 5, 5, 1), (10, 4, 1, 13)]
+)
+def test_the_detectable_difference_has_80_percent_power(n_a, n_b, ratio, family):
+    # By simulation of the verdict's own test at the spreads the runs show (σ_A = 1, σ_B = ratio).
+    d = detectable(_exact_spread(n_a, 1.0), _exact_spread(n_b, ratio), family)["detectable_difference"]
+    trials = 20000
+    r = rng(12, n_a, n_b, ratio, family)
+    a, b = r.normal(size=(trials, n_a)) + d, ratio * r.normal(size=(trials, n_b))
+    power = (pair_p(a, b) < ALPHA / family).mean()
+    assert power == pytest.approx(0.8, abs=3 * np.sqrt(0.16 / trials))
 
 
 def test_the_seeds_for_one_point_are_the_fewest_with_80_percent_power():
-    from scipy import stats
+    # Equal spreads, so the power at n + n seeds is the noncentral t of the test above.
+    spread = 1.5
+    seeds = detectable(_exact_spread(3, spread), _exact_spread(4, spread))["seeds_for_1"]
 
-    from harness.report.stats import detectable
+    def power(n: int) -> float:
+        edge, nc = stats.t.isf(ALPHA / 2, n - 1), 1.0 / (spread * np.sqrt(2 / n))
+        return stats.nct.sf(edge, 2 * (n - 1), nc) + stats.nct.cdf(-edge, 2 * (n - 1), nc)
 
-    a, b = np.array([0.0, 2.0]), np.array([10.0, 12.0, 14.0])  # pooled var (2 + 2·4) / 3
-    spread = np.sqrt(10 / 3)
+    assert power(seeds) >= 0.8 > power(seeds - 1)
+    assert seeds == pytest.approx(2 * (1.96 + 0.84) ** 2 * spread**2, abs=3)  # normal approx.
+    # Unequal spreads: by simulation at n + n with the two spreads the runs show.
+    a, b = _exact_spread(5, 0.5), _exact_spread(5, 2.5)
     seeds = detectable(a, b)["seeds_for_1"]
-
-    def power(n: int) -> float:  # the noncentral t of n + n runs, difference 1, by simulation
-        x = rng(13, n).normal(scale=spread, size=(2, 20000, n))
-        return (stats.ttest_ind(x[0] + 1.0, x[1], axis=1).pvalue < ALPHA).mean()
-
-    assert power(seeds) >= 0.8 - 0.01 and power(seeds - 1) <= 0.8 + 0.01
-    assert seeds == pytest.approx(2 * (1.96 + 0.84) ** 2 * spread**2, abs=2)  # normal approx.
+    x = rng(13).normal(size=(2, 20000, seeds))
+    found = (pair_p(0.5 * x[0] + 1.0, 2.5 * x[1]) < ALPHA).mean()
+    assert found == pytest.approx(0.8, abs=0.04)  # the fewest: at most one seed's step above
     one = detectable([1.0], b)
     assert np.isnan(one["detectable_difference"]) and np.isnan(one["seeds_for_1"])
     assert detectable(a * 100, b * 100)["seeds_for_1"] == 201  # past the search: MAX_SEEDS + 1
 
 
+@pytest.mark.parametrize("k", (3, 5, 10))
+def test_rank_power_under_the_null_is_the_rank_law(k):
+    # No shift: P(at least j of k above the best of N) = C(k, j) / C(k + N, j), a closed form.
+    for j in range(1, k + 1):
+        assert rank_power(0.0, k, N, j, False) == pytest.approx(rank_at_least(j, k, N), abs=1e-6)
+        if j < k:
+            assert rank_power(0.0, k, N, j, True) == pytest.approx(
+                1 - rank_at_least(j + 1, k, N), abs=1e-6
+            )
+
+
 def test_the_best_of_n_power_columns_by_simulation():
-    # Runs of std 0.25: 1 mIoU is a 4 σ shift. At the seeds the row names, the verdict finds a
-    # paper best of 5 shifted 4 σ up in ≥ 80 % of trials (the high side is the normal
-    # predictive's for k ≤ 39 N, the test the power columns are of); one seed fewer, it does not.
-    runs = np.linspace(-1, 1, 5)
-    runs *= 0.25 / runs.std(ddof=1)
+    # At k = 5 and N = 5 the low side is the rank test's, the high side the normal predictive's;
+    # each quoted shift is found in 80 % of trials by the verdict itself.
+    runs = _exact_spread(5, 0.25)
     row = best_of_n(runs, 0.0, N)
-    seeds, se = row.seeds_for_1, 3 * np.sqrt(0.16 / 8000)
-    assert 2 < seeds < 40
-    assert flagged_best_of_n(seeds, 4.0, 8000, seed=3).mean() >= 0.8 - se
-    weaker = min(flagged_best_of_n(seeds - 1, 4.0, 8000, seed=4).mean(),
-                 _flagged_low_by_predictive(seeds - 1, 8000))  # fmt: skip
-    assert weaker <= 0.8 + se
-    # The shifts the row quotes at k = 5, in mIoU: up, by simulation of the same verdict.
-    up = row.detectable[1] / 0.25
+    assert row.tests == (TEST_BEST_RANK, "normal predictive")
+    se = 3 * np.sqrt(0.16 / 8000)
+    down, up = (shift / 0.25 for shift in row.detectable)
     assert flagged_best_of_n(5, up, 8000, seed=5).mean() == pytest.approx(0.8, abs=se)
-
-
-def _flagged_low_by_predictive(k: int, trials: int) -> float:
-    """Share of trials the normal predictive's low edge flags a best of N shifted 4 σ down."""
-    from harness.report.distributions import predictive_quantile
-
-    r = rng(14, k)
-    harness = r.normal(size=(trials, k))
-    reported = r.normal(size=(trials, N)).max(axis=1) - 4.0
-    edge = harness.mean(axis=1) + harness.std(axis=1, ddof=1) * predictive_quantile(ALPHA / 2, k, N)
-    return float((reported < edge).mean())
+    assert flagged_best_of_n(5, -down, 8000, seed=6).mean() == pytest.approx(0.8, abs=se)
+    # The seeds for 1 mIoU (a 4 σ shift both ways): enough there, not one seed fewer.
+    seeds = row.seeds_for_1
+    assert 2 < seeds < 40
+    both = [min(flagged_best_of_n(m, 4.0, 8000, seed=7).mean(),
+                flagged_best_of_n(m, -4.0, 8000, seed=8).mean()) for m in (seeds - 1, seeds)]  # fmt: skip
+    assert both[1] >= 0.8 - se and both[0] <= 0.8 + se
 
 
 def test_no_spread_detects_nothing_and_needs_no_seeds_it_cannot_name():
-    from harness.report.stats import detectable
-
     # Every run of both equal (e.g. a class every run prints 0.0 on, or rounded cells): a
-    # difference in units of a zero spread is no difference, not "0 mIoU detectable with 2
-    # seeds" (the t-test's σ-multiple times 0).
+    # difference in units of a zero spread is no difference.
     for a, b in (([1.0] * 3, [1.0] * 3), ([2.0] * 4, [1.0] * 4)):
         power = detectable(a, b, 21)
         assert np.isnan(power["detectable_difference"]) and np.isnan(power["seeds_for_1"])
@@ -241,24 +302,7 @@ def test_no_spread_detects_nothing_and_needs_no_seeds_it_cannot_name():
     assert detectable([1.0, 1.0, 1.0], [0.0, 1.0, 2.0])["detectable_difference"] > 0
 
 
-@pytest.mark.parametrize("k, family", [(4, 1), (5, 1), (5, 21)])
-def test_the_verdicts_own_test_has_less_power_than_quoted(k, family):
-    # The quoted detectable difference is the equal-spread t-test's; the verdict's test (exact
-    # Mann-Whitney at 4 + 4 and 5 + 5, Welch at 5 + 5 and α/21) finds it less often: the column
-    # is a lower bound on the difference the verdict needs (docs/concepts.md, Power).
-    from harness.report.stats import detectable
-
-    base = np.linspace(-1, 1, k)
-    base /= base.std(ddof=1)
-    d = detectable(base, base, family)["detectable_difference"]
-    a, b = rng(15, k, family).normal(size=(2, TRIALS, k))
-    power = (pair_p(a + d, b, family) < ALPHA / family).mean()
-    assert 0.55 < power < 0.8 - 3 * np.sqrt(0.16 / TRIALS)
-
-
 def test_a_rank_share_of_exactly_half_alpha_is_not_below_it():
-    from harness.report.distributions import rank_at_least
-
     # 39 runs against one: P(all 39 above it) = 1/40 = α/2 exactly; the rank test may take a
     # side only where its share is below α/2 (k > 39 N, harness/report/stats.py), so at
     # k = 39, N = 1 both sides are the normal predictive's, at k = 40 both are by rank.
@@ -270,18 +314,8 @@ def test_a_rank_share_of_exactly_half_alpha_is_not_below_it():
 
 def test_a_table_of_the_committed_spreads_keeps_the_family_wise_level():
     # Under the null of equal means with the committed real-data spreads (docs/real-data.md,
-    # 5 seeds a method, 21 pairs): Welch decides at α/21 and is liberal in the tail when spreads
-    # differ, but Holm over the table still keeps 5 % (docs/concepts.md, the tests).
-    spreads = np.array([1.1, 3.4, 0.8, 0.5, 1.0, 2.6, 0.7])
-    runs = rng(16).normal(size=(TRIALS, METHODS, 5)) * spreads[:, None]
+    # 5 seeds a method, 21 pairs).
+    committed = np.array([1.1, 3.4, 0.8, 0.5, 1.0, 2.6, 0.7])
+    runs = rng(16).normal(size=(TRIALS, METHODS, 5)) * committed[:, None]
     i, j = np.triu_indices(METHODS, 1)
-    assert (holm(pair_p(runs[:, i], runs[:, j], i.size)) < ALPHA).any(axis=1).mean() <= bound()
-
-
-def test_welch_is_liberal_in_the_tail_when_spreads_differ():
-    # The limit docs/concepts.md states: at 3 + 3 seeds, spreads 1 and 10, α/21, Welch's
-    # Satterthwaite df reject a true null about 2.8 times as often as nominal.
-    a, b = rng(17).normal(size=(2, 100000, 3))
-    level = ALPHA / 21
-    rate = (welch_p(a, 10 * b) < level).mean() / level
-    assert 2.2 < rate < 3.4
+    assert (holm(pair_p(runs[:, i], runs[:, j])) < ALPHA).any(axis=1).mean() <= bound()

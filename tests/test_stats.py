@@ -6,7 +6,6 @@ import pytest
 from scipy import stats
 
 from harness.report.stats import (
-    TEST_RANK,
     TEST_WELCH,
     compare,
     group_summary,
@@ -14,7 +13,6 @@ from harness.report.stats import (
     run_set_groups,
     runs_table,
     summarise_values,
-    verdict_test,
 )
 
 
@@ -38,8 +36,9 @@ def test_separated_samples_are_a_clear_win():
     c = compare("A", a, "B", b)
     assert c.mann_whitney_p == pytest.approx(2 / 252)  # exact: 2 of C(10, 5) orderings as extreme
     assert c.p_improvement == 1.0 and c.mean_difference == 10.0
-    # Welch by hand: se = sqrt(2.5/5 + 2.5/5) = 1, t = 10, equal variances give df = 8.
-    assert c.welch_p == pytest.approx(2 * stats.t.sf(10.0, 8))
+    # Welch by hand: se = sqrt(2.5/5 + 2.5/5) = 1, t = 10, Hsu's df = min(5, 5) - 1 = 4.
+    assert c.welch_p == pytest.approx(2 * stats.t.sf(10.0, 4))
+    assert (c.test, c.p) == (TEST_WELCH, c.welch_p)
     assert c.verdict == "A better"
     assert compare("B", b, "A", a).verdict == "A better"
 
@@ -111,16 +110,19 @@ def test_summary_of_two_and_three_runs_by_closed_forms():
         summarise_values([])
 
 
-def test_welch_of_two_runs_each_by_closed_form_decides_where_mann_whitney_cannot():
-    # a = (0, 2), b = (10, 12): variances 2, se = sqrt(2/2 + 2/2), t = -10 / sqrt(2), Welch's
-    # df = (1 + 1)^2 / (1 + 1) = 2, and for 2 df the two-sided p is 1 - |t| / sqrt(t^2 + 2).
+def test_welch_of_two_runs_each_by_closed_form():
+    # a = (0, 2), b = (10, 12): variances 2, se = sqrt(2/2 + 2/2), t = -10 / sqrt(2). Hsu's
+    # df = 1: a Cauchy, two-sided p = 1 - 2 atan(|t|) / pi = 0.0903, not below 5 %.
     c = compare("A", [0.0, 2.0], "B", [10.0, 12.0])
     t = 10 / np.sqrt(2)
-    assert c.welch_p == pytest.approx(1 - t / np.sqrt(t**2 + 2), rel=1e-9)  # 0.0194
+    assert c.welch_p == pytest.approx(1 - 2 * np.arctan(t) / np.pi, rel=1e-9)
     assert c.mann_whitney_p == pytest.approx(2 / 6)  # 2 of C(4, 2) orderings as extreme
     assert (c.mean_difference, c.p_improvement) == (-10.0, 0.0)
-    # Mann-Whitney cannot reach 5 % with 2 + 2 runs (at best 1/3): Welch's normal model decides.
-    assert (c.test, c.p, c.verdict) == (TEST_WELCH, c.welch_p, "B better")
+    assert (c.test, c.p, c.verdict) == (TEST_WELCH, c.welch_p, "inconclusive")
+    # 0 and 2 against 100 and 102: t = -100/sqrt(2), p = 0.0090, "B better".
+    far = compare("A", [0.0, 2.0], "B", [100.0, 102.0])
+    assert far.p == pytest.approx(1 - 2 * np.arctan(100 / np.sqrt(2)) / np.pi, rel=1e-9)
+    assert far.verdict == "B better"
     with warnings.catch_warnings():
         warnings.simplefilter("error")  # no Welch test is tried on one run (no variance)
         one = compare("A", [30.0], "B", [20.0, 21.0, 22.0])
@@ -131,15 +133,16 @@ def test_welch_of_two_runs_each_by_closed_form_decides_where_mann_whitney_cannot
 
 
 def test_welch_does_not_assume_equal_variances():
-    # n 2 and 3, variances 2 and 16: Welch's t and Welch-Satterthwaite df by hand.
-    a, b = [1.0, 3.0], [10.0, 14.0, 18.0]
-    va, vb = 2.0 / 2, 16.0 / 3  # s^2 / n
-    t = (2.0 - 14.0) / np.sqrt(va + vb)
-    df = (va + vb) ** 2 / (va**2 / 1 + vb**2 / 2)
+    # n 3 and 4, variances 4 and 80/3: Welch's t by hand on Hsu's df min(3, 4) - 1 = 2, whose
+    # two-sided p is 1 - |t| / sqrt(t^2 + 2) (Student's t on 2 df in closed form).
+    a, b = [0.0, 2.0, 4.0], [8.0, 12.0, 16.0, 20.0]  # mean 14, var (36+4+4+36)/3 = 80/3
+    t = (2.0 - 14.0) / np.sqrt(4.0 / 3 + 80.0 / 3 / 4)
     c = compare("A", a, "B", b)
-    assert c.welch_p == pytest.approx(2 * stats.t.sf(abs(t), df), rel=1e-9)
-    student = 2 * stats.t.sf(12.0 / np.sqrt(((2.0 + 32.0) / 3) * (1 / 2 + 1 / 3)), 3)
-    assert abs(c.welch_p - student) > 1e-3  # the pooled-variance test gives another p
+    assert c.welch_p == pytest.approx(1 - abs(t) / np.sqrt(t**2 + 2), rel=1e-9)
+    # Neither the pooled-variance test nor Satterthwaite's df gives this p.
+    student = stats.ttest_ind(a, b).pvalue
+    satterthwaite = stats.ttest_ind(a, b, equal_var=False).pvalue
+    assert abs(c.welch_p - student) > 1e-3 and abs(c.welch_p - satterthwaite) > 1e-3
 
 
 def test_a_small_significant_difference_has_its_sign():
@@ -154,15 +157,15 @@ def test_verdict_needs_p_strictly_below_alpha(monkeypatch):
     from harness.report import stats as stats_module
 
     a, b = [30, 31, 32, 33, 34], [20, 21, 22, 23, 24]
-    mw = 2 / 252  # exact Mann-Whitney p of two separated samples of five
-    welch = compare("A", a, "B", b).welch_p  # 2 t.sf(10, 8), checked above
-    monkeypatch.setattr(stats_module, "ALPHA", mw)  # Mann-Whitney p equal to alpha: not below
+    welch = 2 * stats.t.sf(10.0, 4)  # checked above
+    monkeypatch.setattr(stats_module, "ALPHA", welch)  # p equal to alpha: not below
     assert compare("A", a, "B", b).verdict == "inconclusive"
-    monkeypatch.setattr(stats_module, "ALPHA", mw * (1 + 1e-9))
+    monkeypatch.setattr(stats_module, "ALPHA", welch * (1 + 1e-9))
     assert compare("A", a, "B", b).verdict == "A better"
     assert compare("B", b, "A", a).verdict == "A better"
-    assert welch < mw and compare("A", a, "B", b).test == TEST_RANK
-    # Two runs a side: Welch decides, and its p equal to alpha is not below either.
+    # The family divides the level: p · family against alpha.
+    assert compare("A", a, "B", b, family=2).verdict == "inconclusive"
+    # Two runs a side, and its p equal to alpha is not below either.
     c = compare("A", [0.0, 2.0], "B", [10.0, 12.0])
     monkeypatch.setattr(stats_module, "ALPHA", c.welch_p)
     assert compare("A", [0.0, 2.0], "B", [10.0, 12.0]).verdict == "inconclusive"
@@ -170,11 +173,14 @@ def test_verdict_needs_p_strictly_below_alpha(monkeypatch):
     assert compare("A", [0.0, 2.0], "B", [10.0, 12.0]).verdict == "B better"
 
 
-def test_the_verdicts_test_follows_the_family_level():
-    # 5 + 5 runs: Mann-Whitney's floor 2/252 = 0.0079 reaches 0.05 / 6 but not 0.05 / 7.
-    assert verdict_test(5, 5, 0.05 / 6) == TEST_RANK
-    assert verdict_test(5, 5, 0.05 / 7) == TEST_WELCH
-    assert verdict_test(1, 5, 0.05 / 7) == "" and verdict_test(1, 40, 0.05) == TEST_RANK  # 2/41
+def test_one_run_or_no_spread_is_no_test():
+    # One run against 40 separated ones: Mann-Whitney's p is 2/41 < 5 %, but it is not the
+    # verdict's test, and Welch needs two runs a side.
+    one = compare("A", [100.0], "B", [float(i) for i in range(40)])
+    assert one.mann_whitney_p == pytest.approx(2 / 41)
+    assert (one.test, one.verdict) == ("", "not testable with 1 + 40 seeds")
+    flat = compare("A", [3.0, 3.0, 3.0], "B", [1.0, 1.0])
+    assert (flat.test, flat.verdict) == ("", "not testable: no spread") and np.isnan(flat.p)
 
 
 def test_mann_whitney_is_exact_up_to_80_pooled_runs_then_normal():

@@ -14,7 +14,6 @@ from harness.report.distributions import predictive_cdf, predictive_quantile, ra
 from harness.report.reported_check import check, cross_table_mismatches, miou_mismatches
 from harness.report.small_tables import reproduction_rows
 from harness.report.stats import (
-    TEST_RANK,
     TEST_WELCH,
     _confusion_miou,
     best_of_n,
@@ -179,25 +178,26 @@ def test_per_class_comparisons_are_one_holm_family():
     rows = per_class_pairwise(class_table(records)).set_index("class")
     # pole is ✗ and sign 0.0 in every run: neither is a test, neither counts in Holm's m.
     assert list(rows.index) == ["car", "road"]
-    # m = 2: the exact Mann-Whitney reaches α/2 at 5 + 5 (2 / C(10, 5) = 0.0079), so it
-    # decides. car: 90..94 against 80.0..84.0 (80.04 prints 80.0), separated: 2/252, doubled.
+    # m = 2. car: 90..94 against 80.0..84.0 (80.04 prints 80.0): Welch's t = 10 on Hsu's
+    # 4 df, doubled by Holm; the exact Mann-Whitney (separated: 2/252) is shown, not used.
     car = rows.loc["car"]
-    assert car.mean_difference == pytest.approx(10.0) and car.test == TEST_RANK
-    assert car.welch_p == pytest.approx(2 * stats.t.sf(10, 8))  # t = 10 on 8 df, by hand
-    assert car.p_holm == pytest.approx(2 * 2 / 252) and car.verdict == "a better"
+    assert car.mean_difference == pytest.approx(10.0) and car.test == TEST_WELCH
+    assert car.welch_p == pytest.approx(2 * stats.t.sf(10, 4))  # t = 10 on 4 df, by hand
+    assert car.mann_whitney_p == pytest.approx(2 / 252)
+    assert car.p_holm == pytest.approx(2 * car.welch_p) and car.verdict == "a better"
     road = rows.loc["road"]  # the same runs: p = 1
     assert (road.p_holm, road.verdict) == (1.0, "inconclusive")
 
 
-def test_where_mann_whitney_cannot_reach_the_family_level_welch_decides():
-    # Four runs each, four classes: α/4 = 0.0125 is below Mann-Whitney's floor 2 / C(8, 4) =
-    # 0.029, so Welch decides: car 50..53 against 40..43, t = 10 / sqrt(2 · (5/3) / 4) on 6 df.
+def test_welch_decides_each_class_on_hsus_degrees_of_freedom():
+    # Four runs each, four classes: car 50..53 against 40..43, t = 10 / sqrt(2 · (5/3) / 4)
+    # on min(4, 4) - 1 = 3 df; the other classes equal (p = 1).
     records = [_record("a", s, [50.0 + s, 10.0 + s, 20.0 + s, 1.0 + s]) for s in range(4)]
     records += [_record("b", s, [40.0 + s, 10.0 + s, 20.0 + s, 1.0 + s]) for s in range(4)]
     rows = per_class_pairwise(class_table(records)).set_index("class")
     car = rows.loc["car"]
     assert car.test == TEST_WELCH and car.mann_whitney_p == pytest.approx(2 / 70)
-    welch = 2 * stats.t.sf(10 / np.sqrt(2 * (5 / 3) / 4), 6)
+    welch = 2 * stats.t.sf(10 / np.sqrt(2 * (5 / 3) / 4), 3)
     assert car.p_holm == pytest.approx(4 * welch) and car.verdict == "a better"
     assert set(rows.drop("car").verdict) == {"inconclusive"}
 
@@ -205,9 +205,9 @@ def test_where_mann_whitney_cannot_reach_the_family_level_welch_decides():
 def test_one_seed_is_not_testable_and_says_so():
     c = compare("A", [30.0], "B", [20.0, 21.0, 22.0])
     assert c.test == "" and c.verdict == "not testable with 1 + 3 seeds"
-    # Two equal runs a side: Welch has no spread, Mann-Whitney cannot reach 5 % (2/6).
+    # Two equal runs a side: no spread, so no test (Welch divides by the spread).
     c = compare("A", [30.0, 30.0], "B", [20.0, 20.0])
-    assert c.test == TEST_WELCH and c.verdict == "not testable: no spread"
+    assert c.test == "" and c.verdict == "not testable: no spread"
 
 
 def test_mann_whitney_is_exact_with_ties_by_enumeration():

@@ -56,15 +56,14 @@ def _results(args) -> int:
         pairs = pairwise(table)
         power = ["detectable_difference", "seeds_for_1"]
         if len(pairs):
-            print("\nbetween methods, one Holm family over every pair below (the test named: exact "
-                  "Mann-Whitney with ties where it can reach alpha/m, else Welch):")  # fmt: skip
+            print("\nbetween methods, one Holm family over every pair below (the test named: "
+                  "Welch with Hsu's df; Mann-Whitney shown beside):")  # fmt: skip
             shown = pairs if args.power else pairs.drop(columns=power)
             print(shown.to_string(index=False))
         if args.power and len(pairs):
-            print(f"\npower: detectable_difference is the difference of mean mIoU found with 80 % "
-                  f"power by the equal-spread t-test at alpha/{len(pairs)} with these seeds and the pair's "
-                  f"pooled spread (the verdict's own test, exact Mann-Whitney or Welch, has less "
-                  f"power there: a lower bound); "
+            print(f"\npower: detectable_difference is the difference of mean mIoU the verdict's "
+                  f"test finds with 80 % power at alpha/{len(pairs)} with these seeds and each side's "
+                  f"spread; "
                   f"seeds_for_1 the seeds per method that would find 1 mIoU ({MAX_SEEDS + 1}: "
                   f"more than {MAX_SEEDS})")  # fmt: skip
         per_class = per_class_pairwise(class_table(records))
@@ -252,11 +251,11 @@ def add_results(commands) -> None:
         help="every stored run as one long table, summaries over seeds, tests between methods",
         description="Read every run record under RESULTS/runs. Without an option: per method and "
         "split the best of N (the paper's convention), mean ± std, median, min, max and a 95 % "
-        "confidence interval of the mean; between methods Welch's t-test, the exact Mann-Whitney "
-        "U test (ties included), the probability of improvement and a verdict from the test "
-        "named, Holm-adjusted over every pair printed ('inconclusive': the test could have "
-        "found a difference and did not; 'not testable with n seeds': no test can reach the "
-        "level with so few runs), then the same class by class, one family over every row. "
+        "confidence interval of the mean; between methods Welch's t-test (Hsu's degrees of "
+        "freedom), the exact Mann-Whitney U test (ties included), the probability of improvement "
+        "and a verdict from Welch's p, Holm-adjusted over every pair printed ('inconclusive': "
+        "the test could have found a difference and did not; 'not testable': one run on a side, "
+        "or no spread), then the same class by class, one family over every row. "
         "docs/concepts.md explains the tests. The format options print the long table of runs "
         "instead.",
     )

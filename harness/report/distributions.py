@@ -1,5 +1,12 @@
 """The null distributions and power behind the verdicts of harness/report/stats.py.
 
+- Welch's t with Hsu's degrees of freedom: t = (x̄_A − x̄_B) / sqrt(s_A²/n_A + s_B²/n_B) against
+  Student's t with min(n_A, n_B) − 1 degrees of freedom. Whatever the ratio of the two spreads,
+  P(|t| > c) under equal means is at most that law's tail at every c (Mickey & Brown 1966,
+  attained as one side's share of the variance goes to 1), so the test keeps its level at
+  every α; Satterthwaite's degrees of freedom do not (liberal in the tail when spreads differ).
+  Its power at given spreads is exact by quadrature: given the two χ² of the sample variances,
+  the statistic is normal.
 - Mann–Whitney, exact with ties: the statistic is the sum of A's midranks over the pooled
   values; under the null every split of the pooled values into groups of n_A and n_B is equally
   likely (a permutation distribution), counted exactly by a subset-sum recursion over the
@@ -63,18 +70,17 @@ def _extreme_shares(counts: np.ndarray, centre: int) -> np.ndarray:
 
 
 def welch_p(a, b) -> np.ndarray:
-    """Welch's two-sided p over the last axis (Welch–Satterthwaite degrees of freedom); NaN
-    with fewer than two runs a side or no spread in either."""
+    """Welch's two-sided p over the last axis with Hsu's degrees of freedom, min(n_A, n_B) − 1
+    (valid at every level whatever the spreads); NaN with fewer than two runs a side or no
+    spread in either."""
     a, b = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
     n_a, n_b = a.shape[-1], b.shape[-1]
     if min(n_a, n_b) < 2:
         return np.full(np.broadcast_shapes(a.shape[:-1], b.shape[:-1]), np.nan)
-    va, vb = a.var(axis=-1, ddof=1) / n_a, b.var(axis=-1, ddof=1) / n_b
-    se2 = va + vb
+    se2 = a.var(axis=-1, ddof=1) / n_a + b.var(axis=-1, ddof=1) / n_b
     with np.errstate(invalid="ignore", divide="ignore"):
         t = (a.mean(axis=-1) - b.mean(axis=-1)) / np.sqrt(se2)
-        df = se2**2 / (va**2 / (n_a - 1) + vb**2 / (n_b - 1))
-        return np.where(se2 > 0, 2 * stats.t.sf(np.abs(t), df), np.nan)
+        return np.where(se2 > 0, 2 * stats.t.sf(np.abs(t), min(n_a, n_b) - 1), np.nan)
 
 
 @lru_cache(maxsize=4096)
@@ -85,11 +91,6 @@ def _rank_sum_counts(doubled: tuple[int, ...], size: int) -> np.ndarray:
     for r in doubled:
         table[1:, r:] = table[1:, r:] + table[:-1, : table.shape[1] - r]
     return table[size]
-
-
-def mann_whitney_floor(n_a: int, n_b: int) -> float:
-    """The smallest two-sided p the exact test can give n_a against n_b runs (no ties)."""
-    return min(1.0, 2 / comb(n_a + n_b, n_a))
 
 
 # --- Best of N by rank ----------------------------------------------------------------------
@@ -165,24 +166,64 @@ def predictive_detectable(k: int, n: int, alpha: float, upward: bool) -> float:
     return float(optimize.brentq(lambda d: power(d) - POWER, 0.0, high, xtol=1e-8))
 
 
-# --- Two groups, Welch / Student power ------------------------------------------------------
+# --- Two groups: the power of Welch's t with Hsu's degrees of freedom -----------------------
+
+_CHI = 128  # Gauss–Legendre nodes over the CDF of each sample variance
+
+
+@lru_cache(maxsize=256)
+def _variance_nodes(df: int) -> tuple[np.ndarray, np.ndarray]:
+    """Nodes and weights of χ²_df / df (a sample variance over its σ²), over its CDF."""
+    u, w = special.roots_legendre(_CHI)
+    return stats.chi2(df).ppf((u + 1) / 2) / df, w / w.sum()
+
+
+def welch_power(shift: float, share: float, n_a: int, n_b: int, alpha: float) -> float:
+    """P(p < alpha) for `welch_p` with n_a and n_b normal runs whose means differ by `shift`
+    standard errors σ_D = sqrt(σ_A²/n_A + σ_B²/n_B), A holding `share` = (σ_A²/n_A) / σ_D² of
+    it. Exact up to quadrature: given the sample variances (U_A, U_B ~ χ²/df) the statistic is
+    (shift + Z) / S, S² = share U_A + (1 − share) U_B, Z standard normal."""
+    ua, wa = _variance_nodes(n_a - 1)
+    ub, wb = _variance_nodes(n_b - 1)
+    edge = stats.t.isf(alpha / 2, min(n_a, n_b) - 1)
+    s = np.sqrt(share * ua[:, None] + (1 - share) * ub[None, :])
+    return float(wa @ (special.ndtr(shift - edge * s) + special.ndtr(-shift - edge * s)) @ wb)
 
 
 @lru_cache(maxsize=4096)
-def t_detectable(n_a: int, n_b: int, alpha: float) -> float:
-    """The difference of means in σ that a two-sided t-test at `alpha` with n_a and n_b runs
-    (n_a + n_b − 2 degrees of freedom, the equal-spread case of Welch's) finds with
-    probability POWER (the noncentral t)."""
-    df = n_a + n_b - 2
-    edge = stats.t.isf(alpha / 2, df)
-    scale = np.sqrt(1 / n_a + 1 / n_b)
-
-    def power(d: float) -> float:
-        nc = d / scale
-        # The far tail is below 1e-20 where scipy's noncentral t returns NaN for it.
-        return float(stats.nct.sf(edge, df, nc) + np.nan_to_num(stats.nct.cdf(-edge, df, nc)))
-
+def welch_detectable(share: float, n_a: int, n_b: int, alpha: float) -> float:
+    """The difference of means, in standard errors σ_D, that `welch_p` finds at `alpha` with
+    probability POWER (`welch_power`)."""
     high = 1.0
-    while power(high) < POWER:
+    while welch_power(high, share, n_a, n_b, alpha) < POWER:
         high *= 2
-    return float(optimize.brentq(lambda d: power(d) - POWER, 0.0, high, xtol=1e-8))
+    return float(optimize.brentq(
+        lambda d: welch_power(d, share, n_a, n_b, alpha) - POWER, 0.0, high, xtol=1e-8
+    ))  # fmt: skip
+
+
+# --- Best of N by rank: power -----------------------------------------------------------------
+
+
+def rank_power(shift: float, k: int, n: int, j: int, upward: bool) -> float:
+    """P(the rank test flags) when the paper's n runs are the k harness runs' normal law shifted
+    by `shift` σ: downward, P(at least j of k runs above the best of n); upward, P(at most j of
+    k runs at or above it). Given the best M, the count above it is binomial(k, Φ(−M)); M's
+    law is integrated over its CDF, M = Φ⁻¹(u^(1/n)) ± shift."""
+    u, w = special.roots_legendre(_SPREAD)
+    best = special.ndtri(((u + 1) / 2) ** (1 / n)) + (shift if upward else -shift)
+    above = special.ndtr(-best)
+    flagged = stats.binom.cdf(j, k, above) if upward else stats.binom.sf(j - 1, k, above)
+    return float(w @ flagged / w.sum())
+
+
+@lru_cache(maxsize=1024)
+def rank_detectable(k: int, n: int, j: int, upward: bool) -> float:
+    """The shift in σ of the paper's runs that the rank test (cut j, `rank_power`) finds with
+    probability POWER."""
+    high = 1.0
+    while rank_power(high, k, n, j, upward) < POWER:
+        high *= 2
+    return float(optimize.brentq(
+        lambda d: rank_power(d, k, n, j, upward) - POWER, 0.0, high, xtol=1e-8
+    ))  # fmt: skip

@@ -7,14 +7,17 @@ What the numbers mean:
 - mean ± std: the sample mean and the sample standard deviation (ddof = 1) over seeds.
 - median, min, max, n: of the runs.
 - ci95: a 95 % confidence interval of the mean, Student's t with n - 1 degrees of freedom.
-- Welch's t-test: are the two means different, without assuming equal variances.
-- Mann-Whitney U (exact): are runs of one method stochastically larger, without
-  assuming normality; exact p-values for small n.
+- Welch's t-test with Hsu's degrees of freedom (min(n_A, n_B) − 1): are the two means
+  different, without assuming equal variances; valid at every level whatever the spreads
+  (harness/report/distributions.py).
+- Mann-Whitney U (exact, ties included): are runs of one method stochastically larger,
+  without assuming normality; shown beside, never the verdict (below).
 - P(improvement): the probability that a random run of A beats a random run of B
   (U / (n_A n_B), ties counting one half).
-- verdict: "A better" / "B better" when the one test `verdict_test` picks (exact Mann-Whitney
-  where it can reach the level with these numbers of runs, else Welch) gives p < 0.05, Holm-
-  adjusted over every pair printed; else "inconclusive": the difference is within seed noise.
+- verdict: "A better" / "B better" when Welch's p (Hsu's df), Holm-adjusted over every pair
+  printed, is below 0.05; else "inconclusive": the difference is within seed noise. Not
+  Mann-Whitney: with equal means and unequal spreads it rejects more often than its level
+  (4× at 10 + 10 seeds, α/21, a 10× spread ratio), and a spread is no "better".
 - per class: the same test on each class's printed cell, Holm-adjusted over one family of
   every (pair, class) row (family-wise error 5 %), ✗ classes left out.
 Against a reported best of N (the paper: N = 5):
@@ -25,9 +28,9 @@ Against a reported best of N (the paper: N = 5):
   by the normal predictive.
 - TOST: reproduced within ±δ when the 90 % interval of the shift reported − harness (the same
   pivot) lies inside ±δ (two one-sided tests at 5 %).
-- power: the detectable differences are those of the equal-spread t-test (pairs) and of the
-  normal predictive test (best of N); where the exact Mann-Whitney or the rank test decides,
-  its power at that difference is lower (a lower bound on what the verdict needs).
+- power: of the test that decides, at the observed spreads taken as the true ones: Welch with
+  Hsu's df (pairs, exact by quadrature), the rank test or the normal predictive (best of N,
+  whichever decides that side).
 - one run: a 95 % bootstrap interval over its evaluation sequences (whole sequences resampled).
 """
 
@@ -42,15 +45,17 @@ from scipy import stats
 from harness.report.convention import TABLE_MIOU, scores_miou, table_values
 from harness.report.convergence import unconverged
 from harness.report.distributions import (
+    POWER,
     expected_max_normal,
     mann_whitney,
-    mann_whitney_floor,
     predictive_cdf,
     predictive_detectable,
     predictive_quantile,
     rank_at_least,
-    t_detectable,
+    rank_detectable,
+    welch_detectable,
     welch_p,
+    welch_power,
 )
 from harness.report.selection import run_set_key, trained_on_validation
 
@@ -184,52 +189,44 @@ class Comparison:
     a: str
     b: str
     mean_difference: float
-    welch_p: float
-    mann_whitney_p: float  # exact with ties (harness/report/distributions.py)
+    welch_p: float  # Hsu's degrees of freedom (harness/report/distributions.py)
+    mann_whitney_p: float  # exact with ties, shown beside: not the verdict's test
     p_improvement: float
-    test: str  # the test that gives the verdict (TEST_RANK, TEST_WELCH), or "" when none can
+    test: str  # the test that gives the verdict (TEST_WELCH), or "" where none can
     p: float  # that test's p-value (NaN when none)
     verdict: str
 
 
-TEST_RANK = "Mann–Whitney (exact)"
-TEST_WELCH = "Welch (normal model)"
-
-
-def verdict_test(n_a: int, n_b: int, level: float) -> str:
-    """The test a comparison of n_a against n_b runs uses at `level` (the strictest level of
-    its family, α / m under Holm): the distribution-free exact Mann–Whitney where it can reach
-    that level with these numbers of runs, else Welch's t-test (a normal model, stated as
-    such), which needs two runs a side; "" where neither can. The choice depends on the numbers
-    of runs only, never on their values, so each side keeps its level."""
-    if mann_whitney_floor(n_a, n_b) <= level:
-        return TEST_RANK
-    return TEST_WELCH if min(n_a, n_b) >= 2 else ""
+# The verdict's test: Welch's t with Hsu's degrees of freedom, a normal model (stated as
+# such), which needs two runs a side and a spread, and reaches any level. Not the exact
+# Mann–Whitney: it tests "one distribution", and with equal means and unequal spreads it says
+# "better" more often than its level (docs/concepts.md).
+TEST_WELCH = "Welch, Hsu df (normal model)"
 
 
 def compare(a_name: str, a_values, b_name: str, b_values, family: int = 1) -> Comparison:
-    """Two run sets: Welch's p, the exact Mann–Whitney p, P(improvement) and the verdict of
-    the test `verdict_test` picks at α / `family` (its p unadjusted: `pairwise` adjusts)."""
+    """Two run sets: Welch's p (Hsu's df), the exact Mann–Whitney p, P(improvement) and the
+    verdict of TEST_WELCH at α / `family` (its p unadjusted: `pairwise` adjusts);
+    no test where every run of both is equal (no spread to judge a difference by)."""
     a = np.asarray(a_values, dtype=np.float64)
     b = np.asarray(b_values, dtype=np.float64)
     welch = float(welch_p(a, b))
     u, mann_whitney_p = (float(x) for x in mann_whitney(a, b))
-    test = verdict_test(a.size, b.size, ALPHA / family)
-    p = {TEST_RANK: mann_whitney_p, TEST_WELCH: welch}.get(test, float("nan"))
+    test = "" if np.isnan(welch) else TEST_WELCH
     difference = float(a.mean() - b.mean())
     return Comparison(
-        a_name, b_name, difference, welch, mann_whitney_p, u / (a.size * b.size), test, p,
-        pair_verdict(a_name, b_name, difference, test, p, (a.size, b.size)),
+        a_name, b_name, difference, welch, mann_whitney_p, u / (a.size * b.size), test, welch,
+        pair_verdict(a_name, b_name, difference, welch * family, (a.size, b.size)),
     )  # fmt: skip
 
 
-def pair_verdict(a: str, b: str, difference: float, test: str, p: float, runs) -> str:
-    """ "A better" / "B better" when p < α; "not testable with n_A + n_B seeds" where no test
-    can reach the level with so few runs; "not testable: no spread" where every run of both
-    is equal (zero spread is no evidence); else "inconclusive"."""
-    if not test:
-        return f"not testable with {runs[0]} + {runs[1]} seeds"
+def pair_verdict(a: str, b: str, difference: float, p: float, runs) -> str:
+    """ "A better" / "B better" when p < α; where there is no p, "not testable": "with n_A + n_B
+    seeds" (one run on a side) or "no spread" (every run of both equal: zero spread is no
+    evidence); else "inconclusive"."""
     if np.isnan(p):
+        if min(runs) < 2:
+            return f"not testable with {runs[0]} + {runs[1]} seeds"
         return "not testable: no spread"
     if p < ALPHA:
         return f"{a} better" if difference > 0 else f"{b} better"
@@ -268,14 +265,14 @@ def _family(comparisons: list[tuple[dict, Comparison]]) -> list[dict]:
         runs = keys.pop("runs")
         rows.append({
             **keys, **{k: v for k, v in c.__dict__.items() if k != "verdict"}, "p_holm": p,
-            "verdict": pair_verdict(c.a, c.b, c.mean_difference, c.test, p, runs),
+            "verdict": pair_verdict(c.a, c.b, c.mean_difference, p, runs),
         })  # fmt: skip
     return rows
 
 
 def pairwise(table: pd.DataFrame, value: str = TABLE_MIOU) -> pd.DataFrame:
-    """Every pair of run sets on the same split and evaluation part, one family: the tests are
-    chosen at α / m and Holm-adjusted over the m pairs, so all pairs together say "better"
+    """Every pair of run sets on the same split and evaluation part, one family: Welch's p
+    (Hsu's df) Holm-adjusted over the m pairs, so all pairs together say "better"
     wrongly with probability ≤ α. Beside each: the power columns of `detectable`."""
     pairs = list(_pairs(table))
     comparisons = []
@@ -295,22 +292,28 @@ MAX_SEEDS = 200  # the largest number of seeds the power columns search
 
 
 def detectable(a, b, family: int = 1, difference: float = 1.0) -> dict:
-    """At the pair's level α / `family` and the pooled spread of its runs: the smallest
-    difference of means found with 80 % power by the t-test with these runs
-    (`detectable_difference`), and the seeds per method that would find `difference` mIoU
-    (`seeds_for_1`; MAX_SEEDS + 1 when more than MAX_SEEDS; NaN without a spread)."""
+    """At the pair's level α / `family`, with each side's sample spread taken as its true σ:
+    the smallest difference of means the verdict's test (Welch, Hsu's df) finds with 80 %
+    power with these runs (`detectable_difference`), and the seeds per method that would find
+    `difference` mIoU (`seeds_for_1`; MAX_SEEDS + 1 when more than MAX_SEEDS). NaN with one run
+    on a side or no spread in either: no test."""
     a, b = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
+    nothing = {"detectable_difference": float("nan"), "seeds_for_1": float("nan")}
     if min(a.size, b.size) < 2:
-        return {"detectable_difference": float("nan"), "seeds_for_1": float("nan")}
-    spread = float(np.sqrt(
-        ((a.size - 1) * a.var(ddof=1) + (b.size - 1) * b.var(ddof=1)) / (a.size + b.size - 2)
-    ))  # fmt: skip
-    if not spread > 0:  # every run of both equal: no spread to scale a difference by
-        return {"detectable_difference": float("nan"), "seeds_for_1": float("nan")}
+        return nothing
+    var_a, var_b = float(a.var(ddof=1)), float(b.var(ddof=1))
+    if not var_a + var_b > 0:  # every run of both equal: no spread to scale a difference by
+        return nothing
     level = ALPHA / family
+    error = np.sqrt(var_a / a.size + var_b / b.size)  # σ_D of the means' difference
+    share, even = var_a / a.size / error**2, var_a / (var_a + var_b)  # n_A = n_B: σ_A²'s share
+
+    def enough(n: int) -> bool:
+        return welch_power(difference / np.sqrt((var_a + var_b) / n), even, n, n, level) >= POWER
+
     return {
-        "detectable_difference": t_detectable(a.size, b.size, level) * spread,
-        "seeds_for_1": _fewest_seeds(lambda n: t_detectable(n, n, level) * spread <= difference),
+        "detectable_difference": welch_detectable(share, a.size, b.size, level) * error,
+        "seeds_for_1": _fewest_seeds(enough),
     }
 
 
@@ -362,7 +365,7 @@ class BestOfN:
     p_rank: float  # by rank: P(J ≤ j), j harness runs at or above the reported value
     flags: tuple[float, float]  # reported values below / above these are flagged (±inf: never)
     tests: tuple[str, str]  # the test deciding each side (low, high), "" where none can
-    detectable: tuple[float, float]  # shifts of the reported value (down, up) found with 80 % power
+    detectable: tuple[float, float]  # shifts (down, up) each side's test finds with 80 % power
     seeds_for_1: float  # harness seeds that would find a shift of 1 mIoU both ways, at this s
     verdict: str
 
@@ -370,6 +373,25 @@ class BestOfN:
         """Which test decided which side, for a table cell."""
         low, high = (t or "none" for t in self.tests)
         return low if low == high else f"low: {low}; high: {high}"
+
+
+def rank_cut(k: int, n: int, low: bool) -> int | None:
+    """The rank test's cut on one side, None where it cannot reach α / 2 with k runs: too low,
+    the smallest j with P(J ≥ j runs above it) < α/2; too high, the largest j with
+    P(J ≤ j runs at or above it) < α/2."""
+    if low:
+        return next((j for j in range(1, k + 1) if rank_at_least(j, k, n) < ALPHA / 2), None)
+    return max((j for j in range(k) if 1 - rank_at_least(j + 1, k, n) < ALPHA / 2), default=None)
+
+
+def side_detectable(k: int, n: int, low: bool) -> float:
+    """The shift in σ of the paper's runs (down for the low side, up for the high one) that
+    the test deciding that side at k runs finds with 80 % power: the rank test where it
+    decides (`rank_cut`), else the normal predictive."""
+    j = rank_cut(k, n, low)
+    if j is not None:
+        return rank_detectable(k, n, j, not low)
+    return predictive_detectable(k, n, ALPHA, not low)
 
 
 def best_of_n_edges(values, n: int) -> tuple[np.ndarray, np.ndarray, tuple[str, str]]:
@@ -385,14 +407,9 @@ def best_of_n_edges(values, n: int) -> tuple[np.ndarray, np.ndarray, tuple[str, 
     edges, tests = [], []
     for side in ("low", "high"):
         q = ALPHA / 2 if side == "low" else 1 - ALPHA / 2
-        if side == "low":  # too low: the smallest j with P(J ≥ j runs above it) < α/2
-            j = next((j for j in range(1, k + 1) if rank_at_least(j, k, n) < ALPHA / 2), None)
-            rank = None if j is None else desc[..., j - 1]
-        else:  # too high: the largest j with P(J ≤ j runs at or above it) < α/2
-            j = max((j for j in range(k) if 1 - rank_at_least(j + 1, k, n) < ALPHA / 2), default=None)  # fmt: skip
-            rank = None if j is None else desc[..., j]
-        if rank is not None:
-            edges.append(rank)
+        j = rank_cut(k, n, side == "low")
+        if j is not None:  # low: j runs above it; high: at most j at or above it (desc[j])
+            edges.append(desc[..., j - 1] if side == "low" else desc[..., j])
             tests.append(TEST_BEST_RANK)
             continue
         normal = v.mean(axis=-1) + std * predictive_quantile(q, k, n) if k > 1 else std
@@ -423,9 +440,10 @@ def best_of_n(values, reported: float, n: int = BEST_OF_N) -> BestOfN:
             mean + std * predictive_quantile(q, k, n) for q in (ALPHA / 2, 1 - ALPHA / 2)
         )
         p_at_least = 1 - float(predictive_cdf((reported - mean) / std, k, n))
-        shifts = (predictive_detectable(k, n, ALPHA, False) * std,
-                  predictive_detectable(k, n, ALPHA, True) * std)  # fmt: skip
-        seeds = _fewest_seeds(lambda m: _best_detectable(m, n) * std <= 1.0)
+        shifts = (side_detectable(k, n, True) * std, side_detectable(k, n, False) * std)
+        seeds = _fewest_seeds(
+            lambda m: max(side_detectable(m, n, True), side_detectable(m, n, False)) * std <= 1.0
+        )
         expected = mean + std * expected_max_normal(n)
     else:
         interval = shifts = (float("nan"), float("nan"))
@@ -441,10 +459,6 @@ def best_of_n(values, reported: float, n: int = BEST_OF_N) -> BestOfN:
     return BestOfN(n, k, float(expected), interval, p_at_least, p_rank, (low, high),
                    (low_test, high_test), shifts, seeds, verdict)  # fmt: skip
 
-
-def _best_detectable(k: int, n: int) -> float:
-    """The larger of the two shifts (in σ) the predictive test finds with 80 % power."""
-    return max(predictive_detectable(k, n, ALPHA, True), predictive_detectable(k, n, ALPHA, False))
 
 
 @dataclass(frozen=True)
@@ -511,9 +525,8 @@ def holm(p_values) -> np.ndarray:
 
 def per_class_pairwise(table: pd.DataFrame) -> pd.DataFrame:
     """Every pair of run sets of `class_table` on the same split and part, class by class (the
-    per-class IoU as the tables print it), as one family: every (pair, class) row is tested at
-    α / m (`verdict_test`: exact Mann–Whitney where it can reach that, else Welch) and
-    Holm-adjusted over all m rows. Classes absent from training (✗) are left out, and so are
+    per-class IoU as the tables print it), as one family: every (pair, class) row's Welch p
+    (Hsu's df) Holm-adjusted over all m rows. Classes absent from training (✗) are left out, and so are
     classes every run of both prints the same (often 0.0): nothing to test. Records hold no
     per-scan matrices (one confusion matrix per sequence), so there is no scan-level test."""
     classes = [c for c in table.columns if c.startswith("cell.")]

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
+
 from harness import atomic
 from harness.names import sanitise
 from harness.report.convergence import unconverged
@@ -52,15 +54,21 @@ def _by_distance(out: Path, records: list[dict]) -> list[str]:
 
 
 PAIRS_NOTE = (
-    "One family: every pair below is tested by the test named (the exact Mann–Whitney, ties "
-    "included, where it can reach α / m with these seeds, else Welch's t-test, a normal model) "
-    "and the p-values are Holm-adjusted over the m pairs, so the table as a whole says "
-    '"better" wrongly with probability ≤ 5 %. "not testable with n seeds": no test can '
-    'reach the level with so few runs; "inconclusive": it could, and did not. Power: the '
-    "smallest difference of means the equal-spread t-test finds with 80 % power at α / m with "
-    "these seeds and the pooled spread (the verdict's own test has less power there: a lower "
-    "bound), and the seeds per method that would find 1 mIoU (docs/concepts.md)."
+    "One family: every pair below is tested by Welch's t-test with Hsu's degrees of freedom "
+    "(min(n_A, n_B) − 1; a normal model that keeps its level whatever the two spreads) and the "
+    "p-values are Holm-adjusted over the m pairs, so the table as a whole says \"better\" "
+    "wrongly with probability ≤ 5 %. The exact Mann–Whitney p (ties included) is shown beside, "
+    'not used: it is liberal when spreads differ. "not testable": no test, with one run on a '
+    'side or every run of both equal; "inconclusive": the test could, and did not. Power, of '
+    "that test at α / m with these seeds and each side's spread: the smallest difference of "
+    "means found with 80 % power, and the seeds per method that would find 1 mIoU "
+    "(docs/concepts.md)."
 )
+
+
+def _cell(value: float, spec: str) -> str:
+    """A number as a table cell; "–" where there is none (NaN: no test, no spread)."""
+    return "–" if np.isnan(value) else format(value, spec)
 
 
 def _between_methods(table, records: list[dict]) -> list[str]:
@@ -74,10 +82,10 @@ def _between_methods(table, records: list[dict]) -> list[str]:
         for p in pairs.itertuples():
             names = " | ".join(markdown(v) for v in (p.split, p.a, p.b))
             lines.append(
-                f"| {names} | {p.mean_difference:+.2f} | {p.welch_p:.3g} | "
+                f"| {names} | {p.mean_difference:+.2f} | {_cell(p.welch_p, '.3g')} | "
                 f"{p.mann_whitney_p:.3g} | {p.p_improvement:.2f} | {p.test or '–'} | "
-                f"{p.p_holm:.3g} | {p.verdict} | {p.detectable_difference:.2f} | "
-                f"{seeds_text(p.seeds_for_1)} |"
+                f"{_cell(p.p_holm, '.3g')} | {p.verdict} | "
+                f"{_cell(p.detectable_difference, '.2f')} | {seeds_text(p.seeds_for_1)} |"
             )
     per_class = per_class_pairwise(class_table(records))
     if len(per_class):
@@ -88,8 +96,8 @@ def _between_methods(table, records: list[dict]) -> list[str]:
         for c in per_class.to_dict("records"):
             names = " | ".join(markdown(c[k]) for k in ("split", "class", "a", "b"))
             lines.append(
-                f"| {names} | {c['mean_difference']:+.2f} | {c['welch_p']:.3g} | "
-                f"{c['mann_whitney_p']:.3g} | {c['test'] or '–'} | {c['p_holm']:.3g} | "
+                f"| {names} | {c['mean_difference']:+.2f} | {_cell(c['welch_p'], '.3g')} | "
+                f"{c['mann_whitney_p']:.3g} | {c['test'] or '–'} | {_cell(c['p_holm'], '.3g')} | "
                 f"{c['verdict']} |"
             )
     return lines
