@@ -22,10 +22,12 @@ from harness.report.stats import ALPHA, equivalence_interval, holm  # noqa: E402
 from tests.test_calibration import (  # noqa: E402
     CLASSES,
     METHODS,
+    RATIOS,
     N,
     flagged_best_of_n,
     pair_p,
     rng,
+    spreads,
 )
 
 SEEDS = (2, 3, 5, 10)
@@ -34,22 +36,22 @@ SEEDS = (2, 3, 5, 10)
 def null_rates(k: int, trials: int) -> dict[str, float]:
     """Per verdict function, the share of null trials where it claims something."""
     r = rng(100, k)
-    a, b = r.normal(size=(2, trials, k))
-    runs = r.normal(size=(trials // 4, METHODS, k))
     i, j = np.triu_indices(METHODS, 1)
-    ca, cb = r.normal(size=(2, trials // 4, CLASSES, k))
-    rates = {
-        "best of 5 (below or above)": flagged_best_of_n(k, 0.0, trials, seed=100).mean(),
-        "one pair (better)": (pair_p(a, b, 1) < ALPHA).mean(),
-        f"{METHODS} methods, any of {i.size} pairs": (
-            holm(pair_p(runs[:, i], runs[:, j], i.size)) < ALPHA
+    rates = {"best of 5 (below or above)": flagged_best_of_n(k, 0.0, trials, seed=100).mean()}
+    for ratio in RATIOS:
+        a, b = r.normal(size=(2, trials, k))
+        runs = r.normal(size=(trials // 4, METHODS, k)) * spreads(ratio, METHODS)[:, None]
+        ca, cb = r.normal(size=(2, trials // 4, CLASSES, k))
+        rates[f"one pair (better), spreads 1 : {ratio}"] = (pair_p(a, ratio * b) < ALPHA).mean()
+        rates[f"one pair at α/21, spreads 1 : {ratio} (÷ α/21)"] = (
+            pair_p(a, ratio * b) < ALPHA / 21
+        ).mean() / (ALPHA / 21)
+        rates[f"{METHODS} methods, any of {i.size} pairs, spreads 1 to {ratio}"] = (
+            (holm(pair_p(runs[:, i], runs[:, j])) < ALPHA).any(axis=1).mean()
         )
-        .any(axis=1)
-        .mean(),
-        f"2 methods, any of {CLASSES} classes": (holm(pair_p(ca, cb, CLASSES)) < ALPHA)
-        .any(axis=1)
-        .mean(),
-    }
+        rates[f"2 methods, any of {CLASSES} classes, spreads 1 : {ratio}"] = (
+            (holm(pair_p(ca, ratio * cb)) < ALPHA).any(axis=1).mean()
+        )
     if k >= 3:  # below, equivalence says "too few seeds"
         for spread in (1.0, 0.25):
             harness = r.normal(scale=spread, size=(trials, k))
@@ -66,10 +68,8 @@ def power(k: int, shift: float, trials: int) -> dict[str, float]:
     return {
         "best of 5, reported higher": flagged_best_of_n(k, shift, trials, seed=200).mean(),
         "best of 5, reported lower": flagged_best_of_n(k, -shift, trials, seed=201).mean(),
-        "one pair": (pair_p(a + shift, b, 1) < ALPHA).mean(),
-        f"any of {CLASSES} classes": (holm(pair_p(ca + shift, cb, CLASSES)) < ALPHA)
-        .any(axis=1)
-        .mean(),
+        "one pair": (pair_p(a + shift, b) < ALPHA).mean(),
+        f"any of {CLASSES} classes": (holm(pair_p(ca + shift, cb)) < ALPHA).any(axis=1).mean(),
     }
 
 

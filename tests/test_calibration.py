@@ -127,7 +127,9 @@ def test_one_pair_keeps_its_level_far_in_the_tail(n_a, n_b, ratio):
 @pytest.mark.parametrize("k", SEEDS)
 @pytest.mark.parametrize("ratio", RATIOS)
 def test_a_tables_pairs_keep_the_family_wise_level(k, ratio):
-    runs = rng(4, k, ratio).normal(size=(TRIALS // 4, METHODS, k)) * spreads(ratio, METHODS)[:, None]
+    runs = (
+        rng(4, k, ratio).normal(size=(TRIALS // 4, METHODS, k)) * spreads(ratio, METHODS)[:, None]
+    )
     i, j = np.triu_indices(METHODS, 1)
     any_better = (holm(pair_p(runs[:, i], runs[:, j])) < ALPHA).any(axis=1)
     assert any_better.mean() <= bound(TRIALS // 4)
@@ -229,11 +231,14 @@ def _exact_spread(k: int, std: float) -> np.ndarray:
 
 
 @pytest.mark.parametrize(
-    "n_a, n_b, ratio, family", [(5, 5, 1, 1), (5, 5, 5, 21), (3, 3, 10, 1), (2, 5, 5, 1), (10, 4, 1, 13)]
+    "n_a, n_b, ratio, family",
+    [(5, 5, 1, 1), (5, 5, 5, 21), (3, 3, 10, 1), (2, 5, 5, 1), (10, 4, 1, 13)],
 )
 def test_the_detectable_difference_has_80_percent_power(n_a, n_b, ratio, family):
     # By simulation of the verdict's own test at the spreads the runs show (σ_A = 1, σ_B = ratio).
-    d = detectable(_exact_spread(n_a, 1.0), _exact_spread(n_b, ratio), family)["detectable_difference"]
+    d = detectable(_exact_spread(n_a, 1.0), _exact_spread(n_b, ratio), family)[
+        "detectable_difference"
+    ]
     trials = 20000
     r = rng(12, n_a, n_b, ratio, family)
     a, b = r.normal(size=(trials, n_a)) + d, ratio * r.normal(size=(trials, n_b))
@@ -315,7 +320,7 @@ def test_a_rank_share_of_exactly_half_alpha_is_not_below_it():
 def test_a_table_of_the_committed_spreads_keeps_the_family_wise_level():
     # Under the null of equal means with the committed real-data spreads (docs/real-data.md,
     # 5 seeds a method, 21 pairs).
-    committed = np.array([1.1, 3.4, 0.8, 0.5, 1.0, 2.6, 0.7])
+    committed = np.array([0.30, 2.22, 1.04, 1.94, 0.83, 2.77, 1.69])  # 2DPASS* .. WaffleIron
     runs = rng(16).normal(size=(TRIALS, METHODS, 5)) * committed[:, None]
     i, j = np.triu_indices(METHODS, 1)
     assert (holm(pair_p(runs[:, i], runs[:, j])) < ALPHA).any(axis=1).mean() <= bound()

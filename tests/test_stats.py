@@ -289,3 +289,17 @@ def test_groups_and_pairs_per_run_set():
     assert set(pairs.split) == {"toy"} and set(pairs.eval_part) == {"val"}
     on_all = pairwise(table, "miou_all").set_index(["a", "b"])
     assert on_all.loc[("a v [d1aaaaaa]", "b"), "mean_difference"] == pytest.approx(21.5)
+
+
+def test_the_summary_prints_no_nan_where_there_is_no_test():
+    from harness.report.summary import _between_methods
+
+    # One run of a against two of b: no Welch p, no Holm p, no power: "–", never "nan".
+    records = [_full_record("a", "v", "d1" * 6, 0, 30.0)]
+    records += [_full_record("b", "v", "d2" * 6, s, 20.0 + s) for s in range(2)]
+    lines = _between_methods(runs_table(records), records)
+    [row] = [line for line in lines if line.startswith("| toy | a | b |")]
+    assert "nan" not in " ".join(lines)
+    cells = [c.strip() for c in row.strip("|").split("|")]
+    assert cells[3:] == ["+9.50", "–", "0.667", "1.00", "–", "–", "not testable with 1 + 2 seeds",
+                         "–", "–"]  # fmt: skip

@@ -460,7 +460,6 @@ def best_of_n(values, reported: float, n: int = BEST_OF_N) -> BestOfN:
                    (low_test, high_test), shifts, seeds, verdict)  # fmt: skip
 
 
-
 @dataclass(frozen=True)
 class Equivalence:
     delta: float

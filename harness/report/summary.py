@@ -56,7 +56,7 @@ def _by_distance(out: Path, records: list[dict]) -> list[str]:
 PAIRS_NOTE = (
     "One family: every pair below is tested by Welch's t-test with Hsu's degrees of freedom "
     "(min(n_A, n_B) − 1; a normal model that keeps its level whatever the two spreads) and the "
-    "p-values are Holm-adjusted over the m pairs, so the table as a whole says \"better\" "
+    'p-values are Holm-adjusted over the m pairs, so the table as a whole says "better" '
     "wrongly with probability ≤ 5 %. The exact Mann–Whitney p (ties included) is shown beside, "
     'not used: it is liberal when spreads differ. "not testable": no test, with one run on a '
     'side or every run of both equal; "inconclusive": the test could, and did not. Power, of '
