@@ -303,3 +303,109 @@ def test_the_summary_prints_no_nan_where_there_is_no_test():
     cells = [c.strip() for c in row.strip("|").split("|")]
     assert cells[3:] == ["+9.50", "–", "0.667", "1.00", "–", "–", "not testable with 1 + 2 seeds",
                          "–", "–"]  # fmt: skip
+
+
+def _class_record(method, seed, cells, split="toy", classes=("pole", "sign", "car")):
+    """A run whose per-class IoU are `cells` (None: absent from training, a ✗)."""
+    iou = {c: (0.0 if v is None else v) for c, v in zip(classes, cells)}
+    flags = {c: {"in_train": v is not None} for c, v in zip(classes, cells)}
+    return {"method": method, "split": split, "seed": seed, "config_hash": "c" + method,
+            "run_set": {"digest": "d" + method}, "variant": "default", "classes": list(classes),
+            "iou": iou, "class_flags": flags, "eval_part": "val"}  # fmt: skip
+
+
+def test_per_class_skips_untestable_classes_wherever_they_are():
+    from harness.report.stats import class_table, per_class_pairwise
+
+    # pole ✗ (in b only: one side without a cell is no comparison) and sign 0.0 everywhere come
+    # before car: skipping them must not end the loop. car: 50..53 against 40..43, Welch's
+    # t = 10 / sqrt(2 · (5/3) / 4) on Hsu's 3 df; m = 1.
+    records = [_class_record("a", s, [5.0 + s, 0.0, 50.0 + s]) for s in range(4)]
+    records += [_class_record("b", s, [None, 0.0, 40.0 + s]) for s in range(4)]
+    [row] = per_class_pairwise(class_table(records)).to_dict("records")
+    welch = 2 * stats.t.sf(10 / np.sqrt(2 * (5 / 3) / 4), 3)
+    assert (row["class"], row["a"], row["b"], row["split"], row["eval_part"]) == (
+        "car", "a", "b", "toy", "val",
+    )  # fmt: skip
+    assert row["p_holm"] == pytest.approx(welch) and row["verdict"] == "a better"
+
+
+def test_per_class_verdicts_name_the_better_side():
+    from harness.report.stats import class_table, per_class_pairwise
+
+    records = [_class_record("a", s, [1.0 + s, 2.0 + s, 10.0 + s]) for s in range(5)]
+    records += [_class_record("b", s, [1.0 + s, 2.0 + s, 30.0 + s]) for s in range(5)]
+    rows = per_class_pairwise(class_table(records)).set_index("class")
+    # car: t = -20 on Hsu's 4 df, times Holm's m = 3 (the smallest of three p-values).
+    assert rows.loc["car", "p_holm"] == pytest.approx(3 * 2 * stats.t.sf(20.0, 4))
+    assert rows.loc["car", "verdict"] == "b better"
+    assert set(rows.drop("car").verdict) == {"inconclusive"}
+
+
+def test_pairs_come_sorted_by_split_and_name_the_better_side():
+    # Two splits, given in reverse order; on each, b 10 above a, both of variance 1: t = 10 /
+    # sqrt(2/3) on Hsu's 2 df; one family of m = 2 pairs.
+    records = []
+    for split in ("zeta", "alpha"):
+        for method, base in (("b", 30.0), ("a", 20.0)):
+            records += [_full_record(method, "v", "d" + method * 11, s, base + s) for s in range(3)]
+            for r in records[-3:]:
+                r["split"] = split
+    pairs = pairwise(runs_table(records))
+    assert list(pairs.split) == ["alpha", "zeta"] and list(pairs.a) == ["a", "a"]
+    t = 10 / np.sqrt(2 / 3)
+    p = 1 - t / np.sqrt(t**2 + 2)  # Student's t on 2 df in closed form, two-sided
+    assert pairs.p_holm.tolist() == pytest.approx([2 * p, 2 * p])
+    assert list(pairs.verdict) == ["b better"] * 2
+
+
+def test_pairwise_power_columns_are_the_pairs_own():
+    from harness.report.distributions import welch_detectable
+
+    # a: 30, 32, 34 (var 4); b: 20, 21 (var 0.5); m = 1: σ_D² = 4/3 + 0.5/2, A's share of it.
+    records = [_full_record("a", "v", "d" + "a" * 11, s, 30.0 + 2 * s) for s in range(3)]
+    records += [_full_record("b", "v", "d" + "b" * 11, s, 20.0 + s) for s in range(2)]
+    [row] = pairwise(runs_table(records)).to_dict("records")
+    error2 = 4 / 3 + 0.5 / 2
+    expected = welch_detectable((4 / 3) / error2, 3, 2, 0.05) * np.sqrt(error2)
+    assert row["detectable_difference"] == pytest.approx(expected)
+    assert row["seeds_for_1"] > 2
+
+
+def test_too_few_seeds_for_equivalence_keeps_its_margin():
+    from harness.report.stats import equivalence
+
+    e = equivalence([30.0, 31.0], 30.5, delta=2.0)
+    assert (e.delta, e.verdict) == (2.0, "too few seeds (2 < 3)")
+    assert np.isnan(e.interval[0]) and np.isnan(e.interval[1])
+
+
+def test_a_class_of_one_point_counts_and_holm_caps_at_one():
+    from harness.report.stats import _confusion_miou, class_table, holm
+
+    # One truth point of class 1, predicted right: IoU 1/1 = 100 %, not the 0 of an empty class.
+    cm = np.array([[3, 0], [0, 1]])  # class 0: 3 / 3; class 1: 1 / (1 + 1 - 1)
+    assert _confusion_miou(cm, np.array([True, True])) == pytest.approx(100.0)
+    # Holm: 2 · 0.8 and 1 · 0.9 capped at 1; NaN stays NaN and does not count in m.
+    assert holm([0.8, 0.9]).tolist() == [1.0, 1.0]
+    assert holm([0.01, np.nan, 0.04]).tolist()[::2] == pytest.approx([0.02, 0.04])
+    # The cells a table prints: one decimal (80.46 prints 80.5), never a whole number.
+    [row] = class_table([_class_record("a", 0, [None, 80.46, 1.0])]).to_dict("records")
+    assert row["cell.sign"] == 80.5 and np.isnan(row["cell.pole"])
+
+
+def test_group_runs_are_listed_to_four_decimals():
+    records = [_full_record("a", "v", "d" * 12, 0, 10.123456)]
+    groups = group_summary(runs_table(records), "miou_all")
+    assert groups.runs.tolist() == [[10.1235]]
+
+
+def test_an_interval_over_one_sequence_counts_it():
+    from harness.report.stats import sequence_interval
+
+    flags = {c: {"in_train": True} for c in ("car", "road")}
+    one = sequence_interval({"class_flags": flags, "confusion_per_sequence": {"08": [[4, 1], [0, 7]]}},
+                            ["car", "road"])  # fmt: skip
+    assert (one.sequences, one.interval) == (1, None)
+    none = sequence_interval({"class_flags": flags}, ["car", "road"])
+    assert (none.sequences, none.interval) == (0, None)
