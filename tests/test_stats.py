@@ -6,7 +6,6 @@ import pytest
 from scipy import stats
 
 from harness.report.stats import (
-    TEST_RANK,
     TEST_WELCH,
     compare,
     group_summary,
@@ -14,7 +13,6 @@ from harness.report.stats import (
     run_set_groups,
     runs_table,
     summarise_values,
-    verdict_test,
 )
 
 
@@ -38,8 +36,9 @@ def test_separated_samples_are_a_clear_win():
     c = compare("A", a, "B", b)
     assert c.mann_whitney_p == pytest.approx(2 / 252)  # exact: 2 of C(10, 5) orderings as extreme
     assert c.p_improvement == 1.0 and c.mean_difference == 10.0
-    # Welch by hand: se = sqrt(2.5/5 + 2.5/5) = 1, t = 10, equal variances give df = 8.
-    assert c.welch_p == pytest.approx(2 * stats.t.sf(10.0, 8))
+    # Welch by hand: se = sqrt(2.5/5 + 2.5/5) = 1, t = 10, Hsu's df = min(5, 5) - 1 = 4.
+    assert c.welch_p == pytest.approx(2 * stats.t.sf(10.0, 4))
+    assert (c.test, c.p) == (TEST_WELCH, c.welch_p)
     assert c.verdict == "A better"
     assert compare("B", b, "A", a).verdict == "A better"
 
@@ -111,16 +110,19 @@ def test_summary_of_two_and_three_runs_by_closed_forms():
         summarise_values([])
 
 
-def test_welch_of_two_runs_each_by_closed_form_decides_where_mann_whitney_cannot():
-    # a = (0, 2), b = (10, 12): variances 2, se = sqrt(2/2 + 2/2), t = -10 / sqrt(2), Welch's
-    # df = (1 + 1)^2 / (1 + 1) = 2, and for 2 df the two-sided p is 1 - |t| / sqrt(t^2 + 2).
+def test_welch_of_two_runs_each_by_closed_form():
+    # a = (0, 2), b = (10, 12): variances 2, se = sqrt(2/2 + 2/2), t = -10 / sqrt(2). Hsu's
+    # df = 1: a Cauchy, two-sided p = 1 - 2 atan(|t|) / pi = 0.0903, not below 5 %.
     c = compare("A", [0.0, 2.0], "B", [10.0, 12.0])
     t = 10 / np.sqrt(2)
-    assert c.welch_p == pytest.approx(1 - t / np.sqrt(t**2 + 2), rel=1e-9)  # 0.0194
+    assert c.welch_p == pytest.approx(1 - 2 * np.arctan(t) / np.pi, rel=1e-9)
     assert c.mann_whitney_p == pytest.approx(2 / 6)  # 2 of C(4, 2) orderings as extreme
     assert (c.mean_difference, c.p_improvement) == (-10.0, 0.0)
-    # Mann-Whitney cannot reach 5 % with 2 + 2 runs (at best 1/3): Welch's normal model decides.
-    assert (c.test, c.p, c.verdict) == (TEST_WELCH, c.welch_p, "B better")
+    assert (c.test, c.p, c.verdict) == (TEST_WELCH, c.welch_p, "inconclusive")
+    # 0 and 2 against 100 and 102: t = -100/sqrt(2), p = 0.0090, "B better".
+    far = compare("A", [0.0, 2.0], "B", [100.0, 102.0])
+    assert far.p == pytest.approx(1 - 2 * np.arctan(100 / np.sqrt(2)) / np.pi, rel=1e-9)
+    assert far.verdict == "B better"
     with warnings.catch_warnings():
         warnings.simplefilter("error")  # no Welch test is tried on one run (no variance)
         one = compare("A", [30.0], "B", [20.0, 21.0, 22.0])
@@ -131,15 +133,16 @@ def test_welch_of_two_runs_each_by_closed_form_decides_where_mann_whitney_cannot
 
 
 def test_welch_does_not_assume_equal_variances():
-    # n 2 and 3, variances 2 and 16: Welch's t and Welch-Satterthwaite df by hand.
-    a, b = [1.0, 3.0], [10.0, 14.0, 18.0]
-    va, vb = 2.0 / 2, 16.0 / 3  # s^2 / n
-    t = (2.0 - 14.0) / np.sqrt(va + vb)
-    df = (va + vb) ** 2 / (va**2 / 1 + vb**2 / 2)
+    # n 3 and 4, variances 4 and 80/3: Welch's t by hand on Hsu's df min(3, 4) - 1 = 2, whose
+    # two-sided p is 1 - |t| / sqrt(t^2 + 2) (Student's t on 2 df in closed form).
+    a, b = [0.0, 2.0, 4.0], [8.0, 12.0, 16.0, 20.0]  # mean 14, var (36+4+4+36)/3 = 80/3
+    t = (2.0 - 14.0) / np.sqrt(4.0 / 3 + 80.0 / 3 / 4)
     c = compare("A", a, "B", b)
-    assert c.welch_p == pytest.approx(2 * stats.t.sf(abs(t), df), rel=1e-9)
-    student = 2 * stats.t.sf(12.0 / np.sqrt(((2.0 + 32.0) / 3) * (1 / 2 + 1 / 3)), 3)
-    assert abs(c.welch_p - student) > 1e-3  # the pooled-variance test gives another p
+    assert c.welch_p == pytest.approx(1 - abs(t) / np.sqrt(t**2 + 2), rel=1e-9)
+    # Neither the pooled-variance test nor Satterthwaite's df gives this p.
+    student = stats.ttest_ind(a, b).pvalue
+    satterthwaite = stats.ttest_ind(a, b, equal_var=False).pvalue
+    assert abs(c.welch_p - student) > 1e-3 and abs(c.welch_p - satterthwaite) > 1e-3
 
 
 def test_a_small_significant_difference_has_its_sign():
@@ -154,15 +157,15 @@ def test_verdict_needs_p_strictly_below_alpha(monkeypatch):
     from harness.report import stats as stats_module
 
     a, b = [30, 31, 32, 33, 34], [20, 21, 22, 23, 24]
-    mw = 2 / 252  # exact Mann-Whitney p of two separated samples of five
-    welch = compare("A", a, "B", b).welch_p  # 2 t.sf(10, 8), checked above
-    monkeypatch.setattr(stats_module, "ALPHA", mw)  # Mann-Whitney p equal to alpha: not below
+    welch = 2 * stats.t.sf(10.0, 4)  # checked above
+    monkeypatch.setattr(stats_module, "ALPHA", welch)  # p equal to alpha: not below
     assert compare("A", a, "B", b).verdict == "inconclusive"
-    monkeypatch.setattr(stats_module, "ALPHA", mw * (1 + 1e-9))
+    monkeypatch.setattr(stats_module, "ALPHA", welch * (1 + 1e-9))
     assert compare("A", a, "B", b).verdict == "A better"
     assert compare("B", b, "A", a).verdict == "A better"
-    assert welch < mw and compare("A", a, "B", b).test == TEST_RANK
-    # Two runs a side: Welch decides, and its p equal to alpha is not below either.
+    # The family divides the level: p · family against alpha.
+    assert compare("A", a, "B", b, family=2).verdict == "inconclusive"
+    # Two runs a side, and its p equal to alpha is not below either.
     c = compare("A", [0.0, 2.0], "B", [10.0, 12.0])
     monkeypatch.setattr(stats_module, "ALPHA", c.welch_p)
     assert compare("A", [0.0, 2.0], "B", [10.0, 12.0]).verdict == "inconclusive"
@@ -170,11 +173,14 @@ def test_verdict_needs_p_strictly_below_alpha(monkeypatch):
     assert compare("A", [0.0, 2.0], "B", [10.0, 12.0]).verdict == "B better"
 
 
-def test_the_verdicts_test_follows_the_family_level():
-    # 5 + 5 runs: Mann-Whitney's floor 2/252 = 0.0079 reaches 0.05 / 6 but not 0.05 / 7.
-    assert verdict_test(5, 5, 0.05 / 6) == TEST_RANK
-    assert verdict_test(5, 5, 0.05 / 7) == TEST_WELCH
-    assert verdict_test(1, 5, 0.05 / 7) == "" and verdict_test(1, 40, 0.05) == TEST_RANK  # 2/41
+def test_one_run_or_no_spread_is_no_test():
+    # One run against 40 separated ones: Mann-Whitney's p is 2/41 < 5 %, but it is not the
+    # verdict's test, and Welch needs two runs a side.
+    one = compare("A", [100.0], "B", [float(i) for i in range(40)])
+    assert one.mann_whitney_p == pytest.approx(2 / 41)
+    assert (one.test, one.verdict) == ("", "not testable with 1 + 40 seeds")
+    flat = compare("A", [3.0, 3.0, 3.0], "B", [1.0, 1.0])
+    assert (flat.test, flat.verdict) == ("", "not testable: no spread") and np.isnan(flat.p)
 
 
 def test_mann_whitney_is_exact_up_to_80_pooled_runs_then_normal():
@@ -283,3 +289,123 @@ def test_groups_and_pairs_per_run_set():
     assert set(pairs.split) == {"toy"} and set(pairs.eval_part) == {"val"}
     on_all = pairwise(table, "miou_all").set_index(["a", "b"])
     assert on_all.loc[("a v [d1aaaaaa]", "b"), "mean_difference"] == pytest.approx(21.5)
+
+
+def test_the_summary_prints_no_nan_where_there_is_no_test():
+    from harness.report.summary import _between_methods
+
+    # One run of a against two of b: no Welch p, no Holm p, no power: "–", never "nan".
+    records = [_full_record("a", "v", "d1" * 6, 0, 30.0)]
+    records += [_full_record("b", "v", "d2" * 6, s, 20.0 + s) for s in range(2)]
+    lines = _between_methods(runs_table(records), records)
+    [row] = [line for line in lines if line.startswith("| toy | a | b |")]
+    assert "nan" not in " ".join(lines)
+    cells = [c.strip() for c in row.strip("|").split("|")]
+    assert cells[3:] == ["+9.50", "–", "0.667", "1.00", "–", "–", "not testable with 1 + 2 seeds",
+                         "–", "–"]  # fmt: skip
+
+
+def _class_record(method, seed, cells, split="toy", classes=("pole", "sign", "car")):
+    """A run whose per-class IoU are `cells` (None: absent from training, a ✗)."""
+    iou = {c: (0.0 if v is None else v) for c, v in zip(classes, cells)}
+    flags = {c: {"in_train": v is not None} for c, v in zip(classes, cells)}
+    return {"method": method, "split": split, "seed": seed, "config_hash": "c" + method,
+            "run_set": {"digest": "d" + method}, "variant": "default", "classes": list(classes),
+            "iou": iou, "class_flags": flags, "eval_part": "val"}  # fmt: skip
+
+
+def test_per_class_skips_untestable_classes_wherever_they_are():
+    from harness.report.stats import class_table, per_class_pairwise
+
+    # pole ✗ (in b only: one side without a cell is no comparison) and sign 0.0 everywhere come
+    # before car: skipping them must not end the loop. car: 50..53 against 40..43, Welch's
+    # t = 10 / sqrt(2 · (5/3) / 4) on Hsu's 3 df; m = 1.
+    records = [_class_record("a", s, [5.0 + s, 0.0, 50.0 + s]) for s in range(4)]
+    records += [_class_record("b", s, [None, 0.0, 40.0 + s]) for s in range(4)]
+    [row] = per_class_pairwise(class_table(records)).to_dict("records")
+    welch = 2 * stats.t.sf(10 / np.sqrt(2 * (5 / 3) / 4), 3)
+    assert (row["class"], row["a"], row["b"], row["split"], row["eval_part"]) == (
+        "car", "a", "b", "toy", "val",
+    )  # fmt: skip
+    assert row["p_holm"] == pytest.approx(welch) and row["verdict"] == "a better"
+
+
+def test_per_class_verdicts_name_the_better_side():
+    from harness.report.stats import class_table, per_class_pairwise
+
+    records = [_class_record("a", s, [1.0 + s, 2.0 + s, 10.0 + s]) for s in range(5)]
+    records += [_class_record("b", s, [1.0 + s, 2.0 + s, 30.0 + s]) for s in range(5)]
+    rows = per_class_pairwise(class_table(records)).set_index("class")
+    # car: t = -20 on Hsu's 4 df, times Holm's m = 3 (the smallest of three p-values).
+    assert rows.loc["car", "p_holm"] == pytest.approx(3 * 2 * stats.t.sf(20.0, 4))
+    assert rows.loc["car", "verdict"] == "b better"
+    assert set(rows.drop("car").verdict) == {"inconclusive"}
+
+
+def test_pairs_come_sorted_by_split_and_name_the_better_side():
+    # Two splits, given in reverse order; on each, b 10 above a, both of variance 1: t = 10 /
+    # sqrt(2/3) on Hsu's 2 df; one family of m = 2 pairs.
+    records = []
+    for split in ("zeta", "alpha"):
+        for method, base in (("b", 30.0), ("a", 20.0)):
+            records += [_full_record(method, "v", "d" + method * 11, s, base + s) for s in range(3)]
+            for r in records[-3:]:
+                r["split"] = split
+    pairs = pairwise(runs_table(records))
+    assert list(pairs.split) == ["alpha", "zeta"] and list(pairs.a) == ["a", "a"]
+    t = 10 / np.sqrt(2 / 3)
+    p = 1 - t / np.sqrt(t**2 + 2)  # Student's t on 2 df in closed form, two-sided
+    assert pairs.p_holm.tolist() == pytest.approx([2 * p, 2 * p])
+    assert list(pairs.verdict) == ["b better"] * 2
+
+
+def test_pairwise_power_columns_are_the_pairs_own():
+    from harness.report.distributions import welch_detectable
+
+    # a: 30, 32, 34 (var 4); b: 20, 21 (var 0.5); m = 1: σ_D² = 4/3 + 0.5/2, A's share of it.
+    records = [_full_record("a", "v", "d" + "a" * 11, s, 30.0 + 2 * s) for s in range(3)]
+    records += [_full_record("b", "v", "d" + "b" * 11, s, 20.0 + s) for s in range(2)]
+    [row] = pairwise(runs_table(records)).to_dict("records")
+    error2 = 4 / 3 + 0.5 / 2
+    expected = welch_detectable((4 / 3) / error2, 3, 2, 0.05) * np.sqrt(error2)
+    assert row["detectable_difference"] == pytest.approx(expected)
+    assert row["seeds_for_1"] > 2
+
+
+def test_too_few_seeds_for_equivalence_keeps_its_margin():
+    from harness.report.stats import equivalence
+
+    e = equivalence([30.0, 31.0], 30.5, delta=2.0)
+    assert (e.delta, e.verdict) == (2.0, "too few seeds (2 < 3)")
+    assert np.isnan(e.interval[0]) and np.isnan(e.interval[1])
+
+
+def test_a_class_of_one_point_counts_and_holm_caps_at_one():
+    from harness.report.stats import _confusion_miou, class_table, holm
+
+    # One truth point of class 1, predicted right: IoU 1/1 = 100 %, not the 0 of an empty class.
+    cm = np.array([[3, 0], [0, 1]])  # class 0: 3 / 3; class 1: 1 / (1 + 1 - 1)
+    assert _confusion_miou(cm, np.array([True, True])) == pytest.approx(100.0)
+    # Holm: 2 · 0.8 and 1 · 0.9 capped at 1; NaN stays NaN and does not count in m.
+    assert holm([0.8, 0.9]).tolist() == [1.0, 1.0]
+    assert holm([0.01, np.nan, 0.04]).tolist()[::2] == pytest.approx([0.02, 0.04])
+    # The cells a table prints: one decimal (80.46 prints 80.5), never a whole number.
+    [row] = class_table([_class_record("a", 0, [None, 80.46, 1.0])]).to_dict("records")
+    assert row["cell.sign"] == 80.5 and np.isnan(row["cell.pole"])
+
+
+def test_group_runs_are_listed_to_four_decimals():
+    records = [_full_record("a", "v", "d" * 12, 0, 10.123456)]
+    groups = group_summary(runs_table(records), "miou_all")
+    assert groups.runs.tolist() == [[10.1235]]
+
+
+def test_an_interval_over_one_sequence_counts_it():
+    from harness.report.stats import sequence_interval
+
+    flags = {c: {"in_train": True} for c in ("car", "road")}
+    one = sequence_interval({"class_flags": flags, "confusion_per_sequence": {"08": [[4, 1], [0, 7]]}},
+                            ["car", "road"])  # fmt: skip
+    assert (one.sequences, one.interval) == (1, None)
+    none = sequence_interval({"class_flags": flags}, ["car", "road"])
+    assert (none.sequences, none.interval) == (0, None)
