@@ -25,3 +25,8 @@ class ConfigError(HarnessError):
 class SkippedRecord(UserWarning):
     """A stored record refused on read and left out (harness/run/records.py): every command
     prints it as one `harness:` line, whatever PYTHONWARNINGS says (harness/cli/main.py)."""
+
+
+class DataWarning(UserWarning):
+    """Data a run accepts but its user should look at (two parts' scans with most points in
+    common): every command prints it as one `harness:` line (harness/cli/main.py)."""

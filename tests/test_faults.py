@@ -1897,3 +1897,96 @@ def test_results_power_with_a_format_that_prints_no_pairs_is_refused(tmp_path, c
     assert main(["results", "--results", str(tmp_path), "--power", *other]) == 2
     error = capsys.readouterr().err.strip().splitlines()
     assert len(error) == 1 and f"--power adds to the default tables; {other[0]}" in error[0]
+
+
+def _rewrite_scans(sequence: Path, keep) -> None:
+    """Every scan of a SemanticKITTI-layout sequence and its labels cut to the rows `keep(n,
+    rng)` chooses, in its order."""
+    rng = np.random.default_rng(0)
+    for scan in sorted((sequence / "velodyne").glob("*.bin")):
+        points = np.fromfile(scan, dtype=np.float32).reshape(-1, 4)
+        label = sequence / "labels" / f"{scan.stem}.label"
+        rows = keep(len(points), rng)
+        points[rows].tofile(scan)
+        np.fromfile(label, dtype=np.uint32)[rows].tofile(label)
+
+
+def test_a_part_holding_the_training_scans_reordered_is_refused(toy_root, tmp_path, capsys):
+    root = _copy(toy_root, tmp_path)
+    shutil.copytree(root / "sequences" / "00", root / "sequences" / "02")
+    _rewrite_scans(root / "sequences" / "02", lambda n, rng: rng.permutation(n))
+    split = _shared_split(tmp_path, root, "02", 16)
+    assert _run(root, tmp_path / "r", split=split) == 2
+    err = _error(capsys)
+    assert "(val) holds the points of scan" in err and "(train) in another order" in err
+    assert not list((tmp_path / "r").rglob("record.json"))
+    assert main(["splits", "check", str(split), "--root", str(root), "--quiet"]) == 1
+    assert capsys.readouterr().out.count("in another order: two parts share data") == 8
+
+
+def test_a_part_holding_the_training_scans_with_points_dropped_is_warned(
+    toy_root, tmp_path, capsys
+):
+    root = _copy(toy_root, tmp_path)
+    shutil.copytree(root / "sequences" / "00", root / "sequences" / "02")
+    _rewrite_scans(root / "sequences" / "02", lambda n, rng: rng.permutation(n)[: n - n // 20])
+    split = _shared_split(tmp_path, root, "02", 16)
+    # A near-copy is a warning, not a refusal: the check passes, each pair named.
+    assert main(["splits", "check", str(split), "--root", str(root), "--quiet"]) == 0
+    out = capsys.readouterr().out
+    assert out.count("warning, near-copy between parts:") == 8 and "16 near-copies in all" in out
+    # Every val scan is a subset of its train scan: 100 % of the smaller one's points, as the
+    # estimate from the sketches reads it (within its error).
+    shares = [int(s) for s in re.findall(r"have about (\d+) % of the smaller", out)]
+    assert len(shares) == 8 and all(90 <= s <= 100 for s in shares), shares
+    # `harness run` warns before anything else is refused (here an unwritable --results).
+    (tmp_path / "file").write_text("")
+    assert _run(root, tmp_path / "file", split=split) == 2
+    lines = capsys.readouterr().err.splitlines()
+    assert sum(line.startswith("harness: warning: ") for line in lines) == 16
+    assert "scan 000015 of sequence 02 (val) and scan 000015 of sequence 00 (train)" in lines[-2]
+    assert lines[-1].startswith("harness: error: ")
+
+
+def test_point_fingerprints_estimate_the_shared_share_of_two_point_sets():
+    from harness.data.fingerprint import HIGH_OVERLAP, fingerprint, overlaps, shared_share
+
+    rng = np.random.default_rng(3)
+    base = rng.uniform(-50, 50, size=(60_000, 3)).astype(np.float32)
+    for share in (0.05, 0.3, 0.7):
+        common = int(share * 40_000)  # of two 40 000-point scans, `common` points in both
+        a = np.concatenate([base[:common], base[common:40_000]])
+        b = np.concatenate([base[:common], base[40_000 : 80_000 - common]])
+        estimate = shared_share(fingerprint(a), fingerprint(b[::-1]))
+        assert abs(estimate - share) < 0.08, (share, estimate)
+    a, b = fingerprint(base[:20_000]), fingerprint(base[:30_000])
+    assert abs(shared_share(a, b) - 1.0) < 0.08  # a subset: all of the smaller one's points
+    assert fingerprint(base[::-1]).digest == fingerprint(base).digest  # order is not content
+    assert fingerprint(base[:-1]).digest != fingerprint(base).digest
+    # overlaps pairs scans of different parts only, from their sketches
+    prints = [fingerprint(base[:20_000]), fingerprint(base[:19_000]), fingerprint(base[30_000:])]
+    assert [(i, j) for i, j, _ in overlaps(prints, ["train", "val", "val"])] == [(0, 1)]
+    assert overlaps(prints, ["train", "train", "val"]) == []
+    assert HIGH_OVERLAP == 0.5
+
+
+def test_consecutive_real_pandaset_frames_are_not_near_copies(shared_data):
+    """Consecutive frames of one drive share more points than any two scans of different
+    drives: the most similar real pair, which the threshold must pass with a margin."""
+    from harness.data.fingerprint import HIGH_OVERLAP, QUANTUM, fingerprint, shared_share
+    from harness.data.inventory import SharedScans, shared_scans
+    from harness.data.splits import load_split
+
+    root = shared_data / "pandaset-002"
+    if not root.is_dir():
+        pytest.skip("../shared/data/pandaset-002 is not present")
+    reader = pandaset.DATASET
+    for first, second in (("06", "07"), ("49", "50"), ("55", "60")):
+        a, b = (reader.read(root, "002", f, with_labels=False).points for f in (first, second))
+        cells = [np.unique(np.rint(p.astype(np.float64) / QUANTUM), axis=0) for p in (a, b)]
+        both = len(np.unique(np.concatenate(cells), axis=0))
+        exact = (len(cells[0]) + len(cells[1]) - both) / min(map(len, cells))
+        assert exact < HIGH_OVERLAP / 5, (first, second, exact)  # measured: 6.7 % at most
+        assert shared_share(fingerprint(a), fingerprint(b)) < HIGH_OVERLAP / 4
+    # train 00-49, tune 50-55 and val 60-79 of one drive: nothing shared, nothing near
+    assert shared_scans(load_split("pandaset_002"), root) == SharedScans([], [])

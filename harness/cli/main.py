@@ -16,7 +16,7 @@ from harness import __version__, numerics
 from harness.allocator import retain_freed_memory
 from harness.cli import bench, curve, data, export, methods, report, reproduce, rerun, run, splits
 from harness.cli import tune as tuning
-from harness.errors import HarnessError, SkippedRecord
+from harness.errors import DataWarning, HarnessError, SkippedRecord
 
 # In the order `harness --help` lists them.
 COMMANDS = (
@@ -51,9 +51,12 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _show_warning(message, category, filename, lineno, file=None, line=None) -> None:
-    """A skipped record as one line naming its file; other warnings as Python prints them."""
+    """A skipped record or a data warning as one line naming its file; other warnings as
+    Python prints them."""
     if issubclass(category, SkippedRecord):
         print(f"harness: {message}", file=sys.stderr)
+    elif issubclass(category, DataWarning):
+        print(f"harness: warning: {message}", file=sys.stderr)
     else:
         sys.stderr.write(warnings.formatwarning(message, category, filename, lineno, line))
 
@@ -68,6 +71,7 @@ def main(argv: list[str] | None = None) -> int:
         with warnings.catch_warnings():
             # once per record and command (reproduce --list reads the records twice)
             warnings.filterwarnings("default", category=SkippedRecord)
+            warnings.filterwarnings("default", category=DataWarning)
             warnings.showwarning = _show_warning
             return args.func(args)
     except HarnessError as exc:

@@ -84,6 +84,10 @@ def _splits_check(args) -> int:
         print(f"  shared between parts: {problem}")
     if len(report.shared_scans) > 8:
         print(f"  ... {len(report.shared_scans)} shared scans in all")
+    for problem in report.near_scans[:8]:
+        print(f"  warning, near-copy between parts: {problem}")
+    if len(report.near_scans) > 8:
+        print(f"  ... {len(report.near_scans)} near-copies in all")
     for note in split.notes:
         print(f"  note: {note}")
     if report.ok and not args.quiet:

@@ -55,6 +55,12 @@ class DigestCache:
                 "CREATE TABLE IF NOT EXISTS digests (path TEXT PRIMARY KEY, size INTEGER, "
                 "mtime_ns INTEGER, inode INTEGER, sha256 TEXT)"
             )
+            # Point fingerprints (harness/data/fingerprint.py), keyed by the content digest
+            # of the files a scan is read from: the same bytes give the same points.
+            self._db.execute(
+                "CREATE TABLE IF NOT EXISTS point_fingerprints (key TEXT PRIMARY KEY, "
+                "points INTEGER, digest TEXT, sketch BLOB)"
+            )
         except (OSError, sqlite3.Error):
             self._db = None
 
@@ -95,6 +101,32 @@ class DigestCache:
                 self._commit()
         except sqlite3.Error:
             pass  # a busy or read-only cache: the next run hashes this file again
+
+    def stored_fingerprint(self, key: str) -> tuple[int, str, bytes] | None:
+        """(points, digest, sketch bytes) stored under `key`, or None."""
+        if self._db is None:
+            return None
+        try:
+            row = self._db.execute(
+                "SELECT points, digest, sketch FROM point_fingerprints WHERE key = ?", (key,)
+            ).fetchone()
+        except sqlite3.Error:
+            return None
+        return None if row is None else (int(row[0]), str(row[1]), bytes(row[2]))
+
+    def store_fingerprint(self, key: str, points: int, digest: str, sketch: bytes) -> None:
+        if self._db is None:
+            return
+        try:
+            self._db.execute(
+                "INSERT OR REPLACE INTO point_fingerprints VALUES (?, ?, ?, ?)",
+                (key, points, digest, sketch),
+            )
+            self._pending += 1
+            if self._pending >= COMMIT_EVERY:
+                self._commit()
+        except sqlite3.Error:
+            pass  # as in _store: computed again next time
 
     def _commit(self) -> None:
         try:

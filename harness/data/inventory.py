@@ -3,6 +3,7 @@ and `data inspect`."""
 
 from __future__ import annotations
 
+import hashlib
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -10,7 +11,8 @@ import numpy as np
 from tqdm import tqdm
 
 from harness.data.content import DigestCache
-from harness.data.dataset import part_frames
+from harness.data.dataset import FrameRef, part_frames
+from harness.data.fingerprint import QUANTUM, SKETCH, PointFingerprint, fingerprint, overlaps
 from harness.data.labels import IGNORE
 from harness.data.preprocess import crop_mask
 from harness.data.readers import reader_for
@@ -58,6 +60,7 @@ class SplitReport:
     train_class_points: dict[str, int]  # every class of the split, 0 where absent
     absent_from_train: list[str]
     shared_scans: list[str] = field(default_factory=list)  # scans two parts share
+    near_scans: list[str] = field(default_factory=list)  # most points in common: a warning
 
     @property
     def ok(self) -> bool:
@@ -80,7 +83,7 @@ def check_split(
 ) -> SplitReport:
     """Count scans and labels per part, read every scan as a run would (what it refuses
     is listed per sequence), count the training points of every class and list the scans
-    two parts share."""
+    two parts share (copies, which fail the check, and near-copies, which do not)."""
     parts = [
         PartReport(part.name, part.scans, sequence_reports(split, root, part, laser_root, progress))
         for part in split.parts.values()
@@ -89,9 +92,9 @@ def check_split(
     absent = [name for name, n in counts.items() if n == 0]
     try:
         shared = shared_scans(split, root, cache_dir)
-    except DataError:
-        shared = []  # a part missing on disk: reported above, sequence by sequence
-    return SplitReport(split.name, str(root), parts, counts, absent, shared)
+    except DataError:  # a part missing on disk: reported above, sequence by sequence
+        shared = SharedScans([], [])
+    return SplitReport(split.name, str(root), parts, counts, absent, shared.copies, shared.near)
 
 
 def scan_problems(
@@ -241,33 +244,98 @@ def describe_scan(scan: Scan, class_names: tuple[str, ...]) -> dict:
     return info
 
 
-def shared_scans(split: Split, root: str | Path, cache_dir: Path | None = None) -> list[str]:
-    """One line per scan that two parts of `split` share: the same file reached twice (a
-    sequence folder that is a symlink to another, a hard link) or two files of equal content
-    (a copy). Training on what is then scored is no result. The points files are compared by
-    their SHA-256 (harness/data/content.py, cached), never the labels: two real scans never
-    hold the same points, while two unlabelled scans may hold the same label file."""
+@dataclass(frozen=True)
+class SharedScans:
+    """Scans two parts of a split share, one line each."""
+
+    copies: list[str]  # one file reached twice, equal bytes, or the same points reordered
+    near: list[str]  # HIGH_OVERLAP or more of the smaller scan's points in both
+
+
+def shared_scans(split: Split, root: str | Path, cache_dir: Path | None = None) -> SharedScans:
+    """The scans two parts of `split` share: the same file reached twice (a sequence folder
+    that is a symlink to another, a hard link), two files of equal content (a copy), two scans
+    of the same points in another order, and pairs with most of their points in common (a copy
+    with some points dropped; harness/data/fingerprint.py). Training on what is then scored is
+    no result. Points are compared, never labels: two real scans never hold the same points,
+    while two unlabelled scans may hold the same label file. File digests and fingerprints
+    are cached (harness/data/content.py); a scan the reader refuses is left to the checks
+    that report it."""
     reader = reader_for(split.dataset)
     cache = DigestCache(cache_dir)
-    seen: dict[str, tuple[str, str, str]] = {}
-    problems = []
+    scans = [(name, ref) for name in split.parts for ref in part_frames(split, root, (name,))]
     try:
-        for name in split.parts:
-            for ref in part_frames(split, root, (name,)):
-                path = reader.scan_path(root, ref.sequence, ref.frame)
-                _, digest = cache.digest(path)
-                first = seen.setdefault(digest, (name, ref.sequence, ref.frame))
-                if first[0] != name:
-                    problems.append(
-                        str(
-                            DataError(
-                                path,
-                                f"scan {ref.frame} of sequence {ref.sequence} ({name}) "
-                                f"holds the points of scan {first[2]} of sequence {first[1]} "
-                                f"({first[0]}): two parts share data",
-                            )
-                        )
-                    )
+        paths = [reader.scan_path(root, ref.sequence, ref.frame) for _, ref in scans]
+        copies, copied = _equal_keys(scans, paths, [cache.digest(p)[1] for p in paths], "")
+        prints = [_fingerprint(reader, root, ref, cache) for _, ref in scans]
     finally:
         cache.close()
-    return problems
+    digests = [None if p is None or i in copied else p.digest for i, p in enumerate(prints)]
+    reordered, permuted = _equal_keys(scans, paths, digests, " in another order")
+    kept = [i for i, p in enumerate(prints) if p is not None and i not in copied | permuted]
+    near = []
+    for i, j, share in overlaps([prints[i] for i in kept], [scans[i][0] for i in kept]):
+        (first, a), (second, b) = scans[kept[i]], scans[kept[j]]
+        near.append(
+            str(
+                DataError(
+                    paths[kept[j]],
+                    f"scan {b.frame} of sequence {b.sequence} ({second}) and scan {a.frame} "
+                    f"of sequence {a.sequence} ({first}) have about {int(share * 100)} % of "
+                    f"the smaller one's points in common (at {QUANTUM * 1000:g} mm): a copy "
+                    "with points dropped, unless one scene was really scanned twice",
+                )
+            )
+        )
+    return SharedScans(copies + reordered, near)
+
+
+def _equal_keys(
+    scans: list[tuple[str, FrameRef]], paths: list[Path], keys: list[str | None], how: str
+) -> tuple[list[str], set[int]]:
+    """One line per scan whose key (None: not compared) a scan of another part had first,
+    and the indices of every scan so paired."""
+    seen: dict[str, int] = {}
+    problems, paired = [], set()
+    for index, ((name, ref), key) in enumerate(zip(scans, keys)):
+        if key is None:
+            continue
+        first = seen.setdefault(key, index)
+        (first_name, first_ref) = scans[first]
+        if first_name == name:
+            continue
+        paired |= {first, index}
+        problems.append(
+            str(
+                DataError(
+                    paths[index],
+                    f"scan {ref.frame} of sequence {ref.sequence} ({name}) holds the points of "
+                    f"scan {first_ref.frame} of sequence {first_ref.sequence} ({first_name})"
+                    f"{how}: two parts share data",
+                )
+            )
+        )
+    return problems, paired
+
+
+def _fingerprint(reader, root: str | Path, ref: FrameRef, cache: DigestCache):
+    """The point fingerprint of one scan (None where the reader refuses it), cached under the
+    digests of the files it is read from (for PandaSet the poses too, which move its points)."""
+    files = [Path(p) for p in reader.frame_files(root, ref.sequence, ref.frame)]
+    key = hashlib.sha256(
+        "\n".join(
+            [f"v1 {QUANTUM} {SKETCH} {reader.name}"]
+            + [cache.digest(p)[1] for p in files if p.exists()]
+        ).encode()
+    ).hexdigest()
+    stored = cache.stored_fingerprint(key)
+    if stored is not None and len(stored[2]) == 8 * min(stored[0], SKETCH):  # else damaged
+        points, digest, sketch = stored
+        return PointFingerprint(points, digest, np.frombuffer(sketch, dtype=np.uint64).copy())
+    try:
+        scan = reader.read(root, ref.sequence, ref.frame, with_labels=False)
+    except DataError:
+        return None
+    found = fingerprint(scan.points)
+    cache.store_fingerprint(key, found.points, found.digest, found.sketch.tobytes())
+    return found

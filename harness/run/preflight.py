@@ -9,6 +9,7 @@ scan (harness/data/inventory.py, which `harness splits check` reports from too).
 
 from __future__ import annotations
 
+import warnings
 from pathlib import Path
 
 from harness.config import RunConfig
@@ -16,7 +17,7 @@ from harness.data.dataset import part_frames
 from harness.data.inventory import scan_problems, shared_scans
 from harness.data.readers import laser_row_datasets, reader_for
 from harness.data.splits import Split
-from harness.errors import ConfigError, HarnessError
+from harness.errors import ConfigError, DataWarning, HarnessError
 from harness.train.engine import scored_parts
 
 
@@ -55,13 +56,16 @@ def check_laser_root(config: RunConfig, split: Split) -> None:
 def check_parts(split: Split, root: Path, config: RunConfig, cache_dir: Path) -> None:
     """Every part the run trains on or scores is on disk with the scans the split expects
     (listing them is cheap: a wrong --root fails here, before anything is written), and no
-    two parts share a scan (a sequence linked or copied into another part)."""
+    two parts share a scan (a sequence linked or copied into another part, a scan's points
+    reordered); a near-copy (most points of a scan in a scan of another part) is a warning."""
     for part in dict.fromkeys(config.train.parts + scored_parts(split)):
         part_frames(split, root, (part,))
     shared = shared_scans(split, root, cache_dir)
-    if shared:
-        more = f" (and {len(shared) - 1} more)" if len(shared) > 1 else ""
-        raise HarnessError(shared[0] + more)
+    if shared.copies:
+        more = f" (and {len(shared.copies) - 1} more)" if len(shared.copies) > 1 else ""
+        raise HarnessError(shared.copies[0] + more)
+    for line in shared.near:  # maybe a real scene scanned twice: the user judges
+        warnings.warn(line, DataWarning, stacklevel=2)
 
 
 def check_scans(split: Split, root: Path, config: RunConfig, progress: bool) -> None:
