@@ -1,8 +1,8 @@
 """Numerics modes: which kernels a CPU run's arithmetic takes, so that a record can be redone
 bit for bit on another machine.
 
-`portable` (the default) pins the instruction set that torch's own kernels, oneDNN, MKL and
-numba dispatch to at AVX2, turns MKL's conditional numerical reproducibility on (COMPATIBLE,
+`portable` (the default) pins the instruction set that torch's own kernels, oneDNN, MKL,
+numba and numpy's ufuncs dispatch to at AVX2, turns MKL's conditional numerical reproducibility on (COMPATIBLE,
 the branch MKL keeps bitwise equal on every x86-64 CPU, Intel or not), caps oneDNN at AVX2
 and fixes the intra-op thread count: full reductions and the weight gradients' long
 products split their sums by thread count (measured: 3 and 8 threads differ from 1 and 2;
@@ -39,6 +39,21 @@ _HASWELL_FEATURES = (
     "+xsaveopt,-avx512f,-avx512bw,-avx512cd,-avx512dq,-avx512vl,-amx-tile"
 )
 
+
+def _numpy_avx512_targets() -> str:
+    """numpy's own dispatch targets above AVX2, by the names its version reads (2.4 groups them
+    as X86_V4), found without importing numpy (this runs before it loads)."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        major, minor = (int(n) for n in version("numpy").split(".")[:2])
+    except (PackageNotFoundError, ValueError):
+        major, minor = 0, 0
+    if (major, minor) >= (2, 4):
+        return "X86_V4 AVX512_ICL AVX512_SPR"
+    return "AVX512F AVX512CD AVX512_SKX AVX512_CLX AVX512_CNL AVX512_ICL AVX512_SPR"
+
+
 PORTABLE_ENVIRONMENT = {
     "ATEN_CPU_CAPABILITY": "avx2",
     "ONEDNN_MAX_CPU_ISA": "AVX2",
@@ -47,6 +62,10 @@ PORTABLE_ENVIRONMENT = {
     "MKL_DYNAMIC": "FALSE",  # MKL would otherwise use fewer threads than asked
     "OMP_DYNAMIC": "FALSE",
     "OPENBLAS_CORETYPE": "Haswell",  # numpy's OpenBLAS picks its kernels by CPU too
+    # numpy's own ufuncs dispatch too: on an AVX-512 CPU its float32 arctan2 differed from the
+    # AVX2 path in 40 % of a real scan's points and arcsin in 2.6 %, which the projections use
+    # (tests/test_numerics.py, docs/performance.md).
+    "NPY_DISABLE_CPU_FEATURES": _numpy_avx512_targets(),
     "NUMBA_CPU_NAME": "haswell",
     "NUMBA_CPU_FEATURES": _HASWELL_FEATURES,
 }

@@ -117,3 +117,41 @@ def test_rerun_refuses_the_records_own_results_folder(tmp_path):
     path = _hand_record(tmp_path)
     done = _harness(["rerun", str(path), "--results", str(tmp_path)], 1, tmp_path / "cache")
     assert done.returncode == 2 and "the record's own results folder" in done.stderr
+
+
+# What a CPU without AVX-512 offers each library: the machine the portable mode must equal.
+AVX2_MACHINE = {
+    "ATEN_CPU_CAPABILITY": "avx2",
+    "ONEDNN_MAX_CPU_ISA": "AVX2",
+    "MKL_ENABLE_INSTRUCTIONS": "AVX2",
+    "NUMBA_CPU_NAME": "haswell",
+    "OPENBLAS_CORETYPE": "Haswell",
+    "NPY_DISABLE_CPU_FEATURES": "X86_V4 AVX512_ICL AVX512_SPR",  # numpy >= 2.4's names
+}
+
+
+def _probe(args, **env):
+    done = subprocess.run(
+        [sys.executable, "-m", "tests.numerics_probe", *args], capture_output=True, text=True,
+        env=dict({k: v for k, v in os.environ.items() if k != "HARNESS_NUMERICS"}, **env),
+        timeout=300,
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr[-2000:]
+    return done.stdout.strip()
+
+
+@pytest.mark.skipif(isa_class() not in ("avx512", "amx"), reason="needs a CPU above AVX2")
+def test_portable_numerics_equal_those_of_an_avx2_machine(toy_root, shared_data):
+    """The portable mode on this AVX-512 CPU and every library held at AVX2 give the same bytes:
+    each method's evaluation samples of three real scans, and one training step on toy scans.
+    The native mode differs (so the probe sees the instruction set); before numpy's ufuncs
+    were pinned, the portable samples differed too (arctan2, arcsin)."""
+    root = shared_data / "pandaset-002"
+    if not root.is_dir():
+        pytest.skip("../shared/data/pandaset-002 is not present")
+    real = ["pandaset_002", str(root), "3"]
+    portable = _probe(real)
+    assert _probe(real, **AVX2_MACHINE) == portable
+    assert _probe(real, HARNESS_NUMERICS="native") != portable
+    toy = ["toy", str(toy_root), "2", "--train"]
+    assert _probe(toy, **AVX2_MACHINE) == _probe(toy)
