@@ -70,3 +70,15 @@ def test_methods_show_without_split_uses_and_names_the_default_setup(capsys):
     out = capsys.readouterr().out
     assert out.startswith("(no --split: the default setup, kitti_standard:")
     assert f"3pnet on kitti_standard: {named['parameters']:,} parameters" in out
+
+
+def test_the_record_line_numbers_repeats_from_1_as_the_progress_line_does(capsys):
+    """The first repeat (record field `repeat` 0) reads "repeat 1", as "repeat 1/N" after it."""
+    for status in ("skipped", "busy"):
+        run_cli.print_outcome(
+            SimpleNamespace(status=status, repeat=0, seed=7, note=None, folder="f", record=None)
+        )
+    assert capsys.readouterr().out.splitlines() == [
+        "repeat 1 (seed 7): already finished, kept as it is -> f",
+        "repeat 1 (seed 7): another process is running it, left alone -> f",
+    ]

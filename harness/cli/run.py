@@ -9,6 +9,9 @@ from harness.cli.common import add, count
 
 
 def print_outcome(o) -> None:
+    """One line per repeat, numbered from 1 as the progress line counts them (the record's
+    `repeat` field counts from 0)."""
+    number = o.repeat + 1
     if o.status == "finished" and o.record is not None:
         from harness.report.convention import scores_miou
 
@@ -18,16 +21,16 @@ def print_outcome(o) -> None:
             f"{part} {scores_miou(p, classes):.1f}" for part, p in o.record["parts"].items()
         )
         print(
-            f"repeat {o.repeat} (seed {o.seed}), variant {o.record['variant']}: "
+            f"repeat {number} (seed {o.seed}), variant {o.record['variant']}: "
             f"mIoU (absent classes counting 0) {scores} -> {o.folder}",
             flush=True,
         )
     elif o.status == "skipped":
         how = o.note or "already finished"
-        print(f"repeat {o.repeat} (seed {o.seed}): {how}, kept as it is -> {o.folder}", flush=True)
+        print(f"repeat {number} (seed {o.seed}): {how}, kept as it is -> {o.folder}", flush=True)
     elif o.status == "busy":
         print(
-            f"repeat {o.repeat} (seed {o.seed}): another process is running it, left alone -> {o.folder}"
+            f"repeat {number} (seed {o.seed}): another process is running it, left alone -> {o.folder}"
             + (f" ({o.note})" if o.note else ""),
             flush=True,
         )
