@@ -1656,6 +1656,11 @@ def test_methods_show_options_lists_the_ranges(capsys):
     assert "  options.postprocessing: str = 'point-head'\n" in out  # a choice, not a range
 
 
+def test_methods_show_options_refuses_an_unknown_split(capsys):
+    assert main(["methods", "show", "frnet", "--options", "--split", "nosuch"]) == 2
+    assert "nosuch" in capsys.readouterr().err
+
+
 def test_spconv_on_a_cpu_is_refused_before_training(toy_root, tmp_path, capsys):
     sets = ["options.sparse_backend=spconv", "train.epochs=1", "optim.warmup_epochs=0.5"]
     assert _run(toy_root, tmp_path / "results", method="cylinder3d", sets=sets) == 2

@@ -65,8 +65,10 @@ def _methods_show(args) -> int:
     from harness.train.method import get_method, resolve_config
     from harness.train.recipe import load_recipe
 
-    if args.options:  # no split, no model: the options dataclass alone
+    if args.options:  # no model: the options dataclass alone (a named split still checked)
         method = get_method(args.name)
+        if args.split is not None:
+            load_split(args.split)
         print(f"{method.name}'s options (--set options.KEY=VALUE), default and range:")
         print("\n".join(option_lines(method.options)))
         return 0

@@ -34,11 +34,19 @@ class Grid:
     values: tuple[str, ...]  # as given: each becomes `key=value`
 
 
+def _as_number(value: str) -> float | str:
+    """A grid value as the point it trains: 0.001 and 1e-3 are one point, not two."""
+    try:
+        return float(value)
+    except ValueError:
+        return value
+
+
 def parse_grid(text: str) -> Grid:
     """`section.key=a,b,c` with at least two distinct values."""
     key, sep, raw = text.partition("=")
     values = tuple(v.strip() for v in raw.split(",") if v.strip())
-    if not sep or "." not in key or len(values) < 2 or len(set(values)) != len(values):
+    if not sep or "." not in key or len(values) < 2 or len(set(map(_as_number, values))) != len(values):
         raise ConfigError(
             f"--grid {text!r}: expected section.key=a,b,c with at least two distinct values"
         )
