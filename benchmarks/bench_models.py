@@ -3,7 +3,7 @@
 Run: python benchmarks/bench_models.py [--depth 10] [--channels 64] [--device cpu|cuda]
      [--methods 3pnet waffleiron waffleandrange] [--repeats 3] [--rounds 5]
      python benchmarks/bench_models.py --methods cylinder3d 2dpass [--device cpu|cuda] [--repeats 1]
-Input: the real PandaSet sample frame from ../shared/data, made by each method's input
+Input: the real PandaSet sample frame from ../shared/data (or $HARNESS_SHARED/data), made by each method's input
 pipeline as at evaluation (WaffleIron family: about 71 k points after voxelisation, the
 paper's five planes; CENet: its 64 x 2048 range image; FRNet: every point plus
 RangeInterpolation's), batch of one. CENet and FRNet are measured at their own size (the
@@ -41,7 +41,9 @@ from pathlib import Path
 from harness.allocator import retain_freed_memory
 from harness.train.method import get_method
 
-SAMPLE = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "pandaset-sample"
+# The shared folder beside the checkout, or HARNESS_SHARED (as the tests read it).
+DATA = Path(os.environ.get("HARNESS_SHARED") or Path(__file__).resolve().parents[1].parent / "shared") / "data"
+SAMPLE = DATA / "pandaset-sample"
 OFFICIAL_ENV = {"3pnet": "HARNESS_OFFICIAL_3PNET", "waffleiron": "HARNESS_OFFICIAL_WAFFLEIRON",
                 "waffleandrange": "HARNESS_OFFICIAL_WAFFLEANDRANGE", "cenet": "HARNESS_OFFICIAL_CENET",
                 "frnet": "HARNESS_OFFICIAL_FRNET"}  # fmt: skip

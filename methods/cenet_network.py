@@ -42,12 +42,28 @@ def stage_blocks(depth: int) -> tuple[int, ...]:
     return tuple(blocks)
 
 
+def conv_bn(x: torch.Tensor, conv: nn.Conv2d, bn: nn.BatchNorm2d) -> torch.Tensor:
+    """bn(conv(x)); at evaluation (running estimates) one convolution with the norm folded
+    into its weights and bias, which saves the norm's pass over the output."""
+    if bn.training or bn.running_var is None:
+        return bn(conv(x))
+    scale = bn.weight * torch.rsqrt(bn.running_var + bn.eps)
+    shift = bn.bias - bn.running_mean * scale
+    if conv.bias is not None:
+        shift = shift + conv.bias * scale
+    weight = conv.weight * scale[:, None, None, None]
+    return F.conv2d(x, weight, shift, conv.stride, conv.padding, conv.dilation, conv.groups)
+
+
 class ConvBnAct(nn.Sequential):
     def __init__(self, cin: int, cout: int, activation: str):
         super().__init__()
         self.conv = nn.Conv2d(cin, cout, 3, padding=1, bias=False)
         self.bn = nn.BatchNorm2d(cout)
         self.act = ACTIVATIONS[activation]()
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.act(conv_bn(x, self.conv, self.bn))
 
 
 class ResidualBlock(nn.Module):
@@ -65,9 +81,9 @@ class ResidualBlock(nn.Module):
             )
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        shortcut = x if self.downsample is None else self.downsample(x)
-        y = self.act(self.bn1(self.conv1(x)))
-        return self.act(self.bn2(self.conv2(y)) + shortcut)
+        shortcut = x if self.downsample is None else conv_bn(x, *self.downsample)
+        y = self.act(conv_bn(x, self.conv1, self.bn1))
+        return self.act(conv_bn(y, self.conv2, self.bn2) + shortcut)
 
 
 class CENetNetwork(nn.Module):
@@ -106,6 +122,12 @@ class CENetNetwork(nn.Module):
                 self.add_module(f"aux_head{index}", nn.Conv2d(width, outputs, 1))
 
     def forward(self, images: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        if not self.training:
+            # oneDNN's convolutions read and write channels-last maps without reordering
+            # them to their blocked layout and back: 3.2 -> 2.2 s a 64 x 2048 image on 2
+            # cores. Not in training: torch's BatchNorm sums a channels-last map's
+            # statistics in per-thread parts, so they would depend on the thread count.
+            images = images.contiguous(memory_format=torch.channels_last)
         x = self.conv3(self.conv2(self.conv1(images)))
         size = x.shape[2:]
         features = [x]
@@ -119,4 +141,4 @@ class CENetNetwork(nn.Module):
         heads = [self.semantic_output(fused)]
         if self.aux:
             heads += [getattr(self, f"aux_head{i}")(features[i + 1]) for i in range(1, self.stages)]
-        return tuple(heads)
+        return tuple(h.contiguous() for h in heads)

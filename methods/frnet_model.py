@@ -23,6 +23,9 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from methods.frustum_ops import gather_rows, segment_max
+from methods.linear import linear
+
 STAGE_BLOCKS = {18: (2, 2, 2, 2), 34: (3, 4, 6, 3)}
 STAGE_STRIDES = (1, 2, 2, 2)
 AUX_LEVELS = (0, 2, 3, 4)  # which backbone outputs the auxiliary heads read (fused, stages 2-4)
@@ -50,9 +53,7 @@ def group_frusta(coors: torch.Tensor, stride: int, shape: tuple[int, int]) -> Fr
 
 
 def pool_max(features: torch.Tensor, frusta: Frusta) -> torch.Tensor:
-    out = features.new_zeros(len(frusta.cells), features.shape[1])
-    where = frusta.index[:, None].expand_as(features)
-    return out.scatter_reduce(0, where, features, "amax", include_self=False)
+    return segment_max(features, frusta.index, len(frusta.cells))
 
 
 def pool_mean(features: torch.Tensor, frusta: Frusta) -> torch.Tensor:
@@ -71,8 +72,12 @@ def to_image(
 
 
 def at_points(image: torch.Tensor, coors: torch.Tensor, stride: int) -> torch.Tensor:
-    """Image (B, C, H, W) at `stride` -> the (P, C) feature of each point's pixel."""
-    return image.permute(0, 2, 3, 1)[coors[:, 0], coors[:, 1] // stride, coors[:, 2] // stride]
+    """Image (B, C, H, W) at `stride` -> the (P, C) feature of each point's pixel. The
+    images are channels-last (to_image makes them so, the convolutions keep it), so the
+    pixel table is a view."""
+    b, c, h, w = image.shape
+    pixel = (coors[:, 0] * h + coors[:, 1] // stride) * w + coors[:, 2] // stride
+    return gather_rows(image.permute(0, 2, 3, 1).reshape(b * h * w, c), pixel)
 
 
 def norm(channels: int, eps: float, momentum: float) -> nn.BatchNorm2d:
@@ -83,8 +88,16 @@ class PointNorm(nn.BatchNorm1d):
     """BatchNorm over (P, C) point features."""
 
 
+class PointLinear(nn.Linear):
+    """nn.Linear through methods/linear.py: oneDNN's product on a CPU (MKL's took about
+    1.5 times as long on the project's AMD machine for these (10^5, 256) x (256, 128) rows)."""
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return linear(x, self.weight, self.bias)
+
+
 def point_layer(cin: int, cout: int, eps: float, momentum: float) -> nn.Sequential:
-    return nn.Sequential(nn.Linear(cin, cout, bias=False), PointNorm(cout, eps=eps, momentum=momentum),
+    return nn.Sequential(PointLinear(cin, cout, bias=False), PointNorm(cout, eps=eps, momentum=momentum),
                          nn.ReLU(inplace=True))  # fmt: skip
 
 
@@ -135,9 +148,9 @@ class FrustumEncoder(nn.Module):
         layers: list[nn.Module] = [
             point_layer(a, b, eps, momentum) for a, b in zip(sizes[:-2], sizes[1:-1])
         ]
-        self.ffe_layers = nn.ModuleList([*layers, nn.Linear(sizes[-2], sizes[-1])])
+        self.ffe_layers = nn.ModuleList([*layers, PointLinear(sizes[-2], sizes[-1])])
         self.compression_layers = nn.Sequential(
-            nn.Linear(widths[-1], compression), nn.ReLU(inplace=True)
+            PointLinear(widths[-1], compression), nn.ReLU(inplace=True)
         )
 
     def forward(
@@ -230,7 +243,7 @@ class PointHead(nn.Module):
         self.mlps = nn.ModuleList(
             point_layer(a, b, eps, momentum) for a, b in zip(sizes[:-1], sizes[1:])
         )
-        self.conv_seg = nn.Linear(widths[-1], num_classes)
+        self.conv_seg = PointLinear(widths[-1], num_classes)
 
     def forward(self, fused_image, coors, fused_points, encoder_levels):
         x = at_points(fused_image, coors, 1)

@@ -160,6 +160,44 @@ def test_same_weights_give_the_authors_logits(checkout, scans, name):
     assert (output.point_logits.argmax(1) == point_logits.argmax(1)).all()
 
 
+def test_one_training_step_gives_the_authors_gradients(checkout, scans):
+    """Same weights, training mode, in float64, one backward of a loss over every head (a
+    weighted sum, so that each output's gradient differs): every parameter's gradient and
+    the BatchNorm running estimates equal the authors' model's. This covers the frustum
+    poolings' and pixel gathers' own backwards (methods/frustum_ops.py). float64, because a
+    parameter ahead of a BatchNorm has a zero gradient in exact arithmetic (the norm takes
+    out any shift), so in float32 both sides hold only rounding noise there."""
+    split, scan = scans["pandaset"]
+    pipeline = FRNetPipeline(FRNetOptions(), split, len(split.classes))
+    batch = pipeline.collate([pipeline.evaluation_sample(scan, None)])
+    points = batch.points.double()
+    torch.manual_seed(0)
+    official = build_official_frnet(checkout, len(split.classes) + 1).double().train()
+    ours = FrustumRangeNet(len(split.classes) + 1).double().train()
+    ours.load_state_dict(official.state_dict())
+
+    def weighted(outputs):
+        return sum((o * torch.linspace(-1, 1, o.numel(), dtype=o.dtype).view_as(o)).sum() / o.numel()
+                   for o in outputs)  # fmt: skip
+
+    point_logits, pixel_logits = official_logits(official, points, batch.coors)
+    weighted([point_logits, *pixel_logits]).backward()
+    output = ours(points, batch.coors, 1)
+    weighted([output.point_logits, *output.frustum_logits]).backward()
+    theirs = dict(official.named_parameters())
+    largest = max(p.grad.abs().max().item() for p in theirs.values())
+    worst = 0.0
+    for name, parameter in ours.named_parameters():
+        reference = theirs[name].grad
+        scale = max(reference.abs().max().item(), 1e-6 * largest)  # a zero gradient's noise
+        worst = max(worst, (parameter.grad - reference).abs().max().item() / scale)
+    print(f"largest relative gradient difference {worst:.2e}")
+    assert worst <= 1e-7
+    buffers = dict(official.named_buffers())
+    for name, buffer in ours.named_buffers():
+        assert torch.allclose(buffer.double(), buffers[name].double(), rtol=1e-10), name
+
+
 def test_the_adapter_builds_the_authors_model_at_the_recipe(checkout, monkeypatch):
     from harness.train.method import get_method, resolve_config
 
