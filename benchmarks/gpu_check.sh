@@ -26,10 +26,11 @@ step 120 harness run --method 3pnet --split toy --repeats 1 \
     --device cuda --results "$out/toy" --set train.epochs=4 --set train.eval_every=4 --quiet
 echo "toy run wall $((SECONDS - start)) s (toy data generated on first use included)"
 
-echo "== 2. model benchmark on CUDA, L = 10, C = 64 and the paper's L = 48, C = 256"
+echo "== 2. model benchmark on CUDA, L = 10, C = 64 and the paper's L = 48, C = 256; FRNet and CENet at the authors' size"
 step 90 python benchmarks/bench_models.py --device cuda --repeats 5 --rounds 5
 step 75 python benchmarks/bench_models.py --device cuda --depth 48 --channels 256 --methods 3pnet \
     --repeats 3 --rounds 3
+step 120 python benchmarks/bench_models.py --device cuda --methods frnet cenet --repeats 3 --rounds 3
 
 echo "== 3. harness bench at the paper's size (toy scans, L = 48, C = 256; paper Tab. 7: 234 ms on an A40)"
 step 45 harness bench --method 3pnet --split toy --device cuda --results "$out/bench" --scans 20 \
