@@ -172,7 +172,7 @@ def test_one_training_step_gives_the_authors_gradients(checkout, scans):
     """Same weights, training mode, in float64, one backward of a loss over every head (a
     weighted sum, so that each output's gradient differs): every parameter's gradient and
     the BatchNorm running estimates equal the authors' model's. This covers the frustum
-    poolings' and pixel gathers' own backwards (methods/frustum_ops.py). float64, because a
+    poolings' and pixel gathers' own backwards (methods/rangeview/frustum_ops.py). float64, because a
     parameter ahead of a BatchNorm has a zero gradient in exact arithmetic (the norm takes
     out any shift), so in float32 both sides hold only rounding noise there."""
     split, scan = scans["pandaset"]

@@ -1,11 +1,11 @@
-"""FRNet's pooling and gather backwards (methods/frustum_ops.py) against torch's autograd
+"""FRNet's pooling and gather backwards (methods/rangeview/frustum_ops.py) against torch's autograd
 of the operations they replace, on inputs full of ties (rows equal within a segment,
 zero maxima, empty segments), bit for bit, on the compiled and the generic path."""
 
 import pytest
 import torch
 
-from methods.frustum_ops import gather_rows, segment_max
+from methods.rangeview.frustum_ops import gather_rows, segment_max
 
 
 def _tied_rows(seed: int):

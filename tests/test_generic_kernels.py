@@ -11,7 +11,7 @@ import pytest
 import torch
 
 import methods.waffleiron.layers as layers
-import methods.waffleiron.linear as linear_module
+import methods.shared.linear as linear_module
 from harness.compiled import GENERIC_KERNELS, generic_kernels
 from harness.data import semantickitti, toy
 from harness.data.batch import collate

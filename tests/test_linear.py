@@ -1,10 +1,10 @@
-"""methods.waffleiron.linear against float64 products computed apart, forward and backward."""
+"""methods.shared.linear against float64 products computed apart, forward and backward."""
 
 import pytest
 import torch
 
 from methods.waffleiron import linear as linear_module
-from methods.waffleiron.linear import linear
+from methods.shared.linear import linear
 
 
 def _reference(x, weight, bias, relu):

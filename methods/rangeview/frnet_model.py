@@ -23,8 +23,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from methods.frustum_ops import gather_rows, segment_max
-from methods.linear import linear
+from methods.rangeview.frustum_ops import gather_rows, segment_max
+from methods.shared.linear import linear
 
 STAGE_BLOCKS = {18: (2, 2, 2, 2), 34: (3, 4, 6, 3)}
 STAGE_STRIDES = (1, 2, 2, 2)
@@ -89,7 +89,7 @@ class PointNorm(nn.BatchNorm1d):
 
 
 class PointLinear(nn.Linear):
-    """nn.Linear through methods/linear.py: oneDNN's product on a CPU (MKL's took about
+    """nn.Linear through methods/shared/linear.py: oneDNN's product on a CPU (MKL's took about
     1.5 times as long on the project's AMD machine for these (10^5, 256) x (256, 128) rows)."""
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:

@@ -37,7 +37,7 @@ from methods.waffleiron.cpu_kernels import (
     runs_compiled,
     weighted_cell_sums,
 )
-from methods.waffleiron.linear import linear
+from methods.shared.linear import linear
 
 
 class DropPath(nn.Module):

@@ -15,7 +15,7 @@ from torch import nn
 from torch.utils.checkpoint import checkpoint
 
 from methods.waffleiron.layers import ChannelMix, Embedding, SpatialMix, plane_index
-from methods.waffleiron.linear import linear
+from methods.shared.linear import linear
 
 
 def checkpointed(module: nn.Module, function, *args):
