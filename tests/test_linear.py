@@ -3,7 +3,7 @@
 import pytest
 import torch
 
-from methods.waffleiron import linear as linear_module
+from methods.shared import linear as linear_module
 from methods.shared.linear import linear
 
 
