@@ -5,7 +5,7 @@ CPU, were most of FRNet's training step outside the products (real PandaSet fram
 points, the authors' size): the per-frustum maximum's (`scatter_reduce` "amax") took 722 ms
 over the six poolings of a step, in nine passes over the (points, channels) rows, and the
 pixel gathers' (advanced indexing, whose backward is an accumulating `index_put_`) 212 ms.
-Here each is one or two compiled passes in point order (`methods/cpu_kernels.py`'s `jit`).
+Here each is one or two compiled passes in point order (`harness/compiled.py`'s `jit`).
 
 The gradients are torch's own: the maximum's is split evenly between the rows that tie
 for it, and the zeros the reduction starts from count as one more tie where the maximum
@@ -22,7 +22,7 @@ import torch
 from torch.autograd.function import once_differentiable
 
 from harness.compiled import jit
-from methods.cpu_kernels import runs_compiled
+from methods.shared.compiled import runs_compiled
 
 
 def segment_max(features: torch.Tensor, index: torch.Tensor, segments: int) -> torch.Tensor:

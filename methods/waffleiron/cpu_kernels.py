@@ -11,17 +11,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from harness.compiled import generic_kernels, jit
-
-
-def runs_compiled(tensor: torch.Tensor) -> bool:
-    """Whether these loops take `tensor`: on a CPU, in float32 or float64, unless
-    HARNESS_GENERIC_KERNELS=1 asks for the path a GPU takes."""
-    return (
-        tensor.device.type == "cpu"
-        and tensor.dtype in (torch.float32, torch.float64)
-        and not generic_kernels()
-    )
+from harness.compiled import jit
 
 
 def max_over_neighbours(out: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

@@ -29,15 +29,15 @@ from torch import nn
 from torch.autograd.function import once_differentiable
 
 from methods.shared.autocast import autocast_backward, autocast_forward, autocasting, full_precision
+from methods.shared.compiled import runs_compiled
+from methods.shared.linear import linear
 from methods.waffleiron.cpu_kernels import (
     column_covariance,
     column_moments,
     max_over_neighbours,
     max_over_neighbours_backward,
-    runs_compiled,
     weighted_cell_sums,
 )
-from methods.shared.linear import linear
 
 
 class DropPath(nn.Module):

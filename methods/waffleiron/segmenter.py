@@ -14,8 +14,8 @@ import torch
 from torch import nn
 from torch.utils.checkpoint import checkpoint
 
-from methods.waffleiron.layers import ChannelMix, Embedding, SpatialMix, plane_index
 from methods.shared.linear import linear
+from methods.waffleiron.layers import ChannelMix, Embedding, SpatialMix, plane_index
 
 
 def checkpointed(module: nn.Module, function, *args):
