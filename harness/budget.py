@@ -62,6 +62,10 @@ def budget_overrides(config: RunConfig, budget: Budget, scans: int) -> list[str]
     batch = budget.batch or config.train.batch_size
     if scans < 1:
         raise ConfigError(f"--budget {budget}: the training part has no scans")
+    if batch > scans:  # not one full batch a pass: the budget's steps could not be taken
+        raise ConfigError(
+            f"--budget {budget}: batch={batch} is larger than the training part ({scans} scans)"
+        )
     per_epoch = max(scans // batch, 1)  # the engine's steps a pass (full batches)
     passes = budget.steps / per_epoch  # the budget in epochs of this training part
     factor = passes / config.train.epochs

@@ -51,6 +51,13 @@ def test_the_schedule_shape_is_scaled_to_the_budget():
                    "optim.warmup_epochs=1.0", "train.eval_every=2"]  # fmt: skip
 
 
+def test_a_batch_larger_than_the_training_part_is_refused_with_both_numbers():
+    config = resolve_config(get_method("waffleiron"), load_split("toy"), [])
+    assert budget_overrides(config, Budget(6, 3), scans=3)[0] == "train.batch_size=3"
+    with pytest.raises(ConfigError, match=r"batch=4 is larger than the training part \(3 scans\)"):
+        budget_overrides(config, Budget(6, 4), scans=3)
+
+
 def test_train_steps_must_fit_its_epochs():
     from harness.train.engine import planned_steps
 
