@@ -23,7 +23,7 @@ from harness.yamltext import load_strict
 CHECKPOINT_POLICIES = ("last", "best")
 # AdamW (the WaffleIron family's) or SGD with momentum (CENet's, 2DPASS's).
 OPTIMIZERS = ("adamw", "sgd")
-# The learning-rate schedule (harness/train/engine.py, lr_factor): warm-up + cosine (SPEC
+# The learning-rate schedule (harness/train/optimisation.py, lr_factor): warm-up + cosine (SPEC
 # section 5), OneCycle (FRNet's), or 2DPASS's (its cosine spans the warm-up too).
 SCHEDULES = ("warmup-cosine", "onecycle", "2dpass")
 VOXEL_ANCHORS = ("scan-min", "origin")  # scan-min: the authors' code; origin: a fixed grid

@@ -16,7 +16,8 @@ from harness.data import semantickitti
 from harness.data.batch import collate
 from harness.data.preprocess import preprocess
 from harness.data.splits import load_split
-from harness.train.engine import Optimisation, Training, _loader_options, loader_workers
+from harness.train.engine import Optimisation, Training, loader_workers
+from harness.train.loaders import loader_options
 from harness.train.method import get_method, resolve_config
 
 TINY = [
@@ -132,7 +133,7 @@ def test_a_gpu_run_gets_several_loader_workers_at_normal_priority(toy_root, tmp_
     unset = resolve_config(method, split, TINY)
     cores = os.cpu_count() or 1
     assert loader_workers(unset, torch.device("cuda")) == max(1, min(4, cores - 1))
-    options = _loader_options(unset, torch.device("cuda"), training=True)
+    options = loader_options(unset, torch.device("cuda"), training=True)
     assert not options["worker_init_fn"].keywords["lowest_priority"]
     losses = []
     for workers in (0, 2):

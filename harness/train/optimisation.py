@@ -1,0 +1,142 @@
+"""The optimiser and the learning-rate schedules of a run (SPEC section 5): AdamW or SGD,
+warm-up + cosine, OneCycle or 2DPASS's cosine, and the mixed-precision loss scaler.
+
+Pure arithmetic (lr_factor, planned_steps) beside the one object that holds the optimiser's
+state; harness/train/engine.py drives it one step per batch and checkpoints its state.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+
+from harness.config import RunConfig
+from harness.errors import ConfigError, HarnessError
+
+# OneCycle's start: the peak / 25 (FRNet's div_factor); its end is optim.final_lr.
+ONECYCLE_START_DIV = 25.0
+
+
+def _cosine(start: float, end: float, progress: float) -> float:
+    """From `start` (progress 0) to `end` (progress 1) along half a cosine."""
+    return end + (start - end) * 0.5 * (1.0 + math.cos(math.pi * min(max(progress, 0.0), 1.0)))
+
+
+def lr_factor(
+    step: int, warmup_steps: int, total_steps: int, base_lr: float, final_lr: float,
+    schedule: str = "warmup-cosine",
+) -> float:  # fmt: skip
+    """Multiplier of the base learning rate at optimiser step `step` (0-based).
+
+    warmup-cosine: linear warm-up from 0 over `warmup_steps`, then cosine from base_lr down
+    to final_lr. onecycle (FRNet's): cosine up from base_lr / 25 over the warm-up, then
+    cosine down to final_lr. 2dpass: the linear warm-up, but the cosine from base_lr to
+    final_lr spans every step from the end of the warm-up over `total_steps`, as its authors'
+    (with one GPU they warm up none)."""
+    floor = final_lr / base_lr
+    if schedule == "onecycle":  # the peak at step warmup_steps - 1, the end at the last step
+        peak, last = warmup_steps - 1, total_steps - 1
+        if step <= peak:
+            return _cosine(1.0 / ONECYCLE_START_DIV, 1.0, step / peak if peak > 0 else 1.0)
+        return _cosine(1.0, floor, (step - peak) / max(last - peak, 1))
+    if warmup_steps > 0 and step < warmup_steps:
+        return step / warmup_steps
+    span = total_steps if schedule == "2dpass" else max(total_steps - warmup_steps, 1)
+    return _cosine(1.0, floor, (step - warmup_steps) / span)
+
+
+def planned_steps(config: RunConfig, steps_per_epoch: int) -> int:
+    """The optimiser steps the run takes: a budget's train.steps, else every epoch's."""
+    every = steps_per_epoch * config.train.epochs
+    steps = config.train.steps
+    if steps is None:
+        return every
+    if steps > every:
+        raise ConfigError(
+            f"train.steps={steps}: more than the {every} steps of train.epochs="
+            f"{config.train.epochs} at {steps_per_epoch} a pass; raise train.epochs"
+        )
+    if steps <= every - steps_per_epoch:  # a last pass of no step would score a loss of 0
+        raise ConfigError(
+            f"train.steps={steps}: train.epochs={config.train.epochs} passes of "
+            f"{steps_per_epoch} steps are more than it needs; set train.epochs="
+            f"{math.ceil(steps / steps_per_epoch)}"
+        )
+    return steps
+
+
+@dataclass
+class Optimisation:
+    """AdamW or SGD, the warm-up + cosine schedule and the mixed-precision loss scaler."""
+
+    optimizer: torch.optim.Optimizer
+    scheduler: torch.optim.lr_scheduler.LambdaLR
+    scaler: torch.amp.GradScaler
+
+    @classmethod
+    def create(cls, model, config: RunConfig, steps_per_epoch: int, device) -> Optimisation:
+        o = config.optim
+        if o.optimizer == "sgd":
+            optimizer = torch.optim.SGD(model.parameters(), lr=o.lr, momentum=o.momentum,
+                                        nesterov=o.nesterov, weight_decay=o.weight_decay)  # fmt: skip
+        else:
+            optimizer = torch.optim.AdamW(
+                model.parameters(), lr=o.lr, weight_decay=o.weight_decay, eps=o.eps
+            )
+        total_steps = planned_steps(config, steps_per_epoch)
+        warmup_steps = int(round(config.optim.warmup_epochs * steps_per_epoch))
+        scheduler = torch.optim.lr_scheduler.LambdaLR(
+            optimizer,
+            lambda step: lr_factor(step, warmup_steps, total_steps, o.lr, o.final_lr, o.schedule),
+        )
+        scaler = torch.amp.GradScaler("cuda", enabled=config.train.amp and device.type == "cuda")
+        return cls(optimizer, scheduler, scaler)
+
+    def step(self, loss: torch.Tensor) -> None:
+        """One optimiser step on `loss` (scaled under mixed precision), then the schedule's.
+        Non-finite gradients stop the run; under mixed precision they are the scaler's
+        overflow signal (it skips the step and lowers the scale), so there only the loss is
+        checked."""
+        self.optimizer.zero_grad(set_to_none=True)
+        self.scaler.scale(loss).backward()
+        if not self.scaler.is_enabled():
+            grads = [p.grad for g in self.optimizer.param_groups for p in g["params"]
+                     if p.grad is not None]  # fmt: skip
+            # One fused norm over the gradients, a small fraction of AdamW's own passes.
+            norm = float(torch.nn.utils.get_total_norm(grads)) if grads else 0.0
+            if not math.isfinite(norm):
+                raise TrainingDiverged(self.steps_done + 1, f"gradient norm is {norm}")
+        self.scaler.step(self.optimizer)
+        self.scaler.update()
+        self.scheduler.step()
+
+    @property
+    def steps_done(self) -> int:
+        return self.scheduler.last_epoch
+
+    @property
+    def lr(self) -> float:
+        return self.scheduler.get_last_lr()[0]
+
+    def state_dict(self) -> dict:
+        return {
+            "optimizer": self.optimizer.state_dict(),
+            "scheduler": self.scheduler.state_dict(),
+            "scaler": self.scaler.state_dict(),
+        }
+
+    def load_state_dict(self, checkpoint: dict) -> None:
+        self.optimizer.load_state_dict(checkpoint["optimizer"])
+        self.scheduler.load_state_dict(checkpoint["scheduler"])
+        self.scaler.load_state_dict(checkpoint["scaler"])
+
+
+class TrainingDiverged(HarnessError):
+    """A non-finite loss, gradient or logit: the run is not a result (no record is written;
+    last.pt of the epochs before stays, and other settings are another run set)."""
+
+    def __init__(self, step: int, problem: str):
+        super().__init__(f"training diverged at step {step}: {problem}; no record was written")
+        self.step = step
