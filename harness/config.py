@@ -116,8 +116,10 @@ RANGES: dict[str, Range] = {
 
 @dataclass
 class ModelConfig:
-    depth: int
-    channels: int
+    # Most methods' size; unset (null) only for a method that does not read them
+    # (Method.reads, METHOD_SETTINGS): one that does must set them (REQUIRED_WHEN_READ).
+    depth: int | None = None
+    channels: int | None = None
     # The WaffleIron family's backbone (methods/segmenter.py); another method leaves them
     # unset and keeps its own settings in RunConfig.options.
     planes: list[str] = field(
@@ -144,8 +146,8 @@ class ModelConfig:
 
 @dataclass
 class DataConfig:
-    max_points: int | None  # training crop around a random centre
-    drop_unlabeled: bool  # drop unlabelled points in training (3PNet)
+    max_points: int | None = None  # training crop around a random centre (None: none)
+    drop_unlabeled: bool = False  # drop unlabelled points in training (3PNet)
     neighbors: int = 16
     laser_root: str | None = None  # PandaSet: converted files holding the laser row per point
     voxel_anchor: str = "scan-min"  # grid from each scan's minimum corner (official), or "origin"
@@ -285,6 +287,45 @@ class RunConfig:
             )
 
 
+# The settings of the shared sections that only some methods read: the WaffleIron family's
+# backbone and plane preprocessing (model, data but the laser rows, which the harness reads
+# for every method), the switches of a pipeline's rotation / flip / scale and the weight
+# of the harness's Lovász loss. A method declares the ones it reads (Method.reads, every
+# one by default); a recipe need not set the others and `--set` of one is refused, since
+# the run would ignore it and still split the run set.
+METHOD_SETTINGS = (
+    *(f"model.{f.name}" for f in dataclasses.fields(ModelConfig)),
+    *(f"data.{f.name}" for f in dataclasses.fields(DataConfig) if f.name != "laser_root"),
+    "augment.rotation", "augment.flip", "augment.scale", "augment.official_variant",
+    "optim.lovasz_weight",
+)  # fmt: skip
+# Settings without a value of their own: a method that reads one must set it.
+REQUIRED_WHEN_READ = ("model.depth", "model.channels")
+
+
+def check_reads(reads: tuple[str, ...], method: str) -> None:
+    """Refuse a declaration of reads naming a setting that is not among METHOD_SETTINGS."""
+    unknown = sorted(set(reads) - set(METHOD_SETTINGS))
+    if unknown:
+        raise ConfigError(
+            f"method {method}: reads {unknown[0]!r}, not a setting a method may leave unread; "
+            f"those are {', '.join(METHOD_SETTINGS)}"
+        )
+
+
+def check_read(key: str, value: Any, method: str, reads: tuple[str, ...] | None) -> None:
+    """Refuse `--set key=value` of a setting method `method` does not read, or a setting it
+    reads that has no value of its own set to null (`reads` None: every one is read)."""
+    if reads is not None and key in METHOD_SETTINGS and key not in reads:
+        theirs = ", ".join(r for r in METHOD_SETTINGS if r in reads) or "none of them"
+        raise ConfigError(
+            f"--set {key}: method {method} does not read it (of the shared model, data, "
+            f"augment and loss settings it reads {theirs}); its own settings are options.*"
+        )
+    if value is None and key in REQUIRED_WHEN_READ:
+        raise ConfigError(f"--set {key}=null: method {method} reads it; expected a whole number")
+
+
 class RecipeError(ConfigError):
     """A configuration that runs but cannot be what its recipe means: a schedule that never
     reaches its peak, a setting the optimiser never reads."""
@@ -368,10 +409,12 @@ def option_hints(options: type | None) -> dict[str, Any]:
 
 
 def apply_overrides(
-    config: RunConfig, assignments: list[str], options: type | None = None
-) -> RunConfig:
+    config: RunConfig, assignments: list[str], options: type | None = None,
+    reads: tuple[str, ...] | None = None,
+) -> RunConfig:  # fmt: skip
     """Return a copy of `config` with each `section.key=value` applied, type-checked;
-    `options.key` against the method's options dataclass `options`."""
+    `options.key` against the method's options dataclass `options`; a setting of
+    METHOD_SETTINGS refused unless among `reads` (None: no method's reads are checked)."""
     config = run_config_from_dict(config.to_dict())
     for assignment in assignments:
         key, sep, raw = assignment.partition("=")
@@ -400,6 +443,7 @@ def apply_overrides(
         if field_name not in hints:
             raise ConfigError(f"--set {key}: unknown key; {section_name} has {', '.join(hints)}")
         value = _parse_value(raw, hints[field_name], key)
+        check_read(key.strip(), value, config.method, reads)
         setattr(section, field_name, value)
     config.validate()
     return config
@@ -466,10 +510,11 @@ def checked_sections(
 
 def config_from_sections(
     method: str, split: str, sections: dict[str, dict[str, Any]], source: str,
-    options: type | None = None,
+    options: type | None = None, reads: tuple[str, ...] = METHOD_SETTINGS,
 ) -> RunConfig:  # fmt: skip
     """A RunConfig from sections as checked_sections returns them; a field left out keeps
-    its dataclass default (an option its `options` dataclass's default)."""
+    its dataclass default (an option its `options` dataclass's default), except a setting
+    of REQUIRED_WHEN_READ the method `reads`."""
     defaults = dataclasses.asdict(options()) if options is not None else {}
     built: dict[str, Any] = {OPTIONS: {**defaults, **sections.get(OPTIONS, {})}}
     for name, cls in typing.get_type_hints(RunConfig).items():
@@ -479,7 +524,8 @@ def config_from_sections(
         missing = [
             f.name for f in dataclasses.fields(cls)
             if f.name not in values
-            and f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING
+            and (f"{name}.{f.name}" in REQUIRED_WHEN_READ and f"{name}.{f.name}" in reads
+                 or f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING)
         ]  # fmt: skip
         if missing:
             raise ConfigError(f"{source}: key '{name}.{missing[0]}': missing (no default)")

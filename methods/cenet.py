@@ -214,6 +214,8 @@ class CENet(Method):
     )
     recipe = "methods:recipes/cenet.yaml"
     options = CENetOptions
+    reads = ("model.depth", "model.channels", "augment.rotation", "augment.flip",
+             "optim.lovasz_weight")  # fmt: skip
 
     def build_model(self, config: RunConfig, split: Split) -> nn.Module:
         options = self.options_of(config)
@@ -232,3 +234,8 @@ class CENet(Method):
 
     def pipeline(self, config: RunConfig, split: Split) -> CENetPipeline:
         return CENetPipeline(cenet_data(self.options_of(config), config, split))
+
+    def scoring_for(self, config: RunConfig) -> str:
+        if self.options_of(config).post_processing == "knn":
+            return "the authors' k-NN vote over its range-image window"
+        return "its pixel's prediction"

@@ -97,10 +97,6 @@ def range_sample(scan: Scan, data: CENetData, with_points: bool) -> RangeSample:
 class CENetPipeline(InputPipeline):
     def __init__(self, data: CENetData):
         self.data = data
-        self.scoring = (
-            "its pixel's prediction" if data.knn is None
-            else "the authors' k-NN vote over its range-image window"
-        )  # fmt: skip
 
     def training_sample(self, scan: Scan, augment, rng: np.random.Generator) -> RangeSample:
         return range_sample(

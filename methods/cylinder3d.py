@@ -104,9 +104,6 @@ class CylinderPipeline(VoxelPipeline):
     def __init__(self, options: Cylinder3DOptions, config: RunConfig, split: Split):
         self.options, self.lovasz_weight = options, config.optim.lovasz_weight
         self.outside = options.outside if options.fixed_volume else "clip"  # nothing outside
-        self.scoring = (
-            f"its cylindrical voxel's logits; a point outside the volume {OUTSIDE[self.outside]}"
-        )
         self.grid = CylinderGrid(tuple(options.grid), tuple(options.min_volume), tuple(options.max_volume),
                                  options.fixed_volume)  # fmt: skip
         self.intensity = intensity_scale(options.intensity_scale, split.dataset)
@@ -163,3 +160,8 @@ class Cylinder3DMethod(VoxelMethod):
 
     def pipeline(self, config: RunConfig, split: Split) -> CylinderPipeline:
         return CylinderPipeline(self.options_of(config), config, split)
+
+    def scoring_for(self, config: RunConfig) -> str:
+        o = self.options_of(config)
+        outside = OUTSIDE[o.outside if o.fixed_volume else "clip"]
+        return f"its cylindrical voxel's logits; a point outside the volume {outside}"

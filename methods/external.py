@@ -12,6 +12,7 @@ class ExternalMethod(Method):
     name = "external"
     summary = "any method run through command templates (--set external.train_command=... external.predict_command=...)"
     runs_itself = True
+    reads = ()  # the user's commands read what they read
     recipe = "methods:recipes/external.yaml"
 
     def build_model(self, config: RunConfig, split: Split) -> nn.Module:

@@ -203,10 +203,6 @@ class FRNetPipeline(InputPipeline):
 
     def __init__(self, options: FRNetOptions, split: Split, num_classes: int):
         self.options, self.split, self.num_classes = options, split, num_classes
-        self.scoring = (
-            "FRNet's point head" if options.postprocessing == "point-head"
-            else "its frustum's prediction (first frustum head)"
-        )  # fmt: skip
         self.partner_scans = int(options.frustum_mix) + int(options.instance_copy)
         self.view = range_view(options, split)
         self.interpolation_width = (SENSOR_COLUMNS[split.dataset] if options.interpolation_width is None
@@ -339,9 +335,16 @@ class FRNet(Method):
     summary = "FRNet (Xu et al. 2023): frustum-range network, per-point head over 64 x 512 frusta (ResNet-34, C=128)"
     recipe = "methods:recipes/frnet.yaml"
     options = FRNetOptions
+    # Its own crop, field of view and losses are options; of the shared settings, these.
+    reads = ("model.depth", "model.channels", "augment.rotation", "augment.flip", "augment.scale")
 
     def build_model(self, config: RunConfig, split: Split) -> nn.Module:
         return build_frnet(config, split, self.options_of(config))
 
     def pipeline(self, config: RunConfig, split: Split) -> FRNetPipeline:
         return FRNetPipeline(self.options_of(config), split, len(split.classes))
+
+    def scoring_for(self, config: RunConfig) -> str:
+        if self.options_of(config).postprocessing == "point-head":
+            return "FRNet's point head"
+        return "its frustum's prediction (first frustum head)"

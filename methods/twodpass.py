@@ -129,7 +129,6 @@ def scales_of(options: TwoDPassOptions, depth: int) -> tuple[int, ...]:
 class TwoDPassPipeline(VoxelPipeline):
     def __init__(self, options: TwoDPassOptions, config: RunConfig, split: Split):
         self.options, self.outside = options, options.outside
-        self.scoring = f"the point head; a point outside the volume {OUTSIDE[options.outside]}"
         self.grid = CartesianGrid(tuple(options.grid), tuple(options.min_volume), tuple(options.max_volume),
                                   scales_of(options, config.model.depth))  # fmt: skip
         self.intensity = intensity_scale(options.intensity_scale, split.dataset)
@@ -201,3 +200,7 @@ class TwoDPassMethod(VoxelMethod):
 
     def pipeline(self, config: RunConfig, split: Split) -> TwoDPassPipeline:
         return TwoDPassPipeline(self.options_of(config), config, split)
+
+    def scoring_for(self, config: RunConfig) -> str:
+        outside = OUTSIDE[self.options_of(config).outside]
+        return f"the point head; a point outside the volume {outside}"

@@ -132,6 +132,8 @@ class VoxelPipeline(InputPipeline):
 
 class VoxelMethod(Method):
     official_parameters: int  # the authors' model at their SemanticKITTI configuration
+    reads = ("model.depth", "model.channels", "augment.rotation", "augment.flip",
+             "augment.scale", "optim.lovasz_weight")  # fmt: skip
     _built: SparseBackendModel | None = None
 
     def build_sparse_model(self, sp, config: RunConfig, split: Split) -> nn.Module:

@@ -43,8 +43,10 @@ def test_points_outside_the_volume_are_scored_as_the_switch_says(method, overrid
     scored = p.scored_labels(np.array(LABELS), sample)
     expected = np.where(OUT, IGNORE, LABELS) if unscored else np.array(LABELS)
     np.testing.assert_array_equal(scored, expected)
-    # the record's protocol says it (harness/run/schema.py reads `scoring`)
-    assert ("left out of the score" in p.scoring) == unscored
+    # the record's protocol says it (harness/run/schema.py reads the method's `scoring_for`)
+    m = get_method(method)
+    config = resolve_config(m, load_split("kitti_small"), list(overrides))
+    assert ("left out of the score" in m.scoring_for(config)) == unscored
 
 
 def test_the_authors_behaviour_is_each_methods_default_and_others_are_refused():

@@ -170,10 +170,6 @@ def protocol(
         else f"elevation from {split.range_origin_height(config.model.range_origin)} m"
         " above the scan frame's origin",
         "evaluated_points": "every original point ("
-        + (
-            "the method's own prediction"
-            if method.runs_itself
-            else method.pipeline(config, split).scoring
-        )
+        + ("the method's own prediction" if method.runs_itself else method.scoring_for(config))
         + ")",
     }

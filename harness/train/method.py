@@ -18,7 +18,15 @@ import torch
 from torch import nn
 
 from harness import plugins
-from harness.config import OPTIONS, RecipeError, RunConfig, apply_overrides, check_option
+from harness.config import (
+    METHOD_SETTINGS,
+    OPTIONS,
+    RecipeError,
+    RunConfig,
+    apply_overrides,
+    check_option,
+    check_reads,
+)
 from harness.data.preprocess import NUM_FEATURES, PreprocessConfig
 from harness.data.projections import CARTESIAN_AXES, PlaneSpec, cartesian_plane
 from harness.data.splits import Split
@@ -35,13 +43,24 @@ class Method(ABC):
     # A dataclass of the method's own settings, every field with the authors' default: they
     # are config.options (`--set options.KEY=VALUE`, a recipe's `options:` section).
     options: type | None = None
+    # The shared settings (harness/config.py METHOD_SETTINGS) the method reads: every one by
+    # default (the plane pipeline and backbone read them all). A method with its own input
+    # names its few; its recipe need not set the rest, and `--set` of one is refused.
+    reads: tuple[str, ...] = METHOD_SETTINGS
+    # Where an original point's prediction comes from, as the record's protocol says it
+    # (a method whose answer depends on its options overrides scoring_for).
+    scoring: str = "nearest kept point"
 
     def default_config(self, split: Split) -> RunConfig:
         """The method's recipe for `split`, before any --set override: its recipe file's
         values for the split's setup (a method without a file overrides this)."""
         if self.recipe is None:
             raise ConfigError(f"method {self.name}: no recipe file and no default_config")
-        return recipe_config(self.recipe, self.name, split, self.options)
+        return recipe_config(self.recipe, self.name, split, self.options, self.reads)
+
+    def scoring_for(self, config: RunConfig) -> str:
+        """Where each original point's prediction comes from under `config`."""
+        return self.scoring
 
     @abstractmethod
     def build_model(self, config: RunConfig, split: Split) -> nn.Module:
@@ -158,8 +177,11 @@ def resolve_config(
 ) -> RunConfig:
     """The method's recipe on `split` with `overrides`, checked (`variant`: the name the
     overrides start with, for the error's first words)."""
+    check_reads(method.reads, method.name)
     try:
-        config = apply_overrides(method.default_config(split), overrides or [], method.options)
+        config = apply_overrides(
+            method.default_config(split), overrides or [], method.options, method.reads
+        )
         if not method.runs_itself:
             config.check_trainable()
     except RecipeError as exc:  # which recipe, variant and split, in the one line
@@ -181,6 +203,8 @@ _WEIGHT_BYTES, _ACTIVATION_BYTES, _POINTS_BOUND = 2 * 16, 4, 10_000
 def check_model_size(config: RunConfig, device: torch.device) -> None:
     """Refuse a model size whose estimated memory exceeds the device's, naming the keys."""
     depth, channels = config.model.depth, config.model.channels
+    if depth is None or channels is None:  # a method that reads neither: no size to bound
+        return
     points = config.train.batch_size * min(config.data.max_points or _POINTS_BOUND, _POINTS_BOUND)
     needed = depth * channels * (channels * _WEIGHT_BYTES + points * _ACTIVATION_BYTES)
     if device.type == "cuda":

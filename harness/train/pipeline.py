@@ -30,8 +30,6 @@ from harness.train.losses import segmentation_loss
 
 class InputPipeline(ABC):
     lovasz_weight: float = 1.0
-    # Where an original point's prediction comes from, as the record's protocol says it.
-    scoring: str = "the prediction at its output position"
 
     @abstractmethod
     def training_sample(self, scan: Scan, augment: AugmentConfig, rng: np.random.Generator):
@@ -89,7 +87,6 @@ class PlanePipeline(InputPipeline):
 
     preprocessing: PreprocessConfig
     lovasz_weight: float = 1.0
-    scoring = "nearest kept point"
     training_order: str = "voxelise-first"
 
     def __post_init__(self) -> None:

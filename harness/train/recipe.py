@@ -19,7 +19,7 @@ from functools import cache
 from importlib import resources
 from typing import Any
 
-from harness.config import RunConfig, checked_sections, config_from_sections
+from harness.config import METHOD_SETTINGS, RunConfig, checked_sections, config_from_sections
 from harness.data.splits import Split
 from harness.errors import ConfigError
 from harness.yamltext import load_strict
@@ -129,15 +129,11 @@ def recipe_sections(
 
 
 def recipe_config(
-    address: str, method: str, split: Split, options: type | None = None
-) -> RunConfig:
+    address: str, method: str, split: Split, options: type | None = None,
+    reads: tuple[str, ...] = METHOD_SETTINGS,
+) -> RunConfig:  # fmt: skip
     """The method's defaults on `split`: its recipe for the split's setup (`options`: the
-    method's options dataclass)."""
+    method's options dataclass; `reads`: the shared settings it reads, harness/config.py)."""
     chain = load_recipe(address, options=options)
-    return config_from_sections(
-        method,
-        split.name,
-        recipe_sections(chain, split.setup, split.dataset),
-        chain[-1].source,
-        options,
-    )
+    sections = recipe_sections(chain, split.setup, split.dataset)
+    return config_from_sections(method, split.name, sections, chain[-1].source, options, reads)
