@@ -35,6 +35,7 @@ nav:
   - The authors' code: authors-code.md
   - Performance: performance.md
   - Testing: testing.md
+  - Adding a method: plugins.md
   - Where things are: layout.md
   - Reference:
       - Commands: reference/cli.md

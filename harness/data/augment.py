@@ -1,6 +1,11 @@
 """Training augmentations (SPEC section 5): rotation, flip, scale, Instance CutMix with
 geometry-aware resampling, PolarMix. All draw from the Generator they are given.
 
+PolarMix and Instance CutMix run on every method's training scans before its pipeline
+sees them (harness/data/dataset.py). Rotation, flip and scale are the pipeline's: a method
+that owns its input calls `augmented(scan, augment, rng)` in its `training_sample`, the
+harness's own draws (docs/plugins.md), or its authors' augmentation switched by the same keys.
+
 Geometry and features normally move together. The official code transforms them
 inconsistently (independent rotation angles, flip on geometry only, scale on features
 only); `official_variant` reproduces that, which is why an augmented scan carries a
@@ -52,6 +57,13 @@ def rotate_flip_scale(scan: Scan, config: AugmentConfig, rng: np.random.Generato
     return AugmentedScan(
         replace(scan, points=geometry.astype(np.float32)), features.astype(np.float32)
     )
+
+
+def augmented(scan: Scan, config: AugmentConfig, rng: np.random.Generator) -> Scan:
+    """`scan` rotated about z (uniform angle), flipped (x or y, 1/3 each, or not) and scaled
+    (0.9-1.1), each switched by `config`, geometry and intensity kept together: the harness's
+    augmentation for a method's own pipeline; labels, instances and order unchanged."""
+    return rotate_flip_scale(scan, replace(config, official_variant=False), rng).scan
 
 
 def _flip_axis(rng: np.random.Generator) -> int | None:
