@@ -450,6 +450,38 @@ def _search(points, xyz, band, index, start, nx, ny, low, cell, inverse, slack, 
             last_radius = dist[count - 1]
 
 
+@inline
+def _tile_proof(cx, cy, cz, ci, cd, within, c, px, py, pz, proof, guess, q, dist, best):
+    """Whether the tile's `c` candidates prove the query's k nearest, every point nearer
+    than sqrt(`proof`) being among them (tried first within the bound `guess`); if so
+    they are in dist / best, nearest first."""
+    count = len(dist)
+    for j in range(c):
+        cd[j] = squared_distance(cx[j], cy[j], cz[j], px, py, pz)
+    bound = min(proof, guess)
+    while True:
+        w = 0
+        for j in range(c):  # without branches: the rows within the bound
+            within[w] = j
+            w += cd[j] <= bound
+        if w >= count or bound >= proof:
+            break
+        bound = proof
+    if w < count:
+        return False
+    filled = 0
+    for u in range(w):
+        j = within[u]
+        d, i = cd[j], ci[j]
+        if filled == count and (
+            d > dist[count - 1] or not _before(d, i, dist[count - 1], best[count - 1], q)
+        ):
+            continue
+        _shift_in(d, i, min(filled, count - 1), dist, best, q)
+        filled = min(filled + 1, count)
+    return True
+
+
 @jit
 def _tiled_search(points, xyz, band, index, start, nx, ny, low, cell, inverse, bands, slack,
                   rings, margin, result, proven):  # fmt: skip
@@ -511,33 +543,10 @@ def _tiled_search(points, xyz, band, index, start, nx, ny, low, cell, inverse, b
             # allowed for, and strictly nearer: a point outside may tie), they are the
             # answer.
             gap = min(px - left, right - px, py - front, back - py, pz - floor, ceiling - pz)
-            done = False
-            if tiled and gap > slack:
-                for j in range(c):
-                    cd[j] = squared_distance(cx[j], cy[j], cz[j], px, py, pz)
-                proof = (gap - slack) * (gap - slack)
-                bound = min(proof, last_radius * TILE_GUESS)
-                while True:
-                    w = 0
-                    for j in range(c):  # without branches: the rows within the bound
-                        within[w] = j
-                        w += cd[j] <= bound
-                    if w >= count or bound >= proof:
-                        break
-                    bound = proof
-                done = w >= count
-                if done:
-                    filled = 0
-                    for u in range(w):
-                        j = within[u]
-                        d, i = cd[j], ci[j]
-                        if filled == count and (
-                            d > dist[count - 1]
-                            or not _before(d, i, dist[count - 1], best[count - 1], q)
-                        ):
-                            continue
-                        _shift_in(d, i, min(filled, count - 1), dist, best, q)
-                        filled = min(filled + 1, count)
+            done = tiled and gap > slack and _tile_proof(
+                cx, cy, cz, ci, cd, within, c, px, py, pz, (gap - slack) * (gap - slack),
+                last_radius * TILE_GUESS, q, dist, best,
+            )  # fmt: skip
             if not done:
                 filled, done = _guessed_rings(xyz, band, index, start, nx, ny, low, cell, inverse,
                                               slack, rings, px, py, pz, q,

@@ -157,29 +157,7 @@ def parse_split(text: str, source: str) -> Split:
     parts_raw = get.mapping("parts")
     if "train" not in parts_raw:
         raise ConfigError(f"{source}: key 'parts' needs a 'train' part")
-    parts = {}
-    for part_name, part_raw in parts_raw.items():
-        check_name(part_name, f"{source}: key 'parts'")  # names table files
-        pget = Fields(part_raw, source, f"parts.{part_name}.")
-        pget.known(PART_KEYS)
-        sequences = pget.names("sequences")
-        twice = sorted({s for s in sequences if sequences.count(s) > 1})
-        if twice:
-            raise pget._fail("sequences", f"lists {twice} more than once")
-        frames = pget.optional_frames("frames")
-        scans = pget.optional_int("scans")
-        if frames is not None and scans is None:
-            raise ConfigError(
-                f"{source}: key 'parts.{part_name}.scans': missing: a part that selects "
-                "frames must state how many it has"
-            )
-        parts[part_name] = Part(
-            name=str(part_name),
-            sequences=tuple(sequences),
-            scans=scans,
-            labelled=pget.optional_bool("labelled", True),
-            frames=frames,
-        )
+    parts = {name: _parse_part(name, raw, source) for name, raw in parts_raw.items()}
     _refuse_shared_sequences(parts, source)
     # The box, voxel and range image default to the dataset's own (its DATASET.defaults).
     defaults = reader.defaults
@@ -225,6 +203,31 @@ def parse_split(text: str, source: str) -> Split:
         toy=toy,
         setup=get.str("setup") if "setup" in data else DEFAULT_SETUP,
         source=source,
+    )
+
+
+def _parse_part(part_name: str, part_raw: Any, source: str) -> Part:
+    """One entry of a split's `parts`, checked."""
+    check_name(part_name, f"{source}: key 'parts'")  # names table files
+    pget = Fields(part_raw, source, f"parts.{part_name}.")
+    pget.known(PART_KEYS)
+    sequences = pget.names("sequences")
+    twice = sorted({s for s in sequences if sequences.count(s) > 1})
+    if twice:
+        raise pget._fail("sequences", f"lists {twice} more than once")
+    frames = pget.optional_frames("frames")
+    scans = pget.optional_int("scans")
+    if frames is not None and scans is None:
+        raise ConfigError(
+            f"{source}: key 'parts.{part_name}.scans': missing: a part that selects "
+            "frames must state how many it has"
+        )
+    return Part(
+        name=str(part_name),
+        sequences=tuple(sequences),
+        scans=scans,
+        labelled=pget.optional_bool("labelled", True),
+        frames=frames,
     )
 
 
