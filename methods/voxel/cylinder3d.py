@@ -108,9 +108,6 @@ class CylinderPipeline(VoxelPipeline):
         self.options, self.lovasz_weight = options, config.optim.lovasz_weight
         self.unlabeled = options.unlabeled_output
         self.outside = options.outside if options.fixed_volume else "clip"  # nothing outside
-        self.scoring = (
-            f"its cylindrical voxel's logits; a point outside the volume {OUTSIDE[self.outside]}"
-        )
         self.grid = CylinderGrid(tuple(options.grid), tuple(options.min_volume), tuple(options.max_volume),
                                  options.fixed_volume)  # fmt: skip
         self.intensity = intensity_scale(options.intensity_scale, split.dataset)
@@ -167,3 +164,8 @@ class Cylinder3DMethod(VoxelMethod):
 
     def pipeline(self, config: RunConfig, split: Split) -> CylinderPipeline:
         return CylinderPipeline(self.options_of(config), config, split)
+
+    def scoring_for(self, config: RunConfig) -> str:
+        o = self.options_of(config)
+        outside = OUTSIDE[o.outside if o.fixed_volume else "clip"]
+        return f"its cylindrical voxel's logits; a point outside the volume {outside}"
