@@ -42,7 +42,10 @@ from harness.allocator import retain_freed_memory
 from harness.train.method import get_method
 
 # The shared folder beside the checkout, or HARNESS_SHARED (as the tests read it).
-DATA = Path(os.environ.get("HARNESS_SHARED") or Path(__file__).resolve().parents[1].parent / "shared") / "data"
+DATA = (
+    Path(os.environ.get("HARNESS_SHARED") or Path(__file__).resolve().parents[1].parent / "shared")
+    / "data"
+)
 SAMPLE = DATA / "pandaset-sample"
 OFFICIAL_ENV = {"3pnet": "HARNESS_OFFICIAL_3PNET", "waffleiron": "HARNESS_OFFICIAL_WAFFLEIRON",
                 "waffleandrange": "HARNESS_OFFICIAL_WAFFLEANDRANGE", "cenet": "HARNESS_OFFICIAL_CENET",

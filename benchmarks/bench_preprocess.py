@@ -49,7 +49,10 @@ from harness.data.projections import PlaneSpec, cartesian_plane, cell_index  # n
 from harness.data.splits import load_split  # noqa: E402
 
 # The shared folder beside the checkout, or HARNESS_SHARED (as the tests read it).
-DATA = Path(os.environ.get("HARNESS_SHARED") or Path(__file__).resolve().parents[1].parent / "shared") / "data"
+DATA = (
+    Path(os.environ.get("HARNESS_SHARED") or Path(__file__).resolve().parents[1].parent / "shared")
+    / "data"
+)
 SAMPLE = DATA / "pandaset-sample"
 TARGET_MS = 100  # issue 14: the real frame fully preprocessed on one core
 

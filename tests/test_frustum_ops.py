@@ -37,7 +37,9 @@ def test_segment_max_gradient_is_torchs_scatter_reduce(monkeypatch, generic, see
     rows = index == segment
     peak = values[rows, column].max()
     ties = int((values[rows, column] == peak).sum()) + int(peak == 0)
-    assert mine.grad[0, column] == (grad[segment, column] / ties if values[0, column] == peak else 0)
+    assert mine.grad[0, column] == (
+        grad[segment, column] / ties if values[0, column] == peak else 0
+    )
 
 
 @pytest.mark.parametrize("generic", ["0", "1"])

@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 import torch
 
-import methods.waffleiron.layers as layers
 import methods.shared.linear as linear_module
+import methods.waffleiron.layers as layers
 from harness.compiled import GENERIC_KERNELS, generic_kernels
 from harness.data import semantickitti, toy
 from harness.data.batch import collate

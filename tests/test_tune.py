@@ -15,7 +15,13 @@ def test_a_grid_is_parsed_and_a_bad_one_refused():
     grid = parse_grid("optim.lr=0.003, 0.01,0.03")
     assert (grid.key, grid.values) == ("optim.lr", ("0.003", "0.01", "0.03"))
     # 0.001 and 1e-3 train one and the same point
-    for bad in ("optim.lr=0.1", "lr=0.1,0.2", "optim.lr", "optim.lr=0.1,0.1", "optim.lr=0.001,1e-3"):
+    for bad in (
+        "optim.lr=0.1",
+        "lr=0.1,0.2",
+        "optim.lr",
+        "optim.lr=0.1,0.1",
+        "optim.lr=0.001,1e-3",
+    ):
         with pytest.raises(ConfigError, match="--grid"):
             parse_grid(bad)
 

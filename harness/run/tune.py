@@ -46,7 +46,12 @@ def parse_grid(text: str) -> Grid:
     """`section.key=a,b,c` with at least two distinct values."""
     key, sep, raw = text.partition("=")
     values = tuple(v.strip() for v in raw.split(",") if v.strip())
-    if not sep or "." not in key or len(values) < 2 or len(set(map(_as_number, values))) != len(values):
+    if (
+        not sep
+        or "." not in key
+        or len(values) < 2
+        or len(set(map(_as_number, values))) != len(values)
+    ):
         raise ConfigError(
             f"--grid {text!r}: expected section.key=a,b,c with at least two distinct values"
         )
