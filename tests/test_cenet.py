@@ -5,11 +5,13 @@ from __future__ import annotations
 
 import math
 from dataclasses import replace
+from importlib import resources
 
 import numpy as np
 import pytest
 import torch
 import torch.nn.functional as F
+import yaml
 
 from harness.data.labels import IGNORE
 from harness.data.scan import Scan
@@ -17,7 +19,7 @@ from harness.data.splits import load_split
 from harness.errors import ConfigError
 from harness.train.losses import lovasz_softmax
 from harness.train.method import get_method, resolve_config
-from methods.rangeview.cenet import OFFICIAL_PARAMETERS, kitti_frequencies
+from methods.rangeview.cenet import OFFICIAL_PARAMETERS, CENetOptions, cenet_data
 from methods.rangeview.cenet_augment import AugmentSwitches, augment_scan
 from methods.rangeview.cenet_loss import (
     LossWeights,
@@ -139,12 +141,60 @@ def test_boundary_loss_by_hand():
     assert float(boundary_loss(flat, targets)) == pytest.approx(1.0, abs=1e-5)
 
 
-def test_class_weights_follow_the_kitti_content():
-    shares = kitti_frequencies()
+def _cenet_options(split: str) -> dict:
+    return resolve_config(get_method("cenet"), load_split(split)).options
+
+
+def test_the_recipe_holds_the_authors_kitti_statistics_and_shares():
+    options = _cenet_options("kitti_small")
+    # config/arch/senet-2048p.yml of the authors' CENet: img_means, img_stds (range, x, y, z, signal)
+    assert options["sensor_means"] == [11.71279, -0.1023471, 0.4952, -1.0545, 0.2877]
+    assert options["sensor_spreads"] == [10.24, 12.295865, 9.4287, 0.8643, 0.1450]
+    shares = options["class_frequencies"]
     # car gathers raw ids 10 (car) and 252 (moving-car) of semantic-kitti.yaml's content.
-    assert shares["car"] == pytest.approx(0.040818519255974316 + 0.001789309418528068)
+    assert shares["car"] == 0.040818519255974316 + 0.001789309418528068
+    # Every class: the content summed over the raw ids its learning_map sends to it.
+    text = resources.files("harness.data.labels").joinpath("semantic-kitti.yaml").read_text()
+    config = yaml.safe_load(text)
+    names = config["labels"]
+    expected: dict[str, float] = {}
+    for raw, share in config["content"].items():
+        train_id = config["learning_map"][raw]
+        if train_id:  # 0: unlabeled, no class
+            name = names[config["learning_map_inv"][train_id]]
+            expected[name] = expected.get(name, 0.0) + share
+    assert shares == expected  # the same sums, in the same order: the same floats
     weights = class_weights([shares["car"]], 0.001, True)
     assert weights.tolist() == pytest.approx([0.0, 1 / (shares["car"] + 0.001)])
+
+
+def test_the_recipe_holds_pandasets_measured_statistics_and_shares():
+    # Measured once on pandaset_002's training scans (formerly tables in methods/rangeview/cenet.py).
+    options = _cenet_options("pandaset_002")
+    assert options["sensor_means"] == [19.5719, -3.9824, 0.8608, 1.1424, 13.6976]
+    assert options["sensor_spreads"] == [17.0043, 15.045, 20.6219, 1.6378, 27.2883]
+    assert options["class_frequencies"] == {
+        "car": 0.1826, "bicycle": 0.0, "motorcycle": 0.0007529, "truck": 0.01364,
+        "other-vehicle": 0.0156, "person": 0.001042, "road": 0.1381, "road barriers": 0.0003704,
+        "sidewalk": 0.01471, "building": 0.3435, "vegetation": 0.03251, "terrain": 0.0001691,
+        "background": 0.2496, "traffic-sign": 0.0009309,
+    }  # fmt: skip
+
+
+def test_a_dataset_without_statistics_or_shares_is_refused_by_option():
+    config = resolve_config(get_method("cenet"), load_split("kitti_small"))
+    options = {**config.options, "sensor_means": None}
+    with pytest.raises(ConfigError, match="options.sensor_means.*options.normalise=false"):
+        cenet_data(CENetOptions(**options), config, load_split("kitti_small"))
+    options = {**config.options, "sensor_means": [1.0, 2.0]}
+    with pytest.raises(ConfigError, match="5 numbers each"):
+        cenet_data(CENetOptions(**options), config, load_split("kitti_small"))
+    options = {**config.options, "class_frequencies": {"car": 0.5}}
+    with pytest.raises(ConfigError, match="options.class_frequencies: .* no share for bicycle"):
+        cenet_data(CENetOptions(**options), config, load_split("kitti_small"))
+    unweighted = {**config.options, "class_frequencies": None, "class_weighting": False}
+    data = cenet_data(CENetOptions(**unweighted), config, load_split("kitti_small"))
+    assert data.loss.class_weights.tolist() == [0.0] + [1.0] * 19
 
 
 def test_augmentation_keeps_labels_with_their_points():

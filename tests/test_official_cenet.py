@@ -19,7 +19,9 @@ import pytest
 import torch
 
 from harness.data import pandaset, semantickitti
-from methods.rangeview.cenet import KITTI_STATISTICS, OFFICIAL_PARAMETERS, PANDASET_STATISTICS
+from harness.data.splits import load_split
+from harness.train.method import get_method, resolve_config
+from methods.rangeview.cenet import OFFICIAL_PARAMETERS, CENetOptions, sensor_statistics
 from methods.rangeview.cenet_augment import AugmentSwitches, augment_scan
 from methods.rangeview.cenet_loss import LossWeights, class_weights
 from methods.rangeview.cenet_network import CENetNetwork
@@ -56,11 +58,12 @@ def cases(shared_data, tmp_path_factory):
     """name -> (scan, geometry, statistics, KITTI-layout root holding the scan as 000000.bin)."""
     frame = pandaset.read_scan(shared_data / "pandaset-002", "002", "03")
     out = {}
-    for name, intensity, geometry, statistics in (
-        ("pandaset", frame.intensity, RangeGeometry(64, 2048, 15.0, -25.0), PANDASET_STATISTICS),
+    for name, intensity, geometry, split in (
+        ("pandaset", frame.intensity, RangeGeometry(64, 2048, 15.0, -25.0), "pandaset_002"),
         ("semantickitti-format", frame.intensity / 255.0, RangeGeometry(64, 2048, 3.0, -25.0),
-         KITTI_STATISTICS),
+         "kitti_small"),
     ):  # fmt: skip
+        statistics = _recipe_statistics(split)
         root = tmp_path_factory.mktemp(name)
         (root / "sequences" / "00" / "velodyne").mkdir(parents=True)
         semantickitti.write_points(semantickitti.scan_path(root, "00", 0), frame.points, intensity)
@@ -69,10 +72,26 @@ def cases(shared_data, tmp_path_factory):
     return out
 
 
+def _recipe_statistics(split: str):
+    """The sensor statistics the cenet recipe gives a split's dataset."""
+    options = resolve_config(get_method("cenet"), load_split(split)).options
+    return sensor_statistics(CENetOptions(**options), load_split(split))
+
+
 def _data(geometry, statistics, outputs=KITTI_OUTPUTS) -> CENetData:
     weights = class_weights([0.05] * (outputs - 1), 0.001, True)
     return CENetData(geometry, statistics, AugmentSwitches(), LossWeights(weights, True),
                      KnnParameters(), unlabeled_channel=True)  # fmt: skip
+
+
+def test_the_recipes_kitti_statistics_are_the_authors_config(checkout):
+    import yaml
+
+    sensor = yaml.safe_load((checkout / "config/arch/senet-2048p.yml").read_text())["dataset"][
+        "sensor"
+    ]
+    ours = _recipe_statistics("kitti_small")
+    assert list(ours.means) == sensor["img_means"] and list(ours.stds) == sensor["img_stds"]
 
 
 def test_parameter_count_equals_the_official_model(checkout):

@@ -14,7 +14,7 @@ from harness.errors import ConfigError
 from harness.train.method import get_method, resolve_config
 from methods.voxel.batch import VoxelSample, collate_voxels
 from methods.voxel.sparse import spconv_available
-from methods.voxel.twodpass import class_weights
+from methods.voxel.twodpass import TwoDPassOptions, class_weights
 
 
 def scan_of(points, labels, intensity=None) -> Scan:
@@ -99,17 +99,41 @@ def test_collate_stacks_scans_with_a_batch_column_and_pads_the_output():
     np.testing.assert_array_equal(padded[1], [[3, 0], [30, 0]])
 
 
+def _2dpass_options(split: str, **changed) -> TwoDPassOptions:
+    options = resolve_config(get_method("2dpass"), load_split(split)).options
+    return TwoDPassOptions(**{**options, **changed})
+
+
+def test_2dpass_recipe_holds_the_authors_kitti_counts_and_none_for_pandaset():
+    # seg_labelweights of the authors' config/2DPASS-semantickitti.yaml, after its 0 for unlabelled
+    authors = [
+        55437630, 320797, 541736, 2578735, 3274484, 552662, 184064, 78858, 240942562, 17294618,
+        170599734, 6369672, 230413074, 101130274, 476491114, 9833174, 129609852, 4506626, 1168181,
+    ]  # fmt: skip
+    counts = _2dpass_options("kitti_small").class_counts
+    assert list(counts) == list(load_split("kitti_small").classes)
+    assert list(counts.values()) == authors
+    assert _2dpass_options("pandaset_002").class_counts is None
+
+
 def test_2dpass_class_weights_are_the_cube_root_of_the_frequency_ratio():
-    weights = class_weights("auto", load_split("kitti_small"), unlabeled=False)
+    kitti = load_split("kitti_small")
+    weights = class_weights(_2dpass_options("kitti_small"), kitti, unlabeled=False)
     # car: (476,491,114 vegetation points / 55,437,630 car points = 8.5951) ** (1/3)
     assert weights[0].item() == pytest.approx(2.0484, abs=1e-4)
     assert weights[14].item() == pytest.approx(1.0)  # vegetation, the most frequent
     # the unlabelled output first, never a target: weight 0
-    with_unlabeled = class_weights("auto", load_split("kitti_small"), unlabeled=True)
+    with_unlabeled = class_weights(_2dpass_options("kitti_small"), kitti, unlabeled=True)
     assert with_unlabeled[0].item() == 0 and with_unlabeled[1].item() == weights[0].item()
-    assert class_weights("auto", load_split("pandaset_small"), unlabeled=True) is None
+    pandaset = load_split("pandaset_small")
+    assert class_weights(_2dpass_options("pandaset_small"), pandaset, unlabeled=True) is None
+    off = _2dpass_options("kitti_small", class_weights="none")
+    assert class_weights(off, kitti, unlabeled=True) is None
     with pytest.raises(ConfigError, match="options.class_weights"):
-        class_weights("inverse", load_split("kitti_small"), unlabeled=False)
+        class_weights(_2dpass_options("kitti_small", class_weights="inverse"), kitti, False)
+    few = _2dpass_options("kitti_small", class_counts={"car": 3})
+    with pytest.raises(ConfigError, match="options.class_counts: .* no count for bicycle"):
+        class_weights(few, kitti, unlabeled=False)
 
 
 def test_a_bad_backend_or_volume_is_refused_by_name():

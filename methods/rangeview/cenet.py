@@ -13,12 +13,8 @@ of residual blocks (16: ResNet-34's 3, 4, 6, 3).
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import cache
-from importlib import resources
 from typing import ClassVar
 
-import numpy as np
-import yaml
 from torch import nn
 
 from harness.config import (
@@ -31,8 +27,6 @@ from harness.config import (
     Range,
     RunConfig,
 )
-from harness.data import semantickitti
-from harness.data.labels import IGNORE
 from harness.data.splits import Split
 from harness.errors import ConfigError
 from harness.train.method import Method
@@ -42,28 +36,6 @@ from methods.rangeview.cenet_network import ACTIVATIONS, CENetNetwork, stage_blo
 from methods.rangeview.cenet_pipeline import CENetData, CENetPipeline, SensorStatistics
 from methods.rangeview.knn import KnnParameters
 from methods.rangeview.projection import CHANNELS, RangeGeometry
-
-# The authors' SemanticKITTI statistics (range, x, y, z, remission), from their config.
-KITTI_STATISTICS = SensorStatistics(
-    means=(11.71279, -0.1023471, 0.4952, -1.0545, 0.2877),
-    stds=(10.24, 12.295865, 9.4287, 0.8643, 0.1450),
-)
-# PandaSet has no configuration of the authors. These are the statistics of the occupied
-# pixels of the 48 training scans of pandaset_002 (Pandar64 points in the ego frame,
-# intensity 0-255, the 64 x 2048 image over +15 / -25 degrees), measured once.
-PANDASET_STATISTICS = SensorStatistics(
-    means=(19.5719, -3.9824, 0.8608, 1.1424, 13.6976),
-    stds=(17.0043, 15.045, 20.6219, 1.6378, 27.2883),
-)
-STATISTICS = {"semantickitti": KITTI_STATISTICS, "pandaset": PANDASET_STATISTICS}
-# Share of each PandaSet class among all Pandar64 points of those 48 scans (the authors'
-# weights use SemanticKITTI's `content`, the share of each class among all points).
-PANDASET_FREQUENCIES = {
-    "car": 0.1826, "bicycle": 0.0, "motorcycle": 0.0007529, "truck": 0.01364,
-    "other-vehicle": 0.0156, "person": 0.001042, "road": 0.1381, "road barriers": 0.0003704,
-    "sidewalk": 0.01471, "building": 0.3435, "vegetation": 0.03251, "terrain": 0.0001691,
-    "background": 0.2496, "traffic-sign": 0.0009309,
-}  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -83,6 +55,11 @@ class CENetOptions:
     augment_probability: float = 0.5  # of augmenting a training scan at all
     max_drop: float = 0.5  # largest fraction of a training scan's points dropped
     translate: bool = True  # random translation (flip and rotation: augment.flip, .rotation)
+    # Per dataset (the recipe's datasets: section, `harness splits measure`): the sensor's
+    # means and spreads of range, x, y, z, intensity, and each class's share of all points.
+    sensor_means: list[float] | None = None  # null: none known (options.normalise=false)
+    sensor_spreads: list[float] | None = None
+    class_frequencies: dict[str, float] | None = None  # null: none known (class_weighting=false)
     post_processing: str = "knn"  # "knn" (authors') or "nearest" (each point its pixel's)
     knn_k: int = 7  # nearest pixels that vote
     knn_search: int = 7  # side of the search window in pixels (odd)
@@ -94,7 +71,8 @@ class CENetOptions:
         "aux_weight": NON_NEGATIVE, "class_weight_epsilon": POSITIVE,
         "augment_probability": FRACTION, "max_drop": Range(0, 1, high_open=True),
         "knn_k": AT_LEAST_ONE, "knn_search": AT_LEAST_ONE, "knn_sigma": POSITIVE,
-        "knn_cutoff": FINITE,
+        "knn_cutoff": FINITE, "sensor_means": FINITE, "sensor_spreads": POSITIVE,
+        "class_frequencies": FRACTION,
     }  # fmt: skip
 
 
@@ -105,33 +83,38 @@ POST_PROCESSING = ("knn", "nearest")
 OFFICIAL_PARAMETERS = 6_781_968
 
 
-@cache
-def kitti_frequencies() -> dict[str, float]:
-    """Share of each training class among all SemanticKITTI points: the dataset config's
-    `content` summed over the raw ids each class gathers (the authors' weights' source)."""
-    text = resources.files("harness.data.labels").joinpath("semantic-kitti.yaml").read_text()
-    content = yaml.safe_load(text)["content"]
-    label_map = semantickitti.label_map()
-    train_ids = label_map.to_train(np.array(list(content), dtype=np.int64), "semantic-kitti.yaml")
-    shares = dict.fromkeys(label_map.class_names, 0.0)
-    for train_id, share in zip(train_ids, content.values()):
-        if train_id != IGNORE:
-            shares[label_map.class_names[train_id]] += share
-    return shares
-
-
-def class_frequencies(split: Split) -> list[float]:
-    table = {"semantickitti": kitti_frequencies, "pandaset": lambda: PANDASET_FREQUENCIES}
-    if split.dataset not in table:
+def class_frequencies(options: CENetOptions, split: Split) -> list[float]:
+    shares = options.class_frequencies
+    if shares is None:
         raise ConfigError(
-            f"options.class_weighting: no class frequencies for dataset {split.dataset!r} "
-            "(known: semantickitti, pandaset); set options.class_weighting=false"
+            f"options.class_frequencies: none for dataset {split.dataset!r} (measure them with"
+            " `harness splits measure` into the recipe's datasets: section);"
+            " or set options.class_weighting=false"
         )
-    shares = table[split.dataset]()
     missing = [c for c in split.classes if c not in shares]
     if missing:
-        raise ConfigError(f"split {split.name}: no class frequency for {', '.join(missing)}")
+        raise ConfigError(
+            f"options.class_frequencies: split {split.name} has no share for {', '.join(missing)}"
+        )
     return [shares[c] for c in split.classes]
+
+
+def sensor_statistics(options: CENetOptions, split: Split) -> SensorStatistics:
+    if not options.normalise:
+        return SensorStatistics((0.0,) * len(CHANNELS), (1.0,) * len(CHANNELS))
+    means, spreads = options.sensor_means, options.sensor_spreads
+    if means is None or spreads is None:
+        raise ConfigError(
+            f"options.sensor_means, sensor_spreads: none for dataset {split.dataset!r} (measure"
+            " them with `harness splits measure` into the recipe's datasets: section);"
+            " or set options.normalise=false"
+        )
+    if len(means) != len(CHANNELS) or len(spreads) != len(CHANNELS):
+        raise ConfigError(
+            f"options.sensor_means, sensor_spreads: {len(CHANNELS)} numbers each"
+            f" ({', '.join(CHANNELS)}), got {len(means)} and {len(spreads)}"
+        )
+    return SensorStatistics(tuple(means), tuple(spreads))
 
 
 def check_unused_keys(config: RunConfig) -> None:
@@ -154,15 +137,7 @@ def cenet_data(options: CENetOptions, config: RunConfig, split: Split) -> CENetD
             f"options.post_processing: {options.post_processing!r}; known: {', '.join(POST_PROCESSING)}"
         )
     check_unused_keys(config)
-    if options.normalise:
-        if split.dataset not in STATISTICS:
-            raise ConfigError(
-                f"options.normalise: no sensor statistics for dataset {split.dataset!r}; "
-                "set options.normalise=false"
-            )
-        statistics = STATISTICS[split.dataset]
-    else:
-        statistics = SensorStatistics((0.0,) * len(CHANNELS), (1.0,) * len(CHANNELS))
+    statistics = sensor_statistics(options, split)
     geometry = RangeGeometry(
         options.height, options.width,
         split.range_fov_up if options.fov_up is None else options.fov_up,
@@ -171,7 +146,9 @@ def cenet_data(options: CENetOptions, config: RunConfig, split: Split) -> CENetD
     classes = len(split.classes)
     weights = (
         class_weights(
-            class_frequencies(split), options.class_weight_epsilon, options.unlabeled_output
+            class_frequencies(options, split),
+            options.class_weight_epsilon,
+            options.unlabeled_output,
         )
         if options.class_weighting
         else class_weights([0.0] * classes, 1.0, options.unlabeled_output)

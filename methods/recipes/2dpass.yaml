@@ -14,6 +14,15 @@ recipe:
           warmup_epochs: 0.0, final_lr: 0.0, lovasz_weight: 0.1, schedule: 2dpass}
   train: {epochs: 64, batch_size: 8}
 datasets:
+  semantickitti:
+    # The authors' seg_labelweights (config/2DPASS-semantickitti.yaml): points per class,
+    # weighted (max / count)^(1/3) in the CE. PandaSet has none of theirs: unweighted.
+    options:
+      class_counts: {car: 55437630, bicycle: 320797, motorcycle: 541736, truck: 2578735,
+        other-vehicle: 3274484, person: 552662, bicyclist: 184064, motorcyclist: 78858,
+        road: 240942562, parking: 17294618, sidewalk: 170599734, other-ground: 6369672,
+        building: 230413074, fence: 101130274, vegetation: 476491114, trunk: 9833174,
+        terrain: 129609852, pole: 4506626, traffic-sign: 1168181}
   # The authors' volume ([-50, 50] x [-50, 50] x [-4, 2] m) is KITTI's: on pandaset_002 it
   # leaves out 24 % of the points. PandaSet's, measured on pandaset_002's training scans
   # (`harness splits measure pandaset_002 --root ...`): a square of half-width the 99 % quantile of

@@ -61,12 +61,7 @@ from methods.voxel.twodpass_model import TwoDPassBaseline
 
 # the authors' baseline at config/2DPASS-semantickitti.yaml, counted (tests/test_voxel_models.py)
 OFFICIAL_PARAMETERS = 1_933_460
-# seg_labelweights of config/2DPASS-semantickitti.yaml: points per class, car .. traffic-sign
-SEMANTICKITTI_COUNTS = (
-    55437630, 320797, 541736, 2578735, 3274484, 552662, 184064, 78858, 240942562, 17294618,
-    170599734, 6369672, 230413074, 101130274, 476491114, 9833174, 129609852, 4506626, 1168181,
-)  # fmt: skip
-CLASS_WEIGHTS = ("auto", "semantickitti", "none")
+CLASS_WEIGHTS = ("auto", "none")
 DROPOUT = ("copy-first", "remove")
 
 
@@ -84,7 +79,8 @@ class TwoDPassOptions:
     translate_std: float = 0.1  # Gaussian translation of the scan, metres per axis
     max_dropout: float = 0.2  # the dropped share of a training scan is uniform in [0, this)
     dropout: str = "copy-first"  # a dropped point: copy-first (becomes a copy of point 0, the authors'), remove
-    class_weights: str = "auto"  # auto (the authors' SemanticKITTI weights there, none elsewhere), semantickitti, none
+    class_weights: str = "auto"  # auto (from class_counts where the recipe gives them, none elsewhere), none
+    class_counts: dict[str, int] | None = None  # points per class, per dataset (the recipe's datasets: section)
     sparse_backend: str = "auto"  # auto (spconv on CUDA where installed, else harness), harness, spconv
     outside: str = "unscored"  # a point outside the volume: unscored (the authors' validation), nearest
     unlabeled_output: bool = True  # the authors' extra "unlabelled" output (channel 0), trained, never predicted
@@ -102,6 +98,7 @@ class TwoDPassOptions:
         "translate_std": NON_NEGATIVE,
         "first_scale": AT_LEAST_ONE,
         "max_dropout": Range(0, 1, high_open=True),
+        "class_counts": AT_LEAST_ONE,
     }  # fmt: skip
 
     def __post_init__(self):
@@ -114,19 +111,21 @@ class TwoDPassOptions:
             )
 
 
-def class_weights(choice: str, split: Split, unlabeled: bool) -> torch.Tensor | None:
-    """The CE's weight per output: (max f / f)^(1/3) per class, 0 for the unlabelled output
-    (never a target: the authors' is infinite, their count 0, and ignored)."""
-    if choice not in CLASS_WEIGHTS:
-        raise ConfigError(
-            f"options.class_weights: {choice!r}; choose one of {', '.join(CLASS_WEIGHTS)}"
-        )
-    if choice == "none" or (choice == "auto" and split.dataset != "semantickitti"):
+def class_weights(options: TwoDPassOptions, split: Split, unlabeled: bool) -> torch.Tensor | None:
+    """The CE's weight per output: (max f / f)^(1/3) per class of options.class_counts, 0 for
+    the unlabelled output (never a target: the authors' is infinite, their count 0, and ignored)."""
+    if options.class_weights not in CLASS_WEIGHTS:
+        raise ConfigError(f"options.class_weights: {options.class_weights!r}; choose one of "
+                          f"{', '.join(CLASS_WEIGHTS)}")  # fmt: skip
+    counts = options.class_counts
+    if options.class_weights == "none" or counts is None:
         return None
-    if len(split.classes) != len(SEMANTICKITTI_COUNTS):
-        raise ConfigError(f"options.class_weights=semantickitti: split {split.name} has "
-                          f"{len(split.classes)} classes, the authors' weights 19")  # fmt: skip
-    frequency = np.asarray(SEMANTICKITTI_COUNTS, np.float64)
+    missing = [c for c in split.classes if c not in counts]
+    if missing:
+        raise ConfigError(
+            f"options.class_counts: split {split.name} has no count for {', '.join(missing)}"
+        )
+    frequency = np.asarray([counts[c] for c in split.classes], np.float64)
     weights = (frequency.max() / frequency) ** (1 / 3)
     return torch.tensor(np.r_[[0.0] * unlabeled, weights], dtype=torch.float32)
 
@@ -143,7 +142,7 @@ class TwoDPassPipeline(VoxelPipeline):
                                   scales_of(options, config.model.depth))  # fmt: skip
         self.intensity = intensity_scale(options.intensity_scale, split.dataset)
         self.unlabeled = options.unlabeled_output
-        self.weights = class_weights(options.class_weights, split, self.unlabeled)
+        self.weights = class_weights(options, split, self.unlabeled)
         self.lovasz_weight = config.optim.lovasz_weight
 
     outside_action = "drops"
