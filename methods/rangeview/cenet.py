@@ -58,7 +58,7 @@ class CENetOptions:
     # Per dataset (the recipe's datasets: section, `harness splits measure`): the sensor's
     # means and spreads of range, x, y, z, intensity, and each class's share of all points.
     sensor_means: list[float] | None = None  # null: none known (options.normalise=false)
-    sensor_spreads: list[float] | None = None
+    sensor_spreads: list[float] | None = None  # standard deviations, the same order
     class_frequencies: dict[str, float] | None = None  # null: none known (class_weighting=false)
     post_processing: str = "knn"  # "knn" (authors') or "nearest" (each point its pixel's)
     knn_k: int = 7  # nearest pixels that vote
