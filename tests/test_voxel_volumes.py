@@ -106,3 +106,49 @@ def test_splits_check_states_each_methods_share_outside_its_volume(capsys, toy_r
         f"val    2dpass: {100 * dropped.mean():.1f} % of the points outside its volume (it drops)"
         in out
     )
+
+
+def _shown_by_hand(points: np.ndarray, rows: int, columns: int, up: float, down: float):
+    """The nearest point of each pixel, pixel by pixel in a loop (SPEC's spherical projection)."""
+    depth = np.linalg.norm(points, axis=1)
+    pitch = np.arcsin(points[:, 2] / depth)
+    up, down = np.deg2rad(up), np.deg2rad(down)
+    row = np.floor((1 - (pitch + abs(down)) / (abs(up) + abs(down))) * rows).clip(0, rows - 1)
+    column = np.floor(0.5 * (1 - np.arctan2(points[:, 1], points[:, 0]) / np.pi) * columns)
+    nearest: dict[tuple[int, int], int] = {}
+    for i, key in enumerate(zip(row.astype(int), column.clip(0, columns - 1).astype(int))):
+        if key not in nearest or depth[i] < depth[nearest[key]]:
+            nearest[key] = i
+    return sorted(nearest.values())
+
+
+def test_splits_measure_gives_the_recipe_values_of_a_training_part(capsys, toy_root):
+    import json
+
+    from harness.data.dataset import part_frames, read_frame
+
+    split = load_split("toy")
+    assert main(["splits", "measure", "toy", "--root", str(toy_root), "--image", "32x512",
+                 "--json"]) == 0  # fmt: skip
+    options = json.loads(capsys.readouterr().out)["recipe"]["datasets"]["semantickitti"]["options"]
+    scans = [read_frame(split, toy_root, r) for r in part_frames(split, toy_root, ("train",))]
+    shown = []
+    for s in scans:
+        points = np.asarray(s.points, np.float32)
+        keep = _shown_by_hand(points, 32, 512, split.range_fov_up, split.range_fov_down)
+        values = np.c_[np.linalg.norm(points, axis=1), points, s.intensity][keep]
+        shown.append(values.astype(np.float64))
+    shown = np.concatenate(shown)
+    # range, x, y, z, intensity over the shown pixels, to the recipe's 6 significant digits
+    assert options["sensor_means"] == pytest.approx(shown.mean(axis=0).tolist(), rel=1e-5, abs=1e-9)
+    assert options["sensor_spreads"] == pytest.approx(shown.std(axis=0).tolist(), rel=1e-5)
+    labels = np.concatenate([s.labels for s in scans])
+    counts = {c: int((labels == i).sum()) for i, c in enumerate(split.classes)}
+    assert options["class_counts"] == counts
+    shares = {c: n / len(labels) for c, n in counts.items()}  # of all points, unlabelled too
+    assert options["class_frequencies"] == pytest.approx(shares, rel=1e-5)
+    # without --image: over every point
+    assert main(["splits", "measure", "toy", "--root", str(toy_root), "--json"]) == 0
+    every = json.loads(capsys.readouterr().out)["recipe"]["datasets"]["semantickitti"]["options"]
+    z = np.concatenate([s.points[:, 2] for s in scans]).astype(np.float64)
+    assert every["sensor_means"][3] == pytest.approx(z.mean(), rel=1e-5)

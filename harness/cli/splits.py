@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import json
 from pathlib import Path
 
@@ -118,24 +119,49 @@ def _print_input_shares(split, root) -> None:
             )
 
 
+def _image_size(text: str) -> tuple[int, int]:
+    rows, sep, columns = text.lower().partition("x")
+    if not (sep and rows.isdigit() and columns.isdigit() and int(rows) > 0 and int(columns) > 0):
+        raise argparse.ArgumentTypeError(f"expected ROWSxCOLUMNS such as 64x2048, got {text!r}")
+    return int(rows), int(columns)
+
+
 def _splits_measure(args) -> int:
-    from harness.data.measure import measure_points, part_points
+    import yaml
+
+    from harness.data.measure import image_shown, measure_points, part_points, recipe_entry
+    from harness.data.projections import Spherical
     from harness.data.splits import load_split
 
     split = load_split(args.name)
     scans, points, intensity, labels = part_points(split, args.root, args.part)
-    m = measure_points(args.part, len(scans), points, intensity, labels, tuple(split.classes))
+    shown = None
+    if args.image is not None:
+        sphere = Spherical(*args.image, split.range_fov_up, split.range_fov_down)
+        shown = image_shown(scans, sphere)
+    m = measure_points(
+        args.part, len(scans), points, intensity, labels, tuple(split.classes), shown, args.image
+    )
+    entry = {split.dataset: recipe_entry(m)}
     if args.json:
-        print(json.dumps(m.__dict__, indent=2))
+        print(json.dumps({**m.__dict__, "recipe": {"datasets": entry}}, indent=2))
         return 0
     print(
         f"split {split.name} ({split.dataset}), part {m.part}: {m.scans} scans, {m.points} points"
     )
+    over = (
+        "every point"
+        if m.image is None
+        else f"the {len(shown)} pixels of {m.image[0]} x {m.image[1]} images"
+    )
+    print(f"  means and spreads over {over}")
     for channel, mean in m.means.items():
         print(f"  {channel:<10} mean {mean:10.4f}  spread {m.spreads[channel]:10.4f}")
     print("  class points: " + ", ".join(f"{k} {v}" for k, v in m.class_points.items()))
     print(f"  volume: horizontal range up to {m.range_max:g} m, z {m.height[0]:g} .. {m.height[1]:g} m"
           " (99 % of the range, 0.5-99.5 % of the height, rounded out to metres)")  # fmt: skip
+    print("recipe values (a method's datasets: entry keeps the options it reads):")
+    print(yaml.safe_dump({"datasets": entry}, sort_keys=False, default_flow_style=None), end="")
     return 0
 
 
@@ -172,10 +198,17 @@ def add_splits(commands) -> None:
     measure = splits_cmd.add_parser(
         "measure",
         help="per-dataset values of a split's part for the recipes' datasets: sections: sensor"
-        " means and spreads, class frequencies, the volume (harness/data/measure.py)",
+        " means and spreads, class shares and counts, the volume (harness/data/measure.py),"
+        " and those values in the recipes' format",
     )
     measure.add_argument("name", help="split name or path to a split YAML file")
     measure.add_argument("--root", required=True, type=Path, help="dataset root folder")
     measure.add_argument("--part", default="train", help="the part to measure (default: train)")
+    measure.add_argument(
+        "--image", type=_image_size, default=None, metavar="ROWSxCOLUMNS",
+        help="means and spreads over the points a range image of this size shows (the nearest"
+        " of each occupied pixel, over the split's range_image field of view), as CENet's"
+        " normalisation sees them, e.g. 64x2048; default: over every point",
+    )  # fmt: skip
     measure.add_argument("--json", action="store_true", help="print JSON")
     measure.set_defaults(func=_splits_measure)

@@ -3,7 +3,10 @@
 each part's points that a method's input leaves out of its volume.
 
 Volumes follow one rule, stated with the numbers: horizontally the 99 % quantile of the
-range, in height the 0.5 % and 99.5 % quantiles, rounded out to whole metres.
+range, in height the 0.5 % and 99.5 % quantiles, rounded out to whole metres. Means and
+spreads are over every point, or over the points a range image shows (the nearest of each
+occupied pixel, as a range-view network sees the scan: `image`); class shares are of all
+points, unlabelled ones included (as SemanticKITTI's `content`, the source of the authors').
 """
 
 from __future__ import annotations
@@ -15,10 +18,14 @@ import numpy as np
 
 from harness.data.dataset import part_frames, read_frame
 from harness.data.labels import IGNORE
+from harness.data.projections import Spherical, nearest_per_pixel, spherical_pixels
 from harness.data.splits import Split
 
 RANGE_QUANTILE = 0.99
 HEIGHT_QUANTILES = (0.005, 0.995)
+# The order of the recipes' sensor_means / sensor_spreads (a range image's channels).
+SENSOR_ORDER = ("range", "x", "y", "z", "intensity")
+DIGITS = 6  # significant digits of the recipe's measured values
 
 
 @dataclass(frozen=True)
@@ -34,6 +41,7 @@ class Measured:
     class_points: dict[str, int]
     range_max: float  # metres
     height: tuple[float, float]  # metres
+    image: tuple[int, int] | None = None  # the range image the means and spreads are over
 
 
 def channels(points: np.ndarray, intensity: np.ndarray) -> dict[str, np.ndarray]:
@@ -43,10 +51,13 @@ def channels(points: np.ndarray, intensity: np.ndarray) -> dict[str, np.ndarray]
 
 def measure_points(
     part: str, scans: int, points: np.ndarray, intensity: np.ndarray, labels: np.ndarray,
-    classes: tuple[str, ...],
+    classes: tuple[str, ...], shown: np.ndarray | None = None, image: tuple[int, int] | None = None,
 ) -> Measured:  # fmt: skip
+    """`shown`: the indices of the points the means and spreads are over (None: all), the
+    points the range image `image` (rows, columns) shows."""
     points = points.astype(np.float64)
-    values = channels(points, intensity.astype(np.float64))
+    keep = slice(None) if shown is None else shown
+    values = channels(points[keep], intensity.astype(np.float64)[keep])
     counts = np.bincount(labels[labels != IGNORE], minlength=len(classes))
     low, high = np.quantile(points[:, 2], HEIGHT_QUANTILES)
     rho = np.hypot(points[:, 0], points[:, 1])
@@ -57,7 +68,37 @@ def measure_points(
         {name: int(c) for name, c in zip(classes, counts)},
         float(np.ceil(np.quantile(rho, RANGE_QUANTILE))),
         (float(np.floor(low)), float(np.ceil(high))),
+        image,
     )  # fmt: skip
+
+
+def image_shown(scans: list, sphere: Spherical) -> np.ndarray:
+    """Indices, into the scans' concatenated points, of the points each scan's range image
+    shows (the nearest of each occupied pixel), in float32 as the range-view methods project."""
+    shown, start = [], 0
+    for scan in scans:
+        points = np.asarray(scan.points, dtype=np.float32)
+        rows, columns = spherical_pixels(points, sphere)
+        pixel = rows * sphere.width + columns
+        shown.append(start + nearest_per_pixel(pixel, np.linalg.norm(points, axis=1)))
+        start += len(points)
+    return np.concatenate(shown)
+
+
+def recipe_entry(m: Measured) -> dict:
+    """The measured values in a recipe's `datasets: NAME:` format: options.sensor_means and
+    sensor_spreads (range, x, y, z, intensity), class_frequencies (each class's share of all
+    points) and class_counts (points per class), to DIGITS significant digits."""
+
+    def rounded(x: float) -> float:
+        return float(f"{x:.{DIGITS}g}")
+
+    return {"options": {
+        "sensor_means": [rounded(m.means[c]) for c in SENSOR_ORDER],
+        "sensor_spreads": [rounded(m.spreads[c]) for c in SENSOR_ORDER],
+        "class_frequencies": {k: rounded(v / max(m.points, 1)) for k, v in m.class_points.items()},
+        "class_counts": dict(m.class_points),
+    }}  # fmt: skip
 
 
 def part_points(split: Split, root: str | Path, part: str):

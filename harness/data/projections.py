@@ -191,3 +191,12 @@ def spherical_rows(points: np.ndarray, sphere: Spherical) -> np.ndarray:
 def spherical_pixels(points: np.ndarray, sphere: Spherical) -> tuple[np.ndarray, np.ndarray]:
     """(rows, columns) int64 of every point on the range image `sphere` describes."""
     return spherical_rows(points, sphere), spherical_columns(points, sphere.width)
+
+
+def nearest_per_pixel(pixel: np.ndarray, depth: np.ndarray) -> np.ndarray:
+    """Index of the point each occupied pixel shows, pixel by pixel in increasing order: its
+    nearest (of two at the same range, the first in the scan; lexsort is stable)."""
+    order = np.lexsort((depth, pixel))
+    first = np.ones(len(order), dtype=bool)
+    first[1:] = pixel[order[1:]] != pixel[order[:-1]]
+    return order[first]

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from harness.data.projections import Spherical, spherical_pixels
+from harness.data.projections import Spherical, nearest_per_pixel, spherical_pixels
 
 CHANNELS = ("range", "x", "y", "z", "remission")
 EMPTY = -1  # the value of a channel, and the point index, at a pixel no point lands on
@@ -51,13 +51,9 @@ def project(points: np.ndarray, geometry: RangeGeometry) -> RangeImage:
     row, column = point_pixels(points, geometry)
     pixel = row * geometry.width + column
     depth = np.linalg.norm(points, 2, axis=1)
-    # Sorted by pixel, then by range: the first point of each pixel's run is its nearest
-    # (lexsort is stable, so of two points at the same range the first in the scan).
-    order = np.lexsort((depth, pixel))
-    first = np.ones(len(order), dtype=bool)
-    first[1:] = pixel[order[1:]] != pixel[order[:-1]]
+    nearest = nearest_per_pixel(pixel, depth)
     shown = np.full(geometry.pixels, EMPTY, dtype=np.int64)
-    shown[pixel[order[first]]] = order[first]
+    shown[pixel[nearest]] = nearest
     return RangeImage(pixel=pixel, shown=shown, depth=depth.astype(np.float32))
 
 

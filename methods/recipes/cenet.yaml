@@ -51,7 +51,8 @@ datasets:
   pandaset:
     # No configuration of the authors': measured once on pandaset_002's 48 training scans
     # (Pandar64 points in the ego frame, intensity 0-255); the means and spreads over the
-    # occupied pixels of the 64 x 2048 image over +15 / -25 degrees, the shares over all points.
+    # occupied pixels of the 64 x 2048 image over +15 / -25 degrees, the shares over all points
+    # (`harness splits measure pandaset_002 --root ... --image 64x2048` gives them again).
     options:
       sensor_means: [19.5719, -3.9824, 0.8608, 1.1424, 13.6976]
       sensor_spreads: [17.0043, 15.045, 20.6219, 1.6378, 27.2883]
