@@ -7,8 +7,8 @@ dropout, rotation, flips, scaling, translation). The model scores points; a poin
 the volume is left out of the score (options.outside=unscored), as the authors' validation
 does (zero logits: their "unlabelled"; their test server counts those as misses), or takes
 the prediction of the nearest point inside (nearest). Their loss: cross-entropy weighted by
-(max f / f)^(1/3) of the SemanticKITTI class frequencies of their config, plus 0.1 x
-Lovász-softmax (optim.lovasz_weight).
+(max f / f)^(1/3) of the class counts f of their config (options.class_counts, per dataset in
+the recipe: SemanticKITTI's, none on PandaSet), plus 0.1 x Lovász-softmax (optim.lovasz_weight).
 
 A point the augmentation moves out of the volume is dropped here; the authors keep it, and
 its voxel index then lies outside the sparse tensor's shape (what spconv does with it is
