@@ -36,7 +36,6 @@ from harness.config import (
 from harness.data.scan import Scan
 from harness.data.splits import Split
 from harness.errors import ConfigError
-from harness.train.losses import lovasz_softmax
 from methods.voxel.batch import VoxelBatch, VoxelSample, nearest_kept
 from methods.voxel.input import (
     CartesianGrid,
