@@ -16,15 +16,29 @@ GENERIC_KERNELS = "HARNESS_GENERIC_KERNELS"
 
 
 def generic_kernels() -> bool:
-    """HARNESS_GENERIC_KERNELS=1: the models take their device-agnostic path on a CPU too,
+    """HARNESS_GENERIC_KERNELS=1 (or =reference): the models take their device-agnostic path on a CPU too,
     the one a CUDA run takes, instead of the CPU-only kernels (numba loops, oneDNN
     products). Both give the same numbers (tests/test_generic_kernels.py), so a run
     records the setting in its environment and not in its run-set digest. Read on each
     call: a test or a benchmark switches it within one process."""
+    return _generic_setting() in ("1", "reference")
+
+
+def reference_models() -> bool:
+    """HARNESS_GENERIC_KERNELS=reference: the generic path, and the methods that have a
+    reference page (methods/waffleiron/reference.py) build it instead of their fast
+    model: the same state dict, the same numbers (tests/test_reference_models.py)."""
+    return _generic_setting() == "reference"
+
+
+def _generic_setting() -> str:
     value = os.environ.get(GENERIC_KERNELS, "")
-    if value not in ("", "0", "1"):
-        raise HarnessError(f"{GENERIC_KERNELS}={value!r}: expected 1 (generic path) or 0 / unset")
-    return value == "1"
+    if value not in ("", "0", "1", "reference"):
+        raise HarnessError(
+            f"{GENERIC_KERNELS}={value!r}: expected 1 (generic path), reference (the "
+            "reference pages) or 0 / unset"
+        )
+    return value
 
 
 def jit(fn, **options):

@@ -6,10 +6,12 @@ from dataclasses import dataclass
 
 from torch import nn
 
+from harness.compiled import reference_models
 from harness.config import RunConfig
 from harness.data.splits import Split
 from harness.train.method import Method, input_channels
 from harness.train.pipeline import InputPipeline, PlanePipeline
+from methods.waffleiron.reference import ReferenceSegmenter
 from methods.waffleiron.segmenter import Segmenter
 
 
@@ -30,11 +32,12 @@ class SegmenterMethod(Method):
 
     def build_model(self, config: RunConfig, split: Split) -> nn.Module:
         m = config.model
-        return Segmenter(
-            input_channels(), m.channels, len(split.classes), m.depth,
-            [tuple(m.grids[p]) for p in m.planes], m.drop_path, m.gate, m.layer_skip, m.head_skip,
-            m.checkpointing,
-        )  # fmt: skip
+        args = (input_channels(), m.channels, len(split.classes), m.depth,
+                [tuple(m.grids[p]) for p in m.planes], m.drop_path, m.gate, m.layer_skip,
+                m.head_skip)  # fmt: skip
+        if reference_models():  # the plain page; checkpointing is a memory setting of the fast one
+            return ReferenceSegmenter(*args)
+        return Segmenter(*args, m.checkpointing)
 
     def pipeline(self, config: RunConfig, split: Split) -> InputPipeline:
         return PlanePipeline(self.preprocess_config(config, split), config.optim.lovasz_weight,
