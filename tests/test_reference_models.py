@@ -26,7 +26,7 @@ from methods.waffleiron.segmenter import Segmenter
 
 METHODS = ["3pnet", "waffleiron", "waffleandrange"]
 # The two sum in float64 in other orders (the fast model's BatchNorm statistics in closed
-# form, its cell weights in float32): 1e-9 of the largest value is far below any
+# form; both keep the authors' float32 cell weights): 1e-9 of the largest value is far below any
 # difference of computation (a dropped term, a wrong statistic: 1e-3 and more).
 FLOAT64_RELATIVE = 1e-9
 SMALL_GRIDS = "model.grids={polar: [32, 256], xy: [100, 100], xz: [100, 8], yz: [100, 8], range: [32, 512]}"  # fmt: skip

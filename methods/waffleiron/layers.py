@@ -471,7 +471,7 @@ class _NormalisedLinear(torch.autograd.Function):
 class PlaneIndex:
     """Where each point falls on one plane, and its weight in its cell's mean."""
 
-    weight: torch.Tensor  # (B * N, 1) float32 at least: 1 / points in the cell, 0 for padding
+    weight: torch.Tensor  # (B * N, 1) float32: 1 / points in the cell, 0 for padding
     shape: tuple[int, int]
     rows: torch.Tensor  # (B * N,) int64: the cell's row b * H * W + cell in point-major maps
     filled: torch.Tensor  # (B * H * W, 1) float32: 1 where the cell holds a real point
@@ -484,10 +484,7 @@ def plane_index(cells: torch.Tensor, occupied: torch.Tensor, shape: tuple[int, i
     rows = (cells + offset).reshape(-1)
     count = torch.zeros(batch * shape[0] * shape[1], device=cells.device, dtype=torch.float32)
     count.index_add_(0, rows, occupied.reshape(-1).float())
-    # in float64 for a float64 model: 1/3 rounded to float32 put 1e-7 relative errors into a
-    # float64 model's gradients (tests/test_reference_models.py)
-    dtype = torch.promote_types(occupied.dtype, torch.float32)
-    weight = occupied.reshape(-1).to(dtype) / count[rows].clamp(min=1.0)
+    weight = occupied.reshape(-1).float() / count[rows].clamp(min=1.0)
     return PlaneIndex(weight.unsqueeze(1), shape, rows, (count > 0).float().unsqueeze(1), batch)
 
 

@@ -59,9 +59,11 @@ class Plane:
     def __init__(self, cells: torch.Tensor, occupied: torch.Tensor, shape: tuple[int, int]):
         """cells B x N (row-major cell of each point), occupied B x N (0 for padding)."""
         self.cells, self.shape = cells, shape
-        count = occupied.new_zeros(cells.shape[0], shape[0] * shape[1])
-        count.scatter_add_(1, cells, occupied)
-        self.weight = (occupied / count.gather(1, cells).clamp(min=1.0)).unsqueeze(1)
+        # The weights 1 / count in float32, as the authors' code (and the fast model) has them.
+        count = torch.zeros(cells.shape[0], shape[0] * shape[1], device=cells.device)
+        count.scatter_add_(1, cells, occupied.float())
+        weight = occupied.float() / count.gather(1, cells).clamp(min=1.0)
+        self.weight = weight.to(occupied.dtype).unsqueeze(1)
 
     def project(self, x: torch.Tensor) -> torch.Tensor:
         """B x C x N -> B x C x H x W: each cell the mean of its real points (0 if none)."""
