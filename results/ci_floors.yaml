@@ -31,8 +31,11 @@ methods:
     measured: [12.8, 12.2]
     floor: 9.7
     first_epoch_loss: [23.621, 23.137]
-    # lowest measured: road 74.6, car 67.6, building 40.6
-    class_floors: {road: 65.0, car: 55.0, building: 30.0}
+    # lowest measured: road 74.6, car 67.6, building 40.6. Its building IoU spreads widely
+    # over seeds and machines: 24.2-57.0 over 4 seeds on 2026-12-24 (harness run --method
+    # frnet --split toy --repeats 4 --set train.epochs=6, before and after that day's
+    # changes alike), 29.9 for repeat 1 in CI, so its floor sits below that spread.
+    class_floors: {road: 65.0, car: 55.0, building: 20.0}
   # CENet at its toy recipe (32 x 512 image) with the overrides above, measured 2026-12-18 on
   # the final code. Its loss is its own (weighted cross-entropy + 1.5 Lovász + boundary over
   # four heads), hence the first epoch's larger value; its own class floors, at the margins
