@@ -176,12 +176,15 @@ def test_one_training_step_gives_the_authors_gradients(checkout, scans):
     parameter ahead of a BatchNorm has a zero gradient in exact arithmetic (the norm takes
     out any shift), so in float32 both sides hold only rounding noise there."""
     split, scan = scans["pandaset"]
-    pipeline = FRNetPipeline(FRNetOptions(), split, len(split.classes))
+    # 16 x 128 frusta, not the authors' 64 x 512: the same layers on a 16th of the pixels (a
+    # float64 step at full size took 160 s of CI); the logits test above runs full size
+    image = (16, 128)
+    pipeline = FRNetPipeline(FRNetOptions(height=image[0], width=image[1]), split, len(split.classes))
     batch = pipeline.collate([pipeline.evaluation_sample(scan, None)])
     points = batch.points.double()
     torch.manual_seed(0)
-    official = build_official_frnet(checkout, len(split.classes) + 1).double().train()
-    ours = FrustumRangeNet(len(split.classes) + 1).double().train()
+    official = build_official_frnet(checkout, len(split.classes) + 1, image).double().train()
+    ours = FrustumRangeNet(len(split.classes) + 1, image_shape=image).double().train()
     ours.load_state_dict(official.state_dict())
 
     def weighted(outputs):
