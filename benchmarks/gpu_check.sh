@@ -25,6 +25,11 @@ start=$SECONDS
 step 120 harness run --method 3pnet --split toy --repeats 1 \
     --device cuda --results "$out/toy" --set train.epochs=4 --set train.eval_every=4 --quiet
 echo "toy run wall $((SECONDS - start)) s (toy data generated on first use included)"
+# CUDA determinism (issue 38): the same record trained again on this GPU must be identical
+# (the deterministic switch: torch.use_deterministic_algorithms, cuBLAS workspace); harness
+# rerun names the cells and the first epoch whose losses part where it is not.
+record=$(find "$out/toy" -name record.json | head -n 1)
+[ -n "$record" ] && step 120 harness rerun "$record" --results "$out/toy-rerun"
 
 echo "== 2. model benchmark on CUDA, L = 10, C = 64 and the paper's L = 48, C = 256; FRNet and CENet at the authors' size"
 step 90 python benchmarks/bench_models.py --device cuda --repeats 5 --rounds 5
