@@ -194,12 +194,16 @@ def welch_power(shift: float, share: float, n_a: int, n_b: int, alpha: float) ->
 def welch_detectable(share: float, n_a: int, n_b: int, alpha: float) -> float:
     """The difference of means, in standard errors σ_D, that `welch_p` finds at `alpha` with
     probability POWER (`welch_power`)."""
+    return _reaching_power(lambda d: welch_power(d, share, n_a, n_b, alpha))
+
+
+def _reaching_power(power_at) -> float:
+    """The effect d >= 0 at which the increasing `power_at(d)` reaches POWER: the bracket
+    doubled until it holds the root, then Brent's method."""
     high = 1.0
-    while welch_power(high, share, n_a, n_b, alpha) < POWER:
+    while power_at(high) < POWER:
         high *= 2
-    return float(optimize.brentq(
-        lambda d: welch_power(d, share, n_a, n_b, alpha) - POWER, 0.0, high, xtol=1e-8
-    ))  # fmt: skip
+    return float(optimize.brentq(lambda d: power_at(d) - POWER, 0.0, high, xtol=1e-8))
 
 
 # --- Best of N by rank: power -----------------------------------------------------------------
@@ -221,9 +225,4 @@ def rank_power(shift: float, k: int, n: int, j: int, upward: bool) -> float:
 def rank_detectable(k: int, n: int, j: int, upward: bool) -> float:
     """The shift in σ of the paper's runs that the rank test (cut j, `rank_power`) finds with
     probability POWER."""
-    high = 1.0
-    while rank_power(high, k, n, j, upward) < POWER:
-        high *= 2
-    return float(optimize.brentq(
-        lambda d: rank_power(d, k, n, j, upward) - POWER, 0.0, high, xtol=1e-8
-    ))  # fmt: skip
+    return _reaching_power(lambda d: rank_power(d, k, n, j, upward))
