@@ -124,16 +124,22 @@ def test_range_image_equals_their_laserscan(checkout, cases, name):
     )
 
 
-@pytest.mark.parametrize("name", ["pandaset", "semantickitti-format"])
-def test_network_input_equals_their_dataset(checkout, cases, name):
-    scan, g, statistics, root = cases[name]
+def their_dataset(checkout, scan, g, statistics, root, transform: bool):
+    """Their SemanticKitti dataset over the one-scan sequence at `root`, at our geometry and
+    statistics; `transform`: their training augmentation on."""
     sensor = {"img_prop": {"height": g.height, "width": g.width}, "fov_up": g.fov_up,
               "fov_down": g.fov_down, "img_means": list(statistics.means),
               "img_stds": list(statistics.stds)}  # fmt: skip
-    dataset = official_module(checkout, "dataset.kitti.parser").SemanticKitti(
+    return official_module(checkout, "dataset.kitti.parser").SemanticKitti(
         str(root), [0], {}, {}, {}, {i: i for i in range(KITTI_OUTPUTS)}, sensor,
-        max_points=len(scan) + 1, gt=False, transform=False,
+        max_points=len(scan) + 1, gt=False, transform=transform,
     )  # fmt: skip
+
+
+@pytest.mark.parametrize("name", ["pandaset", "semantickitti-format"])
+def test_network_input_equals_their_dataset(checkout, cases, name):
+    scan, g, statistics, root = cases[name]
+    dataset = their_dataset(checkout, scan, g, statistics, root, transform=False)
     item = dataset[0]
     theirs, mask = item[0].numpy(), item[1].numpy().ravel()
     sample = range_sample(scan, _data(g, statistics), with_points=True)
@@ -273,13 +279,7 @@ def test_training_augmentation_equals_their_dataset_with_the_same_draws(
     from tests.official_draws import Replay, recorded_draws
 
     scan, g, statistics, root = cases["semantickitti-format"]
-    sensor = {"img_prop": {"height": g.height, "width": g.width}, "fov_up": g.fov_up,
-              "fov_down": g.fov_down, "img_means": list(statistics.means),
-              "img_stds": list(statistics.stds)}  # fmt: skip
-    dataset = official_module(checkout, "dataset.kitti.parser").SemanticKitti(
-        str(root), [0], {}, {}, {}, {i: i for i in range(KITTI_OUTPUTS)}, sensor,
-        max_points=len(scan) + 1, gt=False, transform=True,
-    )  # fmt: skip
+    dataset = their_dataset(checkout, scan, g, statistics, root, transform=True)
     with recorded_draws(monkeypatch, seed) as draws:
         item = dataset[0]
     replay = Replay(draws)
