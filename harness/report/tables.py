@@ -35,6 +35,8 @@ DISPLAY_NAMES = {
     "waffleandrange": "WaffleAndRange",
     "frnet": "FRNet",
     "cenet": "CENet",
+    "cylinder3d": "Cylinder3D",
+    "2dpass": "2DPASS*",
 }
 
 CAPTIONS = {
