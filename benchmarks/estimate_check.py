@@ -15,8 +15,8 @@ import argparse
 import torch
 
 from harness.data.splits import load_split
-from harness.run.estimate import SCAN_POINTS, estimate, plane_inputs
-from harness.train.method import get_method, resolve_config
+from harness.run.estimate import SCAN_POINTS, estimate
+from harness.train.method import get_method, plane_inputs, resolve_config
 
 
 def main() -> None:
@@ -28,14 +28,14 @@ def main() -> None:
     args = parser.parse_args()
     split, method = load_split(args.split), get_method(args.method)
     config = resolve_config(method, split, args.set)
-    predicted = estimate(lambda c: method.build_model(c, split), config)
+    predicted = estimate(method, config, split)
     gib = 2**30
     print(f"{args.method} on {args.split}, L = {config.model.depth}, C = {config.model.channels}, "
           f"batch {predicted.batch} x {predicted.points:,} points (whole scan {SCAN_POINTS:,})")  # fmt: skip
     print(f"estimate: activations {predicted.step.activation_bytes / gib:.2f} GiB, "
           f"{predicted.step.flops / 1e12:.2f} TFLOP")  # fmt: skip
     device = torch.device(args.device)
-    model = method.build_model(config, split).to(device).train()
+    model = method.build_model(config, split, device).to(device).train()
     inputs = list(plane_inputs(predicted.batch, predicted.points, len(config.model.planes),
                                config.data.neighbors, device))  # fmt: skip
     inputs[0].normal_()

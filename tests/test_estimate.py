@@ -3,18 +3,19 @@ against the same pass on real CPU tensors."""
 
 from __future__ import annotations
 
+import pytest
 import torch
 
 from harness.compiled import GENERIC_KERNELS
 from harness.data.splits import load_split
+from harness.errors import HarnessError
 from harness.run.estimate import (
     estimate,
     flop_counter,
     inference_flops,
-    plane_inputs,
     training_step_cost,
 )
-from harness.train.method import get_method, resolve_config
+from harness.train.method import get_method, plane_inputs, resolve_config
 
 SMALL = ["model.depth=3", "model.channels=8"]
 
@@ -22,9 +23,8 @@ SMALL = ["model.depth=3", "model.channels=8"]
 def _model(name, overrides=SMALL, device="meta"):
     split, method = load_split("toy"), get_method(name)
     config = resolve_config(method, split, overrides)
-    with torch.device(device):
-        torch.manual_seed(0)
-        return config, method.build_model(config, split)
+    torch.manual_seed(0)
+    return config, method.build_model(config, split, torch.device(device))
 
 
 def test_inference_flops_are_the_closed_form_of_the_products():
@@ -73,7 +73,7 @@ def test_the_meta_pass_counts_what_a_cpu_pass_counts(monkeypatch):
 def test_checkpointing_keeps_fewer_activations_for_more_flops():
     split, method = load_split("kitti_small"), get_method("waffleiron")
     config = resolve_config(method, split, ["model.depth=6", "model.channels=16"])
-    result = estimate(lambda c: method.build_model(c, split), config, scan_points=5_000)
+    result = estimate(method, config, split, scan_points=5_000)
     assert result.points == 5_000 < config.data.max_points
     assert result.checkpointed.activation_bytes < result.step.activation_bytes / 2
     assert result.step.flops < result.checkpointed.flops < 2 * result.step.flops
@@ -95,3 +95,51 @@ def test_methods_show_estimate_prints_the_table_and_its_json(capsys):
     assert main(["methods", "show", "waffleiron", "--split", "toy", "--estimate", "--json",
                  *small]) == 0  # fmt: skip
     assert json.loads(capsys.readouterr().out)["estimate"]["step_flops"] > 0
+
+
+# The authors' parameter counts at their SemanticKITTI configuration: SPEC.md section 4 for
+# the WaffleIron family, the authors' released models counted for the others (FRNet,
+# CENet, Cylinder3D, 2DPASS* baseline: tests/test_official.py and the voxel tests count them
+# on the authors' code).
+OFFICIAL_PARAMETERS = {
+    "3pnet": 7_142_695,
+    "waffleiron": 6_840_615,
+    "waffleandrange": 6_840_615,
+    "frnet": 10_029_572,
+    "cenet": 6_781_968,
+    "cylinder3d": 55_853_366,
+    "2dpass": 1_933_460,
+}
+
+
+@pytest.mark.parametrize("name", sorted(OFFICIAL_PARAMETERS))
+def test_every_family_is_estimated_from_its_meta_model(name):
+    """The estimate's parameter bytes are the authors' count in float32, from a model that
+    allocated nothing; the WaffleIron family's step is costed, the others say why not."""
+    split, method = load_split("kitti_standard"), get_method(name)
+    result = estimate(method, resolve_config(method, split), split)
+    assert result.parameter_bytes == 4 * OFFICIAL_PARAMETERS[name]
+    assert result.state_bytes == 16 * OFFICIAL_PARAMETERS[name]
+    plane = name in ("3pnet", "waffleiron", "waffleandrange")
+    assert (result.step is not None) == plane
+    if not plane:
+        assert result.unestimated and "not estimated" in result.lines()[-1]
+        assert result.to_dict()["activation_bytes"] is None
+
+
+def test_an_estimate_without_a_model_is_refused_in_one_line():
+    split, method = load_split("toy"), get_method("external")
+    with pytest.raises(HarnessError, match="^--estimate: method external has no model") as exc:
+        estimate(method, resolve_config(method, split), split)
+    assert "\n" not in str(exc.value)
+
+
+def test_methods_show_estimates_a_voxel_method_without_building_it(capsys):
+    """Cylinder3D's 56 M parameters counted on the meta device: the same figure as the
+    authors', printed with the reason its activations are not estimated."""
+    from harness.cli.main import main
+
+    assert main(["methods", "show", "cylinder3d", "--estimate"]) == 0
+    text = capsys.readouterr().out
+    assert "55,853,366 parameters" in text and "not estimated" in text
+    assert f"model state {16 * 55_853_366 / 2**30:.2f} GiB" in text

@@ -1199,6 +1199,19 @@ def test_model_sizes_beyond_memory_are_refused_before_allocating(toy_root, tmp_p
     _no_records(tmp_path / "results")
 
 
+def test_a_voxel_model_beyond_memory_is_refused_from_its_meta_model(capsys):
+    """Cylinder3D's weights grow as C^2 (55,853,366 at C = 32): at C = 2000 about
+    (2000 / 32)^2 times as many, counted without allocating one."""
+    argv = ["methods", "show", "cylinder3d", "--set", "model.channels=2000"]  # the authors' setup
+    start = time.perf_counter()
+    assert main(argv) == 2
+    err = _error(capsys)
+    assert "model.channels=2000" in err and "lower model.depth or model.channels" in err
+    counted = int(err.split("its ")[1].split(" parameters")[0].replace(",", ""))
+    assert abs(counted / (55_853_366 * (2000 / 32) ** 2) - 1) < 0.05
+    assert time.perf_counter() - start < 30
+
+
 def test_results_into_a_closed_pipe_ends_quietly(tmp_path):
     results = _one_run_set(tmp_path)
     command = f"{sys.executable} -m harness.cli results --csv --results {results} | head -c 1"

@@ -83,22 +83,17 @@ def _methods_show(args) -> int:
         else []
     )
     parameters = None
-    if not method.runs_itself:
+    if not method.runs_itself:  # counted on the meta device: nothing allocated
         import torch
 
         from harness.train.method import check_model_size
 
-        check_model_size(config, torch.device("cpu"))  # built here, on the CPU
-        parameters = sum(p.numel() for p in method.build_model(config, split).parameters())
+        parameters = check_model_size(method, config, split, torch.device("cpu"))
     cost = None
     if args.estimate:
         from harness.run.estimate import estimate
 
-        if method.runs_itself or not config.model.planes:
-            raise HarnessError(
-                f"--estimate: method {method.name} is not a WaffleIron-family model of the harness"
-            )
-        cost = estimate(lambda c: method.build_model(c, split), config)
+        cost = estimate(method, config, split)
     if args.json:
         print(
             json.dumps(
@@ -148,7 +143,10 @@ def add_methods(commands) -> None:
     )
     mshow.add_argument(
         "--estimate", action="store_true",
-        help="also estimate a training step's FLOPs and activation memory, and which GPU it fits",
+        help="also estimate, from the model built on the meta device (nothing allocated), its "
+        "parameters and model state (16 bytes a parameter); for a model whose input is shapes "
+        "alone (the WaffleIron family) a training step's FLOPs, activation memory and which "
+        "GPU it fits; the other families' kernel maps need values, and it says so",
     )  # fmt: skip
     mshow.add_argument(
         "--options", action="store_true",

@@ -34,7 +34,7 @@ def run_bench(request: RunRequest, scans: int = 50, warmup: int = 5) -> dict:
     request = budgeted(request)
     method, split, config, root, device = prepare(request)
     identity = run_identity(request, method, split, config, root, device)
-    model = method.build_model(config, split).to(device).eval()
+    model = method.build_model(config, split, device).to(device).eval()
     frames = part_frames(split, root, (request.eval_part,))[: scans + warmup]
     pipeline = method.pipeline(config, split)
     pre_ms, model_ms, points = [], [], []

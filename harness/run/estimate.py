@@ -1,7 +1,13 @@
-"""What one training step of a WaffleIron-family model costs on a GPU, computed on the CPU
-without running it: the FLOPs (torch's FLOP counter) and the activations autograd keeps for
-backward, from one forward and backward on the meta device (shapes only: no memory, no
-arithmetic, seconds for the paper's L = 48-50, C = 256).
+"""What one training step of a method's model costs on a GPU, computed on the CPU without
+running it, from the model built on the meta device (shapes only: no memory, no arithmetic).
+
+Every method: its parameters and the model state they make. Where the method gives the
+model's input as shapes (Method.estimate_inputs: the WaffleIron family's planes), also the
+FLOPs (torch's FLOP counter) and the activations autograd keeps for backward, from one
+forward and backward on the meta device (seconds for the paper's L = 48-50, C = 256). The
+other families' inputs carry values the shapes do not: a voxel method's kernel maps are
+built from its sites' coordinates, a range-view method's from its points' pixels; their
+activations are not estimated, and the estimate says so.
 
 The activations are the tensors saved for backward, each storage once, parameters left
 out, in float32 (under mixed precision part of them are half precision: an upper bound
@@ -20,10 +26,20 @@ import torch
 from torch import nn
 from torch.utils.flop_counter import FlopCounterMode, conv_flop_count
 
+from harness.config import RunConfig
+from harness.data.splits import Split
+from harness.errors import HarnessError
+from harness.train.method import (
+    META,
+    STATE_BYTES_PER_PARAMETER,
+    Method,
+    meta_parameters,
+)
+
 # A full SemanticKITTI-size scan after the 0.1 m voxelisation: the real PandaSet frame of
 # ../shared written as a SemanticKITTI .bin, which tests/test_official.py uses as one.
 SCAN_POINTS = 71_681
-STATE_BYTES_PER_PARAMETER = 16  # float32 weight, gradient and AdamW's two moments
+PARAMETER_BYTES = 4  # float32
 
 
 @dataclass(frozen=True)
@@ -55,17 +71,6 @@ def flop_counter() -> FlopCounterMode:
     return FlopCounterMode(
         display=False,
         custom_mapping={torch.ops.aten.convolution_backward: _convolution_backward_flops},
-    )
-
-
-def plane_inputs(batch: int, points: int, planes: int, neighbours: int, device="meta") -> tuple:
-    """(features, cells, occupied, neighbors) of `batch` scans of `points` points: the
-    Segmenter's input (values irrelevant on the meta device)."""
-    return (
-        torch.zeros(batch, 5, points, device=device),
-        torch.zeros(batch, planes, points, dtype=torch.int64, device=device),
-        torch.ones(batch, points, device=device),
-        torch.zeros(batch, neighbours + 1, points, dtype=torch.int64, device=device),
     )
 
 
@@ -102,12 +107,22 @@ A40_FLOAT32_FLOPS = 37.4e12  # the authors' GPU (paper §4.2, Tab. 7): NVIDIA's 
 
 @dataclass(frozen=True)
 class Estimate:
+    parameters: int  # of the meta model
     batch: int
     points: int  # per training scan
-    step: StepCost
-    checkpointed: StepCost  # the same step with model.checkpointing
+    step: StepCost | None  # None: the model's input is not shapes alone (`unestimated`)
+    checkpointed: StepCost | None  # the same step with model.checkpointing, where read
     scan_points: int
-    inference_flops: int  # one whole scan, batch 1
+    inference_flops: int | None  # one whole scan, batch 1
+    unestimated: str = ""  # why there is no step
+
+    @property
+    def parameter_bytes(self) -> int:
+        return PARAMETER_BYTES * self.parameters
+
+    @property
+    def state_bytes(self) -> int:
+        return STATE_BYTES_PER_PARAMETER * self.parameters
 
     def per_gpu_bytes(self, gpus: int, cost: StepCost) -> int:
         """Training memory on each of `gpus` GPUs sharing the batch (DDP: each holds the
@@ -117,16 +132,27 @@ class Estimate:
     def lines(self) -> list[str]:
         gib = 2**30
         out = [
-            f"one training step, batch {self.batch} x {self.points:,} points "
-            f"(a meta-device pass, harness/run/estimate.py; lower bounds, float32):",
-            f"  {self.step.flops / 1e12:.2f} TFLOP forward + backward; activations "
-            f"{self.step.activation_bytes / gib:.1f} GiB, model state {self.step.state_bytes / gib:.2f} GiB",
-            f"  with model.checkpointing: {self.checkpointed.flops / 1e12:.2f} TFLOP, activations "
-            f"{self.checkpointed.activation_bytes / gib:.1f} GiB",
+            f"model: {self.parameters:,} parameters, {self.parameter_bytes / gib:.3f} GiB in "
+            f"float32; model state {self.state_bytes / gib:.2f} GiB (weights, gradients and "
+            f"AdamW's two moments; the meta model, harness/run/estimate.py)"
         ]
-        header = "  " + f"{'':<38}" + "".join(f"{f'{size} GiB':>8}" for size in GPU_SIZES_GIB)
-        out.append(header)
-        for label, cost in (("", self.step), ("checkpointing, ", self.checkpointed)):
+        if self.step is None:
+            return [*out, f"activations and FLOPs: not estimated: {self.unestimated}"]
+        out += [
+            f"one training step, batch {self.batch} x {self.points:,} points "
+            f"(a meta-device pass; lower bounds, float32):",
+            f"  {self.step.flops / 1e12:.2f} TFLOP forward + backward; activations "
+            f"{self.step.activation_bytes / gib:.1f} GiB",
+        ]
+        costs = [("", self.step)]
+        if self.checkpointed is not None:
+            costs.append(("checkpointing, ", self.checkpointed))
+            out.append(
+                f"  with model.checkpointing: {self.checkpointed.flops / 1e12:.2f} TFLOP, "
+                f"activations {self.checkpointed.activation_bytes / gib:.1f} GiB"
+            )
+        out.append("  " + f"{'':<38}" + "".join(f"{f'{size} GiB':>8}" for size in GPU_SIZES_GIB))
+        for label, cost in costs:
             for gpus in (1, 2):
                 need = self.per_gpu_bytes(gpus, cost)
                 row = f"{label}{gpus} GPU{'s' if gpus > 1 else ''}: {need / gib:.1f} GiB each"
@@ -142,28 +168,47 @@ class Estimate:
         return out
 
     def to_dict(self) -> dict:
+        """The figures, None where not estimated (`unestimated` says why)."""
+        step, ckpt = self.step, self.checkpointed
         return {
+            "parameters": self.parameters, "parameter_bytes": self.parameter_bytes,
+            "state_bytes": self.state_bytes,
             "batch": self.batch, "points": self.points, "scan_points": self.scan_points,
-            "step_flops": self.step.flops, "activation_bytes": self.step.activation_bytes,
-            "state_bytes": self.step.state_bytes,
-            "checkpointed_flops": self.checkpointed.flops,
-            "checkpointed_activation_bytes": self.checkpointed.activation_bytes,
+            "step_flops": step and step.flops,
+            "activation_bytes": step and step.activation_bytes,
+            "checkpointed_flops": ckpt and ckpt.flops,
+            "checkpointed_activation_bytes": ckpt and ckpt.activation_bytes,
             "inference_flops": self.inference_flops,
+            "unestimated": self.unestimated or None,
         }  # fmt: skip
 
 
-def estimate(build, config, scan_points: int = SCAN_POINTS) -> Estimate:
-    """The estimate for `config` of a WaffleIron-family model: `build(config)` makes the
-    model (on the current default device). A training scan has data.max_points points,
-    or a whole scan's `scan_points` when that is fewer."""
-    points = min(config.data.max_points or scan_points, scan_points)
-    planes, neighbours = len(config.model.planes), config.data.neighbors
+def estimate(
+    method: Method, config: RunConfig, split: Split, scan_points: int = SCAN_POINTS
+) -> Estimate:
+    """The estimate of `method`'s model under `config`, from its meta model. A training
+    scan has data.max_points points (where the method reads it), or a whole scan's
+    `scan_points` when that is fewer. Refused in one line for a method without a model."""
+    if method.runs_itself:
+        raise HarnessError(
+            f"--estimate: method {method.name} has no model in the harness (it runs the "
+            "user's commands)"
+        )
+    parameters = meta_parameters(method, config, split)
+    max_points = config.data.max_points if "data.max_points" in method.reads else None
+    points, batch = min(max_points or scan_points, scan_points), config.train.batch_size
+    if method.estimate_inputs(config, batch, points) is None:
+        why = (
+            f"method {method.name}'s model needs its input's values (kernel maps, pixel "
+            "indices), which the meta device has not"
+        )
+        return Estimate(parameters, batch, points, None, None, scan_points, None, why)
+    variants = [False, True] if "model.checkpointing" in method.reads else [False]
     costs = []
-    for checkpointing in (False, True):
+    for checkpointing in variants:
         variant = replace(config, model=replace(config.model, checkpointing=checkpointing))
-        with torch.device("meta"):
-            model = build(variant)
-        costs.append(training_step_cost(
-            model, plane_inputs(config.train.batch_size, points, planes, neighbours)))  # fmt: skip
-    scan = inference_flops(model, plane_inputs(1, scan_points, planes, neighbours))
-    return Estimate(config.train.batch_size, points, costs[0], costs[1], scan_points, scan)
+        model = method.build_model(variant, split, META)
+        costs.append(training_step_cost(model, method.estimate_inputs(variant, batch, points)))
+    scan = inference_flops(model, method.estimate_inputs(config, 1, scan_points))
+    checkpointed = costs[1] if len(costs) > 1 else None
+    return Estimate(parameters, batch, points, costs[0], checkpointed, scan_points, scan)

@@ -74,7 +74,7 @@ def predict_part(run: dict, split, method, root: Path, part: str, device_name="c
     checkpoint = weights_file(run)  # the full checkpoint, else the committed kept weights
     config = run_config_from_dict(run["config"])
     device = resolve_device(device_name)
-    model = method.build_model(config, split).to(device)
+    model = method.build_model(config, split, device).to(device)
     model.load_state_dict(load_checkpoint(checkpoint, device)["model"])
     frames = part_frames(split, root, (part,))  # as many as the split expects, or refused
     dataset = EvaluationSet(

@@ -390,8 +390,8 @@ SYNC_BATCHNORM_DEVICES = ("cuda",)
 
 def _model(method, split, config, device, ddp: Distributed) -> torch.nn.Module:
     """The method's model on `device`, wrapped for DistributedDataParallel under torchrun."""
-    check_model_size(config, device)
-    model = method.build_model(config, split).to(device)
+    check_model_size(method, config, split, device)
+    model = method.build_model(config, split, device).to(device)
     if ddp.world == 1:
         return model
     if device.type in SYNC_BATCHNORM_DEVICES:

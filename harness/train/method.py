@@ -34,6 +34,15 @@ from harness.errors import ConfigError
 from harness.train.pipeline import InputPipeline, PlanePipeline
 from harness.train.recipe import recipe_config
 
+CPU, META = torch.device("cpu"), torch.device("meta")
+
+
+def building(device: torch.device | str) -> torch.device:
+    """Where a builder creates its model for `device` (a context manager): the meta device when
+    asked (shapes, no memory); else the CPU, whose generator draws a seed's initial weights
+    alike for every device (CUDA's draws others), and the harness moves the model there."""
+    return torch.device("meta") if torch.device(device).type == "meta" else torch.device("cpu")
+
 
 class Method(ABC):
     name: str
@@ -51,6 +60,17 @@ class Method(ABC):
     # (a method whose answer depends on its options overrides scoring_for).
     scoring: str = "nearest kept point"
 
+    def memory_floor(self, config: RunConfig) -> int:
+        """Bytes that training under `config` takes at least, from the settings alone: a
+        cheap refusal before the meta model is built (0: none known)."""
+        return 0
+
+    def estimate_inputs(self, config: RunConfig, batch: int, points: int) -> tuple | None:
+        """The model's input for `batch` scans of `points` points on the meta device, for the
+        estimate's shape-only pass (harness/run/estimate.py); None where the model needs
+        values the meta device has not (a voxel method's kernel maps)."""
+        return None
+
     def default_config(self, split: Split) -> RunConfig:
         """The method's recipe for `split`, before any --set override: its recipe file's
         values for the split's setup (a method without a file overrides this)."""
@@ -63,9 +83,10 @@ class Method(ABC):
         return self.scoring
 
     @abstractmethod
-    def build_model(self, config: RunConfig, split: Split) -> nn.Module:
-        """A fresh model, whose input is what `pipeline` makes (by default
-        forward(features, cells, occupied, neighbors) -> logits)."""
+    def build_model(self, config: RunConfig, split: Split, device: torch.device = CPU) -> nn.Module:
+        """A fresh model for `device`, whose input is what `pipeline` makes (by default
+        forward(features, cells, occupied, neighbors) -> logits). The meta device asks for
+        shapes only (the estimate, the size check): build under `building(device)`."""
 
     def pipeline(self, config: RunConfig, split: Split) -> InputPipeline:
         """Scans to the model's input and its outputs to every original point's scores."""
@@ -192,31 +213,67 @@ def resolve_config(
     return config
 
 
-# A lower bound of what training a model of this size takes, so that no size that fits is
-# ever refused: per layer of depth at least 2 C x C weights (3PNet has 2.3 C^2 a layer) with
-# their gradient and AdamW's two moments in float32 (16 bytes a value), and at least one
-# float32 of C channels per training point (measured: 24 bytes, docs/performance.md) for
-# at most 10,000 points a scan. Enough to refuse `model.depth=100000` before allocating.
+# A lower bound of what training a WaffleIron-family model takes, from its settings alone
+# (the meta model of model.depth=100000 takes minutes to build): per layer of depth at least
+# 2 C x C weights (3PNet has 2.3 C^2 a layer) with their gradient and AdamW's two moments in
+# float32 (16 bytes a value), and at least one float32 of C channels per training point
+# (measured: 24 bytes, docs/performance.md) for at most 10,000 points a scan.
 _WEIGHT_BYTES, _ACTIVATION_BYTES, _POINTS_BOUND = 2 * 16, 4, 10_000
+STATE_BYTES_PER_PARAMETER = 16  # float32 weight, gradient and AdamW's two moments
+SIZE_SETTINGS = ("model.depth", "model.channels")
 
 
-def check_model_size(config: RunConfig, device: torch.device) -> None:
-    """Refuse a model size whose estimated memory exceeds the device's, naming the keys."""
+def plane_memory_floor(config: RunConfig) -> int:
+    """Bytes that training the WaffleIron family's backbone under `config` takes at least."""
     depth, channels = config.model.depth, config.model.channels
-    if depth is None or channels is None:  # a method that reads neither: no size to bound
-        return
     points = config.train.batch_size * min(config.data.max_points or _POINTS_BOUND, _POINTS_BOUND)
-    needed = depth * channels * (channels * _WEIGHT_BYTES + points * _ACTIVATION_BYTES)
+    return depth * channels * (channels * _WEIGHT_BYTES + points * _ACTIVATION_BYTES)
+
+
+def plane_inputs(batch: int, points: int, planes: int, neighbours: int, device="meta") -> tuple:
+    """(features, cells, occupied, neighbors) of `batch` scans of `points` points: the
+    Segmenter's input (values irrelevant on the meta device)."""
+    return (
+        torch.zeros(batch, NUM_FEATURES, points, device=device),
+        torch.zeros(batch, planes, points, dtype=torch.int64, device=device),
+        torch.ones(batch, points, device=device),
+        torch.zeros(batch, neighbours + 1, points, dtype=torch.int64, device=device),
+    )
+
+
+def meta_parameters(method: Method, config: RunConfig, split: Split) -> int:
+    """The parameter count of the method's model, built on the meta device (no memory)."""
+    return sum(p.numel() for p in method.build_model(config, split, META).parameters())
+
+
+def check_model_size(method: Method, config: RunConfig, split: Split, device: torch.device) -> int:
+    """Refuse a model whose training needs more memory than the device has, before any is
+    allocated: the method's floor from its settings, then the model state (16 bytes a
+    parameter) of its meta model. Returns the parameter count."""
+    sizes = [key for key in SIZE_SETTINGS if key in method.reads]
+    values = [getattr(config.model, key.split(".")[1]) for key in sizes]
+    named = ", ".join(f"{k}={v}" for k, v in zip(sizes, values)) or f"method {method.name}"
+    lower = f"lower {' or '.join(sizes)}" if sizes else "choose a smaller model"
     if device.type == "cuda":
         available = torch.cuda.get_device_properties(device).total_memory
     else:
         available = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
-    if needed > available:
-        raise ConfigError(
-            f"model.depth={depth}, model.channels={channels}: the model needs at least "
-            f"{needed / 2**30:,.0f} GiB to train, more than the {available / 2**30:,.0f} GiB "
-            f"of {device.type}; lower model.depth or model.channels"
-        )
+    floor = method.memory_floor(config)
+    if floor <= available:
+        try:
+            parameters = meta_parameters(method, config, split)
+        except RuntimeError as exc:  # a tensor beyond torch's sizes (a depth that doubles C)
+            reason = str(exc).splitlines()[0]
+            raise ConfigError(f"{named}: the model cannot be built ({reason}); {lower}") from None
+        if STATE_BYTES_PER_PARAMETER * parameters <= available:
+            return parameters
+        floor, what = STATE_BYTES_PER_PARAMETER * parameters, f"its {parameters:,} parameters need"
+    else:
+        what = "the model needs at least"
+    raise ConfigError(
+        f"{named}: {what} {floor / 2**30:,.0f} GiB to train, more than the "
+        f"{available / 2**30:,.0f} GiB of {device.type}; {lower}"
+    )
 
 
 def check_logits(logits: object, method: str, expected: tuple[int, int, int]) -> None:

@@ -15,6 +15,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import ClassVar
 
+import torch
 from torch import nn
 
 from harness.config import (
@@ -29,7 +30,7 @@ from harness.config import (
 )
 from harness.data.splits import Split
 from harness.errors import ConfigError
-from harness.train.method import Method
+from harness.train.method import CPU, Method, building
 from methods.rangeview.cenet_augment import AugmentSwitches
 from methods.rangeview.cenet_loss import LossWeights, class_weights
 from methods.rangeview.cenet_network import ACTIVATIONS, CENetNetwork, stage_blocks
@@ -194,7 +195,7 @@ class CENet(Method):
     reads = ("model.depth", "model.channels", "augment.rotation", "augment.flip",
              "optim.lovasz_weight")  # fmt: skip
 
-    def build_model(self, config: RunConfig, split: Split) -> nn.Module:
+    def build_model(self, config: RunConfig, split: Split, device: torch.device = CPU) -> nn.Module:
         options = self.options_of(config)
         try:
             blocks = stage_blocks(config.model.depth)
@@ -204,10 +205,11 @@ class CENet(Method):
             raise ConfigError(
                 f"options.activation: {options.activation!r}; known: {', '.join(ACTIVATIONS)}"
             )
-        return CENetNetwork(
-            len(CHANNELS), len(split.classes) + options.unlabeled_output, config.model.channels,
-            blocks, options.activation, options.aux_heads,
-        )  # fmt: skip
+        with building(device):
+            return CENetNetwork(
+                len(CHANNELS), len(split.classes) + options.unlabeled_output, config.model.channels,
+                blocks, options.activation, options.aux_heads,
+            )  # fmt: skip
 
     def pipeline(self, config: RunConfig, split: Split) -> CENetPipeline:
         return CENetPipeline(cenet_data(self.options_of(config), config, split))

@@ -13,6 +13,7 @@ from torch import nn
 from harness.config import RunConfig
 from harness.data.splits import Split
 from harness.errors import HarnessError
+from harness.train.method import CPU, building
 from methods.rangeview.cenet import OFFICIAL_PARAMETERS, CENet
 from methods.rangeview.cenet_network import stage_blocks
 from methods.shared.official import OfficialAdapter, OfficialCode
@@ -83,14 +84,15 @@ class CENetOfficial(OfficialAdapter, CENet):
     summary = "CENet from the authors' code (HARNESS_OFFICIAL_CENET), harness data/loss/metric"
     official = CENET_CODE
 
-    def build_model(self, config: RunConfig, split: Split) -> nn.Module:
+    def build_model(self, config: RunConfig, split: Split, device: torch.device = CPU) -> nn.Module:
         options = self.options_of(config)
         if config.model.channels != OFFICIAL_CENET_WIDTH:
             raise HarnessError(
                 f"cenet-official: the authors' model has width {OFFICIAL_CENET_WIDTH}; "
                 f"model.channels is {config.model.channels}"
             )
-        return build_official_cenet(
-            self.checkout(), len(split.classes) + options.unlabeled_output,
-            options.aux_heads, stage_blocks(config.model.depth), options.activation,
-        )  # fmt: skip
+        with building(device):
+            return build_official_cenet(
+                self.checkout(), len(split.classes) + options.unlabeled_output,
+                options.aux_heads, stage_blocks(config.model.depth), options.activation,
+            )  # fmt: skip

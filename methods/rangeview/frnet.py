@@ -35,7 +35,7 @@ from harness.data.splits import Split
 from harness.errors import ConfigError
 from harness.geometry import rotation_z
 from harness.train.losses import lovasz_softmax
-from harness.train.method import Method
+from harness.train.method import CPU, Method, building
 from harness.train.pipeline import InputPipeline
 from methods.rangeview.frnet_model import FRNetOutput, FrustumRangeNet
 from methods.rangeview.frnet_projection import (
@@ -338,8 +338,9 @@ class FRNet(Method):
     # Its own crop, field of view and losses are options; of the shared settings, these.
     reads = ("model.depth", "model.channels", "augment.rotation", "augment.flip", "augment.scale")
 
-    def build_model(self, config: RunConfig, split: Split) -> nn.Module:
-        return build_frnet(config, split, self.options_of(config))
+    def build_model(self, config: RunConfig, split: Split, device: torch.device = CPU) -> nn.Module:
+        with building(device):
+            return build_frnet(config, split, self.options_of(config))
 
     def pipeline(self, config: RunConfig, split: Split) -> FRNetPipeline:
         return FRNetPipeline(self.options_of(config), split, len(split.classes))

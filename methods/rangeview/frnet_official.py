@@ -19,6 +19,7 @@ from torch import nn
 from harness.config import RunConfig
 from harness.data.splits import Split
 from harness.errors import ConfigError
+from harness.train.method import CPU, building
 from methods.rangeview.frnet import FRNet
 from methods.rangeview.frnet_model import FRNetOutput
 from methods.shared.official import OfficialAdapter, OfficialCode
@@ -132,12 +133,13 @@ class FRNetOfficial(OfficialAdapter, FRNet):
     summary = "FRNet from the authors' code (HARNESS_OFFICIAL_FRNET, mmdet3d shimmed), harness data/loss/metric"
     official = FRNET_CODE
 
-    def build_model(self, config: RunConfig, split: Split) -> nn.Module:
+    def build_model(self, config: RunConfig, split: Split, device: torch.device = CPU) -> nn.Module:
         options = self.options_of(config)
         if (config.model.depth, config.model.channels) != (34, 128):
             raise ConfigError(f"frnet-official: the authors' model is ResNet-34 of width 128 (model.depth=34, "
                               f"model.channels=128), got {config.model.depth} and {config.model.channels}")  # fmt: skip
-        model = build_official_frnet(
-            self.checkout(), len(split.classes) + 1, (options.height, options.width)
-        )
+        with building(device):
+            model = build_official_frnet(
+                self.checkout(), len(split.classes) + 1, (options.height, options.width)
+            )
         return OfficialFRNetModule(model)

@@ -16,7 +16,7 @@ from harness.data.scan import Scan
 from harness.data.splits import Split
 from harness.errors import ConfigError
 from harness.train.losses import lovasz_softmax
-from harness.train.method import Method
+from harness.train.method import CPU, Method, building
 from harness.train.pipeline import InputPipeline
 from methods.voxel.batch import VoxelBatch, VoxelSample, collate_voxels
 from methods.voxel.input import AuthorAugment
@@ -183,11 +183,12 @@ class VoxelMethod(Method):
     def build_sparse_model(self, sp, config: RunConfig, split: Split) -> nn.Module:
         raise NotImplementedError
 
-    def build_model(self, config: RunConfig, split: Split) -> nn.Module:
+    def build_model(self, config: RunConfig, split: Split, device: torch.device = CPU) -> nn.Module:
         backend = self.options_of(config).sparse_backend
-        self._built = SparseBackendModel(
-            lambda sp: self.build_sparse_model(sp, config, split), backend
-        )
+        with building(device):
+            self._built = SparseBackendModel(
+                lambda sp: self.build_sparse_model(sp, config, split), backend
+            )
         return self._built
 
     def execution(self, config: RunConfig, device_type: str) -> dict:

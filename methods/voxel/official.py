@@ -32,6 +32,7 @@ from torch import nn
 from harness.config import RunConfig
 from harness.data.splits import Split
 from harness.errors import ConfigError
+from harness.train.method import CPU, building
 from methods.shared.official import OfficialAdapter, OfficialCode, shim_module
 from methods.voxel import scatter
 from methods.voxel.cylinder3d import OFFICIAL_PARAMETERS as CYLINDER3D_PARAMETERS
@@ -236,12 +237,13 @@ class TwoDPassOfficial(OfficialAdapter, TwoDPassMethod):
     summary = "2DPASS* baseline from the authors' code (HARNESS_OFFICIAL_2DPASS), harness data/loss/metric"
     official = TWODPASS_CODE
 
-    def build_model(self, config: RunConfig, split: Split) -> nn.Module:
+    def build_model(self, config: RunConfig, split: Split, device: torch.device = CPU) -> nn.Module:
         # the authors' blocks subclass spconv's SparseModule: spconv on every device
         # (on a CPU, forward only: spconv's CPU build has no backward)
-        self._built = SparseBackendModel(
-            lambda sp: self.build_sparse_model(sp, config, split), "spconv"
-        )
+        with building(device):
+            self._built = SparseBackendModel(
+                lambda sp: self.build_sparse_model(sp, config, split), "spconv"
+            )
         return self._built
 
     def build_sparse_model(self, sp, config: RunConfig, split: Split) -> nn.Module:

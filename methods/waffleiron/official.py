@@ -11,7 +11,7 @@ from torch import nn
 
 from harness.config import RunConfig
 from harness.data.splits import Split
-from harness.train.method import input_channels
+from harness.train.method import CPU, building, input_channels
 from methods.shared.official import OfficialAdapter, OfficialCode
 from methods.waffleiron.threepnet import ThreePNet
 from methods.waffleiron.waffleandrange import WaffleAndRange
@@ -68,8 +68,9 @@ class SegmenterOfficial(OfficialAdapter):
 
     kind: str
 
-    def build_model(self, config: RunConfig, split: Split) -> nn.Module:
-        return build_official_model(self.kind, self.checkout(), config, split)
+    def build_model(self, config: RunConfig, split: Split, device: torch.device = CPU) -> nn.Module:
+        with building(device):
+            return build_official_model(self.kind, self.checkout(), config, split)
 
 
 class WaffleIronOfficial(SegmenterOfficial, WaffleIron):

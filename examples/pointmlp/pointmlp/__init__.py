@@ -11,7 +11,7 @@ from torch import nn
 from harness.config import AugmentConfig
 from harness.data.augment import augmented
 from harness.data.labels import IGNORE
-from harness.train.method import Method
+from harness.train.method import Method, building
 from harness.train.pipeline import InputPipeline
 
 
@@ -98,8 +98,9 @@ class PointMLP(Method):
              "optim.lovasz_weight")  # fmt: skip
     scoring = "its own point's prediction"
 
-    def build_model(self, config, split) -> nn.Module:
-        return PointNetSegmenter(config.model.channels, len(split.classes))
+    def build_model(self, config, split, device) -> nn.Module:
+        with building(device):  # the meta device for estimates, else the CPU
+            return PointNetSegmenter(config.model.channels, len(split.classes))
 
     def pipeline(self, config, split) -> PointPipeline:
         return PointPipeline(self.options_of(config), config.optim.lovasz_weight)
