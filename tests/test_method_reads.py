@@ -171,3 +171,23 @@ def test_what_a_built_in_declares_unread_changes_nothing(name, toy_root):
     second = next(k for k in ("optim.lovasz_weight", "augment.rotation") if k in method.reads)
     for key in ("model.channels", second):
         assert _training_step(method, _changed(config, key), split, scan) != reference, key
+
+
+def test_methods_show_prints_what_a_method_reads(capsys):
+    """CENet's declaration, as docs/plugins.md and its module describe it: the depth, width,
+    rotation and flip switches and the Lovász weight; every other shared setting unread."""
+    import json
+
+    from harness.cli.main import main
+
+    assert main(["methods", "show", "cenet", "--split", "toy"]) == 0
+    out = capsys.readouterr().out
+    read = "model.depth, model.channels, augment.rotation, augment.flip, optim.lovasz_weight"
+    unread = len(METHOD_SETTINGS) - 5
+    assert f"reads {read} of the shared settings (--set of the {unread} others is refused)" in out
+    assert main(["methods", "show", "waffleiron", "--split", "toy"]) == 0
+    assert "reads every shared model, data, augment and loss setting" in capsys.readouterr().out
+    assert main(["methods", "show", "frnet", "--split", "toy", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["reads"] == [
+        "model.depth", "model.channels", "augment.rotation", "augment.flip", "augment.scale",
+    ]  # fmt: skip

@@ -60,6 +60,17 @@ def option_lines(options: type | None) -> list[str]:
     return lines
 
 
+def reads_line(reads: tuple[str, ...]) -> str:
+    """Which of the shared settings (harness/config.py METHOD_SETTINGS) a method reads."""
+    from harness.config import METHOD_SETTINGS
+
+    if set(METHOD_SETTINGS) <= set(reads):
+        return "reads every shared model, data, augment and loss setting"
+    unread = len(METHOD_SETTINGS) - len(reads)
+    shown = ", ".join(key for key in METHOD_SETTINGS if key in reads) or "none"
+    return f"reads {shown} of the shared settings (--set of the {unread} others is refused)"
+
+
 def _methods_show(args) -> int:
     from harness.data.splits import load_split
     from harness.train.method import get_method, resolve_config
@@ -103,6 +114,7 @@ def _methods_show(args) -> int:
                     "parameters": parameters,
                     "setup": split.setup,
                     "recipe": recipe,
+                    "reads": list(method.reads),
                     **({"estimate": cost.to_dict()} if cost else {}),
                 },
                 indent=2,
@@ -112,6 +124,7 @@ def _methods_show(args) -> int:
     counted = "no model in the harness" if parameters is None else f"{parameters:,} parameters"
     print(f"{method.name} on {split.name}: {counted}, config {config.digest()}")
     print(f"  setup {split.setup}, recipe {' + '.join(recipe) or 'in code'}")
+    print(f"  {reads_line(method.reads)}")
     official = method.provenance().get("official_parameters")
     if official is not None:
         print(f"  the authors' model at their SemanticKITTI configuration: {official:,} parameters")
@@ -130,7 +143,9 @@ def add_methods(commands) -> None:
     methods_cmd = methods.add_subparsers(dest="methods_command", required=True, metavar="ACTION")
     methods_cmd.add_parser("list", help="the registered methods").set_defaults(func=_methods_list)
     mshow = methods_cmd.add_parser(
-        "show", help="the resolved configuration of a method on a split, and its parameter count"
+        "show",
+        help="the resolved configuration of a method on a split, its parameter count and the "
+        "shared settings it reads (Method.reads)",
     )
     mshow.add_argument("name", help="method name (see `harness methods list`)")
     mshow.add_argument(

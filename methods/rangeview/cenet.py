@@ -119,7 +119,9 @@ def sensor_statistics(options: CENetOptions, split: Split) -> SensorStatistics:
 
 
 def check_unused_keys(config: RunConfig) -> None:
-    """Refuse harness keys the range-image pipeline has no use for, rather than ignore them."""
+    """Refuse harness keys the range-image pipeline has no use for, rather than ignore them:
+    set by a recipe (Method.reads refuses them from --set only), or the harness's own
+    instance CutMix and PolarMix, which are not among the shared settings reads covers."""
     a, d = config.augment, config.data
     unsupported = [f"augment.{name}" for name in ("scale", "official_variant", "instance_cutmix",
                                                   "polarmix") if getattr(a, name)]  # fmt: skip
