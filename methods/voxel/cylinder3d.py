@@ -18,18 +18,9 @@ import numpy as np
 import torch
 from torch import nn
 
-from harness.config import (
-    AT_LEAST_ONE,
-    FINITE,
-    NON_NEGATIVE,
-    POSITIVE,
-    AugmentConfig,
-    Range,
-    RunConfig,
-)
+from harness.config import AT_LEAST_ONE, AugmentConfig, Range, RunConfig
 from harness.data.scan import Scan
 from harness.data.splits import Split
-from harness.errors import ConfigError
 from methods.voxel.batch import VoxelBatch, VoxelSample
 from methods.voxel.cylinder3d_model import Cylinder3D
 from methods.voxel.input import (
@@ -46,13 +37,11 @@ from methods.voxel.method import (
     VoxelMethod,
     VoxelPipeline,
     augmentation,
-    check_backend,
-    check_outside,
-    check_volume,
     intensity_scale,
     outputs_of,
     scan_labels,
 )
+from methods.voxel.options import VoxelOptions
 
 # the authors' model at config/semantickitti.yaml, counted (tests/test_voxel_models.py)
 OFFICIAL_PARAMETERS = 55_853_366
@@ -60,47 +49,27 @@ AUTHORS_PI = 3.1415926  # the volume's phi bound as written in the authors' conf
 
 
 @dataclass(frozen=True)
-class Cylinder3DOptions:
+class Cylinder3DOptions(VoxelOptions):
     # fmt: off
     grid: list[int] = field(default_factory=lambda: [480, 360, 32])  # rho, phi, z cells
     min_volume: list[float] = field(default_factory=lambda: [0.0, -AUTHORS_PI, -4.0])  # rho (m), phi, z (m)
     max_volume: list[float] = field(default_factory=lambda: [50.0, AUTHORS_PI, 2.0])  # points beyond are clipped in
-    fixed_volume: bool = True  # false: each scan's own bounds (the authors' other mode)
-    intensity_scale: float | None = None  # null: as read on SemanticKITTI, / 255 on PandaSet (SiMoM0's fork)
     rotation_degrees: float = 90.0  # training rotation about z, uniform in +-half this
-    scale_low: float = 0.95  # x and y scaled by one factor in [low, high]
-    scale_high: float = 1.05  # upper end of the scaling
-    translate_std: float = 0.1  # Gaussian translation of the scan, metres per axis
+    fixed_volume: bool = True  # false: each scan's own bounds (the authors' other mode)
     pooled_channels: int = 256  # the point MLP's output, max-pooled per voxel
     compressed_channels: int = 16  # after the compression layer: the U-Net's input
-    sparse_backend: str = "auto"  # auto (spconv on CUDA where installed, else harness), harness, spconv
     outside: str = "clip"  # a point outside the volume: clip (the authors': clipped in, scored), unscored
     indice_keys: str = "shared"  # shared: spconv 1.x's reuse of a key's map across kernel shapes (the authors'); per-shape
-    unlabeled_output: bool = True  # the authors' extra "unlabelled" output (channel 0), trained, never predicted
     # fmt: on
-    # The range of each number (harness/config.py option_ranges); cells up to int32's
-    # largest, the sparse backends' site index.
     RANGES: ClassVar[dict[str, Range]] = {
-        "grid": Range(2, 2**31 - 1),
-        "min_volume": FINITE,
-        "max_volume": FINITE,
-        "intensity_scale": POSITIVE,
-        "rotation_degrees": Range(0, 360),
-        "scale_low": POSITIVE,
-        "scale_high": POSITIVE,
-        "translate_std": NON_NEGATIVE,
+        **VoxelOptions.RANGES,
         "pooled_channels": AT_LEAST_ONE,
         "compressed_channels": AT_LEAST_ONE,
     }  # fmt: skip
-
-    def __post_init__(self):
-        check_volume("grid", self.grid, self.min_volume, self.max_volume)
-        check_backend(self.sparse_backend)
-        check_outside(self.outside, ("clip", "unscored"))
-        if self.indice_keys not in INDICE_KEYS:
-            raise ConfigError(
-                f"options.indice_keys: {self.indice_keys!r}; choose one of {', '.join(INDICE_KEYS)}"
-            )
+    CHOICES: ClassVar[dict[str, tuple[str, ...]]] = {
+        "outside": ("clip", "unscored"),
+        "indice_keys": INDICE_KEYS,
+    }
 
 
 class CylinderPipeline(VoxelPipeline):

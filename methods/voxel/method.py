@@ -76,12 +76,6 @@ OUTSIDE = {
 }
 
 
-def check_outside(choice: str, allowed: tuple[str, ...]) -> str:
-    if choice not in allowed:
-        raise ConfigError(f"options.outside: {choice!r}; choose one of {', '.join(allowed)}")
-    return choice
-
-
 class SparseBackendModel(nn.Module):
     """The network built by `build(namespace)`. Under "auto" it is rebuilt on the backend of
     the device it is moved to (spconv on CUDA where installed, the harness's elsewhere); both

@@ -24,15 +24,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from harness.config import (
-    AT_LEAST_ONE,
-    FINITE,
-    NON_NEGATIVE,
-    POSITIVE,
-    AugmentConfig,
-    Range,
-    RunConfig,
-)
+from harness.config import AT_LEAST_ONE, AugmentConfig, Range, RunConfig
 from harness.data.scan import Scan
 from harness.data.splits import Split
 from harness.errors import ConfigError
@@ -49,13 +41,11 @@ from methods.voxel.method import (
     VoxelMethod,
     VoxelPipeline,
     augmentation,
-    check_backend,
-    check_outside,
-    check_volume,
     intensity_scale,
     outputs_of,
     scan_labels,
 )
+from methods.voxel.options import VoxelOptions
 from methods.voxel.twodpass_model import TwoDPassBaseline
 
 # the authors' baseline at config/2DPASS-semantickitti.yaml, counted (tests/test_voxel_models.py)
@@ -65,49 +55,29 @@ DROPOUT = ("copy-first", "remove")
 
 
 @dataclass(frozen=True)
-class TwoDPassOptions:
+class TwoDPassOptions(VoxelOptions):
     # fmt: off
     grid: list[int] = field(default_factory=lambda: [1000, 1000, 60])  # x, y, z cells at scale 1 (0.1 m)
     min_volume: list[float] = field(default_factory=lambda: [-50.0, -50.0, -4.0])  # metres, open bound
     max_volume: list[float] = field(default_factory=lambda: [50.0, 50.0, 2.0])  # points outside are not input
-    first_scale: int = 2  # the encoder's scales: first_scale * 2**i, i < model.depth
-    intensity_scale: float | None = None  # null: as read on SemanticKITTI, / 255 on PandaSet
     rotation_degrees: float = 360.0  # training rotation about z, uniform in +-half this
-    scale_low: float = 0.95  # x and y scaled by one factor in [low, high]
-    scale_high: float = 1.05  # upper end of the scaling
-    translate_std: float = 0.1  # Gaussian translation of the scan, metres per axis
+    first_scale: int = 2  # the encoder's scales: first_scale * 2**i, i < model.depth
     max_dropout: float = 0.2  # the dropped share of a training scan is uniform in [0, this)
     dropout: str = "copy-first"  # a dropped point: copy-first (becomes a copy of point 0, the authors'), remove
     class_weights: str = "auto"  # auto (from class_counts where the recipe gives them, none elsewhere), none
     class_counts: dict[str, int] | None = None  # points per class, per dataset (the recipe's datasets: section)
-    sparse_backend: str = "auto"  # auto (spconv on CUDA where installed, else harness), harness, spconv
     outside: str = "unscored"  # a point outside the volume: unscored (the authors' validation), nearest
-    unlabeled_output: bool = True  # the authors' extra "unlabelled" output (channel 0), trained, never predicted
     # fmt: on
-    # The range of each number (harness/config.py option_ranges); cells up to int32's
-    # largest, the sparse backends' site index.
     RANGES: ClassVar[dict[str, Range]] = {
-        "grid": Range(2, 2**31 - 1),
-        "min_volume": FINITE,
-        "max_volume": FINITE,
-        "intensity_scale": POSITIVE,
-        "rotation_degrees": Range(0, 360),
-        "scale_low": POSITIVE,
-        "scale_high": POSITIVE,
-        "translate_std": NON_NEGATIVE,
+        **VoxelOptions.RANGES,
         "first_scale": AT_LEAST_ONE,
         "max_dropout": Range(0, 1, high_open=True),
         "class_counts": AT_LEAST_ONE,
     }  # fmt: skip
-
-    def __post_init__(self):
-        check_volume("grid", self.grid, self.min_volume, self.max_volume)
-        check_backend(self.sparse_backend)
-        check_outside(self.outside, ("unscored", "nearest"))
-        if self.dropout not in DROPOUT:
-            raise ConfigError(
-                f"options.dropout: {self.dropout!r}; choose one of {', '.join(DROPOUT)}"
-            )
+    CHOICES: ClassVar[dict[str, tuple[str, ...]]] = {
+        "outside": ("unscored", "nearest"),
+        "dropout": DROPOUT,
+    }
 
 
 def class_weights(options: TwoDPassOptions, split: Split, unlabeled: bool) -> torch.Tensor | None:
