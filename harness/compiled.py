@@ -24,6 +24,15 @@ def generic_kernels() -> bool:
     return _generic_setting() in ("1", "reference")
 
 
+# What a record stores of the setting (environment.generic_kernels): unset or 0, 1, reference.
+KERNEL_MODES = {"": "off", "0": "off", "1": "generic", "reference": "reference"}
+
+
+def generic_kernel_mode() -> str:
+    """The setting as a record names it: off (the CPU-only kernels), generic or reference."""
+    return KERNEL_MODES[_generic_setting()]
+
+
 def reference_models() -> bool:
     """HARNESS_GENERIC_KERNELS=reference: the generic path, and the methods that have a
     reference page (methods/waffleiron/reference.py) build it instead of their fast

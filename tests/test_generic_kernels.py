@@ -12,7 +12,7 @@ import torch
 
 import methods.shared.linear as linear_module
 import methods.waffleiron.layers as layers
-from harness.compiled import GENERIC_KERNELS, generic_kernels
+from harness.compiled import GENERIC_KERNELS, generic_kernel_mode, generic_kernels
 from harness.data import semantickitti, toy
 from harness.data.batch import collate
 from harness.data.preprocess import preprocess
@@ -186,7 +186,9 @@ def test_the_switch_reads_one_or_zero(monkeypatch):
     monkeypatch.delenv(GENERIC_KERNELS, raising=False)
     assert not generic_kernels()
     monkeypatch.setenv(GENERIC_KERNELS, "1")
-    assert generic_kernels()
+    assert generic_kernels() and generic_kernel_mode() == "generic"
+    monkeypatch.setenv(GENERIC_KERNELS, "reference")  # a record tells it from 1
+    assert generic_kernels() and generic_kernel_mode() == "reference"
     monkeypatch.setenv(GENERIC_KERNELS, "yes")
     with pytest.raises(HarnessError, match="HARNESS_GENERIC_KERNELS='yes': expected 1"):
         generic_kernels()
@@ -201,6 +203,9 @@ def test_the_switch_is_in_the_environment_not_in_the_run_set(monkeypatch, toy_ro
     folders = []
     for value in ("0", "1"):
         monkeypatch.setenv(GENERIC_KERNELS, value)
-        assert environment(torch.device("cpu"))["generic_kernels"] is (value == "1")
+        assert (
+            environment(torch.device("cpu"))["generic_kernels"]
+            == {"0": "off", "1": "generic"}[value]
+        )
         folders.append(run_folder(request))
     assert folders[0] == folders[1]

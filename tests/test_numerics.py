@@ -65,6 +65,26 @@ def test_compare_names_the_cells_the_epoch_and_the_environment():
     assert compare(record, copy.deepcopy(record)).identical
 
 
+def test_rerun_shows_the_code_commit_apart_and_reads_an_old_kernel_switch():
+    """Another commit is the code, not the numerics: its own line, not an environment
+    difference. An old record's generic_kernels=true (1 or reference, unknown which) and a
+    new one's "off" differ; its false and "off" are the same setting."""
+    record = {"parts": {"val": _scores([[5, 1], [0, 4]])}, "miou_all": 50.0,
+              "environment": {"git_commit": "abc123", "generic_kernels": True}}  # fmt: skip
+    again = copy.deepcopy(record)
+    again["environment"] = {"git_commit": "def456", "generic_kernels": "off"}
+    found = compare(record, again)
+    assert found.code_commit == ("abc123", "def456")
+    assert list(found.environment) == ["generic_kernels"]
+    text = "\n".join(found.lines())
+    assert "code commit (record -> rerun): 'abc123' -> 'def456'" in text
+    assert "  git_commit:" not in text
+    assert environment_difference({"generic_kernels": False}, {"generic_kernels": "off"}) == {}
+    assert environment_difference(
+        {"generic_kernels": "reference"}, {"generic_kernels": "generic"}
+    ) == {"generic_kernels": ("reference", "generic")}
+
+
 def test_environment_difference_sees_a_key_one_side_lacks():
     assert environment_difference({"a": 1}, {"a": 1, "b": {"c": 2}}) == {"b.c": (None, 2)}
     assert first_parting_epoch([{"epoch": 1, "loss": 1.0}], [{"epoch": 1, "loss": 1.0}]) is None

@@ -20,9 +20,22 @@ def flat(value: Any, prefix: str = "") -> dict[str, Any]:
     return {prefix[:-1]: value}
 
 
+# A record from before generic_kernels named its mode stored a bool: true was 1 or reference.
+_LEGACY_KERNELS = {False: "off", True: "generic or reference (a record of true)"}
+
+
+def flat_environment(environment: dict | None) -> dict[str, Any]:
+    """A record's environment as dotted keys, an old record's entries in today's terms."""
+    out = flat(environment or {})
+    kernels = out.get("generic_kernels")
+    if isinstance(kernels, bool):
+        out["generic_kernels"] = _LEGACY_KERNELS[kernels]
+    return out
+
+
 def environment_rows(records: list[dict]) -> tuple[list[str], list[list[str]]]:
     """(the entries that differ, one row per run set and environment: run set, seeds, values)."""
-    envs = [flat(r.get("environment") or {}) for r in records]
+    envs = [flat_environment(r.get("environment")) for r in records]
     keys = sorted({k for e in envs for k in e} - set(_IGNORED))
     differing = [k for k in keys if len({repr(e.get(k)) for e in envs}) > 1]
     rows: dict[tuple, list] = {}

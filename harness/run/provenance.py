@@ -12,7 +12,7 @@ import scipy
 import torch
 
 from harness import __version__, numerics
-from harness.compiled import generic_kernels
+from harness.compiled import generic_kernel_mode
 from harness.errors import HarnessError
 from harness.names import stable_hash
 
@@ -27,9 +27,9 @@ def environment(device: torch.device, nondeterministic: tuple[str, ...] = ()) ->
         "scipy": scipy.__version__,
         "platform": platform.platform(),
         "device": str(device),
-        # The CPU-only kernels or the path a GPU takes: equal numbers (tests/
-        # test_generic_kernels.py), so named here and not in the run-set digest.
-        "generic_kernels": generic_kernels(),
+        # The CPU-only kernels, the path a GPU takes or the reference pages: equal numbers
+        # (tests/test_generic_kernels.py), so named here and not in the run-set digest.
+        "generic_kernels": generic_kernel_mode(),
         "cpu_model": cpu_model(),
         "numerics": numerics.description(device.type, nondeterministic),
         "builds": builds(),

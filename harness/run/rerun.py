@@ -17,20 +17,22 @@ from typing import Any
 
 from harness.data.splits import Subset
 from harness.errors import HarnessError
-from harness.report.environment import flat
+from harness.report.environment import flat_environment
 from harness.run.records import read_record, verify_location
 
 # Environment entries that change on every run without touching the numbers.
 _VOLATILE = ("allow_dirty",)
+CODE_COMMIT = "git_commit"  # the code, shown apart: not a numerics difference
 
 
 @dataclass(frozen=True)
 class Comparison:
     cells: dict[str, int]  # per part: confusion cells that differ
     miou_change: float  # headline mIoU (absent classes counting 0), rerun minus record
-    environment: dict[str, tuple[Any, Any]]  # key: (record's, rerun's)
+    environment: dict[str, tuple[Any, Any]]  # key: (record's, rerun's), the commit apart
     loss_parts_at: int | None  # the first epoch whose training loss differs
     same_run_set: bool
+    code_commit: tuple[Any, Any] | None = None  # (record's, rerun's) where they differ
 
     @property
     def identical(self) -> bool:
@@ -49,6 +51,8 @@ class Comparison:
             head.append("the run-set digest differs (another code, data or configuration)")
         if self.loss_parts_at is not None:
             head.append(f"the training losses part at epoch {self.loss_parts_at}")
+        if self.code_commit is not None:
+            head.append("code commit (record -> rerun): {!r} -> {!r}".format(*self.code_commit))
         if self.environment:
             head.append("environment that differs (record -> rerun):")
             head += [f"  {k}: {a!r} -> {b!r}" for k, (a, b) in self.environment.items()]
@@ -59,7 +63,7 @@ class Comparison:
 
 def environment_difference(old: dict, new: dict) -> dict[str, tuple[Any, Any]]:
     """Every leaf of the two environments that differs (a key one lacks: None there)."""
-    a, b = flat(old or {}), flat(new or {})
+    a, b = flat_environment(old), flat_environment(new)
     keys = sorted((set(a) | set(b)) - set(_VOLATILE))
     return {k: (a.get(k), b.get(k)) for k in keys if a.get(k) != b.get(k)}
 
@@ -83,10 +87,13 @@ def compare(record: dict, rerun: dict) -> Comparison:
     cells = {
         p: _cells(s["confusion"], again[p]["confusion"]) for p, s in parts.items() if p in again
     }
+    environment = environment_difference(record.get("environment"), rerun.get("environment"))
+    commit = environment.pop(CODE_COMMIT, None)
     return Comparison(
         cells=cells,
         miou_change=round(float(rerun["miou_all"]) - float(record["miou_all"]), 4),
-        environment=environment_difference(record.get("environment"), rerun.get("environment")),
+        environment=environment,
+        code_commit=commit,
         loss_parts_at=first_parting_epoch(record.get("history"), rerun.get("history")),
         same_run_set=(record.get("run_set") or {}).get("digest")
         == (rerun.get("run_set") or {}).get("digest"),
