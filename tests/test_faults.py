@@ -971,7 +971,9 @@ def _patch_logits(monkeypatch, change) -> None:
 
     cls = type(get_method("waffleiron"))
     build = cls.build_model
-    monkeypatch.setattr(cls, "build_model", lambda self, c, s: _Changed(build(self, c, s), change))
+    monkeypatch.setattr(
+        cls, "build_model", lambda self, c, s, d: _Changed(build(self, c, s, d), change)
+    )
 
 
 @pytest.mark.parametrize(

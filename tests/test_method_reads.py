@@ -52,7 +52,7 @@ def few_reads(tmp_path, monkeypatch):
         recipe = f"{package_name}:few.yaml"
         reads = ("model.channels",)
 
-        def build_model(self, config: RunConfig, split) -> nn.Module:
+        def build_model(self, config: RunConfig, split, device=None) -> nn.Module:
             return nn.Linear(4, config.model.channels)
 
         def pipeline(self, config: RunConfig, split) -> InputPipeline:

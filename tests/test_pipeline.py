@@ -93,7 +93,7 @@ POINTWISE = """\
         recipe = "pointwise_plugin:pointwise.yaml"
         options = Options
 
-        def build_model(self, config, split):
+        def build_model(self, config, split, device=None):  # tiny: the CPU for every device
             o = self.options_of(config)
             channels = 4 if o.use_intensity else 3
             return nn.Sequential(nn.Conv1d(channels, o.width, 1), nn.ReLU(),
