@@ -231,6 +231,18 @@ def _value(value) -> str:
     return f"`{value}`"
 
 
+def _class_notes(cls) -> dict:
+    """_field_notes of one options dataclass, an inherited field's from its base's source
+    (the voxel methods' shared options, methods/voxel/options.py)."""
+    trailing, above = {}, []
+    for base in reversed([c for c in cls.__mro__ if dataclasses.is_dataclass(c)]):
+        module = inspect.getmodule(base)
+        notes = _field_notes(module, inspect.getsource(module)).get(base.__name__, ({}, []))
+        trailing.update(notes[0])
+        above += notes[1]
+    return {cls.__name__: (trailing, above)}
+
+
 def _key_table(section, cls, notes, choices, bookkeeping, last_only, title=None) -> list[str]:
     """The Markdown table of one dataclass's keys, `section.key` each, and the comment
     blocks above its fields."""
@@ -318,8 +330,7 @@ def config_reference() -> str:
         "",
     ]
     for name, method in _methods_with_options():
-        module = inspect.getmodule(method.options)
-        own = _field_notes(module, inspect.getsource(module))
+        own = _class_notes(method.options)
         lines += _key_table(config.OPTIONS, method.options, own, {}, set(), set(), f"`{name}`")
     return "\n".join(lines).rstrip("\n") + "\n"
 
