@@ -971,7 +971,9 @@ def _patch_logits(monkeypatch, change) -> None:
 
     cls = type(get_method("waffleiron"))
     build = cls.build_model
-    monkeypatch.setattr(cls, "build_model", lambda self, c, s: _Changed(build(self, c, s), change))
+    monkeypatch.setattr(
+        cls, "build_model", lambda self, c, s, d: _Changed(build(self, c, s, d), change)
+    )
 
 
 @pytest.mark.parametrize(
@@ -1197,6 +1199,19 @@ def test_model_sizes_beyond_memory_are_refused_before_allocating(toy_root, tmp_p
     assert "lower model.depth or model.channels" in _error(capsys)
     assert time.perf_counter() - start < 60
     _no_records(tmp_path / "results")
+
+
+def test_a_voxel_model_beyond_memory_is_refused_from_its_meta_model(capsys):
+    """Cylinder3D's weights grow as C^2 (55,853,366 at C = 32): at C = 2000 about
+    (2000 / 32)^2 times as many, counted without allocating one."""
+    argv = ["methods", "show", "cylinder3d", "--set", "model.channels=2000"]  # the authors' setup
+    start = time.perf_counter()
+    assert main(argv) == 2
+    err = _error(capsys)
+    assert "model.channels=2000" in err and "lower model.depth or model.channels" in err
+    counted = int(err.split("its ")[1].split(" parameters")[0].replace(",", ""))
+    assert abs(counted / (55_853_366 * (2000 / 32) ** 2) - 1) < 0.05
+    assert time.perf_counter() - start < 30
 
 
 def test_results_into_a_closed_pipe_ends_quietly(tmp_path):

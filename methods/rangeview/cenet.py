@@ -15,6 +15,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import ClassVar
 
+import torch
 from torch import nn
 
 from harness.config import (
@@ -29,7 +30,7 @@ from harness.config import (
 )
 from harness.data.splits import Split
 from harness.errors import ConfigError
-from harness.train.method import Method
+from harness.train.method import CPU, Method, building
 from methods.rangeview.cenet_augment import AugmentSwitches
 from methods.rangeview.cenet_loss import LossWeights, class_weights
 from methods.rangeview.cenet_network import ACTIVATIONS, CENetNetwork, stage_blocks
@@ -118,7 +119,9 @@ def sensor_statistics(options: CENetOptions, split: Split) -> SensorStatistics:
 
 
 def check_unused_keys(config: RunConfig) -> None:
-    """Refuse harness keys the range-image pipeline has no use for, rather than ignore them."""
+    """Refuse harness keys the range-image pipeline has no use for, rather than ignore them:
+    set by a recipe (Method.reads refuses them from --set only), or the harness's own
+    instance CutMix and PolarMix, which are not among the shared settings reads covers."""
     a, d = config.augment, config.data
     unsupported = [f"augment.{name}" for name in ("scale", "official_variant", "instance_cutmix",
                                                   "polarmix") if getattr(a, name)]  # fmt: skip
@@ -194,7 +197,7 @@ class CENet(Method):
     reads = ("model.depth", "model.channels", "augment.rotation", "augment.flip",
              "optim.lovasz_weight")  # fmt: skip
 
-    def build_model(self, config: RunConfig, split: Split) -> nn.Module:
+    def build_model(self, config: RunConfig, split: Split, device: torch.device = CPU) -> nn.Module:
         options = self.options_of(config)
         try:
             blocks = stage_blocks(config.model.depth)
@@ -204,10 +207,11 @@ class CENet(Method):
             raise ConfigError(
                 f"options.activation: {options.activation!r}; known: {', '.join(ACTIVATIONS)}"
             )
-        return CENetNetwork(
-            len(CHANNELS), len(split.classes) + options.unlabeled_output, config.model.channels,
-            blocks, options.activation, options.aux_heads,
-        )  # fmt: skip
+        with building(device):
+            return CENetNetwork(
+                len(CHANNELS), len(split.classes) + options.unlabeled_output, config.model.channels,
+                blocks, options.activation, options.aux_heads,
+            )  # fmt: skip
 
     def pipeline(self, config: RunConfig, split: Split) -> CENetPipeline:
         return CENetPipeline(cenet_data(self.options_of(config), config, split))
