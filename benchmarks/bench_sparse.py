@@ -1,12 +1,15 @@
 """The sparse convolutions of the voxel methods on real scans: the harness's backend against
 spconv's single-threaded CPU forward, per layer type, float32.
 
-Input: real PandaSet frames of the pandaset_002 split (--root, default ../shared/data/pandaset-002
-beside the repository) through each method's own input pipeline (Cylinder3D's cylindrical
-grid, 2DPASS*'s Cartesian voxels), one scan a batch, the models at the authors' sizes (the
-recipes' defaults). One forward of each backend's network records every sparse
-convolution's input (with the kernel maps it carries, so a layer that reuses a key's map
-reuses it here too); each layer is then timed on its own input:
+Input: real scans through each method's own input pipeline (Cylinder3D's cylindrical grid,
+2DPASS*'s Cartesian voxels), one scan a batch, the models at the authors' sizes (the
+recipes' defaults): pandaset_002's validation frames (--dataset pandaset, default root
+../shared/data/pandaset-002 beside the repository) or SemanticKITTI-format scans
+(--dataset semantickitti, kitti_standard's configuration; default root
+../shared/data/semantickitti-sample, whose one real scan is subsampled to 50 points). One
+forward of each backend's network records every sparse convolution's input (with the
+kernel maps it carries, so a layer that reuses a key's map reuses it here too); each layer
+is then timed on its own input:
 - forward (no grad) for both backends, summed per layer type (submanifold, strided,
   inverse; a 1x1x1 kernel counts as submanifold);
 - forward + backward (input and weight gradients) for the harness's backend only (spconv's
@@ -15,11 +18,12 @@ reuses it here too); each layer is then timed on its own input:
 The whole sparse network's forward is timed too. Backends run interleaved, --repeats
 rounds, medians printed, with ratios harness / spconv (below 1: the harness is faster).
 
-spconv's CPU build refuses a fused bias ("cpu don't support act and bias"): its biased
-layers (Cylinder3D's logits) run without it and the bias is added after the convolution.
+spconv's CPU build refuses a fused bias ("cpu don't support act and bias"); the spconv
+backend's convolutions (methods/voxel/sparse/backends.py) add it after the product on a
+CPU, so Cylinder3D's biased logits layer runs there too.
 
-Run: python benchmarks/bench_sparse.py [--methods cylinder3d 2dpass] [--root DIR]
-     [--scans 2] [--repeats 3] [--threads 1] [--device cpu|cuda] [--set KEY=VALUE ...]
+Run: python benchmarks/bench_sparse.py [--methods cylinder3d 2dpass] [--dataset pandaset|semantickitti]
+     [--root DIR] [--scans 2] [--repeats 3] [--threads 1] [--device cpu|cuda] [--set KEY=VALUE ...]
 spconv runs where it is installed (`pip install -e '.[sparse]'`), always on one thread.
 """
 
@@ -40,33 +44,41 @@ ROOT = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "pandase
 KINDS = {"SubMConv3d": "submanifold", "SparseConv3d": "strided", "SparseInverseConv3d": "inverse"}
 
 
-def real_batches(method_name: str, root: Path, scans: int, overrides: list[str]):
+DATASETS = {  # --dataset: (split whose config and frames are used, default root)
+    "pandaset": ("pandaset_002", ROOT),
+    "semantickitti": ("kitti_standard", ROOT.parent / "semantickitti-sample"),
+}
+
+
+def dataset_frames(dataset: str, split, root: Path, scans: int):
+    """The first `scans` frames: pandaset_002's validation scans, or every SemanticKITTI-format
+    scan under root/sequences (the shared sample is one real scan of sequence 00, which no
+    split's part lists alone)."""
+    from harness.data.dataset import FrameRef, part_frames
+    from harness.data.readers import reader_for
+
+    if dataset == "pandaset":
+        return part_frames(split, root, ("val",))[:scans]
+    reader = reader_for(split.dataset)
+    sequences = sorted(p.name for p in (root / "sequences").iterdir() if p.is_dir())
+    frames = [FrameRef(seq, f) for seq in sequences for f in reader.list_frames(root, seq)]
+    return frames[:scans]
+
+
+def real_batches(method_name: str, dataset: str, root: Path, scans: int, overrides: list[str]):
     """The method, its config (the authors' sizes) and `scans` one-scan evaluation batches."""
-    from harness.data.dataset import EvaluationSet, part_frames
+    from harness.data.dataset import EvaluationSet
     from harness.data.splits import load_split
     from harness.train.method import get_method, resolve_config
 
-    split = load_split("pandaset_002")
+    split = load_split(DATASETS[dataset][0])
     method = get_method(method_name)
     config = resolve_config(method, split, overrides)
     pipeline = method.pipeline(config, split)
-    frames = part_frames(split, root, ("val",))[:scans]
+    frames = dataset_frames(dataset, split, root, scans)
     items = EvaluationSet(split, root, frames, pipeline)
     batches = [pipeline.collate([items[i].votes[0]]) for i in range(len(frames))]
     return method, config, split, pipeline, batches
-
-
-def _add_bias_after(model: torch.nn.Module) -> None:
-    """spconv's CPU build refuses a fused bias: run its biased convolutions without one
-    and add the bias to their output."""
-    for module in model.modules():
-        if type(module).__name__ in KINDS and module.bias is not None:
-            bias = module.bias
-            module.bias = None
-            module.register_parameter("bias_after", bias)
-            module.register_forward_hook(
-                lambda layer, _, out: out.replace_feature(out.features + layer.bias_after)
-            )
 
 
 def build(method, config, split, backend: str, state: dict | None):
@@ -74,8 +86,6 @@ def build(method, config, split, backend: str, state: dict | None):
     model = method.build_sparse_model(sparse_modules(backend), config, split)
     if state is not None:
         model.load_state_dict(state)
-    if backend == "spconv":
-        _add_bias_after(model)
     return model.eval()
 
 
@@ -153,7 +163,9 @@ def map_times(calls) -> dict[str, float]:
 
 def bench_method(name: str, args: argparse.Namespace) -> None:
     scans, repeats, threads, device = args.scans, args.repeats, args.threads, args.device
-    method, config, split, pipeline, batches = real_batches(name, args.root, scans, args.set)
+    method, config, split, pipeline, batches = real_batches(
+        name, args.dataset, args.root, scans, args.set
+    )
     batches = [batch.to(device) for batch in batches]
     backends = ["harness"] + (["spconv"] if spconv_available() else [])
     harness_model = build(method, config, split, "harness", None)
@@ -196,8 +208,12 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--methods", nargs="+", default=["cylinder3d", "2dpass"],
                         help="voxel methods whose networks and inputs are timed")  # fmt: skip
-    parser.add_argument("--root", type=Path, default=ROOT,
-                        help="the PandaSet frames of pandaset_002 (default: %(default)s)")  # fmt: skip
+    parser.add_argument("--dataset", choices=sorted(DATASETS), default="pandaset",
+                        help="real scans: pandaset_002's validation frames (config of pandaset_002) "
+                        "or SemanticKITTI-format scans (config of kitti_standard)")  # fmt: skip
+    parser.add_argument("--root", type=Path, default=None,
+                        help="the dataset's folder (default: ../shared/data/pandaset-002 or "
+                        "../shared/data/semantickitti-sample beside the repository)")  # fmt: skip
     parser.add_argument("--scans", type=int, default=2, help="real validation scans, one a batch")
     parser.add_argument("--repeats", type=int, default=3, help="interleaved rounds per scan")
     parser.add_argument("--threads", type=int, default=1, help="threads of the harness's backend")
@@ -205,8 +221,9 @@ def main() -> None:
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                         help="a config override for every method (default: the authors' sizes)")  # fmt: skip
     args = parser.parse_args()
+    args.root = args.root or DATASETS[args.dataset][1]
     if not args.root.is_dir():
-        raise SystemExit(f"--root {args.root}: not a directory (the pandaset-002 frames)")
+        raise SystemExit(f"--root {args.root}: not a directory (the {args.dataset} scans)")
     if not spconv_available():
         print("spconv: not installed (pip install -e '.[sparse]'); the harness's backend only")
     for name in args.methods:

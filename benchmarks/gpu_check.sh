@@ -46,6 +46,7 @@ echo "== 4. sparse convolution backends on CUDA: ours on CUDA against the CPU (f
 echo "   repeatable), spconv against ours where installed (pip install -e '.[sparse]'), and timings"
 step 120 python -m pytest -q tests/test_sparse_conv.py -p no:cacheprovider
 step 90 python benchmarks/bench_sparse.py --device cuda --threads 16
+step 30 python benchmarks/bench_sparse.py --device cuda --threads 16 --dataset semantickitti --scans 1
 echo "== 5. the estimate (harness methods show --estimate) against the GPU's peak allocation,"
 echo "   WaffleIron at the paper's size (batch 4 x 20,000 points, L = 48, C = 256)"
 step 60 python benchmarks/estimate_check.py --device cuda

@@ -9,6 +9,7 @@ import pytest
 import torch
 import torch.nn.functional as F
 
+from harness.compiled import GENERIC_KERNELS
 from methods.voxel.sparse import BACKENDS, convolution, default_backend, sparse_modules
 from methods.voxel.sparse import kernel_map as kernel_map_module
 from methods.voxel.sparse.kernel_map import strided_map, submanifold_map, transposed_map
@@ -313,6 +314,41 @@ def test_no_offset_adds_twice_into_one_row():
             assert len(torch.unique(out_rows)) == len(out_rows)
 
 
+def _fast_and_generic(monkeypatch, dtype):
+    """Outputs and input and weight gradients of a submanifold, a strided, an inverse and
+    a 1x1x1 layer, on the CPU path and on the generic one (HARNESS_GENERIC_KERNELS=1)."""
+    features, sites = _random_input(seed=33, channels=16, shape=(12, 12, 8), fraction=0.4)
+    torch.manual_seed(34)
+    net = harness.SparseSequential(
+        harness.SubMConv3d(16, 24, 3, indice_key="s"),
+        harness.SparseConv3d(24, 24, 3, stride=2, padding=1, indice_key="down"),
+        harness.SparseInverseConv3d(24, 16, 3, indice_key="down"),
+        harness.SubMConv3d(16, 8, 1),
+    ).to(dtype)
+    runs = []
+    for generic in ("0", "1"):
+        monkeypatch.setenv(GENERIC_KERNELS, generic)
+        x = features.detach().to(dtype).requires_grad_()
+        out = net(harness.SparseConvTensor(x, sites, (12, 12, 8), 2)).features
+        probe = torch.randn(out.shape, generator=torch.Generator().manual_seed(35)).to(dtype)
+        grads = torch.autograd.grad((out * probe).sum(), [x, *net.parameters()])
+        runs.append([out, *grads])
+    return runs
+
+
+def test_the_cpu_path_equals_the_generic_one_bitwise_in_float64(monkeypatch):
+    """The compiled scatter (methods/shared/rows.py) adds the same rows in the same order
+    as index_add_, and float64 products are torch's on both paths: equal to the bit."""
+    fast, generic = _fast_and_generic(monkeypatch, torch.float64)
+    assert all(torch.equal(a, b) for a, b in zip(fast, generic))
+
+
+def test_the_cpu_path_equals_the_generic_one_in_float32(monkeypatch):
+    """float32 products through oneDNN on the CPU path, torch.mm on the generic one."""
+    fast, generic = _fast_and_generic(monkeypatch, torch.float32)
+    assert all(_relative(a, b) <= 1e-5 for a, b in zip(fast, generic))
+
+
 @pytest.mark.parametrize(("kernel", "dilation"), [((3, 3, 3), (1, 1, 1)), ((3, 1, 5), (2, 1, 1))])
 def test_the_dense_table_and_the_binary_search_find_the_same_neighbours(
     monkeypatch, kernel, dilation
@@ -411,12 +447,15 @@ SPCONV_CASES = [
 ]
 
 
+@pytest.mark.parametrize("mode", ["train", "eval"])
 @pytest.mark.parametrize(("kind", "options"), SPCONV_CASES)
-def test_forward_equals_spconv_single_threaded(spconv, kind, options):
+def test_forward_equals_spconv_single_threaded(spconv, kind, options, mode):
+    """With a bias: in eval mode spconv 2.3.8's CPU build refuses to fuse one ("cpu don't
+    support act and bias"); the namespace's layers add it after the product."""
     features, sites = _random_input(seed=17, channels=8)
     features = features.detach().float()
-    ours = getattr(harness, kind)(8, 6, **options)
-    theirs = getattr(spconv, kind)(8, 6, **options)
+    ours = getattr(harness, kind)(8, 6, **options).train(mode == "train")
+    theirs = getattr(spconv, kind)(8, 6, **options).train(mode == "train")
     theirs.load_state_dict(ours.state_dict())
     out = ours(harness.SparseConvTensor(features, sites, SHAPE, 2))
     reference = theirs(spconv.SparseConvTensor(features, sites, list(SHAPE), 2))

@@ -20,7 +20,13 @@ from harness.train.method import Method
 from harness.train.pipeline import InputPipeline
 from methods.voxel.batch import VoxelBatch, VoxelSample, collate_voxels
 from methods.voxel.input import AuthorAugment
-from methods.voxel.sparse import BACKENDS, default_backend, sparse_modules, spconv_cpu_threads
+from methods.voxel.sparse import (
+    BACKENDS,
+    default_backend,
+    sparse_modules,
+    spconv_available,
+    spconv_cpu_threads,
+)
 
 AUTO = "auto"
 
@@ -55,6 +61,11 @@ def check_backend(name: str) -> str:
     if name != AUTO and name not in BACKENDS:
         raise ConfigError(
             f"options.sparse_backend: {name!r}; choose one of {AUTO}, {', '.join(BACKENDS)}"
+        )
+    if name == "spconv" and not spconv_available():
+        raise ConfigError(
+            "options.sparse_backend=spconv: spconv is not installed (pip install -e '.[sparse]');"
+            " use harness or auto"
         )
     return name
 

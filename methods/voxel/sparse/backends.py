@@ -26,6 +26,7 @@ _NAMES = (
     "SparseConvTensor", "SubMConv3d", "SparseConv3d", "SparseInverseConv3d", "SparseConvTranspose3d",
     "SparseModule", "SparseSequential",
 )  # fmt: skip
+_CONVOLUTIONS = ("SubMConv3d", "SparseConv3d", "SparseInverseConv3d", "SparseConvTranspose3d")
 
 
 @functools.cache
@@ -45,7 +46,29 @@ def _spconv_module():
             super().__init__(features, indices.contiguous(), *args, **kwargs)
 
     names = {name: getattr(spconv, name) for name in _NAMES}
-    return SimpleNamespace(**{**names, "SparseConvTensor": SparseConvTensor})
+    convolutions = {name: _bias_after(names[name]) for name in _CONVOLUTIONS}
+    return SimpleNamespace(**{**names, **convolutions, "SparseConvTensor": SparseConvTensor})
+
+
+def _bias_after(convolution: type) -> type:
+    """spconv's convolution class whose bias, on a CPU, is added after the product: spconv
+    2.3.8's CPU build refuses a fused bias ("cpu don't support act and bias"), so a biased
+    layer (Cylinder3D's logits) could not run there at all. The sum is the harness
+    backend's (product, then + bias). On CUDA spconv fuses it, as before."""
+
+    def forward(self, input, add_input=None):
+        if self.bias is None or input.features.is_cuda:
+            return convolution.forward(self, input, add_input)
+        out = self._conv_forward(
+            self.training, input, self.weight, None, add_input, name=self.name,
+            sparse_unique_name=self._sparse_unique_name, act_type=self.act_type,
+            act_alpha=self.act_alpha, act_beta=self.act_beta,
+        )  # fmt: skip
+        return out.replace_feature(out.features + self.bias)
+
+    return type(
+        convolution.__name__, (convolution,), {"forward": forward, "__doc__": _bias_after.__doc__}
+    )
 
 
 def spconv_available() -> bool:

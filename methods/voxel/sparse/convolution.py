@@ -29,12 +29,16 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import ClassVar
 
 import torch
 from torch import nn
 from torch.autograd.function import once_differentiable
 
+from harness.compiled import generic_kernels
 from methods.shared.autocast import autocast_backward, autocast_forward
+from methods.shared.linear import linear
+from methods.shared.rows import add_rows
 from methods.voxel.sparse.kernel_map import (
     KernelMap,
     Triple,
@@ -81,9 +85,7 @@ class _GatherProductScatter(torch.autograd.Function):
         else:
             out = _rows_mm(features, transposed[centre])
         for offset, in_rows, out_rows in _gathered_offsets(kernel_map):
-            out.index_add_(
-                0, out_rows, _rows_mm(features.index_select(0, in_rows), transposed[offset])
-            )
+            add_rows(out, out_rows, _rows_mm(features.index_select(0, in_rows), transposed[offset]))
         ctx.save_for_backward(features, weight)
         ctx.kernel_map = kernel_map
         return out
@@ -111,7 +113,7 @@ class _GatherProductScatter(torch.autograd.Function):
             if need_weight:
                 grad_weight[offset] = features.index_select(0, in_rows).T @ grad_rows
             if need_features:
-                grad_features.index_add_(0, in_rows, _rows_mm(grad_rows, weight[offset]))
+                add_rows(grad_features, in_rows, _rows_mm(grad_rows, weight[offset]))
         return grad_features, grad_weight, None
 
 
@@ -127,7 +129,7 @@ def _rows_mm(rows: torch.Tensor, matrix_t: torch.Tensor) -> torch.Tensor:
     the outputs were bitwise equal on 1 and 2 threads on every shape tried (a test checks
     it). Weight gradients, a reduction over the rows that oneDNN does split between
     threads, stay on torch.mm."""
-    on_onednn = rows.device.type == "cpu" and rows.dtype == torch.float32
+    on_onednn = rows.device.type == "cpu" and rows.dtype == torch.float32 and not generic_kernels()
     if _ONEDNN and on_onednn and rows.shape[0] * rows.shape[1] * len(matrix_t) >= _ONEDNN_WORK:
         return torch.ops.mkldnn._linear_pointwise(rows, matrix_t, None, "none", [], "")
     return rows @ matrix_t.T
@@ -217,7 +219,8 @@ class SparseConvolution(SparseModule):
                 f" the layer expects {self.in_channels}"
             )
         if self.conv1x1:
-            features = input.features @ self.weight.reshape(self.in_channels, self.out_channels)
+            matrix = self.weight.reshape(self.in_channels, self.out_channels)
+            features = linear(input.features, matrix.T)  # through oneDNN on a CPU
             return self._output(
                 input, features, input.indices, input.spatial_shape, input.indice_dict
             )
@@ -290,25 +293,28 @@ class SparseConvolution(SparseModule):
         return kernel_map, indice_dict
 
 
-class SubMConv3d(SparseConvolution):
+class _SpconvConvolution(SparseConvolution):
+    """spconv's signature (in, out, kernel_size, stride, padding, dilation, groups, bias,
+    indice_key); a subclass names its kind in KIND."""
+
+    KIND: ClassVar[dict[str, bool]] = {}
+
     def __init__(self, in_channels, out_channels, kernel_size, stride=1, padding=0, dilation=1,
                  groups=1, bias=True, indice_key=None):  # fmt: skip
         super().__init__(in_channels, out_channels, kernel_size, stride, padding, dilation,
-                         groups, bias, indice_key, subm=True)  # fmt: skip
+                         groups, bias, indice_key, **self.KIND)  # fmt: skip
 
 
-class SparseConv3d(SparseConvolution):
-    def __init__(self, in_channels, out_channels, kernel_size, stride=1, padding=0, dilation=1,
-                 groups=1, bias=True, indice_key=None):  # fmt: skip
-        super().__init__(in_channels, out_channels, kernel_size, stride, padding, dilation,
-                         groups, bias, indice_key)  # fmt: skip
+class SubMConv3d(_SpconvConvolution):
+    KIND: ClassVar[dict[str, bool]] = {"subm": True}
 
 
-class SparseConvTranspose3d(SparseConvolution):
-    def __init__(self, in_channels, out_channels, kernel_size, stride=1, padding=0, dilation=1,
-                 groups=1, bias=True, indice_key=None):  # fmt: skip
-        super().__init__(in_channels, out_channels, kernel_size, stride, padding, dilation,
-                         groups, bias, indice_key, transposed=True)  # fmt: skip
+class SparseConv3d(_SpconvConvolution):
+    pass
+
+
+class SparseConvTranspose3d(_SpconvConvolution):
+    KIND: ClassVar[dict[str, bool]] = {"transposed": True}
 
 
 class SparseInverseConv3d(SparseConvolution):
