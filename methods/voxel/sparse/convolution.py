@@ -131,7 +131,7 @@ def _rows_mm(rows: torch.Tensor, matrix_t: torch.Tensor) -> torch.Tensor:
     threads, stay on torch.mm."""
     on_onednn = rows.device.type == "cpu" and rows.dtype == torch.float32 and not generic_kernels()
     if _ONEDNN and on_onednn and rows.shape[0] * rows.shape[1] * len(matrix_t) >= _ONEDNN_WORK:
-        return torch.ops.mkldnn._linear_pointwise(rows, matrix_t, None, "none", [], "")
+        return torch.ops.mkldnn._linear_pointwise(rows, matrix_t.contiguous(), None, "none", [], "")
     return rows @ matrix_t.T
 
 
@@ -226,7 +226,8 @@ class SparseConvolution(SparseModule):
             )
         kernel_map, indice_dict = self._kernel_map(input)
         matrices = self.weight.reshape(self.out_channels, -1, self.in_channels).permute(1, 2, 0)
-        features = _GatherProductScatter.apply(input.features, matrices.contiguous(), kernel_map)
+        # a view: the forward copies the weight once, in the layout its products read
+        features = _GatherProductScatter.apply(input.features, matrices, kernel_map)
         return self._output(
             input, features, kernel_map.out_indices, kernel_map.out_spatial_shape, indice_dict
         )
