@@ -350,17 +350,21 @@ def test_the_cpu_path_equals_the_generic_one_in_float32(monkeypatch):
 
 
 @pytest.mark.parametrize(("kernel", "dilation"), [((3, 3, 3), (1, 1, 1)), ((3, 1, 5), (2, 1, 1))])
-def test_the_dense_table_and_the_binary_search_find_the_same_neighbours(
+def test_the_merge_the_dense_table_and_the_binary_search_find_the_same_neighbours(
     monkeypatch, kernel, dilation
 ):
-    """Small grids look neighbours up in a dense table, large ones by binary search."""
+    """On a CPU neighbours are found by a compiled merge; on the generic path small grids
+    look them up in a dense table, large ones by binary search."""
     _, sites = _random_input(seed=21, fraction=0.4)
+    merged = submanifold_map(sites, SHAPE, kernel, dilation)
+    monkeypatch.setenv(GENERIC_KERNELS, "1")
     dense = submanifold_map(sites, SHAPE, kernel, dilation)
     monkeypatch.setattr(kernel_map_module, "_DENSE_CELLS", 0)
     searched = submanifold_map(sites, SHAPE, kernel, dilation)
     assert sum(map(len, dense.in_rows)) > 3 * len(sites)  # neighbours were found
-    for ours, theirs in [(dense.in_rows, searched.in_rows), (dense.out_rows, searched.out_rows)]:
-        assert all(torch.equal(a, b) for a, b in zip(ours, theirs, strict=True))
+    for other in (merged, searched):
+        for ours, theirs in [(dense.in_rows, other.in_rows), (dense.out_rows, other.out_rows)]:
+            assert all(torch.equal(a, b) for a, b in zip(ours, theirs, strict=True))
 
 
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="no CUDA device")

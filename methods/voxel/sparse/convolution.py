@@ -7,10 +7,14 @@ multiply by that offset's (in x out) matrix and scatter-add into the output rows
 plain torch on any device; the gradient is written out (`_GatherProductScatter`) so
 that backward gathers again instead of keeping K gathered copies of the input. The
 products are the time (about 90% of a real scan's forward on a CPU): float32 products of
-many rows go through oneDNN's matmul, about twice MKL's sgemm there (`_rows_mm`).
+many rows go through oneDNN's matmul, about twice MKL's sgemm there (`_rows_mm`), and so
+do the 1x1x1 layers' (methods/shared/linear.py). On a CPU the scatter is one compiled
+loop (methods/shared/rows.py: torch's `index_add_` calls its add once per row, twice the
+loop's time on 64 channels); elsewhere, and under HARNESS_GENERIC_KERNELS=1 (the reference
+path, tested equal), it is `index_add_`.
 
 Determinism: within one offset each output row (and each input row) appears at most
-once (kernel_map.py), so no `index_add_` ever adds two values into one element, and
+once (kernel_map.py), so no scatter ever adds two values into one element, and
 the offsets are added in a fixed order. The sums therefore come out bitwise the same on
 every run and every device, atomics (CUDA's index_add_) included.
 

@@ -30,6 +30,8 @@ from dataclasses import dataclass
 
 import torch
 
+from harness.compiled import generic_kernels, jit
+
 Triple = tuple[int, int, int]
 
 
@@ -116,10 +118,18 @@ _DENSE_CELLS = 1 << 24
 
 def _lookup(sorted_keys: torch.Tensor, wanted: torch.Tensor):
     """(position in sorted_keys of each wanted key, whether it is there). wanted lies in
-    [0, the largest key]. A dense table of the keys' range where it is small enough (one
-    read per query instead of a binary search's ~17), else a binary search."""
+    [0, the largest key], each row sorted. On a CPU one compiled merge of each row with the
+    keys (both sorted: 2N steps a row; 2DPASS*'s scale-2 grid, 62 M cells, took 38 ms a map
+    by binary search on a real scan); elsewhere (and under HARNESS_GENERIC_KERNELS=1) a
+    dense table of the keys' range where it is small enough (one read per query instead of
+    a binary search's ~17), else a binary search."""
     if not len(sorted_keys):
         return torch.zeros_like(wanted), torch.zeros_like(wanted, dtype=torch.bool)
+    if sorted_keys.device.type == "cpu" and not generic_kernels():
+        found = torch.empty_like(wanted)
+        hit = torch.empty_like(wanted, dtype=torch.bool)
+        _merge(sorted_keys.numpy(), wanted.contiguous().numpy(), found.numpy(), hit.numpy())
+        return found, hit
     cells = int(sorted_keys[-1]) + 1
     if cells <= _DENSE_CELLS:
         table = torch.full((cells,), -1, dtype=torch.int32, device=sorted_keys.device)
@@ -128,6 +138,18 @@ def _lookup(sorted_keys: torch.Tensor, wanted: torch.Tensor):
         return found, found >= 0
     found = torch.searchsorted(sorted_keys, wanted).clamp(max=len(sorted_keys) - 1)
     return found, sorted_keys[found] == wanted
+
+
+@jit
+def _merge(keys, wanted, found, hit):
+    for row in range(wanted.shape[0]):
+        j = 0
+        for i in range(wanted.shape[1]):
+            query = wanted[row, i]
+            while j < keys.shape[0] and keys[j] < query:
+                j += 1
+            found[row, i] = j if j < keys.shape[0] else 0
+            hit[row, i] = j < keys.shape[0] and keys[j] == query
 
 
 def submanifold_map(
