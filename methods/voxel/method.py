@@ -208,7 +208,8 @@ class VoxelMethod(Method):
         if backend == "spconv" and device_type == "cpu":
             raise ConfigError(
                 "options.sparse_backend=spconv: spconv cannot train on a CPU (its CPU build has "
-                "no backward); use harness or auto there, or --device cuda"
+                "no backward); use harness or auto there, or --device cuda (benchmarks/bench_sparse.py"
+                " times its CPU forward)"
             )
         return {"sparse_backend": default_backend(device_type) if backend == AUTO else backend}
 
