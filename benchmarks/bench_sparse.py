@@ -23,7 +23,8 @@ backend's convolutions (methods/voxel/sparse/backends.py) add it after the produ
 CPU, so Cylinder3D's biased logits layer runs there too.
 
 Run: python benchmarks/bench_sparse.py [--methods cylinder3d 2dpass] [--dataset pandaset|semantickitti]
-     [--root DIR] [--scans 2] [--repeats 3] [--threads 1] [--device cpu|cuda] [--set KEY=VALUE ...]
+     [--root DIR] [--scans 2] [--repeats 3] [--threads 1] [--device cpu|cuda] [--profile]
+     [--set KEY=VALUE ...]
 spconv runs where it is installed (`pip install -e '.[sparse]'`), always on one thread.
 """
 
@@ -161,6 +162,16 @@ def map_times(calls) -> dict[str, float]:
     return totals
 
 
+def profile_layers(calls) -> None:
+    """torch's profiler over one forward of every recorded layer of the harness's backend
+    (the compiled loops show inside _GatherProductScatter's own time)."""
+    from torch.profiler import profile
+
+    with profile() as prof:
+        layer_times(calls, False)
+    print(prof.key_averages().table(sort_by="self_cpu_time_total", row_limit=12))
+
+
 def bench_method(name: str, args: argparse.Namespace) -> None:
     scans, repeats, threads, device = args.scans, args.repeats, args.threads, args.device
     method, config, split, pipeline, batches = real_batches(
@@ -191,6 +202,8 @@ def bench_method(name: str, args: argparse.Namespace) -> None:
                     for kind, s in map_times(calls[backend]).items():
                         samples[f"{backend} {kind} kernel map"].append(s)
     torch.set_num_threads(threads)
+    if args.profile:
+        profile_layers(calls["harness"])
     median = {key: statistics.median(values) for key, values in samples.items()}
     print(f"\n{name}: {len(batches)} real scans ({', '.join(map(str, sites))} input voxels), "
           f"{repeats} interleaved repeats, {device}, harness on {threads} thread(s), spconv on 1;"
@@ -214,10 +227,14 @@ def main() -> None:
     parser.add_argument("--root", type=Path, default=None,
                         help="the dataset's folder (default: ../shared/data/pandaset-002 or "
                         "../shared/data/semantickitti-sample beside the repository)")  # fmt: skip
-    parser.add_argument("--scans", type=int, default=2, help="real validation scans, one a batch")
+    parser.add_argument(
+        "--scans", type=int, default=2, help="real scans (the first ones), one a batch"
+    )
     parser.add_argument("--repeats", type=int, default=3, help="interleaved rounds per scan")
     parser.add_argument("--threads", type=int, default=1, help="threads of the harness's backend")
     parser.add_argument("--device", type=torch.device, default="cpu", help="cpu or cuda")
+    parser.add_argument("--profile", action="store_true",
+                        help="also print torch's profile of our layers' forward on the last scan")  # fmt: skip
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                         help="a config override for every method (default: the authors' sizes)")  # fmt: skip
     args = parser.parse_args()
