@@ -15,6 +15,7 @@ from __future__ import annotations
 import contextlib
 import functools
 import importlib
+import warnings
 from types import SimpleNamespace
 
 import torch
@@ -33,7 +34,10 @@ _CONVOLUTIONS = ("SubMConv3d", "SparseConv3d", "SparseInverseConv3d", "SparseCon
 def _spconv_module():
     """spconv.pytorch's names, or the ImportError that says why not."""
     try:
-        spconv = importlib.import_module("spconv.pytorch")
+        # its build tools warn of a deprecation on import, which would break a one-line error
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", DeprecationWarning)
+            spconv = importlib.import_module("spconv.pytorch")
     except ImportError as error:
         return error
 
