@@ -119,7 +119,7 @@ _DENSE_CELLS = 1 << 24
 def _lookup(sorted_keys: torch.Tensor, wanted: torch.Tensor):
     """(position in sorted_keys of each wanted key, whether it is there). wanted lies in
     [0, the largest key], each row sorted. On a CPU one compiled merge of each row with the
-    keys (both sorted: 2N steps a row; 2DPASS*'s scale-2 grid, 62 M cells, took 38 ms a map
+    keys (both sorted: 2N steps a row; 2DPASS*'s grids past the dense table's size took 38 ms a map
     by binary search on a real scan); elsewhere (and under HARNESS_GENERIC_KERNELS=1) a
     dense table of the keys' range where it is small enough (one read per query instead of
     a binary search's ~17), else a binary search."""
