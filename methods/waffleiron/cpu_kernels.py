@@ -77,29 +77,8 @@ def column_moments(rows: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """Per-column mean and biased variance of rows (M, C), float, no gradient: one pass
     summing in fp64, shifted by the first row so that no large mean cancels. torch's
     fp64 sums took 2.9 ms on 26 k x 32 rows (a conversion pass and three more), this 0.3."""
-    mean = np.empty(rows.shape[1])
-    var = np.empty(rows.shape[1])
-    _column_moments(rows.detach().contiguous().numpy(), mean, var)
-    return torch.from_numpy(mean), torch.from_numpy(var)
-
-
-@jit
-def _column_moments(rows, mean, var):
-    count, channels = rows.shape
-    shift = np.empty(channels)
-    sums = np.zeros(channels)
-    squares = np.zeros(channels)
-    for c in range(channels):
-        shift[c] = rows[0, c] if count else 0.0
-    for i in range(count):
-        for c in range(channels):
-            x = rows[i, c] - shift[c]
-            sums[c] += x
-            squares[c] += x * x
-    for c in range(channels):
-        m = sums[c] / count
-        mean[c] = shift[c] + m
-        var[c] = max(squares[c] / count - m * m, 0.0)
+    mean, second = _shifted_products(rows, diagonal=True)
+    return torch.from_numpy(mean), torch.from_numpy(np.maximum(np.diagonal(second), 0.0))
 
 
 def weighted_cell_sums(
@@ -131,33 +110,48 @@ def column_covariance(rows: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """Per-column mean (C,) and biased covariance (C, C) of rows (M, C), float, no gradient,
     in float64: one pass, shifted by the first row as `column_moments` is. torch's
     float64 conversion, centring and product took 27 ms on 422 k x 5 differences, this 3."""
-    mean = np.empty(rows.shape[1])
-    cov = np.empty((rows.shape[1], rows.shape[1]))
-    _column_covariance(rows.detach().contiguous().numpy(), mean, cov)
+    mean, cov = _shifted_products(rows, diagonal=False)
     return torch.from_numpy(mean), torch.from_numpy(cov)
 
 
+def _shifted_products(rows: torch.Tensor, diagonal: bool) -> tuple[np.ndarray, np.ndarray]:
+    mean = np.empty(rows.shape[1])
+    second = np.zeros((rows.shape[1], rows.shape[1]))
+    _column_products(rows.detach().contiguous().numpy(), mean, second, diagonal)
+    return mean, second
+
+
 @jit
-def _column_covariance(rows, mean, cov):
+def _column_products(rows, mean, second, diagonal):
+    """The mean of each column and the biased covariance of each pair (a, b), b <= a
+    (only b == a where `diagonal`: the variances), mirrored into second[b, a]; summed in
+    float64 after shifting by the first row. The variances alone take one pass over each
+    row that vectorises (the pairs' loop took 5.8 times as long for them)."""
     count, channels = rows.shape
     shift = np.empty(channels)
     sums = np.zeros(channels)
-    products = np.zeros((channels, channels))
+    squares = np.zeros(channels)
     x = np.empty(channels)
     for c in range(channels):
         shift[c] = rows[0, c] if count else 0.0
     for i in range(count):
+        if diagonal:
+            for c in range(channels):
+                v = rows[i, c] - shift[c]
+                sums[c] += v
+                squares[c] += v * v
+            continue
         for c in range(channels):
             x[c] = rows[i, c] - shift[c]
             sums[c] += x[c]
         for a in range(channels):
             for b in range(a + 1):
-                products[a, b] += x[a] * x[b]
+                second[a, b] += x[a] * x[b]
     for a in range(channels):
-        m = sums[a] / count
-        mean[a] = shift[a] + m
-    for a in range(channels):
-        for b in range(a + 1):
-            c = products[a, b] / count - (sums[a] / count) * (sums[b] / count)
-            cov[a, b] = c
-            cov[b, a] = c
+        mean[a] = shift[a] + sums[a] / count
+        if diagonal:
+            second[a, a] = squares[a]
+        for b in range(a if diagonal else 0, a + 1):
+            c = second[a, b] / count - (sums[a] / count) * (sums[b] / count)
+            second[a, b] = c
+            second[b, a] = c
