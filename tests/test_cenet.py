@@ -276,3 +276,21 @@ def test_bad_options_are_named(toy_pipeline):
         resolve_config(method, split, ["options.knn_search=4"])
     with pytest.raises(ConfigError, match="options.activation"):
         method.build_model(resolve_config(method, split, ["options.activation=relu6"]), split)
+
+
+@pytest.mark.parametrize(
+    ("method", "override", "named"),
+    [
+        ("cenet-official", ["model.channels=64"], "model.channels=64"),
+        ("frnet-official", ["model.depth=18", "model.channels=128"], "model.depth=18"),
+    ],
+)
+def test_an_official_range_view_method_refuses_another_size(method, override, named, monkeypatch):
+    """Before their checkout is looked for: a missing one would be the other error."""
+    monkeypatch.delenv("HARNESS_OFFICIAL_CENET", raising=False)
+    monkeypatch.delenv("HARNESS_OFFICIAL_FRNET", raising=False)
+    chosen = get_method(method)
+    split = load_split("toy")
+    config = resolve_config(chosen, split, override)
+    with pytest.raises(ConfigError, match=f"{method}: the authors' model is .*; got {named}$"):
+        chosen.build_model(config, split)

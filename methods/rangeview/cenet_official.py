@@ -10,12 +10,11 @@ from pathlib import Path
 import torch
 from torch import nn
 
-from harness.config import RunConfig
-from harness.data.splits import Split
 from harness.errors import HarnessError
 from methods.rangeview.cenet import OFFICIAL_PARAMETERS, CENet
 from methods.rangeview.cenet_network import stage_blocks
-from methods.shared.official import OfficialAdapter, OfficialCode
+from methods.rangeview.official_size import SizedOfficialAdapter
+from methods.shared.official import OfficialCode
 
 CENET_CODE = OfficialCode(
     "CENet (huixiancheng/CENet)", "HARNESS_OFFICIAL_CENET", "modules.network.ResNet",
@@ -78,19 +77,15 @@ def build_official_cenet(
     return OfficialCENetHeads(model)
 
 
-class CENetOfficial(OfficialAdapter, CENet):
+class CENetOfficial(SizedOfficialAdapter, CENet):
     name = "cenet-official"
     summary = "CENet from the authors' code (HARNESS_OFFICIAL_CENET), harness data/loss/metric"
     official = CENET_CODE
+    authors_size = {"channels": OFFICIAL_CENET_WIDTH}
 
-    def build_model(self, config: RunConfig, split: Split) -> nn.Module:
-        options = self.options_of(config)
-        if config.model.channels != OFFICIAL_CENET_WIDTH:
-            raise HarnessError(
-                f"cenet-official: the authors' model has width {OFFICIAL_CENET_WIDTH}; "
-                f"model.channels is {config.model.channels}"
-            )
+    def authors_model(self, checkout, config, split, options) -> nn.Module:
+        outputs = len(split.classes) + options.unlabeled_output
+        blocks = stage_blocks(config.model.depth)
         return build_official_cenet(
-            self.checkout(), len(split.classes) + options.unlabeled_output,
-            options.aux_heads, stage_blocks(config.model.depth), options.activation,
-        )  # fmt: skip
+            checkout, outputs, options.aux_heads, blocks, options.activation
+        )

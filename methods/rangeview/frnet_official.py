@@ -16,12 +16,10 @@ from pathlib import Path
 import torch
 from torch import nn
 
-from harness.config import RunConfig
-from harness.data.splits import Split
-from harness.errors import ConfigError
 from methods.rangeview.frnet import FRNet
 from methods.rangeview.frnet_model import FRNetOutput
-from methods.shared.official import OfficialAdapter, OfficialCode
+from methods.rangeview.official_size import SizedOfficialAdapter
+from methods.shared.official import OfficialCode
 from methods.shared.official_shims import shim_modules
 
 PACKAGE = "frnet"
@@ -127,17 +125,12 @@ class OfficialFRNetModule(nn.Module):
         return FRNetOutput(*official_logits(self.model, points, coors))
 
 
-class FRNetOfficial(OfficialAdapter, FRNet):
+class FRNetOfficial(SizedOfficialAdapter, FRNet):
     name = "frnet-official"
     summary = "FRNet from the authors' code (HARNESS_OFFICIAL_FRNET, mmdet3d shimmed), harness data/loss/metric"
     official = FRNET_CODE
+    authors_size = {"depth": 34, "channels": 128}  # ResNet-34 of width 128
 
-    def build_model(self, config: RunConfig, split: Split) -> nn.Module:
-        options = self.options_of(config)
-        if (config.model.depth, config.model.channels) != (34, 128):
-            raise ConfigError(f"frnet-official: the authors' model is ResNet-34 of width 128 (model.depth=34, "
-                              f"model.channels=128), got {config.model.depth} and {config.model.channels}")  # fmt: skip
-        model = build_official_frnet(
-            self.checkout(), len(split.classes) + 1, (options.height, options.width)
-        )
-        return OfficialFRNetModule(model)
+    def authors_model(self, checkout, config, split, options) -> nn.Module:
+        shape = (options.height, options.width)
+        return OfficialFRNetModule(build_official_frnet(checkout, len(split.classes) + 1, shape))
