@@ -1,6 +1,7 @@
 """What the numerics of a process make of the toy data, as one SHA-256 (tests/test_numerics.py).
 
-Run as `python -m tests.numerics_probe SPLIT ROOT SCANS` with the environment to probe. It pins the numerics
+Run as `python -m tests.numerics_probe SPLIT ROOT SCANS [--train] [--methods A,B] [--threads N]`
+with the environment to probe (`--threads`: torch's count instead of the mode's). It pins the numerics
 as the `harness` command does (before numpy, torch or numba load), then hashes, for every
 method that the harness trains, the evaluation samples of the first toy scans (each method's
 projections: arctan2, arcsin, log, numba kernels) and the loss and gradients of one training
@@ -41,7 +42,9 @@ def _feed(digest, value) -> None:
         digest.update(repr(value).encode())
 
 
-def probe(split_name: str, root: str, scans: int, train: bool) -> str:
+def probe(
+    split_name: str, root: str, scans: int, train: bool, methods=METHODS, threads=None
+) -> str:
 
     from harness.data.dataset import part_frames
     from harness.data.readers import reader_for
@@ -50,12 +53,16 @@ def probe(split_name: str, root: str, scans: int, train: bool) -> str:
     from harness.train.method import get_method, resolve_config
 
     numerics.configure_torch("cpu")
+    if threads is not None:
+        import torch
+
+        torch.set_num_threads(threads)
     split = load_split(split_name)
     reader = reader_for(split.dataset)
     frames = part_frames(split, root, ("train",))[:scans]
     read = [reader.read(root, f.sequence, f.frame) for f in frames]
     digest = hashlib.sha256()
-    for name in METHODS:
+    for name in methods:
         method = get_method(name)
         config = resolve_config(method, split, [])  # its toy recipe: a small model
         pipeline = method.pipeline(config, split)
@@ -73,6 +80,19 @@ def probe(split_name: str, root: str, scans: int, train: bool) -> str:
     return digest.hexdigest()
 
 
+def _arguments(argv: list[str]) -> dict:
+    import argparse
+
+    parser = argparse.ArgumentParser()
+    parser.add_argument("split_name")
+    parser.add_argument("root")
+    parser.add_argument("scans", type=int)
+    parser.add_argument("--train", action="store_true")
+    parser.add_argument("--methods", type=lambda v: tuple(v.split(",")), default=METHODS)
+    parser.add_argument("--threads", type=int)
+    return vars(parser.parse_args(argv))
+
+
 if __name__ == "__main__":
     numerics.pin_environment()
-    print(probe(sys.argv[1], sys.argv[2], int(sys.argv[3]), sys.argv[4:] == ["--train"]))
+    print(probe(**_arguments(sys.argv[1:])))

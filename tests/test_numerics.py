@@ -155,3 +155,26 @@ def test_portable_numerics_equal_those_of_an_avx2_machine(toy_root, shared_data)
     assert _probe(real, HARNESS_NUMERICS="native") != portable
     toy = ["toy", str(toy_root), "2", "--train"]
     assert _probe(toy, **AVX2_MACHINE) == _probe(toy)
+
+
+# The operations that split their sums by thread count between 1 and 2 threads at the toy
+# sizes (benchmarks/thread_dependence.py; docs/performance.md, "Thread counts"): oneDNN's 1x1
+# convolutions (forward and backward) and a 3x3 convolution's weight gradient in both; in
+# FRNet also BatchNorm over point rows and channels-last maps, and MKL's long weight-gradient
+# products. The portable mode fixes the count at 2, so their records still repeat.
+THREAD_DEPENDENT = "oneDNN 1x1 convolutions and 3x3 weight gradients, BatchNorm over rows"
+
+
+@pytest.mark.parametrize(
+    "method",
+    [
+        "3pnet",
+        pytest.param("frnet", marks=pytest.mark.xfail(reason=THREAD_DEPENDENT, strict=True)),
+        pytest.param("cenet", marks=pytest.mark.xfail(reason=THREAD_DEPENDENT, strict=True)),
+    ],
+)
+def test_one_training_step_is_the_same_at_1_and_2_threads(method, toy_root):
+    """Loss and every gradient of one toy training step, in the portable mode, as bytes. strict
+    xfail: once FRNet's or CENet's step repeats at both counts, this reports it."""
+    step = ["toy", str(toy_root), "2", "--train", "--methods", method]
+    assert _probe([*step, "--threads", "1"]) == _probe([*step, "--threads", "2"])
