@@ -179,7 +179,9 @@ def test_one_training_step_gives_the_authors_gradients(checkout, scans):
     # 16 x 128 frusta, not the authors' 64 x 512: the same layers on a 16th of the pixels (a
     # float64 step at full size took 160 s of CI); the logits test above runs full size
     image = (16, 128)
-    pipeline = FRNetPipeline(FRNetOptions(height=image[0], width=image[1]), split, len(split.classes))
+    pipeline = FRNetPipeline(
+        FRNetOptions(height=image[0], width=image[1]), split, len(split.classes)
+    )
     batch = pipeline.collate([pipeline.evaluation_sample(scan, None)])
     points = batch.points.double()
     torch.manual_seed(0)
