@@ -23,6 +23,7 @@ from torch.autograd.function import once_differentiable
 
 from harness.compiled import jit
 from methods.shared.compiled import runs_compiled
+from methods.shared.rows import add_rows
 
 
 def segment_max(features: torch.Tensor, index: torch.Tensor, segments: int) -> torch.Tensor:
@@ -103,17 +104,4 @@ class _GatherRows(torch.autograd.Function):
     def backward(ctx, grad):
         (index,) = ctx.saved_tensors
         grad = grad.contiguous()
-        grad_table = grad.new_zeros(ctx.rows, grad.shape[1])
-        if runs_compiled(grad):
-            _add_rows(grad.numpy(), index.numpy(), grad_table.numpy())
-        else:
-            grad_table.index_add_(0, index, grad)
-        return grad_table, None
-
-
-@jit
-def _add_rows(grad, index, grad_table):
-    for p in range(grad.shape[0]):
-        row = index[p]
-        for c in range(grad.shape[1]):
-            grad_table[row, c] += grad[p, c]
+        return add_rows(grad.new_zeros(ctx.rows, grad.shape[1]), index, grad), None
