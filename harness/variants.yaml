@@ -120,8 +120,10 @@ cpu-real-cenet:
   description: >-
     CENet's CPU recipe for the real pandaset_002 split (one core pair, about as long a run
     as cpu-real's for the others): 4 blocks of 16 channels, a 64 x 512 image (the Pandar64's
-    64 rows, a quarter of the authors' columns), batch 2, 2 epochs of AdamW at 0.01, one
-    evaluation at the end (k-NN post-processing included).
+    64 rows, a quarter of the authors' columns), batch 2, 2 epochs of AdamW at 0.01 in the
+    authors' three stages (64 x 128, 64 x 256, 64 x 512, 100 : 30 : 30), each stage's cycle
+    warming up for 0.1 epoch (2 steps), one evaluation at the end (k-NN post-processing
+    included).
   methods: [cenet, cenet-official]
   overrides:
     - model.depth=4
@@ -131,7 +133,7 @@ cpu-real-cenet:
     - train.epochs=2
     - train.num_workers=1
     - optim.optimizer=adamw
-    - optim.warmup_epochs=0.5
+    - optim.warmup_epochs=0.1
 real-comparison:
   description: >-
     The seven methods on the real pandaset_002 split under one budget (issue 37): each

@@ -298,3 +298,63 @@ def test_training_augmentation_equals_their_dataset_with_the_same_draws(
     differ = np.abs(theirs - sample.image).max(axis=0) > 1e-3
     print(f"seed {seed}: {int(differ.sum())} of {differ.size:,} pixels differ")
     assert differ.mean() < 1e-3
+
+
+def test_the_three_stages_are_the_authors_launcher_and_scheduler(checkout):
+    """kitti.sh trains senet-512.yml, then senet-1024p.yml and senet-2048p.yml, each from the
+    last one's weights (-p): the widths, epochs and warm restarts of AUTHORS_STAGES; and
+    their CosineAnnealingWarmUpRestarts, one per stage on a fresh SGD as their trainer builds
+    it, gives the harness's learning rates but for the warm-ups, which start from their
+    min_lr where the harness's start from 0 (the recipe's stated difference)."""
+    import yaml
+
+    from harness.train.optimisation import Optimisation
+    from methods.rangeview.cenet import AUTHORS_STAGES
+
+    launcher = [line.split() for line in (checkout / "kitti.sh").read_text().splitlines() if line]
+    archs = [words[words.index("-ac") + 1] for words in launcher]
+    assert archs == ["config/arch/senet-512.yml", "config/arch/senet-1024p.yml",
+                     "config/arch/senet-2048p.yml"]  # fmt: skip
+    assert ["-p" in words for words in launcher] == [False, True, True]
+    stages = []
+    for arch in archs:
+        train = yaml.safe_load((checkout / arch).read_text())
+        cosine = train["train"]["consine"]
+        assert train["train"]["scheduler"] == "consine" and cosine["cycle"] == 1
+        assert train["train"]["batch_size"] == 6 and cosine["wup_epochs"] == 1
+        width = train["dataset"]["sensor"]["img_prop"]["width"]
+        epochs = train["train"]["max_epochs"]
+        stages.append((2048 // width, epochs, epochs // cosine["first_cycle"], cosine))
+    assert [s[:3] for s in stages] == list(AUTHORS_STAGES)
+
+    cosine_module = CENET_CODE.import_module(checkout, "modules.scheduler.cosine")
+    per_epoch = 3  # their `length`: steps a pass
+    theirs = []
+    for _, epochs, _, cosine in stages:
+        weight = torch.nn.Parameter(torch.zeros(1))
+        sgd = torch.optim.SGD([weight], lr=cosine["min_lr"], momentum=0.9)
+        scheduler = cosine_module.CosineAnnealingWarmUpRestarts(
+            sgd, T_0=cosine["first_cycle"] * per_epoch, T_mult=cosine["cycle"],
+            eta_max=cosine["max_lr"], T_up=cosine["wup_epochs"] * per_epoch,
+            gamma=cosine["gamma"])  # fmt: skip
+        for _ in range(epochs * per_epoch):
+            theirs.append(sgd.param_groups[0]["lr"])
+            sgd.step()
+            scheduler.step()
+    method, split = get_method("cenet"), load_split("kitti_small")
+    config = resolve_config(method, split, [f"optim.lr={stages[0][3]['max_lr']}",
+                                            f"optim.final_lr={stages[0][3]['min_lr']}"])  # fmt: skip
+    model = torch.nn.Linear(1, 1, bias=False)
+    ours = Optimisation.create(model, config, per_epoch, torch.device("cpu"),
+                               method.pipeline(config, split).stages)  # fmt: skip
+    assert ours.plan.total == len(theirs) == 160 * per_epoch
+    harness = []
+    for _ in range(ours.plan.total):
+        harness.append(ours.optimizer.param_groups[0]["lr"])
+        ours.step(model.weight.sum())
+    min_lr, cycle_starts = stages[0][3]["min_lr"], (0, 150, 300, 390)
+    warm = {start + k: k / per_epoch for start in cycle_starts for k in range(per_epoch)}
+    for step, (a, b) in enumerate(zip(harness, theirs)):
+        # In a warm-up theirs rise from min_lr, ours from 0: a = b - min_lr (1 - k / T_up).
+        expected = b - min_lr * (1 - warm[step]) if step in warm else b
+        assert a == pytest.approx(expected, rel=1e-9, abs=1e-15), step

@@ -163,10 +163,12 @@ class TrainingSet(Dataset):
     def __len__(self) -> int:
         return len(self.frames)
 
-    def __getitem__(self, key: tuple[int, int]) -> Any:
-        """Frame `index` as drawn in `epoch`: the key carries the epoch so that workers
-        kept across epochs need no word from the main process."""
-        epoch, index = key
+    def __getitem__(self, key: tuple[int, ...]) -> Any:
+        """Frame `index` as drawn in `epoch` (and, in a staged training, made into its
+        `stage`'s input): the key carries both so that workers kept across epochs need no
+        word from the main process."""
+        epoch, index, *stage = key
+        pipeline = self.pipeline.stage(stage[0]) if stage else self.pipeline
         rng = item_rng(self.seed, epoch, index)
         scan = read_frame(self.split, self.root, self.frames[index], self.laser_root)
         if self.augment.polarmix:
@@ -179,15 +181,15 @@ class TrainingSet(Dataset):
                 scan, self.bank, class_ids(self.split, CUTMIX_SURFACES), self.augment, rng
             )
         # FRNet's FrustumMix and InstanceCopy: each mixes in a scan of its own draw
-        partners = getattr(self.pipeline, "partner_scans", 0)
+        partners = getattr(pipeline, "partner_scans", 0)
         if partners:
             others = [
                 read_frame(self.split, self.root, self.frames[int(rng.integers(len(self)))],
                            self.laser_root)
                 for _ in range(partners)
             ]  # fmt: skip
-            return self.pipeline.training_sample(scan, self.augment, rng, others)
-        return self.pipeline.training_sample(scan, self.augment, rng)
+            return pipeline.training_sample(scan, self.augment, rng, others)
+        return pipeline.training_sample(scan, self.augment, rng)
 
 
 @dataclass

@@ -172,4 +172,6 @@ def protocol(
         "evaluated_points": "every original point ("
         + ("the method's own prediction" if method.runs_itself else method.scoring_for(config))
         + ")",
+        # A staged training (harness/train/stages.py): each stage's input and steps.
+        **({"training_stages": outcome.stages} if outcome.stages else {}),
     }

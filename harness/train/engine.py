@@ -89,6 +89,7 @@ class TrainingOutcome:
     history: list[dict] = field(default_factory=list)
     train_seconds: float = 0.0
     train_points: np.ndarray | None = None  # labelled training points per class
+    stages: list[dict] | None = None  # a staged training's plan (StagePlan.to_dict); None: one
 
     @property
     def evaluation(self) -> Evaluation:
@@ -188,7 +189,8 @@ class Training:
         every = config.train.eval_every or (1 if policy == "best" else None)
         return cls(
             config, seed, device, ddp, model,
-            Optimisation.create(model, config, steps_per_epoch, device), train_set, eval_sets,
+            Optimisation.create(model, config, steps_per_epoch, device, pipeline.stages),
+            train_set, eval_sets,
             every if SELECTION_PART in eval_sets else None,  # nothing to validate on otherwise
             method=method_origin(method.name),
         )  # fmt: skip
@@ -227,6 +229,9 @@ class Training:
                 "lr": self.optimisation.lr,
                 "seconds": round(seconds, 3),
             }
+            plan = self.optimisation.plan
+            if plan is not None:  # the stage the epoch ended in
+                entry["stage"] = plan.stages[plan.stage_at(self.optimisation.steps_done - 1)].name
             if self._validation_due(epoch):
                 self._validate(epoch, entry, run_dir / BEST)
             self.state["epoch"] = epoch
@@ -294,7 +299,9 @@ class Training:
         loader = DataLoader(
             self.train_set,
             batch_sampler=[
-                [(epoch, i) for i in batch] for epoch in epochs for batch in plan[epoch]
+                [(epoch, i, *stage) for i in batch]
+                for epoch in epochs
+                for stage, batch in zip(self._batch_stages(epoch, len(plan[epoch])), plan[epoch])
             ],
             collate_fn=self.train_set.pipeline.collate,
             generator=torch.Generator().manual_seed(self.seed),
@@ -303,6 +310,18 @@ class Training:
         stream = iter(loader)
         for epoch in epochs:
             yield epoch, len(plan[epoch]), itertools.islice(stream, len(plan[epoch]))
+
+    def _batch_stages(self, epoch: int, batches: int) -> list[tuple[int, ...]]:
+        """For each of an epoch's batches, () or, in a staged training, (its stage,): every
+        epoch but a budget's cut last one has the same steps, so step numbers follow."""
+        plan = self.optimisation.plan
+        if plan is None:
+            return [()] * batches
+        per_rank_batch = self.config.train.batch_size // self.ddp.world
+        per_epoch = len(epoch_batches(len(self.train_set), self.seed, epoch, per_rank_batch,
+                                      self.ddp.rank, self.ddp.world))  # fmt: skip
+        first = (epoch - 1) * per_epoch
+        return [(plan.stage_at(first + j),) for j in range(batches)]
 
     def _validation_due(self, epoch: int) -> bool:
         # Policy last scores its final weights in `score`: validating them here too would
@@ -372,6 +391,7 @@ class Training:
             best_epoch=self.state["best_epoch"],
             history=history,
             train_seconds=self.state["train_seconds"],
+            stages=self.optimisation.plan.to_dict() if self.optimisation.plan else None,
         )
 
 

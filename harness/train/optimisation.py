@@ -14,6 +14,7 @@ import torch
 
 from harness.config import RunConfig
 from harness.errors import ConfigError, HarnessError
+from harness.train.stages import Stage, StagePlan, plan_stages
 
 # OneCycle's start: the peak / 25 (FRNet's div_factor); its end is optim.final_lr.
 ONECYCLE_START_DIV = 25.0
@@ -67,6 +68,18 @@ def planned_steps(config: RunConfig, steps_per_epoch: int) -> int:
     return steps
 
 
+def check_cycles(plan: StagePlan, warmup_steps: int, warmup_epochs: float) -> None:
+    """Refuse a warm-up that would fill a whole cycle: that stage would never decay."""
+    for i, stage in enumerate(plan.stages):
+        shortest = plan.steps(i) // stage.cycles
+        if warmup_steps >= shortest:
+            raise ConfigError(
+                f"optim.warmup_epochs={warmup_epochs}: a warm-up of {warmup_steps} steps "
+                f"fills stage {stage.name}'s cycles of {shortest} steps; each stage's cycle "
+                "warms up for optim.warmup_epochs: lower it, or train in one stage"
+            )
+
+
 @dataclass
 class Optimisation:
     """AdamW or SGD, the warm-up + cosine schedule and the mixed-precision loss scaler."""
@@ -74,9 +87,15 @@ class Optimisation:
     optimizer: torch.optim.Optimizer
     scheduler: torch.optim.lr_scheduler.LambdaLR
     scaler: torch.amp.GradScaler
+    plan: StagePlan | None = None  # stage-wise training (harness/train/stages.py); None: one
 
     @classmethod
-    def create(cls, model, config: RunConfig, steps_per_epoch: int, device) -> Optimisation:
+    def create(
+        cls, model, config: RunConfig, steps_per_epoch: int, device, stages: tuple[Stage, ...] = ()
+    ) -> Optimisation:
+        """With `stages` (harness/train/stages.py) the run's steps are split among them and
+        the schedule restarts with every stage and cycle: each cycle warms up for
+        optim.warmup_epochs, then decays over the rest of its steps."""
         o = config.optim
         if o.optimizer == "sgd":
             optimizer = torch.optim.SGD(model.parameters(), lr=o.lr, momentum=o.momentum,
@@ -87,18 +106,25 @@ class Optimisation:
             )
         total_steps = planned_steps(config, steps_per_epoch)
         warmup_steps = int(round(config.optim.warmup_epochs * steps_per_epoch))
-        scheduler = torch.optim.lr_scheduler.LambdaLR(
-            optimizer,
-            lambda step: lr_factor(step, warmup_steps, total_steps, o.lr, o.final_lr, o.schedule),
-        )
+        plan = plan_stages(stages, total_steps) if stages else None
+        if plan is not None:
+            check_cycles(plan, warmup_steps, config.optim.warmup_epochs)
+
+        def factor(step: int) -> float:
+            start, length = plan.cycle_at(step) if plan else (0, total_steps)
+            return lr_factor(step - start, warmup_steps, length, o.lr, o.final_lr, o.schedule)
+
+        scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, factor)
         scaler = torch.amp.GradScaler("cuda", enabled=config.train.amp and device.type == "cuda")
-        return cls(optimizer, scheduler, scaler)
+        return cls(optimizer, scheduler, scaler, plan)
 
     def step(self, loss: torch.Tensor) -> None:
         """One optimiser step on `loss` (scaled under mixed precision), then the schedule's.
         Non-finite gradients stop the run; under mixed precision they are the scaler's
         overflow signal (it skips the step and lowers the scale), so there only the loss is
         checked."""
+        if self.plan is not None and self.plan.restarts(self.steps_done):
+            self.optimizer.state.clear()  # a new stage: a fresh optimiser, as the authors'
         self.optimizer.zero_grad(set_to_none=True)
         self.scaler.scale(loss).backward()
         if not self.scaler.is_enabled():

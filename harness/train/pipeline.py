@@ -30,6 +30,14 @@ from harness.train.losses import segmentation_loss
 
 class InputPipeline(ABC):
     lovasz_weight: float = 1.0
+    # Stage-wise training (harness/train/stages.py): the Stage each trains on, in order;
+    # empty: one stage, on this pipeline's samples.
+    stages: tuple = ()
+
+    def stage(self, index: int) -> InputPipeline:
+        """The pipeline whose training samples stage `index` trains on (evaluation is always
+        this one's: the last stage's input)."""
+        return self
 
     @abstractmethod
     def training_sample(self, scan: Scan, augment: AugmentConfig, rng: np.random.Generator):

@@ -30,6 +30,7 @@ from harness.config import (
 from harness.data.splits import Split
 from harness.errors import ConfigError
 from harness.train.method import Method
+from harness.train.stages import Stage
 from methods.rangeview.cenet_augment import AugmentSwitches
 from methods.rangeview.cenet_loss import LossWeights, class_weights
 from methods.rangeview.cenet_network import ACTIVATIONS, CENetNetwork, stage_blocks
@@ -61,6 +62,9 @@ class CENetOptions:
     sensor_spreads: list[float] | None = None  # standard deviations, the same order
     class_frequencies: dict[str, float] | None = None  # null: none known (class_weighting=false)
     post_processing: str = "knn"  # "knn" (authors') or "nearest" (each point its pixel's)
+    # "three": the authors' stages (AUTHORS_STAGES) at width / 4, / 2 and width, sharing
+    # the run's steps 100 : 30 : 30; "one": every step at the full width.
+    stages: str = "three"
     knn_k: int = 7  # nearest pixels that vote
     knn_search: int = 7  # side of the search window in pixels (odd)
     knn_sigma: float = 1.0  # of the Gaussian weighting the window, in pixels
@@ -77,6 +81,12 @@ class CENetOptions:
 
 
 POST_PROCESSING = ("knn", "nearest")
+# The authors' stages (kitti.sh, which trains config/arch/senet-512.yml, then senet-1024p.yml
+# and senet-2048p.yml, each from the last one's weights): (divisor of the final width, epochs,
+# warm restarts): 100 epochs at 512 columns in two cosine cycles of 50 (first_cycle 50, cycle
+# 1), then 30 at 1024 and 30 at 2048, one cycle each; a fresh SGD and schedule every stage.
+AUTHORS_STAGES = ((4, 100, 2), (2, 30, 1), (1, 30, 1))
+STAGES = ("three", "one")
 # Parameters of the authors' SemanticKITTI model, ResNet_34(20 classes, aux=True) of their
 # modules/network/ResNet.py, counted by instantiating it (the activation has none):
 # recorded so that `harness methods show` and the tests need no checkout.
@@ -183,6 +193,23 @@ def cenet_data(options: CENetOptions, config: RunConfig, split: Split) -> CENetD
     )
 
 
+def training_stages(options: CENetOptions) -> tuple[tuple[Stage, int], ...]:
+    """(stage, image columns) of each training stage (harness/train/stages.py); () for one."""
+    if options.stages not in STAGES:
+        raise ConfigError(f"options.stages: {options.stages!r}; known: {', '.join(STAGES)}")
+    if options.stages == "one":
+        return ()
+    if options.width % 4:
+        raise ConfigError(
+            f"options.width={options.width}: the authors' three stages train at a quarter and a"
+            " half of it, so it must divide by 4; or set options.stages=one"
+        )
+    return tuple(
+        (Stage(f"{options.height} x {options.width // d}", epochs, cycles), options.width // d)
+        for d, epochs, cycles in AUTHORS_STAGES
+    )
+
+
 class CENet(Method):
     name = "cenet"
     summary = (
@@ -210,7 +237,8 @@ class CENet(Method):
         )  # fmt: skip
 
     def pipeline(self, config: RunConfig, split: Split) -> CENetPipeline:
-        return CENetPipeline(cenet_data(self.options_of(config), config, split))
+        options = self.options_of(config)
+        return CENetPipeline(cenet_data(options, config, split), training_stages(options))
 
     def scoring_for(self, config: RunConfig) -> str:
         if self.options_of(config).post_processing == "knn":

@@ -10,7 +10,7 @@ own prediction (plain projection).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import torch
@@ -19,6 +19,7 @@ from harness.data.labels import IGNORE
 from harness.data.scan import Scan
 from harness.geometry import rotation_z
 from harness.train.pipeline import InputPipeline
+from harness.train.stages import Stage
 from methods.rangeview.cenet_augment import AugmentSwitches, augment_scan
 from methods.rangeview.cenet_loss import LossWeights, cenet_loss, target_channels
 from methods.rangeview.knn import KnnParameters, knn_votes
@@ -95,8 +96,17 @@ def range_sample(scan: Scan, data: CENetData, with_points: bool) -> RangeSample:
 
 
 class CENetPipeline(InputPipeline):
-    def __init__(self, data: CENetData):
+    """`stages`: (stage, image columns) of a staged training, the last one's the width of
+    `data` (what evaluation projects to); empty: one stage."""
+
+    def __init__(self, data: CENetData, stages: tuple[tuple[Stage, int], ...] = ()):
         self.data = data
+        self.stages = tuple(stage for stage, _ in stages)
+        self.stage_widths = tuple(width for _, width in stages)
+
+    def stage(self, index: int) -> CENetPipeline:
+        geometry = replace(self.data.geometry, width=self.stage_widths[index])
+        return CENetPipeline(replace(self.data, geometry=geometry))
 
     def training_sample(self, scan: Scan, augment, rng: np.random.Generator) -> RangeSample:
         return range_sample(

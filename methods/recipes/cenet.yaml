@@ -8,9 +8,12 @@
 # Where the harness differs from the authors' training:
 # - Optimiser: SGD with momentum 0.9 as theirs; the warm-up starts from 0 rather than from
 #   0.0001. The toy setup and the CPU variant train with AdamW (a few epochs only).
-# - Schedule: they train 64 x 512 for 100 epochs, then 64 x 1024 and 64 x 2048 for 30
-#   epochs each, each stage from the last one's weights (kitti.sh); the harness trains the
-#   64 x 2048 stage from scratch, with its 30 epochs.
+# - Schedule: as theirs (options.stages=three): 64 x 512 for 100 epochs (two cosine cycles
+#   of 50), then 64 x 1024 and 64 x 2048 for 30 epochs each, each stage from the last one's
+#   weights with a fresh optimiser and schedule (kitti.sh): 160 epochs in all, a budget's
+#   steps split 100 : 30 : 30. They carry each stage's best-validation weights, the harness
+#   its last ones. options.stages=one trains the 64 x 2048 stage alone (with
+#   train.epochs=30, the harness's schedule before issue 36).
 # - Outputs: their 20 outputs include SemanticKITTI's "unlabeled" (options.unlabeled_output);
 #   it is trained as theirs (weight 0, empty pixels on it) and never predicted.
 #
@@ -24,7 +27,7 @@
 recipe:
   model: {depth: 16, channels: 128, drop_path: 0.0}
   data: {max_points: null, drop_unlabeled: false}  # unused: the range image keeps every point
-  train: {epochs: 30, batch_size: 6}
+  train: {epochs: 160, batch_size: 6}  # the three stages' 100 + 30 + 30
   optim: {optimizer: sgd, momentum: 0.9, lr: 0.01, final_lr: 0.0001, warmup_epochs: 1.0,
           weight_decay: 0.0001, lovasz_weight: 1.5}
   # The authors' augmentation: rotation and y mirror (here) with translation and point
