@@ -62,9 +62,7 @@ class CENetOptions:
     sensor_spreads: list[float] | None = None  # standard deviations, the same order
     class_frequencies: dict[str, float] | None = None  # null: none known (class_weighting=false)
     post_processing: str = "knn"  # "knn" (authors') or "nearest" (each point its pixel's)
-    # "three": the authors' stages (AUTHORS_STAGES) at width / 4, / 2 and width, sharing
-    # the run's steps 100 : 30 : 30; "one": every step at the full width.
-    stages: str = "three"
+    stages: str = "three"  # the authors' (width / 4, / 2, width; steps 100:30:30) or "one"
     knn_k: int = 7  # nearest pixels that vote
     knn_search: int = 7  # side of the search window in pixels (odd)
     knn_sigma: float = 1.0  # of the Gaussian weighting the window, in pixels
