@@ -42,7 +42,7 @@ methods:
   # of the shared ones below the lowest measured run (road 66.2, car 76.7, building 50.5).
   cenet:
     # Measured in one stage at 32 x 512; the authors' three stages (the default since issue
-    # 36.5) give 9.5 on repeat 1 in these 48 steps, whose last stage has 9 steps at 32 x 512.
+    # 36.5) give 11.9 and 9.5 (repeats 0, 1) in these 48 steps, the last stage 9 steps at 32 x 512.
     overrides: [model.depth=4, model.channels=16, train.epochs=6, options.stages=one]
     measured: [19.0, 18.5]
     floor: 16.0
