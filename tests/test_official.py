@@ -346,6 +346,7 @@ def test_importing_a_checkout_writes_nothing_beside_it(tmp_path, monkeypatch):
         "import numba\n\n\n@numba.njit('i8(i8)', cache=True)\ndef twice(x):\n    return 2 * x\n"
     )
     monkeypatch.setattr("sys.dont_write_bytecode", False)
+    monkeypatch.setattr("sys.pycache_prefix", None)  # .ci/run's would write elsewhere anyway
     monkeypatch.setenv("NUMBA_CACHE_DIR", str(cache))
     code = OfficialCode(
         "a kernel", "UNUSED", "utils.kernel", "utils/kernel.py", "twice", ("utils",)
