@@ -174,8 +174,16 @@ def heads(checkout, cases):
         sample = range_sample(scan, _data(g, statistics), with_points=True)
         image = torch.from_numpy(sample.image)[None]
         ours, official = _twins(checkout, image)
+        # their forward's own output (the softmax), kept from the adapter's one pass over
+        # their model: a second full-size forward would give the same (9 s of CI each)
+        kept = []
+        official.model.register_forward_hook(
+            lambda module, inputs, output, kept=kept: kept.append(output)
+        )
         with torch.no_grad():
-            out[name] = (sample, ours(image), official(image), official.model(image))
+            mine, theirs = ours(image), official(image)
+        [probabilities] = kept
+        out[name] = (sample, mine, theirs, probabilities)
     return out
 
 
