@@ -123,7 +123,7 @@ def test_range_origin_switch_on_pandaset(origin, row):
     [plane] = [p for p in plane_specs(config, split) if p.kind == "range"]
     assert (plane.fov_up, plane.fov_down, plane.shape[1]) == (15.0, -25.0, 1024)
     assert cell_index(np.array([[10.0, 0.0, 1.5]]), plane).tolist() == [row * 1024 + 512]
-    outcome = types.SimpleNamespace(checkpoint_policy="last", best_epoch=None)
+    outcome = types.SimpleNamespace(checkpoint_policy="last", best_epoch=None, stages=())
     rows = protocol(outcome, config, 1, torch.device("cpu"), split, method)["range_image_rows"]
     height = "0.0" if origin == "scan" else "1.5"
     assert rows == f"elevation from {height} m above the scan frame's origin"

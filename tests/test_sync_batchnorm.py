@@ -64,9 +64,14 @@ class _Float64:
     def __init__(self, method):
         self.method = method
 
-    def build_model(self, config, split):
+    def __getattr__(self, name):  # the rest (reads, sizes, options) is the method's
+        if name == "method":  # not yet set while unpickling in a spawned rank
+            raise AttributeError(name)
+        return getattr(self.method, name)
+
+    def build_model(self, config, split, device=torch.device("cpu")):
         torch.manual_seed(0)
-        return self.method.build_model(config, split).double()
+        return self.method.build_model(config, split, device).double()
 
 
 def _step(model, batch, weights, rows):
