@@ -2,7 +2,12 @@
 
 Runs mutmut (configured in pyproject.toml, [tool.mutmut]) on the mutants of SCOPE, one worker,
 then prints killed / total per module and lists every survivor. `--score` prints the score of
-the last run without running. The "Mutation testing" section of docs/testing.md explains the survivors.
+the last run without running. `--only GLOB` (repeatable) narrows SCOPE to the mutants whose
+mutmut name matches one of the globs, for a run and for the score (a module:
+"harness.report.stats.*"; a function: "harness.report.stats.x_best_of_n__mutmut_*").
+`--pending` runs only the mutants in scope that have no result yet: mutmut reruns every mutant
+it is named, so a long run cut into chunks resumes with it instead of starting over.
+The "Mutation testing" section of docs/testing.md explains the survivors.
 """
 
 from __future__ import annotations
@@ -33,12 +38,18 @@ SURVIVED = {0}
 MUTANTS = Path("mutants")
 
 
-def results() -> dict[str, int | None]:
-    """Exit code of every mutant in SCOPE, from mutmut's .meta files."""
+def in_scope(name: str, only: list[str]) -> bool:
+    return any(fnmatch.fnmatch(name, p) for p in SCOPE) and (
+        not only or any(fnmatch.fnmatch(name, p) for p in only)
+    )
+
+
+def results(only: list[str]) -> dict[str, int | None]:
+    """Exit code (None: not run yet) of every mutant in scope, from mutmut's .meta files."""
     found = {}
     for meta in MUTANTS.glob("harness/**/*.py.meta"):
         for name, code in json.loads(meta.read_text())["exit_code_by_key"].items():
-            if any(fnmatch.fnmatch(name, pattern) for pattern in SCOPE):
+            if in_scope(name, only):
                 found[name] = code
     return found
 
@@ -47,43 +58,67 @@ def module_of(name: str) -> str:
     return name.split(".x", 1)[0]
 
 
-def report() -> int:
-    codes = results()
+def report(only: list[str]) -> int:
+    codes = results(only)
     if not codes:
         print("no mutants: run `tox -e mutation` (or this script without --score) first")
         return 1
     per_module: dict[str, Counter] = defaultdict(Counter)
     survivors = []
     for name, code in sorted(codes.items()):
-        status = "killed" if code in KILLED else "survived" if code in SURVIVED else "other"
+        status = (
+            "killed" if code in KILLED else "survived" if code in SURVIVED
+            else "not run" if code is None else "other"
+        )  # fmt: skip
         per_module[module_of(name)][status] += 1
-        if status != "killed":
+        if status not in ("killed", "not run"):
             survivors.append(f"  {status}: {name} (exit code {code})")
     total = Counter()
     for module, counts in sorted(per_module.items()):
         total.update(counts)
-        n = sum(counts.values())
-        print(f"{module:32s} {counts['killed']:4d} / {n:4d} killed")
-    n = sum(total.values())
-    print(
-        f"{'mutation score':32s} {total['killed']:4d} / {n:4d} = {100 * total['killed'] / n:.1f} %"
-    )
+        print(f"{module:32s} {_counts(counts)}")
+    run = sum(total.values()) - total["not run"]
+    score = f" = {100 * total['killed'] / run:.1f} %" if run else ""
+    print(f"{'mutation score':32s} {_counts(total)}{score}")
     if survivors:
         print("not killed (see docs/testing.md, Mutation testing; `mutmut show NAME`):")
         print("\n".join(survivors))
     return 0
 
 
+def _counts(counts: Counter) -> str:
+    """killed / run, and how many in scope have not run (a run cut short)."""
+    run = sum(counts.values()) - counts["not run"]
+    pending = f" ({counts['not run']} not run)" if counts["not run"] else ""
+    return f"{counts['killed']:4d} / {run:4d} killed{pending}"
+
+
+def selection(argv: list[str]) -> list[str]:
+    """The globs of every `--only GLOB` in argv."""
+    only = [argv[i + 1] for i, a in enumerate(argv) if a == "--only" and i + 1 < len(argv)]
+    if argv.count("--only") != len(only):
+        raise SystemExit("--only needs a glob of mutant names, e.g. 'harness.report.stats.*'")
+    return only
+
+
 def main(argv: list[str]) -> int:
+    only = selection(argv)
     if "--score" not in argv:
+        names = only or list(SCOPE)
+        known = results(only)
+        if "--pending" in argv and known:  # (none known: no mutants generated yet, run all)
+            names = sorted(n for n, code in known.items() if code is None)
+            if not names:
+                print("nothing pending in scope")
+                return report(only)
         # The tests run in mutants/: they find ../shared (the official label configs, the
         # paper) through HARNESS_SHARED.
         env = {"HARNESS_SHARED": str(Path.cwd().parent / "shared")} | dict(os.environ)
-        run = subprocess.run(["mutmut", "run", "--max-children", "1", *SCOPE], env=env)
+        run = subprocess.run(["mutmut", "run", "--max-children", "1", *names], env=env)
         if run.returncode not in (0,):
             print(f"mutmut run exited with {run.returncode}")
             return run.returncode
-    return report()
+    return report(only)
 
 
 if __name__ == "__main__":

@@ -6,12 +6,17 @@ import pytest
 from scipy import stats
 
 from harness.report.stats import (
+    MAX_SEEDS,
     TEST_WELCH,
+    _fewest_seeds,
     compare,
+    detectable,
     group_summary,
     pairwise,
+    rank_cut,
     run_set_groups,
     runs_table,
+    seeds_text,
     summarise_values,
 )
 
@@ -409,3 +414,33 @@ def test_an_interval_over_one_sequence_counts_it():
     assert (one.sequences, one.interval) == (1, None)
     none = sequence_interval({"class_flags": flags}, ["car", "road"])
     assert (none.sequences, none.interval) == (0, None)
+
+
+def test_seeds_needed_print_as_a_number_a_dash_or_beyond_the_search():
+    assert [seeds_text(x) for x in (2.0, 200.0)] == ["2", "200"]  # MAX_SEEDS = 200 searched
+    assert seeds_text(201.0) == "> 200" and seeds_text(float("nan")) == "–"
+
+
+def test_the_seeds_search_finds_every_threshold_of_a_monotone_predicate():
+    # The truth by construction: enough(n) from n = t on; the search must return t itself
+    # for every t it can name (2 to MAX_SEEDS), and MAX_SEEDS + 1 where enough never holds.
+    for t in range(2, MAX_SEEDS + 1):
+        assert _fewest_seeds(lambda n, t=t: n >= t) == t
+    assert _fewest_seeds(lambda n: False) == MAX_SEEDS + 1
+
+
+def test_two_seeds_suffice_for_a_spread_far_below_one_point():
+    # Spread 0.007 a run: 1 mIoU is ~140 standard errors at 2 + 2 seeds, far beyond Welch's
+    # cut on 1 df (12.7), so two seeds (the fewest with a test at all) are enough.
+    assert detectable([10.0, 10.01], [20.0, 20.01])["seeds_for_1"] == 2
+
+
+def test_rank_cuts_by_hand():
+    # Too low: the smallest j with C(k, j) / C(k + n, j) < 2.5 %. k = 3, n = 5: 3/8, 3/28,
+    # 1/56 -> 3. One run against a best of 40: 1/41 < 2.5 % -> 1; of 39: 1/40, not below.
+    assert rank_cut(3, 5, low=True) == 3 and rank_cut(2, 5, low=True) is None
+    assert rank_cut(1, 40, low=True) == 1 and rank_cut(1, 39, low=True) is None
+    # Too high: the largest j with P(J ≤ j) < 2.5 %. k = 40, n = 1: P(J = 0) = 1/41, P(J ≤ 1)
+    # = 1 − C(40, 2)/C(41, 2) = 2/41 -> 0. k = 80, n = 1: P(J ≤ j) = (j + 1)/81 -> j = 1.
+    assert rank_cut(40, 1, low=False) == 0 and rank_cut(39, 1, low=False) is None
+    assert rank_cut(80, 1, low=False) == 1 and rank_cut(5, 5, low=False) is None

@@ -252,6 +252,20 @@ def test_two_sequences_give_the_range_of_their_resamples():
     assert result.sequences == 2 and "2 sequences" in result.note
 
 
+def test_five_sequences_give_the_percentile_interval_not_bcas():
+    # Four good sequences G and one bad B; a resample holds Binomial(5, 1/5) copies of B:
+    # P(≥ 4) = 21/3125 = 0.7 % and P(≥ 3) = 181/3125 = 5.8 %, so the 2.5 % percentile lies in
+    # the plateau of three B (±0.3 % of resampling noise at 2,999 resamples), and the 97.5 %
+    # one in that of none (P = 32 %). With j of 5 bad, both classes have IoU
+    # (9(5 − j) + j) / (11(5 − j) + 19 j): j = 3, 21/79 = 26.6 %; j = 0, 9/11 = 81.8 %.
+    # BCa (scipy's default) moves the lower end down a plateau, to j = 4: 14.9.
+    good, bad = [[9, 1], [1, 9]], [[1, 9], [9, 1]]
+    scores, classes = _scores({f"{i:02d}": bad if i == 2 else good for i in range(5)})
+    result = sequence_interval(scores, classes)
+    assert result.interval == pytest.approx((26.6, 81.8))
+    assert result.sequences == 5 and result.note == "5 sequences resampled"
+
+
 def test_one_sequence_says_so():
     scores, classes = _scores({"08": [[4, 1], [0, 7]]})
     result = sequence_interval(scores, classes)
