@@ -100,6 +100,14 @@ def test_best_of_n_edges_are_the_scalar_verdicts():
             assert flagged == bool(reported[i] < low[i] or reported[i] > high[i])
 
 
+def test_rows_of_one_run_each_get_one_open_edge_per_row():
+    # One run a row: no spread, so neither side can be tested in any row (k = 1 < 40 N rules
+    # out the rank test): an edge of ±inf per row, one per row as for any k.
+    low, high, tests = best_of_n_edges(np.array([[30.0], [31.0], [32.0]]), N)
+    assert low.shape == high.shape == (3,) and tests == ("", "")
+    assert np.all(low == -np.inf) and np.all(high == np.inf)
+
+
 # --- Between methods: one pair, a table's pairs, class by class ------------------------------
 
 
@@ -295,6 +303,23 @@ def test_the_best_of_n_power_columns_by_simulation():
     both = [min(flagged_best_of_n(m, 4.0, 8000, seed=7).mean(),
                 flagged_best_of_n(m, -4.0, 8000, seed=8).mean()) for m in (seeds - 1, seeds)]  # fmt: skip
     assert both[1] >= 0.8 - se and both[0] <= 0.8 + se
+
+
+def test_eighty_seeds_find_one_point_both_ways_at_a_spread_of_046():
+    # 1 mIoU is 2.17 σ at s = 0.46; the verdict at 80 seeds (rank below, normal predictive
+    # above) finds it both ways in more than 80 % of trials.
+    shift, se = 1 / 0.46, 3 * np.sqrt(0.16 / 8000)
+    assert flagged_best_of_n(80, shift, 8000, seed=9).mean() >= 0.8 + se
+    assert flagged_best_of_n(80, -shift, 8000, seed=10).mean() >= 0.8 + se
+
+
+@pytest.mark.xfail(strict=True, reason="known bug: seeds_for_1 of best of N bisects a predicate "
+                   "that is not monotone in k (docs/testing.md, Mutation testing)")  # fmt: skip
+def test_the_seeds_for_one_point_of_a_best_of_n_are_the_fewest_that_find_it():
+    # 80 seeds suffice at s = 0.46 (the test above). The search reports "> 200": it first asks
+    # whether MAX_SEEDS = 200 are enough, and past k = 39 N = 195 the high side is the rank
+    # test's, which needs 2.23 σ at 200 seeds, where the normal predictive needed 2.02 at 195.
+    assert best_of_n(_exact_spread(5, 0.46), 0.0, N).seeds_for_1 <= 80
 
 
 def test_no_spread_detects_nothing_and_needs_no_seeds_it_cannot_name():

@@ -90,6 +90,7 @@ def test_best_of_n_normal_predictive_by_students_t():
     # Runs 10, 12, N = 1: x̄ 11, s √2; flagged beyond 11 ± √2 · √1.5 · t(0.975, 1) = 11 ± 22.0.
     edge = np.sqrt(2) * np.sqrt(1.5) * stats.t.ppf(0.975, 1)
     b = best_of_n([10.0, 12.0], 11 + edge - 0.01, 1)
+    assert (b.n, b.k) == (1, 2)  # N reported runs, k harness runs
     assert b.verdict == "consistent with best of 1" and b.flags == pytest.approx(
         (11 - edge, 11 + edge)
     )
@@ -119,6 +120,14 @@ def test_best_of_n_says_when_seeds_cannot_tell():
     assert best_of_n([22.0] * 5, 30.0, 5).verdict == "5 seeds cannot tell"
     with pytest.raises(ValueError, match="N ≥ 1"):
         best_of_n([1.0, 2.0], 3.0, 0)
+    with pytest.raises(ValueError, match="^best of N needs at least one run$"):
+        best_of_n([], 3.0, 5)
+
+
+def test_a_run_equal_to_the_reported_best_counts_as_at_or_above_it():
+    # Runs 1..5, reported 5: one run at or above it, so p_rank = P(J ≤ 1) for k = N = 5,
+    # 1 − C(5, 2)/C(10, 2) = 1 − 10/45 = 7/9 (strictly above only: P(J ≤ 0) = 1/2).
+    assert best_of_n([1.0, 2.0, 3.0, 4.0, 5.0], 5.0, 5).p_rank == pytest.approx(7 / 9)
 
 
 # ------------------------------------------------------------------ TOST
