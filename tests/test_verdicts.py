@@ -10,7 +10,13 @@ import pytest
 from scipy import stats
 
 from harness.cli.main import main
-from harness.report.distributions import predictive_cdf, predictive_quantile, rank_at_least
+from harness.report.distributions import (
+    _reaching_power,
+    expected_max_normal,
+    predictive_cdf,
+    predictive_quantile,
+    rank_at_least,
+)
 from harness.report.reported_check import check, cross_table_mismatches, miou_mismatches
 from harness.report.small_tables import reproduction_rows
 from harness.report.stats import (
@@ -62,6 +68,22 @@ def test_the_predictive_law_of_a_best_of_n_against_simulation(k, n):
     for q in (0.025, 0.5, 0.975):
         x = predictive_quantile(q, k, n)
         assert np.mean(draws <= x) == pytest.approx(q, abs=4 * np.sqrt(q * (1 - q) / draws.size))
+
+
+def test_expected_maximum_of_standard_normals_in_closed_form():
+    # E[max of 1] = 0, of 2 = 1/√π, of 3 = 3/(2√π); of 5: 1.16296 (tabulated, Harter 1961).
+    for n, value in ((1, 0.0), (2, 1 / np.sqrt(np.pi)), (3, 3 / (2 * np.sqrt(np.pi)))):
+        assert expected_max_normal(n) == pytest.approx(value, abs=1e-9)
+    assert expected_max_normal(5) == pytest.approx(1.16296, abs=5e-6)
+
+
+def test_the_effect_reaching_80_percent_power_of_a_closed_form_power_curve():
+    # Power Φ(a d − b) reaches 0.8 at d = (b + z_0.8) / a: below 1 (the bracket starts at 0),
+    # at 1 exactly, and far above it (the bracket doubles).
+    z = stats.norm.ppf(0.8)
+    for a, b in ((3.0, 1.0), (1.0, 1.0 - z), (1.0, 6.0)):
+        d = _reaching_power(lambda x, a=a, b=b: float(stats.norm.cdf(a * x - b)))
+        assert d == pytest.approx((b + z) / a, abs=1e-7)
 
 
 def test_best_of_n_by_rank_at_five_against_five():
