@@ -219,6 +219,24 @@ def test_vectorised_welch_and_mann_whitney_are_closed_forms_and_scipy_row_by_row
     assert np.isnan(welch_p(np.ones((2, 3)), np.ones((2, 3)))).all()  # no spread: no test
 
 
+def test_welch_rows_broadcast_alike_with_one_run_or_with_two():
+    # Leading axes broadcast as in numpy: (4, 1) rows against (1, 3) give a (4, 3) table, of
+    # NaN where a side has one run (no test), of p-values where each has two.
+    b = rng(14).normal(size=(1, 3, 5))
+    assert welch_p(np.zeros((4, 1, 2)) + [0.0, 1.0], b).shape == (4, 3)
+    one = welch_p(np.zeros((4, 1, 1)), b)
+    assert one.shape == (4, 3) and np.isnan(one).all()
+
+
+def test_no_spread_gives_nan_without_a_floating_point_warning():
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # 0/0 (equal means) and 1/0 (different means)
+        p = welch_p(np.array([[2.0, 2.0], [3.0, 3.0]]), np.array([[2.0, 2.0], [2.0, 2.0]]))
+    assert np.isnan(p).all()
+
+
 # --- Power: the columns are the deciding test's ------------------------------------------------
 
 
