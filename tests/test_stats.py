@@ -194,12 +194,27 @@ def test_mann_whitney_is_exact_up_to_80_pooled_runs_then_normal():
     # z = (U - n_a n_b / 2 - 0.5) / sqrt(n_a n_b (n_a + n_b + 1) / 12).
     from math import comb
 
+    # abs=0: both p-values are far below approx's default absolute tolerance (1e-12).
     b = list(range(40))
     c = compare("A", [100.0 + i for i in range(40)], "B", b)
-    assert c.mann_whitney_p == pytest.approx(2 / comb(80, 40), rel=1e-9)
+    assert c.mann_whitney_p == pytest.approx(2 / comb(80, 40), rel=1e-9, abs=0)
     c = compare("A", [100.0 + i for i in range(41)], "B", b)
     z = (1640 - 820 - 0.5) / np.sqrt(1640 * 82 / 12)
-    assert c.mann_whitney_p == pytest.approx(2 * stats.norm.sf(z), rel=1e-9)
+    assert c.mann_whitney_p == pytest.approx(2 * stats.norm.sf(z), rel=1e-9, abs=0)
+
+
+def test_mann_whitney_past_80_pooled_runs_row_by_row():
+    # Two rows of 41 against 40 (the normal approximation), overlapping, no ties: U counted
+    # pair by pair, z as above, each row on its own.
+    from harness.report.distributions import mann_whitney
+
+    b = np.arange(40.0)
+    a = np.stack([np.arange(41.0) + 0.25, np.arange(41.0) - 6.75])
+    u, p = mann_whitney(a, np.stack([b, b]))
+    for row in range(2):
+        wins = float((a[row][:, None] > b[None, :]).sum())
+        z = (abs(wins - 820) - 0.5) / np.sqrt(1640 * 82 / 12)
+        assert u[row] == wins and p[row] == pytest.approx(2 * stats.norm.sf(z), rel=1e-9)
 
 
 def _scores(miou: float) -> dict:
