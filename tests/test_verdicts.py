@@ -254,6 +254,25 @@ def test_mann_whitney_is_exact_with_ties_by_enumeration():
     assert c.p_improvement == pytest.approx(wins / 25)
 
 
+def _mann_whitney_by_enumeration(a, b):
+    """Two-sided p of A's midrank sum over every split of the pooled runs."""
+    pooled = np.concatenate([a, b])
+    ranks = stats.rankdata(pooled)
+    splits = itertools.combinations(range(pooled.size), len(a))
+    sums = np.array([ranks[list(c)].sum() for c in splits])
+    centre = len(a) * (pooled.size + 1) / 2
+    return np.mean(np.abs(sums - centre) >= abs(ranks[: len(a)].sum() - centre) - 1e-9)
+
+
+def test_mann_whitney_rows_of_different_tie_patterns_each_get_their_own_law():
+    from harness.report.distributions import mann_whitney
+
+    a = np.array([[1.0, 2.0, 2.0, 3.0, 5.0], [1.0, 3.0, 5.0, 7.0, 9.0], [1.0, 1.0, 1.0, 4.0, 4.0]])
+    b = np.array([[2.0, 3.0, 3.0, 4.0, 6.0], [2.0, 4.0, 6.0, 8.0, 10.0], [1.0, 4.0, 4.0, 4.0, 6.0]])
+    _, p = mann_whitney(a, b)
+    assert p == pytest.approx([_mann_whitney_by_enumeration(x, y) for x, y in zip(a, b)])
+
+
 # ------------------------------------------------------------------ one run over sequences
 
 
