@@ -216,10 +216,10 @@ def test_mann_whitney_past_80_pooled_runs_row_by_row():
         z = (abs(wins - 820) - 0.5) / np.sqrt(1640 * 82 / 12)
         assert u[row] == wins and p[row] == pytest.approx(2 * stats.norm.sf(z), rel=1e-9)
     # One run against 80 is 81 pooled: the normal approximation too (where scipy's default
-    # would count one side of ≤ 8 runs exactly: 0.247 here). U = 70 of 80 pairs.
+    # would count one side of ≤ 8 runs exactly: 0.247 here). U = 71 of 80 pairs (0 to 70).
     u, p = mann_whitney([70.25], np.arange(80.0))
-    z = (abs(70 - 40) - 0.5) / np.sqrt(80 * 82 / 12)
-    assert u == 70 and p == pytest.approx(2 * stats.norm.sf(z), rel=1e-9)
+    z = (abs(71 - 40) - 0.5) / np.sqrt(80 * 82 / 12)
+    assert u == 71 and p == pytest.approx(2 * stats.norm.sf(z), rel=1e-9)
 
 
 def _scores(miou: float) -> dict:
