@@ -280,9 +280,14 @@ def test_confusion_miou_by_hand():
     cm = np.array([[4, 1], [0, 7]])  # IoU 4/(5+4-4) = 80 %, 7/(7+8-7) = 87.5 %
     assert _confusion_miou(cm, np.array([True, True])) == pytest.approx((80.0 + 87.5) / 2)
     assert _confusion_miou(cm, np.array([True, False])) == pytest.approx(40.0)  # ✗ = 0
-    # A class with no truth and no prediction counts 0 too; 2/3 prints 66.7.
+    # A class with no truth and no prediction counts 0 too (0/0, without a warning); 2/3
+    # prints 66.7.
+    import warnings
+
     cm = np.array([[2, 1, 0], [0, 0, 0], [0, 0, 0]])
-    assert _confusion_miou(cm, np.array([True] * 3)) == pytest.approx(66.7 / 3)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert _confusion_miou(cm, np.array([True] * 3)) == pytest.approx(66.7 / 3)
 
 
 def _scores(per_sequence):
