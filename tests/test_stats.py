@@ -397,6 +397,23 @@ def test_pairwise_power_columns_are_the_pairs_own():
     assert row["seeds_for_1"] > 2
 
 
+def test_pairwise_power_columns_are_at_the_tables_level():
+    # Three methods, three pairs: each pair's detectable difference is at α/3. Equal spreads
+    # (var 4) and 3 + 3 seeds: the statistic is a noncentral t on 4 df against Hsu's t on 2 df,
+    # so the difference d σ_D, σ_D² = 4/3 + 4/3, solves that power = 0.8 (scipy, not quadrature).
+    from scipy import optimize
+
+    records = [_full_record(m, "v", "d" + m * 11, s, base + 2 * s)
+               for m, base in (("a", 30.0), ("b", 20.0), ("c", 10.0)) for s in range(3)]  # fmt: skip
+    rows = pairwise(runs_table(records))
+    edge = stats.t.isf(0.05 / 3 / 2, 2)
+
+    # The lower tail, P(T < −edge) < 1e-16 near the root (where scipy's nct.cdf gives NaN),
+    # is left out.
+    d = optimize.brentq(lambda x: stats.nct.sf(edge, 4, x) - 0.8, 1.0, 30.0)
+    assert rows.detectable_difference.tolist() == pytest.approx([d * np.sqrt(8 / 3)] * 3, rel=1e-4)
+
+
 def test_too_few_seeds_for_equivalence_keeps_its_margin():
     from harness.report.stats import equivalence
 

@@ -158,7 +158,9 @@ def test_a_run_equal_to_the_reported_best_counts_as_at_or_above_it():
 def test_equivalence_needs_seeds_and_a_spread():
     assert equivalence([30.0, 30.5], 30.2).verdict == "too few seeds (2 < 3)"
     # Zero spread is no evidence: three equal runs never show equivalence.
-    assert equivalence([30.0] * 3, 30.0).verdict == "no spread across seeds: no evidence"
+    flat = equivalence([30.0] * 3, 30.0)
+    assert flat.verdict == "no spread across seeds: no evidence" and flat.delta == 1.0
+    assert np.isnan(flat.interval).all()
     for delta in (0.0, -1.0, float("nan")):
         with pytest.raises(ValueError, match="margin"):
             equivalence([1.0, 2.0, 3.0], 1.0, delta=delta)
@@ -170,7 +172,7 @@ def test_equivalence_interval_of_one_reported_run_is_students_t():
     half = np.sqrt(4 / 3) * stats.t.ppf(0.95, 2)
     e = equivalence([20.0, 21.0, 22.0], 21.5, delta=1.0, n=1)
     assert e.interval == pytest.approx((0.5 - half, 0.5 + half), abs=1e-4)
-    assert e.verdict == "not shown within ±1"
+    assert e.verdict == "not shown within ±1" and e.delta == 1.0
     assert equivalence([20.0, 21.0, 22.0], 21.5, delta=3.9, n=1).verdict == "within ±3.9"
     assert equivalence([20.0, 21.0, 22.0], 21.5, delta=3.8, n=1).verdict == "not shown within ±3.8"
 
