@@ -6,12 +6,17 @@ import pytest
 from scipy import stats
 
 from harness.report.stats import (
+    MAX_SEEDS,
     TEST_WELCH,
+    _fewest_seeds,
     compare,
+    detectable,
     group_summary,
     pairwise,
+    rank_cut,
     run_set_groups,
     runs_table,
+    seeds_text,
     summarise_values,
 )
 
@@ -189,12 +194,32 @@ def test_mann_whitney_is_exact_up_to_80_pooled_runs_then_normal():
     # z = (U - n_a n_b / 2 - 0.5) / sqrt(n_a n_b (n_a + n_b + 1) / 12).
     from math import comb
 
+    # abs=0: both p-values are far below approx's default absolute tolerance (1e-12).
     b = list(range(40))
     c = compare("A", [100.0 + i for i in range(40)], "B", b)
-    assert c.mann_whitney_p == pytest.approx(2 / comb(80, 40), rel=1e-9)
+    assert c.mann_whitney_p == pytest.approx(2 / comb(80, 40), rel=1e-9, abs=0)
     c = compare("A", [100.0 + i for i in range(41)], "B", b)
     z = (1640 - 820 - 0.5) / np.sqrt(1640 * 82 / 12)
-    assert c.mann_whitney_p == pytest.approx(2 * stats.norm.sf(z), rel=1e-9)
+    assert c.mann_whitney_p == pytest.approx(2 * stats.norm.sf(z), rel=1e-9, abs=0)
+
+
+def test_mann_whitney_past_80_pooled_runs_row_by_row():
+    # Two rows of 41 against 40 (the normal approximation), overlapping, no ties: U counted
+    # pair by pair, z as above, each row on its own.
+    from harness.report.distributions import mann_whitney
+
+    b = np.arange(40.0)
+    a = np.stack([np.arange(41.0) + 0.25, np.arange(41.0) - 6.75])
+    u, p = mann_whitney(a, np.stack([b, b]))
+    for row in range(2):
+        wins = float((a[row][:, None] > b[None, :]).sum())
+        z = (abs(wins - 820) - 0.5) / np.sqrt(1640 * 82 / 12)
+        assert u[row] == wins and p[row] == pytest.approx(2 * stats.norm.sf(z), rel=1e-9)
+    # One run against 80 is 81 pooled: the normal approximation too (where scipy's default
+    # would count one side of ≤ 8 runs exactly: 0.247 here). U = 71 of 80 pairs (0 to 70).
+    u, p = mann_whitney([70.25], np.arange(80.0))
+    z = (abs(71 - 40) - 0.5) / np.sqrt(80 * 82 / 12)
+    assert u == 71 and p == pytest.approx(2 * stats.norm.sf(z), rel=1e-9)
 
 
 def _scores(miou: float) -> dict:
@@ -372,6 +397,23 @@ def test_pairwise_power_columns_are_the_pairs_own():
     assert row["seeds_for_1"] > 2
 
 
+def test_pairwise_power_columns_are_at_the_tables_level():
+    # Three methods, three pairs: each pair's detectable difference is at α/3. Equal spreads
+    # (var 4) and 3 + 3 seeds: the statistic is a noncentral t on 4 df against Hsu's t on 2 df,
+    # so the difference d σ_D, σ_D² = 4/3 + 4/3, solves that power = 0.8 (scipy, not quadrature).
+    from scipy import optimize
+
+    records = [_full_record(m, "v", "d" + m * 11, s, base + 2 * s)
+               for m, base in (("a", 30.0), ("b", 20.0), ("c", 10.0)) for s in range(3)]  # fmt: skip
+    rows = pairwise(runs_table(records))
+    edge = stats.t.isf(0.05 / 3 / 2, 2)
+
+    # The lower tail, P(T < −edge) < 1e-16 near the root (where scipy's nct.cdf gives NaN),
+    # is left out.
+    d = optimize.brentq(lambda x: stats.nct.sf(edge, 4, x) - 0.8, 1.0, 30.0)
+    assert rows.detectable_difference.tolist() == pytest.approx([d * np.sqrt(8 / 3)] * 3, rel=1e-4)
+
+
 def test_too_few_seeds_for_equivalence_keeps_its_margin():
     from harness.report.stats import equivalence
 
@@ -409,3 +451,33 @@ def test_an_interval_over_one_sequence_counts_it():
     assert (one.sequences, one.interval) == (1, None)
     none = sequence_interval({"class_flags": flags}, ["car", "road"])
     assert (none.sequences, none.interval) == (0, None)
+
+
+def test_seeds_needed_print_as_a_number_a_dash_or_beyond_the_search():
+    assert [seeds_text(x) for x in (2.0, 200.0)] == ["2", "200"]  # MAX_SEEDS = 200 searched
+    assert seeds_text(201.0) == "> 200" and seeds_text(float("nan")) == "–"
+
+
+def test_the_seeds_search_finds_every_threshold_of_a_monotone_predicate():
+    # The truth by construction: enough(n) from n = t on; the search must return t itself
+    # for every t it can name (2 to MAX_SEEDS), and MAX_SEEDS + 1 where enough never holds.
+    for t in range(2, MAX_SEEDS + 1):
+        assert _fewest_seeds(lambda n, t=t: n >= t) == t
+    assert _fewest_seeds(lambda n: False) == MAX_SEEDS + 1
+
+
+def test_two_seeds_suffice_for_a_spread_far_below_one_point():
+    # Spread 0.007 a run: 1 mIoU is ~140 standard errors at 2 + 2 seeds, far beyond Welch's
+    # cut on 1 df (12.7), so two seeds (the fewest with a test at all) are enough.
+    assert detectable([10.0, 10.01], [20.0, 20.01])["seeds_for_1"] == 2
+
+
+def test_rank_cuts_by_hand():
+    # Too low: the smallest j with C(k, j) / C(k + n, j) < 2.5 %. k = 3, n = 5: 3/8, 3/28,
+    # 1/56 -> 3. One run against a best of 40: 1/41 < 2.5 % -> 1; of 39: 1/40, not below.
+    assert rank_cut(3, 5, low=True) == 3 and rank_cut(2, 5, low=True) is None
+    assert rank_cut(1, 40, low=True) == 1 and rank_cut(1, 39, low=True) is None
+    # Too high: the largest j with P(J ≤ j) < 2.5 %. k = 40, n = 1: P(J = 0) = 1/41, P(J ≤ 1)
+    # = 1 − C(40, 2)/C(41, 2) = 2/41 -> 0. k = 80, n = 1: P(J ≤ j) = (j + 1)/81 -> j = 1.
+    assert rank_cut(40, 1, low=False) == 0 and rank_cut(39, 1, low=False) is None
+    assert rank_cut(80, 1, low=False) == 1 and rank_cut(5, 5, low=False) is None

@@ -10,7 +10,13 @@ import pytest
 from scipy import stats
 
 from harness.cli.main import main
-from harness.report.distributions import predictive_cdf, predictive_quantile, rank_at_least
+from harness.report.distributions import (
+    _reaching_power,
+    expected_max_normal,
+    predictive_cdf,
+    predictive_quantile,
+    rank_at_least,
+)
 from harness.report.reported_check import check, cross_table_mismatches, miou_mismatches
 from harness.report.small_tables import reproduction_rows
 from harness.report.stats import (
@@ -64,6 +70,22 @@ def test_the_predictive_law_of_a_best_of_n_against_simulation(k, n):
         assert np.mean(draws <= x) == pytest.approx(q, abs=4 * np.sqrt(q * (1 - q) / draws.size))
 
 
+def test_expected_maximum_of_standard_normals_in_closed_form():
+    # E[max of 1] = 0, of 2 = 1/√π, of 3 = 3/(2√π); of 5: 1.16296 (tabulated, Harter 1961).
+    for n, value in ((1, 0.0), (2, 1 / np.sqrt(np.pi)), (3, 3 / (2 * np.sqrt(np.pi)))):
+        assert expected_max_normal(n) == pytest.approx(value, abs=1e-9)
+    assert expected_max_normal(5) == pytest.approx(1.16296, abs=5e-6)
+
+
+def test_the_effect_reaching_80_percent_power_of_a_closed_form_power_curve():
+    # Power Φ(a d − b) reaches 0.8 at d = (b + z_0.8) / a: below 1 (the bracket starts at 0),
+    # at 1 exactly, and far above it (the bracket doubles).
+    z = stats.norm.ppf(0.8)
+    for a, b in ((3.0, 1.0), (1.0, 1.0 - z), (1.0, 6.0)):
+        d = _reaching_power(lambda x, a=a, b=b: float(stats.norm.cdf(a * x - b)))
+        assert d == pytest.approx((b + z) / a, abs=1e-7)
+
+
 def test_best_of_n_by_rank_at_five_against_five():
     # P(J ≥ 5) = 1/252 and P(J ≥ 4) = 5/210 = 0.0238 are below 2.5 %, P(J ≥ 3) = 10/120 is not:
     # a reported best of 5 with 4 or 5 of the 5 runs strictly above it is flagged, by rank.
@@ -90,6 +112,7 @@ def test_best_of_n_normal_predictive_by_students_t():
     # Runs 10, 12, N = 1: x̄ 11, s √2; flagged beyond 11 ± √2 · √1.5 · t(0.975, 1) = 11 ± 22.0.
     edge = np.sqrt(2) * np.sqrt(1.5) * stats.t.ppf(0.975, 1)
     b = best_of_n([10.0, 12.0], 11 + edge - 0.01, 1)
+    assert (b.n, b.k) == (1, 2)  # N reported runs, k harness runs
     assert b.verdict == "consistent with best of 1" and b.flags == pytest.approx(
         (11 - edge, 11 + edge)
     )
@@ -119,6 +142,14 @@ def test_best_of_n_says_when_seeds_cannot_tell():
     assert best_of_n([22.0] * 5, 30.0, 5).verdict == "5 seeds cannot tell"
     with pytest.raises(ValueError, match="N ≥ 1"):
         best_of_n([1.0, 2.0], 3.0, 0)
+    with pytest.raises(ValueError, match="^best of N needs at least one run$"):
+        best_of_n([], 3.0, 5)
+
+
+def test_a_run_equal_to_the_reported_best_counts_as_at_or_above_it():
+    # Runs 1..5, reported 5: one run at or above it, so p_rank = P(J ≤ 1) for k = N = 5,
+    # 1 − C(5, 2)/C(10, 2) = 1 − 10/45 = 7/9 (strictly above only: P(J ≤ 0) = 1/2).
+    assert best_of_n([1.0, 2.0, 3.0, 4.0, 5.0], 5.0, 5).p_rank == pytest.approx(7 / 9)
 
 
 # ------------------------------------------------------------------ TOST
@@ -127,7 +158,9 @@ def test_best_of_n_says_when_seeds_cannot_tell():
 def test_equivalence_needs_seeds_and_a_spread():
     assert equivalence([30.0, 30.5], 30.2).verdict == "too few seeds (2 < 3)"
     # Zero spread is no evidence: three equal runs never show equivalence.
-    assert equivalence([30.0] * 3, 30.0).verdict == "no spread across seeds: no evidence"
+    flat = equivalence([30.0] * 3, 30.0)
+    assert flat.verdict == "no spread across seeds: no evidence" and flat.delta == 1.0
+    assert np.isnan(flat.interval).all()
     for delta in (0.0, -1.0, float("nan")):
         with pytest.raises(ValueError, match="margin"):
             equivalence([1.0, 2.0, 3.0], 1.0, delta=delta)
@@ -139,7 +172,7 @@ def test_equivalence_interval_of_one_reported_run_is_students_t():
     half = np.sqrt(4 / 3) * stats.t.ppf(0.95, 2)
     e = equivalence([20.0, 21.0, 22.0], 21.5, delta=1.0, n=1)
     assert e.interval == pytest.approx((0.5 - half, 0.5 + half), abs=1e-4)
-    assert e.verdict == "not shown within ±1"
+    assert e.verdict == "not shown within ±1" and e.delta == 1.0
     assert equivalence([20.0, 21.0, 22.0], 21.5, delta=3.9, n=1).verdict == "within ±3.9"
     assert equivalence([20.0, 21.0, 22.0], 21.5, delta=3.8, n=1).verdict == "not shown within ±3.8"
 
@@ -223,6 +256,25 @@ def test_mann_whitney_is_exact_with_ties_by_enumeration():
     assert c.p_improvement == pytest.approx(wins / 25)
 
 
+def _mann_whitney_by_enumeration(a, b):
+    """Two-sided p of A's midrank sum over every split of the pooled runs."""
+    pooled = np.concatenate([a, b])
+    ranks = stats.rankdata(pooled)
+    splits = itertools.combinations(range(pooled.size), len(a))
+    sums = np.array([ranks[list(c)].sum() for c in splits])
+    centre = len(a) * (pooled.size + 1) / 2
+    return np.mean(np.abs(sums - centre) >= abs(ranks[: len(a)].sum() - centre) - 1e-9)
+
+
+def test_mann_whitney_rows_of_different_tie_patterns_each_get_their_own_law():
+    from harness.report.distributions import mann_whitney
+
+    a = np.array([[1.0, 2.0, 2.0, 3.0, 5.0], [1.0, 3.0, 5.0, 7.0, 9.0], [1.0, 1.0, 1.0, 4.0, 4.0]])
+    b = np.array([[2.0, 3.0, 3.0, 4.0, 6.0], [2.0, 4.0, 6.0, 8.0, 10.0], [1.0, 4.0, 4.0, 4.0, 6.0]])
+    _, p = mann_whitney(a, b)
+    assert p == pytest.approx([_mann_whitney_by_enumeration(x, y) for x, y in zip(a, b)])
+
+
 # ------------------------------------------------------------------ one run over sequences
 
 
@@ -230,9 +282,14 @@ def test_confusion_miou_by_hand():
     cm = np.array([[4, 1], [0, 7]])  # IoU 4/(5+4-4) = 80 %, 7/(7+8-7) = 87.5 %
     assert _confusion_miou(cm, np.array([True, True])) == pytest.approx((80.0 + 87.5) / 2)
     assert _confusion_miou(cm, np.array([True, False])) == pytest.approx(40.0)  # ✗ = 0
-    # A class with no truth and no prediction counts 0 too; 2/3 prints 66.7.
+    # A class with no truth and no prediction counts 0 too (0/0, without a warning); 2/3
+    # prints 66.7.
+    import warnings
+
     cm = np.array([[2, 1, 0], [0, 0, 0], [0, 0, 0]])
-    assert _confusion_miou(cm, np.array([True] * 3)) == pytest.approx(66.7 / 3)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert _confusion_miou(cm, np.array([True] * 3)) == pytest.approx(66.7 / 3)
 
 
 def _scores(per_sequence):
@@ -250,6 +307,20 @@ def test_two_sequences_give_the_range_of_their_resamples():
     result = sequence_interval(scores, classes)
     assert result.interval == pytest.approx((81.8, (80.0 + 87.5) / 2))
     assert result.sequences == 2 and "2 sequences" in result.note
+
+
+def test_five_sequences_give_the_percentile_interval_not_bcas():
+    # Four good sequences G and one bad B; a resample holds Binomial(5, 1/5) copies of B:
+    # P(≥ 4) = 21/3125 = 0.7 % and P(≥ 3) = 181/3125 = 5.8 %, so the 2.5 % percentile lies in
+    # the plateau of three B (±0.3 % of resampling noise at 2,999 resamples), and the 97.5 %
+    # one in that of none (P = 32 %). With j of 5 bad, both classes have IoU
+    # (9(5 − j) + j) / (11(5 − j) + 19 j): j = 3, 21/79 = 26.6 %; j = 0, 9/11 = 81.8 %.
+    # BCa (scipy's default) moves the lower end down a plateau, to j = 4: 14.9.
+    good, bad = [[9, 1], [1, 9]], [[1, 9], [9, 1]]
+    scores, classes = _scores({f"{i:02d}": bad if i == 2 else good for i in range(5)})
+    result = sequence_interval(scores, classes)
+    assert result.interval == pytest.approx((26.6, 81.8))
+    assert result.sequences == 5 and result.note == "5 sequences resampled"
 
 
 def test_one_sequence_says_so():
