@@ -18,7 +18,7 @@ from harness.data import semantickitti
 from harness.data.batch import collate
 from harness.data.preprocess import preprocess
 from harness.data.splits import load_split
-from harness.train.method import get_method, resolve_config
+from harness.train.method import CPU, get_method, resolve_config
 
 OVERRIDES = ["model.depth=3", "model.channels=8", "model.drop_path=0.0", "data.max_points=800"]
 
@@ -69,7 +69,7 @@ class _Float64:
             raise AttributeError(name)
         return getattr(self.method, name)
 
-    def build_model(self, config, split, device=torch.device("cpu")):
+    def build_model(self, config, split, device=CPU):
         torch.manual_seed(0)
         return self.method.build_model(config, split, device).double()
 
