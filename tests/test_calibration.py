@@ -13,6 +13,7 @@ import pytest
 from scipy import stats
 
 from harness.report.distributions import (
+    predictive_detectable,
     rank_at_least,
     rank_power,
     welch_p,
@@ -29,6 +30,7 @@ from harness.report.stats import (
     equivalence,
     equivalence_interval,
     holm,
+    side_detectable,
 )
 
 TRIALS = 4000
@@ -331,13 +333,24 @@ def test_eighty_seeds_find_one_point_both_ways_at_a_spread_of_046():
     assert flagged_best_of_n(80, -shift, 8000, seed=10).mean() >= 0.8 + se
 
 
-@pytest.mark.xfail(strict=True, reason="known bug: seeds_for_1 of best of N bisects a predicate "
-                   "that is not monotone in k (docs/testing.md, Mutation testing)")  # fmt: skip
 def test_the_seeds_for_one_point_of_a_best_of_n_are_the_fewest_that_find_it():
-    # 80 seeds suffice at s = 0.46 (the test above). The search reports "> 200": it first asks
-    # whether MAX_SEEDS = 200 are enough, and past k = 39 N = 195 the high side is the rank
-    # test's, which needs 2.23 σ at 200 seeds, where the normal predictive needed 2.02 at 195.
-    assert best_of_n(_exact_spread(5, 0.46), 0.0, N).seeds_for_1 <= 80
+    # 80 seeds suffice at s = 0.46 (the test above), though 200 do not: past k = 39 N = 195
+    # the high side is the rank test's, which needs 2.23 σ at 200 seeds, where the normal
+    # predictive needed 2.02 at 195 (a bisection from 200 said "> 200").
+    assert side_detectable(200, N, False) > 1 / 0.46 > side_detectable(195, N, False)
+    seeds = best_of_n(_exact_spread(5, 0.46), 0.0, N).seeds_for_1
+    assert seeds <= 80
+    # ... and it is the fewest: one seed fewer misses one side (each side's quoted shift is
+    # checked against simulation above)
+    assert max(side_detectable(seeds - 1, N, low) for low in (True, False)) > 1 / 0.46
+    assert max(side_detectable(seeds, N, low) for low in (True, False)) <= 1 / 0.46
+
+
+def test_the_normal_predictive_shift_falls_with_the_seeds():
+    # what lets _best_of_n_seeds bisect on a side's normal-predictive prefix
+    for n, upward in ((5, True), (1, False), (1, True)):
+        shifts = [predictive_detectable(k, n, ALPHA, upward) for k in (2, 3, 5, 9, 17, 39)]
+        assert shifts == sorted(shifts, reverse=True)
 
 
 def test_no_spread_detects_nothing_and_needs_no_seeds_it_cannot_name():

@@ -214,11 +214,18 @@ def rank_power(shift: float, k: int, n: int, j: int, upward: bool) -> float:
     by `shift` σ: downward, P(at least j of k runs above the best of n); upward, P(at most j of
     k runs at or above it). Given the best M, the count above it is binomial(k, Φ(−M)); M's
     law is integrated over its CDF, M = Φ⁻¹(u^(1/n)) ± shift."""
-    u, w = special.roots_legendre(_SPREAD)
-    best = special.ndtri(((u + 1) / 2) ** (1 / n)) + (shift if upward else -shift)
-    above = special.ndtr(-best)
+    best, w = _best_nodes(n)
+    above = special.ndtr(-(best + (shift if upward else -shift)))
     flagged = stats.binom.cdf(j, k, above) if upward else stats.binom.sf(j - 1, k, above)
     return float(w @ flagged / w.sum())
+
+
+@lru_cache(maxsize=256)
+def _best_nodes(n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Gauss–Legendre nodes over the CDF u of the best of n standard normals, Φ⁻¹(u^(1/n)),
+    and their weights."""
+    u, w = special.roots_legendre(_SPREAD)
+    return special.ndtri(((u + 1) / 2) ** (1 / n)), w
 
 
 @lru_cache(maxsize=1024)

@@ -394,6 +394,34 @@ def side_detectable(k: int, n: int, low: bool) -> float:
     return predictive_detectable(k, n, ALPHA, not low)
 
 
+def _best_of_n_seeds(n: int, std: float) -> float:
+    """The fewest seeds whose verdict finds a shift of 1 mIoU both ways at spread `std`, else
+    MAX_SEEDS + 1. Not one bisection: more seeds can need a larger shift (the rank test's cuts
+    are discrete, and past k = 39 N the high side turns to the rank test). Each side is the
+    normal predictive's on a prefix of k (its shift falls with k: a bisection finds its first
+    k there), the rank test's after it (cheap: tried seed by seed)."""
+    found = {low: _predictive_seeds(n, std, low) for low in (True, False)}
+
+    def finds(m: int, low: bool) -> bool:
+        if rank_cut(m, n, low) is None:
+            return m >= found[low]
+        return side_detectable(m, n, low) * std <= 1.0
+
+    seeds = range(2, MAX_SEEDS + 1)
+    return next((m for m in seeds if finds(m, True) and finds(m, False)), MAX_SEEDS + 1)
+
+
+def _predictive_seeds(n: int, std: float, low: bool) -> float:
+    """The fewest seeds of the side's normal-predictive prefix finding 1 mIoU at `std`, else
+    MAX_SEEDS + 1."""
+    prefix = [m for m in range(2, MAX_SEEDS + 1) if rank_cut(m, n, low) is None]
+    if not prefix or predictive_detectable(prefix[-1], n, ALPHA, not low) * std > 1.0:
+        return MAX_SEEDS + 1
+    return _fewest_seeds(
+        lambda m: predictive_detectable(min(m, prefix[-1]), n, ALPHA, not low) * std <= 1.0
+    )
+
+
 def best_of_n_edges(values, n: int) -> tuple[np.ndarray, np.ndarray, tuple[str, str]]:
     """(low, high, (low test, high test)) over the last axis (k runs; leading axes: independent
     rows): a reported best of `n` below `low` or above `high` is flagged at α / 2 a side, by
@@ -441,9 +469,7 @@ def best_of_n(values, reported: float, n: int = BEST_OF_N) -> BestOfN:
         )
         p_at_least = 1 - float(predictive_cdf((reported - mean) / std, k, n))
         shifts = (side_detectable(k, n, True) * std, side_detectable(k, n, False) * std)
-        seeds = _fewest_seeds(
-            lambda m: max(side_detectable(m, n, True), side_detectable(m, n, False)) * std <= 1.0
-        )
+        seeds = _best_of_n_seeds(n, std)
         expected = mean + std * expected_max_normal(n)
     else:
         interval = shifts = (float("nan"), float("nan"))
