@@ -29,6 +29,8 @@ def main() -> None:
     split, method = load_split(args.split), get_method(args.method)
     config = resolve_config(method, split, args.set)
     predicted = estimate(method, config, split)
+    if predicted.step is None:
+        raise SystemExit(f"estimate_check: {args.method}: {predicted.unestimated}")
     gib = 2**30
     print(f"{args.method} on {args.split}, L = {config.model.depth}, C = {config.model.channels}, "
           f"batch {predicted.batch} x {predicted.points:,} points (whole scan {SCAN_POINTS:,})")  # fmt: skip

@@ -9,6 +9,7 @@ each is loaded only when used, so one broken plug-in spoils only its own name.
 
 from __future__ import annotations
 
+import inspect
 import sys
 from importlib.metadata import EntryPoint, entry_points
 from typing import TypeVar
@@ -111,5 +112,26 @@ def get(group: str, name: str, kind: type[T], what: str) -> T:
             raise ConfigError(f"{where}: names {target!r}, not a {kind.__name__}")
         if plugin.name != name:
             raise ConfigError(f"{where}: the {what} calls itself {plugin.name!r}")
+        older = _older_interface(type(plugin), kind)
+        if older:
+            raise ConfigError(f"{where}: {older} (docs/plugins.md)")
         _LOADED[key] = plugin
     return _LOADED[key]
+
+
+def _older_interface(cls: type, kind: type) -> str:
+    """Which of `kind`'s methods `cls` overrides with one that cannot take the positional
+    arguments the harness passes (a plug-in written for an older interface, e.g. build_model
+    before it took the device), else "": one line at loading, not a TypeError inside a run."""
+    positional = (inspect.Parameter.POSITIONAL_ONLY, inspect.Parameter.POSITIONAL_OR_KEYWORD)
+    for attr, base in vars(kind).items():
+        mine = getattr(cls, attr, None)
+        if attr.startswith("_") or not inspect.isfunction(base) or not inspect.isfunction(mine):
+            continue
+        wanted = inspect.signature(base)
+        arguments = [None for p in wanted.parameters.values() if p.kind in positional]
+        try:
+            inspect.signature(mine).bind(*arguments)
+        except TypeError:
+            return f"its {attr}{inspect.signature(mine)} cannot take {attr}{wanted}"
+    return ""

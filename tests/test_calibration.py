@@ -339,11 +339,23 @@ def test_the_seeds_for_one_point_of_a_best_of_n_are_the_fewest_that_find_it():
     # predictive needed 2.02 at 195 (a bisection from 200 said "> 200").
     assert side_detectable(200, N, False) > 1 / 0.46 > side_detectable(195, N, False)
     seeds = best_of_n(_exact_spread(5, 0.46), 0.0, N).seeds_for_1
-    assert seeds <= 80
+    assert seeds == 43  # <= 80, and the fewest (below)
     # ... and it is the fewest: one seed fewer misses one side (each side's quoted shift is
     # checked against simulation above)
     assert max(side_detectable(seeds - 1, N, low) for low in (True, False)) > 1 / 0.46
     assert max(side_detectable(seeds, N, low) for low in (True, False)) <= 1 / 0.46
+
+
+def test_more_seeds_can_need_a_larger_shift_and_the_fewest_are_still_found():
+    # N = 2, s = 1/3.05: 1 mIoU is 3.05 σ. The low side is the rank test's from k = 8, its
+    # shift rising with k between cut changes (2.99 σ at 11 seeds, 3.06 at 13, 3.09 at 14,
+    # 2.59 at 15); the high side's falls (3.08 at 10, 3.00 at 11). 11 suffice, 13 and 14 do
+    # not: a bisection over k cannot be trusted.
+    def needed(k):
+        return max(side_detectable(k, 2, low) for low in (True, False))
+
+    assert needed(10) > 3.05 >= needed(11) and min(needed(13), needed(14)) > 3.05
+    assert best_of_n(_exact_spread(5, 1 / 3.05), 0.0, 2).seeds_for_1 == 11
 
 
 def test_the_normal_predictive_shift_falls_with_the_seeds():

@@ -65,3 +65,15 @@ def test_a_table_marks_an_unconverged_run_beside_its_numbers():
     records[0]["history"] = records[1]["history"]
     table = runs_only_table("kitti_small", "val", records, "mean")
     assert "unconverged" not in table.rows[0].text + table.note
+
+
+def test_a_stage_switch_is_no_loss_drop():
+    # CENet's last epoch at 2048 columns after one at 1024: the loss of another input, after a
+    # restarted schedule. 2.0 -> 1.0 in one stage is a 50 % fall; across stages it is nothing.
+    staged = _history([3.0, 2.0, 1.0])
+    for entry, stage in zip(staged, ("512", "1024", "2048"), strict=True):
+        entry["stage"] = stage
+    got = convergence(staged)
+    assert got["loss_drop"] is None and got["converged"] is None
+    staged[1]["stage"] = "2048"
+    assert convergence(staged)["loss_drop"] == 0.5

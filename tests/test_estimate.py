@@ -78,7 +78,7 @@ def test_checkpointing_keeps_fewer_activations_for_more_flops():
     assert result.checkpointed.activation_bytes < result.step.activation_bytes / 2
     assert result.step.flops < result.checkpointed.flops < 2 * result.step.flops
     assert result.per_gpu_bytes(2, result.step) == (
-        result.step.activation_bytes // 2 + 16 * result.step.parameters
+        result.step.activation_bytes // 2 + 16 * result.parameters
     )
     assert any("fits" in line for line in result.lines())
 

@@ -202,3 +202,32 @@ def test_a_name_two_distributions_claim_spoils_that_name_alone(site, capsys):
     assert "'tiny' is declared twice" in captured.err
     assert "clash-plugin 0.1" in captured.err and "tiny-plugin 0.1" in captured.err
     assert main(["methods", "show", "waffleiron", "--split", "toy"]) == 0
+
+
+def test_a_plugin_of_the_older_interface_is_refused_in_one_line(site, capsys):
+    # build_model before it was told the device: refused when loaded, not a TypeError inside
+    # the run's model building
+    install(
+        site, "older-plugin",
+        "[harness.methods]\nolder = older_plugin:Older\n",
+        {
+            "older_plugin/__init__.py": """\
+                from methods.waffleiron.method import SegmenterMethod
+
+
+                class Older(SegmenterMethod):
+                    name = "older"
+                    summary = "build_model(config, split), the interface before the device"
+                    recipe = "tiny_plugin:tiny.yaml"
+
+                    def build_model(self, config, split):
+                        return super().build_model(config, split)
+                """,
+        },
+    )  # fmt: skip
+    assert main(["methods", "show", "older", "--split", "toy"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1
+    assert "'older'" in err and "build_model(self, config, split) cannot take" in err
+    assert "device" in err and "docs/plugins.md" in err
+    assert main(["methods", "show", "tiny", "--split", "toy"]) == 0  # the current interface

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import sys
 
@@ -93,18 +94,19 @@ def _methods_show(args) -> int:
         if method.recipe
         else []
     )
-    parameters = None
-    if not method.runs_itself:  # counted on the meta device: nothing allocated
-        import torch
+    parameters = cost = None
+    # an authors' builder may print (Cylinder3D's prints its grid): not into --json's output
+    with contextlib.redirect_stdout(sys.stderr):
+        if not method.runs_itself:  # counted on the meta device: nothing allocated
+            import torch
 
-        from harness.train.method import check_model_size
+            from harness.train.method import check_model_size
 
-        parameters = check_model_size(method, config, split, torch.device("cpu"))
-    cost = None
-    if args.estimate:
-        from harness.run.estimate import estimate
+            parameters = check_model_size(method, config, split, torch.device("cpu"))
+        if args.estimate:
+            from harness.run.estimate import estimate
 
-        cost = estimate(method, config, split)
+            cost = estimate(method, config, split)
     if args.json:
         print(
             json.dumps(

@@ -36,11 +36,13 @@ def unconverged_note(run_lists: list[list[dict]]) -> str:
 def convergence(history: list[dict]) -> dict:
     """{converged, loss_drop, val_rise, reasons, the thresholds} of an epoch history
     (entries with `loss` and, where validated, `val_miou_all`)."""
-    losses = [h["loss"] for h in history if h.get("loss") is not None]
+    trained = [h for h in history if h.get("loss") is not None]
     vals = [h["val_miou_all"] for h in history if h.get("val_miou_all") is not None]
     drop = None
-    if len(losses) >= 2 and losses[-2] > 0:
-        drop = round((losses[-2] - losses[-1]) / losses[-2], 6)
+    # across a stage switch (CENet's widths: harness/train/stages.py) the losses are of other
+    # inputs and restarted schedules: no drop to judge by
+    if len(trained) >= 2 and trained[-2]["loss"] > 0 and _same_stage(*trained[-2:]):
+        drop = round((trained[-2]["loss"] - trained[-1]["loss"]) / trained[-2]["loss"], 6)
     rise = round(vals[-1] - vals[-2], 4) if len(vals) >= 2 else None
     reasons = []
     if drop is not None and drop > LOSS_DROP_SHARE:
@@ -72,3 +74,8 @@ def mark(runs: list[dict]) -> str:
     cannot judge are counted in the table's note, unconverged_note)."""
     count = sum(unconverged(r) for r in runs)
     return f", {count} of {len(runs)} unconverged" if count else ""
+
+
+def _same_stage(before: dict, last: dict) -> bool:
+    """Whether two epochs trained in one stage (an unstaged history has none)."""
+    return before.get("stage") == last.get("stage")

@@ -46,15 +46,6 @@ PARAMETER_BYTES = 4  # float32
 class StepCost:
     flops: int  # of the dense products and convolutions, forward and backward
     activation_bytes: int  # kept for backward, float32
-    parameters: int
-
-    @property
-    def state_bytes(self) -> int:
-        return STATE_BYTES_PER_PARAMETER * self.parameters
-
-    @property
-    def training_bytes(self) -> int:
-        return self.activation_bytes + self.state_bytes
 
 
 def _convolution_backward_flops(grad_out_shape, x_shape, w_shape, _bias, _stride, _padding,
@@ -90,8 +81,7 @@ def training_step_cost(model: nn.Module, inputs: tuple) -> StepCost:
     with flop_counter() as counter, torch.autograd.graph.saved_tensors_hooks(pack, lambda t: t):
         logits = model(*inputs)
         logits.backward(torch.ones_like(logits))
-    return StepCost(counter.get_total_flops(), sum(kept.values()),
-                    sum(p.numel() for p in model.parameters()))  # fmt: skip
+    return StepCost(counter.get_total_flops(), sum(kept.values()))
 
 
 def inference_flops(model: nn.Module, inputs: tuple) -> int:
@@ -127,7 +117,7 @@ class Estimate:
     def per_gpu_bytes(self, gpus: int, cost: StepCost) -> int:
         """Training memory on each of `gpus` GPUs sharing the batch (DDP: each holds the
         whole model state and its share of the activations)."""
-        return cost.activation_bytes // gpus + cost.state_bytes
+        return cost.activation_bytes // gpus + self.state_bytes
 
     def lines(self) -> list[str]:
         gib = 2**30
