@@ -81,8 +81,8 @@ def _driver() -> str | None:
 
 
 def git_commit() -> str | None:
-    """The commit of the harness's own checkout, `-dirty` when tracked files changed; None
-    outside a git checkout (an installed wheel)."""
+    """The commit of the harness's own checkout, `-dirty` when tracked files outside results/
+    and reports/ changed; None outside a git checkout (an installed wheel)."""
     here = Path(__file__).resolve().parent
     try:
         commit = subprocess.run(
@@ -94,7 +94,10 @@ def git_commit() -> str | None:
             check=True,
         ).stdout.strip()
         dirty = subprocess.run(
-            ["git", "status", "--porcelain", "--untracked-files=no"],
+            # results/ and reports/ hold what runs write (records being replaced, for one):
+            # not the code a record's commit names
+            ["git", "status", "--porcelain", "--untracked-files=no", "--", ":(top)",
+             ":(top,exclude)results", ":(top,exclude)reports"],  # fmt: skip
             cwd=here,
             capture_output=True,
             text=True,
