@@ -95,3 +95,34 @@ def test_reproduce_refuses_a_dirty_checkout_unless_allowed(monkeypatch, tmp_path
     with pytest.raises(Exception, match="no finished runs"):
         reproduce.reproduce("toy", None, tmp_path / "r", tmp_path / "o", allow_dirty=True)
     assert asked and all(r.allow_dirty for r in asked)
+
+
+def test_a_checkout_is_dirty_by_its_code_not_by_its_results(tmp_path):
+    # provenance.py in a repository of its own: git_commit reads the checkout it lies in
+    import importlib.util
+    import shutil
+    import subprocess
+
+    from harness.run import provenance
+
+    (tmp_path / "harness" / "run").mkdir(parents=True)
+    (tmp_path / "results").mkdir()
+    copy = tmp_path / "harness" / "run" / "provenance.py"
+    shutil.copy(provenance.__file__, copy)
+    (tmp_path / "results" / "record.json").write_text("{}")
+
+    def git(*args):
+        subprocess.run(["git", *args], cwd=tmp_path, check=True, capture_output=True)
+
+    git("init", "-q")
+    git("add", ".")
+    git("-c", "user.name=t", "-c", "user.email=t@t", "commit", "-qm", "c")
+    spec = importlib.util.spec_from_file_location("provenance_copy", copy)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    clean = module.git_commit()
+    assert len(clean) == 40 and not clean.endswith("-dirty")
+    git("rm", "-q", "results/record.json")  # a record being replaced by a rerun
+    assert module.git_commit() == clean
+    copy.write_text(copy.read_text() + "\n# an edit\n")  # the code itself
+    assert module.git_commit() == clean + "-dirty"
