@@ -37,6 +37,7 @@ Against a reported best of N (the paper: N = 5):
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 import pandas as pd
@@ -414,12 +415,19 @@ def _best_of_n_seeds(n: int, std: float) -> float:
 def _predictive_seeds(n: int, std: float, low: bool) -> float:
     """The fewest seeds of the side's normal-predictive prefix finding 1 mIoU at `std`, else
     MAX_SEEDS + 1."""
-    prefix = [m for m in range(2, MAX_SEEDS + 1) if rank_cut(m, n, low) is None]
-    if not prefix or predictive_detectable(prefix[-1], n, ALPHA, not low) * std > 1.0:
+    last = _predictive_prefix_end(n, low)
+    if last < 2 or predictive_detectable(last, n, ALPHA, not low) * std > 1.0:
         return MAX_SEEDS + 1
     return _fewest_seeds(
-        lambda m: predictive_detectable(min(m, prefix[-1]), n, ALPHA, not low) * std <= 1.0
+        lambda m: predictive_detectable(min(m, last), n, ALPHA, not low) * std <= 1.0
     )
+
+
+@lru_cache(maxsize=64)
+def _predictive_prefix_end(n: int, low: bool) -> int:
+    """The largest seed count (up to MAX_SEEDS) at which the side is still the normal
+    predictive's, 1 where it never is: one scan of rank_cut per (N, side), not one per row."""
+    return max((m for m in range(2, MAX_SEEDS + 1) if rank_cut(m, n, low) is None), default=1)
 
 
 def best_of_n_edges(values, n: int) -> tuple[np.ndarray, np.ndarray, tuple[str, str]]:
