@@ -12,6 +12,7 @@ The "Mutation testing" section of docs/testing.md explains the survivors.
 
 from __future__ import annotations
 
+import argparse
 import fnmatch
 import json
 import os
@@ -93,20 +94,22 @@ def _counts(counts: Counter) -> str:
     return f"{counts['killed']:4d} / {run:4d} killed{pending}"
 
 
-def selection(argv: list[str]) -> list[str]:
-    """The globs of every `--only GLOB` in argv."""
-    only = [argv[i + 1] for i, a in enumerate(argv) if a == "--only" and i + 1 < len(argv)]
-    if argv.count("--only") != len(only):
-        raise SystemExit("--only needs a glob of mutant names, e.g. 'harness.report.stats.*'")
-    return only
+def arguments(argv: list[str]) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--only", action="append", default=[], metavar="GLOB",
+                        help="mutant names to keep, e.g. 'harness.report.stats.*' (repeatable)")  # fmt: skip
+    parser.add_argument("--pending", action="store_true", help="run only mutants without a result")
+    parser.add_argument("--score", action="store_true", help="print the last run's score only")
+    return parser.parse_args(argv)  # `--only --pending` is refused: --only needs its glob
 
 
 def main(argv: list[str]) -> int:
-    only = selection(argv)
-    if "--score" not in argv:
+    args = arguments(argv)
+    only = args.only
+    if not args.score:
         names = only or list(SCOPE)
         known = results(only)
-        if "--pending" in argv and known:  # (none known: no mutants generated yet, run all)
+        if args.pending and known:  # (none known: no mutants generated yet, run all)
             names = sorted(n for n, code in known.items() if code is None)
             if not names:
                 print("nothing pending in scope")

@@ -112,14 +112,23 @@ OFFICIAL_PARAMETERS = {
 }
 
 
+# float32 values of model state a parameter under each authors' optimiser: weight and
+# gradient, plus AdamW's two moments (the WaffleIron family, FRNet, Cylinder3D's Adam) or
+# SGD's momentum buffer (CENet, 2DPASS).
+STATE_VALUES = {"3pnet": 4, "waffleiron": 4, "waffleandrange": 4, "frnet": 4, "cenet": 3,
+                "cylinder3d": 4, "2dpass": 3}  # fmt: skip
+
+
 @pytest.mark.parametrize("name", sorted(OFFICIAL_PARAMETERS))
 def test_every_family_is_estimated_from_its_meta_model(name):
     """The estimate's parameter bytes are the authors' count in float32, from a model that
-    allocated nothing; the WaffleIron family's step is costed, the others say why not."""
+    allocated nothing, and its model state follows the recipe's optimiser; the WaffleIron
+    family's step is costed, the others say why not."""
     split, method = load_split("kitti_standard"), get_method(name)
     result = estimate(method, resolve_config(method, split), split)
     assert result.parameter_bytes == 4 * OFFICIAL_PARAMETERS[name]
-    assert result.state_bytes == 16 * OFFICIAL_PARAMETERS[name]
+    assert result.state_bytes == 4 * STATE_VALUES[name] * OFFICIAL_PARAMETERS[name]
+    assert ("SGD's momentum" in result.lines()[0]) == (STATE_VALUES[name] == 3)
     plane = name in ("3pnet", "waffleiron", "waffleandrange")
     assert (result.step is not None) == plane
     if not plane:
@@ -143,3 +152,33 @@ def test_methods_show_estimates_a_voxel_method_without_building_it(capsys):
     text = capsys.readouterr().out
     assert "55,853,366 parameters" in text and "not estimated" in text
     assert f"model state {16 * 55_853_366 / 2**30:.2f} GiB" in text
+
+
+@pytest.mark.parametrize(
+    "failure, refused",
+    [
+        ("Storage size calculation overflowed with sizes=[4611686018427387904]", True),
+        ("Trying to create tensor with negative dimension -1: [-1]", True),
+        ("mat1 and mat2 shapes cannot be multiplied (2x3 and 4x5)", False),
+    ],
+)
+def test_only_a_size_failure_of_the_meta_model_is_called_a_size_problem(
+    monkeypatch, failure, refused
+):
+    """A model beyond torch's sizes is refused with the advice to shrink it; any other
+    fault while building is the model code's and keeps its own error."""
+    from harness.errors import ConfigError
+    from harness.train.method import check_model_size
+
+    split, method = load_split("toy"), get_method("cenet")
+    config = resolve_config(method, split)
+
+    def broken(*_):
+        raise RuntimeError(failure)
+
+    monkeypatch.setattr(type(method), "build_model", broken)
+    expected = ConfigError if refused else RuntimeError
+    with pytest.raises(expected) as caught:
+        check_model_size(method, config, split, torch.device("cpu"))
+    assert ("cannot be built" in str(caught.value)) == refused
+    assert failure.splitlines()[0] in str(caught.value)

@@ -8,8 +8,10 @@ all-reduces the same statistics over gloo."""
 from __future__ import annotations
 
 import os
+import time
 
 import numpy as np
+import pytest
 import torch
 import torch.distributed as dist
 import torch.distributed.nn.functional as dist_nn
@@ -20,6 +22,9 @@ from harness.data.preprocess import preprocess
 from harness.data.splits import load_split
 from harness.train.method import CPU, get_method, resolve_config
 
+# Two ranks take about 40 s on 2 loaded cores; one that hangs (a collective the other rank
+# never joins) would otherwise hold CI for gloo's 30-minute timeout.
+RANK_DEADLINE_S = 300
 OVERRIDES = ["model.depth=3", "model.channels=8", "model.drop_path=0.0", "data.max_points=800"]
 
 
@@ -120,7 +125,13 @@ def test_two_gloo_ranks_with_sync_batchnorm_compute_the_whole_batch(toy_root, tm
 
     from harness.run.launch import free_port
 
-    spawn(_rank_worker, args=(toy_root, tmp_path, free_port()), nprocs=2, join=True)
+    ranks = spawn(_rank_worker, args=(toy_root, tmp_path, free_port()), nprocs=2, join=False)
+    deadline = time.monotonic() + RANK_DEADLINE_S
+    while not ranks.join(timeout=5):  # raises where a rank failed
+        if time.monotonic() > deadline:  # a rank stuck (a collective the other never joins)
+            for process in ranks.processes:
+                process.kill()
+            pytest.fail(f"the gloo ranks did not finish in {RANK_DEADLINE_S} s")
     method, split, config, batch, weights = _problem(toy_root)
     reference = _Float64(method).build_model(config, split).train()
     logits = _step(reference, batch, weights, [0, 1])

@@ -161,7 +161,7 @@ def add_methods(commands) -> None:
     mshow.add_argument(
         "--estimate", action="store_true",
         help="also estimate, from the model built on the meta device (nothing allocated), its "
-        "parameters and model state (16 bytes a parameter); for a model whose input is shapes "
+        "parameters and model state (16 bytes a parameter under AdamW, 12 under SGD with momentum); for a model whose input is shapes "
         "alone (the WaffleIron family) a training step's FLOPs, activation memory and which "
         "GPU it fits; the other families' kernel maps need values, and it says so",
     )  # fmt: skip

@@ -37,6 +37,7 @@ CODE_FILES = (
     "harness/yamltext.py",
     "harness/run/runner.py",
     "harness/run/schema.py",
+    "harness/report/convergence.py",  # the record's converged flag, computed when it is built
     "harness/run/external.py",
     "harness/run/identity.py",
     "harness/run/code_digest.py",

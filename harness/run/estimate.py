@@ -11,8 +11,8 @@ activations are not estimated, and the estimate says so.
 
 The activations are the tensors saved for backward, each storage once, parameters left
 out, in float32 (under mixed precision part of them are half precision: an upper bound
-there). Besides them a step holds the model state (weights, gradients and AdamW's two
-moments, 16 bytes a parameter) and short-lived buffers of single operations, not counted:
+there). Besides them a step holds the model state (weights, gradients and the optimiser's
+moments: 16 bytes a parameter under AdamW, 12 under SGD with momentum) and short-lived buffers of single operations, not counted:
 the total is a lower bound of the peak. The loss (cross-entropy + Lovász) is left out:
 its sort depends on the values, which the meta device has not; its cost is O(N log N) a
 class, small beside the backbone.
@@ -31,9 +31,10 @@ from harness.data.splits import Split
 from harness.errors import HarnessError
 from harness.train.method import (
     META,
-    STATE_BYTES_PER_PARAMETER,
     Method,
     meta_parameters,
+    state_bytes_per_parameter,
+    state_description,
 )
 
 # A full SemanticKITTI-size scan after the 0.1 m voxelisation: the real PandaSet frame of
@@ -104,6 +105,8 @@ class Estimate:
     checkpointed: StepCost | None  # the same step with model.checkpointing, where read
     scan_points: int
     inference_flops: int | None  # one whole scan, batch 1
+    state_per_parameter: int  # bytes of model state a parameter, by the run's optimiser
+    state_kept: str  # what the model state holds
     unestimated: str = ""  # why there is no step
 
     @property
@@ -112,7 +115,7 @@ class Estimate:
 
     @property
     def state_bytes(self) -> int:
-        return STATE_BYTES_PER_PARAMETER * self.parameters
+        return self.state_per_parameter * self.parameters
 
     def per_gpu_bytes(self, gpus: int, cost: StepCost) -> int:
         """Training memory on each of `gpus` GPUs sharing the batch (DDP: each holds the
@@ -123,8 +126,8 @@ class Estimate:
         gib = 2**30
         out = [
             f"model: {self.parameters:,} parameters, {self.parameter_bytes / gib:.3f} GiB in "
-            f"float32; model state {self.state_bytes / gib:.2f} GiB (weights, gradients and "
-            f"AdamW's two moments; the meta model, harness/run/estimate.py)"
+            f"float32; model state {self.state_bytes / gib:.2f} GiB ({self.state_kept}; the "
+            f"meta model, harness/run/estimate.py)"
         ]
         if self.step is None:
             return [*out, f"activations and FLOPs: not estimated: {self.unestimated}"]
@@ -185,6 +188,7 @@ def estimate(
             "user's commands)"
         )
     parameters = meta_parameters(method, config, split)
+    state = state_bytes_per_parameter(config.optim), state_description(config.optim)
     max_points = config.data.max_points if "data.max_points" in method.reads else None
     points, batch = min(max_points or scan_points, scan_points), config.train.batch_size
     if method.estimate_inputs(config, batch, points) is None:
@@ -192,7 +196,7 @@ def estimate(
             f"method {method.name}'s model needs its input's values (kernel maps, pixel "
             "indices), which the meta device has not"
         )
-        return Estimate(parameters, batch, points, None, None, scan_points, None, why)
+        return Estimate(parameters, batch, points, None, None, scan_points, None, *state, why)
     variants = [False, True] if "model.checkpointing" in method.reads else [False]
     costs = []
     for checkpointing in variants:
@@ -201,4 +205,4 @@ def estimate(
         costs.append(training_step_cost(model, method.estimate_inputs(variant, batch, points)))
     scan = inference_flops(model, method.estimate_inputs(config, 1, scan_points))
     checkpointed = costs[1] if len(costs) > 1 else None
-    return Estimate(parameters, batch, points, costs[0], checkpointed, scan_points, scan)
+    return Estimate(parameters, batch, points, costs[0], checkpointed, scan_points, scan, *state)

@@ -96,8 +96,16 @@ def git_commit() -> str | None:
         dirty = subprocess.run(
             # results/ and reports/ hold what runs write (records being replaced, for one):
             # not the code a record's commit names
-            ["git", "status", "--porcelain", "--untracked-files=no", "--", ":(top)",
-             ":(top,exclude)results", ":(top,exclude)reports"],  # fmt: skip
+            [
+                "git",
+                "status",
+                "--porcelain",
+                "--untracked-files=no",
+                "--",
+                ":(top)",
+                ":(top,exclude)results",
+                ":(top,exclude)reports",
+            ],  # fmt: skip
             cwd=here,
             capture_output=True,
             text=True,

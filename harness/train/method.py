@@ -21,6 +21,7 @@ from harness import plugins
 from harness.config import (
     METHOD_SETTINGS,
     OPTIONS,
+    OptimConfig,
     RecipeError,
     RunConfig,
     apply_overrides,
@@ -219,8 +220,26 @@ def resolve_config(
 # float32 (16 bytes a value), and at least one float32 of C channels per training point
 # (measured: 24 bytes, docs/performance.md) for at most 10,000 points a scan.
 _WEIGHT_BYTES, _ACTIVATION_BYTES, _POINTS_BOUND = 2 * 16, 4, 10_000
-STATE_BYTES_PER_PARAMETER = 16  # float32 weight, gradient and AdamW's two moments
+
+
+def state_bytes_per_parameter(optim: OptimConfig) -> int:
+    """The float32 values training keeps per parameter: its weight and gradient, and the
+    optimiser's state: AdamW's two moments, SGD's momentum buffer where it has momentum."""
+    moments = 2 if optim.optimizer == "adamw" else int(optim.momentum > 0)
+    return 4 * (2 + moments)
+
+
+def state_description(optim: OptimConfig) -> str:
+    if optim.optimizer == "adamw":
+        return "weights, gradients and AdamW's two moments"
+    return (
+        "weights, gradients and SGD's momentum" if optim.momentum > 0 else "weights and gradients"
+    )
+
+
 SIZE_SETTINGS = ("model.depth", "model.channels")
+# What torch says of a tensor beyond its sizes on the meta device (a depth that doubles C).
+_SIZE_FAILURES = ("size calculation overflowed", "negative dimension")
 
 
 def plane_memory_floor(config: RunConfig) -> int:
@@ -248,8 +267,9 @@ def meta_parameters(method: Method, config: RunConfig, split: Split) -> int:
 
 def check_model_size(method: Method, config: RunConfig, split: Split, device: torch.device) -> int:
     """Refuse a model whose training needs more memory than the device has, before any is
-    allocated: the method's floor from its settings, then the model state (16 bytes a
-    parameter) of its meta model. Returns the parameter count."""
+    allocated: the method's floor from its settings, then the model state of its meta model
+    (16 bytes a parameter under AdamW, 12 under SGD with momentum). Returns the parameter
+    count."""
     sizes = [key for key in SIZE_SETTINGS if key in method.reads]
     values = [getattr(config.model, key.split(".")[1]) for key in sizes]
     named = ", ".join(f"{k}={v}" for k, v in zip(sizes, values)) or f"method {method.name}"
@@ -262,12 +282,15 @@ def check_model_size(method: Method, config: RunConfig, split: Split, device: to
     if floor <= available:
         try:
             parameters = meta_parameters(method, config, split)
-        except RuntimeError as exc:  # a tensor beyond torch's sizes (a depth that doubles C)
+        except RuntimeError as exc:
             reason = str(exc).splitlines()[0]
+            if not any(s in reason for s in _SIZE_FAILURES):
+                raise  # a fault of the model's code, not of its size: its traceback tells
             raise ConfigError(f"{named}: the model cannot be built ({reason}); {lower}") from None
-        if STATE_BYTES_PER_PARAMETER * parameters <= available:
+        state = state_bytes_per_parameter(config.optim) * parameters
+        if state <= available:
             return parameters
-        floor, what = STATE_BYTES_PER_PARAMETER * parameters, f"its {parameters:,} parameters need"
+        floor, what = state, f"its {parameters:,} parameters need"
     else:
         what = "the model needs at least"
     raise ConfigError(

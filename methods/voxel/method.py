@@ -32,6 +32,8 @@ AUTO = "auto"
 
 
 def intensity_scale(scale: float | None, dataset: str) -> float:
+    """The factor on the intensity as read: PandaSet's 0-255 to SemanticKITTI's 0-1, as the
+    3PNet authors' fork of these baselines (SiMoM0's) scales it; an explicit value wins."""
     if scale is not None:
         return scale
     return 1.0 / 255.0 if dataset == "pandaset" else 1.0

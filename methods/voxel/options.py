@@ -18,7 +18,7 @@ class VoxelOptions:
     min_volume: list[float]  # the volume's lower bounds
     max_volume: list[float]  # its upper bounds
     rotation_degrees: float  # training rotation about z, uniform in +-half this
-    intensity_scale: float | None = None  # null: as read on SemanticKITTI, / 255 on PandaSet
+    intensity_scale: float | None = None  # null: as read on SemanticKITTI, / 255 on PandaSet (SiMoM0's fork)
     scale_low: float = 0.95  # x and y scaled by one factor in [low, high]
     scale_high: float = 1.05  # upper end of the scaling
     translate_std: float = 0.1  # Gaussian translation of the scan, metres per axis
