@@ -2,7 +2,11 @@
 
 Run on one core:  taskset -c 0 python benchmarks/bench_preprocess.py [--repeats 7]
 Uses the real PandaSet sample frame from ../shared/data (106,169 Pandar64 points); the
-thread pools are pinned to 1. Prints the time numba's first call took (compiling the
+thread pools are pinned to 1, the neighbour searches run on `--threads` (default: the
+cores the process may use, at most grid_search.MAX_THREADS; their answer is the same for
+any count). `--rounds R` then times preprocess() end to end at 1 thread and at
+`--threads`, alternately, R rounds of `--repeats` each, and prints each side's median and
+range over the rounds. Prints the time numba's first call took (compiling the
 preprocessing loops, or loading them from its disk cache), then the median over repeats of each step, in
 the order preprocess() runs them, and of preprocess() end to end (evaluation: with the
 upsampling index). The neighbour steps are the column grid (harness/data/grid_search.py;
@@ -54,7 +58,7 @@ DATA = (
     / "data"
 )
 SAMPLE = DATA / "pandaset-sample"
-TARGET_MS = 100  # issue 14: the real frame fully preprocessed on one core
+TARGET_MS = 50  # issue 41.6 (issue 14 asked 100 ms on one core)
 
 
 def planes_for(split) -> tuple[PlaneSpec, ...]:
@@ -175,7 +179,18 @@ def main() -> None:
     )
     parser.add_argument("--repeats", type=int, default=7)
     parser.add_argument("--verify", action="store_true", help="check every real frame too")
+    parser.add_argument(
+        "--threads", type=int, default=None,
+        help="threads of the neighbour searches (default: the usable cores, at most "
+        f"{grid_search.MAX_THREADS})",
+    )  # fmt: skip
+    parser.add_argument(
+        "--rounds", type=int, default=0,
+        help="then this many rounds of end to end, 1 thread and --threads alternately",
+    )  # fmt: skip
     args = parser.parse_args()
+    if args.threads is not None:
+        grid_search.MAX_THREADS = args.threads  # search_threads() reads it on each call
     retain_freed_memory()  # as the `harness` command does (harness/allocator.py)
     start = time.perf_counter()
     warm_up()  # numba compiles the preprocessing loops, or loads them from its disk cache
@@ -187,7 +202,8 @@ def main() -> None:
     scan, t_read = timed(lambda: pandaset.read_scan(SAMPLE, "002", 0), args.repeats)
     planes = planes_for(split)
     r = args.repeats
-    print(f"PandaSet sample frame 002/00: {len(scan)} Pandar64 points, one core, median of {r}")
+    print(f"PandaSet sample frame 002/00: {len(scan)} Pandar64 points, "
+          f"{grid_search.search_threads()} search thread(s), median of {r}")  # fmt: skip
     print(f"  {'read (pandas pickle, to ego frame)':<34} {t_read}   (not in the total)")
     rows = steps(scan, split, planes, r)
     for name, t in rows:
@@ -203,6 +219,8 @@ def main() -> None:
     _, t_ckd = timed(lambda: cKDTree(xyz).query(xyz, k=17), max(1, r // 2))
     print(f"  for comparison, scipy cKDTree 17-NN (build + query): {t_ckd}")
 
+    if args.rounds:
+        interleaved(lambda: preprocess(scan, config, with_upsample=True), r, args.rounds)
     if args.verify:
         verify(lambda name: _config(load_split(name)))
 
@@ -215,6 +233,21 @@ def main() -> None:
     _, t_scene = timed(lambda: toy.generate_scene(np.random.default_rng(0), -60, 100), r)
     print(f"toy LiDAR ({sensor.beams} beams x {sensor.azimuth_steps} steps): {t_toy.wall:.1f} ms "
           f"per scan, {t_scene.wall:.1f} ms per street")  # fmt: skip
+
+
+def interleaved(run, repeats: int, rounds: int) -> None:
+    """End-to-end medians at 1 search thread and at the chosen count, alternately."""
+    chosen = grid_search.MAX_THREADS
+    walls: dict[int, list[float]] = {1: [], chosen: []}
+    for _ in range(rounds):
+        for threads in dict.fromkeys((1, chosen)):
+            grid_search.MAX_THREADS = threads
+            walls[threads].append(timed(run, repeats)[1].wall)
+    grid_search.MAX_THREADS = chosen
+    for threads, wall in walls.items():
+        print(f"  end to end, {grid_search.search_threads()  if threads == chosen else 1} "
+              f"search thread(s), {rounds} rounds of {repeats}: median "
+              f"{statistics.median(wall):.1f} ms, range {min(wall):.1f}-{max(wall):.1f}")  # fmt: skip
 
 
 def _config(split) -> PreprocessConfig:

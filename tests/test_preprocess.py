@@ -350,10 +350,17 @@ def test_upsample_searches_a_point_at_exactly_half_the_lists_radius():
     assert up[18] == 16
 
 
-def test_preprocess_upsampling_of_points_sharing_voxels(monkeypatch):
+@pytest.mark.parametrize("threads", [1, 3])
+def test_preprocess_upsampling_of_points_sharing_voxels(monkeypatch, threads):
     # About 12 points a voxel: most dropped points are answered from their voxel's list
-    # (counted through the module's function), and every one equals brute force.
+    # (counted through the module's function), and every one equals brute force, also
+    # with every search split into runs of 50 rows over 3 threads.
+    from harness.data import grid_search
     from harness.data import preprocess as module
+
+    monkeypatch.setattr(grid_search, "MIN_ROWS_PER_THREAD", 50)
+    monkeypatch.setattr(grid_search, "search_threads", lambda: threads)
+    monkeypatch.setattr(module, "search_threads", lambda: threads)
 
     rng = np.random.default_rng(13)
     points = rng.uniform([-0.5, -0.5, -1.0], [0.5, 0.5, -0.5], (6000, 3)).astype(np.float32)

@@ -6,6 +6,7 @@ for foreign queries (grid_nearest) and for the cloud's own points in tiles
 import numpy as np
 import pytest
 
+from harness.data import grid_search
 from harness.data.grid_search import (
     CELL,
     MARGIN,
@@ -260,3 +261,33 @@ def test_a_reach_beyond_the_integers_still_reads_every_band():
     np.testing.assert_array_equal(neighbor_indices(points, 1), expected)
     with pytest.raises(ValueError, match="extent overflows float64"):
         column_grid(np.array([[0.0, 0.0, -1e308], [0.0, 0.0, 1e308]]))
+
+
+@pytest.mark.parametrize("n", [0, 5, 6, 7, 1000, 1001])
+@pytest.mark.parametrize("threads", [1, 2, 3, 4])
+def test_row_runs_cover_every_row_once_from_tile_starts(monkeypatch, n, threads):
+    monkeypatch.setattr(grid_search, "MIN_ROWS_PER_THREAD", 100)
+    runs = grid_search.row_runs(n, threads)
+    covered = [row for lo, hi in runs for row in range(lo, hi)]
+    assert covered == list(range(n))
+    assert all(lo % TILE == 0 and lo < hi for lo, hi in runs)
+    assert len(runs) == min(threads, max(1, n // 100)) or n == 0
+
+
+@pytest.mark.parametrize("cloud", [lattice_with_duplicates, random_cloud])
+def test_the_answer_does_not_depend_on_the_threads(monkeypatch, cloud):
+    # Runs of 50 rows: each thread's first tile starts unbounded, its seeds from its own
+    # rows only; every row must still be brute force's, ties and duplicates included.
+    monkeypatch.setattr(grid_search, "MIN_ROWS_PER_THREAD", 50)
+    points = cloud(5)
+    points64 = points.astype(np.float64)
+    own = np.arange(len(points))
+    expected = brute_force(points64, points64, 17, own)
+    for threads in (1, 2, 3, 4):
+        result, proven = grid_self_nearest(column_grid(points), 17, threads=threads)
+        assert proven.all()
+        np.testing.assert_array_equal(result, expected)
+    monkeypatch.setattr(grid_search, "search_threads", lambda: 3)
+    result, proven = grid_nearest(column_grid(points), points, 17, own)
+    assert proven.mean() > 0.9
+    np.testing.assert_array_equal(result[proven], expected[proven])

@@ -26,7 +26,10 @@ ascending index.
 
 from __future__ import annotations
 
+import os
+import threading
 from dataclasses import dataclass
+from functools import partial
 
 import numpy as np
 
@@ -67,6 +70,13 @@ TILE_GUESS = 1.3
 # 1.07x with these).
 TILE_COLUMNS = 100
 TILE_CANDIDATES = 1024
+# The tiled search splits the cloud's rows into one run of consecutive rows per thread,
+# each run searched as a cloud of its own would be (its first tile unbounded): every row's
+# answer is the exact one whichever run searched it, so the result is the same for any
+# count of threads; only runs of at least this many rows are worth a thread's start.
+MIN_ROWS_PER_THREAD = 8192
+# At most this many threads (the cores this process may run on, if fewer).
+MAX_THREADS = 4
 
 
 @dataclass(frozen=True)
@@ -232,14 +242,15 @@ def grid_nearest(
     # The searched queries lie within the rings of the box: their coordinates' rounding
     # is bounded as the grid's own.
     slack = 2 * grid.slack + 1e-9 * RINGS * grid.cell
-    _search(grid.points, grid.xyz, grid.band, grid.index, grid.start, grid.shape[0],
-            grid.shape[1], grid.low, grid.cell, grid.inverse, slack, queries, own, near, RINGS,
-            result, proven)  # fmt: skip
+    search = partial(_search, grid.points, grid.xyz, grid.band, grid.index, grid.start,
+                     grid.shape[0], grid.shape[1], grid.low, grid.cell, grid.inverse, slack,
+                     queries, own, near, RINGS, result, proven)  # fmt: skip
+    side_by_side(search, row_runs(len(queries), search_threads()))
     return result, proven
 
 
 def grid_self_nearest(
-    grid: ColumnGrid, count: int, margin: float = MARGIN
+    grid: ColumnGrid, count: int, margin: float = MARGIN, threads: int | None = None
 ) -> tuple[np.ndarray, np.ndarray]:
     """`grid_nearest(grid, grid.points, count, own=arange(N))`, each point its own first
     neighbour, searched in tiles of consecutive points: the real frame's 17-NN in about
@@ -247,16 +258,51 @@ def grid_self_nearest(
     `margin` times the latest tile's largest k-th distance of its box; rows it cannot
     prove are searched on their own, and those beyond the rings left unproven. The speed
     needs points near each other in the order (Morton order): in no order at all every
-    tile spans the cloud, and each row is searched on its own."""
+    tile spans the cloud, and each row is searched on its own. `threads` (default
+    `search_threads()`) search runs of consecutive rows side by side; the answer does not
+    depend on their number."""
     result = np.empty((len(grid), count), dtype=np.int64)
     proven = np.zeros(len(grid), dtype=bool)
     if count == 0:
         return result, ~proven
     slack = 2 * grid.slack + 1e-9 * RINGS * grid.cell
-    _tiled_search(grid.points, grid.xyz, grid.band, grid.index, grid.start, grid.shape[0],
-                  grid.shape[1], grid.low, grid.cell, grid.inverse, grid.bands, slack, RINGS,
-                  margin, result, proven)  # fmt: skip
+    search = partial(_tiled_search, grid.points, grid.xyz, grid.band, grid.index, grid.start,
+                     grid.shape[0], grid.shape[1], grid.low, grid.cell, grid.inverse,
+                     grid.bands, slack, RINGS, margin, result, proven)  # fmt: skip
+    side_by_side(search, row_runs(len(grid), search_threads() if threads is None else threads))
     return result, proven
+
+
+def search_threads() -> int:
+    """The cores this process may run on, at most MAX_THREADS."""
+    try:
+        cores = len(os.sched_getaffinity(0))
+    except AttributeError:  # no affinity on this platform
+        cores = os.cpu_count() or 1
+    return max(1, min(cores, MAX_THREADS))
+
+
+def row_runs(n: int, threads: int) -> list[tuple[int, int]]:
+    """`threads` runs of consecutive rows covering 0 .. n (fewer where a run would hold
+    under MIN_ROWS_PER_THREAD rows), each starting on a tile's first row."""
+    runs = max(1, min(threads, n // MIN_ROWS_PER_THREAD))
+    tiles = -(-n // TILE)
+    cuts = [min(n, TILE * (tiles * r // runs)) for r in range(runs + 1)]
+    return [(lo, hi) for lo, hi in zip(cuts[:-1], cuts[1:], strict=True) if lo < hi]
+
+
+def side_by_side(search, runs: list[tuple[int, int]]) -> None:
+    """search(lo, hi) for each run, the first in this thread and the others each in a
+    thread of its own (the compiled search releases the GIL). A thread is started per
+    call, not kept in a pool: a data-loader worker forked later inherits no idle pool."""
+    others = [threading.Thread(target=search, args=run) for run in runs[1:]]
+    for thread in others:
+        thread.start()
+    try:
+        search(*runs[0])
+    finally:
+        for thread in others:
+            thread.join()
 
 
 @inline
@@ -424,9 +470,10 @@ def _guessed_rings(xyz, band, index, start, nx, ny, low, cell, inverse, slack, r
         bound = limit
 
 
-@jit
+@partial(jit, nogil=True)
 def _search(points, xyz, band, index, start, nx, ny, low, cell, inverse, slack, queries, own,
-            near, rings, result, proven):  # fmt: skip
+            near, rings, result, proven, lo, hi):  # fmt: skip
+    """The queries lo .. hi, reading and writing no other rows of `result` and `proven`."""
     count = result.shape[1]
     dist = np.empty(count)
     best = np.empty(count, np.int64)
@@ -434,7 +481,7 @@ def _search(points, xyz, band, index, start, nx, ny, low, cell, inverse, slack, 
     near_j = np.empty(len(xyz), np.int64)
     last = -1  # the latest proven query: its neighbours bound the next query's list
     last_radius = np.inf  # the squared distance of its last neighbour
-    for q in range(len(queries)):
+    for q in range(lo, hi):
         if not near[q]:
             continue  # beyond the rings: left unproven, its cell never computed
         px, py, pz = queries[q, 0], queries[q, 1], queries[q, 2]
@@ -482,9 +529,11 @@ def _tile_proof(cx, cy, cz, ci, cd, within, c, px, py, pz, proof, guess, q, dist
     return True
 
 
-@jit
+@partial(jit, nogil=True)
 def _tiled_search(points, xyz, band, index, start, nx, ny, low, cell, inverse, bands, slack,
-                  rings, margin, result, proven):  # fmt: skip
+                  rings, margin, result, proven, lo, hi):  # fmt: skip
+    """The rows lo .. hi of the tiled search (a tile's first row at lo), which reads and
+    writes no other rows of `result` and `proven`."""
     n, count = result.shape
     # The tile's candidates, coordinates apart so that their distances vectorise.
     cx, cy, cz = np.empty(n), np.empty(n), np.empty(n)
@@ -498,8 +547,8 @@ def _tiled_search(points, xyz, band, index, start, nx, ny, low, cell, inverse, b
     radius = np.inf  # the largest k-th distance (squared) of the latest tile that proved rows
     last = -1  # the latest proven row
     last_radius = np.inf  # its k-th distance
-    for t0 in range(0, n, TILE):
-        t1 = min(t0 + TILE, n)
+    for t0 in range(lo, hi, TILE):
+        t1 = min(t0 + TILE, hi)
         x_lo = x_hi = points[t0, 0]
         y_lo = y_hi = points[t0, 1]
         z_lo = z_hi = points[t0, 2]

@@ -14,7 +14,7 @@ distances never leave the choice to the tree (`nearest`).
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from functools import cached_property
+from functools import cached_property, partial
 
 import numpy as np
 
@@ -25,6 +25,9 @@ from harness.data.grid_search import (
     grid_nearest,
     grid_order,
     grid_self_nearest,
+    row_runs,
+    search_threads,
+    side_by_side,
     squared_distance,
 )
 from harness.data.labels import IGNORE
@@ -427,15 +430,23 @@ _LIST_MARGIN = 1e-12
 _LIST_FLOOR = 1e-290
 
 
-@jit
-def nearest_in_lists(queries, start, points, neighbors, answer):
+def nearest_in_lists(queries, start, points, neighbors, answer) -> np.ndarray:
     """Per query q with a start point s = start[q] >= 0: where 4 |q - s|^2 (with the
     margins above) is below the squared distance of s's last neighbour, answer[q] is the
     nearest of s's neighbours (equal distances: lowest index) and the row is found.
-    Returns the found rows. `start` and `neighbors` index rows of `points`, unchecked."""
-    found = np.zeros(len(queries), dtype=np.bool_)
+    Returns the found rows. `start` and `neighbors` index rows of `points`, unchecked.
+    Runs of queries go to threads side by side: each row's answer is its own."""
+    found = np.zeros(len(queries), dtype=bool)
+    rows_of = partial(_nearest_in_lists, queries, start, points, neighbors, answer, found)
+    side_by_side(rows_of, row_runs(len(queries), search_threads()))
+    return found
+
+
+@partial(jit, nogil=True)
+def _nearest_in_lists(queries, start, points, neighbors, answer, found, lo, hi):
+    """`nearest_in_lists` for the queries lo .. hi."""
     last = neighbors.shape[1] - 1
-    for q in range(len(queries)):
+    for q in range(lo, hi):
         s = start[q]
         if s < 0:
             continue
@@ -454,7 +465,6 @@ def nearest_in_lists(queries, start, points, neighbors, answer):
                 best, best_d = j, d
         answer[q] = best
         found[q] = True
-    return found
 
 
 def preprocess(
