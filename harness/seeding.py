@@ -6,7 +6,6 @@ import hashlib
 import random
 
 import numpy as np
-import torch
 
 
 def derive_seed(*parts: object) -> int:
@@ -20,6 +19,8 @@ def derive_seed(*parts: object) -> int:
 
 
 def seed_everything(seed: int) -> None:
+    import torch  # here: reading records (tables, report) checks seeds, never needs torch
+
     random.seed(seed)
     np.random.seed(seed % 2**32)
     torch.manual_seed(seed)
@@ -27,6 +28,8 @@ def seed_everything(seed: int) -> None:
 
 def worker_init(worker_id: int) -> None:
     """DataLoader worker seeding: torch already gives each worker base_seed + id."""
+    import torch
+
     seed = torch.initial_seed() % 2**31
     random.seed(seed)
     np.random.seed(seed)

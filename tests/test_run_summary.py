@@ -82,3 +82,16 @@ def test_the_record_line_numbers_repeats_from_1_as_the_progress_line_does(capsys
         "repeat 1 (seed 7): already finished, kept as it is -> f",
         "repeat 1 (seed 7): another process is running it, left alone -> f",
     ]
+
+
+def test_reading_records_and_writing_reports_never_imports_torch():
+    # tables and report only read records: torch's import (about 1.6 s) is start-up they
+    # do not need (docs/performance.md, the toy main job).
+    import subprocess
+    import sys
+
+    code = (
+        "import sys, harness.run.records, harness.report.summary, harness.cli.report; "
+        "sys.exit(int('torch' in sys.modules))"
+    )
+    assert subprocess.run([sys.executable, "-c", code], check=False).returncode == 0

@@ -24,7 +24,6 @@ from typing import Any
 from harness import numerics
 from harness.config import RunConfig, apply_overrides, config_digest, science_config
 from harness.data.content import DigestCache
-from harness.data.dataset import frames_digest, part_frames
 from harness.data.splits import Split
 from harness.errors import ConfigError
 from harness.names import sanitise, stable_hash
@@ -61,6 +60,10 @@ def data_fingerprint(
     """Per part: scans, bytes and a digest of every file's content (harness/data/content.py),
     each file once (frames may share one, such as a sequence's poses). Digests are cached in
     `cache_dir` by path, size and mtime, so only new or changed files are read."""
+    # Imported here: the dataset module imports torch (1.6 s), which the commands that
+    # read records (tables, report) never need.
+    from harness.data.dataset import frames_digest, part_frames
+
     out = {}
     for part in parts:
         frames = part_frames(split, root, (part,))
