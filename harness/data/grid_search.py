@@ -16,6 +16,11 @@ instead (`grid_self_nearest`): a tile gathers the points near its box once, each
 points ranks those candidates, and a row is proven where k of them lie nearer than the
 borders of what was gathered; its other rows walk the rings on their own.
 
+Both searches split their rows into runs of consecutive rows searched side by side in
+threads (`row_runs`, `side_by_side`): each run starts as a cloud of its own would, and every
+row's answer is the exact one whichever run searched it, so the thread count never changes
+the output.
+
 A query that needs more than `rings` rings (isolated points, queries far outside the
 cloud) is returned as not proven; the caller answers it with the KD-tree instead.
 
@@ -74,7 +79,7 @@ TILE_CANDIDATES = 1024
 # each run searched as a cloud of its own would be (its first tile unbounded): every row's
 # answer is the exact one whichever run searched it, so the result is the same for any
 # count of threads; only runs of at least this many rows are worth a thread's start.
-MIN_ROWS_PER_THREAD = 8192
+MIN_ROWS_PER_THREAD = 1024
 # At most this many threads (the cores this process may run on, if fewer).
 MAX_THREADS = 4
 
