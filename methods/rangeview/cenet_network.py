@@ -20,6 +20,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from methods.rangeview.conv import conv_bn_act
+
 ACTIVATIONS = {"hardswish": nn.Hardswish, "silu": nn.SiLU, "leaky_relu": nn.LeakyReLU}
 RESNET34_BLOCKS = (3, 4, 6, 3)
 
@@ -42,19 +44,6 @@ def stage_blocks(depth: int) -> tuple[int, ...]:
     return tuple(blocks)
 
 
-def conv_bn(x: torch.Tensor, conv: nn.Conv2d, bn: nn.BatchNorm2d) -> torch.Tensor:
-    """bn(conv(x)); at evaluation (running estimates) one convolution with the norm folded
-    into its weights and bias, which saves the norm's pass over the output."""
-    if bn.training or bn.running_var is None:
-        return bn(conv(x))
-    scale = bn.weight * torch.rsqrt(bn.running_var + bn.eps)
-    shift = bn.bias - bn.running_mean * scale
-    if conv.bias is not None:
-        shift = shift + conv.bias * scale
-    weight = conv.weight * scale[:, None, None, None]
-    return F.conv2d(x, weight, shift, conv.stride, conv.padding, conv.dilation, conv.groups)
-
-
 class ConvBnAct(nn.Sequential):
     def __init__(self, cin: int, cout: int, activation: str):
         super().__init__()
@@ -63,7 +52,7 @@ class ConvBnAct(nn.Sequential):
         self.act = ACTIVATIONS[activation]()
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return self.act(conv_bn(x, self.conv, self.bn))
+        return conv_bn_act(x, self.conv, self.bn, self.act)
 
 
 class ResidualBlock(nn.Module):
@@ -81,9 +70,9 @@ class ResidualBlock(nn.Module):
             )
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        shortcut = x if self.downsample is None else conv_bn(x, *self.downsample)
-        y = self.act(conv_bn(x, self.conv1, self.bn1))
-        return self.act(conv_bn(y, self.conv2, self.bn2) + shortcut)
+        shortcut = x if self.downsample is None else conv_bn_act(x, *self.downsample)
+        y = conv_bn_act(x, self.conv1, self.bn1, self.act)
+        return conv_bn_act(y, self.conv2, self.bn2, self.act, residual=shortcut)
 
 
 class CENetNetwork(nn.Module):

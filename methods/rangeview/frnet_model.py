@@ -23,6 +23,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from methods.rangeview.conv import conv_bn_act, conv_of_parts
 from methods.rangeview.frustum_ops import gather_rows, segment_max
 from methods.shared.linear import linear
 
@@ -101,10 +102,31 @@ def point_layer(cin: int, cout: int, eps: float, momentum: float) -> nn.Sequenti
                          nn.ReLU(inplace=True))  # fmt: skip
 
 
-def conv_bn_act(
+def conv_bn_acts(
     cin: int, cout: int, eps: float, momentum: float, act: type = nn.Hardswish
 ) -> list[nn.Module]:
     return [nn.Conv2d(cin, cout, 3, padding=1, bias=False), norm(cout, eps, momentum), act()]
+
+
+class ConvBnActs(nn.Sequential):
+    """(conv 3x3, BN, activation) triples of conv_bn_acts, in sequence, named 0, 1, 2, ...
+    as the authors' layers."""
+
+    def forward(self, x):
+        return self.of_parts([x])
+
+    def of_parts(self, parts: list[torch.Tensor]) -> torch.Tensor:
+        """The layers on torch.cat(parts, dim=1), without making the concatenation."""
+        layers = list(self)
+        conv, bn, act = layers[:3]
+        x = (
+            conv_bn_act(parts[0], conv, bn, act)
+            if len(parts) == 1
+            else act(bn(conv_of_parts(parts, conv)))
+        )
+        for i in range(3, len(layers), 3):
+            x = conv_bn_act(x, *layers[i : i + 3])
+        return x
 
 
 class ConvBnAct(nn.Module):
@@ -112,10 +134,14 @@ class ConvBnAct(nn.Module):
 
     def __init__(self, cin: int, cout: int, eps: float, momentum: float):
         super().__init__()
-        self.conv, self.bn, self.activate = conv_bn_act(cin, cout, eps, momentum)
+        self.conv, self.bn, self.activate = conv_bn_acts(cin, cout, eps, momentum)
 
     def forward(self, x):
-        return self.activate(self.bn(self.conv(x)))
+        return conv_bn_act(x, self.conv, self.bn, self.activate)
+
+    def of_parts(self, parts: list[torch.Tensor]) -> torch.Tensor:
+        """forward(torch.cat(parts, dim=1)) without making the concatenation."""
+        return self.activate(self.bn(conv_of_parts(parts, self.conv)))
 
 
 class BasicBlock(nn.Module):
@@ -132,8 +158,9 @@ class BasicBlock(nn.Module):
                                             norm(cout, eps, momentum))  # fmt: skip
 
     def forward(self, x):
-        out = self.bn2(self.conv2(self.relu(self.bn1(self.conv1(x)))))
-        return self.relu(out + (x if self.downsample is None else self.downsample(x)))
+        shortcut = x if self.downsample is None else conv_bn_act(x, *self.downsample)
+        out = conv_bn_act(x, self.conv1, self.bn1, self.relu)
+        return conv_bn_act(out, self.conv2, self.bn2, self.relu, residual=shortcut)
 
 
 class FrustumEncoder(nn.Module):
@@ -177,10 +204,10 @@ class Backbone(nn.Module):
                 f"model.depth: FRNet's backbone is a ResNet of depth 18 or 34, got {depth}"
             )
         c = channels
-        self.stem = nn.Sequential(*conv_bn_act(image_in, c // 2, eps, momentum),
-                                  *conv_bn_act(c // 2, c, eps, momentum), *conv_bn_act(c, c, eps, momentum))  # fmt: skip
+        self.stem = ConvBnActs(*conv_bn_acts(image_in, c // 2, eps, momentum),
+                               *conv_bn_acts(c // 2, c, eps, momentum), *conv_bn_acts(c, c, eps, momentum))  # fmt: skip
         self.point_stem = point_layer(c + point_in, c, eps, momentum)
-        self.fusion_stem = nn.Sequential(*conv_bn_act(2 * c, c, eps, momentum))
+        self.fusion_stem = ConvBnActs(*conv_bn_acts(2 * c, c, eps, momentum))
         for i, (blocks, stride) in enumerate(zip(STAGE_BLOCKS[depth], STAGE_STRIDES)):
             self.add_module(f"layer{i + 1}", nn.Sequential(
                 BasicBlock(c, c, stride, eps, momentum),
@@ -188,11 +215,11 @@ class Backbone(nn.Module):
         self.point_fusion_layers = nn.ModuleList(
             point_layer(2 * c, c, eps, momentum) for _ in STAGE_STRIDES
         )
-        self.pixel_fusion_layers = nn.ModuleList(nn.Sequential(*conv_bn_act(2 * c, c, eps, momentum))
+        self.pixel_fusion_layers = nn.ModuleList(ConvBnActs(*conv_bn_acts(2 * c, c, eps, momentum))
                                                  for _ in STAGE_STRIDES)  # fmt: skip
         self.attention_layers = nn.ModuleList(
-            nn.Sequential(
-                *conv_bn_act(c, c, eps, momentum), *conv_bn_act(c, c, eps, momentum, nn.Sigmoid)
+            ConvBnActs(
+                *conv_bn_acts(c, c, eps, momentum), *conv_bn_acts(c, c, eps, momentum, nn.Sigmoid)
             )
             for _ in STAGE_STRIDES
         )
@@ -207,7 +234,7 @@ class Backbone(nn.Module):
         points = point_mlp(torch.cat([at_points(image, coors, stride), points], dim=1))
         shape = image.shape[2:]
         pooled = to_image(pool_max(points, frusta), frusta.cells, batch, shape)
-        return points, pixel_mlp(torch.cat([pooled, image], dim=1))
+        return points, pixel_mlp.of_parts([pooled, image])
 
     def forward(self, image, point_feats, coors, frusta_by_stride, batch):
         x = self.stem(image)
@@ -226,7 +253,7 @@ class Backbone(nn.Module):
         full = images[0].shape[2:]
         images = [images[0]] + [F.interpolate(i, size=full, mode="bilinear", align_corners=True)
                                 if i.shape[2:] != full else i for i in images[1:]]  # fmt: skip
-        fused_image = self.fuse_layer2(self.fuse_layer1(torch.cat(images, dim=1)))
+        fused_image = self.fuse_layer2(self.fuse_layer1.of_parts(images))
         fused_points = self.point_fuse_layer2(
             self.point_fuse_layer1(torch.cat(point_levels, dim=1))
         )
