@@ -109,7 +109,9 @@ def interleaved(method_name: str, depth: int, channels: int, device_name: str, r
 
     from harness.train.method import resolve_config
 
-    overrides = [*_size_overrides(method_name, depth, channels), "model.drop_path=0.0"]
+    # CENet and FRNet have no DropPath (and refuse the key)
+    no_drops = [] if method_name in OWN_SIZE else ["model.drop_path=0.0"]
+    overrides = [*_size_overrides(method_name, depth, channels), *no_drops]
     method, split, config, pipeline, batch, _ = _setup(method_name, overrides, device_name)
     device = torch.device(device_name)
     torch.manual_seed(0)

@@ -1,6 +1,7 @@
-"""methods/rangeview/conv.py against the plain layers it stands for: the fused evaluation
-convolution (norm folded, activation and residual sum inside oneDNN's call) and the
-convolution of a concatenation as a sum over its parts."""
+"""methods/rangeview/conv.py and FRNet's point products of parts against the plain layers
+they stand for: the fused evaluation convolution (norm folded, activation and residual sum
+inside oneDNN's call), and a convolution or product of a concatenation as a sum over its
+parts."""
 
 import pytest
 import torch
@@ -102,3 +103,27 @@ def test_convolution_of_parts_equals_the_convolution_of_their_concatenation():
     torch.testing.assert_close(ours, whole, rtol=1e-12, atol=1e-12)
     for a, b in zip(ours_grads, theirs):
         torch.testing.assert_close(a, b, rtol=1e-12, atol=1e-12)
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_point_product_of_parts_equals_the_product_of_their_concatenation(dtype):
+    """FRNet's point layers on a concatenation (float32: oneDNN's products), forward and
+    the gradients of the parts and the weight."""
+    from methods.rangeview.frnet_model import PointLinear
+
+    torch.manual_seed(0)
+    layer = PointLinear(9, 6).to(dtype)
+    parts = [torch.randn(50, c, dtype=dtype, requires_grad=True) for c in (4, 5)]
+    weights = torch.randn(50, 6, dtype=dtype)
+    results = []
+    for ours in (True, False):
+        for t in (*parts, layer.weight, layer.bias):
+            t.grad = None
+        out = layer.of_parts(parts) if ours else layer(torch.cat(parts, dim=1))
+        (out * weights).sum().backward()
+        results.append(
+            [out.detach(), *(t.grad.clone() for t in (*parts, layer.weight, layer.bias))]
+        )
+    tolerance = 1e-5 if dtype == torch.float32 else 1e-12
+    for a, b in zip(*results):
+        torch.testing.assert_close(a, b, rtol=tolerance, atol=tolerance)

@@ -96,10 +96,29 @@ class PointLinear(nn.Linear):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return linear(x, self.weight, self.bias)
 
+    def of_parts(self, parts: list[torch.Tensor]) -> torch.Tensor:
+        """forward(torch.cat(parts, dim=1)) as a sum of one product per part with its
+        columns of the weight: the concatenation's copy (up to 10^5 x 640 values) and the
+        copies of its gradient's slices in backward are not made."""
+        weights = self.weight.split([p.shape[1] for p in parts], dim=1)
+        out = linear(parts[0], weights[0], self.bias)
+        for part, weight in zip(parts[1:], weights[1:]):
+            out = out.add_(linear(part, weight))  # no backward reads a product's output
+        return out
 
-def point_layer(cin: int, cout: int, eps: float, momentum: float) -> nn.Sequential:
-    return nn.Sequential(PointLinear(cin, cout, bias=False), PointNorm(cout, eps=eps, momentum=momentum),
-                         nn.ReLU(inplace=True))  # fmt: skip
+
+class PointLayer(nn.Sequential):
+    """Linear (no bias), BatchNorm, ReLU over point rows, named 0, 1, 2 as the authors'."""
+
+    def of_parts(self, parts: list[torch.Tensor]) -> torch.Tensor:
+        """forward(torch.cat(parts, dim=1)) without making the concatenation."""
+        product, norm, relu = self
+        return relu(norm(product.of_parts(parts)))
+
+
+def point_layer(cin: int, cout: int, eps: float, momentum: float) -> PointLayer:
+    return PointLayer(PointLinear(cin, cout, bias=False), PointNorm(cout, eps=eps, momentum=momentum),
+                      nn.ReLU(inplace=True))  # fmt: skip
 
 
 def conv_bn_acts(
@@ -231,7 +250,7 @@ class Backbone(nn.Module):
 
     def exchange(self, image, points, coors, frusta, stride, point_mlp, pixel_mlp, batch):
         """Pixel -> point (concatenated, MLP), then point -> frustum (max) fused with the image."""
-        points = point_mlp(torch.cat([at_points(image, coors, stride), points], dim=1))
+        points = point_mlp.of_parts([at_points(image, coors, stride), points])
         shape = image.shape[2:]
         pooled = to_image(pool_max(points, frusta), frusta.cells, batch, shape)
         return points, pixel_mlp.of_parts([pooled, image])
@@ -254,9 +273,7 @@ class Backbone(nn.Module):
         images = [images[0]] + [F.interpolate(i, size=full, mode="bilinear", align_corners=True)
                                 if i.shape[2:] != full else i for i in images[1:]]  # fmt: skip
         fused_image = self.fuse_layer2(self.fuse_layer1.of_parts(images))
-        fused_points = self.point_fuse_layer2(
-            self.point_fuse_layer1(torch.cat(point_levels, dim=1))
-        )
+        fused_points = self.point_fuse_layer2(self.point_fuse_layer1.of_parts(point_levels))
         return [fused_image, *images[1:]], fused_points
 
 
