@@ -177,7 +177,10 @@ def test_one_training_step_gives_the_authors_gradients(checkout, scans):
     out any shift), so in float32 both sides hold only rounding noise there."""
     split, scan = scans["pandaset"]
     # 16 x 128 frusta, not the authors' 64 x 512: the same layers on a 16th of the pixels (a
-    # float64 step at full size took 160 s of CI); the logits test above runs full size
+    # float64 step at full size took 160 s of CI); the logits test above runs full size. Every
+    # 8th point of the frame (still several to a frustum, so each pooling picks among many):
+    # the same layers, a step in 9 s where all the points took 50 s.
+    scan = scan.take(np.arange(0, len(scan), 8))
     image = (16, 128)
     pipeline = FRNetPipeline(
         FRNetOptions(height=image[0], width=image[1]), split, len(split.classes)
