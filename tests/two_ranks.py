@@ -60,6 +60,10 @@ def record_two_rank_runs(toy_root: Path, base: Path) -> Path:
     from harness.run.launch import free_port
 
     cache = base / "cache"
+    # One run in this process first: it compiles the numba kernels into the on-disk cache,
+    # which each spawned rank then loads. Where the cache is cold (a fresh CI) the first
+    # two ranks would both compile them: 98 s of CPU for the three spawns, 57 s warm.
+    _train(toy_root, base / "warm-up", cache, extra=["train.epochs=1", "optim.warmup_epochs=0.5"])
     for name, stops in (("whole", [None]), ("cut", [1, None])):
         folder = base / name
         folder.mkdir()
