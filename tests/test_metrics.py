@@ -11,6 +11,7 @@ from harness.train.metrics import (
     iou_per_class,
     miou_all_from_ious,
     miou_present_from_ious,
+    split_misses,
     summarise,
 )
 
@@ -53,6 +54,33 @@ def test_class_flags_and_summary():
     assert summary["iou"] == {"a": pytest.approx(200 / 3, abs=1e-3), "b": None, "c": 75.0}
     assert summary["miou_all"] == pytest.approx((200 / 3 + 0 + 75) / 3, abs=1e-3)
     assert summary["miou_present"] == pytest.approx((200 / 3 + 75) / 2, abs=1e-3)
+
+
+def test_misses_by_hand():
+    """A miss is a false negative of its class and a false positive of none: it adds to its
+    class's union only. cm rows truth [[3, 1, 0], [2, 4, 0], [0, 0, 0]], misses [2, 0, 5]:
+    class a: TP 3, FP 2, FN 1, misses 2 -> 3/8; b: TP 4, FP 1, FN 2 -> 4/7; c: no truth in
+    the matrix, never predicted, 5 misses -> 0/5 = 0 (defined: it has truth)."""
+    cm = np.array([[3, 1, 0], [2, 4, 0], [0, 0, 0]])
+    misses = np.array([2, 0, 5])
+    ious = iou_per_class(cm, misses)
+    np.testing.assert_allclose(ious, [3 / 8, 4 / 7, 0.0])
+    np.testing.assert_allclose(iou_per_class(cm)[:2], [3 / 6, 4 / 7])  # without: c undefined
+    assert np.isnan(iou_per_class(cm)[2])
+    summary = summarise(cm, ("a", "b", "c"), np.array([1, 1, 1]), misses)
+    assert summary["iou"] == {"a": 37.5, "b": pytest.approx(400 / 7, abs=1e-4), "c": 0.0}
+    assert summary["miou_all"] == pytest.approx((37.5 + 400 / 7) / 3, abs=1e-4)
+    # c is in the evaluation's truth through its misses alone, and never predicted
+    assert summary["class_flags"]["c"] == {
+        "in_train": True,
+        "in_eval_truth": True,
+        "predicted": False,
+    }
+    # the wide matrix: truth rows, the last column the points predicted "miss" (id K)
+    wide = confusion_matrix(np.array([0, 0, 1, 2]), np.array([0, 3, 3, 3]), 4)
+    narrow, counted = split_misses(wide)
+    np.testing.assert_array_equal(narrow, [[1, 0, 0], [0, 0, 0], [0, 0, 0]])
+    np.testing.assert_array_equal(counted, [1, 1, 1])
 
 
 def test_bad_labels():

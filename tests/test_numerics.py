@@ -63,6 +63,9 @@ def test_compare_names_the_cells_the_epoch_and_the_environment():
     assert "differs in 2 confusion cells (val 2); mIoU -2.5000" in text
     assert "epoch 2" in text and "numerics.isa_class: 'avx512' -> 'avx2'" in text
     assert compare(record, copy.deepcopy(record)).identical
+    missed = copy.deepcopy(record)
+    missed["parts"]["test"]["misses"] = [0, 2]  # a miss count differs (none stored: zeros)
+    assert compare(record, missed).cells == {"val": 0, "test": 1}
 
 
 def test_rerun_shows_the_code_commit_apart_and_reads_an_old_kernel_switch():

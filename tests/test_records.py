@@ -252,12 +252,91 @@ def test_a_record_of_another_schema_is_refused(tmp_path):
     around the check; a schema-3 record has no scores by distance."""
     path = _hand_record(tmp_path)
     _edit(path, lambda r: (r.update(schema=2), r.pop("content_digest")), redigest=False)
-    _refused(tmp_path, "schema 2, this harness reads schema 4")
+    _refused(tmp_path, "schema 2, this harness reads schemas 4, 5")
     _edit(path, lambda r: (r.update(schema=3), r.pop("by_distance")))
     _refused(
         tmp_path,
-        "schema 3, this harness reads schema 4: records before schema 4 lack the scores by distance",
+        "schema 3, this harness reads schemas 4, 5: records before schema 4 lack the scores by distance",
     )
+
+
+def test_a_schema_4_record_without_misses_still_reads(tmp_path):
+    """Schema 4 knew no misses: such a record reads, and verifies, as one with none."""
+    path = _hand_record(tmp_path)
+    _edit(path, lambda r: r.update(schema=4))
+    [record] = load_records(tmp_path)
+    assert record["schema"] == 4 and "misses" not in record["parts"]["val"]
+    assert record["iou"] == {"car": 80.0, "road": 88.8889} and record["miou_all"] == 84.4444
+
+
+# The hand record's points with misses (points given no prediction: outside=miss), per class
+# [3, 1]: car 4 / (5 + 4 - 4 + 3) = 50 %, road 8 / (8 + 9 - 8 + 1) = 80 %, mIoU 65 %. Per
+# sequence (matrices [[3, 1], [0, 2]] and [[1, 0], [0, 6]]) misses [1, 0] and [2, 1]; per
+# bin 0-10 m [1, 0]: car 3 / (4 + 3 - 3 + 1) = 60 %, road 0 / 1, mIoU 30 %; 10-20 m [2, 0]:
+# car 1 / (1 + 1 - 1 + 2) = 33.3333 %, road 100 %, mIoU 66.6667 %; >= 50 m [0, 1]: road
+# 3 / (3 + 3 - 3 + 1) = 75 %, car undefined.
+HAND_MISSES = [3, 1]
+HAND_SEQUENCES = {"01": ([[3, 1], [0, 2]], [1, 0]), "02": ([[1, 0], [0, 6]], [2, 1])}
+HAND_BIN_MISSES = [[1, 0], [2, 0], [0, 0], [0, 0], [0, 0], [0, 1]]
+
+
+def _missed_record(tmp_path):
+    import numpy as np
+
+    from harness.train.distance import summarise_bins
+    from harness.train.metrics import summarise
+
+    cm, misses = np.array(HAND), np.array(HAND_MISSES)
+    scores = {
+        **summarise(cm, ("car", "road"), np.array([5, 5]), misses),
+        "confusion": HAND, "misses": HAND_MISSES,
+        "confusion_per_sequence": {s: m for s, (m, _) in HAND_SEQUENCES.items()},
+        "misses_per_sequence": {s: m for s, (_, m) in HAND_SEQUENCES.items()},
+        "by_distance": summarise_bins(np.array(HAND_BY_DISTANCE), ("car", "road"),
+                                      np.array(HAND_BIN_MISSES)),
+    }  # fmt: skip
+    return fake_record(tmp_path / "runs/2dpass/toy/h/seed-1", scores, method="2dpass")
+
+
+def _no_misses(scores):
+    """Every miss count of a part's scores removed, its numbers left as they were."""
+    scores.pop("misses"), scores.pop("misses_per_sequence")
+    for b in scores["by_distance"]:
+        b.pop("misses")
+
+
+def test_a_record_with_misses_is_read_back_with_its_hand_computed_numbers(tmp_path):
+    _missed_record(tmp_path)
+    [record] = load_records(tmp_path)
+    assert record["schema"] == 5
+    assert record["iou"] == {"car": 50.0, "road": 80.0} and record["miou_all"] == 65.0
+    assert record["parts"]["val"]["misses"] == HAND_MISSES
+    bins = {b["bin"]: (b["iou"], b["miou_present"]) for b in record["by_distance"]}
+    assert bins["0-10"] == ({"car": 60.0, "road": 0.0}, 30.0)
+    assert bins["10-20"] == ({"car": 33.3333, "road": 100.0}, 66.6667)
+    assert bins[">=50"] == ({"car": None, "road": 75.0}, 75.0)
+
+
+@pytest.mark.parametrize(
+    "change, why",
+    [
+        (lambda r: _no_misses(r), r"IoU of car \(headline\) is 50.0 but its confusion matrix gives 80"),
+        (lambda r: _no_misses(r["parts"]["val"]), r"IoU of car \(val\) is 50.0 but"),
+        (lambda r: r.update(misses=[3]), "the misses of part headline must be a list of 2 counts"),
+        (lambda r: r.update(misses=[3, -1]), "must be a list of 2 counts"),
+        (lambda r: r["misses_per_sequence"].update({"02": [2, 2]}), "sequences' misses of part headline do not sum"),
+        (lambda r: r["misses_per_sequence"].update({"03": [0, 0]}), "names a sequence it does not score"),
+        (lambda r: r["by_distance"][5].pop("misses"), "distance bins' misses of part headline do not sum"),
+        (lambda r: r.update(misses=[3, 2], iou={"car": 50.0, "road": 72.7273}, miou_all=61.3636,
+                            miou_present=61.3636), "sequences' misses of part headline do not sum"),
+    ],
+)  # fmt: skip
+def test_an_edited_miss_count_is_refused(tmp_path, change, why):
+    path = _missed_record(tmp_path)
+    _edit(path, change)
+    with pytest.warns(UserWarning, match="refused run record") as w:
+        assert load_records(tmp_path) == []
+    assert any(__import__("re").search(why, str(m.message)) for m in w), [str(m.message) for m in w]
 
 
 def test_two_runs_of_one_run_set_that_score_other_truth_are_an_error(tmp_path):

@@ -428,6 +428,8 @@ def test_a_class_of_one_point_counts_and_holm_caps_at_one():
     # One truth point of class 1, predicted right: IoU 1/1 = 100 %, not the 0 of an empty class.
     cm = np.array([[3, 0], [0, 1]])  # class 0: 3 / 3; class 1: 1 / (1 + 1 - 1)
     assert _confusion_miou(cm, np.array([True, True])) == pytest.approx(100.0)
+    # A miss of each class adds to its union only: 3 / 4 = 75 %, 1 / 2 = 50 %.
+    assert _confusion_miou(cm, np.array([True, True]), np.array([1, 1])) == pytest.approx(62.5)
     # Holm: 2 · 0.8 and 1 · 0.9 capped at 1; NaN stays NaN and does not count in m.
     assert holm([0.8, 0.9]).tolist() == [1.0, 1.0]
     assert holm([0.01, np.nan, 0.04]).tolist()[::2] == pytest.approx([0.02, 0.04])
@@ -440,6 +442,19 @@ def test_group_runs_are_listed_to_four_decimals():
     records = [_full_record("a", "v", "d" * 12, 0, 10.123456)]
     groups = group_summary(runs_table(records), "miou_all")
     assert groups.runs.tolist() == [[10.1235]]
+
+
+def test_an_interval_over_sequences_counts_their_misses():
+    from harness.report.stats import sequence_interval
+
+    # two like sequences: every resample is 3 / 4 and 1 / 2 (a miss each), 62.5 %
+    flags = {c: {"in_train": True} for c in ("car", "road")}
+    cm = [[3, 0], [0, 1]]
+    scores = {"class_flags": flags, "confusion_per_sequence": {"08": cm, "09": cm},
+              "misses_per_sequence": {"08": [1, 1], "09": [1, 1]}}  # fmt: skip
+    assert sequence_interval(scores, ["car", "road"]).interval == pytest.approx((62.5, 62.5))
+    scores.pop("misses_per_sequence")
+    assert sequence_interval(scores, ["car", "road"]).interval == pytest.approx((100.0, 100.0))
 
 
 def test_an_interval_over_one_sequence_counts_it():

@@ -32,27 +32,38 @@ OUT = np.array([False, False, True, True, True])
 
 
 @pytest.mark.parametrize(
-    "method, overrides, unscored",
-    [("2dpass", [], True), ("2dpass", ["options.outside=nearest"], False),
-     ("cylinder3d", [], False), ("cylinder3d", ["options.outside=unscored"], True)],
+    "method, overrides, unscored, missed",
+    [("2dpass", [], True, False), ("2dpass", ["options.outside=nearest"], False, False),
+     ("2dpass", ["options.outside=miss"], False, True),
+     ("cylinder3d", [], False, False), ("cylinder3d", ["options.outside=unscored"], True, False),
+     ("cylinder3d", ["options.outside=miss"], False, True)],
 )  # fmt: skip
-def test_points_outside_the_volume_are_scored_as_the_switch_says(method, overrides, unscored):
+def test_points_outside_the_volume_are_scored_as_the_switch_says(
+    method, overrides, unscored, missed
+):
     p = pipeline(method, overrides=overrides)
     sample = p.evaluation_sample(scan_of(POINTS, LABELS), None)
     np.testing.assert_array_equal(sample.outside, OUT)
     scored = p.scored_labels(np.array(LABELS), sample)
     expected = np.where(OUT, IGNORE, LABELS) if unscored else np.array(LABELS)
     np.testing.assert_array_equal(scored, expected)
+    # a miss keeps its label (it is scored) and is named as given no prediction
+    assert p.counts_misses == missed
+    if missed:
+        np.testing.assert_array_equal(p.missed_points(sample), OUT)
+    else:
+        assert p.missed_points(sample) is None
     # the record's protocol says it (harness/run/schema.py reads the method's `scoring_for`)
     m = get_method(method)
     config = resolve_config(m, load_split("kitti_small"), list(overrides))
     assert ("left out of the score" in m.scoring_for(config)) == unscored
+    assert ("counted as a miss" in m.scoring_for(config)) == missed
 
 
 def test_the_authors_behaviour_is_each_methods_default_and_others_are_refused():
     assert pipeline("2dpass").outside == "unscored"  # their validation leaves them out
     assert pipeline("cylinder3d").outside == "clip"  # their partition clips them in
-    for method, bad in (("2dpass", "clip"), ("cylinder3d", "nearest"), ("2dpass", "miss")):
+    for method, bad in (("2dpass", "clip"), ("cylinder3d", "nearest"), ("2dpass", "drop")):
         with pytest.raises(ConfigError, match="options.outside"):
             pipeline(method, overrides=[f"options.outside={bad}"])
 
@@ -105,8 +116,8 @@ def test_splits_check_states_each_methods_share_outside_its_volume(capsys, toy_r
     low, high = np.array([-50.0, -50.0, -4.0]), np.array([50.0, 50.0, 2.0])
     dropped = ~np.all((points > low) & (points < high), axis=1)
     assert (
-        f"val    2dpass: {100 * dropped.mean():.1f} % of the points outside its volume (it drops)"
-        in out
+        f"val    2dpass: {100 * dropped.mean():.1f} % of the points outside its volume (it drops;"
+        " options.outside=unscored: left out of the score)" in out
     )
 
 
@@ -154,3 +165,46 @@ def test_splits_measure_gives_the_recipe_values_of_a_training_part(capsys, toy_r
     every = json.loads(capsys.readouterr().out)["recipe"]["datasets"]["semantickitti"]["options"]
     z = np.concatenate([s.points[:, 2] for s in scans]).astype(np.float64)
     assert every["sensor_means"][3] == pytest.approx(z.mean(), rel=1e-5)
+
+
+def test_a_toy_run_counts_each_point_outside_as_a_miss_of_its_class(toy_root, tmp_path):
+    """2DPASS* with options.outside=miss on the toy, in a tiny setup of two steps, in a box
+    smaller than the toy's range: its record
+    reads back verified (IoU from the matrices and the misses), and every part's misses per
+    class are the labelled points outside the volume, counted here from the scans with the
+    volume's open bounds."""
+    from harness.data.dataset import part_frames, read_frame
+    from harness.run.records import load_records
+    from harness.run.runner import RunRequest, run_repeats
+
+    # a 40 m box, at 0.1 m cells, so that the toy (50 m of range) has points outside it
+    overrides = [
+        "model.depth=2",
+        "model.channels=4",
+        "train.epochs=1",
+        "train.steps=2",
+        "options.outside=miss",
+        "options.min_volume=[-20, -20, -4]",
+        "options.max_volume=[20, 20, 2]",
+        "options.grid=[400, 400, 60]",
+    ]
+    request = RunRequest("2dpass", "toy", toy_root, tmp_path / "r", overrides=overrides,
+                         progress=False, cache_dir=tmp_path / "c")  # fmt: skip
+    run_repeats(request)
+    [record] = load_records(tmp_path / "r")
+    split = load_split("toy")
+    options = record["config"]["options"]
+    low, high = np.array(options["min_volume"]), np.array(options["max_volume"])
+    assert "counted as a miss" in record["protocol"]["evaluated_points"]
+    for part, scores in record["parts"].items():
+        scans = [read_frame(split, toy_root, r) for r in part_frames(split, toy_root, (part,))]
+        points = np.concatenate([s.points for s in scans]).astype(np.float64)
+        labels = np.concatenate([s.labels for s in scans])
+        outside = ~np.all((points > low) & (points < high), axis=1) & (labels != IGNORE)
+        expected = np.bincount(labels[outside], minlength=len(split.classes))
+        assert outside.sum() > 0 and scores["misses"] == expected.tolist()
+        assert sum(scores["misses_per_sequence"].values(), []) != []
+        inside = np.bincount(labels[(labels != IGNORE) & ~outside], minlength=len(split.classes))
+        assert np.asarray(scores["confusion"]).sum(axis=1).tolist() == inside.tolist()
+        bins = np.sum([b["misses"] for b in scores["by_distance"]], axis=0)
+        assert bins.tolist() == expected.tolist()

@@ -118,8 +118,10 @@ def _print_input_shares(split, root) -> None:
     for part in split.parts:
         scans = part_points(split, root, part)[0]
         for name, (action, share) in outside_shares(pipelines, scans).items():
+            pipeline = pipelines[name]
             print(
-                f"  {part:<6} {name}: {100 * share:.1f} % of the points outside its volume (it {action})"
+                f"  {part:<6} {name}: {100 * share:.1f} % of the points outside its volume (it {action};"
+                f" options.outside={pipeline.outside}: {pipeline.outside_scored})"
             )
 
 

@@ -72,7 +72,7 @@ def distance_view(run_set: RunSet, part: str = SELECTION_PART) -> DistanceView |
         ],
         dtype=np.float64,
     )
-    points = [int(np.asarray(b["confusion"]).sum()) for b in scores[0]["by_distance"]]
+    points = [_points(b) for b in scores[0]["by_distance"]]
     return DistanceView(run_set, bins, [*classes, MIOU_ROW], values, points)
 
 
@@ -83,9 +83,14 @@ def distance_views(records: list[dict]) -> list[DistanceView]:
 
 def _bin_miou(scores: dict, bin_scores: dict, classes: list[str]) -> float:
     """The table's mIoU of one bin (the part's ✗ flags, the bin's IoUs), NaN for an empty bin."""
-    if not np.asarray(bin_scores["confusion"]).sum():
+    if not _points(bin_scores):
         return np.nan
     return scores_miou({"class_flags": scores["class_flags"], "iou": bin_scores["iou"]}, classes)
+
+
+def _points(bin_scores: dict) -> int:
+    """The labelled points a bin scores: its confusion matrix's and its misses."""
+    return int(np.asarray(bin_scores["confusion"]).sum()) + sum(bin_scores.get("misses") or [])
 
 
 def _number(value: float | None) -> float:

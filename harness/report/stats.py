@@ -596,12 +596,13 @@ class SequenceInterval:
         return f"[{self.interval[0]:.1f}, {self.interval[1]:.1f}] ({self.note})"
 
 
-def _confusion_miou(cm: np.ndarray, in_train: np.ndarray) -> float:
-    """The tables' mIoU of one confusion matrix (rows = truth): IoU in % rounded as printed,
-    a class absent from training or with no truth and no prediction counting 0. (The training
-    package's metric is below this layer; this is its formula, tp / (truth + predicted - tp).)"""
+def _confusion_miou(cm: np.ndarray, in_train: np.ndarray, misses: np.ndarray | int = 0) -> float:
+    """The tables' mIoU of one confusion matrix (rows = truth) and its misses per class: IoU in
+    % rounded as printed, a class absent from training or with no truth and no prediction
+    counting 0. (The training package's metric is below this layer; this is its formula,
+    tp / (truth + predicted - tp + misses).)"""
     tp = np.diagonal(cm, axis1=-2, axis2=-1).astype(np.float64)
-    union = cm.sum(axis=-1) + cm.sum(axis=-2) - tp
+    union = cm.sum(axis=-1) + cm.sum(axis=-2) - tp + misses
     with np.errstate(invalid="ignore", divide="ignore"):
         iou = np.where(union > 0, 100 * tp / union, 0.0)
     return float(np.mean(np.where(in_train, np.round(iou, 1), 0.0)))
@@ -614,12 +615,16 @@ def sequence_interval(scores: dict, classes: list[str], seed: int = 0) -> Sequen
     matrices, so a part of one sequence gets no interval, and says so."""
     per_sequence = scores.get("confusion_per_sequence", {})
     matrices = np.array([per_sequence[s] for s in sorted(per_sequence)], dtype=np.int64)
+    missed = scores.get("misses_per_sequence") or {}
+    misses = np.array(
+        [missed.get(s, [0] * len(classes)) for s in sorted(per_sequence)], dtype=np.int64
+    ).reshape(len(matrices), len(classes))
     in_train = np.array([scores["class_flags"][c]["in_train"] for c in classes])
     if len(matrices) < 2:
         why = "one sequence" if len(matrices) else "no per-sequence matrices in the record"
         return SequenceInterval(len(matrices), None, f"{why}: no interval (scans are not stored)")
     result = stats.bootstrap(
-        (np.arange(len(matrices)),), lambda idx: _confusion_miou(matrices[idx].sum(axis=0), in_train),
+        (np.arange(len(matrices)),), lambda idx: _confusion_miou(matrices[idx].sum(axis=0), in_train, misses[idx].sum(axis=0)),
         vectorized=False, confidence_level=0.95, method="percentile", n_resamples=2999,
         rng=np.random.default_rng(seed),
     ).confidence_interval  # fmt: skip

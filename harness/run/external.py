@@ -34,6 +34,7 @@ from harness.errors import ConfigError, HarnessError
 from harness.train.distance import BINS as DISTANCE_BINS
 from harness.train.distance import distance_confusions
 from harness.train.engine import Evaluation, TrainingOutcome
+from harness.train.evaluation import from_matrices
 from harness.train.metrics import confusion_matrix
 
 PLACEHOLDERS = (
@@ -120,20 +121,20 @@ def evaluate_predictions(
     k = len(split.classes)
     start = time.perf_counter()
     per_sequence: dict[str, np.ndarray] = {}
-    per_distance = np.zeros((len(DISTANCE_BINS), k, k), np.int64)
+    per_distance = np.zeros((len(DISTANCE_BINS), k + 1, k + 1), np.int64)
     for ref in frames:
         truth = reader.read_labels(root, ref.sequence, ref.frame)
         predicted = read_prediction(prediction_path(predictions, ref), len(truth), split)
-        # A prediction of an ignored id scores as a miss of the true class: an extra column, dropped.
+        # A prediction of an ignored id scores as a miss of the true class: an extra column,
+        # the Evaluation's misses.
         predicted = np.where(predicted == IGNORE, k, predicted)
-        cm = confusion_matrix(truth, predicted, k + 1)[:k, :k]
+        cm = confusion_matrix(truth, predicted, k + 1)
         per_sequence[ref.sequence] = per_sequence.get(ref.sequence, 0) + cm
         distances = read_frame(split, root, ref).distances()
-        per_distance += distance_confusions(truth, predicted, distances, k + 1)[:, :k, :k]
-    total = sum(per_sequence.values())
-    return Evaluation(
-        np.asarray(total, dtype=np.int64), per_sequence, time.perf_counter() - start, per_distance
-    )
+        per_distance += distance_confusions(truth, predicted, distances, k + 1)
+    sequences = sorted(per_sequence)
+    stacked = np.stack([per_sequence[s] for s in sequences]).astype(np.int64)
+    return from_matrices(sequences, stacked, per_distance, time.perf_counter() - start, True)
 
 
 def run_external(

@@ -129,12 +129,19 @@ def checkpoint_file(record: dict) -> Path:
     return path
 
 
+def truth_per_class(scores: dict) -> list[int]:
+    """The labelled points per class a part scores: its confusion rows plus its misses."""
+    misses = scores.get("misses") or [0] * len(scores["confusion"])
+    return [sum(row) + m for row, m in zip(scores["confusion"], misses)]
+
+
 def load_records(results: Path) -> list[dict]:
     """Every readable record under `results`; corrupt ones (unreadable, numbers that disagree
     with their confusion matrices, lying in another run's folder) are named in a warning and
     skipped; a copy in another seed's folder is one of these, so each seed of a run set is
     read once. Two records of one run set whose ground truth differs (the rows of their
-    confusion matrices: one run set scores one data set) are an error naming both."""
+    confusion matrices plus their misses: one run set scores one data set) are an error
+    naming both."""
     records = []
     truth: dict[tuple, tuple[Path, list]] = {}
     for path in sorted(Path(results).glob(f"runs/*/*/*/*/{RECORD}")):
@@ -146,7 +153,7 @@ def load_records(results: Path) -> list[dict]:
             # one command is printed once
             warnings.warn(f"skipped: {exc}", SkippedRecord, stacklevel=1)
             continue
-        rows = {p: [sum(r) for r in s["confusion"]] for p, s in record.get("parts", {}).items()}
+        rows = {p: truth_per_class(s) for p, s in record.get("parts", {}).items()}
         first = truth.setdefault(run_set_key(record), (path, rows))
         if any(first[1].get(p, r) != r for p, r in rows.items()):
             raise HarnessError(

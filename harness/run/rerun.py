@@ -2,7 +2,8 @@
 into another results folder, and say how the two agree: the way to check a committed or a
 published result on one's own machine (docs/concepts.md).
 
-The comparison is pure (compare): the cells of every part's confusion matrix that differ, the
+The comparison is pure (compare): the cells of every part's confusion matrix (and its miss
+counts, where a method counts misses) that differ, the
 mIoU change, the environment keys that differ (what explains a difference: the CPU, its
 instruction set, the numerics mode, the thread counts, the libraries' builds), and the first
 epoch whose training loss parts.
@@ -27,7 +28,7 @@ CODE_COMMIT = "git_commit"  # the code, shown apart: not a numerics difference
 
 @dataclass(frozen=True)
 class Comparison:
-    cells: dict[str, int]  # per part: confusion cells that differ
+    cells: dict[str, int]  # per part: confusion cells and miss counts that differ
     miou_change: float  # headline mIoU (absent classes counting 0), rerun minus record
     environment: dict[str, tuple[Any, Any]]  # key: (record's, rerun's), the commit apart
     loss_parts_at: int | None  # the first epoch whose training loss differs
@@ -68,10 +69,14 @@ def environment_difference(old: dict, new: dict) -> dict[str, tuple[Any, Any]]:
     return {k: (a.get(k), b.get(k)) for k in keys if a.get(k) != b.get(k)}
 
 
-def _cells(old: list, new: list) -> int:
-    if len(old) != len(new) or any(len(r) != len(s) for r, s in zip(old, new)):
+def _cells(old: dict, new: dict) -> int:
+    """The confusion cells and the miss counts (none stored: zeros) of two parts that differ."""
+    a, b = old["confusion"], new["confusion"]
+    if len(a) != len(b) or any(len(r) != len(s) for r, s in zip(a, b)):
         raise HarnessError("the rerun scores other classes than the record")
-    return sum(x != y for r, s in zip(old, new) for x, y in zip(r, s))
+    none = [0] * len(a)
+    misses = zip(old.get("misses") or none, new.get("misses") or none)
+    return sum(x != y for r, s in zip(a, b) for x, y in zip(r, s)) + sum(x != y for x, y in misses)
 
 
 def first_parting_epoch(old: list[dict], new: list[dict]) -> int | None:
@@ -84,9 +89,7 @@ def first_parting_epoch(old: list[dict], new: list[dict]) -> int | None:
 def compare(record: dict, rerun: dict) -> Comparison:
     parts = record.get("parts") or {record.get("eval_part", "val"): record}
     again = rerun.get("parts") or {rerun.get("eval_part", "val"): rerun}
-    cells = {
-        p: _cells(s["confusion"], again[p]["confusion"]) for p, s in parts.items() if p in again
-    }
+    cells = {p: _cells(s, again[p]) for p, s in parts.items() if p in again}
     environment = environment_difference(record.get("environment"), rerun.get("environment"))
     commit = environment.pop(CODE_COMMIT, None)
     return Comparison(

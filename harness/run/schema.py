@@ -38,8 +38,12 @@ if TYPE_CHECKING:  # for the annotations only: reading records (tables, results)
 
 # 2: run sets (variant, run_set), scores of every labelled part; 3: a content digest, the
 # run set's execution and code digest, records verified against their confusion matrices;
-# 4: every part's confusion matrices by distance from the sensor (`by_distance`).
-SCHEMA = 4
+# 4: every part's confusion matrices by distance from the sensor (`by_distance`); 5: a part
+# whose method counts misses (options.outside=miss) holds them per class beside each of its
+# matrices (`misses`, `misses_per_sequence`, each bin's `misses`). A schema-4 record reads
+# as one with no misses.
+SCHEMA = 5
+READABLE_SCHEMAS = (4, 5)
 
 
 @dataclass(frozen=True)
@@ -133,16 +137,30 @@ def build_record(
 def part_summaries(
     outcome: TrainingOutcome, classes: tuple[str, ...], train_points: np.ndarray
 ) -> dict[str, dict]:
-    """Per scored part: the metric summary, its confusion matrices and evaluation time."""
+    """Per scored part: the metric summary, its confusion matrices (and misses, where the
+    method counts them) and evaluation time."""
     return {
         part: {
-            **summarise(evaluation.confusion, classes, train_points),
+            **summarise(evaluation.confusion, classes, train_points, evaluation.misses),
             "confusion": evaluation.confusion.tolist(),
             "confusion_per_sequence": {s: cm.tolist() for s, cm in evaluation.per_sequence.items()},
-            "by_distance": summarise_bins(evaluation.per_distance, classes),
+            **_misses(evaluation),
+            "by_distance": summarise_bins(
+                evaluation.per_distance, classes, evaluation.misses_per_distance
+            ),
             "eval_seconds": round(evaluation.seconds, 3),
         }
         for part, evaluation in outcome.evaluations.items()
+    }
+
+
+def _misses(evaluation) -> dict:
+    """A part's misses per class, as a whole and per sequence; nothing where not counted."""
+    if evaluation.misses is None:
+        return {}
+    return {
+        "misses": evaluation.misses.tolist(),
+        "misses_per_sequence": {s: m.tolist() for s, m in evaluation.misses_per_sequence.items()},
     }
 
 

@@ -3,10 +3,11 @@ digest, and its numbers against what they were computed from. Reading is not com
 so this module is outside the run-set code digest (harness/run/code_digest.py), while the
 record's builder (harness/run/schema.py) is inside it.
 
-The confusion matrices are the truth of a record: every derived number (per-class IoU, both
-mIoUs, the class flags, of the headline and of every part; the per-sequence and the distance
-bins' matrices' sums; the bins' IoUs) is recomputed from them and the training points when the
-record is read, and a record whose stored numbers disagree, hold NaN, a negative or > 100 IoU,
+The confusion matrices, with the misses per class beside them where a method counts misses
+(schema 5; none where absent), are the truth of a record: every derived number (per-class IoU,
+both mIoUs, the class flags, of the headline and of every part; the per-sequence and the
+distance bins' matrices' and misses' sums; the bins' IoUs) is recomputed from them and the
+training points when the record is read, and a record whose stored numbers disagree, hold NaN, a negative or > 100 IoU,
 a wrong type or a missing class, or whose matrices score no labelled point, is refused with
 one line naming the file. A hand
 edit of any number, or a record copied into another seed's folder, cannot reach a table.
@@ -21,7 +22,7 @@ import numpy as np
 
 from harness.errors import HarnessError
 from harness.names import stable_hash
-from harness.run.schema import SCHEMA
+from harness.run.schema import READABLE_SCHEMAS
 from harness.seeding import derive_seed
 from harness.train.distance import BINS as DISTANCE_BINS
 from harness.train.distance import summarise_bins
@@ -83,7 +84,8 @@ def verify_numbers(path: Path, record: dict) -> None:
         _verify_part(path, part, scores, classes, train_points)
     selected = parts.get(record.get("eval_part"))
     if selected is not None and any(
-        selected.get(k) != record.get(k) for k in ("confusion", "iou", "miou_all", "by_distance")
+        selected.get(k) != record.get(k)
+        for k in ("confusion", "misses", "iou", "miou_all", "by_distance")
     ):
         raise refuse(path, f"its headline numbers are not those of part {record['eval_part']}")
 
@@ -116,6 +118,15 @@ def _matrix(path: Path, what: str, value: object, k: int) -> np.ndarray:
     return np.asarray(value, dtype=np.int64)
 
 
+def _misses(path: Path, what: str, value: object, k: int) -> np.ndarray:
+    """A list of K miss counts; absent (None) reads as none."""
+    if value is None:
+        return np.zeros(k, np.int64)
+    if not isinstance(value, list) or len(value) != k or any(not _count(v) for v in value):
+        raise refuse(path, f"{what} must be a list of {k} counts")
+    return np.asarray(value, dtype=np.int64)
+
+
 def _verify_part(
     path: Path, part: str, scores: object, classes: list[str], train_points: np.ndarray
 ) -> None:
@@ -124,21 +135,11 @@ def _verify_part(
     cm = _matrix(
         path, f"the confusion matrix of part {part}", scores.get("confusion"), len(classes)
     )
-    if cm.sum() == 0:
+    misses = _misses(path, f"the misses of part {part}", scores.get("misses"), len(classes))
+    if cm.sum() + misses.sum() == 0:
         raise refuse(path, f"part {part} scores no labelled point")
-    per_sequence = scores.get("confusion_per_sequence", {})
-    if not isinstance(per_sequence, dict):
-        raise refuse(path, f"confusion_per_sequence of part {part} is not a mapping")
-    if per_sequence:
-        total = sum(
-            _matrix(path, f"the confusion matrix of sequence {s} ({part})", m, len(classes))
-            for s, m in per_sequence.items()
-        )
-        if not np.array_equal(total, cm):
-            raise refuse(
-                path, f"the sequences' confusion matrices of part {part} do not sum to its own"
-            )
-    expected = summarise(cm, tuple(classes), train_points)
+    _verify_sequences(path, part, scores, classes, cm, misses)
+    expected = summarise(cm, tuple(classes), train_points, misses)
     iou = scores.get("iou")
     if not isinstance(iou, dict) or set(iou) != set(classes):
         missing = sorted(set(classes) - set(iou or {})) if isinstance(iou, dict) else classes
@@ -149,14 +150,44 @@ def _verify_part(
         _same(path, f"{key} ({part})", scores.get(key), expected[key], percent=True)
     if scores.get("class_flags") != expected["class_flags"]:
         raise refuse(path, f"class_flags of part {part} disagree with its confusion matrix")
-    _verify_distance_bins(path, part, scores.get("by_distance"), classes, cm)
+    _verify_distance_bins(path, part, scores.get("by_distance"), classes, cm, misses)
+
+
+def _verify_sequences(
+    path: Path, part: str, scores: dict, classes: list[str], cm: np.ndarray, misses: np.ndarray
+) -> None:
+    """The sequences' matrices and misses, where stored, sum to the part's own."""
+    per_sequence = scores.get("confusion_per_sequence", {})
+    missed = scores.get("misses_per_sequence", {})
+    if not isinstance(per_sequence, dict) or not isinstance(missed, dict):
+        raise refuse(
+            path, f"confusion_per_sequence or misses_per_sequence of part {part} is not a mapping"
+        )
+    if not per_sequence:
+        return
+    if set(missed) - set(per_sequence):
+        raise refuse(path, f"misses_per_sequence of part {part} names a sequence it does not score")
+    total = sum(
+        _matrix(path, f"the confusion matrix of sequence {s} ({part})", m, len(classes))
+        for s, m in per_sequence.items()
+    )
+    if not np.array_equal(total, cm):
+        raise refuse(
+            path, f"the sequences' confusion matrices of part {part} do not sum to its own"
+        )
+    missed_total = sum(
+        _misses(path, f"the misses of sequence {s} ({part})", missed.get(s), len(classes))
+        for s in per_sequence
+    )
+    if not np.array_equal(missed_total, misses):
+        raise refuse(path, f"the sequences' misses of part {part} do not sum to its own")
 
 
 def _verify_distance_bins(
-    path: Path, part: str, bins: object, classes: list[str], cm: np.ndarray
+    path: Path, part: str, bins: object, classes: list[str], cm: np.ndarray, misses: np.ndarray
 ) -> None:
-    """The bins by distance are harness/train/distance.py's, their matrices sum to the part's
-    own (every scored point is in one bin) and their IoUs are those the matrices give."""
+    """The bins by distance are harness/train/distance.py's, their matrices and misses sum to
+    the part's own (every scored point is in one bin) and their IoUs are those they give."""
     names = [b.name for b in DISTANCE_BINS]
     if not isinstance(bins, list) or any(not isinstance(b, dict) for b in bins):
         raise refuse(path, f"by_distance of part {part} must be a list of bins {names}")
@@ -171,7 +202,13 @@ def _verify_distance_bins(
         raise refuse(
             path, f"the distance bins' confusion matrices of part {part} do not sum to its own"
         )
-    for stored, expected in zip(bins, summarise_bins(matrices, tuple(classes))):
+    missed = np.stack([
+        _misses(path, f"the misses of distance bin {b['bin']} ({part})", b.get("misses"), len(classes))
+        for b in bins
+    ])  # fmt: skip
+    if not np.array_equal(missed.sum(axis=0), misses):
+        raise refuse(path, f"the distance bins' misses of part {part} do not sum to its own")
+    for stored, expected in zip(bins, summarise_bins(matrices, tuple(classes), missed)):
         where = f"distance bin {stored['bin']} ({part})"
         iou = stored.get("iou")
         if not isinstance(iou, dict) or set(iou) != set(classes):
@@ -198,9 +235,10 @@ def _same(path: Path, what: str, stored: object, computed: float | None, percent
         raise refuse(path, f"{what} is {stored} but its confusion matrix gives {computed:.4f}")
 
 
-# What the records of the schemas before SCHEMA lack (a refusal says it).
+# What the records of the schemas it cannot read lack (a refusal says it).
 SCHEMA_CHANGE = (
     "records before schema 4 lack the scores by distance, before 3 the content and code digests"
+    " (schema 4 reads as 5 without misses)"
 )
 
 
@@ -210,10 +248,10 @@ def check_record(path: Path, data: dict) -> None:
     matrices (harness/run/verify.py). Records before schema 3 carry no content digest and
     name no code or data content, so nothing would say they are what they claim; records before
     schema 4 hold no scores by distance, which every report shows: rerun them."""
-    if data.get("schema") != SCHEMA:
+    if data.get("schema") not in READABLE_SCHEMAS:
         raise HarnessError(
             f"{path}: refused run record (schema {data.get('schema')}, this harness reads "
-            f"schema {SCHEMA}: {SCHEMA_CHANGE}; rerun it)"
+            f"schemas {', '.join(map(str, READABLE_SCHEMAS))}: {SCHEMA_CHANGE}; rerun it)"
         )
     for key, types in REQUIRED_KEYS.items():
         value = data.get(key)

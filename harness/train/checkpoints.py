@@ -7,6 +7,7 @@ import io
 import pickle
 from pathlib import Path
 
+import numpy as np
 import torch
 
 from harness import atomic
@@ -44,9 +45,35 @@ def save_checkpoint(
         }
         payload["eval_seconds"] = evaluation.seconds
         payload["per_distance"] = torch.from_numpy(evaluation.per_distance)
+        if evaluation.misses is not None:
+            payload["misses"] = torch.from_numpy(evaluation.misses)
+            payload["misses_per_sequence"] = {
+                k: torch.from_numpy(v) for k, v in evaluation.misses_per_sequence.items()
+            }
+            payload["misses_per_distance"] = torch.from_numpy(evaluation.misses_per_distance)
     buffer = io.BytesIO()
     torch.save(payload, buffer)
     atomic.write_bytes(path, buffer.getvalue())
+
+
+def stored_evaluation(payload: dict) -> Evaluation:
+    """The validation a checkpoint holds (save_checkpoint's `evaluation`)."""
+
+    def counts(value):
+        return np.asarray(value, dtype=np.int64)
+
+    misses = payload.get("misses")
+    return Evaluation(
+        counts(payload["confusion"]),
+        {k: counts(v) for k, v in payload["per_sequence"].items()},
+        payload.get("eval_seconds", 0.0),
+        counts(payload["per_distance"]),
+        misses=None if misses is None else counts(misses),
+        misses_per_sequence=None
+        if misses is None
+        else {k: counts(v) for k, v in payload["misses_per_sequence"].items()},
+        misses_per_distance=None if misses is None else counts(payload["misses_per_distance"]),
+    )
 
 
 def load_checkpoint(path: Path, device: torch.device) -> dict:

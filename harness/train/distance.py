@@ -67,18 +67,23 @@ def distance_confusions(
     return flat.reshape(len(BINS), num_classes, num_classes).astype(np.int64)
 
 
-def summarise_bins(confusions: np.ndarray, classes: tuple[str, ...]) -> list[dict]:
-    """What a record stores per bin, JSON-ready: its edges, confusion matrix, per-class IoU in %
+def summarise_bins(
+    confusions: np.ndarray, classes: tuple[str, ...], misses: np.ndarray | None = None
+) -> list[dict]:
+    """What a record stores per bin, JSON-ready: its edges, confusion matrix, its misses per
+    class where counted ((bins, K) `misses`, harness/train/metrics.py), per-class IoU in %
     (None where undefined) and mIoU over the defined IoUs (None where none is)."""
     if len(confusions) != len(BINS):
         raise ValueError(f"{len(confusions)} distance matrices for {len(BINS)} bins")
     out = []
-    for b, cm in zip(BINS, confusions):
-        ious = iou_per_class(cm)
+    for i, (b, cm) in enumerate(zip(BINS, confusions)):
+        missed = None if misses is None else np.asarray(misses[i], dtype=np.int64)
+        ious = iou_per_class(cm, missed)
         miou = miou_present_from_ious(ious)
         out.append({
             "bin": b.name, "lower_m": b.lower_m, "upper_m": b.upper_m,
             "confusion": np.asarray(cm, dtype=np.int64).tolist(),
+            **({} if missed is None else {"misses": missed.tolist()}),
             "iou": {n: None if np.isnan(v) else round(100 * float(v), 4) for n, v in zip(classes, ious)},
             "miou_present": None if np.isnan(miou) else round(100 * miou, 4),
         })  # fmt: skip

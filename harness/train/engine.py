@@ -34,6 +34,7 @@ from harness.train.checkpoints import (
     load_checkpoint,
     safe_torch_load,
     save_checkpoint,
+    stored_evaluation,
     unwrap,
 )
 from harness.train.distributed import Distributed
@@ -369,12 +370,7 @@ class Training:
             unwrap(self.model).load_state_dict(best["model"])
             # That validation is reused, not redone (one saved before the bins by distance is redone).
             if best.get("per_distance") is not None:
-                known[SELECTION_PART] = Evaluation(
-                    np.asarray(best["confusion"], dtype=np.int64),
-                    {k: np.asarray(v, dtype=np.int64) for k, v in best["per_sequence"].items()},
-                    best.get("eval_seconds", 0.0),
-                    np.asarray(best["per_distance"], dtype=np.int64),
-                )
+                known[SELECTION_PART] = stored_evaluation(best)
         evaluations = {
             part: known.get(part) or self._evaluate(data, progress)
             for part, data in self.eval_sets.items()

@@ -25,7 +25,12 @@ from harness.train.distance import distance_confusions
 from harness.train.distributed import Distributed
 from harness.train.loaders import loader_options
 from harness.train.method import check_logits
-from harness.train.metrics import confusion_matrix, iou_per_class, miou_all_from_ious
+from harness.train.metrics import (
+    confusion_matrix,
+    iou_per_class,
+    miou_all_from_ious,
+    split_misses,
+)
 from harness.train.outputs import Boundary
 
 
@@ -46,10 +51,15 @@ class Evaluation:
     per_sequence: dict[str, np.ndarray]
     seconds: float
     per_distance: np.ndarray  # (bins, K, K) int64, harness/train/distance.py's bins
+    # Per class of the truth, the points given no prediction (harness/train/metrics.py),
+    # beside each matrix above; None where the method counts no misses.
+    misses: np.ndarray | None = None  # (K,)
+    misses_per_sequence: dict[str, np.ndarray] | None = None
+    misses_per_distance: np.ndarray | None = None  # (bins, K)
 
     @property
     def miou_all(self) -> float:
-        return 100 * miou_all_from_ious(iou_per_class(self.confusion))
+        return 100 * miou_all_from_ious(iou_per_class(self.confusion, self.misses))
 
 
 def scored_parts(split: Split) -> tuple[str, ...]:
@@ -121,12 +131,16 @@ def evaluate(
     ddp: Distributed | None = None,
     method: str = "?",
 ) -> Evaluation:
-    """Score every original point of every scan (nearest kept point's prediction)."""
+    """Score every original point of every scan (nearest kept point's prediction). A point
+    the pipeline misses (`missed_points`) is counted as predicted K, one column past the
+    classes, which the Evaluation holds apart as its misses."""
     ddp = ddp or Distributed()
     start = time.perf_counter()
     num_classes = len(dataset.split.classes)
+    pipeline = dataset.pipeline
+    width = num_classes + int(pipeline.counts_misses)
     per_sequence: dict[str, np.ndarray] = {}
-    per_distance = np.zeros((len(DISTANCE_BINS), num_classes, num_classes), np.int64)
+    per_distance = np.zeros((len(DISTANCE_BINS), width, width), np.int64)
     indices = list(range(ddp.rank, len(dataset), ddp.world))
     for item, predicted in iter_predictions(model, dataset, config, device, indices, progress,
                                             method):  # fmt: skip
@@ -135,26 +149,46 @@ def evaluate(
                 f"{dataset.root}/{item.ref.sequence}",
                 f"scan {item.ref.frame} of a labelled part has no label file",
             )
-        truth = dataset.pipeline.scored_labels(item.labels, item.votes[0])
-        cm = confusion_matrix(truth, predicted, num_classes)
+        truth = pipeline.scored_labels(item.labels, item.votes[0])
+        missed = pipeline.missed_points(item.votes[0])
+        if missed is not None:
+            predicted = np.where(missed, num_classes, predicted)
+        cm = confusion_matrix(truth, predicted, width)
         per_sequence[item.ref.sequence] = per_sequence.get(item.ref.sequence, 0) + cm
-        per_distance += distance_confusions(truth, predicted, item.distances, num_classes)
+        per_distance += distance_confusions(truth, predicted, item.distances, width)
     sequences = sorted({ref.sequence for ref in dataset.frames})
-    stacked = np.stack(
-        [per_sequence.get(s, np.zeros((num_classes, num_classes), np.int64)) for s in sequences]
-    )
-    stacked = ddp.sum(stacked)
+    stacked = np.stack([per_sequence.get(s, np.zeros((width, width), np.int64)) for s in sequences])
+    stacked, per_distance = ddp.sum(stacked), ddp.sum(per_distance)
     if not stacked.sum():  # every label unlabelled (ignored): an mIoU of 0 would mean nothing
         raise DataError(
             dataset.root,
             f"sequences {', '.join(sequences)} of split {dataset.split.name}: no labelled "
             "point to score (every label is an ignored class)",
         )
+    return from_matrices(sequences, stacked, per_distance, time.perf_counter() - start,
+                       pipeline.counts_misses)  # fmt: skip
+
+
+def from_matrices(
+    sequences: list[str], stacked: np.ndarray, per_distance: np.ndarray, seconds: float,
+    misses: bool,
+) -> Evaluation:  # fmt: skip
+    """The Evaluation of per-sequence (S, W, W) and per-bin matrices, W = K + 1 where
+    `misses` (their last column the misses: harness/train/metrics.py's split_misses)."""
+    missed_sequence = missed_distance = None
+    if misses:
+        stacked, missed_sequence = split_misses(stacked)
+        per_distance, missed_distance = split_misses(per_distance)
     return Evaluation(
         confusion=stacked.sum(axis=0),
         per_sequence={s: stacked[i] for i, s in enumerate(sequences)},
-        seconds=time.perf_counter() - start,
-        per_distance=ddp.sum(per_distance),
+        seconds=seconds,
+        per_distance=per_distance,
+        misses=None if missed_sequence is None else missed_sequence.sum(axis=0),
+        misses_per_sequence=None
+        if missed_sequence is None
+        else {s: missed_sequence[i] for i, s in enumerate(sequences)},
+        misses_per_distance=missed_distance,
     )
 
 

@@ -74,6 +74,14 @@ class InputPipeline(ABC):
         them, unless the method leaves points unscored (IGNORE there)."""
         return labels
 
+    counts_misses: bool = False  # whether `missed_points` can name a point
+
+    def missed_points(self, sample: Any) -> np.ndarray | None:
+        """(M,) bool: the original points the method gives no prediction, each scored as a
+        miss (a false negative of its class, a false positive of none), from the scan's
+        unaugmented sample; None: none (every point is predicted or unscored)."""
+        return None
+
     def point_scores(self, probabilities: np.ndarray, sample: Any) -> np.ndarray:
         """(M, classes) scores of every original point from one vote's (K, N) probabilities
         (of `prediction_logits`): the output position `upsample` names (a post-processing

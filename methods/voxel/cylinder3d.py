@@ -58,7 +58,7 @@ class Cylinder3DOptions(VoxelOptions):
     fixed_volume: bool = True  # false: each scan's own bounds (the authors' other mode)
     pooled_channels: int = 256  # the point MLP's output, max-pooled per voxel
     compressed_channels: int = 16  # after the compression layer: the U-Net's input
-    outside: str = "clip"  # a point outside the volume: clip (the authors': clipped in, scored), unscored
+    outside: str = "clip"  # a point outside the volume: clip (the authors': clipped in, scored), unscored, miss
     indice_keys: str = "shared"  # shared: spconv 1.x's reuse of a key's map across kernel shapes (the authors'); per-shape
     # fmt: on
     RANGES: ClassVar[dict[str, Range]] = {
@@ -67,7 +67,7 @@ class Cylinder3DOptions(VoxelOptions):
         "compressed_channels": AT_LEAST_ONE,
     }  # fmt: skip
     CHOICES: ClassVar[dict[str, tuple[str, ...]]] = {
-        "outside": ("clip", "unscored"),
+        "outside": ("clip", "unscored", "miss"),
         "indice_keys": INDICE_KEYS,
     }
 

@@ -84,6 +84,7 @@ OUTSIDE = {
     "clip": "clipped into the volume's edge cells and scored there",
     "nearest": "scored with the nearest point inside's prediction",
     "unscored": "left out of the score",
+    "miss": "counted as a miss (a false negative of its class, a false positive of none)",
 }
 
 
@@ -174,6 +175,18 @@ class VoxelPipeline(InputPipeline):
         if self.outside != "unscored" or sample.outside is None:
             return labels
         return np.where(sample.outside, IGNORE, labels)
+
+    @property
+    def outside_scored(self) -> str:
+        """What the score does with a point outside the volume (splits check says it)."""
+        return OUTSIDE[self.outside]
+
+    @property
+    def counts_misses(self) -> bool:
+        return self.outside == "miss"
+
+    def missed_points(self, sample: VoxelSample) -> np.ndarray | None:
+        return sample.outside if self.counts_misses else None
 
     def collate(self, samples: list[VoxelSample]) -> VoxelBatch:
         return collate_voxels(samples)

@@ -5,8 +5,9 @@ The method owns its input: the points strictly inside the authors' volume, voxel
 0.1 m and at the encoder's scales (methods/voxel/input.py), the authors' augmentations (point
 dropout, rotation, flips, scaling, translation). The model scores points; a point outside
 the volume is left out of the score (options.outside=unscored), as the authors' validation
-does (zero logits: their "unlabelled"; their test server counts those as misses), or takes
-the prediction of the nearest point inside (nearest). Their loss: cross-entropy weighted by
+does (zero logits: their "unlabelled"), counted as a miss of its class (miss: a false
+negative of its class, a false positive of none, as their test server), or takes the
+prediction of the nearest point inside (nearest). Their loss: cross-entropy weighted by
 (max f / f)^(1/3) of the class counts f of their config (options.class_counts, per dataset in
 the recipe: SemanticKITTI's, none on PandaSet), plus 0.1 x Lovász-softmax (optim.lovasz_weight).
 
@@ -66,7 +67,7 @@ class TwoDPassOptions(VoxelOptions):
     dropout: str = "copy-first"  # a dropped point: copy-first (becomes a copy of point 0, the authors'), remove
     class_weights: str = "auto"  # auto (from class_counts where the recipe gives them, none elsewhere), none
     class_counts: dict[str, int] | None = None  # points per class, per dataset (the recipe's datasets: section)
-    outside: str = "unscored"  # a point outside the volume: unscored (the authors' validation), nearest
+    outside: str = "unscored"  # a point outside the volume: unscored (the authors' validation), nearest, miss (their test server)
     # fmt: on
     RANGES: ClassVar[dict[str, Range]] = {
         **VoxelOptions.RANGES,
@@ -75,7 +76,7 @@ class TwoDPassOptions(VoxelOptions):
         "class_counts": AT_LEAST_ONE,
     }  # fmt: skip
     CHOICES: ClassVar[dict[str, tuple[str, ...]]] = {
-        "outside": ("unscored", "nearest"),
+        "outside": ("unscored", "nearest", "miss"),
         "dropout": DROPOUT,
     }
 
