@@ -100,6 +100,7 @@ RANGES: dict[str, Range] = {
     "optim.lr": NON_NEGATIVE,  # above 0 for a method the harness trains: check_trainable
     "optim.weight_decay": NON_NEGATIVE,
     "optim.warmup_epochs": NON_NEGATIVE,
+    "optim.warmup_start": NON_NEGATIVE,
     "optim.final_lr": NON_NEGATIVE,
     "optim.lovasz_weight": NON_NEGATIVE,
     "optim.momentum": Range(0, 1, high_open=True),
@@ -159,6 +160,9 @@ class OptimConfig:
     lr: float
     weight_decay: float = 0.003
     warmup_epochs: float = 4.0
+    warmup_start: float = (
+        0.0  # the learning rate a linear warm-up rises from (CENet's authors: their min_lr)
+    )
     final_lr: float = 1e-5
     lovasz_weight: float = 1.0
     optimizer: str = "adamw"
@@ -278,6 +282,16 @@ class RunConfig:
         if self.optim.final_lr > self.optim.lr:
             raise ConfigError(
                 f"optim.final_lr: {self.optim.final_lr} is above optim.lr={self.optim.lr}"
+            )
+        if self.optim.warmup_start > self.optim.lr:
+            raise ConfigError(
+                f"optim.warmup_start: {self.optim.warmup_start} is above optim.lr={self.optim.lr}"
+                " (a warm-up rises to optim.lr)"
+            )
+        if self.optim.warmup_start and self.optim.schedule == "onecycle":
+            raise ConfigError(
+                "optim.warmup_start: onecycle's rise starts from optim.lr / 25; the start applies"
+                " to the linear warm-ups (warmup-cosine, 2dpass): set it to 0"
             )
         warmup, epochs = self.optim.warmup_epochs, self.train.epochs
         if warmup >= epochs:  # a budget scales both alike (harness/budget.py)

@@ -46,6 +46,29 @@ def test_lr_schedule_by_hand():
     )
 
 
+def test_a_warm_up_rises_from_its_start_by_hand():
+    # optim.warmup_start 1e-4 (CENet's authors' min_lr) to lr 0.01 over 4 steps: 1e-4,
+    # 1e-4 + 9.9e-3 / 4 = 0.002575, 0.00505, 0.007525, then 0.01 (the cosine's start).
+    base, final, start = 0.01, 1e-4, 1e-4
+    lrs = [base * lr_factor(k, 4, 20, base, final, warmup_start=start) for k in range(5)]
+    assert lrs == pytest.approx([1e-4, 0.002575, 0.00505, 0.007525, 0.01], rel=1e-12)
+    # after the warm-up the schedule is the one from 0's
+    assert lr_factor(8, 4, 20, base, final, warmup_start=start) == lr_factor(8, 4, 20, base, final)
+    assert lr_factor(1, 4, 20, base, final, "2dpass", start) * base == pytest.approx(0.002575)
+
+
+def test_a_warm_up_start_above_the_rate_or_under_onecycle_is_refused():
+    method, split = get_method("cenet"), load_split("toy")
+    assert resolve_config(method, split).optim.warmup_start == 1e-4  # the authors' min_lr
+    assert resolve_config(get_method("waffleiron"), split).optim.warmup_start == 0.0
+    for overrides, why in (
+        (["optim.lr=0.00005", "optim.final_lr=0"], "optim.warmup_start: 0.0001 is above optim.lr"),
+        (["optim.schedule=onecycle"], "onecycle's rise starts from optim.lr / 25"),
+    ):
+        with pytest.raises(ConfigError, match=why):
+            resolve_config(method, split, overrides).check_trainable()
+
+
 def test_onecycle_equals_torchs_one_cycle_lr():
     # FRNet's schedule: torch's OneCycleLR (cosine, two phases, div 25, final div 100) is the
     # independent reference; 20 % warm-up of 50 steps.

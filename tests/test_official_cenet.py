@@ -312,8 +312,8 @@ def test_the_three_stages_are_the_authors_launcher_and_scheduler(checkout):
     """kitti.sh trains senet-512.yml, then senet-1024p.yml and senet-2048p.yml, each from the
     last one's weights (-p): the widths, epochs and warm restarts of AUTHORS_STAGES; and
     their CosineAnnealingWarmUpRestarts, one per stage on a fresh SGD as their trainer builds
-    it, gives the harness's learning rates but for the warm-ups, which start from their
-    min_lr where the harness's start from 0 (the recipe's stated difference)."""
+    it, gives the harness's learning rates at every step, the warm-ups included: each rises
+    from their min_lr (CENet's optim.warmup_start)."""
     import yaml
 
     from harness.train.optimisation import Optimisation
@@ -360,9 +360,8 @@ def test_the_three_stages_are_the_authors_launcher_and_scheduler(checkout):
     for _ in range(ours.plan.total):
         harness.append(ours.optimizer.param_groups[0]["lr"])
         ours.step(model.weight.sum())
-    min_lr, cycle_starts = stages[0][3]["min_lr"], (0, 150, 300, 390)
-    warm = {start + k: k / per_epoch for start in cycle_starts for k in range(per_epoch)}
+    assert config.optim.warmup_start == stages[0][3]["min_lr"]  # the recipe's: their min_lr
     for step, (a, b) in enumerate(zip(harness, theirs)):
-        # In a warm-up theirs rise from min_lr, ours from 0: a = b - min_lr (1 - k / T_up).
-        expected = b - min_lr * (1 - warm[step]) if step in warm else b
-        assert a == pytest.approx(expected, rel=1e-9, abs=1e-15), step
+        assert a == pytest.approx(b, rel=1e-9, abs=1e-15), step
+    # the warm-ups' first steps (each cycle's start) are their min_lr, not 0
+    assert [harness[s] for s in (0, 150, 300, 390)] == pytest.approx([stages[0][3]["min_lr"]] * 4)

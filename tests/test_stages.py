@@ -66,13 +66,14 @@ def _lrs_and_buffers(config, steps_per_epoch, stages=CENET):
 
 def test_every_stage_and_cycle_restarts_the_schedule_and_each_stage_the_optimiser():
     # 160 epochs of 2 steps: stages at steps 0, 200, 260; cycles of 100, 100, 60, 60 steps,
-    # each a warm-up of 1 epoch (2 steps: lr 0, then 0.005) and a cosine from 0.01 to 1e-4.
+    # each a warm-up of 1 epoch from CENet's optim.warmup_start, the authors' min_lr 1e-4
+    # (2 steps: lr 1e-4, then 1e-4 + (0.01 - 1e-4) / 2 = 0.00505) and a cosine from 0.01 to 1e-4.
     config = _config("train.epochs=160", "optim.warmup_epochs=1", "optim.lr=0.01",
                      "optim.final_lr=0.0001")  # fmt: skip
     opt, lrs, buffers = _lrs_and_buffers(config, 2)
     assert opt.plan.starts == (0, 200, 260) and len(lrs) == 320
     for start, length in ((0, 100), (100, 100), (200, 60), (260, 60)):
-        assert lrs[start] == 0.0 and lrs[start + 1] == pytest.approx(0.005)
+        assert lrs[start] == pytest.approx(1e-4) and lrs[start + 1] == pytest.approx(0.00505)
         for k in (2, 10, length - 1):
             cosine = 1e-4 + (0.01 - 1e-4) * 0.5 * (1 + math.cos(math.pi * (k - 2) / (length - 2)))
             assert lrs[start + k] == pytest.approx(cosine, rel=1e-12)
@@ -96,7 +97,8 @@ def test_a_warm_up_that_fills_a_cycle_is_refused():
     opt, lrs, _ = _lrs_and_buffers(_config("train.epochs=10", "optim.warmup_epochs=1"), 2)
     assert opt.plan.starts == (0, 13, 16)
     assert [opt.plan.cycle_at(s) for s in (6, 7, 12)] == [(0, 7), (7, 6), (7, 6)]  # 6.5 up
-    assert [lrs[s] for s in (0, 7, 13, 16)] == [0.0] * 4  # every warm-up starts at 0
+    # every warm-up starts at CENet's optim.warmup_start (the authors' min_lr)
+    assert [lrs[s] for s in (0, 7, 13, 16)] == pytest.approx([1e-4] * 4)
 
 
 def test_cenet_trains_its_stages_at_a_quarter_a_half_and_the_whole_width():

@@ -27,11 +27,12 @@ def _cosine(start: float, end: float, progress: float) -> float:
 
 def lr_factor(
     step: int, warmup_steps: int, total_steps: int, base_lr: float, final_lr: float,
-    schedule: str = "warmup-cosine",
+    schedule: str = "warmup-cosine", warmup_start: float = 0.0,
 ) -> float:  # fmt: skip
     """Multiplier of the base learning rate at optimiser step `step` (0-based).
 
-    warmup-cosine: linear warm-up from 0 over `warmup_steps`, then cosine from base_lr down
+    warmup-cosine: linear warm-up from `warmup_start` (a learning rate; CENet's authors rise
+    from their min_lr) to base_lr over `warmup_steps`, then cosine from base_lr down
     to final_lr. onecycle (FRNet's): cosine up from base_lr / 25 over the warm-up, then
     cosine down to final_lr. 2dpass: the linear warm-up, but the cosine from base_lr to
     final_lr spans every step from the end of the warm-up over `total_steps`, as its authors'
@@ -43,7 +44,8 @@ def lr_factor(
             return _cosine(1.0 / ONECYCLE_START_DIV, 1.0, step / peak if peak > 0 else 1.0)
         return _cosine(1.0, floor, (step - peak) / max(last - peak, 1))
     if warmup_steps > 0 and step < warmup_steps:
-        return step / warmup_steps
+        start = warmup_start / base_lr
+        return start + (1.0 - start) * step / warmup_steps
     span = total_steps if schedule == "2dpass" else max(total_steps - warmup_steps, 1)
     return _cosine(1.0, floor, (step - warmup_steps) / span)
 
@@ -112,7 +114,8 @@ class Optimisation:
 
         def factor(step: int) -> float:
             start, length = plan.cycle_at(step) if plan else (0, total_steps)
-            return lr_factor(step - start, warmup_steps, length, o.lr, o.final_lr, o.schedule)
+            return lr_factor(step - start, warmup_steps, length, o.lr, o.final_lr, o.schedule,
+                             o.warmup_start)  # fmt: skip
 
         scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, factor)
         scaler = torch.amp.GradScaler("cuda", enabled=config.train.amp and device.type == "cuda")

@@ -6,8 +6,9 @@
 # defaults of `options` (methods/rangeview/cenet.py, CENetOptions).
 #
 # Where the harness differs from the authors' training:
-# - Optimiser: SGD with momentum 0.9 as theirs; the warm-up starts from 0 rather than from
-#   0.0001. The toy setup and the CPU variant train with AdamW (a few epochs only).
+# - Optimiser: SGD with momentum 0.9 as theirs, each warm-up rising from their min_lr 0.0001
+#   (optim.warmup_start; the engine's default is 0). The toy setup and the CPU variant train
+#   with AdamW (a few epochs only).
 # - Schedule: as theirs (options.stages=three): 64 x 512 for 100 epochs (two cosine cycles
 #   of 50), then 64 x 1024 and 64 x 2048 for 30 epochs each, each stage from the last one's
 #   weights with a fresh optimiser and schedule (kitti.sh): 160 epochs in all, a budget's
@@ -29,7 +30,7 @@ recipe:
   data: {max_points: null, drop_unlabeled: false}  # unused: the range image keeps every point
   train: {epochs: 160, batch_size: 6}  # the three stages' 100 + 30 + 30
   optim: {optimizer: sgd, momentum: 0.9, lr: 0.01, final_lr: 0.0001, warmup_epochs: 1.0,
-          weight_decay: 0.0001, lovasz_weight: 1.5}
+          warmup_start: 0.0001, weight_decay: 0.0001, lovasz_weight: 1.5}
   # The authors' augmentation: rotation and y mirror (here) with translation and point
   # dropping (options); no scaling.
   augment: {rotation: true, flip: true, scale: false}
