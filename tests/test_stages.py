@@ -149,10 +149,13 @@ def test_a_staged_toy_run_records_its_stages_and_resumes_mid_stage(toy_root, tmp
     root = toy_root
     whole = _run(root, tmp_path / "whole")
     assert whole.stages == [
-        {"stage": "32 x 128", "first_step": 0, "steps": 10, "cycles": 2, "authors_epochs": 100},
-        {"stage": "32 x 256", "first_step": 10, "steps": 3, "cycles": 1, "authors_epochs": 30},
-        {"stage": "32 x 512", "first_step": 13, "steps": 3, "cycles": 1, "authors_epochs": 30},
-    ]
+        {"stage": "32 x 128", "first_step": 0, "steps": 10, "cycles": 2, "authors_epochs": 100,
+         "starts_from": "the initial weights"},
+        {"stage": "32 x 256", "first_step": 10, "steps": 3, "cycles": 1, "authors_epochs": 30,
+         "starts_from": "the last weights of stage 32 x 128"},
+        {"stage": "32 x 512", "first_step": 13, "steps": 3, "cycles": 1, "authors_epochs": 30,
+         "starts_from": "the last weights of stage 32 x 256"},
+    ]  # fmt: skip
     assert [h["stage"] for h in whole.history] == ["32 x 128", "32 x 512"]
     with pytest.raises(TrainingInterrupted):
         _run(root, tmp_path / "cut", stop_after_epoch=1)
@@ -175,5 +178,15 @@ def test_the_records_protocol_states_the_stages():
     assert [(s["stage"], s["first_step"], s["steps"]) for s in stated] == [
         ("a", 0, 30), ("b", 30, 9), ("c", 39, 9)
     ]  # fmt: skip
+    assert [s["starts_from"] for s in stated][1:] == ["the last weights of stage a",
+                                                      "the last weights of stage b"]  # fmt: skip
     outcome.stages = None  # one stage: the protocol is as before
     assert "training_stages" not in protocol(outcome, config, 1, torch.device("cpu"), split, method)
+
+
+def test_a_stage_starts_from_the_last_weights_and_best_is_refused_with_the_reason():
+    method, split = get_method("cenet"), load_split("toy")
+    pipeline = method.pipeline(resolve_config(method, split), split)
+    assert {s.start for s in pipeline.stages} == {"last"}
+    with pytest.raises(ConfigError, match="options.stage_start: 'best'.*no held-out part"):
+        method.pipeline(resolve_config(method, split, ["options.stage_start=best"]), split)

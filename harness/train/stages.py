@@ -10,6 +10,11 @@ AdamW's moments) starts afresh and the schedule restarts, warm-up included. A st
 several cycles restarts the schedule within it and keeps the optimiser's state, as the
 authors' warm restarts do.
 
+A stage after the first starts from the last weights of the one before (`Stage.start`,
+"last", the only hand-over): the authors start it from the previous stage's best-validation
+weights, but validation is the part a record reports, and choosing weights on it is a
+test-time choice; a run scores no other labelled part it could select on.
+
 Pure arithmetic: the engine and the optimiser read the plan; a resumed run derives its
 stage from the optimiser steps its checkpoint has taken.
 """
@@ -30,6 +35,7 @@ class Stage:
     name: str  # what it trains on, as the record says it (CENet: "64 x 512")
     epochs: float  # its length in the authors' epochs: the shares of the run's steps
     cycles: int = 1  # warm-up + cosine cycles within it, the optimiser's state kept
+    start: str = "last"  # after the first: the weights it starts from (the previous stage's last)
 
 
 @dataclass(frozen=True)
@@ -61,10 +67,13 @@ class StagePlan:
         return step > 0 and step in self.starts
 
     def to_dict(self) -> list[dict]:
-        """As the run record says it: each stage's input, first step, steps and cycles."""
+        """As the run record says it: each stage's input, first step, steps, cycles and the
+        weights it starts from."""
         return [
             {"stage": s.name, "first_step": self.starts[i], "steps": self.steps(i),
-             "cycles": s.cycles, "authors_epochs": s.epochs}
+             "cycles": s.cycles, "authors_epochs": s.epochs,
+             "starts_from": "the initial weights" if i == 0
+             else f"the {s.start} weights of stage {self.stages[i - 1].name}"}
             for i, s in enumerate(self.stages)
         ]  # fmt: skip
 

@@ -64,6 +64,9 @@ class CENetOptions:
     class_frequencies: dict[str, float] | None = None  # null: none known (class_weighting=false)
     post_processing: str = "knn"  # "knn" (authors') or "nearest" (each point its pixel's)
     stages: str = "three"  # the authors' (width / 4, / 2, width; steps 100:30:30) or "one"
+    stage_start: str = (
+        "last"  # a stage's start: the last weights of the one before (only; see STAGE_STARTS)
+    )
     knn_k: int = 7  # nearest pixels that vote
     knn_search: int = 7  # side of the search window in pixels (odd)
     knn_sigma: float = 1.0  # of the Gaussian weighting the window, in pixels
@@ -86,6 +89,10 @@ POST_PROCESSING = ("knn", "nearest")
 # 1), then 30 at 1024 and 30 at 2048, one cycle each; a fresh SGD and schedule every stage.
 AUTHORS_STAGES = ((4, 100, 2), (2, 30, 1), (1, 30, 1))
 STAGES = ("three", "one")
+# What a stage after the first starts from: the previous stage's last weights. The authors
+# take its best-validation weights, but validation is the part the record reports and a run
+# scores no held-out part to select on instead, so "best" would be a test-time choice.
+STAGE_STARTS = ("last",)
 # Parameters of the authors' SemanticKITTI model, ResNet_34(20 classes, aux=True) of their
 # modules/network/ResNet.py, counted by instantiating it (the activation has none):
 # recorded so that `harness methods show` and the tests need no checkout.
@@ -198,6 +205,12 @@ def training_stages(options: CENetOptions) -> tuple[tuple[Stage, int], ...]:
     """(stage, image columns) of each training stage (harness/train/stages.py); () for one."""
     if options.stages not in STAGES:
         raise ConfigError(f"options.stages: {options.stages!r}; known: {', '.join(STAGES)}")
+    if options.stage_start not in STAGE_STARTS:
+        raise ConfigError(
+            f"options.stage_start: {options.stage_start!r}; known: {', '.join(STAGE_STARTS)}"
+            " (the authors' best-validation hand-over would select weights on the reported"
+            " validation part: a run has no held-out part to select on)"
+        )
     if options.stages == "one":
         return ()
     if options.width % 4:
@@ -206,7 +219,10 @@ def training_stages(options: CENetOptions) -> tuple[tuple[Stage, int], ...]:
             " half of it, so it must divide by 4; or set options.stages=one"
         )
     return tuple(
-        (Stage(f"{options.height} x {options.width // d}", epochs, cycles), options.width // d)
+        (
+            Stage(f"{options.height} x {options.width // d}", epochs, cycles, options.stage_start),
+            options.width // d,
+        )
         for d, epochs, cycles in AUTHORS_STAGES
     )
 

@@ -13,7 +13,8 @@
 #   of 50), then 64 x 1024 and 64 x 2048 for 30 epochs each, each stage from the last one's
 #   weights with a fresh optimiser and schedule (kitti.sh): 160 epochs in all, a budget's
 #   steps split 100 : 30 : 30. They carry each stage's best-validation weights, the harness
-#   its last ones. options.stages=one trains the 64 x 2048 stage alone (with
+#   its last ones (options.stage_start=last, the only value: validation is the reported
+#   part, and a run has no held-out part to select on). options.stages=one trains the 64 x 2048 stage alone (with
 #   train.epochs=30, the harness's schedule before issue 36).
 # - Outputs: their 20 outputs include SemanticKITTI's "unlabeled" (options.unlabeled_output);
 #   it is trained as theirs (weight 0, empty pixels on it) and never predicted.
