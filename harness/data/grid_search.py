@@ -537,8 +537,7 @@ def _tile_proof(cx, cy, cz, ci, cd, within, c, px, py, pz, proof, guess, q, dist
 @partial(jit, nogil=True)
 def _tiled_search(points, xyz, band, index, start, nx, ny, low, cell, inverse, bands, slack,
                   rings, margin, result, proven, lo, hi):  # fmt: skip
-    """The rows lo .. hi of the tiled search (a tile's first row at lo), which reads and
-    writes no other rows of `result` and `proven`."""
+    """Rows lo .. hi (lo a tile's first row); no other rows of `result`, `proven` touched."""
     n, count = result.shape
     # The tile's candidates, coordinates apart so that their distances vectorise.
     cx, cy, cz = np.empty(n), np.empty(n), np.empty(n)
