@@ -160,9 +160,7 @@ class OptimConfig:
     lr: float
     weight_decay: float = 0.003
     warmup_epochs: float = 4.0
-    warmup_start: float = (
-        0.0  # the learning rate a linear warm-up rises from (CENet's authors: their min_lr)
-    )
+    warmup_start: float = 0.0  # the lr a linear warm-up rises from (CENet's: its min_lr)
     final_lr: float = 1e-5
     lovasz_weight: float = 1.0
     optimizer: str = "adamw"

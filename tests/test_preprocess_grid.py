@@ -272,6 +272,9 @@ def test_row_runs_cover_every_row_once_from_tile_starts(monkeypatch, n, threads)
     assert covered == list(range(n))
     assert all(lo % TILE == 0 and lo < hi for lo, hi in runs)
     assert len(runs) == min(threads, max(1, n // 100)) or n == 0
+    searched = []
+    grid_search.side_by_side(lambda lo, hi: searched.extend(range(lo, hi)), runs)
+    assert sorted(searched) == list(range(n))  # no rows (n = 0): nothing, and no error
 
 
 @pytest.mark.parametrize("cloud", [lattice_with_duplicates, random_cloud])

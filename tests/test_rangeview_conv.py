@@ -64,11 +64,13 @@ def test_fused_evaluation_equals_the_plain_layers(monkeypatch, act, with_residua
     assert ((fused - plain).abs().max() / plain.abs().max()).item() <= 1e-6
 
 
-def test_the_fused_call_is_skipped_where_it_cannot_run(monkeypatch):
-    """NCHW maps, a gradient to keep, and training mode take torch's layers."""
+@pytest.mark.parametrize("stride, kernel", [(1, 3), (2, 3), (2, 1)])
+def test_the_fused_call_is_skipped_where_it_cannot_run(monkeypatch, stride, kernel):
+    """NCHW maps (a GPU's path), a gradient to keep, and training mode take torch's layers,
+    with the convolution's own stride and padding (a 1 x 1 of stride 2: padding 0)."""
     calls = _counting(monkeypatch)
-    conv, bn = _layers(4, 4)
-    x = torch.randn(1, 4, 6, 6)
+    conv, bn = _layers(4, 4, stride, kernel)
+    x = torch.randn(1, 4, 9, 7)
     with torch.no_grad():
         reference = F.hardswish(bn(conv(x)))
         nchw = conv_bn_act(x, conv, bn, nn.Hardswish())

@@ -66,6 +66,12 @@ def test_the_authors_behaviour_is_each_methods_default_and_others_are_refused():
     for method, bad in (("2dpass", "clip"), ("cylinder3d", "nearest"), ("2dpass", "drop")):
         with pytest.raises(ConfigError, match="options.outside"):
             pipeline(method, overrides=[f"options.outside={bad}"])
+    for choice in ("unscored", "miss"):  # a scan's own bounds leave nothing outside
+        with pytest.raises(ConfigError, match=f"options.outside={choice} needs options.fixed_vo"):
+            pipeline(
+                "cylinder3d", overrides=["options.fixed_volume=false", f"options.outside={choice}"]
+            )
+    assert pipeline("cylinder3d", overrides=["options.fixed_volume=false"]).outside == "clip"
 
 
 def test_a_dataset_gets_its_volume_from_the_recipe_and_a_setup_still_applies():

@@ -300,6 +300,8 @@ def side_by_side(search, runs: list[tuple[int, int]]) -> None:
     """search(lo, hi) for each run, the first in this thread and the others each in a
     thread of its own (the compiled search releases the GIL). A thread is started per
     call, not kept in a pool: a data-loader worker forked later inherits no idle pool."""
+    if not runs:  # no rows
+        return
     others = [threading.Thread(target=search, args=run) for run in runs[1:]]
     for thread in others:
         thread.start()

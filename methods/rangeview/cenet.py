@@ -64,9 +64,7 @@ class CENetOptions:
     class_frequencies: dict[str, float] | None = None  # null: none known (class_weighting=false)
     post_processing: str = "knn"  # "knn" (authors') or "nearest" (each point its pixel's)
     stages: str = "three"  # the authors' (width / 4, / 2, width; steps 100:30:30) or "one"
-    stage_start: str = (
-        "last"  # a stage's start: the last weights of the one before (only; see STAGE_STARTS)
-    )
+    stage_start: str = "last"  # a stage starts from the last weights of the one before
     knn_k: int = 7  # nearest pixels that vote
     knn_search: int = 7  # side of the search window in pixels (odd)
     knn_sigma: float = 1.0  # of the Gaussian weighting the window, in pixels

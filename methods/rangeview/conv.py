@@ -67,7 +67,7 @@ def conv_bn_act(
             # oneDNN fuses a sum with a ReLU only, so the activation follows in place
             out = _POINTWISE.binary(x, residual, weight, bias, *arguments, "add", 1.0, None, [], "")
             return out if act is None else _in_place(act, out)
-    out = F.conv2d(x, weight, bias, *arguments)
+    out = F.conv2d(x, weight, bias, conv.stride, conv.padding, conv.dilation, conv.groups)
     out = out if residual is None else out + residual
     return out if act is None else act(out)
 

@@ -21,6 +21,7 @@ from torch import nn
 from harness.config import AT_LEAST_ONE, AugmentConfig, Range, RunConfig
 from harness.data.scan import Scan
 from harness.data.splits import Split
+from harness.errors import ConfigError
 from methods.voxel.batch import VoxelBatch, VoxelSample
 from methods.voxel.cylinder3d_model import Cylinder3D
 from methods.voxel.input import (
@@ -71,12 +72,21 @@ class Cylinder3DOptions(VoxelOptions):
         "indice_keys": INDICE_KEYS,
     }
 
+    def __post_init__(self):
+        super().__post_init__()
+        if not self.fixed_volume and self.outside != "clip":
+            # A scan's own bounds hold all of it: the choice would be recorded, never applied.
+            raise ConfigError(
+                f"options.outside={self.outside} needs options.fixed_volume=true (each scan's "
+                "own bounds leave no point outside); leave options.outside=clip"
+            )
+
 
 class CylinderPipeline(VoxelPipeline):
     def __init__(self, options: Cylinder3DOptions, config: RunConfig, split: Split):
         self.options, self.lovasz_weight = options, config.optim.lovasz_weight
         self.unlabeled = options.unlabeled_output
-        self.outside = options.outside if options.fixed_volume else "clip"  # nothing outside
+        self.outside = options.outside
         self.grid = CylinderGrid(tuple(options.grid), tuple(options.min_volume), tuple(options.max_volume),
                                  options.fixed_volume)  # fmt: skip
         self.intensity = intensity_scale(options.intensity_scale, split.dataset)
@@ -136,5 +146,5 @@ class Cylinder3DMethod(VoxelMethod):
 
     def scoring_for(self, config: RunConfig) -> str:
         o = self.options_of(config)
-        outside = OUTSIDE[o.outside if o.fixed_volume else "clip"]
+        outside = OUTSIDE[o.outside]
         return f"its cylindrical voxel's logits; a point outside the volume {outside}"
