@@ -329,3 +329,14 @@ def viewer_shows_the_scan(visit: Visit, toy_root: Path) -> None:
     page.wait_for_timeout(500)
     assert np.any(shot() != errors, axis=2).mean() > 0.001
     assert visit.problems == []
+
+
+def test_the_heat_maps_rows_are_shares_of_the_truth_points_misses_included():
+    """Row 0: 6 points scored (3, 1, 2) and 4 missed, so 30 %, 10 %, 20 %; row 1 without
+    misses sums to 100 %; row 2 has no truth points and stays empty."""
+    from harness.report.plots import row_shares
+
+    confusion = [[3, 1, 2], [0, 4, 4], [0, 0, 0]]
+    shares = row_shares(confusion, [4, 0, 0])
+    np.testing.assert_allclose(shares, [[30, 10, 20], [0, 50, 50], [0, 0, 0]])
+    np.testing.assert_allclose(row_shares(confusion)[0], [50, 100 / 6, 100 / 3])

@@ -202,15 +202,34 @@ def test_a_toy_run_counts_each_point_outside_as_a_miss_of_its_class(toy_root, tm
     options = record["config"]["options"]
     low, high = np.array(options["min_volume"]), np.array(options["max_volume"])
     assert "counted as a miss" in record["protocol"]["evaluated_points"]
-    for part, scores in record["parts"].items():
-        scans = [read_frame(split, toy_root, r) for r in part_frames(split, toy_root, (part,))]
+
+    def missed(scans):
         points = np.concatenate([s.points for s in scans]).astype(np.float64)
         labels = np.concatenate([s.labels for s in scans])
         outside = ~np.all((points > low) & (points < high), axis=1) & (labels != IGNORE)
-        expected = np.bincount(labels[outside], minlength=len(split.classes))
+        return np.bincount(labels[outside], minlength=len(split.classes)), labels, outside
+
+    for part, scores in record["parts"].items():
+        refs = part_frames(split, toy_root, (part,))
+        scans = [read_frame(split, toy_root, r) for r in refs]
+        expected, labels, outside = missed(scans)
         assert outside.sum() > 0 and scores["misses"] == expected.tolist()
-        assert sum(scores["misses_per_sequence"].values(), []) != []
+        for sequence, counts in scores["misses_per_sequence"].items():
+            own = [s for s, r in zip(scans, refs, strict=True) if r.sequence == sequence]
+            assert counts == missed(own)[0].tolist(), sequence
         inside = np.bincount(labels[(labels != IGNORE) & ~outside], minlength=len(split.classes))
         assert np.asarray(scores["confusion"]).sum(axis=1).tolist() == inside.tolist()
         bins = np.sum([b["misses"] for b in scores["by_distance"]], axis=0)
         assert bins.tolist() == expected.tolist()
+
+
+def test_the_method_check_counts_a_missed_point_as_scored(tmp_path):
+    """`harness methods check`'s rule, every labelled point scored, with the misses of
+    options.outside=miss among the scored (a 40 m box on the toy's 50 m of range)."""
+    from harness.run.testing import check_method
+
+    overrides = ("model.depth=2", "model.channels=4", "train.steps=2", "options.outside=miss",
+                 "options.min_volume=[-20, -20, -4]", "options.max_volume=[20, 20, 2]",
+                 "options.grid=[400, 400, 60]")  # fmt: skip
+    check = check_method("2dpass", tmp_path, overrides)
+    assert check.scored_points == check.labelled_points > 0

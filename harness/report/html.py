@@ -229,8 +229,11 @@ def write_run_set_page(
     bars = per_class_bars(table, run_set.split, out / "figures" / f"{name}-per-class.png")
     scores = [part_scores(r, SELECTION_PART) or r for r in run_set.runs]
     confusion = np.sum([np.asarray(s["confusion"], dtype=np.int64) for s in scores], axis=0)
+    misses = np.sum([np.asarray(s.get("misses") or np.zeros(len(classes)), dtype=np.int64)
+                     for s in scores], axis=0)  # fmt: skip
     title = f"{run_set.method} on {run_set.split} ({SELECTION_PART}), summed over {run_set.n} runs"
-    heat = confusion_heatmap(confusion, classes, title, out / "figures" / f"{name}-confusion.png")
+    heat = confusion_heatmap(confusion, classes, title, out / "figures" / f"{name}-confusion.png",
+                             misses)  # fmt: skip
     diff = None if defaults is None else config_diff(run_set.runs[0]["config"], defaults)
     view = distance_view(run_set)
     distance = None

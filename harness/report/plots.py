@@ -84,14 +84,22 @@ def miou_strip(table: pd.DataFrame, split: str, path: Path) -> Path:
     return path
 
 
-@plain_text
-def confusion_heatmap(confusion, classes: list[str], title: str, path: Path) -> Path:
-    """The confusion matrix as a heat map: rows = ground truth, each normalised to its
-    points (a row sums to 100 %), so a rare class's confusions are as visible as a common
-    one's; a class without truth points stays an empty row."""
+def row_shares(confusion, misses=None) -> np.ndarray:
+    """Each cell as a percentage of its truth row's points, the row's misses included."""
     cm = np.asarray(confusion, dtype=np.float64)
     totals = cm.sum(axis=1, keepdims=True)
-    share = np.divide(100.0 * cm, totals, out=np.zeros_like(cm), where=totals > 0)
+    if misses is not None:
+        totals = totals + np.asarray(misses, dtype=np.float64)[:, None]
+    return np.divide(100.0 * cm, totals, out=np.zeros_like(cm), where=totals > 0)
+
+
+@plain_text
+def confusion_heatmap(confusion, classes: list[str], title: str, path: Path, misses=None) -> Path:
+    """The confusion matrix as a heat map: rows = ground truth, each normalised to its
+    points (a row sums to 100 %, less its missed points' share where the method counts
+    misses), so a rare class's confusions are as visible as a common one's; a class without
+    truth points stays an empty row."""
+    share = row_shares(confusion, misses)
     size = max(4.0, 0.38 * len(classes) + 2.5)
     fig, ax = plt.subplots(figsize=(size + 1.2, size))
     shown = ax.imshow(share, cmap="viridis", vmin=0, vmax=100)

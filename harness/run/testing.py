@@ -73,7 +73,8 @@ def check_method(
         for ref in part_frames(split, root, (SELECTION_PART,))
     )
     evaluation = outcome.evaluations[SELECTION_PART]
-    scored = int(evaluation.confusion.sum())
+    misses = 0 if evaluation.misses is None else int(evaluation.misses.sum())
+    scored = int(evaluation.confusion.sum()) + misses  # a miss is scored: a false negative
     if scored != labelled:
         raise AssertionError(
             f"method {method.name}: {scored:,} points scored of the {labelled:,} labelled "
