@@ -45,6 +45,7 @@ def predict(list_file, workdir, predictions, short=False):
         out = Path(predictions, "sequences", sequence, "predictions", f"{int(frame):06d}.label")
         out.parent.mkdir(parents=True, exist_ok=True)
         labels = table[band(points)].astype("<u4")
+        labels[::50] = 0  # "unlabeled" on every 50th point: the harness counts misses
         (labels[:-1] if short else labels).tofile(out)
 
 

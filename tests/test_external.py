@@ -25,9 +25,11 @@ def test_external_method_is_scored_like_any_other(toy_root, tmp_path):
     assert _run(toy_root, tmp_path, train, predict) == 0
     [path] = tmp_path.glob("runs/external/toy/*/*/record.json")
     record = json.loads(path.read_text())
-    # Recount the confusion matrix from the written predictions, independently.
+    # Recount the confusion matrix from the written predictions, independently; a point
+    # predicted as an ignored id is a miss of its true class.
     lm = label_map()
     cm = np.zeros((19, 19), np.int64)
+    misses = np.zeros(19, np.int64)
     for frame in map(int, list_frames(toy_root, "01")):  # every validation scan
         truth = lm.to_train(
             np.fromfile(toy_root / f"sequences/01/labels/{frame:06d}.label", "<u4") & 0xFFFF, "t"
@@ -39,8 +41,10 @@ def test_external_method_is_scored_like_any_other(toy_root, tmp_path):
             & 0xFFFF,
             "p",
         )
-        keep = truth != -1
+        keep, missed = (truth != -1) & (pred != -1), (truth != -1) & (pred == -1)
         np.add.at(cm, (truth[keep], pred[keep]), 1)
+        np.add.at(misses, truth[missed], 1)
+    assert misses.sum() > 0 and record["misses"] == misses.tolist()
     assert record["confusion"] == cm.tolist()
     assert record["miou_all"] > 5  # the height rule finds road and buildings
     assert record["protocol"]["checkpoint_policy"] == "external"
