@@ -6,7 +6,7 @@
 # harness/variants.yaml). About 50 minutes of 2 CPU cores (docs/real-data.md, "One budget").
 # Run from the repository root; the dataset beside the checkout as the README says.
 #   sh benchmarks/real_comparison.sh            # everything, finished runs skipped
-#   LOCK="flock /tmp/harness-cpu.lock" sh benchmarks/real_comparison.sh   # on a shared machine
+#   LOCK="flock $LOCKFILE" sh benchmarks/real_comparison.sh   # on a shared machine
 set -eu
 ROOT=${ROOT:-../shared/data/pandaset-002}
 VARIANT=${VARIANT:-real-comparison}   # each method's CPU variant, steps=48,batch=1
