@@ -121,7 +121,7 @@ def _rank_worker(rank, toy_root, folder, port):
 
 
 # With the other gloo tests on one xdist worker: two gloo spawns side by side hung once in
-# CI (ports picked by free_port can meet; 1 of 3 fresh-clone runs, 2026-12-24).
+# a fresh-clone CI run, 2026-12-24 (both pick ports by free_port, which can meet).
 @pytest.mark.xdist_group("two_rank_runs")
 def test_two_gloo_ranks_with_sync_batchnorm_compute_the_whole_batch(toy_root, tmp_path):
     from torch.multiprocessing import spawn
