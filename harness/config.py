@@ -291,6 +291,11 @@ class RunConfig:
                 "optim.warmup_start: onecycle's rise starts from optim.lr / 25; the start applies"
                 " to the linear warm-ups (warmup-cosine, 2dpass): set it to 0"
             )
+        if self.optim.warmup_start and not self.optim.warmup_epochs:
+            raise ConfigError(
+                f"optim.warmup_start: {self.optim.warmup_start} with optim.warmup_epochs=0: no"
+                " warm-up rises from it; set a warm-up or the start to 0"
+            )
         warmup, epochs = self.optim.warmup_epochs, self.train.epochs
         if warmup >= epochs:  # a budget scales both alike (harness/budget.py)
             raise RecipeError(

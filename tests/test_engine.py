@@ -57,13 +57,14 @@ def test_a_warm_up_rises_from_its_start_by_hand():
     assert lr_factor(1, 4, 20, base, final, "2dpass", start) * base == pytest.approx(0.002575)
 
 
-def test_a_warm_up_start_above_the_rate_or_under_onecycle_is_refused():
+def test_a_warm_up_start_above_the_rate_under_onecycle_or_without_a_warm_up_is_refused():
     method, split = get_method("cenet"), load_split("toy")
     assert resolve_config(method, split).optim.warmup_start == 1e-4  # the authors' min_lr
     assert resolve_config(get_method("waffleiron"), split).optim.warmup_start == 0.0
     for overrides, why in (
         (["optim.lr=0.00005", "optim.final_lr=0"], "optim.warmup_start: 0.0001 is above optim.lr"),
         (["optim.schedule=onecycle"], "onecycle's rise starts from optim.lr / 25"),
+        (["optim.warmup_epochs=0"], "with optim.warmup_epochs=0: no warm-up rises from it"),
     ):
         with pytest.raises(ConfigError, match=why):
             resolve_config(method, split, overrides).check_trainable()

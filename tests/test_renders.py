@@ -163,4 +163,13 @@ def test_scan_miou_over_the_classes_in_truth_or_prediction():
     truth = np.array([0, 0, 1, 1, IGNORE])
     predicted = np.array([0, 1, 1, 1, 2])  # the unscored point's prediction is not counted
     # class 0: 1 / 2, class 1: 2 / 3, class 2: nowhere (no IoU)
-    assert scan_miou(truth, predicted, 3) == pytest.approx(100 * (1 / 2 + 2 / 3) / 2)
+    assert scan_miou(truth, predicted, 3, False) == pytest.approx(100 * (1 / 2 + 2 / 3) / 2)
+
+
+def test_a_scans_miou_counts_a_miss_against_its_class():
+    # the third point is a miss (predicted 3 = K): class 1's union gains it, no class's FP
+    truth = np.array([0, 0, 1, 1, 2])
+    predicted = np.array([0, 1, 3, 1, 3])
+    # class 0: 1 / 2 (one FN to class 1); class 1: TP 1 / (1 + FP 1 + miss 1) = 1 / 3;
+    # class 2: its one point missed, IoU 0 / 1 = 0 (defined: counted)
+    assert scan_miou(truth, predicted, 3, True) == pytest.approx(100 * (1 / 2 + 1 / 3 + 0) / 3)

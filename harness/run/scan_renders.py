@@ -6,7 +6,8 @@ bird's-eye figure and a range-image figure with their legend (harness/report/ren
 and kept, subsampled, for the scan's 3D viewer page (harness/report/viewer.py).
 
 A scan's mIoU is the mean IoU over the classes in its ground truth or its prediction (the
-others have no IoU on one scan), in %.
+others have no IoU on one scan), in %, with the record's scoring: points the method leaves
+unscored are not counted, and a point it misses counts against its class.
 """
 
 from __future__ import annotations
@@ -16,14 +17,21 @@ from pathlib import Path
 
 import numpy as np
 
+from harness.config import run_config_from_dict
 from harness.data.dataset import read_frame
 from harness.data.splits import load_split
 from harness.report import renders
 from harness.report.render_figures import bird_eye_figure, range_figure
 from harness.report.viewer import viewer_data
 from harness.run.export import check_same_training_data, predict_part
+from harness.train.evaluation import scored_prediction
 from harness.train.method import get_method
-from harness.train.metrics import confusion_matrix, iou_per_class, miou_present_from_ious
+from harness.train.metrics import (
+    confusion_matrix,
+    iou_per_class,
+    miou_present_from_ious,
+    split_misses,
+)
 
 
 @dataclass
@@ -45,10 +53,13 @@ class RunRenders:
     renders: list[ScanRender]
 
 
-def scan_miou(truth: np.ndarray, predicted: np.ndarray, classes: int) -> float:
-    return 100.0 * miou_present_from_ious(
-        iou_per_class(confusion_matrix(truth, predicted, classes))
-    )
+def scan_miou(truth: np.ndarray, predicted: np.ndarray, classes: int, misses: bool) -> float:
+    """`misses`: a prediction `classes` is a miss (harness/train/metrics.py)."""
+    cm = confusion_matrix(truth, predicted, classes + int(misses))
+    missed = None
+    if misses:
+        cm, missed = split_misses(cm)
+    return 100.0 * miou_present_from_ious(iou_per_class(cm, missed))
 
 
 def render_run(run: dict, root: Path, folder: Path, prefix: str, device: str = "cpu") -> RunRenders:
@@ -57,9 +68,12 @@ def render_run(run: dict, root: Path, folder: Path, prefix: str, device: str = "
     check_same_training_data(run, split, root)
     part = run.get("eval_part", "val")
     frames, predictions = predict_part(run, split, method, root, part, device, progress=False)
+    pipeline = method.pipeline(run_config_from_dict(run["config"]), split)
     kept, scores = {}, []
     for index, (item, predicted) in enumerate(predictions):
-        scores.append(scan_miou(item.labels, predicted, len(split.classes)))
+        # scored as the record scores it: unscored points left out, missed points misses
+        truth, scored = scored_prediction(pipeline, item, predicted, len(split.classes))
+        scores.append(scan_miou(truth, scored, len(split.classes), pipeline.counts_misses))
         kept[index] = predicted  # a few MB a scan; parts are a few hundred scans at most
     median, worst = renders.median_and_worst(scores)
     classes = list(split.classes)

@@ -122,6 +122,17 @@ def iter_predictions(
             yield item, votes.argmax(axis=1)
 
 
+def scored_prediction(pipeline, item, predicted: np.ndarray, num_classes: int):
+    """(truth, prediction) of one scan as the score counts them: the truth IGNORE where the
+    pipeline leaves a point unscored, the prediction K (one past the classes) where it
+    misses one."""
+    truth = pipeline.scored_labels(item.labels, item.votes[0])
+    missed = pipeline.missed_points(item.votes[0])
+    if missed is not None:
+        predicted = np.where(missed, num_classes, predicted)
+    return truth, predicted
+
+
 def evaluate(
     model: torch.nn.Module,
     dataset: EvaluationSet,
@@ -149,10 +160,7 @@ def evaluate(
                 f"{dataset.root}/{item.ref.sequence}",
                 f"scan {item.ref.frame} of a labelled part has no label file",
             )
-        truth = pipeline.scored_labels(item.labels, item.votes[0])
-        missed = pipeline.missed_points(item.votes[0])
-        if missed is not None:
-            predicted = np.where(missed, num_classes, predicted)
+        truth, predicted = scored_prediction(pipeline, item, predicted, num_classes)
         cm = confusion_matrix(truth, predicted, width)
         per_sequence[item.ref.sequence] = per_sequence.get(item.ref.sequence, 0) + cm
         per_distance += distance_confusions(truth, predicted, item.distances, width)
