@@ -11,15 +11,17 @@ set -eu
 ROOT=${ROOT:-../shared/data/pandaset-002}
 VARIANT=${VARIANT:-real-comparison}   # each method's CPU variant, steps=48,batch=1
 GRID=${GRID:-optim.lr=0.003,0.01,0.03}
+EXTEND=${EXTEND:-2}   # points past the grid's edge where a method's best lies at it
 LOCK=${LOCK:-}
 METHODS="waffleiron 3pnet waffleandrange frnet cenet cylinder3d 2dpass"
 TUNED=results/pandaset_002_tuning
 
 harness splits check pandaset_002 --root "$ROOT"
-# 1. The same grid for every method, one seed a point, scored on the tune part (frames 50-55).
+# 1. The same grid for every method, one seed a point, scored on the tune part (frames 50-55);
+#    where the best lies at an edge, up to EXTEND points past it, by the same rule for all.
 for method in $METHODS; do
   $LOCK harness tune --method "$method" --split pandaset_002 --root "$ROOT" \
-      --variant "$VARIANT" --grid "$GRID" --results "$TUNED" --quiet
+      --variant "$VARIANT" --grid "$GRID" --extend "$EXTEND" --results "$TUNED" --quiet
 done
 # 2. The main table: 5 seeds each at the tuned learning rate (each record names its tuning).
 for method in $METHODS; do

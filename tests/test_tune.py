@@ -139,3 +139,89 @@ def test_a_good_grid_passes_the_check_with_a_flat_schedule(tmp_path):
     _check_points(flat, parse_grid("optim.lr=0.003,0.03"))
     with pytest.raises(ConfigError, match="final"):  # a final rate above the peak 0.01
         _check_points(flat, parse_grid("optim.final_lr=0.02,0.03"))
+
+
+def test_the_point_past_an_edge_by_hand():
+    from harness.run.tune import beyond_edge
+
+    def points(*pairs):
+        return [{"value": v, "miou": m} for v, m in pairs]
+
+    # best at the highest: 0.03 * (0.03 / 0.01) = 0.09; at the lowest: 0.003 * 0.3 = 0.0009
+    assert beyond_edge(points(("0.003", 4.5), ("0.01", 6.4), ("0.03", 8.3))) == "0.09"
+    assert beyond_edge(points(("0.003", 9.1), ("0.01", 5.2), ("0.03", 5.3))) == "0.0009"
+    assert beyond_edge(points(("0.03", 9.1), ("0.003", 5.2), ("0.01", 5.3))) == "0.09"  # any order
+    assert beyond_edge(points(("0.003", 7.1), ("0.01", 14.2), ("0.03", 13.4))) is None
+    # equals: the first is the choice (here the lowest, so the step goes down)
+    assert beyond_edge(points(("0.01", 5.0), ("0.03", 5.0))) == "0.00333"
+    assert beyond_edge(points(("0.003", 6.0), ("0.01", 7.0), ("0.03", 7.0))) is None
+    # a grid through zero steps by the difference; a grid of words has no edge
+    assert beyond_edge(points(("0", 1.0), ("1", 2.0), ("2", 3.0))) == "3"
+    assert beyond_edge(points(("a", 1.0), ("b", 2.0))) is None
+
+
+def _fake_training(monkeypatch, score):
+    """Every point 'trains' by writing a one-class record scored score(lr) on its tuning part."""
+    from types import SimpleNamespace
+
+    from harness.run import tune as tune_module
+
+    trained = []
+
+    def run_repeats(request, on_outcome=None):
+        lr = float([o for o in request.overrides if o.startswith("optim.lr=")][-1].split("=")[1])
+        trained.append(lr)
+        folder = request.results / "runs" / f"point{len(trained)}"
+        folder.mkdir(parents=True)
+        part = {"class_flags": {"a": {"in_train": True}}, "iou": {"a": score(lr)}}
+        (folder / "record.json").write_text(json.dumps({"parts": {"val": part}, "classes": ["a"]}))
+        return [SimpleNamespace(folder=folder, seed=7)]
+
+    monkeypatch.setattr(tune_module, "run_repeats", run_repeats)
+    return trained
+
+
+def test_tune_extends_past_the_edge_until_the_best_is_inside(tmp_path, monkeypatch):
+    import math
+
+    from harness.run.runner import RunRequest
+    from harness.run.tune import tune
+
+    results = tmp_path / "r"
+    # a peak at 0.1: 0.003 4.8, 0.01 10.0, 0.03 14.8, then 0.09 19.5 and 0.27 15.7
+    trained = _fake_training(monkeypatch, lambda lr: 20 - 10 * abs(math.log10(lr / 0.1)))
+    base = RunRequest("waffleiron", str(_split_with_tune_part(tmp_path)), tmp_path, results,
+                      variant="ci", progress=False)  # fmt: skip
+    result = tune(base, parse_grid("optim.lr=0.003,0.01,0.03"), extend=3)
+    assert trained == [0.003, 0.01, 0.03, 0.09, 0.27]  # stopped once 0.09 was inside
+    assert result["extended"] == ["0.09", "0.27"] and not result["at_edge"]
+    assert result["choice"] == {"optim.lr": "0.09"}
+    # one extension allowed: it stops at 0.09, still at the edge, and says so
+    trained.clear()
+    result = tune(replace_results(base, tmp_path / "r1"), parse_grid("optim.lr=0.003,0.01,0.03"),
+                  extend=1)  # fmt: skip
+    assert trained == [0.003, 0.01, 0.03, 0.09] and result["at_edge"]
+    # no extension: the grid alone, flagged
+    trained.clear()
+    result = tune(replace_results(base, tmp_path / "r2"), parse_grid("optim.lr=0.003,0.01,0.03"))
+    assert trained == [0.003, 0.01, 0.03] and result["at_edge"] and result["extended"] == []
+
+
+def replace_results(base, results):
+    from dataclasses import replace
+
+    return replace(base, results=results)
+
+
+def test_a_point_past_the_edge_that_cannot_train_ends_the_extension(tmp_path, monkeypatch):
+    from harness.run.runner import RunRequest
+    from harness.run.tune import tune
+
+    results = tmp_path / "r"
+    trained = _fake_training(monkeypatch, lambda lr: -1000 * lr)  # the lower the better
+    base = RunRequest("waffleiron", str(_split_with_tune_part(tmp_path)), tmp_path, results,
+                      variant="ci", progress=False)  # fmt: skip
+    # 1e-5 is the ci variant's final rate (allowed, equal); 1e-6 is below it: refused, not run
+    result = tune(base, parse_grid("optim.lr=0.001,0.0001"), extend=3)
+    assert trained == [0.001, 0.0001, 1e-05]
+    assert result["extension_refused"].startswith("optim.lr=1e-06") and result["at_edge"]

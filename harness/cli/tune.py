@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 
 from harness.cli.common import add, results_folder
 from harness.cli.run import print_outcome
+from harness.errors import ConfigError
 
 
 def _tune(args) -> int:
@@ -15,14 +17,24 @@ def _tune(args) -> int:
 
     results_folder(args.results)
     grid = parse_grid(args.grid)  # refused before any run
+    if args.extend < 0:
+        raise ConfigError(f"--extend {args.extend}: must be 0 or more")
     request = RunRequest(
         method=args.method, split=args.split, root=args.root, results=args.results,
         base_seed=args.seed, overrides=args.set, device=args.device, progress=not args.quiet,
         variant=args.variant, budget=parse_budget(args.budget) if args.budget else None,
     )  # fmt: skip
-    result = tune(request, grid, on_outcome=print_outcome)
+    result = tune(request, grid, on_outcome=print_outcome, extend=args.extend)
     listed = ", ".join(f"{p['value']}: {p['miou']:.1f}" for p in result["points"])
     print(f"{args.method} on {result['tuned_on']} ({listed}): chose {result['choice']}")
+    if result["extension_refused"]:
+        print(
+            f"harness tune: no point past the edge: {result['extension_refused']}", file=sys.stderr
+        )
+    if result["at_edge"]:
+        print(f"harness tune: {args.method}'s choice lies at the edge of the values tried: the "
+              "best may lie beyond (--extend N tries up to N points past the edge)",
+              file=sys.stderr)  # fmt: skip
     return 0
 
 
@@ -41,6 +53,13 @@ def add_tune(commands) -> None:
     tune.add_argument(
         "--grid", required=True, metavar="KEY=A,B,C",
         help="the setting and its values, e.g. optim.lr=0.003,0.01,0.03 (at least two)",
+    )  # fmt: skip
+    tune.add_argument(
+        "--extend", type=int, default=0, metavar="N",
+        help="while the best point lies at the grid's lowest or highest value, train up to N "
+        "more points past that edge, each one step further (the grid's ratio between its "
+        "edge and the neighbour); the same rule for every method. The choice is flagged "
+        "when it is still at the edge (default 0: flagged only)",
     )  # fmt: skip
     tune.add_argument(
         "--root", type=Path, default=None, help="dataset root (a toy split is generated if omitted)"

@@ -88,45 +88,81 @@ def _flat_schedule(base: RunRequest) -> bool:
     return config.optim.final_lr == config.optim.lr
 
 
+def _point(base: RunRequest, key: str, value: str, flat: bool, path: Path):
+    """(value, assignments, request) of one grid point on the tuning split at `path`, its
+    configuration resolved (budget included), so that a value that cannot be trained is
+    refused before it trains."""
+    assignments = [f"{key}={value}"]
+    if flat and key == "optim.lr":  # a flat schedule stays flat at every point
+        assignments.append(f"optim.final_lr={value}")
+    request = replace(base, split=str(path), repeats=1,
+                      overrides=[*base.overrides, *assignments])  # fmt: skip
+    point = budgeted(request)
+    resolve_config(get_method(base.method), load_split(str(path)), point.applied_overrides(),
+                   point.variant)  # fmt: skip
+    return value, assignments, request
+
+
 def _grid_requests(base: RunRequest, grid: Grid, path: Path):
-    """(value, assignments, request) of every grid point on the tuning split at `path`, each
-    configuration resolved first (budget included): a value that cannot be trained
-    (`optim.lr=0.01,abc`, out of range) is refused before any point trains."""
-    flat, points = _flat_schedule(base), []
-    method, split = get_method(base.method), load_split(str(path))
-    for value in grid.values:
-        assignments = [f"{grid.key}={value}"]
-        if flat and grid.key == "optim.lr":  # a flat schedule stays flat at every point
-            assignments.append(f"optim.final_lr={value}")
-        request = replace(base, split=str(path), repeats=1,
-                          overrides=[*base.overrides, *assignments])  # fmt: skip
-        point = budgeted(request)
-        resolve_config(method, split, point.applied_overrides(), point.variant)
-        points.append((value, assignments, request))
-    return points
+    """Every grid point's `_point`, all resolved before the first trains
+    (`optim.lr=0.01,abc`, a value out of range: refused at once)."""
+    flat = _flat_schedule(base)
+    return [_point(base, grid.key, value, flat, path) for value in grid.values]
 
 
-def tune(base: RunRequest, grid: Grid, on_outcome=None) -> dict:
+def beyond_edge(points: list[dict]) -> str | None:
+    """The value past the grid's edge where the best point (the first of equals) lies at its
+    lowest or highest value: the edge moved by its step from its neighbour (times the ratio
+    where every value is positive, as a learning-rate grid's); None where it is inside, or
+    the values are not numbers."""
+    numbers = [_as_number(p["value"]) for p in points]
+    if any(isinstance(n, str) for n in numbers):
+        return None
+    best = numbers[max(range(len(points)), key=lambda i: (points[i]["miou"], -i))]
+    ordered = sorted(numbers)
+    for edge, neighbour in ((ordered[0], ordered[1]), (ordered[-1], ordered[-2])):
+        if best == edge:
+            step = edge * edge / neighbour if min(ordered) > 0 else 2 * edge - neighbour
+            return f"{step:.3g}"
+    return None
+
+
+def tune(base: RunRequest, grid: Grid, on_outcome=None, extend: int = 0) -> dict:
     """Run every point of `grid` for `base` (one seed; its split replaced by SPLIT-tune),
-    write the tuning file and return it (the choice: the point of the highest tuning mIoU,
-    the first of equals)."""
+    then while the best lies at an edge of the grid, up to `extend` points past it (the same
+    rule for every method: a choice at the edge is a rate the grid did not bracket); write
+    the tuning file and return it (the choice: the point of the highest tuning mIoU, the
+    first of equals)."""
     base = with_family_budget(base)  # the file is named by the budget the runs train for
     folder = base.results / TUNING_FOLDER
     split = load_split(base.split).name
     path = tuning_split_file(base.split, folder)
-    points = []
-    for value, assignments, request in _grid_requests(base, grid, path):
+    requests, points, refused = _grid_requests(base, grid, path), [], None
+    while requests:
+        value, assignments, request = requests.pop(0)
         (outcome,) = run_repeats(request, on_outcome)
         record = json.loads((outcome.folder / "record.json").read_text())
         miou = scores_miou(record["parts"][SELECTION_PART], record["classes"])
         points.append({"value": value, "assignments": assignments, "miou": round(miou, 4),
                        "seed": outcome.seed,
                        "record": str(outcome.folder.relative_to(base.results))})  # fmt: skip
+        beyond = (
+            beyond_edge(points)
+            if not requests and len(points) < len(grid.values) + extend
+            else None
+        )
+        if beyond is not None:
+            try:
+                requests.append(_point(base, grid.key, beyond, _flat_schedule(base), path))
+            except ConfigError as error:  # e.g. a rate below the schedule's final one
+                refused = f"{grid.key}={beyond}: {error}"
     best = max(points, key=lambda p: p["miou"])  # max keeps the first of equals
     result = {
         "method": base.method, "split": split, "variant": base.variant or DEFAULT_VARIANT,
         "budget": str(base.budget) if base.budget else None, "tuned_on": f"{split}:{TUNING_PART}",
         "grid": {"key": grid.key, "values": list(grid.values)}, "seeds_per_point": 1,
+        "extend": extend, "extended": [p["value"] for p in points[len(grid.values):]],
+        "extension_refused": refused, "at_edge": beyond_edge(points) is not None,
         "points": points, "choice": dict(a.split("=", 1) for a in best["assignments"]),
     }  # fmt: skip
     out = tuning_file(folder, base.method, split, base.variant, base.budget)
