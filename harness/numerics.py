@@ -159,6 +159,11 @@ def configure_torch(device_type: str) -> None:
 
     if _pinned():
         torch.set_num_threads(PORTABLE_THREADS)
+        # torch's CPU index_put_(accumulate=True), the backward of every `x[index]` gather,
+        # adds floats atomically across threads above its grain size: 2DPASS*'s point
+        # gathers then gave other gradients in every process. The deterministic flag takes
+        # its serial path.
+        torch.use_deterministic_algorithms(True, warn_only=True)
     if device_type == "cuda":
         torch.use_deterministic_algorithms(True, warn_only=True)
         torch.backends.cudnn.benchmark = False
