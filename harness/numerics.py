@@ -18,7 +18,11 @@ variables. This module imports neither library at its top for that reason.
 from __future__ import annotations
 
 import os
+import re
 import sys
+import warnings
+from collections.abc import Iterator
+from contextlib import contextmanager
 from typing import Any
 
 from harness.errors import HarnessError
@@ -164,9 +168,36 @@ def configure_torch(device_type: str) -> None:
         # gathers then gave other gradients in every process. The deterministic flag takes
         # its serial path.
         torch.use_deterministic_algorithms(True, warn_only=True)
+        # The flag also fills every torch.empty with NaN, which only code reading memory it
+        # never wrote would notice, and such code is wrong in any mode; the fill cost a real
+        # 2DPASS* step 3 % (docs/performance.md, "The portable numerics' cost").
+        torch.utils.deterministic.fill_uninitialized_memory = False
     if device_type == "cuda":
         torch.use_deterministic_algorithms(True, warn_only=True)
         torch.backends.cudnn.benchmark = False
+
+
+# torch's alert (warn_only=True) for an operation without a deterministic implementation.
+_ALERT = re.compile(r"^(\S+) does not have a deterministic implementation")
+
+
+@contextmanager
+def nondeterministic_alerts() -> Iterator[list[str]]:
+    """The operations torch warned had no deterministic form while the block ran, by name,
+    in order of first warning; every other warning goes on to wherever it went before."""
+    found: list[str] = []
+    with warnings.catch_warnings():  # restores the showwarning replaced here
+        shown = warnings.showwarning
+
+        def show(message, category, filename, lineno, file=None, line=None):
+            alert = _ALERT.match(str(message))
+            if alert is None:
+                shown(message, category, filename, lineno, file, line)
+            elif alert[1] not in found:
+                found.append(alert[1])
+
+        warnings.showwarning = show
+        yield found
 
 
 def effective_mode() -> str:
@@ -204,7 +235,9 @@ def description(device_type: str, nondeterministic: tuple[str, ...] = ()) -> dic
             k: os.environ[k] for k in {**PORTABLE_ENVIRONMENT, **CUBLAS} if k in os.environ
         },
         "deterministic_algorithms": torch.are_deterministic_algorithms_enabled(),
-        # Operations without a deterministic form on this device (a sparse library's atomics).
+        "fill_uninitialized_memory": bool(torch.utils.deterministic.fill_uninitialized_memory),
+        # Operations without a deterministic form in the run: a sparse library's atomics, and
+        # those torch warned about (nondeterministic_alerts).
         "nondeterministic_ops": list(nondeterministic),
     }
     if device_type == "cuda":

@@ -28,7 +28,7 @@ from harness.data.readers import reader_for
 from harness.data.splits import Split, Subset, load_split
 from harness.data.subsets import with_subset
 from harness.errors import ConfigError, HarnessError
-from harness.numerics import configure_torch
+from harness.numerics import configure_torch, nondeterministic_alerts
 from harness.run.code_digest import code_digest, modules_of
 from harness.run.external import run_external
 from harness.run.identity import (
@@ -287,10 +287,12 @@ def run_one(
     """Train and score one repeat; rank 0 writes its record (the other ranks return None)."""
     ddp = Distributed.current()
     started = time.time()
-    outcome = train(facts, request, seed, folder)
+    with nondeterministic_alerts() as alerts:
+        outcome = train(facts, request, seed, folder)
     if not ddp.main:
         return None
-    env = {**environment(facts.device, nondeterministic(facts)), "allow_dirty": request.allow_dirty}
+    ops = (*nondeterministic(facts), *alerts)
+    env = {**environment(facts.device, ops), "allow_dirty": request.allow_dirty}
     record = build_record(
         facts, repeat, seed, folder, outcome, ddp.world, time.time() - started, env
     )
@@ -299,8 +301,9 @@ def run_one(
 
 
 def nondeterministic(facts: RunSetFacts) -> tuple[str, ...]:
-    """What of the run has no deterministic form on its device: a sparse-convolution
-    library's scatter on a GPU adds with atomics, in whatever order the threads arrive."""
+    """What of the run has no deterministic form on its device, known before it runs: a
+    sparse-convolution library's scatter on a GPU adds with atomics, in whatever order the
+    threads arrive. torch's own such operations are those it warns about as they run."""
     backend = facts.identity.execution.get("sparse_backend")
     if facts.device.type == "cuda" and backend:
         return (f"{backend} sparse convolution (atomic adds)",)
