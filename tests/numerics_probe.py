@@ -1,7 +1,8 @@
 """What the numerics of a process make of the toy data, as one SHA-256 (tests/test_numerics.py).
 
-Run as `python -m tests.numerics_probe SPLIT ROOT SCANS [--train] [--methods A,B] [--threads N]`
-with the environment to probe (`--threads`: torch's count instead of the mode's). It pins the numerics
+Run as `python -m tests.numerics_probe SPLIT ROOT SCANS [--train] [--methods A,B] [--threads N]
+[--set KEY=VALUE ...]` with the environment to probe (`--threads`: torch's count instead of the
+mode's; `--set`: overrides of each method's recipe for the split). It pins the numerics
 as the `harness` command does (before numpy, torch or numba load), then hashes, for every
 method that the harness trains, the evaluation samples of the first toy scans (each method's
 projections: arctan2, arcsin, log, numba kernels) and the loss and gradients of one training
@@ -43,7 +44,13 @@ def _feed(digest, value) -> None:
 
 
 def probe(
-    split_name: str, root: str, scans: int, train: bool, methods=METHODS, threads=None
+    split_name: str,
+    root: str,
+    scans: int,
+    train: bool,
+    methods=METHODS,
+    threads=None,
+    overrides=(),
 ) -> str:
 
     from harness.data.dataset import part_frames
@@ -64,7 +71,7 @@ def probe(
     digest = hashlib.sha256()
     for name in methods:
         method = get_method(name)
-        config = resolve_config(method, split, [])  # its toy recipe: a small model
+        config = resolve_config(method, split, list(overrides))  # toy: a small model
         pipeline = method.pipeline(config, split)
         samples = [pipeline.evaluation_sample(scan, None) for scan in read]
         _feed(digest, samples)
@@ -90,6 +97,7 @@ def _arguments(argv: list[str]) -> dict:
     parser.add_argument("--train", action="store_true")
     parser.add_argument("--methods", type=lambda v: tuple(v.split(",")), default=METHODS)
     parser.add_argument("--threads", type=int)
+    parser.add_argument("--set", dest="overrides", action="append", default=[])
     return vars(parser.parse_args(argv))
 
 

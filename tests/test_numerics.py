@@ -201,3 +201,75 @@ def test_one_training_step_is_the_same_at_1_and_2_threads(method, toy_root):
     xfail: once FRNet's or CENet's step repeats at both counts, this reports it."""
     step = ["toy", str(toy_root), "2", "--train", "--methods", method]
     assert _probe([*step, "--threads", "1"]) == _probe([*step, "--threads", "2"])
+
+
+@pytest.mark.xdist_group("two_rank_runs")  # its two torch threads must race to show the fault
+def test_a_2dpass_training_step_repeats_in_another_process(shared_data):
+    """Loss and every gradient of one 2DPASS* step on two real scans, as bytes, equal in two
+    processes in the portable mode. The backward of its point gathers is torch's CPU
+    index_put_(accumulate=True), which adds atomically across threads above its grain size:
+    without the deterministic flag each process gave other gradients (at this size, 8
+    channels, 3 of 3; at one scan, or one block, the races never showed)."""
+    root = shared_data / "pandaset-002"
+    if not root.is_dir():
+        pytest.skip("../shared/data/pandaset-002 is not present")
+    step = ["pandaset_002", str(root), "2", "--train", "--methods", "2dpass"]
+    step += ["--set", "model.channels=8"]
+    assert _probe(step) == _probe(step)
+
+
+RACY_PLUGIN = {
+    "racy_plugin/__init__.py": """\
+        import warnings
+
+        import torch
+
+        from methods.waffleiron.method import SegmenterMethod
+
+
+        def _racy(module, inputs, output):
+            # put_ without accumulate has no deterministic form, on a CPU too.
+            torch.zeros(4).put_(torch.tensor([1, 1]), torch.tensor([1.0, 2.0]))
+            warnings.warn("the plug-in's own warning")
+
+
+        class Racy(SegmenterMethod):
+            name = "racy"
+            summary = "a one-layer Segmenter whose forward calls put_"
+            recipe = "racy_plugin:tiny.yaml"
+
+            def build_model(self, config, split, device=torch.device("cpu")):
+                model = super().build_model(config, split, device)
+                model.register_forward_hook(_racy)
+                return model
+        """,
+}
+
+
+def test_an_operation_torch_warns_of_is_named_in_the_record(
+    toy_root, tmp_path, monkeypatch, capsys
+):
+    """Under the deterministic flag (warn_only) torch warns of put_ instead of raising; the
+    record names it beside the static entries, and every other warning still reaches the
+    user. This process loaded torch before the pins, so the flag is set here by hand."""
+    import torch
+
+    from harness.cli.main import main
+    from harness.run.records import load_records
+    from tests.test_plugins import TINY_RECIPE, install
+
+    site = tmp_path / "site"
+    install(site, "racy-plugin", "[harness.methods]\nracy = racy_plugin:Racy\n",
+            {**RACY_PLUGIN, "racy_plugin/tiny.yaml": TINY_RECIPE})  # fmt: skip
+    monkeypatch.syspath_prepend(str(site))
+    argv = ["run", "--method", "racy", "--split", "toy", "--root", str(toy_root),
+            "--results", str(tmp_path / "results"), "--quiet"]  # fmt: skip
+    torch.use_deterministic_algorithms(True, warn_only=True)
+    try:
+        assert main(argv) == 0
+    finally:
+        torch.use_deterministic_algorithms(False)
+    err = capsys.readouterr().err
+    assert "UserWarning: the plug-in's own warning" in err and "put_" not in err
+    (record,) = load_records(tmp_path / "results")
+    assert record["environment"]["numerics"]["nondeterministic_ops"] == ["put_"]
