@@ -169,8 +169,8 @@ def configure_torch(device_type: str) -> None:
         # its serial path.
         torch.use_deterministic_algorithms(True, warn_only=True)
         # The flag also fills every torch.empty with NaN, which only code reading memory it
-        # never wrote would notice, and such code is wrong in any mode; the fill cost a real
-        # 2DPASS* step 3 % (docs/performance.md, "The portable numerics' cost").
+        # never wrote would notice, and such code is wrong in any mode; the fill cost real
+        # 2DPASS* and FRNet steps 3 % (docs/performance.md, "The portable numerics' cost").
         torch.utils.deterministic.fill_uninitialized_memory = False
     if device_type == "cuda":
         torch.use_deterministic_algorithms(True, warn_only=True)
