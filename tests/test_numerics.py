@@ -262,8 +262,10 @@ def test_an_operation_torch_warns_of_is_named_in_the_record(
     install(site, "racy-plugin", "[harness.methods]\nracy = racy_plugin:Racy\n",
             {**RACY_PLUGIN, "racy_plugin/tiny.yaml": TINY_RECIPE})  # fmt: skip
     monkeypatch.syspath_prepend(str(site))
+    # two repeats in one process: Python's default filter shows a warning once per place,
+    # and the second record must still name the operation
     argv = ["run", "--method", "racy", "--split", "toy", "--root", str(toy_root),
-            "--results", str(tmp_path / "results"), "--quiet"]  # fmt: skip
+            "--results", str(tmp_path / "results"), "--quiet", "--repeats", "2"]  # fmt: skip
     torch.use_deterministic_algorithms(True, warn_only=True)
     try:
         assert main(argv) == 0
@@ -271,5 +273,7 @@ def test_an_operation_torch_warns_of_is_named_in_the_record(
         torch.use_deterministic_algorithms(False)
     err = capsys.readouterr().err
     assert "UserWarning: the plug-in's own warning" in err and "put_" not in err
-    (record,) = load_records(tmp_path / "results")
-    assert record["environment"]["numerics"]["nondeterministic_ops"] == ["put_"]
+    records = load_records(tmp_path / "results")
+    assert len(records) == 2
+    for record in records:
+        assert record["environment"]["numerics"]["nondeterministic_ops"] == ["put_"]
