@@ -18,6 +18,10 @@ def _worker_threads() -> int | None:
 # Before torch loads: OMP_NUM_THREADS also reaches what a test spawns (gloo ranks, CLIs).
 if (_threads := _worker_threads()) is not None:
     os.environ["OMP_NUM_THREADS"] = str(_threads)
+    # A `harness` subprocess runs torch's 2 portable threads beside the other worker: 3 threads
+    # on 2 cores, where OpenMP's spinning at each barrier burns the core its peer waits for
+    # (two 2-thread toy runs side by side: 24 s each, 13 s passive). Results do not change.
+    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 import pytest  # noqa: E402
 import torch  # noqa: E402
