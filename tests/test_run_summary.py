@@ -91,7 +91,7 @@ def test_reading_records_and_writing_reports_never_imports_torch():
     import sys
 
     code = (
-        "import sys, harness.run.records, harness.report.summary, harness.cli.report; "
+        "import sys, harness.run.records, harness.report.summary, harness.cli.report, harness.run.bench; "
         "sys.exit(int('torch' in sys.modules))"
     )
     assert subprocess.run([sys.executable, "-c", code], check=False).returncode == 0

@@ -13,24 +13,35 @@ import statistics
 import time
 import warnings
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-import torch
-from tqdm import tqdm
-
-from harness import atomic, jsontext
-from harness.data.dataset import part_frames, read_frame
 from harness.errors import HarnessError
-from harness.names import sanitise
-from harness.run.provenance import environment
-from harness.run.runner import RunRequest, budgeted, prepare, run_identity
+
+if TYPE_CHECKING:
+    import torch
+
+    from harness.run.runner import RunRequest
 
 
 def _sync(device: torch.device) -> None:
+    import torch
+
     if device.type == "cuda":
         torch.cuda.synchronize(device)
 
 
 def run_bench(request: RunRequest, scans: int = 50, warmup: int = 5) -> dict:
+    # Imported here: `harness tables` and `harness report` read bench records through
+    # load_bench_records, and torch's import (about 1 s) is start-up they do not need.
+    import torch
+    from tqdm import tqdm
+
+    from harness import atomic, jsontext
+    from harness.data.dataset import part_frames, read_frame
+    from harness.names import sanitise
+    from harness.run.provenance import environment
+    from harness.run.runner import budgeted, prepare, run_identity
+
     request = budgeted(request)
     method, split, config, root, device = prepare(request)
     identity = run_identity(request, method, split, config, root, device)
