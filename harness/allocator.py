@@ -44,3 +44,18 @@ def retain_freed_memory() -> bool:
     applied = [mallopt(option, value) for option, value in
                ((M_MMAP_THRESHOLD, MMAP_THRESHOLD), (M_TRIM_THRESHOLD, TRIM_THRESHOLD))]  # fmt: skip
     return all(applied)
+
+
+def release_before_fork() -> None:
+    """Hand the heap's free pages back to the kernel (glibc's malloc_trim), before forking
+    loader workers. A fork shares every resident page copy-on-write, and the retained heap
+    of an earlier repeat is mostly free blocks that the next steps write again: each such
+    page is then copied. On the 2-core VM the first step of toy 3PNet repeats 2-5 took
+    680-740 ms instead of 260 (the first three steps about 0.6 s more a repeat); trimmed,
+    they fault in fresh pages like repeat 1. Nothing happens off glibc."""
+    if platform.libc_ver()[0] != "glibc":
+        return
+    try:
+        ctypes.CDLL(None).malloc_trim(0)
+    except (OSError, AttributeError):
+        pass

@@ -7,6 +7,7 @@ import os
 
 import torch
 
+from harness.allocator import release_before_fork
 from harness.config import RunConfig
 from harness.data.preprocess import warm_up
 from harness.seeding import worker_init
@@ -38,6 +39,7 @@ def loader_options(config: RunConfig, device: torch.device, training: bool) -> d
     workers = loader_workers(config, device, training)
     if workers:
         warm_up()  # the workers fork with the compiled preprocessing loops in them
+        release_before_fork()
     return {
         "num_workers": workers,
         "worker_init_fn": functools.partial(_worker_init, lowest_priority=device.type == "cpu"),
