@@ -151,9 +151,9 @@ def in_force() -> bool:
 
 
 def configure_torch(device_type: str) -> None:
-    """The settings torch takes after import: the portable mode's threads; on CUDA,
-    deterministic algorithms (in both modes: a GPU has no portable form, only a deterministic
-    one).
+    """The settings torch takes after import: the portable mode's threads and deterministic
+    algorithms on a CPU; on CUDA, deterministic algorithms in both modes (a GPU has no
+    portable form, only a deterministic one).
 
     oneDNN stays on, capped at AVX2 by ONEDNN_MAX_CPU_ISA: turning it off made a real
     pandaset_002 step 4.5 times slower (docs/performance.md). Its blocking follows the cache
@@ -163,17 +163,16 @@ def configure_torch(device_type: str) -> None:
 
     if _pinned():
         torch.set_num_threads(PORTABLE_THREADS)
-        # torch's CPU index_put_(accumulate=True), the backward of every `x[index]` gather,
-        # adds floats atomically across threads above its grain size: 2DPASS*'s point
-        # gathers then gave other gradients in every process. The deterministic flag takes
-        # its serial path.
+    # torch's CPU index_put_(accumulate=True), the backward of every `x[index]` gather, adds
+    # floats atomically across threads above its grain size: 2DPASS*'s point gathers then
+    # gave other gradients in every process. The deterministic flag takes its serial path.
+    if _pinned() or device_type == "cuda":
         torch.use_deterministic_algorithms(True, warn_only=True)
         # The flag also fills every torch.empty with NaN, which only code reading memory it
         # never wrote would notice, and such code is wrong in any mode; the fill cost real
         # 2DPASS* and FRNet steps 3 % (docs/performance.md, "The portable numerics' cost").
         torch.utils.deterministic.fill_uninitialized_memory = False
     if device_type == "cuda":
-        torch.use_deterministic_algorithms(True, warn_only=True)
         torch.backends.cudnn.benchmark = False
 
 
@@ -184,9 +183,14 @@ _ALERT = re.compile(r"^(\S+) does not have a deterministic implementation")
 @contextmanager
 def nondeterministic_alerts() -> Iterator[list[str]]:
     """The operations torch warned had no deterministic form while the block ran, by name,
-    in order of first warning; every other warning goes on to wherever it went before."""
+    in order of first warning; every other warning goes on to wherever it went before
+    (Python forgets which it showed once per place when the block ends: one a repeat shows
+    is shown again in the next repeat of the same process)."""
     found: list[str] = []
-    with warnings.catch_warnings():  # restores the showwarning replaced here
+    with warnings.catch_warnings():  # restores the showwarning and filters set here
+        # an alert is recorded whatever the filters say: one a filter ignored would leave
+        # the record saying none, one it turned into an error would stop the run
+        warnings.filterwarnings("always", message=_ALERT.pattern[1:])
         shown = warnings.showwarning
 
         def show(message, category, filename, lineno, file=None, line=None):
@@ -235,7 +239,9 @@ def description(device_type: str, nondeterministic: tuple[str, ...] = ()) -> dic
             k: os.environ[k] for k in {**PORTABLE_ENVIRONMENT, **CUBLAS} if k in os.environ
         },
         "deterministic_algorithms": torch.are_deterministic_algorithms_enabled(),
-        "fill_uninitialized_memory": bool(torch.utils.deterministic.fill_uninitialized_memory),
+        # torch fills only under the deterministic flag, whatever its setting says
+        "fill_uninitialized_memory": torch.are_deterministic_algorithms_enabled()
+        and bool(torch.utils.deterministic.fill_uninitialized_memory),
         # Operations without a deterministic form in the run: a sparse library's atomics, and
         # those torch warned about (nondeterministic_alerts).
         "nondeterministic_ops": list(nondeterministic),

@@ -266,14 +266,33 @@ def test_an_operation_torch_warns_of_is_named_in_the_record(
     # and the second record must still name the operation
     argv = ["run", "--method", "racy", "--split", "toy", "--root", str(toy_root),
             "--results", str(tmp_path / "results"), "--quiet", "--repeats", "2"]  # fmt: skip
+    before = (torch.are_deterministic_algorithms_enabled(),
+              torch.is_deterministic_algorithms_warn_only_enabled())  # fmt: skip
     torch.use_deterministic_algorithms(True, warn_only=True)
     try:
         assert main(argv) == 0
     finally:
-        torch.use_deterministic_algorithms(False)
+        torch.use_deterministic_algorithms(before[0], warn_only=before[1])
     err = capsys.readouterr().err
     assert "UserWarning: the plug-in's own warning" in err and "put_" not in err
     records = load_records(tmp_path / "results")
     assert len(records) == 2
     for record in records:
         assert record["environment"]["numerics"]["nondeterministic_ops"] == ["put_"]
+
+
+@pytest.mark.parametrize("action", ["ignore", "error", "default"])
+def test_an_alert_is_recorded_whatever_the_warning_filters_say(action):
+    """A filter the user set must neither hide an alert from the record (ignore) nor turn
+    it into a failed run (error); torch's text as 2.13 words it for put_."""
+    import warnings
+
+    from harness.numerics import nondeterministic_alerts
+
+    text = "put_ does not have a deterministic implementation, but you set 'warn_only=True'"
+    with warnings.catch_warnings():
+        warnings.simplefilter(action)
+        with nondeterministic_alerts() as found:
+            warnings.warn(text, UserWarning, stacklevel=1)
+            warnings.warn(text, UserWarning, stacklevel=1)
+    assert found == ["put_"]

@@ -153,7 +153,14 @@ def test_the_point_past_an_edge_by_hand():
     assert beyond_edge(points(("0.03", 9.1), ("0.003", 5.2), ("0.01", 5.3))) == "0.09"  # any order
     assert beyond_edge(points(("0.003", 7.1), ("0.01", 14.2), ("0.03", 13.4))) is None
     # equals: the first is the choice (here the lowest, so the step goes down)
-    assert beyond_edge(points(("0.01", 5.0), ("0.03", 5.0))) == "0.00333"
+    assert beyond_edge(points(("0.01", 5.0), ("0.03", 5.0))) == "0.00333333"
+    # close values: six digits keep the step new and past the edge (0.1 * 0.1 / 0.0999)
+    assert beyond_edge(points(("0.0999", 1.0), ("0.1", 2.0))) == "0.1001"
+    # a step that six digits cannot tell from the edge is no point
+    assert beyond_edge(points(("1.0000001", 1.0), ("1.0000002", 2.0))) is None
+    # whole numbers stay whole: 2000 * 2 = 4000; 4 * 4 / 3 = 5.33 -> 5
+    assert beyond_edge(points(("1000", 1.0), ("2000", 2.0))) == "4000"
+    assert beyond_edge(points(("3", 1.0), ("4", 2.0))) == "5"
     assert beyond_edge(points(("0.003", 6.0), ("0.01", 7.0), ("0.03", 7.0))) is None
     # a grid through zero steps by the difference; a grid of words has no edge
     assert beyond_edge(points(("0", 1.0), ("1", 2.0), ("2", 3.0))) == "3"
@@ -225,3 +232,33 @@ def test_a_point_past_the_edge_that_cannot_train_ends_the_extension(tmp_path, mo
     result = tune(base, parse_grid("optim.lr=0.001,0.0001"), extend=3)
     assert trained == [0.001, 0.0001, 1e-05]
     assert result["extension_refused"].startswith("optim.lr=1e-06") and result["at_edge"]
+
+
+def test_a_point_past_the_edge_that_diverges_ends_the_extension(tmp_path, monkeypatch):
+    from harness.run import tune as tune_module
+    from harness.run.runner import RunRequest
+    from harness.run.tune import tune
+    from harness.train.optimisation import TrainingDiverged
+
+    results = tmp_path / "r"
+    trained = _fake_training(monkeypatch, lambda lr: 1000 * lr)  # the higher the better
+    scored = tune_module.run_repeats
+
+    def diverging(request, on_outcome=None):
+        if any(o == "optim.lr=0.09" for o in request.overrides):
+            trained.append(0.09)
+            raise TrainingDiverged(3, "the loss is nan")
+        return scored(request, on_outcome)
+
+    monkeypatch.setattr(tune_module, "run_repeats", diverging)
+    base = RunRequest("waffleiron", str(_split_with_tune_part(tmp_path)), tmp_path, results,
+                      variant="ci", progress=False)  # fmt: skip
+    result = tune(base, parse_grid("optim.lr=0.003,0.01,0.03"), extend=2)
+    assert trained == [0.003, 0.01, 0.03, 0.09]  # nothing tried past the diverged point
+    assert result["choice"] == {"optim.lr": "0.03"} and result["at_edge"]
+    assert result["extension_refused"] == (
+        "optim.lr=0.09: training diverged at step 3: the loss is nan; no record was written"
+    )
+    # a grid point that diverges is the user's grid: the tune stops with it
+    with pytest.raises(TrainingDiverged):
+        tune(replace_results(base, tmp_path / "r2"), parse_grid("optim.lr=0.03,0.09"))

@@ -32,9 +32,10 @@ def _tune(args) -> int:
             f"harness tune: no point past the edge: {result['extension_refused']}", file=sys.stderr
         )
     if result["at_edge"]:
+        tried = (f"after {len(result['extended'])} points past the grid" if args.extend
+                 else "--extend N tries up to N points past it")  # fmt: skip
         print(f"harness tune: {args.method}'s choice lies at the edge of the values tried: the "
-              "best may lie beyond (--extend N tries up to N points past the edge)",
-              file=sys.stderr)  # fmt: skip
+              f"best may lie beyond ({tried})", file=sys.stderr)  # fmt: skip
     return 0
 
 
@@ -57,9 +58,11 @@ def add_tune(commands) -> None:
     tune.add_argument(
         "--extend", type=int, default=0, metavar="N",
         help="while the best point lies at the grid's lowest or highest value, train up to N "
-        "more points past that edge, each one step further (the grid's ratio between its "
-        "edge and the neighbour); the same rule for every method. The choice is flagged "
-        "when it is still at the edge (default 0: flagged only)",
+        "more points past that edge, each one step further: times the ratio of the edge to "
+        "its neighbour (0.01,0.03 -> 0.09), or plus their difference where a value is not "
+        "positive; whole numbers stay whole. The same rule for every method; a point that "
+        "cannot train or diverges ends it. The choice is flagged when it is still at the "
+        "edge (default 0: flagged only)",
     )  # fmt: skip
     tune.add_argument(
         "--root", type=Path, default=None, help="dataset root (a toy split is generated if omitted)"

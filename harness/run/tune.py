@@ -12,6 +12,7 @@ choice, the grid and the runs are written to RESULTS/tuning/METHOD/SPLIT/VARIANT
 from __future__ import annotations
 
 import json
+import re
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -25,6 +26,7 @@ from harness.report.convention import scores_miou
 from harness.run.runner import RunRequest, budgeted, run_repeats, with_family_budget
 from harness.run.tuning import TUNING_FOLDER, tuning_file
 from harness.train.method import get_method, resolve_config
+from harness.train.optimisation import TrainingDiverged
 from harness.variants import DEFAULT_VARIANT
 
 
@@ -110,21 +112,35 @@ def _grid_requests(base: RunRequest, grid: Grid, path: Path):
     return [_point(base, grid.key, value, flat, path) for value in grid.values]
 
 
-def beyond_edge(points: list[dict]) -> str | None:
-    """The value past the grid's edge where the best point (the first of equals) lies at its
-    lowest or highest value: the edge moved by its step from its neighbour (times the ratio
-    where every value is positive, as a learning-rate grid's); None where it is inside, or
-    the values are not numbers."""
+def edge_of_best(points: list[dict]) -> tuple[float, float] | None:
+    """(edge, its neighbour) where the best point (the first of equals) lies at the lowest
+    or highest value tried; None where it lies inside, or the values are not numbers."""
     numbers = [_as_number(p["value"]) for p in points]
-    if any(isinstance(n, str) for n in numbers):
+    if len(numbers) < 2 or any(isinstance(n, str) for n in numbers):
         return None
     best = numbers[max(range(len(points)), key=lambda i: (points[i]["miou"], -i))]
     ordered = sorted(numbers)
     for edge, neighbour in ((ordered[0], ordered[1]), (ordered[-1], ordered[-2])):
         if best == edge:
-            step = edge * edge / neighbour if min(ordered) > 0 else 2 * edge - neighbour
-            return f"{step:.3g}"
+            return edge, neighbour
     return None
+
+
+def beyond_edge(points: list[dict]) -> str | None:
+    """The value one step past the edge the best point lies at (edge_of_best): times the
+    ratio of the edge to its neighbour where every value is positive, as a learning-rate
+    grid's, else plus their difference; a whole number where every value is one. None where
+    the best lies inside, or the step, written out, is no new value past the edge."""
+    found = edge_of_best(points)
+    if found is None:
+        return None
+    edge, neighbour = found
+    numbers = [float(p["value"]) for p in points]
+    step = edge * edge / neighbour if min(numbers) > 0 else 2 * edge - neighbour
+    whole = all(re.fullmatch(r"[+-]?\d+", p["value"]) for p in points)
+    text = str(round(step)) if whole else f"{step:.6g}"
+    past = float(text) < edge if edge < neighbour else float(text) > edge
+    return text if past and float(text) not in numbers else None
 
 
 def tune(base: RunRequest, grid: Grid, on_outcome=None, extend: int = 0) -> dict:
@@ -140,7 +156,13 @@ def tune(base: RunRequest, grid: Grid, on_outcome=None, extend: int = 0) -> dict
     requests, points, refused = _grid_requests(base, grid, path), [], None
     while requests:
         value, assignments, request = requests.pop(0)
-        (outcome,) = run_repeats(request, on_outcome)
+        try:
+            (outcome,) = run_repeats(request, on_outcome)
+        except TrainingDiverged as error:
+            if len(points) < len(grid.values):  # a grid point: the grid is the user's
+                raise
+            refused = f"{grid.key}={value}: {error}"  # past the edge: the extension ends
+            break
         record = json.loads((outcome.folder / "record.json").read_text())
         miou = scores_miou(record["parts"][SELECTION_PART], record["classes"])
         points.append({"value": value, "assignments": assignments, "miou": round(miou, 4),
@@ -162,7 +184,7 @@ def tune(base: RunRequest, grid: Grid, on_outcome=None, extend: int = 0) -> dict
         "budget": str(base.budget) if base.budget else None, "tuned_on": f"{split}:{TUNING_PART}",
         "grid": {"key": grid.key, "values": list(grid.values)}, "seeds_per_point": 1,
         "extend": extend, "extended": [p["value"] for p in points[len(grid.values):]],
-        "extension_refused": refused, "at_edge": beyond_edge(points) is not None,
+        "extension_refused": refused, "at_edge": edge_of_best(points) is not None,
         "points": points, "choice": dict(a.split("=", 1) for a in best["assignments"]),
     }  # fmt: skip
     out = tuning_file(folder, base.method, split, base.variant, base.budget)
