@@ -15,29 +15,15 @@ import argparse
 import statistics
 import time
 
+from training_step import training_batch
+
 from harness import numerics
 
 SETTINGS = {"off": (False, False), "on": (True, False), "on+fill": (True, True)}
 
 
 def _step(name: str, root: str, scans: int):
-    from harness.data.dataset import part_frames
-    from harness.data.readers import reader_for
-    from harness.data.splits import load_split
-    from harness.seeding import seed_everything
-    from harness.train.method import get_method, resolve_config
-
-    split = load_split("pandaset_002")
-    reader = reader_for(split.dataset)
-    frames = part_frames(split, root, ("train",))[:scans]
-    method = get_method(name)
-    config = resolve_config(method, split, [])
-    pipeline = method.pipeline(config, split)
-    batch = pipeline.collate(
-        [pipeline.evaluation_sample(reader.read(root, f.sequence, f.frame), None) for f in frames]
-    )
-    seed_everything(0)
-    model = method.build_model(config, split).train()
+    pipeline, model, batch = training_batch(name, "pandaset_002", root, scans)
 
     def step() -> float:
         start = time.perf_counter()

@@ -15,6 +15,8 @@ from __future__ import annotations
 import argparse
 from collections import Counter
 
+from training_step import training_batch
+
 from harness import numerics
 
 
@@ -62,23 +64,8 @@ def _scanner(threads: tuple[int, ...], found: Counter):
 
 def scan(method_name: str, root: str, threads: tuple[int, ...]) -> Counter:
     """(operation, its first inputs' shapes and strides, thread count) -> calls that differed."""
-    from harness.data.dataset import part_frames
-    from harness.data.readers import reader_for
-    from harness.data.splits import load_split
-    from harness.seeding import seed_everything
-    from harness.train.method import get_method, resolve_config
-
     numerics.configure_torch("cpu")
-    split = load_split("toy")
-    reader = reader_for(split.dataset)
-    scans = [reader.read(root, f.sequence, f.frame)
-             for f in part_frames(split, root, ("train",))[:2]]  # fmt: skip
-    method = get_method(method_name)
-    config = resolve_config(method, split, [])
-    pipeline = method.pipeline(config, split)
-    batch = pipeline.collate([pipeline.evaluation_sample(s, None) for s in scans])
-    seed_everything(0)
-    model = method.build_model(config, split)
+    pipeline, model, batch = training_batch(method_name, "toy", root, 2)
     found: Counter = Counter()
     with _scanner(threads, found):
         pipeline.loss(pipeline.forward(model, batch), batch).backward()
