@@ -13,6 +13,7 @@ which a training process does anyway.
 from __future__ import annotations
 
 import ctypes
+import functools
 import os
 import platform
 
@@ -30,15 +31,23 @@ def user_settings() -> bool:
     )
 
 
+@functools.cache
+def _glibc(name: str):
+    """glibc's function `name` in this process, or None off glibc."""
+    if platform.libc_ver()[0] != "glibc":
+        return None
+    try:
+        return getattr(ctypes.CDLL(None), name)
+    except (OSError, AttributeError, TypeError):
+        return None
+
+
 def retain_freed_memory() -> bool:
     """Apply the policy to this process (and the processes it forks); whether it was.
     Nothing happens off glibc or when the user tuned its allocator (`user_settings`).
     Under a preloaded jemalloc or tcmalloc the call reaches glibc's unused allocator."""
-    if platform.libc_ver()[0] != "glibc" or user_settings():
-        return False
-    try:
-        mallopt = ctypes.CDLL(None).mallopt
-    except (OSError, AttributeError, TypeError):
+    mallopt = _glibc("mallopt")
+    if mallopt is None or user_settings():
         return False
     mallopt.argtypes = (ctypes.c_int, ctypes.c_int)
     applied = [mallopt(option, value) for option, value in
@@ -53,9 +62,6 @@ def release_before_fork() -> None:
     page is then copied. On the 2-core VM the first step of toy 3PNet repeats 2-5 took
     680-740 ms instead of 260 (the first three steps about 0.6 s more a repeat); trimmed,
     they fault in fresh pages like repeat 1. Nothing happens off glibc."""
-    if platform.libc_ver()[0] != "glibc":
-        return
-    try:
-        ctypes.CDLL(None).malloc_trim(0)
-    except (OSError, AttributeError):
-        pass
+    trim = _glibc("malloc_trim")
+    if trim is not None:
+        trim(0)

@@ -67,8 +67,9 @@ def check_same_training_data(run: dict, split, root: Path) -> None:
 
 
 def predict_part(run: dict, split, method, root: Path, part: str, device_name="cpu", progress=True):
-    """(frames, iterator of (item, training-id prediction of every point)) of every scan of
-    `part`, from the run's stored checkpoint: what the export writes and the report renders."""
+    """(frames, the method's pipeline, iterator of (item, training-id prediction of every
+    point)) of every scan of `part`, from the run's stored checkpoint: what the export writes
+    and the report renders (scoring each scan through the pipeline as the record does)."""
     from harness.run.kept import weights_file
 
     checkpoint = weights_file(run)  # the full checkpoint, else the committed kept weights
@@ -86,8 +87,13 @@ def predict_part(run: dict, split, method, root: Path, part: str, device_name="c
         run["seed"],
         config.data.laser_root,
     )
-    return frames, iter_predictions(model, dataset, config, device, progress=progress,
-                                    method=method_origin(method.name))  # fmt: skip
+    return (
+        frames,
+        dataset.pipeline,
+        iter_predictions(
+            model, dataset, config, device, progress=progress, method=method_origin(method.name)
+        ),
+    )
 
 
 def export_predictions(
@@ -105,7 +111,7 @@ def export_predictions(
     check_same_training_data(run, split, root)
     if check_out is not None:
         check_out(out)
-    frames, predictions = predict_part(run, split, method, root, part, device_name, progress)
+    frames, _, predictions = predict_part(run, split, method, root, part, device_name, progress)
     # The folder is staged and the zip written beside its place under another name: a
     # refused export (a check below, a crash, Ctrl-C) leaves the previous folder and zip whole.
     with atomic.replaced_folder(out) as staging:

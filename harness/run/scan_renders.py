@@ -17,7 +17,6 @@ from pathlib import Path
 
 import numpy as np
 
-from harness.config import run_config_from_dict
 from harness.data.dataset import read_frame
 from harness.data.splits import load_split
 from harness.report import renders
@@ -67,8 +66,8 @@ def render_run(run: dict, root: Path, folder: Path, prefix: str, device: str = "
     split, method = load_split(run["split"]), get_method(run["method"])
     check_same_training_data(run, split, root)
     part = run.get("eval_part", "val")
-    frames, predictions = predict_part(run, split, method, root, part, device, progress=False)
-    pipeline = method.pipeline(run_config_from_dict(run["config"]), split)
+    frames, pipeline, predictions = predict_part(run, split, method, root, part, device,
+                                                 progress=False)  # fmt: skip
     kept, scores = {}, []
     for index, (item, predicted) in enumerate(predictions):
         # scored as the record scores it: unscored points left out, missed points misses
