@@ -182,7 +182,7 @@ def _fake_training(monkeypatch, score):
         folder.mkdir(parents=True)
         part = {"class_flags": {"a": {"in_train": True}}, "iou": {"a": score(lr)}}
         (folder / "record.json").write_text(json.dumps({"parts": {"val": part}, "classes": ["a"]}))
-        return [SimpleNamespace(folder=folder, seed=7)]
+        return [SimpleNamespace(folder=folder, seed=7, status="run", note="")]
 
     monkeypatch.setattr(tune_module, "run_repeats", run_repeats)
     return trained
@@ -262,3 +262,22 @@ def test_a_point_past_the_edge_that_diverges_ends_the_extension(tmp_path, monkey
     # a grid point that diverges is the user's grid: the tune stops with it
     with pytest.raises(TrainingDiverged):
         tune(replace_results(base, tmp_path / "r2"), parse_grid("optim.lr=0.03,0.09"))
+
+
+def test_a_point_another_process_holds_ends_the_tune_in_one_line(tmp_path, monkeypatch):
+    from types import SimpleNamespace
+
+    from harness.run import tune as tune_module
+    from harness.run.runner import RunRequest
+    from harness.run.tune import tune
+
+    def busy(request, on_outcome=None):  # as run_repeats reports a run-set folder held
+        return [SimpleNamespace(folder=tmp_path / "held", seed=7, status="busy",
+                                note="held by someone pid 1")]  # fmt: skip
+
+    monkeypatch.setattr(tune_module, "run_repeats", busy)
+    base = RunRequest("waffleiron", str(_split_with_tune_part(tmp_path)), tmp_path,
+                      tmp_path / "r", variant="ci", progress=False)  # fmt: skip
+    with pytest.raises(HarnessError, match=r"optim.lr=0.01: another process is training"):
+        tune(base, parse_grid("optim.lr=0.01,0.03"))
+    assert not list((tmp_path / "r").rglob("*.json"))  # no tuning file written

@@ -21,7 +21,7 @@ import yaml
 from harness import atomic
 from harness.config import SELECTION_PART, TUNING_PART
 from harness.data.splits import load_split, split_files
-from harness.errors import ConfigError
+from harness.errors import ConfigError, HarnessError
 from harness.report.convention import scores_miou
 from harness.run.runner import RunRequest, budgeted, run_repeats, with_family_budget
 from harness.run.tuning import TUNING_FOLDER, tuning_file
@@ -163,6 +163,11 @@ def tune(base: RunRequest, grid: Grid, on_outcome=None, extend: int = 0) -> dict
                 raise
             refused = f"{grid.key}={value}: {error}"  # past the edge: the extension ends
             break
+        if outcome.status == "busy":  # its record is another process's to write
+            raise HarnessError(
+                f"{grid.key}={value}: another process is training this point ({outcome.note});"
+                " run `harness tune` again once it has finished"
+            )
         record = json.loads((outcome.folder / "record.json").read_text())
         miou = scores_miou(record["parts"][SELECTION_PART], record["classes"])
         points.append({"value": value, "assignments": assignments, "miou": round(miou, 4),
