@@ -58,7 +58,7 @@ def test_tune_chooses_on_the_tuning_part_and_run_applies_and_names_it(toy_root, 
                       progress=False, budget=Budget(4, 2))  # fmt: skip
     result = tune(base, parse_grid("optim.lr=0.0001,0.01"))
     assert result["grid"] == {"key": "optim.lr", "values": ["0.0001", "0.01"]}
-    records = [json.loads((results / p["record"] / "record.json").read_text())
+    records = [json.loads((results / p["records"][0] / "record.json").read_text())
                for p in result["points"]]  # fmt: skip
     # Each point trained on train and was scored on the tuning part's 4 scans, never on val.
     for record, point in zip(records, result["points"]):
@@ -168,21 +168,29 @@ def test_the_point_past_an_edge_by_hand():
 
 
 def _fake_training(monkeypatch, score):
-    """Every point 'trains' by writing a one-class record scored score(lr) on its tuning part."""
+    """Every point 'trains' by writing, for each of its repeats, a one-class record scored
+    score(lr) on its tuning part (score(lr, repeat) where score takes two arguments)."""
+    import inspect
     from types import SimpleNamespace
 
     from harness.run import tune as tune_module
 
     trained = []
+    per_repeat = len(inspect.signature(score).parameters) == 2
 
     def run_repeats(request, on_outcome=None):
         lr = float([o for o in request.overrides if o.startswith("optim.lr=")][-1].split("=")[1])
         trained.append(lr)
-        folder = request.results / "runs" / f"point{len(trained)}"
-        folder.mkdir(parents=True)
-        part = {"class_flags": {"a": {"in_train": True}}, "iou": {"a": score(lr)}}
-        (folder / "record.json").write_text(json.dumps({"parts": {"val": part}, "classes": ["a"]}))
-        return [SimpleNamespace(folder=folder, seed=7, status="run", note="")]
+        outcomes = []
+        for repeat in range(request.repeats):
+            folder = request.results / "runs" / f"point{len(trained)}" / f"repeat{repeat}"
+            folder.mkdir(parents=True)
+            iou = score(lr, repeat) if per_repeat else score(lr)
+            part = {"class_flags": {"a": {"in_train": True}}, "iou": {"a": iou}}
+            record = {"parts": {"val": part}, "classes": ["a"]}
+            (folder / "record.json").write_text(json.dumps(record))
+            outcomes.append(SimpleNamespace(folder=folder, seed=7 + repeat, status="run", note=""))
+        return outcomes
 
     monkeypatch.setattr(tune_module, "run_repeats", run_repeats)
     return trained
@@ -281,3 +289,47 @@ def test_a_point_another_process_holds_ends_the_tune_in_one_line(tmp_path, monke
     with pytest.raises(HarnessError, match=r"optim.lr=0.01: another process is training"):
         tune(base, parse_grid("optim.lr=0.01,0.03"))
     assert not list((tmp_path / "r").rglob("*.json"))  # no tuning file written
+
+
+def test_with_several_seeds_a_point_scores_their_mean(tmp_path, monkeypatch):
+    """A lucky seed: repeat 0 puts 0.03 ahead (9 against 8), repeat 1 puts it far behind
+    (3 against 8). One seed chooses 0.03; two choose 0.01 by the means 8.0 and 6.0."""
+    from harness.run.runner import RunRequest
+    from harness.run.tune import tune
+
+    scores = {(0.01, 0): 8.0, (0.01, 1): 8.0, (0.03, 0): 9.0, (0.03, 1): 3.0}
+    _fake_training(monkeypatch, lambda lr, repeat: scores[(lr, repeat)])
+    base = RunRequest("waffleiron", str(_split_with_tune_part(tmp_path)), tmp_path,
+                      tmp_path / "r", variant="ci", progress=False)  # fmt: skip
+    grid = parse_grid("optim.lr=0.01,0.03")
+    assert tune(base, grid)["choice"] == {"optim.lr": "0.03"}
+    result = tune(replace_results(base, tmp_path / "r2"), grid, seeds=2)
+    assert result["choice"] == {"optim.lr": "0.01"} and result["seeds_per_point"] == 2
+    low, high = result["points"]
+    assert (low["miou"], low["mious"]) == (8.0, [8.0, 8.0])
+    assert (high["miou"], high["mious"], high["seeds"]) == (6.0, [9.0, 3.0], [7, 8])
+    assert len(set(high["records"])) == 2
+    with pytest.raises(ConfigError, match="--seeds 0: must be 1 or more"):
+        tune(base, grid, seeds=0)
+
+
+def test_tuning_again_with_more_seeds_trains_only_the_new_ones(toy_root, tmp_path):
+    """Repeats 0 to K-1 of each point's run set: a second tune with K = 2 finds repeat 0
+    finished and trains repeat 1 alone, whose seed differs."""
+    from harness.budget import Budget
+    from harness.run.runner import RunRequest
+    from harness.run.tune import tune
+
+    split = _split_with_tune_part(tmp_path)
+    results = tmp_path / "r"
+    base = RunRequest("waffleiron", str(split), toy_root, results, variant="ci",
+                      progress=False, budget=Budget(2, 2))  # fmt: skip
+    grid = parse_grid("optim.lr=0.001,0.01")
+    first = tune(base, grid)
+    statuses = []
+    second = tune(base, grid, on_outcome=lambda o: statuses.append(o.status), seeds=2)
+    assert statuses == ["skipped", "finished"] * 2
+    for one, two in zip(first["points"], second["points"]):
+        assert two["records"][0] == one["records"][0] and two["seeds"][0] == one["seeds"][0]
+        assert two["seeds"][1] != two["seeds"][0]
+        assert two["miou"] == round(sum(two["mious"]) / 2, 4)

@@ -24,8 +24,10 @@ def _tune(args) -> int:
         base_seed=args.seed, overrides=args.set, device=args.device, progress=not args.quiet,
         variant=args.variant, budget=parse_budget(args.budget) if args.budget else None,
     )  # fmt: skip
-    result = tune(request, grid, on_outcome=print_outcome, extend=args.extend)
+    result = tune(request, grid, on_outcome=print_outcome, extend=args.extend, seeds=args.seeds)
     listed = ", ".join(f"{p['value']}: {p['miou']:.1f}" for p in result["points"])
+    if args.seeds > 1:
+        listed += f"; means of {args.seeds} seeds"
     print(f"{args.method} on {result['tuned_on']} ({listed}): chose {result['choice']}")
     if result["extension_refused"]:
         print(
@@ -44,7 +46,8 @@ def add_tune(commands) -> None:
         "tune",
         help="choose a method's learning rate (any --set key) on a split's tuning part",
         description="Trains METHOD once per value of --grid (one seed a point, the same seed "
-        "for every point), on the split's training part, and scores each on the split's "
+        "for every point; --seeds K: K seeds, the same K at every point, scored by their "
+        "mean), on the split's training part, and scores each on the split's "
         "'tune' part, never on val or test. Writes RESULTS/tuning/METHOD/SPLIT/VARIANT-BUDGET.json "
         "(the grid, every point's score and record, the choice); `harness run --tuning "
         "RESULTS/tuning` then trains with the choice and names the file in each record. Give "
@@ -68,6 +71,13 @@ def add_tune(commands) -> None:
         "--root", type=Path, default=None, help="dataset root (a toy split is generated if omitted)"
     )
     tune.add_argument(
-        "--seed", type=int, default=0, help="base seed the one seed derives from (default 0)"
+        "--seed", type=int, default=0, help="base seed the seeds derive from (default 0)"
     )
+    tune.add_argument(
+        "--seeds", type=int, default=1, metavar="K",
+        help="seeds per point (repeats 0 to K-1 of each point's run set, the same K seeds at "
+        "every point); a point scores the mean of its seeds' tuning mIoU, so one lucky seed "
+        "decides less. Tuning again with a larger K reuses the seeds already trained "
+        "(default 1)",
+    )  # fmt: skip
     tune.set_defaults(func=_tune)

@@ -1,7 +1,7 @@
 """`harness tune`: choose one setting (a learning rate) per method on a split's tuning part.
 
-Every method gets the same grid (one `--set` key, the same values), one seed a point, the
-same budget; each point trains on the split's training parts and is scored on its tuning
+Every method gets the same grid (one `--set` key, the same values), the same seeds at every
+point (one by default, `--seeds K`), the same budget; each point trains on the split's training parts and is scored on its tuning
 part (config.TUNING_PART), never on the evaluation part. The tuning runs are ordinary runs
 of a derived split, SPLIT-tune (the split with `val` replaced by its tuning part; its YAML is
 written beside the tuning files), so they are stored, skipped and verified as any run. The
@@ -93,12 +93,11 @@ def _flat_schedule(base: RunRequest) -> bool:
 def _point(base: RunRequest, key: str, value: str, flat: bool, path: Path):
     """(value, assignments, request) of one grid point on the tuning split at `path`, its
     configuration resolved (budget included), so that a value that cannot be trained is
-    refused before it trains."""
+    refused before it trains. The point trains base.repeats seeds, the same at every point."""
     assignments = [f"{key}={value}"]
     if flat and key == "optim.lr":  # a flat schedule stays flat at every point
         assignments.append(f"optim.final_lr={value}")
-    request = replace(base, split=str(path), repeats=1,
-                      overrides=[*base.overrides, *assignments])  # fmt: skip
+    request = replace(base, split=str(path), overrides=[*base.overrides, *assignments])
     point = budgeted(request)
     resolve_config(get_method(base.method), load_split(str(path)), point.applied_overrides(),
                    point.variant)  # fmt: skip
@@ -143,13 +142,21 @@ def beyond_edge(points: list[dict]) -> str | None:
     return text if past and float(text) not in numbers else None
 
 
-def tune(base: RunRequest, grid: Grid, on_outcome=None, extend: int = 0) -> dict:
-    """Run every point of `grid` for `base` (one seed; its split replaced by SPLIT-tune),
-    then while the best lies at an edge of the grid, up to `extend` points past it (the same
-    rule for every method: a choice at the edge is a rate the grid did not bracket); write
-    the tuning file and return it (the choice: the point of the highest tuning mIoU, the
-    first of equals)."""
-    base = with_family_budget(base)  # the file is named by the budget the runs train for
+def _score(outcome) -> float:
+    record = json.loads((outcome.folder / "record.json").read_text())
+    return scores_miou(record["parts"][SELECTION_PART], record["classes"])
+
+
+def tune(base: RunRequest, grid: Grid, on_outcome=None, extend: int = 0, seeds: int = 1) -> dict:
+    """Run every point of `grid` for `base` (`seeds` seeds, repeats 0 to seeds - 1 of each
+    point's run set; its split replaced by SPLIT-tune), then while the best lies at an edge
+    of the grid, up to `extend` points past it (the same rule for every method: a choice at
+    the edge is a rate the grid did not bracket); write the tuning file and return it (the
+    choice: the point of the highest mean tuning mIoU over its seeds, the first of equals)."""
+    if seeds < 1:
+        raise ConfigError(f"--seeds {seeds}: must be 1 or more")
+    # the file is named by the budget the runs train for
+    base = replace(with_family_budget(base), repeats=seeds)
     folder = base.results / TUNING_FOLDER
     split = load_split(base.split).name
     path = tuning_split_file(base.split, folder)
@@ -157,22 +164,23 @@ def tune(base: RunRequest, grid: Grid, on_outcome=None, extend: int = 0) -> dict
     while requests:
         value, assignments, request = requests.pop(0)
         try:
-            (outcome,) = run_repeats(request, on_outcome)
+            outcomes = run_repeats(request, on_outcome)
         except TrainingDiverged as error:
             if len(points) < len(grid.values):  # a grid point: the grid is the user's
                 raise
             refused = f"{grid.key}={value}: {error}"  # past the edge: the extension ends
             break
-        if outcome.status == "busy":  # its record is another process's to write
-            raise HarnessError(
-                f"{grid.key}={value}: another process is training this point ({outcome.note});"
-                " run `harness tune` again once it has finished"
-            )
-        record = json.loads((outcome.folder / "record.json").read_text())
-        miou = scores_miou(record["parts"][SELECTION_PART], record["classes"])
-        points.append({"value": value, "assignments": assignments, "miou": round(miou, 4),
-                       "seed": outcome.seed,
-                       "record": str(outcome.folder.relative_to(base.results))})  # fmt: skip
+        for outcome in outcomes:
+            if outcome.status == "busy":  # its record is another process's to write
+                raise HarnessError(
+                    f"{grid.key}={value}: another process is training this point "
+                    f"({outcome.note}); run `harness tune` again once it has finished"
+                )
+        mious = [_score(o) for o in outcomes]
+        points.append({"value": value, "assignments": assignments,
+                       "miou": round(sum(mious) / len(mious), 4),  # the mean over the seeds
+                       "mious": [round(m, 4) for m in mious], "seeds": [o.seed for o in outcomes],
+                       "records": [str(o.folder.relative_to(base.results)) for o in outcomes]})  # fmt: skip
         beyond = (
             beyond_edge(points)
             if not requests and len(points) < len(grid.values) + extend
@@ -187,7 +195,7 @@ def tune(base: RunRequest, grid: Grid, on_outcome=None, extend: int = 0) -> dict
     result = {
         "method": base.method, "split": split, "variant": base.variant or DEFAULT_VARIANT,
         "budget": str(base.budget) if base.budget else None, "tuned_on": f"{split}:{TUNING_PART}",
-        "grid": {"key": grid.key, "values": list(grid.values)}, "seeds_per_point": 1,
+        "grid": {"key": grid.key, "values": list(grid.values)}, "seeds_per_point": seeds,
         "extend": extend, "extended": [p["value"] for p in points[len(grid.values):]],
         "extension_refused": refused, "at_edge": edge_of_best(points) is not None,
         "points": points, "choice": dict(a.split("=", 1) for a in best["assignments"]),
