@@ -354,11 +354,11 @@ def test_upsample_searches_a_point_at_exactly_half_the_lists_radius():
 def test_preprocess_upsampling_of_points_sharing_voxels(monkeypatch, threads):
     # About 12 points a voxel: most dropped points are answered from their voxel's list
     # (counted through the module's function), and every one equals brute force, also
-    # with every search split into runs of 50 rows over 3 threads.
+    # with every search split into runs of 48 rows over 3 threads.
     from harness.data import grid_search
     from harness.data import preprocess as module
 
-    monkeypatch.setattr(grid_search, "MIN_ROWS_PER_THREAD", 50)
+    monkeypatch.setattr(grid_search, "RUN_ROWS", 50)
     monkeypatch.setattr(grid_search, "search_threads", lambda: threads)
     monkeypatch.setattr(module, "search_threads", lambda: threads)
 

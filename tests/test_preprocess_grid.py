@@ -3,6 +3,9 @@ exact ties and duplicates, the rows it proves itself, and the hand-over to the K
 for foreign queries (grid_nearest) and for the cloud's own points in tiles
 (grid_self_nearest)."""
 
+import threading
+from functools import partial
+
 import numpy as np
 import pytest
 
@@ -266,22 +269,49 @@ def test_a_reach_beyond_the_integers_still_reads_every_band():
 @pytest.mark.parametrize("n", [0, 5, 6, 7, 1000, 1001])
 @pytest.mark.parametrize("threads", [1, 2, 3, 4])
 def test_row_runs_cover_every_row_once_from_tile_starts(monkeypatch, n, threads):
-    monkeypatch.setattr(grid_search, "MIN_ROWS_PER_THREAD", 100)
-    runs = grid_search.row_runs(n, threads)
-    covered = [row for lo, hi in runs for row in range(lo, hi)]
-    assert covered == list(range(n))
+    monkeypatch.setattr(grid_search, "RUN_ROWS", 100)  # runs of 96 rows: 16 tiles
+    runs = grid_search.row_runs(n)
+    assert [row for lo, hi in runs for row in range(lo, hi)] == list(range(n))
     assert all(lo % TILE == 0 and lo < hi for lo, hi in runs)
-    assert len(runs) == min(threads, max(1, n // 100)) or n == 0
-    searched = []
-    grid_search.side_by_side(lambda lo, hi: searched.extend(range(lo, hi)), runs)
-    assert sorted(searched) == list(range(n))  # no rows (n = 0): nothing, and no error
+    assert len(runs) == -(-n // 96)
+    searched, followed = [], []
+    grid_search.side_by_side(
+        lambda lo, hi: searched.append((lo, hi, threading.get_ident())),
+        runs, threads, lambda lo, hi: followed.append((lo, hi, threading.get_ident())),
+    )  # fmt: skip
+    # Each run once (no rows, n = 0: nothing and no error), each followed in its thread.
+    assert sorted(searched) == sorted(followed) and sorted(r[:2] for r in searched) == runs
+
+
+def test_an_error_in_a_search_thread_is_raised_by_the_caller():
+    def search(lo, hi):
+        if lo == 5:
+            raise ValueError("run 5")
+
+    with pytest.raises(ValueError, match="run 5"):
+        grid_search.side_by_side(search, [(0, 5), (5, 10), (10, 15)], 2)
+
+
+def test_the_fallback_hook_runs_once_where_rows_are_left(monkeypatch):
+    # Two isolated points (beyond the rings) in different runs of 96 rows: the hook runs
+    # once; a cloud whose every row is proven never calls it.
+    monkeypatch.setattr(grid_search, "RUN_ROWS", 100)
+    patch = np.stack(np.meshgrid(np.arange(30), np.arange(30), indexing="ij"), -1).reshape(-1, 2)
+    patch = np.column_stack([patch * 0.1, np.zeros(len(patch))])
+    far = RINGS * CELL + 1.0
+    points = np.insert(patch, [100, 500], [[2.9 + far, 0.0, 0.0], [0.0, -far, 0.5]], axis=0)
+    for cloud, calls in ((points, 1), (patch, 0)):
+        called: list[int] = []
+        hook = partial(called.append, 1)
+        proven = grid_self_nearest(column_grid(cloud), 17, threads=2, unproven=hook)[1]
+        assert len(called) == calls and (~proven).sum() == 2 * calls
 
 
 @pytest.mark.parametrize("cloud", [lattice_with_duplicates, random_cloud])
 def test_the_answer_does_not_depend_on_the_threads(monkeypatch, cloud):
-    # Runs of 50 rows: each thread's first tile starts unbounded, its seeds from its own
-    # rows only; every row must still be brute force's, ties and duplicates included.
-    monkeypatch.setattr(grid_search, "MIN_ROWS_PER_THREAD", 50)
+    # Runs of 48 rows: each run's first tile starts unbounded, its seeds from its own rows
+    # only; every row must still be brute force's, ties and duplicates included.
+    monkeypatch.setattr(grid_search, "RUN_ROWS", 50)
     points = cloud(5)
     points64 = points.astype(np.float64)
     own = np.arange(len(points))

@@ -16,10 +16,10 @@ instead (`grid_self_nearest`): a tile gathers the points near its box once, each
 points ranks those candidates, and a row is proven where k of them lie nearer than the
 borders of what was gathered; its other rows walk the rings on their own.
 
-Both searches split their rows into runs of consecutive rows searched side by side in
-threads (`row_runs`, `side_by_side`): each run starts as a cloud of its own would, and every
-row's answer is the exact one whichever run searched it, so the thread count never changes
-the output.
+Both searches split their rows into runs of consecutive rows, fixed by the row count,
+that threads take in turn (`row_runs`, `side_by_side`): each run starts as a cloud of its
+own would, and every row's answer is the exact one whichever run searched it, so the
+thread count never changes the output.
 
 A query that needs more than `rings` rings (isolated points, queries far outside the
 cloud) is returned as not proven; the caller answers it with the KD-tree instead.
@@ -75,11 +75,13 @@ TILE_GUESS = 1.3
 # 1.07x with these).
 TILE_COLUMNS = 100
 TILE_CANDIDATES = 1024
-# The tiled search splits the cloud's rows into one run of consecutive rows per thread,
-# each run searched as a cloud of its own would be (its first tile unbounded): every row's
-# answer is the exact one whichever run searched it, so the result is the same for any
-# count of threads; only runs of at least this many rows are worth a thread's start.
-MIN_ROWS_PER_THREAD = 1024
+# The searches split their rows into runs of RUN_ROWS consecutive rows (the count of rows
+# alone fixes them), each searched as a cloud of its own would be (a run's first tile
+# unbounded), and the threads take the next run as each finishes one: every row's answer
+# is the exact one whichever run searched it, and the runs are the same for any count of
+# threads. Runs of a thread's half, as before, left the thread that finished first idle
+# while the KD-tree was built after both; 2,048 to 4,096 rows measured alike.
+RUN_ROWS = 2048
 # At most this many threads (the cores this process may run on, if fewer).
 MAX_THREADS = 4
 
@@ -250,12 +252,16 @@ def grid_nearest(
     search = partial(_search, grid.points, grid.xyz, grid.band, grid.index, grid.start,
                      grid.shape[0], grid.shape[1], grid.low, grid.cell, grid.inverse, slack,
                      queries, own, near, RINGS, result, proven)  # fmt: skip
-    side_by_side(search, row_runs(len(queries), search_threads()))
+    side_by_side(search, row_runs(len(queries)), search_threads())
     return result, proven
 
 
 def grid_self_nearest(
-    grid: ColumnGrid, count: int, margin: float = MARGIN, threads: int | None = None
+    grid: ColumnGrid,
+    count: int,
+    margin: float = MARGIN,
+    threads: int | None = None,
+    unproven=None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """`grid_nearest(grid, grid.points, count, own=arange(N))`, each point its own first
     neighbour, searched in tiles of consecutive points: the real frame's 17-NN in about
@@ -264,8 +270,10 @@ def grid_self_nearest(
     prove are searched on their own, and those beyond the rings left unproven. The speed
     needs points near each other in the order (Morton order): in no order at all every
     tile spans the cloud, and each row is searched on its own. `threads` (default
-    `search_threads()`) search runs of consecutive rows side by side; the answer does not
-    depend on their number."""
+    `search_threads()`) search the runs of consecutive rows side by side; the answer does
+    not depend on their number. `unproven()`, where given, is called once, in a search
+    thread, after the first run that leaves a row unproven: the caller builds its
+    fallback for those rows there, while the other threads search on."""
     result = np.empty((len(grid), count), dtype=np.int64)
     proven = np.zeros(len(grid), dtype=bool)
     if count == 0:
@@ -274,7 +282,16 @@ def grid_self_nearest(
     search = partial(_tiled_search, grid.points, grid.xyz, grid.band, grid.index, grid.start,
                      grid.shape[0], grid.shape[1], grid.low, grid.cell, grid.inverse,
                      grid.bands, slack, RINGS, margin, result, proven)  # fmt: skip
-    side_by_side(search, row_runs(len(grid), search_threads() if threads is None else threads))
+    then = None
+    if unproven is not None:
+        claimed = threading.Lock()  # taken for good by the first run with a row left
+
+        def then(lo: int, hi: int) -> None:
+            if not proven[lo:hi].all() and claimed.acquire(blocking=False):
+                unproven()
+
+    side_by_side(search, row_runs(len(grid)), search_threads() if threads is None else threads,
+                 then)  # fmt: skip
     return result, proven
 
 
@@ -287,29 +304,42 @@ def search_threads() -> int:
     return max(1, min(cores, MAX_THREADS))
 
 
-def row_runs(n: int, threads: int) -> list[tuple[int, int]]:
-    """`threads` runs of consecutive rows covering 0 .. n (fewer where a run would hold
-    under MIN_ROWS_PER_THREAD rows), each starting on a tile's first row."""
-    runs = max(1, min(threads, n // MIN_ROWS_PER_THREAD))
-    tiles = -(-n // TILE)
-    cuts = [min(n, TILE * (tiles * r // runs)) for r in range(runs + 1)]
-    return [(lo, hi) for lo, hi in zip(cuts[:-1], cuts[1:], strict=True) if lo < hi]
+def row_runs(n: int) -> list[tuple[int, int]]:
+    """Runs of RUN_ROWS consecutive rows (the last one shorter) covering 0 .. n, each
+    starting on a tile's first row; they depend on n alone."""
+    size = max(TILE, RUN_ROWS - RUN_ROWS % TILE)
+    return [(lo, min(lo + size, n)) for lo in range(0, n, size)]
 
 
-def side_by_side(search, runs: list[tuple[int, int]]) -> None:
-    """search(lo, hi) for each run, the first in this thread and the others each in a
-    thread of its own (the compiled search releases the GIL). A thread is started per
-    call, not kept in a pool: a data-loader worker forked later inherits no idle pool."""
-    if not runs:  # no rows
-        return
-    others = [threading.Thread(target=search, args=run) for run in runs[1:]]
+def side_by_side(search, runs: list[tuple[int, int]], threads: int, then=None) -> None:
+    """search(lo, hi) for every run, by `threads` threads (this one and threads - 1
+    started here; the compiled searches release the GIL), each taking the next run as it
+    finishes one. `then(lo, hi)`, where given, follows each run in the thread that
+    searched it. Threads are started per call, not kept in a pool: a data-loader worker
+    forked later inherits no idle pool. An error in any thread is raised here."""
+    queue, lock, errors = iter(runs), threading.Lock(), []
+
+    def work() -> None:
+        try:
+            while not errors:
+                with lock:
+                    run = next(queue, None)
+                if run is None:
+                    return
+                search(*run)
+                if then is not None:
+                    then(*run)
+        except BaseException as error:  # noqa: BLE001 -- handed to the calling thread
+            errors.append(error)
+
+    others = [threading.Thread(target=work) for _ in range(min(threads, len(runs)) - 1)]
     for thread in others:
         thread.start()
-    try:
-        search(*runs[0])
-    finally:
-        for thread in others:
-            thread.join()
+    work()
+    for thread in others:
+        thread.join()
+    if errors:
+        raise errors[0]
 
 
 @inline

@@ -193,11 +193,44 @@ def crop_mask(points: np.ndarray, low, high, margin: float = OFFICIAL_CROP_MARGI
     float32 comparison does; margin 0 is the box itself.
     """
     points = np.asarray(points)
-    dtype = points.dtype if points.dtype.kind == "f" else np.float64
-    low = (np.asarray(low, dtype=np.float64) + margin).astype(dtype)
-    high = (np.asarray(high, dtype=np.float64) - margin).astype(dtype)
+    low, high = _crop_bounds(points.dtype, low, high, margin)
     inside = (points > low) & (points < high)
     return inside[:, 0] & inside[:, 1] & inside[:, 2]  # np.all(axis=1), ten times faster
+
+
+def _crop_bounds(dtype, low, high, margin) -> tuple[np.ndarray, np.ndarray]:
+    dtype = dtype if dtype.kind == "f" else np.dtype(np.float64)
+    low = (np.asarray(low, dtype=np.float64) + margin).astype(dtype)
+    high = (np.asarray(high, dtype=np.float64) - margin).astype(dtype)
+    return low, high
+
+
+def kept_inside(
+    points: np.ndarray, kept: np.ndarray, low, high, margin: float = OFFICIAL_CROP_MARGIN
+) -> np.ndarray:
+    """kept[crop_mask(points[kept], low, high, margin)]: for float (N, 3) points one
+    compiled pass (the rows' gather and NumPy's six comparisons took about 1.5 ms on the
+    real frame)."""
+    points = np.asarray(points)
+    if points.dtype not in (np.float32, np.float64) or points.shape[1:] != (3,):
+        return kept[crop_mask(rows(points, kept), low, high, margin)]
+    low, high = _crop_bounds(points.dtype, low, high, margin)
+    return _kept_inside(np.ascontiguousarray(points), np.asarray(kept, np.int64), low, high)
+
+
+@jit
+def _kept_inside(points, kept, low, high):
+    inside = np.empty(len(kept), np.int64)
+    n = 0
+    for i in kept:
+        if (
+            low[0] < points[i, 0] < high[0]
+            and low[1] < points[i, 1] < high[1]
+            and low[2] < points[i, 2] < high[2]
+        ):
+            inside[n] = i
+            n += 1
+    return inside[:n].copy()
 
 
 # Spreading the 21 low bits of a coordinate to every third bit (bit b goes to bit 3b).
@@ -298,9 +331,11 @@ def nearest(
 def nearest_of_own(search: NeighbourSearch, count: int) -> np.ndarray:
     """`nearest(search, search.points, count, own=arange(N))`: each cloud point's nearest
     cloud points, itself first, the grid searching the points in tiles of consecutive
-    ones (harness/data/grid_search.py: grid_self_nearest)."""
+    ones (harness/data/grid_search.py: grid_self_nearest). The KD-tree for the rows it
+    cannot prove is built in a search thread, beside the others' search (real frame:
+    its build about 4 ms of the 16-NN's wall time otherwise)."""
     count = min(count, search.n)
-    result, proven = grid_self_nearest(search.grid, count)
+    result, proven = grid_self_nearest(search.grid, count, unproven=lambda: search.tree)
     return _completed(search, search.points, result, proven, np.arange(search.n))
 
 
@@ -356,6 +391,7 @@ def warm_up() -> None:
     data-loader workers forked afterwards inherit them instead of each loading them."""
     points = np.eye(3)
     morton_order(voxel_keys(points, 0.1))
+    kept_inside(points.astype(np.float32), np.arange(3), (-1, -1, -1), (1, 1, 1))
     search = NeighbourSearch(points[:2])
     neighbors = neighbor_indices(points[:2], 1, search)
     upsample_index(search, points, np.arange(2), np.array([0, 1, 0]), neighbors)
@@ -438,7 +474,7 @@ def nearest_in_lists(queries, start, points, neighbors, answer) -> np.ndarray:
     Runs of queries go to threads side by side: each row's answer is its own."""
     found = np.zeros(len(queries), dtype=bool)
     rows_of = partial(_nearest_in_lists, queries, start, points, neighbors, answer, found)
-    side_by_side(rows_of, row_runs(len(queries), search_threads()))
+    side_by_side(rows_of, row_runs(len(queries)), search_threads())
     return found
 
 
@@ -487,10 +523,7 @@ def preprocess(
         kept, representative = voxels(scan.points, config.voxel_size, rng, config.voxel_anchor)
     else:
         kept = voxel_downsample(scan.points, config.voxel_size, rng, config.voxel_anchor)
-    inside = crop_mask(
-        rows(scan.points, kept), config.crop_min, config.crop_max, config.crop_margin
-    )
-    kept = kept[inside]
+    kept = kept_inside(scan.points, kept, config.crop_min, config.crop_max, config.crop_margin)
     if training and config.drop_unlabeled and scan.labels is not None:
         kept = kept[scan.labels[kept] != IGNORE]
     if not len(kept):
