@@ -38,14 +38,13 @@ from harness.data import grid_search, pandaset, semantickitti, toy  # noqa: E402
 from harness.data.preprocess import (  # noqa: E402
     NeighbourSearch,
     PreprocessConfig,
-    crop_mask,
-    morton_order,
+    kept_inside,
     neighbor_indices,
     point_features,
     preprocess,
     rows,
     upsample_index,
-    voxel_keys,
+    voxel_morton_order,
     voxels,
     warm_up,
 )
@@ -98,12 +97,12 @@ def steps(scan, split, planes, r: int) -> list[tuple[str, Timing]]:
     """Each step of preprocess() on its own, on the previous step's output."""
     (kept, representative), t_vox = timed(lambda: voxels(scan.points, split.voxel_size), r)
     inside, t_crop = timed(
-        lambda: kept[crop_mask(rows(scan.points, kept), split.crop_min, split.crop_max)], r
+        lambda: kept_inside(scan.points, kept, split.crop_min, split.crop_max), r
     )
 
     def morton():
         xyz = rows(scan.points, inside)
-        order = morton_order(voxel_keys(xyz, split.voxel_size))
+        order = voxel_morton_order(xyz, split.voxel_size)
         return inside[order], rows(xyz, order)
 
     (ordered, xyz), t_order = timed(morton, r)

@@ -11,6 +11,7 @@ from harness.data.preprocess import (
     NeighbourSearch,
     PreprocessConfig,
     crop_mask,
+    kept_inside,
     morton_order,
     nearest_in_lists,
     neighbor_indices,
@@ -21,6 +22,7 @@ from harness.data.preprocess import (
     upsample_index,
     voxel_downsample,
     voxel_keys,
+    voxel_morton_order,
     voxels,
 )
 from harness.data.projections import cartesian_plane, cell_index
@@ -107,6 +109,21 @@ def test_crop_keeps_the_authors_margin_inside_the_box():
     assert crop_mask(points, (-50, -50, -3), (50, 50, 2), margin=0).all()
 
 
+def test_the_compiled_crop_keeps_the_points_of_the_mask():
+    # The compiled pass against the mask by NumPy, on the box's faces, within the margin
+    # and outside it, in float32 and float64, of a subset given in any order.
+    rng = np.random.default_rng(3)
+    faces = rng.choice([-50.0, -49.99995, -49.9998, 0.0, 49.9998, 49.99995, 50.0], (600, 3))
+    points = np.concatenate([faces, rng.uniform(-60, 60, (600, 3))])
+    kept = rng.permutation(len(points))[:900]
+    for dtype in (np.float32, np.float64):
+        cloud = points.astype(dtype)
+        for margin in (0.0, 1e-4):
+            expected = kept[crop_mask(cloud[kept], (-50, -50, -50), (50, 50, 50), margin)]
+            got = kept_inside(cloud, kept, (-50, -50, -50), (50, 50, 50), margin)
+            assert 0 < len(expected) < len(kept) and got.tolist() == expected.tolist()
+
+
 @pytest.mark.parametrize(
     "assignment, match",
     [
@@ -170,6 +187,18 @@ def test_morton_order_matches_bit_interleaving():
     codes = [code(c) for c in coords]
     ordered = [codes[i] for i in morton_order(coords)]
     assert ordered == sorted(codes)
+
+
+def test_the_one_pass_morton_order_is_the_keys_then_the_order():
+    # Points sharing voxels (equal codes: input order), and a cloud whose codes and
+    # positions do not fit in 63 bits together (the stable sort of the codes instead).
+    rng = np.random.default_rng(8)
+    points = rng.uniform(-3, 3, (5000, 3)).astype(np.float32)
+    points[::3] = points[1::3] + np.float32(0.01)
+    wide = np.array([[0, 0, 0], [2e5, 2e5, 2e5], [1, 2e5, 3]] * 3, dtype=np.float32)
+    for cloud in (points, wide, points[:1]):
+        expected = morton_order(voxel_keys(cloud, 0.1))
+        np.testing.assert_array_equal(voxel_morton_order(cloud, 0.1), expected)
 
 
 def test_morton_order_of_wide_coordinates_is_stable():

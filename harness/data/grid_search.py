@@ -110,10 +110,9 @@ class ColumnGrid:
 def column_grid(points: np.ndarray, cell: float = CELL) -> ColumnGrid:
     """The grid over `points` (N >= 1, finite)."""
     points = np.ascontiguousarray(points, dtype=np.float64)
-    if not np.isfinite(points).all():
+    finite, low, high = _finite_bounds(points)
+    if not finite:
         raise ValueError("neighbour search: the cloud holds non-finite coordinates")
-    low = np.array([points[:, axis].min() for axis in range(3)])
-    high = np.array([points[:, axis].max() for axis in range(3)])
     with np.errstate(over="ignore"):
         if not np.isfinite(high - low).all():
             raise ValueError("neighbour search: the cloud's extent overflows float64")
@@ -128,6 +127,21 @@ def column_grid(points: np.ndarray, cell: float = CELL) -> ColumnGrid:
     slack = 1e-9 * (float(max(np.abs(low).max(), np.abs(high).max())) + cell)
     return ColumnGrid(points, xyz, band, order, start,
                       (nx, ny), low, high, cell, inverse, nz, slack)  # fmt: skip
+
+
+@jit
+def _finite_bounds(points):
+    """Whether every coordinate is finite, and each axis's minimum and maximum: one pass
+    where NumPy took one for the test and six strided reductions."""
+    finite = True
+    low, high = points[0].copy(), points[0].copy()
+    for i in range(len(points)):
+        for axis in range(3):
+            value = points[i, axis]
+            finite = finite and np.isfinite(value)
+            low[axis] = min(low[axis], value)
+            high[axis] = max(high[axis], value)
+    return finite, low, high
 
 
 @jit

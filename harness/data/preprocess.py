@@ -18,7 +18,7 @@ from functools import cached_property, partial
 
 import numpy as np
 
-from harness.compiled import jit, one_openmp_thread
+from harness.compiled import inline, jit, one_openmp_thread
 from harness.config import VOXEL_ANCHORS
 from harness.data.grid_search import (
     column_grid,
@@ -250,17 +250,54 @@ def morton_order(coords: np.ndarray) -> np.ndarray:
     return stable_argsort(code)  # 63 bits at most: non-negative as int64
 
 
+def voxel_morton_order(points: np.ndarray, voxel_size: float) -> np.ndarray:
+    """morton_order(voxel_keys(points, voxel_size)) (the scan-min grid): the keys, the
+    codes and the positions packed below them in one compiled pass, then one plain sort
+    (stable_argsort's packing; real frame: about 0.5 ms less than the three steps)."""
+    points = np.ascontiguousarray(points, dtype=np.float32)
+    shift = max(len(points) - 1, 1).bit_length()
+    if len(points) == 0:
+        return np.zeros(0, dtype=np.int64)
+    packed, top = _packed_morton(points, column_min(points), np.float32(voxel_size), shift)
+    if top >= 1 << (63 - shift):  # codes and positions do not fit in 63 bits together
+        return morton_order(voxel_keys(points, voxel_size))
+    packed.sort()
+    return packed & ((1 << shift) - 1)
+
+
+@inline
+def _morton_code(kx, ky, kz):
+    code = 0
+    for axis, key in enumerate((kx, ky, kz)):
+        bits = key & 0x1FFFFF
+        for spread, mask in _MORTON_SPREAD:
+            bits = (bits | (bits << spread)) & mask
+        code |= bits << axis
+    return code
+
+
 @jit
 def _morton_codes(coords):
     """One pass instead of numpy's 45 (about ten times faster)."""
     code = np.zeros(len(coords), np.int64)
     for i in range(len(coords)):
-        for axis in range(3):
-            bits = coords[i, axis] & 0x1FFFFF
-            for shift, mask in _MORTON_SPREAD:
-                bits = (bits | (bits << shift)) & mask
-            code[i] |= bits << axis
+        code[i] = _morton_code(coords[i, 0], coords[i, 1], coords[i, 2])
     return code
+
+
+@jit
+def _packed_morton(points, low, size, shift):
+    """Each point's code (`_float32_offset_keys`' keys) shifted up by `shift` bits, its
+    position in the low bits, and the largest code."""
+    packed = np.empty(len(points), np.int64)
+    top = 0
+    for i in range(len(points)):
+        code = _morton_code(int((points[i, 0] - low[0]) / size),
+                            int((points[i, 1] - low[1]) / size),
+                            int((points[i, 2] - low[2]) / size))  # fmt: skip
+        top = max(top, code)
+        packed[i] = (code << shift) | i
+    return packed, top
 
 
 def training_crop(points: np.ndarray, max_points: int, rng: np.random.Generator) -> np.ndarray:
@@ -391,6 +428,7 @@ def warm_up() -> None:
     data-loader workers forked afterwards inherit them instead of each loading them."""
     points = np.eye(3)
     morton_order(voxel_keys(points, 0.1))
+    voxel_morton_order(points, 0.1)
     kept_inside(points.astype(np.float32), np.arange(3), (-1, -1, -1), (1, 1, 1))
     search = NeighbourSearch(points[:2])
     neighbors = neighbor_indices(points[:2], 1, search)
@@ -535,7 +573,7 @@ def preprocess(
     if training and config.max_points is not None and not voxelised:
         kept = kept[training_crop(rows(scan.points, kept), config.max_points, rng)]
     xyz = rows(scan.points, kept)
-    order = morton_order(voxel_keys(xyz, config.voxel_size))
+    order = voxel_morton_order(xyz, config.voxel_size)
     kept, xyz = kept[order], rows(xyz, order)
     ring = scan.ring[kept] if scan.ring is not None else None
     cells = np.zeros((len(config.planes), len(kept)), dtype=np.int64)
