@@ -270,10 +270,10 @@ def test_a_reach_beyond_the_integers_still_reads_every_band():
 @pytest.mark.parametrize("threads", [1, 2, 3, 4])
 def test_row_runs_cover_every_row_once_from_tile_starts(monkeypatch, n, threads):
     monkeypatch.setattr(grid_search, "RUN_ROWS", 100)  # runs of 96 rows: 16 tiles
-    runs = grid_search.row_runs(n)
+    runs = grid_search.row_runs(n, threads)
     assert [row for lo, hi in runs for row in range(lo, hi)] == list(range(n))
     assert all(lo % TILE == 0 and lo < hi for lo, hi in runs)
-    assert len(runs) == -(-n // 96)
+    assert len(runs) == (-(-n // 96) if threads > 1 else min(n, 1))
     searched, followed = [], []
     grid_search.side_by_side(
         lambda lo, hi: searched.append((lo, hi, threading.get_ident())),

@@ -17,9 +17,9 @@ points ranks those candidates, and a row is proven where k of them lie nearer th
 borders of what was gathered; its other rows walk the rings on their own.
 
 Both searches split their rows into runs of consecutive rows, fixed by the row count,
-that threads take in turn (`row_runs`, `side_by_side`): each run starts as a cloud of its
-own would, and every row's answer is the exact one whichever run searched it, so the
-thread count never changes the output.
+that threads take in turn (one thread: one run; `row_runs`, `side_by_side`): each run
+starts as a cloud of its own would, and every row's answer is the exact one whichever run
+searched it, so the thread count never changes the output.
 
 A query that needs more than `rings` rings (isolated points, queries far outside the
 cloud) is returned as not proven; the caller answers it with the KD-tree instead.
@@ -79,8 +79,9 @@ TILE_CANDIDATES = 1024
 # alone fixes them), each searched as a cloud of its own would be (a run's first tile
 # unbounded), and the threads take the next run as each finishes one: every row's answer
 # is the exact one whichever run searched it, and the runs are the same for any count of
-# threads. Runs of a thread's half, as before, left the thread that finished first idle
-# while the KD-tree was built after both; 2,048 to 4,096 rows measured alike.
+# threads above one (one thread takes all rows in one run). Runs of a thread's half, as
+# before, left the thread that finished first idle while the KD-tree was built after both;
+# 2,048 to 4,096 rows measured alike.
 RUN_ROWS = 2048
 # At most this many threads (the cores this process may run on, if fewer).
 MAX_THREADS = 4
@@ -266,7 +267,8 @@ def grid_nearest(
     search = partial(_search, grid.points, grid.xyz, grid.band, grid.index, grid.start,
                      grid.shape[0], grid.shape[1], grid.low, grid.cell, grid.inverse, slack,
                      queries, own, near, RINGS, result, proven)  # fmt: skip
-    side_by_side(search, row_runs(len(queries)), search_threads())
+    threads = search_threads()
+    side_by_side(search, row_runs(len(queries), threads), threads)
     return result, proven
 
 
@@ -304,8 +306,8 @@ def grid_self_nearest(
             if not proven[lo:hi].all() and claimed.acquire(blocking=False):
                 unproven()
 
-    side_by_side(search, row_runs(len(grid)), search_threads() if threads is None else threads,
-                 then)  # fmt: skip
+    threads = search_threads() if threads is None else threads
+    side_by_side(search, row_runs(len(grid), threads), threads, then)
     return result, proven
 
 
@@ -318,9 +320,12 @@ def search_threads() -> int:
     return max(1, min(cores, MAX_THREADS))
 
 
-def row_runs(n: int) -> list[tuple[int, int]]:
+def row_runs(n: int, threads: int) -> list[tuple[int, int]]:
     """Runs of RUN_ROWS consecutive rows (the last one shorter) covering 0 .. n, each
-    starting on a tile's first row; they depend on n alone."""
+    starting on a tile's first row, the same for any count of threads above one; one
+    thread takes one run (it has nothing to balance, and each run starts unbounded)."""
+    if threads <= 1:
+        return [(0, n)] if n else []
     size = max(TILE, RUN_ROWS - RUN_ROWS % TILE)
     return [(lo, min(lo + size, n)) for lo in range(0, n, size)]
 

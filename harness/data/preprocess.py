@@ -512,7 +512,8 @@ def nearest_in_lists(queries, start, points, neighbors, answer) -> np.ndarray:
     Runs of queries go to threads side by side: each row's answer is its own."""
     found = np.zeros(len(queries), dtype=bool)
     rows_of = partial(_nearest_in_lists, queries, start, points, neighbors, answer, found)
-    side_by_side(rows_of, row_runs(len(queries)), search_threads())
+    threads = search_threads()
+    side_by_side(rows_of, row_runs(len(queries), threads), threads)
     return found
 
 
