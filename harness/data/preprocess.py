@@ -18,7 +18,7 @@ from functools import cached_property, partial
 
 import numpy as np
 
-from harness.compiled import jit, one_openmp_thread
+from harness.compiled import inline, jit, one_openmp_thread
 from harness.config import VOXEL_ANCHORS
 from harness.data.grid_search import (
     column_grid,
@@ -193,11 +193,44 @@ def crop_mask(points: np.ndarray, low, high, margin: float = OFFICIAL_CROP_MARGI
     float32 comparison does; margin 0 is the box itself.
     """
     points = np.asarray(points)
-    dtype = points.dtype if points.dtype.kind == "f" else np.float64
-    low = (np.asarray(low, dtype=np.float64) + margin).astype(dtype)
-    high = (np.asarray(high, dtype=np.float64) - margin).astype(dtype)
+    low, high = _crop_bounds(points.dtype, low, high, margin)
     inside = (points > low) & (points < high)
     return inside[:, 0] & inside[:, 1] & inside[:, 2]  # np.all(axis=1), ten times faster
+
+
+def _crop_bounds(dtype, low, high, margin) -> tuple[np.ndarray, np.ndarray]:
+    dtype = dtype if dtype.kind == "f" else np.dtype(np.float64)
+    low = (np.asarray(low, dtype=np.float64) + margin).astype(dtype)
+    high = (np.asarray(high, dtype=np.float64) - margin).astype(dtype)
+    return low, high
+
+
+def kept_inside(
+    points: np.ndarray, kept: np.ndarray, low, high, margin: float = OFFICIAL_CROP_MARGIN
+) -> np.ndarray:
+    """kept[crop_mask(points[kept], low, high, margin)]: for float (N, 3) points one
+    compiled pass (the rows' gather and NumPy's six comparisons took about 1.5 ms on the
+    real frame)."""
+    points = np.asarray(points)
+    if points.dtype not in (np.float32, np.float64) or points.shape[1:] != (3,):
+        return kept[crop_mask(rows(points, kept), low, high, margin)]
+    low, high = _crop_bounds(points.dtype, low, high, margin)
+    return _kept_inside(np.ascontiguousarray(points), np.asarray(kept, np.int64), low, high)
+
+
+@jit
+def _kept_inside(points, kept, low, high):
+    inside = np.empty(len(kept), np.int64)
+    n = 0
+    for i in kept:
+        if (
+            low[0] < points[i, 0] < high[0]
+            and low[1] < points[i, 1] < high[1]
+            and low[2] < points[i, 2] < high[2]
+        ):
+            inside[n] = i
+            n += 1
+    return inside[:n].copy()
 
 
 # Spreading the 21 low bits of a coordinate to every third bit (bit b goes to bit 3b).
@@ -217,17 +250,54 @@ def morton_order(coords: np.ndarray) -> np.ndarray:
     return stable_argsort(code)  # 63 bits at most: non-negative as int64
 
 
+def voxel_morton_order(points: np.ndarray, voxel_size: float) -> np.ndarray:
+    """morton_order(voxel_keys(points, voxel_size)) (the scan-min grid): the keys, the
+    codes and the positions packed below them in one compiled pass, then one plain sort
+    (stable_argsort's packing; real frame: about 0.5 ms less than the three steps)."""
+    points = np.ascontiguousarray(points, dtype=np.float32)
+    shift = max(len(points) - 1, 1).bit_length()
+    if len(points) == 0:
+        return np.zeros(0, dtype=np.int64)
+    packed, top = _packed_morton(points, column_min(points), np.float32(voxel_size), shift)
+    if top >= 1 << (63 - shift):  # codes and positions do not fit in 63 bits together
+        return morton_order(voxel_keys(points, voxel_size))
+    packed.sort()
+    return packed & ((1 << shift) - 1)
+
+
+@inline
+def _morton_code(kx, ky, kz):
+    code = 0
+    for axis, key in enumerate((kx, ky, kz)):
+        bits = key & 0x1FFFFF
+        for spread, mask in _MORTON_SPREAD:
+            bits = (bits | (bits << spread)) & mask
+        code |= bits << axis
+    return code
+
+
 @jit
 def _morton_codes(coords):
     """One pass instead of numpy's 45 (about ten times faster)."""
     code = np.zeros(len(coords), np.int64)
     for i in range(len(coords)):
-        for axis in range(3):
-            bits = coords[i, axis] & 0x1FFFFF
-            for shift, mask in _MORTON_SPREAD:
-                bits = (bits | (bits << shift)) & mask
-            code[i] |= bits << axis
+        code[i] = _morton_code(coords[i, 0], coords[i, 1], coords[i, 2])
     return code
+
+
+@jit
+def _packed_morton(points, low, size, shift):
+    """Each point's code (`_float32_offset_keys`' keys) shifted up by `shift` bits, its
+    position in the low bits, and the largest code."""
+    packed = np.empty(len(points), np.int64)
+    top = 0
+    for i in range(len(points)):
+        code = _morton_code(int((points[i, 0] - low[0]) / size),
+                            int((points[i, 1] - low[1]) / size),
+                            int((points[i, 2] - low[2]) / size))  # fmt: skip
+        top = max(top, code)
+        packed[i] = (code << shift) | i
+    return packed, top
 
 
 def training_crop(points: np.ndarray, max_points: int, rng: np.random.Generator) -> np.ndarray:
@@ -298,9 +368,11 @@ def nearest(
 def nearest_of_own(search: NeighbourSearch, count: int) -> np.ndarray:
     """`nearest(search, search.points, count, own=arange(N))`: each cloud point's nearest
     cloud points, itself first, the grid searching the points in tiles of consecutive
-    ones (harness/data/grid_search.py: grid_self_nearest)."""
+    ones (harness/data/grid_search.py: grid_self_nearest). The KD-tree for the rows it
+    cannot prove is built in a search thread, beside the others' search (real frame:
+    its build about 4 ms of the 16-NN's wall time otherwise)."""
     count = min(count, search.n)
-    result, proven = grid_self_nearest(search.grid, count)
+    result, proven = grid_self_nearest(search.grid, count, unproven=lambda: search.tree)
     return _completed(search, search.points, result, proven, np.arange(search.n))
 
 
@@ -356,6 +428,8 @@ def warm_up() -> None:
     data-loader workers forked afterwards inherit them instead of each loading them."""
     points = np.eye(3)
     morton_order(voxel_keys(points, 0.1))
+    voxel_morton_order(points, 0.1)
+    kept_inside(points.astype(np.float32), np.arange(3), (-1, -1, -1), (1, 1, 1))
     search = NeighbourSearch(points[:2])
     neighbors = neighbor_indices(points[:2], 1, search)
     upsample_index(search, points, np.arange(2), np.array([0, 1, 0]), neighbors)
@@ -438,7 +512,8 @@ def nearest_in_lists(queries, start, points, neighbors, answer) -> np.ndarray:
     Runs of queries go to threads side by side: each row's answer is its own."""
     found = np.zeros(len(queries), dtype=bool)
     rows_of = partial(_nearest_in_lists, queries, start, points, neighbors, answer, found)
-    side_by_side(rows_of, row_runs(len(queries), search_threads()))
+    threads = search_threads()
+    side_by_side(rows_of, row_runs(len(queries), threads), threads)
     return found
 
 
@@ -487,10 +562,7 @@ def preprocess(
         kept, representative = voxels(scan.points, config.voxel_size, rng, config.voxel_anchor)
     else:
         kept = voxel_downsample(scan.points, config.voxel_size, rng, config.voxel_anchor)
-    inside = crop_mask(
-        rows(scan.points, kept), config.crop_min, config.crop_max, config.crop_margin
-    )
-    kept = kept[inside]
+    kept = kept_inside(scan.points, kept, config.crop_min, config.crop_max, config.crop_margin)
     if training and config.drop_unlabeled and scan.labels is not None:
         kept = kept[scan.labels[kept] != IGNORE]
     if not len(kept):
@@ -502,7 +574,7 @@ def preprocess(
     if training and config.max_points is not None and not voxelised:
         kept = kept[training_crop(rows(scan.points, kept), config.max_points, rng)]
     xyz = rows(scan.points, kept)
-    order = morton_order(voxel_keys(xyz, config.voxel_size))
+    order = voxel_morton_order(xyz, config.voxel_size)
     kept, xyz = kept[order], rows(xyz, order)
     ring = scan.ring[kept] if scan.ring is not None else None
     cells = np.zeros((len(config.planes), len(kept)), dtype=np.int64)
