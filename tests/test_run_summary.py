@@ -95,3 +95,16 @@ def test_reading_records_and_writing_reports_never_imports_torch():
         "sys.exit(int('torch' in sys.modules))"
     )
     assert subprocess.run([sys.executable, "-c", code], check=False).returncode == 0
+
+
+def test_the_tables_report_and_run_summary_modules_never_import_scipy_stats():
+    # scipy.stats takes 0.6-0.8 s to import and none of them call it for a run set without
+    # pairs or several sequences (docs/performance.md, the toy main job): it loads where used.
+    import subprocess
+    import sys
+
+    code = (
+        "import sys, harness.report.stats, harness.report.summary, harness.report.table_files, "
+        "harness.cli.report, harness.cli.run; sys.exit(int('scipy.stats' in sys.modules))"
+    )
+    assert subprocess.run([sys.executable, "-c", code], check=False).returncode == 0

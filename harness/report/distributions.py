@@ -29,7 +29,11 @@ from functools import lru_cache
 from math import comb
 
 import numpy as np
-from scipy import optimize, special, stats
+from scipy import optimize, special
+
+# scipy.stats is imported where it is used: it takes 0.6-0.8 s to import (most of it writing
+# its distributions' docstrings), and the tables, the report and `harness run`'s closing
+# summary of a run set without pairs or several sequences call none of it.
 
 EXACT_POOLED = 80  # pooled runs up to which Mann–Whitney is counted exactly (beyond: normal)
 POWER = 0.8  # the power at which the smallest detectable difference is quoted
@@ -39,6 +43,8 @@ def mann_whitney(a, b) -> tuple[np.ndarray, np.ndarray]:
     """(U of A, two-sided p), over the last axis (leading axes: independent comparisons): U
     counts the pairs where A's run beats B's, ties one half; p is P(|R − E R| ≥ |r − E R|)
     under the permutation distribution of A's midrank sum R given the pooled values."""
+    from scipy import stats
+
     a, b = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
     pooled = np.concatenate([a, b], axis=-1)  # leading axes alike
     n_a = a.shape[-1]
@@ -73,6 +79,8 @@ def welch_p(a, b) -> np.ndarray:
     """Welch's two-sided p over the last axis with Hsu's degrees of freedom, min(n_A, n_B) − 1
     (valid at every level whatever the spreads); NaN with fewer than two runs a side or no
     spread in either."""
+    from scipy import stats
+
     a, b = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
     n_a, n_b = a.shape[-1], b.shape[-1]
     if min(n_a, n_b) < 2:
@@ -118,6 +126,8 @@ def _nodes(k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Quadrature nodes and weights of Z̄ ~ N(0, 1/k) and S ~ sqrt(χ²_{k−1} / (k − 1)); S
     by Gauss–Legendre over its CDF u ∈ (0, 1), E[g(S)] = ∫ g(F⁻¹(u)) du, whose nodes crowd
     the ends, where S is near 0 (a large t: the tails) or large."""
+    from scipy import stats
+
     x, w = special.roots_hermitenorm(_HERMITE)
     u, uw = special.roots_legendre(_SPREAD)
     s = stats.chi(k - 1, scale=1 / np.sqrt(k - 1)).ppf((u + 1) / 2)
@@ -174,6 +184,8 @@ _CHI = 128  # Gauss–Legendre nodes over the CDF of each sample variance
 @lru_cache(maxsize=256)
 def _variance_nodes(df: int) -> tuple[np.ndarray, np.ndarray]:
     """Nodes and weights of χ²_df / df (a sample variance over its σ²), over its CDF."""
+    from scipy import stats
+
     u, w = special.roots_legendre(_CHI)
     return stats.chi2(df).ppf((u + 1) / 2) / df, w / w.sum()
 
@@ -183,6 +195,8 @@ def welch_power(shift: float, share: float, n_a: int, n_b: int, alpha: float) ->
     standard errors σ_D = sqrt(σ_A²/n_A + σ_B²/n_B), A holding `share` = (σ_A²/n_A) / σ_D² of
     it. Exact up to quadrature: given the sample variances (U_A, U_B ~ χ²/df) the statistic is
     (shift + Z) / S, S² = share U_A + (1 − share) U_B, Z standard normal."""
+    from scipy import stats
+
     ua, wa = _variance_nodes(n_a - 1)
     ub, wb = _variance_nodes(n_b - 1)
     edge = stats.t.isf(alpha / 2, min(n_a, n_b) - 1)
@@ -214,6 +228,8 @@ def rank_power(shift: float, k: int, n: int, j: int, upward: bool) -> float:
     by `shift` σ: downward, P(at least j of k runs above the best of n); upward, P(at most j of
     k runs at or above it). Given the best M, the count above it is binomial(k, Φ(−M)); M's
     law is integrated over its CDF, M = Φ⁻¹(u^(1/n)) ± shift."""
+    from scipy import stats
+
     best, w = _best_nodes(n)
     above = special.ndtr(-(best + (shift if upward else -shift)))
     flagged = stats.binom.cdf(j, k, above) if upward else stats.binom.sf(j - 1, k, above)

@@ -41,7 +41,7 @@ from functools import lru_cache
 
 import numpy as np
 import pandas as pd
-from scipy import stats
+from scipy import special
 
 from harness.report.convention import TABLE_MIOU, scores_miou, table_values
 from harness.report.convergence import unconverged
@@ -144,7 +144,9 @@ def summarise_values(values) -> Summary:
     mean = float(v.mean())
     std = float(v.std(ddof=1)) if v.size > 1 else float("nan")
     if v.size > 1:
-        half = float(stats.t.ppf(0.975, v.size - 1) * std / np.sqrt(v.size))
+        # Student's t quantile from scipy.special (what scipy.stats.t.ppf computes, without
+        # importing scipy.stats: harness/report/distributions.py)
+        half = float(special.stdtrit(v.size - 1, 0.975) * std / np.sqrt(v.size))
         ci = (mean - half, mean + half)
     else:
         ci = (float("nan"), float("nan"))
@@ -623,6 +625,8 @@ def sequence_interval(scores: dict, classes: list[str], seed: int = 0) -> Sequen
     if len(matrices) < 2:
         why = "one sequence" if len(matrices) else "no per-sequence matrices in the record"
         return SequenceInterval(len(matrices), None, f"{why}: no interval (scans are not stored)")
+    from scipy import stats
+
     result = stats.bootstrap(
         (np.arange(len(matrices)),), lambda idx: _confusion_miou(matrices[idx].sum(axis=0), in_train, misses[idx].sum(axis=0)),
         vectorized=False, confidence_level=0.95, method="percentile", n_resamples=2999,
