@@ -23,11 +23,29 @@ FLOORS = yaml.safe_load(
 )
 
 
+@pytest.fixture(scope="session")
+def toy_split_data(tmp_path_factory) -> Path:
+    """The toy split's own dataset, generated once per worker: each run of this module
+    trains in a cache of its own (its Instance CutMix bank made there, never a breakage's),
+    and links this dataset into it instead of generating it again (1.3 s a run)."""
+    from harness.data.cache import toy_root
+    from harness.data.splits import load_split
+
+    return toy_root(load_split("toy"), tmp_path_factory.mktemp("toy-split"), progress=False)
+
+
+def own_cache(env: pytest.MonkeyPatch, folder: Path, data: Path) -> None:
+    """HARNESS_CACHE=folder, holding only a link to the generated toy dataset `data`."""
+    (folder / "toy").mkdir(parents=True)
+    (folder / "toy" / data.name).symlink_to(data, target_is_directory=True)
+    env.setenv("HARNESS_CACHE", str(folder))
+
+
 @pytest.fixture(scope="module")
-def regression(tmp_path_factory):
+def regression(tmp_path_factory, toy_split_data):
     base = tmp_path_factory.mktemp("regression")
     env = pytest.MonkeyPatch()
-    env.setenv("HARNESS_CACHE", str(base / "cache"))  # the toy data is generated on first use
+    own_cache(env, base / "cache", toy_split_data)
     sets = _sets(FLOORS["overrides"])
     for method, floors in FLOORS["methods"].items():
         argv = ["run", "--method", method, "--split", "toy", "--repeats", str(FLOORS["repeats"]),
@@ -97,11 +115,11 @@ def test_every_run_passes_the_regression(regression):
 
 
 @pytest.mark.parametrize("breakage", list(BREAKAGES))
-def test_each_breakage_fails_the_regression(breakage, tmp_path, monkeypatch):
+def test_each_breakage_fails_the_regression(breakage, tmp_path, monkeypatch, toy_split_data):
     """3PNet's repeat 0 trained with the harness broken: the checks that pass the real runs
     must fail it (the failures and their margins are printed). It trains in a folder of its
     own, without the intact runs, so the breakages run beside them on other cores."""
-    monkeypatch.setenv("HARNESS_CACHE", str(tmp_path / "cache"))
+    own_cache(monkeypatch, tmp_path / "cache", toy_split_data)
     sets = _sets(FLOORS["overrides"])
     patch = pytest.MonkeyPatch()
     BREAKAGES[breakage](patch)
@@ -177,9 +195,9 @@ VOXEL = FLOORS["voxel_methods"]
 
 
 @pytest.mark.parametrize("method", sorted(VOXEL["methods"]))
-def test_voxel_method_passes_its_floors(method, tmp_path, monkeypatch):
+def test_voxel_method_passes_its_floors(method, tmp_path, monkeypatch, toy_split_data):
     """The sparse-voxel methods at their recipes' toy setup on the harness's own backend."""
-    monkeypatch.setenv("HARNESS_CACHE", str(tmp_path / "cache"))
+    own_cache(monkeypatch, tmp_path / "cache", toy_split_data)
     argv = ["run", "--method", method, "--split", "toy", "--repeats", str(VOXEL["repeats"]),
             "--results", str(tmp_path / "results"), "--quiet"]  # fmt: skip
     assert main(argv) == 0
