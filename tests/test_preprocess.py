@@ -122,6 +122,17 @@ def test_the_compiled_crop_keeps_the_points_of_the_mask():
             expected = kept[crop_mask(cloud[kept], (-50, -50, -50), (50, 50, 50), margin)]
             got = kept_inside(cloud, kept, (-50, -50, -50), (50, 50, 50), margin)
             assert 0 < len(expected) < len(kept) and got.tolist() == expected.tolist()
+    box = ((-50, -50, -50), (50, 50, 50))
+    # indices keep their type; an index out of range is refused (NumPy's path); a mask
+    # gives what the NumPy expression gives, not the compiled loop's reading of it
+    assert kept_inside(points, kept.astype(np.int32), *box).dtype == np.int32
+    for bad in ([len(points)], [0, -len(points) - 1]):
+        with pytest.raises(IndexError):
+            kept_inside(points, np.array(bad), *box)
+    mask = np.zeros(len(points), bool)
+    mask[kept] = True
+    expected = mask[crop_mask(np.take(points, mask, axis=0), *box)]
+    assert kept_inside(points, mask, *box).tolist() == expected.tolist()
 
 
 @pytest.mark.parametrize(

@@ -216,6 +216,8 @@ def test_absurd_queries_are_handed_over_or_refused():
         grid_nearest(grid, np.array([[0.0, np.nan, 0.0]]), 4)
     with pytest.raises(ValueError, match="cloud holds non-finite"):
         column_grid(np.concatenate([points, [[np.inf, 0.0, 0.0]]]))
+    with pytest.raises(ValueError, match="cloud holds no points"):  # the compiled pass reads row 0
+        column_grid(np.zeros((0, 3)))
     with pytest.raises(ValueError, match="distances overflow float64"):
         neighbor_indices(np.concatenate([points, [[1e200, 0.0, 0.0]]]), 4)
     empty, proven = grid_nearest(grid, points[:5], 0)

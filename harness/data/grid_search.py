@@ -111,6 +111,8 @@ class ColumnGrid:
 def column_grid(points: np.ndarray, cell: float = CELL) -> ColumnGrid:
     """The grid over `points` (N >= 1, finite)."""
     points = np.ascontiguousarray(points, dtype=np.float64)
+    if not len(points):  # the compiled pass below reads a first row
+        raise ValueError("neighbour search: the cloud holds no points")
     finite, low, high = _finite_bounds(points)
     if not finite:
         raise ValueError("neighbour search: the cloud holds non-finite coordinates")

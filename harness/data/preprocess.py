@@ -211,11 +211,18 @@ def kept_inside(
     """kept[crop_mask(points[kept], low, high, margin)]: for float (N, 3) points one
     compiled pass (the rows' gather and NumPy's six comparisons took about 1.5 ms on the
     real frame)."""
-    points = np.asarray(points)
-    if points.dtype not in (np.float32, np.float64) or points.shape[1:] != (3,):
+    points, kept = np.asarray(points), np.asarray(kept)
+    compiled = (
+        points.dtype in (np.float32, np.float64)
+        and points.shape[1:] == (3,)
+        and kept.dtype.kind in "iu"  # indices: a mask or a bad index takes NumPy's path
+        and (not len(kept) or (kept.min() >= 0 and kept.max() < len(points)))
+    )
+    if not compiled:
         return kept[crop_mask(rows(points, kept), low, high, margin)]
     low, high = _crop_bounds(points.dtype, low, high, margin)
-    return _kept_inside(np.ascontiguousarray(points), np.asarray(kept, np.int64), low, high)
+    inside = _kept_inside(np.ascontiguousarray(points), kept.astype(np.int64), low, high)
+    return inside.astype(kept.dtype, copy=False)
 
 
 @jit
