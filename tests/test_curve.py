@@ -112,11 +112,12 @@ def test_draws_by_sequences_keep_whole_sequences(toy_root, tmp_path):
 def test_every_method_gets_the_same_draws(toy_root, tmp_path, monkeypatch):
     import harness.run.curve as curve
     import harness.run.provenance as provenance
+    import harness.run.sharing as sharing
 
     monkeypatch.setattr(provenance, "git_commit", lambda: "abc123")  # a clean checkout
     asked = []
     monkeypatch.setattr(
-        curve, "run_repeats", lambda request, on_outcome=None: asked.append(request) or []
+        sharing, "run_repeats", lambda request, on_outcome=None: asked.append(request) or []
     )
     plans = []
     for methods in (("3pnet", "waffleiron"), ("waffleiron",)):

@@ -1857,10 +1857,11 @@ def test_a_curve_waits_for_the_runs_another_process_holds(toy_root, tmp_path, mo
     run`s share work through the run locks, not left out of this curve."""
     import harness.run.curve as curve
     import harness.run.provenance as provenance
+    import harness.run.sharing as sharing
     from harness.run.runner import RepeatOutcome
 
     monkeypatch.setattr(provenance, "git_commit", lambda: "abc123")  # a clean checkout
-    monkeypatch.setattr(curve.time, "sleep", lambda seconds: None)
+    monkeypatch.setattr(sharing.time, "sleep", lambda seconds: None)
     asked, held = [], {"busy for": 2}  # size 4's run: busy at its first try and two more looks
 
     def run_repeats(request, on_outcome=None):
@@ -1871,7 +1872,7 @@ def test_a_curve_waits_for_the_runs_another_process_holds(toy_root, tmp_path, mo
             held["busy for"] -= 1
         return [RepeatOutcome(0, 1, status, tmp_path)]
 
-    monkeypatch.setattr(curve, "run_repeats", run_repeats)
+    monkeypatch.setattr(sharing, "run_repeats", run_repeats)
     request = curve.CurveRequest("toy", ("waffleiron",), ("4", "8"), 1, toy_root, tmp_path / "r")
     spec, runs, root = curve.plan_curve(request)
     with pytest.raises(HarnessError, match="no finished runs after the curve"):

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from types import SimpleNamespace
 
 import pytest
 
@@ -111,12 +112,12 @@ def test_every_grid_point_is_refused_before_the_first_trains(
     tmp_path, monkeypatch, capsys, grid, why
 ):
     from harness.cli.main import main
-    from harness.run import tune as tune_module
+    from harness.run import sharing
 
     def trained(*args, **kwargs):
         raise AssertionError("a point trained before the grid was checked")
 
-    monkeypatch.setattr(tune_module, "run_repeats", trained)
+    monkeypatch.setattr(sharing, "run_repeats", trained)
     split = _split_with_tune_part(tmp_path)
     argv = ["tune", "--method", "waffleiron", "--split", str(split), "--results",
             str(tmp_path / "r"), "--grid", grid, "--quiet"]  # fmt: skip
@@ -171,9 +172,8 @@ def _fake_training(monkeypatch, score):
     """Every point 'trains' by writing, for each of its repeats, a one-class record scored
     score(lr) on its tuning part (score(lr, repeat) where score takes two arguments)."""
     import inspect
-    from types import SimpleNamespace
 
-    from harness.run import tune as tune_module
+    from harness.run import sharing
 
     trained = []
     per_repeat = len(inspect.signature(score).parameters) == 2
@@ -192,7 +192,7 @@ def _fake_training(monkeypatch, score):
             outcomes.append(SimpleNamespace(folder=folder, seed=7 + repeat, status="run", note=""))
         return outcomes
 
-    monkeypatch.setattr(tune_module, "run_repeats", run_repeats)
+    monkeypatch.setattr(sharing, "run_repeats", run_repeats)
     return trained
 
 
@@ -243,14 +243,14 @@ def test_a_point_past_the_edge_that_cannot_train_ends_the_extension(tmp_path, mo
 
 
 def test_a_point_past_the_edge_that_diverges_ends_the_extension(tmp_path, monkeypatch):
-    from harness.run import tune as tune_module
+    from harness.run import sharing
     from harness.run.runner import RunRequest
     from harness.run.tune import tune
     from harness.train.optimisation import TrainingDiverged
 
     results = tmp_path / "r"
     trained = _fake_training(monkeypatch, lambda lr: 1000 * lr)  # the higher the better
-    scored = tune_module.run_repeats
+    scored = sharing.run_repeats
 
     def diverging(request, on_outcome=None):
         if any(o == "optim.lr=0.09" for o in request.overrides):
@@ -258,7 +258,7 @@ def test_a_point_past_the_edge_that_diverges_ends_the_extension(tmp_path, monkey
             raise TrainingDiverged(3, "the loss is nan")
         return scored(request, on_outcome)
 
-    monkeypatch.setattr(tune_module, "run_repeats", diverging)
+    monkeypatch.setattr(sharing, "run_repeats", diverging)
     base = RunRequest("waffleiron", str(_split_with_tune_part(tmp_path)), tmp_path, results,
                       variant="ci", progress=False)  # fmt: skip
     result = tune(base, parse_grid("optim.lr=0.003,0.01,0.03"), extend=2)
@@ -272,23 +272,34 @@ def test_a_point_past_the_edge_that_diverges_ends_the_extension(tmp_path, monkey
         tune(replace_results(base, tmp_path / "r2"), parse_grid("optim.lr=0.03,0.09"))
 
 
-def test_a_point_another_process_holds_ends_the_tune_in_one_line(tmp_path, monkeypatch):
-    from types import SimpleNamespace
-
-    from harness.run import tune as tune_module
+def test_a_point_another_process_holds_is_waited_for_while_the_others_train(tmp_path, monkeypatch):
+    """Two tunes of one grid at once: the point the other holds (busy at the first two
+    looks) is looked at again after the points this one trains, until its records are
+    there; the tuning file then holds every point, as it would without the other."""
+    from harness.run import sharing
     from harness.run.runner import RunRequest
     from harness.run.tune import tune
 
-    def busy(request, on_outcome=None):  # as run_repeats reports a run-set folder held
-        return [SimpleNamespace(folder=tmp_path / "held", seed=7, status="busy",
-                                note="held by someone pid 1")]  # fmt: skip
+    looks, slept = {"0.01": 0}, []
+    fake = _fake_training(monkeypatch, lambda lr: {0.01: 5.0, 0.03: 4.0}[lr])
+    trains = sharing.run_repeats
 
-    monkeypatch.setattr(tune_module, "run_repeats", busy)
+    def held(request, on_outcome=None):
+        if "optim.lr=0.01" in request.overrides and looks["0.01"] < 2:
+            looks["0.01"] += 1
+            return [SimpleNamespace(folder=tmp_path / "held", seed=7, status="busy",
+                                    note="held by someone pid 1")]  # fmt: skip
+        return trains(request, on_outcome)
+
+    monkeypatch.setattr(sharing, "run_repeats", held)
+    monkeypatch.setattr(sharing.time, "sleep", slept.append)
     base = RunRequest("waffleiron", str(_split_with_tune_part(tmp_path)), tmp_path,
                       tmp_path / "r", variant="ci", progress=False)  # fmt: skip
-    with pytest.raises(HarnessError, match=r"optim.lr=0.01: another process is training"):
-        tune(base, parse_grid("optim.lr=0.01,0.03"))
-    assert not list((tmp_path / "r").rglob("*.json"))  # no tuning file written
+    result = tune(base, parse_grid("optim.lr=0.01,0.03"))
+    assert fake == [0.03, 0.01]  # 0.03 while 0.01 was held, then 0.01 at the third look
+    assert slept == [sharing.BUSY_POLL_SECONDS] * 2
+    assert [p["miou"] for p in result["points"]] == [5.0, 4.0]
+    assert result["choice"] == {"optim.lr": "0.01"}
 
 
 def test_with_several_seeds_a_point_scores_their_mean(tmp_path, monkeypatch):

@@ -10,7 +10,6 @@ trains one, so finished runs are skipped and a second call only renders.
 from __future__ import annotations
 
 import math
-import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -31,7 +30,8 @@ from harness.report.curve import CurveSpec, write_curve
 from harness.run.identity import derive_variant
 from harness.run.provenance import require_clean_tree
 from harness.run.records import load_records
-from harness.run.runner import RunRequest, budgeted, data_root, run_repeats
+from harness.run.runner import RunRequest, budgeted, data_root
+from harness.run.sharing import run_all
 from harness.train.method import get_method, resolve_config
 from harness.variants import DEFAULT_VARIANT, variant_overrides
 
@@ -149,32 +149,15 @@ def _curve_run(
     return CurveRun(method_name, split.subset, overrides, variant, config.train.batch_size)
 
 
-BUSY_POLL_SECONDS = 10.0  # between looks at runs another process trains
-
-
-def _busy(outcomes) -> bool:
-    return any(o.status == "busy" for o in outcomes)
-
-
 def run_curve(
     request: CurveRequest, spec: CurveSpec, runs: list[CurveRun], root: Path, out: Path,
     on_outcome=None, choose=(),
 ) -> list[Path]:  # fmt: skip
     """Train what the curve's `runs` (plan_curve's) are missing, smallest subsets first,
-    then write the curve `spec` into `out`."""
+    then write the curve `spec` into `out`. Runs another process holds (a second curve
+    sharing them) are waited for rather than drawn without."""
     require_clean_tree(request.allow_dirty)
-    waiting = []
-    for run in runs:
-        repeats = request.run_request(run.method, root, run.subset, run.overrides)
-        if _busy(run_repeats(repeats, on_outcome)):
-            waiting.append(repeats)
-    # Runs another process holds (a second curve sharing them, as two `harness run`s share
-    # theirs through the run locks): wait for their records rather than draw without them; a
-    # holder that died leaves a stale lock, which the next try takes over and trains.
-    while waiting:
-        time.sleep(BUSY_POLL_SECONDS)
-        quiet = None if on_outcome is None else (lambda o: o.status != "busy" and on_outcome(o))
-        waiting = [r for r in waiting if _busy(run_repeats(r, quiet))]
+    run_all([request.run_request(r.method, root, r.subset, r.overrides) for r in runs], on_outcome)
     records = load_records(request.results)
     if not records:
         raise HarnessError(f"{request.results}: no finished runs after the curve")

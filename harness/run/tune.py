@@ -22,9 +22,10 @@ import yaml
 from harness import atomic
 from harness.config import SELECTION_PART, TUNING_PART
 from harness.data.splits import load_split, split_files
-from harness.errors import ConfigError, HarnessError
+from harness.errors import ConfigError
 from harness.report.convention import scores_miou
-from harness.run.runner import RunRequest, budgeted, run_repeats, with_family_budget
+from harness.run.runner import RunRequest, budgeted, with_family_budget
+from harness.run.sharing import run_all
 from harness.run.tuning import TUNING_FOLDER, tuning_file
 from harness.train.method import get_method, resolve_config
 from harness.train.optimisation import TrainingDiverged
@@ -143,9 +144,14 @@ def beyond_edge(points: list[dict]) -> str | None:
     return text if past and float(text) not in numbers else None
 
 
-def _score(outcome) -> float:
-    record = json.loads((outcome.folder / "record.json").read_text())
-    return scores_miou(record["parts"][SELECTION_PART], record["classes"])
+def _scored(value: str, assignments: list[str], outcomes, results: Path) -> dict:
+    """A point of the tuning file: its seeds' tuning mIoUs and their mean, which chooses."""
+    records = [json.loads((o.folder / "record.json").read_text()) for o in outcomes]
+    mious = [scores_miou(r["parts"][SELECTION_PART], r["classes"]) for r in records]
+    return {"value": value, "assignments": assignments,
+            "miou": round(sum(mious) / len(mious), 4),  # the mean over the seeds
+            "mious": [round(m, 4) for m in mious], "seeds": [o.seed for o in outcomes],
+            "records": [str(o.folder.relative_to(results)) for o in outcomes]}  # fmt: skip
 
 
 def tune(base: RunRequest, grid: Grid, on_outcome=None, extend: int = 0, seeds: int = 1) -> dict:
@@ -161,37 +167,24 @@ def tune(base: RunRequest, grid: Grid, on_outcome=None, extend: int = 0, seeds: 
     folder = base.results / TUNING_FOLDER
     split = load_split(base.split).name
     path = tuning_split_file(base.split, folder)
-    requests, points, refused = _grid_requests(base, grid, path), [], None
-    while requests:
-        value, assignments, request = requests.pop(0)
+    requests, refused = _grid_requests(base, grid, path), None
+    # The grid's points at once: those another process trains (a second tune of the same
+    # grid) are waited for while this one trains the rest.
+    found = run_all([request for _, _, request in requests], on_outcome)
+    points = [_scored(value, assignments, outcomes, base.results)
+              for (value, assignments, _), outcomes in zip(requests, found)]  # fmt: skip
+    while len(points) < len(grid.values) + extend and (beyond := beyond_edge(points)):
         try:
-            outcomes = run_repeats(request, on_outcome)
-        except TrainingDiverged as error:
-            if len(points) < len(grid.values):  # a grid point: the grid is the user's
-                raise
-            refused = f"{grid.key}={value}: {error}"  # past the edge: the extension ends
+            value, assignments, request = _point(base, grid.key, beyond, _flat_schedule(base), path)
+        except ConfigError as error:  # e.g. a rate below the schedule's final one
+            refused = f"{grid.key}={beyond}: {error}"
             break
-        for outcome in outcomes:
-            if outcome.status == "busy":  # its record is another process's to write
-                raise HarnessError(
-                    f"{grid.key}={value}: another process is training this point "
-                    f"({outcome.note}); run `harness tune` again once it has finished"
-                )
-        mious = [_score(o) for o in outcomes]
-        points.append({"value": value, "assignments": assignments,
-                       "miou": round(sum(mious) / len(mious), 4),  # the mean over the seeds
-                       "mious": [round(m, 4) for m in mious], "seeds": [o.seed for o in outcomes],
-                       "records": [str(o.folder.relative_to(base.results)) for o in outcomes]})  # fmt: skip
-        beyond = (
-            beyond_edge(points)
-            if not requests and len(points) < len(grid.values) + extend
-            else None
-        )
-        if beyond is not None:
-            try:
-                requests.append(_point(base, grid.key, beyond, _flat_schedule(base), path))
-            except ConfigError as error:  # e.g. a rate below the schedule's final one
-                refused = f"{grid.key}={beyond}: {error}"
+        try:
+            [outcomes] = run_all([request], on_outcome)
+        except TrainingDiverged as error:  # past the edge: the extension ends
+            refused = f"{grid.key}={value}: {error}"
+            break
+        points.append(_scored(value, assignments, outcomes, base.results))
     best = max(points, key=lambda p: p["miou"])  # max keeps the first of equals
     result = {
         "method": base.method, "split": split, "variant": base.variant or DEFAULT_VARIANT,
