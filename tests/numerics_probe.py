@@ -1,8 +1,9 @@
 """What the numerics of a process make of the toy data, as one SHA-256 (tests/test_numerics.py).
 
 Run as `python -m tests.numerics_probe SPLIT ROOT SCANS [--train] [--methods A,B] [--threads N]
-[--set KEY=VALUE ...]` with the environment to probe (`--threads`: torch's count instead of the
-mode's; `--set`: overrides of each method's recipe for the split). It pins the numerics
+[--set KEY=VALUE ...] [+ SPLIT ROOT SCANS ...]` with the environment to probe (`--threads`:
+torch's count instead of the mode's; `--set`: overrides of each method's recipe for the split;
+each probe after a `+` in the same process, a digest a line: a process's imports cost 5 s). It pins the numerics
 as the `harness` command does (before numpy, torch or numba load), then hashes, for every
 method that the harness trains, the evaluation samples of the first toy scans (each method's
 projections: arctan2, arcsin, log, numba kernels) and the loss and gradients of one training
@@ -101,6 +102,18 @@ def _arguments(argv: list[str]) -> dict:
     return vars(parser.parse_args(argv))
 
 
+def _jobs(argv: list[str]) -> list[list[str]]:
+    """The probes' arguments, split at each `+`."""
+    jobs = [[]]
+    for arg in argv:
+        if arg == "+":
+            jobs.append([])
+        else:
+            jobs[-1].append(arg)
+    return jobs
+
+
 if __name__ == "__main__":
     numerics.pin_environment()
-    print(probe(**_arguments(sys.argv[1:])))
+    for job in _jobs(sys.argv[1:]):
+        print(probe(**_arguments(job)), flush=True)

@@ -153,14 +153,18 @@ AVX2_MACHINE = {
 }
 
 
-def _probe(args, **env):
+def _probe(*jobs, **env) -> list[str]:
+    """Each job's digest, all probed in one process under `env` (tests/numerics_probe.py)."""
+    args = [arg for job in jobs for arg in ("+", *job)][1:]
     done = subprocess.run(
         [sys.executable, "-m", "tests.numerics_probe", *args], capture_output=True, text=True,
         env=dict({k: v for k, v in os.environ.items() if k != "HARNESS_NUMERICS"}, **env),
         timeout=300,
     )  # fmt: skip
     assert done.returncode == 0, done.stderr[-2000:]
-    return done.stdout.strip()
+    digests = done.stdout.split()
+    assert len(digests) == len(jobs), done.stdout
+    return digests
 
 
 @pytest.mark.skipif(isa_class() not in ("avx512", "amx"), reason="needs a CPU above AVX2")
@@ -173,11 +177,10 @@ def test_portable_numerics_equal_those_of_an_avx2_machine(toy_root, shared_data)
     if not root.is_dir():
         pytest.skip("../shared/data/pandaset-002 is not present")
     real = ["pandaset_002", str(root), "3"]
-    portable = _probe(real)
-    assert _probe(real, **AVX2_MACHINE) == portable
-    assert _probe(real, HARNESS_NUMERICS="native") != portable
     toy = ["toy", str(toy_root), "2", "--train"]
-    assert _probe(toy, **AVX2_MACHINE) == _probe(toy)
+    portable = _probe(real, toy)
+    assert _probe(real, toy, **AVX2_MACHINE) == portable
+    assert _probe(real, HARNESS_NUMERICS="native") != portable[:1]
 
 
 # The operations that split their sums by thread count between 1 and 2 threads at the toy
@@ -186,6 +189,20 @@ def test_portable_numerics_equal_those_of_an_avx2_machine(toy_root, shared_data)
 # FRNet also BatchNorm over point rows and channels-last maps, and MKL's long weight-gradient
 # products. The portable mode fixes the count at 2, so their records still repeat.
 THREAD_DEPENDENT = "oneDNN 1x1 convolutions and 3x3 weight gradients, BatchNorm over rows"
+THREAD_METHODS = ("3pnet", "frnet", "cenet")
+
+
+@pytest.fixture(scope="module")
+def steps_by_threads(toy_root) -> dict[int, dict[str, str]]:
+    """threads -> method -> its toy step's digest: one probe process per thread count, each
+    method its own probe (one process per method and count paid 5 s of imports each)."""
+    steps = [["toy", str(toy_root), "2", "--train", "--methods", m] for m in THREAD_METHODS]
+    return {
+        threads: dict(
+            zip(THREAD_METHODS, _probe(*[[*s, "--threads", str(threads)] for s in steps]))
+        )
+        for threads in (1, 2)
+    }
 
 
 @pytest.mark.parametrize(
@@ -196,11 +213,10 @@ THREAD_DEPENDENT = "oneDNN 1x1 convolutions and 3x3 weight gradients, BatchNorm 
         pytest.param("cenet", marks=pytest.mark.xfail(reason=THREAD_DEPENDENT, strict=True)),
     ],
 )
-def test_one_training_step_is_the_same_at_1_and_2_threads(method, toy_root):
+def test_one_training_step_is_the_same_at_1_and_2_threads(method, steps_by_threads):
     """Loss and every gradient of one toy training step, in the portable mode, as bytes. strict
     xfail: once FRNet's or CENet's step repeats at both counts, this reports it."""
-    step = ["toy", str(toy_root), "2", "--train", "--methods", method]
-    assert _probe([*step, "--threads", "1"]) == _probe([*step, "--threads", "2"])
+    assert steps_by_threads[1][method] == steps_by_threads[2][method]
 
 
 @pytest.mark.xdist_group("two_rank_runs")  # its two torch threads must race to show the fault
@@ -215,7 +231,7 @@ def test_a_2dpass_training_step_repeats_in_another_process(shared_data):
         pytest.skip("../shared/data/pandaset-002 is not present")
     step = ["pandaset_002", str(root), "2", "--train", "--methods", "2dpass"]
     step += ["--set", "model.channels=8"]
-    assert _probe(step) == _probe(step)
+    assert _probe(step) == _probe(step)  # two processes: one probe each
 
 
 RACY_PLUGIN = {

@@ -154,13 +154,14 @@ def test_network_input_equals_their_dataset(checkout, cases, name):
 
 
 def _twins(checkout, image):
-    """Ours with random weights and BatchNorm statistics from one pass over `image`, the
-    authors' model with the same weights; both in eval mode."""
+    """Ours with random weights and BatchNorm statistics from one pass over the first quarter
+    of `image`'s columns (the same scan's statistics for a quarter of a full-size forward's
+    7 s), the authors' model with the same weights; both in eval mode."""
     torch.manual_seed(0)
     ours = CENetNetwork(5, KITTI_OUTPUTS)
     ours.train()
     with torch.no_grad():
-        ours(image)
+        ours(image[..., : image.shape[-1] // 4])
     official = build_official_cenet(checkout, KITTI_OUTPUTS, True, (3, 4, 6, 3), "hardswish")
     official.model.load_state_dict(ours.state_dict())
     return ours.eval(), official.eval()

@@ -55,9 +55,15 @@ def _recording_worker(rank, toy_root, folder, cache, port, stop, phase):
 def record_two_rank_runs(toy_root: Path, base: Path) -> Path:
     """base/whole: one uninterrupted run (phase 0); base/cut: stopped after epoch 1 (phase 0),
     then resumed (phase 1)."""
-    from torch.multiprocessing import spawn
+    import multiprocessing
+
+    from torch.multiprocessing import start_processes
 
     from harness.run.launch import free_port
+
+    # Every rank forked from one server that has imported this module (torch, the harness)
+    # and run nothing: spawned, each of the six ranks paid those imports itself (4 s each).
+    multiprocessing.set_forkserver_preload([__name__])
 
     cache = base / "cache"
     # One run in this process first: it compiles the numba kernels into the on-disk cache,
@@ -68,6 +74,6 @@ def record_two_rank_runs(toy_root: Path, base: Path) -> Path:
         folder = base / name
         folder.mkdir()
         for phase, stop in enumerate(stops):
-            spawn(_recording_worker, nprocs=2, join=True,
-                  args=(toy_root, folder, cache, free_port(), stop, phase))  # fmt: skip
+            start_processes(_recording_worker, nprocs=2, join=True, start_method="forkserver",
+                            args=(toy_root, folder, cache, free_port(), stop, phase))  # fmt: skip
     return base
