@@ -124,11 +124,17 @@ def _rank_worker(rank, toy_root, folder, port):
 # a fresh-clone CI run, 2026-12-24 (both pick ports by free_port, which can meet).
 @pytest.mark.xdist_group("two_rank_runs")
 def test_two_gloo_ranks_with_sync_batchnorm_compute_the_whole_batch(toy_root, tmp_path):
-    from torch.multiprocessing import spawn
+    import multiprocessing
+
+    from torch.multiprocessing import start_processes
 
     from harness.run.launch import free_port
 
-    ranks = spawn(_rank_worker, args=(toy_root, tmp_path, free_port()), nprocs=2, join=False)
+    # Forked from a server that has imported torch and the harness and run nothing (as
+    # tests/two_ranks.py's ranks, whose server it shares where that one started first).
+    multiprocessing.set_forkserver_preload([__name__])
+    ranks = start_processes(_rank_worker, args=(toy_root, tmp_path, free_port()), nprocs=2,
+                            join=False, start_method="forkserver")  # fmt: skip
     deadline = time.monotonic() + RANK_DEADLINE_S
     while not ranks.join(timeout=5):  # raises where a rank failed
         if time.monotonic() > deadline:  # a rank stuck (a collective the other never joins)
