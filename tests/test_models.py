@@ -160,13 +160,20 @@ def test_model_follows_the_input_device_and_dtype(toy_root):
     assert out.dtype == torch.float64 and np.isfinite(out.numpy()).all()
 
 
+@pytest.mark.parametrize("kept", [True, False], ids=["hidden rows kept", "recomputed"])
 @pytest.mark.parametrize("mode", ["train", "features with gradient", "eval"])
-def test_neighbourhood_branch_equals_the_module_stack_applied_channel_first(mode):
+def test_neighbourhood_branch_equals_the_module_stack_applied_channel_first(
+    mode, kept, monkeypatch
+):
     """The point-major branch against the official order of operations: the nn.Sequential
     run as convolutions on B x C x K x N, then the max over K. Outputs, gradients (of the
     features too, where they have one) and the BatchNorm running estimates must agree (two
-    samples, own neighbours; the norms' weights, biases and running estimates random)."""
+    samples, own neighbours; the norms' weights, biases and running estimates random),
+    with backward reading the hidden rows kept from forward and recomputing them."""
+    from methods.waffleiron import layers
     from methods.waffleiron.layers import Embedding
+
+    monkeypatch.setattr(layers, "KEPT_HIDDEN_BYTES", 2**40 if kept else 0)
 
     torch.manual_seed(0)
     batch, points, k = 2, 40, 4
@@ -359,3 +366,22 @@ def test_synchronised_asks_for_a_sync_norm_in_training_beside_other_ranks(monkey
     assert synchronised(sync)
     assert not synchronised(sync.eval())
     assert not synchronised(torch.nn.BatchNorm1d(4))
+
+
+def test_kept_hidden_rows_give_the_recomputed_gradients_bit_for_bit(monkeypatch):
+    """Backward reading the hidden rows forward kept must give what recomputing them gives,
+    in float32 and across several chunks (the records of a run may not depend on it)."""
+    from methods.waffleiron import layers
+
+    k, points = 16, layers.NEIGHBOURHOOD_CHUNK * 2 + 100
+    results = []
+    for limit in (0, 2**40):
+        monkeypatch.setattr(layers, "KEPT_HIDDEN_BYTES", limit)
+        generator = torch.Generator().manual_seed(1)
+        d = torch.randn(points * k, 5, generator=generator)
+        weights = [torch.randn(shape, generator=generator).requires_grad_()
+                   for shape in ((32, 5), (32,), (32, 32))]  # fmt: skip
+        out = layers._ChunkedNeighbourhoodMax.apply(d, *weights, k)
+        (out * torch.randn(out.shape, generator=generator)).sum().backward()
+        results.append([out] + [w.grad for w in weights])
+    assert all(torch.equal(a, b) for a, b in zip(*results))

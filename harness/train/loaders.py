@@ -40,7 +40,15 @@ def loader_options(config: RunConfig, device: torch.device, training: bool) -> d
     if workers:
         warm_up()  # the workers fork with the compiled preprocessing loops in them
         release_before_fork()
-    return {
+    options = {
         "num_workers": workers,
         "worker_init_fn": functools.partial(_worker_init, lowest_priority=device.type == "cpu"),
     }
+    if workers and training and device.type == "cpu":
+        # The lowest-priority worker runs mostly while the model waits (validation's
+        # in-process loading, checkpoints): there it may fill a whole toy epoch ahead.
+        options["prefetch_factor"] = CPU_TRAINING_PREFETCH
+    return options
+
+
+CPU_TRAINING_PREFETCH = 8  # batches a worker prepares ahead beside a CPU model (torch: 2)

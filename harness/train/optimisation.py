@@ -103,8 +103,11 @@ class Optimisation:
             optimizer = torch.optim.SGD(model.parameters(), lr=o.lr, momentum=o.momentum,
                                         nesterov=o.nesterov, weight_decay=o.weight_decay)  # fmt: skip
         else:
+            # foreach: torch's default on a GPU, and on a CPU the same operations in the same
+            # order on each parameter (equal weights and state, bit for bit), without a
+            # Python loop of ten tensor calls per parameter (toy 3PNet: 110 parameters).
             optimizer = torch.optim.AdamW(
-                model.parameters(), lr=o.lr, weight_decay=o.weight_decay, eps=o.eps
+                model.parameters(), lr=o.lr, weight_decay=o.weight_decay, eps=o.eps, foreach=True
             )
         total_steps = planned_steps(config, steps_per_epoch)
         warmup_steps = int(round(config.optim.warmup_epochs * steps_per_epoch))

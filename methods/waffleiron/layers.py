@@ -287,6 +287,9 @@ def neighbourhood_max(
 
 
 NEIGHBOURHOOD_CHUNK = 2048  # points per chunk: its M*K x C hidden rows stay in cache
+# Hidden rows up to this size are kept for backward, not recomputed: a toy step's 54 MB
+# (26 k points, K = 16, C = 32); a real frame's (70 k points, C = 64: 290 MB) are not.
+KEPT_HIDDEN_BYTES = 64 * 2**20
 
 
 def _chunks(points: int):
@@ -300,11 +303,15 @@ def _hidden(d, weight_in, bias):
     return linear(d, weight_in, bias).relu_()
 
 
-def _neighbourhood_forward(d, weight_in, bias, weight_out, k, with_indices):
+def _neighbourhood_forward(d, weight_in, bias, weight_out, k, with_indices, kept=None):
+    """(maxima, arg-maxima or None); each chunk's hidden rows are appended to `kept`
+    where it is a list."""
     points = d.shape[0] // k
     values, indices = [], []
     for start, end in _chunks(points):
         hidden = _hidden(d[start * k : end * k], weight_in, bias)
+        if kept is not None:
+            kept.append(hidden)
         out = linear(hidden, weight_out).view(end - start, k, -1)
         if with_indices and _compiled_max(out, k):
             best, index = max_over_neighbours(out)
@@ -325,7 +332,9 @@ class _ChunkedNeighbourhoodMax(torch.autograd.Function):
     Autograd would store the M*K x C hidden rows (K times the size of a feature map) and
     run every pass over them in memory; here a chunk's rows are made, used and dropped
     while in cache, and backward recomputes them (the cheap C_in -> C product) from d.
-    Only d and the arg-max of each output are kept. The gradient of the max goes to the
+    Only d and the arg-max of each output are kept, and the hidden rows themselves where
+    they are small (`KEPT_HIDDEN_BYTES`: the toy scans'), which saves backward its
+    recomputation and gives it the same rows, bit for bit. The gradient of the max goes to the
     arg-max (ties have equal inputs, so the weight gradients equal an even split's).
     The thin product of backward is taken as d^T g (C_in x C), not g^T d: on a CPU that
     is several times faster. On a CPU the arg-max and the max's backward run compiled
@@ -335,8 +344,10 @@ class _ChunkedNeighbourhoodMax(torch.autograd.Function):
     @staticmethod
     @autocast_forward()
     def forward(ctx, d, weight_in, bias, weight_out, k):
-        values, indices = _neighbourhood_forward(d, weight_in, bias, weight_out, k, True)
-        ctx.save_for_backward(d, weight_in, bias, weight_out, indices)
+        small = d.shape[0] * weight_in.shape[0] * d.element_size() <= KEPT_HIDDEN_BYTES
+        kept = [] if small else None
+        values, indices = _neighbourhood_forward(d, weight_in, bias, weight_out, k, True, kept)
+        ctx.save_for_backward(d, weight_in, bias, weight_out, indices, *(kept or ()))
         ctx.k = k
         return values
 
@@ -344,7 +355,7 @@ class _ChunkedNeighbourhoodMax(torch.autograd.Function):
     @once_differentiable
     @autocast_backward
     def backward(ctx, grad):
-        d, weight_in, bias, weight_out, indices = ctx.saved_tensors
+        d, weight_in, bias, weight_out, indices, *kept = ctx.saved_tensors
         k = ctx.k
         grad = grad.contiguous()
         grad_d = torch.empty_like(d) if ctx.needs_input_grad[0] else None
@@ -353,9 +364,9 @@ class _ChunkedNeighbourhoodMax(torch.autograd.Function):
         grad_bias = weight_in.new_zeros(weight_in.shape[0], dtype=dtype)
         sums = None  # the compiled loops' fp64 sum over every point, where they run
         grad_out = weight_out.new_zeros(weight_out.shape, dtype=dtype)
-        for start, end in _chunks(d.shape[0] // k):
+        for number, (start, end) in enumerate(_chunks(d.shape[0] // k)):
             chunk = d[start * k : end * k]
-            hidden = _hidden(chunk, weight_in, bias)
+            hidden = kept[number] if kept else _hidden(chunk, weight_in, bias)
             g = grad[start:end]
             if _compiled_max(hidden, k):
                 sums = np.zeros(weight_out.shape) if sums is None else sums
