@@ -72,8 +72,11 @@ TILE_GUESS = 1.3
 # the order, or points in no order at all) stops gathering and has its rows searched one by
 # one instead (the real frame's tiles gather 146 candidates on average; 20,000 points in
 # random order took 1.8x the query-by-query search's time with caps of 256 and 2,048,
-# 1.07x with these).
-TILE_COLUMNS = 100
+# 1.07x with 100 and 1,024). Since the gathering stops at the candidates' cap, 256
+# columns: the sparse far tiles (a reach of metres) gather instead of each row walking
+# its rings (real frame: the tiled search 0.95x, one thread; 20,000 points in random
+# order 1.08x, copies 1.1x; 1,024 columns 0.94x, but 1.17x and 1.8x).
+TILE_COLUMNS = 256
 TILE_CANDIDATES = 1024
 # The searches split their rows into runs of RUN_ROWS consecutive rows (the count of rows
 # alone fixes them), each searched as a cloud of its own would be (a run's first tile
@@ -632,6 +635,8 @@ def _tiled_search(points, xyz, band, index, start, nx, ny, low, cell, inverse, b
         tiled = (x1 - x0 + 1) * (y1 - y0 + 1) <= TILE_COLUMNS
         for x in range(x0, x1 + 1 if tiled else x0):  # none if the box spans too many
             for y in range(y0, y1 + 1):
+                if c > TILE_CANDIDATES:
+                    break  # no tile: the columns left need not be read
                 j, stop = start[x * ny + y], start[x * ny + y + 1]
                 if stop - j > TALL:
                     j = _first_band(band, j, stop, bottom)
