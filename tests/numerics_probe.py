@@ -3,11 +3,11 @@
 Run as `python -m tests.numerics_probe SPLIT ROOT SCANS [--train] [--methods A,B] [--threads N]
 [--set KEY=VALUE ...] [+ SPLIT ROOT SCANS ...]` with the environment to probe (`--threads`:
 torch's count instead of the mode's; `--set`: overrides of each method's recipe for the split;
-each probe after a `+` in the same process, a digest a line: a process's imports cost 5 s). It pins the numerics
-as the `harness` command does (before numpy, torch or numba load), then hashes, for every
-method that the harness trains, the evaluation samples of the first toy scans (each method's
-projections: arctan2, arcsin, log, numba kernels) and the loss and gradients of one training
-step of its tiny model on them (torch's and oneDNN's kernels). Equal digests mean the same
+each probe after a `+` in the same process, a digest a line: a process's imports cost 5 s).
+It pins the numerics as the `harness` command does (before numpy, torch or numba load), then
+hashes, for every method that the harness trains, the evaluation samples of the first toy
+scans (each method's projections: arctan2, arcsin, log, numba kernels) and the loss and
+gradients of one training step of its tiny model on them (torch's and oneDNN's kernels). Equal digests mean the same
 bytes everywhere a confusion matrix comes from.
 """
 
