@@ -375,13 +375,14 @@ def test_kept_hidden_rows_give_the_recomputed_gradients_bit_for_bit(monkeypatch)
 
     k, points = 16, layers.NEIGHBOURHOOD_CHUNK * 2 + 100
     results = []
-    for limit in (0, 2**40):
+    for limit, saved in ((0, 5), (2**40, 5 + 3)):  # three chunks' rows kept beside the five
         monkeypatch.setattr(layers, "KEPT_HIDDEN_BYTES", limit)
         generator = torch.Generator().manual_seed(1)
-        d = torch.randn(points * k, 5, generator=generator)
+        d = torch.randn(points * k, 5, generator=generator).requires_grad_()
         weights = [torch.randn(shape, generator=generator).requires_grad_()
                    for shape in ((32, 5), (32,), (32, 32))]  # fmt: skip
         out = layers._ChunkedNeighbourhoodMax.apply(d, *weights, k)
+        assert len(out.grad_fn.saved_tensors) == saved  # the path this round is meant to take
         (out * torch.randn(out.shape, generator=generator)).sum().backward()
-        results.append([out] + [w.grad for w in weights])
+        results.append([out, d.grad] + [w.grad for w in weights])
     assert all(torch.equal(a, b) for a, b in zip(*results))

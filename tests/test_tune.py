@@ -189,7 +189,8 @@ def _fake_training(monkeypatch, score):
             part = {"class_flags": {"a": {"in_train": True}}, "iou": {"a": iou}}
             record = {"parts": {"val": part}, "classes": ["a"]}
             (folder / "record.json").write_text(json.dumps(record))
-            outcomes.append(SimpleNamespace(folder=folder, seed=7 + repeat, status="run", note=""))
+            outcomes.append(SimpleNamespace(repeat=repeat, folder=folder, seed=7 + repeat,
+                                            status="run", note=""))  # fmt: skip
         return outcomes
 
     monkeypatch.setattr(sharing, "run_repeats", run_repeats)
@@ -287,7 +288,7 @@ def test_a_point_another_process_holds_is_waited_for_while_the_others_train(tmp_
     def held(request, on_outcome=None):
         if "optim.lr=0.01" in request.overrides and looks["0.01"] < 2:
             looks["0.01"] += 1
-            return [SimpleNamespace(folder=tmp_path / "held", seed=7, status="busy",
+            return [SimpleNamespace(repeat=0, folder=tmp_path / "held", seed=7, status="busy",
                                     note="held by someone pid 1")]  # fmt: skip
         return trains(request, on_outcome)
 

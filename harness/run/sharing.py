@@ -11,19 +11,35 @@ from harness.run.runner import RepeatOutcome, RunRequest, run_repeats
 BUSY_POLL_SECONDS = 10.0  # between looks at runs another process trains
 
 
-def _busy(outcomes: list[RepeatOutcome]) -> bool:
-    return any(o.status == "busy" for o in outcomes)
+def _held(outcomes: list[RepeatOutcome]) -> set[int]:
+    return {o.repeat for o in outcomes if o.status == "busy"}
 
 
 def run_all(requests: list[RunRequest], on_outcome=None) -> list[list[RepeatOutcome]]:
     """run_repeats of each request in turn, then of those another process held, every
     BUSY_POLL_SECONDS until none is held (a holder that died leaves a stale lock, which the
-    next try takes over and trains); each request's final outcomes, in order. `on_outcome`
-    hears of each outcome, but of a held one only the first time."""
+    next try takes over and trains; a live one is waited for as long as it trains); each
+    request's final outcomes, in order. `on_outcome` hears of each repeat's first outcome,
+    and of a held repeat again once it is no longer held."""
     outcomes = [run_repeats(request, on_outcome) for request in requests]
-    quiet = None if on_outcome is None else (lambda o: o.status != "busy" and on_outcome(o))
-    while waiting := [i for i, found in enumerate(outcomes) if _busy(found)]:
+    held = [_held(found) for found in outcomes]
+    while any(held):
         time.sleep(BUSY_POLL_SECONDS)
-        for i in waiting:
-            outcomes[i] = run_repeats(requests[i], quiet)
+        for i, repeats in enumerate(held):
+            if repeats:
+                outcomes[i] = run_repeats(requests[i], _freed(on_outcome, repeats))
+                held[i] = _held(outcomes[i])
     return outcomes
+
+
+def _freed(on_outcome, repeats: set[int]):
+    """`on_outcome` for the outcomes of `repeats` that are no longer held (the others were
+    reported before), None where there is none."""
+    if on_outcome is None:
+        return None
+
+    def report(outcome: RepeatOutcome) -> None:
+        if outcome.repeat in repeats and outcome.status != "busy":
+            on_outcome(outcome)
+
+    return report
