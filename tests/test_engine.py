@@ -503,3 +503,32 @@ def test_the_optimiser_is_the_recipes_choice():
         _setup(["optim.optimizer=lamb"])
     with pytest.raises(ConfigError, match="optim.nesterov: Nesterov's method needs optim.momentum"):
         _setup(["optim.optimizer=sgd", "optim.nesterov=true", "optim.momentum=0"])
+
+
+def test_adamw_over_all_parameters_at_once_steps_as_parameter_by_parameter_bit_for_bit():
+    """The harness's AdamW takes its steps over all parameters at once (foreach); torch's
+    per-parameter loop (what a checkpoint saved before that resumes on, its groups holding
+    foreach=None) is the reference: 50 steps of warm-up + cosine with weight decay, equal
+    weights, moments and rates."""
+    _, _, config = _setup(["optim.weight_decay=0.05", "optim.warmup_epochs=1", "train.epochs=5"])
+    runs = []
+    for foreach in (True, False):
+        torch.manual_seed(0)
+        model = torch.nn.Sequential(torch.nn.Linear(6, 16), torch.nn.LayerNorm(16),
+                                    torch.nn.GELU(), torch.nn.Linear(16, 3))  # fmt: skip
+        before = [p.detach().clone() for p in model.parameters()]
+        optimisation = Optimisation.create(model, config, 10, torch.device("cpu"))
+        assert optimisation.optimizer.defaults["foreach"] is True
+        for group in optimisation.optimizer.param_groups:
+            group["foreach"] = foreach
+        data, lrs = torch.Generator().manual_seed(1), []
+        for _ in range(50):
+            lrs.append(optimisation.lr)
+            optimisation.step(model(torch.randn(8, 6, generator=data)).square().mean())
+        moments = [s[key] for s in optimisation.optimizer.state.values()
+                   for key in ("exp_avg", "exp_avg_sq")]  # fmt: skip
+        runs.append((list(model.parameters()), moments, lrs))
+    (weights, moments, lrs), (weights_ref, moments_ref, lrs_ref) = runs
+    assert lrs == lrs_ref and lrs[0] == 0.0 and max(lrs) == config.optim.lr
+    assert not any(torch.equal(w, b) for w, b in zip(weights, before))  # the steps moved them
+    assert all(torch.equal(a, b) for a, b in zip(weights + moments, weights_ref + moments_ref))

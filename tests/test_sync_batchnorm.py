@@ -90,6 +90,10 @@ def _rank_worker(rank, toy_root, folder, port):
     import harness.train.engine as engine
     from harness.train.distributed import Distributed, init_distributed_from_env
 
+    from .two_ranks import check_one_checkout
+
+    check_one_checkout()
+
     os.environ.update({"RANK": str(rank), "LOCAL_RANK": str(rank), "WORLD_SIZE": "2",
                        "MASTER_ADDR": "127.0.0.1", "MASTER_PORT": str(port)})  # fmt: skip
     init_distributed_from_env("cpu")

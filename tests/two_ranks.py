@@ -18,11 +18,25 @@ from methods.waffleiron.layers import DropPath
 from .test_engine import _train
 
 
+def check_one_checkout() -> None:
+    """Refuse a rank whose harness is another checkout's than these tests': Python 3.11's
+    forkserver drops the sys.path it is given and finds modules by PYTHONPATH and the
+    installed package, so a rank could train another checkout's code unnoticed."""
+    import harness
+
+    tests, code = Path(__file__).resolve().parents[1], Path(harness.__file__).resolve().parents[1]
+    if tests != code:
+        raise RuntimeError(f"this rank imported the harness of {code}, the tests are {tests}'s: "
+                           f"put {tests} first on PYTHONPATH")  # fmt: skip
+
+
 def _recording_worker(rank, toy_root, folder, cache, port, stop, phase):
     """One rank of a run: trains (until `stop`), writing the uniform draws behind every
     DropPath mask it made to folder/draws-{rank}-{phase}.npy, and rank 0 the losses of a
     run that finishes to folder/losses.npy."""
     from harness.train.distributed import init_distributed_from_env
+
+    check_one_checkout()
 
     os.environ.update({"RANK": str(rank), "LOCAL_RANK": str(rank), "WORLD_SIZE": "2",
                        "MASTER_ADDR": "127.0.0.1", "MASTER_PORT": str(port)})  # fmt: skip

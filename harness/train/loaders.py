@@ -46,7 +46,8 @@ def loader_options(config: RunConfig, device: torch.device, training: bool) -> d
     }
     if workers and training and device.type == "cpu":
         # The lowest-priority worker runs mostly while the model waits (validation's
-        # in-process loading, checkpoints): there it may fill a whole toy epoch ahead.
+        # in-process loading, checkpoints): there it may prepare that many batches ahead
+        # (a whole toy epoch), in any CPU training.
         options["prefetch_factor"] = CPU_TRAINING_PREFETCH
     return options
 

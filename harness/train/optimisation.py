@@ -105,7 +105,9 @@ class Optimisation:
         else:
             # foreach: torch's default on a GPU, and on a CPU the same operations in the same
             # order on each parameter (equal weights and state, bit for bit), without a
-            # Python loop of ten tensor calls per parameter (toy 3PNet: 110 parameters).
+            # Python loop of ten tensor calls per parameter (toy 3PNet: 110 parameters). A
+            # checkpoint saved before this resumes on that loop (its groups hold foreach=None),
+            # to the same numbers (tests/test_engine.py).
             optimizer = torch.optim.AdamW(
                 model.parameters(), lr=o.lr, weight_decay=o.weight_decay, eps=o.eps, foreach=True
             )

@@ -287,8 +287,9 @@ def neighbourhood_max(
 
 
 NEIGHBOURHOOD_CHUNK = 2048  # points per chunk: its M*K x C hidden rows stay in cache
-# Hidden rows up to this size are kept for backward, not recomputed: a toy step's 54 MB
-# (26 k points, K = 16, C = 32); a real frame's (70 k points, C = 64: 290 MB) are not.
+# Hidden rows up to 64 MiB (32.8 k points at K = 16, C = 32) are kept for backward, not
+# recomputed: a toy step's 54 MB (26 k points); a real frame's (70 k points, C = 64: 290 MB)
+# are not.
 KEPT_HIDDEN_BYTES = 64 * 2**20
 
 
