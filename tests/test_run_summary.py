@@ -78,9 +78,14 @@ def test_the_record_line_numbers_repeats_from_1_as_the_progress_line_does(capsys
         run_cli.print_outcome(
             SimpleNamespace(status=status, repeat=0, seed=7, note=None, folder="f", record=None)
         )
+    run_cli.print_waited_outcome(  # tune's and curve's, which wait for a held run
+        SimpleNamespace(status="busy", repeat=2, seed=9, note="held by u@h pid 5", folder="g")
+    )
     assert capsys.readouterr().out.splitlines() == [
         "repeat 1 (seed 7): already finished, kept as it is -> f",
         "repeat 1 (seed 7): another process is running it, left alone -> f",
+        "repeat 3 (seed 9): another process is running it, waited for (every 10 s; Ctrl-C stops"
+        " the wait, finished runs stay) -> g (held by u@h pid 5)",
     ]
 
 

@@ -6,7 +6,7 @@ import argparse
 from pathlib import Path
 
 from harness.cli.common import add, count, results_folder, writable_out
-from harness.cli.run import print_outcome
+from harness.cli.run import print_waited_outcome
 
 
 def _curve(args) -> int:
@@ -25,7 +25,7 @@ def _curve(args) -> int:
     spec, runs, root = plan_curve(request)  # bad sizes are refused before any folder is made
     out = writable_out(args.out or Path("reports") / f"{Path(args.split).stem}_curve", args.results)
     written = run_curve(
-        request, spec, runs, root, out, on_outcome=print_outcome, choose=args.choose
+        request, spec, runs, root, out, on_outcome=print_waited_outcome, choose=args.choose
     )
     print(
         f"wrote {len(written)} files to {out} (curve.png, curve.md, curve-classes.md, draws.md, .tex beside)"

@@ -8,9 +8,10 @@ from pathlib import Path
 from harness.cli.common import add, count
 
 
-def print_outcome(o) -> None:
+def print_outcome(o, held: str = "left alone") -> None:
     """One line per repeat, numbered from 1 as the progress line counts them (the record's
-    `repeat` field counts from 0)."""
+    `repeat` field counts from 0); `held` says what becomes of a repeat another process
+    holds."""
     number = o.repeat + 1
     if o.status == "finished" and o.record is not None:
         from harness.report.convention import scores_miou
@@ -30,10 +31,19 @@ def print_outcome(o) -> None:
         print(f"repeat {number} (seed {o.seed}): {how}, kept as it is -> {o.folder}", flush=True)
     elif o.status == "busy":
         print(
-            f"repeat {number} (seed {o.seed}): another process is running it, left alone -> {o.folder}"
+            f"repeat {number} (seed {o.seed}): another process is running it, {held} -> {o.folder}"
             + (f" ({o.note})" if o.note else ""),
             flush=True,
         )
+
+
+def print_waited_outcome(o) -> None:
+    """print_outcome for tune and curve, which wait for the runs another process holds
+    (harness/run/sharing.py) and report each again once it is freed."""
+    from harness.run.sharing import BUSY_POLL_SECONDS
+
+    every = f"every {BUSY_POLL_SECONDS:g} s"
+    print_outcome(o, held=f"waited for ({every}; Ctrl-C stops the wait, finished runs stay)")
 
 
 class Progress:

@@ -6,7 +6,7 @@ import sys
 from pathlib import Path
 
 from harness.cli.common import add, results_folder
-from harness.cli.run import print_outcome
+from harness.cli.run import print_waited_outcome
 from harness.errors import ConfigError
 
 
@@ -24,7 +24,9 @@ def _tune(args) -> int:
         base_seed=args.seed, overrides=args.set, device=args.device, progress=not args.quiet,
         variant=args.variant, budget=parse_budget(args.budget) if args.budget else None,
     )  # fmt: skip
-    result = tune(request, grid, on_outcome=print_outcome, extend=args.extend, seeds=args.seeds)
+    result = tune(
+        request, grid, on_outcome=print_waited_outcome, extend=args.extend, seeds=args.seeds
+    )
     listed = ", ".join(f"{p['value']}: {p['miou']:.1f}" for p in result["points"])
     if args.seeds > 1:
         listed += f"; means of {args.seeds} seeds"
