@@ -595,8 +595,7 @@ def _tiled_search(points, xyz, band, index, start, nx, ny, low, cell, inverse, b
                   rings, margin, result, proven, lo, hi):  # fmt: skip
     """Rows lo .. hi (lo a tile's first row); no other rows of `result`, `proven` touched."""
     n, count = result.shape
-    # The tile's candidates, coordinates apart so that their distances vectorise.
-    cx, cy, cz = np.empty(n), np.empty(n), np.empty(n)
+    cx, cy, cz = np.empty(n), np.empty(n), np.empty(n)  # tile candidates, an array a coordinate
     ci = np.empty(n, np.int64)
     cd = np.empty(n)
     within = np.empty(n, np.int64)  # the candidates within a query's bound
@@ -650,9 +649,8 @@ def _tiled_search(points, xyz, band, index, start, nx, ny, low, cell, inverse, b
         for q in range(t0, t1):
             px, py, pz = points[q, 0], points[q, 1], points[q, 2]
             # Every point nearer than `gap` to the query is a candidate, so where `count`
-            # candidates lie within `proof` (the rounding of the borders and distances
-            # allowed for, and strictly nearer: a point outside may tie), they are the
-            # answer.
+            # candidates lie within `proof` (the rounding of borders and distances allowed
+            # for; strictly nearer, as a point outside may tie), they are the answer.
             gap = min(px - left, right - px, py - front, back - py, pz - floor, ceiling - pz)
             done = tiled and gap > slack and _tile_proof(
                 cx, cy, cz, ci, cd, within, c, px, py, pz, (gap - slack) * (gap - slack),
