@@ -1880,9 +1880,14 @@ def test_a_curve_waits_for_the_runs_another_process_holds(toy_root, tmp_path, mo
     assert asked == [4, 8, 4, 4, 4]  # each run once, then the held one until it is not busy
 
 
-def test_a_held_repeat_is_reported_once_held_and_once_freed(tmp_path, monkeypatch):
+@pytest.mark.parametrize("freed, note", [
+    ("finished", ""),  # its holder died: this process took the stale lock over and trained it
+    ("skipped", "finished by another process"),  # its holder finished it
+])  # fmt: skip
+def test_a_held_repeat_is_reported_once_held_and_once_freed(tmp_path, monkeypatch, freed, note):
     """Two seeds, the second held for two looks: what the user hears is repeat 0 finished,
-    repeat 1 held, then repeat 1 finished, each once (not repeat 0 again at every look)."""
+    repeat 1 held, then repeat 1 freed, each once (not repeat 0 again at every look), and
+    who finished it."""
     import harness.run.sharing as sharing
     from harness.run.runner import RepeatOutcome
 
@@ -1891,7 +1896,7 @@ def test_a_held_repeat_is_reported_once_held_and_once_freed(tmp_path, monkeypatc
 
     def run_repeats(request, on_outcome=None):
         looks.append(request)
-        second = "busy" if len(looks) <= 2 else ("finished" if len(looks) == 3 else "skipped")
+        second = "busy" if len(looks) <= 2 else (freed if len(looks) == 3 else "skipped")
         outcomes = [RepeatOutcome(0, 1, "finished" if len(looks) == 1 else "skipped", tmp_path),
                     RepeatOutcome(1, 2, second, tmp_path)]  # fmt: skip
         for outcome in outcomes:
@@ -1901,9 +1906,9 @@ def test_a_held_repeat_is_reported_once_held_and_once_freed(tmp_path, monkeypatc
 
     monkeypatch.setattr(sharing, "run_repeats", run_repeats)
     heard = []
-    [outcomes] = sharing.run_all(["request"], lambda o: heard.append((o.repeat, o.status)))
-    assert len(looks) == 3 and [o.status for o in outcomes] == ["skipped", "finished"]
-    assert heard == [(0, "finished"), (1, "busy"), (1, "finished")]
+    [outcomes] = sharing.run_all(["request"], lambda o: heard.append((o.repeat, o.status, o.note)))
+    assert len(looks) == 3 and [o.status for o in outcomes] == ["skipped", freed]
+    assert heard == [(0, "finished", ""), (1, "busy", ""), (1, freed, note)]
 
 
 @pytest.mark.parametrize("where, message", [

@@ -86,13 +86,13 @@ def _step(model, batch, weights, rows):
     return logits.detach()
 
 
-def _rank_worker(rank, toy_root, folder, port):
+def _rank_worker(rank, toy_root, folder, port, parent):
     import harness.train.engine as engine
     from harness.train.distributed import Distributed, init_distributed_from_env
 
     from .two_ranks import check_one_checkout
 
-    check_one_checkout()
+    check_one_checkout(parent)
 
     os.environ.update({"RANK": str(rank), "LOCAL_RANK": str(rank), "WORLD_SIZE": "2",
                        "MASTER_ADDR": "127.0.0.1", "MASTER_PORT": str(port)})  # fmt: skip
@@ -134,11 +134,13 @@ def test_two_gloo_ranks_with_sync_batchnorm_compute_the_whole_batch(toy_root, tm
 
     from harness.run.launch import free_port
 
+    from .two_ranks import harness_checkout
+
     # Forked from a server that has imported torch and the harness and run nothing (as
     # tests/two_ranks.py's ranks, whose server it shares where that one started first).
     multiprocessing.set_forkserver_preload([__name__])
-    ranks = start_processes(_rank_worker, args=(toy_root, tmp_path, free_port()), nprocs=2,
-                            join=False, start_method="forkserver")  # fmt: skip
+    ranks = start_processes(_rank_worker, nprocs=2, join=False, start_method="forkserver",
+                            args=(toy_root, tmp_path, free_port(), harness_checkout()))  # fmt: skip
     deadline = time.monotonic() + RANK_DEADLINE_S
     while not ranks.join(timeout=5):  # raises where a rank failed
         if time.monotonic() > deadline:  # a rank stuck (a collective the other never joins)

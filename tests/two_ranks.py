@@ -18,25 +18,30 @@ from methods.waffleiron.layers import DropPath
 from .test_engine import _train
 
 
-def check_one_checkout() -> None:
-    """Refuse a rank whose harness is another checkout's than these tests': Python 3.11's
-    forkserver drops the sys.path it is given and finds modules by PYTHONPATH and the
-    installed package, so a rank could train another checkout's code unnoticed."""
+def harness_checkout() -> Path:
+    """The checkout whose harness this process imported."""
     import harness
 
-    tests, code = Path(__file__).resolve().parents[1], Path(harness.__file__).resolve().parents[1]
-    if tests != code:
-        raise RuntimeError(f"this rank imported the harness of {code}, the tests are {tests}'s: "
-                           f"put {tests} first on PYTHONPATH")  # fmt: skip
+    return Path(harness.__file__).resolve().parents[1]
 
 
-def _recording_worker(rank, toy_root, folder, cache, port, stop, phase):
+def check_one_checkout(parent: Path) -> None:
+    """Refuse a rank whose harness is another checkout's than its parent's (`parent`, from
+    harness_checkout there): Python 3.11's forkserver imports the preloaded modules with
+    its own sys.path (PYTHONPATH, the installed package), not the parent's, so a rank could
+    train another checkout's code unnoticed."""
+    if (code := harness_checkout()) != parent:
+        raise RuntimeError(f"this rank imported the harness of {code}, its parent {parent}'s: "
+                           f"put {parent} first on PYTHONPATH")  # fmt: skip
+
+
+def _recording_worker(rank, toy_root, folder, cache, port, stop, phase, parent):
     """One rank of a run: trains (until `stop`), writing the uniform draws behind every
     DropPath mask it made to folder/draws-{rank}-{phase}.npy, and rank 0 the losses of a
     run that finishes to folder/losses.npy."""
     from harness.train.distributed import init_distributed_from_env
 
-    check_one_checkout()
+    check_one_checkout(parent)
 
     os.environ.update({"RANK": str(rank), "LOCAL_RANK": str(rank), "WORLD_SIZE": "2",
                        "MASTER_ADDR": "127.0.0.1", "MASTER_PORT": str(port)})  # fmt: skip
@@ -89,5 +94,6 @@ def record_two_rank_runs(toy_root: Path, base: Path) -> Path:
         folder.mkdir()
         for phase, stop in enumerate(stops):
             start_processes(_recording_worker, nprocs=2, join=True, start_method="forkserver",
-                            args=(toy_root, folder, cache, free_port(), stop, phase))  # fmt: skip
+                            args=(toy_root, folder, cache, free_port(), stop, phase,
+                                  harness_checkout()))  # fmt: skip
     return base

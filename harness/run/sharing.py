@@ -4,6 +4,7 @@ tunes) split the work through the run locks and both end with every record."""
 
 from __future__ import annotations
 
+import dataclasses
 import time
 
 from harness.run.runner import RepeatOutcome, RunRequest, run_repeats
@@ -17,10 +18,11 @@ def _held(outcomes: list[RepeatOutcome]) -> set[int]:
 
 def run_all(requests: list[RunRequest], on_outcome=None) -> list[list[RepeatOutcome]]:
     """run_repeats of each request in turn, then of those another process held, every
-    BUSY_POLL_SECONDS until none is held (a holder that died leaves a stale lock, which the
-    next try takes over and trains; a live one is waited for as long as it trains); each
-    request's final outcomes, in order. `on_outcome` hears of each repeat's first outcome,
-    and of a held repeat again once it is no longer held."""
+    BUSY_POLL_SECONDS until none is held (a holder on this host that died leaves a stale
+    lock, which the next try takes over and trains; a lock of another host is waited for
+    until it is removed, and a live holder as long as it trains); each request's final
+    outcomes, in order. `on_outcome` hears of each repeat's first outcome, and of a held
+    repeat again once it is no longer held."""
     outcomes = [run_repeats(request, on_outcome) for request in requests]
     held = [_held(found) for found in outcomes]
     while any(held):
@@ -40,6 +42,8 @@ def _freed(on_outcome, repeats: set[int]):
 
     def report(outcome: RepeatOutcome) -> None:
         if outcome.repeat in repeats and outcome.status != "busy":
+            if outcome.status == "skipped" and not outcome.note:  # the holder finished it
+                outcome = dataclasses.replace(outcome, note="finished by another process")
             on_outcome(outcome)
 
     return report
