@@ -1911,6 +1911,36 @@ def test_a_held_repeat_is_reported_once_held_and_once_freed(tmp_path, monkeypatc
     assert heard == [(0, "finished", ""), (1, "busy", ""), (1, freed, note)]
 
 
+def test_a_wait_looks_at_the_held_run_without_redoing_the_run_sets_setup(tmp_path, monkeypatch):
+    """While this process holds the lock (alive, this host: held for any other process),
+    the looks only read it; run_repeats, with the run set's setup, runs again only after
+    the lock is released: two calls for four looks."""
+    import harness.run.sharing as sharing
+    from harness.run.locks import RunLock
+    from harness.run.runner import RepeatOutcome
+
+    lock = RunLock(tmp_path / "lock")
+    assert lock.acquire() and lock.in_use()
+    looks = []
+
+    def sleep(seconds):
+        looks.append(seconds)
+        if len(looks) == 4:
+            lock.release()
+
+    calls = []
+
+    def run_repeats(request, on_outcome=None):
+        calls.append(len(looks))
+        return [RepeatOutcome(0, 1, "busy" if lock.held else "skipped", tmp_path)]
+
+    monkeypatch.setattr(sharing.time, "sleep", sleep)
+    monkeypatch.setattr(sharing, "run_repeats", run_repeats)
+    [outcomes] = sharing.run_all(["request"])
+    assert calls == [0, 4] and [o.status for o in outcomes] == ["skipped"]
+    assert not RunLock(tmp_path / "lock").in_use()  # released: free for the others
+
+
 @pytest.mark.parametrize("where, message", [
     ("missing.json", "missing.json: no such file"),
     (".", ": a folder, not a record.json"),

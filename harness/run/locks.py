@@ -66,6 +66,12 @@ class RunLock:
         finally:
             draft.unlink(missing_ok=True)
 
+    def in_use(self) -> bool:
+        """Whether acquire() would refuse the lock now (a live process or another host holds
+        it), judged without taking it: a look that costs a file read."""
+        stale, _ = self._stale()
+        return not stale
+
     def release(self) -> None:
         if self.held:
             self.path.unlink(missing_ok=True)

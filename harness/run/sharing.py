@@ -7,13 +7,31 @@ from __future__ import annotations
 import dataclasses
 import time
 
+from harness.run.locks import RunLock
+from harness.run.records import LOCK, RECORD
 from harness.run.runner import RepeatOutcome, RunRequest, run_repeats
+from harness.train.distributed import Distributed
 
 BUSY_POLL_SECONDS = 10.0  # between looks at runs another process trains
 
 
-def _held(outcomes: list[RepeatOutcome]) -> set[int]:
-    return {o.repeat for o in outcomes if o.status == "busy"}
+def _held(outcomes: list[RepeatOutcome]) -> dict[int, RepeatOutcome]:
+    return {o.repeat: o for o in outcomes if o.status == "busy"}
+
+
+def _any_freed(held: dict[int, RepeatOutcome]) -> bool:
+    """Whether a held repeat has its record now or its lock is free or stale: only then is
+    the request run again (a run set's setup costs about a second of CPU, which each look
+    would otherwise take from the process that trains). Rank 0 looks for every rank."""
+    ddp = Distributed.current()
+    freed = None
+    if ddp.main:
+        freed = any(_looks_freed(o.folder) for o in held.values())
+    return ddp.decide(freed)
+
+
+def _looks_freed(folder) -> bool:
+    return (folder / RECORD).is_file() or not RunLock(folder / LOCK).in_use()
 
 
 def run_all(requests: list[RunRequest], on_outcome=None) -> list[list[RepeatOutcome]]:
@@ -28,8 +46,8 @@ def run_all(requests: list[RunRequest], on_outcome=None) -> list[list[RepeatOutc
     while any(held):
         time.sleep(BUSY_POLL_SECONDS)
         for i, repeats in enumerate(held):
-            if repeats:
-                outcomes[i] = run_repeats(requests[i], _freed(on_outcome, repeats))
+            if repeats and _any_freed(repeats):
+                outcomes[i] = run_repeats(requests[i], _freed(on_outcome, set(repeats)))
                 held[i] = _held(outcomes[i])
     return outcomes
 
