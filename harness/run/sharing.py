@@ -6,6 +6,8 @@ from __future__ import annotations
 
 import dataclasses
 import time
+from collections.abc import Container
+from pathlib import Path
 
 from harness.run.locks import RunLock
 from harness.run.records import LOCK, RECORD
@@ -30,7 +32,7 @@ def _any_freed(held: dict[int, RepeatOutcome]) -> bool:
     return ddp.decide(freed)
 
 
-def _looks_freed(folder) -> bool:
+def _looks_freed(folder: Path) -> bool:
     return (folder / RECORD).is_file() or not RunLock(folder / LOCK).in_use()
 
 
@@ -47,12 +49,12 @@ def run_all(requests: list[RunRequest], on_outcome=None) -> list[list[RepeatOutc
         time.sleep(BUSY_POLL_SECONDS)
         for i, repeats in enumerate(held):
             if repeats and _any_freed(repeats):
-                outcomes[i] = run_repeats(requests[i], _freed(on_outcome, set(repeats)))
+                outcomes[i] = run_repeats(requests[i], _freed(on_outcome, repeats))
                 held[i] = _held(outcomes[i])
     return outcomes
 
 
-def _freed(on_outcome, repeats: set[int]):
+def _freed(on_outcome, repeats: Container[int]):
     """`on_outcome` for the outcomes of `repeats` that are no longer held (the others were
     reported before), None where there is none."""
     if on_outcome is None:

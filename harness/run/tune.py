@@ -3,10 +3,10 @@
 Every method gets the same grid (one `--set` key, the same values), the same seeds at every
 point (one by default, `--seeds K`), the same budget; each point trains on the split's
 training parts and is scored on its tuning part (config.TUNING_PART), never on the
-evaluation part. The tuning runs are ordinary runs
-of a derived split, SPLIT-tune (the split with `val` replaced by its tuning part; its YAML is
-written beside the tuning files), so they are stored, skipped and verified as any run. The
-choice, the grid and the runs are written to RESULTS/tuning/METHOD/SPLIT/VARIANT-BUDGET.json;
+evaluation part. The tuning runs are ordinary runs of a derived split, SPLIT-tune (the split
+with `val` replaced by its tuning part; its YAML is written beside the tuning files), so they
+are stored, skipped and verified as any run. The choice, the grid and the runs are written
+to RESULTS/tuning/METHOD/SPLIT/VARIANT-BUDGET.json;
 `harness run --tuning RESULTS/tuning` applies the choice and names the file in the record.
 """
 
