@@ -51,3 +51,41 @@ def test_a_busy_run_is_left_alone_by_every_rank(toy_root, tmp_path):
     assert "0 finished runs" in done.stdout
     assert sorted(p.name for p in folder.iterdir()) == ["lock"]  # nobody trained it
     held.release()
+
+
+def test_repeats_side_by_side_are_the_runs_one_after_the_other(toy_root, tmp_path):
+    from harness.run.launch import run_side_by_side
+    from harness.run.runner import run_repeats
+
+    def request(results):
+        return RunRequest("waffleiron", "toy", toy_root, tmp_path / results, repeats=3, overrides=TINY,
+                          progress=False, cache_dir=tmp_path / "cache")  # fmt: skip
+
+    heard = []
+    side = run_side_by_side(request("side"), jobs=2, on_outcome=heard.append)
+    alone = run_repeats(request("alone"))
+    assert sorted(o.repeat for o in heard) == [0, 1, 2]  # each repeat heard of once
+    assert [o.status for o in side] == ["finished"] * 3
+    for s, a in zip(side, alone, strict=True):
+        assert (s.repeat, s.seed, s.folder.relative_to(tmp_path / "side")) == (
+            a.repeat, a.seed, a.folder.relative_to(tmp_path / "alone"),
+        )  # fmt: skip
+        assert s.record["confusion"] == a.record["confusion"]
+        assert [e["loss"] for e in s.record["history"]] == [e["loss"] for e in a.record["history"]]
+    # run again: every repeat is found finished, none trained twice
+    again = run_side_by_side(request("side"), jobs=2)
+    assert [o.status for o in again] == ["skipped"] * 3
+
+
+@pytest.mark.parametrize(
+    "other", [["--processes", "2"], ["--launcher", "submitit"], ["--device", "cuda"]]
+)
+def test_jobs_with_another_launcher_is_refused_in_one_line(other, tmp_path, capsys):
+    from harness.cli.main import main
+
+    argv = ["run", "--method", "3pnet", "--split", "toy", "--repeats", "2", "--jobs", "2"]
+    assert main(argv + other + ["--results", str(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("harness: error: --jobs 2 runs repeats side by side") and "\n" not in err
+    assert other[0] in err
+    assert not any(tmp_path.iterdir())  # refused before any work
