@@ -89,3 +89,20 @@ def test_jobs_with_another_launcher_is_refused_in_one_line(other, tmp_path, caps
     assert err.startswith("harness: error: --jobs 2 runs repeats side by side") and "\n" not in err
     assert other[0] in err
     assert not any(tmp_path.iterdir())  # refused before any work
+
+
+@pytest.mark.parametrize("ended", ["killed", "interrupted"])
+def test_a_side_by_side_process_ending_without_a_result_is_one_clear_error(ended):
+    from concurrent.futures import Future
+    from concurrent.futures.process import BrokenProcessPool
+
+    from harness.errors import HarnessError
+    from harness.run.launch import _outcome
+
+    future = Future()
+    if ended == "killed":
+        future.set_exception(BrokenProcessPool("a child process terminated abruptly"))
+    else:
+        future.set_result([])  # what a process stopped by SIGINT returns
+    with pytest.raises(HarnessError, match="resumes every unfinished repeat"):
+        _outcome(future)

@@ -13,12 +13,13 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import itertools
 import multiprocessing
 import os
 import signal
 import socket
 from collections.abc import Callable, Iterator
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from functools import partial
 from pathlib import Path
@@ -81,37 +82,64 @@ def run_side_by_side(
     threads and variables it would have alone). `on_outcome` hears of each repeat as it
     ends, in the order they end; this process logs them to the request's tracking sink. An
     error or Ctrl-C here stops every repeat still training (each resumes from its last
-    checkpoint when run again)."""
+    checkpoint when run again) and hands out no other."""
     sink = make_sink(request.track, request.results, request.track_uri)
-    task = partial(run_single_repeat, dataclasses.replace(request, progress=False, track=None))
+    task = partial(_stoppable_repeat, dataclasses.replace(request, progress=False, track=None))
+    workers = min(jobs, request.repeats)
     with _environment(SIDE_BY_SIDE_ENVIRONMENT):  # the processes copy it when they start
-        pool = ProcessPoolExecutor(
-            min(jobs, request.repeats), multiprocessing.get_context("spawn"), _stopped_from_here
-        )
-        futures = {pool.submit(task, repeat): repeat for repeat in range(request.repeats)}
+        pool = ProcessPoolExecutor(workers, multiprocessing.get_context("spawn"), os.setpgrp)
+    waiting = iter(range(request.repeats))
+    # A repeat is handed out only when a process is free, so that none is queued in a
+    # process that is being stopped.
+    running = {pool.submit(task, r) for r in itertools.islice(waiting, workers)}
     outcomes = []
     try:
-        for future in as_completed(futures):
-            try:
-                (outcome,) = future.result()
-            except BrokenProcessPool as exc:
-                raise HarnessError(
-                    f"repeat {futures[future] + 1}: a process training repeats side by side "
-                    "ended without a result (killed, or out of memory?); the same command "
-                    "resumes every unfinished repeat"
-                ) from exc
-            if sink is not None and outcome.record is not None:
-                sink.log_run(outcome.record, outcome.folder)
-            outcomes.append(outcome)
-            if on_outcome:
-                on_outcome(outcome)
+        while running:
+            ended, _ = wait(running, return_when=FIRST_COMPLETED)
+            for future in ended:
+                running.remove(future)
+                outcome = _outcome(future)
+                if (repeat := next(waiting, None)) is not None:
+                    running.add(pool.submit(task, repeat))
+                if sink is not None and outcome.record is not None:
+                    sink.log_run(outcome.record, outcome.folder)
+                outcomes.append(outcome)
+                if on_outcome:
+                    on_outcome(outcome)
     except BaseException:
-        for worker in multiprocessing.active_children():
-            os.kill(worker.pid, signal.SIGTERM)
+        # Each process leads a group of its own, its loader processes in it, which a Ctrl-C
+        # at the terminal does not reach: each group hears it once, from here, and stops as
+        # `harness run` does at Ctrl-C.
+        for process in multiprocessing.active_children():
+            with contextlib.suppress(ProcessLookupError):  # one that has just ended
+                os.killpg(process.pid, signal.SIGINT)
         raise
     finally:
         pool.shutdown(cancel_futures=True)
     return sorted(outcomes, key=lambda o: o.repeat)
+
+
+def _stoppable_repeat(request: RunRequest, repeat: int) -> list[RepeatOutcome]:
+    """run_single_repeat in a side-by-side process, which the SIGINT of the process that
+    started it stops: the run ends here as at Ctrl-C (its loader processes shut down, not
+    killed as the process exits) and leaves no outcome."""
+    try:
+        return run_single_repeat(request, repeat)
+    except KeyboardInterrupt:
+        return []
+
+
+def _outcome(future: Future) -> RepeatOutcome:
+    try:
+        found = future.result()
+    except BrokenProcessPool:  # the others are stopped with it
+        found = []
+    if not found:
+        raise HarnessError(
+            "a process training repeats side by side ended without a result (killed, out of "
+            "memory or interrupted?); the same command resumes every unfinished repeat"
+        )
+    return found[0]
 
 
 @contextlib.contextmanager
@@ -126,17 +154,6 @@ def _environment(variables: dict[str, str]) -> Iterator[None]:
                 del os.environ[key]
             else:
                 os.environ[key] = value
-
-
-def _stopped_from_here() -> None:
-    """A side-by-side process ignores Ctrl-C at the terminal, which the process that started
-    it hears, and unwinds as from Ctrl-C at its SIGTERM (its run's lock freed)."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    signal.signal(signal.SIGTERM, _interrupt)
-
-
-def _interrupt(signum, frame):
-    raise KeyboardInterrupt
 
 
 def submit_repeats(request: RunRequest, executor=None, timeout_min: int = 24 * 60, partition: str | None = None,
