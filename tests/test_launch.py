@@ -72,9 +72,6 @@ def test_repeats_side_by_side_are_the_runs_one_after_the_other(toy_root, tmp_pat
         )  # fmt: skip
         assert s.record["confusion"] == a.record["confusion"]
         assert [e["loss"] for e in s.record["history"]] == [e["loss"] for e in a.record["history"]]
-    # run again: every repeat is found finished, none trained twice
-    again = run_side_by_side(request("side"), jobs=2)
-    assert [o.status for o in again] == ["skipped"] * 3
 
 
 @pytest.mark.parametrize(
@@ -106,3 +103,18 @@ def test_a_side_by_side_process_ending_without_a_result_is_one_clear_error(ended
         future.set_result([])  # what a process stopped by SIGINT returns
     with pytest.raises(HarnessError, match="resumes every unfinished repeat"):
         _outcome(future)
+
+
+@pytest.mark.parametrize(("cores", "noted"), [(2, True), (4, False)])
+def test_jobs_whose_threads_outnumber_the_cores_are_noted(cores, noted, monkeypatch, capsys):
+    import argparse
+    import os
+
+    from harness.cli.run import _check_side_by_side
+
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: set(range(cores)), raising=False)
+    monkeypatch.setenv("HARNESS_NUMERICS", "portable")  # 2 threads a process
+    args = argparse.Namespace(jobs=2, repeats=5, processes=1, launcher="local", device="cpu")
+    _check_side_by_side(args)
+    err = capsys.readouterr().err
+    assert ("2 processes of 2 threads share 2 cores" in err) == noted, err

@@ -147,10 +147,13 @@ def _run(args) -> int:
 
 
 def _check_side_by_side(args) -> None:
-    """--jobs N in one line, before any work: it runs whole repeats side by side on this
-    machine's CPU, which none of the other launchers do."""
+    """--jobs N beside another launcher is refused in one line, before any work: it runs
+    whole repeats side by side on this machine's CPU, which none of them do. A note says
+    where the processes' threads outnumber the cores."""
     import os
+    import sys
 
+    from harness import numerics
     from harness.errors import HarnessError
 
     other = (
@@ -164,6 +167,17 @@ def _check_side_by_side(args) -> None:
         raise HarnessError(
             f"--jobs {args.jobs} runs repeats side by side on this machine's CPU, not with "
             f"{other}: give one or the other"
+        )
+    affinity = getattr(os, "sched_getaffinity", None)
+    cores = len(affinity(0)) if affinity else os.cpu_count() or 1
+    portable = numerics.requested_mode() == numerics.PORTABLE
+    threads = numerics.PORTABLE_THREADS if portable else cores
+    if (jobs := min(args.jobs, args.repeats)) * threads > cores:
+        print(
+            f"harness: note: --jobs {args.jobs}: {jobs} processes of {threads} threads share "
+            f"{cores} cores, which is often slower than one repeat after the other "
+            "(docs/performance.md, Repeats side by side)",
+            file=sys.stderr,
         )
 
 
@@ -237,9 +251,10 @@ def add_run(commands) -> None:
     )  # fmt: skip
     run.add_argument(
         "--jobs", type=count(1), default=1,
-        help="repeats trained at once on the CPU, each in a process of its own (default 1); the same "
-        "records as one after the other, and on 2 cores two toy repeats take 1.4 times one: a line "
-        "per repeat as it ends, no progress bars",
+        help="repeats trained at once on the CPU, each in a process of its own with the threads it "
+        "would have alone (default 1): the same records as one after the other, a line per repeat "
+        "as it ends, no progress bars; faster where the cores hold every process's threads (2 each "
+        "in the portable numerics), often slower where they do not",
     )  # fmt: skip
     run.add_argument("--quiet", action="store_true", help="no progress bars or per-epoch lines")
     run.set_defaults(func=_run)

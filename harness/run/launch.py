@@ -67,9 +67,10 @@ def run_single_repeat(request: RunRequest, repeat: int) -> list:
     return run_repeats(dataclasses.replace(request, only_repeat=repeat))
 
 
-# Each process's OpenMP threads sleep at a barrier instead of spinning: two toy 3PNet
-# repeats side by side on 2 cores, 2 threads each, took 34 s together this way and 74 s
-# spinning (one alone: 24 s). Read once, when a process loads torch; it changes no number.
+# Each process's OpenMP threads sleep at a barrier instead of spinning, where another
+# process's threads wait for the core: two toy 3PNet repeats of 2 threads side by side on 2
+# cores took 34 s this way and 74 s spinning (docs/performance.md, Repeats side by side).
+# Read once, when a process loads torch; it changes no number.
 SIDE_BY_SIDE_ENVIRONMENT = {"OMP_WAIT_POLICY": "PASSIVE"}
 
 
