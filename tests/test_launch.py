@@ -54,8 +54,8 @@ def test_a_busy_run_is_left_alone_by_every_rank(toy_root, tmp_path):
 
 
 def test_repeats_side_by_side_are_the_runs_one_after_the_other(toy_root, tmp_path):
-    from harness.run.launch import run_side_by_side
     from harness.run.runner import run_repeats
+    from harness.run.side_by_side import run_side_by_side
 
     def request(results):
         return RunRequest("waffleiron", "toy", toy_root, tmp_path / results, repeats=3, overrides=TINY,
@@ -94,7 +94,7 @@ def test_a_side_by_side_process_ending_without_a_result_is_one_clear_error(ended
     from concurrent.futures.process import BrokenProcessPool
 
     from harness.errors import HarnessError
-    from harness.run.launch import _outcome
+    from harness.run.side_by_side import _outcome
 
     future = Future()
     if ended == "killed":
@@ -118,3 +118,15 @@ def test_jobs_whose_threads_outnumber_the_cores_are_noted(cores, noted, monkeypa
     _check_side_by_side(args)
     err = capsys.readouterr().err
     assert ("2 processes of 2 threads share 2 cores" in err) == noted, err
+
+
+def test_a_side_by_side_process_sets_its_environment_before_torch_loads():
+    from harness.run.side_by_side import PROCESS_ENVIRONMENT, process_pool
+    from tests.side_by_side_probe import at_start
+
+    with process_pool(1) as pool:
+        variables, torch_loaded, group_leader, ctrl_c = pool.submit(at_start).result()
+    assert variables == PROCESS_ENVIRONMENT  # OpenMP reads them when torch loads, after this
+    assert not torch_loaded
+    assert group_leader  # a Ctrl-C at the terminal reaches only the starting process
+    assert ctrl_c == "ignored"  # an idle process it stopped would break the pool

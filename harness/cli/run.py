@@ -137,7 +137,7 @@ def _run(args) -> int:
         print(f"{len(done)} finished runs of {args.method} on {args.split} in {args.results}")
         return 0
     if args.jobs > 1:
-        from harness.run.launch import run_side_by_side
+        from harness.run.side_by_side import run_side_by_side
 
         outcomes = run_side_by_side(request, args.jobs, on_outcome=Progress(args.repeats))
     else:  # joins torchrun's process group first
