@@ -175,7 +175,7 @@ def _check_side_by_side(args) -> None:
     if (jobs := min(args.jobs, args.repeats)) * threads > cores:
         print(
             f"harness: note: --jobs {args.jobs}: {jobs} processes of {threads} threads share "
-            f"{cores} cores, which is often slower than one repeat after the other "
+            f"{cores} cores, which gains little over one repeat after the other "
             "(docs/performance.md, Repeats side by side)",
             file=sys.stderr,
         )
@@ -253,8 +253,8 @@ def add_run(commands) -> None:
         "--jobs", type=count(1), default=1,
         help="repeats trained at once on the CPU, each in a process of its own with the threads it "
         "would have alone (default 1): the same records as one after the other, a line per repeat "
-        "as it ends, no progress bars; faster where the cores hold every process's threads (2 each "
-        "in the portable numerics), often slower where they do not",
+        "as it ends, no progress bars; for a machine whose cores hold every process's threads (2 "
+        "each in the portable numerics); on 2 cores, two took 0.7-0.93 of the time",
     )  # fmt: skip
     run.add_argument("--quiet", action="store_true", help="no progress bars or per-epoch lines")
     run.set_defaults(func=_run)
