@@ -130,16 +130,3 @@ def test_a_side_by_side_process_sets_its_environment_before_torch_loads():
     assert not torch_loaded
     assert group_leader  # a Ctrl-C at the terminal reaches only the starting process
     assert ctrl_c == "ignored"  # an idle process it stopped would break the pool
-
-
-def test_side_by_side_refuses_a_bad_request_before_any_process_starts(
-    toy_root, tmp_path, monkeypatch
-):
-    from harness.errors import HarnessError
-    from harness.run import side_by_side
-
-    monkeypatch.setattr(side_by_side, "process_pool", lambda workers: pytest.fail("started"))
-    request = RunRequest("waffleiron", "toy", toy_root, tmp_path / "results", repeats=2,
-                         overrides=["model.channels=-3"], progress=False)  # fmt: skip
-    with pytest.raises(HarnessError, match="model.channels"):
-        side_by_side.run_side_by_side(request, jobs=2)

@@ -19,15 +19,16 @@ def test_progress_line_per_repeat_with_the_mean_trained_time_times_the_repeats_l
     monkeypatch.setattr(run_cli.time, "monotonic", lambda: next(clock))
     monkeypatch.setattr(run_cli, "print_outcome", lambda o: None)
     progress = run_cli.Progress(4)
-    for status, seed in (("finished", 11), ("skipped", 12), ("finished", 13)):
-        progress(SimpleNamespace(status=status, seed=seed))
+    # in the order `--jobs` may end them: repeat 2 first; each line is numbered as its repeat
+    for repeat, status, seed in ((1, "finished", 11), (0, "skipped", 12), (3, "finished", 13)):
+        progress(SimpleNamespace(repeat=repeat, status=status, seed=seed))
     lines = capsys.readouterr().out.splitlines()
     # left after 1: 3 x 20 s; after 2 (skipped, no time of its own): 2 x 20 s;
     # after 3: 1 x mean(20, 40) = 30 s
     assert lines == [
-        "repeat 1/4, seed 11, ~60 s left",
-        "repeat 2/4, seed 12, ~40 s left",
-        "repeat 3/4, seed 13, ~30 s left",
+        "repeat 2/4, seed 11, ~60 s left",
+        "repeat 1/4, seed 12, ~40 s left",
+        "repeat 4/4, seed 13, ~30 s left",
     ]
 
 

@@ -47,8 +47,9 @@ def print_waited_outcome(o) -> None:
 
 
 class Progress:
-    """After each repeat: "repeat 3/5, seed S, ~40 s left", the time left being the mean of
-    the repeats trained so far times those still to come (skipped ones take no time)."""
+    """After each repeat: "repeat 3/5, seed S, ~40 s left", numbered as the repeat's own line
+    (side by side they end in any order), the time left being the mean time between the
+    repeats trained so far times those still to come (skipped ones take no time)."""
 
     def __init__(self, repeats: int):
         self.repeats, self.done, self.trained = repeats, 0, []
@@ -63,7 +64,8 @@ class Progress:
         left = self.repeats - self.done
         mean = sum(self.trained) / len(self.trained) if self.trained else 0.0
         eta = f", ~{mean * left:.0f} s left" if left and self.trained else ""
-        print(f"repeat {self.done}/{self.repeats}, seed {outcome.seed}{eta}", flush=True)
+        number = outcome.repeat + 1
+        print(f"repeat {number}/{self.repeats}, seed {outcome.seed}{eta}", flush=True)
 
 
 def run_set_summary(records: list[dict]) -> str:

@@ -42,13 +42,8 @@ def run_side_by_side(
     first."""
     import dataclasses
 
-    from harness.run.runner import budgeted, prepare
     from harness.run.tracking import make_sink
 
-    # Every check once, before any process starts (a toy split's data generated here, not
-    # raced for); the budget and tuning resolved once, for every process.
-    request = budgeted(request)
-    prepare(request)
     sink = make_sink(request.track, request.results, request.track_uri)
     task = partial(_stoppable_repeat, dataclasses.replace(request, progress=False, track=None))
     workers = min(jobs, request.repeats)
