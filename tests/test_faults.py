@@ -1181,6 +1181,21 @@ def test_a_deep_set_value_is_one_line(tmp_path, capsys):
     assert "--set model.depth=" in _error(capsys)
 
 
+@pytest.mark.parametrize("command", ["run", "methods show"])
+def test_a_key_set_twice_is_refused_before_any_work(tmp_path, capsys, command):
+    """Last-wins would train with 0.2 where the script's first line says 0.1."""
+    head = ["run", "--method", "3pnet"] if command == "run" else ["methods", "show", "3pnet"]
+    argv = head + ["--split", "toy", "--set", "optim.lr=0.1", "--set", "train.epochs=2"]
+    if command == "run":
+        argv += ["--results", str(tmp_path / "results")]
+    with pytest.raises(SystemExit) as exc:  # argparse's refusal, with the usage line
+        main(argv + ["--set", " optim.lr = 0.2"])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err
+    assert "optim.lr given twice ('optim.lr=0.1', then ' optim.lr = 0.2')" in err
+    assert not (tmp_path / "results").exists()
+
+
 @pytest.mark.parametrize(
     "sets",
     [

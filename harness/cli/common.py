@@ -9,8 +9,24 @@ from harness.errors import HarnessError
 
 SET_HELP = (
     "override one configuration value, e.g. optim.lr=0.001 or model.planes=xy,xz,yz; repeatable. "
-    "Sections: model, data, optim, train, augment, eval, external (see `harness methods show`)"
+    "Sections: model, data, optim, train, augment, eval, external (see `harness methods show`); "
+    "each key once"
 )
+
+
+class SetOnce(argparse.Action):
+    """--set's append that refuses a key given twice: with last-wins a script's second
+    `optim.lr=` would silently replace its first, and the record would show only one."""
+
+    def __call__(self, parser, namespace, value, option_string=None):
+        given = getattr(namespace, self.dest) or []
+        key = value.partition("=")[0].strip()
+        earlier = [v for v in given if "=" in v and v.partition("=")[0].strip() == key]
+        if "=" in value and earlier:
+            raise argparse.ArgumentError(
+                self, f"{key} given twice ({earlier[0]!r}, then {value!r}): give each key once"
+            )
+        setattr(namespace, self.dest, [*given, value])
 
 
 def budget_text(text: str) -> str:
@@ -90,7 +106,7 @@ COMMON_ARGUMENTS = {
     "split": (("--split",), {"required": True, "help": "split name (see `harness splits list`) or split YAML file"}),
     "results": (("--results",), {"type": Path, "default": Path("results"), "help": "results folder (default: results)"}),
     "device": (("--device",), {"default": "cpu", "help": "cpu, cuda or cuda:N (default cpu)"}),
-    "set": (("--set",), {"action": "append", "default": [], "metavar": "KEY=VALUE", "help": SET_HELP}),
+    "set": (("--set",), {"action": SetOnce, "default": [], "metavar": "KEY=VALUE", "help": SET_HELP}),
     "quiet": (("--quiet",), {"action": "store_true", "help": "no progress bars"}),
     "variant": (("--variant",), {"default": None, "metavar": "NAME", "help": "a named variant (harness/variants.yaml; `harness reproduce --list` shows them): its overrides first, then --set; the name is recorded"}),
     "budget": (("--budget",), {"type": budget_text, "default": None, "metavar": "steps=N[,batch=B]", "help": "train every method for N optimiser steps of B scans (default B: the method's own batch size), each keeping its input, loss, augmentations and schedule shape, its warm-up and validation rhythm scaled to the budget; recorded and part of the run set (docs/concepts.md, Budgets)"}),
