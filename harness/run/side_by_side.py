@@ -73,10 +73,12 @@ def run_side_by_side(
             running |= {pool.submit(task, r) for r in itertools.islice(waiting, len(ended))}
     except BaseException:
         # Each process leads a group of its own, its loader processes in it, which a Ctrl-C
-        # at the terminal does not reach: each group hears it once, from here.
+        # at the terminal does not reach: each process hears it once, from here, and shuts
+        # its loaders down itself. Interrupted as well, a loader died mid-batch, and the
+        # process's shutdown printed a traceback (5 stops in 10; 0 in 8 this way).
         for process in multiprocessing.active_children():
             with contextlib.suppress(ProcessLookupError):  # one that has just ended
-                os.killpg(process.pid, signal.SIGINT)
+                os.kill(process.pid, signal.SIGINT)
         raise
     finally:
         pool.shutdown(cancel_futures=True)
