@@ -562,17 +562,30 @@ def test_disk_full_while_saving_a_checkpoint_stores_nothing(
     assert not list(tmp_path.glob("runs/**/.*.tmp")) and not list(tmp_path.glob("runs/**/lock"))
 
 
-def test_parquet_into_an_impossible_path(tmp_path, capsys, monkeypatch):
+def test_parquet_into_an_impossible_path(tmp_path, capsys):
+    fake_record(tmp_path / "runs/waffleiron/toy/h/seed-1")
+    (tmp_path / "notes").write_text("a file, not a folder")
+    target = tmp_path / "notes/runs.parquet"
+    assert main(["results", "--results", str(tmp_path), "--parquet", str(target)]) == 2
+    assert f"{target}: cannot be written" in _error(capsys)
+
+
+def test_parquet_replaces_only_a_parquet_file(tmp_path, capsys):
+    """Named by mistake, a run's own record.json (or any file) is refused and kept as it was;
+    an earlier table is replaced, whole."""
     import pandas as pd
 
-    def unwritable(self, path, **options):
-        raise FileNotFoundError(errno.ENOENT, "No such file or directory", str(path))
-
-    monkeypatch.setattr(pd.DataFrame, "to_parquet", unwritable)
-    fake_record(tmp_path / "runs/waffleiron/toy/h/seed-1")
-    target = tmp_path / "missing/dir/runs.parquet"
-    assert main(["results", "--results", str(tmp_path), "--parquet", str(target)]) == 2
-    assert f"--parquet {target}: cannot be written" in _error(capsys)
+    record = fake_record(tmp_path / "runs/waffleiron/toy/h/seed-1")
+    fake_record(tmp_path / "runs/waffleiron/toy/h/seed-2", seed=2)
+    before = record.read_bytes()
+    assert main(["results", "--results", str(tmp_path), "--parquet", str(record)]) == 2
+    assert "exists and is not a Parquet file; not replaced" in _error(capsys)
+    assert record.read_bytes() == before
+    table = tmp_path / "runs.parquet"
+    pd.DataFrame({"seed": [0]}).to_parquet(table)
+    assert main(["results", "--results", str(tmp_path), "--parquet", str(table)]) == 0
+    assert sorted(pd.read_parquet(table)["seed"]) == [1, 2]
+    assert not list(tmp_path.glob(".runs.parquet.*"))  # no temporary file left
 
 
 def test_non_utf8_and_wrong_shape_records_are_skipped_one_by_one(tmp_path):

@@ -37,12 +37,7 @@ def _results(args) -> int:
         print(table.to_json(orient="records", indent=1))
         return 0
     if args.parquet:
-        try:
-            table.to_parquet(args.parquet, index=False)
-        except ImportError as exc:
-            raise HarnessError("--parquet needs pyarrow: pip install pyarrow") from exc
-        except OSError as exc:
-            raise HarnessError(f"--parquet {args.parquet}: cannot be written ({exc})") from exc
+        _write_parquet(table, args.parquet)
         print(f"wrote {len(table)} runs to {args.parquet}")
         return 0
     import pandas as pd
@@ -282,6 +277,33 @@ def add_results(commands) -> None:
         help="write the long table as Parquet (needs pyarrow)",
     )
     results.set_defaults(func=_results)
+
+
+PARQUET_MAGIC = b"PAR1"  # the first bytes of every Parquet file
+
+
+def _write_parquet(table, path: Path) -> None:
+    """The long table to `path` whole or not at all, replacing only an earlier Parquet file:
+    any other file there (a run's record.json, a user's notes) is refused, not overwritten."""
+    import io
+
+    from harness.atomic import write_bytes
+
+    if path.is_dir():
+        raise HarnessError(f"--parquet {path}: is a folder; name the file to write")
+    if path.exists():
+        with path.open("rb") as existing:
+            if existing.read(len(PARQUET_MAGIC)) != PARQUET_MAGIC:
+                raise HarnessError(
+                    f"--parquet {path}: exists and is not a Parquet file; not replaced "
+                    "(name another file, or remove it)"
+                )
+    buffer = io.BytesIO()
+    try:
+        table.to_parquet(buffer, index=False)
+    except ImportError as exc:
+        raise HarnessError("--parquet needs pyarrow: pip install pyarrow") from exc
+    write_bytes(path, buffer.getvalue())
 
 
 def add_tables(commands) -> None:
