@@ -88,6 +88,28 @@ def test_jobs_with_another_launcher_is_refused_in_one_line(other, tmp_path, caps
     assert not any(tmp_path.iterdir())  # refused before any work
 
 
+@pytest.mark.parametrize("launcher", [["--processes", "2"], ["--launcher", "submitit"]])
+@pytest.mark.parametrize(
+    "bad, message",
+    [
+        (["--set", "train.epochs=0"], "train.epochs: must be a finite number >= 1, got 0"),
+        (["--eval-part", "train"], "--eval-part train: part train of split toy is the training"),
+    ],
+)
+def test_a_bad_setting_is_refused_before_a_launcher_starts(
+    launcher, bad, message, tmp_path, capsys
+):
+    """As a plain run refuses it: one line, before a job is queued or a rank spawned (they
+    gave a traceback in the job's log, or in every rank)."""
+    from harness.cli.main import main
+
+    argv = ["run", "--method", "3pnet", "--split", "toy", "--results", str(tmp_path)]
+    assert main(argv + launcher + bad) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith(f"harness: error: {message}")
+    assert "\n" not in err and not any(tmp_path.iterdir())
+
+
 @pytest.mark.parametrize("ended", ["killed", "interrupted"])
 def test_a_side_by_side_process_ending_without_a_result_is_one_clear_error(ended):
     from concurrent.futures import Future

@@ -113,6 +113,8 @@ def _run(args) -> int:
     )  # fmt: skip
     if args.jobs > 1:
         _check_side_by_side(args)
+    if args.launcher == "submitit" or args.processes > 1:
+        _check_before_launch(request)
     if args.launcher == "submitit":
         from harness.run.launch import submit_repeats
 
@@ -146,6 +148,21 @@ def _run(args) -> int:
         outcomes = run_repeats(request, on_outcome=Progress(args.repeats))
     print_summary(args.results, outcomes)
     return 0
+
+
+def _check_before_launch(request) -> None:
+    """The settings' refusals of a plain `harness run`, here where the repeats run elsewhere
+    (a job array, spawned ranks): there a bad value surfaced as a traceback in a job's log,
+    after the queue, or in every rank. The data are checked where they are read."""
+    from harness.data.splits import load_split
+    from harness.run.preflight import check_request
+    from harness.run.runner import budgeted
+    from harness.train.method import get_method, resolve_config
+
+    request = budgeted(request)
+    method, split = get_method(request.method), load_split(request.split)
+    config = resolve_config(method, split, request.applied_overrides(), request.variant)
+    check_request(split, config, request.eval_part)
 
 
 def _check_side_by_side(args) -> None:
