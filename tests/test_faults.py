@@ -1210,6 +1210,21 @@ def test_a_key_set_twice_is_refused_before_any_work(tmp_path, capsys, command):
 
 
 @pytest.mark.parametrize(
+    "content", [b"{", b"{}", b'{"choice": []}', b'{"choice": {"lr": "0.1"}}', b"\xff{}"]
+)
+def test_a_damaged_tuning_file_is_one_line_naming_it(tmp_path, capsys, content):
+    """A merge's conflict, a hand edit: named, before any work (it was a traceback)."""
+    path = tmp_path / "tuning/3pnet/toy/default-recipe.json"
+    path.parent.mkdir(parents=True)
+    path.write_bytes(content)
+    argv = ["run", "--method", "3pnet", "--split", "toy", "--results", str(tmp_path / "results")]
+    assert main(argv + ["--tuning", str(tmp_path / "tuning")]) == 2
+    err = _error(capsys)
+    assert err.startswith(f"harness: error: {path}: not a tuning file of `harness tune`")
+    assert not (tmp_path / "results").exists()
+
+
+@pytest.mark.parametrize(
     "sets",
     [
         ["model.depth=100000"],

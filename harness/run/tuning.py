@@ -34,7 +34,28 @@ def tuned(request) -> tuple[list[str], dict | None]:
             f"{request.variant or DEFAULT_VARIANT}, budget {request.budget or 'none'}): "
             f"{path.name} is missing; run `harness tune` first"
         )
-    choice = json.loads(path.read_text())["choice"]
+    choice = read_choice(path)
     reference = {"file": f"{request.method}/{split}/{path.name}", "sha256": file_digest(path),
                  "choice": choice}  # fmt: skip
     return [f"{key}={value}" for key, value in choice.items()], reference
+
+
+def read_choice(path: Path) -> dict:
+    """The "choice" of a tuning file: {setting: value}; a file that is not one (damaged, a
+    merge's conflict markers, edited by hand) is a one-line error naming it."""
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise HarnessError(
+            f"{path}: not a tuning file of `harness tune` (not JSON: {exc})"
+        ) from exc
+    choice = data.get("choice") if isinstance(data, dict) else None
+    scalar = (str, int, float, bool)
+    if not isinstance(choice, dict) or not all(
+        isinstance(k, str) and "." in k and isinstance(v, scalar) for k, v in choice.items()
+    ):
+        raise HarnessError(
+            f'{path}: not a tuning file of `harness tune` (its "choice" must map settings '
+            "such as optim.lr to a value each); run `harness tune` again"
+        )
+    return choice
