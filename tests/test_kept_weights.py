@@ -4,6 +4,7 @@ refusal names the command that recreates them."""
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import pytest
 import torch
@@ -52,10 +53,33 @@ def test_kept_weights_of_another_run_or_altered_are_not_used(tmp_path):
 
 
 def test_recreate_command_reruns_the_repeat_with_its_base_seed_and_overrides():
-    run = {"method": "m", "split": "s", "base_seed": 3, "repeat": 2, "variant": "v",
-           "overrides": ["a.b=1"]}  # fmt: skip
+    run = {"method": "m", "split": "s", "base_seed": 3, "repeat": 2, "variant": "v+lr-0.1",
+           "overrides": ["a.b=1", "c.d=2", "a.b=3"]}  # fmt: skip
     command = kept.recreate_command(run)
     assert command.startswith(
-        "harness run --method m --split s --root DATA --seed 3 --repeats 3 --variant v "
-        "--results FRESH --set a.b=1 && "
+        "harness run --method m --split s --root DATA --seed 3 --repeats 3 "
+        "--results FRESH --set c.d=2 --set a.b=3 && "
     )
+
+
+REAL_RECORDS = sorted((Path(__file__).resolve().parents[1] / "results").glob(
+    "pandaset_002/runs/*/*/*/*/record.json"))  # fmt: skip
+
+
+@pytest.mark.skipif(not REAL_RECORDS, reason="no committed pandaset_002 records")
+def test_recreate_commands_of_the_committed_runs_parse_to_their_configurations():
+    """Every committed real run (variants derived from a named one, tunings, budgets): its
+    command is accepted as typed and resolves to the configuration its record stores."""
+    import shlex
+
+    from harness.cli.main import build_parser
+    from harness.data.splits import load_split
+    from harness.train.method import get_method, resolve_config
+
+    for path in REAL_RECORDS:
+        run = json.loads(path.read_text())
+        command = kept.recreate_command(run).split(" && ")[0]
+        args = build_parser().parse_args(shlex.split(command)[1:])
+        assert (args.method, args.split, args.variant) == (run["method"], run["split"], None)
+        config = resolve_config(get_method(args.method), load_split(args.split), args.set)
+        assert config.to_dict() == run["config"], path

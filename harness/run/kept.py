@@ -80,14 +80,21 @@ def weights_file(run: dict) -> Path:
 
 def recreate_command(run: dict) -> str:
     """The `harness run` that retrains this run (its seed is repeat `repeat` of the base seed)
-    into a fresh results folder, keeping its weights."""
+    into a fresh results folder, keeping its weights. Its settings are the record's overrides
+    as applied (a named variant's, the user's, a tuning's and a budget's, in that order), each
+    key once with its last value: the same configuration. The record's variant is a name
+    derived from them, which --variant would not know."""
     argv = [
         "harness", "run", "--method", run["method"], "--split", run["split"],
         "--root", "DATA", "--seed", str(run.get("base_seed", 0)),
-        "--repeats", str(int(run.get("repeat", 0)) + 1), "--variant", run.get("variant", ""),
-        "--results", "FRESH",
+        "--repeats", str(int(run.get("repeat", 0)) + 1), "--results", "FRESH",
     ]  # fmt: skip
+    last = {}
     for override in run.get("overrides") or []:
+        key = override.partition("=")[0].strip()
+        last.pop(key, None)  # where the last value was given
+        last[key] = override
+    for override in last.values():
         argv += ["--set", override]
     return (
         shlex.join(argv)
