@@ -67,19 +67,38 @@ REAL_RECORDS = sorted((Path(__file__).resolve().parents[1] / "results").glob(
 
 
 @pytest.mark.skipif(not REAL_RECORDS, reason="no committed pandaset_002 records")
-def test_recreate_commands_of_the_committed_runs_parse_to_their_configurations():
-    """Every committed real run (variants derived from a named one, tunings, budgets): its
-    command is accepted as typed and resolves to the configuration its record stores."""
+def test_recreate_commands_of_the_committed_runs_give_their_configuration_and_folder(
+    shared_data,
+):
+    """Every committed real run (a family variant and its budget, tuned or --set rates): its
+    command, parsed as typed and resolved as `harness run` resolves it, gives the
+    configuration and the variant name its record stores, so the run lands in its folder.
+    The first version named the derived variant (refused) and set the budget's assignments
+    again on top of the budget (a warm-up scaled twice)."""
     import shlex
 
+    from harness.budget import parse_budget
     from harness.cli.main import build_parser
     from harness.data.splits import load_split
+    from harness.run.identity import derive_variant
+    from harness.run.runner import RunRequest, budgeted
     from harness.train.method import get_method, resolve_config
 
+    root = shared_data / "pandaset-002"
+    if not root.is_dir():
+        pytest.skip("../shared/data/pandaset-002 is not present")
     for path in REAL_RECORDS:
         run = json.loads(path.read_text())
-        command = kept.recreate_command(run).split(" && ")[0]
-        args = build_parser().parse_args(shlex.split(command)[1:])
-        assert (args.method, args.split, args.variant) == (run["method"], run["split"], None)
-        config = resolve_config(get_method(args.method), load_split(args.split), args.set)
+        argv = shlex.split(kept.recreate_command(run).split(" && ")[0])[1:]
+        args = build_parser().parse_args([a if a != "DATA" else str(root) for a in argv])
+        request = budgeted(RunRequest(
+            method=args.method, split=args.split, root=args.root, results=args.results,
+            repeats=args.repeats, base_seed=args.seed, overrides=args.set, variant=args.variant,
+            budget=parse_budget(args.budget) if args.budget else None,
+        ))  # fmt: skip
+        method, split = get_method(args.method), load_split(args.split)
+        config = resolve_config(method, split, request.applied_overrides(), request.variant)
         assert config.to_dict() == run["config"], path
+        variant = derive_variant(method.default_config(split), config, request.variant,
+                                 method.options, request.rescale())  # fmt: skip
+        assert variant == run["variant"], path

@@ -80,23 +80,51 @@ def weights_file(run: dict) -> Path:
 
 def recreate_command(run: dict) -> str:
     """The `harness run` that retrains this run (its seed is repeat `repeat` of the base seed)
-    into a fresh results folder, keeping its weights. Its settings are the record's overrides
-    as applied (a named variant's, the user's, a tuning's and a budget's, in that order), each
-    key once with its last value: the same configuration. The record's variant is a name
-    derived from them, which --variant would not know."""
+    into a fresh results folder under the same run-set folder, keeping its weights.
+
+    A record's overrides are those applied: its named variant's, the user's, a tuning's
+    choice, then its budget's. The command names the variant and the budget and sets the
+    rest (the tuning's choice as --set, which gives the same configuration): handing back
+    all of them would apply the variant's budget a second time."""
+    overrides, options = _recreated_settings(run)
     argv = [
         "harness", "run", "--method", run["method"], "--split", run["split"],
         "--root", "DATA", "--seed", str(run.get("base_seed", 0)),
-        "--repeats", str(int(run.get("repeat", 0)) + 1), "--results", "FRESH",
+        "--repeats", str(int(run.get("repeat", 0)) + 1), *options, "--results", "FRESH",
     ]  # fmt: skip
-    last = {}
-    for override in run.get("overrides") or []:
-        key = override.partition("=")[0].strip()
-        last.pop(key, None)  # where the last value was given
-        last[key] = override
-    for override in last.values():
+    for override in overrides:
         argv += ["--set", override]
     return (
         shlex.join(argv)
         + " && harness report --results FRESH --out FRESH/report --keep-checkpoints"
     )
+
+
+# What budget_overrides assigns, in its order (train.eval_every only where the recipe has it).
+BUDGET_KEYS = ("train.batch_size", "train.steps", "train.epochs", "optim.warmup_epochs")
+
+
+def _recreated_settings(run: dict) -> tuple[list[str], list[str]]:
+    """(the --set assignments, each key once with its last value; --variant and --budget)."""
+    from harness.variants import DEFAULT_VARIANT, known_variants, variant_overrides
+
+    overrides, options = list(run.get("overrides") or []), []
+    named = str(run.get("variant") or "").split("+")[0]
+    if named in known_variants() and named != DEFAULT_VARIANT:
+        own = variant_overrides(named, run["method"])
+        if overrides[: len(own)] == own:
+            overrides, options = overrides[len(own) :], ["--variant", named]
+    budget = run.get("budget")
+    if budget:
+        keys = [*BUDGET_KEYS, "train.eval_every"]
+        size = 5 if overrides and overrides[-1].startswith("train.eval_every=") else 4
+        if [o.partition("=")[0] for o in overrides[-size:]] == keys[:size]:
+            overrides = overrides[:-size]
+        batch = f",batch={budget['batch']}" if budget.get("batch") else ""
+        options += ["--budget", f"steps={budget['steps']}{batch}"]
+    last = {}
+    for override in overrides:
+        key = override.partition("=")[0].strip()
+        last.pop(key, None)  # where its last value was given
+        last[key] = override
+    return list(last.values()), options
