@@ -1188,6 +1188,15 @@ def test_yaml_depth_is_bounded_and_keys_are_strings(tmp_path, capsys, old, new, 
     assert str(path) in err and message in err
 
 
+@pytest.mark.parametrize("command", ["tables", "report"])
+def test_an_out_that_is_a_symlink_loop_is_one_line(tmp_path, capsys, command):
+    fake_record(tmp_path / "results/runs/waffleiron/toy/h/seed-1")
+    (tmp_path / "loop").symlink_to(tmp_path / "loop")
+    argv = [command, "--results", str(tmp_path / "results"), "--out", str(tmp_path / "loop")]
+    assert main(argv) == 2
+    assert "a symbolic link that leads back to itself" in _error(capsys)
+
+
 def test_a_deep_set_value_is_one_line(tmp_path, capsys):
     argv = ["methods", "show", "waffleiron", "--split", "toy", "--set"]
     assert main(argv + ["model.depth=" + "[" * 5000 + "]" * 5000]) == 2

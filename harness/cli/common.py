@@ -63,7 +63,10 @@ def writable_out(folder: Path, results: Path | None = None) -> Path:
     from harness.data.cache import default_cache_dir
     from harness.run.records import ensure_writable
 
-    out = Path(folder).resolve()
+    try:
+        out = Path(folder).resolve()
+    except RuntimeError as exc:  # Python's resolve() on a symbolic link that points to itself
+        raise HarnessError(f"--out {folder}: a symbolic link that leads back to itself") from exc
     kept_folders = [("the cache", default_cache_dir())]
     if results is not None:
         kept_folders.insert(0, ("--results", Path(results)))
