@@ -364,6 +364,10 @@ def test_a_tiny_curve_on_the_toy_split(toy_root, tmp_path, capsys, monkeypatch):
     capsys.readouterr()
     assert main(argv) == 0  # a second call trains nothing
     assert "already finished" in capsys.readouterr().out
+    # A --choose that picks no run set was ignored; now refused, the curve kept as it was.
+    assert main(argv + ["--choose", "zzz"]) == 2
+    assert "--choose 'zzz': no run set under" in capsys.readouterr().err
+    assert (tmp_path / "out" / "curve.md").read_text() == table
 
 
 def test_a_variant_that_sets_an_option_plans_a_curve(toy_root, tmp_path, monkeypatch):
@@ -380,3 +384,12 @@ def test_a_variant_that_sets_an_option_plans_a_curve(toy_root, tmp_path, monkeyp
     )
     _, runs, _ = plan_curve(request)
     assert [r.variant for r in runs] == ["augment-first"]
+
+
+def test_seeds_and_repeats_together_are_refused(capsys):
+    """Both set one value: given both, the last one won silently."""
+    argv = ["curve", "--split", "toy", "--methods", "3pnet", "--sizes", "4"]
+    with pytest.raises(SystemExit) as exc:
+        main(argv + ["--seeds", "2", "--repeats", "3"])
+    assert exc.value.code == 2
+    assert "argument --repeats: not allowed with argument --seeds" in capsys.readouterr().err

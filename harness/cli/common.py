@@ -89,21 +89,6 @@ def results_folder(results: Path) -> Path:
     return results
 
 
-def check_choices(choose: list[str], records: list[dict], results: Path) -> None:
-    """Every --choose DIGEST picks some run set among `records`; one that picks nothing
-    would be ignored silently, so it is an error listing the run sets there are."""
-    from harness.report.selection import run_sets
-
-    sets = run_sets(records)
-    for prefix in choose:
-        if not prefix or not any(s.digest.startswith(prefix) for s in sets):
-            listed = "; ".join(f"{s.method}/{s.split}/{s.variant} {s.digest[:12]}" for s in sets)
-            raise HarnessError(
-                f"--choose {prefix!r}: no run set under {results} has a digest starting with "
-                f"it; run sets: {listed or 'none'}"
-            )
-
-
 COMMON_ARGUMENTS = {
     "method": (("--method",), {"required": True, "help": "method name (see `harness methods list`)"}),
     "split": (("--split",), {"required": True, "help": "split name (see `harness splits list`) or split YAML file"}),

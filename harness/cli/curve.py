@@ -69,13 +69,14 @@ def add_curve(commands) -> None:
     curve.add_argument(
         "--part", default="train", help="the part subsets are drawn from (default train)"
     )
-    curve.add_argument(
+    seeds = curve.add_mutually_exclusive_group()  # one value: given twice, the last won
+    seeds.add_argument(
         "--seeds", dest="repeats", type=count(1), default=argparse.SUPPRESS, metavar="K",
         help="training seeds per method, size and draw, derived as `harness run` derives a "
         "repeat's (harness/seeding.py); with K >= 2 every point has a spread over seeds as well "
         "as draws (default 1; the same as --repeats)",
     )  # fmt: skip
-    curve.add_argument(
+    seeds.add_argument(
         "--repeats", type=count(1), default=1, help="seeds per method, size and draw (default 1)"
     )
     curve.add_argument(

@@ -4,7 +4,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from harness.cli.common import add, check_choices, results_folder, writable_out
+from harness.cli.common import add, results_folder, writable_out
+from harness.report.selection import check_choices
 
 
 def _export(args) -> int:

@@ -6,8 +6,9 @@ import sys
 from pathlib import Path
 
 from harness.atomic import replaced_folder
-from harness.cli.common import add, check_choices, results_folder, writable_out
+from harness.cli.common import add, results_folder, writable_out
 from harness.errors import HarnessError
+from harness.report.selection import check_choices
 
 
 def _results(args) -> int:

@@ -4,9 +4,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from harness.cli.common import add, check_choices, count, results_folder, writable_out
+from harness.cli.common import add, count, results_folder, writable_out
 from harness.cli.report import add_verdict_flags, verdict_options
 from harness.cli.run import print_outcome
+from harness.report.selection import check_choices
 
 
 def _reproduce(args) -> int:

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 from collections.abc import Iterable
 from dataclasses import dataclass, field
+from pathlib import Path
 
 from harness.config import SELECTION_PART
 from harness.errors import HarnessError
@@ -169,3 +170,16 @@ def _candidate(s: RunSet) -> str:
         f"{s.variant} {s.digest} ({s.n} seeds, data {s.data_digest[:8]}, protocol {protocol}, "
         f"last {finished or '?'})"
     )
+
+
+def check_choices(choose: list[str], records: list[dict], results: Path) -> None:
+    """Every --choose DIGEST picks some run set among `records`; one that picks nothing
+    would be ignored silently, so it is an error listing the run sets there are."""
+    sets = run_sets(records)
+    for prefix in choose:
+        if not prefix or not any(s.digest.startswith(prefix) for s in sets):
+            listed = "; ".join(f"{s.method}/{s.split}/{s.variant} {s.digest[:12]}" for s in sets)
+            raise HarnessError(
+                f"--choose {prefix!r}: no run set under {results} has a digest starting with "
+                f"it; run sets: {listed or 'none'}"
+            )

@@ -27,6 +27,7 @@ from harness.data.subsets import (
 )  # fmt: skip
 from harness.errors import ConfigError, HarnessError
 from harness.report.curve import CurveSpec, write_curve
+from harness.report.selection import check_choices
 from harness.run.identity import derive_variant
 from harness.run.provenance import require_clean_tree
 from harness.run.records import load_records
@@ -161,5 +162,6 @@ def run_curve(
     records = load_records(request.results)
     if not records:
         raise HarnessError(f"{request.results}: no finished runs after the curve")
+    check_choices(choose, records, request.results)  # a prefix that picks nothing was ignored
     with replaced_folder(out) as staging:  # the previous curve stays whole until the end
         return moved_into(write_curve(staging, records, spec, choose), staging, out)
