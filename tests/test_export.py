@@ -126,6 +126,17 @@ def test_export_of_an_unlabelled_test_part(data_and_split, tmp_path, capsys):
         in capsys.readouterr().err
     )
     assert not list(out.glob("**/*.label"))
+    # The zip's place taken by a folder or a file of the user's: refused before predicting.
+    blocked = tmp_path / "blocked"
+    (tmp_path / "blocked-predictions.zip").mkdir()
+    notes = tmp_path / "notes"
+    (tmp_path / "notes-predictions.zip").write_text("the user's own")
+    for target, why in ((blocked, "a folder where"), (notes, "exists and is not a zip")):
+        assert main(["export", "--method", "waffleiron", "--split", str(split_file), "--part", "test",
+                     "--out", str(target), "--results", str(tmp_path / "results"), "--quiet"]) == 2  # fmt: skip
+        assert why in capsys.readouterr().err
+        assert not target.exists()
+    assert (tmp_path / "notes-predictions.zip").read_text() == "the user's own"
 
 
 def test_export_takes_the_best_on_validation_of_one_run_set(tmp_path, capsys):

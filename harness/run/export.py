@@ -24,6 +24,7 @@ from harness.run.records import load_records
 from harness.run.submission import (
     check_description,
     check_submission,
+    check_zip_target,
     label_file,
     write_submission,
     zip_path,
@@ -109,6 +110,7 @@ def export_predictions(
     run = choose_run(results, method.name, split.name, seed, variant, choose)
     root = Path(root or run["dataset_root"])
     check_same_training_data(run, split, root)
+    check_zip_target(zip_path(out))
     if check_out is not None:
         check_out(out)
     frames, _, predictions = predict_part(run, split, method, root, part, device_name, progress)

@@ -43,6 +43,18 @@ def zip_path(out: Path) -> Path:
     return folder.with_name(folder.name + "-predictions.zip")
 
 
+def check_zip_target(path: Path) -> None:
+    """Before any prediction: the zip's place holds nothing or an earlier zip, which the
+    export replaces; a folder or another file there is refused, not found at the end."""
+    if path.is_dir():
+        raise HarnessError(f"{path}: a folder where the export writes its zip; move it away")
+    if path.exists() and not zipfile.is_zipfile(path):
+        raise HarnessError(
+            f"{path}: exists and is not a zip, where the export writes its zip; not replaced "
+            "(move it away, or give --out another name)"
+        )
+
+
 # Line breaks of str.splitlines() that a file read line by line (the server's) does not break at.
 _OTHER_BREAKS = "\r\x0b\x0c\x1c\x1d\x1e\x85\u2028\u2029"
 
