@@ -102,3 +102,41 @@ def test_recreate_commands_of_the_committed_runs_give_their_configuration_and_fo
         variant = derive_variant(method.default_config(split), config, request.variant,
                                  method.options, request.rescale())  # fmt: skip
         assert variant == run["variant"], path
+
+
+def _stored_run(tmp_path) -> Path:
+    """A finished toy record with a (tiny) full checkpoint beside it; its results folder."""
+    from tests.conftest import fake_record
+
+    record = fake_record(tmp_path / "results/runs/waffleiron/toy/h/seed-1")
+    torch.save({"model": {"w": torch.arange(4.0)}}, record.parent / "last.pt")
+    return tmp_path / "results"
+
+
+def test_a_refused_report_keeps_no_checkpoint(tmp_path, capsys):
+    """--out inside the results: refused, and nothing written beside the records first."""
+    from harness.cli.main import main
+
+    results = _stored_run(tmp_path)
+    argv = ["report", "--results", str(results), "--keep-checkpoints"]
+    assert main(argv + ["--out", str(results / "report")]) == 2
+    assert "overlaps --results" in capsys.readouterr().err
+    assert not (results / "checkpoints").exists()
+    assert main(argv + ["--out", str(tmp_path / "report")]) == 0
+    assert "kept " in capsys.readouterr().out
+    assert (results / "checkpoints/waffleiron/toy/h/seed-1/weights.pt").is_file()
+
+
+def test_weights_that_cannot_be_kept_are_an_error(tmp_path, capsys, monkeypatch):
+    """A read-only results folder: one line, where the full checkpoint's presence hid it."""
+    from harness import atomic
+    from harness.cli.main import main
+
+    def read_only(path, payload):
+        raise HarnessError(f"{path}: cannot be written (Read-only file system)")
+
+    results = _stored_run(tmp_path)
+    monkeypatch.setattr(atomic, "write_bytes", read_only)
+    argv = ["report", "--results", str(results), "--keep-checkpoints", "--out", str(tmp_path / "r")]
+    assert main(argv) == 2
+    assert "weights.pt: cannot be written (Read-only file system)" in capsys.readouterr().err

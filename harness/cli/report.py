@@ -155,13 +155,13 @@ def _report(args) -> int:
 
     best_of, delta = verdict_options(args)
     records = require_records(args.results)
-    if args.keep_checkpoints:
-        _keep_checkpoints(records)
     from harness.run.bench import load_bench_records
 
     bench = load_bench_records(args.results)
     check_choices(args.choose, records + bench, args.results)
     writable_out(args.out, args.results)
+    if args.keep_checkpoints:  # after the checks: a refused command writes nothing
+        _keep_checkpoints(records)
     with replaced_folder(args.out) as staging:  # the previous report stays whole until the end
         written = write_report(staging, records, bench, args.choose, best_of, delta)
         summary = args.out / written.relative_to(staging)
@@ -179,14 +179,14 @@ def _keep_checkpoints(records: list[dict]) -> None:
     """--keep-checkpoints: each run set's best run's weights into RESULTS/checkpoints."""
     from harness.report.selection import run_sets
     from harness.run.kept import keep_weights, weights_file
+    from harness.run.records import checkpoint_file
 
     for run_set in run_sets(records):
         run = run_set.best_run()
-        try:
-            path = keep_weights(run)
-        except HarnessError:
+        if not checkpoint_file(run).is_file():
             weights_file(run)  # kept already (fine), else refused with the recreate command
             continue
+        path = keep_weights(run)  # a folder it cannot write is an error, not a silence
         print(f"kept {path} ({path.stat().st_size / 1e6:.2f} MB): {run_set.describe()}")
 
 
