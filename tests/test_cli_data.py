@@ -76,6 +76,24 @@ def test_make_toy_rejects_bad_sensor(capsys, tmp_path):
     assert code == 2 and "fov_up must be above fov_down" in err
 
 
+@pytest.mark.parametrize(
+    "flag, value, message",
+    [
+        ("--seed", "-1", "must be at least 0, got -1"),  # was numpy's traceback
+        ("--beams", "1000000000", "must be at most 256"),  # was a 3.7 TiB allocation
+        ("--azimuth-steps", "5000", "must be at most 4096"),
+        ("--fov-up", "nan", "must be between -90 and 90 degrees, got nan"),  # 500-point scans
+        ("--fov-down", "-1e308", "must be between -90 and 90 degrees"),
+    ],
+)
+def test_make_toy_refuses_absurd_values_naming_the_flag(capsys, tmp_path, flag, value, message):
+    with pytest.raises(SystemExit) as exc:
+        main(["data", "make-toy", "--out", str(tmp_path / "toy"), flag, value])
+    assert exc.value.code == 2
+    assert f"argument {flag}: {message}" in capsys.readouterr().err
+    assert not (tmp_path / "toy").exists()
+
+
 @pytest.mark.parametrize("argv", [["splits"], ["data", "inspect"]])
 def test_usage_errors(argv, capsys):
     with pytest.raises(SystemExit) as exc:

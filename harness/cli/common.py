@@ -40,8 +40,9 @@ def budget_text(text: str) -> str:
     return text
 
 
-def count(low: int):
-    """An argparse type: a whole number of at least `low` (argparse names the flag)."""
+def count(low: int, high: int | None = None):
+    """An argparse type: a whole number of at least `low` and at most `high` (argparse
+    names the flag)."""
 
     def parse(text: str) -> int:
         try:
@@ -50,9 +51,22 @@ def count(low: int):
             raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
         if value < low:
             raise argparse.ArgumentTypeError(f"must be at least {low}, got {value}")
+        if high is not None and value > high:
+            raise argparse.ArgumentTypeError(f"must be at most {high}, got {value}")
         return value
 
     return parse
+
+
+def degrees(text: str) -> float:
+    """An argparse type: an elevation angle, a finite number of degrees in [-90, 90]."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number of degrees, got {text!r}") from None
+    if not -90.0 <= value <= 90.0:  # nan fails too
+        raise argparse.ArgumentTypeError(f"must be between -90 and 90 degrees, got {text}")
+    return value
 
 
 def writable_out(folder: Path, results: Path | None = None) -> Path:

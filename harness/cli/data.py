@@ -5,7 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from harness import plugins
-from harness.cli.common import add
+from harness.cli.common import add, count, degrees
 from harness.errors import HarnessError
 
 
@@ -71,24 +71,30 @@ def add_data(commands) -> None:
         "--out", required=True, type=Path, help="output root (sequences/ is created in it)"
     )
     toy.add_argument(
-        "--seed", type=int, default=None, help="generator seed (default: the split's, 0)"
+        "--seed", type=count(0), default=None, help="generator seed (default: the split's, 0)"
     )
     toy.add_argument(
         "--split", default="toy", help="simulated split whose sequences to write (default: toy)"
     )
-    toy.add_argument("--beams", type=int, default=None, help="laser beams (default 32)")
+    # Bounded by memory: the ray casting holds about 4.4 KB a ray, so a scan of 256 x 4096
+    # rays (twice the densest real sensor's 128 x 2048) took 4.5 GB; a billion beams asked
+    # numpy for terabytes.
     toy.add_argument(
-        "--azimuth-steps", type=int, default=None, help="firings per revolution (default 512)"
+        "--beams", type=count(1, 256), default=None, help="laser beams, 1 to 256 (default 32)"
     )
     toy.add_argument(
+        "--azimuth-steps", type=count(1, 4096), default=None,
+        help="firings per revolution, 1 to 4096 (default 512)",
+    )  # fmt: skip
+    toy.add_argument(
         "--fov-up",
-        type=float,
+        type=degrees,
         default=None,
         help="upper field-of-view limit, degrees (default 2.0)",
     )
     toy.add_argument(
         "--fov-down",
-        type=float,
+        type=degrees,
         default=None,
         help="lower field-of-view limit, degrees (default -24.8)",
     )
