@@ -88,7 +88,7 @@ def test_make_toy_rejects_bad_sensor(capsys, tmp_path):
 )
 def test_make_toy_refuses_absurd_values_naming_the_flag(capsys, tmp_path, flag, value, message):
     with pytest.raises(SystemExit) as exc:
-        main(["data", "make-toy", "--out", str(tmp_path / "toy"), flag, value])
+        main(["data", "make-toy", "--out", str(tmp_path / "toy"), f"{flag}={value}"])
     assert exc.value.code == 2
     assert f"argument {flag}: {message}" in capsys.readouterr().err
     assert not (tmp_path / "toy").exists()
