@@ -178,6 +178,26 @@ def test_bench_is_stored_and_rendered_in_tab7(toy_root, tmp_path, capsys):
         ["WaffleIron", "5.0", "cpu", "250"],
     ]
     assert rows[1][1] == "–"  # the merged-layer WaffleIron has no harness twin
+    # Damaged bench records: each one `skipped:` line, the intact one read (were tracebacks,
+    # and a hand-edited median was taken as measured).
+    edited = dict(record, model_ms_median=record["model_ms_median"] / 10)
+    elsewhere = tmp_path / "bench/3pnet/toy" / path.parent.name
+    for name, text in [("empty", "{}"), ("list", "[]"), ("cut", path.read_text()[:40]),
+                       ("edited", json.dumps(edited))]:  # fmt: skip
+        (path.parent / f"{name}.json").write_text(text)
+    elsewhere.mkdir(parents=True)
+    (elsewhere / "moved.json").write_text(path.read_text())
+    import warnings
+
+    from harness.errors import SkippedRecord
+    from harness.run.bench import load_bench_records
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        assert [b["record_path"] for b in load_bench_records(tmp_path)] == [str(path)]
+    skipped = "\n".join(str(w.message) for w in caught if w.category is SkippedRecord)
+    assert skipped.count("skipped: ") == 5 == len(caught), skipped
+    assert "its median" in skipped and "not this folder" in skipped and "a JSON list" in skipped
 
 
 def test_marks_rank_the_printed_values():

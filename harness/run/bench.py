@@ -15,7 +15,7 @@ import warnings
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from harness.errors import HarnessError
+from harness.errors import HarnessError, SkippedRecord
 
 if TYPE_CHECKING:
     import torch
@@ -94,10 +94,53 @@ def run_bench(request: RunRequest, scans: int = 50, warmup: int = 5) -> dict:
 
 
 def load_bench_records(results: Path) -> list[dict]:
+    """Every bench record under RESULTS/bench that reads whole and holds together; each other
+    one is named in a `skipped:` line, as a damaged run record is."""
     records = []
     for path in sorted(Path(results).glob("bench/*/*/*/*.json")):
         try:
-            records.append(json.loads(path.read_bytes().decode("utf-8")))
-        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-            warnings.warn(f"skipped: {path}: corrupt bench record ({exc})", stacklevel=2)
+            try:
+                record = json.loads(path.read_bytes().decode("utf-8"))
+            except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+                raise HarnessError(f"{path}: corrupt bench record ({exc})") from exc
+            check_bench_record(record, path)
+        except HarnessError as exc:
+            warnings.warn(f"skipped: {exc}", SkippedRecord, stacklevel=1)  # one site, printed once
+            continue
+        records.append({**record, "record_path": str(path)})  # as a run record's loader adds
     return records
+
+
+def check_bench_record(record, path: Path) -> None:
+    """Refuse a bench record the tables would misread: not an object, a field missing or of
+    another kind, lying in another method's or run set's folder, or a median that is not its
+    own timings' (edited by hand, or cut short)."""
+    from harness.names import sanitise
+
+    def wrong(problem: str) -> HarnessError:
+        return HarnessError(f"{path}: not a bench record of `harness bench` ({problem})")
+
+    if not isinstance(record, dict):
+        raise wrong(f"a JSON {type(record).__name__}, not an object")
+    kinds = {"method": str, "split": str, "variant": str, "finished_at": str, "run_set": dict,
+             "environment": dict, "model_ms_all": list, "model_ms_median": (int, float)}  # fmt: skip
+    for key, kind in kinds.items():
+        if not isinstance(record.get(key), kind) or isinstance(record.get(key), bool):
+            raise wrong(f"{key!r} missing or not a {getattr(kind, '__name__', 'number')}")
+    digest = record["run_set"].get("digest")
+    if not isinstance(digest, str) or not isinstance(record["environment"].get("device"), str):
+        raise wrong("its run set's digest or its device is missing")
+    folders = (sanitise(record["method"]), sanitise(record["split"]))
+    if (path.parent.parent.parent.name, path.parent.parent.name) != folders or not (
+        path.parent.name.endswith(f"-{digest}")
+    ):
+        raise wrong(f"it names {record['method']}/{record['split']} [{digest}], not this folder")
+    timings = record["model_ms_all"]
+    if not timings or not all(isinstance(t, int | float) for t in timings):
+        raise wrong("'model_ms_all' holds no timings")
+    # The stored timings are rounded to 0.001 ms; their median is the record's within that.
+    if not abs(statistics.median(timings) - record["model_ms_median"]) <= 0.001:
+        raise wrong(
+            f"its median {record['model_ms_median']} ms is not that of its timings "
+            f"({statistics.median(timings):.3f} ms)"
+        )
