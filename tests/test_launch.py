@@ -110,6 +110,27 @@ def test_a_bad_setting_is_refused_before_a_launcher_starts(
     assert "\n" not in err and not any(tmp_path.iterdir())
 
 
+@pytest.mark.parametrize(
+    "flags, message",
+    [
+        (["--wait"], "--wait applies to --launcher submitit only"),
+        (["--slurm-partition", "gpu"], "--slurm-partition applies to --launcher submitit only"),
+        (["--slurm-minutes", "30"], "--slurm-minutes applies to --launcher submitit only"),
+        (["--track-uri", "http://mlflow:5000"], "and the run tracks nothing"),
+        (["--track", "tensorboard", "--track-uri", "x"], "and the run tracks to tensorboard"),
+    ],
+)
+def test_a_flag_the_run_would_ignore_is_refused(flags, message, tmp_path, capsys):
+    """Each trained as if it were not there: a time limit, a tracking server never used."""
+    from harness.cli.main import main
+
+    argv = ["run", "--method", "3pnet", "--split", "toy", "--results", str(tmp_path)]
+    assert main(argv + flags) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("harness: error: ") and message in err and "\n" not in err
+    assert not any(tmp_path.iterdir())
+
+
 @pytest.mark.parametrize("ended", ["killed", "interrupted"])
 def test_a_side_by_side_process_ending_without_a_result_is_one_clear_error(ended):
     from concurrent.futures import Future

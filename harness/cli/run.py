@@ -111,6 +111,7 @@ def _run(args) -> int:
         variant=args.variant, budget=parse_budget(args.budget) if args.budget else None,
         tuning=args.tuning,
     )  # fmt: skip
+    _check_flags_apply(args)
     if args.jobs > 1:
         _check_side_by_side(args)
     if args.launcher == "submitit" or args.processes > 1:
@@ -118,7 +119,8 @@ def _run(args) -> int:
     if args.launcher == "submitit":
         from harness.run.launch import submit_repeats
 
-        jobs = submit_repeats(request, partition=args.slurm_partition, timeout_min=args.slurm_minutes,
+        minutes = args.slurm_minutes or SLURM_MINUTES
+        jobs = submit_repeats(request, partition=args.slurm_partition, timeout_min=minutes,
                               gpus=1 if args.device.startswith("cuda") else 0)  # fmt: skip
         print(
             f"submitted {len(jobs)} repeats as a job array: {', '.join(str(j.job_id) for j in jobs)}"
@@ -148,6 +150,28 @@ def _run(args) -> int:
         outcomes = run_repeats(request, on_outcome=Progress(args.repeats))
     print_summary(args.results, outcomes)
     return 0
+
+
+SLURM_MINUTES = 24 * 60  # a task's time limit unless --slurm-minutes says
+
+
+def _check_flags_apply(args) -> None:
+    """A flag that the rest of the command would ignore is refused in one line: the user
+    meant something by it (a job's time limit, a tracking server) that would not happen."""
+    from harness.errors import HarnessError
+
+    if args.launcher != "submitit":
+        given = {"--slurm-partition": args.slurm_partition is not None,
+                 "--slurm-minutes": args.slurm_minutes is not None, "--wait": args.wait}  # fmt: skip
+        for flag in (f for f, on in given.items() if on):
+            raise HarnessError(
+                f"{flag} applies to --launcher submitit only: add it, or drop {flag}"
+            )
+    if args.track_uri is not None and args.track not in ("mlflow", "wandb"):
+        raise HarnessError(
+            f"--track-uri {args.track_uri}: names --track mlflow's store or --track wandb's "
+            f"project, and the run tracks {'nothing' if args.track is None else 'to ' + args.track}"
+        )
 
 
 def _check_before_launch(request) -> None:
@@ -253,8 +277,8 @@ def add_run(commands) -> None:
     run.add_argument(
         "--slurm-minutes",
         type=count(1),
-        default=24 * 60,
-        help="time limit per task (default 1440)",
+        default=None,
+        help=f"time limit per task for --launcher submitit (default {SLURM_MINUTES})",
     )
     run.add_argument(
         "--wait", action="store_true", help="with --launcher submitit: wait for every task"
