@@ -280,8 +280,9 @@ def test_bench_scans_zero_is_refused(tmp_path, capsys):
 @pytest.mark.parametrize("command", ["tables", "report"])
 @pytest.mark.parametrize(
     "flag, value, message",
-    [("--delta", "-1", "--delta -1: must be above 0"), ("--delta", "0", "--delta 0: must be above 0"),
-     ("--delta", "nan", "--delta nan: must be above 0"), ("--best-of", "0", "--best-of 0: must be at least 1"),
+    [("--delta", "-1", "--delta -1: must be a finite number above 0"), ("--delta", "0", "--delta 0: must be a finite"),
+     ("--delta", "nan", "--delta nan: must be a finite"), ("--delta", "inf", "--delta inf: must be a finite"),
+     ("--best-of", "0", "--best-of 0: must be at least 1"),
      ("--best-of", "-3", "--best-of -3: must be at least 1")],
 )  # fmt: skip
 def test_bad_verdict_flags_are_one_line_naming_the_flag(

@@ -140,3 +140,13 @@ def test_weights_that_cannot_be_kept_are_an_error(tmp_path, capsys, monkeypatch)
     argv = ["report", "--results", str(results), "--keep-checkpoints", "--out", str(tmp_path / "r")]
     assert main(argv) == 2
     assert "weights.pt: cannot be written (Read-only file system)" in capsys.readouterr().err
+
+
+def test_root_without_html_is_refused(tmp_path, capsys):
+    from harness.cli.main import main
+
+    results = _stored_run(tmp_path)
+    argv = ["report", "--results", str(results), "--out", str(tmp_path / "r"), "--root", "data"]
+    assert main(argv) == 2
+    assert "--root data: read by --html's scan renders; add --html" in capsys.readouterr().err
+    assert not (tmp_path / "r").exists()

@@ -145,8 +145,8 @@ def verdict_options(args) -> tuple[int | None, float]:
     flag (exit 2) for an N below 1 or a margin that is not above 0 (nan included)."""
     if args.best_of is not None and args.best_of < 1:
         raise HarnessError(f"--best-of {args.best_of}: must be at least 1 (the paper's N is 5)")
-    if not args.delta > 0:
-        raise HarnessError(f"--delta {args.delta:g}: must be above 0 (mIoU points)")
+    if not 0 < args.delta < float("inf"):  # an infinite margin makes any two equivalent
+        raise HarnessError(f"--delta {args.delta:g}: must be a finite number above 0 (mIoU points)")
     return args.best_of, args.delta
 
 
@@ -154,6 +154,8 @@ def _report(args) -> int:
     from harness.report.summary import write_report
 
     best_of, delta = verdict_options(args)
+    if args.root is not None and not args.html:  # it would render nothing, silently
+        raise HarnessError(f"--root {args.root}: read by --html's scan renders; add --html")
     records = require_records(args.results)
     from harness.run.bench import load_bench_records
 
