@@ -1198,6 +1198,12 @@ def test_an_out_that_is_a_symlink_loop_is_one_line(tmp_path, capsys, command):
     assert "a symbolic link that leads back to itself" in _error(capsys)
 
 
+@pytest.mark.parametrize("flag", ["--json", "--estimate"])
+def test_options_with_a_model_flag_is_refused(capsys, flag):
+    assert main(["methods", "show", "cenet", "--options", flag]) == 2
+    assert f"--options lists the options alone, with no model for {flag}" in _error(capsys)
+
+
 def test_a_deep_set_value_is_one_line(tmp_path, capsys):
     argv = ["methods", "show", "waffleiron", "--split", "toy", "--set"]
     assert main(argv + ["model.depth=" + "[" * 5000 + "]" * 5000]) == 2

@@ -78,6 +78,11 @@ def _methods_show(args) -> int:
     from harness.train.recipe import load_recipe
 
     if args.options:  # no model: the options dataclass alone (a named split still checked)
+        other = next(
+            (f for f, on in (("--json", args.json), ("--estimate", args.estimate)) if on), None
+        )
+        if other is not None:  # each was dropped silently
+            raise HarnessError(f"--options lists the options alone, with no model for {other}")
         method = get_method(args.name)
         if args.split is not None:
             load_split(args.split)
