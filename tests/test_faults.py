@@ -611,6 +611,23 @@ def test_non_utf8_and_wrong_shape_records_are_skipped_one_by_one(tmp_path):
     assert [m.split("/")[-2] for m in messages] == [f"seed-{i}" for i in range(2, 8)]
 
 
+def test_a_record_link_to_no_file_is_skipped_by_name(tmp_path):
+    """A git-annex record whose content is not here, a link into a loop: named, not dropped
+    silently (the seed vanished from the run set without a word)."""
+    fake_record(tmp_path / "runs/waffleiron/toy/h/seed-1")
+    for name, target in (("seed-2", tmp_path / "gone.json"), ("seed-3", None)):
+        link = tmp_path / f"runs/waffleiron/toy/h/{name}/record.json"
+        link.parent.mkdir(parents=True)
+        link.symlink_to(target or link)
+    (tmp_path / "runs/waffleiron/toy/h/seed-4").mkdir()  # a run still training: no record yet
+    with pytest.warns(UserWarning) as caught:
+        records = load_records(tmp_path)
+    assert [r["seed"] for r in records] == [1]
+    messages = sorted(str(w.message) for w in caught)
+    assert [m.split("/")[-2] for m in messages] == ["seed-2", "seed-3"]
+    assert all(m.endswith("record.json: a symbolic link that leads to no file") for m in messages)
+
+
 # ---------------------------------------------------------------- silent acceptances
 
 

@@ -144,8 +144,13 @@ def load_records(results: Path) -> list[dict]:
     naming both."""
     records = []
     truth: dict[tuple, tuple[Path, list]] = {}
-    for path in sorted(Path(results).glob(f"runs/*/*/*/*/{RECORD}")):
+    # Every seed folder's record.json, a link included whose target is gone (git-annex, a
+    # moved disk), which a glob for existing files passes over without a word.
+    found = (folder / RECORD for folder in Path(results).glob("runs/*/*/*/*"))
+    for path in sorted(p for p in found if p.exists() or p.is_symlink()):
         try:
+            if not path.exists():
+                raise HarnessError(f"{path}: a symbolic link that leads to no file")
             record = read_record(path)
             verify_location(path, record)
         except HarnessError as exc:
