@@ -628,6 +628,19 @@ def test_a_record_link_to_no_file_is_skipped_by_name(tmp_path):
     assert all(m.endswith("record.json: a symbolic link that leads to no file") for m in messages)
 
 
+@pytest.mark.parametrize("form", [[], ["--csv"], ["--json"]])
+def test_a_results_folder_named_in_other_bytes_than_utf8_is_read(tmp_path, capsys, form):
+    """A Latin-1 name (b'r\\xe9s'): pandas' string columns refused its path (a traceback
+    from every `harness results`, and from `harness run`'s summary after training)."""
+    import os
+
+    results = tmp_path / os.fsdecode(b"r\xe9s")
+    fake_record(results / "runs/waffleiron/toy/h/seed-1")
+    assert main(["results", "--results", str(results), *form]) == 0
+    out = capsys.readouterr().out
+    assert "waffleiron" in out and (not form or "r\\xe9s" in out.replace("\\\\", "\\"))
+
+
 # ---------------------------------------------------------------- silent acceptances
 
 

@@ -36,6 +36,7 @@ Against a reported best of N (the paper: N = 5):
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
 from functools import lru_cache
 
@@ -63,6 +64,14 @@ from harness.report.selection import run_set_key, trained_on_validation
 ALPHA = 0.05
 
 
+def _path_text(path: str | None) -> str | None:
+    """A path as text any table can hold: a name's bytes that are not UTF-8 (kept by Python
+    as lone surrogates, which pandas' string columns refuse) written as \\xNN escapes."""
+    if path is None:
+        return None
+    return os.fsencode(path).decode("utf-8", "backslashreplace")
+
+
 def runs_table(records: list[dict]) -> pd.DataFrame:
     """One row per run: run set (harness/report/selection.py), validation numbers (`miou`, the
     tables' convention of harness/report/convention.py, beside the stored `miou_all`; not the
@@ -85,7 +94,7 @@ def runs_table(records: list[dict]) -> pd.DataFrame:
             "device": r.get("environment", {}).get("device"),
             "train_seconds": r.get("timings", {}).get("train_seconds"),
             "unconverged": unconverged(r),  # harness/report/convergence.py
-            "record": r.get("record_path"),
+            "record": _path_text(r.get("record_path")),
         }
         for part, scores in r.get("parts", {}).items():
             if part != row["eval_part"]:
