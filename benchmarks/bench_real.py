@@ -111,9 +111,11 @@ def measure(method_name: str, overrides: list[str], steps: int, scans: int) -> d
 
 
 def main() -> None:
+    from harness.cli.common import SetOnce  # each key once, as `harness run` takes --set
+
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--variant", default="cpu-real", help="named variant (default cpu-real)")
-    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    parser.add_argument("--set", action=SetOnce, default=[], metavar="KEY=VALUE")
     parser.add_argument("--methods", default=",".join(METHODS))
     parser.add_argument("--steps", type=int, default=5, help="timed training steps (default 5)")
     parser.add_argument("--scans", type=int, default=2, help="timed eval batches (default 2)")

@@ -56,6 +56,12 @@ def parse_budget(text: str, where: str = "--budget") -> Budget:
     return Budget(values["steps"], values.get("batch"))
 
 
+# What a budget assigns, in this order, and the validation rhythm after them where a recipe
+# has one: a record's overrides end with them (harness/run/kept.py reads them back off).
+ASSIGNED = ("train.batch_size", "train.steps", "train.epochs", "optim.warmup_epochs")
+ASSIGNED_EVAL = "train.eval_every"
+
+
 def budget_overrides(config: RunConfig, budget: Budget, scans: int) -> list[str]:
     """The assignments that give `config` (on `scans` training scans) the budget, its
     schedule's warm-up and validation rhythm scaled by budget / recipe length."""
@@ -69,12 +75,8 @@ def budget_overrides(config: RunConfig, budget: Budget, scans: int) -> list[str]
     per_epoch = max(scans // batch, 1)  # the engine's steps a pass (full batches)
     passes = budget.steps / per_epoch  # the budget in epochs of this training part
     factor = passes / config.train.epochs
-    out = {
-        "train.batch_size": batch,
-        "train.steps": budget.steps,
-        "train.epochs": math.ceil(passes),
-        "optim.warmup_epochs": round(config.optim.warmup_epochs * factor, 6),
-    }
+    values = (batch, budget.steps, math.ceil(passes), round(config.optim.warmup_epochs * factor, 6))
+    out = dict(zip(ASSIGNED, values))
     if config.train.eval_every is not None:
-        out["train.eval_every"] = max(1, round(config.train.eval_every * factor))
+        out[ASSIGNED_EVAL] = max(1, round(config.train.eval_every * factor))
     return [f"{key}={value}" for key, value in out.items()]

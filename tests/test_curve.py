@@ -389,7 +389,8 @@ def test_a_variant_that_sets_an_option_plans_a_curve(toy_root, tmp_path, monkeyp
 def test_seeds_and_repeats_together_are_refused(capsys):
     """Both set one value: given both, the last one won silently."""
     argv = ["curve", "--split", "toy", "--methods", "3pnet", "--sizes", "4"]
-    with pytest.raises(SystemExit) as exc:
-        main(argv + ["--seeds", "2", "--repeats", "3"])
-    assert exc.value.code == 2
-    assert "argument --repeats: not allowed with argument --seeds" in capsys.readouterr().err
+    for given in (["--seeds", "2", "--repeats", "3"], ["--seeds", "2", "--repeats", "1"]):
+        with pytest.raises(SystemExit) as exc:
+            main(argv + given)
+        assert exc.value.code == 2
+        assert "argument --repeats: not allowed with argument --seeds" in capsys.readouterr().err

@@ -566,9 +566,10 @@ def test_disk_full_while_saving_a_checkpoint_stores_nothing(
 def test_parquet_into_an_impossible_path(tmp_path, capsys):
     fake_record(tmp_path / "runs/waffleiron/toy/h/seed-1")
     (tmp_path / "notes").write_text("a file, not a folder")
-    target = tmp_path / "notes/runs.parquet"
-    assert main(["results", "--results", str(tmp_path), "--parquet", str(target)]) == 2
-    assert f"{target}: cannot be written" in _error(capsys)
+    for target, why in ((tmp_path / "notes/runs.parquet", "there is no folder"),
+                        (tmp_path, "not a regular file")):  # fmt: skip
+        assert main(["results", "--results", str(tmp_path), "--parquet", str(target)]) == 2
+        assert f"--parquet {target}: {why}" in _error(capsys)
 
 
 def test_parquet_replaces_only_a_parquet_file(tmp_path, capsys):
@@ -584,9 +585,15 @@ def test_parquet_replaces_only_a_parquet_file(tmp_path, capsys):
     assert record.read_bytes() == before
     table = tmp_path / "runs.parquet"
     pd.DataFrame({"seed": [0]}).to_parquet(table)
-    assert main(["results", "--results", str(tmp_path), "--parquet", str(table)]) == 0
-    assert sorted(pd.read_parquet(table)["seed"]) == [1, 2]
-    assert not list(tmp_path.glob(".runs.parquet.*"))  # no temporary file left
+    link = tmp_path / "latest.parquet"
+    link.symlink_to(table)
+    empty = tmp_path / "made-by-mktemp.parquet"
+    empty.touch()
+    for named in (table, link, empty):  # a link: the table it names is the one replaced
+        assert main(["results", "--results", str(tmp_path), "--parquet", str(named)]) == 0
+        assert sorted(pd.read_parquet(named)["seed"]) == [1, 2]
+    assert link.is_symlink()
+    assert not list(tmp_path.glob(".*.tmp"))  # no temporary file left
 
 
 def test_non_utf8_and_wrong_shape_records_are_skipped_one_by_one(tmp_path):
@@ -1284,7 +1291,9 @@ def test_model_sizes_beyond_memory_are_refused_before_allocating(toy_root, tmp_p
     assert main(argv + [a for s in sets for a in ("--set", s)]) == 2
     err = _error(capsys)
     assert "model.depth=" in err and "model.channels=" in err and "GiB" in err
-    assert _run(toy_root, tmp_path / "results", sets=TINY + sets) == 2
+    keys = {s.partition("=")[0] for s in sets}  # each key once (--set refuses a repeat)
+    tiny = [t for t in TINY if t.partition("=")[0] not in keys]
+    assert _run(toy_root, tmp_path / "results", sets=tiny + sets) == 2
     assert "lower model.depth or model.channels" in _error(capsys)
     assert time.perf_counter() - start < 60
     _no_records(tmp_path / "results")

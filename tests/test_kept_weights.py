@@ -60,6 +60,13 @@ def test_recreate_command_reruns_the_repeat_with_its_base_seed_and_overrides():
         "harness run --method m --split s --root DATA --seed 3 --repeats 3 "
         "--results FRESH --set c.d=2 --set a.b=3 && "
     )
+    # A budget whose assignments are not the overrides' tail (an older record): all of them
+    # set, no --budget, which would scale the warm-up a second time.
+    budgeted = dict(run, budget={"steps": 48, "batch": 1}, overrides=["a.b=1", "train.steps=48"])
+    assert "--budget" not in kept.recreate_command(budgeted)
+    ends = ["train.batch_size=1", "train.steps=48", "train.epochs=1", "optim.warmup_epochs=0.1"]
+    command = kept.recreate_command(dict(budgeted, overrides=["a.b=1", *ends]))
+    assert "--budget steps=48,batch=1 --results FRESH --set a.b=1 &&" in command
 
 
 REAL_RECORDS = sorted((Path(__file__).resolve().parents[1] / "results").glob(

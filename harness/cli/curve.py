@@ -18,7 +18,7 @@ def _curve(args) -> int:
     request = CurveRequest(
         split=args.split, methods=tuple(dict.fromkeys(args.methods)), sizes=tuple(args.sizes),
         draws=args.draws, root=args.root, results=args.results, by=args.by, part=args.part,
-        variant=args.variant or DEFAULT_VARIANT, schedule=args.schedule, repeats=args.repeats, base_seed=args.seed,
+        variant=args.variant or DEFAULT_VARIANT, schedule=args.schedule, repeats=args.repeats or 1, base_seed=args.seed,
         device=args.device, progress=not args.quiet, allow_dirty=args.allow_dirty,
         budget=parse_budget(args.budget) if args.budget else None, tuning=args.tuning,
     )  # fmt: skip
@@ -76,8 +76,8 @@ def add_curve(commands) -> None:
         "repeat's (harness/seeding.py); with K >= 2 every point has a spread over seeds as well "
         "as draws (default 1; the same as --repeats)",
     )  # fmt: skip
-    seeds.add_argument(
-        "--repeats", type=count(1), default=1, help="seeds per method, size and draw (default 1)"
+    seeds.add_argument(  # no default here: argparse sees a clash only with a non-default value
+        "--repeats", type=count(1), default=None, help="seeds per method, size and draw (default 1)"
     )
     curve.add_argument(
         "--seed", type=int, default=0,

@@ -286,16 +286,23 @@ PARQUET_MAGIC = b"PAR1"  # the first bytes of every Parquet file
 
 
 def _write_parquet(table, path: Path) -> None:
-    """The long table to `path` whole or not at all, replacing only an earlier Parquet file:
-    any other file there (a run's record.json, a user's notes) is refused, not overwritten."""
+    """The long table to `path` whole or not at all, replacing only an earlier Parquet file
+    (or an empty one, a mktemp's): any other file there (a run's record.json, a user's notes)
+    is refused, not overwritten. Through a symbolic link, the file it names is replaced."""
     import io
 
     from harness.atomic import write_bytes
 
-    if path.is_dir():
-        raise HarnessError(f"--parquet {path}: is a folder; name the file to write")
-    if path.exists():
-        with path.open("rb") as existing:
+    try:
+        target = path.resolve()
+    except RuntimeError as exc:  # a link that leads back to itself
+        raise HarnessError(f"--parquet {path}: a symbolic link that leads back to itself") from exc
+    if target.exists() and not target.is_file():
+        raise HarnessError(f"--parquet {path}: not a regular file (a folder, a device, a pipe)")
+    if not target.parent.is_dir():
+        raise HarnessError(f"--parquet {path}: there is no folder {target.parent}")
+    if target.is_file() and target.stat().st_size:
+        with target.open("rb") as existing:
             if existing.read(len(PARQUET_MAGIC)) != PARQUET_MAGIC:
                 raise HarnessError(
                     f"--parquet {path}: exists and is not a Parquet file; not replaced "
@@ -306,7 +313,10 @@ def _write_parquet(table, path: Path) -> None:
         table.to_parquet(buffer, index=False)
     except ImportError as exc:
         raise HarnessError("--parquet needs pyarrow: pip install pyarrow") from exc
-    write_bytes(path, buffer.getvalue())
+    try:
+        write_bytes(target, buffer.getvalue())
+    except HarnessError as exc:
+        raise HarnessError(f"--parquet {exc}") from exc
 
 
 def add_tables(commands) -> None:

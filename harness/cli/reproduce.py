@@ -6,7 +6,7 @@ from pathlib import Path
 
 from harness.cli.common import add, count, results_folder, writable_out
 from harness.cli.report import add_verdict_flags, verdict_options
-from harness.cli.run import print_outcome
+from harness.cli.run import SLURM_MINUTES, print_outcome
 from harness.report.selection import check_choices
 
 
@@ -90,7 +90,7 @@ def add_reproduce(commands) -> None:
     reproduce.add_argument(
         "--slurm-minutes",
         type=count(1),
-        default=24 * 60,
-        help="time limit per task (default 1440)",
+        default=SLURM_MINUTES,
+        help=f"time limit per task (default {SLURM_MINUTES})",
     )
     reproduce.set_defaults(func=_reproduce)

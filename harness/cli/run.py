@@ -177,16 +177,22 @@ def _check_flags_apply(args) -> None:
 def _check_before_launch(request) -> None:
     """The settings' refusals of a plain `harness run`, here where the repeats run elsewhere
     (a job array, spawned ranks): there a bad value surfaced as a traceback in a job's log,
-    after the queue, or in every rank. The data are checked where they are read."""
+    after the queue, or in every rank. Nothing here reads the data, which may lie only where
+    the jobs run: the data, and a budget (resolved on the training part's scans), are checked
+    there."""
+    import dataclasses
+
     from harness.data.splits import load_split
     from harness.run.preflight import check_request
-    from harness.run.runner import budgeted
+    from harness.run.tuning import tuned
     from harness.train.method import get_method, resolve_config
 
-    request = budgeted(request)
+    chosen, _ = tuned(request)
+    settings = dataclasses.replace(request, tuning_assignments=tuple(chosen)).applied_overrides()
     method, split = get_method(request.method), load_split(request.split)
-    config = resolve_config(method, split, request.applied_overrides(), request.variant)
-    check_request(split, config, request.eval_part)
+    check_request(
+        split, resolve_config(method, split, settings, request.variant), request.eval_part
+    )
 
 
 def _check_side_by_side(args) -> None:

@@ -100,28 +100,37 @@ def recreate_command(run: dict) -> str:
     )
 
 
-# What budget_overrides assigns, in its order (train.eval_every only where the recipe has it).
-BUDGET_KEYS = ("train.batch_size", "train.steps", "train.epochs", "optim.warmup_epochs")
-
-
 def _recreated_settings(run: dict) -> tuple[list[str], list[str]]:
-    """(the --set assignments, each key once with its last value; --variant and --budget)."""
-    from harness.variants import DEFAULT_VARIANT, known_variants, variant_overrides
+    """(the --set assignments, each key once with its last value; --variant and --budget).
+    Where the record's overrides do not start with its variant's or end with its budget's
+    (an older record, a variant file changed since), they are all set and the variant or
+    budget left out: the same configuration, under a name spelt from it."""
+    from harness.budget import ASSIGNED, ASSIGNED_EVAL
+    from harness.errors import ConfigError
+    from harness.variants import DEFAULT_VARIANT, family_budget, known_variants, variant_overrides
 
-    overrides, options = list(run.get("overrides") or []), []
-    named = str(run.get("variant") or "").split("+")[0]
-    if named in known_variants() and named != DEFAULT_VARIANT:
-        own = variant_overrides(named, run["method"])
-        if overrides[: len(own)] == own:
-            overrides, options = overrides[len(own) :], ["--variant", named]
+    every = list(run.get("overrides") or [])
+    overrides, options = every, []
     budget = run.get("budget")
-    if budget:
-        keys = [*BUDGET_KEYS, "train.eval_every"]
-        size = 5 if overrides and overrides[-1].startswith("train.eval_every=") else 4
-        if [o.partition("=")[0] for o in overrides[-size:]] == keys[:size]:
-            overrides = overrides[:-size]
+    keys = [o.partition("=")[0] for o in every]
+    tail = [*ASSIGNED, ASSIGNED_EVAL][: 5 if keys[-1:] == [ASSIGNED_EVAL] else 4]
+    if budget and keys[-len(tail) :] == tail:
+        overrides = every[: -len(tail)]
         batch = f",batch={budget['batch']}" if budget.get("batch") else ""
-        options += ["--budget", f"steps={budget['steps']}{batch}"]
+        options = ["--budget", f"steps={budget['steps']}{batch}"]
+    named = str(run.get("variant") or "").split("+")[0]
+    # A family's variant brings its budget: named only where the budget is given back too.
+    if (
+        named in known_variants()
+        and named != DEFAULT_VARIANT
+        and (options or family_budget(named) is None)
+    ):
+        try:
+            own = variant_overrides(named, run["method"])
+        except ConfigError:  # no longer written for this method
+            own = None
+        if own is not None and overrides[: len(own)] == own:
+            overrides, options = overrides[len(own) :], ["--variant", named, *options]
     last = {}
     for override in overrides:
         key = override.partition("=")[0].strip()

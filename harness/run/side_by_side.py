@@ -75,7 +75,8 @@ def run_side_by_side(
         # Each process leads a group of its own, its loader processes in it, which a Ctrl-C
         # at the terminal does not reach: each process hears it once, from here, and shuts
         # its loaders down itself. Interrupted as well, a loader died mid-batch, and the
-        # process's shutdown printed a traceback (5 stops in 10; 0 in 8 this way).
+        # process's shutdown printed a traceback (5 stops in 10; this way 2 in 14 printed
+        # a resource sharer's, from a batch in flight).
         for process in multiprocessing.active_children():
             with contextlib.suppress(ProcessLookupError):  # one that has just ended
                 os.kill(process.pid, signal.SIGINT)

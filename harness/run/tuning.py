@@ -45,6 +45,8 @@ def read_choice(path: Path) -> dict:
     merge's conflict markers, edited by hand) is a one-line error naming it."""
     try:
         data = json.loads(path.read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise HarnessError(f"{path}: cannot be read ({exc.strerror or exc})") from exc
     except (UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise HarnessError(
             f"{path}: not a tuning file of `harness tune` (not JSON: {exc})"
