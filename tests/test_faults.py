@@ -794,6 +794,14 @@ def test_reproduce_refuses_a_count_below_one(capsys):
         assert stop.value.code == 2 and flag in capsys.readouterr().err
 
 
+@pytest.mark.parametrize("flag, value", [("--slurm-minutes", "30"), ("--slurm-partition", "gpu")])
+def test_reproduce_refuses_slurm_flags_without_submitit(tmp_path, capsys, flag, value):
+    """Both were ignored by a local reproduction (which then trained for hours)."""
+    assert main(["reproduce", "toy", "--results", str(tmp_path / "r"), flag, value]) == 2
+    assert f"{flag} applies to --launcher submitit only" in _error(capsys)
+    assert not (tmp_path / "r").exists()
+
+
 def test_scan_check_reads_only_the_selected_frames(toy_root, tmp_path):
     from harness.data.inventory import scan_problems
     from harness.data.splits import load_split

@@ -6,7 +6,7 @@ from pathlib import Path
 
 from harness.cli.common import add, count, results_folder, writable_out
 from harness.cli.report import add_verdict_flags, verdict_options
-from harness.cli.run import SLURM_MINUTES, print_outcome
+from harness.cli.run import SLURM_MINUTES, print_outcome, refuse_slurm_flags_without_submitit
 from harness.report.selection import check_choices
 
 
@@ -32,11 +32,12 @@ def _reproduce(args) -> int:
     from harness.budget import parse_budget
 
     best_of, delta = verdict_options(args)  # checked before anything is made
+    refuse_slurm_flags_without_submitit(args)
     budget = parse_budget(args.budget) if args.budget else None
     plan_table(args.table)  # an unknown table is refused before any folder is made
     # checked before training: a refusal after hours of it would come too late
     out = writable_out(args.out or Path("reports") / f"reproduce-{args.table}", args.results)
-    slurm = {"partition": args.slurm_partition, "timeout_min": args.slurm_minutes,
+    slurm = {"partition": args.slurm_partition, "timeout_min": args.slurm_minutes or SLURM_MINUTES,
              "gpus": 1 if args.device.startswith("cuda") else 0}  # fmt: skip
     written = reproduce(
         args.table, args.root, args.results, out, repeats=args.repeats, device=args.device,
@@ -90,7 +91,7 @@ def add_reproduce(commands) -> None:
     reproduce.add_argument(
         "--slurm-minutes",
         type=count(1),
-        default=SLURM_MINUTES,
-        help=f"time limit per task (default {SLURM_MINUTES})",
+        default=None,
+        help=f"time limit per task for --launcher submitit (default {SLURM_MINUTES})",
     )
     reproduce.set_defaults(func=_reproduce)
