@@ -1249,6 +1249,26 @@ def test_options_with_a_model_flag_is_refused(capsys, flag):
     assert f"--options lists the options alone, with no model for {flag}" in _error(capsys)
 
 
+@pytest.mark.parametrize(
+    "command",
+    [["splits", "show"], ["splits", "check", "--root", "."], ["methods", "show", "3pnet", "--split"],
+     ["run", "--method", "3pnet", "--split"], ["data", "make-toy", "--out", "o", "--split"]],
+)  # fmt: skip
+def test_a_split_file_that_is_not_utf8_is_one_line_naming_it(tmp_path, capsys, command):
+    """Every command that takes a split (it was a UnicodeDecodeError traceback)."""
+    path = tmp_path / "latin1.yaml"
+    path.write_bytes("name: d\u00e9j\u00e0\n".encode("latin-1"))
+    argv = (
+        command[:2] + [str(path)] + command[2:] if command[0] == "splits" else command + [str(path)]
+    )
+    with pytest.raises(SystemExit) as exc:
+        main(argv)
+    assert exc.value.code == 2
+    assert (
+        f"{path}: not UTF-8 text (invalid continuation byte at byte 7)" in capsys.readouterr().err
+    )
+
+
 def test_a_deep_set_value_is_one_line(tmp_path, capsys):
     argv = ["methods", "show", "waffleiron", "--split", "toy", "--set"]
     assert main(argv + ["model.depth=" + "[" * 5000 + "]" * 5000]) == 2

@@ -40,6 +40,22 @@ def budget_text(text: str) -> str:
     return text
 
 
+def split_name(text: str) -> str:
+    """An argparse type for a split: a bundled name as given, or a split YAML file that reads
+    as text (one in another encoding gave a UnicodeDecodeError traceback)."""
+    path = Path(text)
+    if path.suffix in (".yaml", ".yml") and path.is_file():
+        try:
+            path.read_bytes().decode("utf-8")
+        except UnicodeDecodeError as exc:
+            raise argparse.ArgumentTypeError(
+                f"{text}: not UTF-8 text ({exc.reason} at byte {exc.start}); save it as UTF-8"
+            ) from None
+        except OSError as exc:
+            raise argparse.ArgumentTypeError(f"{text}: cannot be read ({exc.strerror})") from None
+    return text
+
+
 def count(low: int, high: int | None = None):
     """An argparse type: a whole number of at least `low` and at most `high` (argparse
     names the flag)."""
@@ -105,7 +121,7 @@ def results_folder(results: Path) -> Path:
 
 COMMON_ARGUMENTS = {
     "method": (("--method",), {"required": True, "help": "method name (see `harness methods list`)"}),
-    "split": (("--split",), {"required": True, "help": "split name (see `harness splits list`) or split YAML file"}),
+    "split": (("--split",), {"required": True, "type": split_name, "help": "split name (see `harness splits list`) or split YAML file"}),
     "results": (("--results",), {"type": Path, "default": Path("results"), "help": "results folder (default: results)"}),
     "device": (("--device",), {"default": "cpu", "help": "cpu, cuda or cuda:N (default cpu)"}),
     "set": (("--set",), {"action": SetOnce, "default": [], "metavar": "KEY=VALUE", "help": SET_HELP}),

@@ -5,7 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from harness import plugins
-from harness.cli.common import add, count, degrees
+from harness.cli.common import add, count, degrees, split_name
 from harness.errors import HarnessError
 
 
@@ -74,7 +74,10 @@ def add_data(commands) -> None:
         "--seed", type=count(0), default=None, help="generator seed (default: the split's, 0)"
     )
     toy.add_argument(
-        "--split", default="toy", help="simulated split whose sequences to write (default: toy)"
+        "--split",
+        type=split_name,
+        default="toy",
+        help="simulated split whose sequences to write (default: toy)",
     )
     # Bounded by memory: the ray casting holds about 4.4 KB a ray, so a scan of 256 x 4096
     # rays (twice the densest real sensor's 128 x 2048) took 4.5 GB; a billion beams asked

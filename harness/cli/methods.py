@@ -6,7 +6,7 @@ import contextlib
 import json
 import sys
 
-from harness.cli.common import add
+from harness.cli.common import add, split_name
 from harness.errors import HarnessError
 
 
@@ -156,7 +156,7 @@ def add_methods(commands) -> None:
     )
     mshow.add_argument("name", help="method name (see `harness methods list`)")
     mshow.add_argument(
-        "--split", default=None,
+        "--split", type=split_name, default=None,
         help=f"split name or split YAML file (default {DEFAULT_SPLIT}: {DEFAULT_WHY}; said so)",
     )  # fmt: skip
     add(mshow, "set")

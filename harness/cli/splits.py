@@ -6,7 +6,7 @@ import argparse
 import json
 from pathlib import Path
 
-from harness.cli.common import add
+from harness.cli.common import add, split_name
 
 
 def _splits_list(args) -> int:
@@ -183,7 +183,9 @@ def add_splits(commands) -> None:
     )
     show = splits_cmd.add_parser("show", help="sequences, classes, crop box and notes of one split")
     show.add_argument(
-        "name", help="split name (see `harness splits list`) or path to a split YAML file"
+        "name",
+        type=split_name,
+        help="split name (see `harness splits list`) or path to a split YAML file",
     )
     show.add_argument("--json", action="store_true", help="print JSON")
     show.set_defaults(func=_splits_show)
@@ -192,7 +194,7 @@ def add_splits(commands) -> None:
         help="count scans and labels on disk, report missing files and classes absent from"
         " training, and per method the share of each part's points its input drops or clips",
     )
-    check.add_argument("name", help="split name or path to a split YAML file")
+    check.add_argument("name", type=split_name, help="split name or path to a split YAML file")
     check.add_argument("--root", required=True, type=Path, help="dataset root folder")
     check.add_argument(
         "--laser-root", type=Path, default=None,
@@ -207,7 +209,7 @@ def add_splits(commands) -> None:
         " means and spreads, class shares and counts, the volume (harness/data/measure.py),"
         " and those values in the recipes' format",
     )
-    measure.add_argument("name", help="split name or path to a split YAML file")
+    measure.add_argument("name", type=split_name, help="split name or path to a split YAML file")
     measure.add_argument("--root", required=True, type=Path, help="dataset root folder")
     measure.add_argument("--part", default="train", help="the part to measure (default: train)")
     measure.add_argument(
