@@ -85,6 +85,15 @@ def degrees(text: str) -> float:
     return value
 
 
+def resolved(path: Path, flag: str) -> Path:
+    """path.resolve(); a symbolic link that leads back to itself (Python's RuntimeError) is a
+    one-line error naming `flag`."""
+    try:
+        return Path(path).resolve()
+    except RuntimeError as exc:
+        raise HarnessError(f"{flag} {path}: a symbolic link that leads back to itself") from exc
+
+
 def writable_out(folder: Path, results: Path | None = None) -> Path:
     """--out, checked before any work by every command that writes a folder: writable,
     replaceable whole (harness/atomic.py), and neither inside nor holding the results folder
@@ -93,10 +102,7 @@ def writable_out(folder: Path, results: Path | None = None) -> Path:
     from harness.data.cache import default_cache_dir
     from harness.run.records import ensure_writable
 
-    try:
-        out = Path(folder).resolve()
-    except RuntimeError as exc:  # Python's resolve() on a symbolic link that points to itself
-        raise HarnessError(f"--out {folder}: a symbolic link that leads back to itself") from exc
+    out = resolved(folder, "--out")
     kept_folders = [("the cache", default_cache_dir())]
     if results is not None:
         kept_folders.insert(0, ("--results", Path(results)))

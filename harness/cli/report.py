@@ -6,7 +6,7 @@ import sys
 from pathlib import Path
 
 from harness.atomic import replaced_folder
-from harness.cli.common import add, results_folder, writable_out
+from harness.cli.common import add, resolved, results_folder, writable_out
 from harness.errors import HarnessError
 from harness.report.selection import check_choices
 
@@ -293,10 +293,7 @@ def _write_parquet(table, path: Path) -> None:
 
     from harness.atomic import write_bytes
 
-    try:
-        target = path.resolve()
-    except RuntimeError as exc:  # a link that leads back to itself
-        raise HarnessError(f"--parquet {path}: a symbolic link that leads back to itself") from exc
+    target = resolved(path, "--parquet")
     if target.exists() and not target.is_file():
         raise HarnessError(f"--parquet {path}: not a regular file (a folder, a device, a pipe)")
     if not target.parent.is_dir():

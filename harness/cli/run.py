@@ -155,14 +155,14 @@ def _run(args) -> int:
 SLURM_MINUTES = 24 * 60  # a task's time limit unless --slurm-minutes says
 
 
-def refuse_slurm_flags_without_submitit(args, **more: bool) -> None:
+def refuse_slurm_flags_without_submitit(args, more: dict[str, bool] | None = None) -> None:
     """--slurm-partition, --slurm-minutes (and `more`, flag name -> given) refused in one
     line without --launcher submitit, which alone reads them: a job's time limit that would
     not happen."""
     from harness.errors import HarnessError
 
     given = {"--slurm-partition": args.slurm_partition is not None,
-             "--slurm-minutes": args.slurm_minutes is not None, **more}  # fmt: skip
+             "--slurm-minutes": args.slurm_minutes is not None, **(more or {})}  # fmt: skip
     for flag in (f for f, on in given.items() if on and args.launcher != "submitit"):
         raise HarnessError(f"{flag} applies to --launcher submitit only: add it, or drop {flag}")
 
@@ -172,7 +172,7 @@ def _check_flags_apply(args) -> None:
     meant something by it (a tracking server) that would not happen."""
     from harness.errors import HarnessError
 
-    refuse_slurm_flags_without_submitit(args, **{"--wait": args.wait})
+    refuse_slurm_flags_without_submitit(args, {"--wait": args.wait})
     if args.track_uri is not None and args.track not in ("mlflow", "wandb"):
         raise HarnessError(
             f"--track-uri {args.track_uri}: names --track mlflow's store or --track wandb's "

@@ -8,7 +8,6 @@ each stage. On CUDA the clock waits for the device before each reading.
 
 from __future__ import annotations
 
-import json
 import statistics
 import time
 import warnings
@@ -96,13 +95,12 @@ def run_bench(request: RunRequest, scans: int = 50, warmup: int = 5) -> dict:
 def load_bench_records(results: Path) -> list[dict]:
     """Every bench record under RESULTS/bench that reads whole and holds together; each other
     one is named in a `skipped:` line, as a damaged run record is."""
+    from harness.run.records import read_json
+
     records = []
     for path in sorted(Path(results).glob("bench/*/*/*/*.json")):
         try:
-            try:
-                record = json.loads(path.read_bytes().decode("utf-8"))
-            except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-                raise HarnessError(f"{path}: corrupt bench record ({exc})") from exc
+            record = read_json(path, "bench record")
             check_bench_record(record, path)
         except HarnessError as exc:
             warnings.warn(f"skipped: {exc}", SkippedRecord, stacklevel=1)  # one site, printed once

@@ -77,13 +77,19 @@ def write_record(folder: Path, record: dict) -> Path:
     return path
 
 
-def read_record(path: Path) -> dict:
+def read_json(path: Path, what: str):
+    """A stored JSON file's value; an unreadable, non-UTF-8, malformed or absurdly nested one
+    is a HarnessError naming it as a corrupt `what` (run record, bench record)."""
     try:
-        data = json.loads(Path(path).read_bytes().decode("utf-8"))
+        return json.loads(Path(path).read_bytes().decode("utf-8"))
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise HarnessError(f"{path}: corrupt run record ({exc})") from exc
+        raise HarnessError(f"{path}: corrupt {what} ({exc})") from exc
     except (RecursionError, MemoryError) as exc:  # a crafted file nested beyond reason
-        raise HarnessError(f"{path}: corrupt run record (nested too deeply)") from exc
+        raise HarnessError(f"{path}: corrupt {what} (nested too deeply)") from exc
+
+
+def read_record(path: Path) -> dict:
+    data = read_json(path, "run record")
     if not isinstance(data, dict):
         raise HarnessError(f"{path}: corrupt run record (not a JSON object)")
     check_record(path, data)
